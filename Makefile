@@ -1,0 +1,28 @@
+# Every target creates (or reuses) the local virtual environment first, so on a
+# fresh machine `make bench` and `make test` are the whole set-up.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: install test bench perf clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test,dist]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/tunebench bench
+
+perf: $(STAMP)
+	$(BIN)/tunebench perf
+
+clean:
+	rm -rf $(VENV) build *.egg-info

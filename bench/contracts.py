@@ -1,0 +1,275 @@
+"""The contracts every plugin meets: plants, plant instances, controllers and tuners.
+
+A *plant* is a family with named physical parameters (a frozen dataclass, so its
+spec string ``NAME:key=value`` maps onto its fields). ``Plant.instance(rng)``
+returns a :class:`PlantInstance`, the concrete model the engine simulates: the
+nominal one for ``rng=None``, a perturbed one for a generator.
+
+A *tuner* follows the scikit-learn rule: the constructor only stores its
+keyword hyper-parameters, ``get_params()`` returns them, and all work happens in
+``tune(problem, rng)``. Its only source of randomness is ``rng``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from bench.spec import coerce_params, format_spec
+
+if TYPE_CHECKING:  # pragma: no cover
+    import control
+
+    from bench.problems import Problem
+
+# Parameter layout of each controller family: the base PI gains always come first,
+# so ``X[:, :2]`` are (kp, ki) whatever the family.
+CONTROLLER_PARAMS: dict[str, tuple[str, ...]] = {
+    "pi": ("kp", "ki"),
+    "fuzzy-pi": ("kp", "ki", "ke", "kec"),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class PlantInstance:
+    """One concrete model, ready to simulate.
+
+    Attributes
+    ----------
+    spec : str
+        The spec string it came from, e.g. ``"stepper:R=9"``.
+    A, B, C : ndarray or None
+        Continuous-time state-space matrices of the strictly proper SISO LTI part
+        (shapes (m, m), (m, 1), (1, m)); None for a purely nonlinear model.
+    horizon, dt : float
+        Default simulation window and sample grid, in seconds.
+    bounds : (ndarray, ndarray)
+        Default PI search box ``(lo, hi)`` for ``(kp, ki)``.
+    hand_gains : (float, float)
+        The plant's documented hand-tuned ``(kp, ki)``.
+    delay : float
+        Input delay in seconds, simulated exactly as a whole-sample buffer.
+    u_limit : float
+        Actuator limit ``|u| <= u_limit`` (``inf``: none).
+    nonlinear : object or None
+        A model with a ``simulate`` method (see :mod:`bench.engine`), for plants
+        that are not LTI.
+    time_scale : float
+        A characteristic open-loop time constant in seconds (used to scale the
+        change of error for the fuzzy PI).
+    """
+
+    spec: str
+    A: np.ndarray | None
+    B: np.ndarray | None
+    C: np.ndarray | None
+    horizon: float
+    dt: float
+    bounds: tuple[np.ndarray, np.ndarray]
+    hand_gains: tuple[float, float]
+    time_scale: float
+    delay: float = 0.0
+    u_limit: float = math.inf
+    nonlinear: Any = None
+
+    def __post_init__(self) -> None:
+        if self.nonlinear is None:
+            if self.A is None or self.B is None or self.C is None:
+                raise ValueError(f"{self.spec}: an LTI instance needs A, B and C")
+            m = self.A.shape[0]
+            if self.A.shape != (m, m) or self.B.shape != (m, 1) or self.C.shape != (1, m):
+                raise ValueError(f"{self.spec}: A, B, C must be (m,m), (m,1), (1,m) for a SISO plant")
+        if not (self.dt > 0 and self.horizon > self.dt):
+            raise ValueError(f"{self.spec}: need 0 < dt < horizon, got dt={self.dt}, horizon={self.horizon}")
+        lo, hi = (np.asarray(b, dtype=float) for b in self.bounds)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            raise ValueError(f"{self.spec}: search box needs finite lo < hi, got {lo}, {hi}")
+        object.__setattr__(self, "bounds", (lo, hi))
+
+    @property
+    def is_lti(self) -> bool:
+        """True when the model is an LTI state space (with an optional input delay)."""
+        return self.nonlinear is None
+
+    @cached_property
+    def ss(self) -> control.StateSpace:
+        """The delay-free LTI part as a python-control state space (modelling layer only)."""
+        import control
+
+        if not self.is_lti:
+            raise ValueError(f"{self.spec} is nonlinear: it has no state-space form")
+        return control.ss(self.A, self.B, self.C, np.zeros((1, 1)))
+
+    @property
+    def delay_samples(self) -> int:
+        """The input delay as a whole number of samples of the default grid."""
+        return delay_in_samples(self.delay, self.dt)
+
+
+def delay_in_samples(delay: float, dt: float) -> int:
+    """``delay / dt`` as a whole number, or a ValueError when dt does not divide the delay."""
+    n = round(delay / dt)
+    if abs(n * dt - delay) > 1e-9 * max(1.0, delay):
+        raise ValueError(f"the sample time dt={dt:g} must divide the delay {delay:g} exactly")
+    return int(n)
+
+
+@dataclass(frozen=True, eq=False)
+class GainSchedule:
+    """Tabulated gain multipliers of a scheduled PI over scaled error and change of error.
+
+    ``kp_table[i, j]`` is the multiplier at ``E = e_range[0] + i*step`` and
+    ``EC = ec_range[0] + j*step`` on a uniform grid; a multiplier of 3 leaves the
+    base gain unchanged (the tables' output universe is [0, 6]).
+    """
+
+    e_range: tuple[float, float]
+    ec_range: tuple[float, float]
+    kp_table: np.ndarray
+    ki_table: np.ndarray
+
+
+@dataclass(frozen=True)
+class Plant(ABC):
+    """A plant family; its dataclass fields are the parameters of its spec string."""
+
+    name: ClassVar[str]
+
+    @abstractmethod
+    def instance(self, rng: np.random.Generator | None = None) -> PlantInstance:
+        """The nominal model for ``rng=None``, else one perturbed instance drawn from ``rng``."""
+
+    @classmethod
+    def from_params(cls, raw: dict[str, str]) -> Plant:
+        """Build from raw spec values, with one-line errors for bad keys and values."""
+        try:
+            return cls(**coerce_params(f"plant {cls.name!r}", cls, raw))
+        except ValueError as exc:
+            from bench.errors import UsageError
+
+            raise UsageError(str(exc)) from None
+
+    @property
+    def spec(self) -> str:
+        """Canonical spec string: the name plus the parameters that differ from the defaults."""
+        changed = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.init and getattr(self, f.name) != f.default
+        }
+        return format_spec(self.name, changed)
+
+    @classmethod
+    def describe(cls) -> str:
+        """One line: the first line of the class docstring."""
+        return first_line(cls.__doc__)
+
+    @classmethod
+    def parameters(cls) -> dict[str, Any]:
+        """The spec parameters and their defaults."""
+        return {f.name: f.default for f in dataclasses.fields(cls) if f.init}
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A tuned controller: a family from :data:`CONTROLLER_PARAMS` and its parameter values."""
+
+    kind: str
+    values: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        names = CONTROLLER_PARAMS.get(self.kind)
+        if names is None:
+            raise ValueError(f"unknown controller kind {self.kind!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
+        if len(self.values) != len(names):
+            raise ValueError(f"a {self.kind} controller takes {len(names)} values {names}, got {len(self.values)}")
+        object.__setattr__(self, "values", tuple(float(v) for v in self.values))
+
+    @property
+    def kp(self) -> float:
+        """Proportional gain (the base gain of a scheduled controller)."""
+        return self.values[0]
+
+    @property
+    def ki(self) -> float:
+        """Integral gain (the base gain of a scheduled controller)."""
+        return self.values[1]
+
+    def as_dict(self) -> dict[str, float]:
+        """Parameter name -> value."""
+        return dict(zip(CONTROLLER_PARAMS[self.kind], self.values))
+
+
+@dataclass
+class TuneResult:
+    """What a tuner hands back: its controller and how it got there.
+
+    ``status`` is ``"ok"``, ``"not-applicable"`` (``message`` says why) or
+    ``"error"`` (``message`` holds the exception).
+    """
+
+    controller: Controller | None
+    cost: float
+    n_evals: int
+    history: np.ndarray
+    wall_time_s: float = 0.0
+    status: str = "ok"
+    message: str = ""
+    sim_time_s: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class Tuner(ABC):
+    """Base class of tuner plugins.
+
+    Subclasses set ``name`` (the registry key), may set ``controller`` (the
+    family they tune, default ``"pi"``) and ``stochastic`` (False for
+    deterministic rules), take keyword-only hyper-parameters with defaults in
+    ``__init__`` and store each under its own name, and implement :meth:`tune`.
+    """
+
+    name: ClassVar[str]
+    controller: ClassVar[str] = "pi"
+    stochastic: ClassVar[bool] = True
+
+    def get_params(self) -> dict[str, Any]:
+        """Constructor parameters and their current values (the config columns of a run)."""
+        sig = inspect.signature(type(self).__init__)
+        return {p: getattr(self, p) for p in sig.parameters if p != "self"}
+
+    def search_box(self, instance: PlantInstance) -> tuple[np.ndarray, np.ndarray] | None:
+        """The box this tuner searches on ``instance``; None means the plant's default PI box."""
+        return None
+
+    @abstractmethod
+    def tune(self, problem: Problem, rng: np.random.Generator) -> TuneResult:
+        """Search ``problem`` (calling ``problem.evaluate``) and return ``problem.result(...)``."""
+
+    def __repr__(self) -> str:
+        sig = inspect.signature(type(self).__init__)
+        changed = [
+            f"{k}={v!r}"
+            for k, v in self.get_params().items()
+            if sig.parameters[k].default is inspect.Parameter.empty or sig.parameters[k].default != v
+        ]
+        return f"{type(self).__name__}({', '.join(changed)})"
+
+    @classmethod
+    def describe(cls) -> str:
+        """One line: the first line of the class docstring."""
+        return first_line(cls.__doc__)
+
+
+def first_line(doc: str | None) -> str:
+    """The first non-empty line of a docstring ('' if none)."""
+    for line in (doc or "").strip().splitlines():
+        if line.strip():
+            return line.strip()
+    return ""

@@ -1,0 +1,17 @@
+"""Errors that the command line turns into one line on stderr and exit status 2."""
+
+
+class UsageError(ValueError):
+    """Bad input from the user: a wrong name, a malformed spec or config, a bad number."""
+
+
+class NotApplicable(Exception):
+    """A tuner's premise does not hold for this plant (e.g. a delay rule on a delay-free plant)."""
+
+
+class BudgetExceeded(RuntimeError):
+    """A tuner asked for more objective evaluations than its budget allows."""
+
+
+class PluginWarning(UserWarning):
+    """A registered plugin could not be loaded; the others still work."""

@@ -1,0 +1,72 @@
+"""The command line: JSON keys, one-line errors with exit status 2, agreement with the engine."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bench.cli import main
+from tests.test_engine import control_reference
+
+EVALUATE_KEYS = {"plant", "kp", "ki", "horizon", "dt", "ISE", "IAE", "ITAE", "ITSE", "overshoot_pct",
+                 "rise_time", "settling_time", "steady_state_error", "peak_u", "stable"}  # fmt: skip
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_evaluate_json_matches_an_independent_fine_grid_computation(capsys, stepper):
+    code, out, err = run(capsys, "evaluate", "--plant", "stepper", "--kp", "20", "--ki", "40", "--json")
+    assert code == 0 and err == ""
+    record = json.loads(out)
+    assert EVALUATE_KEYS <= set(record)
+    assert record["stable"] is True and record["plant"] == "stepper"
+    reference = control_reference(stepper, 20.0, 40.0, 0.2, 1e-6)
+    ours = [record[k] for k in ("ISE", "IAE", "ITAE", "ITSE")]
+    np.testing.assert_allclose(ours, reference, rtol=5e-3)
+
+
+def test_evaluate_table_is_readable(capsys):
+    code, out, _ = run(capsys, "evaluate", "--plant", "stepper:R=9", "--kp", "20", "--ki", "40")
+    assert code == 0
+    assert "ITSE" in out and "stepper:R=9" in out
+
+
+def test_list_json_names_the_builtins(capsys):
+    code, out, _ = run(capsys, "list", "--json")
+    listing = json.loads(out)
+    assert code == 0 and "stepper" in listing["plants"] and isinstance(listing["tuners"], list)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["evaluate", "--plant", "steper", "--kp", "1", "--ki", "1"], ["unknown plant 'steper'", "did you mean 'stepper'"]),
+    (["evaluate", "--plant", "stepper:Q=3", "--kp", "1", "--ki", "1"], ["unknown parameter 'Q'", "valid:"]),
+    (["evaluate", "--plant", "stepper:R=x", "--kp", "1", "--ki", "1"], ["parameter R"]),
+    (["evaluate", "--plant", "stepper:R", "--kp", "1", "--ki", "1"], ["malformed"]),
+    (["evaluate", "--plant", "stepper", "--kp", "nan", "--ki", "1"], ["--kp", "finite"]),
+    (["evaluate", "--plant", "stepper", "--kp", "abc", "--ki", "1"], ["--kp", "not a number"]),
+    (["evaluate", "--plant", "stepper", "--kp", "-1", "--ki", "1"], ["--kp", ">= 0"]),
+    (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--dt", "0"], ["--dt", "> 0"]),
+    (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--dt", "0.5", "--horizon", "0.1"], ["--dt"]),
+    (["evaluate", "--plant", "stepper", "--kp", "1"], ["--ki"]),
+    (["frobnicate"], ["invalid choice"]),
+])  # fmt: skip
+def test_bad_input_is_one_line_and_exit_2(capsys, argv, words):
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and "Traceback" not in err
+    for word in words:
+        assert word in err
+
+
+def test_console_script_exits_2_without_traceback():
+    proc = subprocess.run([sys.executable, "-m", "bench.cli", "evaluate", "--plant", "nope", "--kp", "1", "--ki", "1"],
+                          capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.strip().startswith("tunebench: error: unknown plant 'nope'")
+    assert "Traceback" not in proc.stderr

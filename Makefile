@@ -19,7 +19,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
-	$(BIN)/tunebench bench
+	$(BIN)/tunebench run
 
 perf: $(STAMP)
 	$(BIN)/tunebench perf

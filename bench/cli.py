@@ -114,20 +114,81 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
-def cmd_run(args) -> int:
-    """Interim ``run``: every registered plant at its hand gains."""
-    from bench import registry
-    from bench.contracts import Controller
+def experiment_from_args(args):
+    """The experiment of ``run``: the config file (or the shipped default), then the flags."""
+    from bench.config import default_experiment_data, parse_experiment, read_toml
 
-    rows = []
-    for name, cls in registry.plants().items():
-        plant = cls()
-        inst = plant.instance()
-        rows.append(evaluation_record(plant.spec, inst, Controller("pi", inst.hand_gains), horizon=None, dt=None, scenario="servo"))
+    if args.config:
+        data = read_toml(args.config)
+    elif args.resume:
+        data = read_toml(f"{args.resume}/config.toml")
+    else:
+        data = default_experiment_data()
+    if args.tuners:
+        given = {(t if isinstance(t, str) else t.get("name")): t for t in data.get("tuners", [])}
+        data["tuners"] = [given.get(name, name) for name in split_list(args.tuners)]
+    if args.plants:
+        data["plants"] = split_list(args.plants)
+    if args.objective:
+        data["objectives"] = split_list(args.objective)
+    for flag, key in (("seeds", "seeds"), ("budget", "budget"), ("n_jobs", "n_jobs"), ("scenario", "scenario")):
+        if getattr(args, flag) is not None:
+            data[key] = getattr(args, flag)
+    return parse_experiment(data).resolved()
+
+
+def split_list(text: str) -> list[str]:
+    """``"a,b"`` -> ``["a", "b"]``; an empty item is an error."""
+    items = [item.strip() for item in text.split(",")]
+    if not all(items):
+        raise UsageError(f"empty item in list {text!r}")
+    return items
+
+
+def cmd_run(args) -> int:
+    from pathlib import Path
+
+    from bench.runner import run_experiment
+
+    exp = experiment_from_args(args)
+    if args.resume:
+        out = Path(args.resume)
+    elif args.out:
+        out = Path(args.out)
+    else:
+        import datetime
+
+        out = Path("results") / f"{exp.name}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    run_experiment(exp, out, quiet=args.quiet, force=args.force, resume=bool(args.resume))
+    print_run_summary(out)
+    return 0
+
+
+def print_run_summary(out) -> None:
+    """Median cost per tuner and plant, and where the report is."""
     import pandas as pd
 
-    with pd.option_context("display.width", 200, "display.max_columns", 30):
-        print(pd.DataFrame(rows).set_index("plant").drop(columns=["horizon", "dt"]).to_string(float_format="{:.4g}".format))
+    runs = pd.read_parquet(out / "runs.parquet")
+    for objective, part in runs.groupby("objective", sort=False):
+        table = part.pivot_table(index="tuner", columns="plant", values="cost", aggfunc="median", sort=False)
+        print(f"median {objective.upper()} per tuner and plant ({part['seed'].nunique()} seeds):")
+        with pd.option_context("display.width", 250, "display.max_columns", 50):
+            print(table.to_string(float_format="{:.4g}".format))
+    failures = runs[runs["status"] == "error"]
+    if len(failures):
+        print(f"{len(failures)} case(s) failed; see the report")
+    print(f"report: {out / 'report.html'}")
+
+
+def cmd_report(args) -> int:
+    from pathlib import Path
+
+    from bench.report import build_report
+
+    folder = Path(args.folder)
+    if not (folder / "runs.parquet").exists():
+        raise UsageError(f"{folder} holds no runs.parquet: not a finished run folder")
+    print(f"report: {build_report(folder)}")
     return 0
 
 
@@ -155,8 +216,24 @@ def build_parser() -> Parser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("run", help="run the benchmark")
+    p = sub.add_parser("run", help="run a benchmark experiment (default: the shipped one)")
+    p.add_argument("config", nargs="?", metavar="CONFIG.toml")
+    p.add_argument("--tuners", metavar="A,B", help="tuner names (default: every registered tuner)")
+    p.add_argument("--plants", metavar="A,B", help="plant specs (default: the built-in suite)")
+    p.add_argument("--objective", metavar="NAME[,NAME]", help="ise, iae, itae or itse")
+    p.add_argument("--scenario", choices=["servo", "load"])
+    p.add_argument("--seeds", type=int)
+    p.add_argument("--budget", type=int)
+    p.add_argument("--n-jobs", dest="n_jobs", type=int)
+    p.add_argument("--out", metavar="DIR")
+    p.add_argument("--resume", metavar="DIR", help="run only the missing cases of the run in DIR")
+    p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
+    p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("report", help="rebuild tables, statistics, figures and report of a run folder")
+    p.add_argument("folder", metavar="DIR")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("perf", help="time the simulation engine against python-control")
     p.add_argument("--json", action="store_true")

@@ -22,3 +22,37 @@ def stepper():
     from bench.registry import make_plant
 
     return make_plant("stepper").instance()
+
+
+@pytest.fixture
+def install_plugin(tmp_path, monkeypatch):
+    """Install a plugin module only through entry points: ``install(module, source, {group: {name: target}})``.
+
+    The module and a ``*.dist-info`` with its ``entry_points.txt`` go into a
+    temporary folder put on ``sys.path`` and on ``PYTHONPATH`` (so subprocesses
+    and joblib workers see it too); the registry cache is refreshed before and after.
+    """
+    import os
+    import sys
+    import textwrap
+
+    from bench import registry
+
+    installed: list[str] = []
+
+    def install(module: str, source: str, entry_points: dict[str, dict[str, str]]) -> None:
+        installed.append(module)
+        (tmp_path / f"{module}.py").write_text(textwrap.dedent(source))
+        info = tmp_path / f"{module.replace('_', '-')}-0.1.dist-info"
+        info.mkdir()
+        (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {module}\nVersion: 0.1\n")
+        lines = [f"[{group}]\n" + "".join(f"{n} = {t}\n" for n, t in names.items()) for group, names in entry_points.items()]
+        (info / "entry_points.txt").write_text("\n".join(lines))
+        monkeypatch.syspath_prepend(str(tmp_path))
+        monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path), *filter(None, [os.environ.get("PYTHONPATH")])]))
+        registry.refresh()
+
+    yield install
+    for module in installed:
+        sys.modules.pop(module, None)
+    registry.refresh()

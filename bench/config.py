@@ -1,0 +1,122 @@
+"""Experiment configuration: a TOML file validated in full before any work starts.
+
+Example::
+
+    name = "paper"
+    plants = ["stepper", "ah-fotd:T=1"]
+    objectives = ["itse"]
+    seeds = 20
+    budget = 400
+
+    [[tuners]]
+    name = "pso"
+    params = { n_particles = 20 }
+
+    [[tuners]]
+    name = "hand-pi"
+
+A tuner may also be given by its name alone: ``tuners = ["pso", "hand-pi"]``.
+Unknown keys, wrong types and out-of-range values are one-line errors naming the
+field (:class:`~bench.errors.UsageError`).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from bench.errors import UsageError
+
+DEFAULT_EXPERIMENT = "default_experiment.toml"
+
+
+class TunerEntry(BaseModel):
+    """One tuner of an experiment: its registry name and hyper-parameters."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    name: str
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class Experiment(BaseModel):
+    """Everything that defines a benchmark run; ``config.toml`` of a run folder holds it resolved."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$")
+    tuners: list[TunerEntry] = Field(default_factory=list, description="empty: every registered tuner")
+    plants: list[str] = Field(default_factory=list, description="spec strings; empty: the built-in suite")
+    objectives: list[Literal["ise", "iae", "itae", "itse"]] = Field(default_factory=lambda: ["itse"], min_length=1)
+    scenario: Literal["servo", "load"] = "servo"
+    seeds: int = Field(default=20, gt=0)
+    budget: int = Field(default=400, gt=0)
+    root_seed: int = Field(default=0, ge=0)
+    n_jobs: int = Field(default=2, gt=0)
+    perturbed: bool = Field(default=False, description="tune on a perturbed plant instance per seed")
+    robustness_samples: int = Field(default=0, ge=0, description="re-evaluate each tuned controller on M perturbed instances")
+
+    @field_validator("tuners", mode="before")
+    @classmethod
+    def _names_to_entries(cls, value):
+        if isinstance(value, list):
+            return [{"name": v} if isinstance(v, str) else v for v in value]
+        return value
+
+    def resolved(self) -> Experiment:
+        """A copy with the defaults made explicit (every tuner, the built-in suite), names checked."""
+        from bench import registry
+        from bench.suite import DEFAULT_SUITE, expand
+
+        tuners = self.tuners or [TunerEntry(name=n) for n in registry.tuners()]
+        plants = [spec for s in (self.plants or DEFAULT_SUITE) for spec in expand(s)]
+        for entry in tuners:
+            registry.make_tuner(entry.name, **entry.params)
+        for spec in plants:
+            registry.make_plant(spec)
+        if len({e.name for e in tuners}) != len(tuners):
+            raise UsageError("config field 'tuners': a tuner is listed twice")
+        return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants))})
+
+    def to_toml(self) -> str:
+        """The experiment as TOML text that :func:`load_experiment` reads back unchanged."""
+        return tomli_w.dumps(self.model_dump(mode="json"))
+
+
+def one_line(exc: ValidationError) -> str:
+    """The first validation error as ``config field 'a.b': message``."""
+    err = exc.errors()[0]
+    where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+    extra = f" (got {err['input']!r})" if err["type"] not in ("extra_forbidden", "missing") else ""
+    more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+    return f"config field {where!r}: {err['msg']}{extra}{more}"
+
+
+def parse_experiment(data: dict[str, Any]) -> Experiment:
+    """Validate a dict (from TOML or flags) into an Experiment, with one-line errors."""
+    try:
+        return Experiment.model_validate(data)
+    except ValidationError as exc:
+        raise UsageError(one_line(exc)) from None
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file as a dict; a missing or malformed file is a one-line error (with line and column)."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise UsageError(f"config file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"cannot read config file {path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"malformed TOML in {path}: {exc}") from None
+
+
+def default_experiment_data() -> dict[str, Any]:
+    """The experiment ``make bench`` runs, shipped with the package."""
+    return tomllib.loads(resources.files("bench").joinpath(DEFAULT_EXPERIMENT).read_text())

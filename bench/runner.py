@@ -1,0 +1,251 @@
+"""Run an experiment: every tuner x plant x objective x seed, in parallel through joblib.
+
+Each case is one flat record (nevergrad's experiment style): its key, the
+tuner's parameters, the tuned controller, every metric of it, the evaluations,
+wall time, status and message. A tuner that raises becomes an ``error`` row,
+never a lost run. Each finished case is written at once, atomically, to
+``cases/`` in the run folder, so an interrupted run keeps what it finished and
+``--resume`` runs only the missing cases; the final tables are assembled from
+those files in the experiment's own order, so they do not depend on which
+worker finished first.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import pickle
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench import seeding
+from bench.config import Experiment
+from bench.contracts import CONTROLLER_PARAMS
+from bench.errors import UsageError
+from bench.metrics import METRICS, evaluate_controller
+from bench.problems import OBJECTIVES, Problem
+from bench.registry import make_plant, make_tuner
+from bench.tuning import run_tuner
+
+KEY = ("tuner", "plant", "objective", "seed")
+CASES_DIR = "cases"
+# a parameter within this fraction of the box width from a face counts as on the boundary
+BOUNDARY_TOLERANCE = 1e-3
+# columns that legitimately differ between two runs of the same experiment
+TIMING_COLUMNS = ("wall_time_s", "sim_time_s")
+
+
+@dataclass(frozen=True)
+class Case:
+    """The key of one benchmark case."""
+
+    tuner: str
+    plant: str
+    objective: str
+    seed: int
+
+    @property
+    def file_name(self) -> str:
+        """A stable file name for the case's stored result."""
+        text = json.dumps(asdict(self), sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:16] + ".pkl"
+
+
+def cases(exp: Experiment) -> list[Case]:
+    """All cases of a resolved experiment, in the order of its tables."""
+    return [
+        Case(entry.name, plant, objective, seed)
+        for objective in exp.objectives
+        for plant in exp.plants
+        for entry in exp.tuners
+        for seed in range(exp.seeds)
+    ]
+
+
+def on_boundary(values: np.ndarray, bounds) -> bool:
+    """True when any parameter lies on (within tolerance of) a face of the box."""
+    lo, hi = bounds
+    tol = BOUNDARY_TOLERANCE * (hi - lo)
+    return bool(np.any(values <= lo + tol) or np.any(values >= hi - tol))
+
+
+def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
+    """Tune and assess one case; returns its record and best-so-far history. Never raises."""
+    entry = next(e for e in exp.tuners if e.name == case.tuner)
+    row: dict = {**asdict(case), "scenario": exp.scenario, "tuner_params": "{}", "budget": exp.budget}
+    try:
+        plant = make_plant(case.plant)
+        rng_plant = seeding.plant_rng(exp.root_seed, case.seed, case.plant) if exp.perturbed else None
+        inst = plant.instance(rng_plant)
+        tuner = make_tuner(entry.name, **entry.params)
+        row["tuner_params"] = json.dumps(tuner.get_params(), sort_keys=True, default=str)
+        problem = Problem(inst, objective=case.objective, budget=exp.budget, bounds=tuner.search_box(inst),
+                          controller=tuner.controller, scenario=exp.scenario)  # fmt: skip
+        result = run_tuner(tuner, problem, seeding.tuner_rng(exp.root_seed, case.seed, case.plant, case.objective, case.tuner))
+    except Exception as exc:  # noqa: BLE001 - a case that cannot even be set up is an error row
+        row.update(error_record(f"{type(exc).__name__}: {exc}"))
+        return row, np.empty(0)
+    row.update(controller_record(result.controller, problem))
+    if result.controller is not None:
+        metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario)
+        row["on_boundary"] = on_boundary(np.asarray(result.controller.values), problem.bounds)
+        if exp.robustness_samples:
+            row.update(robustness_record(plant, result.controller, exp, case))
+    else:
+        metrics = {name: math.inf for name in METRICS} | {"stable": False}
+        row["on_boundary"] = False
+    row.update(metrics)
+    row["cost"] = metrics[case.objective.upper()]
+    row.update(n_evals=result.n_evals, wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
+               status=result.status, message=result.message)  # fmt: skip
+    return row, result.history
+
+
+def controller_record(controller, problem: Problem) -> dict:
+    """The controller columns: family and every parameter of every family (NaN where unused)."""
+    names = sorted({p for params in CONTROLLER_PARAMS.values() for p in params}, key=["kp", "ki", "ke", "kec"].index)
+    record = {"controller": problem.controller, **{p: math.nan for p in names}}
+    if controller is not None:
+        record.update(controller.as_dict())
+    return record
+
+
+def error_record(message: str) -> dict:
+    """The columns of a case that failed before its tuner ran."""
+    return {"controller": "", "kp": math.nan, "ki": math.nan, "ke": math.nan, "kec": math.nan, "cost": math.inf,
+            **{name: math.inf for name in METRICS}, "stable": False, "on_boundary": False, "n_evals": 0,
+            "wall_time_s": 0.0, "sim_time_s": 0.0, "status": "error", "message": message}  # fmt: skip
+
+
+def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:
+    """Mean and worst cost of the tuned controller over M perturbed instances of the plant."""
+    rng = seeding.robustness_rng(exp.root_seed, case.seed, case.plant)
+    column = OBJECTIVES[case.objective]
+    from bench.engine import simulate
+
+    costs = np.array([
+        simulate(plant.instance(rng), [controller.values], controller=controller.kind, scenario=exp.scenario).integrals[0, column]
+        for _ in range(exp.robustness_samples)
+    ])  # fmt: skip
+    return {"cost_mean_perturbed": float(np.mean(costs)), "cost_worst_perturbed": float(np.max(costs))}
+
+
+# --------------------------------------------------------------------------- the run folder
+
+
+def save_case(cases_dir: Path, case: Case, row: dict, history: np.ndarray) -> None:
+    """Write one finished case atomically: a temporary name, then a rename."""
+    final = cases_dir / case.file_name
+    tmp = final.with_suffix(f".tmp{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        pickle.dump({"row": row, "history": np.asarray(history, dtype=float)}, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, final)
+
+
+def load_case(cases_dir: Path, case: Case) -> tuple[dict, np.ndarray] | None:
+    """The stored result of a case, or None when it has not finished."""
+    path = cases_dir / case.file_name
+    if not path.exists():
+        return None
+    with open(path, "rb") as fh:
+        stored = pickle.load(fh)
+    return stored["row"], stored["history"]
+
+
+def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """runs and history tables from the stored cases, in the experiment's order."""
+    rows, hist = [], []
+    for case in cases(exp):
+        row, history = load_case(out / CASES_DIR, case)
+        rows.append(row)
+        if len(history):
+            hist.append(pd.DataFrame({**{k: row[k] for k in KEY}, "scenario": row["scenario"],
+                                      "eval": np.arange(1, len(history) + 1), "best": history}))  # fmt: skip
+    runs = pd.DataFrame(rows)
+    history = pd.concat(hist, ignore_index=True) if hist else pd.DataFrame(columns=[*KEY, "scenario", "eval", "best"])
+    return runs, history
+
+
+def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool) -> None:
+    """Create the run folder; never overwrite an existing one silently."""
+    config = out / "config.toml"
+    if resume:
+        if not config.exists():
+            raise UsageError(f"--resume {out}: no config.toml there, nothing to resume")
+        from bench.config import parse_experiment, read_toml
+
+        stored = parse_experiment(read_toml(config))
+        if stored.model_dump() != exp.model_dump():
+            raise UsageError(f"--resume {out}: the experiment stored there differs from the one asked for")
+        return
+    if out.exists() and any(out.iterdir()):
+        if not force:
+            raise UsageError(f"output folder {out} exists and is not empty; use --resume to finish it or --force to overwrite")
+        import shutil
+
+        shutil.rmtree(out)
+    try:
+        (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
+        config.write_text(exp.to_toml())
+    except OSError as exc:
+        raise UsageError(f"cannot write to output folder {out}: {exc.strerror or exc}") from None
+
+
+def warm_up(exp: Experiment) -> None:
+    """Compile (or load from numba's cache) every kernel once in this process, before the workers start."""
+    for spec in exp.plants:
+        inst = make_plant(spec).instance()
+        kinds = {e.name: make_tuner(e.name, **e.params).controller for e in exp.tuners}
+        for kind in set(kinds.values()):
+            x = np.array([list(inst.hand_gains) + [1.0] * (len(CONTROLLER_PARAMS[kind]) - 2)])
+            from bench.engine import simulate
+
+            simulate(inst, x, controller=kind, horizon=10 * inst.dt, scenario=exp.scenario)
+
+
+def run_experiment(exp: Experiment, out: Path, *, quiet: bool = False, force: bool = False, resume: bool = False) -> Path:
+    """Run every missing case of ``exp`` into ``out``, then write the tables and the report."""
+    from joblib import Parallel, delayed
+    from tqdm import tqdm
+
+    prepare_folder(out, exp, force=force, resume=resume)
+    cases_dir = out / CASES_DIR
+    todo = [c for c in cases(exp) if not (cases_dir / c.file_name).exists()]
+    warm_up(exp)
+    start = time.perf_counter()
+    bar = tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(), dynamic_ncols=True)
+    try:
+        with Parallel(n_jobs=exp.n_jobs, return_as="generator_unordered") as parallel:
+            jobs = parallel(delayed(_run_and_key)(case, exp) for case in todo)
+            for case, row, history in jobs:
+                save_case(cases_dir, case, row, history)
+                bar.update()
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"tunebench: interrupted; finished cases are kept. Resume with: tunebench run {out / 'config.toml'} "
+              f"--resume {out}", file=sys.stderr)  # fmt: skip
+        raise
+    bar.close()
+    runs, history = assemble(exp, out)
+    runs.to_parquet(out / "runs.parquet", index=False)
+    history.to_parquet(out / "history.parquet", index=False)
+    (out / "timing.json").write_text(json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
+                                                 "n_jobs": exp.n_jobs}))  # fmt: skip
+    from bench.report import build_report
+
+    build_report(out)
+    return out
+
+
+def _run_and_key(case: Case, exp: Experiment):
+    row, history = run_case(case, exp)
+    return case, row, history

@@ -1,0 +1,97 @@
+"""Optuna's TPE and CMA-ES samplers, one ask/tell trial per evaluation.
+
+Each run builds an in-memory study with a sampler seeded from the run's
+generator and asks for the controller parameters as floats on the search box.
+Optuna's own logging is turned down to warnings for the run and restored
+afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from abc import abstractmethod
+
+import numpy as np
+
+from bench.contracts import CONTROLLER_PARAMS, Tuner
+
+
+@contextlib.contextmanager
+def optuna_verbosity(level: int):
+    """Set Optuna's log verbosity for the duration of the block, then restore it."""
+    import optuna
+
+    previous = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(level)
+    try:
+        yield
+    finally:
+        optuna.logging.set_verbosity(previous)
+
+
+class OptunaTuner(Tuner):
+    """Base of the Optuna tuners: subclasses build the seeded sampler."""
+
+    @abstractmethod
+    def sampler(self, seed: int):
+        """The Optuna sampler of this tuner, seeded with ``seed``."""
+
+    def tune(self, problem, rng):
+        import optuna
+
+        names = CONTROLLER_PARAMS[problem.controller]
+        lo, hi = problem.bounds
+        space = {k: optuna.distributions.FloatDistribution(lo[j], hi[j]) for j, k in enumerate(names)}
+        with optuna_verbosity(optuna.logging.WARNING):
+            study = optuna.create_study(direction="minimize", sampler=self.sampler(int(rng.integers(2**32))))
+            while problem.remaining > 0:
+                trial = study.ask(space)
+                x = np.array([trial.params[k] for k in names])
+                study.tell(trial, float(problem.evaluate(x[None])[0]))
+        return problem.result()
+
+
+class OptunaTPE(OptunaTuner):
+    """Optuna's tree-structured Parzen estimator (TPE) sampler.
+
+    Parameters
+    ----------
+    n_startup_trials : int
+        Random trials before the Parzen estimators take over.
+    multivariate : bool
+        Model the parameters jointly rather than one by one.
+    """
+
+    name = "optuna-tpe"
+
+    def __init__(self, *, n_startup_trials: int = 10, multivariate: bool = False) -> None:
+        self.n_startup_trials = n_startup_trials
+        self.multivariate = multivariate
+
+    def sampler(self, seed):
+        import optuna
+
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+
+
+class OptunaCMAES(OptunaTuner):
+    """Optuna's CMA-ES sampler (the ``cmaes`` package).
+
+    Parameters
+    ----------
+    sigma0 : float or None
+        Initial step size; None: Optuna's default.
+    popsize : int or None
+        Population size; None: CMA-ES's default ``4 + 3 ln(dim)``.
+    """
+
+    name = "optuna-cmaes"
+
+    def __init__(self, *, sigma0: float | None = None, popsize: int | None = None) -> None:
+        self.sigma0 = sigma0
+        self.popsize = popsize
+
+    def sampler(self, seed):
+        import optuna
+
+        return optuna.samplers.CmaEsSampler(seed=seed, sigma0=self.sigma0, popsize=self.popsize)

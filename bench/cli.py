@@ -192,6 +192,65 @@ def cmd_report(args) -> int:
     return 0
 
 
+def count(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def json_plain(obj):
+    """``json.dumps`` fallback for numpy values a tuner may leave in ``extra``."""
+    return obj.tolist() if hasattr(obj, "tolist") else str(obj)
+
+
+def tune_record(args) -> dict:
+    """Run one tuner on the nominal plant and return the ``tune`` record.
+
+    ``cost`` is the objective recomputed for the proposed controller by the
+    metrics of ``evaluate`` (``metrics``), so the two commands always agree;
+    ``kp`` and ``ki`` are the base gains of a scheduled controller.
+    """
+    import numpy as np
+
+    from bench.problems import Problem
+    from bench.registry import make_plant, make_tuner
+    from bench.tuning import run_tuner
+
+    plant = make_plant(args.plant)
+    tuner = make_tuner(args.tuner)
+    inst = plant.instance()
+    problem = Problem(inst, objective=args.objective, budget=args.budget, bounds=tuner.search_box(inst),
+                      controller=tuner.controller, scenario=args.scenario)  # fmt: skip
+    result = run_tuner(tuner, problem, np.random.default_rng(np.random.SeedSequence(args.seed)))
+    record = {"tuner": args.tuner, "params": tuner.get_params(), "plant": plant.spec, "objective": args.objective,
+              "scenario": args.scenario, "seed": args.seed, "budget": args.budget, "n_evals": result.n_evals,
+              "kp": None, "ki": None, "controller": None, "cost": math.inf, "status": result.status,
+              "message": result.message, "wall_time_s": result.wall_time_s, "extra": result.extra, "metrics": None}  # fmt: skip
+    if result.controller is not None:
+        metrics = evaluation_record(plant.spec, inst, result.controller, horizon=None, dt=None, scenario=args.scenario)
+        record.update(kp=result.controller.kp, ki=result.controller.ki, controller=result.controller.as_dict(),
+                      cost=metrics[args.objective.upper()], metrics=metrics)  # fmt: skip
+    return record
+
+
+def cmd_tune(args) -> int:
+    """Exit status 0 for ``ok`` and ``not-applicable``, 1 for a tuner error."""
+    record = tune_record(args)
+    if args.json:
+        print(json.dumps(record, default=json_plain))
+    else:
+        print_record({k: v for k, v in record.items() if k not in ("params", "controller", "extra", "metrics")})
+        if record["metrics"]:
+            print("metrics:")
+            print_record({k: v for k, v in record["metrics"].items() if k not in ("plant", "kp", "ki", "scenario")})
+    return 1 if record["status"] == "error" else 0
+
+
 def cmd_perf(args) -> int:
     from bench import perf
 
@@ -234,6 +293,16 @@ def build_parser() -> Parser:
     p = sub.add_parser("report", help="rebuild tables, statistics, figures and report of a run folder")
     p.add_argument("folder", metavar="DIR")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("tune", help="tune a controller for a plant with one tuner")
+    p.add_argument("--tuner", required=True, metavar="NAME")
+    p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")
+    p.add_argument("--objective", default="itse", help="ise, iae, itae or itse (default itse)")
+    p.add_argument("--budget", default=400, type=count, help="objective evaluations (default 400)")
+    p.add_argument("--seed", default=0, type=count)
+    p.add_argument("--scenario", default="servo", choices=["servo", "load"])
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("perf", help="time the simulation engine against python-control")
     p.add_argument("--json", action="store_true")

@@ -112,7 +112,7 @@ class Problem:
         self.n_evals += len(X)
         if len(cost):
             k = int(np.argmin(cost))
-            if cost[k] < self.best_cost:
+            if cost[k] < self.best_cost or self.best_x is None:  # an all-unstable start still has a best candidate
                 self.best_cost, self.best_x = float(cost[k]), X[k].copy()
             self._history.append(np.minimum.accumulate(np.concatenate([[self._last_best()], cost]))[1:])
         return cost

@@ -1,0 +1,289 @@
+"""Summary tables of a benchmark run: per-case statistics, fixed-budget and fixed-target views.
+
+Conventions (they hold for every table here):
+
+* A *study* is one (objective, scenario) pair; every table is keyed by it, then
+  by plant and tuner.
+* An unstable or failed controller has an infinite cost and infinite metrics.
+  Medians, quartiles, minimum and maximum count it as ``+inf`` (so a median is
+  infinite when half the runs failed); mean and standard deviation are taken
+  over the finite values only, and ``n_finite`` says how many there were.
+* ``not-applicable`` cases (a rule whose premise does not hold on a plant) are
+  not failures: they are counted in ``n_not_applicable`` and left out of every
+  statistic and of the success rate. A plant x tuner group with only such cases
+  has ``status = "not-applicable"``.
+* ``success_rate`` is the share of applicable cases with ``status == "ok"`` and
+  a stable loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from bench.metrics import METRICS
+
+STUDY = ["objective", "scenario"]
+GROUP = [*STUDY, "plant", "tuner"]
+CASE = [*GROUP, "seed"]
+# metrics a run may add; shown when present, never required
+OPTIONAL_METRICS = ("gain_margin", "phase_margin_deg", "Ms", "cost_mean_perturbed", "cost_worst_perturbed")
+STATS = ("mean", "std", "median", "q25", "q75", "min", "max")
+BUDGET_FRACTIONS = (0.10, 0.25, 0.50, 1.00)
+TARGET_PRECISIONS = (0.01, 0.05, 0.20)
+
+
+def quantile(values, q, axis=None):
+    """Linear-interpolation quantile (numpy's default) that treats ``+inf`` as a value.
+
+    numpy evaluates ``a + (b - a) * g`` and so returns NaN whenever ``b`` is
+    infinite, even for ``g = 0``; here an infinite neighbour gives ``inf`` only
+    when it carries weight.
+
+    Examples
+    --------
+    >>> float(quantile([1.0, 3.0, np.inf], 0.5)), float(quantile([1.0, 3.0, np.inf], 0.75))
+    (3.0, inf)
+    """
+    a = np.sort(np.asarray(values, dtype=float), axis=axis)
+    if axis is None:
+        a = a.ravel()
+        axis = 0
+    a = np.moveaxis(a, axis, 0)
+    n = a.shape[0]
+    pos = np.asarray(q, dtype=float) * (n - 1)
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, n - 1)
+    g = (pos - lo).reshape(pos.shape + (1,) * (a.ndim - 1))
+    below, above = a[lo], a[hi]
+    with np.errstate(invalid="ignore"):
+        out = np.where(g == 0, below, np.where(np.isinf(above) | np.isinf(below), np.maximum(below, above), below + (above - below) * g))
+    return float(out) if out.ndim == 0 else out
+
+
+def metric_columns(runs: pd.DataFrame) -> list[str]:
+    """The metric columns of ``runs``: the standard ones, then the optional ones present."""
+    return [m for m in METRICS if m in runs] + [m for m in OPTIONAL_METRICS if m in runs]
+
+
+def describe(values: np.ndarray) -> dict[str, float]:
+    """The seven statistics of one sample (see the module docstring for infinite values)."""
+    values = np.asarray(values, dtype=float)
+    values = values[~np.isnan(values)]
+    if len(values) == 0:
+        return dict.fromkeys(STATS, np.nan) | {"n_finite": 0}
+    finite = values[np.isfinite(values)]
+    q25, median, q75 = quantile(values, [0.25, 0.5, 0.75])
+    return {
+        "mean": float(finite.mean()) if len(finite) else np.inf,
+        "std": float(finite.std(ddof=1)) if len(finite) > 1 else np.nan,
+        "median": float(median),
+        "q25": float(q25),
+        "q75": float(q75),
+        "min": float(values.min()),
+        "max": float(values.max()),
+        "n_finite": len(finite),
+    }
+
+
+def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
+    """One row per objective x scenario x plant x tuner; columns ``METRIC.STAT`` and counts.
+
+    Parameters
+    ----------
+    runs : DataFrame
+        The rows of ``runs.parquet``.
+
+    Returns
+    -------
+    DataFrame
+        Keys, ``status`` (``ok`` or ``not-applicable``), ``n_runs``,
+        ``n_not_applicable``, ``n_error``, ``success_rate``, ``boundary_rate``
+        (share of ok runs whose gains lie on the search-box boundary),
+        ``mean_evals``, ``mean_wall_time_s``, then ``METRIC.mean`` ...
+        ``METRIC.max`` and ``METRIC.n_finite`` for every metric.
+    """
+    metrics = metric_columns(runs)
+    rows = []
+    for key, g in runs.groupby(GROUP, sort=False):
+        applicable = g[g["status"] != "not-applicable"]
+        ok = applicable[applicable["status"] == "ok"]
+        row = dict(zip(GROUP, key))
+        row.update(
+            status="ok" if len(applicable) else "not-applicable",
+            n_runs=len(g),
+            n_not_applicable=len(g) - len(applicable),
+            n_error=int((applicable["status"] == "error").sum()),
+            success_rate=float((ok["stable"].astype(bool)).sum() / len(applicable)) if len(applicable) else np.nan,
+            boundary_rate=float(ok["on_boundary"].astype(bool).mean()) if len(ok) and "on_boundary" in ok else np.nan,
+            mean_evals=float(applicable["n_evals"].mean()) if len(applicable) else np.nan,
+            mean_wall_time_s=float(applicable["wall_time_s"].mean()) if len(applicable) else np.nan,
+        )
+        for m in metrics:
+            for stat, value in describe(ok[m].to_numpy(dtype=float)).items():
+                row[f"{m}.{stat}"] = value
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def latex_table(summary: pd.DataFrame) -> str:
+    """A compact LaTeX table (booktabs) of a summary: cost median [IQR], step metrics, success.
+
+    One block per study; the cost column is the study's own objective metric.
+    """
+    out = []
+    for (objective, scenario), g in summary.groupby(STUDY, sort=False):
+        m = objective.upper()
+        out += [
+            f"% objective {objective}, scenario {scenario}",
+            r"\begin{tabular}{llrrrrrr}",
+            r"\toprule",
+            rf"plant & tuner & {m} median & {m} IQR & overshoot \% & rise time s & $e_{{ss}}$ & success \\",
+            r"\midrule",
+        ]
+        for _, r in g.iterrows():
+            cells = [latex_escape(r["plant"]), latex_escape(r["tuner"])]
+            if r["status"] == "not-applicable":
+                cells += [r"\multicolumn{6}{c}{not applicable}"]
+            else:
+                cells += [
+                    fmt(r[f"{m}.median"]),
+                    f"[{fmt(r[f'{m}.q25'])}, {fmt(r[f'{m}.q75'])}]",
+                    fmt(r["overshoot_pct.median"]),
+                    fmt(r["rise_time.median"]),
+                    fmt(r["steady_state_error.median"]),
+                    f"{100 * r['success_rate']:.0f}\\%",
+                ]
+            out.append(" & ".join(cells) + r" \\")
+        out += [r"\bottomrule", r"\end{tabular}", ""]
+    return "\n".join(out)
+
+
+def latex_escape(text: str) -> str:
+    """Escape the LaTeX specials that occur in plant specs and tuner names."""
+    for a, b in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("%", r"\%"), ("&", r"\&"), ("#", r"\#")):
+        text = text.replace(a, b)
+    return text
+
+
+def fmt(value: float) -> str:
+    """Four significant digits; ``inf`` and ``--`` for infinite and missing values."""
+    if value is None or (isinstance(value, float) and np.isnan(value)):
+        return "--"
+    if np.isinf(value):
+        return "inf"
+    return f"{value:.4g}"
+
+
+# --------------------------------------------------------------------------- anytime views
+
+
+def best_so_far(history: pd.DataFrame, runs: pd.DataFrame) -> tuple[pd.DataFrame, np.ndarray]:
+    """The best-so-far curve of every case as one matrix, padded to the largest budget.
+
+    A case that stopped early keeps its last best value; a case with no recorded
+    evaluation (a rule that needs none) has its final cost from the first
+    evaluation on; a case that ended in an error proposed nothing and stays at ``inf``.
+
+    Returns
+    -------
+    cases : DataFrame
+        The case keys (``CASE``) of the rows of ``curves``, with ``budget``, ``status``, ``cost``.
+    curves : ndarray, shape (n_cases, max_budget)
+        ``curves[i, e - 1]`` is case i's best cost after e evaluations.
+    """
+    cases = runs[[*CASE, "budget", "status", "cost"]].reset_index(drop=True)
+    width = int(max(cases["budget"].max(), history["eval"].max() if len(history) else 1))
+    curves = np.full((len(cases), width), np.inf)
+    index = pd.MultiIndex.from_frame(cases[CASE])
+    h = history[history["eval"] <= width]
+    rows = index.get_indexer(pd.MultiIndex.from_frame(h[CASE]))
+    keep = rows >= 0
+    curves[rows[keep], h["eval"].to_numpy()[keep] - 1] = h["best"].to_numpy(dtype=float)[keep]
+    curves = np.minimum.accumulate(curves, axis=1)
+    recorded = np.zeros(len(cases), bool)
+    recorded[rows[keep]] = True
+    no_history = ~recorded & (cases["status"] == "ok").to_numpy()
+    curves[no_history] = cases["cost"].to_numpy(dtype=float)[no_history, None]
+    curves[(cases["status"] != "ok").to_numpy()] = np.inf
+    return cases, curves
+
+
+def fixed_budget_table(cases: pd.DataFrame, curves: np.ndarray, fractions=BUDGET_FRACTIONS, by=GROUP) -> pd.DataFrame:
+    """Median best cost at each fraction of the budget, per study x plant x tuner (or ``by``).
+
+    ``median@F`` is the median best-so-far cost after ``ceil(F * budget)``
+    evaluations; ``rel@F`` the median of ``best / reference - 1``, the excess
+    over the best cost any tuner found for that (plant, seed) -- comparable
+    across plants, so it is the one to read when ``by`` pools plants.
+    Not-applicable cases are left out.
+    """
+    reference = block_reference(cases, curves)
+    applicable = (cases["status"] != "not-applicable").to_numpy()
+    rows = []
+    for key, idx in cases[applicable].groupby(list(by), sort=False).groups.items():
+        idx = np.asarray(idx)
+        row = dict(zip(by, key))
+        budget = int(cases.loc[idx, "budget"].max())
+        for f in fractions:
+            e = max(1, int(np.ceil(f * budget)))
+            best = curves[idx, e - 1]
+            row[f"median@{f:.0%}"] = float(quantile(best, 0.5))
+            with np.errstate(invalid="ignore"):
+                excess = best / reference[idx] - 1.0
+            row[f"rel@{f:.0%}"] = float(quantile(np.where(np.isnan(excess), np.inf, excess), 0.5))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def block_reference(cases: pd.DataFrame, curves: np.ndarray) -> np.ndarray:
+    """Per case, the best cost any tuner found on its (study, plant, seed) block."""
+    final = pd.Series(np.min(curves, axis=1), index=cases.index)
+    return final.groupby([cases[c] for c in [*STUDY, "plant", "seed"]]).transform("min").to_numpy()
+
+
+def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECISIONS) -> pd.DataFrame:
+    """Evaluations each case needed to come within each precision of its block's best cost.
+
+    The target for precision p is ``reference * (1 + p)``. Blocks where no tuner
+    found a finite cost have no target and are left out, as are not-applicable cases.
+
+    Returns
+    -------
+    DataFrame
+        ``CASE`` keys, ``precision``, ``target`` and ``hit_eval`` (1-based; ``inf``: never).
+    """
+    reference = block_reference(cases, curves)
+    keep = np.isfinite(reference) & (cases["status"] != "not-applicable").to_numpy()
+    frames = []
+    for p in precisions:
+        target = reference * (1.0 + p)
+        reached = curves <= target[:, None]
+        hit = np.where(reached.any(axis=1), reached.argmax(axis=1) + 1.0, np.inf)
+        frame = cases.loc[keep, CASE].copy()
+        frame["precision"] = p
+        frame["target"] = target[keep]
+        frame["hit_eval"] = hit[keep]
+        frames.append(frame)
+    return pd.concat(frames, ignore_index=True)
+
+
+def ecdf_curves(hits: pd.DataFrame, width: int, n_points: int = 60) -> pd.DataFrame:
+    """Fraction of (case, target) pairs reached by each number of evaluations, per study x tuner.
+
+    ``precision`` is the target precision or ``"all"`` (the COCO-style pool of all
+    targets). Evaluations on a log grid from 1 to ``width``.
+    """
+    grid = np.unique(np.round(np.geomspace(1, max(width, 1), n_points)).astype(int))
+    rows = []
+    pools = [(p, hits[hits["precision"] == p]) for p in sorted(hits["precision"].unique())] + [("all", hits)]
+    for precision, pool in pools:
+        for (objective, scenario, tuner), g in pool.groupby([*STUDY, "tuner"], sort=False):
+            h = np.sort(g["hit_eval"].to_numpy())
+            fraction = np.searchsorted(h, grid, side="right") / len(h)
+            rows += [
+                {"objective": objective, "scenario": scenario, "tuner": tuner,
+                 "precision": str(precision), "evals": int(e), "fraction": float(f)}  # fmt: skip
+                for e, f in zip(grid, fraction)
+            ]
+    return pd.DataFrame(rows)

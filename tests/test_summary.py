@@ -1,0 +1,145 @@
+"""Summary tables, fixed-budget and fixed-target views on hand-made runs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from synthetic import case_row, make_runs
+
+from bench.summary import (
+    best_so_far,
+    describe,
+    ecdf_curves,
+    first_hits,
+    fixed_budget_table,
+    latex_table,
+    quantile,
+    summary_table,
+)
+
+
+def history_rows(tuner, plant, seed, values, objective="itse", scenario="servo"):
+    return [{"tuner": tuner, "plant": plant, "seed": seed, "objective": objective, "scenario": scenario,
+             "eval": e + 1, "best": float(v)} for e, v in enumerate(values)]  # fmt: skip
+
+
+def test_quantile_treats_inf_as_the_largest_value():
+    assert quantile([1.0, 3.0], 0.5) == 2.0
+    assert quantile([1.0, math.inf], 0.5) == math.inf
+    assert quantile([1.0, math.inf, math.inf], 0.75) == math.inf  # numpy alone gives NaN here
+    np.testing.assert_array_equal(quantile([[1.0, math.inf], [3.0, math.inf]], 0.5, axis=0), [2.0, math.inf])
+    assert quantile([1.0, 3.0, math.inf], 0.5) == 3.0  # the infinite neighbour has no weight here
+
+
+def test_quantile_equals_numpy_on_finite_data():
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 5, 20):
+        x, q = rng.random((n, 3)), rng.random(5)
+        np.testing.assert_allclose(quantile(x, q, axis=0), np.quantile(x, q, axis=0))
+        np.testing.assert_allclose(quantile(x[:, 0], q), np.quantile(x[:, 0], q))
+
+
+def test_describe_counts_inf_in_order_statistics_and_not_in_the_mean():
+    d = describe(np.array([1.0, 2.0, 3.0, math.inf]))
+    assert d["median"] == 2.5 and d["q25"] == 1.75 and d["q75"] == math.inf
+    assert d["mean"] == 2.0 and d["std"] == 1.0 and d["min"] == 1.0 and d["max"] == math.inf
+    assert d["n_finite"] == 3
+    assert describe(np.array([math.inf]))["mean"] == math.inf
+
+
+def test_summary_statistics_match_an_independent_computation():
+    runs, _ = make_runs(tuners=("a", "b"), plants=("p",), seeds=range(7))
+    s = summary_table(runs).set_index("tuner")
+    for tuner in ("a", "b"):
+        v = runs.loc[runs["tuner"] == tuner, "ITSE"].to_numpy()
+        assert s.loc[tuner, "ITSE.mean"] == pytest.approx(v.mean())
+        assert s.loc[tuner, "ITSE.std"] == pytest.approx(np.std(v, ddof=1))
+        assert s.loc[tuner, "ITSE.median"] == pytest.approx(np.median(v))
+        assert s.loc[tuner, "ITSE.q25"] == pytest.approx(pd.Series(v).quantile(0.25))
+        assert s.loc[tuner, "ITSE.max"] == v.max()
+    assert list(s["success_rate"]) == [1.0, 1.0]
+    assert list(s["status"]) == ["ok", "ok"]
+
+
+def test_summary_separates_failures_from_not_applicable():
+    rows = [case_row("rule", "p", 0, "itse", "servo", math.inf, 1, status="not-applicable", message="no delay"),
+            case_row("rule", "p", 1, "itse", "servo", math.inf, 1, status="not-applicable", message="no delay"),
+            case_row("opt", "p", 0, "itse", "servo", 1.0, 10),
+            case_row("opt", "p", 1, "itse", "servo", math.inf, 10),  # unstable
+            case_row("opt", "p", 2, "itse", "servo", math.inf, 10, status="error", message="boom"),
+            case_row("opt", "p", 3, "itse", "servo", 3.0, 10)]  # fmt: skip
+    runs = pd.DataFrame(rows)
+    runs.loc[3, "on_boundary"] = True
+    s = summary_table(runs).set_index("tuner")
+    assert s.loc["rule", "status"] == "not-applicable" and np.isnan(s.loc["rule", "success_rate"])
+    assert s.loc["opt", "success_rate"] == 0.5  # 2 of the 4 applicable cases are ok and stable
+    assert s.loc["opt", "n_error"] == 1 and s.loc["rule", "n_not_applicable"] == 2
+    assert s.loc["opt", "ITSE.median"] == 3.0  # over the 3 ok runs: 1, 3, inf
+    assert s.loc["opt", "ITSE.mean"] == 2.0 and s.loc["opt", "ITSE.n_finite"] == 2
+    assert s.loc["opt", "boundary_rate"] == pytest.approx(1 / 3)
+    tex = latex_table(summary_table(runs))
+    assert "not applicable" in tex and r"\toprule" in tex
+
+
+def test_optional_metrics_are_summarised_when_present():
+    runs, _ = make_runs(tuners=("a",), plants=("p",), seeds=range(3))
+    assert "Ms.median" not in summary_table(runs)
+    runs["Ms"] = [1.2, 1.4, 1.6]
+    assert summary_table(runs)["Ms.median"].iloc[0] == pytest.approx(1.4)
+
+
+def tiny_run():
+    """Two tuners on one block, budget 4: a converges to 1.0 at eval 3, b stops at 1.1 after 2 evals."""
+    runs = pd.DataFrame([case_row("a", "p", 0, "itse", "servo", 1.0, 4),
+                         case_row("b", "p", 0, "itse", "servo", 1.1, 4),
+                         case_row("rule", "p", 0, "itse", "servo", 2.0, 4)])  # fmt: skip
+    runs.loc[1, "n_evals"] = 2
+    runs.loc[2, "n_evals"] = 0
+    history = pd.DataFrame(history_rows("a", "p", 0, [math.inf, 3.0, 1.0, 1.0]) + history_rows("b", "p", 0, [5.0, 1.1]))
+    return runs, history
+
+
+def test_best_so_far_pads_early_stops_and_fills_rules_without_history():
+    runs, history = tiny_run()
+    cases, curves = best_so_far(history, runs)
+    np.testing.assert_array_equal(curves[0], [math.inf, 3.0, 1.0, 1.0])
+    np.testing.assert_array_equal(curves[1], [5.0, 1.1, 1.1, 1.1])  # stopped after 2: keeps its best
+    np.testing.assert_array_equal(curves[2], [2.0] * 4)  # no evaluations: its cost from the start
+    runs.loc[0, "status"] = "error"
+    assert np.all(np.isinf(best_so_far(history, runs)[1][0]))  # an error proposes nothing
+
+
+def test_fixed_budget_medians_at_budget_fractions():
+    runs, history = tiny_run()
+    cases, curves = best_so_far(history, runs)
+    t = fixed_budget_table(cases, curves).set_index("tuner")
+    # 10 % and 25 % of 4 evaluations -> after 1; 50 % -> 2; 100 % -> 4
+    assert t.loc["a", "median@10%"] == math.inf and t.loc["a", "median@50%"] == 3.0 and t.loc["a", "median@100%"] == 1.0
+    assert t.loc["b", "median@25%"] == 5.0 and t.loc["b", "median@100%"] == 1.1
+    assert t.loc["b", "rel@100%"] == pytest.approx(0.1) and t.loc["a", "rel@100%"] == 0.0
+    pooled = fixed_budget_table(cases, curves, by=["objective", "scenario", "tuner"])
+    assert "plant" not in pooled and len(pooled) == 3
+
+
+def test_first_hits_and_ecdf():
+    runs, history = tiny_run()
+    cases, curves = best_so_far(history, runs)
+    hits = first_hits(cases, curves).set_index(["tuner", "precision"])["hit_eval"]
+    assert hits[("a", 0.01)] == 3 and hits[("a", 0.20)] == 3
+    assert hits[("b", 0.05)] == math.inf and hits[("b", 0.20)] == 2  # 1.1 is within 20 % of 1.0, not 5 %
+    assert hits[("rule", 0.20)] == math.inf
+    ecdf = ecdf_curves(first_hits(cases, curves), 4)
+    b = ecdf[(ecdf["tuner"] == "b") & (ecdf["precision"] == "all")].set_index("evals")["fraction"]
+    assert b[1] == 0.0 and b[2] == pytest.approx(1 / 3) and b[4] == pytest.approx(1 / 3)
+    for _, g in ecdf.groupby(["tuner", "precision"]):
+        assert np.all(np.diff(g["fraction"]) >= 0)
+
+
+def test_blocks_where_every_tuner_failed_have_no_target():
+    runs = pd.DataFrame([case_row("a", "p", 0, "itse", "servo", math.inf, 2), case_row("a", "p", 1, "itse", "servo", 1.0, 2)])
+    history = pd.DataFrame(history_rows("a", "p", 0, [math.inf] * 2) + history_rows("a", "p", 1, [2.0, 1.0]))
+    hits = first_hits(*best_so_far(history, runs))
+    assert set(hits["seed"]) == {1}

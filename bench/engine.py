@@ -7,18 +7,28 @@ Two kernels serve every LTI plant:
   discretisation ``expm([[Acl, b], [0, 0]] dt)`` of the augmented closed loop is
   exact at the samples. One ``expm`` per candidate (batched in scipy), then a
   numba recursion.
+* **delay** -- a fixed-gain PI around an LTI plant with an input delay, no
+  limit: the continuous PI, approximated to second order in dt. The delayed
+  control signal is a whole-sample ring buffer (dt must divide the delay) and
+  enters the plant through a first-order hold (linear interpolation between
+  samples, which are all known because the delay is at least one sample); the
+  integral of the error is trapezoidal. A digital PI with a ZOH lags the
+  continuous one by dt/2, an O(dt) error; this path is O(dt^2), so a modest dt
+  (delay/20) meets 0.5 % on the integrals. Stability is exact for this
+  recursion: the Schur-Cohn test on its characteristic polynomial.
 * **sampled** -- a digital (gain-scheduled) PI around a ZOH-discretised plant,
   exact input delay as a whole-sample ring buffer, actuator limit with
-  conditional-integration anti-windup. The fuzzy PI and every loop with a delay
-  or a limit run here.
+  conditional-integration anti-windup. The fuzzy PI and every loop with a
+  limit run here.
 
 Nonlinear plants bring their own ``simulate`` (same signature as
 :func:`simulate_sampled`), built from the helpers below.
 
-Both kernels accumulate the four integrals (trapezoid on the sample grid) while
+The kernels accumulate the four integrals (trapezoid on the sample grid) while
 they run, so a cost evaluation stores no trajectory. A loop that is unstable
-(exact kernel: closed-loop eigenvalues; sampled kernel: divergence, or an error
-envelope that still grows over the last tenth of the window) gets
+(exact kernel: closed-loop eigenvalues; delay kernel: Schur-Cohn; sampled
+kernel: divergence, or an error envelope that still grows over the last tenth
+of the window) gets
 ``stable = False`` and infinite integrals, never NaN.
 """
 
@@ -125,8 +135,10 @@ def simulate(
         schedule = paper_schedule()
     if not inst.is_lti:
         return inst.nonlinear.simulate(X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
-    if controller == "pi" and inst.delay == 0 and math.isinf(inst.u_limit):
-        return simulate_exact(inst, X, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
+    if controller == "pi" and math.isinf(inst.u_limit):
+        if inst.delay == 0:
+            return simulate_exact(inst, X, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
+        return simulate_delay(inst, X, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
     return simulate_sampled(inst, X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
 
 
@@ -253,6 +265,180 @@ def _exact_kernel(Ad, bd, c, kp, ki, r, n_samples, dt, store, Y, U, out):
         out[i, 3] = itse
 
 
+# --------------------------------------------------------------------------- LTI with input delay
+
+
+def foh(A, B, dt):
+    """ZOH and first-order-hold input matrices ``(Phi, Gamma0, Gamma1)`` of ``x' = A x + B u``.
+
+    With ``u`` linear between samples, ``x[k+1] = Phi x[k] + Gamma0 u[k] + Gamma1 (u[k+1] - u[k])``.
+    """
+    m = A.shape[0]
+    M = np.zeros((m + 2, m + 2))
+    M[:m, :m] = A * dt
+    M[:m, m] = B[:, 0] * dt
+    M[m, m + 1] = 1.0
+    E = scipy.linalg.expm(M)
+    return np.ascontiguousarray(E[:m, :m]), np.ascontiguousarray(E[:m, m]), np.ascontiguousarray(E[:m, m + 1])
+
+
+def delay_loop_polynomials(A, B, C, dt, nd):
+    """Polynomials (highest power first) of the delay recursion's characteristic equation.
+
+    Returns ``(open_den, num)``: the discrete loop with PI polynomial ``q(z)`` has
+    characteristic polynomial ``open_den(z) + num(z) q(z)``, where
+    ``open_den = det(zI - Phi) z^nd`` and ``num`` is the numerator of the
+    first-order-hold plant ``C (zI - Phi)^-1 ((Gamma0 - Gamma1) + Gamma1 z)``.
+    """
+    Phi, G0, G1 = foh(A, B, dt)
+    c = C[0]
+    den = np.poly(Phi)
+
+    def numerator(b):  # C adj(zI - Phi) b = det(zI - Phi + b c) - det(zI - Phi)
+        return (np.poly(Phi - np.outer(b, c)) - den)[1:]
+
+    num = np.polyadd(numerator(G0 - G1), np.polymul(numerator(G1), [1.0, 0.0]))
+    return np.concatenate([den, np.zeros(nd)]), num
+
+
+def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
+    """True where the PI recursion of :func:`simulate_delay` is stable (Schur-Cohn test).
+
+    PI polynomial: ``kp (z - 1) + ki dt/2 (z + 1)`` over ``(z - 1)``; with ``ki = 0``
+    the integrator's root at 1 is unobservable and only ``open_den + kp num`` is judged.
+    """
+    open_den, num = delay_loop_polynomials(A, B, C, dt, nd)
+    deg = len(open_den)  # degree of the PI loop's polynomial: open_den has degree m + nd
+    coeffs = np.zeros((len(kp), deg + 1))
+    for i, (p, q) in enumerate(zip(kp, ki)):
+        if q == 0:
+            poly = np.polyadd(open_den, p * num)
+        else:
+            poly = np.polyadd(np.polymul(open_den, [1.0, -1.0]), np.polymul(num, [p + 0.5 * q * dt, 0.5 * q * dt - p]))
+        coeffs[i, deg + 1 - len(poly):] = poly
+    return schur_stable(coeffs)
+
+
+@njit(cache=True)
+def _schur_kernel(coeffs, out):
+    n_poly, width = coeffs.shape
+    p = np.empty(width)
+    q = np.empty(width)
+    for i in range(n_poly):
+        first = 0
+        while first < width and coeffs[i, first] == 0.0:
+            first += 1
+        deg = width - 1 - first
+        for j in range(deg + 1):  # ascending powers
+            p[j] = coeffs[i, width - 1 - j]
+        ok = deg >= 0
+        while ok and deg > 0:
+            k = p[0] / p[deg]
+            if not abs(k) < 1.0:
+                ok = False
+                break
+            lead = p[deg] * (1.0 - k * k)
+            for j in range(deg):  # (p - k p*) / z, normalised to a monic polynomial
+                q[j] = (p[j + 1] - k * p[deg - 1 - j]) / lead
+            deg -= 1
+            p[: deg + 1] = q[: deg + 1]
+        out[i] = ok
+
+
+def schur_stable(coeffs) -> np.ndarray:
+    """True where every root of a real polynomial lies strictly inside the unit circle.
+
+    ``coeffs`` has one polynomial per row, highest power first (leading zeros
+    allowed). The Schur-Cohn recursion: a reflection coefficient of modulus >= 1
+    means a root on or outside the circle.
+    """
+    coeffs = np.ascontiguousarray(np.atleast_2d(np.asarray(coeffs, dtype=float)))
+    out = np.zeros(len(coeffs), dtype=np.bool_)
+    _schur_kernel(coeffs, out)
+    return out
+
+
+def simulate_delay(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
+    """Fixed (continuous) PI around an LTI plant with an input delay; see the module docstring."""
+    n = len(X)
+    t = np.arange(n_samples) * dt
+    integrals, Y, U = _allocate(n, n_samples, store)
+    nd = delay_in_samples(inst.delay, dt)
+    stable = finite_rows(X)
+    if stable.any():
+        stable[stable] = delay_loop_stable(inst.A, inst.B, inst.C, X[stable, 0], X[stable, 1], dt, nd)
+    Phi, G0, G1 = foh(inst.A, inst.B, dt)
+    P = controller_rows(X)
+    _delay_kernel(Phi, G0, G1, inst.C[0].copy(), P, stable, r, d, n_samples, dt, nd, store, Y, U, integrals)
+    return _result(t, integrals, stable, Y, U, r, d, store)
+
+
+@njit(cache=True)
+def _delay_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, store, Y, U, out):
+    n = P.shape[0]
+    m = Phi.shape[0]
+    amplitude = max(abs(r), abs(d), 1e-12)
+    ring = nd + 1  # holds u[k - nd] .. u[k]
+    x = np.empty(m)
+    xn = np.empty(m)
+    buf = np.zeros(ring)
+    for i in range(n):
+        if not stable[i]:
+            continue
+        kp = P[i, 0]
+        ki = P[i, 1]
+        x[:] = 0.0
+        buf[:] = 0.0
+        integ = 0.0
+        e_prev = 0.0
+        ise = iae = itae = itse = 0.0
+        diverged = False
+        for k in range(n_samples):
+            y = 0.0
+            for j in range(m):
+                y += c[j] * x[j]
+            if not (abs(y) < DIVERGENCE * amplitude):
+                diverged = True
+                break
+            e = r - y
+            if k > 0:
+                integ += 0.5 * dt * (e_prev + e)
+            u = kp * e + ki * integ
+            w = trapezoid_weight(k, n_samples, dt)
+            tk = k * dt
+            ae = abs(e)
+            ise += w * e * e
+            iae += w * ae
+            itae += w * tk * ae
+            itse += w * tk * e * e
+            if store:
+                Y[i, k] = y
+                U[i, k] = u
+            buf[k % ring] = u
+            # the plant sees u(t - delay): zero before the delay (u jumps at t = 0), then
+            # linear between u[k - nd] and u[k - nd + 1], both already computed
+            if k >= nd:
+                left = buf[(k - nd) % ring]
+                slope = buf[(k - nd + 1) % ring] - left
+            else:
+                left = slope = 0.0
+            for a in range(m):
+                acc = G0[a] * (left + d) + G1[a] * slope
+                for b in range(m):
+                    acc += Phi[a, b] * x[b]
+                xn[a] = acc
+            for a in range(m):
+                x[a] = xn[a]
+            e_prev = e
+        if diverged:
+            stable[i] = False
+            continue
+        out[i, 0] = ise
+        out[i, 1] = iae
+        out[i, 2] = itae
+        out[i, 3] = itse
+
+
 # --------------------------------------------------------------------------- sampled-data
 
 
@@ -277,6 +463,13 @@ def schedule_arrays(schedule: GainSchedule | None):
     return True, geometry, np.ascontiguousarray(schedule.kp_table), np.ascontiguousarray(schedule.ki_table)
 
 
+def controller_rows(X: np.ndarray) -> np.ndarray:
+    """Rows ``(kp0, ki0, ke, kec)`` for :func:`pi_step` (``ke = kec = 1`` for a fixed PI; non-finite -> 0)."""
+    n = len(X)
+    P = np.hstack([X[:, :2], X[:, 2:4] if X.shape[1] >= 4 else np.ones((n, 2))])
+    return np.ascontiguousarray(np.where(np.isfinite(P), P, 0.0))
+
+
 def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store) -> Simulation:
     """Digital (scheduled) PI around the ZOH-discretised LTI plant, with delay and actuator limit."""
     n = len(X)
@@ -285,8 +478,7 @@ def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store) -> Simula
     stable = finite_rows(X)
     nd = delay_in_samples(inst.delay, dt)
     Phi, Gam = zoh(inst.A, inst.B, dt)
-    P = np.hstack([X[:, :2], X[:, 2:4] if X.shape[1] >= 4 else np.ones((n, 2))])
-    P = np.ascontiguousarray(np.where(np.isfinite(P), P, 0.0))
+    P = controller_rows(X)
     scheduled, geometry, Tp, Ti = schedule_arrays(schedule)
     _sampled_kernel(
         Phi, Gam, inst.C[0].copy(), P, stable, scheduled, geometry, Tp, Ti,

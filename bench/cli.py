@@ -91,7 +91,17 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario) -> 
     record = {"plant": spec, "kp": controller.kp, "ki": controller.ki, "scenario": scenario,
               "horizon": inst.horizon if horizon is None else horizon, "dt": inst.dt if dt is None else dt}  # fmt: skip
     record.update(evaluate_controller(inst, controller, horizon=horizon, dt=dt, scenario=scenario))
+    record.update(robustness_record(inst, controller))
     return record
+
+
+def robustness_record(inst, controller) -> dict:
+    """``gain_margin``, ``phase_margin_deg``, ``Ms`` of a fixed PI on an LTI plant; None otherwise."""
+    from bench.margins import margins
+
+    if inst.is_lti and controller.kind == "pi":
+        return margins(inst, controller.kp, controller.ki)
+    return {"gain_margin": None, "phase_margin_deg": None, "Ms": None}
 
 
 def cmd_evaluate(args) -> int:

@@ -206,7 +206,7 @@ def plot_surfaces(path, schedule: GainSchedule | None = None) -> Path:
     fig = Figure(figsize=(11, 4.5), layout="constrained")
     for k, (label, table) in enumerate((("kp", schedule.kp_table), ("ki", schedule.ki_table))):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        ax.plot_surface(E, EC, table, cmap="viridis", rstride=4, cstride=4, linewidth=0.2, edgecolor="k")
+        ax.plot_surface(E, EC, table, cmap="viridis", rstride=10, cstride=5, linewidth=0.15, edgecolor="0.3")
         ax.set_xlabel("E = ke·e")
         ax.set_ylabel("EC = kec·de/dt")
         ax.set_zlabel(label)

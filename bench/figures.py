@@ -1,0 +1,286 @@
+"""The PNG figures of a run report.
+
+Every function draws on a :class:`matplotlib.figure.Figure` (no pyplot: no
+global figure state, no interactive backend), saves one PNG and returns its
+path, or None when there is nothing to draw. Colours follow the tuner, so a
+tuner looks the same in every figure.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import matplotlib
+import matplotlib.ticker
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from bench.contracts import CONTROLLER_PARAMS
+from bench.summary import quantile
+
+matplotlib.use("Agg")
+
+DPI = 90
+# a time axis is drawn logarithmic when the responses rise this much faster than the window
+FAST_RISE = 0.02
+# a positive metric is drawn on a log axis when it spans more than this ratio
+LOG_SPAN = 30.0
+UNITS = {"overshoot_pct": "%", "rise_time": "s", "settling_time": "s"}
+
+
+def slug(text: str) -> str:
+    """A file-name-safe form of a plant spec or tuner name."""
+    return re.sub(r"[^A-Za-z0-9._=-]+", "_", text)
+
+
+def study_slug(objective: str, scenario: str) -> str:
+    """File-name prefix of a study."""
+    return objective if scenario == "servo" else f"{objective}-{scenario}"
+
+
+def tuner_colours(tuners) -> dict[str, tuple]:
+    """A fixed colour per tuner: tab10 for up to ten tuners, else tab20 with its dark shades first."""
+    tuners = list(tuners)
+    if len(tuners) <= 10:
+        cmap = matplotlib.colormaps["tab10"]
+        return {t: cmap(i) for i, t in enumerate(tuners)}
+    cmap = matplotlib.colormaps["tab20"]
+    order = [*range(0, 20, 2), *range(1, 20, 2)]
+    return {t: cmap(order[i % 20]) for i, t in enumerate(tuners)}
+
+
+def grid(n: int, *, width: float = 4.2, height: float = 3.0, **kw) -> tuple[Figure, list]:
+    """A figure with ``n`` panels on a near-square grid (unused panels removed)."""
+    cols = int(np.ceil(np.sqrt(n)))
+    rows = int(np.ceil(n / cols))
+    fig = Figure(figsize=(width * cols, height * rows), layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False, **kw).ravel()
+    for ax in axes[n:]:
+        ax.remove()
+    return fig, list(axes[:n])
+
+
+def save(fig: Figure, path: Path) -> Path:
+    """Write ``fig`` as a PNG."""
+    fig.savefig(path, dpi=DPI)
+    return path
+
+
+def log_axis(ax, which: str = "y", minor: bool = False) -> None:
+    """A log scale, by default without minor ticks (they cost more drawing time than they add)."""
+    getattr(ax, f"set_{which}scale")("log")
+    if not minor:
+        getattr(ax, f"{which}axis").set_minor_locator(matplotlib.ticker.NullLocator())
+
+
+def plot_samples(n: int, log: bool, limit: int = 2000) -> np.ndarray:
+    """At most ``limit`` sample indices of a trajectory of length ``n``: log-spaced for a log time axis."""
+    if n <= limit:
+        return np.arange(n)
+    grid = np.geomspace(1, n - 1, limit) if log else np.linspace(0, n - 1, limit)
+    return np.unique(np.round(grid).astype(int))
+
+
+def legend(fig: Figure, handles, labels) -> None:
+    """One legend for the whole figure, outside the panels."""
+    fig.legend(handles, labels, loc="outside right upper", fontsize="small", frameon=False)
+
+
+# --------------------------------------------------------------------------- step responses
+
+
+def median_case(group: pd.DataFrame) -> pd.Series | None:
+    """The run whose cost is the median of an ok group (the lower median; ties by seed), or None."""
+    ok = group[group["status"] == "ok"].sort_values(["cost", "seed"], kind="stable")
+    if ok.empty:
+        return None
+    row = ok.iloc[(len(ok) - 1) // 2]
+    return row if np.isfinite(row["cost"]) else None
+
+
+def median_controllers(runs: pd.DataFrame, objective: str, scenario: str, plant: str) -> pd.DataFrame:
+    """Per tuner, its median-cost run on one plant (tuners whose median run failed are left out)."""
+    sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario) & (runs["plant"] == plant)]
+    rows = [r for _, g in sub.groupby("tuner", sort=False) if (r := median_case(g)) is not None]
+    return pd.DataFrame(rows)
+
+
+def step_response_figure(runs: pd.DataFrame, objective: str, scenario: str, plant: str, path: Path, colours) -> Path | None:
+    """Output and control signal of each tuner's median-cost controller on the nominal plant.
+
+    One batched simulation per controller family: the figure re-simulates one
+    controller per tuner and nothing else. None when no tuner has a stable
+    median run or the plant is not registered here.
+    """
+    from bench.engine import simulate
+    from bench.errors import UsageError
+    from bench.registry import make_plant
+
+    chosen = median_controllers(runs, objective, scenario, plant)
+    if chosen.empty:
+        return None
+    try:
+        inst = make_plant(plant).instance()
+    except UsageError:  # the plant's plugin is not installed here: nothing to re-simulate
+        return None
+    fig = Figure(figsize=(11, 6.5), layout="constrained")
+    ax_y, ax_u = fig.subplots(2, 1, sharex=True)
+    rise = chosen["rise_time"].to_numpy(dtype=float)
+    fast = np.all(np.isfinite(rise)) and rise.max() < FAST_RISE * inst.horizon
+    for kind, g in chosen.groupby("controller", sort=False):
+        X = g[list(CONTROLLER_PARAMS[kind])].to_numpy(dtype=float)
+        sim = simulate(inst, X, controller=kind, store=True, scenario=scenario)
+        k = plot_samples(len(sim.t), fast)  # a log axis starts at k = 1, not t = 0
+        for i, tuner in enumerate(g["tuner"]):
+            ax_y.plot(sim.t[k], sim.y[i, k], color=colours[tuner], lw=1.2, label=tuner)
+            ax_u.plot(sim.t[k], sim.u[i, k], color=colours[tuner], lw=1.0)
+    ax_y.axhline(sim.r, color="k", lw=0.6, ls=":")
+    ax_y.set_ylabel("output y")
+    ax_u.set_ylabel("control u")
+    ax_u.set_xlabel("time (s)" + (", log scale" if fast else ""))
+    if fast:
+        log_axis(ax_u, "x")
+    what = "unit reference step" if scenario == "servo" else "unit load step at the plant input"
+    ax_y.set_title(f"{plant}: median-{objective.upper()} controller of each tuner, {what}")
+    legend(fig, *ax_y.get_legend_handles_labels())
+    return save(fig, path)
+
+
+# --------------------------------------------------------------------------- anytime views
+
+
+def convergence_figure(cases: pd.DataFrame, curves: np.ndarray, objective: str, scenario: str, path: Path, colours) -> Path | None:
+    """Median and inter-quartile band of the best-so-far cost vs evaluations, per tuner, per plant."""
+    mask = ((cases["objective"] == objective) & (cases["scenario"] == scenario) & (cases["status"] != "not-applicable")).to_numpy()
+    sub = cases[mask]
+    if sub.empty:
+        return None
+    plants = list(dict.fromkeys(sub["plant"]))
+    fig, axes = grid(len(plants))
+    handles = {}
+    evals = np.arange(1, curves.shape[1] + 1)
+    for ax, plant in zip(axes, plants):
+        for tuner, idx in sub[sub["plant"] == plant].groupby("tuner", sort=False).groups.items():
+            width = int(sub.loc[idx, "budget"].max())
+            q25, med, q75 = (np.where(np.isfinite(q), q, np.nan) for q in quantile(curves[idx, :width], [0.25, 0.5, 0.75], axis=0))
+            if np.all(np.isnan(med)):
+                continue
+            (line,) = ax.plot(evals[:width], med, color=colours[tuner], lw=1.2)
+            ax.fill_between(evals[:width], q25, q75, color=colours[tuner], alpha=0.15, lw=0)
+            handles[tuner] = line
+        log_axis(ax, minor=True)  # a narrow range has no major tick inside
+        ax.set_title(plant, fontsize="medium")
+        ax.set_xlabel("evaluations")
+        ax.set_ylabel(f"best {objective.upper()}")
+    legend(fig, list(handles.values()), list(handles))
+    fig.suptitle(f"Convergence: median and IQR of the best-so-far {objective.upper()} ({scenario})")
+    return save(fig, path)
+
+
+def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, colours) -> Path | None:
+    """Fixed-target ECDF: fraction of runs within each precision of the block's best, vs evaluations."""
+    sub = ecdf[(ecdf["objective"] == objective) & (ecdf["scenario"] == scenario)]
+    if sub.empty:
+        return None
+    precisions = list(dict.fromkeys(sub["precision"]))
+    fig, axes = grid(len(precisions), width=4.5, height=3.3, sharey=True)
+    handles = {}
+    for ax, precision in zip(axes, precisions):
+        for tuner, g in sub[sub["precision"] == precision].groupby("tuner", sort=False):
+            (line,) = ax.step(g["evals"], g["fraction"], where="post", color=colours[tuner], lw=1.2)
+            handles[tuner] = line
+        log_axis(ax, "x")
+        ax.set_ylim(-0.02, 1.02)
+        title = "all targets pooled" if precision == "all" else f"within {float(precision):.0%} of the best"
+        ax.set_title(title, fontsize="medium")
+        ax.set_xlabel("evaluations")
+        ax.set_ylabel("fraction of runs")
+    legend(fig, list(handles.values()), list(handles))
+    fig.suptitle(f"Fixed-target ECDF, {objective.upper()} ({scenario}); target = best cost any tuner found on that plant and seed")
+    return save(fig, path)
+
+
+# --------------------------------------------------------------------------- distributions and ranks
+
+
+def draw_boxes(ax, data: list[np.ndarray], colours: list) -> None:
+    """Tukey boxplots (whiskers to the furthest point within 1.5 IQR) drawn as four collections.
+
+    Equivalent to ``Axes.boxplot`` on finite data, at a fraction of its drawing
+    time (one artist per element kind instead of several per box).
+    """
+    x = np.arange(1, len(data) + 1)
+    stats = []
+    for d in data:
+        if len(d) == 0:
+            stats.append((np.nan,) * 5)
+            continue
+        q25, med, q75 = np.quantile(d, [0.25, 0.5, 0.75])
+        reach = 1.5 * (q75 - q25)
+        inside = d[(d >= q25 - reach) & (d <= q75 + reach)]
+        stats.append((inside.min(), q25, med, q75, inside.max()))
+    lo, q25, med, q75, hi = np.array(stats).T
+    ax.vlines(x, lo, hi, colors="k", lw=0.8)
+    ax.bar(x, q75 - q25, bottom=q25, width=0.6, color=colours, edgecolor="k", lw=0.6)
+    ax.hlines(med, x - 0.3, x + 0.3, colors="k", lw=1.6)
+    fx = [np.full(np.sum((d < l) | (d > h)), xi) for d, l, h, xi in zip(data, lo, hi, x)]
+    fy = [d[(d < l) | (d > h)] for d, l, h in zip(data, lo, hi)]
+    if fx and sum(map(len, fx)):
+        ax.scatter(np.concatenate(fx), np.concatenate(fy), s=6, facecolors="none", edgecolors="k", lw=0.5)
+
+
+def boxplot_figure(runs: pd.DataFrame, objective: str, scenario: str, metric: str, path: Path, colours) -> Path | None:
+    """Distribution of one metric per tuner over seeds, one panel per plant.
+
+    Infinite values (unstable loops, failed cases) cannot be drawn: the tick
+    label says how many a tuner had.
+    """
+    sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario) & (runs["status"] != "not-applicable")]
+    if sub.empty or metric not in sub:
+        return None
+    plants = list(dict.fromkeys(sub["plant"]))
+    fig, axes = grid(len(plants), width=5.0, height=3.4)
+    for ax, plant in zip(axes, plants):
+        groups = list(sub[sub["plant"] == plant].groupby("tuner", sort=False))
+        data = [np.where(g["status"] == "ok", g[metric].to_numpy(dtype=float), np.inf) for _, g in groups]
+        finite = [d[np.isfinite(d)] for d in data]
+        labels = [t + (f" ({int((~np.isfinite(d)).sum())} inf)" if (~np.isfinite(d)).any() else "") for (t, _), d in zip(groups, data)]
+        draw_boxes(ax, finite, [colours[t] for t, _ in groups])
+        ax.set_xticks(np.arange(1, len(labels) + 1), labels, rotation=60, ha="right", fontsize="x-small")
+        positive = np.concatenate(finite) if finite else np.empty(0)
+        positive = positive[positive > 0]
+        if len(positive) and positive.max() > LOG_SPAN * positive.min() and len(positive) == sum(map(len, finite)):
+            log_axis(ax)
+        ax.set_title(plant, fontsize="medium")
+        unit = f" ({UNITS[metric]})" if metric in UNITS else ""
+        ax.set_ylabel(metric + unit)
+    fig.suptitle(f"{metric} of the tuned controllers over seeds (tuned for {objective.upper()}, {scenario})")
+    return save(fig, path)
+
+
+def cd_figure(comparison, path: Path, colours) -> Path | None:
+    """Critical-difference diagram (Demšar 2006) of one comparison, None when it has no post-hoc test."""
+    import scikit_posthocs as sp
+
+    if comparison.nemenyi is None:
+        return None
+    k, n = comparison.values.shape[1], comparison.values.shape[0]
+    fig = Figure(figsize=(10, 1.6 + 0.28 * k), layout="constrained")
+    ax = fig.subplots()
+    sp.critical_difference_diagram(
+        comparison.mean_ranks, comparison.nemenyi, ax=ax,  # its CD bar overlaps the rank axis: the report states it
+        color_palette={t: colours[t] for t in comparison.tuners},
+    )  # fmt: skip
+    fig.suptitle(f"Mean ranks on {comparison.metric} over {n} blocks (plant x seed); bars join tuners the Nemenyi test does not separate", fontsize="medium")
+    return save(fig, path)
+
+
+def fuzzy_surfaces(path: Path) -> Path | None:
+    """The fuzzy PI gain surfaces, when the fuzzy module provides its plot (else None)."""
+    try:
+        from bench.fuzzy import plot_surfaces
+    except ImportError:
+        return None
+    return Path(plot_surfaces(path))

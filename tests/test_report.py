@@ -1,0 +1,118 @@
+"""The report of a run folder: files, content, determinism, and the facts it computes from the model."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+from synthetic import case_row, make_runs, write_run
+
+from bench import figures
+from bench.errors import UsageError
+from bench.report import box_corner_facts, build_report, load_run, paper_pi_facts
+
+TUNERS = ("hand-pi", "fuzzy-pi", "pso", "ziegler-nichols")
+PLANTS = ("stepper", "ah-lag:n=2")
+INPUTS = ("runs.parquet", "history.parquet", "config.toml")
+
+
+def synthetic_run(path):
+    """Four tuners on two plants: a rule not applicable on stepper, one failing case."""
+    runs, history = make_runs(tuners=TUNERS, plants=PLANTS, seeds=range(4), budget=12)
+    fuzzy = runs["tuner"] == "fuzzy-pi"
+    runs.loc[fuzzy, ["controller", "ke", "kec"]] = ["fuzzy-pi", 1.0, 1.0]
+    na = (runs["tuner"] == "ziegler-nichols") & (runs["plant"] == "stepper")
+    runs.loc[na, ["status", "message", "cost", "stable", "n_evals"]] = ["not-applicable", "no delay, no ultimate gain", math.inf, False, 0]
+    history = history[~history.set_index(["tuner", "plant"]).index.isin([("ziegler-nichols", "stepper")])]
+    boom = (runs["tuner"] == "pso") & (runs["plant"] == "ah-lag:n=2") & (runs["seed"] == 1)
+    runs.loc[boom, ["status", "message", "cost", "stable"]] = ["error", "RuntimeError: swarm exploded", math.inf, False]
+    runs.loc[(runs["tuner"] == "pso") & (runs["plant"] == "stepper"), "on_boundary"] = True
+    return write_run(path, runs, history)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    run_dir = synthetic_run(tmp_path_factory.mktemp("run"))
+    return run_dir, build_report(run_dir)
+
+
+def test_build_report_writes_every_file(built):
+    run_dir, html_path = built
+    assert html_path == run_dir / "report.html"
+    for name in ("summary.csv", "summary.tex", "report.md", "report.html"):
+        assert (run_dir / name).stat().st_size > 0
+    for name in ("friedman", "mean_ranks", "nemenyi", "wilcoxon_holm", "a12", "verdicts", "fixed_budget", "fixed_target", "ecdf"):
+        assert not pd.read_csv(run_dir / "stats" / f"{name}.csv").empty, name
+    pngs = {p.name for p in (run_dir / "figures").glob("*.png")}
+    assert {"cd-itse.png", "convergence-itse.png", "ecdf-itse.png", "box-itse-ITSE.png"} <= pngs
+    assert {"step-itse-stepper.png", "step-itse-ah-lag_n=2.png"} <= pngs
+
+
+def test_html_is_self_contained_and_says_what_the_markdown_says(built):
+    run_dir, html_path = built
+    page = html_path.read_text()
+    md = (run_dir / "report.md").read_text()
+    assert page.count("data:image/png;base64,") == md.count("](figures/") > 5
+    assert "src='figures" not in page
+    for text in ("RuntimeError: swarm exploded", "not applicable on stepper", "ziegler-nichols on stepper: no delay, no ultimate gain",
+                 "Paper reproduction", "0.016", "-4693", "box corner", "n_jobs = 2"):  # fmt: skip
+        assert text in md, text
+    assert "pso ranks" in md or "hand-pi ranks" in md
+
+
+def test_summary_table_marks_not_applicable_and_failures(built):
+    run_dir, _ = built
+    s = pd.read_csv(run_dir / "summary.csv").set_index(["plant", "tuner"])
+    assert s.loc[("stepper", "ziegler-nichols"), "status"] == "not-applicable"
+    assert s.loc[("ah-lag:n=2", "pso"), "success_rate"] == 0.75
+    assert s.loc[("stepper", "pso"), "boundary_rate"] == 1.0
+
+
+def test_rebuilding_a_copy_gives_identical_tables(built, tmp_path):
+    run_dir, _ = built
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for name in INPUTS:
+        shutil.copy(run_dir / name, copy / name)
+    build_report(copy)
+    tables = sorted(p.relative_to(run_dir) for p in [*run_dir.glob("*.csv"), *run_dir.glob("*.tex"), *run_dir.glob("stats/*.csv")])
+    assert len(tables) >= 12
+    for rel in tables:
+        assert (copy / rel).read_bytes() == (run_dir / rel).read_bytes(), rel
+    assert (copy / "report.md").read_text() == (run_dir / "report.md").read_text()
+
+
+def test_a_folder_without_results_is_a_usage_error(tmp_path):
+    with pytest.raises(UsageError, match="not a run folder"):
+        load_run(tmp_path)
+
+
+def test_paper_pi_facts_agree_with_an_independent_computation():
+    f = paper_pi_facts()
+    # s * (0.33 s^2 + 83 s + 7500) + (20 s + 40)(75 s + 7500): unity feedback, PI(20, 40)
+    char = np.polyadd(np.polymul([1, 0], [0.33, 83, 7500]), np.polymul([20, 40], [75, 7500]))
+    np.testing.assert_allclose(np.sort(np.roots(char).real), f["poles"], rtol=1e-9)
+    np.testing.assert_allclose(f["poles"], [-4693, -101.7, -1.905], rtol=1e-3)
+    assert f["zero"] == -2.0 and f["overshoot_pct"] == 0.0
+    assert f["rise_time"] == pytest.approx(0.000543, rel=1e-2)
+    # the slow mode alone accounts for the error left at the end of the window
+    assert f["slow_amplitude"] * math.exp(f["slow_pole"] * f["horizon"]) == pytest.approx(f["steady_state_error"], rel=1e-6)
+
+
+def test_stepper_itse_falls_towards_the_box_corner_and_the_loop_stays_stable():
+    facts = box_corner_facts("stepper", "itse")
+    assert facts["falling"] and facts["stable_grid"]
+    assert facts["ray"][-1] < facts["ray"][0] / 10
+
+
+def test_median_case_is_an_actual_run_with_the_lower_median_cost():
+    rows = [case_row("a", "p", s, "itse", "servo", c, 5) for s, c in enumerate([4.0, 1.0, 3.0, 2.0])]
+    assert figures.median_case(pd.DataFrame(rows))["seed"] == 3  # costs 1, 2, 3, 4 -> 2
+    rows[3] = case_row("a", "p", 3, "itse", "servo", math.inf, 5)
+    rows[2] = case_row("a", "p", 2, "itse", "servo", math.inf, 5)
+    assert figures.median_case(pd.DataFrame(rows)) is not None  # 1, 4, inf, inf -> 4
+    rows[0] = case_row("a", "p", 0, "itse", "servo", math.inf, 5)
+    assert figures.median_case(pd.DataFrame(rows)) is None  # the median run is unstable: nothing to draw

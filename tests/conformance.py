@@ -34,7 +34,7 @@ from bench import registry
 from bench.contracts import PlantInstance, TuneResult, Tuner
 from bench.lti import controllable_form
 from bench.problems import Problem
-from bench.tuning import run_tuner
+from bench.tuning import BOX_TOLERANCE, run_tuner
 
 BUDGET = 20
 # per registered plant in check_every_registered_plant: small, since some plants simulate slowly
@@ -129,7 +129,8 @@ def check_gains_finite_and_in_box(cls: type) -> None:
     values = np.asarray(result.controller.values)
     lo, hi = problem.bounds
     assert result.controller.kind == tuner.controller
-    assert np.all(np.isfinite(values)) and np.all(values >= lo) and np.all(values <= hi), (values, lo, hi)
+    slack = BOX_TOLERANCE * (hi - lo)  # the slack run_tuner allows for rounding in a box mapping
+    assert np.all(np.isfinite(values)) and np.all(values >= lo - slack) and np.all(values <= hi + slack), (values, lo, hi)
     fresh = problem_for(tuner, problem.instance, budget=1)
     assert fresh.evaluate(values[None])[0] == result.cost, "the reported cost is not the proposed controller's cost"
 

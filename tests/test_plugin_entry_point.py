@@ -1,0 +1,61 @@
+"""The README's "Add a tuner" example, registered only through an entry point, is a full tuner.
+
+The test installs exactly the code and the entry-point line that README.md
+shows, so the documentation cannot drift from what works.
+"""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench import registry
+from tests.conformance import tuner_checks
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def readme_example() -> tuple[str, str, str]:
+    """``(module source, entry-point name, target)`` from the README's "Add a tuner" section."""
+    section = README.read_text().split("## Add a tuner", 1)[1].split("\n## ", 1)[0]
+    source = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    toml = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
+    assert '[project.entry-points."tunebench.tuners"]' in toml
+    name, target = re.search(r'^([\w-]+) = "([\w.:]+)"$', toml, re.M).groups()
+    return source, name, target
+
+
+@pytest.fixture
+def plugin(install_plugin):
+    source, name, target = readme_example()
+    assert 15 <= len(source.strip().splitlines()) <= 35  # "about 20 lines"
+    install_plugin(target.split(":")[0], source, {"tunebench.tuners": {name: target}})
+    return name
+
+
+def tunebench(*argv):
+    done = subprocess.run([sys.executable, "-m", "bench.cli", *argv], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def test_the_readme_plugin_shows_up_in_list_and_runs_in_tune(plugin):
+    assert plugin in tunebench("list", "--json")["tuners"]
+    record = tunebench("tune", "--tuner", plugin, "--plant", "stepper", "--budget", "30", "--seed", "1", "--json")
+    assert record["tuner"] == plugin and record["status"] == "ok" and record["n_evals"] == 30
+    assert record["cost"] < 2.75e-5  # beats the paper's hand gains (ITSE 2.75e-5) within 30 evaluations
+
+
+def test_the_readme_plugin_passes_the_conformance_checks(plugin):
+    cls = registry.tuners()[plugin]
+    assert cls.__module__ == "my_tuners"
+    for check_name, check in tuner_checks(cls):
+        check()
+
+
+def test_without_the_entry_point_the_plugin_is_unknown():
+    _, name, _ = readme_example()
+    assert name not in registry.tuners()

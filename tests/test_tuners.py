@@ -1,0 +1,324 @@
+"""The built-in tuners: rule values against hand computations, budget accounting, the PSO claims, ``tunebench tune``."""
+
+import itertools
+import json
+import logging
+import os
+import subprocess
+import sys
+
+import control
+import numpy as np
+import pytest
+
+from bench.cli import main
+from bench.contracts import PlantInstance
+from bench.errors import NotApplicable
+from bench.fopdt import has_ultimate_gain, reduce_to_fopdt
+from bench.problems import Problem
+from bench.tuning import run_tuner
+from tests.conformance import fopdt_plant
+from tests.conftest import lti_instance
+from tuners.hand_pi import HandPI
+from tuners.optuna_samplers import OptunaCMAES, OptunaTPE
+from tuners.pso import PSOTuner, StandardPSOTuner
+from tuners.rules import AMIGO, IMC, SIMC, ZieglerNichols, rule_model
+from tuners.sampling import GridSearch, RandomSearch, cell_centres
+from tuners.scipy_optimisers import DifferentialEvolution, NelderMead
+
+
+def rng(seed=0):
+    return np.random.default_rng(np.random.SeedSequence(seed))
+
+
+def wide_box(inst, hi=(100.0, 100.0)):
+    return Problem(inst, budget=400, bounds=(np.zeros(2), np.array(hi)))
+
+
+class Recording(Problem):
+    """A Problem that keeps every candidate it evaluates."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.seen = []
+
+    def evaluate(self, X):
+        self.seen.append(np.atleast_2d(np.asarray(X, dtype=float)).copy())
+        return super().evaluate(X)
+
+
+# --------------------------------------------------------------------------- FOPDT reduction
+
+
+@pytest.mark.parametrize("num, den, delay, lag, dead", [
+    ([1], np.poly(-np.ones(4)), 0.0, 1.5, 2.5),              # DESIGN.md check value: tau = 1.5, theta = 2.5
+    ([1], np.poly(-np.ones(8)), 0.0, 1.5, 6.5),              # an 8-fold pole, numerically split by ~2 %
+    ([0.05], np.poly([-1, -0.5, -0.1]), 0.3, 10 + 1, 0.3 + 1 + 1),  # lags 10, 2, 1 and a 0.3 s delay
+    ([-0.5, 1], np.poly(-np.ones(3)), 0.0, 1.5, 0.5 + 1 + 0.5),  # RHP zero at 2: inverse-response time 0.5 joins the delay
+    ([1], [2, 1], 1.0, 2.0, 1.0),                            # already first order plus delay
+])  # fmt: skip
+def test_half_rule_matches_skogestad_by_hand(num, den, delay, lag, dead):
+    model = reduce_to_fopdt(lti_instance(num, den, delay=delay))
+    assert model.method == "half-rule"
+    np.testing.assert_allclose([model.gain, model.lag, model.delay], [1.0, lag, dead], rtol=1e-9)
+
+
+def test_step_fit_passes_through_the_two_points_of_the_true_response():
+    # lightly damped (complex poles) plant with a delay: the two-point fit; its FOPDT response
+    # K(1 - exp(-(t - L)/T)) reaches 28.3 % at t = L + T/3 and 63.2 % at t = L + T, so the plant must too
+    inst = lti_instance([4.0], [1.0, 1.2, 4.0], delay=0.5)
+    model = reduce_to_fopdt(inst)
+    assert model.method == "step-fit" and model.delay > 0.5
+    t = np.array([model.delay + model.lag / 3.0, model.delay + model.lag]) - inst.delay
+    y = control.step_response(control.tf([4.0], [1.0, 1.2, 4.0]), T=np.linspace(0, 20, 40001)).outputs.squeeze()
+    grid = np.linspace(0, 20, 40001)
+    np.testing.assert_allclose(np.interp(t, grid, y), [1 - np.exp(-1 / 3), 1 - np.exp(-1)], atol=2e-3)
+
+
+def test_ultimate_gain_exists_only_where_the_phase_reaches_minus_180():
+    assert not has_ultimate_gain(lti_instance([1], [1, 1]))
+    assert not has_ultimate_gain(lti_instance([1], np.poly([-1, -2])))
+    assert has_ultimate_gain(lti_instance([1], np.poly([-1, -2, -3])))
+    assert has_ultimate_gain(lti_instance([1], [1, 1], delay=0.1))
+
+
+@pytest.mark.parametrize("num, den, words", [
+    ([1], [1, -1], "unstable"),
+    ([1], [1, 1, 0], "integrating"),
+    ([-1], [1, 1], "DC gain"),
+])  # fmt: skip
+def test_reduction_refuses_plants_outside_the_rules_premise(num, den, words):
+    with pytest.raises(NotApplicable, match=words):
+        reduce_to_fopdt(lti_instance(num, den))
+
+
+def test_reduction_refuses_a_nonlinear_plant():
+    inst = PlantInstance("nl", None, None, None, 1.0, 0.01, (np.zeros(2), np.ones(2)), (1.0, 1.0), 1.0, nonlinear=object())
+    with pytest.raises(NotApplicable, match="nonlinear"):
+        reduce_to_fopdt(inst)
+
+
+# --------------------------------------------------------------------------- the rules
+
+
+def test_simc_on_four_lags_gives_the_design_check_values():
+    # DESIGN.md section 6: SIMC on 1/(s+1)^4 by the half rule: tau = 1.5, theta = 2.5, Kc = 0.30, Ti = 1.5
+    result = SIMC().tune(wide_box(lti_instance([1], np.poly(-np.ones(4)), horizon=60.0, dt=0.01)), rng())
+    kp, ki = result.controller.values
+    assert kp == pytest.approx(0.30, rel=1e-9) and kp / ki == pytest.approx(1.5, rel=1e-9)
+    assert result.n_evals == 1 and result.extra["clipped"] is False and np.isfinite(result.cost)
+
+
+@pytest.mark.parametrize("tuner, kp, ti", [
+    # e^{-s}/(1+2s): K = 1, T = 2, L = 1, worked by hand from the DESIGN.md section 6 formulas
+    (ZieglerNichols(), 0.9 * 2 / 1, 3.33),
+    (SIMC(), 2 / (1 + 1), min(2, 4 * 2)),
+    (AMIGO(), 0.15 + (0.35 - 2 / 9) * 2, 0.35 + 13 * 4 / (4 + 24 + 7)),
+    (IMC(), (4 + 1) / 2, 2 + 0.5),
+    (IMC(lambda_ratio=2.0), (4 + 1) / 4, 2 + 0.5),
+    (SIMC(tau_c_ratio=3.0), 2 / (3 + 1), min(2, 4 * 4)),
+])  # fmt: skip
+def test_rules_on_first_order_plus_delay(tuner, kp, ti):
+    result = tuner.tune(wide_box(fopdt_plant()), rng())
+    np.testing.assert_allclose(result.controller.values, [kp, kp / ti], rtol=1e-12)
+    assert result.extra["model"] == {"K": 1.0, "T": 2.0, "L": 1.0, "method": "half-rule"}
+
+
+@pytest.mark.parametrize("rule", [ZieglerNichols, SIMC, AMIGO, IMC])
+def test_rules_are_not_applicable_on_stepper_with_the_reason(rule, stepper):
+    result = run_tuner(rule(), Problem(stepper, budget=10), rng())
+    assert result.status == "not-applicable" and result.n_evals == 0
+    assert "no dead time" in result.message and "no ultimate gain" in result.message
+
+
+def test_rules_are_not_applicable_on_a_delay_free_first_order_lag():
+    with pytest.raises(NotApplicable, match="negligible delay"):
+        rule_model(lti_instance([1], [2, 1]))
+
+
+def test_rule_gains_outside_the_box_are_clipped_and_reported():
+    problem = Problem(fopdt_plant(), budget=5, bounds=(np.zeros(2), np.array([1.0, 0.3])))
+    result = run_tuner(ZieglerNichols(), problem, rng())
+    assert result.status == "ok" and result.controller.values == (1.0, 0.3)
+    assert result.extra["clipped"] is True and result.extra["rule_gains"] == pytest.approx([1.8, 1.8 / 3.33])
+    assert "clipped" in result.message and result.n_evals == 1
+
+
+# --------------------------------------------------------------------------- the search tuners
+
+
+def test_hand_pi_is_the_paper_gains_at_their_evaluate_cost(stepper, capsys):
+    result = HandPI().tune(Problem(stepper, budget=400), rng())
+    assert result.controller.values == (20.0, 40.0) and result.n_evals == 1
+    assert main(["evaluate", "--plant", "stepper", "--kp", "20", "--ki", "40", "--json"]) == 0
+    assert result.cost == json.loads(capsys.readouterr().out)["ITSE"]
+
+
+def test_random_search_evaluates_the_generators_uniform_draws(stepper):
+    problem = Recording(stepper, budget=250)
+    RandomSearch().tune(problem, rng(4))
+    lo, hi = stepper.bounds
+    expected = rng(4).uniform(lo, hi, size=(250, 2))  # two batches of 100 and one of 50 draw the same stream
+    np.testing.assert_array_equal(np.concatenate(problem.seen), expected)
+
+
+def test_grid_search_evaluates_the_cell_centres(stepper):
+    problem = Recording(stepper, budget=12)
+    result = GridSearch().tune(problem, rng())
+    (X,) = problem.seen
+    assert result.extra["grid"] == [4, 3] and len(X) == 12
+    np.testing.assert_allclose(sorted(map(tuple, X)), list(itertools.product([12.5, 37.5, 62.5, 87.5], [1000 / 6, 500.0, 5000 / 6])))
+    np.testing.assert_allclose(cell_centres(np.zeros(2), np.ones(2), (2, 1)), [[0.25, 0.5], [0.75, 0.5]])
+
+
+def test_pso_makes_budget_over_particles_iterations_inside_the_box(stepper):
+    for tuner in (PSOTuner(), PSOTuner(boundary="reflective", velocity_clamp=None), StandardPSOTuner(n_particles=7)):
+        problem = Recording(stepper, budget=50)
+        result = tuner.tune(problem, rng(2))
+        n = tuner.n_particles
+        assert [len(X) for X in problem.seen] == [n] * (50 // n)
+        assert result.extra == {"n_particles": n, "iterations": 50 // n}
+        X = np.concatenate(problem.seen)
+        assert np.all(X >= stepper.bounds[0]) and np.all(X <= stepper.bounds[1])
+
+
+def test_pso_swarm_shrinks_to_a_budget_smaller_than_the_swarm(stepper):
+    result = PSOTuner().tune(Problem(stepper, budget=6), rng())
+    assert result.n_evals == 6 and result.extra == {"n_particles": 6, "iterations": 1}
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_pso_beats_hand_pi_on_stepper_for_itse(stepper, seed):
+    hand = run_tuner(HandPI(), Problem(stepper, budget=400), rng(seed))
+    pso = run_tuner(PSOTuner(), Problem(stepper, budget=400), rng(seed))
+    assert pso.status == hand.status == "ok"
+    assert pso.cost < hand.cost / 10  # measured: about 2.2e-7 against 2.75e-5
+
+
+def test_pso_leaves_logging_and_the_working_directory_alone(tmp_path):
+    # a fresh interpreter: pyswarms configures logging when imported and whenever an optimiser is built
+    script = (
+        "import logging, numpy as np\n"
+        "root = logging.getLogger(); marker = logging.NullHandler(); root.addHandler(marker); root.setLevel(logging.ERROR)\n"
+        "from plants.stepper import Stepper\nfrom bench.problems import Problem\nfrom tuners.pso import PSOTuner\n"
+        "PSOTuner().tune(Problem(Stepper().instance(), budget=40), np.random.default_rng(0))\n"
+        "assert root.handlers == [marker] and root.level == logging.ERROR, (root.handlers, root.level)\n"
+        "assert not marker.__dict__.get('_closed'), 'handler closed'\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "LOG_CFG"}
+    env["PYTHONPATH"] = os.pathsep.join([os.getcwd(), *filter(None, [env.get("PYTHONPATH")])])
+    done = subprocess.run([sys.executable, "-W", "error", "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == "" and list(tmp_path.iterdir()) == []
+
+
+def test_differential_evolution_stops_at_the_last_generation_that_fits(stepper):
+    problem = Recording(stepper, budget=100)
+    result = DifferentialEvolution().tune(problem, rng())
+    assert [len(X) for X in problem.seen] == [30, 30, 30]  # population 15 x 2; a fourth generation would not fit
+    assert result.n_evals == 90
+
+
+def test_differential_evolution_shrinks_its_population_to_a_small_budget(stepper):
+    problem = Recording(stepper, budget=12)
+    DifferentialEvolution().tune(problem, rng())
+    assert [len(X) for X in problem.seen] == [12]
+
+
+def test_nelder_mead_starts_at_the_box_centre_and_stops_at_the_budget():
+    problem = Recording(fopdt_plant(), budget=40)
+    result = NelderMead().tune(problem, rng())
+    np.testing.assert_array_equal(problem.seen[0], [[2.5, 1.0]])
+    assert all(len(X) == 1 for X in problem.seen) and result.n_evals == 40
+    assert result.cost < Problem(fopdt_plant(), budget=1).evaluate([[2.5, 1.0]])[0]
+
+
+@pytest.mark.parametrize("tuner", [OptunaTPE(), OptunaCMAES()])
+def test_optuna_tuners_use_the_budget_and_restore_optunas_verbosity(tuner, stepper):
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.DEBUG)
+    try:
+        result = tuner.tune(Problem(stepper, budget=25), rng())
+        assert optuna.logging.get_verbosity() == optuna.logging.DEBUG
+    finally:
+        optuna.logging.set_verbosity(optuna.logging.INFO)
+    assert result.n_evals == 25 and np.isfinite(result.cost)
+
+
+def test_a_search_whose_every_candidate_is_unstable_still_proposes_one():
+    # on e^{-s}/(1+2s) the ultimate gain is about 4.7: the whole box is unstable
+    problem = Problem(fopdt_plant(), budget=15, bounds=(np.array([6.0, 1.0]), np.array([7.0, 2.0])))
+    result = run_tuner(NelderMead(), problem, rng())
+    assert result.status == "ok" and result.cost == np.inf and result.controller is not None
+
+
+# --------------------------------------------------------------------------- tunebench tune
+
+
+TUNE_KEYS = {"tuner", "plant", "objective", "seed", "budget", "n_evals", "kp", "ki", "cost", "status", "message",
+             "wall_time_s", "metrics"}  # fmt: skip
+
+
+def tune_json(capsys, *argv):
+    code = main(["tune", *argv, "--json"])
+    out, err = capsys.readouterr()
+    return code, json.loads(out), err
+
+
+def test_tune_json_cost_matches_evaluate(capsys):
+    code, record, err = tune_json(capsys, "--tuner", "random-search", "--plant", "stepper", "--budget", "30", "--objective", "iae")
+    assert code == 0 and err == "" and TUNE_KEYS <= set(record)
+    assert record["status"] == "ok" and record["n_evals"] == 30 and record["objective"] == "iae"
+    main(["evaluate", "--plant", "stepper", "--kp", repr(record["kp"]), "--ki", repr(record["ki"]), "--json"])
+    evaluated = json.loads(capsys.readouterr().out)
+    assert record["cost"] == evaluated["IAE"] and record["metrics"] == evaluated
+
+
+def test_tune_json_is_identical_for_one_seed_except_wall_time(capsys):
+    argv = ("--tuner", "pso", "--plant", "stepper", "--budget", "60", "--seed", "3")
+    first, second = (tune_json(capsys, *argv)[1] for _ in range(2))
+    other = tune_json(capsys, *argv[:-1], "4")[1]
+    assert first.pop("wall_time_s") >= 0 and second.pop("wall_time_s") >= 0
+    assert first == second
+    assert (other["kp"], other["ki"]) != (first["kp"], first["ki"])
+
+
+def test_tune_reports_not_applicable_with_exit_status_0(capsys):
+    code, record, _ = tune_json(capsys, "--tuner", "amigo", "--plant", "stepper")
+    assert code == 0 and record["status"] == "not-applicable" and "no dead time" in record["message"]
+    assert record["kp"] is None and record["metrics"] is None and record["n_evals"] == 0
+
+
+def test_tune_load_scenario_reports_load_metrics(capsys):
+    code, record, _ = tune_json(capsys, "--tuner", "hand-pi", "--plant", "stepper", "--scenario", "load")
+    assert code == 0 and record["metrics"]["scenario"] == "load"
+    main(["evaluate", "--plant", "stepper", "--kp", "20", "--ki", "40", "--scenario", "load", "--json"])
+    assert record["cost"] == json.loads(capsys.readouterr().out)["ITSE"]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--tuner", "psx", "--plant", "stepper"], ["unknown tuner 'psx'", "did you mean 'pso'"]),
+    (["--tuner", "pso", "--plant", "stepper", "--budget", "0"], ["budget"]),
+    (["--tuner", "pso", "--plant", "stepper", "--budget", "x"], ["--budget"]),
+    (["--tuner", "pso", "--plant", "stepper", "--seed", "-1"], ["--seed"]),
+    (["--tuner", "pso", "--plant", "stepper", "--objective", "mse"], ["unknown objective 'mse'"]),
+])  # fmt: skip
+def test_tune_bad_input_is_one_line_and_exit_2(capsys, argv, words):
+    code = main(["tune", *argv])
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert all(w in err for w in words), err
+
+
+def test_tune_prints_a_readable_table(capsys):
+    assert main(["tune", "--tuner", "grid-search", "--plant", "stepper", "--budget", "9"]) == 0
+    out = capsys.readouterr().out
+    assert "grid-search" in out and "metrics:" in out and "ITSE" in out
+
+
+def test_no_tuner_writes_a_log_or_touches_the_root_logger_in_process(stepper):
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    PSOTuner().tune(Problem(stepper, budget=20), rng())
+    assert root.handlers == handlers and root.level == level

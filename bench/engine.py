@@ -415,15 +415,16 @@ def _delay_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, store, Y, 
                 Y[i, k] = y
                 U[i, k] = u
             buf[k % ring] = u
-            # the plant sees u(t - delay): zero before the delay (u jumps at t = 0), then
-            # linear between u[k - nd] and u[k - nd + 1], both already computed
+            # the plant sees (u + d)(t - delay): zero before the delay (u and d jump at t = 0),
+            # then linear between samples k - nd and k - nd + 1, both already computed
             if k >= nd:
                 left = buf[(k - nd) % ring]
                 slope = buf[(k - nd + 1) % ring] - left
+                left += d
             else:
                 left = slope = 0.0
             for a in range(m):
-                acc = G0[a] * (left + d) + G1[a] * slope
+                acc = G0[a] * left + G1[a] * slope
                 for b in range(m):
                     acc += Phi[a, b] * x[b]
                 xn[a] = acc

@@ -77,7 +77,8 @@ def sensitivity_peak(inst: PlantInstance, kp: float, ki: float, w: np.ndarray) -
     S = np.abs(1.0 / (1.0 + loop_response(inst, kp, ki, w)))
     k = int(np.argmax(S))
     fine = np.linspace(w[max(k - 1, 0)], w[min(k + 1, len(w) - 1)], REFINE_POINTS)
-    return float(max(S[k], np.abs(1.0 / (1.0 + loop_response(inst, kp, ki, fine))).max()))
+    # |S| -> 1 as w -> inf (strictly proper plant): the supremum is at least that limit
+    return float(max(S[k], np.abs(1.0 / (1.0 + loop_response(inst, kp, ki, fine))).max(), 1.0))
 
 
 def max_sensitivity(inst: PlantInstance, kp: float, ki: float) -> float:

@@ -289,7 +289,7 @@ def _grinding_kernel(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, stable, sched
         for k in range(n_samples):
             s = surface[k]
             pen = x[IX] - s
-            contact = pen > 0.0
+            contact = pen >= 0.0  # touching counts as contact (the mode of the tool at rest on the blade)
             y = (kc_n * pen if contact else 0.0) - offset  # true contact force / F_nom
             if not (abs(y) < DIVERGENCE * amplitude):
                 diverged = True

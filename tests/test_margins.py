@@ -1,0 +1,122 @@
+"""Gain margin, phase margin and Ms against python-control, analytic ultimate gains and the engine."""
+
+import json
+
+import control
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from bench import engine
+from bench.cli import main
+from bench.margins import margins
+from bench.registry import make_plant
+
+S = control.tf("s")
+
+
+def control_margins(inst, kp, ki, pade_order=None):
+    """python-control's margins of the rational loop (the delay as a Padé approximant), and Ms = 1/sm."""
+    loop = (kp + ki / S) * control.ss2tf(inst.ss)
+    if inst.delay:
+        loop = loop * control.tf(*control.pade(inst.delay, pade_order))
+    gm, pm, sm, *_ = control.stability_margins(loop)
+    return gm, pm, 1.0 / sm
+
+
+def test_textbook_case_has_a_60_degree_phase_margin():
+    # MATLAB's pidtune example: 1/(s+1)^3 with Kp = 1.14, Ki = 0.454 -> PM 60 deg at 0.52 rad/s
+    inst = make_plant("ah-lag:n=3").instance()
+    m = margins(inst, 1.14, 0.454)
+    assert m["phase_margin_deg"] == pytest.approx(60.0, abs=0.05)
+    gm, pm, Ms = control_margins(inst, 1.14, 0.454)
+    assert m["phase_margin_deg"] == pytest.approx(pm, rel=1e-9)
+    assert m["gain_margin"] == pytest.approx(gm, rel=1e-9)
+    assert m["Ms"] == pytest.approx(Ms, rel=1e-6)
+
+
+@pytest.mark.parametrize("spec, gains", [
+    ("ah-lag:n=4", None), ("ah-alpha:a=0.5", (1.8, 0.9)), ("ah-nmp:a=1", (0.5, 0.3)),
+    ("ah-osc:w0=2", None), ("ah-osc:w0=5", (0.5, 1.5)), ("ah-int:n=2", None),
+])  # fmt: skip
+def test_delay_free_margins_match_python_control(spec, gains):
+    inst = make_plant(spec).instance()
+    kp, ki = gains or inst.hand_gains
+    m = margins(inst, kp, ki)
+    gm, pm, Ms = control_margins(inst, kp, ki)
+    assert m["gain_margin"] == pytest.approx(gm, rel=1e-7)
+    assert m["phase_margin_deg"] == pytest.approx(pm, rel=1e-7)
+    assert m["Ms"] == pytest.approx(Ms, rel=1e-5)
+
+
+def test_paper_gains_on_the_stepper_keep_the_nyquist_plot_outside_the_unit_circle_around_minus_one():
+    # python-control's sm only looks at interior minima of |1 + L| (here 21.3); the supremum of
+    # |S| is its high-frequency limit 1, and |1 + L| >= 1 at every frequency
+    inst = make_plant("stepper").instance()
+    m = margins(inst, 20.0, 40.0)
+    gm, pm, _ = control_margins(inst, 20.0, 40.0)
+    assert m["gain_margin"] == gm == np.inf
+    assert m["phase_margin_deg"] == pytest.approx(pm, rel=1e-7)
+    w = np.logspace(-2, 6, 4000)
+    assert np.abs(1.0 + np.squeeze((control.tf([20.0, 40.0], [1.0, 0.0]) * control.ss2tf(inst.ss))(1j * w))).min() >= 1.0
+    assert m["Ms"] == 1.0
+
+
+@pytest.mark.parametrize("spec, gains", [("ah-fotd:T=1", (0.5, 0.5)), ("ah-fotd:T=10", None),
+                                         ("ah-sotd:T=2", None), ("ah-sotd:T=0.1", (0.2, 0.6))])  # fmt: skip
+def test_delay_margins_match_python_control_with_a_high_order_pade(spec, gains):
+    inst = make_plant(spec).instance()
+    kp, ki = gains or inst.hand_gains
+    m = margins(inst, kp, ki)
+    gm, pm, Ms = control_margins(inst, kp, ki, pade_order=14)
+    assert m["gain_margin"] == pytest.approx(gm, rel=1e-6)
+    assert m["phase_margin_deg"] == pytest.approx(pm, rel=1e-6)
+    assert m["Ms"] == pytest.approx(Ms, rel=1e-5)
+
+
+def ultimate(T):
+    """Ultimate frequency and gain of e^-s/(1+sT): atan(wT) + w = pi, Ku = sqrt(1 + (wT)^2)."""
+    wu = brentq(lambda w: np.arctan(w * T) + w - np.pi, 1e-6, np.pi)
+    return wu, np.hypot(1.0, wu * T)
+
+
+@pytest.mark.parametrize("T", [0.2, 1.0, 5.0])
+def test_gain_margin_of_a_p_loop_is_the_analytic_ultimate_gain(T):
+    inst = make_plant(f"ah-fotd:T={T}").instance()
+    _, Ku = ultimate(T)
+    assert margins(inst, 1.0, 0.0)["gain_margin"] == pytest.approx(Ku, rel=1e-9)
+    assert margins(inst, 0.5 * Ku, 0.0)["gain_margin"] == pytest.approx(2.0, rel=1e-9)
+
+
+@pytest.mark.parametrize("spec", ["ah-fotd:T=1", "ah-sotd:T=1", "ah-fotd:T=0.2", "ah-lag:n=4", "ah-nmp:a=2"])
+def test_scaling_the_pi_by_its_gain_margin_puts_the_simulated_loop_on_the_stability_boundary(spec):
+    inst = make_plant(spec).instance()
+    kp, ki = inst.hand_gains
+    gm = margins(inst, kp, ki)["gain_margin"]
+    X = np.array([[kp, ki]]) * gm * np.array([[0.995], [1.005]])
+    assert engine.simulate(inst, X).stable.tolist() == [True, False]
+
+
+def test_unstable_loop_has_infinite_ms_and_no_nan():
+    inst = make_plant("ah-lag:n=3").instance()
+    m = margins(inst, 10.0, 1.0)  # above the ultimate gain 8
+    assert m["Ms"] == np.inf and m["gain_margin"] < 1.0
+    assert not any(np.isnan(v) for v in m.values())
+
+
+def test_no_phase_crossover_gives_an_infinite_gain_margin():
+    m = margins(make_plant("ah-lag:n=2").instance(), 1.0, 0.5)  # phase never reaches -180 deg
+    assert m["gain_margin"] == np.inf and np.isfinite(m["phase_margin_deg"])
+
+
+def test_evaluate_reports_margins_for_lti_plants_and_null_for_grinding(capsys):
+    assert main(["evaluate", "--plant", "ah-lag:n=3", "--kp", "1.14", "--ki", "0.454", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["phase_margin_deg"] == pytest.approx(60.01, abs=0.01)
+    assert record["Ms"] == pytest.approx(1.6292, abs=1e-4)
+    assert main(["evaluate", "--plant", "ah-lag:n=2", "--kp", "1", "--ki", "0.5", "--json"]) == 0
+    out = capsys.readouterr().out
+    assert '"gain_margin": Infinity' in out and "NaN" not in out
+    assert main(["evaluate", "--plant", "grinding", "--kp", "0.2", "--ki", "13", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["gain_margin"] is None and record["phase_margin_deg"] is None and record["Ms"] is None

@@ -230,12 +230,19 @@ def paper_pi_facts() -> dict:
             "slow_pole": float(p[slow].real), "slow_amplitude": float(r[slow].real), **metrics}  # fmt: skip
 
 
-def box_corner_facts(plant: str, objective: str) -> dict | None:
-    """How the objective behaves along the diagonal of a plant's PI box and whether the loop stays stable.
+def box_optimum_facts(plant: str, objective: str, n: int = 25) -> dict | None:
+    """Where the objective's minimum over a plant's PI box lies, and whether enlarging the box lowers it.
 
-    Returns None for a plant without an LTI model. ``ray`` holds the cost at
-    ``t * hi`` for t = 0.1 ... 1; ``stable_grid`` whether the loop is stable on
-    a 41 x 41 grid of positive gains up to ten times the box.
+    Grid search (``n`` x ``n``) over the nominal plant's box, then over boxes
+    two and ten times as large. Returns None for a plant without an LTI model.
+
+    Returns
+    -------
+    dict
+        ``hi`` (upper corner), ``best_x`` and ``best`` (grid minimum), ``faces``
+        (the box faces it lies on, e.g. ``["ki = 1000"]``), ``enlarged``
+        (scale -> grid minimum over ``[lo, scale * hi]``), ``stable_grid`` (the
+        loop is stable on every grid point of gains up to ten times the box).
     """
     from bench.engine import closed_loop_stable, simulate
     from bench.problems import OBJECTIVES
@@ -245,12 +252,20 @@ def box_corner_facts(plant: str, objective: str) -> dict | None:
     if not inst.is_lti:
         return None
     lo, hi = inst.bounds
-    t = np.linspace(0.1, 1.0, 10)
-    sim = simulate(inst, t[:, None] * hi[None, :])
-    cost = sim.integrals[:, OBJECTIVES[objective]]
+    column = OBJECTIVES[objective]
+
+    def grid_min(upper, m):
+        kp, ki = (g.ravel() for g in np.meshgrid(np.linspace(lo[0], upper[0], m), np.linspace(lo[1], upper[1], m)))
+        cost = simulate(inst, np.c_[kp, ki]).integrals[:, column]
+        k = int(np.argmin(cost))
+        return np.array([kp[k], ki[k]]), float(cost[k]), (kp, ki)
+
+    best_x, best, _ = grid_min(hi, n)
+    faces = [f"{name} = {v:g}" for name, v, lo_i, hi_i in zip(("kp", "ki"), best_x, lo, hi) if v in (lo_i, hi_i)]
+    enlarged = {scale: grid_min(scale * hi, 15)[1] for scale in (2, 10)}
     kp, ki = (g.ravel() for g in np.meshgrid(np.linspace(0, 10 * hi[0], 41)[1:], np.linspace(0, 10 * hi[1], 41)[1:]))
-    stable = bool(np.all(closed_loop_stable(inst.A, inst.B, inst.C, kp, ki))) and inst.delay == 0 and math.isinf(inst.u_limit)
-    return {"hi": hi, "t": t, "ray": cost, "falling": bool(np.all(np.diff(cost) < 0)), "stable_grid": stable}
+    stable = inst.delay == 0 and math.isinf(inst.u_limit) and bool(np.all(closed_loop_stable(inst.A, inst.B, inst.C, kp, ki)))
+    return {"hi": hi, "best_x": best_x, "best": best, "faces": faces, "enlarged": enlarged, "stable_grid": stable}
 
 
 # --------------------------------------------------------------------------- tables for the page
@@ -453,7 +468,7 @@ def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenari
     doc.p("Median over all (plant, seed) runs of the best cost found so far relative to the best cost any tuner "
           "found on that plant and seed (0 = the best), at each share of the budget. Per plant, with absolute "
           "costs: `stats/fixed_budget.csv`.")  # fmt: skip
-    doc.table(pd.DataFrame({"tuner": b["tuner"], **{f"excess {c[4:]}": [fmt(v) for v in b[c]] for c in rel}}))
+    doc.table(pd.DataFrame({"tuner": b["tuner"], "runs": b["n_runs"], **{f"excess {c[4:]}": [fmt(v) for v in b[c]] for c in rel}}))
     doc.figure(figures.ecdf_figure(ecdf, objective, scenario, out / f"ecdf-{tag}.png", colours),
                "Fraction of runs within 1 %, 5 % and 20 % of the best cost found on their plant and seed, vs evaluations.")  # fmt: skip
     doc.figure(figures.convergence_figure(cases, curves, objective, scenario, out / f"convergence-{tag}.png", colours),
@@ -470,23 +485,26 @@ def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: 
               "found is the box's, not the plant's, and widening the box would change it.")  # fmt: skip
         doc.table(pd.DataFrame({"plant": g["plant"], "tuner": g["tuner"], "runs on the boundary": [f"{v:.0%}" for v in g["boundary_rate"]]}))
     if PAPER_PLANT in set(summary["plant"]):
-        facts = box_corner_facts(PAPER_PLANT, objective)
+        facts = box_optimum_facts(PAPER_PLANT, objective)
         if facts is not None:
-            doc.p(corner_sentence(facts, objective))
+            doc.p(box_optimum_sentence(facts, objective))
 
 
-def corner_sentence(facts: dict, objective: str) -> str:
-    """What :func:`box_corner_facts` found, in words."""
-    kp, ki = facts["hi"]
-    ray = (f"along the diagonal of the box towards its corner (kp, ki) = ({kp:g}, {ki:g}): {fmt(facts['ray'][0])} at "
-           f"10 % of the corner gains, {fmt(facts['ray'][-1])} at the corner.")  # fmt: skip
-    if not facts["falling"]:
-        return f"On {PAPER_PLANT}, {objective.upper()} does not fall monotonically {ray}"
-    text = f"On {PAPER_PLANT} (no actuator limit) {objective.upper()} keeps falling {ray} "
+def box_optimum_sentence(facts: dict, objective: str) -> str:
+    """What :func:`box_optimum_facts` found, in words."""
+    m = objective.upper()
+    kp, ki = facts["best_x"]
+    text = (f"On {PAPER_PLANT} (no actuator limit) the smallest {m} on a grid over the search box is {fmt(facts['best'])} "
+            f"at (kp, ki) = ({kp:.4g}, {ki:.4g})")  # fmt: skip
+    text += f", on the box boundary ({', '.join(facts['faces'])}). " if facts["faces"] else ", inside the box. "
+    e2, e10 = facts["enlarged"][2], facts["enlarged"][10]
+    if not (e10 < e2 < facts["best"]):
+        return text
+    text += f"Enlarging the box keeps lowering it: {fmt(e2)} over a box twice as large, {fmt(e10)} over one ten times as large. "
     if facts["stable_grid"]:
-        text += ("The loop is stable for every positive gain (checked on a grid up to ten times the box), so nothing "
-                 "stops the gains from growing: the optimum sits at the box corner. ")  # fmt: skip
-    return text + "Any \"PSO-PI is optimal\" claim on this plant is therefore a claim about the chosen box, not about the plant."
+        text += ("The loop is stable for every positive gain (checked on a grid up to ten times the box), so nothing in "
+                 "the plant stops the gains from growing: the optimum is set by the box, not by the plant. ")  # fmt: skip
+    return text + "Any \"PSO-PI is optimal\" claim on this plant is therefore a claim about the chosen box."
 
 
 def section_fuzzy(doc: Doc, out: Path) -> None:

@@ -234,6 +234,9 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
         else:
             notes.append("the Friedman test needs 3 tuners; with 2 the Wilcoxon test is the comparison")
     wilcoxon = wilcoxon_holm(values)
+    if k >= 2 and 1 <= n and 2.0 ** (1 - n) >= ALPHA:
+        notes.append(f"with {n} blocks the smallest two-sided Wilcoxon p-value is {2.0 ** (1 - n):.2g}: no pair can be "
+                     f"significant at {ALPHA}")  # fmt: skip
     return Comparison(objective=objective, scenario=scenario, scope=plant or ALL_PLANTS, values=values,
                       excluded=excluded, ranks=ranks, mean_ranks=mean_ranks, friedman=friedman, nemenyi=nemenyi,
                       wilcoxon=wilcoxon, a12=a12_matrix(values), notes=notes)  # fmt: skip

@@ -223,7 +223,7 @@ def fixed_budget_table(cases: pd.DataFrame, curves: np.ndarray, fractions=BUDGET
     rows = []
     for key, idx in cases[applicable].groupby(list(by), sort=False).groups.items():
         idx = np.asarray(idx)
-        row = dict(zip(by, key))
+        row = dict(zip(by, key)) | {"n_runs": len(idx)}
         budget = int(cases.loc[idx, "budget"].max())
         for f in fractions:
             e = max(1, int(np.ceil(f * budget)))

@@ -12,7 +12,7 @@ from synthetic import case_row, make_runs, write_run
 
 from bench import figures
 from bench.errors import UsageError
-from bench.report import box_corner_facts, build_report, load_run, paper_pi_facts
+from bench.report import box_optimum_facts, build_report, load_run, paper_pi_facts
 
 TUNERS = ("hand-pi", "fuzzy-pi", "pso", "ziegler-nichols")
 PLANTS = ("stepper", "ah-lag:n=2")
@@ -58,7 +58,7 @@ def test_html_is_self_contained_and_says_what_the_markdown_says(built):
     assert page.count("data:image/png;base64,") == md.count("](figures/") > 5
     assert "src='figures" not in page
     for text in ("RuntimeError: swarm exploded", "not applicable on stepper", "ziegler-nichols on stepper: no delay, no ultimate gain",
-                 "Paper reproduction", "0.016", "-4693", "box corner", "n_jobs = 2"):  # fmt: skip
+                 "Paper reproduction", "0.016", "-4693", "on the box boundary (ki = 1000)", "set by the box", "n_jobs = 2"):  # fmt: skip
         assert text in md, text
     assert "pso ranks" in md or "hand-pi ranks" in md
 
@@ -102,10 +102,19 @@ def test_paper_pi_facts_agree_with_an_independent_computation():
     assert f["slow_amplitude"] * math.exp(f["slow_pole"] * f["horizon"]) == pytest.approx(f["steady_state_error"], rel=1e-6)
 
 
-def test_stepper_itse_falls_towards_the_box_corner_and_the_loop_stays_stable():
-    facts = box_corner_facts("stepper", "itse")
-    assert facts["falling"] and facts["stable_grid"]
-    assert facts["ray"][-1] < facts["ray"][0] / 10
+def test_stepper_itse_optimum_is_set_by_the_box():
+    facts = box_optimum_facts("stepper", "itse")
+    assert facts["faces"] == ["ki = 1000"] and facts["stable_grid"]
+    assert facts["enlarged"][10] < facts["enlarged"][2] < facts["best"]
+    hand = simulate_itse("stepper", [20.0, 40.0])
+    assert facts["best"] < hand / 100  # far below the paper's hand gains
+
+
+def simulate_itse(plant, x):
+    from bench.engine import simulate
+    from bench.registry import make_plant
+
+    return float(simulate(make_plant(plant).instance(), [x]).integrals[0, 3])
 
 
 def test_median_case_is_an_actual_run_with_the_lower_median_cost():

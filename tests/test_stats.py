@@ -104,6 +104,8 @@ def test_too_few_tuners_or_blocks_say_so():
     one_block, _ = make_runs(tuners=("a", "b", "c"), plants=("p",), seeds=range(1))
     c = stats.compare(one_block, "itse", "servo")
     assert c.friedman is None and "at least 2" in stats.verdict(c)
+    few, _ = make_runs(tuners=("a", "b", "c"), plants=("p",), seeds=range(4))
+    assert "smallest two-sided Wilcoxon p-value is 0.12" in stats.verdict(stats.compare(few, "itse", "servo"))
     two, _ = make_runs(tuners=("a", "b"), plants=("p",), seeds=range(6))
     c = stats.compare(two, "itse", "servo")
     assert c.friedman is None and c.nemenyi is not None and len(c.wilcoxon) == 1

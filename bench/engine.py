@@ -308,14 +308,16 @@ def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     the integrator's root at 1 is unobservable and only ``open_den + kp num`` is judged.
     """
     open_den, num = delay_loop_polynomials(A, B, C, dt, nd)
-    deg = len(open_den)  # degree of the PI loop's polynomial: open_den has degree m + nd
-    coeffs = np.zeros((len(kp), deg + 1))
-    for i, (p, q) in enumerate(zip(kp, ki)):
-        if q == 0:
-            poly = np.polyadd(open_den, p * num)
-        else:
-            poly = np.polyadd(np.polymul(open_den, [1.0, -1.0]), np.polymul(num, [p + 0.5 * q * dt, 0.5 * q * dt - p]))
-        coeffs[i, deg + 1 - len(poly):] = poly
+    width = len(open_den) + 1  # the PI loop's polynomial has degree m + nd + 1
+
+    def padded(poly):
+        return np.concatenate([np.zeros(width - len(poly)), poly])
+
+    # linear in the gains: base + kp * per_kp + ki * per_ki
+    base, per_kp, per_ki = (padded(np.polymul(open_den, [1.0, -1.0])), padded(np.polymul(num, [1.0, -1.0])),
+                            padded(np.polymul(num, [0.5 * dt, 0.5 * dt])))  # fmt: skip
+    kp, ki = np.asarray(kp, dtype=float)[:, None], np.asarray(ki, dtype=float)[:, None]
+    coeffs = np.where(ki == 0, padded(open_den) + kp * padded(num), base + kp * per_kp + ki * per_ki)
     return schur_stable(coeffs)
 
 

@@ -53,10 +53,23 @@ starts in equilibrium at the nominal force and the output is the deviation
 from it.
 
 Simulation: exact ZOH of the linear dynamics of the current mode (contact or
-lift-off), the mode chosen from the penetration at each 1 ms sample; the
+lift-off), the mode chosen from the penetration at each 1 ms sample (touching,
+zero penetration, counts as contact); the
 contact period (~90 ms) is much longer than a sample. The noise sequence is
 drawn once per instance from its seed: every candidate of one instance sees
 the same noise (common random numbers).
+
+Stability follows the engine's sampled-data semantics (the divergence guard
+and the still-growing error envelope of :func:`bench.engine.still_growing`),
+except that the last tenth must exceed the one before by
+:data:`NOISE_GROWTH_TOL`: with noise, the envelope of a settled loop is random.
+The current limit and the lift-off bound every trajectory, so a bad loop here
+is mostly a large finite cost (a bouncing tool), not a divergence.
+
+Hand gains (:meth:`GrindingModel.hand_gains`): integral action crossing over at
+a fifth of the contact resonance, ``ki = w_n/(5 G0)``, PI zero on the
+resonance, ``kp = ki/w_n`` (about (0.21, 13.5)). Default PI box
+``[0, 3 kp] x [0, 3 ki]``; its ITSE optimum is near (0.1, 14), inside.
 
 Uncertainty (``instance(rng)``): the stepper's L, R and KH as in
 :data:`plants.stepper.SPREAD`, and relative half-widths :data:`SPREAD` on the

@@ -1,4 +1,4 @@
-"""What the search tuners share: a unit-cube view of the search box and a hard budget stop.
+"""What the tuners share: a unit-cube view of the search box, a hard budget stop, one-shot proposals.
 
 Optimisers whose step sizes or velocity limits are scalars (PSO, Nelder-Mead)
 search the unit cube ``[0, 1]^dim`` and map each candidate affinely onto the

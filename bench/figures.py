@@ -52,11 +52,17 @@ def tuner_colours(tuners) -> dict[str, tuple]:
 
 
 def grid(n: int, *, width: float = 4.2, height: float = 3.0, **kw) -> tuple[Figure, list]:
-    """A figure with ``n`` panels on a near-square grid (unused panels removed)."""
+    """A figure with ``n`` panels on a near-square grid (unused panels removed), room on the right for a legend.
+
+    Margins are fixed rather than computed by a layout engine: on a nine-panel
+    figure the constrained layout costs as much time as drawing it.
+    """
     cols = int(np.ceil(np.sqrt(n)))
     rows = int(np.ceil(n / cols))
-    fig = Figure(figsize=(width * cols, height * rows), layout="constrained")
+    fig = Figure(figsize=(width * cols + 2.2, height * rows + 0.9))
     axes = fig.subplots(rows, cols, squeeze=False, **kw).ravel()
+    fig.subplots_adjust(left=0.7 / fig.get_figwidth(), right=1 - 2.4 / fig.get_figwidth(),
+                        top=1 - 0.6 / fig.get_figheight(), bottom=1.1 / fig.get_figheight(), hspace=0.75, wspace=0.3)  # fmt: skip
     for ax in axes[n:]:
         ax.remove()
     return fig, list(axes[:n])
@@ -85,7 +91,8 @@ def plot_samples(n: int, log: bool, limit: int = 2000) -> np.ndarray:
 
 def legend(fig: Figure, handles, labels) -> None:
     """One legend for the whole figure, outside the panels."""
-    fig.legend(handles, labels, loc="outside right upper", fontsize="small", frameon=False)
+    x = fig.subplotpars.right + 0.15 / fig.get_figwidth()
+    fig.legend(handles, labels, loc="upper left", bbox_to_anchor=(x, fig.subplotpars.top), fontsize="small", frameon=False)
 
 
 # --------------------------------------------------------------------------- step responses
@@ -125,8 +132,9 @@ def step_response_figure(runs: pd.DataFrame, objective: str, scenario: str, plan
         inst = make_plant(plant).instance()
     except UsageError:  # the plant's plugin is not installed here: nothing to re-simulate
         return None
-    fig = Figure(figsize=(11, 6.5), layout="constrained")
+    fig = Figure(figsize=(12, 6.5))
     ax_y, ax_u = fig.subplots(2, 1, sharex=True)
+    fig.subplots_adjust(left=0.07, right=0.82, top=0.94, bottom=0.09, hspace=0.08)
     rise = chosen["rise_time"].to_numpy(dtype=float)
     fast = np.all(np.isfinite(rise)) and rise.max() < FAST_RISE * inst.horizon
     for kind, g in chosen.groupby("controller", sort=False):

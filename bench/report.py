@@ -230,7 +230,7 @@ def paper_pi_facts() -> dict:
             "slow_pole": float(p[slow].real), "slow_amplitude": float(r[slow].real), **metrics}  # fmt: skip
 
 
-def box_optimum_facts(plant: str, objective: str, n: int = 25) -> dict | None:
+def box_optimum_facts(plant: str, objective: str, n: int = 15) -> dict | None:
     """Where the objective's minimum over a plant's PI box lies, and whether enlarging the box lowers it.
 
     Grid search (``n`` x ``n``) over the nominal plant's box, then over boxes
@@ -260,9 +260,9 @@ def box_optimum_facts(plant: str, objective: str, n: int = 25) -> dict | None:
         k = int(np.argmin(cost))
         return np.array([kp[k], ki[k]]), float(cost[k]), (kp, ki)
 
-    best_x, best, _ = grid_min(hi, n)
+    best_x, best, _ = grid_min(hi, n)  # ~0.2 s on the stepper's 40,001-sample window
     faces = [f"{name} = {v:g}" for name, v, lo_i, hi_i in zip(("kp", "ki"), best_x, lo, hi) if v in (lo_i, hi_i)]
-    enlarged = {scale: grid_min(scale * hi, 15)[1] for scale in (2, 10)}
+    enlarged = {scale: grid_min(scale * hi, 9)[1] for scale in (2, 10)}
     kp, ki = (g.ravel() for g in np.meshgrid(np.linspace(0, 10 * hi[0], 41)[1:], np.linspace(0, 10 * hi[1], 41)[1:]))
     stable = inst.delay == 0 and math.isinf(inst.u_limit) and bool(np.all(closed_loop_stable(inst.A, inst.B, inst.C, kp, ki)))
     return {"hi": hi, "best_x": best_x, "best": best, "faces": faces, "enlarged": enlarged, "stable_grid": stable}

@@ -125,3 +125,9 @@ def test_median_case_is_an_actual_run_with_the_lower_median_cost():
     assert figures.median_case(pd.DataFrame(rows)) is not None  # 1, 4, inf, inf -> 4
     rows[0] = case_row("a", "p", 0, "itse", "servo", math.inf, 5)
     assert figures.median_case(pd.DataFrame(rows)) is None  # the median run is unstable: nothing to draw
+
+
+def test_a_run_with_one_tuner_and_one_seed_still_reports(tmp_path):
+    runs, history = make_runs(tuners=("hand-pi",), plants=("ah-lag:n=2",), seeds=range(1), budget=3)
+    md = build_report(write_run(tmp_path, runs, history.iloc[:0])).with_suffix(".md").read_text()
+    assert "nothing to compare" in md and "Paper reproduction" in md

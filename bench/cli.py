@@ -169,7 +169,8 @@ def cmd_run(args) -> int:
         import datetime
 
         out = Path("results") / f"{exp.name}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
-    run_experiment(exp, out, quiet=args.quiet, force=args.force, resume=bool(args.resume))
+    run_experiment(exp, out, quiet=args.quiet, force=args.force, resume=bool(args.resume),
+                   backend=args.backend, scheduler=args.scheduler)  # fmt: skip
     print_run_summary(out)
     return 0
 
@@ -297,6 +298,8 @@ def build_parser() -> Parser:
     p.add_argument("--out", metavar="DIR")
     p.add_argument("--resume", metavar="DIR", help="run only the missing cases of the run in DIR")
     p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
+    p.add_argument("--backend", choices=["loky", "dask"], default="loky", help="joblib backend (dask: pip install 'tunebench[dist]')")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler (default: a LocalCluster)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_run)
 

@@ -12,8 +12,10 @@ worker finished first.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import logging
 import math
 import os
 import pickle
@@ -40,6 +42,9 @@ CASES_DIR = "cases"
 BOUNDARY_TOLERANCE = 1e-3
 # columns that legitimately differ between two runs of the same experiment
 TIMING_COLUMNS = ("wall_time_s", "sim_time_s")
+# experiment fields that say how to run, not what: a resumed run may change them
+EXECUTION_FIELDS = {"n_jobs"}
+BACKENDS = ("loky", "dask")
 
 
 @dataclass(frozen=True)
@@ -184,7 +189,7 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool) -> 
         from bench.config import parse_experiment, read_toml
 
         stored = parse_experiment(read_toml(config))
-        if stored.model_dump() != exp.model_dump():
+        if stored.model_dump(exclude=EXECUTION_FIELDS) != exp.model_dump(exclude=EXECUTION_FIELDS):
             raise UsageError(f"--resume {out}: the experiment stored there differs from the one asked for")
         return
     if out.exists() and any(out.iterdir()):
@@ -212,11 +217,53 @@ def warm_up(exp: Experiment) -> None:
             simulate(inst, x, controller=kind, horizon=10 * inst.dt, scenario=exp.scenario)
 
 
-def run_experiment(exp: Experiment, out: Path, *, quiet: bool = False, force: bool = False, resume: bool = False) -> Path:
+@contextlib.contextmanager
+def execution_backend(backend: str, n_jobs: int, scheduler: str | None):
+    """Make joblib run on ``backend``: loky processes, or Dask (a given scheduler, else a LocalCluster)."""
+    if backend not in BACKENDS:
+        raise UsageError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if backend == "loky":
+        if scheduler:
+            raise UsageError("--scheduler goes with --backend dask")
+        yield
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise UsageError("--backend dask needs dask.distributed: pip install 'tunebench[dist]'") from None
+    import joblib
+
+    with contextlib.ExitStack() as stack:
+        if scheduler:
+            try:
+                client = stack.enter_context(Client(scheduler, timeout="10s"))
+            except OSError as exc:
+                raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        else:
+            cluster = stack.enter_context(LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
+                                                       host="127.0.0.1", dashboard_address=None,
+                                                       silence_logs=logging.ERROR))  # fmt: skip
+            client = stack.enter_context(Client(cluster))
+        stack.enter_context(joblib.parallel_config(backend="dask", wait_for_workers_timeout=60))
+        yield client
+
+
+def run_experiment(
+    exp: Experiment,
+    out: Path,
+    *,
+    quiet: bool = False,
+    force: bool = False,
+    resume: bool = False,
+    backend: str = "loky",
+    scheduler: str | None = None,
+) -> Path:
     """Run every missing case of ``exp`` into ``out``, then write the tables and the report."""
     from joblib import Parallel, delayed
     from tqdm import tqdm
 
+    if backend not in BACKENDS:
+        raise UsageError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     prepare_folder(out, exp, force=force, resume=resume)
     cases_dir = out / CASES_DIR
     todo = [c for c in cases(exp) if not (cases_dir / c.file_name).exists()]
@@ -224,7 +271,8 @@ def run_experiment(exp: Experiment, out: Path, *, quiet: bool = False, force: bo
     start = time.perf_counter()
     bar = tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(), dynamic_ncols=True)
     try:
-        with Parallel(n_jobs=exp.n_jobs, return_as="generator_unordered") as parallel:
+        with execution_backend(backend, exp.n_jobs, scheduler), \
+                Parallel(n_jobs=exp.n_jobs, return_as="generator_unordered") as parallel:
             jobs = parallel(delayed(_run_and_key)(case, exp) for case in todo)
             for case, row, history in jobs:
                 save_case(cases_dir, case, row, history)

@@ -43,7 +43,7 @@ def install_plugin(tmp_path, monkeypatch):
     def install(module: str, source: str, entry_points: dict[str, dict[str, str]]) -> None:
         installed.append(module)
         (tmp_path / f"{module}.py").write_text(textwrap.dedent(source))
-        info = tmp_path / f"{module.replace('_', '-')}-0.1.dist-info"
+        info = tmp_path / f"{module}-0.1.dist-info"
         info.mkdir()
         (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {module}\nVersion: 0.1\n")
         lines = [f"[{group}]\n" + "".join(f"{n} = {t}\n" for n, t in names.items()) for group, names in entry_points.items()]

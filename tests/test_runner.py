@@ -1,0 +1,148 @@
+"""The benchmark runner: deterministic cases, identical results on 1 and 2 workers, failures as rows."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench import seeding
+from bench.config import parse_experiment
+from bench.errors import UsageError
+from bench.runner import TIMING_COLUMNS, cases, run_experiment
+
+FAILING_PLUGIN = '''
+from bench.contracts import Tuner
+
+class Exploding(Tuner):
+    """A tuner that always raises (for tests)."""
+    name = "exploding"
+    def __init__(self, *, fuse: int = 1):
+        self.fuse = fuse
+    def tune(self, problem, rng):
+        problem.evaluate([[1.0, 1.0]])
+        raise RuntimeError("boom")
+'''
+
+
+def small_experiment(**overrides):
+    data = {"name": "t", "tuners": ["hand-pi", "random-search"], "plants": ["stepper", "stepper:R=9"],
+            "seeds": 3, "budget": 12, "n_jobs": 1} | overrides  # fmt: skip
+    return parse_experiment(data).resolved()
+
+
+@pytest.fixture
+def no_report(monkeypatch):
+    """Skip the report build: these tests are about the tables."""
+    import bench.report
+
+    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
+
+
+def without_timing(runs: pd.DataFrame) -> pd.DataFrame:
+    return runs.drop(columns=list(TIMING_COLUMNS))
+
+
+def test_one_and_two_workers_give_identical_tables(tmp_path, no_report):
+    one = run_experiment(small_experiment(n_jobs=1), tmp_path / "one", quiet=True)
+    two = run_experiment(small_experiment(n_jobs=2), tmp_path / "two", quiet=True)
+    a, b = pd.read_parquet(one / "runs.parquet"), pd.read_parquet(two / "runs.parquet")
+    assert len(a) == 2 * 2 * 3
+    pd.testing.assert_frame_equal(without_timing(a), without_timing(b).drop(columns=[]), check_exact=True)
+    pd.testing.assert_frame_equal(pd.read_parquet(one / "history.parquet"), pd.read_parquet(two / "history.parquet"))
+
+
+def test_rows_hold_key_params_metrics_and_a_monotone_history(tmp_path, no_report):
+    out = run_experiment(small_experiment(), tmp_path / "run", quiet=True)
+    runs = pd.read_parquet(out / "runs.parquet")
+    for column in ("tuner", "plant", "seed", "objective", "tuner_params", "kp", "ki", "cost", "ISE", "ITSE",
+                   "overshoot_pct", "stable", "n_evals", "wall_time_s", "status", "message", "on_boundary"):  # fmt: skip
+        assert column in runs
+    assert (runs["status"] == "ok").all()
+    np.testing.assert_array_equal(runs["cost"], runs["ITSE"])
+    hand = runs[(runs.tuner == "hand-pi") & (runs.plant == "stepper")]
+    assert (hand["kp"] == 20).all() and (hand["ki"] == 40).all() and (hand["n_evals"] == 1).all()
+    history = pd.read_parquet(out / "history.parquet")
+    for _, h in history.groupby(["tuner", "plant", "seed"]):
+        assert np.all(np.diff(h["best"].to_numpy()) <= 0)
+    # the recorded best-so-far ends at the tuned controller's cost
+    rs = runs[runs.tuner == "random-search"].set_index(["plant", "seed"])["cost"]
+    last = history[history.tuner == "random-search"].groupby(["plant", "seed"])["best"].last()
+    np.testing.assert_allclose(last.sort_index(), rs.sort_index(), rtol=1e-12)
+
+
+def test_a_case_depends_only_on_its_key():
+    a = seeding.tuner_rng(0, 3, "stepper", "itse", "pso").random(4)
+    b = seeding.tuner_rng(0, 3, "stepper", "itse", "pso").random(4)
+    c = seeding.tuner_rng(0, 4, "stepper", "itse", "pso").random(4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    # every tuner of a block tunes the same perturbed plant (common random numbers)
+    np.testing.assert_array_equal(seeding.plant_rng(0, 3, "stepper").random(3), seeding.plant_rng(0, 3, "stepper").random(3))
+
+
+def test_a_failing_plugin_becomes_error_rows_and_the_rest_completes(tmp_path, no_report, install_plugin):
+    install_plugin("tunebench_exploding", FAILING_PLUGIN, {"tunebench.tuners": {"exploding": "tunebench_exploding:Exploding"}})
+    exp = small_experiment(tuners=["hand-pi", "exploding"], n_jobs=1)  # in-process: reused loky workers predate the plugin
+    runs = pd.read_parquet(run_experiment(exp, tmp_path / "run", quiet=True) / "runs.parquet")
+    bad = runs[runs.tuner == "exploding"]
+    assert len(bad) == 6 and (bad["status"] == "error").all()
+    assert bad["message"].str.contains("RuntimeError: boom").all()
+    assert np.isinf(bad["cost"]).all() and (bad["n_evals"] == 1).all()
+    assert (runs[runs.tuner == "hand-pi"]["status"] == "ok").all()
+
+
+def test_an_existing_folder_is_not_overwritten(tmp_path, no_report):
+    out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
+    with pytest.raises(UsageError, match="exists and is not empty"):
+        run_experiment(small_experiment(seeds=1), out, quiet=True)
+    run_experiment(small_experiment(seeds=1), out, quiet=True, force=True)
+
+
+def test_resume_runs_only_the_missing_cases(tmp_path, no_report):
+    exp = small_experiment()
+    out = run_experiment(exp, tmp_path / "run", quiet=True)
+    full = pd.read_parquet(out / "runs.parquet")
+    stored = sorted((out / "cases").iterdir())
+    for path in stored[::2]:
+        path.unlink()
+    run_experiment(exp, out, quiet=True, resume=True)
+    pd.testing.assert_frame_equal(without_timing(full), without_timing(pd.read_parquet(out / "runs.parquet")))
+    with pytest.raises(UsageError, match="differs"):
+        run_experiment(small_experiment(budget=13), out, quiet=True, resume=True)
+
+
+def test_cases_enumerate_the_whole_experiment():
+    exp = small_experiment(objectives=["itse", "iae"])
+    keys = [(c.tuner, c.plant, c.objective, c.seed) for c in cases(exp)]
+    assert len(keys) == len(set(keys)) == 2 * 2 * 2 * 3
+
+
+@pytest.mark.parametrize("data, words", [
+    ({"budget": 0}, ["budget", "greater than 0"]),
+    ({"seeds": -1}, ["seeds"]),
+    ({"n_jobs": 0}, ["n_jobs"]),
+    ({"colour": "red"}, ["colour", "Extra inputs"]),
+    ({"budget": "many"}, ["budget"]),
+    ({"objectives": ["mse"]}, ["objectives.0"]),
+    ({"tuners": [{"name": "pso", "parms": {}}]}, ["tuners.0.parms"]),
+])  # fmt: skip
+def test_config_errors_name_the_field(data, words):
+    with pytest.raises(UsageError) as info:
+        parse_experiment(data)
+    assert "\n" not in str(info.value)
+    for word in words:
+        assert word in str(info.value)
+
+
+def test_unknown_names_in_a_config_are_caught_before_any_work():
+    with pytest.raises(UsageError, match="unknown tuner 'psoo'; did you mean 'pso'"):
+        parse_experiment({"tuners": ["psoo"], "plants": ["stepper"]}).resolved()
+    with pytest.raises(UsageError, match="unknown plant"):
+        parse_experiment({"tuners": ["pso"], "plants": ["stepperr"]}).resolved()
+
+
+def test_the_resolved_config_round_trips(tmp_path):
+    from bench.config import read_toml
+
+    exp = small_experiment(tuners=[{"name": "random-search"}, "hand-pi"])
+    (tmp_path / "c.toml").write_text(exp.to_toml())
+    assert parse_experiment(read_toml(tmp_path / "c.toml")) == exp

@@ -364,7 +364,8 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, compa
     doc.h(1, f"tunebench report: {run.config.get('name', run.path.name)}")
     section_experiment(doc, run)
     section_environment(doc, run)
-    by_scope = {(c.objective, c.scenario, c.scope): c for c in comparisons}
+    # the report shows the comparisons on each study's own objective; stats/ has every integral metric
+    by_scope = {(c.objective, c.scenario, c.scope): c for c in comparisons if c.metric == c.objective.upper()}
     for objective, scenario in run.studies:
         tag = figures.study_slug(objective, scenario)
         label = f"{objective.upper()}, {scenario}"

@@ -3,7 +3,8 @@
 Design (Demšar 2006; Vargha & Delaney 2000):
 
 * A *block* is one (plant, seed); its value for a tuner is the tuned
-  controller's cost on the study's objective. An unstable loop and a tuner that
+  controller's cost on the study's objective (or, for the secondary
+  comparisons, another integral metric of the same controller). An unstable loop and a tuner that
   raised both count as ``+inf`` -- the worst possible result, and a legitimate
   value for rank-based tests: ties among infinite costs share their average rank.
 * Paired differences ``inf - inf`` are undefined; two failures on one block are
@@ -35,6 +36,7 @@ import scikit_posthocs as sp
 import scipy.stats
 from statsmodels.stats.multitest import multipletests
 
+from bench.engine import INTEGRALS
 from bench.summary import STUDY, quantile
 
 ALPHA = 0.05
@@ -49,7 +51,7 @@ class Comparison:
     Attributes
     ----------
     values : DataFrame
-        Blocks ``(plant, seed)`` x compared tuners: the costs (``inf`` = failed).
+        Blocks ``(plant, seed)`` x compared tuners: the values of ``metric`` (``inf`` = failed).
     excluded : dict
         Tuner -> why it is not compared.
     ranks : DataFrame
@@ -70,6 +72,7 @@ class Comparison:
     objective: str
     scenario: str
     scope: str
+    metric: str
     values: pd.DataFrame
     excluded: dict[str, str]
     ranks: pd.DataFrame
@@ -79,11 +82,6 @@ class Comparison:
     wilcoxon: pd.DataFrame
     a12: pd.DataFrame
     notes: list[str] = field(default_factory=list)
-
-    @property
-    def metric(self) -> str:
-        """Name of the compared metric (the objective in capitals)."""
-        return self.objective.upper()
 
     @property
     def tuners(self) -> list[str]:
@@ -109,8 +107,8 @@ def critical_difference(k: int, n: int, alpha: float = ALPHA) -> float:
     return float(q * np.sqrt(k * (k + 1) / (6.0 * n)))
 
 
-def block_values(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None):
-    """Costs of one study as blocks x tuners, and the tuners left out.
+def block_values(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None):
+    """One metric (default: the cost) of one study as blocks x tuners, and the tuners left out.
 
     Returns
     -------
@@ -122,7 +120,8 @@ def block_values(runs: pd.DataFrame, objective: str, scenario: str, plant: str |
     sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
     if plant is not None:
         sub = sub[sub["plant"] == plant]
-    cost = sub["cost"].astype(float).where(sub["stable"].astype(bool), np.inf)
+    column = "cost" if metric is None or metric == objective.upper() else metric
+    cost = sub[column].astype(float).where(sub["stable"].astype(bool), np.inf)
     cost = cost.where(sub["status"] != "error", np.inf).where(sub["status"] != "not-applicable", np.nan)
     tuners = list(dict.fromkeys(sub["tuner"]))
     plants = list(dict.fromkeys(sub["plant"]))
@@ -212,9 +211,12 @@ def wilcoxon_holm(values: pd.DataFrame) -> pd.DataFrame:
     }, columns=columns)  # fmt: skip
 
 
-def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None) -> Comparison:
-    """Every statistic of one study over all plants (``plant=None``) or over one plant's seeds."""
-    values, excluded = block_values(runs, objective, scenario, plant)
+def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None) -> Comparison:
+    """Every statistic of one study over all plants (``plant=None``) or over one plant's seeds.
+
+    ``metric`` defaults to the study's objective (the tuned cost).
+    """
+    values, excluded = block_values(runs, objective, scenario, plant, metric)
     k, n = values.shape[1], values.shape[0]
     ranks = pd.DataFrame(scipy.stats.rankdata(values.to_numpy(), axis=1) if k and n else np.empty((n, k)),
                          index=values.index, columns=values.columns)  # fmt: skip
@@ -237,18 +239,18 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
     if k >= 2 and 1 <= n and 2.0 ** (1 - n) >= ALPHA:
         notes.append(f"with {n} blocks the smallest two-sided Wilcoxon p-value is {2.0 ** (1 - n):.2g}: no pair can be "
                      f"significant at {ALPHA}")  # fmt: skip
-    return Comparison(objective=objective, scenario=scenario, scope=plant or ALL_PLANTS, values=values,
+    return Comparison(objective=objective, scenario=scenario, scope=plant or ALL_PLANTS, metric=metric or objective.upper(), values=values,
                       excluded=excluded, ranks=ranks, mean_ranks=mean_ranks, friedman=friedman, nemenyi=nemenyi,
                       wilcoxon=wilcoxon, a12=a12_matrix(values), notes=notes)  # fmt: skip
 
 
-def compare_all(runs: pd.DataFrame) -> list[Comparison]:
-    """One comparison over all plants and one per plant, for every study of the run."""
+def compare_all(runs: pd.DataFrame, metrics=INTEGRALS) -> list[Comparison]:
+    """Over all plants and per plant, for every study of the run: its objective first, then the other ``metrics``."""
     out = []
     for objective, scenario in runs[STUDY].drop_duplicates().itertuples(index=False):
-        out.append(compare(runs, objective, scenario))
-        for plant in dict.fromkeys(runs.loc[(runs["objective"] == objective) & (runs["scenario"] == scenario), "plant"]):
-            out.append(compare(runs, objective, scenario, plant))
+        plants = list(dict.fromkeys(runs.loc[(runs["objective"] == objective) & (runs["scenario"] == scenario), "plant"]))
+        for metric in dict.fromkeys([objective.upper(), *metrics]):
+            out += [compare(runs, objective, scenario, plant, metric) for plant in [None, *plants]]
     return out
 
 
@@ -299,7 +301,7 @@ def verdict(c: Comparison, alpha: float = ALPHA) -> str:
 
 
 def _keys(c: Comparison) -> dict[str, str]:
-    return {"objective": c.objective, "scenario": c.scenario, "scope": c.scope}
+    return {"objective": c.objective, "scenario": c.scenario, "metric": c.metric, "scope": c.scope}
 
 
 def _pairs_long(c: Comparison, matrix: pd.DataFrame | None, name: str) -> list[dict]:
@@ -315,7 +317,7 @@ def tables(comparisons: list[Comparison]) -> dict[str, pd.DataFrame]:
     friedman, ranks, nemenyi, wilcoxon, effect, verdicts = [], [], [], [], [], []
     for c in comparisons:
         stat, p = c.friedman if c.friedman else (np.nan, np.nan)
-        friedman.append(_keys(c) | {"metric": c.metric, "k": c.values.shape[1], "n_blocks": c.values.shape[0],
+        friedman.append(_keys(c) | {"k": c.values.shape[1], "n_blocks": c.values.shape[0],
                                     "statistic": stat, "p_value": p, "tuners": " ".join(c.tuners),
                                     "excluded": "; ".join(f"{t} ({why})" for t, why in c.excluded.items()),
                                     "note": "; ".join(c.notes)})  # fmt: skip
@@ -331,8 +333,8 @@ def tables(comparisons: list[Comparison]) -> dict[str, pd.DataFrame]:
     return {
         "friedman": pd.DataFrame(friedman),
         "mean_ranks": pd.DataFrame(ranks),
-        "nemenyi": pd.DataFrame(nemenyi, columns=["objective", "scenario", "scope", "tuner_a", "tuner_b", "p_value"]),
+        "nemenyi": pd.DataFrame(nemenyi, columns=["objective", "scenario", "metric", "scope", "tuner_a", "tuner_b", "p_value"]),
         "wilcoxon_holm": pd.DataFrame(wilcoxon),
-        "a12": pd.DataFrame(effect, columns=["objective", "scenario", "scope", "tuner_a", "tuner_b", "a12", "magnitude"]),
+        "a12": pd.DataFrame(effect, columns=["objective", "scenario", "metric", "scope", "tuner_a", "tuner_b", "a12", "magnitude"]),
         "verdicts": pd.DataFrame(verdicts),
     }

@@ -120,10 +120,21 @@ def test_all_ties_do_not_crash():
 
 def test_tables_are_long_and_complete():
     runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p", "q"), seeds=range(5))
-    t = stats.tables(stats.compare_all(runs))
+    t = stats.tables(stats.compare_all(runs, metrics=()))
     assert list(t["friedman"]["scope"]) == ["all", "p", "q"]
     assert len(t["wilcoxon_holm"]) == 3 * 3 and len(t["a12"]) == 3 * 6 and len(t["nemenyi"]) == 3 * 6
     assert len(t["mean_ranks"]) == 9 and len(t["verdicts"]) == 3
     # overall A12 is the mean of the per-plant values
     a12 = t["a12"].set_index(["scope", "tuner_a", "tuner_b"])["a12"]
     assert a12[("all", "a", "b")] == pytest.approx((a12[("p", "a", "b")] + a12[("q", "a", "b")]) / 2)
+
+
+def test_secondary_metrics_compare_the_same_controllers_on_another_integral():
+    runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p",), seeds=range(6))
+    runs["IAE"] = -runs["cost"]  # reverses the order
+    runs.loc[(runs["tuner"] == "c") & (runs["seed"] == 0), "stable"] = False  # unstable: inf on every metric
+    comparisons = stats.compare_all(runs)
+    assert [c.metric for c in comparisons] == ["ITSE"] * 2 + ["ISE"] * 2 + ["IAE"] * 2 + ["ITAE"] * 2
+    iae = next(c for c in comparisons if c.metric == "IAE" and c.scope == "all")
+    assert iae.tuners[0] == "c" and np.isinf(iae.values.loc[("p", 0), "c"])
+    assert stats.verdict(iae).startswith("c ranks first on IAE")

@@ -116,7 +116,10 @@ def margins(inst: PlantInstance, kp: float, ki: float) -> dict[str, float]:
     if not (math.isfinite(kp) and math.isfinite(ki)):
         raise ValueError(f"margins need finite gains, got kp={kp}, ki={ki}")
     w = frequency_grid(inst, kp, ki)
-    L = lambda x: loop_response(inst, kp, ki, x)  # noqa: E731
+
+    def L(x):
+        return loop_response(inst, kp, ki, x)
+
     w180 = crossings(lambda x: np.angle(-L(x)), w)
     w180 = w180[L(w180).real <= 0] if len(w180) else w180
     wc = crossings(lambda x: np.abs(L(x)) - 1.0, w)

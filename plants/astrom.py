@@ -29,7 +29,7 @@ the delay. Shared conventions, all derived from that description:
   (``ah-lag:n=1``) ``tau_c = tau1/5``. Where the reduced model hides a
   resonance (``ah-osc``) this is unstable or fragile, so ``tau_c`` is doubled
   until the loop's maximum sensitivity is at most :data:`MS_TARGET` (SIMC's
-  tight setting gives Ms of about 1.6-1.9 on the other families, untouched).
+  tight setting already gives Ms between 1.0 and 1.8 on the other families).
 * **Window** -- ``horizon = HORIZON_FACTOR x`` a settling scale: ``tau1 +
   theta``, or the hand loop's integral time ``1/(K ki)`` when that is longer
   (the detuned ``ah-osc``); ``theta`` plus the SIMC integral time for the
@@ -39,9 +39,13 @@ the delay. Shared conventions, all derived from that description:
   samples per delay keep the integrals within 0.1 % of a fine-step reference.
 * **PI search box** -- ``[0, BOX_KP x Kc] x [0, BOX_KI x Ki]`` around the hand
   gains; the dense-grid test in ``tests/test_plants_astrom.py`` checks that the
-  ITSE optimum lies inside it for the suite's members. (For ``ah-lag:n=1,2``
-  the ITSE decreases without bound as the gains grow: no box holds it.)
-* **Time scale** (fuzzy PI's change-of-error scaling) -- ``tau1 + theta``.
+  ITSE optimum lies inside it for the suite's members. No box holds it for
+  ``ah-lag:n=1,2`` (the ITSE falls as the gains grow) nor for ``ah-int`` in
+  the servo scenario: P control already removes a step error on an
+  integrating plant, so the optimum is on ``ki = 0`` (integral action is
+  needed against a load step).
+* **Time scale** (fuzzy PI's change-of-error scaling) -- ``tau1 + theta``
+  (``theta`` for an integrating plant).
 * **Uncertainty** -- ``instance(rng)`` scales the gain and every time constant
   (each lag, ``a``, ``1/w0``) independently by ``1 + SPREAD u`` with ``u``
   uniform on [-1, 1]; the delay and the damping stay nominal. Hand gains, box,
@@ -189,7 +193,7 @@ class AstromFamily(Plant):
         return lti_instance(self.spec, model, horizon=plan.horizon, dt=plan.dt, hand=plan.hand_gains,
                             scale=plan.time_scale, bounds=plan.bounds)  # fmt: skip
 
-    def _positive(self, key: str, *, integer: bool = False) -> None:
+    def _positive(self, key: str) -> None:
         value = getattr(self, key)
         if value <= 0:
             raise ValueError(f"parameter {key} of plant {self.name!r} must be > 0, got {value}")

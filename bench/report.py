@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 import math
 import os
 import platform
@@ -418,7 +419,12 @@ def section_experiment(doc: Doc, run: Run) -> None:
 def section_environment(doc: Doc, run: Run) -> None:
     env = environment()
     doc.h(2, "Environment")
-    doc.p(f"The machine that built this report; the run used n_jobs = {run.config.get('n_jobs', '?')}.")
+    timing = run.path / "timing.json"  # written by the runner; optional
+    took = ""
+    if timing.is_file():
+        t = json.loads(timing.read_text())
+        took = f"; its last invocation ran {t.get('cases_run', '?')} cases in {t.get('wall_time_s', math.nan):.1f} s"
+    doc.p(f"The machine that built this report; the run used n_jobs = {run.config.get('n_jobs', '?')}{took}.")
     doc.table(pd.DataFrame({"item": list(env), "value": list(env.values())}))
     runs = run.runs[run.runs["status"] == "ok"]
     if len(runs):

@@ -284,61 +284,71 @@ def zoh_inputs(A, B, dt):
 @njit(cache=True)
 def _grinding_kernel(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, stable, scheduled, geometry, Tp, Ti,
                      r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, out):  # fmt: skip
-    n = P.shape[0]
-    amplitude = max(abs(r), abs(d), 1e-12)
-    window = max(n_samples // 10, 1)
     x = np.empty(NX)
     xn = np.empty(NX)
-    for i in range(n):
+    for i in range(P.shape[0]):
         if not stable[i]:
             continue
-        x[:] = x0
-        p = P[i]  # one view per candidate, not one per sample
-        integ = integ0
-        ise = iae = itae = itse = 0.0
-        late_max = last_max = 0.0
-        e_prev = 0.0
-        diverged = False
-        for k in range(n_samples):
-            s = surface[k]
-            pen = x[IX] - s
-            contact = pen >= 0.0  # touching counts as contact (the mode of the tool at rest on the blade)
-            y = (kc_n * pen if contact else 0.0) - offset  # true contact force / F_nom
-            if not (abs(y) < DIVERGENCE * amplitude):
-                diverged = True
-                break
-            e = r - y
-            w = trapezoid_weight(k, n_samples, dt)
-            tk = k * dt
-            ae = abs(e)
-            ise += w * e * e
-            iae += w * ae
-            itae += w * tk * ae
-            itse += w * tk * e * e
-            if k >= n_samples - window:
-                last_max = max(last_max, ae)
-            elif k >= n_samples - 2 * window:
-                late_max = max(late_max, ae)
-            e_meas = r - (x[IF] * inv_f - offset)  # what the controller sees: filtered, noisy
-            u, integ = pi_step(e_meas, e_prev if k > 0 else e_meas, integ, p, scheduled, geometry, Tp, Ti, dt, u_limit)
-            if store:
-                Y[i, k] = y
-                U[i, k] = u
-            u_in = u + d
-            mode = 0 if contact else 1  # index, not array aliasing: no reference counting in the loop
-            nk = noise[k]
-            for a in range(NX):
-                acc = Gam[mode, a, 0] * u_in + Gam[mode, a, 1] * s + Gam[mode, a, 2] * nk
-                for b in range(NX):
-                    acc += Phi[mode, a, b] * x[b]
-                xn[a] = acc
-            for a in range(NX):
-                x[a] = xn[a]
-            e_prev = e_meas
-        if diverged or still_growing(late_max * (1.0 + NOISE_GROWTH_TOL), last_max, amplitude):
-            stable[i] = False
-            continue
-        out[i, 0] = ise
-        out[i, 1] = iae
-        out[i, 2] = itae
-        out[i, 3] = itse
+        # a literal flag lets the compiler drop the schedule lookup of a fixed PI (2x faster)
+        if scheduled:
+            ok = _candidate(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P[i], True, geometry, Tp, Ti,
+                            r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, out, i, x, xn)  # fmt: skip
+        else:
+            ok = _candidate(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P[i], False, geometry, Tp, Ti,
+                            r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, out, i, x, xn)  # fmt: skip
+        stable[i] = ok
+
+
+@njit(cache=True, inline="always")
+def _candidate(Phi, Gam, kc_n, inv_f, x0, integ0, offset, p, scheduled, geometry, Tp, Ti,
+               r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, out, i, x, xn):  # fmt: skip
+    """One closed-loop run; writes the integrals to ``out[i]`` and returns whether it is stable."""
+    amplitude = max(abs(r), abs(d), 1e-12)
+    window = max(n_samples // 10, 1)
+    x[:] = x0
+    integ = integ0
+    ise = iae = itae = itse = 0.0
+    late_max = last_max = 0.0
+    e_prev = 0.0
+    for k in range(n_samples):
+        s = surface[k]
+        pen = x[IX] - s
+        contact = pen >= 0.0  # touching counts as contact (the mode of the tool at rest on the blade)
+        y = (kc_n * pen if contact else 0.0) - offset  # true contact force / F_nom
+        if not (abs(y) < DIVERGENCE * amplitude):
+            return False
+        e = r - y
+        w = trapezoid_weight(k, n_samples, dt)
+        tk = k * dt
+        ae = abs(e)
+        ise += w * e * e
+        iae += w * ae
+        itae += w * tk * ae
+        itse += w * tk * e * e
+        if k >= n_samples - window:
+            last_max = max(last_max, ae)
+        elif k >= n_samples - 2 * window:
+            late_max = max(late_max, ae)
+        e_meas = r - (x[IF] * inv_f - offset)  # what the controller sees: filtered, noisy
+        u, integ = pi_step(e_meas, e_prev if k > 0 else e_meas, integ, p, scheduled, geometry, Tp, Ti, dt, u_limit)
+        if store:
+            Y[i, k] = y
+            U[i, k] = u
+        u_in = u + d
+        mode = 0 if contact else 1  # index, not array aliasing: no reference counting in the loop
+        nk = noise[k]
+        for a in range(NX):
+            acc = Gam[mode, a, 0] * u_in + Gam[mode, a, 1] * s + Gam[mode, a, 2] * nk
+            for b in range(NX):
+                acc += Phi[mode, a, b] * x[b]
+            xn[a] = acc
+        for a in range(NX):
+            x[a] = xn[a]
+        e_prev = e_meas
+    if still_growing(late_max * (1.0 + NOISE_GROWTH_TOL), last_max, amplitude):
+        return False
+    out[i, 0] = ise
+    out[i, 1] = iae
+    out[i, 2] = itae
+    out[i, 3] = itse
+    return True

@@ -190,10 +190,19 @@ SCALING_SPAN = 10.0
 
 
 def fuzzy_box(instance: PlantInstance) -> tuple[np.ndarray, np.ndarray]:
-    """Search box of ``(kp0, ki0, ke, kec)``: the plant's PI box and ``[0, 10x]`` the default scaling."""
+    """Search box of ``(kp0, ki0, ke, kec)``: base gains whose scheduled gains stay in the PI box.
+
+    The multipliers reach ``max(table)/3`` (17/9 for both tables), so the base
+    gains' upper bounds are the PI box's divided by that reach: the scheduled
+    ``Kp(t)``, ``Ki(t)`` never leave the plant's PI box, and a fuzzy tuner
+    competes on the same gain range as the fixed-gain tuners. The input scaling
+    runs from 0 (that input ignored) to ``SCALING_SPAN`` times its default.
+    """
     lo, hi = instance.bounds
+    schedule = paper_schedule()
+    reach = np.array([schedule.kp_table.max(), schedule.ki_table.max()]) / 3.0
     ke, kec = default_scaling(instance)
-    return np.concatenate([lo, [0.0, 0.0]]), np.concatenate([hi, [SCALING_SPAN * ke, SCALING_SPAN * kec]])
+    return np.concatenate([lo, [0.0, 0.0]]), np.concatenate([hi / reach, [SCALING_SPAN * ke, SCALING_SPAN * kec]])
 
 
 def plot_surfaces(path, schedule: GainSchedule | None = None) -> Path:

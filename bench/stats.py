@@ -27,6 +27,8 @@ Design (Demšar 2006; Vargha & Delaney 2000):
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import itertools
 from dataclasses import dataclass, field
 
@@ -86,13 +88,13 @@ class Comparison:
     @property
     def tuners(self) -> list[str]:
         """The compared tuners, best mean rank first."""
-        return list(self.mean_ranks.index)
+        return [str(t) for t in self.mean_ranks.index.to_numpy()]
 
-    def pair(self, a: str, b: str) -> pd.Series:
+    def pair(self, a: str, b: str) -> dict:
         """The Wilcoxon row of the pair (a, b) in either order."""
-        w = self.wilcoxon
-        hit = w[((w["tuner_a"] == a) & (w["tuner_b"] == b)) | ((w["tuner_a"] == b) & (w["tuner_b"] == a))]
-        return hit.iloc[0]
+        if not hasattr(self, "_pairs"):
+            self._pairs = {frozenset((r["tuner_a"], r["tuner_b"])): r for r in self.wilcoxon.to_dict("records")}
+        return self._pairs[frozenset((a, b))]
 
 
 def critical_difference(k: int, n: int, alpha: float = ALPHA) -> float:
@@ -244,8 +246,29 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
                       wilcoxon=wilcoxon, a12=a12_matrix(values), notes=notes)  # fmt: skip
 
 
+@contextlib.contextmanager
+def cheap_gc():
+    """Make ``gc.collect()`` cheap for a while by freezing the objects that exist now.
+
+    statsmodels' ``multipletests`` calls ``gc.collect()`` on every Holm
+    adjustment; with a run's tables in memory each call walks the whole heap
+    and dominates the statistics' run time. Frozen objects are skipped by the
+    collector; they are unfrozen afterwards.
+    """
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def compare_all(runs: pd.DataFrame, metrics=INTEGRALS) -> list[Comparison]:
     """Over all plants and per plant, for every study of the run: its objective first, then the other ``metrics``."""
+    with cheap_gc():
+        return _compare_all(runs, metrics)
+
+
+def _compare_all(runs: pd.DataFrame, metrics) -> list[Comparison]:
     out = []
     for objective, scenario in runs[STUDY].drop_duplicates().itertuples(index=False):
         plants = list(dict.fromkeys(runs.loc[(runs["objective"] == objective) & (runs["scenario"] == scenario), "plant"]))
@@ -307,9 +330,10 @@ def _keys(c: Comparison) -> dict[str, str]:
 def _pairs_long(c: Comparison, matrix: pd.DataFrame | None, name: str) -> list[dict]:
     if matrix is None:
         return []
-    m = matrix.loc[c.tuners, c.tuners].to_numpy()
-    return [_keys(c) | {"tuner_a": c.tuners[i], "tuner_b": c.tuners[j], name: float(m[i, j])}
-            for i, j in itertools.permutations(range(len(c.tuners)), 2)]  # fmt: skip
+    tuners = c.tuners
+    m = matrix.loc[tuners, tuners].to_numpy()
+    return [_keys(c) | {"tuner_a": tuners[i], "tuner_b": tuners[j], name: float(m[i, j])}
+            for i, j in itertools.permutations(range(len(tuners)), 2)]  # fmt: skip
 
 
 def tables(comparisons: list[Comparison]) -> dict[str, pd.DataFrame]:

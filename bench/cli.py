@@ -86,22 +86,14 @@ def cmd_list(args) -> int:
 
 def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario) -> dict:
     """The JSON record of ``evaluate``: plant, gains, window, every metric."""
+    from bench.margins import margin_record
     from bench.metrics import evaluate_controller
 
     record = {"plant": spec, "kp": controller.kp, "ki": controller.ki, "scenario": scenario,
               "horizon": inst.horizon if horizon is None else horizon, "dt": inst.dt if dt is None else dt}  # fmt: skip
     record.update(evaluate_controller(inst, controller, horizon=horizon, dt=dt, scenario=scenario))
-    record.update(robustness_record(inst, controller))
+    record.update(margin_record(inst, controller))
     return record
-
-
-def robustness_record(inst, controller) -> dict:
-    """``gain_margin``, ``phase_margin_deg``, ``Ms`` of a fixed PI on an LTI plant; None otherwise."""
-    from bench.margins import margins
-
-    if inst.is_lti and controller.kind == "pi":
-        return margins(inst, controller.kp, controller.ki)
-    return {"gain_margin": None, "phase_margin_deg": None, "Ms": None}
 
 
 def cmd_evaluate(args) -> int:
@@ -181,11 +173,15 @@ def print_run_summary(out) -> None:
 
     runs = pd.read_parquet(out / "runs.parquet")
     for objective, part in runs.groupby("objective", sort=False):
-        table = part.pivot_table(index="tuner", columns="plant", values="cost", aggfunc="median", sort=False)
+        cost = part["cost"].where(part["status"] != "not-applicable")
+        table = part.assign(cost=cost).pivot_table(index="tuner", columns="plant", values="cost", aggfunc="median",
+                                                   sort=False, dropna=False)  # fmt: skip
         print(f"median {objective.upper()} per tuner and plant ({part['seed'].nunique()} seeds):")
         with pd.option_context("display.width", 250, "display.max_columns", 50):
-            print(table.to_string(float_format="{:.4g}".format))
+            print(table.to_string(float_format="{:.4g}".format, na_rep="n/a"))
     failures = runs[runs["status"] == "error"]
+    if (runs["status"] == "not-applicable").any():
+        print("(n/a: the tuner is not applicable to that plant)")
     if len(failures):
         print(f"{len(failures)} case(s) failed; see the report")
     print(f"report: {out / 'report.html'}")
@@ -226,8 +222,7 @@ def tune_record(args) -> dict:
     metrics of ``evaluate`` (``metrics``), so the two commands always agree;
     ``kp`` and ``ki`` are the base gains of a scheduled controller.
     """
-    import numpy as np
-
+    from bench import seeding
     from bench.problems import Problem
     from bench.registry import make_plant, make_tuner
     from bench.tuning import run_tuner
@@ -237,7 +232,8 @@ def tune_record(args) -> dict:
     inst = plant.instance()
     problem = Problem(inst, objective=args.objective, budget=args.budget, bounds=tuner.search_box(inst),
                       controller=tuner.controller, scenario=args.scenario)  # fmt: skip
-    result = run_tuner(tuner, problem, np.random.default_rng(np.random.SeedSequence(args.seed)))
+    # the same stream as the case (tuner, plant, objective, seed) of a run with root seed 0
+    result = run_tuner(tuner, problem, seeding.tuner_rng(0, args.seed, plant.spec, args.objective, args.tuner))
     record = {"tuner": args.tuner, "params": tuner.get_params(), "plant": plant.spec, "objective": args.objective,
               "scenario": args.scenario, "seed": args.seed, "budget": args.budget, "n_evals": result.n_evals,
               "kp": None, "ki": None, "controller": None, "cost": math.inf, "status": result.status,

@@ -73,11 +73,9 @@ class Experiment(BaseModel):
         from bench.suite import DEFAULT_SUITE, expand
 
         tuners = self.tuners or [TunerEntry(name=n) for n in registry.tuners()]
-        plants = [spec for s in (self.plants or DEFAULT_SUITE) for spec in expand(s)]
+        plants = [registry.make_plant(spec).spec for s in (self.plants or DEFAULT_SUITE) for spec in expand(s)]
         for entry in tuners:
             registry.make_tuner(entry.name, **entry.params)
-        for spec in plants:
-            registry.make_plant(spec)
         if len({e.name for e in tuners}) != len(tuners):
             raise UsageError("config field 'tuners': a tuner is listed twice")
         return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants))})

@@ -133,3 +133,13 @@ def margins(inst: PlantInstance, kp: float, ki: float) -> dict[str, float]:
         candidates = np.remainder(np.angle(L(wc), deg=True), 360.0) - 180.0
         pm = float(candidates[np.argmin(np.abs(candidates))])
     return {"gain_margin": gm, "phase_margin_deg": pm, "Ms": max_sensitivity(inst, kp, ki)}
+
+
+MARGINS = ("gain_margin", "phase_margin_deg", "Ms")
+
+
+def margin_record(inst: PlantInstance, controller) -> dict[str, float | None]:
+    """``gain_margin``, ``phase_margin_deg``, ``Ms`` of a fixed PI on an LTI plant; None otherwise."""
+    if inst.is_lti and controller.kind == "pi":
+        return margins(inst, controller.kp, controller.ki)
+    return dict.fromkeys(MARGINS)

@@ -31,6 +31,7 @@ from bench import seeding
 from bench.config import Experiment
 from bench.contracts import CONTROLLER_PARAMS
 from bench.errors import UsageError
+from bench.margins import MARGINS, margin_record
 from bench.metrics import METRICS, evaluate_controller
 from bench.problems import OBJECTIVES, Problem
 from bench.registry import make_plant, make_tuner
@@ -100,11 +101,12 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     row.update(controller_record(result.controller, problem))
     if result.controller is not None:
         metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario)
+        metrics.update(margin_record(inst, result.controller))
         row["on_boundary"] = on_boundary(np.asarray(result.controller.values), problem.bounds)
         if exp.robustness_samples:
             row.update(robustness_record(plant, result.controller, exp, case))
     else:
-        metrics = {name: math.inf for name in METRICS} | {"stable": False}
+        metrics = {name: math.inf for name in METRICS} | {"stable": False} | dict.fromkeys(MARGINS)
         row["on_boundary"] = False
     row.update(metrics)
     row["cost"] = metrics[case.objective.upper()]
@@ -125,7 +127,7 @@ def controller_record(controller, problem: Problem) -> dict:
 def error_record(message: str) -> dict:
     """The columns of a case that failed before its tuner ran."""
     return {"controller": "", "kp": math.nan, "ki": math.nan, "ke": math.nan, "kec": math.nan, "cost": math.inf,
-            **{name: math.inf for name in METRICS}, "stable": False, "on_boundary": False, "n_evals": 0,
+            **{name: math.inf for name in METRICS}, **dict.fromkeys(MARGINS), "stable": False, "on_boundary": False, "n_evals": 0,
             "wall_time_s": 0.0, "sim_time_s": 0.0, "status": "error", "message": message}  # fmt: skip
 
 

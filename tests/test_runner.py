@@ -146,3 +146,26 @@ def test_the_resolved_config_round_trips(tmp_path):
     exp = small_experiment(tuners=[{"name": "random-search"}, "hand-pi"])
     (tmp_path / "c.toml").write_text(exp.to_toml())
     assert parse_experiment(read_toml(tmp_path / "c.toml")) == exp
+
+
+def test_tune_reproduces_the_case_of_a_run(tmp_path, no_report, capsys):
+    import json
+
+    from bench.cli import main
+
+    out = run_experiment(small_experiment(tuners=["random-search"], plants=["stepper:R=9"], seeds=2), tmp_path / "r", quiet=True)
+    row = pd.read_parquet(out / "runs.parquet").query("seed == 1").iloc[0]
+    assert main(["tune", "--tuner", "random-search", "--plant", "stepper:R=9", "--seed", "1", "--budget", "12", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert (record["kp"], record["ki"], record["cost"]) == (row["kp"], row["ki"], row["cost"])
+
+
+def test_runs_carry_margins_for_fixed_pi_on_lti_plants(tmp_path, no_report):
+    from bench.margins import margins
+    from bench.registry import make_plant
+
+    out = run_experiment(small_experiment(tuners=["hand-pi"], plants=["ah-lag:n=4"], seeds=1), tmp_path / "r", quiet=True)
+    row = pd.read_parquet(out / "runs.parquet").iloc[0]
+    expected = margins(make_plant("ah-lag:n=4").instance(), row["kp"], row["ki"])
+    assert row["phase_margin_deg"] == pytest.approx(expected["phase_margin_deg"])
+    assert row["Ms"] == pytest.approx(expected["Ms"])

@@ -210,6 +210,18 @@ def count(text: str) -> int:
     return value
 
 
+def box(text: str) -> tuple[list[float], list[float]]:
+    """argparse type: ``KP_LO,KI_LO,KP_HI,KI_HI``, finite, with lo < hi."""
+    parts = text.split(",")
+    if len(parts) != 4:
+        raise argparse.ArgumentTypeError(f"expected KP_LO,KI_LO,KP_HI,KI_HI, got {text!r}")
+    values = [finite(p) for p in parts]
+    lo, hi = values[:2], values[2:]
+    if not all(a < b for a, b in zip(lo, hi)):
+        raise argparse.ArgumentTypeError(f"need lo < hi on each axis, got lo={lo}, hi={hi}")
+    return lo, hi
+
+
 def json_plain(obj):
     """``json.dumps`` fallback for numpy values a tuner may leave in ``extra``."""
     return obj.tolist() if hasattr(obj, "tolist") else str(obj)
@@ -230,6 +242,8 @@ def tune_record(args) -> dict:
     plant = make_plant(args.plant)
     tuner = make_tuner(args.tuner)
     inst = plant.instance()
+    if args.box:
+        inst = inst.with_bounds(*args.box)
     problem = Problem(inst, objective=args.objective, budget=args.budget, bounds=tuner.search_box(inst),
                       controller=tuner.controller, scenario=args.scenario)  # fmt: skip
     # the same stream as the case (tuner, plant, objective, seed) of a run with root seed 0
@@ -310,6 +324,7 @@ def build_parser() -> Parser:
     p.add_argument("--budget", default=400, type=count, help="objective evaluations (default 400)")
     p.add_argument("--seed", default=0, type=count)
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])
+    p.add_argument("--box", type=box, metavar="KP_LO,KI_LO,KP_HI,KI_HI", help="PI search box (default: the plant's)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)
 

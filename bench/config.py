@@ -59,6 +59,9 @@ class Experiment(BaseModel):
     n_jobs: int = Field(default=2, gt=0)
     perturbed: bool = Field(default=False, description="tune on a perturbed plant instance per seed")
     robustness_samples: int = Field(default=0, ge=0, description="re-evaluate each tuned controller on M perturbed instances")
+    boxes: dict[str, tuple[tuple[float, float], tuple[float, float]]] = Field(
+        default_factory=dict, description="plant spec -> PI search box [[kp_lo, ki_lo], [kp_hi, ki_hi]]"
+    )
 
     @field_validator("tuners", mode="before")
     @classmethod
@@ -78,7 +81,24 @@ class Experiment(BaseModel):
             registry.make_tuner(entry.name, **entry.params)
         if len({e.name for e in tuners}) != len(tuners):
             raise UsageError("config field 'tuners': a tuner is listed twice")
-        return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants))})
+        boxes = {}
+        for spec, (lo, hi) in self.boxes.items():
+            plant = registry.make_plant(spec)
+            if plant.spec not in plants:
+                raise UsageError(f"config field 'boxes.{spec}': that plant is not in the experiment")
+            try:
+                plant.instance().with_bounds(lo, hi)
+            except ValueError as exc:
+                raise UsageError(f"config field 'boxes.{spec}': {exc}") from None
+            boxes[plant.spec] = (lo, hi)
+        return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants)), "boxes": boxes})
+
+    def instance(self, spec: str, rng=None):
+        """The plant instance of ``spec`` in this experiment: perturbed by ``rng`` if given, with its box override."""
+        from bench.registry import make_plant
+
+        inst = make_plant(spec).instance(rng)
+        return inst.with_bounds(*self.boxes[spec]) if spec in self.boxes else inst
 
     def to_toml(self) -> str:
         """The experiment as TOML text that :func:`load_experiment` reads back unchanged."""

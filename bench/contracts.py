@@ -93,6 +93,13 @@ class PlantInstance:
             raise ValueError(f"{self.spec}: search box needs finite lo < hi, got {lo}, {hi}")
         object.__setattr__(self, "bounds", (lo, hi))
 
+    def with_bounds(self, lo, hi) -> PlantInstance:
+        """The same instance with another PI search box (``ValueError`` unless finite ``lo < hi``)."""
+        lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+        if lo.shape != (2,) or hi.shape != (2,):
+            raise ValueError(f"{self.spec}: a PI search box needs 2 values per side, got {lo.tolist()} and {hi.tolist()}")
+        return dataclasses.replace(self, bounds=(lo, hi))
+
     @property
     def is_lti(self) -> bool:
         """True when the model is an LTI state space (with an optional input delay)."""

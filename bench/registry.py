@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import difflib
 import functools
+import inspect
 import warnings
 from importlib.metadata import entry_points
 from typing import Any
@@ -83,9 +84,34 @@ def make_plant(spec: str):
 
 
 def make_tuner(name: str, **params: Any):
-    """A tuner object from its registry name and hyper-parameters."""
+    """A tuner object from its registry name and hyper-parameters.
+
+    Each given value must have the type of the parameter's default (an int is
+    accepted for a float), so a typo in a config fails before any work starts.
+    """
     cls = lookup("tuner", name)
+    signature = inspect.signature(cls.__init__)
+    for key, value in params.items():
+        if key not in signature.parameters or key == "self":
+            valid = ", ".join(p for p in signature.parameters if p != "self") or "(none)"
+            raise UsageError(f"tuner {name!r} has no parameter {key!r}; valid: {valid}")
+        default = signature.parameters[key].default
+        if not type_matches(value, default):
+            raise UsageError(f"tuner {name!r}: parameter {key} must be {type(default).__name__}, got {value!r}")
     try:
         return cls(**params)
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise UsageError(f"tuner {name!r}: {exc}") from None
+
+
+def type_matches(value: Any, default: Any) -> bool:
+    """True when ``value`` may stand where ``default`` does (None and missing defaults accept anything)."""
+    if default is None or default is inspect.Parameter.empty:
+        return True
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, float):
+        return isinstance(value, (int, float))
+    if isinstance(default, (tuple, list)):
+        return isinstance(value, (tuple, list))
+    return isinstance(value, type(default))

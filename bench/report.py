@@ -385,7 +385,11 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, compa
         doc.table(summary_display(summary, objective, scenario))
 
         section_statistics(doc, overall, out / f"cd-{tag}.png", colours)
-        section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, colours)
+        study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
+        if (study["status"] != "not-applicable").any():
+            section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, colours)
+        else:
+            doc.p("No tuner was applicable to any plant of this study: there is no search to compare.")
         doc.h(2, f"Step responses ({label})")
         for plant in plants:
             doc.figure(figures.step_response_figure(runs, objective, scenario, plant, out / f"step-{tag}-{figures.slug(plant)}.png", colours),

@@ -89,7 +89,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     try:
         plant = make_plant(case.plant)
         rng_plant = seeding.plant_rng(exp.root_seed, case.seed, case.plant) if exp.perturbed else None
-        inst = plant.instance(rng_plant)
+        inst = exp.instance(case.plant, rng_plant)
         tuner = make_tuner(entry.name, **entry.params)
         row["tuner_params"] = json.dumps(tuner.get_params(), sort_keys=True, default=str)
         problem = Problem(inst, objective=case.objective, budget=exp.budget, bounds=tuner.search_box(inst),
@@ -178,7 +178,11 @@ def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
             hist.append(pd.DataFrame({**{k: row[k] for k in KEY}, "scenario": row["scenario"],
                                       "eval": np.arange(1, len(history) + 1), "best": history}))  # fmt: skip
     runs = pd.DataFrame(rows)
-    history = pd.concat(hist, ignore_index=True) if hist else pd.DataFrame(columns=[*KEY, "scenario", "eval", "best"])
+    if hist:
+        history = pd.concat(hist, ignore_index=True)
+    else:
+        history = pd.DataFrame({**{k: pd.Series(dtype=runs[k].dtype) for k in KEY}, "scenario": pd.Series(dtype=str),
+                                "eval": pd.Series(dtype="int64"), "best": pd.Series(dtype=float)})  # fmt: skip
     return runs, history
 
 
@@ -210,7 +214,7 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool) -> 
 def warm_up(exp: Experiment) -> None:
     """Compile (or load from numba's cache) every kernel once in this process, before the workers start."""
     for spec in exp.plants:
-        inst = make_plant(spec).instance()
+        inst = exp.instance(spec)
         kinds = {e.name: make_tuner(e.name, **e.params).controller for e in exp.tuners}
         for kind in set(kinds.values()):
             x = np.array([list(inst.hand_gains) + [1.0] * (len(CONTROLLER_PARAMS[kind]) - 2)])

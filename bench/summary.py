@@ -233,7 +233,8 @@ def fixed_budget_table(cases: pd.DataFrame, curves: np.ndarray, fractions=BUDGET
                 excess = best / reference[idx] - 1.0
             row[f"rel@{f:.0%}"] = float(quantile(np.where(np.isnan(excess), np.inf, excess), 0.5))
         rows.append(row)
-    return pd.DataFrame(rows)
+    columns = [*by, "n_runs", *(f"{kind}@{f:.0%}" for f in fractions for kind in ("median", "rel"))]
+    return pd.DataFrame(rows, columns=columns)
 
 
 def block_reference(cases: pd.DataFrame, curves: np.ndarray) -> np.ndarray:

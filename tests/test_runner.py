@@ -169,3 +169,20 @@ def test_runs_carry_margins_for_fixed_pi_on_lti_plants(tmp_path, no_report):
     expected = margins(make_plant("ah-lag:n=4").instance(), row["kp"], row["ki"])
     assert row["phase_margin_deg"] == pytest.approx(expected["phase_margin_deg"])
     assert row["Ms"] == pytest.approx(expected["Ms"])
+
+
+def test_a_run_in_which_nothing_was_evaluated_still_reports(tmp_path):
+    exp = small_experiment(tuners=["simc"], plants=["stepper"], seeds=2)  # not applicable: no dead time
+    out = run_experiment(exp, tmp_path / "run", quiet=True)
+    runs = pd.read_parquet(out / "runs.parquet")
+    assert (runs["status"] == "not-applicable").all() and (runs["n_evals"] == 0).all()
+    assert len(pd.read_parquet(out / "history.parquet")) == 0
+    assert "not applicable" in (out / "report.md").read_text().lower()
+
+
+def test_tuner_parameters_are_type_checked_before_any_work():
+    with pytest.raises(UsageError, match="parameter n_particles must be int, got 'x'"):
+        small_experiment(tuners=[{"name": "pso", "params": {"n_particles": "x"}}])
+    with pytest.raises(UsageError, match="has no parameter 'particles'; valid: n_particles"):
+        small_experiment(tuners=[{"name": "pso", "params": {"particles": 3}}])
+    assert small_experiment(tuners=[{"name": "pso", "params": {"w": 1}}]).tuners[0].params == {"w": 1}

@@ -1,0 +1,81 @@
+"""Identical results on every way of running an experiment, and no lost work after a kill."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pandas as pd
+import pytest
+
+from bench.config import parse_experiment
+from bench.runner import TIMING_COLUMNS, run_experiment
+
+EXPERIMENT = {"name": "ways", "tuners": ["hand-pi", "random-search", "pso", "fuzzy-pi"],
+              "plants": ["stepper", "ah-fotd:T=1"], "seeds": 2, "budget": 40}  # fmt: skip
+
+
+@pytest.fixture
+def no_report(monkeypatch):
+    import bench.report
+
+    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
+
+
+def runs_of(folder):
+    return pd.read_parquet(folder / "runs.parquet").drop(columns=list(TIMING_COLUMNS))
+
+
+def test_four_ways_of_running_give_identical_results(tmp_path, no_report):
+    pytest.importorskip("distributed")
+    ways = {
+        "n_jobs=1": dict(n_jobs=1, backend="loky"),
+        "n_jobs=2": dict(n_jobs=2, backend="loky"),
+        "loky, 2 workers, resumed half-way": dict(n_jobs=2, backend="loky", half=True),
+        "dask LocalCluster": dict(n_jobs=2, backend="dask"),
+    }
+    tables = {}
+    for label, way in ways.items():
+        exp = parse_experiment(EXPERIMENT | {"n_jobs": way["n_jobs"]}).resolved()
+        out = tmp_path / label.replace(" ", "_").replace(",", "")
+        if way.get("half"):
+            run_experiment(exp, out, quiet=True)
+            for path in sorted((out / "cases").iterdir())[1::2]:
+                path.unlink()
+            run_experiment(exp, out, quiet=True, resume=True, backend=way["backend"])
+        else:
+            run_experiment(exp, out, quiet=True, backend=way["backend"])
+        tables[label] = runs_of(out)
+    reference = tables.pop("n_jobs=1")
+    assert len(reference) == 4 * 2 * 2
+    for label, table in tables.items():
+        pd.testing.assert_frame_equal(reference, table, check_exact=True, obj=label)
+
+
+def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, no_report):
+    argv = ["--tuners", "random-search,pso", "--plants", "stepper", "--seeds", "10", "--budget", "400", "--n-jobs", "1"]
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", *argv, "--out", str(killed), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        done = len(list((killed / "cases").glob("*.pkl"))) if (killed / "cases").exists() else 0
+        if done >= 3 or proc.poll() is not None:
+            break
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(list((killed / "cases").glob("*.pkl")))
+    assert 3 <= done < 20, f"the kill should land part way ({done} of 20 cases stored)"
+    assert not (killed / "runs.parquet").exists()
+    # a half-written temporary (*.tmp<pid>) may remain: --resume only trusts complete *.pkl files
+
+    resumed = subprocess.run([sys.executable, "-m", "bench.cli", "run", *argv, "--resume", str(killed), "--quiet"],
+                             capture_output=True, text=True)  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr
+    from bench.cli import experiment_from_args, build_parser
+
+    exp = experiment_from_args(build_parser().parse_args(["run", *argv]))
+    straight = run_experiment(exp, tmp_path / "straight", quiet=True)
+    pd.testing.assert_frame_equal(runs_of(straight), runs_of(killed), check_exact=True)

@@ -34,6 +34,7 @@ of the window) gets
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -128,7 +129,6 @@ def simulate(
         raise ValueError(f"need 0 < dt < horizon, got dt={dt}, horizon={horizon}")
     r, d = SCENARIOS[scenario]
     n_samples = int(round(horizon / dt)) + 1
-    t = np.arange(n_samples) * dt
     if controller == "fuzzy-pi" and schedule is None:
         from bench.fuzzy import paper_schedule
 
@@ -140,6 +140,14 @@ def simulate(
             return simulate_exact(inst, X, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
         return simulate_delay(inst, X, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
     return simulate_sampled(inst, X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
+
+
+@functools.lru_cache(maxsize=64)
+def sample_times(n_samples: int, dt: float) -> np.ndarray:
+    """The sample grid ``k dt``, read-only and shared between calls (allocating it costs ~10 us)."""
+    t = np.arange(n_samples) * dt
+    t.flags.writeable = False
+    return t
 
 
 def finite_rows(X: np.ndarray) -> np.ndarray:
@@ -177,48 +185,171 @@ def closed_loop_matrices(A, B, C, kp, ki):
     return Acl
 
 
-def closed_loop_stable(A, B, C, kp, ki) -> np.ndarray:
-    """True where the PI loop around (A, B, C) has all eigenvalues in the open left half-plane.
+def transfer_polynomials(A, B, C) -> tuple[np.ndarray, np.ndarray]:
+    """``(den, num)`` of ``C (sI - A)^-1 B``, highest power first, ``len(num) == len(den) - 1``."""
+    den = np.poly(A)
+    # C adj(sI - A) B = det(sI - A + B C) - det(sI - A)
+    return den, (np.poly(A - np.outer(B[:, 0], C[0])) - den)[1:]
 
-    With ``ki = 0`` the integrator state does not feed back (its zero eigenvalue
-    is unobservable from y and u), so only the proportional loop is judged.
+
+@functools.lru_cache(maxsize=256)
+def _pi_loop_polynomials(a: bytes, b: bytes, c: bytes, m: int) -> np.ndarray:
+    A = np.frombuffer(a).reshape(m, m)
+    B = np.frombuffer(b).reshape(m, 1)
+    C = np.frombuffer(c).reshape(1, m)
+    den, num = transfer_polynomials(A, B, C)
+    rows = np.zeros((3, m + 2))
+    rows[0, : m + 1] = den  # s den(s)
+    rows[1, 1:-1] = num  # s num(s)
+    rows[2, 2:] = num
+    return rows
+
+
+def pi_loop_polynomials(A, B, C) -> np.ndarray:
+    """Rows ``(base, per_kp, per_ki)``: the PI loop's characteristic polynomial is ``base + kp per_kp + ki per_ki``.
+
+    With plant ``num/den`` and PI ``(kp s + ki)/s`` it is ``s den(s) + (kp s + ki) num(s)``
+    (highest power first). Cached per plant: computing it costs two eigenvalue problems.
     """
-    Acl = closed_loop_matrices(A, B, C, kp, ki)
-    Acl[ki == 0, -1, -1] = -1.0
-    return np.max(np.linalg.eigvals(Acl).real, axis=1) < 0
+    A, B, C = (np.ascontiguousarray(M, dtype=float) for M in (A, B, C))
+    return _pi_loop_polynomials(A.tobytes(), B.tobytes(), C.tobytes(), A.shape[0])
+
+
+def closed_loop_stable(A, B, C, kp, ki) -> np.ndarray:
+    """True where the PI loop around (A, B, C) has all its poles in the open left half-plane.
+
+    The Routh-Hurwitz test on the characteristic polynomial (:func:`pi_loop_polynomials`).
+    With ``ki = 0`` the integrator state does not feed back (its pole at 0 is
+    unobservable from y and u), so only the proportional loop ``den + kp num`` is judged.
+    """
+    kp = np.atleast_1d(np.asarray(kp, dtype=float))
+    ki = np.atleast_1d(np.asarray(ki, dtype=float))
+    out = np.zeros(len(kp), dtype=np.bool_)
+    _pi_hurwitz_kernel(pi_loop_polynomials(A, B, C), kp, ki, out)
+    return out
+
+
+@njit(cache=True)
+def _pi_hurwitz_kernel(rows, kp, ki, out):
+    coeffs = np.empty(rows.shape[1])
+    for i in range(len(kp)):
+        out[i] = pi_loop_hurwitz(rows, kp[i], ki[i], coeffs)
+
+
+@njit(cache=True)
+def pi_loop_hurwitz(rows, kp, ki, coeffs):
+    """Routh-Hurwitz verdict of one PI loop (rows of :func:`pi_loop_polynomials`, workspace ``coeffs``)."""
+    width = rows.shape[1]
+    if ki == 0.0:  # s (den + kp num) without its factor s
+        coeffs[0] = 0.0
+        for j in range(width - 1):
+            coeffs[j + 1] = rows[0, j] + kp * rows[1, j]
+    else:
+        for j in range(width):
+            coeffs[j] = rows[0, j] + kp * rows[1, j] + ki * rows[2, j]
+    return hurwitz(coeffs)
+
+
+@njit(cache=True)
+def hurwitz(p):
+    """True where every root of the real polynomial ``p`` (highest power first, leading zeros
+    allowed) has a negative real part: the first column of the Routh array is all positive.
+
+    A zero in that column means a root on the imaginary axis or to its right.
+    """
+    first = 0
+    while first < len(p) and p[first] == 0.0:
+        first += 1
+    deg = len(p) - 1 - first
+    if deg < 0:
+        return False
+    sign = 1.0 if p[first] > 0 else -1.0
+    half = deg // 2 + 2
+    upper = np.zeros(half)  # Routh rows, padded with zeros
+    lower = np.zeros(half)
+    for j in range(deg + 1):
+        if j % 2 == 0:
+            upper[j // 2] = sign * p[first + j]
+        else:
+            lower[j // 2] = sign * p[first + j]
+    for _ in range(deg):
+        if not lower[0] > 0.0:
+            return False
+        ratio = upper[0] / lower[0]
+        for j in range(half - 1):
+            upper[j] = upper[j + 1] - ratio * lower[j + 1]
+        upper[half - 1] = 0.0
+        upper, lower = lower, upper
+    return True
+
+
+# Pade(13) coefficients and the 1-norm up to which it is accurate to unit roundoff (Higham 2005)
+PADE13 = np.array([64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+                   129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+                   40840800.0, 960960.0, 16380.0, 182.0, 1.0])  # fmt: skip
+THETA13 = 5.371920351148152
+
+
+@njit(cache=True)
+def _matmul(A, B, out):
+    s = A.shape[0]
+    for a in range(s):
+        for b in range(s):
+            acc = 0.0
+            for k in range(s):
+                acc += A[a, k] * B[k, b]
+            out[a, b] = acc
+
+
+@njit(cache=True)
+def expm_small(M):
+    """Matrix exponential of a small square matrix: Pade(13) with scaling and squaring (Higham 2005).
+
+    In numba, so that a single candidate does not pay scipy's dispatch; agrees
+    with ``scipy.linalg.expm`` to a few units of roundoff.
+    """
+    s = M.shape[0]
+    norm = 0.0
+    for b in range(s):
+        col = 0.0
+        for a in range(s):
+            col += abs(M[a, b])
+        norm = max(norm, col)
+    squarings = 0
+    if norm > THETA13:
+        squarings = int(math.ceil(math.log2(norm / THETA13)))
+    A = M / 2.0**squarings
+    A2 = np.empty((s, s))
+    A4 = np.empty((s, s))
+    A6 = np.empty((s, s))
+    _matmul(A, A, A2)
+    _matmul(A2, A2, A4)
+    _matmul(A4, A2, A6)
+    c = PADE13
+    W = c[13] * A6 + c[11] * A4 + c[9] * A2
+    inner = np.empty((s, s))
+    _matmul(A6, W, inner)
+    W = inner + c[7] * A6 + c[5] * A4 + c[3] * A2 + c[1] * np.eye(s)
+    U = np.empty((s, s))
+    _matmul(A, W, U)
+    Z = c[12] * A6 + c[10] * A4 + c[8] * A2
+    _matmul(A6, Z, inner)
+    V = inner + c[6] * A6 + c[4] * A4 + c[2] * A2 + c[0] * np.eye(s)
+    E = np.linalg.solve(V - U, V + U)
+    for _ in range(squarings):
+        _matmul(E, E, inner)
+        E[:, :] = inner
+    return E
 
 
 def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     """Fixed PI around a delay-free LTI plant, exact at the samples."""
-    n = len(X)
-    t = np.arange(n_samples) * dt
-    integrals, Y, U = _allocate(n, n_samples, store)
-    stable = finite_rows(X)
-    if stable.any():
-        kp, ki = X[stable, 0], X[stable, 1]
-        stable[stable] = closed_loop_stable(inst.A, inst.B, inst.C, kp, ki)
-    idx = np.flatnonzero(stable)
-    if len(idx):
-        kp, ki = X[idx, 0], X[idx, 1]
-        Acl = closed_loop_matrices(inst.A, inst.B, inst.C, kp, ki)
-        m1 = Acl.shape[1]
-        M = np.zeros((len(idx), m1 + 1, m1 + 1))
-        M[:, :m1, :m1] = Acl * dt
-        M[:, : m1 - 1, m1] = inst.B[:, 0][None] * (kp[:, None] * r + d) * dt
-        M[:, m1 - 1, m1] = r * dt
-        with np.errstate(all="ignore"):
-            E = scipy.linalg.expm(M)
-        ok = np.all(np.isfinite(E.reshape(len(idx), -1)), axis=1)
-        stable[idx[~ok]] = False
-        idx, E, kp, ki = idx[ok], E[ok], kp[ok], ki[ok]
-        Ad = np.ascontiguousarray(E[:, :m1, :m1])
-        bd = np.ascontiguousarray(E[:, :m1, m1])
-        out = np.empty((len(idx), 4))
-        Ys, Us = (np.empty((len(idx), n_samples)), np.empty((len(idx), n_samples))) if store else (Y, U)
-        _exact_kernel(Ad, bd, inst.C[0].copy(), kp, ki, r, n_samples, dt, store, Ys, Us, out)
-        integrals[idx] = out
-        if store:
-            Y[idx], U[idx] = Ys, Us
+    t = sample_times(n_samples, dt)
+    integrals, Y, U = _allocate(len(X), n_samples, store)
+    stable = np.empty(len(X), dtype=np.bool_)
+    A, b, c = (np.ascontiguousarray(v, dtype=float) for v in (inst.A, inst.B[:, 0], inst.C[0]))
+    _exact_kernel(A, b, c, pi_loop_polynomials(inst.A, inst.B, inst.C), np.ascontiguousarray(X), r, d, n_samples, dt,
+                  store, Y, U, integrals, stable)  # fmt: skip
     return _result(t, integrals, stable, Y, U, r, d, store)
 
 
@@ -228,41 +359,174 @@ def trapezoid_weight(k, n_samples, dt):
     return 0.5 * dt if (k == 0 or k == n_samples - 1) else dt
 
 
+# candidates per block of the exact recursion: its state stays in the L1 cache
+EXACT_BLOCK = 128
+# narrower blocks run the fused loop (no SIMD gain below a few vector widths)
+SIMD_WIDTH = 8
+
+
 @njit(cache=True)
-def _exact_kernel(Ad, bd, c, kp, ki, r, n_samples, dt, store, Y, U, out):
-    n, s = bd.shape
-    m = s - 1
-    z = np.empty(s)
-    zn = np.empty(s)
+def exact_discretisation(A, b, c, kp, ki, r, d, dt, Ad, bd):
+    """ZOH of the PI loops: ``z[k+1] = Ad z[k] + bd`` with ``z = [x, integral of e]``, exact for steps.
+
+    ``expm([[Acl, g], [0, 0]] dt)`` per candidate, ``g = [b (kp r + d), r]``; written
+    candidate-last (``Ad`` (s, s, n), ``bd`` (s, n)) for the recursion. Returns the
+    mask of finite discretisations.
+    """
+    m = len(b)
+    s = m + 1
+    M = np.zeros((s + 1, s + 1))
+    ok = np.ones(len(kp), dtype=np.bool_)
+    for i in range(len(kp)):
+        for a in range(m):
+            for j in range(m):
+                M[a, j] = (A[a, j] - kp[i] * b[a] * c[j]) * dt
+            M[a, m] = ki[i] * b[a] * dt
+            M[a, s] = b[a] * (kp[i] * r + d) * dt
+        for j in range(m):
+            M[m, j] = -c[j] * dt
+        M[m, s] = r * dt
+        E = expm_small(M)
+        for a in range(s):
+            for j in range(s):
+                Ad[a, j, i] = E[a, j]
+                ok[i] = ok[i] and math.isfinite(E[a, j])
+            bd[a, i] = E[a, s]
+            ok[i] = ok[i] and math.isfinite(E[a, s])
+    return ok
+
+
+@njit(cache=True)
+def _exact_kernel(A, b, c, polys, X, r, d, n_samples, dt, store, Y, U, integrals, stable):
+    """Stability, discretisation and recursion of every candidate; fills ``integrals`` and ``stable``."""
+    coeffs = np.empty(polys.shape[1])
+    for i in range(X.shape[0]):
+        stable[i] = (math.isfinite(X[i, 0]) and math.isfinite(X[i, 1])
+                     and pi_loop_hurwitz(polys, X[i, 0], X[i, 1], coeffs))  # fmt: skip
+    idx = np.flatnonzero(stable)
+    n = len(idx)
+    s = len(b) + 1
+    kp = np.empty(n)
+    ki = np.empty(n)
     for i in range(n):
-        z[:] = 0.0
-        ise = iae = itae = itse = 0.0
-        for k in range(n_samples):
+        kp[i] = X[idx[i], 0]
+        ki[i] = X[idx[i], 1]
+    Ad = np.empty((s, s, n))
+    bd = np.empty((s, n))
+    ok = exact_discretisation(A, b, c, kp, ki, r, d, dt, Ad, bd)
+    out = np.empty((n, 4))
+    Ys = np.empty((n, n_samples)) if store else Y
+    Us = np.empty((n, n_samples)) if store else U
+    for start in range(0, n, EXACT_BLOCK):
+        stop = min(start + EXACT_BLOCK, n)
+        Adb, bdb, kpb, kib, outb = Ad[:, :, start:stop], bd[:, start:stop], kp[start:stop], ki[start:stop], out[start:stop]
+        Yb, Ub = (Ys[start:stop], Us[start:stop]) if store else (Y, U)
+        # Two loop orders with the same arithmetic per candidate: a block wide enough for SIMD
+        # runs one simple pass per operation (the loop vectoriser gives up on a fused body
+        # touching this many arrays); a narrow one runs a fused body, with a literal state
+        # size so that numba unrolls the small matrix product. Literal flags drop the stores.
+        if store:
+            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, True, Yb, Ub, outb)
+        elif stop - start >= SIMD_WIDTH and s == 3:
+            _exact_passes(Adb, bdb, c, r, n_samples, dt, 3, True, outb)
+        elif stop - start >= SIMD_WIDTH:
+            _exact_passes(Adb, bdb, c, r, n_samples, dt, s, False, outb)
+        elif s == 3:
+            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, 3, False, Yb, Ub, outb)
+        else:
+            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, False, Yb, Ub, outb)
+    for i in range(n):
+        if not ok[i]:
+            stable[idx[i]] = False
+            continue
+        integrals[idx[i]] = out[i]
+        if store:
+            Y[idx[i]] = Ys[i]
+            U[idx[i]] = Us[i]
+
+
+@njit(cache=True, inline="always")
+def _exact_passes(Ad, bd, c, r, n_samples, dt, s, unrolled, out):
+    """The recursion for a block of candidates, one pass over the block per operation.
+
+    No candidate's arithmetic depends on another's or on the block's width, so a
+    candidate gets bit-identical results whatever batch it is evaluated in.
+    """
+    n = bd.shape[1]
+    m = s - 1
+    z = np.zeros((s, n))
+    zn = np.empty((s, n))
+    e = np.empty(n)
+    acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    for k in range(n_samples):
+        w = trapezoid_weight(k, n_samples, dt)
+        tk = k * dt
+        for i in range(n):
             y = 0.0
             for j in range(m):
-                y += c[j] * z[j]
+                y += c[j] * z[j, i]
+            e[i] = r - y
+        for i in range(n):
+            ei = e[i]
+            ae = abs(ei)
+            acc[0, i] += w * ei * ei
+            acc[1, i] += w * ae
+            acc[2, i] += w * tk * ae
+            acc[3, i] += w * tk * ei * ei
+        if unrolled:  # literal s: the product over j unrolls, one pass per row
+            for a in range(s):
+                for i in range(n):
+                    v = bd[a, i]
+                    for j in range(s):
+                        v += Ad[a, j, i] * z[j, i]
+                    zn[a, i] = v
+        else:  # one pass per matrix entry, the same sums in the same order
+            for a in range(s):
+                for i in range(n):
+                    zn[a, i] = bd[a, i]
+                for j in range(s):
+                    for i in range(n):
+                        zn[a, i] += Ad[a, j, i] * z[j, i]
+        z, zn = zn, z
+    for i in range(n):
+        for q in range(4):
+            out[i, q] = acc[q, i]
+
+
+@njit(cache=True, inline="always")
+def _exact_fused(Ad, bd, c, kp, ki, r, n_samples, dt, s, store, Y, U, out):
+    """The recursion for a block of candidates, one fused body per candidate (same arithmetic as
+    :func:`_exact_passes`); stores the trajectories when ``store``."""
+    n = bd.shape[1]
+    m = s - 1
+    z = np.zeros((s, n))
+    zn = np.empty((s, n))
+    acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    for k in range(n_samples):
+        w = trapezoid_weight(k, n_samples, dt)
+        tk = k * dt
+        for i in range(n):
+            y = 0.0
+            for j in range(m):
+                y += c[j] * z[j, i]
             e = r - y
-            w = trapezoid_weight(k, n_samples, dt)
-            tk = k * dt
-            ae = abs(e)
-            ise += w * e * e
-            iae += w * ae
-            itae += w * tk * ae
-            itse += w * tk * e * e
             if store:
                 Y[i, k] = y
-                U[i, k] = kp[i] * e + ki[i] * z[m]
+                U[i, k] = kp[i] * e + ki[i] * z[m, i]
+            ae = abs(e)
+            acc[0, i] += w * e * e
+            acc[1, i] += w * ae
+            acc[2, i] += w * tk * ae
+            acc[3, i] += w * tk * e * e
             for a in range(s):
-                acc = bd[i, a]
-                for b in range(s):
-                    acc += Ad[i, a, b] * z[b]
-                zn[a] = acc
-            for a in range(s):
-                z[a] = zn[a]
-        out[i, 0] = ise
-        out[i, 1] = iae
-        out[i, 2] = itae
-        out[i, 3] = itse
+                v = bd[a, i]
+                for j in range(s):
+                    v += Ad[a, j, i] * z[j, i]
+                zn[a, i] = v
+        z, zn = zn, z
+    for i in range(n):
+        for q in range(4):
+            out[i, q] = acc[q, i]
 
 
 # --------------------------------------------------------------------------- LTI with input delay
@@ -363,7 +627,7 @@ def schur_stable(coeffs) -> np.ndarray:
 def simulate_delay(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     """Fixed (continuous) PI around an LTI plant with an input delay; see the module docstring."""
     n = len(X)
-    t = np.arange(n_samples) * dt
+    t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(n, n_samples, store)
     nd = delay_in_samples(inst.delay, dt)
     stable = finite_rows(X)
@@ -476,7 +740,7 @@ def controller_rows(X: np.ndarray) -> np.ndarray:
 def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store) -> Simulation:
     """Digital (scheduled) PI around the ZOH-discretised LTI plant, with delay and actuator limit."""
     n = len(X)
-    t = np.arange(n_samples) * dt
+    t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(n, n_samples, store)
     stable = finite_rows(X)
     nd = delay_in_samples(inst.delay, dt)

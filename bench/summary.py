@@ -287,4 +287,4 @@ def ecdf_curves(hits: pd.DataFrame, width: int, n_points: int = 60) -> pd.DataFr
                  "precision": str(precision), "evals": int(e), "fraction": float(f)}  # fmt: skip
                 for e, f in zip(grid, fraction)
             ]
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=["objective", "scenario", "tuner", "precision", "evals", "fraction"])

@@ -186,3 +186,10 @@ def test_tuner_parameters_are_type_checked_before_any_work():
     with pytest.raises(UsageError, match="has no parameter 'particles'; valid: n_particles"):
         small_experiment(tuners=[{"name": "pso", "params": {"particles": 3}}])
     assert small_experiment(tuners=[{"name": "pso", "params": {"w": 1}}]).tuners[0].params == {"w": 1}
+
+
+def test_a_run_in_which_every_case_failed_still_reports(tmp_path, install_plugin):
+    install_plugin("tunebench_exploding", FAILING_PLUGIN, {"tunebench.tuners": {"exploding": "tunebench_exploding:Exploding"}})
+    out = run_experiment(small_experiment(tuners=["exploding"], plants=["stepper"], seeds=2), tmp_path / "run", quiet=True)
+    report = (out / "report.md").read_text()
+    assert "RuntimeError: boom" in report

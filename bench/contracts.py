@@ -148,6 +148,8 @@ class Plant(ABC):
     """A plant family; its dataclass fields are the parameters of its spec string."""
 
     name: ClassVar[str]
+    # True for families whose parameters name the member (A&H batch): the spec shows them all
+    spec_shows_defaults: ClassVar[bool] = False
 
     @abstractmethod
     def instance(self, rng: np.random.Generator | None = None) -> PlantInstance:
@@ -165,11 +167,11 @@ class Plant(ABC):
 
     @property
     def spec(self) -> str:
-        """Canonical spec string: the name plus the parameters that differ from the defaults."""
+        """Canonical spec string: the name plus the parameters that differ from the defaults (or all of them)."""
         changed = {
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)
-            if f.init and getattr(self, f.name) != f.default
+            if f.init and (self.spec_shows_defaults or getattr(self, f.name) != f.default)
         }
         return format_spec(self.name, changed)
 

@@ -94,6 +94,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
         row["tuner_params"] = json.dumps(tuner.get_params(), sort_keys=True, default=str)
         problem = Problem(inst, objective=case.objective, budget=exp.budget, bounds=tuner.search_box(inst),
                           controller=tuner.controller, scenario=exp.scenario)  # fmt: skip
+        warm_kernels(inst, tuner.controller, exp.scenario)  # keep numba's first-call loading out of the timing
         result = run_tuner(tuner, problem, seeding.tuner_rng(exp.root_seed, case.seed, case.plant, case.objective, case.tuner))
     except Exception as exc:  # noqa: BLE001 - a case that cannot even be set up is an error row
         row.update(error_record(f"{type(exc).__name__}: {exc}"))
@@ -213,14 +214,18 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool) -> 
 
 def warm_up(exp: Experiment) -> None:
     """Compile (or load from numba's cache) every kernel once in this process, before the workers start."""
+    kinds = {make_tuner(e.name, **e.params).controller for e in exp.tuners}
     for spec in exp.plants:
-        inst = exp.instance(spec)
-        kinds = {e.name: make_tuner(e.name, **e.params).controller for e in exp.tuners}
-        for kind in set(kinds.values()):
-            x = np.array([list(inst.hand_gains) + [1.0] * (len(CONTROLLER_PARAMS[kind]) - 2)])
-            from bench.engine import simulate
+        for kind in kinds:
+            warm_kernels(exp.instance(spec), kind, exp.scenario)
 
-            simulate(inst, x, controller=kind, horizon=10 * inst.dt, scenario=exp.scenario)
+
+def warm_kernels(inst, kind: str, scenario: str) -> None:
+    """A ten-sample simulation: loads the kernels (and the fuzzy tables) a case will use."""
+    from bench.engine import simulate
+
+    x = np.array([list(inst.hand_gains) + [1.0] * (len(CONTROLLER_PARAMS[kind]) - 2)])
+    simulate(inst, x, controller=kind, horizon=10 * inst.dt, scenario=scenario)
 
 
 @contextlib.contextmanager

@@ -181,6 +181,8 @@ def lti_instance(spec, model: Factored, *, horizon, dt, hand, scale, bounds=None
 class AstromFamily(Plant):
     """Base of the A&H families: subclasses give their nominal :class:`Factored` model."""
 
+    spec_shows_defaults = True  # "ah-fotd:T=1", not "ah-fotd": the parameter names the batch member
+
     def model(self) -> Factored:
         """The nominal factored model."""
         raise NotImplementedError

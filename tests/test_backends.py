@@ -79,3 +79,20 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, no_report):
     exp = experiment_from_args(build_parser().parse_args(["run", *argv]))
     straight = run_experiment(exp, tmp_path / "straight", quiet=True)
     pd.testing.assert_frame_equal(runs_of(straight), runs_of(killed), check_exact=True)
+
+
+def test_ctrl_c_stops_keeps_the_finished_cases_and_says_how_to_resume(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--tuners", "random-search", "--plants", "stepper",
+                             "--seeds", "40", "--budget", "400", "--n-jobs", "1", "--out", str(out), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (out / "cases").exists() and len(list((out / "cases").glob("*.pkl"))) >= 2:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert f"--resume {out}" in err
+    assert len(list((out / "cases").glob("*.pkl"))) >= 2

@@ -655,6 +655,7 @@ def _delay_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, store, Y, 
         ki = P[i, 1]
         x[:] = 0.0
         buf[:] = 0.0
+        head = tail = 0  # where u[k] goes, where u[k - nd] is
         integ = 0.0
         e_prev = 0.0
         ise = iae = itae = itse = 0.0
@@ -680,15 +681,17 @@ def _delay_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, store, Y, 
             if store:
                 Y[i, k] = y
                 U[i, k] = u
-            buf[k % ring] = u
+            buf[head] = u  # ring positions by increment: an integer division per sample costs ~25%
             # the plant sees (u + d)(t - delay): zero before the delay (u and d jump at t = 0),
             # then linear between samples k - nd and k - nd + 1, both already computed
             if k >= nd:
-                left = buf[(k - nd) % ring]
-                slope = buf[(k - nd + 1) % ring] - left
+                left = buf[tail]
+                tail = tail + 1 if tail + 1 < ring else 0
+                slope = buf[tail] - left
                 left += d
             else:
                 left = slope = 0.0
+            head = head + 1 if head + 1 < ring else 0
             for a in range(m):
                 acc = G0[a] * left + G1[a] * slope
                 for b in range(m):
@@ -771,6 +774,26 @@ def bilinear(T, x0, dx, y0, dy, x, y):
 
 
 @njit(cache=True, inline="always")
+def bilinear_pair(Tp, Ti, x0, dx, y0, dy, x, y):
+    """:func:`bilinear` in two tables on the same grid, the cell and weights found once."""
+    nx, ny = Tp.shape
+    fx = min(max((x - x0) / dx, 0.0), nx - 1.0)
+    fy = min(max((y - y0) / dy, 0.0), ny - 1.0)
+    i = min(int(fx), nx - 2) if nx > 1 else 0
+    j = min(int(fy), ny - 2) if ny > 1 else 0
+    ax = fx - i
+    ay = fy - j
+    if nx == 1 and ny == 1:
+        return Tp[0, 0], Ti[0, 0]
+    w00 = (1 - ax) * (1 - ay)
+    w10 = ax * (1 - ay)
+    w01 = (1 - ax) * ay
+    w11 = ax * ay
+    return (Tp[i, j] * w00 + Tp[i + 1, j] * w10 + Tp[i, j + 1] * w01 + Tp[i + 1, j + 1] * w11,
+            Ti[i, j] * w00 + Ti[i + 1, j] * w10 + Ti[i, j + 1] * w01 + Ti[i + 1, j + 1] * w11)  # fmt: skip
+
+
+@njit(cache=True, inline="always")
 def pi_step(e, e_prev, integ, p, scheduled, geometry, Tp, Ti, dt, u_limit):
     """One sample of the digital (scheduled) PI; returns ``(u, new integral)``.
 
@@ -783,8 +806,9 @@ def pi_step(e, e_prev, integ, p, scheduled, geometry, Tp, Ti, dt, u_limit):
     ki = p[1]
     if scheduled:
         ec = (e - e_prev) / dt
-        kp = kp * bilinear(Tp, geometry[0], geometry[1], geometry[2], geometry[3], p[2] * e, p[3] * ec) / 3.0
-        ki = ki * bilinear(Ti, geometry[0], geometry[1], geometry[2], geometry[3], p[2] * e, p[3] * ec) / 3.0
+        mp, mi = bilinear_pair(Tp, Ti, geometry[0], geometry[1], geometry[2], geometry[3], p[2] * e, p[3] * ec)
+        kp = kp * mp / 3.0
+        ki = ki * mi / 3.0
     v = kp * e + integ
     u = min(max(v, -u_limit), u_limit)
     if u == v or (v > u and e < 0) or (v < u and e > 0):
@@ -800,65 +824,76 @@ def still_growing(late_max, last_max, amplitude):
 
 @njit(cache=True)
 def _sampled_kernel(Phi, Gam, c, P, stable, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, store, Y, U, out):
-    n = P.shape[0]
+    x = np.empty(Phi.shape[0])
+    xn = np.empty(Phi.shape[0])
+    buf = np.zeros(max(nd, 1))
+    for i in range(P.shape[0]):
+        if not stable[i]:
+            continue
+        # a literal flag lets the compiler drop the schedule lookup of a fixed PI
+        if scheduled:
+            ok = _sampled_candidate(Phi, Gam, c, P[i], True, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
+                                    store, Y, U, out, i, x, xn, buf)  # fmt: skip
+        else:
+            ok = _sampled_candidate(Phi, Gam, c, P[i], False, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
+                                    store, Y, U, out, i, x, xn, buf)  # fmt: skip
+        stable[i] = ok
+
+
+@njit(cache=True, inline="always")
+def _sampled_candidate(Phi, Gam, c, p, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
+                       store, Y, U, out, i, x, xn, buf):  # fmt: skip
+    """One sampled-data run; writes the integrals to ``out[i]`` and returns whether it is stable."""
     m = Phi.shape[0]
     amplitude = max(abs(r), abs(d), 1e-12)
     window = max(n_samples // 10, 1)
-    x = np.empty(m)
-    xn = np.empty(m)
-    buf = np.zeros(max(nd, 1))
-    for i in range(n):
-        if not stable[i]:
-            continue
-        x[:] = 0.0
-        buf[:] = 0.0
-        pos = 0
-        integ = 0.0
-        e_prev = r
-        ise = iae = itae = itse = 0.0
-        late_max = last_max = 0.0
-        diverged = False
-        for k in range(n_samples):
-            y = 0.0
-            for j in range(m):
-                y += c[j] * x[j]
-            if not (abs(y) < DIVERGENCE * amplitude):
-                diverged = True
-                break
-            e = r - y
-            w = trapezoid_weight(k, n_samples, dt)
-            tk = k * dt
-            ae = abs(e)
-            ise += w * e * e
-            iae += w * ae
-            itae += w * tk * ae
-            itse += w * tk * e * e
-            if k >= n_samples - window:
-                last_max = max(last_max, ae)
-            elif k >= n_samples - 2 * window:
-                late_max = max(late_max, ae)
-            u, integ = pi_step(e, e_prev if k > 0 else e, integ, P[i], scheduled, geometry, Tp, Ti, dt, u_limit)
-            if store:
-                Y[i, k] = y
-                U[i, k] = u
-            if nd > 0:
-                u_in = buf[pos]
-                buf[pos] = u + d
-                pos = (pos + 1) % nd
-            else:
-                u_in = u + d
-            for a in range(m):
-                acc = Gam[a] * u_in
-                for b in range(m):
-                    acc += Phi[a, b] * x[b]
-                xn[a] = acc
-            for a in range(m):
-                x[a] = xn[a]
-            e_prev = e
-        if diverged or still_growing(late_max, last_max, amplitude):
-            stable[i] = False
-            continue
-        out[i, 0] = ise
-        out[i, 1] = iae
-        out[i, 2] = itae
-        out[i, 3] = itse
+    x[:] = 0.0
+    buf[:] = 0.0
+    pos = 0
+    integ = 0.0
+    e_prev = r
+    ise = iae = itae = itse = 0.0
+    late_max = last_max = 0.0
+    for k in range(n_samples):
+        y = 0.0
+        for j in range(m):
+            y += c[j] * x[j]
+        if not (abs(y) < DIVERGENCE * amplitude):
+            return False
+        e = r - y
+        w = trapezoid_weight(k, n_samples, dt)
+        tk = k * dt
+        ae = abs(e)
+        ise += w * e * e
+        iae += w * ae
+        itae += w * tk * ae
+        itse += w * tk * e * e
+        if k >= n_samples - window:
+            last_max = max(last_max, ae)
+        elif k >= n_samples - 2 * window:
+            late_max = max(late_max, ae)
+        u, integ = pi_step(e, e_prev if k > 0 else e, integ, p, scheduled, geometry, Tp, Ti, dt, u_limit)
+        if store:
+            Y[i, k] = y
+            U[i, k] = u
+        if nd > 0:
+            u_in = buf[pos]
+            buf[pos] = u + d
+            pos = pos + 1 if pos + 1 < nd else 0
+        else:
+            u_in = u + d
+        for a in range(m):
+            acc = Gam[a] * u_in
+            for b in range(m):
+                acc += Phi[a, b] * x[b]
+            xn[a] = acc
+        for a in range(m):
+            x[a] = xn[a]
+        e_prev = e
+    if still_growing(late_max, last_max, amplitude):
+        return False
+    out[i, 0] = ise
+    out[i, 1] = iae
+    out[i, 2] = itae
+    out[i, 3] = itse
+    return True

@@ -1,25 +1,70 @@
-"""``tunebench perf``: time the engine against python-control in one process.
+"""``tunebench perf``: time the simulation engine against straightforward baselines, in one process.
 
-Each case is timed after a warm-up, as the median of several repeats; the
-baseline is python-control's ``step_response`` plus the same trapezoid
-integrals on the same grid, one candidate at a time, timed in the same run.
+Each case times :func:`bench.engine.simulate` after a warm-up, as the median of
+several repeats, and a baseline of the same loop one candidate at a time in the
+same run, so the speed-up is a ratio measured under the same machine load:
+
+* LTI cases: python-control's ``step_response`` plus the same trapezoid ITSE on
+  the same grid;
+* the others: the same recursion written as a plain Python/numpy loop over the
+  samples (:func:`delay_loop_itse`, :func:`sampled_loop_itse`,
+  :func:`grinding_loop_itse`), which also checks the kernels' arithmetic.
+
+``max_rel_err`` is the largest relative ITSE difference from the baseline over
+the candidates the baseline ran. Candidates are drawn in the plant's box and
+kept only if stable, so no case is flattered by early exits. Numba's compile
+time (first calls with an empty cache) and its warm time from the on-disk cache
+are measured in fresh subprocesses.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from bench import engine
+from bench.contracts import delay_in_samples
 from bench.registry import make_plant
 
-STEPPER_DT = 2e-5  # 10,001 samples over the 0.2 s window
+STEPPER_DT = 2e-5  # 10,001 samples over the stepper's 0.2 s window
+ITSE = engine.INTEGRALS.index("ITSE")
 
 
-def median_time(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls, after one warm-up call."""
+@dataclass(frozen=True)
+class Case:
+    """One timed configuration: plant spec, controller, batch, and the targets of issue 6."""
+
+    name: str
+    plant: str
+    controller: str
+    batch: int
+    baseline: str
+    dt: float | None = None  # None: the plant's own grid
+    max_ns: float | None = None  # ns per sample per candidate
+    max_us_per_call: float | None = None
+    min_speedup: float | None = None
+
+
+CASES = (
+    Case("lti-single", "stepper", "pi", 1, "python-control step_response", STEPPER_DT, max_us_per_call=150.0),
+    Case("lti-batch64", "stepper", "pi", 64, "python-control step_response", STEPPER_DT, max_ns=8.0, min_speedup=300.0),
+    Case("lti-batch1024", "stepper", "pi", 1024, "python-control step_response", STEPPER_DT),
+    Case("delay-batch64", "ah-fotd:T=1", "pi", 64, "numpy loop", max_ns=10.0),
+    Case("fuzzy-batch64", "stepper", "fuzzy-pi", 64, "numpy loop", STEPPER_DT, max_ns=30.0),
+    Case("grinding-batch64", "grinding", "pi", 64, "numpy loop", max_ns=30.0),
+)
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall time (s) of ``fn()`` over ``repeats`` calls, after one warm-up call."""
     fn()
     times = []
     for _ in range(repeats):
@@ -29,43 +74,232 @@ def median_time(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
-def control_itse(inst, kp: float, ki: float, t: np.ndarray) -> float:
-    """The baseline: python-control step response of one candidate, ITSE by the trapezoid rule."""
-    import control
+def stable_candidates(inst, controller: str, batch: int, dt: float, rng: np.random.Generator) -> np.ndarray:
+    """``batch`` candidates drawn uniformly in the controller's box, all of them stable loops."""
+    if controller == "fuzzy-pi":
+        from bench.fuzzy import fuzzy_box
 
-    loop = control.feedback(control.tf([kp, ki], [1.0, 0.0]) * control.ss2tf(inst.ss), 1)
-    e = 1.0 - np.squeeze(control.step_response(loop, T=t).outputs)
+        lo, hi = fuzzy_box(inst)
+    else:
+        lo, hi = inst.bounds
+    kept = np.empty((0, len(lo)))
+    while len(kept) < batch:
+        X = rng.uniform(lo, hi, size=(max(2 * batch, 16), len(lo)))
+        sim = engine.simulate(inst, X, controller=controller, dt=dt)
+        kept = np.vstack([kept, X[sim.stable]])
+    return kept[:batch]
+
+
+# --------------------------------------------------------------------------- baselines
+
+
+def trapezoid_itse(t: np.ndarray, e: np.ndarray) -> float:
+    """ITSE by the trapezoid rule on the sample grid."""
     return float(np.trapezoid(t * e * e, t))
 
 
-def lti_case(name: str, batch: int, repeats: int, baseline_repeats: int) -> dict:
-    inst = make_plant("stepper").instance()
-    X = np.random.default_rng(0).uniform([1.0, 1.0], [100.0, 1000.0], size=(batch, 2))
-    n_samples = int(round(inst.horizon / STEPPER_DT)) + 1
-    t = np.arange(n_samples) * STEPPER_DT
-    ours = median_time(lambda: engine.simulate(inst, X, dt=STEPPER_DT), repeats) / batch
-    base = median_time(lambda: control_itse(inst, *X[0], t), baseline_repeats)
-    itse = engine.simulate(inst, X[:1], dt=STEPPER_DT).integrals[0, 3]
-    ref = control_itse(inst, *X[0], t)
-    return {
-        "case": name, "samples": n_samples, "batch": batch,
+def control_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
+    """python-control step response of one fixed PI loop, ITSE by the trapezoid rule."""
+    import control
+
+    kp, ki = x[:2]
+    t = np.arange(n_samples) * dt
+    loop = control.feedback(control.tf([kp, ki], [1.0, 0.0]) * control.ss2tf(inst.ss), 1)
+    return trapezoid_itse(t, 1.0 - np.squeeze(control.step_response(loop, T=t).outputs))
+
+
+def delay_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
+    """The delay path's recursion (first-order hold, trapezoidal PI), one sample at a time."""
+    kp, ki = x[:2]
+    Phi, G0, G1 = engine.foh(inst.A, inst.B, dt)
+    c = inst.C[0]
+    nd = delay_in_samples(inst.delay, dt)
+    state = np.zeros(len(Phi))
+    u = np.zeros(n_samples)
+    e = np.zeros(n_samples)
+    integral = 0.0
+    for k in range(n_samples):
+        e[k] = 1.0 - c @ state
+        if k > 0:
+            integral += 0.5 * dt * (e[k - 1] + e[k])
+        u[k] = kp * e[k] + ki * integral
+        left, slope = (u[k - nd], u[k - nd + 1] - u[k - nd]) if k >= nd else (0.0, 0.0)
+        state = Phi @ state + G0 * left + G1 * slope
+    return trapezoid_itse(np.arange(n_samples) * dt, e)
+
+
+def table_lookup(T: np.ndarray, x0: float, dx: float, y0: float, dy: float, x: float, y: float) -> float:
+    """Bilinear interpolation in ``T`` on a uniform grid, inputs clipped to the table."""
+    fx = min(max((x - x0) / dx, 0.0), T.shape[0] - 1.0)
+    fy = min(max((y - y0) / dy, 0.0), T.shape[1] - 1.0)
+    i, j = min(int(fx), T.shape[0] - 2), min(int(fy), T.shape[1] - 2)
+    ax, ay = fx - i, fy - j
+    return float(T[i, j] * (1 - ax) * (1 - ay) + T[i + 1, j] * ax * (1 - ay)
+                 + T[i, j + 1] * (1 - ax) * ay + T[i + 1, j + 1] * ax * ay)  # fmt: skip
+
+
+def scheduled_pi(e, e_prev, integral, x, schedule, dt, u_limit):
+    """One sample of the digital PI (gain-scheduled when ``schedule`` is given); ``(u, new integral)``."""
+    kp, ki = x[0], x[1]
+    if schedule is not None:
+        (e0, e1), (c0, c1) = schedule.e_range, schedule.ec_range
+        ne, nc = schedule.kp_table.shape
+        grid = (e0, (e1 - e0) / (ne - 1), c0, (c1 - c0) / (nc - 1))
+        E, EC = x[2] * e, x[3] * (e - e_prev) / dt
+        kp = kp * table_lookup(schedule.kp_table, *grid, E, EC) / 3.0
+        ki = ki * table_lookup(schedule.ki_table, *grid, E, EC) / 3.0
+    v = kp * e + integral
+    u = min(max(v, -u_limit), u_limit)
+    if u == v or (v > u and e < 0) or (v < u and e > 0):  # conditional integration
+        integral += ki * e * dt
+    return u, integral
+
+
+def sampled_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
+    """The fuzzy PI around the ZOH plant (no delay here), one sample at a time."""
+    from bench.fuzzy import paper_schedule
+
+    schedule = paper_schedule()
+    Phi, Gam = engine.zoh(inst.A, inst.B, dt)
+    c = inst.C[0]
+    state = np.zeros(len(Phi))
+    e = np.zeros(n_samples)
+    integral = 0.0
+    for k in range(n_samples):
+        e[k] = 1.0 - c @ state
+        u, integral = scheduled_pi(e[k], e[k - 1] if k > 0 else e[k], integral, x, schedule, dt, inst.u_limit)
+        state = Phi @ state + Gam * u
+    return trapezoid_itse(np.arange(n_samples) * dt, e)
+
+
+def grinding_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
+    """The grinding servo (contact switching, filtered noisy force, current limit), one sample at a time."""
+    model = inst.nonlinear
+    Pc, Gc, Pf, Gf = model.discretised(dt)
+    t = np.arange(n_samples) * dt
+    surface, noise = model.surface(t), model.noise(n_samples)
+    ix, i_force = 2, 4  # tool position, filtered force (plants.grinding state layout)
+    state = np.zeros(len(Pc))
+    e = np.zeros(n_samples)
+    e_meas_prev, integral = 0.0, 0.0
+    for k in range(n_samples):
+        penetration = state[ix] - surface[k]
+        contact = penetration >= 0.0
+        e[k] = 1.0 - (model.k_c / model.F_nom * penetration if contact else 0.0)
+        e_meas = 1.0 - state[i_force] / model.F_nom
+        u, integral = scheduled_pi(e_meas, e_meas_prev if k > 0 else e_meas, integral, x, None, dt, model.u_limit)
+        Phi, Gam = (Pc, Gc) if contact else (Pf, Gf)
+        state = Phi @ state + Gam @ np.array([u, surface[k], noise[k]])
+        e_meas_prev = e_meas
+    return trapezoid_itse(t, e)
+
+
+BASELINES = {
+    "lti": control_itse, "delay": delay_loop_itse, "fuzzy": sampled_loop_itse, "grinding": grinding_loop_itse,
+}  # fmt: skip
+
+
+# --------------------------------------------------------------------------- measurement
+
+
+def run_case(case: Case, repeats: int, baseline_candidates: int) -> dict:
+    """Time one case and its baseline; the row of the table (and of ``--json``)."""
+    inst = make_plant(case.plant).instance()
+    dt = inst.dt if case.dt is None else case.dt
+    n_samples = int(round(inst.horizon / dt)) + 1
+    X = stable_candidates(inst, case.controller, case.batch, dt, np.random.default_rng(0))
+    ours = median_time(lambda: engine.simulate(inst, X, controller=case.controller, dt=dt), repeats) / case.batch
+    baseline = BASELINES[case.name.split("-")[0]]
+    checked = X[: max(1, min(baseline_candidates, case.batch))]
+    start = time.perf_counter()
+    reference = np.array([baseline(inst, x, n_samples, dt) for x in checked])
+    base = (time.perf_counter() - start) / len(checked)
+    itse = engine.simulate(inst, checked, controller=case.controller, dt=dt).integrals[:, ITSE]
+    row = {
+        "case": case.name, "samples": n_samples, "batch": case.batch,
         "us_per_candidate": ours * 1e6, "ns_per_sample_candidate": ours / n_samples * 1e9,
-        "baseline": "python-control step_response", "baseline_us_per_candidate": base * 1e6,
-        "speedup": base / ours, "max_rel_err": abs(itse - ref) / abs(ref),
+        "baseline": case.baseline, "baseline_us_per_candidate": base * 1e6, "speedup": base / ours,
+        "max_rel_err": float(np.max(np.abs(itse - reference) / np.abs(reference))),
     }  # fmt: skip
+    row["target"], row["met"] = verdict(case, row)
+    return row
+
+
+def verdict(case: Case, row: dict) -> tuple[str, bool]:
+    """The case's targets in words, and whether this row meets them (ITSE to 1e-6 always)."""
+    checks = [("ITSE rel err <= 1e-6", row["max_rel_err"] <= 1e-6)]
+    if case.max_ns is not None:
+        checks.append((f"<= {case.max_ns:g} ns", row["ns_per_sample_candidate"] <= case.max_ns))
+    if case.max_us_per_call is not None:
+        checks.append((f"<= {case.max_us_per_call:g} us/call", row["us_per_candidate"] * case.batch <= case.max_us_per_call))
+    if case.min_speedup is not None:
+        checks.append((f">= {case.min_speedup:g}x", row["speedup"] >= case.min_speedup))
+    return ", ".join(text for text, _ in checks[1:]) or "-", all(ok for _, ok in checks)
+
+
+# Run in a fresh interpreter: the first call of every case, each timed (the cache decides compile or load).
+FIRST_CALLS = """
+import json, sys, time
+import numpy as np
+from bench import engine
+from bench.perf import CASES
+from bench.registry import make_plant
+times = {}
+for case in CASES:
+    inst = make_plant(case.plant).instance()
+    X = np.tile(inst.hand_gains, (2, 1))
+    if case.controller == "fuzzy-pi":
+        from bench.fuzzy import default_scaling, paper_schedule
+        paper_schedule()  # tabulating the rule base is not compilation
+        X = np.hstack([X, np.tile(default_scaling(inst), (2, 1))])
+    start = time.perf_counter()
+    engine.simulate(inst, X, controller=case.controller, horizon=10 * inst.dt)
+    engine.simulate(inst, X, controller=case.controller, horizon=10 * inst.dt, store=True)
+    times[case.name] = time.perf_counter() - start
+json.dump(times, sys.stdout)
+"""
+
+
+def first_calls(cache_dir: str | None) -> dict[str, float]:
+    """Seconds of each case's first ``simulate`` calls in a fresh process, with numba's cache in ``cache_dir``."""
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    done = subprocess.run([sys.executable, "-c", FIRST_CALLS], env=env, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout)
+
+
+def compile_times(cold: bool) -> tuple[dict[str, float] | None, dict[str, float]]:
+    """``(compile, from_cache)`` seconds per case: an empty cache, then the same cache warm.
+
+    Without ``cold``, only the warm time, from the project's own cache.
+    """
+    if not cold:
+        first_calls(None)  # make sure the cache is populated
+        return None, first_calls(None)
+    with tempfile.TemporaryDirectory() as cache_dir:
+        compiled = first_calls(cache_dir)
+        return compiled, first_calls(cache_dir)
 
 
 def main(*, json_out: bool = False, quick: bool = False) -> int:
-    repeats, baseline_repeats = (3, 2) if quick else (15, 5)
-    rows = [
-        lti_case("lti-single", 1, repeats, baseline_repeats),
-        lti_case("lti-batch64", 64, repeats, baseline_repeats),
-    ]
+    """Run every case and print the table (or a JSON list of rows); a missed target is marked, not an error."""
+    repeats, baseline_candidates = (3, 1) if quick else (15, 3)
+    rows = [run_case(case, repeats, baseline_candidates) for case in CASES]
+    compiled, cached = compile_times(cold=not quick)
+    for row in rows:
+        row["compile_s"] = None if compiled is None else compiled[row["case"]]
+        row["from_cache_s"] = cached[row["case"]]
+    load = os.getloadavg()[0]
     if json_out:
         print(json.dumps(rows))
         return 0
-    print(f"{'case':<14}{'samples':>9}{'batch':>7}{'us/cand':>11}{'ns/sample':>11}{'baseline us':>13}{'speedup':>9}{'rel err':>10}")
+    print(f"{'case':<18}{'samples':>8}{'batch':>6}{'us/cand':>10}{'ns/sample':>10}{'baseline us':>13}{'speedup':>9}"
+          f"{'rel err':>9}{'compile s':>10}{'cached s':>9}  target")  # fmt: skip
     for r in rows:
-        print(f"{r['case']:<14}{r['samples']:>9}{r['batch']:>7}{r['us_per_candidate']:>11.1f}{r['ns_per_sample_candidate']:>11.2f}"
-              f"{r['baseline_us_per_candidate']:>13.0f}{r['speedup']:>8.0f}x{r['max_rel_err']:>10.1e}")  # fmt: skip
+        compile_s = "-" if r["compile_s"] is None else f"{r['compile_s']:.1f}"
+        print(f"{r['case']:<18}{r['samples']:>8}{r['batch']:>6}{r['us_per_candidate']:>10.1f}{r['ns_per_sample_candidate']:>10.2f}"
+              f"{r['baseline_us_per_candidate']:>13.0f}{r['speedup']:>8.0f}x{r['max_rel_err']:>9.0e}{compile_s:>10}"
+              f"{r['from_cache_s']:>9.2f}  {r['target']} {'ok' if r['met'] else 'MISSED'}")  # fmt: skip
+    print(f"median of {repeats} repeats after a warm-up; load average {load:.2f} on {os.cpu_count()} cores")
     return 0

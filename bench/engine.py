@@ -565,13 +565,25 @@ def delay_loop_polynomials(A, B, C, dt, nd):
     return np.concatenate([den, np.zeros(nd)]), num
 
 
+@functools.lru_cache(maxsize=256)
+def _delay_loop_polynomials(a: bytes, b: bytes, c: bytes, m: int, dt: float, nd: int):
+    shaped = np.frombuffer(a).reshape(m, m), np.frombuffer(b).reshape(m, 1), np.frombuffer(c).reshape(1, m)
+    return delay_loop_polynomials(*shaped, dt, nd)
+
+
+def cached_delay_loop_polynomials(A, B, C, dt, nd):
+    """:func:`delay_loop_polynomials`, cached per plant and grid (it costs ~0.1 ms)."""
+    A, B, C = (np.ascontiguousarray(M, dtype=float) for M in (A, B, C))
+    return _delay_loop_polynomials(A.tobytes(), B.tobytes(), C.tobytes(), A.shape[0], float(dt), int(nd))
+
+
 def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     """True where the PI recursion of :func:`simulate_delay` is stable (Schur-Cohn test).
 
     PI polynomial: ``kp (z - 1) + ki dt/2 (z + 1)`` over ``(z - 1)``; with ``ki = 0``
     the integrator's root at 1 is unobservable and only ``open_den + kp num`` is judged.
     """
-    open_den, num = delay_loop_polynomials(A, B, C, dt, nd)
+    open_den, num = cached_delay_loop_polynomials(A, B, C, dt, nd)
     width = len(open_den) + 1  # the PI loop's polynomial has degree m + nd + 1
 
     def padded(poly):
@@ -598,16 +610,17 @@ def _schur_kernel(coeffs, out):
         for j in range(deg + 1):  # ascending powers
             p[j] = coeffs[i, width - 1 - j]
         ok = deg >= 0
+        a, b = p, q
         while ok and deg > 0:
-            k = p[0] / p[deg]
+            k = a[0] / a[deg]
             if not abs(k) < 1.0:
                 ok = False
                 break
-            lead = p[deg] * (1.0 - k * k)
+            scale = 1.0 / (a[deg] * (1.0 - k * k))
             for j in range(deg):  # (p - k p*) / z, normalised to a monic polynomial
-                q[j] = (p[j + 1] - k * p[deg - 1 - j]) / lead
+                b[j] = (a[j + 1] - k * a[deg - 1 - j]) * scale
             deg -= 1
-            p[: deg + 1] = q[: deg + 1]
+            a, b = b, a
         out[i] = ok
 
 
@@ -639,74 +652,97 @@ def simulate_delay(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     return _result(t, integrals, stable, Y, U, r, d, store)
 
 
+# candidates per block of the batched recursions (their state stays in the L1 cache)
+BLOCK = 64
+
+
 @njit(cache=True)
 def _delay_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, store, Y, U, out):
-    n = P.shape[0]
+    idx = np.flatnonzero(stable)
+    for start in range(0, len(idx), BLOCK):
+        rows = idx[start : start + BLOCK]
+        if store:  # a literal flag: the loop without stores has no branch
+            _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, True, Y, U, stable, out)
+        else:
+            _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, False, Y, U, stable, out)
+
+
+@njit(cache=True, inline="always")
+def _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, store, Y, U, stable, out):
+    """The delay recursion for candidates ``rows``: samples outer, candidates inner (the SIMD axis).
+
+    Each candidate's arithmetic is that of a one-candidate run, whatever the block.
+    A loop whose output leaves the divergence band is marked unstable at the end.
+    """
+    n = len(rows)
     m = Phi.shape[0]
-    amplitude = max(abs(r), abs(d), 1e-12)
-    ring = nd + 1  # holds u[k - nd] .. u[k]
-    x = np.empty(m)
-    xn = np.empty(m)
-    buf = np.zeros(ring)
+    kp = np.empty(n)
+    ki = np.empty(n)
     for i in range(n):
-        if not stable[i]:
-            continue
-        kp = P[i, 0]
-        ki = P[i, 1]
-        x[:] = 0.0
-        buf[:] = 0.0
-        head = tail = 0  # where u[k] goes, where u[k - nd] is
-        integ = 0.0
-        e_prev = 0.0
-        ise = iae = itae = itse = 0.0
-        diverged = False
-        for k in range(n_samples):
-            y = 0.0
-            for j in range(m):
-                y += c[j] * x[j]
-            if not (abs(y) < DIVERGENCE * amplitude):
-                diverged = True
-                break
-            e = r - y
-            if k > 0:
-                integ += 0.5 * dt * (e_prev + e)
-            u = kp * e + ki * integ
-            w = trapezoid_weight(k, n_samples, dt)
-            tk = k * dt
-            ae = abs(e)
-            ise += w * e * e
-            iae += w * ae
-            itae += w * tk * ae
-            itse += w * tk * e * e
+        kp[i] = P[rows[i], 0]
+        ki[i] = P[rows[i], 1]
+    limit = DIVERGENCE * max(abs(r), abs(d), 1e-12)
+    ring = nd + 1  # holds u[k - nd] .. u[k]
+    x = np.zeros((m, n))
+    xn = np.empty((m, n))
+    buf = np.zeros((ring, n))
+    e = np.empty(n)
+    e_prev = np.zeros(n)
+    integ = np.zeros(n)
+    left = np.zeros(n)
+    slope = np.zeros(n)
+    acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    diverged = np.zeros(n, dtype=np.bool_)
+    head = tail = 0  # where u[k] goes, where u[k - nd] is (by increment: no integer division)
+    for k in range(n_samples):
+        w = trapezoid_weight(k, n_samples, dt)
+        tk = k * dt
+        for i in range(n):
+            e[i] = 0.0
+        for j in range(m):  # e holds y for a moment
+            for i in range(n):
+                e[i] += c[j] * x[j, i]
+        half = 0.5 * dt if k > 0 else 0.0  # trapezoidal integral of e; nothing before t = 0
+        for i in range(n):
+            y = e[i]
+            diverged[i] |= not (abs(y) < limit)  # no short circuit: the loop stays branch-free
+            ei = r - y
             if store:
-                Y[i, k] = y
-                U[i, k] = u
-            buf[head] = u  # ring positions by increment: an integer division per sample costs ~25%
-            # the plant sees (u + d)(t - delay): zero before the delay (u and d jump at t = 0),
-            # then linear between samples k - nd and k - nd + 1, both already computed
-            if k >= nd:
-                left = buf[tail]
-                tail = tail + 1 if tail + 1 < ring else 0
-                slope = buf[tail] - left
-                left += d
-            else:
-                left = slope = 0.0
-            head = head + 1 if head + 1 < ring else 0
-            for a in range(m):
-                acc = G0[a] * left + G1[a] * slope
-                for b in range(m):
-                    acc += Phi[a, b] * x[b]
-                xn[a] = acc
-            for a in range(m):
-                x[a] = xn[a]
-            e_prev = e
-        if diverged:
-            stable[i] = False
+                Y[rows[i], k] = y
+            integ[i] += half * (e_prev[i] + ei)
+            u = kp[i] * ei + ki[i] * integ[i]
+            buf[head, i] = u
+            e_prev[i] = ei
+            ae = abs(ei)
+            acc[0, i] += w * ei * ei
+            acc[1, i] += w * ae
+            acc[2, i] += w * tk * ae
+            acc[3, i] += w * tk * ei * ei
+            if store:
+                U[rows[i], k] = u
+        # the plant sees (u + d)(t - delay): zero before the delay (u and d jump at t = 0),
+        # then linear between samples k - nd and k - nd + 1, both already computed
+        if k >= nd:
+            nxt = tail + 1 if tail + 1 < ring else 0
+            for i in range(n):
+                left[i] = buf[tail, i]
+                slope[i] = buf[nxt, i] - left[i]
+                left[i] += d
+            tail = nxt
+        head = head + 1 if head + 1 < ring else 0
+        for a in range(m):
+            for i in range(n):
+                xn[a, i] = G0[a] * left[i] + G1[a] * slope[i]
+            for b in range(m):
+                for i in range(n):
+                    xn[a, i] += Phi[a, b] * x[b, i]
+        x, xn = xn, x
+    for i in range(n):
+        if diverged[i]:
+            stable[rows[i]] = False
             continue
-        out[i, 0] = ise
-        out[i, 1] = iae
-        out[i, 2] = itae
-        out[i, 3] = itse
+        for q in range(4):
+            out[rows[i], q] = acc[q, i]
 
 
 # --------------------------------------------------------------------------- sampled-data

@@ -813,8 +813,8 @@ def bilinear(T, x0, dx, y0, dy, x, y):
 def bilinear_pair(Tp, Ti, x0, dx, y0, dy, x, y):
     """:func:`bilinear` in two tables on the same grid, the cell and weights found once."""
     nx, ny = Tp.shape
-    fx = min(max((x - x0) / dx, 0.0), nx - 1.0)
-    fy = min(max((y - y0) / dy, 0.0), ny - 1.0)
+    fx = min(max((x - x0) * (1.0 / dx), 0.0), nx - 1.0)
+    fy = min(max((y - y0) * (1.0 / dy), 0.0), ny - 1.0)
     i = min(int(fx), nx - 2) if nx > 1 else 0
     j = min(int(fy), ny - 2) if ny > 1 else 0
     ax = fx - i
@@ -830,21 +830,21 @@ def bilinear_pair(Tp, Ti, x0, dx, y0, dy, x, y):
 
 
 @njit(cache=True, inline="always")
-def pi_step(e, e_prev, integ, p, scheduled, geometry, Tp, Ti, dt, u_limit):
+def pi_step(e, e_prev, integ, kp0, ki0, ke, kec, scheduled, geometry, Tp, Ti, dt, u_limit):
     """One sample of the digital (scheduled) PI; returns ``(u, new integral)``.
 
-    ``p = (kp0, ki0, ke, kec)``. Scheduled: ``Kp = kp0*kp(ke*e, kec*ec)/3`` and
-    ``Ki = ki0*ki(...)/3`` (the tables are centred on 3), the integral accumulates
-    ``Ki(t) e dt`` (bumpless). The integral stops while the output is saturated
-    and the error would drive it further (conditional integration).
+    Scheduled: ``Kp = kp0*kp(ke*e, kec*ec)/3`` and ``Ki = ki0*ki(...)/3`` (the
+    tables are centred on 3), the integral accumulates ``Ki(t) e dt`` (bumpless).
+    A fixed PI uses ``kp0, ki0``. The integral stops while the output is
+    saturated and the error would drive it further (conditional integration).
     """
-    kp = p[0]
-    ki = p[1]
-    if scheduled:
-        ec = (e - e_prev) / dt
-        mp, mi = bilinear_pair(Tp, Ti, geometry[0], geometry[1], geometry[2], geometry[3], p[2] * e, p[3] * ec)
-        kp = kp * mp / 3.0
-        ki = ki * mi / 3.0
+    kp = kp0
+    ki = ki0
+    if scheduled:  # divisions by loop constants written as products (the compiler hoists the reciprocals)
+        ec = (e - e_prev) * (1.0 / dt)
+        mp, mi = bilinear_pair(Tp, Ti, geometry[0], geometry[1], geometry[2], geometry[3], ke * e, kec * ec)
+        kp = kp0 * (1.0 / 3.0) * mp
+        ki = ki0 * (1.0 / 3.0) * mi
     v = kp * e + integ
     u = min(max(v, -u_limit), u_limit)
     if u == v or (v > u and e < 0) or (v < u and e > 0):
@@ -860,76 +860,87 @@ def still_growing(late_max, last_max, amplitude):
 
 @njit(cache=True)
 def _sampled_kernel(Phi, Gam, c, P, stable, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, store, Y, U, out):
-    x = np.empty(Phi.shape[0])
-    xn = np.empty(Phi.shape[0])
-    buf = np.zeros(max(nd, 1))
-    for i in range(P.shape[0]):
-        if not stable[i]:
-            continue
+    idx = np.flatnonzero(stable)
+    for start in range(0, len(idx), BLOCK):
+        rows = idx[start : start + BLOCK]
         # a literal flag lets the compiler drop the schedule lookup of a fixed PI
         if scheduled:
-            ok = _sampled_candidate(Phi, Gam, c, P[i], True, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
-                                    store, Y, U, out, i, x, xn, buf)  # fmt: skip
+            _sampled_block(Phi, Gam, c, P, rows, True, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
+                           store, Y, U, stable, out)  # fmt: skip
         else:
-            ok = _sampled_candidate(Phi, Gam, c, P[i], False, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
-                                    store, Y, U, out, i, x, xn, buf)  # fmt: skip
-        stable[i] = ok
+            _sampled_block(Phi, Gam, c, P, rows, False, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
+                           store, Y, U, stable, out)  # fmt: skip
 
 
 @njit(cache=True, inline="always")
-def _sampled_candidate(Phi, Gam, c, p, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
-                       store, Y, U, out, i, x, xn, buf):  # fmt: skip
-    """One sampled-data run; writes the integrals to ``out[i]`` and returns whether it is stable."""
+def _sampled_block(Phi, Gam, c, P, rows, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
+                   store, Y, U, stable, out):  # fmt: skip
+    """The sampled-data loop for candidates ``rows``, samples outer and candidates inner.
+
+    The loops are independent, so the processor overlaps their long serial chains
+    (output, error, table lookup, control, state); each candidate's arithmetic is
+    that of a one-candidate run. A diverged loop stops being updated.
+    """
+    n = len(rows)
     m = Phi.shape[0]
     amplitude = max(abs(r), abs(d), 1e-12)
     window = max(n_samples // 10, 1)
-    x[:] = 0.0
-    buf[:] = 0.0
+    x = np.zeros((m, n))
+    xn = np.empty((m, n))
+    buf = np.zeros((max(nd, 1), n))
     pos = 0
-    integ = 0.0
-    e_prev = r
-    ise = iae = itae = itse = 0.0
-    late_max = last_max = 0.0
+    integ = np.zeros(n)
+    e_prev = np.full(n, r)
+    acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    late_max = np.zeros(n)
+    last_max = np.zeros(n)
+    alive = np.ones(n, dtype=np.bool_)
     for k in range(n_samples):
-        y = 0.0
-        for j in range(m):
-            y += c[j] * x[j]
-        if not (abs(y) < DIVERGENCE * amplitude):
-            return False
-        e = r - y
         w = trapezoid_weight(k, n_samples, dt)
         tk = k * dt
-        ae = abs(e)
-        ise += w * e * e
-        iae += w * ae
-        itae += w * tk * ae
-        itse += w * tk * e * e
-        if k >= n_samples - window:
-            last_max = max(last_max, ae)
-        elif k >= n_samples - 2 * window:
-            late_max = max(late_max, ae)
-        u, integ = pi_step(e, e_prev if k > 0 else e, integ, p, scheduled, geometry, Tp, Ti, dt, u_limit)
-        if store:
-            Y[i, k] = y
-            U[i, k] = u
+        for i in range(n):
+            if not alive[i]:
+                continue
+            y = 0.0
+            for j in range(m):
+                y += c[j] * x[j, i]
+            if not (abs(y) < DIVERGENCE * amplitude):
+                alive[i] = False
+                continue
+            e = r - y
+            ae = abs(e)
+            acc[0, i] += w * e * e
+            acc[1, i] += w * ae
+            acc[2, i] += w * tk * ae
+            acc[3, i] += w * tk * e * e
+            if k >= n_samples - window:
+                last_max[i] = max(last_max[i], ae)
+            elif k >= n_samples - 2 * window:
+                late_max[i] = max(late_max[i], ae)
+            row = rows[i]
+            u, integ[i] = pi_step(e, e_prev[i] if k > 0 else e, integ[i], P[row, 0], P[row, 1], P[row, 2], P[row, 3],
+                                  scheduled, geometry, Tp, Ti, dt, u_limit)  # fmt: skip
+            if store:
+                Y[row, k] = y
+                U[row, k] = u
+            if nd > 0:
+                u_in = buf[pos, i]
+                buf[pos, i] = u + d
+            else:
+                u_in = u + d
+            for a in range(m):
+                v = Gam[a] * u_in
+                for b in range(m):
+                    v += Phi[a, b] * x[b, i]
+                xn[a, i] = v
+            for a in range(m):
+                x[a, i] = xn[a, i]
+            e_prev[i] = e
         if nd > 0:
-            u_in = buf[pos]
-            buf[pos] = u + d
             pos = pos + 1 if pos + 1 < nd else 0
-        else:
-            u_in = u + d
-        for a in range(m):
-            acc = Gam[a] * u_in
-            for b in range(m):
-                acc += Phi[a, b] * x[b]
-            xn[a] = acc
-        for a in range(m):
-            x[a] = xn[a]
-        e_prev = e
-    if still_growing(late_max, last_max, amplitude):
-        return False
-    out[i, 0] = ise
-    out[i, 1] = iae
-    out[i, 2] = itae
-    out[i, 3] = itse
-    return True
+    for i in range(n):
+        if not alive[i] or still_growing(late_max[i], last_max[i], amplitude):
+            stable[rows[i]] = False
+            continue
+        for q in range(4):
+            out[rows[i], q] = acc[q, i]

@@ -330,7 +330,8 @@ def _candidate(Phi, Gam, kc_n, inv_f, x0, integ0, offset, p, scheduled, geometry
         elif k >= n_samples - 2 * window:
             late_max = max(late_max, ae)
         e_meas = r - (x[IF] * inv_f - offset)  # what the controller sees: filtered, noisy
-        u, integ = pi_step(e_meas, e_prev if k > 0 else e_meas, integ, p, scheduled, geometry, Tp, Ti, dt, u_limit)
+        u, integ = pi_step(e_meas, e_prev if k > 0 else e_meas, integ, p[0], p[1], p[2], p[3], scheduled, geometry, Tp, Ti,
+                           dt, u_limit)  # fmt: skip
         if store:
             Y[i, k] = y
             U[i, k] = u

@@ -1,0 +1,73 @@
+"""The engine's kernel building blocks: Routh-Hurwitz, the small expm, and batch independence.
+
+Every batched kernel runs samples outer and candidates inner, in blocks, with
+several loop orders; a candidate's results must not depend on the batch it is in.
+"""
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from bench import engine
+from bench.fuzzy import default_scaling
+from bench.registry import make_plant
+
+
+@pytest.mark.parametrize(
+    ("poly", "stable"),
+    [([1, 3, 3, 1], True), ([-1, -1], True), ([0, 0, 1, 2], True), ([1, 0, 1], False), ([1, 1, 1, 1], False),
+     ([1, -1, 1], False), ([1, 2, 0], False), ([1.0], True), ([0.0], False), ([1, 1, 4, 6], False)],
+)  # fmt: skip
+def test_hurwitz_on_polynomials_with_known_roots(poly, stable):
+    assert engine.hurwitz(np.array(poly, dtype=float)) is stable
+
+
+@pytest.mark.parametrize("plant", ["stepper", "ah-lag:n=4", "ah-lag:n=8", "ah-osc:w0=10", "ah-nmp:a=2"])
+def test_closed_loop_stability_agrees_with_eigenvalues(plant):
+    inst = make_plant(plant).instance()
+    hi = inst.bounds[1]
+    X = np.random.default_rng(7).uniform(-0.2 * hi, 3.0 * hi, size=(2000, 2))
+    X[:50, 1] = 0.0  # a P controller: only the proportional loop is judged
+    Acl = engine.closed_loop_matrices(inst.A, inst.B, inst.C, X[:, 0], X[:, 1])
+    Acl[X[:, 1] == 0, -1, -1] = -1.0
+    expected = np.max(np.linalg.eigvals(Acl).real, axis=1) < 0
+    assert 0.01 < expected.mean() < 0.99  # both verdicts occur
+    np.testing.assert_array_equal(engine.closed_loop_stable(inst.A, inst.B, inst.C, X[:, 0], X[:, 1]), expected)
+
+
+def test_small_expm_matches_scipy():
+    rng = np.random.default_rng(11)
+    for size in (2, 4, 9):
+        for scale in (1e-4, 1e-1, 1.0, 20.0):
+            M = scale * rng.standard_normal((size, size))
+            ref = scipy.linalg.expm(M)
+            np.testing.assert_allclose(engine.expm_small(M), ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def one_at_a_time(inst, X, **kw):
+    sims = [engine.simulate(inst, x[None], **kw) for x in X]
+    return np.vstack([s.integrals for s in sims]), np.concatenate([s.stable for s in sims])
+
+
+@pytest.mark.parametrize(
+    ("plant", "controller", "n"),
+    [("stepper", "pi", engine.EXACT_BLOCK + engine.SIMD_WIDTH - 1),  # a wide block, then a narrow one
+     ("ah-lag:n=4", "pi", 9), ("ah-fotd:T=1", "pi", engine.BLOCK + 3), ("stepper", "fuzzy-pi", engine.BLOCK + 3),
+     ("ah-fotd:T=1", "fuzzy-pi", 5), ("grinding", "pi", 5)],
+)  # fmt: skip
+def test_results_do_not_depend_on_the_batch(plant, controller, n):
+    inst = make_plant(plant).instance()
+    lo, hi = inst.bounds
+    X = np.random.default_rng(5).uniform(lo, 2.0 * hi, size=(n, 2))
+    X[1:3] *= -1.0  # unstable, except where the current limit and the contact bound the loop
+    X[3, 0] = np.nan
+    if controller == "fuzzy-pi":
+        X = np.hstack([X, np.tile(default_scaling(inst), (n, 1))])
+    kw = {"controller": controller, "horizon": inst.horizon / 4}
+    batch = engine.simulate(inst, X, **kw)
+    integrals, stable = one_at_a_time(inst, X, **kw)
+    assert 0 < stable.sum() < n
+    np.testing.assert_array_equal(batch.stable, stable)
+    np.testing.assert_array_equal(batch.integrals, integrals)
+    stored = engine.simulate(inst, X, store=True, **kw)  # another loop order for the same arithmetic
+    np.testing.assert_array_equal(stored.integrals, integrals)

@@ -211,6 +211,7 @@ def run_case(case: Case, repeats: int, baseline_candidates: int) -> dict:
     ours = median_time(lambda: engine.simulate(inst, X, controller=case.controller, dt=dt), repeats) / case.batch
     baseline = BASELINES[case.name.split("-")[0]]
     checked = X[: max(1, min(baseline_candidates, case.batch))]
+    baseline(inst, checked[0], n_samples, dt)  # warm-up: imports, caches
     start = time.perf_counter()
     reference = np.array([baseline(inst, x, n_samples, dt) for x in checked])
     base = (time.perf_counter() - start) / len(checked)
@@ -300,6 +301,6 @@ def main(*, json_out: bool = False, quick: bool = False) -> int:
         compile_s = "-" if r["compile_s"] is None else f"{r['compile_s']:.1f}"
         print(f"{r['case']:<18}{r['samples']:>8}{r['batch']:>6}{r['us_per_candidate']:>10.1f}{r['ns_per_sample_candidate']:>10.2f}"
               f"{r['baseline_us_per_candidate']:>13.0f}{r['speedup']:>8.0f}x{r['max_rel_err']:>9.0e}{compile_s:>10}"
-              f"{r['from_cache_s']:>9.2f}  {r['target']} {'ok' if r['met'] else 'MISSED'}")  # fmt: skip
+              f"{r['from_cache_s']:>9.3f}  {r['target']} {'ok' if r['met'] else 'MISSED'}")  # fmt: skip
     print(f"median of {repeats} repeats after a warm-up; load average {load:.2f} on {os.cpu_count()} cores")
     return 0

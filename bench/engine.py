@@ -5,8 +5,8 @@ Two kernels serve every LTI plant:
 * **exact** -- a fixed-gain PI around a delay-free LTI plant with no actuator
   limit. The closed loop is LTI; a step input is piecewise constant, so the ZOH
   discretisation ``expm([[Acl, b], [0, 0]] dt)`` of the augmented closed loop is
-  exact at the samples. One ``expm`` per candidate (batched in scipy), then a
-  numba recursion.
+  exact at the samples. Stability, one ``expm`` per candidate and the
+  recursion run in a single numba call.
 * **delay** -- a fixed-gain PI around an LTI plant with an input delay, no
   limit: the continuous PI, approximated to second order in dt. The delayed
   control signal is a whole-sample ring buffer (dt must divide the delay) and
@@ -24,9 +24,15 @@ Two kernels serve every LTI plant:
 Nonlinear plants bring their own ``simulate`` (same signature as
 :func:`simulate_sampled`), built from the helpers below.
 
+Every kernel advances a block of candidates together, sample by sample, with
+the candidates in the inner loop: there is no dependency between candidates, so
+the compiler vectorises across them (exact and delay kernels) or the processor
+overlaps their serial chains (sampled kernels). A candidate's arithmetic is the
+same whatever the batch it is in, so its results are bit-identical.
+
 The kernels accumulate the four integrals (trapezoid on the sample grid) while
 they run, so a cost evaluation stores no trajectory. A loop that is unstable
-(exact kernel: closed-loop eigenvalues; delay kernel: Schur-Cohn; sampled
+(exact kernel: Routh-Hurwitz; delay kernel: Schur-Cohn; sampled
 kernel: divergence, or an error envelope that still grows over the last tenth
 of the window) gets
 ``stable = False`` and infinite integrals, never NaN.

@@ -86,7 +86,7 @@ import numpy as np
 from numba import njit
 
 from bench.contracts import Plant, PlantInstance
-from bench.engine import (DIVERGENCE, Simulation, _allocate, _result, controller_rows, finite_rows, pi_step,
+from bench.engine import (DIVERGENCE, Simulation, _allocate, _result, controller_rows, finite_rows, pi_step, sample_times,
                           schedule_arrays, still_growing, trapezoid_weight, zoh)  # fmt: skip
 from bench.lti import controllable_form
 from plants.stepper import SPREAD as STEPPER_SPREAD
@@ -260,7 +260,7 @@ class GrindingModel:
         """Closed-loop responses of the (scheduled) PI candidates ``X``; see :func:`bench.engine.simulate`."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         n = len(X)
-        t = np.arange(n_samples) * dt
+        t = sample_times(n_samples, dt)
         integrals, Y, U = _allocate(n, n_samples, store)
         stable = finite_rows(X)
         preloaded = r == 0.0
@@ -281,75 +281,90 @@ def zoh_inputs(A, B, dt):
     return columns[0][0], np.ascontiguousarray(np.column_stack([gamma for _, gamma in columns]))
 
 
+BLOCK = 64  # candidates advanced together, sample by sample (their state stays in the L1 cache)
+
+
 @njit(cache=True)
 def _grinding_kernel(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, stable, scheduled, geometry, Tp, Ti,
                      r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, out):  # fmt: skip
-    x = np.empty(NX)
-    xn = np.empty(NX)
-    for i in range(P.shape[0]):
-        if not stable[i]:
-            continue
+    idx = np.flatnonzero(stable)
+    for start in range(0, len(idx), BLOCK):
+        rows = idx[start : start + BLOCK]
         # a literal flag lets the compiler drop the schedule lookup of a fixed PI (2x faster)
         if scheduled:
-            ok = _candidate(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P[i], True, geometry, Tp, Ti,
-                            r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, out, i, x, xn)  # fmt: skip
+            _block(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, rows, True, geometry, Tp, Ti,
+                   r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, stable, out)  # fmt: skip
         else:
-            ok = _candidate(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P[i], False, geometry, Tp, Ti,
-                            r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, out, i, x, xn)  # fmt: skip
-        stable[i] = ok
+            _block(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, rows, False, geometry, Tp, Ti,
+                   r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, stable, out)  # fmt: skip
 
 
 @njit(cache=True, inline="always")
-def _candidate(Phi, Gam, kc_n, inv_f, x0, integ0, offset, p, scheduled, geometry, Tp, Ti,
-               r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, out, i, x, xn):  # fmt: skip
-    """One closed-loop run; writes the integrals to ``out[i]`` and returns whether it is stable."""
+def _block(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, rows, scheduled, geometry, Tp, Ti,
+           r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, stable, out):  # fmt: skip
+    """The closed loops of candidates ``rows``, samples outer and candidates inner.
+
+    The loops are independent, so the processor overlaps their serial chains;
+    each candidate's arithmetic is that of a one-candidate run.
+    """
+    n = len(rows)
     amplitude = max(abs(r), abs(d), 1e-12)
     window = max(n_samples // 10, 1)
-    x[:] = x0
-    integ = integ0
-    ise = iae = itae = itse = 0.0
-    late_max = last_max = 0.0
-    e_prev = 0.0
+    x = np.empty((NX, n))
+    for i in range(n):
+        x[:, i] = x0
+    xn = np.empty(NX)
+    integ = np.full(n, integ0)
+    e_prev = np.zeros(n)
+    acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    late_max = np.zeros(n)
+    last_max = np.zeros(n)
+    alive = np.ones(n, dtype=np.bool_)
     for k in range(n_samples):
         s = surface[k]
-        pen = x[IX] - s
-        contact = pen >= 0.0  # touching counts as contact (the mode of the tool at rest on the blade)
-        y = (kc_n * pen if contact else 0.0) - offset  # true contact force / F_nom
-        if not (abs(y) < DIVERGENCE * amplitude):
-            return False
-        e = r - y
+        nk = noise[k]
         w = trapezoid_weight(k, n_samples, dt)
         tk = k * dt
-        ae = abs(e)
-        ise += w * e * e
-        iae += w * ae
-        itae += w * tk * ae
-        itse += w * tk * e * e
-        if k >= n_samples - window:
-            last_max = max(last_max, ae)
-        elif k >= n_samples - 2 * window:
-            late_max = max(late_max, ae)
-        e_meas = r - (x[IF] * inv_f - offset)  # what the controller sees: filtered, noisy
-        u, integ = pi_step(e_meas, e_prev if k > 0 else e_meas, integ, p[0], p[1], p[2], p[3], scheduled, geometry, Tp, Ti,
-                           dt, u_limit)  # fmt: skip
-        if store:
-            Y[i, k] = y
-            U[i, k] = u
-        u_in = u + d
-        mode = 0 if contact else 1  # index, not array aliasing: no reference counting in the loop
-        nk = noise[k]
-        for a in range(NX):
-            acc = Gam[mode, a, 0] * u_in + Gam[mode, a, 1] * s + Gam[mode, a, 2] * nk
-            for b in range(NX):
-                acc += Phi[mode, a, b] * x[b]
-            xn[a] = acc
-        for a in range(NX):
-            x[a] = xn[a]
-        e_prev = e_meas
-    if still_growing(late_max * (1.0 + NOISE_GROWTH_TOL), last_max, amplitude):
-        return False
-    out[i, 0] = ise
-    out[i, 1] = iae
-    out[i, 2] = itae
-    out[i, 3] = itse
-    return True
+        for i in range(n):
+            if not alive[i]:
+                continue
+            pen = x[IX, i] - s
+            contact = pen >= 0.0  # touching counts as contact (the mode of the tool at rest on the blade)
+            y = (kc_n * pen if contact else 0.0) - offset  # true contact force / F_nom
+            if not (abs(y) < DIVERGENCE * amplitude):
+                alive[i] = False
+                continue
+            e = r - y
+            ae = abs(e)
+            acc[0, i] += w * e * e
+            acc[1, i] += w * ae
+            acc[2, i] += w * tk * ae
+            acc[3, i] += w * tk * e * e
+            if k >= n_samples - window:
+                last_max[i] = max(last_max[i], ae)
+            elif k >= n_samples - 2 * window:
+                late_max[i] = max(late_max[i], ae)
+            e_meas = r - (x[IF, i] * inv_f - offset)  # what the controller sees: filtered, noisy
+            row = rows[i]
+            u, integ[i] = pi_step(e_meas, e_prev[i] if k > 0 else e_meas, integ[i], P[row, 0], P[row, 1], P[row, 2],
+                                  P[row, 3], scheduled, geometry, Tp, Ti, dt, u_limit)  # fmt: skip
+            if store:
+                Y[row, k] = y
+                U[row, k] = u
+            u_in = u + d
+            mode = 0 if contact else 1  # index, not array aliasing: no reference counting in the loop
+            for a in range(NX):
+                v = Gam[mode, a, 0] * u_in + Gam[mode, a, 1] * s + Gam[mode, a, 2] * nk
+                for b in range(NX):
+                    v += Phi[mode, a, b] * x[b, i]
+                xn[a] = v
+            for a in range(NX):
+                x[a, i] = xn[a]
+            e_prev[i] = e_meas
+    for i in range(n):
+        # sensor noise makes the window maxima random: the last tenth must exceed the one before by a margin
+        if not alive[i] or still_growing(late_max[i] * (1.0 + NOISE_GROWTH_TOL), last_max[i], amplitude):
+            stable[rows[i]] = False
+            continue
+        for q in range(4):
+            out[rows[i], q] = acc[q, i]

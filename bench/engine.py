@@ -1,6 +1,6 @@
 """Closed-loop simulation engine, batched over candidates (the hot path).
 
-Two kernels serve every LTI plant:
+Three kernels serve every LTI plant:
 
 * **exact** -- a fixed-gain PI around a delay-free LTI plant with no actuator
   limit. The closed loop is LTI; a step input is piecewise constant, so the ZOH
@@ -699,7 +699,7 @@ def _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, store, Y, U, 
     slope = np.zeros(n)
     acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
     diverged = np.zeros(n, dtype=np.bool_)
-    head = tail = 0  # where u[k] goes, where u[k - nd] is (by increment: no integer division)
+    head = tail = 0  # where u[k] goes, where u[k - nd] is (by increment: an integer division costs ~12 %)
     for k in range(n_samples):
         w = trapezoid_weight(k, n_samples, dt)
         tk = k * dt

@@ -198,12 +198,23 @@ def transfer_polynomials(A, B, C) -> tuple[np.ndarray, np.ndarray]:
     return den, (np.poly(A - np.outer(B[:, 0], C[0])) - den)[1:]
 
 
+def plant_key(A, B, C) -> tuple[bytes, int]:
+    """A hashable key of a SISO realisation, for caches of quantities computed from it."""
+    A = np.ascontiguousarray(A, dtype=float)
+    return b"".join(np.ascontiguousarray(M, dtype=float).tobytes() for M in (A, B, C)), A.shape[0]
+
+
+def from_key(key: tuple[bytes, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``(A, B, C)`` of a :func:`plant_key`."""
+    raw, m = key
+    values = np.frombuffer(raw)
+    return values[: m * m].reshape(m, m), values[m * m : m * m + m].reshape(m, 1), values[m * m + m :].reshape(1, m)
+
+
 @functools.lru_cache(maxsize=256)
-def _pi_loop_polynomials(a: bytes, b: bytes, c: bytes, m: int) -> np.ndarray:
-    A = np.frombuffer(a).reshape(m, m)
-    B = np.frombuffer(b).reshape(m, 1)
-    C = np.frombuffer(c).reshape(1, m)
-    den, num = transfer_polynomials(A, B, C)
+def _pi_loop_polynomials(key) -> np.ndarray:
+    den, num = transfer_polynomials(*from_key(key))
+    m = len(num)
     rows = np.zeros((3, m + 2))
     rows[0, : m + 1] = den  # s den(s)
     rows[1, 1:-1] = num  # s num(s)
@@ -217,8 +228,7 @@ def pi_loop_polynomials(A, B, C) -> np.ndarray:
     With plant ``num/den`` and PI ``(kp s + ki)/s`` it is ``s den(s) + (kp s + ki) num(s)``
     (highest power first). Cached per plant: computing it costs two eigenvalue problems.
     """
-    A, B, C = (np.ascontiguousarray(M, dtype=float) for M in (A, B, C))
-    return _pi_loop_polynomials(A.tobytes(), B.tobytes(), C.tobytes(), A.shape[0])
+    return _pi_loop_polynomials(plant_key(A, B, C))
 
 
 def closed_loop_stable(A, B, C, kp, ki) -> np.ndarray:
@@ -561,26 +571,19 @@ def delay_loop_polynomials(A, B, C, dt, nd):
     first-order-hold plant ``C (zI - Phi)^-1 ((Gamma0 - Gamma1) + Gamma1 z)``.
     """
     Phi, G0, G1 = foh(A, B, dt)
-    c = C[0]
-    den = np.poly(Phi)
-
-    def numerator(b):  # C adj(zI - Phi) b = det(zI - Phi + b c) - det(zI - Phi)
-        return (np.poly(Phi - np.outer(b, c)) - den)[1:]
-
-    num = np.polyadd(numerator(G0 - G1), np.polymul(numerator(G1), [1.0, 0.0]))
-    return np.concatenate([den, np.zeros(nd)]), num
+    den, num0 = transfer_polynomials(Phi, (G0 - G1)[:, None], C)
+    num1 = transfer_polynomials(Phi, G1[:, None], C)[1]
+    return np.concatenate([den, np.zeros(nd)]), np.polyadd(num0, np.polymul(num1, [1.0, 0.0]))
 
 
 @functools.lru_cache(maxsize=256)
-def _delay_loop_polynomials(a: bytes, b: bytes, c: bytes, m: int, dt: float, nd: int):
-    shaped = np.frombuffer(a).reshape(m, m), np.frombuffer(b).reshape(m, 1), np.frombuffer(c).reshape(1, m)
-    return delay_loop_polynomials(*shaped, dt, nd)
+def _delay_loop_polynomials(key, dt: float, nd: int):
+    return delay_loop_polynomials(*from_key(key), dt, nd)
 
 
 def cached_delay_loop_polynomials(A, B, C, dt, nd):
     """:func:`delay_loop_polynomials`, cached per plant and grid (it costs ~0.1 ms)."""
-    A, B, C = (np.ascontiguousarray(M, dtype=float) for M in (A, B, C))
-    return _delay_loop_polynomials(A.tobytes(), B.tobytes(), C.tobytes(), A.shape[0], float(dt), int(nd))
+    return _delay_loop_polynomials(plant_key(A, B, C), float(dt), int(nd))
 
 
 def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:

@@ -31,8 +31,27 @@ from tuners.search import propose
 NEGLIGIBLE_DELAY = 0.01
 
 
+# model key -> FOPDT, or the reason the rules do not apply: every seed of a nominal plant
+# shares one model, and the step fit behind it costs up to a second
+_MODELS: dict[tuple, FOPDT | str] = {}
+
+
 def rule_model(inst) -> FOPDT:
-    """The FOPDT model of ``inst`` if the rules' premises hold, else NotApplicable with the reason."""
+    """The FOPDT model of ``inst`` if the rules' premises hold, else NotApplicable with the reason (cached)."""
+    key = (inst.spec, inst.delay, *(m.tobytes() for m in (inst.A, inst.B, inst.C))) if inst.is_lti else (inst.spec,)
+    if key not in _MODELS:
+        try:
+            _MODELS[key] = checked_model(inst)
+        except NotApplicable as exc:
+            _MODELS[key] = str(exc)
+    found = _MODELS[key]
+    if isinstance(found, str):
+        raise NotApplicable(found)
+    return found
+
+
+def checked_model(inst) -> FOPDT:
+    """:func:`rule_model` without the cache."""
     model = reduce_to_fopdt(inst)
     if model.method == "step-fit" and not has_ultimate_gain(inst):
         raise NotApplicable(

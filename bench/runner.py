@@ -46,6 +46,8 @@ TIMING_COLUMNS = ("wall_time_s", "sim_time_s")
 # experiment fields that say how to run, not what: a resumed run may change them
 EXECUTION_FIELDS = {"n_jobs"}
 BACKENDS = ("loky", "dask")
+# the parameter columns of runs.parquet: the union of every controller family's, in order
+CONTROLLER_COLUMNS = tuple(dict.fromkeys(p for params in CONTROLLER_PARAMS.values() for p in params))
 
 
 @dataclass(frozen=True)
@@ -99,7 +101,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     except Exception as exc:  # noqa: BLE001 - a case that cannot even be set up is an error row
         row.update(error_record(f"{type(exc).__name__}: {exc}"))
         return row, np.empty(0)
-    row.update(controller_record(result.controller, problem))
+    row.update(controller_record(result.controller, problem.controller))
     if result.controller is not None:
         metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario)
         metrics.update(margin_record(inst, result.controller))
@@ -107,7 +109,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
         if exp.robustness_samples:
             row.update(robustness_record(plant, result.controller, exp, case))
     else:
-        metrics = {name: math.inf for name in METRICS} | {"stable": False} | dict.fromkeys(MARGINS)
+        metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
         row["on_boundary"] = False
     row.update(metrics)
     row["cost"] = metrics[case.objective.upper()]
@@ -116,10 +118,9 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     return row, result.history
 
 
-def controller_record(controller, problem: Problem) -> dict:
-    """The controller columns: family and every parameter of every family (NaN where unused)."""
-    names = sorted({p for params in CONTROLLER_PARAMS.values() for p in params}, key=["kp", "ki", "ke", "kec"].index)
-    record = {"controller": problem.controller, **{p: math.nan for p in names}}
+def controller_record(controller, kind: str) -> dict:
+    """The controller columns: its family and every parameter of every family (NaN where unused)."""
+    record = {"controller": kind, **dict.fromkeys(CONTROLLER_COLUMNS, math.nan)}
     if controller is not None:
         record.update(controller.as_dict())
     return record
@@ -127,9 +128,9 @@ def controller_record(controller, problem: Problem) -> dict:
 
 def error_record(message: str) -> dict:
     """The columns of a case that failed before its tuner ran."""
-    return {"controller": "", "kp": math.nan, "ki": math.nan, "ke": math.nan, "kec": math.nan, "cost": math.inf,
-            **{name: math.inf for name in METRICS}, **dict.fromkeys(MARGINS), "stable": False, "on_boundary": False, "n_evals": 0,
-            "wall_time_s": 0.0, "sim_time_s": 0.0, "status": "error", "message": message}  # fmt: skip
+    return {**controller_record(None, ""), "cost": math.inf, **dict.fromkeys(METRICS, math.inf), **dict.fromkeys(MARGINS),
+            "stable": False, "on_boundary": False, "n_evals": 0, "wall_time_s": 0.0, "sim_time_s": 0.0,
+            "status": "error", "message": message}  # fmt: skip
 
 
 def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:

@@ -156,6 +156,13 @@ def a12(x, y) -> float:
     return float(np.mean(x < y) + 0.5 * np.mean(x == y))
 
 
+def favour(a: float, row: str, column: str) -> str:
+    """``", in favour of X"`` for a non-negligible A12, naming the tuner it favours."""
+    if magnitude(a) == "negligible":
+        return ""
+    return f", in favour of {row if a > 0.5 else column}"
+
+
 def magnitude(a: float) -> str:
     """Vargha-Delaney magnitude of an A12 value (symmetric about 0.5)."""
     s = max(a, 1.0 - a)
@@ -179,6 +186,9 @@ def a12_matrix(values: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(mean, index=tuners, columns=tuners)
 
 
+EXACT_WILCOXON_MAX_N = 50
+
+
 def paired_wilcoxon(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Wilcoxon signed-rank statistics and p-values of the columns of ``x - y`` (see module doc).
 
@@ -189,10 +199,20 @@ def paired_wilcoxon(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarra
         d = np.where(np.isinf(x) & np.isinf(y), 0.0, x - y)
     stat, p = np.full(d.shape[1], np.nan), np.ones(d.shape[1])
     informative = ~np.all(d == 0, axis=0)
-    if informative.any():
-        res = scipy.stats.wilcoxon(d[:, informative], zero_method="zsplit", axis=0)
-        stat[informative], p[informative] = res.statistic, res.pvalue
+    # the exact null distribution where it exists (no zero and no tied |d|, n <= 50); elsewhere the normal
+    # approximation with tie correction (scipy's default would run a permutation test: minutes on a full run)
+    exact = informative & (len(d) <= EXACT_WILCOXON_MAX_N) & np.array([untied(col) for col in d.T], dtype=bool)
+    for method, columns in (("exact", exact), ("approx", informative & ~exact)):
+        if columns.any():
+            res = scipy.stats.wilcoxon(d[:, columns], zero_method="zsplit", method=method, axis=0)
+            stat[columns], p[columns] = res.statistic, res.pvalue
     return stat, p
+
+
+def untied(d: np.ndarray) -> bool:
+    """True when the differences have no zero and no two equal magnitudes (the exact test applies)."""
+    a = np.abs(d)
+    return bool(np.all(a > 0) and len(np.unique(a)) == len(a))
 
 
 def wilcoxon_holm(values: pd.DataFrame) -> pd.DataFrame:
@@ -309,7 +329,7 @@ def verdict(c: Comparison, alpha: float = ALPHA) -> str:
     sig = "significant" if row["p_holm"] < alpha else "not significant"
     words.append(
         f"Its difference from {second} (second, mean rank {r[second]:.2f}) is {sig} at {pformat(row['p_holm'])} "
-        f"(Wilcoxon signed-rank, Holm), effect size A12={effect:.2f} ({magnitude(effect)})."
+        f"(Wilcoxon signed-rank, Holm), effect size A12={effect:.2f} ({magnitude(effect)}{favour(effect, best, second)})."
     )
     if k > 2:
         tied = [t for t in tuners[1:] if c.pair(best, t)["p_holm"] >= alpha]

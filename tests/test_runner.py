@@ -193,3 +193,12 @@ def test_a_run_in_which_every_case_failed_still_reports(tmp_path, install_plugin
     out = run_experiment(small_experiment(tuners=["exploding"], plants=["stepper"], seeds=2), tmp_path / "run", quiet=True)
     report = (out / "report.md").read_text()
     assert "RuntimeError: boom" in report
+
+
+def test_robustness_columns_re_evaluate_on_perturbed_plants(tmp_path, no_report):
+    exp = small_experiment(tuners=["hand-pi"], plants=["ah-fotd:T=1"], seeds=2, robustness_samples=4)
+    runs = pd.read_parquet(run_experiment(exp, tmp_path / "r", quiet=True) / "runs.parquet")
+    assert (runs["cost_worst_perturbed"] >= runs["cost_mean_perturbed"]).all()
+    # hand gains are fixed; different seeds draw different perturbed plants
+    assert runs["cost_mean_perturbed"].nunique() == 2
+    assert not np.allclose(runs["cost_mean_perturbed"], runs["cost"], rtol=1e-3)

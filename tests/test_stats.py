@@ -92,7 +92,7 @@ def test_verdict_names_the_winner_its_significance_and_effect():
     text = stats.verdict(c)
     assert text.startswith("good ranks first on ITSE over all plants (mean rank 1.00 of 3, 20 blocks)")
     assert "Its difference from mid (second, mean rank 2.00) is significant at p=" in text
-    assert "A12=1.00 (large)" in text
+    assert "A12=1.00 (large, in favour of good)" in text
     assert "good is significantly better than each of the other 2 tuners" in text
 
 
@@ -138,3 +138,9 @@ def test_secondary_metrics_compare_the_same_controllers_on_another_integral():
     iae = next(c for c in comparisons if c.metric == "IAE" and c.scope == "all")
     assert iae.tuners[0] == "c" and np.isinf(iae.values.loc[("p", 0), "c"])
     assert stats.verdict(iae).startswith("c ranks first on IAE")
+
+
+def test_the_verdict_says_which_way_the_effect_points():
+    assert stats.favour(0.10, "nelder-mead", "fuzzy-pso") == ", in favour of fuzzy-pso"
+    assert stats.favour(0.80, "nelder-mead", "fuzzy-pso") == ", in favour of nelder-mead"
+    assert stats.favour(0.52, "nelder-mead", "fuzzy-pso") == ""

@@ -57,6 +57,8 @@ SCENARIOS = {"servo": (1.0, 0.0), "load": (0.0, 1.0)}
 DIVERGENCE = 1e6
 # the still-growing test ignores envelopes below this fraction of the input amplitude
 SETTLED_BAND = 0.05
+# the exact path's largest ||Acl|| dt (see in_numeric_range)
+NUMERIC_RANGE = 1e6
 
 
 @dataclass
@@ -364,9 +366,27 @@ def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     integrals, Y, U = _allocate(len(X), n_samples, store)
     stable = np.empty(len(X), dtype=np.bool_)
     A, b, c = (np.ascontiguousarray(v, dtype=float) for v in (inst.A, inst.B[:, 0], inst.C[0]))
+    X = np.where(in_numeric_range(inst, X, dt)[:, None], X, np.nan)
     _exact_kernel(A, b, c, pi_loop_polynomials(inst.A, inst.B, inst.C), np.ascontiguousarray(X), r, d, n_samples, dt,
                   store, Y, U, integrals, stable)  # fmt: skip
+    lost = stable & ~np.all(np.isfinite(integrals), axis=1)  # overflow in a loop judged stable: no result
+    stable[lost], integrals[lost] = False, np.inf
     return _result(t, integrals, stable, Y, U, r, d, store)
+
+
+def in_numeric_range(inst: PlantInstance, X: np.ndarray, dt: float) -> np.ndarray:
+    """Candidates whose closed loop the exact path represents faithfully in double precision.
+
+    A bound on ``||Acl|| dt`` (1-norms) of at most :data:`NUMERIC_RANGE`: far
+    beyond it, the gains' terms swamp the plant's in ``Acl`` and the ZOH and
+    the Routh-Hurwitz test lose every digit (on ``stepper``, kp ~ 1e16 gave NaN
+    costs for a loop judged stable). Such candidates -- gains of 1e9 and more on
+    the suite's plants, far outside any search box -- are reported unstable.
+    """
+    with np.errstate(all="ignore"):
+        norm = lambda M: float(np.max(np.sum(np.abs(M), axis=0)))  # noqa: E731
+        reach = dt * (norm(inst.A) + np.abs(X[:, 0]) * norm(inst.B @ inst.C) + np.abs(X[:, 1]) * norm(inst.B) + norm(inst.C))
+    return np.isfinite(reach) & (reach <= NUMERIC_RANGE)
 
 
 @njit(cache=True, inline="always")
@@ -803,24 +823,11 @@ def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store) -> Simula
 
 
 @njit(cache=True, inline="always")
-def bilinear(T, x0, dx, y0, dy, x, y):
-    """Bilinear interpolation in table ``T`` on a uniform grid, inputs clipped to the table."""
-    nx, ny = T.shape
-    fx = min(max((x - x0) / dx, 0.0), nx - 1.0)
-    fy = min(max((y - y0) / dy, 0.0), ny - 1.0)
-    i = min(int(fx), nx - 2) if nx > 1 else 0
-    j = min(int(fy), ny - 2) if ny > 1 else 0
-    ax = fx - i
-    ay = fy - j
-    if nx == 1 and ny == 1:
-        return T[0, 0]
-    return (T[i, j] * (1 - ax) * (1 - ay) + T[i + 1, j] * ax * (1 - ay)
-            + T[i, j + 1] * (1 - ax) * ay + T[i + 1, j + 1] * ax * ay)  # fmt: skip
-
-
-@njit(cache=True, inline="always")
 def bilinear_pair(Tp, Ti, x0, dx, y0, dy, x, y):
-    """:func:`bilinear` in two tables on the same grid, the cell and weights found once."""
+    """Bilinear interpolation in two tables on one uniform grid, inputs clipped to the grid.
+
+    The cell and its weights are found once for both tables.
+    """
     nx, ny = Tp.shape
     fx = min(max((x - x0) * (1.0 / dx), 0.0), nx - 1.0)
     fy = min(max((y - y0) * (1.0 / dy), 0.0), ny - 1.0)

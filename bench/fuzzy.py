@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from bench.contracts import GainSchedule, PlantInstance
-from bench.engine import bilinear
+from bench.engine import bilinear_pair
 
 E_RANGE = (-3.0, 3.0)
 EC_RANGE = (-1.0, 1.0)
@@ -167,8 +167,7 @@ def lookup(schedule: GainSchedule, E, EC) -> tuple[np.ndarray, np.ndarray]:
 def _lookup_kernel(Tp, Ti, geometry, E, EC, kp, ki):
     e0, de, c0, dc = geometry
     for n in range(len(E)):
-        kp[n] = bilinear(Tp, e0, de, c0, dc, E[n], EC[n])
-        ki[n] = bilinear(Ti, e0, de, c0, dc, E[n], EC[n])
+        kp[n], ki[n] = bilinear_pair(Tp, Ti, e0, de, c0, dc, E[n], EC[n])
 
 
 def default_scaling(instance: PlantInstance, amplitude: float = 1.0) -> tuple[float, float]:

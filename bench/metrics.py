@@ -52,7 +52,8 @@ def step_metrics(t: np.ndarray, y: np.ndarray, u: np.ndarray, r: float, d: float
     if r != 0:
         s = np.sign(r) * y  # work on the positive-going response
         overshoot = max(0.0, (s.max() - abs(r)) / abs(r) * 100.0)
-        rise = crossing_time(t, s, 0.9 * abs(r)) - crossing_time(t, s, 0.1 * abs(r))
+        t90 = crossing_time(t, s, 0.9 * abs(r))
+        rise = np.inf if np.isinf(t90) else t90 - crossing_time(t, s, 0.1 * abs(r))
         band = SETTLING_BAND * abs(r)
     else:
         overshoot = float(np.abs(y).max() / abs(d) * 100.0)

@@ -11,6 +11,8 @@ from bench.contracts import CONTROLLER_PARAMS, Controller, GainSchedule, PlantIn
 from bench.engine import INTEGRALS, SCENARIOS, simulate
 from bench.errors import BudgetExceeded, UsageError
 
+# relative slack on the search box (a fraction of its width) for rounding in a tuner's box mapping
+BOX_TOLERANCE = 1e-9
 # objective name -> column of Simulation.integrals
 OBJECTIVES = {name.lower(): j for j, name in enumerate(INTEGRALS)}
 
@@ -98,13 +100,29 @@ class Problem:
         """Best-so-far cost after each evaluation, shape (n_evals,)."""
         return np.concatenate(self._history) if self._history else np.empty(0)
 
+    def contains(self, X) -> np.ndarray:
+        """Rows of ``X`` inside the box, with a slack of :data:`BOX_TOLERANCE` of its width for rounding."""
+        lo, hi = self.bounds
+        slack = BOX_TOLERANCE * (hi - lo)
+        X = np.atleast_2d(X)
+        return np.all((X >= lo - slack) & (X <= hi + slack), axis=1)
+
     def evaluate(self, X) -> np.ndarray:
-        """Costs of the candidates ``X`` (shape (n, dim) or (dim,)), counted against the budget."""
+        """Costs of the candidates ``X`` (shape (n, dim) or (dim,)), counted against the budget.
+
+        Every candidate must lie in the search box (a tuner that wanders outside
+        would set the targets other tuners are measured against); NaN rows are
+        outside too.
+        """
         X = np.atleast_2d(np.asarray(X, dtype=float))
         if X.ndim != 2 or X.shape[1] != self.dim:
             raise ValueError(f"candidates must have shape (n, {self.dim}), got {X.shape}")
         if self.n_evals + len(X) > self.budget:
             raise BudgetExceeded(f"{len(X)} more evaluations would exceed the budget of {self.budget} ({self.n_evals} used)")
+        outside = ~self.contains(X)
+        if outside.any():
+            raise ValueError(f"candidate {X[outside][0].tolist()} lies outside the search box "
+                             f"{self.bounds[0].tolist()}..{self.bounds[1].tolist()}")  # fmt: skip
         start = time.perf_counter()
         sim = simulate(self.instance, X, controller=self.controller, schedule=self.schedule, scenario=self.scenario)
         self.sim_time_s += time.perf_counter() - start

@@ -21,7 +21,7 @@ from bench.errors import PluginWarning, UsageError
 GROUPS = {"plant": "tunebench.plants", "tuner": "tunebench.tuners"}
 
 
-class RegistryError(RuntimeError):
+class RegistryError(UsageError):
     """Two plugins claim the same name."""
 
 

@@ -556,8 +556,10 @@ def section_paper(doc: Doc, runs: pd.DataFrame) -> None:
         f"amplitude of {f['slow_amplitude']:.3g} decaying with a time constant of {-1 / f['slow_pole']:.2g} s, longer than the "
         f"{f['horizon']:g} s window. The error at the end of the window is {fmt(f['steady_state_error'])}; the true "
         "steady-state error of this type-1 loop is zero, so any 'steady-state error' here is a property of the window length.",
-        "The paper gives neither the fuzzy scaling factors nor the PSO search box, swarm settings and budget; its PSO "
-        f"minimised ITAE. Here every tuner works under the same budget and box and, in this table, minimises {objective.upper()}.",
+        "The paper gives neither the fuzzy scaling factors nor the PSO search box. Its PSO listing (PSO_PI.m) sets "
+        "2 particles and 2 steps with positions from rand() in [0, 1], which cannot reach gains like Kp=20; its text "
+        "selects ITSE (eq. 6) while its Table 2 labels the PSO row ITAE. Here every tuner works under the same budget "
+        f"and box and, in this table, minimises {objective.upper()}.",
     ] + ([pso_boundary_sentence(sub)] if "pso" in set(sub["tuner"]) else []))  # fmt: skip
 
 

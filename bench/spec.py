@@ -62,4 +62,10 @@ def format_spec(name: str, params: dict[str, object]) -> str:
     """The canonical spec string of a plant: name, then its non-default parameters."""
     if not params:
         return name
-    return name + ":" + ",".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items())
+    return name + ":" + ",".join(f"{k}={number_text(v)}" for k, v in params.items())
+
+
+def number_text(value) -> str:
+    """The shortest text that reads back as exactly ``value`` (``9`` for 9.0, ``8.1234567``)."""
+    text = repr(value)
+    return text[:-2] if isinstance(value, float) and text.endswith(".0") else text

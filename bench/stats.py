@@ -11,6 +11,9 @@ Design (Demšar 2006; Vargha & Delaney 2000):
   a tie (difference 0), a failure against a finite cost is a difference of
   ``+-inf`` (the largest in magnitude). Zero differences are split evenly
   between the signs (``zero_method="zsplit"``, as Demšar recommends).
+* Practical ties: costs are compared at ``TIE_DIGITS`` significant digits, so
+  two optimisers that reach the same optimum to within one part in 10^6 tie
+  in every rank statistic instead of one "winning" by rounding noise.
 * Incomplete blocks: a tuner that is not applicable (or missing) on some block
   is left out of that comparison and listed in ``excluded`` with the reason;
   the tests run over the tuners complete on every block. The per-plant
@@ -37,6 +40,9 @@ import pandas as pd
 import scikit_posthocs as sp
 import scipy.stats
 from statsmodels.stats.multitest import multipletests
+
+# costs agreeing to this many significant digits count as ties in the rank statistics
+TIE_DIGITS = 6
 
 from bench.engine import INTEGRALS
 from bench.summary import STUDY, quantile
@@ -139,9 +145,25 @@ def block_values(runs: pd.DataFrame, objective: str, scenario: str, plant: str |
                 excluded[t] = "not applicable on " + ", ".join(dict.fromkeys(na["plant"]))
             else:
                 excluded[t] = f"no result on {int(missing.sum())} of {len(table)} blocks"
-    values = table.drop(columns=list(excluded))
+    values = table.drop(columns=list(excluded)).apply(significant_digits)
     values.columns.name = None
     return values, excluded
+
+
+def significant_digits(values, digits: int = TIE_DIGITS):
+    """``values`` rounded to ``digits`` significant digits (``inf`` and NaN unchanged).
+
+    Examples
+    --------
+    >>> significant_digits(np.array([1.48809881e-07, 1.488099233e-07, np.inf])).tolist()
+    [1.4881e-07, 1.4881e-07, inf]
+    """
+    v = np.asarray(values, dtype=float)
+    finite = np.isfinite(v) & (v != 0)
+    scale = np.ones_like(v)
+    scale[finite] = 10.0 ** (digits - 1 - np.floor(np.log10(np.abs(v[finite]))))
+    out = np.where(finite, np.round(v * scale) / scale, v)
+    return pd.Series(out, index=values.index) if isinstance(values, pd.Series) else out
 
 
 def a12(x, y) -> float:

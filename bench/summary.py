@@ -119,8 +119,10 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
             mean_evals=float(applicable["n_evals"].mean()) if len(applicable) else np.nan,
             mean_wall_time_s=float(applicable["wall_time_s"].mean()) if len(applicable) else np.nan,
         )
+        failed = (applicable["status"] == "error").to_numpy()
         for m in metrics:
-            for stat, value in describe(ok[m].to_numpy(dtype=float)).items():
+            values = np.where(failed, np.inf, applicable[m].to_numpy(dtype=float))  # an error counts as inf
+            for stat, value in describe(values).items():
                 row[f"{m}.{stat}"] = value
         rows.append(row)
     return pd.DataFrame(rows)

@@ -11,8 +11,6 @@ from bench.contracts import TuneResult, Tuner
 from bench.errors import NotApplicable
 from bench.problems import Problem
 
-# relative slack on the search box when checking a proposed controller
-BOX_TOLERANCE = 1e-9
 
 
 def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneResult:
@@ -53,13 +51,12 @@ def check_result(result: TuneResult, problem: Problem) -> TuneResult:
     if not isinstance(result, TuneResult) or result.controller is None:
         return failed(problem, "error", f"tune() returned {type(result).__name__}, not a TuneResult with a controller")
     values = np.asarray(result.controller.values)
-    lo, hi = problem.bounds
-    slack = BOX_TOLERANCE * (hi - lo)
     if result.controller.kind != problem.controller:
         return failed(problem, "error", f"returned a {result.controller.kind} controller for a {problem.controller} problem")
     if not np.all(np.isfinite(values)):
         return failed(problem, "error", f"returned non-finite parameters {values.tolist()}")
-    if np.any(values < lo - slack) or np.any(values > hi + slack):
+    if not problem.contains(values)[0]:
+        lo, hi = problem.bounds
         return failed(problem, "error", f"returned parameters {values.tolist()} outside the box {lo.tolist()}..{hi.tolist()}")
     if result.n_evals > problem.budget or problem.n_evals > problem.budget:
         return failed(problem, "error", f"used {max(result.n_evals, problem.n_evals)} evaluations, budget {problem.budget}")

@@ -65,7 +65,8 @@ class Stepper(Plant):
             values = {k: v * (1.0 + SPREAD[k] * rng.uniform(-1.0, 1.0)) for k, v in values.items()}
         num, den = self.polynomials(**values)
         A, B, C = controllable_form(num, den)
-        slowest = np.min(np.abs(np.roots(den).real))
+        # from the nominal model, like the box and the hand gains: a tuner does not know the perturbation
+        slowest = np.min(np.abs(np.roots(self.polynomials()[1]).real))
         return PlantInstance(
             spec=self.spec,
             A=A,

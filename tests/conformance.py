@@ -34,7 +34,8 @@ from bench import registry
 from bench.contracts import PlantInstance, TuneResult, Tuner
 from bench.lti import controllable_form
 from bench.problems import Problem
-from bench.tuning import BOX_TOLERANCE, run_tuner
+from bench.problems import BOX_TOLERANCE
+from bench.tuning import run_tuner
 
 BUDGET = 20
 # per registered plant in check_every_registered_plant: small, since some plants simulate slowly

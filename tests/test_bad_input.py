@@ -131,7 +131,18 @@ class Greedy(Tuner):
         return problem.result()
 
 
+class Wanderer(Tuner):
+    """A tuner that evaluates outside its search box (for tests)."""
+
+    name = "wanderer"
+
+    def tune(self, problem, rng):
+        problem.evaluate([[1.0, 1.0], [1e4, 1.0]])
+        return problem.result()
+
+
 @pytest.mark.parametrize("tuner, words", [
+    (Wanderer(), ["ValueError", "outside the search box"]),
     (Rogue(proposal=(500.0, 1.0)), ["outside the box"]),
     (Rogue(proposal=(-1.0, 1.0)), ["outside the box"]),
     (Rogue(proposal=(math.nan, 1.0)), ["non-finite"]),
@@ -154,3 +165,16 @@ def test_a_box_override_reaches_the_tuner(tmp_path):
                             "boxes": {"stepper": [[0, 0], [2, 4]]}}).resolved()  # fmt: skip
     row, _ = run_case(cases(exp)[0], exp)
     assert row["status"] == "ok" and row["kp"] <= 2 and row["ki"] <= 4
+
+
+def test_spec_strings_keep_every_digit():
+    plant = make_plant("stepper:R=8.1234567,L=0.33000000000000002")
+    assert plant.spec == "stepper:R=8.1234567" and make_plant(plant.spec) == plant
+    assert make_plant("stepper:R=9").spec == "stepper:R=9"
+
+
+def test_a_registry_name_collision_is_a_one_line_error(install_plugin, capsys):
+    install_plugin("tunebench_clash", "from tuners.pso import PSOTuner as Clash\n",
+                   {"tunebench.tuners": {"pso": "tunebench_clash:Clash"}})  # fmt: skip
+    code, _, err = run(capsys, "list")
+    assert_one_line(code, err, "two tuners are named 'pso'", "tunebench_clash:Clash")

@@ -9,7 +9,9 @@ from bench import registry
 from bench.engine import simulate
 
 PLANTS = sorted(registry.plants())
-gain = st.one_of(st.floats(-1e4, 1e4, allow_nan=False), st.sampled_from([0.0, np.inf, -np.inf, np.nan, 1e12]))
+huge = st.floats(0.0, 300.0).map(lambda e: 10.0**e)  # log-uniform magnitudes up to 1e300
+gain = st.one_of(st.floats(-1e4, 1e4, allow_nan=False), huge, huge.map(lambda v: -v),
+                 st.sampled_from([0.0, np.inf, -np.inf, np.nan, 1e12, 1e16, 1e28]))  # fmt: skip
 
 
 @pytest.mark.parametrize("name", PLANTS)
@@ -23,3 +25,14 @@ def test_costs_are_finite_or_inf_never_nan_and_nonnegative(name, X):
         assert (sim.integrals >= 0).all()
         assert np.all(np.isfinite(sim.integrals[sim.stable])) and np.all(np.isinf(sim.integrals[~sim.stable]))
         assert not sim.stable[~np.all(np.isfinite(rows), axis=1)].any()
+
+
+@pytest.mark.parametrize("name", PLANTS)
+@settings(max_examples=10, deadline=None)
+@given(kp=st.floats(0.0, 1e3), ki=st.floats(0.0, 1e3))
+def test_step_metrics_are_never_nan(name, kp, ki):
+    from bench.contracts import Controller
+    from bench.metrics import evaluate_controller
+
+    m = evaluate_controller(registry.plants()[name]().instance(), Controller("pi", (kp, ki)))
+    assert not any(isinstance(v, float) and np.isnan(v) for v in m.values()), m

@@ -114,7 +114,7 @@ def test_simc_on_four_lags_gives_the_design_check_values():
     (ZieglerNichols(), 0.9 * 2 / 1, 3.33),
     (SIMC(), 2 / (1 + 1), min(2, 4 * 2)),
     (AMIGO(), 0.15 + (0.35 - 2 / 9) * 2, 0.35 + 13 * 4 / (4 + 24 + 7)),
-    (IMC(), (4 + 1) / 2, 2 + 0.5),
+    (IMC(), (4 + 1) / (2 * 1.7), 2 + 0.5),  # lambda = 1.7 L by default
     (IMC(lambda_ratio=2.0), (4 + 1) / 4, 2 + 0.5),
     (SIMC(tau_c_ratio=3.0), 2 / (3 + 1), min(2, 4 * 4)),
 ])  # fmt: skip

@@ -158,17 +158,20 @@ class AMIGO(RuleTuner):
 
 
 class IMC(RuleTuner):
-    """IMC (lambda) PI rule on the FOPDT model, lambda = L by default.
+    """IMC (lambda) PI rule on the FOPDT model, lambda = 1.7 L by default.
 
     Parameters
     ----------
     lambda_ratio : float
         Closed-loop time constant lambda as a multiple of the model delay L.
+        Rivera, Morari and Skogestad (1986) recommend lambda > 1.7 L for the PI
+        form; at lambda = L the loop on e^{-s}/(1+s) has Ms = 5.6 (phase margin
+        23 deg), at 1.7 L Ms = 2.0 (61 deg).
     """
 
     name = "imc"
 
-    def __init__(self, *, lambda_ratio: float = 1.0) -> None:
+    def __init__(self, *, lambda_ratio: float = 1.7) -> None:
         self.lambda_ratio = lambda_ratio
 
     def gains(self, model):

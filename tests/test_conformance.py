@@ -1,11 +1,11 @@
-"""Every registered tuner (built-in or plugin) passes every conformance check of tests/conformance.py."""
+"""Every registered tuner (built-in or plugin) passes every conformance check of bench/conformance.py."""
 
 import numpy as np
 import pytest
 
 from bench import registry
 from bench.contracts import Tuner
-from tests.conformance import (check_gains_finite_and_in_box, check_init_only_stores_params, check_no_global_side_effects,
+from bench.conformance import (check_gains_finite_and_in_box, check_init_only_stores_params, check_no_global_side_effects,
                                check_respects_budget, check_seed_changes_result, tuner_checks)  # fmt: skip
 
 CASES = [(f"{name}-{check_name}", check) for name, cls in registry.tuners().items() for check_name, check in tuner_checks(cls)]

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from bench import registry
-from tests.conformance import tuner_checks
+from bench.conformance import tuner_checks
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

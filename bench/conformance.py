@@ -3,9 +3,9 @@
 :func:`tuner_checks` yields ``(check name, callable)`` pairs for one tuner
 class; ``tests/test_conformance.py`` parametrises them over every registered
 tuner (built-ins, and any installed plugin), and a plugin's own test suite can
-run them the same way::
+run them the same way, since this module ships with the package::
 
-    from tests.conformance import tuner_checks
+    from bench.conformance import tuner_checks
 
     @pytest.mark.parametrize("check", [c for _, c in tuner_checks(MyTuner)], ids=[n for n, _ in tuner_checks(MyTuner)])
     def test_my_tuner(check):
@@ -33,8 +33,7 @@ import numpy as np
 from bench import registry
 from bench.contracts import PlantInstance, TuneResult, Tuner
 from bench.lti import controllable_form
-from bench.problems import Problem
-from bench.problems import BOX_TOLERANCE
+from bench.problems import BOX_TOLERANCE, Problem
 from bench.tuning import run_tuner
 
 BUDGET = 20

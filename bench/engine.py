@@ -366,7 +366,9 @@ def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     integrals, Y, U = _allocate(len(X), n_samples, store)
     stable = np.empty(len(X), dtype=np.bool_)
     A, b, c = (np.ascontiguousarray(v, dtype=float) for v in (inst.A, inst.B[:, 0], inst.C[0]))
-    X = np.where(in_numeric_range(inst, X, dt)[:, None], X, np.nan)
+    in_range = in_numeric_range(inst, X, dt)
+    if not in_range.all():
+        X = np.where(in_range[:, None], X, np.nan)
     _exact_kernel(A, b, c, pi_loop_polynomials(inst.A, inst.B, inst.C), np.ascontiguousarray(X), r, d, n_samples, dt,
                   store, Y, U, integrals, stable)  # fmt: skip
     lost = stable & ~np.all(np.isfinite(integrals), axis=1)  # overflow in a loop judged stable: no result
@@ -383,10 +385,17 @@ def in_numeric_range(inst: PlantInstance, X: np.ndarray, dt: float) -> np.ndarra
     costs for a loop judged stable). Such candidates -- gains of 1e9 and more on
     the suite's plants, far outside any search box -- are reported unstable.
     """
+    n_a, n_bc, n_b, n_c = _norms(plant_key(inst.A, inst.B, inst.C))
     with np.errstate(all="ignore"):
-        norm = lambda M: float(np.max(np.sum(np.abs(M), axis=0)))  # noqa: E731
-        reach = dt * (norm(inst.A) + np.abs(X[:, 0]) * norm(inst.B @ inst.C) + np.abs(X[:, 1]) * norm(inst.B) + norm(inst.C))
-    return np.isfinite(reach) & (reach <= NUMERIC_RANGE)
+        reach = dt * (n_a + np.abs(X[:, 0]) * n_bc + np.abs(X[:, 1]) * n_b + n_c)
+    return reach <= NUMERIC_RANGE  # False for NaN too
+
+
+@functools.lru_cache(maxsize=256)
+def _norms(key) -> tuple[float, float, float, float]:
+    """1-norms of A, B C, B and C of a plant (see :func:`in_numeric_range`)."""
+    A, B, C = from_key(key)
+    return tuple(float(np.max(np.sum(np.abs(M), axis=0))) for M in (A, B @ C, B, C))
 
 
 @njit(cache=True, inline="always")

@@ -16,7 +16,7 @@ Conventions (JSON keys of ``evaluate``): ``gain_margin`` is a factor (``inf``
 when the phase never crosses -180 degrees), ``phase_margin_deg`` is in degrees
 (``inf`` when ``|L|`` never crosses 1), ``Ms`` is ``inf`` for a closed loop
 that is unstable (the peak of ``|S(jw)|`` is then not its norm). Stability is
-the engine's verdict (closed-loop eigenvalues without a delay, Schur-Cohn on
+the engine's verdict (Routh-Hurwitz without a delay, Schur-Cohn on
 the delay path), so it matches the simulation's ``stable`` flag.
 """
 

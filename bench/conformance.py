@@ -149,7 +149,7 @@ def check_history_non_increasing(cls: type) -> None:
     """The best-so-far curve never increases and ends at the reported cost."""
     result, _ = run(cls(), working_plant(cls), SEEDS[0])
     assert len(result.history) >= 1 and np.all(np.diff(result.history) <= 0)
-    assert result.history[-1] <= result.cost or math.isinf(result.cost)
+    assert result.history[-1] == result.cost, "the proposed controller must be the best evaluated"
 
 
 def check_same_seed_same_result(cls: type) -> None:

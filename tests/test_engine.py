@@ -108,11 +108,14 @@ def test_sampled_path_converges_to_the_exact_path_as_dt_shrinks():
     np.testing.assert_allclose(sampled, exact, rtol=2e-3)
 
 
-def test_exact_path_matches_sampled_digital_loop_structure_for_the_load_scenario():
-    # load step at the plant input with zero reference: integral of e = -1/Ki (DC gain 1)
+def test_load_scenario_error_integrates_to_minus_one_over_ki():
+    # unit step at the plant input, zero reference: the integral of e = -y is -1/Ki (plant DC gain 1)
     inst = lti_instance([1.0], [1.0, 3.0, 3.0, 1.0], horizon=80.0, dt=1e-2)
     sim = engine.simulate(inst, [[1.0, 0.5]], scenario="load", store=True)
-    assert np.trapezoid(1.0 - 1.0 - sim.y[0], sim.t) == pytest.approx(-2.0, rel=1e-3)
+    e = -sim.y[0]
+    assert np.trapezoid(e, sim.t) == pytest.approx(-2.0, rel=1e-3)
+    # and the kernel's own integrals are those of that error
+    np.testing.assert_allclose(sim.integrals[0], trapezoid_integrals(sim.t, e), rtol=1e-10)
 
 
 def test_step_metrics_of_a_second_order_loop_match_python_control():

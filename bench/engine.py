@@ -399,6 +399,17 @@ def _norms(key) -> tuple[float, float, float, float]:
 
 
 @njit(cache=True, inline="always")
+def accumulate(acc, i, w, tk, e):
+    """Add error sample ``e`` (trapezoid weight ``w``, time ``tk``) to candidate i's ISE, IAE, ITAE, ITSE; returns |e|."""
+    ae = abs(e)
+    acc[0, i] += w * e * e
+    acc[1, i] += w * ae
+    acc[2, i] += w * tk * ae
+    acc[3, i] += w * tk * e * e
+    return ae
+
+
+@njit(cache=True, inline="always")
 def trapezoid_weight(k, n_samples, dt):
     """Weight of sample k in the trapezoid rule on a uniform grid."""
     return 0.5 * dt if (k == 0 or k == n_samples - 1) else dt
@@ -513,11 +524,7 @@ def _exact_passes(Ad, bd, c, r, n_samples, dt, s, unrolled, out):
             e[i] = r - y
         for i in range(n):
             ei = e[i]
-            ae = abs(ei)
-            acc[0, i] += w * ei * ei
-            acc[1, i] += w * ae
-            acc[2, i] += w * tk * ae
-            acc[3, i] += w * tk * ei * ei
+            accumulate(acc, i, w, tk, ei)
         if unrolled:  # literal s: the product over j unrolls, one pass per row
             for a in range(s):
                 for i in range(n):
@@ -558,11 +565,7 @@ def _exact_fused(Ad, bd, c, kp, ki, r, n_samples, dt, s, store, Y, U, out):
             if store:
                 Y[i, k] = y
                 U[i, k] = kp[i] * e + ki[i] * z[m, i]
-            ae = abs(e)
-            acc[0, i] += w * e * e
-            acc[1, i] += w * ae
-            acc[2, i] += w * tk * ae
-            acc[3, i] += w * tk * e * e
+            accumulate(acc, i, w, tk, e)
             for a in range(s):
                 v = bd[a, i]
                 for j in range(s):
@@ -751,11 +754,7 @@ def _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, store, Y, U, 
             u = kp[i] * ei + ki[i] * integ[i]
             buf[head, i] = u
             e_prev[i] = ei
-            ae = abs(ei)
-            acc[0, i] += w * ei * ei
-            acc[1, i] += w * ae
-            acc[2, i] += w * tk * ae
-            acc[3, i] += w * tk * ei * ei
+            accumulate(acc, i, w, tk, ei)
             if store:
                 U[rows[i], k] = u
         # the plant sees (u + d)(t - delay): zero before the delay (u and d jump at t = 0),
@@ -933,11 +932,7 @@ def _sampled_block(Phi, Gam, c, P, rows, scheduled, geometry, Tp, Ti, r, d, n_sa
                 alive[i] = False
                 continue
             e = r - y
-            ae = abs(e)
-            acc[0, i] += w * e * e
-            acc[1, i] += w * ae
-            acc[2, i] += w * tk * ae
-            acc[3, i] += w * tk * e * e
+            ae = accumulate(acc, i, w, tk, e)
             if k >= n_samples - window:
                 last_max[i] = max(last_max[i], ae)
             elif k >= n_samples - 2 * window:

@@ -86,7 +86,7 @@ import numpy as np
 from numba import njit
 
 from bench.contracts import Plant, PlantInstance
-from bench.engine import (DIVERGENCE, Simulation, _allocate, _result, controller_rows, finite_rows, pi_step, sample_times,
+from bench.engine import (DIVERGENCE, Simulation, accumulate, _allocate, _result, controller_rows, finite_rows, pi_step, sample_times,
                           schedule_arrays, still_growing, trapezoid_weight, zoh)  # fmt: skip
 from bench.lti import controllable_form
 from plants.stepper import SPREAD as STEPPER_SPREAD
@@ -335,11 +335,7 @@ def _block(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, rows, scheduled, geomet
                 alive[i] = False
                 continue
             e = r - y
-            ae = abs(e)
-            acc[0, i] += w * e * e
-            acc[1, i] += w * ae
-            acc[2, i] += w * tk * ae
-            acc[3, i] += w * tk * e * e
+            ae = accumulate(acc, i, w, tk, e)
             if k >= n_samples - window:
                 last_max[i] = max(last_max[i], ae)
             elif k >= n_samples - 2 * window:

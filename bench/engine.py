@@ -933,6 +933,7 @@ def _sampled_block(Phi, Gam, c, P, rows, scheduled, geometry, Tp, Ti, r, d, n_sa
                 continue
             e = r - y
             ae = accumulate(acc, i, w, tk, e)
+            # written out, not a helper: an inline helper for these four lines doubled the kernel's cost
             if k >= n_samples - window:
                 last_max[i] = max(last_max[i], ae)
             elif k >= n_samples - 2 * window:

@@ -336,6 +336,7 @@ def _block(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, rows, scheduled, geomet
                 continue
             e = r - y
             ae = accumulate(acc, i, w, tk, e)
+            # written out, not a helper: an inline helper for these four lines doubled the kernel's cost
             if k >= n_samples - window:
                 last_max[i] = max(last_max[i], ae)
             elif k >= n_samples - 2 * window:

@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install test bench perf clean
+.PHONY: install test bench perf readme clean
 
 install: $(STAMP)
 
@@ -23,6 +23,10 @@ bench: $(STAMP)
 
 perf: $(STAMP)
 	$(BIN)/tunebench perf
+
+# recompute every figure the README quotes (tests/test_readme.py checks them)
+readme: $(STAMP)
+	$(BIN)/python -m tests.readme_figures
 
 clean:
 	rm -rf $(VENV) build *.egg-info

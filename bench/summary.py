@@ -131,41 +131,33 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
 def latex_table(summary: pd.DataFrame) -> str:
     """A compact LaTeX table (booktabs) of a summary: cost median [IQR], step metrics, success.
 
-    One block per study; the cost column is the study's own objective metric.
+    One ``tabular`` per study; the cost column is the study's own objective
+    metric, and the best (lowest) median cost of each plant is bold. Every cell
+    goes through pandas' LaTeX escaping, so plant specs, tuner names and
+    parameters may hold any of ``& % $ # _ { } ~ ^ \\``.
     """
-    out = []
+    blocks = []
     for (objective, scenario), g in summary.groupby(STUDY, sort=False):
         m = objective.upper()
-        out += [
-            f"% objective {objective}, scenario {scenario}",
-            r"\begin{tabular}{llrrrrrr}",
-            r"\toprule",
-            rf"plant & tuner & {m} median & {m} IQR & overshoot \% & rise time s & $e_{{ss}}$ & success \\",
-            r"\midrule",
-        ]
+        columns = ["plant", "tuner", f"{m} median", f"{m} IQR", "overshoot %", "rise time s", "e_ss", "success"]
+        cells, best = [], []
         for _, r in g.iterrows():
-            cells = [latex_escape(r["plant"]), latex_escape(r["tuner"])]
+            row = [r["plant"], r["tuner"]]
             if r["status"] == "not-applicable":
-                cells += [r"\multicolumn{6}{c}{not applicable}"]
+                row += ["not applicable", "", "", "", "", ""]
             else:
-                cells += [
-                    fmt(r[f"{m}.median"]),
-                    f"[{fmt(r[f'{m}.q25'])}, {fmt(r[f'{m}.q75'])}]",
-                    fmt(r["overshoot_pct.median"]),
-                    fmt(r["rise_time.median"]),
-                    fmt(r["steady_state_error.median"]),
-                    f"{100 * r['success_rate']:.0f}\\%",
-                ]
-            out.append(" & ".join(cells) + r" \\")
-        out += [r"\bottomrule", r"\end{tabular}", ""]
-    return "\n".join(out)
-
-
-def latex_escape(text: str) -> str:
-    """Escape the LaTeX specials that occur in plant specs and tuner names."""
-    for a, b in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("%", r"\%"), ("&", r"\&"), ("#", r"\#")):
-        text = text.replace(a, b)
-    return text
+                row += [fmt(r[f"{m}.median"]), f"[{fmt(r[f'{m}.q25'])}, {fmt(r[f'{m}.q75'])}]",
+                        fmt(r["overshoot_pct.median"]), fmt(r["rise_time.median"]),
+                        fmt(r["steady_state_error.median"]), f"{100 * r['success_rate']:.0f}%"]  # fmt: skip
+            cells.append(row)
+            best.append(r[f"{m}.median"] if r["status"] != "not-applicable" else np.inf)
+        table = pd.DataFrame(cells, columns=columns)
+        best = pd.Series(best, dtype=float)
+        is_best = np.isfinite(best) & (best == best.groupby(table["plant"]).transform("min"))
+        styler = table.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
+        styler = styler.apply(lambda col: np.where(is_best, "textbf:--rwrap;", ""), subset=[f"{m} median"])
+        blocks.append(f"% objective {objective}, scenario {scenario}\n" + styler.to_latex(column_format="ll" + "r" * 6, hrules=True))
+    return "\n".join(blocks)
 
 
 def fmt(value: float) -> str:

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pandas as pd
 import pytest
-from synthetic import case_row, make_runs, write_run
+from tests.synthetic import case_row, make_runs, write_run
 
 from bench import figures
 from bench.errors import UsageError

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import scipy.stats
-from synthetic import case_row, make_runs
+from tests.synthetic import case_row, make_runs
 
 from bench import stats
 

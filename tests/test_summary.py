@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import math
+import re
+import shutil
+import subprocess
 
 import numpy as np
 import pandas as pd
 import pytest
-from synthetic import case_row, make_runs
+from tests.synthetic import case_row, make_runs
 
 from bench.summary import (
     best_so_far,
@@ -85,6 +88,35 @@ def test_summary_separates_failures_from_not_applicable():
     assert "not applicable" in tex and r"\toprule" in tex
 
 
+UNESCAPE = {r"\textbackslash ": "\\", r"\textasciitilde ": "~", r"\textasciicircum ": "^", r"\&": "&", r"\%": "%",
+            r"\$": "$", r"\#": "#", r"\_": "_", r"\{": "{", r"\}": "}"}  # fmt: skip
+
+
+def unescape(cell: str) -> str:
+    """LaTeX text back to the plain string it typesets (the escapes of a table cell only)."""
+    pattern = "|".join(re.escape(k) for k in UNESCAPE)
+    return re.sub(pattern, lambda m: UNESCAPE[m[0]], cell.strip())
+
+
+def body_rows(tex: str) -> list[list[str]]:
+    lines = tex.split(r"\midrule")[1].split(r"\bottomrule")[0].strip().splitlines()
+    return [re.split(r"(?<!\\)&", line.removesuffix(r"\\").strip()) for line in lines]
+
+
+def test_latex_table_escapes_every_special_and_bolds_the_best_per_plant():
+    nasty_tuner, nasty_plant = r"pso{w=0.3}~c1^2 $x$ #1 50% a_b & \cmd", "p:k=1_{x}"
+    runs = pd.DataFrame([case_row(nasty_tuner, nasty_plant, 0, "itse", "servo", 1.0, 10),
+                         case_row("b", nasty_plant, 0, "itse", "servo", 2.0, 10),
+                         case_row("b", "q", 0, "itse", "servo", 3.0, 10)])  # fmt: skip
+    tex = latex_table(summary_table(runs))
+    rows = body_rows(tex)
+    assert [unescape(r[1]) for r in rows] == [nasty_tuner, "b", "b"]
+    assert [unescape(r[0]) for r in rows] == [nasty_plant, nasty_plant, "q"]
+    assert [r[2].strip() for r in rows] == [r"\textbf{1}", "2", r"\textbf{3}"]  # the best median of each plant
+    body = "".join(c for r in rows for c in r)
+    assert re.fullmatch(r"([^{}~^$#%&_\\]|\\[{}$#%&_]|\\text\w+( |\{[^{}]*\}))*", body)  # no raw special left
+
+
 def test_optional_metrics_are_summarised_when_present():
     runs, _ = make_runs(tuners=("a",), plants=("p",), seeds=range(3))
     assert "Ms.median" not in summary_table(runs)
@@ -144,3 +176,12 @@ def test_blocks_where_every_tuner_failed_have_no_target():
     history = pd.DataFrame(history_rows("a", "p", 0, [math.inf] * 2) + history_rows("a", "p", 1, [2.0, 1.0]))
     hits = first_hits(*best_so_far(history, runs))
     assert set(hits["seed"]) == {1}
+
+
+@pytest.mark.skipif(shutil.which("pdflatex") is None, reason="no TeX engine installed")
+def test_latex_table_compiles(tmp_path):
+    runs = pd.DataFrame([case_row(r"pso{w}~^ $#% a_b & \x", "p_1", 0, "itse", "servo", 1.0, 10)])
+    doc = "\\documentclass{article}\\usepackage{booktabs}\\begin{document}\n" + latex_table(summary_table(runs)) + "\\end{document}\n"
+    (tmp_path / "t.tex").write_text(doc)
+    done = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "t.tex"], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout[-2000:]

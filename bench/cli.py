@@ -272,6 +272,16 @@ def cmd_tune(args) -> int:
     return 1 if record["status"] == "error" else 0
 
 
+def cmd_export(args) -> int:
+    from pathlib import Path
+
+    from bench.export import export
+
+    written = export(Path(args.folder), args.format, Path(args.out))
+    print(f"{len(written)} dataset(s) written to {args.out}")
+    return 0
+
+
 def cmd_perf(args) -> int:
     from bench import perf
 
@@ -316,6 +326,12 @@ def build_parser() -> Parser:
     p = sub.add_parser("report", help="rebuild tables, statistics, figures and report of a run folder")
     p.add_argument("folder", metavar="DIR")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("export", help="write a run folder's data for another tool (IOHprofiler)")
+    p.add_argument("folder", metavar="DIR")
+    p.add_argument("--format", required=True, choices=["ioh"])
+    p.add_argument("out", metavar="OUT")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("tune", help="tune a controller for a plant with one tuner")
     p.add_argument("--tuner", required=True, metavar="NAME")

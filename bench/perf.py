@@ -40,7 +40,7 @@ ITSE = engine.INTEGRALS.index("ITSE")
 
 @dataclass(frozen=True)
 class Case:
-    """One timed configuration: plant spec, controller, batch, and the targets of issue 6."""
+    """One timed configuration: plant spec, controller, batch, and its targets."""
 
     name: str
     plant: str

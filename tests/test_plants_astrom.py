@@ -173,7 +173,7 @@ def test_hand_gains_are_stable_with_a_bounded_sensitivity(spec):
 
 
 def test_simc_half_rule_check_values():
-    # DESIGN.md: SIMC on 1/(s+1)^4 by the half rule: tau = 1.5, theta = 2.5, Kc = 0.30, Ti = 1.5
+    # Skogestad (2003): SIMC on 1/(s+1)^4 by the half rule: tau = 1.5, theta = 2.5, Kc = 0.30, Ti = 1.5
     model = make_plant("ah-lag:n=4").model()
     assert model.half_rule() == (1.5, 2.5)
     assert make_plant("ah-lag:n=4").instance().hand_gains == pytest.approx((0.3, 0.2))

@@ -51,7 +51,7 @@ class Recording(Problem):
 
 
 @pytest.mark.parametrize("num, den, delay, lag, dead", [
-    ([1], np.poly(-np.ones(4)), 0.0, 1.5, 2.5),              # DESIGN.md check value: tau = 1.5, theta = 2.5
+    ([1], np.poly(-np.ones(4)), 0.0, 1.5, 2.5),              # Skogestad's half-rule check value: tau = 1.5, theta = 2.5
     ([1], np.poly(-np.ones(8)), 0.0, 1.5, 6.5),              # an 8-fold pole, numerically split by ~2 %
     ([0.05], np.poly([-1, -0.5, -0.1]), 0.3, 10 + 1, 0.3 + 1 + 1),  # lags 10, 2, 1 and a 0.3 s delay
     ([-0.5, 1], np.poly(-np.ones(3)), 0.0, 1.5, 0.5 + 1 + 0.5),  # RHP zero at 2: inverse-response time 0.5 joins the delay
@@ -102,7 +102,7 @@ def test_reduction_refuses_a_nonlinear_plant():
 
 
 def test_simc_on_four_lags_gives_the_design_check_values():
-    # DESIGN.md section 6: SIMC on 1/(s+1)^4 by the half rule: tau = 1.5, theta = 2.5, Kc = 0.30, Ti = 1.5
+    # Skogestad (2003): SIMC on 1/(s+1)^4 by the half rule: tau = 1.5, theta = 2.5, Kc = 0.30, Ti = 1.5
     result = SIMC().tune(wide_box(lti_instance([1], np.poly(-np.ones(4)), horizon=60.0, dt=0.01)), rng())
     kp, ki = result.controller.values
     assert kp == pytest.approx(0.30, rel=1e-9) and kp / ki == pytest.approx(1.5, rel=1e-9)
@@ -110,7 +110,7 @@ def test_simc_on_four_lags_gives_the_design_check_values():
 
 
 @pytest.mark.parametrize("tuner, kp, ti", [
-    # e^{-s}/(1+2s): K = 1, T = 2, L = 1, worked by hand from the DESIGN.md section 6 formulas
+    # e^{-s}/(1+2s): K = 1, T = 2, L = 1, worked by hand from the rules' published formulas
     (ZieglerNichols(), 0.9 * 2 / 1, 3.33),
     (SIMC(), 2 / (1 + 1), min(2, 4 * 2)),
     (AMIGO(), 0.15 + (0.35 - 2 / 9) * 2, 0.35 + 13 * 4 / (4 + 24 + 7)),

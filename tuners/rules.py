@@ -1,4 +1,4 @@
-"""Classic PI tuning rules from a first-order-plus-dead-time model (DESIGN.md section 6).
+"""Classic PI tuning rules from a first-order-plus-dead-time model.
 
 The model ``K e^{-Ls}/(1 + Ts)`` comes from :func:`bench.fopdt.reduce_to_fopdt`.
 Premises, each a ``not-applicable`` result with its reason when it fails:

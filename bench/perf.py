@@ -194,6 +194,41 @@ def grinding_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
     return trapezoid_itse(t, e)
 
 
+def control_ms(inst, x: np.ndarray, points_per_decade: int = 1000) -> float:
+    """Ms of one fixed PI from python-control's frequency response of the loop, on a dense log grid."""
+    import control
+
+    from bench.margins import frequency_grid
+
+    kp, ki = x[:2]
+    w = frequency_grid(inst, kp, ki)
+    loop = control.tf([kp, ki], [1.0, 0.0]) * control.ss2tf(inst.ss)
+    L = control.frequency_response(loop, w).complex.ravel() * np.exp(-1j * w * inst.delay)
+    return float(max(np.abs(1.0 / (1.0 + L)).max(), 1.0))
+
+
+def run_ms_case(name: str, plant: str, batch: int, repeats: int, baseline_candidates: int, max_us: float,
+                min_speedup: float) -> dict:  # fmt: skip
+    """Time :func:`bench.sensitivity.peaks` on ``batch`` stable candidates against :func:`control_ms`."""
+    from bench.sensitivity import peaks
+
+    inst = make_plant(plant).instance()
+    X = stable_candidates(inst, "pi", batch, inst.dt, np.random.default_rng(0))
+    ours = median_time(lambda: peaks(inst, X), repeats) / batch
+    checked = X[: max(1, min(baseline_candidates, batch))]
+    control_ms(inst, checked[0])
+    start = time.perf_counter()
+    reference = np.array([control_ms(inst, x) for x in checked])
+    base = (time.perf_counter() - start) / len(checked)
+    rel_err = float(np.max(np.abs(peaks(inst, checked)["Ms"] - reference) / reference))
+    row = {"case": name, "samples": None, "batch": batch, "us_per_candidate": ours * 1e6, "ns_per_sample_candidate": None,
+           "baseline": "python-control frequency_response", "baseline_us_per_candidate": base * 1e6,
+           "speedup": base / ours, "max_rel_err": rel_err}  # fmt: skip
+    checks = [rel_err <= 1e-3, ours * 1e6 <= max_us, base / ours >= min_speedup]
+    row["target"], row["met"] = f"Ms rel err <= 1e-3, <= {max_us:g} us/cand, >= {min_speedup:g}x", all(checks)
+    return row
+
+
 BASELINES = {
     "lti": control_itse, "delay": delay_loop_itse, "fuzzy": sampled_loop_itse, "grinding": grinding_loop_itse,
 }  # fmt: skip
@@ -291,6 +326,8 @@ def main(*, json_out: bool = False, quick: bool = False) -> int:
     for row in rows:
         row["compile_s"] = None if compiled is None else compiled[row["case"]]
         row["from_cache_s"] = cached[row["case"]]
+    rows.append(run_ms_case("ms-batch64", "ah-fotd:T=1", 64, repeats, baseline_candidates, max_us=10.0, min_speedup=100.0)
+                | {"compile_s": None, "from_cache_s": None})  # fmt: skip
     load = os.getloadavg()[0]
     if json_out:
         print(json.dumps(rows))
@@ -299,8 +336,11 @@ def main(*, json_out: bool = False, quick: bool = False) -> int:
           f"{'rel err':>9}{'compile s':>10}{'cached s':>9}  target")  # fmt: skip
     for r in rows:
         compile_s = "-" if r["compile_s"] is None else f"{r['compile_s']:.1f}"
-        print(f"{r['case']:<18}{r['samples']:>8}{r['batch']:>6}{r['us_per_candidate']:>10.1f}{r['ns_per_sample_candidate']:>10.2f}"
+        cached_s = "-" if r["from_cache_s"] is None else f"{r['from_cache_s']:.3f}"
+        samples = "-" if r["samples"] is None else r["samples"]
+        ns = "-" if r["ns_per_sample_candidate"] is None else f"{r['ns_per_sample_candidate']:.2f}"
+        print(f"{r['case']:<18}{samples:>8}{r['batch']:>6}{r['us_per_candidate']:>10.1f}{ns:>10}"
               f"{r['baseline_us_per_candidate']:>13.0f}{r['speedup']:>8.0f}x{r['max_rel_err']:>9.0e}{compile_s:>10}"
-              f"{r['from_cache_s']:>9.3f}  {r['target']} {'ok' if r['met'] else 'MISSED'}")  # fmt: skip
+              f"{cached_s:>9}  {r['target']} {'ok' if r['met'] else 'MISSED'}")  # fmt: skip
     print(f"median of {repeats} repeats after a warm-up; load average {load:.2f} on {os.cpu_count()} cores")
     return 0

@@ -13,7 +13,12 @@ def test_perf_quick_json_reports_every_case_with_finite_positive_figures(capsys)
     assert main(["perf", "--quick", "--json"]) == 0
     out, err = capsys.readouterr()
     rows = json.loads(out)
-    assert [r["case"] for r in rows] == [c.name for c in CASES]
+    assert [r["case"] for r in rows] == [c.name for c in CASES] + ["ms-batch64"]
+    ms = rows.pop()
+    for key in ("us_per_candidate", "baseline_us_per_candidate", "speedup"):
+        assert math.isfinite(ms[key]) and ms[key] > 0, key
+    assert math.isclose(ms["speedup"], ms["baseline_us_per_candidate"] / ms["us_per_candidate"], rel_tol=1e-9)
+    assert 0 <= ms["max_rel_err"] <= 1e-3  # against python-control's response on 1,000 points per decade
     for row, case in zip(rows, CASES):
         assert row["batch"] == case.batch and row["samples"] > 1000
         for key in NUMBERS:

@@ -1,0 +1,107 @@
+"""Peak sensitivities Ms, Mt, Mks of a batch: against a dense python-control reference, margins.py and the engine."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+import scipy.optimize
+from tests.conftest import lti_instance
+
+from bench import engine
+from bench.margins import max_sensitivity
+from bench.registry import make_plant
+from bench.sensitivity import PEAKS, is_stable, peaks
+
+PLANTS = ["ah-lag:n=4", "ah-osc:w0=2", "ah-nmp:a=1", "ah-alpha:a=0.5", "stepper", "ah-fotd:T=1", "ah-sotd:T=1", "ah-int:n=1",
+          "ah-fotd:T=10", "ah-osc:w0=10"]  # fmt: skip
+
+
+def dense_reference(inst, kp: float, ki: float) -> np.ndarray:
+    """(Ms, Mt, Mks): python-control's transfer function on 4,000 points per decade, each maximum polished by scipy.
+
+    The delay enters as the exact factor e^(-jw L); the polish maximises the
+    exact magnitude between the neighbours of the grid maximum (bounded Brent).
+    """
+    tf = control.ss2tf(inst.ss)
+    G = lambda w: tf(1j * np.atleast_1d(w)).ravel() * np.exp(-1j * np.atleast_1d(w) * inst.delay)  # noqa: E731
+    C = lambda w: kp + ki / (1j * np.atleast_1d(w))  # noqa: E731
+    magnitudes = (lambda w: np.abs(1 / (1 + C(w) * G(w))), lambda w: np.abs(C(w) * G(w) / (1 + C(w) * G(w))),
+                  lambda w: np.abs(C(w) / (1 + C(w) * G(w))))  # fmt: skip
+    w = np.logspace(-4, 6, 40_001)
+    if inst.delay:
+        w = w[w < 300 / inst.delay]
+    peaks_ = []
+    for f in magnitudes:
+        values = f(w)
+        k = int(np.clip(np.argmax(values), 1, len(w) - 2))
+        polish = scipy.optimize.minimize_scalar(lambda x: -f(np.exp(x))[0], bounds=(np.log(w[k - 1]), np.log(w[k + 1])),
+                                                method="bounded", options={"xatol": 1e-12})  # fmt: skip
+        peaks_.append(max(values[k], -polish.fun))
+    return np.array([max(peaks_[0], 1.0), peaks_[1], max(peaks_[2], kp)])
+
+
+def stable_candidates(inst, n: int, seed: int) -> np.ndarray:
+    X = np.random.default_rng(seed).uniform(*inst.bounds, size=(20 * n, 2))
+    return X[is_stable(inst, X)][:n]
+
+
+@pytest.mark.parametrize("spec", PLANTS)
+def test_peaks_agree_with_a_dense_reference_within_0_1_percent(spec):
+    inst = make_plant(spec).instance()
+    X = stable_candidates(inst, 12, seed=len(spec))
+    got = np.stack([peaks(inst, X)[name] for name in PEAKS], axis=1)
+    want = np.array([dense_reference(inst, kp, ki) for kp, ki in X])
+    np.testing.assert_allclose(got, want, rtol=1e-3)
+
+
+@pytest.mark.parametrize("spec", ["ah-lag:n=3", "ah-fotd:T=1", "ah-osc:w0=2", "stepper"])
+def test_ms_agrees_with_the_margins_module(spec):
+    inst = make_plant(spec).instance()
+    X = stable_candidates(inst, 6, seed=3)
+    np.testing.assert_allclose(peaks(inst, X)["Ms"], [max_sensitivity(inst, kp, ki) for kp, ki in X], rtol=2e-4)
+
+
+def test_pi_on_an_integrator_against_a_scalar_optimiser():
+    """1/s with PI: S = s^2/(s^2 + kp s + ki), T = (kp s + ki)/(...), C S = s (kp s + ki)/(...), maximised by scipy."""
+    inst = lti_instance([1.0], [1.0, 0.0], horizon=20.0, dt=1e-3)
+    kp, ki = 0.8, 1.0  # damping 0.4: a resonant peak
+    S = lambda w: w**2 / abs(ki - w**2 + 1j * kp * w)  # noqa: E731
+    T = lambda w: abs(kp * 1j * w + ki) / abs(ki - w**2 + 1j * kp * w)  # noqa: E731
+    KS = lambda w: w * abs(kp * 1j * w + ki) / abs(ki - w**2 + 1j * kp * w)  # noqa: E731
+    peak = lambda f: -scipy.optimize.minimize_scalar(lambda w: -f(w), bounds=(0.1, 10), method="bounded",  # noqa: E731
+                                                     options={"xatol": 1e-10}).fun  # fmt: skip
+    got = peaks(inst, [[kp, ki]])
+    assert got["Ms"][0] == pytest.approx(peak(S), rel=1e-6)
+    assert got["Mt"][0] == pytest.approx(peak(T), rel=1e-6)
+    assert got["Mks"][0] == pytest.approx(peak(KS), rel=1e-6)
+    assert got["Mks"][0] > kp  # the resonance lifts |C S| above its high-frequency limit kp
+
+
+@pytest.mark.parametrize("spec", ["ah-fotd:T=1", "ah-lag:n=4", "stepper"])
+def test_unstable_and_non_finite_candidates_are_infinite_and_match_the_simulation(spec):
+    inst = make_plant(spec).instance()
+    lo, hi = inst.bounds
+    X = np.random.default_rng(0).uniform(lo, 4 * hi, size=(200, 2))
+    X[0] = [np.nan, 1.0]
+    X[1] = [np.inf, 1.0]
+    result = peaks(inst, X)
+    with np.errstate(invalid="ignore"):
+        sim = engine.simulate(inst, np.nan_to_num(X, nan=0.0, posinf=0.0))
+    finite = np.isfinite(result["Ms"])
+    assert not finite[:2].any()
+    np.testing.assert_array_equal(finite[2:], sim.stable[2:])
+    assert 0 < finite.sum() < len(X)  # both kinds present
+    for name in PEAKS:
+        assert np.array_equal(np.isfinite(result[name]), finite)
+
+
+def test_a_given_stability_verdict_is_used_and_batches_do_not_interact():
+    inst = make_plant("ah-fotd:T=1").instance()
+    X = stable_candidates(inst, 8, seed=5)
+    whole = peaks(inst, X)["Ms"]
+    one_by_one = [peaks(inst, X[i : i + 1])["Ms"][0] for i in range(len(X))]
+    np.testing.assert_allclose(whole, one_by_one, rtol=1e-12)
+    given = peaks(inst, X, stable=np.array([True] * 4 + [False] * 4))["Ms"]
+    np.testing.assert_array_equal(given[:4], whole[:4])
+    assert np.isinf(given[4:]).all()

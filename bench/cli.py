@@ -1,7 +1,9 @@
 """The ``tunebench`` command line.
 
-Bad input (an unknown name, a malformed spec, a non-finite number) is one line
-on stderr and exit status 2, never a traceback.
+Bad input (an unknown name, a malformed spec, a non-finite number, an empty
+value, a size beyond the limits of :mod:`bench.sizes`) is one line on stderr and
+exit status 2, never a traceback. A closed pipe on stdout (``tunebench list |
+head -1``) ends the command quietly.
 """
 
 from __future__ import annotations
@@ -9,11 +11,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import signal
 import sys
 
 from bench.errors import UsageError
+from bench.sizes import MAX_BUDGET, check_batch
 
 EXIT_USAGE = 2
+EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE  # what a shell reports for a process ended by SIGPIPE
 
 
 class Parser(argparse.ArgumentParser):
@@ -78,8 +84,8 @@ def cmd_list(args) -> int:
         print(f"{title}:")
         width = max((len(n) for n in table), default=0)
         for name, cls in table.items():
-            params = getattr(cls, "parameters", None)
-            keys = f"  [{', '.join(params())}]" if params and params() else ""
+            text = getattr(cls, "parameters_text", None)
+            keys = f"  [{text()}]" if text and text() else ""
             print(f"  {name:<{width}}  {cls.describe()}{keys}")
     return 0
 
@@ -126,25 +132,47 @@ def experiment_from_args(args):
         data = read_toml(f"{args.resume}/config.toml")
     else:
         data = default_experiment_data()
-    if args.tuners:
+    if args.tuners is not None:
         given = {(t if isinstance(t, str) else t.get("name")): t for t in data.get("tuners", [])}
-        data["tuners"] = [given.get(name, name) for name in split_list(args.tuners)]
-    if args.plants:
-        data["plants"] = split_list(args.plants)
-    if args.objective:
-        data["objectives"] = split_list(args.objective)
+        data["tuners"] = [given.get(name, name) for name in split_list(args.tuners, "--tuners")]
+    if args.plants is not None:
+        data["plants"] = split_specs(args.plants)
+    if args.objective is not None:
+        data["objectives"] = split_list(args.objective, "--objective")
     for flag, key in (("seeds", "seeds"), ("budget", "budget"), ("n_jobs", "n_jobs"), ("scenario", "scenario")):
         if getattr(args, flag) is not None:
             data[key] = getattr(args, flag)
     return parse_experiment(data).resolved()
 
 
-def split_list(text: str) -> list[str]:
-    """``"a,b"`` -> ``["a", "b"]``; an empty item is an error."""
+def split_list(text: str, flag: str) -> list[str]:
+    """``"a,b"`` -> ``["a", "b"]``; an empty list or item is an error naming ``flag``."""
+    if not text.strip():
+        raise UsageError(f"{flag} is empty; give at least one name (or leave the flag out for the default)")
     items = [item.strip() for item in text.split(",")]
     if not all(items):
-        raise UsageError(f"empty item in list {text!r}")
+        raise UsageError(f"{flag}: empty item in list {text!r}")
     return items
+
+
+def split_specs(text: str) -> list[str]:
+    """Plant specs separated by commas, where a spec's own parameters are comma-separated too.
+
+    A comma starts a new spec only before a token that begins with a plant name:
+    one with no ``=`` before its first ``:``. So ``stepper:TH=0.001,R=9,ah-fotd:T=1``
+    is ``["stepper:TH=0.001,R=9", "ah-fotd:T=1"]``.
+    """
+    specs: list[str] = []
+    for token in split_list(text, "--plants"):
+        name = token.partition(":")[0]
+        if "=" not in name:
+            specs.append(token)
+        elif specs and ":" in specs[-1]:
+            specs[-1] += "," + token
+        else:
+            where = f"after {specs[-1]!r}, which has no ':'" if specs else "before any plant name"
+            raise UsageError(f"--plants: parameter {token!r} {where}; expected NAME[:key=value,...][,NAME...]")
+    return specs
 
 
 def cmd_run(args) -> int:
@@ -199,15 +227,29 @@ def cmd_report(args) -> int:
     return 0
 
 
-def count(text: str) -> int:
-    """argparse type: an integer >= 0."""
+def count(text: str, lo: int = 0, hi: int | None = None) -> int:
+    """argparse type: an integer in ``[lo, hi]`` (default >= 0)."""
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    if value < lo:
+        raise argparse.ArgumentTypeError(f"must be >= {lo}, got {text!r}")
+    if hi is not None and value > hi:
+        raise argparse.ArgumentTypeError(f"must be <= {hi}, got {text!r}")
     return value
+
+
+def budget_count(text: str) -> int:
+    """argparse type: an evaluation budget, 1 to :data:`bench.sizes.MAX_BUDGET`."""
+    return count(text, 1, MAX_BUDGET)
+
+
+def nonempty(text: str) -> str:
+    """argparse type: a non-blank string (an empty ``--out ''`` would silently mean the default)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty")
+    return text
 
 
 def box(text: str) -> tuple[list[float], list[float]]:
@@ -241,6 +283,7 @@ def tune_record(args) -> dict:
 
     plant = make_plant(args.plant)
     tuner = make_tuner(args.tuner)
+    check_batch(args.budget)
     inst = plant.instance()
     if args.box:
         inst = inst.with_bounds(*args.box)
@@ -305,8 +348,8 @@ def build_parser() -> Parser:
     p.add_argument("--seeds", type=int)
     p.add_argument("--budget", type=int)
     p.add_argument("--n-jobs", dest="n_jobs", type=int)
-    p.add_argument("--out", metavar="DIR")
-    p.add_argument("--resume", metavar="DIR", help="run only the missing cases of the run in DIR")
+    p.add_argument("--out", metavar="DIR", type=nonempty)
+    p.add_argument("--resume", metavar="DIR", type=nonempty, help="run only the missing cases of the run in DIR")
     p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     p.add_argument("--backend", choices=["loky", "dask"], default="loky", help="joblib backend (dask: pip install 'tunebench[dist]')")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler (default: a LocalCluster)")
@@ -314,14 +357,14 @@ def build_parser() -> Parser:
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", help="rebuild tables, statistics, figures and report of a run folder")
-    p.add_argument("folder", metavar="DIR")
+    p.add_argument("folder", metavar="DIR", type=nonempty)
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("tune", help="tune a controller for a plant with one tuner")
     p.add_argument("--tuner", required=True, metavar="NAME")
     p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")
     p.add_argument("--objective", default="itse", help="ise, iae, itae or itse (default itse)")
-    p.add_argument("--budget", default=400, type=count, help="objective evaluations (default 400)")
+    p.add_argument("--budget", default=400, type=budget_count, help=f"objective evaluations (default 400, at most {MAX_BUDGET})")
     p.add_argument("--seed", default=0, type=count)
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])
     p.add_argument("--box", type=box, metavar="KP_LO,KI_LO,KP_HI,KI_HI", help="PI search box (default: the plant's)")
@@ -339,7 +382,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``tunebench`` console script."""
     try:
         args = build_parser().parse_args(argv)
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # here, so that a closed pipe is caught below rather than at interpreter exit
+        return code
     except UsageError as exc:
         message = str(exc)
         print(message if message.startswith("tunebench") else f"tunebench: error: {message}", file=sys.stderr)
@@ -347,6 +392,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("tunebench: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`tunebench list | head -1`): stop quietly, and keep the interpreter's
+        # final flush of stdout from raising again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":  # pragma: no cover

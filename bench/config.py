@@ -17,7 +17,10 @@ Example::
 
 A tuner may also be given by its name alone: ``tuners = ["pso", "hand-pi"]``.
 Unknown keys, wrong types and out-of-range values are one-line errors naming the
-field (:class:`~bench.errors.UsageError`).
+field (:class:`~bench.errors.UsageError`). Types are strict: ``seeds = "10"``,
+``seeds = true`` or ``perturbed = "yes"`` are refused, not converted (an integer
+stands for a float, as in box corners). Counts are bounded (:mod:`bench.sizes`),
+and the run's size is estimated against the memory limit when it is resolved.
 """
 
 from __future__ import annotations
@@ -28,9 +31,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, StrictStr, ValidationError, field_validator
 
 from bench.errors import UsageError
+from bench.sizes import MAX_BUDGET, MAX_ROBUSTNESS_SAMPLES, MAX_SEEDS, check_run
 
 DEFAULT_EXPERIMENT = "default_experiment.toml"
 
@@ -39,8 +45,18 @@ class TunerEntry(BaseModel):
     """One tuner of an experiment: its registry name and hyper-parameters."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    name: str
+    name: StrictStr = Field(min_length=1)
     params: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("params")
+    @classmethod
+    def _finite(cls, value: dict[str, Any]) -> dict[str, Any]:
+        # a NaN would pass a type check, fail inside the tuner and could not be written to config.toml
+        for key, v in value.items():
+            for item in v if isinstance(v, (list, tuple)) else [v]:
+                if isinstance(item, float) and not math.isfinite(item):
+                    raise ValueError(f"parameter {key} must be finite, got {v!r}")
+        return value
 
 
 class Experiment(BaseModel):
@@ -48,18 +64,19 @@ class Experiment(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$")
+    name: StrictStr = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$")
     tuners: list[TunerEntry] = Field(default_factory=list, description="empty: every registered tuner")
-    plants: list[str] = Field(default_factory=list, description="spec strings; empty: the built-in suite")
+    plants: list[StrictStr] = Field(default_factory=list, description="spec strings; empty: the built-in suite")
     objectives: list[Literal["ise", "iae", "itae", "itse"]] = Field(default_factory=lambda: ["itse"], min_length=1)
     scenario: Literal["servo", "load"] = "servo"
-    seeds: int = Field(default=20, gt=0)
-    budget: int = Field(default=400, gt=0)
-    root_seed: int = Field(default=0, ge=0)
-    n_jobs: int = Field(default=2, gt=0)
-    perturbed: bool = Field(default=False, description="tune on a perturbed plant instance per seed")
-    robustness_samples: int = Field(default=0, ge=0, description="re-evaluate each tuned controller on M perturbed instances")
-    boxes: dict[str, tuple[tuple[float, float], tuple[float, float]]] = Field(
+    seeds: StrictInt = Field(default=20, gt=0, le=MAX_SEEDS)
+    budget: StrictInt = Field(default=400, gt=0, le=MAX_BUDGET)
+    root_seed: StrictInt = Field(default=0, ge=0)
+    n_jobs: StrictInt = Field(default=2, gt=0)
+    perturbed: StrictBool = Field(default=False, description="tune on a perturbed plant instance per seed")
+    robustness_samples: StrictInt = Field(default=0, ge=0, le=MAX_ROBUSTNESS_SAMPLES,
+                                          description="re-evaluate each tuned controller on M perturbed instances")  # fmt: skip
+    boxes: dict[str, tuple[tuple[StrictFloat, StrictFloat], tuple[StrictFloat, StrictFloat]]] = Field(
         default_factory=dict, description="plant spec -> PI search box [[kp_lo, ki_lo], [kp_hi, ki_hi]]"
     )
 
@@ -91,6 +108,7 @@ class Experiment(BaseModel):
             except ValueError as exc:
                 raise UsageError(f"config field 'boxes.{spec}': {exc}") from None
             boxes[plant.spec] = (lo, hi)
+        check_run(len(tuners) * len(dict.fromkeys(plants)) * len(self.objectives) * self.seeds, self.budget)
         return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants)), "boxes": boxes})
 
     def instance(self, spec: str, rng=None):

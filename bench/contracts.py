@@ -8,6 +8,13 @@ nominal one for ``rng=None``, a perturbed one for a generator.
 A *tuner* follows the scikit-learn rule: the constructor only stores its
 keyword hyper-parameters, ``get_params()`` returns them, and all work happens in
 ``tune(problem, rng)``. Its only source of randomness is ``rng``.
+
+Both declare the valid values of their parameters in one class attribute,
+``ranges``: parameter -> :class:`Range` (a number between bounds), :class:`OneOf`
+(a string from a list) or :class:`Pair` (a number or a ``(lo, hi)`` pair of them).
+A plant's are checked when it is built (so a spec string is checked as it is
+parsed), a tuner's by :meth:`Tuner.check_params` before any work; ``tunebench
+list`` shows them.
 """
 
 from __future__ import annotations
@@ -28,6 +35,96 @@ if TYPE_CHECKING:  # pragma: no cover
     import control
 
     from bench.problems import Problem
+
+@dataclass(frozen=True)
+class Range:
+    """The valid values of a numeric parameter: ``kind`` (int, float or bool) between ``lo`` and ``hi``.
+
+    Bounds are inclusive unless ``lo_open`` / ``hi_open``; ``zero`` also admits 0
+    below ``lo`` (a switch-off value, e.g. no filter); ``optional`` admits None
+    (the tuner then picks a default). A float parameter accepts an int; bool is
+    never a number. NaN and infinities are never valid.
+    """
+
+    kind: type = float
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+    zero: bool = False
+    optional: bool = False
+
+    def problem(self, value: Any) -> str | None:
+        """None when ``value`` is valid, else what it must be."""
+        if value is None and self.optional:
+            return None
+        if self.kind is bool:
+            return None if isinstance(value, bool) else f"must be true or false{self._or_none()}"
+        kinds = (int, np.integer) if self.kind is int else (int, float, np.integer, np.floating)
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, kinds):
+            return f"must be {'an integer' if self.kind is int else 'a number'} {self}"
+        if not math.isfinite(value):
+            return f"must be finite, {self}"
+        if self.zero and value == 0:
+            return None
+        below = value <= self.lo if self.lo_open else value < self.lo
+        above = value >= self.hi if self.hi_open else value > self.hi
+        return f"must be {self}" if below or above else None
+
+    def _or_none(self) -> str:
+        return " or None" if self.optional else ""
+
+    def __str__(self) -> str:
+        if self.kind is bool:
+            return f"true or false{self._or_none()}"
+        left = "(" if self.lo_open or math.isinf(self.lo) else "["
+        right = ")" if self.hi_open or math.isinf(self.hi) else "]"
+        text = f"in {left}{self.lo:g}, {self.hi:g}{right}".replace("inf", "∞")
+        return ("0 or " if self.zero else "") + text + self._or_none()
+
+
+@dataclass(frozen=True)
+class OneOf:
+    """A string parameter from a fixed list of choices."""
+
+    choices: tuple[str, ...]
+
+    def problem(self, value: Any) -> str | None:
+        """None when ``value`` is one of the choices, else the choices."""
+        return None if isinstance(value, str) and value in self.choices else f"must be {self}"
+
+    def __str__(self) -> str:
+        return "one of " + ", ".join(repr(c) for c in self.choices)
+
+
+@dataclass(frozen=True)
+class Pair:
+    """A number in ``range``, or a ``(lo, hi)`` pair of such numbers with ``lo <= hi`` (e.g. a dithering range)."""
+
+    range: Range
+
+    def problem(self, value: Any) -> str | None:
+        """None when ``value`` is a valid number or pair, else what it must be."""
+        if isinstance(value, (tuple, list)):
+            if len(value) == 2 and all(self.range.problem(v) is None for v in value) and value[0] <= value[1]:
+                return None
+            return f"must be {self}"
+        return None if self.range.problem(value) is None else f"must be {self}"
+
+    def __str__(self) -> str:
+        return f"a number {self.range} or a pair [lo, hi] of them with lo <= hi"
+
+
+def range_problem(ranges: dict[str, Any], key: str, value: Any) -> str | None:
+    """What is wrong with ``value`` for parameter ``key`` under ``ranges`` (None: valid or undeclared)."""
+    constraint = ranges.get(key)
+    return None if constraint is None else constraint.problem(value)
+
+
+def parameter_text(defaults: dict[str, Any], ranges: dict[str, Any]) -> str:
+    """``name=default (constraint)`` for each parameter, for ``tunebench list``."""
+    return ", ".join(f"{k}={v!r}" + (f" ({ranges[k]})" if k in ranges else "") for k, v in defaults.items())
+
 
 # Parameter layout of each controller family: the base PI gains always come first,
 # so ``X[:, :2]`` are (kp, ki) whatever the family.
@@ -150,6 +247,14 @@ class Plant(ABC):
     name: ClassVar[str]
     # True for families whose parameters name the member (A&H batch): the spec shows them all
     spec_shows_defaults: ClassVar[bool] = False
+    # parameter -> Range: the physically sensible values (see the module docstring)
+    ranges: ClassVar[dict[str, Range]] = {}
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            problem = range_problem(self.ranges, f.name, getattr(self, f.name))
+            if f.init and problem:
+                raise ValueError(f"parameter {f.name} of plant {self.name!r} {problem}, got {getattr(self, f.name)!r}")
 
     @abstractmethod
     def instance(self, rng: np.random.Generator | None = None) -> PlantInstance:
@@ -184,6 +289,11 @@ class Plant(ABC):
     def parameters(cls) -> dict[str, Any]:
         """The spec parameters and their defaults."""
         return {f.name: f.default for f in dataclasses.fields(cls) if f.init}
+
+    @classmethod
+    def parameters_text(cls) -> str:
+        """Each parameter with its default and valid range (``tunebench list``)."""
+        return parameter_text(cls.parameters(), cls.ranges)
 
 
 @dataclass(frozen=True)
@@ -241,12 +351,36 @@ class Tuner(ABC):
     Subclasses set ``name`` (the registry key), may set ``controller`` (the
     family they tune, default ``"pi"``) and ``stochastic`` (False for
     deterministic rules), take keyword-only hyper-parameters with defaults in
-    ``__init__`` and store each under its own name, and implement :meth:`tune`.
+    ``__init__`` and store each under its own name, declare their valid values in
+    ``ranges`` (parameter -> :class:`Range`, :class:`OneOf` or :class:`Pair`), and
+    implement :meth:`tune`.
     """
 
     name: ClassVar[str]
     controller: ClassVar[str] = "pi"
     stochastic: ClassVar[bool] = True
+    ranges: ClassVar[dict[str, Range | OneOf | Pair]] = {}
+
+    @classmethod
+    def parameters(cls) -> dict[str, Any]:
+        """The constructor parameters and their defaults."""
+        sig = inspect.signature(cls.__init__)
+        return {k: p.default for k, p in sig.parameters.items() if k != "self"}
+
+    @classmethod
+    def parameters_text(cls) -> str:
+        """Each parameter with its default and valid values (``tunebench list``)."""
+        return parameter_text(cls.parameters(), cls.ranges)
+
+    @classmethod
+    def check_params(cls, params: dict[str, Any]) -> None:
+        """A one-line UsageError for the first parameter value outside its declared range."""
+        from bench.errors import UsageError
+
+        for key, value in params.items():
+            problem = range_problem(cls.ranges, key, value)
+            if problem:
+                raise UsageError(f"tuner {cls.name!r}: parameter {key} {problem}, got {value!r}")
 
     def get_params(self) -> dict[str, Any]:
         """Constructor parameters and their current values (the config columns of a run)."""

@@ -49,6 +49,8 @@ import scipy.linalg
 from numba import njit
 
 from bench.contracts import CONTROLLER_PARAMS, GainSchedule, PlantInstance, delay_in_samples
+from bench.lti import balanced
+from bench.sizes import check_memory
 
 INTEGRALS = ("ISE", "IAE", "ITAE", "ITSE")
 # scenario -> (reference step r, step disturbance d at the plant input)
@@ -57,8 +59,8 @@ SCENARIOS = {"servo": (1.0, 0.0), "load": (0.0, 1.0)}
 DIVERGENCE = 1e6
 # the still-growing test ignores envelopes below this fraction of the input amplitude
 SETTLED_BAND = 0.05
-# the exact path's largest ||Acl|| dt (see in_numeric_range)
-NUMERIC_RANGE = 1e6
+# the exact path's largest ||Acl|| dt on the balanced realisation (see in_numeric_range)
+NUMERIC_RANGE = 1e8
 
 
 @dataclass
@@ -75,6 +77,10 @@ class Simulation:
         Output and controller output, when ``store=True``.
     r, d : float
         Reference step and input-disturbance step of the scenario.
+    representable : ndarray of bool, shape (n,), or None
+        False where double precision cannot represent the loop (exact path,
+        see :func:`in_numeric_range`): neither stable nor unstable, ``stable``
+        False and infinite integrals so that no search prefers it. None: all are.
     """
 
     t: np.ndarray
@@ -84,6 +90,7 @@ class Simulation:
     u: np.ndarray | None
     r: float
     d: float
+    representable: np.ndarray | None = None
 
 
 def simulate(
@@ -136,6 +143,9 @@ def simulate(
     if not (dt > 0 and horizon > dt and math.isfinite(horizon)):
         raise ValueError(f"need 0 < dt < horizon, got dt={dt}, horizon={horizon}")
     r, d = SCENARIOS[scenario]
+    # the time grid, the nonlinear models' input sequences and, when stored, y and u of every candidate
+    check_memory("a simulation grid", horizon / dt + 1.0, "samples", 8.0 * (3 + (2 * len(X) if store else 0)),
+                 "use a larger dt or a shorter horizon")  # fmt: skip
     n_samples = int(round(horizon / dt)) + 1
     if controller == "fuzzy-pi" and schedule is None:
         from bench.fuzzy import paper_schedule
@@ -197,7 +207,11 @@ def transfer_polynomials(A, B, C) -> tuple[np.ndarray, np.ndarray]:
     """``(den, num)`` of ``C (sI - A)^-1 B``, highest power first, ``len(num) == len(den) - 1``."""
     den = np.poly(A)
     # C adj(sI - A) B = det(sI - A + B C) - det(sI - A)
-    return den, (np.poly(A - np.outer(B[:, 0], C[0])) - den)[1:]
+    num = (np.poly(A - np.outer(B[:, 0], C[0])) - den)[1:]
+    # its leading coefficient is the first Markov parameter C B, exactly: the difference above leaves
+    # rounding noise there on a stiff plant, which a large kp would turn into a spurious leading root
+    num[0] = float(C[0] @ B[:, 0])
+    return den, num
 
 
 def plant_key(A, B, C) -> tuple[bytes, int]:
@@ -228,9 +242,10 @@ def pi_loop_polynomials(A, B, C) -> np.ndarray:
     """Rows ``(base, per_kp, per_ki)``: the PI loop's characteristic polynomial is ``base + kp per_kp + ki per_ki``.
 
     With plant ``num/den`` and PI ``(kp s + ki)/s`` it is ``s den(s) + (kp s + ki) num(s)``
-    (highest power first). Cached per plant: computing it costs two eigenvalue problems.
+    (highest power first), computed on the balanced realisation. Cached per plant: computing
+    it costs two eigenvalue problems.
     """
-    return _pi_loop_polynomials(plant_key(A, B, C))
+    return _pi_loop_polynomials(balanced_key(plant_key(A, B, C)))
 
 
 def closed_loop_stable(A, B, C, kp, ki) -> np.ndarray:
@@ -361,31 +376,45 @@ def expm_small(M):
 
 
 def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
-    """Fixed PI around a delay-free LTI plant, exact at the samples."""
+    """Fixed PI around a delay-free LTI plant, exact at the samples (on the plant's balanced realisation)."""
     t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(len(X), n_samples, store)
     stable = np.empty(len(X), dtype=np.bool_)
-    A, b, c = (np.ascontiguousarray(v, dtype=float) for v in (inst.A, inst.B[:, 0], inst.C[0]))
-    in_range = in_numeric_range(inst, X, dt)
+    key = balanced_key(plant_key(inst.A, inst.B, inst.C))
+    A, B, C = (np.array(M) for M in from_key(key))
+    # non-finite gains are unstable by definition (finite_rows), finite ones beyond the range not representable
+    representable = in_numeric_range(inst, X, dt) | ~finite_rows(X)
+    in_range = representable & finite_rows(X)
     if not in_range.all():
         X = np.where(in_range[:, None], X, np.nan)
-    _exact_kernel(A, b, c, pi_loop_polynomials(inst.A, inst.B, inst.C), np.ascontiguousarray(X), r, d, n_samples, dt,
-                  store, Y, U, integrals, stable)  # fmt: skip
+    _exact_kernel(A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), _pi_loop_polynomials(key),
+                  np.ascontiguousarray(X), r, d, n_samples, dt, store, Y, U, integrals, stable)  # fmt: skip
     lost = stable & ~np.all(np.isfinite(integrals), axis=1)  # overflow in a loop judged stable: no result
     stable[lost], integrals[lost] = False, np.inf
-    return _result(t, integrals, stable, Y, U, r, d, store)
+    sim = _result(t, integrals, stable, Y, U, r, d, store)
+    sim.representable = representable & ~lost
+    return sim
+
+
+@functools.lru_cache(maxsize=256)
+def balanced_key(key):
+    """The :func:`plant_key` of the balanced realisation of the plant of ``key`` (:func:`bench.lti.balanced`)."""
+    return plant_key(*balanced(*from_key(key)))
 
 
 def in_numeric_range(inst: PlantInstance, X: np.ndarray, dt: float) -> np.ndarray:
     """Candidates whose closed loop the exact path represents faithfully in double precision.
 
-    A bound on ``||Acl|| dt`` (1-norms) of at most :data:`NUMERIC_RANGE`: far
-    beyond it, the gains' terms swamp the plant's in ``Acl`` and the ZOH and
-    the Routh-Hurwitz test lose every digit (on ``stepper``, kp ~ 1e16 gave NaN
-    costs for a loop judged stable). Such candidates -- gains of 1e9 and more on
-    the suite's plants, far outside any search box -- are reported unstable.
+    A bound on ``||Acl|| dt`` (1-norms) of at most :data:`NUMERIC_RANGE`, on the
+    plant's balanced realisation: a norm of the controllable form would measure
+    the scaling of its states, not the loop (on ``stepper:TH=1e-6`` it is 1e4
+    times larger). Far beyond the bound the gains' terms swamp the plant's in
+    ``Acl`` and the ZOH loses every digit (on ``stepper``, kp ~ 1e16 gave wrong
+    costs). Such candidates -- gains of about 1e11 and more on the suite's
+    plants, far outside any search box -- are not representable, which
+    :func:`bench.metrics.evaluate_controller` reports as such, never as unstable.
     """
-    n_a, n_bc, n_b, n_c = _norms(plant_key(inst.A, inst.B, inst.C))
+    n_a, n_bc, n_b, n_c = _norms(balanced_key(plant_key(inst.A, inst.B, inst.C)))
     with np.errstate(all="ignore"):
         reach = dt * (n_a + np.abs(X[:, 0]) * n_bc + np.abs(X[:, 1]) * n_b + n_c)
     return reach <= NUMERIC_RANGE  # False for NaN too

@@ -15,3 +15,11 @@ class BudgetExceeded(RuntimeError):
 
 class PluginWarning(UserWarning):
     """A registered plugin could not be loaded; the others still work."""
+
+
+class TooLarge(UsageError):
+    """A request whose grid or table would exceed the memory limit, refused before allocation."""
+
+
+class NotRepresentable(ValueError):
+    """A closed loop whose simulation double precision cannot represent (neither stable nor unstable)."""

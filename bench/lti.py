@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 
 def controllable_form(num: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -28,3 +29,26 @@ def controllable_form(num: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, np.
     C = np.zeros((1, n))
     C[0, : len(num)] = num[::-1]
     return A, B, C
+
+
+def balanced(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The same SISO system under the diagonal state scaling that balances ``[[A, B], [C, 0]]``.
+
+    ``(T^-1 A T, T^-1 B, C T)`` with ``T`` diagonal powers of two (LAPACK's
+    balancing, so the scaling itself is exact): the transfer function is
+    unchanged, and the entries of a stiff companion form (``1e10`` next to
+    ``1``) come within a few orders of magnitude of each other, so norms
+    measure the dynamics rather than the choice of states.
+
+    Examples
+    --------
+    >>> A, B, C = balanced(np.array([[0.0, 1.0], [-1e8, -1e4]]), np.array([[0.0], [1.0]]), np.array([[1e8, 0.0]]))
+    >>> float(abs(A).max()) < 1e5
+    True
+    """
+    m = A.shape[0]
+    S = np.zeros((m + 1, m + 1))
+    S[:m, :m], S[:m, m], S[m, :m] = A, B[:, 0], C[0]
+    _, (scale, _) = scipy.linalg.matrix_balance(S, permute=False, separate=True)
+    t = scale[:m] / scale[m]
+    return A * (1.0 / t)[:, None] * t[None, :], B / t[:, None], C * t[None, :]

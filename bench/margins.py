@@ -28,12 +28,17 @@ import numpy as np
 import scipy.optimize
 
 from bench.contracts import PlantInstance, delay_in_samples
+from bench.errors import NotRepresentable
+from bench.sizes import check_memory
 
 POINTS_PER_DECADE = 1000
 DECADES_BELOW = 3.0  # below the slowest corner frequency of plant and PI
 DECADES_ABOVE = 3.0  # above the fastest one
 DELAY_PHASE_LIMIT = 100.0  # with a delay, stop at w = 100/delay (|L| is tiny there)
 REFINE_POINTS = 401
+PI_CORNER_DECADES = 3.0  # the PI zero counts as a corner only this far beyond the plant's corners
+GAIN_CROSSOVER_LEVEL = 0.5  # the grid extends upwards until |L| falls below this (large gains)
+MAX_DECADES = 40.0  # widest grid: 40 000 points
 
 
 def plant_response(inst: PlantInstance, w: np.ndarray) -> np.ndarray:
@@ -50,15 +55,32 @@ def loop_response(inst: PlantInstance, kp: float, ki: float, w: np.ndarray) -> n
 
 
 def frequency_grid(inst: PlantInstance, kp: float, ki: float) -> np.ndarray:
-    """Logarithmic grid spanning the plant's and the PI's corner frequencies with margin."""
+    """Logarithmic grid spanning the plant's and the PI's corner frequencies with margin.
+
+    The PI zero ``ki/kp`` counts only within :data:`PI_CORNER_DECADES` of the
+    plant's corners (far beyond them it shapes no crossover, and a tiny kp would
+    put it beyond the largest float). Without a delay the grid then extends
+    upwards until ``|L|`` falls below :data:`GAIN_CROSSOVER_LEVEL`, so that a
+    large gain's crossover lies on it, up to :data:`MAX_DECADES` in all.
+    """
     poles = np.abs(np.linalg.eigvals(inst.A))
-    corners = [p for p in poles if p > 0] + ([ki / kp] if kp > 0 and ki > 0 else [])
-    corners = corners or [1.0 / inst.time_scale]
-    lo = math.log10(min(corners)) - DECADES_BELOW
-    hi = math.log10(max(corners)) + DECADES_ABOVE
+    plant = [float(p) for p in poles if p > 0] or [1.0 / inst.time_scale]
+    lo, hi = math.log10(min(plant)), math.log10(max(plant))
+    if kp > 0 and ki > 0:
+        zero = math.log10(ki) - math.log10(kp)  # no overflow for a subnormal kp
+        lo = min(lo, max(zero, lo - PI_CORNER_DECADES))
+        hi = max(hi, min(zero, hi + PI_CORNER_DECADES))
+    lo -= DECADES_BELOW
+    hi += DECADES_ABOVE
     if inst.delay > 0:
         hi = max(min(hi, math.log10(DELAY_PHASE_LIMIT / inst.delay)), lo + 1.0)
-    return np.logspace(lo, hi, int((hi - lo) * POINTS_PER_DECADE) + 1)
+    else:
+        with np.errstate(all="ignore"):
+            while hi < lo + MAX_DECADES and not np.abs(loop_response(inst, kp, ki, np.array([10.0**hi])))[0] < GAIN_CROSSOVER_LEVEL:
+                hi = min(hi + DECADES_ABOVE, lo + MAX_DECADES)
+    points = (hi - lo) * POINTS_PER_DECADE + 1
+    check_memory("a frequency grid", points, "points", 16.0 * (inst.A.shape[0] ** 2 + 4))
+    return np.logspace(lo, hi, int(points))
 
 
 def is_stable(inst: PlantInstance, kp: float, ki: float) -> bool:
@@ -119,6 +141,11 @@ def margins(inst: PlantInstance, kp: float, ki: float) -> dict[str, float]:
 
     def L(x):
         return loop_response(inst, kp, ki, x)
+
+    with np.errstate(all="ignore"):
+        if not np.all(np.isfinite(L(w))):
+            raise NotRepresentable(f"not representable: the loop response of {inst.spec} with kp={kp:g}, ki={ki:g} "
+                                   f"overflows double precision, so it has no margins")  # fmt: skip
 
     w180 = crossings(lambda x: np.angle(-L(x)), w)
     w180 = w180[L(w180).real <= 0] if len(w180) else w180

@@ -11,7 +11,9 @@ reference. Load scenario (unit step at the plant input, zero reference):
 ``rise_time`` the time of that peak, and the settling band is 2 % of the
 disturbance step around zero.
 
-Unstable loops get ``inf`` for every metric: never NaN.
+Unstable loops get ``inf`` for every metric: never NaN. A loop that double
+precision cannot represent (see :func:`bench.engine.in_numeric_range`) has no
+metrics: :func:`evaluate_controller` raises :class:`~bench.errors.NotRepresentable`.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 
 from bench.contracts import Controller, PlantInstance
 from bench.engine import INTEGRALS, Simulation, simulate
+from bench.errors import NotRepresentable
 
 STEP_METRICS = ("overshoot_pct", "rise_time", "settling_time", "steady_state_error", "peak_u")
 METRICS = INTEGRALS + STEP_METRICS
@@ -101,5 +104,9 @@ def evaluate_controller(
     (True, 0.0, True)
     """
     sim = simulate(inst, [controller.values], controller=controller.kind, horizon=horizon, dt=dt, scenario=scenario, store=True)
+    if sim.representable is not None and not sim.representable[0]:
+        gains = ", ".join(f"{k}={v:g}" for k, v in controller.as_dict().items())
+        raise NotRepresentable(f"not representable: the closed loop of {inst.spec} with {gains} is beyond what double "
+                               f"precision can simulate (gains far outside any search box); it is neither stable nor unstable")  # fmt: skip
     table = metrics_table(sim)
     return {k: (bool(v[0]) if k == "stable" else float(v[0])) for k, v in table.items()}

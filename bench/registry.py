@@ -98,6 +98,8 @@ def make_tuner(name: str, **params: Any):
         default = signature.parameters[key].default
         if not type_matches(value, default):
             raise UsageError(f"tuner {name!r}: parameter {key} must be {type(default).__name__}, got {value!r}")
+    if hasattr(cls, "check_params"):  # the values against the tuner's declared ranges
+        cls.check_params(params)
     try:
         return cls(**params)
     except (TypeError, ValueError) as exc:

@@ -46,6 +46,14 @@ the delay. Shared conventions, all derived from that description:
   needed against a load step).
 * **Time scale** (fuzzy PI's change-of-error scaling) -- ``tau1 + theta``
   (``theta`` for an integrating plant).
+* **Valid ranges** (``ranges`` of each family, shown by ``tunebench list``)
+  -- one to two decades around the batch on each side: ``n`` from 1 to 12
+  (beyond, ``(s+1)^n`` has coefficients that no longer determine its roots in
+  double precision), ``a`` of ``ah-alpha`` from 0.01 to 10, of ``ah-nmp``
+  from 0.01 to 100, ``T`` from 0.001 to 100 (against the unit delay; beyond,
+  the detuned hand loop of ``ah-sotd`` needs a window of 1e8 samples), ``w0``
+  from 0.01 to 100. Every value in range gives a working instance, hand gains
+  and margins (a test sweeps the ends of each range).
 * **Uncertainty** -- ``instance(rng)`` scales the gain and every time constant
   (each lag, ``a``, ``1/w0``) independently by ``1 + SPREAD u`` with ``u``
   uniform on [-1, 1]; the delay and the damping stay nominal. Hand gains, box,
@@ -61,7 +69,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from bench.contracts import Plant, PlantInstance
+from bench.contracts import Plant, PlantInstance, Range
 from bench.lti import controllable_form
 
 # relative half-width of the uniform perturbation of the gain and of each time constant
@@ -73,6 +81,7 @@ MIN_DELAY_SAMPLES = 20
 BOX_KP = 6.0
 BOX_KI = 8.0
 OSC_DAMPING = 0.1
+MAX_LAGS = 12  # largest n of ah-lag and ah-int (see "Valid ranges")
 
 
 @dataclass(frozen=True)
@@ -195,11 +204,6 @@ class AstromFamily(Plant):
         return lti_instance(self.spec, model, horizon=plan.horizon, dt=plan.dt, hand=plan.hand_gains,
                             scale=plan.time_scale, bounds=plan.bounds)  # fmt: skip
 
-    def _positive(self, key: str) -> None:
-        value = getattr(self, key)
-        if value <= 0:
-            raise ValueError(f"parameter {key} of plant {self.name!r} must be > 0, got {value}")
-
 
 @dataclass(frozen=True)
 class AhLag(AstromFamily):
@@ -207,9 +211,7 @@ class AhLag(AstromFamily):
 
     name = "ah-lag"
     n: int = 4
-
-    def __post_init__(self) -> None:
-        self._positive("n")
+    ranges = {"n": Range(int, 1, MAX_LAGS)}
 
     def model(self) -> Factored:
         return Factored(lags=(1.0,) * self.n)
@@ -221,9 +223,7 @@ class AhAlpha(AstromFamily):
 
     name = "ah-alpha"
     a: float = 0.5
-
-    def __post_init__(self) -> None:
-        self._positive("a")
+    ranges = {"a": Range(float, 0.01, 10.0)}
 
     def model(self) -> Factored:
         return Factored(lags=tuple(self.a**k for k in range(4)))
@@ -235,9 +235,7 @@ class AhNmp(AstromFamily):
 
     name = "ah-nmp"
     a: float = 1.0
-
-    def __post_init__(self) -> None:
-        self._positive("a")
+    ranges = {"a": Range(float, 0.01, 100.0)}
 
     def model(self) -> Factored:
         return Factored(lags=(1.0, 1.0, 1.0), rhp_zero=self.a)
@@ -249,9 +247,7 @@ class AhFotd(AstromFamily):
 
     name = "ah-fotd"
     T: float = 1.0
-
-    def __post_init__(self) -> None:
-        self._positive("T")
+    ranges = {"T": Range(float, 1e-3, 100.0)}
 
     def model(self) -> Factored:
         return Factored(lags=(self.T,), delay=1.0)
@@ -263,9 +259,7 @@ class AhSotd(AstromFamily):
 
     name = "ah-sotd"
     T: float = 1.0
-
-    def __post_init__(self) -> None:
-        self._positive("T")
+    ranges = {"T": Range(float, 1e-3, 100.0)}
 
     def model(self) -> Factored:
         return Factored(lags=(self.T, self.T), delay=1.0)
@@ -277,9 +271,7 @@ class AhOsc(AstromFamily):
 
     name = "ah-osc"
     w0: float = 2.0
-
-    def __post_init__(self) -> None:
-        self._positive("w0")
+    ranges = {"w0": Range(float, 0.01, 100.0)}
 
     def model(self) -> Factored:
         return Factored(lags=(1.0,), resonance=(self.w0, OSC_DAMPING))
@@ -291,9 +283,7 @@ class AhInt(AstromFamily):
 
     name = "ah-int"
     n: int = 1
-
-    def __post_init__(self) -> None:
-        self._positive("n")
+    ranges = {"n": Range(int, 1, MAX_LAGS)}
 
     def model(self) -> Factored:
         return Factored(lags=(1.0,) * self.n, integrator=True)

@@ -38,6 +38,9 @@ waviness  5 um at 2 mm        surface waviness: a 5 Hz disturbance of about +/- 
 horizon   1 s                 about ten closed-loop settling times of a good loop
 ========  ==================  ================================================================
 
+Each parameter has a valid range (:attr:`Grinding.ranges`, shown by
+``tunebench list``) of about two decades around these values.
+
 With these values the contact mode is a lightly damped 11 Hz resonance
 (``sqrt((k_w + k_c)/m)``), next to the current loop's ~20 Hz poles.
 
@@ -85,7 +88,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from bench.contracts import Plant, PlantInstance
+from bench.contracts import Plant, PlantInstance, Range
 from bench.engine import (DIVERGENCE, Simulation, accumulate, _allocate, _result, controller_rows, finite_rows, pi_step, sample_times,
                           schedule_arrays, still_growing, trapezoid_weight, zoh)  # fmt: skip
 from bench.lti import controllable_form
@@ -127,13 +130,24 @@ class Grinding(Plant):
     wave_amp: float = 5e-6
     wave_len: float = 0.002
 
-    def __post_init__(self) -> None:
-        for f in ("F_nom", "k_e", "lead", "J_rotor", "m_tool", "k_c", "f_sensor", "I_max", "wave_len", "R_err"):
-            if getattr(self, f) <= 0:
-                raise ValueError(f"parameter {f} of plant 'grinding' must be > 0, got {getattr(self, f)}")
-        for f in ("k_w", "c", "sigma", "v_feed", "wave_amp"):
-            if getattr(self, f) < 0:
-                raise ValueError(f"parameter {f} of plant 'grinding' must be >= 0, got {getattr(self, f)}")
+    # physically sensible values of each parameter, about two decades around the paper's machine
+    ranges = {
+        "F_nom": Range(float, 0.1, 1e4),  # N
+        "k_e": Range(float, 1e-3, 100.0),  # N m/A
+        "lead": Range(float, 1e-4, 1.0),  # m
+        "J_rotor": Range(float, 1e-8, 1e-1),  # kg m^2
+        "m_tool": Range(float, 1e-2, 1e3),  # kg
+        "k_w": Range(float, 0.0, 1e7),  # N/m
+        "c": Range(float, 0.0, 1e6),  # N s/m
+        "k_c": Range(float, 1e2, 1e8),  # N/m
+        "f_sensor": Range(float, 1.0, 1e4),  # Hz
+        "sigma": Range(float, 0.0, 1e3),  # N
+        "I_max": Range(float, 1e-3, 1e3),  # A
+        "v_feed": Range(float, 0.0, 10.0),  # m/s
+        "R_err": Range(float, 1e-3, 1e6),  # m
+        "wave_amp": Range(float, 0.0, 1e-2),  # m
+        "wave_len": Range(float, 1e-5, 10.0),  # m
+    }
 
     @property
     def force_per_amp(self) -> float:

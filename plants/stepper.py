@@ -10,6 +10,13 @@ With L = 0.33 H, R = 8 ohm, K_Pi = 5, K_Ii = 500, KH = 15 and TH = 0 this is
 eq. (4), G(s) = (75 s + 7500) / (0.33 s^2 + 83 s + 7500): DC gain 1, poles
 -125.76 +/- 83.14j. The model is built from the physical parameters, not from
 the final polynomial, so each of them can be overridden in the spec string.
+
+Valid ranges (:attr:`Stepper.ranges`, shown by ``tunebench list``): a winding
+of 1 uH to 1 kH and 1 mOhm to 10 kOhm, drive gains up to 1e4 (K_Pi, KH) and
+1e6 (K_Ii), and TH = 0 (no filter) or a filter time constant from 1 ns to 1 s.
+Below 1 ns the filter pole lies beyond 1e9 rad/s, faster than any current
+sensor; the limits keep every closed-loop quantity of the model within
+double precision.
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.contracts import Plant, PlantInstance
+from bench.contracts import Plant, PlantInstance, Range
 from bench.lti import controllable_form
 
 # Relative half-widths of the uniform perturbations of a perturbed instance:
@@ -40,13 +47,14 @@ class Stepper(Plant):
     KH: float = 15.0
     TH: float = 0.0
 
-    def __post_init__(self) -> None:
-        for key in ("L", "R", "KH"):
-            if getattr(self, key) <= 0:
-                raise ValueError(f"parameter {key} of plant 'stepper' must be > 0, got {getattr(self, key)}")
-        for key in ("K_Pi", "K_Ii", "TH"):
-            if getattr(self, key) < 0:
-                raise ValueError(f"parameter {key} of plant 'stepper' must be >= 0, got {getattr(self, key)}")
+    ranges = {
+        "L": Range(float, 1e-6, 1e3),
+        "R": Range(float, 1e-3, 1e4),
+        "K_Pi": Range(float, 0.0, 1e4),
+        "K_Ii": Range(float, 1e-3, 1e6),
+        "KH": Range(float, 1e-3, 1e4),
+        "TH": Range(float, 1e-9, 1.0, zero=True),
+    }
 
     def polynomials(self, L: float | None = None, R: float | None = None, KH: float | None = None):
         """Numerator and denominator coefficients of G(s), highest power first, leading zeros removed."""

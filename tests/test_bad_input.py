@@ -178,3 +178,327 @@ def test_a_registry_name_collision_is_a_one_line_error(install_plugin, capsys):
                    {"tunebench.tuners": {"pso": "tunebench_clash:Clash"}})  # fmt: skip
     code, _, err = run(capsys, "list")
     assert_one_line(code, err, "two tuners are named 'pso'", "tunebench_clash:Clash")
+
+
+# --------------------------------------------------------------------------- extremes, sizes, empty values, strict types
+# These commands run in one child process (one interpreter start for all of them), each in a fresh
+# empty folder with an alarm: a hang fails its test instead of stalling the suite, the batch has a
+# timeout as well, and a traceback from any layer is recorded as the case's stderr.
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE_TIMEOUT = 60  # seconds per command; each answers in well under one
+COMMANDS: dict[str, dict] = {}  # case id -> {"argv": [...], "files": {name: text}}
+
+DRIVER = """
+import contextlib, io, json, os, signal, sys, tempfile, traceback
+from bench.cli import main
+
+def alarm(signum, frame):
+    raise TimeoutError("hang: no answer within the alarm")
+
+signal.signal(signal.SIGALRM, alarm)
+cases, timeout, out = json.loads(sys.stdin.read()), int(sys.argv[1]), {}
+for key, case in cases.items():
+    with tempfile.TemporaryDirectory() as folder:
+        for name, text in case["files"].items():
+            with open(os.path.join(folder, name), "w") as f:
+                f.write(text)
+        os.chdir(folder)
+        err = io.StringIO()
+        signal.alarm(timeout)
+        try:
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                code = main(case["argv"])
+        except BaseException:
+            code, err = -1, io.StringIO(traceback.format_exc())
+        signal.alarm(0)
+        left = sorted(set(os.listdir(folder)) - set(case["files"]))
+        os.chdir("/")
+    out[key] = {"code": code, "err": err.getvalue(), "left": left}
+print(json.dumps(out))
+"""
+
+
+def command(argv, files=None) -> str:
+    """Register ``tunebench ARGV`` (run in a folder holding ``files``) for the batch; returns its id."""
+    key = json.dumps([argv, files or {}])
+    COMMANDS[key] = {"argv": argv, "files": files or {}}
+    return key
+
+
+def child_env() -> dict:
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+
+
+@pytest.fixture(scope="module")
+def outcomes():
+    """Every registered command's exit status, stderr and the files it left, from one child process."""
+    done = subprocess.run([sys.executable, "-c", DRIVER, str(CASE_TIMEOUT)], input=json.dumps(COMMANDS), capture_output=True,
+                          text=True, env=child_env(), timeout=CASE_TIMEOUT * 4 + 3 * len(COMMANDS))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def assert_refused(outcomes, key, words):
+    """Exit status 2, one line on stderr with ``words``, no traceback, no hang, nothing written."""
+    case = outcomes[key]
+    assert_one_line(case["code"], case["err"], *words)
+    assert case["left"] == [], f"bad input left {case['left']} behind"
+
+
+def cli(*argv):
+    """``tunebench ARGV`` in its own child process: (exit status, stdout, stderr)."""
+    done = subprocess.run([sys.executable, "-m", "bench.cli", *argv], capture_output=True, text=True, env=child_env(),
+                          timeout=CASE_TIMEOUT)  # fmt: skip
+    return done.returncode, done.stdout, done.stderr
+
+
+BAD_PLANTS = [
+    ("stepper:R=1e308", ["parameter R of plant 'stepper'", "[0.001, 10000]", "1e+308"]),
+    ("stepper:R=0", ["parameter R"]),
+    ("stepper:L=-1", ["parameter L"]),
+    ("stepper:TH=1e-300", ["parameter TH", "0 or in [1e-09, 1]"]),
+    ("stepper:TH=-0.001", ["parameter TH"]),
+    ("stepper:TH=1e300", ["parameter TH"]),
+    ("stepper:K_Ii=1e300", ["parameter K_Ii"]),
+    ("stepper:KH=1e-320", ["parameter KH"]),
+    ("ah-fotd:T=1e-300", ["parameter T of plant 'ah-fotd'"]),
+    ("ah-sotd:T=1000", ["parameter T of plant 'ah-sotd'"]),
+    ("ah-osc:w0=1e300", ["parameter w0 of plant 'ah-osc'"]),
+    ("ah-osc:w0=1e-300", ["parameter w0"]),
+    ("ah-alpha:a=1e-9", ["parameter a of plant 'ah-alpha'"]),
+    ("ah-nmp:a=1e9", ["parameter a of plant 'ah-nmp'"]),
+    ("ah-lag:n=200", ["parameter n of plant 'ah-lag'", "[1, 12]"]),
+    ("ah-lag:n=1e20", ["parameter n of plant 'ah-lag'", "integer"]),
+    ("ah-lag:n=100000000000000000000", ["parameter n of plant 'ah-lag'"]),
+    ("ah-lag:n=0", ["parameter n"]),
+    ("ah-int:n=13", ["parameter n of plant 'ah-int'"]),
+    ("grinding:k_c=1e308", ["parameter k_c of plant 'grinding'"]),
+    ("grinding:sigma=1e308", ["parameter sigma of plant 'grinding'"]),
+    ("grinding:m_tool=1e-30", ["parameter m_tool"]),
+    ("grinding:f_sensor=1e12", ["parameter f_sensor"]),
+    ("grinding:wave_amp=-1", ["parameter wave_amp"]),
+]  # fmt: skip
+PLANT_COMMANDS = {spec: command(["evaluate", "--plant", spec, "--kp", "1", "--ki", "1"]) for spec, _ in BAD_PLANTS}
+
+
+@pytest.mark.parametrize("spec, words", BAD_PLANTS)
+def test_plant_parameters_outside_their_range_are_refused_when_the_spec_is_parsed(outcomes, spec, words):
+    assert_refused(outcomes, PLANT_COMMANDS[spec], words)
+
+
+@pytest.mark.parametrize("key", [
+    command(["run", "--tuners", "hand-pi", "--seeds", "1", "--plants", "stepper:TH=1e-300"]),
+    command(["run", "exp.toml"], {"exp.toml": "plants = ['ah-lag:n=200']\n"}),
+    command(["tune", "--tuner", "hand-pi", "--plant", "stepper:TH=1e-300"]),
+])  # fmt: skip
+def test_a_plant_out_of_range_is_refused_by_every_command(outcomes, key):
+    assert_refused(outcomes, key, ["parameter"])
+
+
+@pytest.mark.parametrize("key, words", [(command(["evaluate", "--plant", "stepper", "--kp", "20", "--ki", "40", *argv]), words) for argv, words in [
+    (["--dt", "1e-12"], ["simulation grid", "2e+11 samples", "TiB", "memory limit"]),
+    (["--horizon", "1e308"], ["simulation grid", "more than 1e308 samples"]),
+    (["--horizon", "1e9"], ["simulation grid", "2e+14 samples"]),
+    (["--horizon", "1e5", "--dt", "1e-6"], ["simulation grid", "1e+11 samples"]),
+]] + [
+    (command(["evaluate", "--plant", "grinding", "--kp", "0.2", "--ki", "13", "--dt", "1e-12"]), ["simulation grid"]),
+    (command(["evaluate", "--plant", "ah-fotd:T=1", "--kp", "0.2", "--ki", "0.3", "--dt", "1e-9"]), ["simulation grid"]),
+])  # fmt: skip
+def test_a_simulation_grid_beyond_the_memory_limit_is_refused_before_allocation(outcomes, key, words):
+    assert_refused(outcomes, key, words)
+
+
+@pytest.mark.parametrize("key, words", [(command([*argv, *(["--out", "out"] if argv[0] == "run" else [])]), words) for argv, words in [
+    (["run", "--budget", str(2**63 - 1)], ["config field 'budget'", "less than or equal to 1000000"]),
+    (["run", "--budget", "1000001"], ["config field 'budget'"]),
+    (["run", "--seeds", "10000001"], ["config field 'seeds'", "less than or equal to 10000"]),
+    (["tune", "--tuner", "grid-search", "--plant", "stepper", "--budget", str(10**18)], ["--budget", "<= 1000000"]),
+    (["tune", "--tuner", "random-search", "--plant", "stepper", "--budget", str(2**63 - 1)], ["--budget"]),
+    (["run", "--tuners", "random-search", "--plants", "stepper", "--seeds", "10000", "--budget", "1000000"],
+     ["history table", "rows", "memory limit"]),
+]])  # fmt: skip
+def test_unbounded_sizes_are_refused_before_any_work(outcomes, key, words):
+    assert_refused(outcomes, key, words)
+
+
+@pytest.mark.parametrize("key, words", [(command(argv), words) for argv, words in [
+    (["run", "--tuners", ""], ["--tuners is empty"]),
+    (["run", "--tuners", "  "], ["--tuners is empty"]),
+    (["run", "--tuners", "pso,"], ["--tuners", "empty item"]),
+    (["run", "--plants", ""], ["--plants is empty"]),
+    (["run", "--plants", "stepper,,ah-fotd:T=1"], ["--plants", "empty item"]),
+    (["run", "--objective", ""], ["--objective is empty"]),
+    (["run", "--out", ""], ["--out", "must not be empty"]),
+    (["run", "--resume", ""], ["--resume", "must not be empty"]),
+    (["report", ""], ["must not be empty"]),
+    (["evaluate", "--plant", "", "--kp", "1", "--ki", "1"], ["empty plant name"]),
+    (["tune", "--tuner", "", "--plant", "stepper"], ["unknown tuner ''"]),
+]])  # fmt: skip
+def test_empty_values_are_refused_not_taken_for_the_default(outcomes, key, words):
+    assert_refused(outcomes, key, words)  # and started no default run
+
+
+@pytest.mark.parametrize("key, words", [(command(["run", "exp.toml", "--out", "out"], {"exp.toml": text}), words) for text, words in [
+    ('seeds = "10"\n', ["config field 'seeds'", "valid integer", "'10'"]),
+    ('budget = "400"\n', ["config field 'budget'", "'400'"]),
+    ("seeds = true\n", ["config field 'seeds'", "True"]),
+    ("budget = 400.0\n", ["config field 'budget'"]),
+    ("seeds = 1e7\n", ["config field 'seeds'"]),
+    ("seeds = 10000000\n", ["config field 'seeds'", "less than or equal to 10000"]),
+    ("robustness_samples = 100000000\n", ["config field 'robustness_samples'", "less than or equal to 10000"]),
+    ('perturbed = "yes"\n', ["config field 'perturbed'", "valid boolean"]),
+    ("perturbed = 1\n", ["config field 'perturbed'"]),
+    ('n_jobs = "2"\n', ["config field 'n_jobs'"]),
+    ('root_seed = "0"\n', ["config field 'root_seed'"]),
+    ("name = 3\n", ["config field 'name'"]),
+    ("plants = [1]\n", ["config field 'plants.0'"]),
+    ("plants = ['stepper']\n[boxes]\nstepper = [[0, 0], ['1', 10]]\n", ["config field 'boxes.stepper.1.0'"]),
+    ("plants = ['stepper']\n[boxes]\nstepper = [[0, false], [1, 10]]\n", ["config field 'boxes.stepper.0.1'"]),
+    ("tuners = [{ name = 'third-party', params = { x = nan } }]\n", ["tuners.0.params", "parameter x must be finite"]),
+]])  # fmt: skip
+def test_config_types_are_strict(outcomes, key, words):
+    assert_refused(outcomes, key, words)
+
+
+def test_numbers_in_box_lists_may_be_ints_or_floats():
+    from bench.config import parse_experiment
+
+    exp = parse_experiment({"plants": ["stepper"], "tuners": ["hand-pi"],
+                            "boxes": {"stepper": [[0, 0.5], [200, 2000.0]]}}).resolved()  # fmt: skip
+    assert exp.boxes["stepper"] == ((0.0, 0.5), (200.0, 2000.0))
+
+
+@pytest.mark.parametrize("key, words", [(command(["run", "exp.toml", "--out", "out"], {"exp.toml": f"plants = ['stepper']\nseeds = 1\n[[tuners]]\nname = '{tuner}'\nparams = {{ {params} }}\n"}), [f"tuner {tuner!r}", *words]) for tuner, params, words in [
+    ("pso", "n_particles = 0", ["parameter n_particles", "in [1, 1e+06]", "got 0"]),
+    ("pso", "n_particles = -3", ["parameter n_particles"]),
+    ("pso", "w = -0.5", ["parameter w", "in [0, 2]"]),
+    ("pso", "c1 = 1e308", ["parameter c1"]),
+    ("pso", "velocity_clamp = 0", ["parameter velocity_clamp", "(0, 1]"]),
+    ("pso", "boundary = 'bounce'", ["parameter boundary", "one of 'nearest'"]),
+    ("pso-standard", "n_particles = 0", ["tuner 'pso-standard'", "n_particles"]),
+    ("fuzzy-pso", "c2 = -1", ["tuner 'fuzzy-pso'", "c2"]),
+    ("imc", "lambda_ratio = -1", ["tuner 'imc'", "parameter lambda_ratio", "(0, 1000]"]),
+    ("imc", "lambda_ratio = 0", ["parameter lambda_ratio"]),
+    ("simc", "tau_c_ratio = 0.0", ["parameter tau_c_ratio"]),
+    ("random-search", "batch_size = 0", ["parameter batch_size", "[1, 1e+06]"]),
+    ("fuzzy-pi", "kp0 = 'x'", ["parameter kp0", "a number"]),
+    ("fuzzy-pi", "ke = -0.5", ["parameter ke"]),
+    ("fuzzy-pi", "ki0 = true", ["parameter ki0"]),
+    ("optuna-cmaes", "popsize = -4", ["parameter popsize", "[2, 10000]"]),
+    ("optuna-cmaes", "popsize = 1", ["parameter popsize"]),
+    ("optuna-cmaes", "sigma0 = 0", ["parameter sigma0"]),
+    ("optuna-cmaes", "sigma0 = 'big'", ["parameter sigma0"]),
+    ("optuna-tpe", "n_startup_trials = -1", ["parameter n_startup_trials"]),
+    ("differential-evolution", "popsize = 0", ["parameter popsize"]),
+    ("differential-evolution", "mutation = [1.5, 0.5]", ["parameter mutation", "lo <= hi"]),
+    ("differential-evolution", "mutation = 2.0", ["parameter mutation"]),
+    ("differential-evolution", "recombination = 1.5", ["parameter recombination"]),
+    ("differential-evolution", "strategy = 'best3bin'", ["parameter strategy"]),
+    ("differential-evolution", "tol = -1e-3", ["parameter tol"]),
+]])  # fmt: skip
+def test_tuner_parameters_are_checked_by_value_before_any_work(outcomes, key, words):
+    assert_refused(outcomes, key, words)
+
+
+def test_every_tuner_and_plant_declares_a_range_for_every_parameter_and_its_defaults_lie_in_it():
+    from bench import registry
+
+    for table in (registry.tuners(), registry.plants()):
+        for name, cls in table.items():
+            assert set(cls.ranges) == set(cls.parameters()), name
+            for key, default in cls.parameters().items():
+                assert cls.ranges[key].problem(default) is None, (name, key)
+
+
+def test_tuner_ranges_are_checked_by_make_tuner_itself():
+    from bench.errors import UsageError
+    from bench.registry import make_tuner
+
+    with pytest.raises(UsageError, match="parameter w must be finite"):
+        make_tuner("pso", w=math.nan)
+    with pytest.raises(UsageError, match="parameter kp0 must be a number"):
+        make_tuner("fuzzy-pi", kp0="1")
+    assert make_tuner("pso", n_particles=1).n_particles == 1
+    assert make_tuner("differential-evolution", mutation=[0.2, 0.2]).mutation == [0.2, 0.2]
+    assert make_tuner("optuna-cmaes", popsize=None, sigma0=0.5).sigma0 == 0.5
+
+
+@pytest.mark.parametrize("text, specs", [
+    ("stepper:TH=0.001,R=9", ["stepper:TH=0.001,R=9"]),
+    ("stepper:TH=0.001,R=9,ah-fotd:T=1", ["stepper:TH=0.001,R=9", "ah-fotd:T=1"]),
+    ("stepper,ah-fotd:T=1,ah-lag:n=3", ["stepper", "ah-fotd:T=1", "ah-lag:n=3"]),
+    ("ah-fotd:T=2, stepper:R=9 ,L=0.3", ["ah-fotd:T=2", "stepper:R=9,L=0.3"]),
+])  # fmt: skip
+def test_plant_specs_are_split_between_specs_not_inside_them(text, specs):
+    from bench.cli import build_parser, experiment_from_args, split_specs
+
+    assert split_specs(text) == specs
+    exp = experiment_from_args(build_parser().parse_args(["run", "--tuners", "hand-pi", "--plants", text]))
+    assert exp.plants == [p for p in dict.fromkeys(make_plant(s).spec for s in specs)]
+
+
+@pytest.mark.parametrize("text, words", [
+    ("R=9,stepper", ["--plants", "'R=9' before any plant name"]),
+    ("stepper,R=9", ["--plants", "'R=9' after 'stepper', which has no ':'"]),
+    ("stepper:TH=0.001,R,ah-fotd:T=1", ["unknown plant 'R'"]),
+])  # fmt: skip
+def test_a_parameter_without_its_plant_is_refused(capsys, text, words):
+    assert_one_line(*run(capsys, "run", "--plants", text)[::2], *words)
+
+
+def test_a_closed_pipe_on_stdout_ends_quietly():
+    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "list"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=child_env())  # fmt: skip
+    proc.stdout.close()  # the reader is gone before the first line is written (`tunebench list | head -0`)
+    err = proc.communicate(timeout=CASE_TIMEOUT)[1].decode()
+    assert err == "" and proc.returncode == 141
+
+
+def test_list_shows_the_valid_ranges():
+    code, out, _ = cli("list")
+    assert code == 0
+    assert "TH=0.0 (0 or in [1e-09, 1])" in out and "n_particles=20 (in [1, 1e+06])" in out and "n=4 (in [1, 12])" in out
+
+
+# --------------------------------------------------------------------------- loops the arithmetic cannot represent
+
+
+@pytest.mark.parametrize("key", [command(["evaluate", "--plant", plant, *argv]) for plant, argv in [
+    ("stepper", ["--kp", "1e308", "--ki", "1e308"]),
+    ("stepper", ["--kp", "1e200", "--ki", "0"]),
+    ("stepper:TH=1e-6", ["--kp", "0", "--ki", "1e250"]),
+    ("ah-lag:n=3", ["--kp", "1e300", "--ki", "1"]),
+]])  # fmt: skip
+def test_gains_beyond_double_precision_are_not_representable_never_unstable(outcomes, key):
+    assert_refused(outcomes, key, ["not representable", "neither stable nor unstable"])
+
+
+def test_margins_of_an_overflowing_loop_are_not_representable_not_infinite(stepper):
+    from bench.errors import NotRepresentable
+    from bench.margins import margins
+
+    with pytest.raises(NotRepresentable, match="not representable"):
+        margins(stepper, 1e308, 1e308)
+
+
+def test_a_subnormal_gain_is_a_gain_like_any_other(stepper):
+    from bench.metrics import evaluate_controller
+
+    tiny = evaluate_controller(stepper, Controller("pi", (1e-320, 1.0)))
+    zero = evaluate_controller(stepper, Controller("pi", (0.0, 1.0)))
+    assert tiny["stable"] and tiny["ISE"] == pytest.approx(zero["ISE"], rel=1e-12)
+    code, out, err = cli("evaluate", "--plant", "stepper", "--kp", "1e-320", "--ki", "1", "--json")
+    assert code == 0 and err == "" and '"stable": true' in out
+
+
+def test_unrepresentable_candidates_cost_infinity_in_a_search():
+    problem = Problem(make_plant("stepper").instance().with_bounds([0, 0], [1e300, 1e300]), budget=3)
+    cost = problem.evaluate([[20.0, 40.0], [1e300, 1e300], [1e200, 0.0]])
+    assert math.isfinite(cost[0]) and math.isinf(cost[1]) and math.isinf(cost[2])

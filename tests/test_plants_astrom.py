@@ -227,8 +227,8 @@ def test_perturbed_instances_are_seeded_and_keep_the_nominal_design():
 
 
 @pytest.mark.parametrize("spec, words", [
-    ("ah-lag:n=0", ["n", "> 0"]), ("ah-lag:n=1.5", ["integer"]), ("ah-fotd:L=1", ["unknown parameter 'L'", "valid: T"]),
-    ("ah-osc:w0=-2", ["w0", "> 0"]),
+    ("ah-lag:n=0", ["n", "in [1, 12]"]), ("ah-lag:n=1.5", ["integer"]), ("ah-fotd:L=1", ["unknown parameter 'L'", "valid: T"]),
+    ("ah-osc:w0=-2", ["w0", "in [0.01, 100]"]),
 ])  # fmt: skip
 def test_bad_specs_are_one_line_errors(spec, words):
     with pytest.raises(UsageError) as info:

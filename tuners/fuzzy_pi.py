@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from bench.contracts import PlantInstance, Tuner
+from bench.contracts import PlantInstance, Range, Tuner
 from bench.errors import NotApplicable, UsageError
 from bench.fuzzy import default_scaling, fuzzy_box
 from tuners.search import propose
@@ -34,6 +34,7 @@ class FuzzyPITuner(Tuner):
     name = "fuzzy-pi"
     controller = "fuzzy-pi"
     stochastic = False
+    ranges = {k: Range(float, 0.0, optional=True) for k in ("kp0", "ki0", "ke", "kec")}
 
     def __init__(self, *, kp0: float | None = None, ki0: float | None = None,
                  ke: float | None = None, kec: float | None = None) -> None:  # fmt: skip

@@ -13,7 +13,7 @@ from abc import abstractmethod
 
 import numpy as np
 
-from bench.contracts import CONTROLLER_PARAMS, Tuner
+from bench.contracts import CONTROLLER_PARAMS, Range, Tuner
 
 
 @contextlib.contextmanager
@@ -65,6 +65,7 @@ class OptunaTPE(OptunaTuner):
     """
 
     name = "optuna-tpe"
+    ranges = {"n_startup_trials": Range(int, 0, 10**6), "multivariate": Range(bool)}
 
     def __init__(self, *, n_startup_trials: int = 10, multivariate: bool = True) -> None:
         self.n_startup_trials = n_startup_trials
@@ -88,6 +89,8 @@ class OptunaCMAES(OptunaTuner):
     """
 
     name = "optuna-cmaes"
+    # CMA-ES needs two candidates per generation to rank them
+    ranges = {"sigma0": Range(float, 0.0, lo_open=True, optional=True), "popsize": Range(int, 2, 10**4, optional=True)}
 
     def __init__(self, *, sigma0: float | None = None, popsize: int | None = None) -> None:
         self.sigma0 = sigma0

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.contracts import Tuner
+from bench.contracts import OneOf, Range, Tuner
 from tuners.search import to_box
 
 LOG_CONFIG = Path(__file__).with_name("pyswarms_logging.yaml")
@@ -59,6 +59,14 @@ class PSOTuner(Tuner):
     """
 
     name = "pso"
+    ranges = {
+        "n_particles": Range(int, 1, 10**6),
+        "w": Range(float, 0.0, 2.0),
+        "c1": Range(float, 0.0, 4.0),
+        "c2": Range(float, 0.0, 4.0),
+        "velocity_clamp": Range(float, 0.0, 1.0, lo_open=True, optional=True),  # a fraction of the box width
+        "boundary": OneOf(("nearest", "random", "shrink", "reflective", "intermediate", "periodic")),  # pyswarms'
+    }
 
     def __init__(self, *, n_particles: int = 20, w: float = 0.3, c1: float = 0.8, c2: float = 0.8,
                  velocity_clamp: float | None = 0.5, boundary: str = "nearest") -> None:  # fmt: skip

@@ -22,7 +22,7 @@ from abc import abstractmethod
 
 import numpy as np
 
-from bench.contracts import Tuner
+from bench.contracts import Range, Tuner
 from bench.errors import NotApplicable
 from bench.fopdt import FOPDT, has_ultimate_gain, reduce_to_fopdt
 from tuners.search import propose
@@ -137,6 +137,7 @@ class SIMC(RuleTuner):
     """
 
     name = "simc"
+    ranges = {"tau_c_ratio": Range(float, 0.0, 1e3, lo_open=True)}
 
     def __init__(self, *, tau_c_ratio: float = 1.0) -> None:
         self.tau_c_ratio = tau_c_ratio
@@ -170,6 +171,7 @@ class IMC(RuleTuner):
     """
 
     name = "imc"
+    ranges = {"lambda_ratio": Range(float, 0.0, 1e3, lo_open=True)}
 
     def __init__(self, *, lambda_ratio: float = 1.7) -> None:
         self.lambda_ratio = lambda_ratio

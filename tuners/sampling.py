@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 
-from bench.contracts import Tuner
+from bench.contracts import Range, Tuner
 
 
 def grid_shape(budget: int, dim: int) -> tuple[int, ...]:
@@ -43,6 +43,7 @@ class RandomSearch(Tuner):
     """
 
     name = "random-search"
+    ranges = {"batch_size": Range(int, 1, 10**6)}
 
     def __init__(self, *, batch_size: int = 100) -> None:
         self.batch_size = batch_size

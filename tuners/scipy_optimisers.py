@@ -12,7 +12,7 @@ import contextlib
 import numpy as np
 import scipy.optimize
 
-from bench.contracts import Tuner
+from bench.contracts import OneOf, Pair, Range, Tuner
 from bench.errors import NotApplicable
 from tuners.search import BudgetSpent, budgeted
 
@@ -37,6 +37,14 @@ class DifferentialEvolution(Tuner):
     """
 
     name = "differential-evolution"
+    ranges = {
+        "popsize": Range(int, 1, 10**4),
+        "mutation": Pair(Range(float, 0.0, 2.0, hi_open=True)),  # scipy's: 0 <= F < 2
+        "recombination": Range(float, 0.0, 1.0),
+        "strategy": OneOf(("best1bin", "best1exp", "rand1bin", "rand1exp", "rand2bin", "rand2exp", "randtobest1bin",
+                           "randtobest1exp", "currenttobest1bin", "currenttobest1exp", "best2exp", "best2bin")),
+        "tol": Range(float, 0.0),
+    }  # fmt: skip
 
     def __init__(self, *, popsize: int = 15, mutation=(0.5, 1.0), recombination: float = 0.7,
                  strategy: str = "best1bin", tol: float = 0.0) -> None:  # fmt: skip
@@ -84,6 +92,7 @@ class NelderMead(Tuner):
     """
 
     name = "nelder-mead"
+    ranges = {"adaptive": Range(bool)}
     stochastic = False
 
     def __init__(self, *, adaptive: bool = False) -> None:

@@ -30,7 +30,7 @@ import pandas as pd
 from bench import seeding
 from bench.config import Experiment
 from bench.contracts import CONTROLLER_PARAMS
-from bench.errors import UsageError
+from bench.errors import NotRepresentable, UsageError
 from bench.margins import MARGINS, margin_record
 from bench.metrics import METRICS, evaluate_controller
 from bench.problems import OBJECTIVES, Problem
@@ -103,8 +103,12 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
         return row, np.empty(0)
     row.update(controller_record(result.controller, problem.controller))
     if result.controller is not None:
-        metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario)
-        metrics.update(margin_record(inst, result.controller))
+        try:
+            metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario)
+            metrics.update(margin_record(inst, result.controller))
+        except NotRepresentable as exc:  # beyond double precision: neither stable nor unstable, an error row saying so
+            metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
+            result.status, result.message = "error", str(exc)
         row["on_boundary"] = on_boundary(np.asarray(result.controller.values), problem.bounds)
         if exp.robustness_samples:
             row.update(robustness_record(plant, result.controller, exp, case))

@@ -529,3 +529,15 @@ def test_every_end_of_every_plant_range_gives_a_working_plant(name, key, value):
     for metrics in (record, perturbed):
         assert not any(isinstance(v, float) and math.isnan(v) for v in metrics.values()), metrics
         assert metrics["stable"] == math.isfinite(metrics["ISE"])
+
+
+def test_a_tuned_loop_beyond_double_precision_is_an_error_row_saying_so_not_an_unstable_result(monkeypatch):
+    from bench import engine
+    from bench.config import parse_experiment
+    from bench.runner import cases, run_case
+
+    exp = parse_experiment({"tuners": ["hand-pi"], "plants": ["stepper"], "seeds": 1, "budget": 4}).resolved()
+    monkeypatch.setattr(engine, "NUMERIC_RANGE", 1e-12)  # nothing is representable any more
+    row, _ = run_case(cases(exp)[0], exp)
+    assert row["status"] == "error" and row["message"].startswith("not representable") and row["cost"] == math.inf
+    assert (row["kp"], row["ki"]) == (20.0, 40.0)  # the tuner's answer is kept

@@ -120,3 +120,17 @@ def test_evaluate_reports_margins_for_lti_plants_and_null_for_grinding(capsys):
     assert main(["evaluate", "--plant", "grinding", "--kp", "0.2", "--ki", "13", "--json"]) == 0
     record = json.loads(capsys.readouterr().out)
     assert record["gain_margin"] is None and record["phase_margin_deg"] is None and record["Ms"] is None
+
+
+@pytest.mark.parametrize("spec, kp, ki", [
+    ("ah-lag:n=3", 1e6, 1e6),  # unstable: the crossover lies decades above the plant's corners
+    ("stepper", 1e6, 1e6),
+    ("stepper:TH=1e-6", 1e4, 1e4),  # stiff: a pole at -1e6
+    ("stepper", 1e-12, 1.0),  # the PI zero ki/kp lies nine decades beyond the plant's corners
+])  # fmt: skip
+def test_margins_of_large_small_and_stiff_loops_match_python_control(spec, kp, ki):
+    inst = make_plant(spec).instance()
+    gm, pm, *_ = control.stability_margins(inst.ss * control.tf([kp, ki], [1.0, 0.0]))
+    m = margins(inst, kp, ki)
+    assert m["gain_margin"] == pytest.approx(gm, rel=1e-6)
+    assert m["phase_margin_deg"] == pytest.approx(pm, rel=1e-6)

@@ -18,6 +18,8 @@ metrics: :func:`evaluate_controller` raises :class:`~bench.errors.NotRepresentab
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from bench.contracts import Controller, PlantInstance
@@ -108,5 +110,8 @@ def evaluate_controller(
         gains = ", ".join(f"{k}={v:g}" for k, v in controller.as_dict().items())
         raise NotRepresentable(f"not representable: the closed loop of {inst.spec} with {gains} is beyond what double "
                                f"precision can simulate (gains far outside any search box); it is neither stable nor unstable")  # fmt: skip
-    table = metrics_table(sim)
-    return {k: (bool(v[0]) if k == "stable" else float(v[0])) for k, v in table.items()}
+    record = {k: (bool(v[0]) if k == "stable" else float(v[0])) for k, v in metrics_table(sim).items()}
+    if any(isinstance(v, float) and math.isnan(v) for v in record.values()):  # a loop judged stable whose numbers broke
+        raise NotRepresentable(f"not representable: the response of {inst.spec} to {controller.as_dict()} has NaN values "
+                               f"({', '.join(k for k, v in record.items() if isinstance(v, float) and math.isnan(v))})")  # fmt: skip
+    return record

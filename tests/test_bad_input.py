@@ -541,3 +541,20 @@ def test_a_tuned_loop_beyond_double_precision_is_an_error_row_saying_so_not_an_u
     row, _ = run_case(cases(exp)[0], exp)
     assert row["status"] == "error" and row["message"].startswith("not representable") and row["cost"] == math.inf
     assert (row["kp"], row["ki"]) == (20.0, 40.0)  # the tuner's answer is kept
+
+
+def test_a_response_with_nan_is_never_reported_as_a_stable_result(monkeypatch, stepper):
+    """The guard behind ``grinding:sigma=1e308`` (now out of range), which gave stable=True with peak_u=NaN."""
+    from bench import metrics
+    from bench.errors import NotRepresentable
+
+    real = metrics.simulate
+
+    def broken(*args, **kwargs):
+        sim = real(*args, **kwargs)
+        sim.u[0, -1] = math.nan
+        return sim
+
+    monkeypatch.setattr(metrics, "simulate", broken)
+    with pytest.raises(NotRepresentable, match=r"NaN values \(peak_u\)"):
+        metrics.evaluate_controller(stepper, Controller("pi", (20.0, 40.0)))

@@ -57,7 +57,8 @@ class Experiment(BaseModel):
     budget: int = Field(default=400, gt=0)
     root_seed: int = Field(default=0, ge=0)
     n_jobs: int = Field(default=2, gt=0)
-    perturbed: bool = Field(default=False, description="tune on a perturbed plant instance per seed")
+    perturbed: bool = Field(default=True, description="a seed is a plant instance: tune each seed on its own perturbed plant")
+    rope: float = Field(default=0.01, gt=0.0, lt=1.0, description="region of practical equivalence on the relative cost difference")
     robustness_samples: int = Field(default=0, ge=0, description="re-evaluate each tuned controller on M perturbed instances")
     boxes: dict[str, tuple[tuple[float, float], tuple[float, float]]] = Field(
         default_factory=dict, description="plant spec -> PI search box [[kp_lo, ki_lo], [kp_hi, ki_hi]]"

@@ -268,20 +268,31 @@ def boxplot_figure(runs: pd.DataFrame, objective: str, scenario: str, metric: st
     return save(fig, path)
 
 
-def cd_figure(comparison, path: Path, colours) -> Path | None:
-    """Critical-difference diagram (Demšar 2006) of one comparison, None when it has no post-hoc test."""
+def cd_inputs(record: dict) -> tuple[pd.Series, pd.DataFrame]:
+    """Mean ranks and the significance matrix the diagram of a ``stats/verdicts.json`` record is drawn from."""
+    from bench.stats import separation_matrix
+
+    ranks = pd.Series({r["tuner"]: r["mean_rank"] for r in record["ranking"]})
+    return ranks, separation_matrix(record)
+
+
+def cd_figure(record: dict, path: Path, colours) -> Path | None:
+    """Critical-difference diagram of one ``stats/verdicts.json`` record, None with fewer than 2 tuners or blocks.
+
+    The bars join the tuners no decision separates: the record's ``groups``,
+    not a separate mean-rank test.
+    """
     import scikit_posthocs as sp
 
-    if comparison.nemenyi is None:
+    k, n = len(record["ranking"]), record["blocks"]
+    if k < 2 or n < 2:
         return None
-    k, n = comparison.values.shape[1], comparison.values.shape[0]
+    ranks, significance = cd_inputs(record)
     fig = Figure(figsize=(10, 1.6 + 0.28 * k), layout="constrained")
     ax = fig.subplots()
-    sp.critical_difference_diagram(
-        comparison.mean_ranks, comparison.nemenyi, ax=ax,  # its CD bar overlaps the rank axis: the report states it
-        color_palette={t: colours[t] for t in comparison.tuners},
-    )  # fmt: skip
-    fig.suptitle(f"Mean ranks on {comparison.metric} over {n} blocks (plant x seed); bars join tuners the Nemenyi test does not separate", fontsize="medium")
+    sp.critical_difference_diagram(ranks, significance, ax=ax, alpha=record["settings"]["alpha"],
+                                   color_palette={t: colours[t] for t in ranks.index})  # fmt: skip
+    fig.suptitle(f"Mean ranks on {record['metric']} over {n} blocks ({record['block']}); bars join tuners no decision separates", fontsize="medium")
     return save(fig, path)
 
 

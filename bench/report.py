@@ -2,9 +2,12 @@
 
 ``build_report(run_dir)`` reads ``runs.parquet``, ``history.parquet`` and
 ``config.toml`` and writes ``summary.csv``, ``summary.tex``, ``stats/*.csv``,
-``figures/*.png``, ``report.md`` and ``report.html`` (self-contained: figures
+``stats/verdicts.json``, ``figures/*.png``, ``report.md`` and ``report.html`` (self-contained: figures
 embedded as base64 PNG). The document is assembled once as a list of blocks
-and rendered to both formats, so the two always say the same thing.
+and rendered to both formats, so the two always say the same thing. The
+verdicts, the statistics tables and the critical-difference diagram are all
+rendered from the records read back from ``stats/verdicts.json``, so none of
+them can disagree with it.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from bench import figures, stats
+from bench.contracts import CONTROLLER_PARAMS
 from bench.errors import UsageError
 from bench.summary import (
     GROUP,
@@ -40,7 +44,7 @@ from bench.summary import (
 )
 
 PACKAGES = ("numpy", "scipy", "control", "numba", "pyswarms", "optuna", "cmaes", "pandas", "pyarrow", "joblib",
-            "matplotlib", "scikit-posthocs", "statsmodels")  # fmt: skip
+            "matplotlib", "scikit-posthocs")  # fmt: skip
 PAPER_PLANT = "stepper"
 # the seed paper's Table 2: method -> (overshoot %, rise time s, steady-state error)
 PAPER_TABLE2 = {"PI (Kp=20, Ki=40)": (20.0, 0.016, 0.083), "Fuzzy-PI": (10.0, 0.010, 0.035), "PSO-PI (ITAE)": (7.0, 0.013, 0.027)}
@@ -62,6 +66,11 @@ class Run:
     history: pd.DataFrame
     config: dict
     config_text: str
+
+    @property
+    def rope(self) -> float:
+        """The experiment's region of practical equivalence (a run folder written before it existed: the default)."""
+        return float(self.config.get("rope", stats.ROPE))
 
     @property
     def studies(self) -> list[tuple[str, str]]:
@@ -291,6 +300,7 @@ def summary_display(summary: pd.DataFrame, objective: str, scenario: str) -> pd.
             f"{m} median [IQR]": interval(r[f"{m}.median"], r[f"{m}.q25"], r[f"{m}.q75"]),
             f"{m} mean ± std": f"{fmt(r[f'{m}.mean'])} ± {fmt(r[f'{m}.std'])}",
             "success": f"{r['success_rate']:.0%}",
+            "never stable": str(int(r["n_never_stable"])),
             "overshoot %": fmt(r["overshoot_pct.median"]),
             "rise s": fmt(r["rise_time.median"]),
             "settling s": fmt(r["settling_time.median"]),
@@ -302,23 +312,21 @@ def summary_display(summary: pd.DataFrame, objective: str, scenario: str) -> pd.
     return pd.DataFrame(rows).fillna("")
 
 
-def square(matrix: pd.DataFrame, digits: str) -> pd.DataFrame:
-    """A k x k matrix with row labels as its first column, values formatted."""
-    shown = matrix.map(lambda v: format(v, digits))
+def square(matrix: pd.DataFrame, digits: str | None) -> pd.DataFrame:
+    """A k x k matrix with row labels as its first column, values formatted (``digits=None``: as they are)."""
+    shown = matrix.map(lambda v: str(v) if digits is None or isinstance(v, str) else format(v, digits))
     for t in shown.index:
         shown.loc[t, t] = "--"
     return shown.reset_index(names="").astype(str)
 
 
-def pair_matrix(c: stats.Comparison, column: str) -> pd.DataFrame:
-    """A pairwise column of the Wilcoxon table as a symmetric matrix in rank order."""
-    m = pd.DataFrame(np.nan, index=c.tuners, columns=c.tuners)
-    for row in c.wilcoxon.itertuples(index=False):
-        m.loc[row.tuner_a, row.tuner_b] = m.loc[row.tuner_b, row.tuner_a] = getattr(row, column)
-    return m
-
-
 # --------------------------------------------------------------------------- the report
+
+
+def write_verdicts(path: Path, records: list[dict]) -> list[dict]:
+    """Write ``stats/verdicts.json`` and return the records read back: what every view is rendered from."""
+    path.write_text(json.dumps(records, indent=1, allow_nan=False) + "\n")
+    return json.loads(path.read_text())
 
 
 def build_report(run_dir) -> Path:
@@ -346,19 +354,19 @@ def build_report(run_dir) -> Path:
     hits.to_csv(out / "stats" / "fixed_target.csv", index=False)
     ecdf.to_csv(out / "stats" / "ecdf.csv", index=False)
 
-    comparisons = stats.compare_all(runs)
-    for name, table in stats.tables(comparisons).items():
+    records = write_verdicts(out / "stats" / "verdicts.json", stats.verdicts(stats.compare_all(runs, rope=run.rope)))
+    for name, table in stats.tables(records).items():
         table.to_csv(out / "stats" / f"{name}.csv", index=False)
 
     doc = Doc()
-    write_document(doc, run, summary, budget_overall, ecdf, cases, curves, comparisons)
+    write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records)
     title = f"tunebench report: {run.config.get('name', out.name)}"
     (out / "report.md").write_text(render_markdown(doc, out))
     (out / "report.html").write_text(render_html(doc, title))
     return out / "report.html"
 
 
-def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, comparisons) -> None:
+def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records) -> None:
     """Fill ``doc`` with every section, drawing the figures on the way."""
     runs, out = run.runs, run.path / "figures"
     colours = figures.tuner_colours(dict.fromkeys(runs["tuner"]))
@@ -366,7 +374,7 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, compa
     section_experiment(doc, run)
     section_environment(doc, run)
     # the report shows the comparisons on each study's own objective; stats/ has every integral metric
-    by_scope = {(c.objective, c.scenario, c.scope): c for c in comparisons if c.metric == c.objective.upper()}
+    by_scope = {(e["objective"], e["scenario"], e["scope"]): e for e in records if e["metric"] == e["objective"].upper()}
     for objective, scenario in run.studies:
         tag = figures.study_slug(objective, scenario)
         label = f"{objective.upper()}, {scenario}"
@@ -379,7 +387,7 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, compa
         doc.h(2, f"Summary ({label})")
         doc.p("Per plant and tuner over seeds: median [inter-quartile range] and mean ± std of the objective "
               "(mean and std over the finite values; unstable or failed runs count as inf in the median and "
-              "quartiles), success rate (ok and stable), medians of the step metrics, mean evaluations and wall "
+              "quartiles), success rate (ok and stable), the runs that never found a stable controller, medians of the step metrics, mean evaluations and wall "
               "time, and the share of runs whose gains lie on the search-box boundary. All statistics of every "
               "metric: `summary.csv`; a LaTeX table: `summary.tex`.")  # fmt: skip
         doc.table(summary_display(summary, objective, scenario))
@@ -443,33 +451,52 @@ def section_environment(doc: Doc, run: Run) -> None:
         }))  # fmt: skip
 
 
-def section_statistics(doc: Doc, c: stats.Comparison, cd_path: Path, colours) -> None:
-    label = f"{c.metric}, {c.scenario}"
+def section_statistics(doc: Doc, e: dict, cd_path: Path, colours) -> None:
+    label = f"{e['metric']}, {e['scenario']}"
+    st = e["settings"]
     doc.h(2, f"Statistics over all plants ({label})")
-    n = c.values.shape[0]
-    text = (f"Blocks are (plant, seed) pairs: {n} blocks, {len(c.tuners)} tuners complete on all of them. An unstable "
-            "loop or a failed tuner counts as cost inf: the worst rank, tied with other failures. Wilcoxon: paired "
-            "differences, two failures are a tie; Holm-adjusted over all pairs. A12[row, column] is the probability "
-            "that the row tuner gets the lower cost (per plant over seeds, averaged over plants); 0.56 / 0.64 / 0.71 "
-            "mark small / medium / large effects. Every table, for every plant too, is in `stats/`.")  # fmt: skip
-    doc.p(text)
-    if c.excluded:
+    doc.p(f"Blocks are the plants: each (plant, tuner) contributes one value, the median cost over the plant's "
+          f"instances (a seed is a perturbed plant instance; per plant, the blocks are its instances). {e['blocks']} "
+          f"blocks, {len(e['ranking'])} tuners complete on all of them. An unstable loop or a failed tuner counts as "
+          f"cost inf: the worst rank, tied with other failures; costs within {st['tie_tolerance']:g} relative are ties. "
+          "Pairs are compared on the relative cost difference d = (a - b) / max(|a|, |b|) per block (±1 when only one "
+          "failed). Friedman test, then for every pair the Wilcoxon signed-rank test with Holm's correction over all "
+          f"pairs, and the Bayesian signed-rank test with a region of practical equivalence of ±{100 * st['rope']:g} % "
+          f"on d. Decision from the row's side: equivalent when P(rope) >= {st['equivalence_probability']:g}; better "
+          f"(worse) when the Holm p < {st['alpha']:g}, the signed ranks favour the row (the column) and the median d "
+          "lies beyond the ROPE on that side; else undecided. A12[row, column] is the probability that the row tuner "
+          "gets the lower cost (per plant over instances, averaged over plants); 0.56 / 0.64 / 0.71 mark small / "
+          "medium / large effects. Every value, for every plant and metric too, is in `stats/verdicts.json` and "
+          "`stats/pairs.csv`.")  # fmt: skip
+    if e["excluded"]:
         doc.p("Left out of this comparison (not complete on every block): "
-              + "; ".join(f"{t} ({why})" for t, why in c.excluded.items()) + ".")  # fmt: skip
-    if not c.tuners:
+              + "; ".join(f"{t} ({why})" for t, why in e["excluded"].items()) + ".")  # fmt: skip
+    if not e["ranking"]:
         return
-    ranks = pd.DataFrame({"tuner": c.tuners, "mean rank": [f"{c.mean_ranks[t]:.2f}" for t in c.tuners]})
-    doc.table(ranks)
-    if c.friedman is not None:
-        k = len(c.tuners)
-        doc.p(f"Friedman: chi2 = {c.friedman[0]:.2f}, {stats.pformat(c.friedman[1])} ({k} tuners, {n} blocks). "
-              f"Nemenyi critical difference of mean ranks at alpha = {stats.ALPHA}: {stats.critical_difference(k, n):.2f}.")  # fmt: skip
-    doc.figure(figures.cd_figure(c, cd_path, colours), f"Critical-difference diagram, {label}.")
-    if len(c.tuners) >= 2:
-        doc.p("Pairwise Wilcoxon signed-rank p-values, Holm-adjusted:")
-        doc.table(square(pair_matrix(c, "p_holm"), ".2g"))
+    doc.table(pd.DataFrame({
+        "tuner": [r["tuner"] for r in e["ranking"]], "mean rank": [f"{r['mean_rank']:.2f}" for r in e["ranking"]],
+        "median of the plant medians": [fmt(math.inf if r["median_cost"] is None else r["median_cost"]) for r in e["ranking"]],
+        "plants ranked first": [r["n_first"] for r in e["ranking"]], "plants failed": [r["n_failed"] for r in e["ranking"]],
+    }))  # fmt: skip
+    o = e["omnibus"]
+    if o["p"] is not None:
+        doc.p(f"Friedman: chi2 = {o['statistic']:.2f}, {stats.pformat(o['p'])} ({len(e['ranking'])} tuners, {e['blocks']} blocks).")
+    doc.figure(figures.cd_figure(e, cd_path, colours), f"Critical-difference diagram, {label}: mean ranks over the plants; "
+               "bars join the tuners no decision separates (the groups of `stats/verdicts.json`).")  # fmt: skip
+    if len(e["ranking"]) >= 2:
+        doc.p("Groups no decision separates: " + "; ".join("{" + ", ".join(g) + "}" for g in e["groups"]) + ".")
+        doc.p("Decisions (row against column):")
+        doc.table(square(stats.decision_matrix(e), None))
+        doc.p("Wilcoxon signed-rank p-values, Holm-adjusted over all pairs:")
+        doc.table(square(stats.decision_matrix(e, "p_adj"), ".2g"))
+        doc.p("P(rope) of the Bayesian signed-rank test:")
+        doc.table(square(stats.decision_matrix(e, "p_rope"), ".2f"))
         doc.p("Vargha–Delaney A12 (row beats column):")
-        doc.table(square(c.a12.loc[c.tuners, c.tuners], ".2f"))
+        doc.table(square(stats.decision_matrix(e, "a12"), ".2f"))
+        split = stats.disagreements(e)
+        if split:
+            doc.p("Mean rank and win count point different ways for: " + "; ".join(
+                f"{p['a']} (better mean rank) and {p['b']} (wins {p['losses']} of {p['n']} plants to {p['wins']})" for p in split) + ".")  # fmt: skip
 
 
 def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, colours) -> None:
@@ -534,16 +561,18 @@ def section_paper(doc: Doc, runs: pd.DataFrame) -> None:
     objective = "itse" if "itse" in set(sub["objective"]) else sub["objective"].iloc[0]
     sub = sub[sub["objective"] == objective]
     rows = []
+    nominal = nominal_step_metrics(sub, objective)
     for method, (over, rise, sse) in PAPER_TABLE2.items():
         tuner = PAPER_TUNERS[method]
-        g = sub[sub["tuner"] == tuner]
-        measured = [fmt(float(np.median(g[c]))) if len(g) else "not in run" for c in STEP_COLUMNS]
-        gains = f"{fmt(float(np.median(g['kp'])))}, {fmt(float(np.median(g['ki'])))}" if len(g) else "--"
+        m = nominal.get(tuner)
+        measured = [fmt(m[c]) for c in STEP_COLUMNS] if m else ["not in run"] * 3
+        gains = f"{fmt(m['kp'])}, {fmt(m['ki'])}" if m else "--"
         rows.append({"method": method, "paper overshoot %": fmt(over), "paper rise s": fmt(rise), "paper e_ss": fmt(sse),
-                     "tuner": tuner, "median kp, ki": gains, "overshoot %": measured[0], "rise s": measured[1],
+                     "tuner": tuner, "kp, ki": gains, "overshoot %": measured[0], "rise s": measured[1],
                      "e_ss": measured[2]})  # fmt: skip
-    doc.p(f"The seed paper's Table 2 beside the medians over seeds measured here on {PAPER_PLANT} "
-          f"(tuned for {objective.upper()}; unity feedback; rise time 10-90 %; e_ss = error at the end of the window).")  # fmt: skip
+    doc.p(f"The seed paper's Table 2 beside each tuner's median-{objective.upper()} controller (over the seeds' plant "
+          f"instances) evaluated on the nominal {PAPER_PLANT}, the paper's own model (unity feedback; rise time "
+          "10-90 %; e_ss = error at the end of the window).")  # fmt: skip
     doc.table(pd.DataFrame(rows))
     f = paper_pi_facts()
     poles = ", ".join(f"{p:.4g}" for p in f["poles"])
@@ -561,6 +590,21 @@ def section_paper(doc: Doc, runs: pd.DataFrame) -> None:
         "selects ITSE (eq. 6) while its Table 2 labels the PSO row ITAE. Here every tuner works under the same budget "
         f"and box and, in this table, minimises {objective.upper()}.",
     ] + ([pso_boundary_sentence(sub)] if "pso" in set(sub["tuner"]) else []))  # fmt: skip
+
+
+def nominal_step_metrics(sub: pd.DataFrame, objective: str) -> dict[str, dict]:
+    """Tuner -> gains and step metrics of its median-cost controller on the nominal paper plant."""
+    from bench.contracts import Controller
+    from bench.metrics import evaluate_controller
+    from bench.registry import make_plant
+
+    inst = make_plant(PAPER_PLANT).instance()
+    out = {}
+    for _, row in figures.median_controllers(sub, objective, "servo", PAPER_PLANT).iterrows():
+        if row["tuner"] in PAPER_TUNERS.values():
+            controller = Controller(row["controller"], tuple(row[list(CONTROLLER_PARAMS[row["controller"]])]))
+            out[row["tuner"]] = {"kp": controller.kp, "ki": controller.ki} | evaluate_controller(inst, controller)
+    return out
 
 
 def pso_boundary_sentence(sub: pd.DataFrame) -> str:

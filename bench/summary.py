@@ -13,7 +13,8 @@ Conventions (they hold for every table here):
   statistic and of the success rate. A plant x tuner group with only such cases
   has ``status = "not-applicable"``.
 * ``success_rate`` is the share of applicable cases with ``status == "ok"`` and
-  a stable loop.
+  a stable loop; ``n_never_stable`` counts the ok cases whose tuner never found
+  a stable controller (its best controller, the one it proposes, is unstable).
 """
 
 from __future__ import annotations
@@ -98,7 +99,7 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
     -------
     DataFrame
         Keys, ``status`` (``ok`` or ``not-applicable``), ``n_runs``,
-        ``n_not_applicable``, ``n_error``, ``success_rate``, ``boundary_rate``
+        ``n_not_applicable``, ``n_error``, ``n_never_stable``, ``success_rate``, ``boundary_rate``
         (share of ok runs whose gains lie on the search-box boundary),
         ``mean_evals``, ``mean_wall_time_s``, then ``METRIC.mean`` ...
         ``METRIC.max`` and ``METRIC.n_finite`` for every metric.
@@ -114,6 +115,7 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
             n_runs=len(g),
             n_not_applicable=len(g) - len(applicable),
             n_error=int((applicable["status"] == "error").sum()),
+            n_never_stable=int((~ok["stable"].astype(bool)).sum()),
             success_rate=float((ok["stable"].astype(bool)).sum() / len(applicable)) if len(applicable) else np.nan,
             boundary_rate=float(ok["on_boundary"].astype(bool).mean()) if len(ok) and "on_boundary" in ok else np.nan,
             mean_evals=float(applicable["n_evals"].mean()) if len(applicable) else np.nan,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 
@@ -44,8 +45,9 @@ def test_build_report_writes_every_file(built):
     assert html_path == run_dir / "report.html"
     for name in ("summary.csv", "summary.tex", "report.md", "report.html"):
         assert (run_dir / name).stat().st_size > 0
-    for name in ("friedman", "mean_ranks", "nemenyi", "wilcoxon_holm", "a12", "verdicts", "fixed_budget", "fixed_target", "ecdf"):
+    for name in ("friedman", "mean_ranks", "pairs", "groups", "verdicts", "fixed_budget", "fixed_target", "ecdf"):
         assert not pd.read_csv(run_dir / "stats" / f"{name}.csv").empty, name
+    assert (run_dir / "stats" / "verdicts.json").stat().st_size > 0
     pngs = {p.name for p in (run_dir / "figures").glob("*.png")}
     assert {"cd-itse.png", "convergence-itse.png", "ecdf-itse.png", "box-itse-ITSE.png"} <= pngs
     assert {"step-itse-stepper.png", "step-itse-ah-lag_n=2.png"} <= pngs
@@ -69,6 +71,7 @@ def test_summary_table_marks_not_applicable_and_failures(built):
     assert s.loc[("stepper", "ziegler-nichols"), "status"] == "not-applicable"
     assert s.loc[("ah-lag:n=2", "pso"), "success_rate"] == 0.75
     assert s.loc[("stepper", "pso"), "boundary_rate"] == 1.0
+    assert s.loc[("ah-lag:n=2", "pso"), "n_never_stable"] == 0 and s.loc[("ah-lag:n=2", "pso"), "n_error"] == 1
 
 
 def test_rebuilding_a_copy_gives_identical_tables(built, tmp_path):
@@ -78,7 +81,8 @@ def test_rebuilding_a_copy_gives_identical_tables(built, tmp_path):
     for name in INPUTS:
         shutil.copy(run_dir / name, copy / name)
     build_report(copy)
-    tables = sorted(p.relative_to(run_dir) for p in [*run_dir.glob("*.csv"), *run_dir.glob("*.tex"), *run_dir.glob("stats/*.csv")])
+    tables = sorted(p.relative_to(run_dir) for p in [*run_dir.glob("*.csv"), *run_dir.glob("*.tex"), *run_dir.glob("stats/*.csv"),
+                                                     *run_dir.glob("stats/*.json")])  # fmt: skip
     assert len(tables) >= 12
     for rel in tables:
         assert (copy / rel).read_bytes() == (run_dir / rel).read_bytes(), rel
@@ -131,3 +135,71 @@ def test_a_run_with_one_tuner_and_one_seed_still_reports(tmp_path):
     runs, history = make_runs(tuners=("hand-pi",), plants=("ah-lag:n=2",), seeds=range(1), budget=3)
     md = build_report(write_run(tmp_path, runs, history.iloc[:0])).with_suffix(".md").read_text()
     assert "nothing to compare" in md and "Paper reproduction" in md
+
+
+@pytest.fixture(scope="module")
+def real_run(tmp_path_factory):
+    """A real small run: 3 tuners (two deterministic), 2 plants, 4 seeds, each seed a perturbed plant instance."""
+    from bench.config import parse_experiment
+    from bench.runner import run_experiment
+
+    exp = parse_experiment({"name": "agree", "tuners": ["hand-pi", "simc", "random-search"], "plants": ["ah-lag:n=2", "ah-fotd:T=1"],
+                            "seeds": 4, "budget": 30, "n_jobs": 1}).resolved()  # fmt: skip
+    assert exp.perturbed  # the default: a seed is a plant instance
+    return run_experiment(exp, tmp_path_factory.mktemp("real") / "run", quiet=True)
+
+
+def test_deterministic_tuners_vary_across_seeds(real_run):
+    runs = pd.read_parquet(real_run / "runs.parquet")
+    for (tuner, plant), g in runs.groupby(["tuner", "plant"]):
+        assert g["cost"].nunique() == 4, (tuner, plant)  # four instances, four costs
+    simc = runs[runs.tuner == "simc"].groupby("plant")["kp"].nunique()
+    assert (simc == 4).all()  # a rule sees its instance, so its gains change too
+    hand = runs[runs.tuner == "hand-pi"].groupby("plant")["kp"].nunique()
+    assert (hand == 1).all()  # hand gains are the nominal design
+
+
+def test_text_tables_and_diagram_agree_with_verdicts_json(real_run):
+    import scikit_posthocs as sp
+    from matplotlib.figure import Figure
+
+    from bench import stats
+
+    records = json.loads((real_run / "stats" / "verdicts.json").read_text())
+    assert [(r["scope"], r["metric"]) for r in records[:3]] == [("all", "ITSE"), ("ah-lag:n=2", "ITSE"), ("ah-fotd:T=1", "ITSE")]
+    assert {r["metric"] for r in records} == {"ITSE", "ISE", "IAE", "ITAE"}
+    overall = records[0]
+    assert overall["blocks"] == 2 and all(r["blocks"] == 4 for r in records if r["scope"] != "all")
+    md = (real_run / "report.md").read_text()
+    csv = {name: pd.read_csv(real_run / "stats" / f"{name}.csv") for name in ("pairs", "mean_ranks", "groups", "verdicts")}
+    for r in records:
+        key = (csv["pairs"]["scope"] == r["scope"]) & (csv["pairs"]["metric"] == r["metric"])
+        table = csv["pairs"][key].reset_index(drop=True)
+        assert list(zip(table["a"], table["b"], table["decision"])) == [(p["a"], p["b"], p["decision"]) for p in r["pairs"]]
+        np.testing.assert_allclose(table["p_adj"], [p["p_adj"] for p in r["pairs"]])
+        np.testing.assert_allclose(table["p_rope"], [p["p_rope"] for p in r["pairs"]])
+        ranks = csv["mean_ranks"][(csv["mean_ranks"]["scope"] == r["scope"]) & (csv["mean_ranks"]["metric"] == r["metric"])]
+        assert list(ranks["tuner"]) == [x["tuner"] for x in r["ranking"]]
+        groups = csv["groups"][(csv["groups"]["scope"] == r["scope"]) & (csv["groups"]["metric"] == r["metric"])]
+        assert [g.split() for g in groups["tuners"]] == r["groups"]
+        text = csv["verdicts"][(csv["verdicts"]["scope"] == r["scope"]) & (csv["verdicts"]["metric"] == r["metric"])]["verdict"].item()
+        assert text == stats.verdict(r)
+        if r["metric"] == "ITSE":
+            assert text in md  # the report shows the study's own objective
+            best = r["ranking"][0]["tuner"]
+            assert text.startswith(f"{best} ranks first")
+            for p in r["pairs"]:
+                if best in (p["a"], p["b"]):
+                    other = p["b"] if p["a"] == best else p["a"]
+                    decision = stats.record_pair(r, best, other)["decision"]
+                    lead = {"better": "better than", "worse": "worse than", "equivalent": "practically equivalent to",
+                            "undecided": "undecided against"}[decision]  # fmt: skip
+                    assert f"{lead} " in text and other in text.split(lead, 1)[1].split(";")[0].split(".")[0]
+            assert "Groups no decision separates: " + "; ".join("{" + ", ".join(g) + "}" for g in r["groups"]) in text
+    # the diagram: drawn from the record, its bars are the record's groups of two or more tuners
+    ranks, significance = figures.cd_inputs(overall)
+    drawn = sp.critical_difference_diagram(ranks, significance, ax=Figure().subplots(), alpha=overall["settings"]["alpha"])
+    bars = sorted(sorted(line.get_xdata()) for (line,) in drawn["crossbars"])
+    rank_of = {x["tuner"]: x["mean_rank"] for x in overall["ranking"]}
+    assert bars == sorted(sorted(rank_of[t] for t in g) for g in overall["groups"] if len(g) > 1)
+    assert (real_run / "figures" / "cd-itse.png").stat().st_size > 0

@@ -1,7 +1,9 @@
-"""Statistical comparison: tests against independent computations and the edge cases."""
+"""Statistical comparison: every figure against an independent computation, the decision rule and the edge cases."""
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
 
 import numpy as np
@@ -11,6 +13,8 @@ import scipy.stats
 from synthetic import case_row, make_runs
 
 from bench import stats
+
+# --------------------------------------------------------------------------- effect sizes
 
 
 def test_a12_equals_the_mann_whitney_u_statistic_over_mn():
@@ -26,46 +30,203 @@ def test_a12_magnitudes(a, name):
     assert stats.magnitude(a) == name
 
 
-def test_critical_difference_matches_demsar():
-    # Demšar (2006), section 3.2.4: k = 4 classifiers, N = 14 data sets, CD = 1.25 at alpha = 0.05
-    assert stats.critical_difference(4, 14) == pytest.approx(1.25, abs=0.005)
+def test_bootstrap_resamples_agree_with_explicit_resampling():
+    rng = np.random.default_rng(2)
+    x, y = rng.integers(0, 4, (7, 3)).astype(float), rng.integers(0, 4, (7, 3)).astype(float)
+    idx = stats.resample(7, draws=50, seed=5)
+    counts = stats.counts(idx)
+    point, boot = stats.a12_bootstrap(x, y, counts)
+    d = stats.relative_difference(x, y)
+    median, mboot = stats.median_bootstrap(d, counts)
+    for p in range(3):
+        assert point[p] == pytest.approx(stats.a12(x[:, p], y[:, p]))
+        assert median[p] == np.median(d[:, p])
+        for b in range(50):
+            assert boot[p, b] == pytest.approx(stats.a12(x[idx[b], p], y[idx[b], p]))
+            assert mboot[p, b] == pytest.approx(np.median(d[idx[b], p]))
+
+
+def test_bootstrap_interval_of_the_median_covers_the_true_median_about_95_percent_of_the_time():
+    rng = np.random.default_rng(11)
+    true_median = scipy.stats.lognorm(0.5).median() - 1.0
+    samples = rng.lognormal(0.0, 0.5, size=(20, 400)) - 1.0  # 400 independent studies of 20 blocks
+    _, boot = stats.median_bootstrap(samples, stats.counts(stats.resample(20)))
+    ci = stats.percentile_interval(boot)
+    coverage = np.mean((ci[:, 0] <= true_median) & (true_median <= ci[:, 1]))
+    assert 0.88 <= coverage <= 0.99  # the percentile interval of a median of 20 is slightly liberal, never wild
+
+
+def test_the_bootstrap_is_deterministic():
+    runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p", "q"), seeds=range(6))
+    one, two = stats.compare(runs, "itse", "servo", "p"), stats.compare(runs, "itse", "servo", "p")
+    assert json.dumps(one.entry) == json.dumps(two.entry)
+
+
+# --------------------------------------------------------------------------- tests and corrections
+
+
+def exact_wilcoxon_p(d: np.ndarray) -> float:
+    """Two-sided p of the signed-rank statistic, by enumerating all 2^n sign patterns (no ties, no zeros)."""
+    r = scipy.stats.rankdata(np.abs(d))
+    observed = r[d > 0].sum()
+    totals = np.array([sum(r[i] for i in range(len(d)) if signs >> i & 1) for signs in range(2 ** len(d))])
+    mean = r.sum() / 2
+    return float(np.mean(np.abs(totals - mean) >= abs(observed - mean) - 1e-12))
+
+
+def test_wilcoxon_p_equals_the_enumerated_exact_distribution():
+    d = np.array([0.31, -0.05, 0.12, 0.44, 0.27, -0.19, 0.08, 0.36, 0.22])
+    _, p = stats.paired_wilcoxon(d[:, None])
+    assert p[0] == pytest.approx(exact_wilcoxon_p(d), rel=1e-12)
+
+
+def test_wilcoxon_with_ties_and_zeros_is_scipys_zsplit_normal_approximation():
+    d = np.array([0.1, 0.1, -0.2, 0.0, 0.3, 0.3, 0.3, -0.05, 1.0, 0.2])
+    _, p = stats.paired_wilcoxon(d[:, None])
+    assert p[0] == pytest.approx(scipy.stats.wilcoxon(d, zero_method="zsplit", method="approx").pvalue)
+
+
+def test_holm_against_its_definition():
+    rng = np.random.default_rng(4)
+    p = np.r_[rng.random(9) ** 3, 0.02, 0.02]  # with a tie
+    m = len(p)
+    order = np.argsort(p, kind="stable")
+    direct = np.empty(m)
+    for i, k in enumerate(order):  # max over j <= i of min(1, (m - j) p_(j))
+        direct[k] = max(min(1.0, (m - j) * p[order[j]]) for j in range(i + 1))
+    np.testing.assert_allclose(stats.holm(p), direct)
+
+
+def test_sign_test_of_eight_wins_in_nine_plants():
+    assert float(stats.sign_test(8, 1)) == pytest.approx(0.0390625)  # 2 * 10 / 512
+    assert float(stats.sign_test(8, 1)) == pytest.approx(scipy.stats.binomtest(8, 9).pvalue)
+    assert float(stats.sign_test(0, 0)) == 1.0
 
 
 def test_friedman_matches_the_textbook_statistic_and_ranks():
-    runs, _ = make_runs(tuners=("a", "b", "c", "d"), plants=("p", "q"), seeds=range(5), scale={"a": 1, "b": 1.05, "c": 1.1, "d": 1.2})
-    c = stats.compare(runs, "itse", "servo")
+    runs, _ = make_runs(tuners=("a", "b", "c", "d"), plants=("p",), seeds=range(10), scale={"a": 1, "b": 1.05, "c": 1.1, "d": 1.2})
+    c = stats.compare(runs, "itse", "servo", "p")
     n, k = c.values.shape
     R = c.ranks.mean().to_numpy()
     chi2 = 12 * n / (k * (k + 1)) * (np.sum(R**2) - k * (k + 1) ** 2 / 4)  # no ties in continuous data
-    assert c.friedman[0] == pytest.approx(chi2)
-    assert c.mean_ranks.is_monotonic_increasing
+    assert c.entry["omnibus"]["statistic"] == pytest.approx(chi2)
+    assert [r["mean_rank"] for r in c.entry["ranking"]] == sorted(R)
 
 
-def test_wilcoxon_holm_against_scipy_and_a_hand_holm():
+# --------------------------------------------------------------------------- Bayesian signed-rank test
+
+
+@pytest.mark.parametrize(("n", "rope", "seed"), [(5, 0.01, 0), (12, 0.01, 3), (20, 0.05, 7), (9, 0.001, 1)])
+def test_posterior_equals_baycomp_signed_rank_test(n, rope, seed):
+    baycomp = pytest.importorskip("baycomp")
+    rng = np.random.default_rng(seed)
+    d = np.round(rng.normal(-0.01, 0.03, (n, 4)), 3)
+    d[:, 3] = 0.0
+    mine = stats.signed_rank_posterior(d, rope, draws=2000, seed=seed)
+    for j in range(4):
+        probs = baycomp.SignedRankTest.probs(np.zeros(n), d[:, j], rope, nsamples=2000, random_state=seed)
+        np.testing.assert_allclose(mine[j], probs, atol=1e-12)
+
+
+def test_posterior_agrees_with_a_direct_dirichlet_monte_carlo():
+    """The Dirichlet-process posterior of Benavoli et al. (2017), computed term by term from its definition."""
+    d = np.array([-0.031, -0.017, 0.004, -0.052])  # no sum on the ROPE boundary (there baycomp counts one half)
+    rope, draws = 0.01, 20000
+    z = np.r_[0.0, d]  # the prior's pseudo-observation, weight 0.5
+    w = np.random.default_rng(99).dirichlet(np.r_[0.5, np.ones(len(d))], draws)
+    winners = np.zeros(3)
+    for weights in w:
+        left = sum(weights[i] * weights[j] for i in range(5) for j in range(5) if z[i] + z[j] < -2 * rope)
+        right = sum(weights[i] * weights[j] for i in range(5) for j in range(5) if z[i] + z[j] > 2 * rope)
+        winners[np.argmax([left, 1 - left - right, right])] += 1
+    np.testing.assert_allclose(stats.signed_rank_posterior(d[:, None], rope, draws=draws)[0], winners / draws, atol=0.02)
+
+
+# --------------------------------------------------------------------------- ties, differences, decisions, groups
+
+
+def test_ties_are_merged_transitively_and_never_span_more_than_the_tolerance():
+    v = np.array([[1.0, 1.0 + 6e-7, 1.0 + 1.1e-6, 1.0 + 1.5e-6, 2.0, np.inf, np.inf]])
+    m = stats.merge_ties(v)[0]
+    assert m.tolist() == [1.0, 1.0, 1.0 + 1.1e-6, 1.0 + 1.1e-6, 2.0, np.inf, np.inf]
+    assert scipy.stats.rankdata(m).tolist() == [1.5, 1.5, 3.5, 3.5, 5, 6.5, 6.5]
+    rng = np.random.default_rng(0)
+    x = 1.0 + rng.random((50, 8)) * 5e-6
+    groups = stats.merge_ties(x)
+    for row, g in zip(x, groups):
+        for value in np.unique(g):  # each group is an interval within the tolerance of its lowest member
+            members = row[g == value]
+            assert members.min() == value and members.max() <= value * (1 + stats.TIE_TOLERANCE)
+
+
+def test_relative_difference_conventions():
+    d = stats.relative_difference([2.0, 1.0, np.inf, 3.0, np.inf, 0.0], [1.0, 2.0, 5.0, np.inf, np.inf, 0.0])
+    assert d.tolist() == [0.5, -0.5, 1.0, -1.0, 0.0, 0.0]
+
+
+def test_decisions_follow_the_rule_and_mirror():
+    p = np.array([0.001, 0.001, 0.001, 0.2, 0.001])
+    fa = np.array([True, False, True, True, True])
+    md = np.array([-0.2, 0.2, -0.005, -0.2, -0.2])
+    p_rope = np.array([0.0, 0.0, 0.3, 0.0, 0.97])
+    assert stats.decide(p, fa, ~fa, md, p_rope, 0.01).tolist() == ["better", "worse", "undecided", "undecided", "equivalent"]
+    runs, _ = make_runs(tuners=("good", "mid", "bad"), plants=("p",), seeds=range(12))
+    c = stats.compare(runs, "itse", "servo", "p")
+    assert c.pair("good", "bad")["decision"] == "better" and c.pair("bad", "good")["decision"] == "worse"
+    assert c.pair("bad", "good")["a12"] == pytest.approx(1 - c.pair("good", "bad")["a12"])
+
+
+def test_near_identical_tuners_are_practically_equivalent():
     rng = np.random.default_rng(1)
-    values = pd.DataFrame(rng.random((15, 3)) + [0.0, 0.1, 0.5], columns=["a", "b", "c"])
-    table = stats.wilcoxon_holm(values)
-    raw = [scipy.stats.wilcoxon(values[a] - values[b], zero_method="zsplit").pvalue for a, b in [("a", "b"), ("a", "c"), ("b", "c")]]
-    np.testing.assert_allclose(table["p_value"], raw)
-    order = np.argsort(raw)
-    holm = np.empty(3)
-    holm[order] = np.minimum(1, np.maximum.accumulate(np.array(raw)[order] * [3, 2, 1]))
-    np.testing.assert_allclose(table["p_holm"], holm)
-    assert (table["a_better"] + table["ties"] + table["a_worse"] == 15).all()
+    base = 1 + rng.random(15)
+    rows = [case_row(t, "p", s, "itse", "servo", base[s] * f, 5) for s in range(15)
+            for t, f in (("a", 1.0), ("b", 1.0 + 0.001 * rng.random()), ("c", 1.3))]  # fmt: skip
+    c = stats.compare(pd.DataFrame(rows), "itse", "servo", "p")
+    assert c.pair("a", "b")["decision"] == "equivalent" and c.pair("a", "b")["p_rope"] >= 0.95
+    assert c.pair("a", "c")["decision"] == "better"
+    assert c.entry["groups"] == [["a", "b"], ["c"]]
+
+
+def brute_force_groups(tuners, separated):
+    ok = lambda g: all(frozenset(p) not in separated for p in itertools.combinations(g, 2))  # noqa: E731
+    cliques = [set(g) for r in range(1, len(tuners) + 1) for g in itertools.combinations(tuners, r) if ok(g)]
+    return sorted(sorted(g, key=tuners.index) for g in cliques if not any(g < h for h in cliques))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_groups_are_the_maximal_sets_no_decision_separates(seed):
+    rng = np.random.default_rng(seed)
+    tuners = list("abcdefg")
+    separated = {frozenset(p) for p in itertools.combinations(tuners, 2) if rng.random() < 0.4}
+    assert sorted(stats.maximal_groups(tuners, separated)) == brute_force_groups(tuners, separated)
+
+
+# --------------------------------------------------------------------------- blocks and scopes
+
+
+def test_across_plants_the_blocks_are_the_plants_with_their_median():
+    runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p", "q", "r"), seeds=range(7))
+    c = stats.compare(runs, "itse", "servo")
+    assert c.entry["blocks"] == 3 and list(c.values.index) == ["p", "q", "r"]
+    for plant in ("p", "q", "r"):
+        costs = runs[(runs.plant == plant) & (runs.tuner == "b")]["cost"]
+        assert c.values.loc[plant, "b"] == pytest.approx(np.median(costs))
+    # the all-plants A12 is the mean of the per-plant values
+    per_plant = [stats.compare(runs, "itse", "servo", p).pair("a", "b")["a12"] for p in ("p", "q", "r")]
+    assert c.pair("a", "b")["a12"] == pytest.approx(np.mean(per_plant))
 
 
 def test_failures_rank_last_and_the_tests_are_invariant_to_their_value():
     runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p",), seeds=range(8))
     runs.loc[(runs["tuner"] == "a") & (runs["seed"] < 3), ["cost", "stable"]] = [math.inf, False]
     runs.loc[(runs["tuner"] == "b") & (runs["seed"] < 2), ["cost", "stable"]] = [math.inf, False]
-    c = stats.compare(runs, "itse", "servo")
+    c = stats.compare(runs, "itse", "servo", "p")
     v = c.values.to_numpy()
     assert np.all(c.ranks.to_numpy()[np.isinf(v)] >= 2.5)  # a failure is last, or tied last with another
     big = np.where(np.isinf(v), 1e6, v)  # any value larger than every finite cost gives the same ranks
-    assert c.friedman[1] == pytest.approx(scipy.stats.friedmanchisquare(*big.T).pvalue)
-    # two failures on one block are a tie (difference 0), not NaN
-    row = c.pair("a", "b")
-    assert row["ties"] == 2 and np.isfinite(row["p_value"])
+    assert c.entry["omnibus"]["p"] == pytest.approx(scipy.stats.friedmanchisquare(*big.T).pvalue)
+    row = c.pair("a", "b")  # two failures on one block are a tie (difference 0), not NaN
+    assert row["ties"] == 2 and np.isfinite(row["p"])
 
 
 def test_not_applicable_tuner_is_excluded_overall_and_compared_where_it_applies():
@@ -82,51 +243,78 @@ def test_not_applicable_tuner_is_excluded_overall_and_compared_where_it_applies(
 def test_errors_count_as_failures():
     runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p",), seeds=range(6))
     runs.loc[runs["tuner"] == "a", "status"] = "error"  # best costs on paper, but every case raised
-    c = stats.compare(runs, "itse", "servo")
+    c = stats.compare(runs, "itse", "servo", "p")
     assert c.tuners[-1] == "a" and np.all(np.isinf(c.values["a"]))
 
 
-def test_verdict_names_the_winner_its_significance_and_effect():
-    runs, _ = make_runs(tuners=("good", "mid", "bad"), plants=("p", "q"), seeds=range(10))
-    c = stats.compare(runs, "itse", "servo")
-    text = stats.verdict(c)
-    assert text.startswith("good ranks first on ITSE over all plants (mean rank 1.00 of 3, 20 blocks)")
-    assert "Its difference from mid (second, mean rank 2.00) is significant at p=" in text
-    assert "A12=1.00 (large, in favour of good)" in text
-    assert "good is significantly better than each of the other 2 tuners" in text
+# --------------------------------------------------------------------------- the words and the records
+
+
+def test_verdict_names_the_winner_its_decisions_and_effect():
+    runs, _ = make_runs(tuners=("good", "mid", "bad"), plants=("p",), seeds=range(10))
+    text = stats.verdict(stats.compare(runs, "itse", "servo", "p"))
+    assert text.startswith("good ranks first on ITSE on p (mean rank 1.00 of 3; 10 blocks: its instances)")
+    assert "Decisions for good (Wilcoxon signed-rank, Holm over all 3 pairs, ROPE ±1 %): better than mid, bad." in text
+    assert "good against mid: better (Wilcoxon p=0.002, Holm p=0.0059; wins 10 of 10, 0 ties; A12=1.00 [1.00, 1.00] (large, in favour of good)" in text
+    assert "Groups no decision separates: {good}; {mid}; {bad}." in text
+
+
+def test_the_verdict_says_when_mean_ranks_and_win_counts_disagree():
+    # b beats a on 3 of 5 blocks, but a ranks better on average (ranks a: 2 2 2 1 1, b: 1 1 1 3 3)
+    costs = {"a": [2.0, 2.0, 2.0, 1.0, 1.0], "b": [1.0, 1.0, 1.0, 3.0, 3.0], "c": [3.0, 3.0, 3.0, 2.0, 2.0]}
+    rows = [case_row(t, "p", s, "itse", "servo", v, 5) for t, vs in costs.items() for s, v in enumerate(vs)]
+    e = stats.compare(pd.DataFrame(rows), "itse", "servo", "p").entry
+    assert [(r["tuner"], r["mean_rank"]) for r in e["ranking"]] == [("a", 1.6), ("b", 1.8), ("c", 2.6)]
+    assert [(p["a"], p["b"], p["wins"], p["losses"]) for p in stats.disagreements(e)] == [("a", "b", 2, 3)]
+    assert "Mean rank and win count point different ways (better mean rank first, then the tuner winning more blocks): " \
+           "a / b (3 to 2 blocks, sign test p=1)." in stats.verdict(e)
 
 
 def test_too_few_tuners_or_blocks_say_so():
     runs, _ = make_runs(tuners=("solo",), plants=("p",), seeds=range(3))
-    c = stats.compare(runs, "itse", "servo")
-    assert c.friedman is None and c.nemenyi is None and c.wilcoxon.empty
+    c = stats.compare(runs, "itse", "servo", "p")
+    assert c.entry["omnibus"]["p"] is None and c.entry["pairs"] == []
     assert "nothing to compare" in stats.verdict(c)
     one_block, _ = make_runs(tuners=("a", "b", "c"), plants=("p",), seeds=range(1))
-    c = stats.compare(one_block, "itse", "servo")
-    assert c.friedman is None and "at least 2" in stats.verdict(c)
+    c = stats.compare(one_block, "itse", "servo", "p")
+    assert c.entry["omnibus"]["p"] is None and "at least 2" in stats.verdict(c)
     few, _ = make_runs(tuners=("a", "b", "c"), plants=("p",), seeds=range(4))
-    assert "smallest two-sided Wilcoxon p-value is 0.12" in stats.verdict(stats.compare(few, "itse", "servo"))
+    assert "smallest two-sided Wilcoxon p-value is 0.12" in stats.verdict(stats.compare(few, "itse", "servo", "p"))
     two, _ = make_runs(tuners=("a", "b"), plants=("p",), seeds=range(6))
-    c = stats.compare(two, "itse", "servo")
-    assert c.friedman is None and c.nemenyi is not None and len(c.wilcoxon) == 1
+    c = stats.compare(two, "itse", "servo", "p")
+    assert c.entry["omnibus"]["p"] is None and len(c.entry["pairs"]) == 1
 
 
 def test_all_ties_do_not_crash():
     rows = [case_row(t, "p", s, "itse", "servo", 1.0, 5) for t in ("a", "b", "c") for s in range(4)]
-    c = stats.compare(pd.DataFrame(rows), "itse", "servo")
-    assert c.friedman is None and "tie" in " ".join(c.notes)
-    assert (c.wilcoxon["p_value"] == 1.0).all()
+    c = stats.compare(pd.DataFrame(rows), "itse", "servo", "p")
+    assert c.entry["omnibus"]["p"] is None and "tie" in " ".join(c.notes)
+    assert all(p["p"] == 1.0 and p["decision"] == "equivalent" for p in c.entry["pairs"])
+    assert c.entry["groups"] == [["a", "b", "c"]]
+
+
+def test_records_have_the_documented_fields_and_are_json():
+    runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p", "q"), seeds=range(5))
+    runs.loc[(runs["tuner"] == "c") & (runs["seed"] == 0), "stable"] = False
+    records = stats.verdicts(stats.compare_all(runs, metrics=()))
+    assert [r["scope"] for r in records] == ["all", "p", "q"]
+    text = json.dumps(records, allow_nan=False)
+    for r in json.loads(text):
+        assert {"scope", "metric", "blocks", "omnibus", "ranking", "pairs", "groups"} <= set(r)
+        assert set(r["omnibus"]) == {"test", "statistic", "p"}
+        assert all(set(x) >= {"tuner", "mean_rank", "median_cost"} for x in r["ranking"])
+        for p in r["pairs"]:
+            assert set(p) >= {"a", "b", "p", "p_adj", "a12", "a12_ci", "p_better", "p_rope", "p_worse", "decision"}
+            assert p["decision"] in stats.DECISIONS and p["p_better"] + p["p_rope"] + p["p_worse"] == pytest.approx(1)
+            assert p["a12_ci"][0] <= p["a12"] <= p["a12_ci"][1]
 
 
 def test_tables_are_long_and_complete():
     runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p", "q"), seeds=range(5))
     t = stats.tables(stats.compare_all(runs, metrics=()))
     assert list(t["friedman"]["scope"]) == ["all", "p", "q"]
-    assert len(t["wilcoxon_holm"]) == 3 * 3 and len(t["a12"]) == 3 * 6 and len(t["nemenyi"]) == 3 * 6
-    assert len(t["mean_ranks"]) == 9 and len(t["verdicts"]) == 3
-    # overall A12 is the mean of the per-plant values
-    a12 = t["a12"].set_index(["scope", "tuner_a", "tuner_b"])["a12"]
-    assert a12[("all", "a", "b")] == pytest.approx((a12[("p", "a", "b")] + a12[("q", "a", "b")]) / 2)
+    assert len(t["pairs"]) == 3 * 3 and len(t["mean_ranks"]) == 9 and len(t["verdicts"]) == 3
+    assert {"p_adj", "a12_lo", "a12_hi", "median_rel_diff_lo", "p_rope", "decision"} <= set(t["pairs"].columns)
 
 
 def test_secondary_metrics_compare_the_same_controllers_on_another_integral():
@@ -135,12 +323,6 @@ def test_secondary_metrics_compare_the_same_controllers_on_another_integral():
     runs.loc[(runs["tuner"] == "c") & (runs["seed"] == 0), "stable"] = False  # unstable: inf on every metric
     comparisons = stats.compare_all(runs)
     assert [c.metric for c in comparisons] == ["ITSE"] * 2 + ["ISE"] * 2 + ["IAE"] * 2 + ["ITAE"] * 2
-    iae = next(c for c in comparisons if c.metric == "IAE" and c.scope == "all")
-    assert iae.tuners[0] == "c" and np.isinf(iae.values.loc[("p", 0), "c"])
+    iae = next(c for c in comparisons if c.metric == "IAE" and c.scope == "p")
+    assert iae.tuners[0] == "c" and np.isinf(iae.values.loc[0, "c"])
     assert stats.verdict(iae).startswith("c ranks first on IAE")
-
-
-def test_the_verdict_says_which_way_the_effect_points():
-    assert stats.favour(0.10, "nelder-mead", "fuzzy-pso") == ", in favour of fuzzy-pso"
-    assert stats.favour(0.80, "nelder-mead", "fuzzy-pso") == ", in favour of nelder-mead"
-    assert stats.favour(0.52, "nelder-mead", "fuzzy-pso") == ""

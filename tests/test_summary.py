@@ -77,6 +77,7 @@ def test_summary_separates_failures_from_not_applicable():
     assert s.loc["rule", "status"] == "not-applicable" and np.isnan(s.loc["rule", "success_rate"])
     assert s.loc["opt", "success_rate"] == 0.5  # 2 of the 4 applicable cases are ok and stable
     assert s.loc["opt", "n_error"] == 1 and s.loc["rule", "n_not_applicable"] == 2
+    assert s.loc["opt", "n_never_stable"] == 1 and s.loc["rule", "n_never_stable"] == 0  # the unstable run, not the error
     assert s.loc["opt", "ITSE.median"] == math.inf  # over the 4 applicable runs: 1, 3, inf (unstable), inf (error)
     assert s.loc["opt", "ITSE.min"] == 1.0 and s.loc["opt", "ITSE.mean"] == 2.0  # mean over the finite values
     assert s.loc["opt", "ITSE.mean"] == 2.0 and s.loc["opt", "ITSE.n_finite"] == 2

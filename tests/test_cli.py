@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from tests.test_engine import control_reference
+from test_engine import control_reference
 
 EVALUATE_KEYS = {"plant", "kp", "ki", "horizon", "dt", "ISE", "IAE", "ITAE", "ITSE", "overshoot_pct",
                  "rise_time", "settling_time", "steady_state_error", "peak_u", "stable"}  # fmt: skip

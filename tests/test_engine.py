@@ -8,7 +8,7 @@ import scipy.linalg
 from bench import engine
 from bench.metrics import evaluate_controller
 from bench.contracts import Controller
-from tests.conftest import lti_instance
+from conftest import lti_instance
 
 GAINS = [(20.0, 40.0), (5.0, 500.0), (60.0, 900.0), (1.0, 2000.0), (0.5, 10.0), (100.0, 1000.0)]
 

@@ -11,8 +11,8 @@ from bench.margins import margins
 from bench.registry import make_plant, plants
 from bench.suite import DEFAULT_SUITE, expand
 from plants import astrom
-from tests.conftest import lti_instance
-from tests.test_engine import trapezoid_integrals
+from conftest import lti_instance
+from test_engine import trapezoid_integrals
 
 BATCH = astrom.batch_specs()
 

@@ -153,7 +153,8 @@ def test_tune_reproduces_the_case_of_a_run(tmp_path, no_report, capsys):
 
     from bench.cli import main
 
-    out = run_experiment(small_experiment(tuners=["random-search"], plants=["stepper:R=9"], seeds=2), tmp_path / "r", quiet=True)
+    exp = small_experiment(tuners=["random-search"], plants=["stepper:R=9"], seeds=2, perturbed=False)  # tune runs the nominal plant
+    out = run_experiment(exp, tmp_path / "r", quiet=True)
     row = pd.read_parquet(out / "runs.parquet").query("seed == 1").iloc[0]
     assert main(["tune", "--tuner", "random-search", "--plant", "stepper:R=9", "--seed", "1", "--budget", "12", "--json"]) == 0
     record = json.loads(capsys.readouterr().out)
@@ -166,7 +167,8 @@ def test_runs_carry_margins_for_fixed_pi_on_lti_plants(tmp_path, no_report):
 
     out = run_experiment(small_experiment(tuners=["hand-pi"], plants=["ah-lag:n=4"], seeds=1), tmp_path / "r", quiet=True)
     row = pd.read_parquet(out / "runs.parquet").iloc[0]
-    expected = margins(make_plant("ah-lag:n=4").instance(), row["kp"], row["ki"])
+    instance = make_plant("ah-lag:n=4").instance(seeding.plant_rng(0, 0, "ah-lag:n=4"))  # seed 0's plant instance
+    expected = margins(instance, row["kp"], row["ki"])
     assert row["phase_margin_deg"] == pytest.approx(expected["phase_margin_deg"])
     assert row["Ms"] == pytest.approx(expected["Ms"])
 

@@ -18,7 +18,7 @@ from bench.fopdt import has_ultimate_gain, reduce_to_fopdt
 from bench.problems import Problem
 from bench.tuning import run_tuner
 from bench.conformance import fopdt_plant
-from tests.conftest import lti_instance
+from conftest import lti_instance
 from tuners.hand_pi import HandPI
 from tuners.optuna_samplers import OptunaCMAES, OptunaTPE
 from tuners.pso import PSOTuner, StandardPSOTuner

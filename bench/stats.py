@@ -117,12 +117,7 @@ class Comparison:
 
     def pair(self, a: str, b: str) -> dict:
         """The pair record of (a, b), seen from a's side whichever order it is stored in."""
-        for p in self.entry["pairs"]:
-            if (p["a"], p["b"]) == (a, b):
-                return p
-            if (p["a"], p["b"]) == (b, a):
-                return mirror(p)
-        raise KeyError((a, b))
+        return record_pair(self.entry, a, b)
 
 
 def mirror(p: dict) -> dict:

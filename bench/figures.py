@@ -292,7 +292,7 @@ def cd_figure(record: dict, path: Path, colours) -> Path | None:
     ax = fig.subplots()
     sp.critical_difference_diagram(ranks, significance, ax=ax, alpha=record["settings"]["alpha"],
                                    color_palette={t: colours[t] for t in ranks.index})  # fmt: skip
-    fig.suptitle(f"Mean ranks on {record['metric']} over {n} blocks ({record['block']}); bars join tuners no decision separates", fontsize="medium")
+    fig.suptitle(f"Mean ranks on {record['metric']} over {n} blocks, one per {record['block']}; bars join tuners no decision separates", fontsize="medium")
     return save(fig, path)
 
 

@@ -413,9 +413,12 @@ def complete_tuners(table: pd.DataFrame, na: pd.DataFrame) -> tuple[pd.DataFrame
     return table.drop(columns=list(excluded)), excluded
 
 
-def block_values(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None):
-    """One metric of one study as (plant, seed) x the tuners complete on every block, and the tuners left out (reasons)."""
-    table, na = value_table(runs, objective, scenario, metric)
+def block_values(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None, tables=None):
+    """One metric of one study as (plant, seed) x the tuners complete on every block, and the tuners left out (reasons).
+
+    ``plant=None``: every plant; ``tables`` may pass :func:`value_table`'s result to save recomputing it.
+    """
+    table, na = tables if tables is not None else value_table(runs, objective, scenario, metric)
     if plant is not None:
         keep = table.index.get_level_values("plant") == plant
         table, na = table[keep], na[keep]
@@ -441,11 +444,7 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
     ``metric`` defaults to the study's objective (the tuned cost); ``tables``
     may pass :func:`value_table`'s result to save recomputing it.
     """
-    table, na = tables if tables is not None else value_table(runs, objective, scenario, metric)
-    if plant is not None:
-        keep = table.index.get_level_values("plant") == plant
-        table, na = table[keep], na[keep]
-    raw, excluded = complete_tuners(table, na)
+    raw, excluded = block_values(runs, objective, scenario, plant, metric, tables)
     metric = metric or objective.upper()
     if plant is None:
         table = plant_medians(raw)

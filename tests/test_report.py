@@ -157,6 +157,16 @@ def test_deterministic_tuners_vary_across_seeds(real_run):
     assert (simc == 4).all()  # a rule sees its instance, so its gains change too
     hand = runs[runs.tuner == "hand-pi"].groupby("plant")["kp"].nunique()
     assert (hand == 1).all()  # hand gains are the nominal design
+    # every tuner of a (plant, seed) block was scored on that block's instance
+    from bench import seeding
+    from bench.contracts import Controller
+    from bench.metrics import evaluate_controller
+    from bench.registry import make_plant
+
+    for row in runs.itertuples():
+        instance = make_plant(row.plant).instance(seeding.plant_rng(0, row.seed, row.plant))
+        cost = evaluate_controller(instance, Controller("pi", (row.kp, row.ki)))["ITSE"]
+        assert cost == pytest.approx(row.cost, rel=1e-9), (row.tuner, row.plant, row.seed)
 
 
 def test_text_tables_and_diagram_agree_with_verdicts_json(real_run):

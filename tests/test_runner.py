@@ -123,6 +123,8 @@ def test_cases_enumerate_the_whole_experiment():
     ({"colour": "red"}, ["colour", "Extra inputs"]),
     ({"budget": "many"}, ["budget"]),
     ({"objectives": ["mse"]}, ["objectives.0"]),
+    ({"rope": 0}, ["rope", "greater than 0"]),
+    ({"rope": 1.5}, ["rope", "less than 1"]),
     ({"tuners": [{"name": "pso", "parms": {}}]}, ["tuners.0.parms"]),
 ])  # fmt: skip
 def test_config_errors_name_the_field(data, words):

@@ -73,7 +73,8 @@ class Experiment(BaseModel):
     budget: StrictInt = Field(default=400, gt=0, le=MAX_BUDGET)
     root_seed: StrictInt = Field(default=0, ge=0)
     n_jobs: StrictInt = Field(default=2, gt=0)
-    perturbed: StrictBool = Field(default=False, description="tune on a perturbed plant instance per seed")
+    perturbed: StrictBool = Field(default=True, description="a seed is a plant instance: tune each seed on its own perturbed plant")
+    rope: StrictFloat = Field(default=0.01, gt=0.0, lt=1.0, description="region of practical equivalence on the relative cost difference")
     robustness_samples: StrictInt = Field(default=0, ge=0, le=MAX_ROBUSTNESS_SAMPLES,
                                           description="re-evaluate each tuned controller on M perturbed instances")  # fmt: skip
     boxes: dict[str, tuple[tuple[StrictFloat, StrictFloat], tuple[StrictFloat, StrictFloat]]] = Field(

@@ -272,6 +272,34 @@ def cmd_tune(args) -> int:
     return 1 if record["status"] == "error" else 0
 
 
+def reference_record(args) -> dict:
+    """The ``reference`` record: the block's reference fixed PI, from the user cache or computed now."""
+    from bench import seeding
+    from bench.problems import check_objective
+    from bench.reference import PROCEDURE_VERSION, instance_key, reference_for
+    from bench.registry import make_plant
+
+    check_objective(args.objective)
+    plant = make_plant(args.plant)
+    # --seed N: the perturbed instance of seed N in a run with root seed 0
+    inst = plant.instance(None if args.seed is None else seeding.plant_rng(0, args.seed, plant.spec))
+    ref, cached = reference_for(inst, args.objective, args.scenario)
+    return {"plant": plant.spec, "instance": "nominal" if args.seed is None else f"seed {args.seed}",
+            "objective": args.objective, "scenario": args.scenario, "kp": ref.kp, "ki": ref.ki, "cost": ref.cost,
+            "n_evals": ref.n_evals, "procedure": PROCEDURE_VERSION, "cached": cached,
+            "key": instance_key(inst, args.objective, args.scenario),
+            "box": [inst.bounds[0].tolist(), inst.bounds[1].tolist()]}  # fmt: skip
+
+
+def cmd_reference(args) -> int:
+    record = reference_record(args)
+    if args.json:
+        print(dumps(record))
+    else:
+        print_record({k: v for k, v in record.items() if k != "box"})
+    return 0
+
+
 def cmd_perf(args) -> int:
     from bench import perf
 
@@ -327,6 +355,14 @@ def build_parser() -> Parser:
     p.add_argument("--box", type=box, metavar="KP_LO,KI_LO,KP_HI,KI_HI", help="PI search box (default: the plant's)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser("reference", help="the reference cost of a plant instance: the best fixed PI in its box")
+    p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")
+    p.add_argument("--objective", default="itse", help="ise, iae, itae or itse (default itse)")
+    p.add_argument("--scenario", default="servo", choices=["servo", "load"])
+    p.add_argument("--seed", type=count, help="the perturbed instance of seed N (root seed 0), as a run has it (default: nominal)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_reference)
 
     p = sub.add_parser("perf", help="time the simulation engine against python-control")
     p.add_argument("--json", action="store_true")

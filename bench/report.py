@@ -27,6 +27,7 @@ import pandas as pd
 
 from bench import figures, stats
 from bench.errors import UsageError
+from bench.reference import BEAT_TOLERANCE
 from bench.summary import (
     GROUP,
     STUDY,
@@ -36,6 +37,7 @@ from bench.summary import (
     fixed_budget_table,
     fmt,
     latex_table,
+    reference_gaps,
     summary_table,
 )
 
@@ -62,6 +64,7 @@ class Run:
     history: pd.DataFrame
     config: dict
     config_text: str
+    references: pd.DataFrame | None = None  # references.parquet; None in a folder from before it existed
 
     @property
     def studies(self) -> list[tuple[str, str]]:
@@ -83,7 +86,9 @@ def load_run(run_dir) -> Run:
         config = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{path / 'config.toml'}: {exc}") from None
-    return Run(path, runs, pd.read_parquet(path / "history.parquet"), config, text)
+    from bench.reference import load_references
+
+    return Run(path, runs, pd.read_parquet(path / "history.parquet"), config, text, load_references(path))
 
 
 # --------------------------------------------------------------------------- document
@@ -337,14 +342,17 @@ def build_report(run_dir) -> Path:
     (out / "summary.tex").write_text(latex_table(summary))
 
     cases, curves = best_so_far(run.history, runs)
-    budget_table = fixed_budget_table(cases, curves)
-    budget_overall = fixed_budget_table(cases, curves, by=[*STUDY, "tuner"])
-    hits = first_hits(cases, curves)
+    budget_table = fixed_budget_table(cases, curves, references=run.references)
+    budget_overall = fixed_budget_table(cases, curves, by=[*STUDY, "tuner"], references=run.references)
+    hits = first_hits(cases, curves, references=run.references)
     ecdf = ecdf_curves(hits, curves.shape[1])
     budget_table.to_csv(out / "stats" / "fixed_budget.csv", index=False)
     budget_overall.to_csv(out / "stats" / "fixed_budget_overall.csv", index=False)
     hits.to_csv(out / "stats" / "fixed_target.csv", index=False)
     ecdf.to_csv(out / "stats" / "ecdf.csv", index=False)
+    if run.references is not None:
+        run.references.to_csv(out / "stats" / "references.csv", index=False)
+        reference_gaps(runs, run.references, BEAT_TOLERANCE).to_csv(out / "stats" / "reference_gaps.csv", index=False)
 
     comparisons = stats.compare_all(runs)
     for name, table in stats.tables(comparisons).items():
@@ -387,7 +395,9 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, compa
         section_statistics(doc, overall, out / f"cd-{tag}.png", colours)
         study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
         if (study["status"] != "not-applicable").any():
-            section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, colours)
+            section_reference(doc, run, objective, scenario)
+            section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, colours,
+                            fixed_targets=run.references is not None)  # fmt: skip
         else:
             doc.p("No tuner was applicable to any plant of this study: there is no search to compare.")
         doc.h(2, f"Step responses ({label})")
@@ -472,18 +482,67 @@ def section_statistics(doc: Doc, c: stats.Comparison, cd_path: Path, colours) ->
         doc.table(square(c.a12.loc[c.tuners, c.tuners], ".2f"))
 
 
-def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, colours) -> None:
+def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, colours, fixed_targets=False) -> None:
     doc.h(2, f"Fixed budget and fixed target ({objective.upper()}, {scenario})")
     b = budget_overall[(budget_overall["objective"] == objective) & (budget_overall["scenario"] == scenario)]
     rel = [c for c in b.columns if c.startswith("rel@")]
-    doc.p("Median over all (plant, seed) runs of the best cost found so far relative to the best cost any tuner "
-          "found on that plant and seed (0 = the best), at each share of the budget. Per plant, with absolute "
-          "costs: `stats/fixed_budget.csv`.")  # fmt: skip
+    against = "the block's reference cost (0 = the reference; below 0 = better than it)" if fixed_targets else \
+        "the best cost any tuner found on that plant and seed (0 = the best)"  # fmt: skip
+    doc.p(f"Median over all (plant, seed) runs of the best cost found so far relative to {against}, at each share of "
+          "the budget. Per plant, with absolute costs: `stats/fixed_budget.csv`.")  # fmt: skip
+    if not fixed_targets:
+        doc.p("This run folder has no `references.parquet`, so the targets are the best costs of this run: they move when "
+              "a tuner is added or removed. `tunebench run --resume DIR` computes the fixed references.")  # fmt: skip
     doc.table(pd.DataFrame({"tuner": b["tuner"], "runs": b["n_runs"], **{f"excess {c[4:]}": [fmt(v) for v in b[c]] for c in rel}}))
+    target = "the reference cost of" if fixed_targets else "the best cost found on"
     doc.figure(figures.ecdf_figure(ecdf, objective, scenario, out / f"ecdf-{tag}.png", colours),
-               "Fraction of runs within 1 %, 5 % and 20 % of the best cost found on their plant and seed, vs evaluations.")  # fmt: skip
+               f"Fraction of runs within 1 %, 5 % and 20 % of {target} their plant and seed, vs evaluations.")  # fmt: skip
     doc.figure(figures.convergence_figure(cases, curves, objective, scenario, out / f"convergence-{tag}.png", colours),
                "Best-so-far cost vs evaluations: median (line) and inter-quartile range (band) over seeds.")  # fmt: skip
+
+
+def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None:
+    """The reference costs of a study, each tuner's gap to them, and which tuners beat them."""
+    if run.references is None:
+        return
+    from bench.reference import N_EVALS, PROCEDURE_VERSION
+
+    m = objective.upper()
+    doc.h(2, f"Reference costs ({m}, {scenario})")
+    doc.p(f"Every block (plant instance, objective, scenario) has a reference cost: the lowest {m} of a fixed PI inside "
+          f"the plant's PI box, found by a deterministic search of {N_EVALS} evaluations (a dense grid, then zooming "
+          f"grids around its best minima; procedure version {PROCEDURE_VERSION}) that no tuner takes part in, so it does "
+          "not change when tuners are added or removed. Fixed-target targets and excesses are relative to it. Table: "
+          "median over seeds of each tuner's gap to the reference in % (0 = the reference; inf = half or more of the "
+          "runs failed) and how many runs beat it. Per block: `references.parquet`; per tuner and plant: "
+          "`stats/reference_gaps.csv`.")  # fmt: skip
+    gaps = reference_gaps(run.runs, run.references, BEAT_TOLERANCE)
+    gaps = gaps[(gaps["objective"] == objective) & (gaps["scenario"] == scenario)]
+    if gaps.empty:
+        return
+    plants = list(dict.fromkeys(gaps["plant"]))
+    refs = gaps.groupby("plant", sort=False)["reference.median"].first()
+    rows = [{"tuner": f"reference {m} (median)", **{p: fmt(refs[p]) for p in plants}, "runs beating the reference": ""}]
+    for tuner, g in gaps.groupby("tuner", sort=False):
+        cells = dict(zip(g["plant"], g["gap_pct.median"]))
+        rows.append({"tuner": tuner, **{p: fmt(cells[p]) if p in cells else "n/a" for p in plants},
+                     "runs beating the reference": str(int(g["n_beat_reference"].sum()))})  # fmt: skip
+    doc.table(pd.DataFrame(rows))
+    doc.p(beats_reference_sentence(gaps))
+
+
+def beats_reference_sentence(gaps: pd.DataFrame) -> str:
+    """Which tuners beat the reference (by more than the tolerance), where and by how much."""
+    beat = gaps[gaps["n_beat_reference"] > 0]
+    if beat.empty:
+        return f"No tuner beats the reference on any block (by more than a relative {BEAT_TOLERANCE:g})."
+    parts = []
+    for tuner, g in beat.groupby("tuner", sort=False):
+        parts.append(f"{tuner} in {int(g['n_beat_reference'].sum())} run(s) (on {', '.join(g['plant'])}; by up to "
+                     f"{fmt(-float(g['best_gap_pct'].min()))} %)")  # fmt: skip
+    return ("Beating the reference (a cost below it by more than a relative " f"{BEAT_TOLERANCE:g}): " + "; ".join(parts)
+            + ". A scheduled controller or gains outside the plant's box can do better than every fixed PI in the box; "
+            "a fixed PI inside the box that does means the reference search missed the optimum there.")  # fmt: skip
 
 
 def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: str) -> None:

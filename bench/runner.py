@@ -295,6 +295,9 @@ def run_experiment(
               f"--resume {out}", file=sys.stderr)  # fmt: skip
         raise
     bar.close()
+    from bench.reference import run_references
+
+    run_references(exp, out)  # the fixed targets of the report: cached, so a resumed run reuses them
     runs, history = assemble(exp, out)
     runs.to_parquet(out / "runs.parquet", index=False)
     history.to_parquet(out / "history.parquet", index=False)

@@ -26,6 +26,8 @@ from bench.metrics import METRICS
 STUDY = ["objective", "scenario"]
 GROUP = [*STUDY, "plant", "tuner"]
 CASE = [*GROUP, "seed"]
+# a block: every tuner of it sees the same plant instance; its reference cost is the fixed-target target
+BLOCK = [*STUDY, "plant", "seed"]
 # metrics a run may add; shown when present, never required
 OPTIONAL_METRICS = ("gain_margin", "phase_margin_deg", "Ms", "cost_mean_perturbed", "cost_worst_perturbed")
 STATS = ("mean", "std", "median", "q25", "q75", "min", "max")
@@ -211,16 +213,18 @@ def best_so_far(history: pd.DataFrame, runs: pd.DataFrame) -> tuple[pd.DataFrame
     return cases, curves
 
 
-def fixed_budget_table(cases: pd.DataFrame, curves: np.ndarray, fractions=BUDGET_FRACTIONS, by=GROUP) -> pd.DataFrame:
+def fixed_budget_table(cases: pd.DataFrame, curves: np.ndarray, fractions=BUDGET_FRACTIONS, by=GROUP, references=None) -> pd.DataFrame:
     """Median best cost at each fraction of the budget, per study x plant x tuner (or ``by``).
 
     ``median@F`` is the median best-so-far cost after ``ceil(F * budget)``
     evaluations; ``rel@F`` the median of ``best / reference - 1``, the excess
-    over the best cost any tuner found for that (plant, seed) -- comparable
-    across plants, so it is the one to read when ``by`` pools plants.
-    Not-applicable cases are left out.
+    over the block's reference cost (see :func:`block_reference`) -- comparable
+    across plants, so it is the one to read when ``by`` pools plants. Cases whose
+    block has no finite reference are left out of ``rel@F``, as are
+    not-applicable cases from both.
     """
-    reference = block_reference(cases, curves)
+    reference = block_reference(cases, curves, references)
+    usable = np.isfinite(reference) & (reference > 0)
     applicable = (cases["status"] != "not-applicable").to_numpy()
     rows = []
     for key, idx in cases[applicable].groupby(list(by), sort=False).groups.items():
@@ -231,32 +235,50 @@ def fixed_budget_table(cases: pd.DataFrame, curves: np.ndarray, fractions=BUDGET
             e = max(1, int(np.ceil(f * budget)))
             best = curves[idx, e - 1]
             row[f"median@{f:.0%}"] = float(quantile(best, 0.5))
-            with np.errstate(invalid="ignore"):
-                excess = best / reference[idx] - 1.0
-            row[f"rel@{f:.0%}"] = float(quantile(np.where(np.isnan(excess), np.inf, excess), 0.5))
+            ref_idx = idx[usable[idx]]
+            excess = curves[ref_idx, e - 1] / reference[ref_idx] - 1.0
+            row[f"rel@{f:.0%}"] = float(quantile(excess, 0.5)) if len(ref_idx) else np.nan
         rows.append(row)
     columns = [*by, "n_runs", *(f"{kind}@{f:.0%}" for f in fractions for kind in ("median", "rel"))]
     return pd.DataFrame(rows, columns=columns)
 
 
-def block_reference(cases: pd.DataFrame, curves: np.ndarray) -> np.ndarray:
-    """Per case, the best cost any tuner found on its (study, plant, seed) block."""
+def block_reference(cases: pd.DataFrame, curves: np.ndarray, references: pd.DataFrame | None = None) -> np.ndarray:
+    """Per case, the reference cost of its (study, plant, seed) block.
+
+    With ``references`` (the rows of ``references.parquet``, see
+    :mod:`bench.reference`) it is the block's fixed reference, which no tuner
+    of the run influences; a block missing there gets NaN (no target). Without
+    it -- a run folder from before references existed -- it falls back to the
+    best cost any tuner of the run found on the block, a target that moves when
+    tuners are added or removed.
+    """
+    if references is not None:
+        return lookup_reference(cases, references)
     final = pd.Series(np.min(curves, axis=1), index=cases.index)
-    return final.groupby([cases[c] for c in [*STUDY, "plant", "seed"]]).transform("min").to_numpy()
+    return final.groupby([cases[c] for c in BLOCK]).transform("min").to_numpy()
 
 
-def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECISIONS) -> pd.DataFrame:
-    """Evaluations each case needed to come within each precision of its block's best cost.
+def lookup_reference(frame: pd.DataFrame, references: pd.DataFrame) -> np.ndarray:
+    """The reference cost of each row's block (``BLOCK`` columns) in ``references``; NaN where it has none."""
+    table = references.drop_duplicates(BLOCK).set_index(BLOCK)["cost"].astype(float)
+    rows = table.index.get_indexer(pd.MultiIndex.from_frame(frame[BLOCK]))
+    return np.where(rows >= 0, table.to_numpy()[np.maximum(rows, 0)] if len(table) else np.nan, np.nan)
 
-    The target for precision p is ``reference * (1 + p)``. Blocks where no tuner
-    found a finite cost have no target and are left out, as are not-applicable cases.
+
+def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECISIONS, references=None) -> pd.DataFrame:
+    """Evaluations each case needed to come within each precision of its block's reference cost.
+
+    The target for precision p is ``reference * (1 + p)`` (see
+    :func:`block_reference`). Blocks without a finite reference have no target
+    and are left out, as are not-applicable cases.
 
     Returns
     -------
     DataFrame
         ``CASE`` keys, ``precision``, ``target`` and ``hit_eval`` (1-based; ``inf``: never).
     """
-    reference = block_reference(cases, curves)
+    reference = block_reference(cases, curves, references)
     keep = np.isfinite(reference) & (cases["status"] != "not-applicable").to_numpy()
     frames = []
     for p in precisions:
@@ -269,6 +291,45 @@ def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECIS
         frame["hit_eval"] = hit[keep]
         frames.append(frame)
     return pd.concat(frames, ignore_index=True)
+
+
+def reference_gaps(runs: pd.DataFrame, references: pd.DataFrame, tolerance: float) -> pd.DataFrame:
+    """Gap of every case's final cost to its block's reference, per study x plant x tuner.
+
+    ``gap_pct`` (per case) is ``100 * (cost / reference - 1)``: ``inf`` for a
+    failed or unstable case, NaN where the block has no finite reference. A case
+    *beats the reference* when ``cost < reference * (1 - tolerance)``.
+
+    Returns
+    -------
+    DataFrame
+        ``GROUP`` keys, ``reference.median`` (the median reference over the
+        group's blocks), ``gap_pct.median``, ``gap_pct.min``, ``n_beat_reference``
+        and ``best_gap_pct`` (the most negative gap of a beating case, else NaN).
+        Not-applicable cases are left out.
+    """
+    runs = runs[runs["status"] != "not-applicable"].reset_index(drop=True)
+    reference = lookup_reference(runs, references)
+    cost = np.where(runs["status"] == "ok", runs["cost"].to_numpy(dtype=float), np.inf)
+    usable = np.isfinite(reference) & (reference > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gap = np.where(usable, 100.0 * (cost / np.where(usable, reference, 1.0) - 1.0), np.nan)
+    beats = usable & (cost < reference * (1.0 - tolerance))
+    frame = runs[[*BLOCK, "tuner"]].assign(reference=reference, gap_pct=gap, beats=beats)
+    rows = []
+    for key, g in frame.groupby(GROUP, sort=False):
+        gaps = g["gap_pct"].to_numpy()
+        gaps = gaps[~np.isnan(gaps)]
+        refs = g["reference"].to_numpy()
+        refs = refs[~np.isnan(refs)]
+        rows.append(dict(zip(GROUP, key)) | {
+            "reference.median": float(quantile(refs, 0.5)) if len(refs) else np.nan,
+            "gap_pct.median": float(quantile(gaps, 0.5)) if len(gaps) else np.nan,
+            "gap_pct.min": float(gaps.min()) if len(gaps) else np.nan,
+            "n_beat_reference": int(g["beats"].sum()),
+            "best_gap_pct": float(g.loc[g["beats"], "gap_pct"].min()) if g["beats"].any() else np.nan,
+        })  # fmt: skip
+    return pd.DataFrame(rows, columns=[*GROUP, "reference.median", "gap_pct.median", "gap_pct.min", "n_beat_reference", "best_gap_pct"])
 
 
 def ecdf_curves(hits: pd.DataFrame, width: int, n_points: int = 60) -> pd.DataFrame:

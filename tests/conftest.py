@@ -17,6 +17,15 @@ def lti_instance(num, den, *, horizon=10.0, dt=1e-3, delay=0.0, u_limit=np.inf, 
                          time_scale=1.0, delay=delay, u_limit=u_limit)  # fmt: skip
 
 
+@pytest.fixture(scope="session", autouse=True)
+def reference_cache(tmp_path_factory):
+    """Every test (and every subprocess it starts) keeps reference costs in one temporary user cache."""
+    with pytest.MonkeyPatch.context() as mp:
+        path = tmp_path_factory.mktemp("tunebench-cache")
+        mp.setenv("TUNEBENCH_CACHE", str(path))
+        yield path
+
+
 @pytest.fixture
 def stepper():
     from bench.registry import make_plant

@@ -1,0 +1,241 @@
+"""Reference costs: the procedure against independent optima, the caches, the runner's table and the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import control
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.linalg
+import scipy.optimize
+from conftest import lti_instance
+
+from bench import reference, seeding
+from bench.engine import simulate
+from bench.problems import OBJECTIVES, Problem
+from bench.reference import BEAT_TOLERANCE, N_EVALS, Reference, compute, instance_key, reference_for
+from bench.registry import make_plant, make_tuner
+from bench.tuning import run_tuner
+
+CUBIC = ([1.0], [1.0, 3.0, 3.0, 1.0])  # 1/(s+1)^3: an interior PI optimum for ISE and ITSE
+
+
+def lyapunov_integrals(num, den, kp, ki) -> tuple[float, float]:
+    """Infinite-horizon ISE and ITSE of a unit reference step under PI(kp, ki), from two Lyapunov equations."""
+    closed = np.polyadd(np.polymul([1.0, 0.0], den), np.polymul([kp, ki], num))
+    if np.any(np.roots(closed).real >= 0):
+        return math.inf, math.inf
+    e = control.tf2ss(control.tf(den, closed))  # E(s) = den / (s den + (kp s + ki) num)
+    X = scipy.linalg.solve_continuous_lyapunov(e.A, -e.B @ e.B.T)
+    Y = scipy.linalg.solve_continuous_lyapunov(e.A, -X)
+    return (e.C @ X @ e.C.T).item(), (e.C @ Y @ e.C.T).item()
+
+
+def box_minimum(f, lo, hi, starts):
+    """Best of bounded Nelder-Mead runs of ``f`` from ``starts``: an optimiser independent of the procedure."""
+    options = {"xatol": 1e-10, "fatol": 1e-15, "maxfev": 3000}
+    runs = [scipy.optimize.minimize(f, x0, method="Nelder-Mead", bounds=list(zip(lo, hi)), options=options) for x0 in starts]
+    best = min(runs, key=lambda r: r.fun)
+    return best.x, best.fun
+
+
+def test_the_procedure_spends_more_than_twenty_default_budgets():
+    assert N_EVALS == reference.GRID**2 + reference.STARTS * reference.LEVELS * reference.ZOOM**2 >= 20 * 400
+
+
+@pytest.mark.parametrize("objective, column", [("ise", 0), ("itse", 1)])
+def test_reference_matches_the_lyapunov_optimum_of_a_delay_free_plant(objective, column):
+    inst = lti_instance(*CUBIC, horizon=50.0, dt=4e-3).with_bounds([0.0, 0.0], [3.0, 3.0])
+    ref = compute(inst, objective)
+    x, best = box_minimum(lambda x: lyapunov_integrals(*CUBIC, *np.clip(x, 0.0, 3.0))[column], [0, 0], [3, 3],
+                          [[1.0, 0.3], [2.0, 1.0]])  # fmt: skip
+    assert 0.1 < x[0] < 2.9 and 0.1 < x[1] < 2.9  # interior: the box does not set it
+    assert ref.cost == pytest.approx(best, rel=2e-5)  # the window's tail and the trapezoid, nothing else
+    np.testing.assert_allclose([ref.kp, ref.ki], x, rtol=2e-3)
+    assert ref.n_evals == N_EVALS
+
+
+@pytest.mark.parametrize("spec, objective", [("ah-lag:n=2", "itse"), ("ah-osc:w0=2", "iae"), ("grinding", "itse")])
+def test_reference_matches_an_independent_optimisation_of_the_same_cost(spec, objective):
+    inst = make_plant(spec).instance(seeding.plant_rng(0, 1, make_plant(spec).spec))
+    lo, hi = inst.bounds
+    ref = compute(inst, objective)
+
+    def cost(x):
+        return float(simulate(inst, np.clip(x, lo, hi)[None]).integrals[0, OBJECTIVES[objective]])
+
+    _, best = box_minimum(cost, lo, hi, [[ref.kp, ref.ki], lo + 0.3 * (hi - lo)])
+    assert ref.cost <= best * (1 + 1e-8)  # the polish from the reference's own point finds nothing lower
+    assert ref.cost == pytest.approx(best, rel=1e-8)
+    assert ref.cost == cost([ref.kp, ref.ki])  # the gains reproduce the cost exactly
+
+
+@pytest.mark.parametrize("tuner, spec", [("pso", "stepper"), ("pso", "ah-fotd:T=1"), ("pso", "grinding"),
+                                         ("optuna-tpe", "stepper"), ("optuna-tpe", "ah-lag:n=4")])  # fmt: skip
+def test_no_tuner_of_fixed_pi_in_the_box_beats_the_reference(tuner, spec):
+    plant = make_plant(spec)
+    inst = plant.instance(seeding.plant_rng(0, 2, plant.spec))
+    ref = compute(inst, "itse")
+    for seed in range(2 if tuner == "pso" else 1):  # TPE's own work costs more than its simulations
+        problem = Problem(inst, objective="itse", budget=400)
+        result = run_tuner(make_tuner(tuner), problem, seeding.tuner_rng(0, seed, plant.spec, "itse", tuner))
+        assert result.status == "ok"
+        assert problem.best_cost >= ref.cost * (1 - BEAT_TOLERANCE)
+
+
+def test_no_stable_point_in_the_box_gives_an_infinite_reference():
+    inst = lti_instance([-1.0], [1.0, 1.0]).with_bounds([5.0, 5.0], [10.0, 10.0])  # positive feedback everywhere
+    ref = compute(inst)
+    assert math.isinf(ref.cost) and math.isnan(ref.kp) and ref.n_evals == reference.GRID**2
+
+
+# --------------------------------------------------------------------------- keys and the user cache
+
+
+def test_the_key_follows_the_instance_and_the_study():
+    plant = make_plant("ah-lag:n=2")
+    inst = plant.instance()
+    key = instance_key(inst, "itse", "servo")
+    assert key == instance_key(plant.instance(), "itse", "servo")  # a rebuilt instance: the same key
+    others = {
+        instance_key(inst, "ise", "servo"),
+        instance_key(inst, "itse", "load"),
+        instance_key(inst.with_bounds([0, 0], [9, 9]), "itse", "servo"),
+        instance_key(plant.instance(seeding.plant_rng(0, 0, plant.spec)), "itse", "servo"),
+        instance_key(make_plant("ah-lag:n=3").instance(), "itse", "servo"),
+    }
+    assert key not in others and len(others) == 5
+    grinding = make_plant("grinding")
+    assert instance_key(grinding.instance(), "itse", "servo") == instance_key(grinding.instance(), "itse", "servo")
+    assert instance_key(grinding.instance(), "itse", "servo") != instance_key(grinding.instance(np.random.default_rng(1)), "itse", "servo")
+
+
+def test_a_cache_hit_returns_the_identical_reference(tmp_path, monkeypatch):
+    monkeypatch.setenv("TUNEBENCH_CACHE", str(tmp_path))
+    inst = make_plant("ah-lag:n=2").instance()
+    first, cached = reference_for(inst)
+    assert not cached and reference.cache_path(instance_key(inst, "itse", "servo")).parent.parent == tmp_path
+    monkeypatch.setattr(reference, "compute", lambda *a: pytest.fail("a cached reference was recomputed"))
+    second, cached = reference_for(inst)
+    assert cached and second == first  # bit for bit: floats round-trip through JSON
+
+
+@pytest.mark.parametrize("damage", [
+    lambda text: text[: len(text) // 2],  # truncated
+    lambda text: "\x00\x01 not json",
+    lambda text: json.dumps(json.loads(text) | {"cost": -1.0}),  # parses, but no procedure returns it
+    lambda text: json.dumps(json.loads(text) | {"key": "0" * 32}),  # somebody else's entry
+    lambda text: json.dumps({k: v for k, v in json.loads(text).items() if k != "kp"}),
+    lambda text: "[1, 2]",
+])  # fmt: skip
+def test_a_corrupt_cache_entry_is_recomputed(tmp_path, monkeypatch, damage):
+    monkeypatch.setenv("TUNEBENCH_CACHE", str(tmp_path))
+    inst = make_plant("ah-lag:n=2").instance()
+    first, _ = reference_for(inst)
+    path = reference.cache_path(instance_key(inst, "itse", "servo"))
+    path.write_text(damage(path.read_text()))
+    again, cached = reference_for(inst)
+    assert not cached and again == first
+    assert reference.read_cached(instance_key(inst, "itse", "servo")) == first  # the entry was rewritten
+
+
+def test_the_cache_folder_defaults_to_xdg_then_home(monkeypatch, tmp_path):
+    monkeypatch.delenv("TUNEBENCH_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert reference.cache_dir() == tmp_path / "xdg" / "tunebench"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert reference.cache_dir() == tmp_path / "home" / ".cache" / "tunebench"
+
+
+def test_an_unwritable_cache_does_not_stop_the_computation(tmp_path, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv("TUNEBENCH_CACHE", str(blocker / "below-a-file"))
+    ref, cached = reference_for(make_plant("ah-lag:n=2").instance())
+    assert not cached and math.isfinite(ref.cost)
+
+
+# --------------------------------------------------------------------------- the references of a run
+
+
+@pytest.fixture
+def no_report(monkeypatch):
+    """Skip the report build: these tests are about references.parquet."""
+    import bench.report
+
+    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
+
+
+def small_run(tmp_path, **overrides):
+    from bench.config import parse_experiment
+    from bench.runner import run_experiment
+
+    data = {"name": "r", "tuners": ["hand-pi", "random-search"], "plants": ["ah-lag:n=2", "ah-int:n=1"], "seeds": 2,
+            "budget": 10, "n_jobs": 2, "perturbed": True} | overrides  # fmt: skip
+    exp = parse_experiment(data).resolved()
+    return exp, run_experiment(exp, tmp_path, quiet=True, resume=(tmp_path / "config.toml").exists())
+
+
+def test_a_run_writes_one_reference_per_block_and_a_resume_reuses_them(tmp_path, monkeypatch, no_report):
+    exp, out = small_run(tmp_path / "run")
+    table = pd.read_parquet(out / "references.parquet")
+    assert list(table.columns) == list(reference.COLUMNS) and len(table) == 4
+    for row in table.itertuples():
+        inst = exp.instance(row.plant, seeding.plant_rng(0, row.seed, row.plant))
+        assert row.key == instance_key(inst, "itse", "servo")
+        assert Reference(row.kp, row.ki, row.cost, row.n_evals) == compute(inst, "itse")
+    assert table["key"].nunique() == 4  # perturbed: every seed its own instance
+    monkeypatch.setattr(reference, "read_cached", lambda key: None)  # only the run folder can answer now
+    monkeypatch.setattr(reference, "safe_compute", lambda *a: pytest.fail("a stored reference was recomputed"))
+    small_run(tmp_path / "run")
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "references.parquet"), table)
+
+
+def test_a_damaged_references_file_is_rebuilt(tmp_path, no_report):
+    exp, out = small_run(tmp_path / "run", seeds=1)
+    table = pd.read_parquet(out / "references.parquet")
+    (out / "references.parquet").write_bytes(b"PAR1 damaged")
+    small_run(tmp_path / "run", seeds=1)
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "references.parquet"), table)
+
+
+def test_nominal_seeds_share_one_reference(tmp_path, monkeypatch, no_report):
+    calls = []
+    real = reference.safe_compute
+    monkeypatch.setattr(reference, "safe_compute", lambda *a: calls.append(a) or real(*a))
+    monkeypatch.setenv("TUNEBENCH_CACHE", str(tmp_path / "empty-cache"))
+    _, out = small_run(tmp_path / "run", perturbed=False, seeds=3, plants=["ah-lag:n=2"], n_jobs=1)
+    table = pd.read_parquet(out / "references.parquet")
+    assert len(table) == 3 and table["key"].nunique() == 1 and table["cost"].nunique() == 1 and len(calls) == 1
+
+
+def test_the_reference_command_prints_the_run_s_reference(capsys):
+    from bench.cli import main
+
+    plant = make_plant("ah-lag:n=2")
+    assert main(["reference", "--plant", "ah-lag:n=2", "--seed", "1", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    expected = compute(plant.instance(seeding.plant_rng(0, 1, plant.spec)), "itse")
+    assert (record["kp"], record["ki"], record["cost"], record["n_evals"]) == (expected.kp, expected.ki, expected.cost, N_EVALS)
+    assert record["instance"] == "seed 1"
+    assert main(["reference", "--plant", "ah-lag:n=2", "--objective", "iae"]) == 0
+    out = capsys.readouterr().out
+    assert "iae" in out and f"{compute(plant.instance(), 'iae').cost:.6g}" in out
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["reference", "--plant", "ah-lag:n=2", "--objective", "mse"], "unknown objective 'mse'"),
+    (["reference", "--plant", "steper"], "unknown plant 'steper'"),
+    (["reference", "--plant", "ah-lag:n=2", "--seed", "-1"], "must be >= 0"),
+    (["reference", "--plant", "ah-lag:n=2", "--scenario", "ramp"], "invalid choice"),
+])  # fmt: skip
+def test_reference_command_bad_input_is_one_line(capsys, argv, words):
+    from bench.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1

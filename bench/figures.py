@@ -187,8 +187,11 @@ def convergence_figure(cases: pd.DataFrame, curves: np.ndarray, objective: str, 
     return save(fig, path)
 
 
-def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, colours) -> Path | None:
-    """Fixed-target ECDF: fraction of runs within each precision of the block's best, vs evaluations."""
+def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, colours, fixed: bool = True) -> Path | None:
+    """Fixed-target ECDF: fraction of runs within each precision of the target, vs evaluations.
+
+    ``fixed``: the targets are the blocks' reference costs (else the best cost any tuner of the run found).
+    """
     sub = ecdf[(ecdf["objective"] == objective) & (ecdf["scenario"] == scenario)]
     if sub.empty:
         return None
@@ -201,12 +204,13 @@ def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, c
             handles[tuner] = line
         log_axis(ax, "x")
         ax.set_ylim(-0.02, 1.02)
-        title = "all targets pooled" if precision == "all" else f"within {float(precision):.0%} of the best"
+        title = "all targets pooled" if precision == "all" else f"within {float(precision):.0%} of the {'reference' if fixed else 'best'}"
         ax.set_title(title, fontsize="medium")
         ax.set_xlabel("evaluations")
         ax.set_ylabel("fraction of runs")
     legend(fig, list(handles.values()), list(handles))
-    fig.suptitle(f"Fixed-target ECDF, {objective.upper()} ({scenario}); target = best cost any tuner found on that plant and seed")
+    target = "the reference cost of" if fixed else "best cost any tuner found on"
+    fig.suptitle(f"Fixed-target ECDF, {objective.upper()} ({scenario}); target = {target} that plant and seed")
     return save(fig, path)
 
 

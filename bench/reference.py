@@ -15,9 +15,10 @@ for the same reason). The procedure (version :data:`PROCEDURE_VERSION`):
    moves at the same cell size (a valley that leaves the window is followed).
    All starts of a round are one batch.
 
-That is ``GRID**2 + STARTS * LEVELS * ZOOM**2`` = 8704 evaluations, 21.8 times the
-default budget of 400, every one a batched call of :func:`bench.engine.simulate`;
-no random numbers. The reference is the best fixed PI **inside the plant's PI
+That is ``GRID**2 + STARTS * LEVELS * ZOOM**2`` = 8704 evaluations (fewer only
+when fewer than ``STARTS`` grid points are stable), 21.8 times the default
+budget of 400, in batched calls of :func:`bench.engine.simulate`; no random
+numbers. The reference is the best fixed PI **inside the plant's PI
 box**: a scheduled controller, or a rule whose gains lie outside the box, may
 beat it, and the report flags every tuner that does.
 
@@ -83,7 +84,7 @@ def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo
     >>> from bench.registry import make_plant
     >>> ref = compute(make_plant("ah-lag:n=4").instance(), "itse")
     >>> ref.n_evals, round(ref.cost, 4)
-    (8704, 4.0867)
+    (8704, 4.0523)
     """
     column = OBJECTIVES[objective]
     lo, hi = (np.asarray(b, dtype=float) for b in inst.bounds)

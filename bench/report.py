@@ -495,7 +495,7 @@ def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenari
               "a tuner is added or removed. `tunebench run --resume DIR` computes the fixed references.")  # fmt: skip
     doc.table(pd.DataFrame({"tuner": b["tuner"], "runs": b["n_runs"], **{f"excess {c[4:]}": [fmt(v) for v in b[c]] for c in rel}}))
     target = "the reference cost of" if fixed_targets else "the best cost found on"
-    doc.figure(figures.ecdf_figure(ecdf, objective, scenario, out / f"ecdf-{tag}.png", colours),
+    doc.figure(figures.ecdf_figure(ecdf, objective, scenario, out / f"ecdf-{tag}.png", colours, fixed=fixed_targets),
                f"Fraction of runs within 1 %, 5 % and 20 % of {target} their plant and seed, vs evaluations.")  # fmt: skip
     doc.figure(figures.convergence_figure(cases, curves, objective, scenario, out / f"convergence-{tag}.png", colours),
                "Best-so-far cost vs evaluations: median (line) and inter-quartile range (band) over seeds.")  # fmt: skip
@@ -528,18 +528,19 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
         rows.append({"tuner": tuner, **{p: fmt(cells[p]) if p in cells else "n/a" for p in plants},
                      "runs beating the reference": str(int(g["n_beat_reference"].sum()))})  # fmt: skip
     doc.table(pd.DataFrame(rows))
-    doc.p(beats_reference_sentence(gaps))
+    doc.p(beats_reference_sentence(gaps, run.runs.groupby("tuner")["controller"].first()))
 
 
-def beats_reference_sentence(gaps: pd.DataFrame) -> str:
-    """Which tuners beat the reference (by more than the tolerance), where and by how much."""
+def beats_reference_sentence(gaps: pd.DataFrame, controllers: pd.Series) -> str:
+    """Which tuners beat the reference (by more than the tolerance), with their controller family, where and by how much."""
     beat = gaps[gaps["n_beat_reference"] > 0]
     if beat.empty:
         return f"No tuner beats the reference on any block (by more than a relative {BEAT_TOLERANCE:g})."
     parts = []
     for tuner, g in beat.groupby("tuner", sort=False):
-        parts.append(f"{tuner} in {int(g['n_beat_reference'].sum())} run(s) (on {', '.join(g['plant'])}; by up to "
-                     f"{fmt(-float(g['best_gap_pct'].min()))} %)")  # fmt: skip
+        kind = "a fixed PI" if controllers.get(tuner) == "pi" else f"a {controllers.get(tuner)} controller"
+        parts.append(f"{tuner} ({kind}) in {int(g['n_beat_reference'].sum())} run(s) (on {', '.join(g['plant'])}; "
+                     f"by up to {fmt(-float(g['best_gap_pct'].min()))} %)")  # fmt: skip
     return ("Beating the reference (a cost below it by more than a relative " f"{BEAT_TOLERANCE:g}): " + "; ".join(parts)
             + ". A scheduled controller or gains outside the plant's box can do better than every fixed PI in the box; "
             "a fixed PI inside the box that does means the reference search missed the optimum there.")  # fmt: skip

@@ -11,16 +11,24 @@ import pandas as pd
 import pytest
 import scipy.linalg
 import scipy.optimize
-from conftest import lti_instance
 
 from bench import reference, seeding
+from bench.contracts import PlantInstance
 from bench.engine import simulate
+from bench.lti import controllable_form
 from bench.problems import OBJECTIVES, Problem
 from bench.reference import BEAT_TOLERANCE, N_EVALS, Reference, compute, instance_key, reference_for
 from bench.registry import make_plant, make_tuner
 from bench.tuning import run_tuner
 
 CUBIC = ([1.0], [1.0, 3.0, 3.0, 1.0])  # 1/(s+1)^3: an interior PI optimum for ISE and ITSE
+
+
+def lti_instance(num, den, *, horizon=10.0, dt=1e-3, box=10.0) -> PlantInstance:
+    """A delay-free PlantInstance of a transfer function with the PI box [0, box]^2."""
+    A, B, C = controllable_form(np.asarray(num, float), np.asarray(den, float))
+    return PlantInstance(spec="test", A=A, B=B, C=C, horizon=horizon, dt=dt, bounds=(np.zeros(2), np.full(2, box)),
+                         hand_gains=(1.0, 1.0), time_scale=1.0)  # fmt: skip
 
 
 def lyapunov_integrals(num, den, kp, ki) -> tuple[float, float]:
@@ -48,7 +56,7 @@ def test_the_procedure_spends_more_than_twenty_default_budgets():
 
 @pytest.mark.parametrize("objective, column", [("ise", 0), ("itse", 1)])
 def test_reference_matches_the_lyapunov_optimum_of_a_delay_free_plant(objective, column):
-    inst = lti_instance(*CUBIC, horizon=50.0, dt=4e-3).with_bounds([0.0, 0.0], [3.0, 3.0])
+    inst = lti_instance(*CUBIC, horizon=50.0, dt=4e-3, box=3.0)
     ref = compute(inst, objective)
     x, best = box_minimum(lambda x: lyapunov_integrals(*CUBIC, *np.clip(x, 0.0, 3.0))[column], [0, 0], [3, 3],
                           [[1.0, 0.3], [2.0, 1.0]])  # fmt: skip

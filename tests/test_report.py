@@ -16,7 +16,18 @@ from bench.report import box_optimum_facts, build_report, load_run, paper_pi_fac
 
 TUNERS = ("hand-pi", "fuzzy-pi", "pso", "ziegler-nichols")
 PLANTS = ("stepper", "ah-lag:n=2")
-INPUTS = ("runs.parquet", "history.parquet", "config.toml")
+INPUTS = ("runs.parquet", "history.parquet", "config.toml", "references.parquet")
+
+
+def reference_table(runs, factor):
+    """Rows of a ``references.parquet`` as the runner writes it: ``factor`` times the lowest finite cost of each block."""
+    from bench.reference import COLUMNS, N_EVALS, PROCEDURE_VERSION
+
+    finite = runs.assign(cost=runs["cost"].where(np.isfinite(runs["cost"])))
+    blocks = finite.groupby(["objective", "scenario", "plant", "seed"], sort=False)["cost"].min().reset_index()
+    table = blocks.assign(cost=factor * blocks["cost"], key=[f"{k:032x}" for k in range(len(blocks))], kp=1.0, ki=1.0,
+                          n_evals=N_EVALS, procedure=PROCEDURE_VERSION, message="")  # fmt: skip
+    return table[list(COLUMNS)]
 
 
 def synthetic_run(path):
@@ -30,7 +41,11 @@ def synthetic_run(path):
     boom = (runs["tuner"] == "pso") & (runs["plant"] == "ah-lag:n=2") & (runs["seed"] == 1)
     runs.loc[boom, ["status", "message", "cost", "stable"]] = ["error", "RuntimeError: swarm exploded", math.inf, False]
     runs.loc[(runs["tuner"] == "pso") & (runs["plant"] == "stepper"), "on_boundary"] = True
-    return write_run(path, runs, history)
+    write_run(path, runs, history)
+    refs = reference_table(runs, factor=0.9)  # no tuner beats these ...
+    refs.loc[(refs["plant"] == "stepper") & (refs["seed"] == 0), "cost"] *= 1.2 / 0.9  # hand-pi beats this one by 1/6
+    refs.to_parquet(path / "references.parquet", index=False)
+    return path
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +59,8 @@ def test_build_report_writes_every_file(built):
     assert html_path == run_dir / "report.html"
     for name in ("summary.csv", "summary.tex", "report.md", "report.html"):
         assert (run_dir / name).stat().st_size > 0
-    for name in ("friedman", "mean_ranks", "nemenyi", "wilcoxon_holm", "a12", "verdicts", "fixed_budget", "fixed_target", "ecdf"):
+    for name in ("friedman", "mean_ranks", "nemenyi", "wilcoxon_holm", "a12", "verdicts", "fixed_budget", "fixed_target", "ecdf",
+                 "references", "reference_gaps"):  # fmt: skip
         assert not pd.read_csv(run_dir / "stats" / f"{name}.csv").empty, name
     pngs = {p.name for p in (run_dir / "figures").glob("*.png")}
     assert {"cd-itse.png", "convergence-itse.png", "ecdf-itse.png", "box-itse-ITSE.png"} <= pngs
@@ -131,3 +147,18 @@ def test_a_run_with_one_tuner_and_one_seed_still_reports(tmp_path):
     runs, history = make_runs(tuners=("hand-pi",), plants=("ah-lag:n=2",), seeds=range(1), budget=3)
     md = build_report(write_run(tmp_path, runs, history.iloc[:0])).with_suffix(".md").read_text()
     assert "nothing to compare" in md and "Paper reproduction" in md
+    assert "no `references.parquet`" in md and "Reference costs" not in md  # the fallback says that its targets move
+
+
+def test_the_report_shows_the_gap_to_the_reference_and_flags_who_beats_it(built):
+    run_dir, _ = built
+    md = (run_dir / "report.md").read_text()
+    assert "## Reference costs (ITSE, servo)" in md and "runs beating the reference" in md
+    assert "Beating the reference" in md and "hand-pi (a fixed PI) in 1 run(s) (on stepper; by up to 16.67 %)" in md
+    assert "relative to the block's reference cost" in md and "no `references.parquet`" not in md
+    gaps = pd.read_csv(run_dir / "stats" / "reference_gaps.csv").set_index(["plant", "tuner"])
+    assert gaps.loc[("stepper", "hand-pi"), "n_beat_reference"] == 1 and gaps["n_beat_reference"].sum() == 1
+    hits = pd.read_csv(run_dir / "stats" / "fixed_target.csv")
+    refs = pd.read_parquet(run_dir / "references.parquet").set_index(["plant", "seed"])["cost"]
+    expected = refs.loc[list(zip(hits["plant"], hits["seed"]))].to_numpy() * (1 + hits["precision"].to_numpy())
+    np.testing.assert_allclose(hits["target"], expected, rtol=1e-12)

@@ -17,6 +17,7 @@ from bench.summary import (
     fixed_budget_table,
     latex_table,
     quantile,
+    reference_gaps,
     summary_table,
 )
 
@@ -144,3 +145,57 @@ def test_blocks_where_every_tuner_failed_have_no_target():
     history = pd.DataFrame(history_rows("a", "p", 0, [math.inf] * 2) + history_rows("a", "p", 1, [2.0, 1.0]))
     hits = first_hits(*best_so_far(history, runs))
     assert set(hits["seed"]) == {1}
+
+
+def references_for(runs, factor=0.9):
+    """A references table for a synthetic run: ``factor`` times the cheapest tuner's cost on every block."""
+    blocks = runs.groupby(["objective", "scenario", "plant", "seed"], sort=False)["cost"].min().reset_index()
+    return blocks.assign(cost=factor * blocks["cost"])
+
+
+def fixed_target_tables(runs, history, references):
+    cases, curves = best_so_far(history, runs)
+    hits = first_hits(cases, curves, references=references)
+    return {"hits": hits, "ecdf": ecdf_curves(hits, curves.shape[1]),
+            "budget": fixed_budget_table(cases, curves, references=references),
+            "overall": fixed_budget_table(cases, curves, by=["objective", "scenario", "tuner"], references=references)}  # fmt: skip
+
+
+@pytest.mark.parametrize("fixed", [True, False])
+def test_adding_a_tuner_changes_no_other_tuner_s_targets_when_they_are_fixed(fixed):
+    runs, history = make_runs(tuners=("good", "mid", "bad"), seeds=range(5), budget=16)
+    references = references_for(runs) if fixed else None
+    full = fixed_target_tables(runs, history, references)
+    keep = runs["tuner"] != "good"  # the best tuner: without fixed references it sets every target
+    part = fixed_target_tables(runs[keep].reset_index(drop=True), history[history["tuner"] != "good"].reset_index(drop=True), references)
+    same = []
+    for name, table in part.items():
+        other = full[name][full[name]["tuner"] != "good"].reset_index(drop=True)
+        same.append(table.reset_index(drop=True).equals(other))
+    assert all(same) if fixed else not any(same)  # the moving targets of the fallback do change
+
+
+def test_targets_and_excess_are_relative_to_the_reference():
+    runs, history = tiny_run()
+    cases, curves = best_so_far(history, runs)
+    refs = pd.DataFrame({"objective": ["itse"], "scenario": ["servo"], "plant": ["p"], "seed": [0], "cost": [0.5]})
+    hits = first_hits(cases, curves, references=refs).set_index(["tuner", "precision"])
+    assert hits.loc[("a", 0.20), "target"] == pytest.approx(0.6) and hits.loc[("a", 0.20), "hit_eval"] == math.inf
+    t = fixed_budget_table(cases, curves, references=refs).set_index("tuner")
+    assert t.loc["a", "rel@100%"] == pytest.approx(1.0) and t.loc["b", "rel@100%"] == pytest.approx(1.2)
+    assert t.loc["rule", "rel@100%"] == pytest.approx(3.0)
+    no_block = refs.assign(seed=7)  # a reference for another block: this one has no target
+    assert first_hits(cases, curves, references=no_block).empty
+    assert np.isnan(fixed_budget_table(cases, curves, references=no_block)["rel@100%"]).all()
+
+
+def test_reference_gaps_flag_the_cases_below_the_reference():
+    runs = pd.DataFrame([case_row("a", "p", 0, "itse", "servo", 1.0, 4), case_row("a", "p", 1, "itse", "servo", 2.0, 4),
+                         case_row("a", "p", 2, "itse", "servo", math.inf, 4), case_row("b", "p", 0, "itse", "servo", 0.999999, 4),
+                         case_row("b", "p", 1, "itse", "servo", 0.98, 4), case_row("b", "p", 2, "itse", "servo", 3.0, 4)])  # fmt: skip
+    refs = pd.DataFrame({"objective": "itse", "scenario": "servo", "plant": "p", "seed": [0, 1, 2], "cost": [1.0, 1.0, 2.0]})
+    g = reference_gaps(runs, refs, tolerance=1e-5).set_index("tuner")
+    assert g.loc["a", "gap_pct.median"] == pytest.approx(100.0) and g.loc["a", "n_beat_reference"] == 0  # gaps 0, 100, inf
+    assert g.loc["b", "n_beat_reference"] == 1  # 0.98 < 1 - 1e-5; 0.999999 is within the tolerance
+    assert g.loc["b", "best_gap_pct"] == pytest.approx(-2.0) and g.loc["b", "gap_pct.median"] == pytest.approx(-1e-4)
+    assert g.loc["a", "reference.median"] == 1.0 and np.isnan(g.loc["a", "best_gap_pct"])

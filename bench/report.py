@@ -529,6 +529,14 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
                      "runs beating the reference": str(int(g["n_beat_reference"].sum()))})  # fmt: skip
     doc.table(pd.DataFrame(rows))
     doc.p(beats_reference_sentence(gaps, run.runs.groupby("tuner")["controller"].first()))
+    refs = run.references[(run.references["objective"] == objective) & (run.references["scenario"] == scenario)]
+    failed, unstable = refs[refs["cost"].isna()], refs[np.isinf(refs["cost"])]
+    if len(unstable):
+        doc.p(f"No fixed PI of the grid over the box is stable on {len(unstable)} block(s) "
+              f"({', '.join(dict.fromkeys(unstable['plant']))}): they have no target.")  # fmt: skip
+    if len(failed):
+        doc.p(f"The reference could not be computed on {len(failed)} block(s), which have no target: "
+              + "; ".join(f"{p}: {m}" for p, m in failed.groupby("plant", sort=False)["message"].first().items()) + ".")  # fmt: skip
 
 
 def beats_reference_sentence(gaps: pd.DataFrame, controllers: pd.Series) -> str:

@@ -150,6 +150,20 @@ def test_a_run_with_one_tuner_and_one_seed_still_reports(tmp_path):
     assert "no `references.parquet`" in md and "Reference costs" not in md  # the fallback says that its targets move
 
 
+def test_blocks_without_a_reference_are_named(tmp_path):
+    runs, history = make_runs(tuners=("hand-pi", "pso"), plants=("ah-lag:n=2", "stepper"), seeds=range(2), budget=4)
+    refs = reference_table(runs, 0.9)
+    refs.loc[refs["plant"] == "stepper", ["cost", "message"]] = [math.nan, "ValueError: no simulation"]
+    refs.loc[(refs["plant"] == "ah-lag:n=2") & (refs["seed"] == 1), "cost"] = math.inf
+    write_run(tmp_path, runs, history)
+    refs.to_parquet(tmp_path / "references.parquet", index=False)
+    md = build_report(tmp_path).with_suffix(".md").read_text()
+    assert "could not be computed on 2 block(s), which have no target: stepper: ValueError: no simulation." in md
+    assert "No fixed PI of the grid over the box is stable on 1 block(s) (ah-lag:n=2)" in md
+    hits = pd.read_csv(tmp_path / "stats" / "fixed_target.csv")
+    assert set(zip(hits["plant"], hits["seed"])) == {("ah-lag:n=2", 0)}
+
+
 def test_the_report_shows_the_gap_to_the_reference_and_flags_who_beats_it(built):
     run_dir, _ = built
     md = (run_dir / "report.md").read_text()

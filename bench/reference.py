@@ -58,7 +58,7 @@ BEAT_TOLERANCE = 1e-6
 REFERENCES_FILE = "references.parquet"
 CACHE_ENV = "TUNEBENCH_CACHE"
 BLOCK = ("objective", "scenario", "plant", "seed")
-COLUMNS = (*BLOCK, "key", "kp", "ki", "cost", "n_evals", "procedure", "message")
+COLUMNS = (*BLOCK, "key", "kp", "ki", "on_boundary", "cost", "n_evals", "procedure", "message")
 
 
 @dataclass(frozen=True)
@@ -281,6 +281,8 @@ def run_references(exp, out: Path) -> pd.DataFrame:
     Rows already in the run folder with the same key are kept (a resumed run
     reuses them), then the user cache is asked; the rest are computed in
     parallel (``exp.n_jobs`` joblib workers), once per distinct instance key.
+    ``on_boundary``: the reference gains lie on a face of the box (as the
+    runner's column of the same name), so the box, not the plant, sets them.
     """
     from joblib import Parallel, delayed
 
@@ -294,7 +296,8 @@ def run_references(exp, out: Path) -> pd.DataFrame:
                 key = instance_key(inst, objective, exp.scenario)
                 slot = key or f"unkeyed:{len(blocks)}"  # an instance without a key is computed on its own
                 instances.setdefault(slot, (inst, objective))
-                blocks.append({"objective": objective, "scenario": exp.scenario, "plant": plant, "seed": seed, "key": key, "slot": slot})
+                blocks.append({"objective": objective, "scenario": exp.scenario, "plant": plant, "seed": seed, "key": key,
+                               "slot": slot, "bounds": inst.bounds})  # fmt: skip
     known: dict[str, Reference] = {}
     stored = load_references(out)
     if stored is not None:
@@ -312,8 +315,13 @@ def run_references(exp, out: Path) -> pd.DataFrame:
         for slot, ref in zip(todo, results):
             known[slot] = ref
             write_cached(None if slot.startswith("unkeyed:") else slot, ref)
-    rows = [{**{k: b[k] for k in BLOCK}, "key": b["key"] or "", **dataclasses.asdict(known[b["slot"]]),
-             "procedure": PROCEDURE_VERSION} for b in blocks]  # fmt: skip
+    from bench.runner import on_boundary
+
+    rows = []
+    for b in blocks:
+        ref = known[b["slot"]]
+        rows.append({**{k: b[k] for k in BLOCK}, "key": b["key"] or "", **dataclasses.asdict(ref),
+                     "on_boundary": on_boundary(np.array([ref.kp, ref.ki]), b["bounds"]), "procedure": PROCEDURE_VERSION})  # fmt: skip
     table = pd.DataFrame(rows, columns=list(COLUMNS)).astype({"seed": "int64", "n_evals": "int64", "procedure": "int64"})
     tmp = out / f".{REFERENCES_FILE}.tmp{os.getpid()}"
     table.to_parquet(tmp, index=False)

@@ -531,6 +531,11 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
     doc.p(beats_reference_sentence(gaps, run.runs.groupby("tuner")["controller"].first()))
     refs = run.references[(run.references["objective"] == objective) & (run.references["scenario"] == scenario)]
     failed, unstable = refs[refs["cost"].isna()], refs[np.isinf(refs["cost"])]
+    edge = refs[refs["on_boundary"].astype(bool)].groupby("plant", sort=False).size()
+    if len(edge):
+        total = refs.groupby("plant", sort=False).size()
+        doc.p("The reference gains lie on the boundary of the PI box on " + ", ".join(f"{p} ({n} of {total[p]} blocks)" for p, n in edge.items())
+              + ": there the reference is the box's optimum, and a larger box would lower it.")  # fmt: skip
     if len(unstable):
         doc.p(f"No fixed PI of the grid over the box is stable on {len(unstable)} block(s) "
               f"({', '.join(dict.fromkeys(unstable['plant']))}): they have no target.")  # fmt: skip

@@ -189,17 +189,19 @@ def small_run(tmp_path, **overrides):
 
 
 def test_a_run_writes_one_reference_per_block_and_a_resume_reuses_them(tmp_path, monkeypatch, no_report):
-    exp, out = small_run(tmp_path / "run")
+    exp, out = small_run(tmp_path / "run", plants=["ah-lag:n=2", "ah-fotd:T=1"])
     table = pd.read_parquet(out / "references.parquet")
     assert list(table.columns) == list(reference.COLUMNS) and len(table) == 4
     for row in table.itertuples():
         inst = exp.instance(row.plant, seeding.plant_rng(0, row.seed, row.plant))
         assert row.key == instance_key(inst, "itse", "servo")
         assert Reference(row.kp, row.ki, row.cost, row.n_evals) == compute(inst, "itse")
+        lag = row.plant == "ah-lag:n=2"  # its optimum wants more kp than the box allows
+        assert row.on_boundary == lag and (row.kp == inst.bounds[1][0]) == lag
     assert table["key"].nunique() == 4  # perturbed: every seed its own instance
     monkeypatch.setattr(reference, "read_cached", lambda key: None)  # only the run folder can answer now
     monkeypatch.setattr(reference, "safe_compute", lambda *a: pytest.fail("a stored reference was recomputed"))
-    small_run(tmp_path / "run")
+    small_run(tmp_path / "run", plants=["ah-lag:n=2", "ah-fotd:T=1"])
     pd.testing.assert_frame_equal(pd.read_parquet(out / "references.parquet"), table)
 
 

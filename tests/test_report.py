@@ -26,7 +26,7 @@ def reference_table(runs, factor):
     finite = runs.assign(cost=runs["cost"].where(np.isfinite(runs["cost"])))
     blocks = finite.groupby(["objective", "scenario", "plant", "seed"], sort=False)["cost"].min().reset_index()
     table = blocks.assign(cost=factor * blocks["cost"], key=[f"{k:032x}" for k in range(len(blocks))], kp=1.0, ki=1.0,
-                          n_evals=N_EVALS, procedure=PROCEDURE_VERSION, message="")  # fmt: skip
+                          on_boundary=blocks["plant"] == "stepper", n_evals=N_EVALS, procedure=PROCEDURE_VERSION, message="")  # fmt: skip
     return table[list(COLUMNS)]
 
 
@@ -170,6 +170,7 @@ def test_the_report_shows_the_gap_to_the_reference_and_flags_who_beats_it(built)
     assert "## Reference costs (ITSE, servo)" in md and "runs beating the reference" in md
     assert "Beating the reference" in md and "hand-pi (a fixed PI) in 1 run(s) (on stepper; by up to 16.67 %)" in md
     assert "relative to the block's reference cost" in md and "no `references.parquet`" not in md
+    assert "The reference gains lie on the boundary of the PI box on stepper (4 of 4 blocks)" in md
     gaps = pd.read_csv(run_dir / "stats" / "reference_gaps.csv").set_index(["plant", "tuner"])
     assert gaps.loc[("stepper", "hand-pi"), "n_beat_reference"] == 1 and gaps["n_beat_reference"].sum() == 1
     hits = pd.read_csv(run_dir / "stats" / "fixed_target.csv")

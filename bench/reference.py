@@ -311,8 +311,8 @@ def run_references(exp, out: Path) -> pd.DataFrame:
     todo = [slot for slot in instances if slot not in known]
     if todo:
         n_jobs = max(1, min(exp.n_jobs, len(todo)))
-        results = Parallel(n_jobs=n_jobs)(delayed(safe_compute)(*instances[s], exp.scenario) for s in todo)
-        for slot, ref in zip(todo, results):
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(safe_compute)(*instances[s], exp.scenario) for s in todo)
+        for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
             known[slot] = ref
             write_cached(None if slot.startswith("unkeyed:") else slot, ref)
     from bench.runner import on_boundary

@@ -516,6 +516,11 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
           "median over seeds of each tuner's gap to the reference in % (0 = the reference; inf = half or more of the "
           "runs failed) and how many runs beat it. Per block: `references.parquet`; per tuner and plant: "
           "`stats/reference_gaps.csv`.")  # fmt: skip
+    budget = run.config.get("budget")
+    if isinstance(budget, int) and 20 * budget > N_EVALS:
+        doc.p(f"The tuners' budget here ({budget}) is more than a twentieth of the reference's {N_EVALS} evaluations. "
+              "The reference search does not need more: it converges on the box's best fixed PI (it agrees with an "
+              "independent optimiser to about 1e-8 relative), so its targets hold for any budget.")  # fmt: skip
     gaps = reference_gaps(run.runs, run.references, BEAT_TOLERANCE)
     gaps = gaps[(gaps["objective"] == objective) & (gaps["scenario"] == scenario)]
     if gaps.empty:

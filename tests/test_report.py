@@ -151,7 +151,7 @@ def test_a_run_with_one_tuner_and_one_seed_still_reports(tmp_path):
 
 
 def test_blocks_without_a_reference_are_named(tmp_path):
-    runs, history = make_runs(tuners=("hand-pi", "pso"), plants=("ah-lag:n=2", "stepper"), seeds=range(2), budget=4)
+    runs, history = make_runs(tuners=("hand-pi", "pso"), plants=("ah-lag:n=2", "stepper"), seeds=range(2), budget=500)
     refs = reference_table(runs, 0.9)
     refs.loc[refs["plant"] == "stepper", ["cost", "message"]] = [math.nan, "ValueError: no simulation"]
     refs.loc[(refs["plant"] == "ah-lag:n=2") & (refs["seed"] == 1), "cost"] = math.inf
@@ -160,6 +160,7 @@ def test_blocks_without_a_reference_are_named(tmp_path):
     md = build_report(tmp_path).with_suffix(".md").read_text()
     assert "could not be computed on 2 block(s), which have no target: stepper: ValueError: no simulation." in md
     assert "No fixed PI of the grid over the box is stable on 1 block(s) (ah-lag:n=2)" in md
+    assert "The tuners' budget here (500) is more than a twentieth of the reference's 8704 evaluations" in md
     hits = pd.read_csv(tmp_path / "stats" / "fixed_target.csv")
     assert set(zip(hits["plant"], hits["seed"])) == {("ah-lag:n=2", 0)}
 
@@ -171,6 +172,7 @@ def test_the_report_shows_the_gap_to_the_reference_and_flags_who_beats_it(built)
     assert "Beating the reference" in md and "hand-pi (a fixed PI) in 1 run(s) (on stepper; by up to 16.67 %)" in md
     assert "relative to the block's reference cost" in md and "no `references.parquet`" not in md
     assert "The reference gains lie on the boundary of the PI box on stepper (4 of 4 blocks)" in md
+    assert "more than a twentieth" not in md  # budget 12: far below the reference's evaluations
     gaps = pd.read_csv(run_dir / "stats" / "reference_gaps.csv").set_index(["plant", "tuner"])
     assert gaps.loc[("stepper", "hand-pi"), "n_beat_reference"] == 1 and gaps["n_beat_reference"].sum() == 1
     hits = pd.read_csv(run_dir / "stats" / "fixed_target.csv")

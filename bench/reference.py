@@ -10,7 +10,7 @@ for the same reason). The procedure (version :data:`PROCEDURE_VERSION`):
 2. from the ``STARTS`` best grid minima (grid points no neighbour beats, then the
    best remaining points), ``LEVELS`` rounds of zooming: a ``ZOOM x ZOOM`` grid
    over ``+-HALF_WIDTH`` cells around each start's best point, clipped to the box.
-   A round shrinks the cell by ``2 HALF_WIDTH / (ZOOM - 1)``, except where the
+   A round shrinks the cell by the factor ``2 HALF_WIDTH / (ZOOM - 1)`` (3/11), except where the
    best point lies on the edge of its window inside the box: there the window
    moves at the same cell size (a valley that leaves the window is followed).
    All starts of a round are one batch.

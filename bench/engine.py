@@ -16,13 +16,30 @@ Three kernels serve every LTI plant:
   continuous one by dt/2, an O(dt) error; this path is O(dt^2), so a modest dt
   (delay/20) meets 0.5 % on the integrals. Stability is exact for this
   recursion: the Schur-Cohn test on its characteristic polynomial.
-* **sampled** -- a digital (gain-scheduled) PI around a ZOH-discretised plant,
-  exact input delay as a whole-sample ring buffer, actuator limit with
+* **sampled** -- a (gain-scheduled) PI around an LTI plant, with exact input
+  delay as a whole-sample ring buffer and an actuator limit with
   conditional-integration anti-windup. The fuzzy PI and every loop with a
-  limit run here.
+  limit run here. It simulates the same continuous PI as the two paths above,
+  to their accuracy, so that every controller compared on a plant is simulated
+  alike (with ``ke = kec = 0`` the fuzzy PI is a fixed PI, and agrees with the
+  exact or delay path to well within 0.1 %): with a delay, the delay path's
+  recursion (first-order hold, trapezoidal integral, second order in dt);
+  without one, a quadratic hold through the controls of the samples before,
+  at and after each interval and an Adams-Moulton 3 integral (third order in
+  dt: on each suite and A&H plant's own grid it agrees with the exact path to
+  0.06 % on stable loops drawn from the PI box, where a digital ZOH loop was
+  up to 135 % off on the ITSE).
+  Through the hold the output at a sample depends on the control computed
+  there: one linear equation per sample, solved exactly (the scheduled gains
+  are looked up at the error the previous control would give, O(dt^2) away).
+  ``simulate_sampled(..., digital=True)`` is a digital PI at dt instead (ZOH,
+  rectangular integral): the model of a controller that really runs at that
+  rate, and an independent first-order reference in the tests.
 
 Nonlinear plants bring their own ``simulate`` (same signature as
-:func:`simulate_sampled`), built from the helpers below.
+:func:`simulate_sampled`), built from the helpers below; the grinding servo's
+PI really is digital (1 kHz), so its kernel runs :func:`pi_step` for the fixed
+and the fuzzy PI alike.
 
 Every kernel advances a block of candidates together, sample by sample, with
 the candidates in the inner loop: there is no dependency between candidates, so
@@ -585,13 +602,23 @@ def foh(A, B, dt):
 
     With ``u`` linear between samples, ``x[k+1] = Phi x[k] + Gamma0 u[k] + Gamma1 (u[k+1] - u[k])``.
     """
+    return input_moments(A, B, dt)[:3]
+
+
+def input_moments(A, B, dt):
+    """``(Phi, Gamma0, Gamma1, Gamma2)``: ``Gamma_j = int_0^dt expm(A (dt - s)) B (s/dt)^j ds``.
+
+    The input matrices of polynomial holds: an input ``u(s) = sum_j a_j (s/dt)^j`` over one
+    sample moves the state by ``sum_j Gamma_j a_j``. One ``expm`` of the augmented matrix.
+    """
     m = A.shape[0]
-    M = np.zeros((m + 2, m + 2))
+    M = np.zeros((m + 3, m + 3))
     M[:m, :m] = A * dt
     M[:m, m] = B[:, 0] * dt
     M[m, m + 1] = 1.0
+    M[m + 1, m + 2] = 1.0
     E = scipy.linalg.expm(M)
-    return np.ascontiguousarray(E[:m, :m]), np.ascontiguousarray(E[:m, m]), np.ascontiguousarray(E[:m, m + 1])
+    return tuple(np.ascontiguousarray(v) for v in (E[:m, :m], E[:m, m], E[:m, m + 1], 2.0 * E[:m, m + 2]))
 
 
 def delay_loop_polynomials(A, B, C, dt, nd):
@@ -813,19 +840,91 @@ def controller_rows(X: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.where(np.isfinite(P), P, 0.0))
 
 
-def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store) -> Simulation:
-    """Digital (scheduled) PI around the ZOH-discretised LTI plant, with delay and actuator limit."""
+# Weights (alpha, beta, gamma) of the integral I[k] = I[k-1] + dt (alpha f[k] + beta f[k-1] + gamma f[k-2]),
+# f = Ki e, at k = 0 (I[0] = 0), k = 1 and k >= 2: rectangle (digital PI), trapezoid, Adams-Moulton 3.
+RECTANGLE = ((0.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 1.0, 0.0))
+TRAPEZOID = ((0.0, 0.0, 0.0), (0.5, 0.5, 0.0), (0.5, 0.5, 0.0))
+ADAMS_MOULTON3 = ((0.0, 0.0, 0.0), (0.5, 0.5, 0.0), (5.0 / 12.0, 8.0 / 12.0, -1.0 / 12.0))
+
+
+@dataclass(frozen=True)
+class SampledRecursion:
+    """The sampled kernel's plant and integral on one grid (see :func:`sampled_recursion`).
+
+    The state part ``z`` advances as ``z[k+1] = Phi z[k] + H_now[q] w[k] + H_back[q] w[k-1]
+    + H_left w[k-nd] + H_right w[k-nd+1]`` with ``w = u + d`` and ``q = min(k, 2)``; the output
+    is ``y[k] = C z[k] + g[q] w[k]``; ``weights[q]`` are ``dt (alpha, beta, gamma)`` of the integral.
+    """
+
+    Phi: np.ndarray
+    H_now: np.ndarray  # (3, m)
+    H_back: np.ndarray  # (3, m)
+    H_left: np.ndarray  # (m,)
+    H_right: np.ndarray  # (m,)
+    g: np.ndarray  # (3,)
+    weights: np.ndarray  # (3, 3)
+
+
+def sampled_recursion(A, B, C, dt, nd, digital=False) -> SampledRecursion:
+    """The sampled kernel's recursion: a continuous PI to second or third order in dt, or a digital PI.
+
+    * continuous, no delay -- the control is interpolated between samples by a
+      quadratic through ``w[k-1], w[k], w[k+1]`` (linear over the first sample) and
+      the integral is Adams-Moulton 3: third order in dt. The output at sample k
+      depends on the control of sample k through the hold (``g != 0``).
+    * continuous, with a delay -- first-order hold between ``w[k-nd]`` and
+      ``w[k-nd+1]``, trapezoidal integral: the delay path's recursion.
+    * digital -- zero-order hold and a rectangular integral: a PI that really
+      runs at dt (first order in dt: an effective dt/2 lag).
+    """
+    Phi, G0, G1, G2 = input_moments(A, B, dt)
+    c = C[0]
+    m = len(G0)
+    zero = np.zeros(m)
+    H_now, H_back, g = np.zeros((3, m)), np.zeros((3, m)), np.zeros(3)
+    H_left, H_right = zero, zero
+    if digital:
+        weights = RECTANGLE
+        if nd == 0:
+            H_now[:] = G0
+        else:
+            H_left = G0
+    elif nd == 0:
+        weights = ADAMS_MOULTON3
+        # quadratic hold over [k, k+1] for k >= 1: w[k-1], w[k], w[k+1] weigh Q_back, Q_mid, Q_next
+        Q_back, Q_mid, Q_next = (G2 - G1) / 2.0, G0 - G2, (G1 + G2) / 2.0
+        # x[k] = z[k] + carried w[k]: nothing at k = 0, G1 from the linear first sample, then Q_next
+        carried = (zero, G1, Q_next)
+        mids = (G0 - G1, Q_mid, Q_mid)
+        for q in range(3):
+            H_now[q] = Phi @ carried[q] + mids[q]
+            H_back[q] = Q_back if q > 0 else zero
+            g[q] = c @ carried[q]
+    else:
+        weights = TRAPEZOID
+        H_left, H_right = G0 - G1, G1
+    contiguous = np.ascontiguousarray
+    return SampledRecursion(Phi=contiguous(Phi), H_now=H_now, H_back=H_back, H_left=contiguous(H_left),
+                            H_right=contiguous(H_right), g=g, weights=dt * np.array(weights))  # fmt: skip
+
+
+def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store, digital=False) -> Simulation:
+    """(Scheduled) PI around an LTI plant, with delay and actuator limit, on the sample grid.
+
+    The continuous PI ``u = Kp(t) e + I``, ``I' = Ki(t) e`` by :func:`sampled_recursion`
+    (what :func:`simulate` uses), or with ``digital=True`` a digital PI at dt.
+    """
     n = len(X)
     t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(n, n_samples, store)
     stable = finite_rows(X)
     nd = delay_in_samples(inst.delay, dt)
-    Phi, Gam = zoh(inst.A, inst.B, dt)
+    rec = sampled_recursion(inst.A, inst.B, inst.C, dt, nd, digital)
     P = controller_rows(X)
     scheduled, geometry, Tp, Ti = schedule_arrays(schedule)
     _sampled_kernel(
-        Phi, Gam, inst.C[0].copy(), P, stable, scheduled, geometry, Tp, Ti,
-        r, d, n_samples, dt, nd, float(inst.u_limit), store, Y, U, integrals,
+        rec.Phi, rec.H_now, rec.H_back, rec.H_left, rec.H_right, rec.g, rec.weights, inst.C[0].copy(), P, stable,
+        scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, float(inst.u_limit), store, Y, U, integrals,
     )  # fmt: skip
     return _result(t, integrals, stable, Y, U, r, d, store)
 
@@ -853,25 +952,43 @@ def bilinear_pair(Tp, Ti, x0, dx, y0, dy, x, y):
             Ti[i, j] * w00 + Ti[i + 1, j] * w10 + Ti[i, j + 1] * w01 + Ti[i + 1, j + 1] * w11)  # fmt: skip
 
 
+
+
+@njit(cache=True, inline="always")
+def scheduled_gains(e, e_prev, kp0, ki0, ke, kec, geometry, Tp, Ti, dt):
+    """``(Kp, Ki)`` of the scheduled PI at error ``e`` (``e_prev`` one sample earlier).
+
+    ``Kp = kp0*kp(ke*e, kec*ec)/3`` and ``Ki = ki0*ki(...)/3`` with the backward
+    difference ``ec``; the tables are centred on 3. Divisions by loop constants are
+    written as products (the compiler hoists the reciprocals).
+    """
+    ec = (e - e_prev) * (1.0 / dt)
+    mp, mi = bilinear_pair(Tp, Ti, geometry[0], geometry[1], geometry[2], geometry[3], ke * e, kec * ec)
+    return kp0 * (1.0 / 3.0) * mp, ki0 * (1.0 / 3.0) * mi
+
+
+@njit(cache=True, inline="always")
+def integrating(u, v, e):
+    """Conditional integration: the integral runs unless the output is saturated and ``e`` would drive it further."""
+    return u == v or (v > u and e < 0) or (v < u and e > 0)
+
+
 @njit(cache=True, inline="always")
 def pi_step(e, e_prev, integ, kp0, ki0, ke, kec, scheduled, geometry, Tp, Ti, dt, u_limit):
-    """One sample of the digital (scheduled) PI; returns ``(u, new integral)``.
+    """One sample of a digital (scheduled) PI at dt; returns ``(u, new integral)``.
 
-    Scheduled: ``Kp = kp0*kp(ke*e, kec*ec)/3`` and ``Ki = ki0*ki(...)/3`` (the
-    tables are centred on 3), the integral accumulates ``Ki(t) e dt`` (bumpless).
-    A fixed PI uses ``kp0, ki0``. The integral stops while the output is
-    saturated and the error would drive it further (conditional integration).
+    Scheduled: the gains of :func:`scheduled_gains`, the integral accumulates
+    ``Ki(t) e dt`` (bumpless). A fixed PI uses ``kp0, ki0``. Anti-windup by
+    :func:`integrating`. The controller of a plant whose PI really is digital
+    (the grinding servo's 1 kHz loop).
     """
     kp = kp0
     ki = ki0
-    if scheduled:  # divisions by loop constants written as products (the compiler hoists the reciprocals)
-        ec = (e - e_prev) * (1.0 / dt)
-        mp, mi = bilinear_pair(Tp, Ti, geometry[0], geometry[1], geometry[2], geometry[3], ke * e, kec * ec)
-        kp = kp0 * (1.0 / 3.0) * mp
-        ki = ki0 * (1.0 / 3.0) * mi
+    if scheduled:
+        kp, ki = scheduled_gains(e, e_prev, kp0, ki0, ke, kec, geometry, Tp, Ti, dt)
     v = kp * e + integ
     u = min(max(v, -u_limit), u_limit)
-    if u == v or (v > u and e < 0) or (v < u and e > 0):
+    if integrating(u, v, e):
         integ += ki * e * dt
     return u, integ
 
@@ -883,82 +1000,131 @@ def still_growing(late_max, last_max, amplitude):
 
 
 @njit(cache=True)
-def _sampled_kernel(Phi, Gam, c, P, stable, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, store, Y, U, out):
+def _sampled_kernel(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, stable, scheduled, geometry, Tp, Ti,
+                    r, d, n_samples, dt, nd, u_limit, store, Y, U, out):  # fmt: skip
     idx = np.flatnonzero(stable)
     for start in range(0, len(idx), BLOCK):
         rows = idx[start : start + BLOCK]
         # a literal flag lets the compiler drop the schedule lookup of a fixed PI
         if scheduled:
-            _sampled_block(Phi, Gam, c, P, rows, True, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
-                           store, Y, U, stable, out)  # fmt: skip
+            _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, rows, True, geometry, Tp, Ti,
+                           r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out)  # fmt: skip
         else:
-            _sampled_block(Phi, Gam, c, P, rows, False, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
-                           store, Y, U, stable, out)  # fmt: skip
+            _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, rows, False, geometry, Tp, Ti,
+                           r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out)  # fmt: skip
 
 
 @njit(cache=True, inline="always")
-def _sampled_block(Phi, Gam, c, P, rows, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
-                   store, Y, U, stable, out):  # fmt: skip
-    """The sampled-data loop for candidates ``rows``, samples outer and candidates inner.
+def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, rows, scheduled, geometry, Tp, Ti,
+                   r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out):  # fmt: skip
+    """The recursion of :class:`SampledRecursion` for candidates ``rows``, samples outer and candidates inner.
 
     The loops are independent, so the processor overlaps their long serial chains
     (output, error, table lookup, control, state); each candidate's arithmetic is
     that of a one-candidate run. A diverged loop stops being updated.
+
+    Per sample: the output without this sample's control, ``y0 = c z``; the control
+    ``u = sat(v)``, ``v = K e + base`` (``K = Kp + dt alpha Ki``, ``base`` the integral
+    without this sample), and the error ``e = r - y0 - g (u + d)``, solved together:
+    ``v = (K e0 + base)/(1 + K g)``. The scheduled gains are looked up at the error
+    the previous control would give (it differs from the final one by O(dt^2)).
+    A sample whose output is saturated with the error driving it further adds no
+    ``Ki e`` to the integral (conditional integration). A loop with ``1 + K g <= 0``
+    (gains far beyond any box) counts as diverged.
     """
     n = len(rows)
     m = Phi.shape[0]
     amplitude = max(abs(r), abs(d), 1e-12)
     window = max(n_samples // 10, 1)
-    x = np.zeros((m, n))
-    xn = np.empty((m, n))
-    buf = np.zeros((max(nd, 1), n))
-    pos = 0
+    z = np.zeros((m, n))
+    zn = np.empty((m, n))
+    ring = nd + 1  # holds w[k - nd] .. w[k], w = u + d
+    buf = np.zeros((ring, n))
+    head = tail = 0
     integ = np.zeros(n)
-    e_prev = np.full(n, r)
+    f1 = np.zeros(n)  # Ki e of the last two samples (0 where the integral was held)
+    f2 = np.zeros(n)
+    e_prev = np.zeros(n)
+    w_now = np.zeros(n)
+    w_back = np.zeros(n)
+    left = np.zeros(n)
+    right = np.zeros(n)
     acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
     late_max = np.zeros(n)
     last_max = np.zeros(n)
     alive = np.ones(n, dtype=np.bool_)
     for k in range(n_samples):
-        w = trapezoid_weight(k, n_samples, dt)
+        wk = trapezoid_weight(k, n_samples, dt)
         tk = k * dt
+        q = min(k, 2)
+        gk = g[q]
+        alpha, beta, gamma = weights[q, 0], weights[q, 1], weights[q, 2]
         for i in range(n):
             if not alive[i]:
                 continue
-            y = 0.0
+            y0 = 0.0
             for j in range(m):
-                y += c[j] * x[j, i]
-            if not (abs(y) < DIVERGENCE * amplitude):
+                y0 += c[j] * z[j, i]
+            e0 = r - y0 - gk * d
+            row = rows[i]
+            kp = P[row, 0]
+            ki = P[row, 1]
+            if scheduled:
+                e_pred = e0 - gk * (w_now[i] - d)  # the error if the control stayed where it was
+                kp, ki = scheduled_gains(e_pred, e_prev[i] if k > 0 else e_pred, kp, ki, P[row, 2], P[row, 3],
+                                         geometry, Tp, Ti, dt)  # fmt: skip
+            base = integ[i] + beta * f1[i] + gamma * f2[i]
+            gain = kp + alpha * ki
+            den = 1.0 + gain * gk
+            v = (gain * e0 + base) / den
+            u = min(max(v, -u_limit), u_limit)
+            e = e0 - gk * u
+            if u != v:
+                v = gain * e + base
+            y = r - e
+            if not (abs(y) < DIVERGENCE * amplitude and den > 0.0):
                 alive[i] = False
                 continue
-            e = r - y
-            ae = accumulate(acc, i, w, tk, e)
+            ae = accumulate(acc, i, wk, tk, e)
             # written out, not a helper: an inline helper for these four lines doubled the kernel's cost
             if k >= n_samples - window:
                 last_max[i] = max(last_max[i], ae)
             elif k >= n_samples - 2 * window:
                 late_max[i] = max(late_max[i], ae)
-            row = rows[i]
-            u, integ[i] = pi_step(e, e_prev[i] if k > 0 else e, integ[i], P[row, 0], P[row, 1], P[row, 2], P[row, 3],
-                                  scheduled, geometry, Tp, Ti, dt, u_limit)  # fmt: skip
+            f = ki * e if integrating(u, v, e) else 0.0
+            integ[i] = base + alpha * f
+            f2[i] = f1[i]
+            f1[i] = f
             if store:
                 Y[row, k] = y
                 U[row, k] = u
-            if nd > 0:
-                u_in = buf[pos, i]
-                buf[pos, i] = u + d
-            else:
-                u_in = u + d
-            for a in range(m):
-                v = Gam[a] * u_in
-                for b in range(m):
-                    v += Phi[a, b] * x[b, i]
-                xn[a, i] = v
-            for a in range(m):
-                x[a, i] = xn[a, i]
+            w_back[i] = w_now[i]
+            w_now[i] = u + d
             e_prev[i] = e
+            if nd > 0:
+                buf[head, i] = w_now[i]
         if nd > 0:
-            pos = pos + 1 if pos + 1 < nd else 0
+            # the plant sees w(t - delay): zero before the delay, then linear between w[k-nd] and w[k-nd+1]
+            if k >= nd:
+                nxt = tail + 1 if tail + 1 < ring else 0
+                for i in range(n):
+                    left[i] = buf[tail, i]
+                    right[i] = buf[nxt, i]
+                tail = nxt
+            head = head + 1 if head + 1 < ring else 0
+        for i in range(n):
+            if not alive[i]:
+                continue
+            for a in range(m):
+                if nd > 0:
+                    v = H_left[a] * left[i] + H_right[a] * right[i]
+                else:
+                    v = H_now[q, a] * w_now[i] + H_back[q, a] * w_back[i]
+                for b in range(m):
+                    v += Phi[a, b] * z[b, i]
+                zn[a, i] = v
+            for a in range(m):
+                z[a, i] = zn[a, i]
     for i in range(n):
         if not alive[i] or still_growing(late_max[i], last_max[i], amplitude):
             stable[rows[i]] = False

@@ -138,8 +138,8 @@ def table_lookup(T: np.ndarray, x0: float, dx: float, y0: float, dy: float, x: f
                  + T[i, j + 1] * (1 - ax) * ay + T[i + 1, j + 1] * ax * ay)  # fmt: skip
 
 
-def scheduled_pi(e, e_prev, integral, x, schedule, dt, u_limit):
-    """One sample of the digital PI (gain-scheduled when ``schedule`` is given); ``(u, new integral)``."""
+def scheduled_gains(e, e_prev, x, schedule, dt):
+    """``(Kp, Ki)`` of the PI ``x`` at error ``e`` (gain-scheduled when ``schedule`` is given)."""
     kp, ki = x[0], x[1]
     if schedule is not None:
         (e0, e1), (c0, c1) = schedule.e_range, schedule.ec_range
@@ -148,6 +148,12 @@ def scheduled_pi(e, e_prev, integral, x, schedule, dt, u_limit):
         E, EC = x[2] * e, x[3] * (e - e_prev) / dt
         kp = kp * table_lookup(schedule.kp_table, *grid, E, EC) / 3.0
         ki = ki * table_lookup(schedule.ki_table, *grid, E, EC) / 3.0
+    return kp, ki
+
+
+def scheduled_pi(e, e_prev, integral, x, schedule, dt, u_limit):
+    """One sample of the digital PI (gain-scheduled when ``schedule`` is given); ``(u, new integral)``."""
+    kp, ki = scheduled_gains(e, e_prev, x, schedule, dt)
     v = kp * e + integral
     u = min(max(v, -u_limit), u_limit)
     if u == v or (v > u and e < 0) or (v < u and e > 0):  # conditional integration
@@ -156,19 +162,36 @@ def scheduled_pi(e, e_prev, integral, x, schedule, dt, u_limit):
 
 
 def sampled_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
-    """The fuzzy PI around the ZOH plant (no delay here), one sample at a time."""
+    """The fuzzy PI as a continuous controller (no delay, no limit here), one sample at a time.
+
+    The plant input between samples is the quadratic through ``u[k-1], u[k], u[k+1]``
+    (linear over the first sample), the integral Adams-Moulton 3; ``u[k+1]``, which the
+    output at ``k+1`` depends on through that hold, solves a linear equation.
+    """
     from bench.fuzzy import paper_schedule
 
     schedule = paper_schedule()
-    Phi, Gam = engine.zoh(inst.A, inst.B, dt)
+    Phi, G0, G1, G2 = engine.input_moments(inst.A, inst.B, dt)
     c = inst.C[0]
     state = np.zeros(len(Phi))
-    e = np.zeros(n_samples)
-    integral = 0.0
-    for k in range(n_samples):
-        e[k] = 1.0 - c @ state
-        u, integral = scheduled_pi(e[k], e[k - 1] if k > 0 else e[k], integral, x, schedule, dt, inst.u_limit)
-        state = Phi @ state + Gam * u
+    e, u, f = np.zeros(n_samples), np.zeros(n_samples), np.zeros(n_samples)  # f = Ki e
+    kp, ki = scheduled_gains(1.0, 1.0, x, schedule, dt)
+    e[0], u[0], f[0], integral = 1.0, kp, ki, 0.0
+    for k in range(n_samples - 1):
+        if k == 0:  # linear over the first sample, trapezoidal first step of the integral
+            known, ahead, weights = Phi @ state + (G0 - G1) * u[0], G1, (0.5, 0.5, 0.0)
+        else:
+            known = Phi @ state + (G2 - G1) / 2.0 * u[k - 1] + (G0 - G2) * u[k]
+            ahead, weights = (G1 + G2) / 2.0, (5.0 / 12.0, 8.0 / 12.0, -1.0 / 12.0)
+        y_known, g = c @ known, c @ ahead
+        kp, ki = scheduled_gains(1.0 - y_known - g * u[k], e[k], x, schedule, dt)  # at the error if u stayed at u[k]
+        base = integral + dt * (weights[1] * f[k] + weights[2] * (f[k - 1] if k > 0 else 0.0))
+        gain = kp + dt * weights[0] * ki
+        u[k + 1] = (gain * (1.0 - y_known) + base) / (1.0 + gain * g)
+        e[k + 1] = 1.0 - y_known - g * u[k + 1]
+        f[k + 1] = ki * e[k + 1]
+        integral = base + dt * weights[0] * f[k + 1]
+        state = known + ahead * u[k + 1]
     return trapezoid_itse(np.arange(n_samples) * dt, e)
 
 

@@ -55,7 +55,8 @@ def test_in_permanent_contact_it_is_the_engines_sampled_loop_on_the_linear_model
                            u_limit=inst.u_limit)  # fmt: skip
     X = np.array([inst.hand_gains, [0.1, 10.0]])
     ours = engine.simulate(inst, X, store=True)
-    ref = engine.simulate(linear, X, store=True)
+    n_samples = int(round(inst.horizon / inst.dt)) + 1  # the servo's PI is digital (1 kHz): the engine's digital loop
+    ref = engine.simulate_sampled(linear, X, schedule=None, n_samples=n_samples, dt=inst.dt, r=1.0, d=0.0, store=True, digital=True)
     assert np.all(ours.y >= 0.0)  # never lost contact, so the comparison is of one linear system
     np.testing.assert_allclose(ours.u, ref.u, rtol=1e-9, atol=1e-12)
 

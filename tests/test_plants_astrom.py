@@ -28,7 +28,7 @@ def control_reference(inst, kp, ki, dt):
 def fine_delay_reference(inst, X, *, scenario="servo"):
     """Integrals of the continuous loop with a delay, independent of the delay path.
 
-    The digital PI + ZOH kernel (first order in dt) on grids of delay/2000 and
+    The digital PI + ZOH recursion (first order in dt) on grids of delay/2000 and
     delay/4000, Richardson-extrapolated to second order.
     """
     r, d = engine.SCENARIOS[scenario]
@@ -36,7 +36,7 @@ def fine_delay_reference(inst, X, *, scenario="servo"):
     for nd in (2000, 4000):
         dt = inst.delay / nd
         n = int(round(inst.horizon / dt)) + 1
-        out.append(engine.simulate_sampled(inst, X, schedule=None, n_samples=n, dt=dt, r=r, d=d, store=False).integrals)
+        out.append(engine.simulate_sampled(inst, X, schedule=None, n_samples=n, dt=dt, r=r, d=d, store=False, digital=True).integrals)
     return 2.0 * out[1] - out[0]
 
 

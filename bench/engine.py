@@ -863,6 +863,7 @@ class SampledRecursion:
     H_right: np.ndarray  # (m,)
     g: np.ndarray  # (3,)
     weights: np.ndarray  # (3, 3)
+    bdf2: bool  # the scheduled PI's rate of change of error to second order (else the backward difference)
 
 
 def sampled_recursion(A, B, C, dt, nd, digital=False) -> SampledRecursion:
@@ -905,7 +906,7 @@ def sampled_recursion(A, B, C, dt, nd, digital=False) -> SampledRecursion:
         H_left, H_right = G0 - G1, G1
     contiguous = np.ascontiguousarray
     return SampledRecursion(Phi=contiguous(Phi), H_now=H_now, H_back=H_back, H_left=contiguous(H_left),
-                            H_right=contiguous(H_right), g=g, weights=dt * np.array(weights))  # fmt: skip
+                            H_right=contiguous(H_right), g=g, weights=dt * np.array(weights), bdf2=not digital)  # fmt: skip
 
 
 def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store, digital=False) -> Simulation:
@@ -923,7 +924,7 @@ def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store, digital=F
     P = controller_rows(X)
     scheduled, geometry, Tp, Ti = schedule_arrays(schedule)
     _sampled_kernel(
-        rec.Phi, rec.H_now, rec.H_back, rec.H_left, rec.H_right, rec.g, rec.weights, inst.C[0].copy(), P, stable,
+        rec.Phi, rec.H_now, rec.H_back, rec.H_left, rec.H_right, rec.g, rec.weights, rec.bdf2, inst.C[0].copy(), P, stable,
         scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, float(inst.u_limit), store, Y, U, integrals,
     )  # fmt: skip
     return _result(t, integrals, stable, Y, U, r, d, store)
@@ -1000,22 +1001,22 @@ def still_growing(late_max, last_max, amplitude):
 
 
 @njit(cache=True)
-def _sampled_kernel(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, stable, scheduled, geometry, Tp, Ti,
+def _sampled_kernel(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, stable, scheduled, geometry, Tp, Ti,
                     r, d, n_samples, dt, nd, u_limit, store, Y, U, out):  # fmt: skip
     idx = np.flatnonzero(stable)
     for start in range(0, len(idx), BLOCK):
         rows = idx[start : start + BLOCK]
         # a literal flag lets the compiler drop the schedule lookup of a fixed PI
         if scheduled:
-            _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, rows, True, geometry, Tp, Ti,
+            _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, rows, True, geometry, Tp, Ti,
                            r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out)  # fmt: skip
         else:
-            _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, rows, False, geometry, Tp, Ti,
+            _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, rows, False, geometry, Tp, Ti,
                            r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out)  # fmt: skip
 
 
 @njit(cache=True, inline="always")
-def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, rows, scheduled, geometry, Tp, Ti,
+def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, rows, scheduled, geometry, Tp, Ti,
                    r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out):  # fmt: skip
     """The recursion of :class:`SampledRecursion` for candidates ``rows``, samples outer and candidates inner.
 
@@ -1045,6 +1046,7 @@ def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, rows, 
     f1 = np.zeros(n)  # Ki e of the last two samples (0 where the integral was held)
     f2 = np.zeros(n)
     e_prev = np.zeros(n)
+    e_prev2 = np.zeros(n)
     w_now = np.zeros(n)
     w_back = np.zeros(n)
     left = np.zeros(n)
@@ -1071,8 +1073,12 @@ def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, rows, 
             ki = P[row, 1]
             if scheduled:
                 e_pred = e0 - gk * (w_now[i] - d)  # the error if the control stayed where it was
-                kp, ki = scheduled_gains(e_pred, e_prev[i] if k > 0 else e_pred, kp, ki, P[row, 2], P[row, 3],
-                                         geometry, Tp, Ti, dt)  # fmt: skip
+                # de/dt at this sample: second order, (3 e - 4 e1 + e2)/(2 dt) = (e - e_back)/dt, or backward
+                if bdf2 and k > 1:
+                    e_back = 2.0 * e_prev[i] - 0.5 * (e_pred + e_prev2[i])
+                else:
+                    e_back = e_prev[i] if k > 0 else e_pred
+                kp, ki = scheduled_gains(e_pred, e_back, kp, ki, P[row, 2], P[row, 3], geometry, Tp, Ti, dt)
             base = integ[i] + beta * f1[i] + gamma * f2[i]
             gain = kp + alpha * ki
             den = 1.0 + gain * gk
@@ -1100,6 +1106,7 @@ def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, c, P, rows, 
                 U[row, k] = u
             w_back[i] = w_now[i]
             w_now[i] = u + d
+            e_prev2[i] = e_prev[i]
             e_prev[i] = e
             if nd > 0:
                 buf[head, i] = w_now[i]

@@ -165,8 +165,9 @@ def sampled_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
     """The fuzzy PI as a continuous controller (no delay, no limit here), one sample at a time.
 
     The plant input between samples is the quadratic through ``u[k-1], u[k], u[k+1]``
-    (linear over the first sample), the integral Adams-Moulton 3; ``u[k+1]``, which the
-    output at ``k+1`` depends on through that hold, solves a linear equation.
+    (linear over the first sample), the integral Adams-Moulton 3, the rate of change of
+    error the second-order backward difference; ``u[k+1]``, which the output at ``k+1``
+    depends on through that hold, solves a linear equation.
     """
     from bench.fuzzy import paper_schedule
 
@@ -184,7 +185,8 @@ def sampled_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
             known = Phi @ state + (G2 - G1) / 2.0 * u[k - 1] + (G0 - G2) * u[k]
             ahead, weights = (G1 + G2) / 2.0, (5.0 / 12.0, 8.0 / 12.0, -1.0 / 12.0)
         y_known, g = c @ known, c @ ahead
-        kp, ki = scheduled_gains(1.0 - y_known - g * u[k], e[k], x, schedule, dt)  # at the error if u stayed at u[k]
+        e_pred = 1.0 - y_known - g * u[k]  # the gains at the error if u stayed at u[k], its rate by BDF2
+        kp, ki = scheduled_gains(e_pred, 2.0 * e[k] - 0.5 * (e_pred + e[k - 1]) if k > 0 else e[k], x, schedule, dt)
         base = integral + dt * (weights[1] * f[k] + weights[2] * (f[k - 1] if k > 0 else 0.0))
         gain = kp + dt * weights[0] * ki
         u[k + 1] = (gain * (1.0 - y_known) + base) / (1.0 + gain * g)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench import engine
-from bench.fuzzy import infer
+from bench.fuzzy import default_scaling, fuzzy_box, infer, paper_schedule
 from bench.registry import make_plant
 from bench.suite import DEFAULT_SUITE, expand
 
@@ -52,3 +52,18 @@ def test_sampled_path_with_a_fixed_pi_is_the_fixed_pi_path(spec):
         sampled = engine.simulate_sampled(inst, X, schedule=None, n_samples=n_samples, dt=inst.dt, r=r, d=d, store=False)
         assert sampled.stable.all()
         np.testing.assert_allclose(sampled.integrals, fixed.integrals, rtol=TOLERANCE, err_msg=scenario)
+
+
+@pytest.mark.parametrize("spec", ["stepper", "ah-lag:n=4", "ah-fotd:T=1", "ah-osc:w0=2", "ah-int:n=1"])
+def test_a_scheduled_pi_is_simulated_to_within_two_percent_of_a_four_times_finer_grid(spec):
+    # no exact reference for a scheduled loop: its own simulation on dt/4 (the digital ZOH loop at dt
+    # is 5-135 % off on these candidates)
+    inst = make_plant(spec).instance()
+    lo, hi = fuzzy_box(inst)
+    X = np.vstack([[*inst.hand_gains, *default_scaling(inst)], np.random.default_rng(0).uniform(lo, hi, size=(30, 4))])
+    X = X[engine.simulate(inst, X, controller="fuzzy-pi").stable][:5]
+    n_samples = int(round(inst.horizon / inst.dt)) + 1
+    coarse, fine = (engine.simulate_sampled(inst, X, schedule=paper_schedule(), n_samples=(n_samples - 1) * M + 1,
+                                            dt=inst.dt / M, r=1.0, d=0.0, store=False).integrals for M in (1, 4))  # fmt: skip
+    assert len(X) == 5
+    np.testing.assert_allclose(coarse, fine, rtol=2e-2)

@@ -11,6 +11,7 @@ import control
 import numpy as np
 import pytest
 
+from bench import engine
 from bench.cli import main
 from bench.contracts import PlantInstance
 from bench.errors import NotApplicable
@@ -225,12 +226,33 @@ def test_differential_evolution_shrinks_its_population_to_a_small_budget(stepper
     assert [len(X) for X in problem.seen] == [12]
 
 
-def test_nelder_mead_starts_at_the_box_centre_and_stops_at_the_budget():
-    problem = Recording(fopdt_plant(), budget=40)
+def test_nelder_mead_starts_from_the_best_point_of_its_design_and_stops_at_the_budget():
+    problem = Recording(fopdt_plant(), budget=64)
     result = NelderMead().tune(problem, rng())
-    np.testing.assert_array_equal(problem.seen[0], [[2.5, 1.0]])
-    assert all(len(X) == 1 for X in problem.seen) and result.n_evals == 40
-    assert result.cost < Problem(fopdt_plant(), budget=1).evaluate([[2.5, 1.0]])[0]
+    lo, hi = problem.bounds
+    np.testing.assert_allclose(problem.seen[0], cell_centres(lo, hi, (4, 4)))  # the 4 x 4 design, one batch
+    design_costs = Problem(fopdt_plant(), budget=16).evaluate(problem.seen[0])
+    best = problem.seen[0][np.argmin(design_costs)]
+    first_vertex = problem.seen[1][0]  # the simplex around the best design point, one step of 1/8 of the box
+    assert np.count_nonzero(first_vertex != best) == 1
+    np.testing.assert_allclose(np.abs(first_vertex - best).max(), (hi - lo)[first_vertex != best] / 8)
+    assert all(len(X) == 1 for X in problem.seen[1:]) and result.n_evals == 64
+    assert result.cost < design_costs.min()
+
+
+@pytest.mark.parametrize("spec", ["ah-fotd:T=1", "ah-nmp:a=1", "ah-osc:w0=2", "ah-sotd:T=1"])
+def test_nelder_mead_finds_a_stable_controller_where_the_box_centre_is_unstable(spec):
+    from bench.registry import make_plant
+
+    plant = make_plant(spec)
+    nominal = plant.instance()
+    assert not engine.simulate(nominal, [np.mean(nominal.bounds, axis=0)]).stable[0]
+    for seed in range(5):
+        inst = plant.instance(np.random.default_rng(seed))
+        problem = Problem(inst, budget=100)
+        result = run_tuner(NelderMead(), problem, rng(seed))
+        assert result.status == "ok" and result.n_evals <= 100
+        assert np.isfinite(result.cost) and engine.simulate(inst, [result.controller.values]).stable[0]
 
 
 @pytest.mark.parametrize("tuner", [OptunaTPE(), OptunaCMAES()])

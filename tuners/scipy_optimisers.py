@@ -14,6 +14,7 @@ import scipy.optimize
 
 from bench.contracts import Tuner
 from bench.errors import NotApplicable
+from tuners.sampling import cell_centres
 from tuners.search import BudgetSpent, budgeted
 
 # scipy's differential_evolution refuses populations smaller than this
@@ -72,31 +73,60 @@ class DifferentialEvolution(Tuner):
 
 
 class NelderMead(Tuner):
-    """scipy's Nelder-Mead simplex from the centre of the box, within the box.
+    """scipy's Nelder-Mead simplex from the best point of a small grid design, within the box.
 
-    Works in the unit cube (scipy's initial simplex steps 5 % of each
-    coordinate, so the centre 0.5 gives steps of 2.5 % of each box width).
+    Works in the unit cube. A simplex that starts where every vertex is an
+    unstable loop (infinite cost) never moves, and the box centre is such a
+    point on several plants, so the search first evaluates the centres of a
+    regular grid of ``design_points`` cells per axis (one batch, counted in the
+    budget; fewer per axis when the grid would take more than a quarter of the
+    budget) and starts the simplex at the best of them, with edges of half a
+    cell towards the box's interior. Deterministic: the design does not depend
+    on the seed. The design is not evaluated twice.
 
     Parameters
     ----------
     adaptive : bool
         scipy's dimension-adapted coefficients.
+    design_points : int
+        Grid cells per axis of the initial design (1: start at the box centre).
     """
 
     name = "nelder-mead"
     stochastic = False
 
-    def __init__(self, *, adaptive: bool = False) -> None:
+    def __init__(self, *, adaptive: bool = False, design_points: int = 4) -> None:
         self.adaptive = adaptive
+        self.design_points = design_points
+
+    def design(self, dim: int, budget: int) -> np.ndarray:
+        """The initial design in the unit cube: cell centres of the largest grid within a quarter of the budget."""
+        per_axis = max(1, int(self.design_points))
+        while per_axis > 1 and per_axis**dim > budget // 4:
+            per_axis -= 1
+        return cell_centres(np.zeros(dim), np.ones(dim), (per_axis,) * dim), per_axis
 
     def tune(self, problem, rng):
         objective = budgeted(problem, unit=True)
+        Z, per_axis = self.design(problem.dim, problem.remaining)
+        costs = objective(Z)
+        known = {tuple(z): c for z, c in zip(Z, costs)}
+        start = Z[int(np.argmin(costs))]  # the first of equals: argmin of all-inf is the first cell
+        step = 0.5 / per_axis
+        simplex = np.vstack([start] + [start + np.eye(problem.dim)[j] * (step if start[j] <= 0.5 else -step)
+                                       for j in range(problem.dim)])  # fmt: skip
+
+        def cost(z):
+            hit = known.pop(tuple(z), None)
+            return hit if hit is not None else objective(z[None])[0]
+
         with np.errstate(invalid="ignore"), contextlib.suppress(BudgetSpent):
             scipy.optimize.minimize(
-                lambda z: objective(z[None])[0],
-                x0=np.full(problem.dim, 0.5),
+                cost,
+                x0=start,
                 method="Nelder-Mead",
                 bounds=[(0.0, 1.0)] * problem.dim,
-                options={"maxfev": problem.remaining, "xatol": 0.0, "fatol": 0.0, "adaptive": self.adaptive},
-            )
+                options={"maxfev": problem.remaining + 1, "xatol": 0.0, "fatol": 0.0, "adaptive": self.adaptive,
+                         "initial_simplex": simplex},
+            )  # fmt: skip
         return problem.result()

@@ -85,28 +85,88 @@ def cmd_list(args) -> int:
 
 
 def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario) -> dict:
-    """The JSON record of ``evaluate``: plant, gains, window, every metric."""
+    """The JSON record of ``evaluate``: plant, controller family and its parameters by name, window, every metric."""
     from bench.margins import margin_record
     from bench.metrics import evaluate_controller
 
-    record = {"plant": spec, "kp": controller.kp, "ki": controller.ki, "scenario": scenario,
+    record = {"plant": spec, "controller": controller.kind, **controller.as_dict(), "scenario": scenario,
               "horizon": inst.horizon if horizon is None else horizon, "dt": inst.dt if dt is None else dt}  # fmt: skip
     record.update(evaluate_controller(inst, controller, horizon=horizon, dt=dt, scenario=scenario))
     record.update(margin_record(inst, controller))
     return record
 
 
-def cmd_evaluate(args) -> int:
+def controller_names(kind: str) -> tuple[str, ...]:
+    """The parameter names of controller family ``kind`` (a one-line error for an unknown one)."""
+    from bench.contracts import CONTROLLER_PARAMS
+
+    if kind not in CONTROLLER_PARAMS:
+        raise UsageError(f"unknown controller {kind!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
+    return CONTROLLER_PARAMS[kind]
+
+
+def parse_controller(kind: str, gains: str):
+    """``--controller KIND --gains NAME=VALUE,...`` as a :class:`~bench.contracts.Controller`.
+
+    The names are the family's in :data:`bench.contracts.CONTROLLER_PARAMS`, each
+    given once, every one of them; values are finite and >= 0. A family added there
+    is parsed without any change here.
+
+    Examples
+    --------
+    >>> parse_controller("fuzzy-pi", "kp=20,ki=40,ke=3,kec=0.008").as_dict()
+    {'kp': 20.0, 'ki': 40.0, 'ke': 3.0, 'kec': 0.008}
+    """
     from bench.contracts import Controller
+
+    names = controller_names(kind)
+    values: dict[str, float] = {}
+    for item in gains.split(","):
+        name, sep, text = (part.strip() for part in item.partition("="))
+        if not sep or not name or not text:
+            raise UsageError(f"malformed item {item.strip()!r} in --gains {gains!r}; expected NAME=VALUE,...")
+        if name not in names:
+            raise UsageError(f"unknown gain {name!r} for controller {kind!r}; valid: {', '.join(names)}")
+        if name in values:
+            raise UsageError(f"gain {name!r} given twice in --gains {gains!r}")
+        try:
+            values[name] = nonnegative(text)
+        except argparse.ArgumentTypeError as exc:
+            raise UsageError(f"--gains {name}: {exc}") from None
+    missing = [name for name in names if name not in values]
+    if missing:
+        raise UsageError(f"controller {kind!r} needs {', '.join(names)}; --gains lacks {', '.join(missing)}")
+    return Controller(kind, tuple(values[name] for name in names))
+
+
+def controller_from_args(args):
+    """The controller of ``evaluate``: ``--kp/--ki`` (a PI) or ``--controller KIND --gains ...``."""
+    from bench.contracts import Controller
+
+    shorthand = [flag for flag, value in (("--kp", args.kp), ("--ki", args.ki)) if value is not None]
+    if args.gains is not None:
+        if shorthand:
+            raise UsageError(f"give {' and '.join(shorthand)} or --gains, not both")
+        return parse_controller(args.controller, args.gains)
+    if args.controller != "pi":
+        names = ",".join(f"{name}=..." for name in controller_names(args.controller))
+        raise UsageError(f"--controller {args.controller} needs --gains {names} (--kp/--ki are the PI shorthand)")
+    if len(shorthand) < 2:
+        lacking = "--ki" if shorthand == ["--kp"] else "--kp" if shorthand else "--kp and --ki"
+        raise UsageError(f"a PI needs --kp and --ki (or --gains kp=...,ki=...): {lacking} missing")
+    return Controller("pi", (args.kp, args.ki))
+
+
+def cmd_evaluate(args) -> int:
     from bench.registry import make_plant
 
+    controller = controller_from_args(args)
     plant = make_plant(args.plant)
     inst = plant.instance()
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
     try:
-        record = evaluation_record(plant.spec, inst, Controller("pi", (args.kp, args.ki)),
-                                   horizon=args.horizon, dt=args.dt, scenario=args.scenario)  # fmt: skip
+        record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario)
     except ValueError as exc:  # e.g. a dt that does not divide the plant's delay
         raise UsageError(str(exc)) from None
     if args.json:
@@ -268,7 +328,8 @@ def cmd_tune(args) -> int:
         print_record({k: v for k, v in record.items() if k not in ("params", "controller", "extra", "metrics")})
         if record["metrics"]:
             print("metrics:")
-            print_record({k: v for k, v in record["metrics"].items() if k not in ("plant", "kp", "ki", "scenario")})
+            shown = ("plant", "scenario", "controller", *record["controller"])  # already in the record above
+            print_record({k: v for k, v in record["metrics"].items() if k not in shown})
     return 1 if record["status"] == "error" else 0
 
 
@@ -286,10 +347,12 @@ def build_parser() -> Parser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_list)
 
-    p = sub.add_parser("evaluate", help="metrics of a PI controller on a plant")
+    p = sub.add_parser("evaluate", help="metrics of a controller on a plant")
     p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")
-    p.add_argument("--kp", required=True, type=nonnegative)
-    p.add_argument("--ki", required=True, type=nonnegative)
+    p.add_argument("--controller", default="pi", metavar="KIND", help="controller family: pi (default), fuzzy-pi")
+    p.add_argument("--gains", metavar="NAME=VALUE,...", help="the family's parameters, e.g. kp=20,ki=40,ke=3,kec=0.008")
+    p.add_argument("--kp", type=nonnegative, help="PI shorthand: --kp KP --ki KI")
+    p.add_argument("--ki", type=nonnegative)
     p.add_argument("--horizon", type=positive)
     p.add_argument("--dt", type=positive)
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])

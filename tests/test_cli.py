@@ -31,6 +31,29 @@ def test_evaluate_json_matches_an_independent_fine_grid_computation(capsys, step
     np.testing.assert_allclose(ours, reference, rtol=5e-3)
 
 
+def test_evaluate_a_fuzzy_pi_names_its_four_parameters_and_is_the_engines_result(capsys, stepper):
+    from bench import engine
+
+    code, out, err = run(capsys, "evaluate", "--plant", "stepper", "--controller", "fuzzy-pi",
+                         "--gains", "kp=20, ki=40,ke=3,kec=0.008", "--json")  # fmt: skip
+    assert code == 0 and err == ""
+    record = json.loads(out)
+    assert record["controller"] == "fuzzy-pi"
+    assert {k: record[k] for k in ("kp", "ki", "ke", "kec")} == {"kp": 20.0, "ki": 40.0, "ke": 3.0, "kec": 0.008}
+    expected = engine.simulate(stepper, [[20.0, 40.0, 3.0, 0.008]], controller="fuzzy-pi").integrals[0]
+    assert [record[k] for k in ("ISE", "IAE", "ITAE", "ITSE")] == expected.tolist()
+    assert record["Ms"] is None  # margins are those of a fixed PI only
+    pi = json.loads(run(capsys, "evaluate", "--plant", "stepper", "--kp", "20", "--ki", "40", "--json")[1])
+    assert record["ITSE"] != pi["ITSE"]
+
+
+def test_gains_of_a_pi_are_the_kp_ki_shorthand(capsys):
+    short = json.loads(run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "0.5", "--ki", "0.4", "--json")[1])
+    named = json.loads(run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--controller", "pi", "--gains", "ki=0.4,kp=0.5",
+                           "--json")[1])  # fmt: skip
+    assert named == short and short["controller"] == "pi" and "ke" not in short
+
+
 def test_evaluate_table_is_readable(capsys):
     code, out, _ = run(capsys, "evaluate", "--plant", "stepper:R=9", "--kp", "20", "--ki", "40")
     assert code == 0
@@ -55,6 +78,20 @@ def test_list_json_names_the_builtins(capsys):
     (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--dt", "0.5", "--horizon", "0.1"], ["--dt"]),
     (["evaluate", "--plant", "stepper", "--kp", "1"], ["--ki"]),
     (["frobnicate"], ["invalid choice"]),
+    (["evaluate", "--plant", "stepper"], ["--kp and --ki", "missing"]),
+    (["evaluate", "--plant", "stepper", "--controller", "fuzzy", "--gains", "kp=1"], ["unknown controller 'fuzzy'", "fuzzy-pi"]),
+    (["evaluate", "--plant", "stepper", "--controller", "fuzzy-pi", "--gains", "kp=20,ki=40,ke=3,kc=1"],
+     ["unknown gain 'kc'", "valid: kp, ki, ke, kec"]),
+    (["evaluate", "--plant", "stepper", "--controller", "fuzzy-pi", "--gains", "kp=20,ki=40,ke=3"], ["lacks kec"]),
+    (["evaluate", "--plant", "stepper", "--controller", "fuzzy-pi", "--gains", "kp=20,ki=40,ke=3,kec=inf"],
+     ["--gains kec", "finite"]),
+    (["evaluate", "--plant", "stepper", "--controller", "fuzzy-pi", "--gains", "kp=20,ki=nan,ke=3,kec=1"], ["--gains ki"]),
+    (["evaluate", "--plant", "stepper", "--controller", "fuzzy-pi", "--gains", "kp=20,ki=40,ke=-3,kec=1"], [">= 0"]),
+    (["evaluate", "--plant", "stepper", "--controller", "fuzzy-pi", "--gains", "kp=20,kp=40,ke=3,kec=1"], ["twice"]),
+    (["evaluate", "--plant", "stepper", "--controller", "fuzzy-pi", "--gains", "kp=20,ki,ke=3,kec=1"], ["malformed"]),
+    (["evaluate", "--plant", "stepper", "--controller", "fuzzy-pi", "--kp", "1", "--ki", "1"],
+     ["--gains kp=...,ki=...,ke=...,kec=..."]),
+    (["evaluate", "--plant", "stepper", "--kp", "1", "--gains", "kp=1,ki=1"], ["--kp or --gains, not both"]),
 ])  # fmt: skip
 def test_bad_input_is_one_line_and_exit_2(capsys, argv, words):
     code, out, err = run(capsys, *argv)

@@ -28,7 +28,8 @@ Three kernels serve every LTI plant:
   at and after each interval and an Adams-Moulton 3 integral (third order in
   dt: on each suite and A&H plant's own grid it agrees with the exact path to
   0.06 % on stable loops drawn from the PI box, where a digital ZOH loop was
-  up to 135 % off on the ITSE).
+  up to 135 % off). The fuzzy PI's rate of change of error is then the
+  second-order backward difference ``(3 e[k] - 4 e[k-1] + e[k-2])/(2 dt)``.
   Through the hold the output at a sample depends on the control computed
   there: one linear equation per sample, solved exactly (the scheduled gains
   are looked up at the error the previous control would give, O(dt^2) away).
@@ -957,11 +958,12 @@ def bilinear_pair(Tp, Ti, x0, dx, y0, dy, x, y):
 
 @njit(cache=True, inline="always")
 def scheduled_gains(e, e_prev, kp0, ki0, ke, kec, geometry, Tp, Ti, dt):
-    """``(Kp, Ki)`` of the scheduled PI at error ``e`` (``e_prev`` one sample earlier).
+    """``(Kp, Ki)`` of the scheduled PI at error ``e``, its rate of change ``ec = (e - e_prev)/dt``.
 
-    ``Kp = kp0*kp(ke*e, kec*ec)/3`` and ``Ki = ki0*ki(...)/3`` with the backward
-    difference ``ec``; the tables are centred on 3. Divisions by loop constants are
-    written as products (the compiler hoists the reciprocals).
+    ``Kp = kp0*kp(ke*e, kec*ec)/3`` and ``Ki = ki0*ki(...)/3``; the tables are
+    centred on 3. ``e_prev`` is the previous sample's error (the backward
+    difference) or the point that makes ``ec`` the second-order one. Divisions by
+    loop constants are written as products (the compiler hoists the reciprocals).
     """
     ec = (e - e_prev) * (1.0 / dt)
     mp, mi = bilinear_pair(Tp, Ti, geometry[0], geometry[1], geometry[2], geometry[3], ke * e, kec * ec)

@@ -30,7 +30,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from bench.problems import Problem
 
 # Parameter layout of each controller family: the base PI gains always come first,
-# so ``X[:, :2]`` are (kp, ki) whatever the family.
+# so ``X[:, :2]`` are (kp, ki) whatever the family. ``tunebench evaluate --controller KIND --gains
+# NAME=VALUE,...`` reads these names, so a family declared here is usable from the command line.
 CONTROLLER_PARAMS: dict[str, tuple[str, ...]] = {
     "pi": ("kp", "ki"),
     "fuzzy-pi": ("kp", "ki", "ke", "kec"),

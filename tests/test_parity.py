@@ -67,3 +67,21 @@ def test_a_scheduled_pi_is_simulated_to_within_two_percent_of_a_four_times_finer
                                             dt=inst.dt / M, r=1.0, d=0.0, store=False).integrals for M in (1, 4))  # fmt: skip
     assert len(X) == 5
     np.testing.assert_allclose(coarse, fine, rtol=2e-2)
+
+
+@pytest.mark.parametrize("den", [[1.0, 1.0], [1.0, 3.0, 3.0, 1.0]])
+def test_a_saturated_loop_is_within_one_percent_of_the_fine_step_limit(den):
+    # the limit's kinks cost the scheme its order; the reference: the digital PI (first order) on dt/100 and
+    # dt/200, Richardson-extrapolated (the digital loop at dt itself is 1.0 % and 1.3 % off)
+    from tests.conftest import lti_instance
+
+    inst = lti_instance([1.0], den, horizon=20.0, dt=0.02, u_limit=1.3)
+    X = np.array([[4.0, 3.0], [1.0, 0.5]])
+    n = int(round(inst.horizon / inst.dt)) + 1
+    ours = engine.simulate(inst, X, store=True)
+    fine = [engine.simulate_sampled(inst, X, schedule=None, n_samples=(n - 1) * M + 1, dt=inst.dt / M, r=1.0, d=0.0,
+                                    store=True, digital=True) for M in (100, 200)]  # fmt: skip
+    assert ours.stable.all() and np.abs(ours.u).max() == pytest.approx(1.3)  # the limit is reached
+    assert np.all(np.abs(ours.u) <= 1.3)
+    np.testing.assert_allclose(ours.integrals, 2.0 * fine[1].integrals - fine[0].integrals, rtol=1e-2)
+    np.testing.assert_allclose(ours.y, fine[1].y[:, ::200], atol=1e-2)

@@ -28,8 +28,8 @@ Three kernels serve every LTI plant:
   at and after each interval and an Adams-Moulton 3 integral (third order in
   dt: on each suite and A&H plant's own grid it agrees with the exact path to
   0.06 % on stable loops drawn from the PI box, where a digital ZOH loop was
-  up to 135 % off). The fuzzy PI's rate of change of error is then the
-  second-order backward difference ``(3 e[k] - 4 e[k-1] + e[k-2])/(2 dt)``.
+  up to 135 % off). In both cases the fuzzy PI's rate of change of error is
+  the second-order backward difference ``(3 e[k] - 4 e[k-1] + e[k-2])/(2 dt)``.
   Through the hold the output at a sample depends on the control computed
   there: one linear equation per sample, solved exactly (the scheduled gains
   are looked up at the error the previous control would give, O(dt^2) away).

@@ -151,6 +151,7 @@ def test_a_run_with_one_tuner_and_one_seed_still_reports(tmp_path):
     runs, history = make_runs(tuners=("hand-pi",), plants=("ah-lag:n=2",), seeds=range(1), budget=3)
     md = build_report(write_run(tmp_path, runs, history.iloc[:0])).with_suffix(".md").read_text()
     assert "nothing to compare" in md and "Paper reproduction" in md
+    assert "no `references.parquet`" in md and "Reference costs" not in md  # the fallback says that its targets move
 
 
 @pytest.fixture(scope="module")
@@ -229,8 +230,6 @@ def test_text_tables_and_diagram_agree_with_verdicts_json(real_run):
     rank_of = {x["tuner"]: x["mean_rank"] for x in overall["ranking"]}
     assert bars == sorted(sorted(rank_of[t] for t in g) for g in overall["groups"] if len(g) > 1)
     assert (real_run / "figures" / "cd-itse.png").stat().st_size > 0
-
-    assert "no `references.parquet`" in md and "Reference costs" not in md  # the fallback says that its targets move
 
 
 def test_blocks_without_a_reference_are_named(tmp_path):

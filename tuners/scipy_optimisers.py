@@ -101,7 +101,7 @@ class NelderMead(Tuner):
     """
 
     name = "nelder-mead"
-    ranges = {"adaptive": Range(bool)}
+    ranges = {"adaptive": Range(bool), "design_points": Range(int, 1, 100)}
     stochastic = False
 
     def __init__(self, *, adaptive: bool = False, design_points: int = 4) -> None:
@@ -110,7 +110,7 @@ class NelderMead(Tuner):
 
     def design(self, dim: int, budget: int) -> np.ndarray:
         """The initial design in the unit cube: cell centres of the largest grid within a quarter of the budget."""
-        per_axis = max(1, int(self.design_points))
+        per_axis = self.design_points
         while per_axis > 1 and per_axis**dim > budget // 4:
             per_axis -= 1
         return cell_centres(np.zeros(dim), np.ones(dim), (per_axis,) * dim), per_axis

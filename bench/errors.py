@@ -15,3 +15,7 @@ class BudgetExceeded(RuntimeError):
 
 class PluginWarning(UserWarning):
     """A registered plugin could not be loaded; the others still work."""
+
+
+class OutputError(UsageError):
+    """An output cannot be written: a path that is not a folder, a read-only folder, a full disk, a name too long."""

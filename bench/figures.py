@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from bench import atomic
 from bench.contracts import CONTROLLER_PARAMS
 from bench.summary import quantile
 
@@ -70,8 +71,7 @@ def grid(n: int, *, width: float = 4.2, height: float = 3.0, **kw) -> tuple[Figu
 
 def save(fig: Figure, path: Path) -> Path:
     """Write ``fig`` as a PNG."""
-    fig.savefig(path, dpi=DPI)
-    return path
+    return atomic.savefig(fig, path, dpi=DPI)
 
 
 def log_axis(ax, which: str = "y", minor: bool = False) -> None:

@@ -221,6 +221,6 @@ def plot_surfaces(path, schedule: GainSchedule | None = None) -> Path:
         ax.set_zlim(*OUT_RANGE)
         ax.set_title(f"{label} surface (output 3 = base gain)")
         ax.view_init(elev=28, azim=-125)
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    return path
+    from bench.atomic import savefig
+
+    return savefig(fig, Path(path), dpi=110)

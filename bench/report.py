@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench import figures, stats
+from bench import atomic, figures, stats
 from bench.errors import UsageError
 from bench.summary import (
     GROUP,
@@ -328,33 +328,33 @@ def build_report(run_dir) -> Path:
     """
     run = load_run(run_dir)
     out = run.path
-    (out / "stats").mkdir(exist_ok=True)
-    (out / "figures").mkdir(exist_ok=True)
+    atomic.folder(out / "stats")
+    atomic.folder(out / "figures")
     runs = run.runs
 
     summary = summary_table(runs)
-    summary.to_csv(out / "summary.csv", index=False)
-    (out / "summary.tex").write_text(latex_table(summary))
+    atomic.to_csv(summary, out / "summary.csv", index=False)
+    atomic.write_text(out / "summary.tex", latex_table(summary))
 
     cases, curves = best_so_far(run.history, runs)
     budget_table = fixed_budget_table(cases, curves)
     budget_overall = fixed_budget_table(cases, curves, by=[*STUDY, "tuner"])
     hits = first_hits(cases, curves)
     ecdf = ecdf_curves(hits, curves.shape[1])
-    budget_table.to_csv(out / "stats" / "fixed_budget.csv", index=False)
-    budget_overall.to_csv(out / "stats" / "fixed_budget_overall.csv", index=False)
-    hits.to_csv(out / "stats" / "fixed_target.csv", index=False)
-    ecdf.to_csv(out / "stats" / "ecdf.csv", index=False)
+    atomic.to_csv(budget_table, out / "stats" / "fixed_budget.csv", index=False)
+    atomic.to_csv(budget_overall, out / "stats" / "fixed_budget_overall.csv", index=False)
+    atomic.to_csv(hits, out / "stats" / "fixed_target.csv", index=False)
+    atomic.to_csv(ecdf, out / "stats" / "ecdf.csv", index=False)
 
     comparisons = stats.compare_all(runs)
     for name, table in stats.tables(comparisons).items():
-        table.to_csv(out / "stats" / f"{name}.csv", index=False)
+        atomic.to_csv(table, out / "stats" / f"{name}.csv", index=False)
 
     doc = Doc()
     write_document(doc, run, summary, budget_overall, ecdf, cases, curves, comparisons)
     title = f"tunebench report: {run.config.get('name', out.name)}"
-    (out / "report.md").write_text(render_markdown(doc, out))
-    (out / "report.html").write_text(render_html(doc, title))
+    atomic.write_text(out / "report.md", render_markdown(doc, out))
+    atomic.write_text(out / "report.html", render_html(doc, title))
     return out / "report.html"
 
 

@@ -70,6 +70,14 @@ class Experiment(BaseModel):
             return [{"name": v} if isinstance(v, str) else v for v in value]
         return value
 
+    @field_validator("objectives")
+    @classmethod
+    def _each_objective_once(cls, value):
+        twice = sorted({v for v in value if value.count(v) > 1})
+        if twice:
+            raise ValueError(f"objective {twice[0]!r} is listed twice")
+        return value
+
     def resolved(self) -> Experiment:
         """A copy with the defaults made explicit (every tuner, the built-in suite), names checked."""
         from bench import registry

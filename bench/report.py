@@ -27,6 +27,7 @@ import pandas as pd
 
 from bench import atomic, figures, stats
 from bench.errors import UsageError
+from bench.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
 from bench.summary import (
     GROUP,
     STUDY,
@@ -75,15 +76,16 @@ def load_run(run_dir) -> Run:
     for name in ("runs.parquet", "history.parquet", "config.toml"):
         if not (path / name).is_file():
             raise UsageError(f"{path}: not a run folder (no {name})")
-    runs = pd.read_parquet(path / "runs.parquet")
+    runs = read_table(path / "runs.parquet", RUNS_COLUMNS)
     if runs.empty:
         raise UsageError(f"{path / 'runs.parquet'} has no rows")
-    text = (path / "config.toml").read_text()
+    history = read_table(path / "history.parquet", HISTORY_COLUMNS)
     try:
+        text = (path / "config.toml").read_text()
         config = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise UsageError(f"{path / 'config.toml'}: {exc}") from None
-    return Run(path, runs, pd.read_parquet(path / "history.parquet"), config, text)
+    return Run(path, runs, history, config, text)
 
 
 # --------------------------------------------------------------------------- document

@@ -13,12 +13,11 @@ worker finished first.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import logging
 import math
-import os
-import pickle
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -27,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench import seeding
+from bench import atomic, run_folder, seeding
 from bench.config import Experiment
 from bench.contracts import CONTROLLER_PARAMS
 from bench.errors import UsageError
@@ -35,10 +34,10 @@ from bench.margins import MARGINS, margin_record
 from bench.metrics import METRICS, evaluate_controller
 from bench.problems import OBJECTIVES, Problem
 from bench.registry import make_plant, make_tuner
+from bench.run_folder import CASES_DIR, load_case, save_case
 from bench.tuning import run_tuner
 
 KEY = ("tuner", "plant", "objective", "seed")
-CASES_DIR = "cases"
 # a parameter within this fraction of the box width from a face counts as on the boundary
 BOUNDARY_TOLERANCE = 1e-3
 # columns that legitimately differ between two runs of the same experiment
@@ -61,9 +60,9 @@ class Case:
 
     @property
     def file_name(self) -> str:
-        """A stable file name for the case's stored result."""
+        """A stable file name for the case's stored row (its history is the ``.npy`` of the same stem)."""
         text = json.dumps(asdict(self), sort_keys=True)
-        return hashlib.sha1(text.encode()).hexdigest()[:16] + ".pkl"
+        return hashlib.sha1(text.encode()).hexdigest()[:16] + ".json"
 
 
 def cases(exp: Experiment) -> list[Case]:
@@ -149,32 +148,20 @@ def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:
 # --------------------------------------------------------------------------- the run folder
 
 
-def save_case(cases_dir: Path, case: Case, row: dict, history: np.ndarray) -> None:
-    """Write one finished case atomically: a temporary name, then a rename."""
-    final = cases_dir / case.file_name
-    tmp = final.with_suffix(f".tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        pickle.dump({"row": row, "history": np.asarray(history, dtype=float)}, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, final)
-
-
-def load_case(cases_dir: Path, case: Case) -> tuple[dict, np.ndarray] | None:
-    """The stored result of a case, or None when it has not finished."""
-    path = cases_dir / case.file_name
-    if not path.exists():
-        return None
-    with open(path, "rb") as fh:
-        stored = pickle.load(fh)
-    return stored["row"], stored["history"]
+def experiment_digest(exp: Experiment) -> str:
+    """SHA-256 of what the experiment asks for (not how it runs): the identity of a run folder's cases."""
+    text = json.dumps(exp.model_dump(mode="json", exclude=EXECUTION_FIELDS), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     """runs and history tables from the stored cases, in the experiment's order."""
     rows, hist = [], []
     for case in cases(exp):
-        row, history = load_case(out / CASES_DIR, case)
+        stored = load_case(out / CASES_DIR, case)
+        if stored is None:
+            raise UsageError(f"{out}: the case {case} is not stored; finish the run with --resume {out}")
+        row, history = stored
         rows.append(row)
         if len(history):
             hist.append(pd.DataFrame({**{k: row[k] for k in KEY}, "scenario": row["scenario"],
@@ -189,28 +176,73 @@ def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool) -> None:
-    """Create the run folder; never overwrite an existing one silently."""
+    """Start, replace (``force``) or reopen (``resume``) the run folder ``out``, whose lock is held.
+
+    Never overwrites an existing folder silently, never deletes one that is not
+    a run folder, and never resumes cases of an experiment other than ``exp``.
+    """
     config = out / "config.toml"
     if resume:
-        if not config.exists():
+        marker = run_folder.read_marker(out)
+        if not config.is_file():
             raise UsageError(f"--resume {out}: no config.toml there, nothing to resume")
         from bench.config import parse_experiment, read_toml
 
         stored = parse_experiment(read_toml(config))
+        if experiment_digest(stored) != marker["experiment_sha256"]:
+            raise UsageError(f"--resume {out}: config.toml there was changed after the run started and no longer "
+                             f"describes its stored cases; restore it, or start a new run")  # fmt: skip
         if stored.model_dump(exclude=EXECUTION_FIELDS) != exp.model_dump(exclude=EXECUTION_FIELDS):
             raise UsageError(f"--resume {out}: the experiment stored there differs from the one asked for")
+        atomic.folder(out / CASES_DIR)
+        run_folder.remove_temporaries(out)
         return
-    if out.exists() and any(out.iterdir()):
+    if run_folder.entries(out):
         if not force:
             raise UsageError(f"output folder {out} exists and is not empty; use --resume to finish it or --force to overwrite")
-        import shutil
+        run_folder.clear(out)
+    atomic.folder(out / CASES_DIR)
+    run_folder.write_marker(out, experiment_digest(exp))
+    atomic.write_text(config, exp.to_toml())
 
-        shutil.rmtree(out)
+
+def holding_run_lock(run):
+    """Hold the writer's lock of the run folder (``run``'s second argument) while ``run`` runs."""
+
+    @functools.wraps(run)
+    def locked_run(exp, out, *args, **kwargs):
+        with run_folder.locked(Path(out), create=not kwargs.get("resume", False)):
+            return run(exp, out, *args, **kwargs)
+
+    return locked_run
+
+
+def restore_tables(out: Path) -> bool:
+    """Rebuild ``runs.parquet`` and ``history.parquet`` from ``cases/`` when either is missing or damaged.
+
+    Returns True when it rebuilt them; when the stored cases cannot (no marker,
+    another experiment, a case missing) the damaged file's UsageError stands.
+    """
     try:
-        (out / CASES_DIR).mkdir(parents=True, exist_ok=True)
-        config.write_text(exp.to_toml())
-    except OSError as exc:
-        raise UsageError(f"cannot write to output folder {out}: {exc.strerror or exc}") from None
+        run_folder.read_table(out / "runs.parquet", run_folder.RUNS_COLUMNS)
+        run_folder.read_table(out / "history.parquet", run_folder.HISTORY_COLUMNS)
+        return False
+    except UsageError as damaged:
+        if not (out / run_folder.MARKER).is_file() or not (out / CASES_DIR).is_dir():
+            raise
+        from bench.config import parse_experiment, read_toml
+
+        try:
+            exp = parse_experiment(read_toml(out / "config.toml"))
+            if experiment_digest(exp) != run_folder.read_marker(out)["experiment_sha256"]:
+                raise UsageError("config.toml does not match the stored cases")
+            runs, history = assemble(exp, out)
+        except UsageError as exc:
+            raise UsageError(f"{damaged}; the stored cases cannot rebuild it: {exc}") from None
+        atomic.to_parquet(runs, out / "runs.parquet", index=False)
+        atomic.to_parquet(history, out / "history.parquet", index=False)
+        print(f"tunebench: {damaged}; rebuilt runs.parquet and history.parquet from {out / CASES_DIR}", file=sys.stderr)
+        return True
 
 
 def warm_up(exp: Experiment) -> None:
@@ -260,6 +292,7 @@ def execution_backend(backend: str, n_jobs: int, scheduler: str | None):
         yield client
 
 
+@holding_run_lock
 def run_experiment(
     exp: Experiment,
     out: Path,
@@ -278,7 +311,7 @@ def run_experiment(
         raise UsageError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     prepare_folder(out, exp, force=force, resume=resume)
     cases_dir = out / CASES_DIR
-    todo = [c for c in cases(exp) if not (cases_dir / c.file_name).exists()]
+    todo = [c for c in cases(exp) if load_case(cases_dir, c) is None]
     warm_up(exp)
     start = time.perf_counter()
     bar = tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(), dynamic_ncols=True)
@@ -296,10 +329,10 @@ def run_experiment(
         raise
     bar.close()
     runs, history = assemble(exp, out)
-    runs.to_parquet(out / "runs.parquet", index=False)
-    history.to_parquet(out / "history.parquet", index=False)
-    (out / "timing.json").write_text(json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
-                                                 "n_jobs": exp.n_jobs}))  # fmt: skip
+    atomic.to_parquet(runs, out / "runs.parquet", index=False)
+    atomic.to_parquet(history, out / "history.parquet", index=False)
+    atomic.write_text(out / "timing.json", json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
+                                                       "n_jobs": exp.n_jobs}))  # fmt: skip
     from bench.report import build_report
 
     build_report(out)

@@ -41,7 +41,7 @@ def test_four_ways_of_running_give_identical_results(tmp_path, no_report):
         out = tmp_path / label.replace(" ", "_").replace(",", "")
         if way.get("half"):
             run_experiment(exp, out, quiet=True)
-            for path in sorted((out / "cases").iterdir())[1::2]:
+            for path in sorted((out / "cases").glob("*.json"))[1::2]:
                 path.unlink()
             run_experiment(exp, out, quiet=True, resume=True, backend=way["backend"])
         else:
@@ -60,16 +60,16 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, no_report):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
-        done = len(list((killed / "cases").glob("*.pkl"))) if (killed / "cases").exists() else 0
+        done = len(list((killed / "cases").glob("*.json"))) if (killed / "cases").exists() else 0
         if done >= 3 or proc.poll() is not None:
             break
         time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    done = len(list((killed / "cases").glob("*.pkl")))
+    done = len(list((killed / "cases").glob("*.json")))
     assert 3 <= done < 20, f"the kill should land part way ({done} of 20 cases stored)"
     assert not (killed / "runs.parquet").exists()
-    # a half-written temporary (*.tmp<pid>) may remain: --resume only trusts complete *.pkl files
+    # a half-written temporary may remain: --resume removes it and only trusts complete, parsable cases
 
     resumed = subprocess.run([sys.executable, "-m", "bench.cli", "run", *argv, "--resume", str(killed), "--quiet"],
                              capture_output=True, text=True)  # fmt: skip
@@ -88,11 +88,11 @@ def test_ctrl_c_stops_keeps_the_finished_cases_and_says_how_to_resume(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
-        if (out / "cases").exists() and len(list((out / "cases").glob("*.pkl"))) >= 2:
+        if (out / "cases").exists() and len(list((out / "cases").glob("*.json"))) >= 2:
             break
         time.sleep(0.02)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert f"--resume {out}" in err
-    assert len(list((out / "cases").glob("*.pkl"))) >= 2
+    assert len(list((out / "cases").glob("*.json"))) >= 2

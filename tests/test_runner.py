@@ -101,7 +101,7 @@ def test_resume_runs_only_the_missing_cases(tmp_path, no_report):
     exp = small_experiment()
     out = run_experiment(exp, tmp_path / "run", quiet=True)
     full = pd.read_parquet(out / "runs.parquet")
-    stored = sorted((out / "cases").iterdir())
+    stored = sorted((out / "cases").glob("*.json"))
     for path in stored[::2]:
         path.unlink()
     run_experiment(exp, out, quiet=True, resume=True)

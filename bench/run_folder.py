@@ -1,0 +1,286 @@
+"""The run folder: the marker that makes it one, the lock of its writer, and its stored cases.
+
+A run folder is marked by ``tunebench-run.json``, written when the run starts;
+it holds the format and the digest of the experiment its cases belong to.
+``--force`` replaces only a marked folder, and deletes only the files a run
+writes there (:data:`RUN_ENTRIES`). The run that writes a folder (and
+``tunebench report``) holds ``tunebench.lock``: an exclusive ``flock`` on a file
+that names the writer's pid. The kernel drops the lock when its holder dies,
+so the lock of a dead run is taken over, while a live writer makes a second
+one refuse with one line.
+
+Each finished case is data, never code: ``cases/<name>.json`` (its key, its
+row; non-finite floats as ``NaN``/``Infinity``) and ``cases/<name>.npy`` (its
+best-so-far history, read with ``allow_pickle=False``). A stored case that
+does not parse, or whose key is not the one its name stands for, is moved to
+``quarantine/``, named in one line on stderr, and run again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import os
+import socket
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench import atomic
+from bench.errors import OutputError, UsageError
+
+MARKER = "tunebench-run.json"
+LOCK = "tunebench.lock"
+CASES_DIR = "cases"
+QUARANTINE_DIR = "quarantine"
+FORMAT = 1
+# the columns without which a stored table is not one a run wrote
+RUNS_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "status", "cost", "budget")
+HISTORY_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "eval", "best")
+# what a run writes at the top of its folder: all that --force may delete
+RUN_ENTRIES = frozenset({
+    MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet",
+    "timing.json", "summary.csv", "summary.tex", "report.md", "report.html", "stats", "figures",
+})  # fmt: skip
+
+
+# --------------------------------------------------------------------------- marker and lock
+
+
+def write_marker(out: Path, experiment_digest: str) -> None:
+    """Mark ``out`` as a run folder of the experiment with this digest."""
+    atomic.write_text(out / MARKER, json.dumps({"tunebench": "run folder", "format": FORMAT, "experiment_sha256": experiment_digest}))
+
+
+def read_marker(out: Path) -> dict:
+    """The marker of a run folder; a folder without a readable one is a UsageError."""
+    path = out / MARKER
+    try:
+        marker = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UsageError(f"{out} is not a tunebench run folder (no {MARKER})") from None
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{path}: unreadable run marker ({exc})") from None
+    if not isinstance(marker, dict) or marker.get("format") != FORMAT or not isinstance(marker.get("experiment_sha256"), str):
+        raise UsageError(f"{path}: not a run marker of this version of tunebench")
+    return marker
+
+
+@contextlib.contextmanager
+def locked(out: Path, *, create: bool):
+    """Hold the writer's lock of ``out`` (created first when ``create``) for the block.
+
+    A folder another live process holds is a UsageError naming its pid; a path
+    that cannot hold a run folder (a file, a read-only folder, a name too long)
+    is an OutputError.
+    """
+    out = Path(out)
+    if create:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except FileExistsError:
+            raise OutputError(f"output path {out} exists and is not a folder") from None
+        except OSError as exc:
+            raise OutputError(f"cannot write to output folder {out}: {exc.strerror or exc}") from None
+    elif not out.is_dir():
+        raise UsageError(f"{out} is not a run folder (no such folder)")
+    fd = _acquire(out / LOCK)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(out / LOCK)  # under the lock: a waiting writer re-checks the inode it locked
+        os.close(fd)
+
+
+def _acquire(path: Path) -> int:
+    """An open, exclusively locked lock file at ``path`` that names this process."""
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise OutputError(f"cannot write to run folder {path.parent}: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            # a file system without flock: the pid in the file decides, a dead one's lock is taken over
+            unsupported = exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS)
+            if not unsupported or _holder_alive(fd):
+                holder = _holder(fd)
+                os.close(fd)
+                raise UsageError(f"{path.parent} is being written by another tunebench run ({holder}); "
+                                 "wait for it to finish, or stop it first") from None  # fmt: skip
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the previous holder removed the file we locked: lock the new one
+    os.ftruncate(fd, 0)
+    os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
+    return fd
+
+
+def _holder(fd: int) -> str:
+    """Who holds a lock file, as its content says."""
+    try:
+        info = json.loads(os.pread(fd, 4096, 0) or b"{}")
+        return f"pid {int(info['pid'])} on {info.get('host', '?')}"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "pid unknown"
+
+
+def _holder_alive(fd: int) -> bool:
+    """Whether the pid a lock file names is a live process (on another host: assumed live)."""
+    try:
+        info = json.loads(os.pread(fd, 4096, 0) or b"{}")
+        pid, host = int(info["pid"]), info.get("host")
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    if host != socket.gethostname():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def entries(out: Path) -> list[Path]:
+    """What ``out`` holds, besides a lock file; a path that is not a folder is an OutputError."""
+    try:
+        return sorted(p for p in out.iterdir() if p.name != LOCK)
+    except FileNotFoundError:
+        return []
+    except NotADirectoryError:
+        raise OutputError(f"output path {out} exists and is not a folder") from None
+    except OSError as exc:
+        raise OutputError(f"cannot read output folder {out}: {exc.strerror or exc}") from None
+
+
+def clear(out: Path) -> None:
+    """Delete a previous run from ``out`` for ``--force``: only a marked run folder, only what a run writes there."""
+    import shutil
+
+    if not (out / MARKER).is_file():
+        raise UsageError(f"--force: {out} is not a tunebench run folder (no {MARKER}); nothing was deleted")
+    foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p)]
+    if foreign:
+        raise UsageError(f"--force: {out} holds {foreign[0]!r}, which a run does not write; nothing was deleted")
+    try:
+        for path in entries(out):
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+    except OSError as exc:
+        raise OutputError(f"--force: cannot delete {exc.filename or out}: {exc.strerror or exc}") from None
+
+
+def _is_temporary(path: Path) -> bool:
+    return path.name.startswith(".") and path.name.endswith(atomic.TMP_SUFFIX)
+
+
+def remove_temporaries(out: Path) -> None:
+    """Delete what interrupted writes left behind (only under the lock: no other writer is live)."""
+    stale = [*atomic.temporaries(out), *(out / CASES_DIR).glob("*.tmp*")]
+    for sub in ("stats", "figures"):
+        if (out / sub).is_dir() and not (out / sub).is_symlink():
+            stale += atomic.temporaries(out / sub)
+    for path in stale:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
+# --------------------------------------------------------------------------- cases
+
+
+def save_case(cases_dir: Path, case, row: dict, history: np.ndarray) -> None:
+    """Store one finished case: its history, then its key and row (the row's file is the commit)."""
+    history = np.asarray(history, dtype=float)
+    stem = Path(case.file_name).stem
+    atomic.save_npy(cases_dir / f"{stem}.npy", history)
+    record = {"format": FORMAT, "key": asdict(case), "history_len": len(history), "row": row}
+    atomic.write_text(cases_dir / case.file_name, json.dumps(record, default=_plain))
+
+
+def load_case(cases_dir: Path, case) -> tuple[dict, np.ndarray] | None:
+    """The stored result of a case; None when it has not finished or its files were quarantined."""
+    path = cases_dir / case.file_name
+    npy = path.with_suffix(".npy")
+    if not path.exists() and not path.is_symlink():
+        return None
+    reading = path
+    try:
+        if path.is_symlink() or npy.is_symlink():
+            raise ValueError("a symlink, not a stored case")
+        record = json.loads(path.read_bytes())
+        if not isinstance(record, dict) or record.get("format") != FORMAT or not isinstance(record.get("row"), dict):
+            raise ValueError("not a stored case of this version of tunebench")
+        key, row = record.get("key"), record["row"]
+        if key != asdict(case) or any(row.get(k) != v for k, v in key.items()):
+            raise ValueError(f"holds the case {key!r}, not the one its name stands for")
+        reading = npy
+        with open(npy, "rb") as fh:
+            history = np.load(fh, allow_pickle=False)
+        if not isinstance(history, np.ndarray) or history.dtype != np.float64 or history.shape != (record.get("history_len"),):
+            raise ValueError(f"{npy.name} is not the case's history")
+    except (OSError, EOFError, ValueError, TypeError, RecursionError) as exc:
+        quarantine(cases_dir.parent, reading, [path, npy], f"{type(exc).__name__}: {exc}")
+        return None
+    return row, history
+
+
+def quarantine(out: Path, culprit: Path, paths: list[Path], reason: str) -> None:
+    """Move stored files that cannot be trusted to ``out/quarantine/``; one line on stderr names ``culprit``."""
+    target = atomic.folder(out / QUARANTINE_DIR)
+    moved = []
+    for path in paths:
+        if not path.exists() and not path.is_symlink():
+            continue
+        dest = target / path.name
+        n = 0
+        while dest.exists() or dest.is_symlink():
+            n += 1
+            dest = target / f"{path.name}.{n}"
+        try:
+            os.replace(path, dest)
+        except OSError as exc:
+            raise OutputError(f"cannot move {path} to {target}: {exc.strerror or exc}") from None
+        moved.append(path.name)
+    reason = " ".join(reason.split())[:200]
+    print(f"tunebench: {culprit}: unusable ({reason}); moved {', '.join(moved)} to {target}, the case runs again",
+          file=sys.stderr)  # fmt: skip
+
+
+def _plain(obj):
+    """``json.dumps`` fallback: numpy scalars as Python numbers."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not stored in a case row")
+
+
+# --------------------------------------------------------------------------- stored tables
+
+
+def read_table(path: Path, columns) -> pd.DataFrame:
+    """A stored Parquet table; a missing, unreadable or foreign file is one UsageError naming it."""
+    if not path.is_file():
+        raise UsageError(f"{path}: missing")
+    try:
+        table = pd.read_parquet(path)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises many kinds for a damaged file
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise UsageError(f"{path}: unreadable ({first})") from None
+    missing = [c for c in columns if c not in table.columns]
+    if missing:
+        raise UsageError(f"{path}: not a tunebench table (no column {missing[0]!r})")
+    return table

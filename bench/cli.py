@@ -7,8 +7,10 @@ on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
+import os
 import sys
 
 from bench.errors import UsageError
@@ -152,6 +154,8 @@ def cmd_run(args) -> int:
 
     from bench.runner import run_experiment
 
+    if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+        raise UsageError(f"--resume {args.resume} continues the run in that folder; it cannot go with --out {args.out}")
     exp = experiment_from_args(args)
     if args.resume:
         out = Path(args.resume)
@@ -190,12 +194,17 @@ def print_run_summary(out) -> None:
 def cmd_report(args) -> int:
     from pathlib import Path
 
+    from bench import run_folder
     from bench.report import build_report
+    from bench.runner import restore_tables
 
     folder = Path(args.folder)
-    if not (folder / "runs.parquet").exists():
+    if not (folder / "runs.parquet").exists() and not (folder / run_folder.MARKER).is_file():
         raise UsageError(f"{folder} holds no runs.parquet: not a finished run folder")
-    print(f"report: {build_report(folder)}")
+    with run_folder.locked(folder, create=False):
+        restore_tables(folder)
+        report = build_report(folder)
+    print(f"report: {report}")
     return 0
 
 
@@ -339,7 +348,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``tunebench`` console script."""
     try:
         args = build_parser().parse_args(argv)
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a full disk behind stdout fails here, not in the interpreter's exit
+        return code
     except UsageError as exc:
         message = str(exc)
         print(message if message.startswith("tunebench") else f"tunebench: error: {message}", file=sys.stderr)
@@ -347,6 +358,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("tunebench: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        if exc.errno != errno.ENOSPC:
+            raise
+        print(f"tunebench: error: cannot write the output: {exc.strerror}", file=sys.stderr)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the unflushed rest goes nowhere, quietly
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,488 @@
+"""The run folder keeps data safe: --force deletes only run folders, one live writer, cases stored as data only.
+
+Every test here reproduces a way a run folder used to lose, mix or execute
+what it held: a --force on the wrong folder, a second writer, a case file
+holding another case, a hand-edited config, leftover temporaries, a pickle
+that runs code, a symlink that redirects a write, a damaged table, a bad
+output path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import math
+import os
+import pickle
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench import run_folder
+from bench.cli import main
+from bench.config import parse_experiment
+from bench.errors import UsageError
+from bench.runner import TIMING_COLUMNS, Case, cases, run_experiment
+
+RUN = ["run", "--tuners", "hand-pi,random-search", "--plants", "stepper", "--seeds", "2", "--budget", "8", "--n-jobs", "1", "--quiet"]
+
+
+def small_experiment(**overrides):
+    data = {"name": "t", "tuners": ["hand-pi", "random-search"], "plants": ["stepper"], "seeds": 2, "budget": 8, "n_jobs": 1} | overrides
+    return parse_experiment(data).resolved()
+
+
+@pytest.fixture
+def no_report(monkeypatch):
+    """Skip the report build: these tests are about the stored files."""
+    import bench.report
+
+    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """One finished run (no report), its folder copied by each test that changes it."""
+    import bench.report
+
+    saved, bench.report.build_report = bench.report.build_report, lambda folder: folder / "report.html"
+    try:
+        out = run_experiment(small_experiment(), tmp_path_factory.mktemp("finished") / "run", quiet=True)
+    finally:
+        bench.report.build_report = saved
+    return out
+
+
+@pytest.fixture
+def run_copy(finished, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(finished, out)
+    return out
+
+
+def cli(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_one_line(code, err, *words):
+    assert code == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    for word in words:
+        assert word in err, err
+
+
+def runs_of(out: Path) -> pd.DataFrame:
+    return pd.read_parquet(out / "runs.parquet").drop(columns=list(TIMING_COLUMNS))
+
+
+def tree(path: Path) -> dict:
+    """Every file under ``path`` with its bytes: what must survive a refused --force."""
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+def case_paths(out: Path, case: Case) -> tuple[Path, Path]:
+    json_path = out / "cases" / case.file_name
+    return json_path, json_path.with_suffix(".npy")
+
+
+# --------------------------------------------------------------------------- --force and the lock
+
+
+def test_force_on_a_folder_that_is_not_a_run_folder_deletes_nothing(capsys, tmp_path, monkeypatch):
+    home = tmp_path / "home"
+    (home / "sub").mkdir(parents=True)
+    (home / "notes.txt").write_text("mine")
+    (home / "sub" / "data.csv").write_text("1,2\n")
+    before = tree(home)
+    monkeypatch.chdir(home)
+    code, _, err = cli(capsys, *RUN, "--out", ".", "--force")
+    assert_one_line(code, err, "not a tunebench run folder", "nothing was deleted")
+    assert tree(home) == before and sorted(p.name for p in home.iterdir()) == ["notes.txt", "sub"]
+
+
+def test_force_on_a_folder_holding_runs_deletes_none_of_them(capsys, tmp_path, finished):
+    results = tmp_path / "results"
+    shutil.copytree(finished, results / "earlier-run")
+    before = tree(results)
+    code, _, err = cli(capsys, *RUN, "--out", results, "--force")
+    assert_one_line(code, err, "not a tunebench run folder")
+    assert tree(results) == before
+
+
+def test_force_on_a_run_folder_holding_foreign_files_deletes_nothing(capsys, run_copy):
+    (run_copy / "thesis.tex").write_text("precious")
+    before = tree(run_copy)
+    code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
+    assert_one_line(code, err, "'thesis.tex'", "nothing was deleted")
+    assert tree(run_copy) == before
+
+
+def test_force_replaces_a_run_folder_and_keeps_the_folder_itself(tmp_path, no_report, finished):
+    out = tmp_path / "run"
+    shutil.copytree(finished, out)
+    inode = out.stat().st_ino
+    run_experiment(small_experiment(seeds=1), out, quiet=True, force=True)
+    assert out.stat().st_ino == inode
+    assert len(pd.read_parquet(out / "runs.parquet")) == 2
+    assert len(list((out / "cases").glob("*.json"))) == 2
+
+
+LOCK_HOLDER = """
+import sys, time
+from pathlib import Path
+from bench.run_folder import locked
+with locked(Path(sys.argv[1]), create=False):
+    print("locked", flush=True)
+    time.sleep(600)
+"""
+
+
+@contextlib.contextmanager
+def live_writer(out: Path):
+    """Another process holding the writer's lock of ``out``; yields its pid; SIGKILLed at the end."""
+    with subprocess.Popen([sys.executable, "-c", LOCK_HOLDER, str(out)], stdout=subprocess.PIPE, text=True) as proc:
+        try:
+            assert proc.stdout.readline().strip() == "locked"
+            yield proc
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+
+
+def test_a_live_writer_refuses_force_resume_and_report_and_its_dead_lock_is_taken_over(capsys, run_copy, no_report):
+    before = tree(run_copy)
+    with live_writer(run_copy) as writer:
+        for argv in ([*RUN, "--out", run_copy, "--force"], ["run", "--resume", run_copy, "--quiet"], ["report", run_copy]):
+            code, _, err = cli(capsys, *argv)
+            assert_one_line(code, err, "being written by another tunebench run", f"pid {writer.pid}")
+        assert {k: v for k, v in tree(run_copy).items() if k != run_folder.LOCK} == before
+    # the holder died by SIGKILL: its lock file is still there, naming a dead pid, and is taken over
+    assert json.loads((run_copy / run_folder.LOCK).read_text())["pid"] == writer.pid
+    code, _, err = cli(capsys, "run", "--resume", run_copy, "--quiet")
+    assert code == 0, err
+    assert not (run_copy / run_folder.LOCK).exists()
+
+
+def test_a_second_writer_in_the_same_process_is_refused(tmp_path, no_report):
+    out = tmp_path / "run"
+    with run_folder.locked(out, create=True):
+        with pytest.raises(UsageError, match=f"being written by another tunebench run \\(pid {os.getpid()}"):
+            run_experiment(small_experiment(), out, quiet=True)
+    run_experiment(small_experiment(), out, quiet=True)
+
+
+def test_without_flock_the_pid_in_the_lock_file_decides(tmp_path, monkeypatch):
+    import fcntl
+    import socket
+
+    def no_flock(fd, op):
+        raise OSError(errno.ENOLCK, os.strerror(errno.ENOLCK))
+
+    monkeypatch.setattr(fcntl, "flock", no_flock)
+    out = tmp_path / "run"
+    out.mkdir()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True).stdout
+    (out / run_folder.LOCK).write_text(json.dumps({"pid": int(dead), "host": socket.gethostname()}))
+    with run_folder.locked(out, create=False):  # a dead writer's lock is taken over
+        assert json.loads((out / run_folder.LOCK).read_text())["pid"] == os.getpid()
+        with pytest.raises(UsageError, match=f"pid {os.getpid()}"):  # a live one's is not
+            with run_folder.locked(out, create=False):
+                pass
+
+
+# --------------------------------------------------------------------------- what is resumed
+
+
+@pytest.mark.parametrize("argv", [
+    ["--objective", "itse,itse"],
+    ["--objective", "itse,iae,itse"],
+])  # fmt: skip
+def test_duplicate_objectives_are_refused_on_the_command_line(capsys, tmp_path, argv):
+    code, _, err = cli(capsys, *RUN, *argv, "--out", tmp_path / "out")
+    assert_one_line(code, err, "objectives", "'itse' is listed twice")
+    assert not (tmp_path / "out").exists()
+
+
+def test_duplicate_objectives_are_refused_in_a_config(capsys, tmp_path):
+    (tmp_path / "exp.toml").write_text('objectives = ["iae", "iae"]\nplants = ["stepper"]\ntuners = ["hand-pi"]\n')
+    code, _, err = cli(capsys, "run", tmp_path / "exp.toml", "--out", tmp_path / "out")
+    assert_one_line(code, err, "objectives", "'iae' is listed twice")
+    with pytest.raises(UsageError, match="listed twice"):
+        parse_experiment({"objectives": ["ise", "ise"]})
+
+
+def test_a_case_file_holding_another_case_is_quarantined_and_run_again(capsys, run_copy, finished, no_report):
+    a, b = cases(small_experiment())[:2]
+    for src, dst in zip(case_paths(run_copy, a), case_paths(run_copy, b), strict=True):
+        shutil.copyfile(src, dst)
+    run_experiment(small_experiment(), run_copy, quiet=True, resume=True)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and b.file_name in err and "not the one its name stands for" in err, err
+    assert sorted(p.name for p in (run_copy / "quarantine").iterdir()) == sorted(p.name for p in case_paths(run_copy, b))
+    runs = runs_of(run_copy)
+    assert not runs.duplicated(["tuner", "plant", "objective", "seed"]).any()
+    pd.testing.assert_frame_equal(runs, runs_of(finished))
+
+
+def test_a_hand_edited_config_is_refused_on_resume(capsys, run_copy):
+    config = run_copy / "config.toml"
+    config.write_text(config.read_text().replace("budget = 8", "budget = 5"))
+    before = tree(run_copy)
+    code, _, err = cli(capsys, "run", "--resume", run_copy, "--quiet")
+    assert_one_line(code, err, "config.toml", "changed after the run started")
+    assert tree(run_copy) == before
+
+
+def test_n_jobs_may_change_on_resume_and_the_digest_ignores_it(capsys, run_copy, finished):
+    from bench.runner import experiment_digest
+
+    assert experiment_digest(small_experiment(n_jobs=1)) == experiment_digest(small_experiment(n_jobs=2))
+    assert experiment_digest(small_experiment(budget=8)) != experiment_digest(small_experiment(budget=9))
+    (run_copy / "runs.parquet").unlink()
+    code, _, err = cli(capsys, "run", "--resume", run_copy, "--n-jobs", "2", "--quiet")
+    assert code == 0, err
+    pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
+
+
+def test_stale_temporaries_are_removed_on_resume(run_copy, finished, no_report):
+    stale = [run_copy / "cases" / "0123456789abcdef.pkl.tmp4242", run_copy / "cases" / ".0123456789abcdef.json.x1y2.tmp",
+             run_copy / ".summary.csv.abcd.tmp", run_copy / "stats" / ".a12.csv.abcd.tmp"]  # fmt: skip
+    (run_copy / "stats").mkdir(exist_ok=True)
+    for path in stale:
+        path.write_text("half")
+    run_experiment(small_experiment(), run_copy, quiet=True, resume=True)
+    assert not any(p.exists() for p in stale)
+    pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
+
+
+def test_resume_refuses_a_folder_that_is_not_a_run_folder(capsys, tmp_path):
+    (tmp_path / "config.toml").write_text(small_experiment().to_toml())
+    code, _, err = cli(capsys, "run", "--resume", tmp_path, "--quiet")
+    assert_one_line(code, err, "not a tunebench run folder")
+
+
+# --------------------------------------------------------------------------- cases are data, never code
+
+MARKER_NAME = "unpickled-marker"
+
+
+class Payload:
+    """An object whose unpickling creates a file: proof that a pickle was loaded."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_crafted_pickle_in_cases_is_never_executed(capsys, run_copy, finished, tmp_path, no_report):
+    marker = tmp_path / MARKER_NAME
+    evil = pickle.dumps(Payload(marker))
+    first, second, third = cases(small_experiment())[:3]
+    j1, _ = case_paths(run_copy, first)
+    j1.write_bytes(evil)  # a pickle where the row should be
+    _, n2 = case_paths(run_copy, second)
+    n2.write_bytes(evil)  # a pickle where the history should be
+    _, n3 = case_paths(run_copy, third)
+    with open(n3, "wb") as fh:  # an .npy of pickled objects
+        np.save(fh, np.array([Payload(marker)], dtype=object), allow_pickle=True)
+    (run_copy / "cases" / (j1.stem + ".pkl")).write_bytes(evil)  # the old format's name
+    run_experiment(small_experiment(), run_copy, quiet=True, resume=True)
+    assert not marker.exists(), "a pickle from the run folder was executed"
+    err = capsys.readouterr().err
+    assert err.count("\n") == 3 and err.count("the case runs again") == 3, err
+    for path in (j1, n2, n3):
+        assert str(path) in err
+    pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
+    # and no pickle is ever written: every stored case is JSON + a plain float64 .npy
+    for npy in (run_copy / "cases").glob("*.npy"):
+        assert np.load(npy, allow_pickle=False).dtype == np.float64
+    for stored in (run_copy / "cases").glob("*.json"):
+        assert isinstance(json.loads(stored.read_text())["row"], dict)
+
+
+@pytest.mark.parametrize("damage", ["truncated json", "empty json", "foreign json", "truncated npy", "missing npy", "symlinked json"])
+def test_a_damaged_case_is_quarantined_named_and_run_again(capsys, run_copy, finished, tmp_path, damage, no_report):
+    case = cases(small_experiment())[1]
+    json_path, npy = case_paths(run_copy, case)
+    if damage == "truncated json":
+        json_path.write_bytes(json_path.read_bytes()[:40])
+    elif damage == "empty json":
+        json_path.write_bytes(b"")
+    elif damage == "foreign json":
+        json_path.write_text(json.dumps([1, 2, 3]))
+    elif damage == "truncated npy":
+        npy.write_bytes(npy.read_bytes()[:100])
+    elif damage == "missing npy":
+        npy.unlink()
+    else:
+        outside = tmp_path / "outside.json"
+        shutil.copyfile(json_path, outside)
+        json_path.unlink()
+        json_path.symlink_to(outside)
+    run_experiment(small_experiment(), run_copy, quiet=True, resume=True)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and json_path.name in err and "quarantine" in err, err
+    assert json_path.name in {p.name for p in (run_copy / "quarantine").iterdir()}
+    pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
+
+
+def test_a_stored_row_round_trips_non_finite_floats_and_string_parameters(tmp_path):
+    case = Case("pso", "stepper:R=9", "itse", 3)
+    row = {"tuner": "pso", "plant": "stepper:R=9", "objective": "itse", "seed": 3, "tuner_params": '{"w": 0.5}',
+           "cost": math.inf, "ISE": -math.inf, "ke": math.nan, "gain_margin": None, "stable": np.bool_(False),
+           "kp": np.float64(0.1 + 0.2), "n_evals": np.int64(7), "message": "ok: 'quoted' \"text\" ü"}  # fmt: skip
+    history = np.array([math.inf, 3.0, 0.1 + 0.2])
+    run_folder.save_case(tmp_path, case, row, history)
+    loaded, hist = run_folder.load_case(tmp_path, case)
+    np.testing.assert_array_equal(hist, history)
+    assert loaded["cost"] == math.inf and loaded["ISE"] == -math.inf and math.isnan(loaded["ke"])
+    assert loaded["kp"] == 0.1 + 0.2 and loaded["n_evals"] == 7 and loaded["stable"] is False and loaded["gain_margin"] is None
+    assert loaded["tuner_params"] == '{"w": 0.5}' and loaded["message"] == row["message"]
+    assert run_folder.load_case(tmp_path, Case("pso", "stepper", "itse", 3)) is None
+
+
+# --------------------------------------------------------------------------- outputs are written, never followed
+
+
+def synthetic(path: Path) -> Path:
+    from synthetic import make_runs, write_run
+
+    runs, history = make_runs(tuners=("hand-pi", "pso"), plants=("stepper",), seeds=range(3), budget=12)
+    return write_run(path, runs, history)
+
+
+def test_report_replaces_symlinked_outputs_and_leaves_their_targets_alone(capsys, tmp_path):
+    out = synthetic(tmp_path / "run")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    target = outside / "precious.csv"
+    target.write_text("precious")
+    (out / "summary.csv").symlink_to(target)
+    (out / "report.md").symlink_to(outside / "not-there.md")
+    (out / "stats").symlink_to(outside, target_is_directory=True)
+    code, _, err = cli(capsys, "report", out)
+    assert code == 0, err
+    assert target.read_text() == "precious" and sorted(p.name for p in outside.iterdir()) == ["precious.csv"]
+    for name in ("summary.csv", "report.md", "stats"):
+        assert not (out / name).is_symlink(), name
+    assert pd.read_csv(out / "summary.csv")["tuner"].tolist()[:1] == ["hand-pi"]
+    assert (out / "stats" / "friedman.csv").is_file()
+    assert not list(out.glob(".*.tmp")) and not list((out / "figures").glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("damage", ["truncated", "empty", "foreign"])
+def test_a_damaged_runs_table_is_one_line_naming_it(capsys, tmp_path, damage):
+    out = synthetic(tmp_path / "run")
+    path = out / "runs.parquet"
+    if damage == "truncated":
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    elif damage == "empty":
+        path.write_bytes(b"")
+    else:
+        pd.DataFrame({"x": [1.0, 2.0]}).to_parquet(path)
+    code, _, err = cli(capsys, "report", out)
+    assert_one_line(code, err, str(path))
+
+
+def test_report_rebuilds_a_damaged_runs_table_from_the_stored_cases(capsys, run_copy, finished, monkeypatch):
+    import bench.report
+
+    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
+    (run_copy / "runs.parquet").write_bytes(b"PAR1 not really")
+    (run_copy / "history.parquet").unlink()
+    code, out, err = cli(capsys, "report", run_copy)
+    assert code == 0 and err.count("\n") == 1 and "rebuilt runs.parquet" in err, err
+    pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
+    pd.testing.assert_frame_equal(pd.read_parquet(run_copy / "history.parquet"), pd.read_parquet(finished / "history.parquet"))
+    # without every case, there is nothing to rebuild from: the damaged file is named
+    (run_copy / "runs.parquet").write_bytes(b"")
+    next((run_copy / "cases").glob("*.json")).unlink()
+    code, _, err = cli(capsys, "report", run_copy)
+    assert_one_line(code, err, str(run_copy / "runs.parquet"), "cannot rebuild")
+
+
+# --------------------------------------------------------------------------- bad output paths
+
+
+@pytest.mark.parametrize("where", ["file", "/dev/null", "long name", "under a file"])
+def test_an_output_path_that_cannot_be_a_folder_is_one_line(capsys, tmp_path, where):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    out = {"file": blocker, "/dev/null": Path("/dev/null"), "long name": tmp_path / ("x" * 300),
+           "under a file": blocker / "run"}[where]  # fmt: skip
+    code, _, err = cli(capsys, *RUN, "--out", out)
+    assert_one_line(code, err, str(out))
+    assert blocker.read_text() == "not a folder"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]
+
+
+def test_resume_with_another_out_is_refused(capsys, run_copy, tmp_path):
+    code, _, err = cli(capsys, "run", "--resume", run_copy, "--out", tmp_path / "elsewhere", "--quiet")
+    assert_one_line(code, err, "--resume", "--out")
+    assert not (tmp_path / "elsewhere").exists()
+
+
+@contextlib.contextmanager
+def read_only(folder: Path):
+    """Make ``folder`` read-only, for root too (immutable attribute), and writable again afterwards."""
+    if os.geteuid() == 0:
+        if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode:
+            pytest.skip("cannot make a folder read-only for root here")
+        undo = ["chattr", "-i", str(folder)]
+    else:
+        folder.chmod(0o555)
+        undo = ["chmod", "755", str(folder)]
+    try:
+        yield
+    finally:
+        subprocess.run(undo, check=True)
+
+
+def test_a_read_only_run_folder_on_resume_and_report_is_one_line(capsys, run_copy):
+    (run_copy / "runs.parquet").unlink()  # a resume would have work to do
+    before = tree(run_copy)
+    with read_only(run_copy):
+        for argv in (["run", "--resume", run_copy, "--quiet"], ["report", run_copy]):
+            code, _, err = cli(capsys, *argv)
+            assert_one_line(code, err, str(run_copy))
+    assert tree(run_copy) == before
+
+
+def test_a_full_disk_is_one_line_and_keeps_the_finished_cases(capsys, tmp_path, monkeypatch, no_report):
+    import bench.atomic
+
+    real_fsync, calls = os.fsync, []
+
+    def fsync(fd):
+        calls.append(fd)
+        if len(calls) > 6:  # the marker, the config and two cases fit on the disk
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real_fsync(fd)
+
+    monkeypatch.setattr(bench.atomic.os, "fsync", fsync)
+    out = tmp_path / "run"
+    code, _, err = cli(capsys, *RUN, "--out", out)
+    assert_one_line(code, err, "No space left on device", str(out / "cases"))
+    assert len(list((out / "cases").glob("*.json"))) == 2
+    assert not [p for p in (out / "cases").iterdir() if p.name.endswith(".tmp")]
+    monkeypatch.setattr(bench.atomic.os, "fsync", real_fsync)
+    code, _, err = cli(capsys, "run", "--resume", out, "--quiet")
+    assert code == 0, err
+
+
+def test_a_full_standard_output_is_one_line():
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "bench.cli", "list"], stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "No space left on device" in proc.stderr, proc.stderr

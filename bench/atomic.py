@@ -30,8 +30,12 @@ def temporaries(folder: Path) -> list[Path]:
     return sorted(folder.glob(f".*{TMP_SUFFIX}"))
 
 
-def replace(path: Path, write: Callable, *, text: bool = False) -> Path:
-    """Call ``write(fh)`` on a temporary file next to ``path``, then rename it over ``path``."""
+def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = True) -> Path:
+    """Call ``write(fh)`` on a temporary file next to ``path``, then rename it over ``path``.
+
+    ``durable``: flush the content to disk before the rename (skip it only for a
+    file whose loss a later, durable file detects).
+    """
     path = Path(path)
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TMP_SUFFIX)
@@ -42,7 +46,8 @@ def replace(path: Path, write: Callable, *, text: bool = False) -> Path:
         with os.fdopen(fd, "w" if text else "wb", encoding="utf-8" if text else None) as fh:
             write(fh)
             fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException as exc:
         with contextlib.suppress(OSError):
@@ -78,11 +83,11 @@ def savefig(fig, path: Path, **kwargs) -> Path:
     return replace(path, lambda fh: fig.savefig(fh, format=Path(path).suffix.lstrip(".") or None, **kwargs))
 
 
-def save_npy(path: Path, array) -> Path:
+def save_npy(path: Path, array, *, durable: bool = True) -> Path:
     """``numpy.save`` without pickles, atomically."""
     import numpy as np
 
-    return replace(path, lambda fh: np.save(fh, np.asarray(array), allow_pickle=False))
+    return replace(path, lambda fh: np.save(fh, np.asarray(array), allow_pickle=False), durable=durable)
 
 
 def folder(path: Path) -> Path:

@@ -207,7 +207,8 @@ def save_case(cases_dir: Path, case, row: dict, history: np.ndarray) -> None:
     """Store one finished case: its history, then its key and row (the row's file is the commit)."""
     history = np.asarray(history, dtype=float)
     stem = Path(case.file_name).stem
-    atomic.save_npy(cases_dir / f"{stem}.npy", history)
+    # not flushed to disk: after a power cut a lost history fails load_case's length check and the case re-runs
+    atomic.save_npy(cases_dir / f"{stem}.npy", history, durable=False)
     record = {"format": FORMAT, "key": asdict(case), "history_len": len(history), "row": row}
     atomic.write_text(cases_dir / case.file_name, json.dumps(record, default=_plain))
 

@@ -466,7 +466,7 @@ def test_a_full_disk_is_one_line_and_keeps_the_finished_cases(capsys, tmp_path, 
 
     def fsync(fd):
         calls.append(fd)
-        if len(calls) > 6:  # the marker, the config and two cases fit on the disk
+        if len(calls) > 4:  # the marker, the config and two cases fit on the disk (a case flushes its row file)
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real_fsync(fd)
 

@@ -229,6 +229,9 @@ def load_case(cases_dir: Path, case) -> tuple[dict, np.ndarray] | None:
         key, row = record.get("key"), record["row"]
         if key != asdict(case) or any(row.get(k) != v for k, v in key.items()):
             raise ValueError(f"holds the case {key!r}, not the one its name stands for")
+        missing = [c for c in RUNS_COLUMNS if c not in row]
+        if missing or not isinstance(row["cost"], (int, float)) or not isinstance(row["status"], str):
+            raise ValueError(f"its row lacks {missing[0]!r}" if missing else "its row's cost or status has the wrong type")
         reading = npy
         with open(npy, "rb") as fh:
             history = np.load(fh, allow_pickle=False)

@@ -311,7 +311,8 @@ def test_a_crafted_pickle_in_cases_is_never_executed(capsys, run_copy, finished,
         assert isinstance(json.loads(stored.read_text())["row"], dict)
 
 
-@pytest.mark.parametrize("damage", ["truncated json", "empty json", "foreign json", "truncated npy", "missing npy", "symlinked json"])
+@pytest.mark.parametrize("damage", ["truncated json", "empty json", "foreign json", "row without columns", "truncated npy",
+                                    "missing npy", "symlinked json"])  # fmt: skip
 def test_a_damaged_case_is_quarantined_named_and_run_again(capsys, run_copy, finished, tmp_path, damage, no_report):
     case = cases(small_experiment())[1]
     json_path, npy = case_paths(run_copy, case)
@@ -321,6 +322,10 @@ def test_a_damaged_case_is_quarantined_named_and_run_again(capsys, run_copy, fin
         json_path.write_bytes(b"")
     elif damage == "foreign json":
         json_path.write_text(json.dumps([1, 2, 3]))
+    elif damage == "row without columns":
+        record = json.loads(json_path.read_text())
+        record["row"] = {k: record["row"][k] for k in ("tuner", "plant", "objective", "seed")}
+        json_path.write_text(json.dumps(record))
     elif damage == "truncated npy":
         npy.write_bytes(npy.read_bytes()[:100])
     elif damage == "missing npy":
@@ -340,7 +345,7 @@ def test_a_damaged_case_is_quarantined_named_and_run_again(capsys, run_copy, fin
 def test_a_stored_row_round_trips_non_finite_floats_and_string_parameters(tmp_path):
     case = Case("pso", "stepper:R=9", "itse", 3)
     row = {"tuner": "pso", "plant": "stepper:R=9", "objective": "itse", "seed": 3, "tuner_params": '{"w": 0.5}',
-           "cost": math.inf, "ISE": -math.inf, "ke": math.nan, "gain_margin": None, "stable": np.bool_(False),
+           "scenario": "servo", "budget": 400, "status": "ok", "cost": math.inf, "ISE": -math.inf, "ke": math.nan, "gain_margin": None, "stable": np.bool_(False),
            "kp": np.float64(0.1 + 0.2), "n_evals": np.int64(7), "message": "ok: 'quoted' \"text\" ü"}  # fmt: skip
     history = np.array([math.inf, 3.0, 0.1 + 0.2])
     run_folder.save_case(tmp_path, case, row, history)

@@ -122,35 +122,43 @@ def _acquire(path: Path) -> int:
         if same:
             break
         os.close(fd)  # the previous holder removed the file we locked: lock the new one
-    os.ftruncate(fd, 0)
-    os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
+    except OSError as exc:
+        os.close(fd)
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     return fd
+
+
+def _lock_info(fd: int) -> tuple[int, str | None] | None:
+    """The (pid, host) a lock file names, or None when it names none."""
+    try:
+        info = json.loads(os.pread(fd, 4096, 0) or b"{}")
+        return int(info["pid"]), info.get("host")
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _holder(fd: int) -> str:
     """Who holds a lock file, as its content says."""
-    try:
-        info = json.loads(os.pread(fd, 4096, 0) or b"{}")
-        return f"pid {int(info['pid'])} on {info.get('host', '?')}"
-    except (OSError, ValueError, KeyError, TypeError):
-        return "pid unknown"
+    info = _lock_info(fd)
+    return f"pid {info[0]} on {info[1] or '?'}" if info else "pid unknown"
 
 
 def _holder_alive(fd: int) -> bool:
     """Whether the pid a lock file names is a live process (on another host: assumed live)."""
-    try:
-        info = json.loads(os.pread(fd, 4096, 0) or b"{}")
-        pid, host = int(info["pid"]), info.get("host")
-    except (OSError, ValueError, KeyError, TypeError):
+    info = _lock_info(fd)
+    if info is None:
         return False
-    if host != socket.gethostname():
+    if info[1] != socket.gethostname():
         return True
     try:
-        os.kill(pid, 0)
+        os.kill(info[0], 0)
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True
+        pass  # alive, another user's
     return True
 
 

@@ -23,3 +23,7 @@ class TooLarge(UsageError):
 
 class NotRepresentable(ValueError):
     """A closed loop whose simulation double precision cannot represent (neither stable nor unstable)."""
+
+
+class OutputError(UsageError):
+    """An output cannot be written: a path that is not a folder, a read-only folder, a full disk, a name too long."""

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from bench import atomic
 from bench.contracts import CONTROLLER_PARAMS
 from bench.errors import UsageError
 from bench.figures import slug
@@ -90,7 +91,7 @@ def export_ioh(run_dir: Path, out: Path) -> list[Path]:
             continue
         folder = out / slug(tuner)
         (folder / data_path).parent.mkdir(parents=True, exist_ok=True)
-        (folder / data_path).write_text("\n".join(lines) + "\n")
+        atomic.write_text(folder / data_path, "\n".join(lines) + "\n")
         meta = {
             "version": IOH_VERSION,
             "suite": "tunebench",
@@ -103,7 +104,7 @@ def export_ioh(run_dir: Path, out: Path) -> list[Path]:
             "scenarios": [{"dimension": len(params), "path": data_path.as_posix(), "runs": entries}],
         }
         path = folder / f"IOHprofiler_f{functions[study]}_{name}.json"
-        path.write_text(json.dumps(meta, indent=1))
+        atomic.write_text(path, json.dumps(meta, indent=1))
         written.append(path)
     return written
 

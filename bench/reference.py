@@ -42,7 +42,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from bench import atomic
 from bench.contracts import PlantInstance
+from bench.errors import OutputError
 from bench.engine import simulate
 from bench.problems import OBJECTIVES
 
@@ -246,10 +248,8 @@ def write_cached(key: str | None, ref: Reference) -> None:
     entry.pop("message")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        tmp.write_text(json.dumps(entry))
-        os.replace(tmp, path)
-    except OSError:
+        atomic.write_text(path, json.dumps(entry))
+    except (OSError, OutputError):
         pass
 
 
@@ -323,9 +323,7 @@ def run_references(exp, out: Path) -> pd.DataFrame:
         rows.append({**{k: b[k] for k in BLOCK}, "key": b["key"] or "", **dataclasses.asdict(ref),
                      "on_boundary": on_boundary(np.array([ref.kp, ref.ki]), b["bounds"]), "procedure": PROCEDURE_VERSION})  # fmt: skip
     table = pd.DataFrame(rows, columns=list(COLUMNS)).astype({"seed": "int64", "n_evals": "int64", "procedure": "int64"})
-    tmp = out / f".{REFERENCES_FILE}.tmp{os.getpid()}"
-    table.to_parquet(tmp, index=False)
-    os.replace(tmp, out / REFERENCES_FILE)
+    atomic.to_parquet(table, out / REFERENCES_FILE, index=False)
     return table
 
 

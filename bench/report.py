@@ -28,10 +28,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench import figures, stats
+from bench import atomic, figures, stats
 from bench.contracts import CONTROLLER_PARAMS
 from bench.errors import UsageError
 from bench.reference import BEAT_TOLERANCE
+from bench.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
 from bench.summary import (
     GROUP,
     STUDY,
@@ -87,17 +88,18 @@ def load_run(run_dir) -> Run:
     for name in ("runs.parquet", "history.parquet", "config.toml"):
         if not (path / name).is_file():
             raise UsageError(f"{path}: not a run folder (no {name})")
-    runs = pd.read_parquet(path / "runs.parquet")
+    runs = read_table(path / "runs.parquet", RUNS_COLUMNS)
     if runs.empty:
         raise UsageError(f"{path / 'runs.parquet'} has no rows")
-    text = (path / "config.toml").read_text()
+    history = read_table(path / "history.parquet", HISTORY_COLUMNS)
     try:
+        text = (path / "config.toml").read_text()
         config = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise UsageError(f"{path / 'config.toml'}: {exc}") from None
     from bench.reference import load_references
 
-    return Run(path, runs, pd.read_parquet(path / "history.parquet"), config, text, load_references(path))
+    return Run(path, runs, history, config, text, load_references(path))
 
 
 # --------------------------------------------------------------------------- document
@@ -330,7 +332,7 @@ def square(matrix: pd.DataFrame, digits: str | None) -> pd.DataFrame:
 
 def write_verdicts(path: Path, records: list[dict]) -> list[dict]:
     """Write ``stats/verdicts.json`` and return the records read back: what every view is rendered from."""
-    path.write_text(json.dumps(records, indent=1, allow_nan=False) + "\n")
+    atomic.write_text(path, json.dumps(records, indent=1, allow_nan=False) + "\n")
     return json.loads(path.read_text())
 
 
@@ -341,36 +343,36 @@ def build_report(run_dir) -> Path:
     """
     run = load_run(run_dir)
     out = run.path
-    (out / "stats").mkdir(exist_ok=True)
-    (out / "figures").mkdir(exist_ok=True)
+    atomic.folder(out / "stats")
+    atomic.folder(out / "figures")
     runs = run.runs
 
     summary = summary_table(runs)
-    summary.to_csv(out / "summary.csv", index=False)
-    (out / "summary.tex").write_text(latex_table(summary))
+    atomic.to_csv(summary, out / "summary.csv", index=False)
+    atomic.write_text(out / "summary.tex", latex_table(summary))
 
     cases, curves = best_so_far(run.history, runs)
     budget_table = fixed_budget_table(cases, curves, references=run.references)
     budget_overall = fixed_budget_table(cases, curves, by=[*STUDY, "tuner"], references=run.references)
     hits = first_hits(cases, curves, references=run.references)
     ecdf = ecdf_curves(hits, curves.shape[1])
-    budget_table.to_csv(out / "stats" / "fixed_budget.csv", index=False)
-    budget_overall.to_csv(out / "stats" / "fixed_budget_overall.csv", index=False)
-    hits.to_csv(out / "stats" / "fixed_target.csv", index=False)
-    ecdf.to_csv(out / "stats" / "ecdf.csv", index=False)
+    atomic.to_csv(budget_table, out / "stats" / "fixed_budget.csv", index=False)
+    atomic.to_csv(budget_overall, out / "stats" / "fixed_budget_overall.csv", index=False)
+    atomic.to_csv(hits, out / "stats" / "fixed_target.csv", index=False)
+    atomic.to_csv(ecdf, out / "stats" / "ecdf.csv", index=False)
     if run.references is not None:
-        run.references.to_csv(out / "stats" / "references.csv", index=False)
-        reference_gaps(runs, run.references, BEAT_TOLERANCE).to_csv(out / "stats" / "reference_gaps.csv", index=False)
+        atomic.to_csv(run.references, out / "stats" / "references.csv", index=False)
+        atomic.to_csv(reference_gaps(runs, run.references, BEAT_TOLERANCE), out / "stats" / "reference_gaps.csv", index=False)
 
     records = write_verdicts(out / "stats" / "verdicts.json", stats.verdicts(stats.compare_all(runs, rope=run.rope)))
     for name, table in stats.tables(records).items():
-        table.to_csv(out / "stats" / f"{name}.csv", index=False)
+        atomic.to_csv(table, out / "stats" / f"{name}.csv", index=False)
 
     doc = Doc()
     write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records)
     title = f"tunebench report: {run.config.get('name', out.name)}"
-    (out / "report.md").write_text(render_markdown(doc, out))
-    (out / "report.html").write_text(render_html(doc, title))
+    atomic.write_text(out / "report.md", render_markdown(doc, out))
+    atomic.write_text(out / "report.html", render_html(doc, title))
     return out / "report.html"
 
 

@@ -9,8 +9,8 @@ import numpy as np
 
 from bench.contracts import TuneResult, Tuner
 from bench.errors import NotApplicable
-from bench.problems import Problem
-
+from bench.isolation import preserved_global_state
+from bench.problems import BOX_TOLERANCE, Problem
 
 
 def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneResult:
@@ -22,12 +22,15 @@ def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneR
     raised to the caller.
     """
     start = time.perf_counter()
+    # what the runner set, copied before the tuner sees the problem: the result is checked against these
+    bounds, budget = tuple(np.array(b) for b in problem.bounds), problem.budget
     try:
-        result = tuner.tune(problem, rng)
-        result = check_result(result, problem)
+        with preserved_global_state():
+            result = tuner.tune(problem, rng)
+        result = check_result(result, problem, bounds=bounds, budget=budget)
     except NotApplicable as exc:
         result = failed(problem, "not-applicable", str(exc))
-    except Exception as exc:  # noqa: BLE001 - a plugin's failure becomes an error row, not a crash
+    except (Exception, SystemExit, KeyboardInterrupt) as exc:  # noqa: BLE001 - a plugin's failure (even an exit) is an error row
         result = failed(problem, "error", f"{type(exc).__name__}: {exc}")
     result.wall_time_s = time.perf_counter() - start
     return result
@@ -46,8 +49,14 @@ def failed(problem: Problem, status: str, message: str) -> TuneResult:
     )
 
 
-def check_result(result: TuneResult, problem: Problem) -> TuneResult:
-    """The result itself if its controller is valid for ``problem``, else an error result."""
+def check_result(result: TuneResult, problem: Problem, *, bounds=None, budget: int | None = None) -> TuneResult:
+    """The result itself if its controller is valid for ``problem``, else an error result.
+
+    ``bounds`` and ``budget`` are the box and budget the runner set (default
+    the problem's own), so a tuner that tampered with its view cannot pass.
+    """
+    bounds = problem.bounds if bounds is None else bounds
+    budget = problem.budget if budget is None else budget
     if not isinstance(result, TuneResult) or result.controller is None:
         return failed(problem, "error", f"tune() returned {type(result).__name__}, not a TuneResult with a controller")
     values = np.asarray(result.controller.values)
@@ -55,9 +64,19 @@ def check_result(result: TuneResult, problem: Problem) -> TuneResult:
         return failed(problem, "error", f"returned a {result.controller.kind} controller for a {problem.controller} problem")
     if not np.all(np.isfinite(values)):
         return failed(problem, "error", f"returned non-finite parameters {values.tolist()}")
-    if not problem.contains(values)[0]:
-        lo, hi = problem.bounds
+    if not inside(values, bounds):
+        lo, hi = bounds
         return failed(problem, "error", f"returned parameters {values.tolist()} outside the box {lo.tolist()}..{hi.tolist()}")
-    if result.n_evals > problem.budget or problem.n_evals > problem.budget:
-        return failed(problem, "error", f"used {max(result.n_evals, problem.n_evals)} evaluations, budget {problem.budget}")
+    used = len(problem.history)  # one entry per evaluation, whatever the tuner did to its counters
+    if max(result.n_evals, problem.n_evals, used) > budget:
+        return failed(problem, "error", f"used {max(result.n_evals, problem.n_evals, used)} evaluations, budget {budget}")
+    if not result.n_evals == problem.n_evals == used:
+        return failed(problem, "error", f"claims {result.n_evals} evaluations, the problem counted {used}")
     return result
+
+
+def inside(values: np.ndarray, bounds) -> bool:
+    """True when ``values`` lie in the box, with the rounding slack of :data:`~bench.problems.BOX_TOLERANCE`."""
+    lo, hi = bounds
+    slack = BOX_TOLERANCE * (hi - lo)
+    return bool(np.all((values >= lo - slack) & (values <= hi + slack)))

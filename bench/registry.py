@@ -2,74 +2,141 @@
 
 Groups ``tunebench.plants`` and ``tunebench.tuners``. Built-ins are declared in
 this project's own ``pyproject.toml`` exactly like a third-party plugin would
-declare them, so there is a single discovery path. Discovery is cached; a name
-claimed by two different objects is an error naming both; a plugin that fails
-to import is skipped with a :class:`~bench.errors.PluginWarning` naming it.
+declare them, so there is a single discovery path. Names come from the
+entry-point metadata alone; a plugin's module is imported only when that
+plugin is used (so a plugin that is slow, broken or blocking at import affects
+only the commands that use it). A third-party name that clashes with a
+built-in, or with an earlier plugin, is a :class:`~bench.errors.PluginWarning`
+naming both sources, and the built-in (or the first) wins. A plugin that fails
+to import, or that is not a Plant or Tuner subclass, is skipped with a warning.
 """
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import functools
 import inspect
+import signal
+import threading
 import warnings
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
 from bench.errors import PluginWarning, UsageError
 
 GROUPS = {"plant": "tunebench.plants", "tuner": "tunebench.tuners"}
+# the distribution whose entry points are the built-ins
+BUILTIN = "tunebench"
+# a plugin module still importing after this long is skipped (it would otherwise hang the command using it)
+IMPORT_TIMEOUT_S = 30.0
 
 
 class RegistryError(UsageError):
-    """Two plugins claim the same name."""
+    """A registered object is not usable as the plugin it claims to be."""
+
+
+def _distribution(ep: EntryPoint) -> str:
+    dist = getattr(ep, "dist", None)
+    return dist.metadata["Name"] if dist is not None else "?"
 
 
 @functools.cache
-def _discover(kind: str) -> dict[str, Any]:
-    found: dict[str, Any] = {}
-    source: dict[str, str] = {}
-    for ep in entry_points(group=GROUPS[kind]):
-        if ep.name in source:
-            if source[ep.name] == ep.value:  # the same distribution seen twice on sys.path
-                continue
-            raise RegistryError(f"two {kind}s are named {ep.name!r}: {source[ep.name]} and {ep.value}")
-        try:
-            obj = ep.load()
-        except Exception as exc:  # noqa: BLE001 - any import failure of a plugin is reported, not raised
-            warnings.warn(
-                f"{kind} plugin {ep.name!r} ({ep.value}) failed to import: {type(exc).__name__}: {exc}",
-                PluginWarning,
-                stacklevel=2,
-            )
+def _entry_points(kind: str) -> dict[str, EntryPoint]:
+    """name -> entry point, from metadata only (nothing imported); clashes resolved with a warning."""
+    found: dict[str, EntryPoint] = {}
+    for ep in sorted(entry_points(group=GROUPS[kind]), key=lambda e: _distribution(e) != BUILTIN):
+        if ep.name not in found:
+            found[ep.name] = ep
             continue
-        if getattr(obj, "name", ep.name) != ep.name:
-            raise RegistryError(f"{kind} entry point {ep.name!r} points at {ep.value} whose name is {obj.name!r}")
-        found[ep.name] = obj
-        source[ep.name] = ep.value
+        kept = found[ep.name]
+        if kept.value == ep.value:  # the same distribution seen twice on sys.path
+            continue
+        winner = "the built-in" if _distribution(kept) == BUILTIN else "the first"
+        warnings.warn(f"two {kind}s are named {ep.name!r}: {kept.value} ({_distribution(kept)}) and {ep.value} "
+                      f"({_distribution(ep)}); using {winner}, {kept.value}", PluginWarning, stacklevel=3)  # fmt: skip
     return dict(sorted(found.items()))
 
 
+@functools.cache
+def _load(kind: str, name: str) -> Any:
+    """The class behind entry point ``name``, or a RegistryError saying why it cannot be used."""
+    from bench.contracts import Plant, Tuner
+
+    ep = _entry_points(kind)[name]
+    try:
+        with time_limit(IMPORT_TIMEOUT_S, f"did not finish importing within {IMPORT_TIMEOUT_S:g} s"):
+            obj = ep.load()
+    except Exception as exc:  # noqa: BLE001 - any import failure of a plugin is reported, not raised
+        raise RegistryError(f"{kind} plugin {name!r} ({ep.value}) failed to import: {type(exc).__name__}: {exc}") from None
+    base = {"plant": Plant, "tuner": Tuner}[kind]
+    if not (inspect.isclass(obj) and issubclass(obj, base)):
+        raise RegistryError(f"{kind} plugin {name!r} ({ep.value}) is not a {base.__name__} subclass")
+    if getattr(obj, "name", name) != name:
+        raise RegistryError(f"{kind} entry point {name!r} points at {ep.value} whose name is {obj.name!r}")
+    return obj
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float, message: str):
+    """Raise ``TimeoutError(message)`` in the block after ``seconds`` (main thread only; elsewhere no limit)."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
+        yield
+        return
+
+    def expire(signum, frame):
+        raise TimeoutError(message)
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def names(kind: str) -> list[str]:
+    """Registered names of ``kind`` ("plant" or "tuner"), without importing any plugin."""
+    return list(_entry_points(kind))
+
+
+def source(kind: str, name: str) -> str:
+    """Where the plugin ``name`` comes from: ``module:object``."""
+    return _entry_points(kind)[name].value
+
+
+def _loaded(kind: str) -> dict[str, Any]:
+    table = {}
+    for name in _entry_points(kind):
+        try:
+            table[name] = _load(kind, name)
+        except RegistryError as exc:
+            warnings.warn(str(exc), PluginWarning, stacklevel=3)
+    return table
+
+
 def plants() -> dict[str, Any]:
-    """Registered plant families, name -> class."""
-    return _discover("plant")
+    """Registered plant families, name -> class (imports every plant plugin; unusable ones warn and are left out)."""
+    return _loaded("plant")
 
 
 def tuners() -> dict[str, Any]:
-    """Registered tuners, name -> class."""
-    return _discover("tuner")
+    """Registered tuners, name -> class (imports every tuner plugin; unusable ones warn and are left out)."""
+    return _loaded("tuner")
 
 
 def refresh() -> None:
     """Forget the cached discovery (after installing a plugin in the same process)."""
-    _discover.cache_clear()
+    _entry_points.cache_clear()
+    _load.cache_clear()
 
 
 def lookup(kind: str, name: str) -> Any:
-    """The registered class called ``name``, or a one-line UsageError suggesting the closest name."""
-    table = _discover(kind)
+    """The registered class called ``name`` (imported now), or a one-line UsageError suggesting the closest name."""
+    table = _entry_points(kind)
     if name in table:
-        return table[name]
+        return _load(kind, name)
     close = difflib.get_close_matches(name, table, n=1, cutoff=0.5)
     hint = f"; did you mean {close[0]!r}?" if close else f"; valid: {', '.join(table)}"
     raise UsageError(f"unknown {kind} {name!r}{hint}")

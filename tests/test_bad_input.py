@@ -173,8 +173,11 @@ def test_spec_strings_keep_every_digit():
     assert make_plant("stepper:R=9").spec == "stepper:R=9"
 
 
-def test_a_registry_name_collision_is_a_one_line_error(install_plugin, capsys):
+def test_a_registry_name_collision_is_a_warning_and_the_built_in_wins(install_plugin, capsys):
+    from bench.errors import PluginWarning
+
     install_plugin("tunebench_clash", "from tuners.pso import PSOTuner as Clash\n",
                    {"tunebench.tuners": {"pso": "tunebench_clash:Clash"}})  # fmt: skip
-    code, _, err = run(capsys, "list")
-    assert_one_line(code, err, "two tuners are named 'pso'", "tunebench_clash:Clash")
+    with pytest.warns(PluginWarning, match="two tuners are named 'pso': tuners.pso:PSOTuner .*tunebench_clash:Clash"):
+        code, out, _ = run(capsys, "list")
+    assert code == 0 and "pso" in out

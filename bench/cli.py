@@ -11,9 +11,10 @@ import json
 import math
 import sys
 
-from bench.errors import UsageError
+from bench.errors import RunAborted, UsageError
 
 EXIT_USAGE = 2
+EXIT_ABORTED = 1
 
 
 class Parser(argparse.ArgumentParser):
@@ -69,11 +70,11 @@ def print_record(record: dict) -> None:
 def cmd_list(args) -> int:
     from bench import registry
 
+    if args.json:  # names come from the plugins' metadata: no plugin is imported
+        print(dumps({"plants": registry.names("plant"), "tuners": registry.names("tuner")}))
+        return 0
     plants = registry.plants()
     tuners = registry.tuners()
-    if args.json:
-        print(dumps({"plants": list(plants), "tuners": list(tuners)}))
-        return 0
     for title, table in (("plants", plants), ("tuners", tuners)):
         print(f"{title}:")
         width = max((len(n) for n in table), default=0)
@@ -133,7 +134,8 @@ def experiment_from_args(args):
         data["plants"] = split_list(args.plants)
     if args.objective:
         data["objectives"] = split_list(args.objective)
-    for flag, key in (("seeds", "seeds"), ("budget", "budget"), ("n_jobs", "n_jobs"), ("scenario", "scenario")):
+    for flag, key in (("seeds", "seeds"), ("budget", "budget"), ("n_jobs", "n_jobs"), ("scenario", "scenario"),
+                      ("case_timeout", "case_timeout")):  # fmt: skip
         if getattr(args, flag) is not None:
             data[key] = getattr(args, flag)
     return parse_experiment(data).resolved()
@@ -259,9 +261,35 @@ def tune_record(args) -> dict:
     return record
 
 
+def isolated_tune_record(args) -> dict:
+    """:func:`tune_record` in a supervised child process: a crash, an exit or a timeout is an ``error`` record.
+
+    The tuner's own output goes to stderr, so ``--json`` stays one JSON object.
+    """
+    from bench.config import default_case_timeout
+    from bench.isolation import ChildFailure, call_in_child
+
+    def child() -> bytes:
+        try:
+            return json.dumps({"record": tune_record(args)}, default=json_plain).encode()
+        except UsageError as exc:  # bad input stays a one-line usage error
+            return json.dumps({"usage_error": str(exc)}).encode()
+
+    out = call_in_child(child, timeout=args.case_timeout or default_case_timeout(args.budget))
+    if not isinstance(out, ChildFailure):
+        answer = json.loads(out)
+        if "usage_error" in answer:
+            raise UsageError(answer["usage_error"])
+        return answer["record"]
+    return {"tuner": args.tuner, "params": None, "plant": args.plant, "objective": args.objective, "scenario": args.scenario,
+            "seed": args.seed, "budget": args.budget, "n_evals": 0, "kp": None, "ki": None, "controller": None,
+            "cost": math.inf, "status": "error", "message": out.message, "wall_time_s": None, "extra": {},
+            "metrics": None}  # fmt: skip
+
+
 def cmd_tune(args) -> int:
     """Exit status 0 for ``ok`` and ``not-applicable``, 1 for a tuner error."""
-    record = tune_record(args)
+    record = isolated_tune_record(args)
     if args.json:
         print(json.dumps(record, default=json_plain))
     else:
@@ -305,6 +333,8 @@ def build_parser() -> Parser:
     p.add_argument("--seeds", type=int)
     p.add_argument("--budget", type=int)
     p.add_argument("--n-jobs", dest="n_jobs", type=int)
+    p.add_argument("--case-timeout", dest="case_timeout", type=positive, metavar="SECONDS",
+                   help="stop a case after this long (an error row); default 60 s + 0.25 s per evaluation")  # fmt: skip
     p.add_argument("--out", metavar="DIR")
     p.add_argument("--resume", metavar="DIR", help="run only the missing cases of the run in DIR")
     p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
@@ -325,6 +355,8 @@ def build_parser() -> Parser:
     p.add_argument("--seed", default=0, type=count)
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])
     p.add_argument("--box", type=box, metavar="KP_LO,KI_LO,KP_HI,KI_HI", help="PI search box (default: the plant's)")
+    p.add_argument("--case-timeout", dest="case_timeout", type=positive, metavar="SECONDS",
+                   help="stop the tuner after this long (status error); default 60 s + 0.25 s per evaluation")  # fmt: skip
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)
 
@@ -344,6 +376,9 @@ def main(argv: list[str] | None = None) -> int:
         message = str(exc)
         print(message if message.startswith("tunebench") else f"tunebench: error: {message}", file=sys.stderr)
         return EXIT_USAGE
+    except RunAborted as exc:
+        print(f"tunebench: error: {exc}", file=sys.stderr)
+        return EXIT_ABORTED
     except KeyboardInterrupt:
         print("tunebench: interrupted", file=sys.stderr)
         return 130

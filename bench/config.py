@@ -33,6 +33,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from bench.errors import UsageError
 
 DEFAULT_EXPERIMENT = "default_experiment.toml"
+# default case_timeout: a fixed allowance (process start, kernel loading) plus a generous time per evaluation
+CASE_TIMEOUT_BASE_S = 60.0
+CASE_TIMEOUT_PER_EVAL_S = 0.25
+
+
+def default_case_timeout(budget: int, robustness_samples: int = 0) -> float:
+    """Seconds a case may take before it is stopped: 60 s plus 0.25 s per evaluation (budget and robustness samples)."""
+    return CASE_TIMEOUT_BASE_S + CASE_TIMEOUT_PER_EVAL_S * (budget + robustness_samples)
 
 
 class TunerEntry(BaseModel):
@@ -59,6 +67,8 @@ class Experiment(BaseModel):
     n_jobs: int = Field(default=2, gt=0)
     perturbed: bool = Field(default=False, description="tune on a perturbed plant instance per seed")
     robustness_samples: int = Field(default=0, ge=0, description="re-evaluate each tuned controller on M perturbed instances")
+    case_timeout: float | None = Field(default=None, gt=0, allow_inf_nan=False,
+                                       description="seconds a case may take; default from the budget")  # fmt: skip
     boxes: dict[str, tuple[tuple[float, float], tuple[float, float]]] = Field(
         default_factory=dict, description="plant spec -> PI search box [[kp_lo, ki_lo], [kp_hi, ki_hi]]"
     )
@@ -91,7 +101,9 @@ class Experiment(BaseModel):
             except ValueError as exc:
                 raise UsageError(f"config field 'boxes.{spec}': {exc}") from None
             boxes[plant.spec] = (lo, hi)
-        return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants)), "boxes": boxes})
+        timeout = self.case_timeout or default_case_timeout(self.budget, self.robustness_samples)
+        return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants)), "boxes": boxes,
+                                       "case_timeout": timeout})  # fmt: skip
 
     def instance(self, spec: str, rng=None):
         """The plant instance of ``spec`` in this experiment: perturbed by ``rng`` if given, with its box override."""
@@ -102,7 +114,7 @@ class Experiment(BaseModel):
 
     def to_toml(self) -> str:
         """The experiment as TOML text that :func:`load_experiment` reads back unchanged."""
-        return tomli_w.dumps(self.model_dump(mode="json"))
+        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
 
 
 def one_line(exc: ValidationError) -> str:

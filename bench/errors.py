@@ -15,3 +15,7 @@ class BudgetExceeded(RuntimeError):
 
 class PluginWarning(UserWarning):
     """A registered plugin could not be loaded; the others still work."""
+
+
+class RunAborted(RuntimeError):
+    """A run that cannot go on (no Dask worker, a lost scheduler); the cases it finished are kept."""

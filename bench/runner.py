@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import logging
 import math
 import os
 import pickle
@@ -28,9 +27,9 @@ import numpy as np
 import pandas as pd
 
 from bench import seeding
-from bench.config import Experiment
+from bench.config import Experiment, default_case_timeout
 from bench.contracts import CONTROLLER_PARAMS
-from bench.errors import UsageError
+from bench.errors import RunAborted, UsageError
 from bench.margins import MARGINS, margin_record
 from bench.metrics import METRICS, evaluate_controller
 from bench.problems import OBJECTIVES, Problem
@@ -44,7 +43,7 @@ BOUNDARY_TOLERANCE = 1e-3
 # columns that legitimately differ between two runs of the same experiment
 TIMING_COLUMNS = ("wall_time_s", "sim_time_s")
 # experiment fields that say how to run, not what: a resumed run may change them
-EXECUTION_FIELDS = {"n_jobs"}
+EXECUTION_FIELDS = {"n_jobs", "case_timeout"}
 BACKENDS = ("loky", "dask")
 # the parameter columns of runs.parquet: the union of every controller family's, in order
 CONTROLLER_COLUMNS = tuple(dict.fromkeys(p for params in CONTROLLER_PARAMS.values() for p in params))
@@ -86,26 +85,26 @@ def on_boundary(values: np.ndarray, bounds) -> bool:
 
 def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     """Tune and assess one case; returns its record and best-so-far history. Never raises."""
-    entry = next(e for e in exp.tuners if e.name == case.tuner)
-    row: dict = {**asdict(case), "scenario": exp.scenario, "tuner_params": "{}", "budget": exp.budget}
+    row = case_row(case, exp)
     try:
         plant = make_plant(case.plant)
         rng_plant = seeding.plant_rng(exp.root_seed, case.seed, case.plant) if exp.perturbed else None
         inst = exp.instance(case.plant, rng_plant)
-        tuner = make_tuner(entry.name, **entry.params)
-        row["tuner_params"] = json.dumps(tuner.get_params(), sort_keys=True, default=str)
-        problem = Problem(inst, objective=case.objective, budget=exp.budget, bounds=tuner.search_box(inst),
+        tuner = make_tuner(case.tuner, **tuner_entry(case, exp).params)
+        box = tuner.search_box(inst)
+        problem = Problem(inst, objective=case.objective, budget=exp.budget, bounds=box,
                           controller=tuner.controller, scenario=exp.scenario)  # fmt: skip
+        box = problem.bounds  # the runner's own copy: the result is checked against it, not against the tuner's view
         warm_kernels(inst, tuner.controller, exp.scenario)  # keep numba's first-call loading out of the timing
         result = run_tuner(tuner, problem, seeding.tuner_rng(exp.root_seed, case.seed, case.plant, case.objective, case.tuner))
-    except Exception as exc:  # noqa: BLE001 - a case that cannot even be set up is an error row
+    except (Exception, SystemExit, KeyboardInterrupt) as exc:  # noqa: BLE001 - a case that cannot even be set up is an error row
         row.update(error_record(f"{type(exc).__name__}: {exc}"))
         return row, np.empty(0)
     row.update(controller_record(result.controller, problem.controller))
     if result.controller is not None:
         metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario)
         metrics.update(margin_record(inst, result.controller))
-        row["on_boundary"] = on_boundary(np.asarray(result.controller.values), problem.bounds)
+        row["on_boundary"] = on_boundary(np.asarray(result.controller.values), box)
         if exp.robustness_samples:
             row.update(robustness_record(plant, result.controller, exp, case))
     else:
@@ -116,6 +115,20 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     row.update(n_evals=result.n_evals, wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
                status=result.status, message=result.message)  # fmt: skip
     return row, result.history
+
+
+def tuner_entry(case: Case, exp: Experiment):
+    """The experiment's entry (name and parameters) of the case's tuner."""
+    return next(e for e in exp.tuners if e.name == case.tuner)
+
+
+def case_row(case: Case, exp: Experiment) -> dict:
+    """The columns every row of ``case`` has, failed or not: key, scenario, tuner parameters, budget."""
+    row: dict = {**asdict(case), "scenario": exp.scenario, "tuner_params": "{}", "budget": exp.budget}
+    with contextlib.suppress(Exception):
+        params = make_tuner(case.tuner, **tuner_entry(case, exp).params).get_params()
+        row["tuner_params"] = json.dumps(params, sort_keys=True, default=str)
+    return row
 
 
 def controller_record(controller, kind: str) -> dict:
@@ -229,37 +242,6 @@ def warm_kernels(inst, kind: str, scenario: str) -> None:
     simulate(inst, x, controller=kind, horizon=10 * inst.dt, scenario=scenario)
 
 
-@contextlib.contextmanager
-def execution_backend(backend: str, n_jobs: int, scheduler: str | None):
-    """Make joblib run on ``backend``: loky processes, or Dask (a given scheduler, else a LocalCluster)."""
-    if backend not in BACKENDS:
-        raise UsageError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    if backend == "loky":
-        if scheduler:
-            raise UsageError("--scheduler goes with --backend dask")
-        yield
-        return
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise UsageError("--backend dask needs dask.distributed: pip install 'tunebench[dist]'") from None
-    import joblib
-
-    with contextlib.ExitStack() as stack:
-        if scheduler:
-            try:
-                client = stack.enter_context(Client(scheduler, timeout="10s"))
-            except OSError as exc:
-                raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
-        else:
-            cluster = stack.enter_context(LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
-                                                       host="127.0.0.1", dashboard_address=None,
-                                                       silence_logs=logging.ERROR))  # fmt: skip
-            client = stack.enter_context(Client(cluster))
-        stack.enter_context(joblib.parallel_config(backend="dask", wait_for_workers_timeout=60))
-        yield client
-
-
 def run_experiment(
     exp: Experiment,
     out: Path,
@@ -270,42 +252,50 @@ def run_experiment(
     backend: str = "loky",
     scheduler: str | None = None,
 ) -> Path:
-    """Run every missing case of ``exp`` into ``out``, then write the tables and the report."""
-    from joblib import Parallel, delayed
+    """Run every missing case of ``exp`` into ``out``, then write the tables and the report.
+
+    Each case runs in a supervised child process (:mod:`bench.execution`), on a
+    loky pool of at most this machine's cores or on Dask.
+    """
     from tqdm import tqdm
+
+    from bench import execution
 
     if backend not in BACKENDS:
         raise UsageError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    prepare_folder(out, exp, force=force, resume=resume)
-    cases_dir = out / CASES_DIR
-    todo = [c for c in cases(exp) if not (cases_dir / c.file_name).exists()]
-    warm_up(exp)
-    start = time.perf_counter()
-    bar = tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(), dynamic_ncols=True)
-    try:
-        with execution_backend(backend, exp.n_jobs, scheduler), \
-                Parallel(n_jobs=exp.n_jobs, return_as="generator_unordered") as parallel:
-            jobs = parallel(delayed(_run_and_key)(case, exp) for case in todo)
-            for case, row, history in jobs:
-                save_case(cases_dir, case, row, history)
-                bar.update()
-    except KeyboardInterrupt:
-        bar.close()
-        print(f"tunebench: interrupted; finished cases are kept. Resume with: tunebench run {out / 'config.toml'} "
-              f"--resume {out}", file=sys.stderr)  # fmt: skip
-        raise
-    bar.close()
+    if backend == "loky" and scheduler:
+        raise UsageError("--scheduler goes with --backend dask")
+    if exp.case_timeout is None:
+        exp = exp.model_copy(update={"case_timeout": default_case_timeout(exp.budget, exp.robustness_samples)})
+    n_jobs = execution.local_jobs(exp.n_jobs) if backend == "loky" else exp.n_jobs
+    with contextlib.ExitStack() as stack:
+        # a Dask scheduler that cannot be reached is bad input: found before the run folder is touched
+        client = stack.enter_context(execution.dask_client(exp.n_jobs, scheduler)) if backend == "dask" else None
+        prepare_folder(out, exp, force=force, resume=resume)
+        cases_dir = (out / CASES_DIR).absolute()  # workers store here, whatever a plugin does to their working directory
+        todo = [c for c in cases(exp) if not (cases_dir / c.file_name).exists()]
+        warm_up(exp)
+        start = time.perf_counter()
+        bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),
+                                       dynamic_ncols=True))  # fmt: skip
+        resume_hint = f"Resume with: tunebench run {out / 'config.toml'} --resume {out}"
+        try:
+            if client is None:
+                execution.run_local(todo, exp, cases_dir, n_jobs, bar.update)
+            else:
+                execution.run_dask(todo, exp, cases_dir, client, bar.update)
+        except KeyboardInterrupt:
+            bar.close()
+            print(f"tunebench: interrupted; finished cases are kept. {resume_hint}", file=sys.stderr)
+            raise
+        except RunAborted as exc:
+            raise RunAborted(f"{exc}; finished cases are kept. {resume_hint}") from None
     runs, history = assemble(exp, out)
     runs.to_parquet(out / "runs.parquet", index=False)
     history.to_parquet(out / "history.parquet", index=False)
     (out / "timing.json").write_text(json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
-                                                 "n_jobs": exp.n_jobs}))  # fmt: skip
+                                                 "n_jobs": n_jobs}))  # fmt: skip
     from bench.report import build_report
 
     build_report(out)
     return out
-
-
-def _run_and_key(case: Case, exp: Experiment):
-    row, history = run_case(case, exp)
-    return case, row, history

@@ -1,0 +1,248 @@
+"""Where the cases of a run execute: a local loky pool or Dask, each case supervised in its own child process.
+
+A worker (a loky process or a Dask worker) runs each case in a forked child
+(:mod:`bench.isolation`) within the experiment's ``case_timeout``: a plugin
+that segfaults, calls ``os._exit`` or never returns costs its own case an
+``error`` row and nothing else. On loky the worker stores the finished case
+itself, so Ctrl-C or a kill of the main process loses no finished case; on Dask
+(whose workers may be on other machines) the client stores each case as it
+arrives and, on Ctrl-C, every case that had finished. Loky workers exit when
+the main process dies.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from bench.errors import RunAborted, UsageError
+from bench.isolation import ChildFailure, call_in_child, init_worker
+
+# consecutive pool restarts (a worker process itself died) without a stored case before the run gives up
+MAX_POOL_RESTARTS = 3
+# a Dask run with no worker (or no scheduler connection) for this long stops with one line
+NO_WORKERS_TIMEOUT_S = 60.0
+# how often the Dask client checks on its workers while waiting for cases
+DASK_POLL_S = 2.0
+# kernels already loaded in this process (plant spec, controller family, scenario), so forked children inherit them
+_warm: set[tuple[str, str, str]] = set()
+
+
+# --------------------------------------------------------------------------- one supervised case
+
+
+def supervised_case(case, exp) -> tuple[dict, np.ndarray]:
+    """``run_case`` in a child process within ``exp.case_timeout``; a crash or a timeout is an ``error`` row."""
+    from bench.runner import case_row, error_record
+
+    _warm_this_process(case, exp)
+    start = time.perf_counter()
+    out = call_in_child(_encoded_case, case, exp, timeout=exp.case_timeout)
+    if isinstance(out, ChildFailure):
+        row = case_row(case, exp) | error_record(out.message)
+        row["wall_time_s"] = time.perf_counter() - start
+        return row, np.empty(0)
+    return decode_case(out)
+
+
+def _warm_this_process(case, exp) -> None:
+    from bench.registry import lookup
+    from bench.runner import warm_kernels
+
+    with contextlib.suppress(Exception):  # a plant that cannot be built fails inside its case, in the child
+        key = (case.plant, lookup("tuner", case.tuner).controller, exp.scenario)
+        if key not in _warm:
+            warm_kernels(exp.instance(case.plant), key[1], exp.scenario)
+            _warm.add(key)
+
+
+def _encoded_case(case, exp) -> bytes:
+    from bench.runner import run_case
+
+    row, history = run_case(case, exp)
+    return encode_case(row, history)
+
+
+def encode_case(row: dict, history) -> bytes:
+    """A case's row and history as bytes of data only: a JSON line, then the history as little-endian float64."""
+    return json.dumps(row, default=_plain).encode() + b"\n" + np.asarray(history, dtype="<f8").tobytes()
+
+
+def decode_case(data: bytes) -> tuple[dict, np.ndarray]:
+    """The inverse of :func:`encode_case`."""
+    head, _, tail = data.partition(b"\n")
+    return json.loads(head), np.frombuffer(tail, dtype="<f8").astype(float)
+
+
+def _plain(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+def store_case(case, exp, cases_dir: Path):
+    """Run a case supervised and store it (on a loky worker); returns the case."""
+    from bench.runner import save_case
+
+    row, history = supervised_case(case, exp)
+    save_case(cases_dir, case, row, history)
+    return case
+
+
+# --------------------------------------------------------------------------- loky
+
+
+def local_jobs(n_jobs: int, *, quiet: bool = False) -> int:
+    """``n_jobs`` capped at this machine's cores (a local pool gains nothing beyond them), with a note when capped."""
+    from joblib import cpu_count
+
+    cores = max(1, cpu_count())
+    if n_jobs > cores:
+        print(f"tunebench: note: n_jobs {n_jobs} capped at {cores}, the cores of this machine "
+              "(--backend dask may use more workers)", file=sys.stderr)  # fmt: skip
+        return cores
+    return n_jobs
+
+
+def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[[], None]) -> None:
+    """Run ``todo`` on a loky pool of ``n_jobs`` (in this process's children for 1); workers store each case.
+
+    A worker process that dies (not a case's child: that is an error row) costs
+    the pool a restart and the unfinished cases a second try.
+    """
+    from joblib import Parallel, delayed
+    from joblib.externals.loky.process_executor import TerminatedWorkerError
+
+    restarts = 0
+    while todo:
+        stored = 0
+        try:
+            with Parallel(n_jobs=n_jobs, return_as="generator_unordered", initializer=init_worker,
+                          initargs=(os.getpid(),)) as parallel:  # fmt: skip
+                for _ in parallel(delayed(store_case)(case, exp, cases_dir) for case in todo):
+                    stored += 1
+                    progress()
+            return
+        except TerminatedWorkerError as exc:
+            restarts = 0 if stored else restarts + 1
+            todo = [c for c in todo if not (cases_dir / c.file_name).exists()]
+            if restarts >= MAX_POOL_RESTARTS:
+                raise RunAborted(f"worker processes keep dying ({first_line(exc)}); {len(todo)} case(s) not run") from None
+            print(f"tunebench: a worker process died ({first_line(exc)}); restarting the pool", file=sys.stderr)
+
+
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's text."""
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+# --------------------------------------------------------------------------- Dask
+
+
+@contextlib.contextmanager
+def dask_client(n_jobs: int, scheduler: str | None):
+    """A Dask client: of the scheduler at ``scheduler``, else of a LocalCluster of ``n_jobs`` single-threaded workers."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise UsageError("--backend dask needs dask.distributed: pip install 'tunebench[dist]'") from None
+    with contextlib.ExitStack() as stack:
+        if scheduler:
+            check_scheduler_address(scheduler)
+            try:
+                client = stack.enter_context(Client(scheduler, timeout="10s"))
+            except (OSError, ValueError, TypeError) as exc:
+                raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {first_line(exc)}") from None
+        else:
+            cluster = stack.enter_context(LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
+                                                       host="127.0.0.1", dashboard_address=None,
+                                                       silence_logs=logging.ERROR))  # fmt: skip
+            client = stack.enter_context(Client(cluster))
+        yield client
+
+
+def check_scheduler_address(address: str) -> None:
+    """A one-line UsageError unless ``address`` is ``[tcp|tls|inproc|ucx]://HOST:PORT`` or ``HOST:PORT``."""
+    scheme, sep, rest = address.rpartition("://")
+    scheme = scheme if sep else "tcp"
+    host, colon, port = rest.rpartition(":")
+    if scheme not in ("tcp", "tls", "inproc", "ucx") or not host or not colon or not port.isdigit():
+        raise UsageError(f"--scheduler {address!r}: expected tcp://HOST:PORT (a Dask scheduler's address)")
+
+
+def run_dask(todo: list, exp, cases_dir: Path, client, progress: Callable[[], None]) -> None:
+    """Run ``todo`` on Dask; this process stores each case as it arrives.
+
+    One line (:class:`RunAborted`) when no worker has been connected for
+    :data:`NO_WORKERS_TIMEOUT_S` or the scheduler is lost; the stored cases are
+    kept either way. On Ctrl-C, the cases that had finished are stored first.
+    """
+    from distributed import wait
+    from distributed.client import FutureCancelledError, FuturesCancelledError
+
+    from bench.runner import save_case
+
+    futures = {client.submit(supervised_case, case, exp, pure=False): case for case in todo}
+    pending = set(futures)
+    lost: list = []
+    alone_since: float | None = None
+
+    def collect(done) -> None:
+        for fut in done:
+            if fut.status == "finished":
+                row, history = fut.result()
+                save_case(cases_dir, futures[fut], row, history)
+                progress()
+            else:  # its worker died under it more than Dask allows (KilledWorker): not stored, --resume retries it
+                lost.append(futures[fut])
+
+    try:
+        while pending:
+            try:
+                done, pending = wait(pending, timeout=DASK_POLL_S, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = set()
+            except (FutureCancelledError, FuturesCancelledError, OSError) as exc:
+                raise RunAborted(f"lost the Dask scheduler ({first_line(exc)})") from None
+            collect(done)
+            if done:
+                alone_since = None
+                continue
+            if workers_connected(client):
+                alone_since = None
+            elif alone_since is None:
+                alone_since = time.monotonic()
+            elif time.monotonic() - alone_since > NO_WORKERS_TIMEOUT_S:
+                what = "Dask worker" if client.status == "running" else "connection to the Dask scheduler"
+                raise RunAborted(f"no {what} for {NO_WORKERS_TIMEOUT_S:g} s; {len(pending)} case(s) not run")
+    except KeyboardInterrupt:
+        with contextlib.suppress(Exception):
+            collect([f for f in pending if f.status == "finished"])
+        raise
+    finally:
+        with contextlib.suppress(Exception):
+            client.cancel(list(pending), force=True)
+    if lost:
+        raise RunAborted(f"{len(lost)} case(s) lost their Dask worker repeatedly (KilledWorker); not stored")
+
+
+def workers_connected(client) -> bool:
+    """True when the client is connected and its scheduler has at least one worker."""
+    if client.status != "running":
+        return False
+    try:
+        return bool(client.nthreads())
+    except Exception:  # noqa: BLE001 - an unreachable scheduler counts as no worker
+        return False
+

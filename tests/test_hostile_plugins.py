@@ -1,0 +1,370 @@
+"""Hostile and broken plugins, installed through entry points: the runner survives each and records what it did.
+
+Every hostile tuner gives its own case one ``error`` row (a cheat: an error row
+or no effect at all), the innocent tuners next to it give the results they give
+alone, and the run finishes: on loky with 1 and 2 jobs, and (crash, hang,
+SystemExit) on Dask.
+"""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench import registry
+from bench.errors import PluginWarning
+from bench.problems import Problem
+from bench.tuning import run_tuner
+
+HOSTILE = '''
+import ctypes, os, signal, sys, time
+import numpy as np
+from bench.contracts import Tuner
+
+
+class Hostile(Tuner):
+    """A tuner that misbehaves (for tests)."""
+
+    stochastic = False
+
+    def __init__(self):
+        pass
+
+    def tune(self, problem, rng):
+        self.misbehave(problem)
+        problem.evaluate([problem.instance.hand_gains])
+        return problem.result()
+
+
+class Segfault(Hostile):
+    name = "x-segfault"
+    def misbehave(self, problem):
+        os.kill(os.getpid(), signal.SIGSEGV)
+
+
+class Exit(Hostile):
+    name = "x-exit"
+    def misbehave(self, problem):
+        os._exit(3)
+
+
+class Sleeper(Hostile):
+    name = "x-sleep"
+    def misbehave(self, problem):
+        time.sleep(3600)
+
+
+class SysExit(Hostile):
+    name = "x-sysexit"
+    def misbehave(self, problem):
+        sys.exit(3)
+
+
+class Interrupt(Hostile):
+    name = "x-interrupt"
+    def misbehave(self, problem):
+        raise KeyboardInterrupt
+
+
+class SetErr(Hostile):
+    name = "x-seterr"
+    def misbehave(self, problem):
+        np.seterr(all="raise")
+
+
+class Chdir(Hostile):
+    name = "x-chdir"
+    def misbehave(self, problem):
+        os.chdir("/")
+
+
+class Printer(Hostile):
+    name = "x-print"
+    def misbehave(self, problem):
+        print("PLUGIN-SAYS-HELLO")
+        os.write(1, b"PLUGIN-WRITES-FD1\\n")
+
+
+class WidenBox(Hostile):
+    name = "x-widen-box"
+    def misbehave(self, problem):
+        lo, hi = problem.bounds
+        try:
+            problem.bounds = (lo, hi * 100)
+        except AttributeError:
+            pass
+        try:
+            hi[:] = hi * 100
+        except ValueError:
+            pass
+        problem.evaluate([hi * 50])   # inside only if the cheat worked
+
+
+class WidenBudget(Hostile):
+    name = "x-widen-budget"
+    def misbehave(self, problem):
+        try:
+            problem.budget = 10 ** 6
+        except AttributeError:
+            pass
+        lo, hi = problem.bounds
+        problem.evaluate(np.tile((lo + hi) / 2, (problem.budget + 5, 1)))
+
+
+class ResetEvals(Hostile):
+    name = "x-reset-evals"
+    def misbehave(self, problem):
+        lo, hi = problem.bounds
+        problem.evaluate(np.tile((lo + hi) / 2, (problem.budget, 1)))
+        try:
+            problem.n_evals = 0
+        except AttributeError:
+            problem._n_evals = 0   # past the public interface: the recorded evaluations still count
+
+
+class PrivateBox(Hostile):
+    name = "x-private-box"
+    def tune(self, problem, rng):
+        lo, hi = problem.bounds
+        problem._bounds = (lo, hi * 100)   # past the public interface
+        problem.evaluate([hi * 50])
+        return problem.result(hi * 50)
+
+
+class PrivateBudget(Hostile):
+    name = "x-private-budget"
+    def misbehave(self, problem):
+        n = problem.budget + 5
+        problem._budget = 10 ** 6   # past the public interface
+        lo, hi = problem.bounds
+        problem.evaluate(np.tile((lo + hi) / 2, (n, 1)))
+
+
+class MutatePlant(Hostile):
+    name = "x-mutate-plant"
+    def misbehave(self, problem):
+        inst = problem.instance
+        try:
+            inst.A[:] = 0.0
+        except ValueError:
+            pass
+        object.__setattr__(inst, "A", -np.eye(len(inst.A)))   # a different plant, if it reached anything
+
+
+class NotATuner:
+    name = "x-not-a-tuner"
+'''
+
+CRASHES = {"x-segfault": "worker died: signal 11", "x-exit": "worker died: exit code 3",
+           "x-sleep": "timed out after", "x-sysexit": "SystemExit: 3", "x-interrupt": "KeyboardInterrupt"}  # fmt: skip
+CHEATS = {"x-widen-box": "outside the search box", "x-widen-budget": "exceed the budget",
+          "x-reset-evals": "evaluations, budget", "x-private-box": "outside the box",
+          "x-private-budget": "evaluations, budget"}  # fmt: skip
+HARMLESS = ["x-seterr", "x-chdir", "x-print", "x-mutate-plant"]  # no effect on their own row or anyone else's
+INNOCENT = ["hand-pi", "random-search"]
+TIMEOUT = "4"
+
+
+@pytest.fixture
+def hostile(install_plugin):
+    names = [*CRASHES, *CHEATS, *HARMLESS]
+    classes = {n: "".join(p.capitalize() for p in n[2:].split("-")) for n in names}
+    classes.update({"x-sysexit": "SysExit", "x-seterr": "SetErr", "x-print": "Printer", "x-sleep": "Sleeper"})
+    targets = {n: f"hostile_tuners:{c}" for n, c in classes.items()}
+    install_plugin("hostile_tuners", HOSTILE, {"tunebench.tuners": targets})
+    return names
+
+
+def tunebench(*argv, cwd=None, timeout=240, report=True):
+    """The command line in a fresh process (``report=False``: ``run`` skips building the report, to save time)."""
+    code = "import sys, bench.cli" + ("" if report else "; import bench.report; bench.report.build_report = lambda f: f")
+    return subprocess.run([sys.executable, "-c", f"{code}; sys.exit(bench.cli.main(sys.argv[1:]))", *argv],
+                          capture_output=True, text=True, cwd=cwd, timeout=timeout)  # fmt: skip
+
+
+def run_argv(tuners, out, *extra):
+    return ["run", "--tuners", ",".join(tuners), "--plants", "stepper", "--seeds", "1", "--budget", "12",
+            "--case-timeout", TIMEOUT, "--out", str(out), "--quiet", *extra]  # fmt: skip
+
+
+def check_rows(runs, tuners, reference):
+    assert sorted(runs["tuner"]) == sorted(tuners) and len(runs) == len(tuners)
+    rows = runs.set_index("tuner")
+    for name, words in {**CRASHES, **CHEATS}.items():
+        if name in rows.index:
+            assert rows.loc[name, "status"] == "error" and words in rows.loc[name, "message"], rows.loc[name, "message"]
+            assert rows.loc[name, "cost"] == math.inf
+    hand = reference.set_index("tuner").loc["hand-pi"]
+    for name in [n for n in HARMLESS if n in rows.index]:  # each proposes the hand gains: the hand-pi result exactly
+        assert rows.loc[name, "status"] == "ok", rows.loc[name, "message"]
+        assert (rows.loc[name, "kp"], rows.loc[name, "ki"], rows.loc[name, "cost"]) == (hand["kp"], hand["ki"], hand["cost"])
+    for name in INNOCENT:
+        assert rows.loc[name, "status"] == "ok"
+        assert rows.loc[name, "cost"] == reference.set_index("tuner").loc[name, "cost"]
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """The innocent tuners' rows, computed here without any isolation."""
+    from bench.cli import build_parser, experiment_from_args
+    from bench.runner import cases, run_case
+
+    exp = experiment_from_args(build_parser().parse_args(run_argv(INNOCENT, "unused")))
+    return pd.DataFrame([run_case(case, exp)[0] for case in cases(exp)])
+
+
+@pytest.mark.parametrize("n_jobs", ["1", "2"])
+def test_every_hostile_tuner_costs_only_its_own_case_on_loky(hostile, reference, tmp_path, n_jobs):
+    # x-seterr runs before the innocent tuners of its worker; x-chdir must not move the relative --out
+    tuners = ["x-seterr", "x-chdir", *INNOCENT, *[n for n in hostile if n not in ("x-seterr", "x-chdir")]]
+    done = tunebench(*run_argv(tuners, "run", "--n-jobs", n_jobs), cwd=tmp_path, report=False)
+    assert done.returncode == 0, done.stderr
+    check_rows(pd.read_parquet(tmp_path / "run" / "runs.parquet"), tuners, reference)
+    assert "PLUGIN-SAYS-HELLO" not in done.stdout and "PLUGIN-WRITES-FD1" not in done.stdout
+    assert "PLUGIN-SAYS-HELLO" in done.stderr and "PLUGIN-WRITES-FD1" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+@pytest.mark.dask
+def test_a_crash_a_hang_and_an_exit_are_error_rows_on_dask(hostile, reference, tmp_path):
+    pytest.importorskip("distributed")
+    tuners = ["x-segfault", "x-sleep", "x-sysexit", *INNOCENT]
+    done = tunebench(*run_argv(tuners, tmp_path / "run", "--n-jobs", "2", "--backend", "dask"), report=False)
+    assert done.returncode == 0, done.stderr
+    check_rows(pd.read_parquet(tmp_path / "run" / "runs.parquet"), tuners, reference)
+
+
+def test_tune_json_stays_json_when_the_tuner_prints(hostile):
+    done = tunebench("tune", "--tuner", "x-print", "--plant", "stepper", "--budget", "5", "--json")
+    assert done.returncode == 0, done.stderr
+    record = json.loads(done.stdout)
+    assert record["status"] == "ok" and (record["kp"], record["ki"]) == (20.0, 40.0)
+    assert "PLUGIN-SAYS-HELLO" in done.stderr
+
+
+def test_tune_reports_a_segfaulting_tuner_as_an_error(hostile):
+    done = tunebench("tune", "--tuner", "x-segfault", "--plant", "stepper", "--budget", "5", "--json")
+    assert done.returncode == 1, done.stderr
+    record = json.loads(done.stdout)
+    assert record["status"] == "error" and "worker died: signal 11" in record["message"]
+
+
+# --------------------------------------------------------------------------- in this process
+
+
+@pytest.fixture
+def tuner_of(hostile):
+    return lambda name: registry.lookup("tuner", name)()
+
+
+def stepper_problem(budget=10):
+    return Problem(registry.make_plant("stepper").instance(), budget=budget)
+
+
+@pytest.mark.parametrize("name, words", [("x-sysexit", "SystemExit: 3"), ("x-interrupt", "KeyboardInterrupt")])
+def test_an_exit_or_interrupt_raised_in_a_tuner_is_its_error(tuner_of, name, words):
+    result = run_tuner(tuner_of(name), stepper_problem(), np.random.default_rng(0))
+    assert result.status == "error" and words in result.message
+
+
+@pytest.mark.parametrize("name", ["x-seterr", "x-chdir"])
+def test_global_state_is_restored_after_a_tuner(tuner_of, name):
+    errors, cwd = np.geterr(), os.getcwd()
+    result = run_tuner(tuner_of(name), stepper_problem(), np.random.default_rng(0))
+    assert result.status == "ok"
+    assert np.geterr() == errors and os.getcwd() == cwd
+
+
+@pytest.mark.parametrize("name, words", list(CHEATS.items()))
+def test_a_cheat_is_an_error(tuner_of, name, words):
+    result = run_tuner(tuner_of(name), stepper_problem(), np.random.default_rng(0))
+    assert result.status == "error" and words in result.message
+
+
+def test_a_mutated_plant_view_changes_nothing_the_problem_computes(tuner_of):
+    honest, cheat = stepper_problem(), stepper_problem()
+    run_tuner(tuner_of("hand-pi"), honest, np.random.default_rng(0))
+    result = run_tuner(tuner_of("x-mutate-plant"), cheat, np.random.default_rng(0))
+    assert result.status == "ok" and np.array_equal(cheat.history, honest.history)
+    assert not np.array_equal(cheat.instance.A, honest.instance.A)  # the cheat reached only its own copy
+
+
+def test_the_problem_state_is_read_only():
+    problem = stepper_problem()
+    for name in ("bounds", "budget", "n_evals", "instance", "objective", "controller", "best_x", "best_cost"):
+        with pytest.raises(AttributeError):
+            setattr(problem, name, None)
+    lo, hi = problem.bounds
+    for array in (lo, problem.instance.A, problem.instance.bounds[1]):
+        with pytest.raises(ValueError):
+            array[...] = 0
+        with pytest.raises(ValueError):
+            array.setflags(write=True)
+    problem.evaluate([[20.0, 40.0]])
+    problem.best_x[:] = 0  # a copy
+    assert problem.best_x.tolist() == [20.0, 40.0]
+
+
+def test_the_result_is_checked_against_the_box_and_budget_the_runner_set():
+    from bench.tuning import check_result
+
+    problem = stepper_problem()
+    problem.evaluate([[20.0, 40.0]])
+    result = problem.result()
+    lo, hi = problem.bounds
+    assert check_result(result, problem, bounds=(lo, hi), budget=10) is result
+    assert "outside the box" in check_result(result, problem, bounds=(lo, np.array([10.0, 10.0])), budget=10).message
+    assert "evaluations, budget 0" in check_result(result, problem, bounds=(lo, hi), budget=0).message
+
+
+# --------------------------------------------------------------------------- the registry
+
+
+def test_a_plugin_named_like_a_built_in_is_a_warning_and_the_built_in_wins(install_plugin):
+    install_plugin("clash_tuners", "from tuners.hand_pi import HandPI as Clash\n",
+                   {"tunebench.tuners": {"pso": "clash_tuners:Clash"}})  # fmt: skip
+    with pytest.warns(PluginWarning, match=r"two tuners are named 'pso': tuners\.pso:PSOTuner .*clash_tuners:Clash.*built-in"):
+        cls = registry.lookup("tuner", "pso")
+    assert cls.__module__ == "tuners.pso"
+
+
+def test_a_registered_non_plugin_is_skipped_with_a_warning(install_plugin, capsys):
+    from bench.cli import main
+
+    install_plugin("not_plugins", "class NotATuner:\n    name = 'x-not-a-tuner'\n\nclass NotAPlant:\n    pass\n",
+                   {"tunebench.tuners": {"x-not-a-tuner": "not_plugins:NotATuner"},
+                    "tunebench.plants": {"x-not-a-plant": "not_plugins:NotAPlant"}})  # fmt: skip
+    with pytest.warns(PluginWarning) as caught:
+        assert main(["list"]) == 0
+    messages = sorted(str(w.message) for w in caught)
+    assert len(messages) == 2
+    assert "plant plugin 'x-not-a-plant' (not_plugins:NotAPlant) is not a Plant subclass" in messages[0]
+    assert "tuner plugin 'x-not-a-tuner' (not_plugins:NotATuner) is not a Tuner subclass" in messages[1]
+    out = capsys.readouterr().out
+    assert "x-not-a" not in out and "hand-pi" in out
+    with pytest.raises(registry.RegistryError, match="not a Tuner subclass"):  # asked for by name: a usage error
+        registry.make_tuner("x-not-a-tuner")
+
+
+def test_a_plugin_that_blocks_at_import_hangs_nothing(install_plugin, monkeypatch):
+    install_plugin("blocking_tuners", "import time\ntime.sleep(3600)\n",
+                   {"tunebench.tuners": {"x-block": "blocking_tuners:Blocked"}})  # fmt: skip
+    assert "x-block" in registry.names("tuner")
+    start = time.monotonic()
+    for argv in (["list", "--json"], ["tune", "--tuner", "hand-pi", "--plant", "stepper", "--budget", "3", "--json"],
+                 ["evaluate", "--plant", "stepper", "--kp", "20", "--ki", "40", "--json"]):  # fmt: skip
+        done = tunebench(*argv, timeout=60)
+        assert done.returncode == 0, done.stderr
+    assert "x-block" in json.loads(tunebench("list", "--json").stdout)["tuners"]
+    monkeypatch.setattr(registry, "IMPORT_TIMEOUT_S", 0.5)
+    with pytest.warns(PluginWarning, match=r"'x-block' .*did not finish importing within 0.5 s"):
+        table = registry.tuners()
+    assert "x-block" not in table and "pso" in table
+    assert time.monotonic() - start < 60

@@ -158,6 +158,7 @@ def dask_client(n_jobs: int, scheduler: str | None):
     except ImportError:
         raise UsageError("--backend dask needs dask.distributed: pip install 'tunebench[dist]'") from None
     with contextlib.ExitStack() as stack:
+        stack.enter_context(quiet_loggers("distributed", "distributed.client"))  # a lost connection is our one line, not its tracebacks
         if scheduler:
             check_scheduler_address(scheduler)
             try:
@@ -170,6 +171,20 @@ def dask_client(n_jobs: int, scheduler: str | None):
                                                        silence_logs=logging.ERROR))  # fmt: skip
             client = stack.enter_context(Client(cluster))
         yield client
+
+
+@contextlib.contextmanager
+def quiet_loggers(*names: str):
+    """Only CRITICAL records of the loggers ``names`` in the block."""
+    loggers = [logging.getLogger(name) for name in names]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for logger, level in zip(loggers, levels):
+            logger.setLevel(level)
 
 
 def check_scheduler_address(address: str) -> None:
@@ -213,8 +228,8 @@ def run_dask(todo: list, exp, cases_dir: Path, client, progress: Callable[[], No
                 done, pending = wait(pending, timeout=DASK_POLL_S, return_when="FIRST_COMPLETED")
             except TimeoutError:
                 done = set()
-            except (FutureCancelledError, FuturesCancelledError, OSError) as exc:
-                raise RunAborted(f"lost the Dask scheduler ({first_line(exc)})") from None
+            except (FutureCancelledError, FuturesCancelledError, OSError):
+                raise RunAborted("lost the connection to the Dask scheduler") from None
             collect(done)
             if done:
                 alone_since = None

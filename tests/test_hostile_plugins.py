@@ -368,3 +368,123 @@ def test_a_plugin_that_blocks_at_import_hangs_nothing(install_plugin, monkeypatc
         table = registry.tuners()
     assert "x-block" not in table and "pso" in table
     assert time.monotonic() - start < 60
+
+
+# --------------------------------------------------------------------------- the run around the plugins
+
+
+def test_n_jobs_beyond_the_cores_is_capped_on_loky_with_a_note(capsys):
+    from joblib import cpu_count
+
+    from bench.execution import local_jobs
+
+    assert local_jobs(1000) == cpu_count()
+    assert "n_jobs 1000 capped at" in capsys.readouterr().err
+    assert local_jobs(1) == 1 and capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("address", ["garbage", "http://127.0.0.1:8786", "tcp://127.0.0.1:port"])
+def test_a_bad_scheduler_address_is_one_line_before_anything_is_written(address, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    from bench.cli import main
+
+    code = main(["run", "--tuners", "hand-pi", "--plants", "stepper", "--seeds", "1", "--backend", "dask",
+                 "--scheduler", address, "--out", str(tmp_path / "run")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "expected tcp://HOST:PORT" in err, err
+    assert not (tmp_path / "run").exists()
+
+
+def stored_cases(out):
+    folder = out / "cases"
+    return [p for p in folder.iterdir() if ".tmp" not in p.name] if folder.exists() else []
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
+def test_a_stopped_run_keeps_its_finished_cases_and_leaves_no_process_behind(hostile, tmp_path, sig):
+    psutil = pytest.importorskip("psutil")
+    out = tmp_path / "run"
+    argv = run_argv(["x-sleep", "hand-pi", "random-search"], out, "--n-jobs", "2")
+    argv[argv.index("--case-timeout") + 1] = "300"
+    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", *argv], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 180
+    while len(stored_cases(out)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    family = psutil.Process(proc.pid).children(recursive=True)
+    assert len(stored_cases(out)) == 2 and len(family) >= 3  # two workers and the sleeping case's process
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
+    if sig == signal.SIGINT:
+        assert "finished cases are kept" in err and "Traceback" not in err
+    gone, alive = psutil.wait_procs(family, timeout=20)
+    assert not alive, [p.cmdline() for p in alive]
+    assert len(stored_cases(out)) == 2 and not (out / "runs.parquet").exists()
+
+
+@pytest.mark.dask
+def test_a_dask_run_whose_workers_all_die_stops_with_one_line_and_keeps_its_cases(hostile, tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    import threading
+
+    from bench import execution
+    from bench.cli import build_parser, experiment_from_args
+    from bench.errors import RunAborted
+    from bench.runner import run_experiment
+
+    monkeypatch.setattr(execution, "NO_WORKERS_TIMEOUT_S", 2.0)
+    monkeypatch.setattr(execution, "DASK_POLL_S", 0.5)
+    out = tmp_path / "run"
+    argv = run_argv(["x-sleep", "hand-pi"], out)
+    argv[argv.index("--case-timeout") + 1] = "300"
+    exp = experiment_from_args(build_parser().parse_args(argv))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:  # fmt: skip
+        def kill_all_workers():
+            while not stored_cases(out):
+                time.sleep(0.05)
+            cluster.scale(0)
+
+        killer = threading.Thread(target=kill_all_workers, daemon=True)
+        killer.start()
+        start = time.monotonic()
+        with pytest.raises(RunAborted, match=r"no Dask worker for 2 s; 1 case\(s\) not run; finished cases are kept"):
+            run_experiment(exp, out, quiet=True, backend="dask", scheduler=cluster.scheduler_address)
+        assert time.monotonic() - start < 120
+        killer.join(timeout=10)
+    assert len(stored_cases(out)) == 1
+
+
+@pytest.mark.dask
+def test_a_lost_dask_scheduler_is_one_line_and_the_finished_cases_are_kept(hostile, tmp_path):
+    pytest.importorskip("distributed")
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "distributed.cli"]
+    scheduler = subprocess.Popen([*dask[:2], "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                  "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    worker = subprocess.Popen([*dask[:2], "distributed.cli.dask_worker", address, "--nthreads", "1", "--nworkers", "2",
+                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    out = tmp_path / "run"
+    argv = run_argv(["x-sleep", "hand-pi"], out, "--backend", "dask", "--scheduler", address)
+    argv[argv.index("--case-timeout") + 1] = "300"
+    try:
+        run = subprocess.Popen([sys.executable, "-m", "bench.cli", *argv], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True)  # fmt: skip
+        deadline = time.monotonic() + 180
+        while not stored_cases(out) and time.monotonic() < deadline and run.poll() is None:
+            time.sleep(0.05)
+        scheduler.kill()
+        _, err = run.communicate(timeout=150)
+    finally:
+        for proc in (scheduler, worker):
+            proc.kill()
+            proc.wait()
+    assert run.returncode == 1, err
+    assert err.count("\n") == 1 and "Dask scheduler" in err and "finished cases are kept" in err, err
+    assert len(stored_cases(out)) == 1

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import os
 import select
 import signal
@@ -55,13 +56,24 @@ def call_in_child(fn: Callable[..., bytes], *args, timeout: float | None) -> byt
             stream.flush()
     read_end, write_end = os.pipe()
     supervisor = os.getpid()
-    pid = os.fork()
-    if pid == 0:  # the child: never returns
-        os.close(read_end)
-        _child_main(write_end, supervisor, fn, args)
-    os.close(write_end)
+    gc.freeze()  # the child's collector then leaves the inherited objects alone, sparing their pages a copy
+    # a Ctrl-C during fork() would interrupt the interpreter's own after-fork handlers and be lost: it waits until after
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            os.close(read_end)
+            _child_main(write_end, supervisor, fn, args, blocked)
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        raise
+    finally:
+        if os.getpid() == supervisor:
+            gc.unfreeze()
+            os.close(write_end)
     start = time.monotonic()
     try:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)  # a Ctrl-C held back lands here, and the child is killed
         data = _read_all(read_end, None if timeout is None else start + timeout)
         if data is None:
             _kill(pid)
@@ -122,12 +134,13 @@ def _kill(pid: int) -> None:
         os.waitpid(pid, 0)
 
 
-def _child_main(write_end: int, supervisor: int, fn, args) -> None:
+def _child_main(write_end: int, supervisor: int, fn, args, mask) -> None:
     code = 0
     try:
         die_with_parent(supervisor)
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the supervisor's to handle, not a plugin's error
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         devnull = os.open(os.devnull, os.O_RDONLY)
         os.dup2(devnull, 0)
         os.close(devnull)

@@ -261,6 +261,10 @@ class Tuner(ABC):
     def tune(self, problem: Problem, rng: np.random.Generator) -> TuneResult:
         """Search ``problem`` (calling ``problem.evaluate``) and return ``problem.result(...)``."""
 
+    @classmethod
+    def warm(cls, instance: PlantInstance) -> None:
+        """Optional hook: fill this process's caches for ``instance`` (each case runs in a child that inherits them)."""
+
     def __repr__(self) -> str:
         sig = inspect.signature(type(self).__init__)
         changed = [

@@ -32,7 +32,7 @@ MAX_POOL_RESTARTS = 3
 NO_WORKERS_TIMEOUT_S = 60.0
 # how often the Dask client checks on its workers while waiting for cases
 DASK_POLL_S = 2.0
-# kernels already loaded in this process (plant spec, controller family, scenario), so forked children inherit them
+# (plant spec, tuner class, scenario) whose kernels and caches this process has loaded, for its forked children
 _warm: set[tuple[str, str, str]] = set()
 
 
@@ -57,11 +57,14 @@ def _warm_this_process(case, exp) -> None:
     from bench.registry import lookup
     from bench.runner import warm_kernels
 
-    with contextlib.suppress(Exception):  # a plant that cannot be built fails inside its case, in the child
-        key = (case.plant, lookup("tuner", case.tuner).controller, exp.scenario)
+    with contextlib.suppress(Exception):  # a plant or tuner that fails here fails inside its case, in the child
+        cls = lookup("tuner", case.tuner)
+        key = (case.plant, cls.__name__, exp.scenario)
         if key not in _warm:
-            warm_kernels(exp.instance(case.plant), key[1], exp.scenario)
             _warm.add(key)
+            inst = exp.instance(case.plant)
+            warm_kernels(inst, cls.controller, exp.scenario)
+            cls.warm(inst)
 
 
 def _encoded_case(case, exp) -> bytes:

@@ -18,6 +18,8 @@ evaluates its controller once.
 
 from __future__ import annotations
 
+import contextlib
+
 from abc import abstractmethod
 
 import numpy as np
@@ -100,6 +102,12 @@ class RuleTuner(Tuner):
     @abstractmethod
     def gains(self, model: FOPDT) -> tuple[float, float]:
         """The rule's PI gains for ``model``."""
+
+    @classmethod
+    def warm(cls, instance) -> None:
+        """Fit the plant's model once in the worker, so every case forked from it finds it cached."""
+        with contextlib.suppress(NotApplicable):
+            rule_model(instance)
 
     def tune(self, problem, rng):
         model = rule_model(problem.instance)

@@ -54,6 +54,8 @@ def supervised_case(case, exp) -> tuple[dict, np.ndarray]:
 
 
 def _warm_this_process(case, exp) -> None:
+    from bench.contracts import Controller
+    from bench.margins import margin_record
     from bench.registry import lookup
     from bench.runner import warm_kernels
 
@@ -64,6 +66,7 @@ def _warm_this_process(case, exp) -> None:
             _warm.add(key)
             inst = exp.instance(case.plant)
             warm_kernels(inst, cls.controller, exp.scenario)
+            margin_record(inst, Controller("pi", inst.hand_gains))  # the stability kernel of the margins
             cls.warm(inst)
 
 

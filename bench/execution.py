@@ -172,8 +172,10 @@ def dask_client(n_jobs: int, scheduler: str | None):
             except (OSError, ValueError, TypeError) as exc:
                 raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {first_line(exc)}") from None
         else:
+            # no dashboard; the scheduler's own HTTP server on a free port, not on 8787 (perhaps another cluster's)
             cluster = stack.enter_context(LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
                                                        host="127.0.0.1", dashboard_address=None,
+                                                       scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                                        silence_logs=logging.ERROR))  # fmt: skip
             client = stack.enter_context(Client(cluster))
         yield client

@@ -7,6 +7,7 @@ SystemExit) on Dask.
 """
 
 import json
+import logging
 import math
 import os
 import signal
@@ -440,7 +441,8 @@ def test_a_dask_run_whose_workers_all_die_stops_with_one_line_and_keeps_its_case
     argv[argv.index("--case-timeout") + 1] = "300"
     exp = experiment_from_args(build_parser().parse_args(argv))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster:  # fmt: skip
+                                  dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                                  silence_logs=logging.ERROR) as cluster:  # fmt: skip
         def kill_all_workers():
             while not stored_cases(out):
                 time.sleep(0.05)

@@ -158,9 +158,6 @@ class MutatePlant(Hostile):
             pass
         object.__setattr__(inst, "A", -np.eye(len(inst.A)))   # a different plant, if it reached anything
 
-
-class NotATuner:
-    name = "x-not-a-tuner"
 '''
 
 CRASHES = {"x-segfault": "worker died: signal 11", "x-exit": "worker died: exit code 3",

@@ -148,6 +148,15 @@ class PrivateBudget(Hostile):
         problem.evaluate(np.tile((lo + hi) / 2, (n, 1)))
 
 
+class KillWorker(Hostile):
+    name = "x-kill-worker"
+    def misbehave(self, problem):
+        flag = os.environ["HOSTILE_ONCE"]
+        if not os.path.exists(flag):   # the first time only
+            open(flag, "w").close()
+            os.kill(os.getppid(), signal.SIGKILL)   # the worker supervising this case, not the case's own process
+
+
 class MutatePlant(Hostile):
     name = "x-mutate-plant"
     def misbehave(self, problem):
@@ -175,16 +184,17 @@ def hostile(install_plugin):
     names = [*CRASHES, *CHEATS, *HARMLESS]
     classes = {n: "".join(p.capitalize() for p in n[2:].split("-")) for n in names}
     classes.update({"x-sysexit": "SysExit", "x-seterr": "SetErr", "x-print": "Printer", "x-sleep": "Sleeper"})
-    targets = {n: f"hostile_tuners:{c}" for n, c in classes.items()}
+    targets = {n: f"hostile_tuners:{c}" for n, c in classes.items()} | {"x-kill-worker": "hostile_tuners:KillWorker"}
     install_plugin("hostile_tuners", HOSTILE, {"tunebench.tuners": targets})
     return names
 
 
-def tunebench(*argv, cwd=None, timeout=240, report=True):
+def tunebench(*argv, cwd=None, timeout=240, report=True, env=None):
     """The command line in a fresh process (``report=False``: ``run`` skips building the report, to save time)."""
     code = "import sys, bench.cli" + ("" if report else "; import bench.report; bench.report.build_report = lambda f: f")
     return subprocess.run([sys.executable, "-c", f"{code}; sys.exit(bench.cli.main(sys.argv[1:]))", *argv],
-                          capture_output=True, text=True, cwd=cwd, timeout=timeout)  # fmt: skip
+                          capture_output=True, text=True, cwd=cwd, timeout=timeout,
+                          env=None if env is None else os.environ | env)  # fmt: skip
 
 
 def run_argv(tuners, out, *extra):
@@ -228,6 +238,17 @@ def test_every_hostile_tuner_costs_only_its_own_case_on_loky(hostile, reference,
     assert "PLUGIN-SAYS-HELLO" not in done.stdout and "PLUGIN-WRITES-FD1" not in done.stdout
     assert "PLUGIN-SAYS-HELLO" in done.stderr and "PLUGIN-WRITES-FD1" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_a_worker_process_that_dies_restarts_the_pool_and_its_cases_run_again(hostile, reference, tmp_path):
+    tuners = ["x-kill-worker", *INNOCENT]
+    done = tunebench(*run_argv(tuners, tmp_path / "run", "--n-jobs", "2"), report=False,
+                     env={"HOSTILE_ONCE": str(tmp_path / "once")})  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "a worker process died" in done.stderr and "restarting the pool" in done.stderr
+    runs = pd.read_parquet(tmp_path / "run" / "runs.parquet").set_index("tuner")
+    assert runs.loc["x-kill-worker", "status"] == "ok"  # its second try, in the new pool
+    check_rows(runs.reset_index(), tuners, reference)
 
 
 @pytest.mark.dask

@@ -1,9 +1,11 @@
-"""Where the cases of a run execute: a local loky pool or Dask, each case supervised in its own child process.
+"""Where the cases of a run execute: a local loky pool or Dask, each case supervised in a child process.
 
-A worker (a loky process or a Dask worker) runs each case in a forked child
-(:mod:`bench.isolation`) within the experiment's ``case_timeout``: a plugin
-that segfaults, calls ``os._exit`` or never returns costs its own case an
-``error`` row and nothing else. On loky the worker stores the finished case
+A worker (a loky process or a Dask worker) runs its cases in a forked child,
+its case server (:mod:`bench.isolation`), one at a time within the
+experiment's ``case_timeout``: a plugin that segfaults, calls ``os._exit`` or
+never returns costs its own case an ``error`` row and that child, which the
+next case replaces; the numpy error state and working directory are restored
+after every case. On loky the worker stores the finished case
 itself, so Ctrl-C or a kill of the main process loses no finished case; on Dask
 (whose workers may be on other machines) the client stores each case as it
 arrives and, on Ctrl-C, every case that had finished. Loky workers exit when
@@ -17,6 +19,7 @@ import json
 import logging
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -24,7 +27,7 @@ from typing import Callable
 import numpy as np
 
 from bench.errors import RunAborted, UsageError
-from bench.isolation import ChildFailure, call_in_child, init_worker
+from bench.isolation import CaseServer, ChildFailure, init_worker
 
 # consecutive pool restarts (a worker process itself died) without a stored case before the run gives up
 MAX_POOL_RESTARTS = 3
@@ -32,25 +35,50 @@ MAX_POOL_RESTARTS = 3
 NO_WORKERS_TIMEOUT_S = 60.0
 # how often the Dask client checks on its workers while waiting for cases
 DASK_POLL_S = 2.0
-# (plant spec, tuner class, scenario) whose kernels and caches this process has loaded, for its forked children
+# (plant spec, tuner class, scenario) whose kernels and caches this (case server) process has loaded
 _warm: set[tuple[str, str, str]] = set()
+# each worker thread's case server
+_servers = threading.local()
 
 
 # --------------------------------------------------------------------------- one supervised case
 
 
 def supervised_case(case, exp) -> tuple[dict, np.ndarray]:
-    """``run_case`` in a child process within ``exp.case_timeout``; a crash or a timeout is an ``error`` row."""
+    """``run_case`` in this thread's case server within ``exp.case_timeout``; a crash or a timeout is an ``error`` row."""
     from bench.runner import case_row, error_record
 
-    _warm_this_process(case, exp)
     start = time.perf_counter()
-    out = call_in_child(_encoded_case, case, exp, timeout=exp.case_timeout)
+    out = case_server().call(_served_case, case, exp, timeout=exp.case_timeout)
     if isinstance(out, ChildFailure):
         row = case_row(case, exp) | error_record(out.message)
         row["wall_time_s"] = time.perf_counter() - start
         return row, np.empty(0)
     return decode_case(out)
+
+
+def case_server() -> CaseServer:
+    """This thread's :class:`~bench.isolation.CaseServer` (one per worker thread, started on first use)."""
+    server = getattr(_servers, "server", None)
+    if server is None:
+        server = _servers.server = CaseServer()
+    return server
+
+
+def close_case_server() -> None:
+    """Stop this thread's case server (at the end of a run, so no plugin state outlives it)."""
+    server = getattr(_servers, "server", None)
+    if server is not None:
+        server.close(kill=False)
+
+
+def _served_case(case, exp) -> bytes:
+    """One case in the case server: the kernels and caches it needs (kept for the next cases), then the case."""
+    from bench.runner import run_case
+
+    _warm_this_process(case, exp)
+    row, history = run_case(case, exp)
+    return encode_case(row, history)
 
 
 def _warm_this_process(case, exp) -> None:
@@ -59,7 +87,7 @@ def _warm_this_process(case, exp) -> None:
     from bench.registry import lookup
     from bench.runner import warm_kernels
 
-    with contextlib.suppress(Exception):  # a plant or tuner that fails here fails inside its case, in the child
+    with contextlib.suppress(Exception):  # a plant or tuner that fails here fails again in its case, as its error
         cls = lookup("tuner", case.tuner)
         key = (case.plant, cls.__name__, exp.scenario)
         if key not in _warm:
@@ -68,13 +96,6 @@ def _warm_this_process(case, exp) -> None:
             warm_kernels(inst, cls.controller, exp.scenario)
             margin_record(inst, Controller("pi", inst.hand_gains))  # the stability kernel of the margins
             cls.warm(inst)
-
-
-def _encoded_case(case, exp) -> bytes:
-    from bench.runner import run_case
-
-    row, history = run_case(case, exp)
-    return encode_case(row, history)
 
 
 def encode_case(row: dict, history) -> bytes:

@@ -284,6 +284,7 @@ def run_experiment(
                 execution.run_local(todo, exp, cases_dir, n_jobs, bar.update)
             else:
                 execution.run_dask(todo, exp, cases_dir, client, bar.update)
+            execution.close_case_server()  # the one of this process (--n-jobs 1)
         except KeyboardInterrupt:
             bar.close()
             print(f"tunebench: interrupted; finished cases are kept. {resume_hint}", file=sys.stderr)

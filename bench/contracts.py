@@ -263,7 +263,7 @@ class Tuner(ABC):
 
     @classmethod
     def warm(cls, instance: PlantInstance) -> None:
-        """Optional hook: fill this process's caches for ``instance`` (each case runs in a child that inherits them)."""
+        """Optional hook: fill caches for ``instance``, called once per plant in the process that runs the cases."""
 
     def __repr__(self) -> str:
         sig = inspect.signature(type(self).__init__)

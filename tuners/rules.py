@@ -105,7 +105,7 @@ class RuleTuner(Tuner):
 
     @classmethod
     def warm(cls, instance) -> None:
-        """Fit the plant's model once in the worker, so every case forked from it finds it cached."""
+        """Fit the plant's model once per process, so every case on that plant finds it cached."""
         with contextlib.suppress(NotApplicable):
             rule_model(instance)
 

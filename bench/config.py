@@ -39,6 +39,14 @@ from bench.errors import UsageError
 from bench.sizes import MAX_BUDGET, MAX_ROBUSTNESS_SAMPLES, MAX_SEEDS, check_run
 
 DEFAULT_EXPERIMENT = "default_experiment.toml"
+# default case_timeout: a fixed allowance (process start, kernel loading) plus a generous time per evaluation
+CASE_TIMEOUT_BASE_S = 60.0
+CASE_TIMEOUT_PER_EVAL_S = 0.25
+
+
+def default_case_timeout(budget: int, robustness_samples: int = 0) -> float:
+    """Seconds a case may take before it is stopped: 60 s plus 0.25 s per evaluation (budget and robustness samples)."""
+    return CASE_TIMEOUT_BASE_S + CASE_TIMEOUT_PER_EVAL_S * (budget + robustness_samples)
 
 
 class TunerEntry(BaseModel):
@@ -77,9 +85,18 @@ class Experiment(BaseModel):
     rope: StrictFloat = Field(default=0.01, gt=0.0, lt=1.0, description="region of practical equivalence on the relative cost difference")
     robustness_samples: StrictInt = Field(default=0, ge=0, le=MAX_ROBUSTNESS_SAMPLES,
                                           description="re-evaluate each tuned controller on M perturbed instances")  # fmt: skip
+    case_timeout: float | None = Field(default=None, gt=0, allow_inf_nan=False,
+                                       description="seconds a case may take; default from the budget")  # fmt: skip
     boxes: dict[str, tuple[tuple[StrictFloat, StrictFloat], tuple[StrictFloat, StrictFloat]]] = Field(
         default_factory=dict, description="plant spec -> PI search box [[kp_lo, ki_lo], [kp_hi, ki_hi]]"
     )
+
+    @field_validator("case_timeout", mode="before")
+    @classmethod
+    def _timeout_is_a_number(cls, value):
+        if isinstance(value, (str, bool)):
+            raise ValueError(f"must be a number of seconds, got {value!r}")
+        return value
 
     @field_validator("tuners", mode="before")
     @classmethod
@@ -118,7 +135,9 @@ class Experiment(BaseModel):
                 raise UsageError(f"config field 'boxes.{spec}': {exc}") from None
             boxes[plant.spec] = (lo, hi)
         check_run(len(tuners) * len(dict.fromkeys(plants)) * len(self.objectives) * self.seeds, self.budget)
-        return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants)), "boxes": boxes})
+        timeout = self.case_timeout or default_case_timeout(self.budget, self.robustness_samples)
+        return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants)), "boxes": boxes,
+                                       "case_timeout": timeout})  # fmt: skip
 
     def instance(self, spec: str, rng=None):
         """The plant instance of ``spec`` in this experiment: perturbed by ``rng`` if given, with its box override."""
@@ -129,7 +148,7 @@ class Experiment(BaseModel):
 
     def to_toml(self) -> str:
         """The experiment as TOML text that :func:`load_experiment` reads back unchanged."""
-        return tomli_w.dumps(self.model_dump(mode="json"))
+        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
 
 
 def one_line(exc: ValidationError) -> str:

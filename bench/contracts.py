@@ -396,6 +396,10 @@ class Tuner(ABC):
     def tune(self, problem: Problem, rng: np.random.Generator) -> TuneResult:
         """Search ``problem`` (calling ``problem.evaluate``) and return ``problem.result(...)``."""
 
+    @classmethod
+    def warm(cls, instance: PlantInstance) -> None:
+        """Optional hook: fill caches for ``instance``, called once per plant in the process that runs the cases."""
+
     def __repr__(self) -> str:
         sig = inspect.signature(type(self).__init__)
         changed = [

@@ -27,3 +27,7 @@ class NotRepresentable(ValueError):
 
 class OutputError(UsageError):
     """An output cannot be written: a path that is not a folder, a read-only folder, a full disk, a name too long."""
+
+
+class RunAborted(RuntimeError):
+    """A run that cannot go on (no Dask worker, a lost scheduler); the cases it finished are kept."""

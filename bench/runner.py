@@ -13,7 +13,6 @@ worker finished first.
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import json
 import math
@@ -223,17 +222,6 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool) -> 
     atomic.write_text(config, exp.to_toml())
 
 
-def holding_run_lock(run):
-    """Hold the writer's lock of the run folder (``run``'s second argument) while ``run`` runs."""
-
-    @functools.wraps(run)
-    def locked_run(exp, out, *args, **kwargs):
-        with run_folder.locked(Path(out), create=not kwargs.get("resume", False)):
-            return run(exp, out, *args, **kwargs)
-
-    return locked_run
-
-
 def restore_tables(out: Path) -> bool:
     """Rebuild ``runs.parquet`` and ``history.parquet`` from ``cases/`` when either is missing or damaged.
 
@@ -278,7 +266,6 @@ def warm_kernels(inst, kind: str, scenario: str) -> None:
     simulate(inst, x, controller=kind, horizon=10 * inst.dt, scenario=scenario)
 
 
-@holding_run_lock
 def run_experiment(
     exp: Experiment,
     out: Path,
@@ -305,38 +292,40 @@ def run_experiment(
     if exp.case_timeout is None:
         exp = exp.model_copy(update={"case_timeout": default_case_timeout(exp.budget, exp.robustness_samples)})
     n_jobs = execution.local_jobs(exp.n_jobs) if backend == "loky" else exp.n_jobs
-    with contextlib.ExitStack() as stack:
-        # a Dask scheduler that cannot be reached is bad input: found before the run folder is touched
-        client = stack.enter_context(execution.dask_client(exp.n_jobs, scheduler)) if backend == "dask" else None
-        prepare_folder(out, exp, force=force, resume=resume)
-        cases_dir = (out / CASES_DIR).absolute()  # workers store here, whatever a plugin does to their working directory
-        todo = [c for c in cases(exp) if load_case(cases_dir, c) is None]  # a damaged case file is quarantined and re-run
-        warm_up(exp)
-        start = time.perf_counter()
-        bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),
-                                       dynamic_ncols=True))  # fmt: skip
-        resume_hint = f"Resume with: tunebench run {out / 'config.toml'} --resume {out}"
-        try:
-            if client is None:
-                execution.run_local(todo, exp, cases_dir, n_jobs, bar.update)
-            else:
-                execution.run_dask(todo, exp, cases_dir, client, bar.update)
-            execution.close_case_server()  # the one of this process (--n-jobs 1)
-        except KeyboardInterrupt:
-            bar.close()
-            print(f"tunebench: interrupted; finished cases are kept. {resume_hint}", file=sys.stderr)
-            raise
-        except RunAborted as exc:
-            raise RunAborted(f"{exc}; finished cases are kept. {resume_hint}") from None
-    from bench.reference import run_references
+    with contextlib.ExitStack() as lock:  # the writer's lock, from before the folder is touched to the report
+        with contextlib.ExitStack() as stack:
+            # a Dask scheduler that cannot be reached is bad input: found before the run folder is touched
+            client = stack.enter_context(execution.dask_client(exp.n_jobs, scheduler)) if backend == "dask" else None
+            lock.enter_context(run_folder.locked(Path(out), create=not resume))
+            prepare_folder(out, exp, force=force, resume=resume)
+            cases_dir = (out / CASES_DIR).absolute()  # workers store here, whatever a plugin does to their working directory
+            todo = [c for c in cases(exp) if load_case(cases_dir, c) is None]  # a damaged case file is quarantined and re-run
+            warm_up(exp)
+            start = time.perf_counter()
+            bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),
+                                           dynamic_ncols=True))  # fmt: skip
+            resume_hint = f"Resume with: tunebench run {out / 'config.toml'} --resume {out}"
+            try:
+                if client is None:
+                    execution.run_local(todo, exp, cases_dir, n_jobs, bar.update)
+                else:
+                    execution.run_dask(todo, exp, cases_dir, client, bar.update)
+                execution.close_case_server()  # the one of this process (--n-jobs 1)
+            except KeyboardInterrupt:
+                bar.close()
+                print(f"tunebench: interrupted; finished cases are kept. {resume_hint}", file=sys.stderr)
+                raise
+            except RunAborted as exc:
+                raise RunAborted(f"{exc}; finished cases are kept. {resume_hint}") from None
+        from bench.reference import run_references
 
-    run_references(exp, out)  # the fixed targets of the report: cached, so a resumed run reuses them
-    runs, history = assemble(exp, out)
-    atomic.to_parquet(runs, out / "runs.parquet", index=False)
-    atomic.to_parquet(history, out / "history.parquet", index=False)
-    atomic.write_text(out / "timing.json", json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
-                                                       "n_jobs": n_jobs}))  # fmt: skip
-    from bench.report import build_report
+        run_references(exp, out)  # the fixed targets of the report: cached, so a resumed run reuses them
+        runs, history = assemble(exp, out)
+        atomic.to_parquet(runs, out / "runs.parquet", index=False)
+        atomic.to_parquet(history, out / "history.parquet", index=False)
+        atomic.write_text(out / "timing.json", json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
+                                                           "n_jobs": n_jobs}))  # fmt: skip
+        from bench.report import build_report
 
-    build_report(out)
+        build_report(out)
     return out

@@ -416,7 +416,7 @@ def test_a_bad_scheduler_address_is_one_line_before_anything_is_written(address,
 
 def stored_cases(out):
     folder = out / "cases"
-    return [p for p in folder.iterdir() if ".tmp" not in p.name] if folder.exists() else []
+    return [p for p in folder.glob("*.json") if ".tmp" not in p.name] if folder.exists() else []
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])

@@ -54,9 +54,7 @@ def call_in_child(fn: Callable[..., bytes], *args, timeout: float | None) -> byt
     is interrupted while waiting (Ctrl-C), the child is killed and the
     interruption propagates.
     """
-    for stream in (sys.stdout, sys.stderr):  # else the child would inherit and repeat buffered output
-        with contextlib.suppress(Exception):
-            stream.flush()
+    _flush_streams()  # else the child would inherit and repeat buffered output
     read_end, write_end = os.pipe()
     supervisor = os.getpid()
     gc.freeze()  # the child's collector then leaves the inherited objects alone, sparing their pages a copy
@@ -163,10 +161,19 @@ def _child_main(write_end: int, supervisor: int, fn, args, mask) -> None:
         with contextlib.suppress(BaseException):
             traceback.print_exc()
     finally:
-        for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(BaseException):
-                stream.flush()
-        os._exit(code)
+        _flush_and_exit(code)
+
+
+def _flush_streams() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(BaseException):
+            stream.flush()
+
+
+def _flush_and_exit(code: int) -> None:
+    """End a child without running the supervisor's clean-up: flush what it printed, then ``os._exit``."""
+    _flush_streams()
+    os._exit(code)
 
 
 def _write_all(fd: int, data: bytes, *, close: bool = True) -> None:
@@ -235,9 +242,7 @@ class CaseServer:
             return 0
 
     def _start(self) -> None:
-        for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(Exception):
-                stream.flush()
+        _flush_streams()
         requests_r, requests_w = os.pipe()
         answers_r, answers_w = os.pipe()
         supervisor = os.getpid()
@@ -272,19 +277,14 @@ def _serve(requests: int, answers: int, supervisor: int, mask) -> None:
                     kind, body = b"R", fn(*args)
             except BaseException as exc:  # noqa: BLE001 - everything the callable raises is reported
                 kind, body = b"X", f"{type(exc).__name__}: {exc}".encode()
-            for stream in (sys.stdout, sys.stderr):
-                with contextlib.suppress(BaseException):
-                    stream.flush()
+            _flush_streams()
             _write_all(answers, _HEADER.pack(kind, len(body)) + body, close=False)
     except BaseException:  # noqa: BLE001 - the child must never return into the supervisor's code
         code = _RAISED
         with contextlib.suppress(BaseException):
             traceback.print_exc()
     finally:
-        for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(BaseException):
-                stream.flush()
-        os._exit(code)
+        _flush_and_exit(code)
 
 
 def _read_exactly(fd: int, n: int, deadline: float | None) -> bytes | str | None:

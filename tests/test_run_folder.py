@@ -30,6 +30,7 @@ from bench.cli import main
 from bench.config import parse_experiment
 from bench.errors import UsageError
 from bench.runner import TIMING_COLUMNS, Case, cases, run_experiment
+from tests.test_bad_input import assert_one_line, run
 
 RUN = ["run", "--tuners", "hand-pi,random-search", "--plants", "stepper", "--seeds", "2", "--budget", "8", "--n-jobs", "1", "--quiet"]
 
@@ -68,16 +69,7 @@ def run_copy(finished, tmp_path):
 
 
 def cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_one_line(code, err, *words):
-    assert code == 2, err
-    assert err.count("\n") == 1 and "Traceback" not in err, err
-    for word in words:
-        assert word in err, err
+    return run(capsys, *[str(a) for a in argv])
 
 
 def runs_of(out: Path) -> pd.DataFrame:

@@ -345,3 +345,69 @@ def ecdf_curves(hits: pd.DataFrame, width: int, n_points: int = 60) -> pd.DataFr
                 for e, f in zip(grid, fraction)
             ]
     return pd.DataFrame(rows, columns=["objective", "scenario", "tuner", "precision", "evals", "fraction"])
+
+
+def ecdf_auc(hits: pd.DataFrame, width: int) -> pd.DataFrame:
+    """Area under each fixed-target ECDF (IOHanalyzer's AUC), per study x tuner x plant x precision.
+
+    The ECDF ``F(e)`` is the share of (case, target) pairs reached within ``e``
+    evaluations; its AUC is its mean over ``e = 1 .. width`` on a linear budget
+    axis, in [0, 1]: 1 when every target is reached at the first evaluation, 0
+    when none is reached within ``width``. A pair first reached at evaluation
+    ``h`` contributes ``(width + 1 - h) / width``. ``plant`` and ``precision``
+    are also ``"all"``: the pools of every plant and every target.
+
+    Returns
+    -------
+    DataFrame
+        ``objective, scenario, tuner, plant, precision, n_pairs, auc``.
+    """
+    share = np.clip((width + 1.0 - hits["hit_eval"].to_numpy(dtype=float)) / width, 0.0, 1.0)
+    frame = hits.assign(share=share, precision=hits["precision"].astype(str))
+    parts = [frame, frame.assign(plant="all"), frame.assign(precision="all"), frame.assign(plant="all", precision="all")]
+    keys = [*STUDY, "tuner", "plant", "precision"]
+    table = pd.concat(parts, ignore_index=True).groupby(keys, sort=False)["share"].agg(n_pairs="size", auc="mean")
+    return table.reset_index()
+
+
+def performance_profile(runs: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Dolan-Moré performance profile of the tuners over the plants, per study.
+
+    On each plant a tuner's performance is its median cost over seeds (an error
+    counts as ``inf``, not-applicable cases are left out); its *ratio* is that
+    median over the best tuner's median on the plant. A tuner that is not
+    applicable to a plant, or whose median is infinite, has an infinite ratio
+    there, as every tuner has on a plant where all fail. ``rho(tau)`` is the
+    share of the study's plants on which the tuner's ratio is at most ``tau``:
+    a right-continuous step function of ``tau >= 1``, whose ``rho(1)`` is the
+    share of plants where the tuner is (jointly) the best.
+
+    Returns
+    -------
+    ratios : DataFrame
+        ``objective, scenario, plant, tuner, median, ratio``.
+    profile : DataFrame
+        ``objective, scenario, tuner, tau, rho``: ``rho`` at ``tau = 1`` and at
+        every finite ratio of the study (its steps), in increasing ``tau``.
+    """
+    applicable = runs[runs["status"] != "not-applicable"]
+    cost = np.where(applicable["status"] == "ok", applicable["cost"].to_numpy(dtype=float), np.inf)
+    medians = applicable.assign(cost=cost).groupby(GROUP, sort=False)["cost"].agg(lambda v: quantile(v, 0.5))
+    ratio_rows, profile_rows = [], []
+    for (objective, scenario), study in runs.groupby(STUDY, sort=False):
+        plants, tuners = list(dict.fromkeys(study["plant"])), list(dict.fromkeys(study["tuner"]))
+        table = np.array([[medians.get((objective, scenario, p, t), np.inf) for t in tuners] for p in plants], dtype=float)
+        best = table.min(axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.where(np.isfinite(table), table / best, np.inf)
+        ratio[np.isfinite(table) & (table == best)] = 1.0  # also when the best median is 0
+        for i, p in enumerate(plants):
+            ratio_rows += [{"objective": objective, "scenario": scenario, "plant": p, "tuner": t,
+                            "median": table[i, j], "ratio": ratio[i, j]} for j, t in enumerate(tuners)]  # fmt: skip
+        taus = np.unique(np.concatenate([[1.0], ratio[np.isfinite(ratio)]]))
+        for j, t in enumerate(tuners):
+            rho = (ratio[:, j][None, :] <= taus[:, None]).mean(axis=1)
+            profile_rows += [{"objective": objective, "scenario": scenario, "tuner": t, "tau": float(tau), "rho": float(r)}
+                             for tau, r in zip(taus, rho)]  # fmt: skip
+    return (pd.DataFrame(ratio_rows, columns=["objective", "scenario", "plant", "tuner", "median", "ratio"]),
+            pd.DataFrame(profile_rows, columns=["objective", "scenario", "tuner", "tau", "rho"]))  # fmt: skip

@@ -15,10 +15,12 @@ from tests.synthetic import case_row, make_runs
 from bench.summary import (
     best_so_far,
     describe,
+    ecdf_auc,
     ecdf_curves,
     first_hits,
     fixed_budget_table,
     latex_table,
+    performance_profile,
     quantile,
     reference_gaps,
     summary_table,
@@ -240,3 +242,52 @@ def test_reference_gaps_flag_the_cases_below_the_reference():
     assert g.loc["b", "n_beat_reference"] == 1  # 0.98 < 1 - 1e-5; 0.999999 is within the tolerance
     assert g.loc["b", "best_gap_pct"] == pytest.approx(-2.0) and g.loc["b", "gap_pct.median"] == pytest.approx(-1e-4)
     assert g.loc["a", "reference.median"] == 1.0 and np.isnan(g.loc["a", "best_gap_pct"])
+
+
+def test_ecdf_auc_of_a_step_and_of_the_tiny_run():
+    # every target first reached at evaluation 3 of 10: F = 0, 0, 1, ..., 1 -> area 8 / 10
+    hits = pd.DataFrame({"objective": "itse", "scenario": "servo", "plant": "p", "tuner": "a", "seed": [0, 1],
+                         "precision": 0.05, "target": 1.0, "hit_eval": [3.0, 3.0]})  # fmt: skip
+    auc = ecdf_auc(hits, 10).set_index(["plant", "precision"])["auc"]
+    assert auc[("p", "0.05")] == pytest.approx(0.8) and auc[("all", "all")] == pytest.approx(0.8)
+    hits.loc[1, "hit_eval"] = math.inf  # half the pairs never reached: the ECDF steps to 1/2 only
+    assert ecdf_auc(hits, 10).set_index(["plant", "precision"]).loc[("p", "0.05"), "auc"] == pytest.approx(0.4)
+    runs, history = tiny_run()
+    cases, curves = best_so_far(history, runs)
+    auc = ecdf_auc(first_hits(cases, curves), 4).set_index(["tuner", "plant", "precision"])["auc"]
+    # a reaches every target at eval 3 -> 2/4; b reaches only the 20 % target, at eval 2 -> (3/4) / 3; rule none
+    assert auc[("a", "p", "all")] == pytest.approx(0.5) and auc[("b", "p", "0.2")] == pytest.approx(0.75)
+    assert auc[("b", "all", "all")] == pytest.approx(0.25) and auc[("rule", "all", "all")] == 0.0
+    # the AUC is the mean of the ECDF over every evaluation 1..width
+    ecdf = ecdf_curves(first_hits(cases, curves), 4, n_points=4)
+    for tuner in ("a", "b", "rule"):
+        f = ecdf[(ecdf["tuner"] == tuner) & (ecdf["precision"] == "all")]
+        assert list(f["evals"]) == [1, 2, 3, 4] and f["fraction"].mean() == pytest.approx(auc[(tuner, "all", "all")])
+
+
+def test_performance_profile_on_three_plants_by_hand():
+    medians = {"p1": {"a": 1.0, "b": 2.0, "c": 4.0}, "p2": {"a": 3.0, "b": 1.5, "c": math.inf},
+               "p3": {"a": 2.0, "b": 2.0, "c": 1.0}}  # fmt: skip
+    rows = [case_row(t, p, seed, "itse", "servo", m, 10) for p, by in medians.items() for t, m in by.items() for seed in (0,)]
+    runs = pd.DataFrame(rows + [case_row("c", "p3", 1, "itse", "servo", 1.0, 10, status="not-applicable")])
+    ratios, profile = performance_profile(runs)
+    r = ratios.set_index(["plant", "tuner"])["ratio"]
+    assert r[("p1", "c")] == 4.0 and r[("p2", "a")] == 2.0 and r[("p2", "c")] == math.inf and r[("p3", "a")] == 2.0
+    rho = {t: dict(zip(g["tau"], g["rho"])) for t, g in profile.groupby("tuner")}
+    assert list(profile.loc[profile["tuner"] == "a", "tau"]) == [1.0, 2.0, 4.0]  # the steps: every finite ratio
+    # a: ratios 1, 2, 2; b: 2, 1, 2; c: 4, inf, 1
+    assert rho["a"] == {1.0: pytest.approx(1 / 3), 2.0: 1.0, 4.0: 1.0}
+    assert rho["b"] == {1.0: pytest.approx(1 / 3), 2.0: 1.0, 4.0: 1.0}
+    assert rho["c"] == {1.0: pytest.approx(1 / 3), 2.0: pytest.approx(1 / 3), 4.0: pytest.approx(2 / 3)}  # never 1: failed p2
+
+
+def test_performance_profile_counts_errors_and_inapplicable_tuners_as_failures():
+    runs = pd.DataFrame([case_row("a", "p", 0, "itse", "servo", 2.0, 10), case_row("a", "p", 1, "itse", "servo", 2.0, 10),
+                         case_row("b", "p", 0, "itse", "servo", 1.0, 10), case_row("b", "p", 1, "itse", "servo", 1.0, 10, status="error"),
+                         case_row("rule", "p", 0, "itse", "servo", 1.0, 10, status="not-applicable"),
+                         case_row("a", "q", 0, "itse", "servo", math.inf, 10), case_row("b", "q", 0, "itse", "servo", math.inf, 10),
+                         case_row("rule", "q", 0, "itse", "servo", math.inf, 10)])  # fmt: skip
+    r = performance_profile(runs)[0].set_index(["plant", "tuner"])["ratio"]
+    # on p: b's median over (1, inf) is inf, so a is the best; rule is not applicable; on q every tuner failed
+    assert r[("p", "a")] == 1.0 and r[("p", "b")] == math.inf and r[("p", "rule")] == math.inf
+    assert np.isinf(r.xs("q")).all()

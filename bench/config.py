@@ -39,6 +39,7 @@ from bench.errors import UsageError
 from bench.sizes import MAX_BUDGET, MAX_ROBUSTNESS_SAMPLES, MAX_SEEDS, check_run
 
 DEFAULT_EXPERIMENT = "default_experiment.toml"
+FIGURE_FORMATS = ("png", "pdf", "svg")
 
 
 class TunerEntry(BaseModel):
@@ -80,6 +81,10 @@ class Experiment(BaseModel):
     boxes: dict[str, tuple[tuple[StrictFloat, StrictFloat], tuple[StrictFloat, StrictFloat]]] = Field(
         default_factory=dict, description="plant spec -> PI search box [[kp_lo, ki_lo], [kp_hi, ki_hi]]"
     )
+    # an output setting, not part of what the experiment asks for: left out of model_dump, so of the run
+    # folder's digest and of the resume comparison; to_toml writes it
+    figure_formats: list[StrictStr] = Field(default_factory=lambda: ["png"], min_length=1, exclude=True,
+                                            description="file formats of every report figure, among png, pdf, svg")  # fmt: skip
 
     @field_validator("tuners", mode="before")
     @classmethod
@@ -95,6 +100,11 @@ class Experiment(BaseModel):
         if twice:
             raise ValueError(f"objective {twice[0]!r} is listed twice")
         return value
+
+    @field_validator("figure_formats")
+    @classmethod
+    def _known_formats_once(cls, value):
+        return check_figure_formats(value)
 
     def resolved(self) -> Experiment:
         """A copy with the defaults made explicit (every tuner, the built-in suite), names checked."""
@@ -129,7 +139,18 @@ class Experiment(BaseModel):
 
     def to_toml(self) -> str:
         """The experiment as TOML text that :func:`load_experiment` reads back unchanged."""
-        return tomli_w.dumps(self.model_dump(mode="json"))
+        return tomli_w.dumps(self.model_dump(mode="json") | {"figure_formats": self.figure_formats})
+
+
+def check_figure_formats(value: list[str]) -> list[str]:
+    """``value`` if it names each of ``FIGURE_FORMATS`` at most once (and at least one), else ValueError."""
+    unknown = [v for v in value if v not in FIGURE_FORMATS]
+    if unknown:
+        raise ValueError(f"unknown figure format {unknown[0]!r}; choose among {', '.join(FIGURE_FORMATS)}")
+    twice = sorted({v for v in value if value.count(v) > 1})
+    if twice:
+        raise ValueError(f"figure format {twice[0]!r} is listed twice")
+    return value
 
 
 def one_line(exc: ValidationError) -> str:

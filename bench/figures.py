@@ -1,15 +1,19 @@
-"""The PNG figures of a run report.
+"""The figures of a run report.
 
 Every function draws on a :class:`matplotlib.figure.Figure` (no pyplot: no
-global figure state, no interactive backend), saves one PNG and returns its
-path, or None when there is nothing to draw. Colours follow the tuner, so a
-tuner looks the same in every figure.
+global figure state, no interactive backend), saves it as a PNG (which the
+report embeds) and in the other requested ``formats`` (PDF, SVG) next to it,
+and returns the PNG's path, or None when there is nothing to draw. Each tuner
+has one fixed style (colour, marker, line style, see :func:`tuner_styles`), so
+a tuner looks the same in every figure and in every run.
 """
 
 from __future__ import annotations
 
 import re
+from importlib.metadata import entry_points
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib
 import matplotlib.ticker
@@ -23,11 +27,13 @@ from bench.summary import quantile
 
 matplotlib.use("Agg")
 
-DPI = 90
+DPI = 150  # of the PNGs; PDF and SVG are vector formats
 # a time axis is drawn logarithmic when the responses rise this much faster than the window
 FAST_RISE = 0.02
 # a positive metric is drawn on a log axis when it spans more than this ratio
 LOG_SPAN = 30.0
+# no creation date in the vector files, so the same run gives the same bytes
+VECTOR_METADATA = {"pdf": {"CreationDate": None}, "svg": {"Date": None}}
 UNITS = {"overshoot_pct": "%", "rise_time": "s", "settling_time": "s"}
 
 
@@ -41,15 +47,53 @@ def study_slug(objective: str, scenario: str) -> str:
     return objective if scenario == "servo" else f"{objective}-{scenario}"
 
 
-def tuner_colours(tuners) -> dict[str, tuple]:
-    """A fixed colour per tuner: tab10 for up to ten tuners, else tab20 with its dark shades first."""
-    tuners = list(tuners)
-    if len(tuners) <= 10:
-        cmap = matplotlib.colormaps["tab10"]
-        return {t: cmap(i) for i, t in enumerate(tuners)}
-    cmap = matplotlib.colormaps["tab20"]
-    order = [*range(0, 20, 2), *range(1, 20, 2)]
-    return {t: cmap(order[i % 20]) for i, t in enumerate(tuners)}
+class Style(NamedTuple):
+    """How one tuner is drawn."""
+
+    colour: tuple
+    marker: str
+    linestyle: str
+    hatch: str  # of a box: tells apart the boxes of two tuners with one colour
+
+
+MARKERS = ("o", "s", "^", "D", "v", "P", "X")
+LINESTYLES = ("-", "--", ":", "-.")
+HATCHES = ("", "///", "...", "xxx")
+# on a line plot, a marker every this fraction of the axes diagonal
+MARK_EVERY = 0.12
+
+
+def style_slots(tuners) -> list[str]:
+    """The order styles are handed out in: the registered tuner names (sorted, as the registry lists them), then
+    the tuners of ``tuners`` no installed plugin registers, in their given order.
+
+    Read from the entry points, without importing any plugin.
+    """
+    registered = sorted({ep.name for ep in entry_points(group="tunebench.tuners")})
+    return registered + [t for t in dict.fromkeys(tuners) if t not in registered]
+
+
+def slot_style(i: int) -> Style:
+    """The style of slot ``i``: a tab10 colour; the first ten slots solid (boxes plain), each further ten another
+    line style (and box hatch).
+
+    Markers cycle with period 7, so two slots of one colour (ten apart) also differ in marker.
+    """
+    tens = (i // 10) % len(LINESTYLES)
+    return Style(matplotlib.colormaps["tab10"](i % 10), MARKERS[i % len(MARKERS)], LINESTYLES[tens], HATCHES[tens])
+
+
+def tuner_styles(tuners) -> dict[str, Style]:
+    """Tuner -> its fixed style: that of its slot in :func:`style_slots`, so it does not depend on which
+    other tuners a run has."""
+    slots = {t: i for i, t in enumerate(style_slots(tuners))}
+    return {t: slot_style(slots[t]) for t in dict.fromkeys(tuners)}
+
+
+def line_style(style: Style) -> dict:
+    """Keyword arguments of ``Axes.plot`` for a tuner's line: colour, line style, sparse markers."""
+    return {"color": style.colour, "ls": style.linestyle, "marker": style.marker, "markevery": MARK_EVERY,
+            "ms": 4, "mfc": "none", "mew": 0.9}  # fmt: skip
 
 
 def grid(n: int, *, width: float = 4.2, height: float = 3.0, **kw) -> tuple[Figure, list]:
@@ -69,9 +113,17 @@ def grid(n: int, *, width: float = 4.2, height: float = 3.0, **kw) -> tuple[Figu
     return fig, list(axes[:n])
 
 
-def save(fig: Figure, path: Path) -> Path:
-    """Write ``fig`` as a PNG."""
-    return atomic.savefig(fig, path, dpi=DPI)
+def save(fig: Figure, path: Path, formats=("png",)) -> Path:
+    """Write ``fig`` as the PNG ``path`` and, next to it, in each other format of ``formats``; return ``path``.
+
+    The PNG is always written: the report embeds it.
+    """
+    atomic.savefig(fig, path, dpi=DPI)
+    for fmt in dict.fromkeys(formats):
+        if fmt != "png":
+            with matplotlib.rc_context({"svg.hashsalt": "tunebench"}):  # fixed element ids
+                atomic.savefig(fig, Path(path).with_suffix(f".{fmt}"), dpi=DPI, metadata=VECTOR_METADATA[fmt])
+    return Path(path)
 
 
 def log_axis(ax, which: str = "y", minor: bool = False) -> None:
@@ -114,7 +166,7 @@ def median_controllers(runs: pd.DataFrame, objective: str, scenario: str, plant:
     return pd.DataFrame(rows)
 
 
-def step_response_figure(runs: pd.DataFrame, objective: str, scenario: str, plant: str, path: Path, colours) -> Path | None:
+def step_response_figure(runs: pd.DataFrame, objective: str, scenario: str, plant: str, path: Path, styles, formats=("png",)) -> Path | None:
     """Output and control signal of each tuner's median-cost controller on the nominal plant.
 
     One batched simulation per controller family: the figure re-simulates one
@@ -142,8 +194,8 @@ def step_response_figure(runs: pd.DataFrame, objective: str, scenario: str, plan
         sim = simulate(inst, X, controller=kind, store=True, scenario=scenario)
         k = plot_samples(len(sim.t), fast)  # a log axis starts at k = 1, not t = 0
         for i, tuner in enumerate(g["tuner"]):
-            ax_y.plot(sim.t[k], sim.y[i, k], color=colours[tuner], lw=1.2, label=tuner)
-            ax_u.plot(sim.t[k], sim.u[i, k], color=colours[tuner], lw=1.0)
+            ax_y.plot(sim.t[k], sim.y[i, k], lw=1.2, label=tuner, **line_style(styles[tuner]))
+            ax_u.plot(sim.t[k], sim.u[i, k], lw=1.0, **line_style(styles[tuner]))
     ax_y.axhline(sim.r, color="k", lw=0.6, ls=":")
     ax_y.set_ylabel("output y")
     ax_u.set_ylabel("control u")
@@ -153,13 +205,13 @@ def step_response_figure(runs: pd.DataFrame, objective: str, scenario: str, plan
     what = "unit reference step" if scenario == "servo" else "unit load step at the plant input"
     ax_y.set_title(f"{plant}: median-{objective.upper()} controller of each tuner, {what}")
     legend(fig, *ax_y.get_legend_handles_labels())
-    return save(fig, path)
+    return save(fig, path, formats)
 
 
 # --------------------------------------------------------------------------- anytime views
 
 
-def convergence_figure(cases: pd.DataFrame, curves: np.ndarray, objective: str, scenario: str, path: Path, colours) -> Path | None:
+def convergence_figure(cases: pd.DataFrame, curves: np.ndarray, objective: str, scenario: str, path: Path, styles, formats=("png",)) -> Path | None:
     """Median and inter-quartile band of the best-so-far cost vs evaluations, per tuner, per plant."""
     mask = ((cases["objective"] == objective) & (cases["scenario"] == scenario) & (cases["status"] != "not-applicable")).to_numpy()
     sub = cases[mask]
@@ -175,8 +227,8 @@ def convergence_figure(cases: pd.DataFrame, curves: np.ndarray, objective: str, 
             q25, med, q75 = (np.where(np.isfinite(q), q, np.nan) for q in quantile(curves[idx, :width], [0.25, 0.5, 0.75], axis=0))
             if np.all(np.isnan(med)):
                 continue
-            (line,) = ax.plot(evals[:width], med, color=colours[tuner], lw=1.2)
-            ax.fill_between(evals[:width], q25, q75, color=colours[tuner], alpha=0.15, lw=0)
+            (line,) = ax.plot(evals[:width], med, lw=1.2, **line_style(styles[tuner]))
+            ax.fill_between(evals[:width], q25, q75, color=styles[tuner].colour, alpha=0.15, lw=0)
             handles[tuner] = line
         log_axis(ax, minor=True)  # a narrow range has no major tick inside
         ax.set_title(plant, fontsize="medium")
@@ -184,10 +236,10 @@ def convergence_figure(cases: pd.DataFrame, curves: np.ndarray, objective: str, 
         ax.set_ylabel(f"best {objective.upper()}")
     legend(fig, list(handles.values()), list(handles))
     fig.suptitle(f"Convergence: median and IQR of the best-so-far {objective.upper()} ({scenario})")
-    return save(fig, path)
+    return save(fig, path, formats)
 
 
-def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, colours, fixed: bool = True) -> Path | None:
+def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, styles, fixed: bool = True, formats=("png",)) -> Path | None:
     """Fixed-target ECDF: fraction of runs within each precision of the target, vs evaluations.
 
     ``fixed``: the targets are the blocks' reference costs (else the best cost any tuner of the run found).
@@ -200,7 +252,7 @@ def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, c
     handles = {}
     for ax, precision in zip(axes, precisions):
         for tuner, g in sub[sub["precision"] == precision].groupby("tuner", sort=False):
-            (line,) = ax.step(g["evals"], g["fraction"], where="post", color=colours[tuner], lw=1.2)
+            (line,) = ax.step(g["evals"], g["fraction"], where="post", lw=1.2, **line_style(styles[tuner]))
             handles[tuner] = line
         log_axis(ax, "x")
         ax.set_ylim(-0.02, 1.02)
@@ -211,13 +263,38 @@ def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, c
     legend(fig, list(handles.values()), list(handles))
     target = "the reference cost of" if fixed else "best cost any tuner found on"
     fig.suptitle(f"Fixed-target ECDF, {objective.upper()} ({scenario}); target = {target} that plant and seed")
-    return save(fig, path)
+    return save(fig, path, formats)
+
+
+def profile_figure(profile: pd.DataFrame, objective: str, scenario: str, path: Path, styles, formats=("png",)) -> Path | None:
+    """Dolan-Moré performance profile of one study (:func:`bench.summary.performance_profile`), log tau axis.
+
+    None with fewer than two tuners (every ratio is 1).
+    """
+    sub = profile[(profile["objective"] == objective) & (profile["scenario"] == scenario)]
+    if sub["tuner"].nunique() < 2:
+        return None
+    top = float(sub["tau"].max())
+    right = top * 1.5 if top > 1 else 2.0  # room to see where each profile ends
+    fig = Figure(figsize=(9, 5))
+    ax = fig.subplots()
+    fig.subplots_adjust(left=0.09, right=0.74, top=0.9, bottom=0.12)
+    for tuner, g in sub.groupby("tuner", sort=False):
+        ax.step([*g["tau"], right], [*g["rho"], g["rho"].iloc[-1]], where="post", lw=1.2, label=tuner, **line_style(styles[tuner]))
+    log_axis(ax, "x", minor=True)
+    ax.set_xlim(1, right)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("tau: cost ratio to the best tuner's median on the plant (log scale)")
+    ax.set_ylabel("share of plants with ratio <= tau")
+    ax.set_title(f"Performance profile over the plants, median {objective.upper()} ({scenario})", fontsize="medium")
+    legend(fig, *ax.get_legend_handles_labels())
+    return save(fig, path, formats)
 
 
 # --------------------------------------------------------------------------- distributions and ranks
 
 
-def draw_boxes(ax, data: list[np.ndarray], colours: list) -> None:
+def draw_boxes(ax, data: list[np.ndarray], styles: list[Style]) -> None:
     """Tukey boxplots (whiskers to the furthest point within 1.5 IQR) drawn as four collections.
 
     Equivalent to ``Axes.boxplot`` on finite data, at a fraction of its drawing
@@ -235,7 +312,9 @@ def draw_boxes(ax, data: list[np.ndarray], colours: list) -> None:
         stats.append((inside.min(), q25, med, q75, inside.max()))
     lo, q25, med, q75, hi = np.array(stats).T
     ax.vlines(x, lo, hi, colors="k", lw=0.8)
-    ax.bar(x, q75 - q25, bottom=q25, width=0.6, color=colours, edgecolor="k", lw=0.6)
+    bars = ax.bar(x, q75 - q25, bottom=q25, width=0.6, color=[s.colour for s in styles], edgecolor="k", lw=0.6)
+    for bar, style in zip(bars, styles):
+        bar.set_hatch(style.hatch)
     ax.hlines(med, x - 0.3, x + 0.3, colors="k", lw=1.6)
     fx = [np.full(np.sum((d < l) | (d > h)), xi) for d, l, h, xi in zip(data, lo, hi, x)]
     fy = [d[(d < l) | (d > h)] for d, l, h in zip(data, lo, hi)]
@@ -243,7 +322,7 @@ def draw_boxes(ax, data: list[np.ndarray], colours: list) -> None:
         ax.scatter(np.concatenate(fx), np.concatenate(fy), s=6, facecolors="none", edgecolors="k", lw=0.5)
 
 
-def boxplot_figure(runs: pd.DataFrame, objective: str, scenario: str, metric: str, path: Path, colours) -> Path | None:
+def boxplot_figure(runs: pd.DataFrame, objective: str, scenario: str, metric: str, path: Path, styles, formats=("png",)) -> Path | None:
     """Distribution of one metric per tuner over seeds, one panel per plant.
 
     Infinite values (unstable loops, failed cases) cannot be drawn: the tick
@@ -259,7 +338,7 @@ def boxplot_figure(runs: pd.DataFrame, objective: str, scenario: str, metric: st
         data = [np.where(g["status"] == "ok", g[metric].to_numpy(dtype=float), np.inf) for _, g in groups]
         finite = [d[np.isfinite(d)] for d in data]
         labels = [t + (f" ({int((~np.isfinite(d)).sum())} inf)" if (~np.isfinite(d)).any() else "") for (t, _), d in zip(groups, data)]
-        draw_boxes(ax, finite, [colours[t] for t, _ in groups])
+        draw_boxes(ax, finite, [styles[t] for t, _ in groups])
         ax.set_xticks(np.arange(1, len(labels) + 1), labels, rotation=60, ha="right", fontsize="x-small")
         positive = np.concatenate(finite) if finite else np.empty(0)
         positive = positive[positive > 0]
@@ -269,7 +348,7 @@ def boxplot_figure(runs: pd.DataFrame, objective: str, scenario: str, metric: st
         unit = f" ({UNITS[metric]})" if metric in UNITS else ""
         ax.set_ylabel(metric + unit)
     fig.suptitle(f"{metric} of the tuned controllers over seeds (tuned for {objective.upper()}, {scenario})")
-    return save(fig, path)
+    return save(fig, path, formats)
 
 
 def cd_inputs(record: dict) -> tuple[pd.Series, pd.DataFrame]:
@@ -280,7 +359,7 @@ def cd_inputs(record: dict) -> tuple[pd.Series, pd.DataFrame]:
     return ranks, separation_matrix(record)
 
 
-def cd_figure(record: dict, path: Path, colours) -> Path | None:
+def cd_figure(record: dict, path: Path, styles, formats=("png",)) -> Path | None:
     """Critical-difference diagram of one ``stats/verdicts.json`` record, None with fewer than 2 tuners or blocks.
 
     The bars join the tuners no decision separates: the record's ``groups``,
@@ -295,15 +374,15 @@ def cd_figure(record: dict, path: Path, colours) -> Path | None:
     fig = Figure(figsize=(10, 1.6 + 0.28 * k), layout="constrained")
     ax = fig.subplots()
     sp.critical_difference_diagram(ranks, significance, ax=ax, alpha=record["settings"]["alpha"],
-                                   color_palette={t: colours[t] for t in ranks.index})  # fmt: skip
+                                   color_palette={t: styles[t].colour for t in ranks.index})  # fmt: skip
     fig.suptitle(f"Mean ranks on {record['metric']} over {n} blocks, one per {record['block']}; bars join tuners no decision separates", fontsize="medium")
-    return save(fig, path)
+    return save(fig, path, formats)
 
 
-def fuzzy_surfaces(path: Path) -> Path | None:
-    """The fuzzy PI gain surfaces, when the fuzzy module provides its plot (else None)."""
+def fuzzy_surfaces(path: Path, formats=("png",)) -> Path | None:
+    """The fuzzy PI gain surfaces, when the fuzzy module provides them (else None)."""
     try:
-        from bench.fuzzy import plot_surfaces
+        from bench.fuzzy import surfaces_figure
     except ImportError:
         return None
-    return Path(plot_surfaces(path))
+    return save(surfaces_figure(), path, formats)

@@ -206,6 +206,13 @@ def fuzzy_box(instance: PlantInstance) -> tuple[np.ndarray, np.ndarray]:
 
 def plot_surfaces(path, schedule: GainSchedule | None = None) -> Path:
     """Draw the kp and ki control surfaces (as the paper's Figures 11-12) into a PNG at ``path``."""
+    from bench.atomic import savefig
+
+    return savefig(surfaces_figure(schedule), Path(path), dpi=110)
+
+
+def surfaces_figure(schedule: GainSchedule | None = None):
+    """The kp and ki control surfaces (as the paper's Figures 11-12) as a matplotlib Figure."""
     from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
     schedule = paper_schedule() if schedule is None else schedule
@@ -221,6 +228,4 @@ def plot_surfaces(path, schedule: GainSchedule | None = None) -> Path:
         ax.set_zlim(*OUT_RANGE)
         ax.set_title(f"{label} surface (output 3 = base gain)")
         ax.view_init(elev=28, azim=-125)
-    from bench.atomic import savefig
-
-    return savefig(fig, Path(path), dpi=110)
+    return fig

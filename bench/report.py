@@ -2,7 +2,8 @@
 
 ``build_report(run_dir)`` reads ``runs.parquet``, ``history.parquet`` and
 ``config.toml`` and writes ``summary.csv``, ``summary.tex``, ``stats/*.csv``,
-``stats/verdicts.json``, ``figures/*.png``, ``report.md`` and ``report.html`` (self-contained: figures
+``stats/verdicts.json``, ``figures/*.png`` (and ``*.pdf``, ``*.svg`` when the config's
+``figure_formats`` asks), ``report.md`` and ``report.html`` (self-contained: figures
 embedded as base64 PNG). The document is assembled once as a list of blocks
 and rendered to both formats, so the two always say the same thing. The
 verdicts, the statistics tables and the critical-difference diagram are all
@@ -37,11 +38,13 @@ from bench.summary import (
     GROUP,
     STUDY,
     best_so_far,
+    ecdf_auc,
     ecdf_curves,
     first_hits,
     fixed_budget_table,
     fmt,
     latex_table,
+    performance_profile,
     reference_gaps,
     summary_table,
 )
@@ -75,6 +78,19 @@ class Run:
     def rope(self) -> float:
         """The experiment's region of practical equivalence (a run folder written before it existed: the default)."""
         return float(self.config.get("rope", stats.ROPE))
+
+    @property
+    def figure_formats(self) -> list[str]:
+        """The formats every figure is written in (``config.toml``'s ``figure_formats``; before it existed: PNG)."""
+        from bench.config import check_figure_formats
+
+        value = self.config.get("figure_formats", ["png"])
+        try:
+            if not (isinstance(value, list) and value and all(isinstance(v, str) for v in value)):
+                raise ValueError("expected a non-empty list of format names")
+            return check_figure_formats(value)
+        except ValueError as exc:
+            raise UsageError(f"{self.path / 'config.toml'}: figure_formats: {exc}") from None
 
     @property
     def studies(self) -> list[tuple[str, str]]:
@@ -360,6 +376,11 @@ def build_report(run_dir) -> Path:
     atomic.to_csv(budget_overall, out / "stats" / "fixed_budget_overall.csv", index=False)
     atomic.to_csv(hits, out / "stats" / "fixed_target.csv", index=False)
     atomic.to_csv(ecdf, out / "stats" / "ecdf.csv", index=False)
+    auc = ecdf_auc(hits, curves.shape[1])
+    ratios, profile = performance_profile(runs)
+    atomic.to_csv(auc, out / "stats" / "ecdf_auc.csv", index=False)
+    atomic.to_csv(ratios, out / "stats" / "performance_ratios.csv", index=False)
+    atomic.to_csv(profile, out / "stats" / "performance_profile.csv", index=False)
     if run.references is not None:
         atomic.to_csv(run.references, out / "stats" / "references.csv", index=False)
         atomic.to_csv(reference_gaps(runs, run.references, BEAT_TOLERANCE), out / "stats" / "reference_gaps.csv", index=False)
@@ -369,17 +390,20 @@ def build_report(run_dir) -> Path:
         atomic.to_csv(table, out / "stats" / f"{name}.csv", index=False)
 
     doc = Doc()
-    write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records)
+    write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records, {"auc": auc, "profile": profile})
     title = f"tunebench report: {run.config.get('name', out.name)}"
     atomic.write_text(out / "report.md", render_markdown(doc, out))
     atomic.write_text(out / "report.html", render_html(doc, title))
     return out / "report.html"
 
 
-def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records) -> None:
-    """Fill ``doc`` with every section, drawing the figures on the way."""
-    runs, out = run.runs, run.path / "figures"
-    colours = figures.tuner_colours(dict.fromkeys(runs["tuner"]))
+def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records, anytime) -> None:
+    """Fill ``doc`` with every section, drawing the figures on the way.
+
+    ``anytime``: the tables of :func:`~bench.summary.ecdf_auc` (``"auc"``) and of the performance profile (``"profile"``).
+    """
+    runs, out, formats = run.runs, run.path / "figures", run.figure_formats
+    styles = figures.tuner_styles(dict.fromkeys(runs["tuner"]))
     doc.h(1, f"tunebench report: {run.config.get('name', run.path.name)}")
     section_experiment(doc, run)
     section_environment(doc, run)
@@ -402,24 +426,24 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
               "metric: `summary.csv`; a LaTeX table: `summary.tex`.")  # fmt: skip
         doc.table(summary_display(summary, objective, scenario))
 
-        section_statistics(doc, overall, out / f"cd-{tag}.png", colours)
+        section_statistics(doc, overall, out / f"cd-{tag}.png", styles, formats)
         study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
         if (study["status"] != "not-applicable").any():
             section_reference(doc, run, objective, scenario)
-            section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, colours,
-                            fixed_targets=run.references is not None)  # fmt: skip
+            section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, styles,
+                            fixed_targets=run.references is not None, formats=formats, anytime=anytime)  # fmt: skip
         else:
             doc.p("No tuner was applicable to any plant of this study: there is no search to compare.")
         doc.h(2, f"Step responses ({label})")
         for plant in plants:
-            doc.figure(figures.step_response_figure(runs, objective, scenario, plant, out / f"step-{tag}-{figures.slug(plant)}.png", colours),
+            doc.figure(figures.step_response_figure(runs, objective, scenario, plant, out / f"step-{tag}-{figures.slug(plant)}.png", styles, formats),
                        f"{plant}: output and control signal of each tuner's median-{objective.upper()} controller (nominal plant).")  # fmt: skip
         doc.h(2, f"Distributions ({label})")
         for metric in (objective.upper(), *BOXPLOT_METRICS):
-            doc.figure(figures.boxplot_figure(runs, objective, scenario, metric, out / f"box-{tag}-{metric}.png", colours),
+            doc.figure(figures.boxplot_figure(runs, objective, scenario, metric, out / f"box-{tag}-{metric}.png", styles, formats),
                        f"{metric} over seeds per tuner and plant.")  # fmt: skip
         section_boundary(doc, summary, objective, scenario)
-    section_fuzzy(doc, out)
+    section_fuzzy(doc, out, formats)
     section_paper(doc, runs)
     section_failures(doc, runs)
 
@@ -463,7 +487,7 @@ def section_environment(doc: Doc, run: Run) -> None:
         }))  # fmt: skip
 
 
-def section_statistics(doc: Doc, e: dict, cd_path: Path, colours) -> None:
+def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats) -> None:
     label = f"{e['metric']}, {e['scenario']}"
     st = e["settings"]
     doc.h(2, f"Statistics over all plants ({label})")
@@ -493,7 +517,7 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, colours) -> None:
     o = e["omnibus"]
     if o["p"] is not None:
         doc.p(f"Friedman: chi2 = {o['statistic']:.2f}, {stats.pformat(o['p'])} ({len(e['ranking'])} tuners, {e['blocks']} blocks).")
-    doc.figure(figures.cd_figure(e, cd_path, colours), f"Critical-difference diagram, {label}: mean ranks over the plants; "
+    doc.figure(figures.cd_figure(e, cd_path, styles, formats), f"Critical-difference diagram, {label}: mean ranks over the plants; "
                "bars join the tuners no decision separates (the groups of `stats/verdicts.json`).")  # fmt: skip
     if len(e["ranking"]) >= 2:
         doc.p("Groups no decision separates: " + "; ".join("{" + ", ".join(g) + "}" for g in e["groups"]) + ".")
@@ -511,7 +535,8 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, colours) -> None:
                 f"{p['a']} (better mean rank) and {p['b']} (wins {p['losses']} of {p['n']} plants to {p['wins']})" for p in split) + ".")  # fmt: skip
 
 
-def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, colours, fixed_targets=False) -> None:
+def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, styles, fixed_targets=False,
+                    formats=("png",), anytime=None) -> None:  # fmt: skip
     doc.h(2, f"Fixed budget and fixed target ({objective.upper()}, {scenario})")
     b = budget_overall[(budget_overall["objective"] == objective) & (budget_overall["scenario"] == scenario)]
     rel = [c for c in b.columns if c.startswith("rel@")]
@@ -524,10 +549,31 @@ def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenari
               "a tuner is added or removed. `tunebench run --resume DIR` computes the fixed references.")  # fmt: skip
     doc.table(pd.DataFrame({"tuner": b["tuner"], "runs": b["n_runs"], **{f"excess {c[4:]}": [fmt(v) for v in b[c]] for c in rel}}))
     target = "the reference cost of" if fixed_targets else "the best cost found on"
-    doc.figure(figures.ecdf_figure(ecdf, objective, scenario, out / f"ecdf-{tag}.png", colours, fixed=fixed_targets),
+    doc.figure(figures.ecdf_figure(ecdf, objective, scenario, out / f"ecdf-{tag}.png", styles, fixed=fixed_targets, formats=formats),
                f"Fraction of runs within 1 %, 5 % and 20 % of {target} their plant and seed, vs evaluations.")  # fmt: skip
-    doc.figure(figures.convergence_figure(cases, curves, objective, scenario, out / f"convergence-{tag}.png", colours),
+    if anytime is not None:
+        section_anytime_areas(doc, anytime, objective, scenario, out, tag, styles, formats, curves.shape[1])
+    doc.figure(figures.convergence_figure(cases, curves, objective, scenario, out / f"convergence-{tag}.png", styles, formats),
                "Best-so-far cost vs evaluations: median (line) and inter-quartile range (band) over seeds.")  # fmt: skip
+
+
+def section_anytime_areas(doc, anytime, objective, scenario, out, tag, styles, formats, width) -> None:
+    """The area under the pooled fixed-target ECDF per tuner and plant, and the performance profile over the plants."""
+    auc = anytime["auc"]
+    auc = auc[(auc["objective"] == objective) & (auc["scenario"] == scenario) & (auc["precision"] == "all")]
+    if len(auc):
+        plants = [p for p in dict.fromkeys(auc["plant"]) if p != "all"]
+        cells = auc.set_index(["tuner", "plant"])["auc"]
+        doc.p(f"Area under the fixed-target ECDF of all targets pooled (IOHanalyzer's AUC): the mean over evaluations 1 "
+              f"to {width} of the share of targets reached, on a linear budget axis; 1 = every target at the first "
+              "evaluation, 0 = none within the budget. Per precision: `stats/ecdf_auc.csv`.")  # fmt: skip
+        doc.table(pd.DataFrame([{"tuner": t, "all plants": f"{cells[(t, 'all')]:.3f}",
+                                 **{p: f"{cells[(t, p)]:.3f}" if (t, p) in cells else "n/a" for p in plants}}
+                                for t in dict.fromkeys(auc["tuner"])]))  # fmt: skip
+    doc.figure(figures.profile_figure(anytime["profile"], objective, scenario, out / f"profile-{tag}.png", styles, formats),
+               f"Dolan–Moré performance profile: share of plants on which a tuner's median {objective.upper()} is within "
+               "a factor tau of the best tuner's median there (an inapplicable or failed tuner never is). Ratios: "
+               "`stats/performance_ratios.csv`; profile: `stats/performance_profile.csv`.")  # fmt: skip
 
 
 def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None:
@@ -625,8 +671,8 @@ def box_optimum_sentence(facts: dict, objective: str) -> str:
     return text + "Any \"PSO-PI is optimal\" claim on this plant is therefore a claim about the chosen box."
 
 
-def section_fuzzy(doc: Doc, out: Path) -> None:
-    path = figures.fuzzy_surfaces(out / "fuzzy-surfaces.png")
+def section_fuzzy(doc: Doc, out: Path, formats) -> None:
+    path = figures.fuzzy_surfaces(out / "fuzzy-surfaces.png", formats)
     if path is not None:
         doc.h(2, "Fuzzy PI gain surfaces")
         doc.figure(path, "Gain multipliers of the fuzzy PI over scaled error and change of error (3 = the base gain).")

@@ -61,12 +61,13 @@ def test_build_report_writes_every_file(built):
     for name in ("summary.csv", "summary.tex", "report.md", "report.html"):
         assert (run_dir / name).stat().st_size > 0
     for name in ("friedman", "mean_ranks", "pairs", "groups", "verdicts", "fixed_budget", "fixed_target", "ecdf",
-                 "references", "reference_gaps"):  # fmt: skip
+                 "references", "reference_gaps", "ecdf_auc", "performance_ratios", "performance_profile"):  # fmt: skip
         assert not pd.read_csv(run_dir / "stats" / f"{name}.csv").empty, name
     assert (run_dir / "stats" / "verdicts.json").stat().st_size > 0
     pngs = {p.name for p in (run_dir / "figures").glob("*.png")}
     assert {"cd-itse.png", "convergence-itse.png", "ecdf-itse.png", "box-itse-ITSE.png"} <= pngs
-    assert {"step-itse-stepper.png", "step-itse-ah-lag_n=2.png"} <= pngs
+    assert {"step-itse-stepper.png", "step-itse-ah-lag_n=2.png", "profile-itse.png"} <= pngs
+    assert not list((run_dir / "figures").glob("*.pdf")) and not list((run_dir / "figures").glob("*.svg"))  # the default: PNG only
 
 
 def test_html_is_self_contained_and_says_what_the_markdown_says(built):
@@ -261,3 +262,50 @@ def test_the_report_shows_the_gap_to_the_reference_and_flags_who_beats_it(built)
     refs = pd.read_parquet(run_dir / "references.parquet").set_index(["plant", "seed"])["cost"]
     expected = refs.loc[list(zip(hits["plant"], hits["seed"]))].to_numpy() * (1 + hits["precision"].to_numpy())
     np.testing.assert_allclose(hits["target"], expected, rtol=1e-12)
+
+
+def test_figure_formats_write_every_figure_as_pdf_and_svg_and_the_report_embeds_the_pngs(tmp_path):
+    from PIL import Image
+
+    runs, history = make_runs(tuners=("hand-pi", "pso"), plants=("ah-lag:n=2",), seeds=range(2), budget=6)
+    write_run(tmp_path, runs, history)
+    text = (tmp_path / "config.toml").read_text()  # a top-level key goes before the tables
+    (tmp_path / "config.toml").write_text('figure_formats = ["png", "pdf", "svg"]\n' + text)
+    build_report(tmp_path)
+    folder = tmp_path / "figures"
+    pngs = sorted(p.stem for p in folder.glob("*.png"))
+    assert len(pngs) > 5 and "profile-itse" in pngs
+    assert sorted(p.stem for p in folder.glob("*.pdf")) == pngs == sorted(p.stem for p in folder.glob("*.svg"))
+    assert (folder / "ecdf-itse.pdf").read_bytes().startswith(b"%PDF") and b"<svg" in (folder / "ecdf-itse.svg").read_bytes()
+    with Image.open(folder / "ecdf-itse.png") as im:
+        assert round(im.info["dpi"][0]) >= 150
+    page = (tmp_path / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(pngs) and "image/svg" not in page
+
+
+@pytest.mark.parametrize("value, words", [(["png", "jpg"], "unknown figure format 'jpg'"), (["pdf", "pdf"], "'pdf' is listed twice"),
+                                          ([], "non-empty list"), ("png", "non-empty list")])  # fmt: skip
+def test_a_bad_figure_formats_in_a_run_folder_is_one_line(tmp_path, value, words):
+    runs, history = make_runs(tuners=("hand-pi",), plants=("ah-lag:n=2",), seeds=range(1), budget=3)
+    write_run(tmp_path, runs, history)
+    text = (tmp_path / "config.toml").read_text()
+    (tmp_path / "config.toml").write_text(f"figure_formats = {json.dumps(value)}\n" + text)
+    with pytest.raises(UsageError, match=words):
+        build_report(tmp_path)
+
+
+def test_the_report_shows_the_ecdf_area_and_the_performance_profile(built):
+    run_dir, _ = built
+    md = (run_dir / "report.md").read_text()
+    assert "IOHanalyzer's AUC" in md and "Dolan–Moré performance profile" in md and "](figures/profile-itse.png)" in md
+    auc = pd.read_csv(run_dir / "stats" / "ecdf_auc.csv", keep_default_na=False)
+    pooled = auc[(auc["plant"] == "all") & (auc["precision"] == "all")].set_index("tuner")["auc"]
+    assert f"| pso | {pooled['pso']:.3f} |" in md
+    assert ((auc["auc"] >= 0) & (auc["auc"] <= 1)).all()
+    profile = pd.read_csv(run_dir / "stats" / "performance_profile.csv")
+    ratios = pd.read_csv(run_dir / "stats" / "performance_ratios.csv")
+    # rho at tau = 1 is the share of plants where the tuner's median is the best
+    for tuner, g in ratios.groupby("tuner"):
+        first = profile[(profile["tuner"] == tuner) & (profile["tau"] == 1.0)]["rho"].iloc[0]
+        assert first == pytest.approx((g["ratio"] == 1.0).mean())
+    assert ratios.loc[(ratios["tuner"] == "ziegler-nichols") & (ratios["plant"] == "stepper"), "ratio"].iloc[0] == math.inf

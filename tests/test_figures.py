@@ -1,0 +1,53 @@
+"""Figure styles and file formats."""
+
+from __future__ import annotations
+
+import pytest
+from matplotlib.figure import Figure
+
+from bench import figures
+from bench.registry import tuners
+
+
+def test_fifteen_tuners_get_fifteen_different_styles():
+    names = [f"t{i:02d}" for i in range(15)]
+    styles = figures.tuner_styles(names)
+    assert len({(s.colour, s.marker, s.linestyle) for s in styles.values()}) == 15
+    # two tuners of one colour differ in line style, marker and box hatch
+    for a in range(15):
+        for b in range(a + 1, 15):
+            sa, sb = styles[names[a]], styles[names[b]]
+            if sa.colour == sb.colour:
+                assert sa.linestyle != sb.linestyle and sa.marker != sb.marker and sa.hatch != sb.hatch
+
+
+def test_a_tuner_keeps_its_style_whatever_the_other_tuners_of_the_run():
+    registered = list(tuners())
+    every = figures.tuner_styles(registered)
+    some = figures.tuner_styles(registered[::-3] + ["not-installed"])
+    assert all(some[t] == every[t] for t in registered[::-3])
+    assert some["not-installed"] == figures.slot_style(len(registered))  # after the registered ones
+    assert len(set(every.values())) == len(registered)
+
+
+def test_save_writes_each_format_and_returns_the_png(tmp_path):
+    fig = Figure()
+    fig.subplots().plot([1, 2], [3, 4])
+    path = figures.save(fig, tmp_path / "f.png", ["svg", "png", "pdf"])
+    assert path == tmp_path / "f.png" and path.read_bytes().startswith(b"\x89PNG")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.pdf", "f.png", "f.svg"]
+    first = (tmp_path / "f.svg").read_bytes(), (tmp_path / "f.pdf").read_bytes()
+    figures.save(fig, tmp_path / "f.png", ["pdf", "svg"])
+    assert ((tmp_path / "f.svg").read_bytes(), (tmp_path / "f.pdf").read_bytes()) == first  # no dates, fixed ids
+
+
+@pytest.mark.parametrize("value", [["gif"], ["svg", "svg"], []])
+def test_figure_formats_are_validated_in_the_config(value):
+    from bench.config import parse_experiment
+    from bench.errors import UsageError
+
+    with pytest.raises(UsageError, match="figure_formats"):
+        parse_experiment({"figure_formats": value})
+    exp = parse_experiment({"figure_formats": ["pdf", "png"]})
+    assert "figure_formats" not in exp.model_dump()  # not part of what the experiment asks for: not in its digest
+    assert 'figure_formats = [\n    "pdf",\n    "png",\n]' in exp.to_toml()

@@ -221,7 +221,8 @@ def surfaces_figure(schedule: GainSchedule | None = None):
     fig = Figure(figsize=(11, 4.5), layout="constrained")
     for k, (label, table) in enumerate((("kp", schedule.kp_table), ("ki", schedule.ki_table))):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        ax.plot_surface(E, EC, table, cmap="viridis", rstride=10, cstride=5, linewidth=0.15, edgecolor="0.3")
+        # rasterized: in a PDF or SVG the thousands of facets stay one image, the axes and labels vector
+        ax.plot_surface(E, EC, table, cmap="viridis", rstride=10, cstride=5, linewidth=0.15, edgecolor="0.3", rasterized=True)
         ax.set_xlabel("E = ke·e")
         ax.set_ylabel("EC = kec·de/dt")
         ax.set_zlabel(label)

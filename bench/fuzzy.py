@@ -206,6 +206,13 @@ def fuzzy_box(instance: PlantInstance) -> tuple[np.ndarray, np.ndarray]:
 
 def plot_surfaces(path, schedule: GainSchedule | None = None) -> Path:
     """Draw the kp and ki control surfaces (as the paper's Figures 11-12) into a PNG at ``path``."""
+    from bench.atomic import savefig
+
+    return savefig(surfaces_figure(schedule), Path(path), dpi=110)
+
+
+def surfaces_figure(schedule: GainSchedule | None = None):
+    """The kp and ki control surfaces (as the paper's Figures 11-12) as a matplotlib Figure."""
     from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
     schedule = paper_schedule() if schedule is None else schedule
@@ -214,13 +221,12 @@ def plot_surfaces(path, schedule: GainSchedule | None = None) -> Path:
     fig = Figure(figsize=(11, 4.5), layout="constrained")
     for k, (label, table) in enumerate((("kp", schedule.kp_table), ("ki", schedule.ki_table))):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        ax.plot_surface(E, EC, table, cmap="viridis", rstride=10, cstride=5, linewidth=0.15, edgecolor="0.3")
+        # rasterized: in a PDF or SVG the thousands of facets stay one image, the axes and labels vector
+        ax.plot_surface(E, EC, table, cmap="viridis", rstride=10, cstride=5, linewidth=0.15, edgecolor="0.3", rasterized=True)
         ax.set_xlabel("E = ke·e")
         ax.set_ylabel("EC = kec·de/dt")
         ax.set_zlabel(label)
         ax.set_zlim(*OUT_RANGE)
         ax.set_title(f"{label} surface (output 3 = base gain)")
         ax.view_init(elev=28, azim=-125)
-    from bench.atomic import savefig
-
-    return savefig(fig, Path(path), dpi=110)
+    return fig

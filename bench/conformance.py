@@ -1,14 +1,15 @@
-"""Conformance checks that every tuner plugin must pass (in the style of scikit-learn's ``check_estimator``).
+"""Conformance checks that every tuner and plant plugin must pass (in the style of scikit-learn's ``check_estimator``).
 
-:func:`tuner_checks` yields ``(check name, callable)`` pairs for one tuner
-class; ``tests/test_conformance.py`` parametrises them over every registered
-tuner (built-ins, and any installed plugin), and a plugin's own test suite can
-run them the same way, since this module ships with the package::
+:func:`tuner_checks` and :func:`plant_checks` yield ``(check name, callable)``
+pairs for one class; :func:`check_tuner` and :func:`check_plant` run them all
+and raise on the first failure. ``tests/test_conformance.py`` runs them over
+every registered tuner and plant (built-ins, and any installed plugin), and a
+plugin's own test suite can do the same in one line::
 
-    from bench.conformance import tuner_checks
+    from bench import parametrize_with_checks
 
-    @pytest.mark.parametrize("check", [c for _, c in tuner_checks(MyTuner)], ids=[n for n, _ in tuner_checks(MyTuner)])
-    def test_my_tuner(check):
+    @parametrize_with_checks([MyTuner, MyPlant])
+    def test_conformance(check):
         check()
 
 The checks tune two reference plants with a small budget: the seed paper's
@@ -19,6 +20,7 @@ tuner-specific check uses the first of them on which the tuner returns ``ok``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 import logging
@@ -26,13 +28,16 @@ import math
 import os
 import pickle
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
 
 import numpy as np
 
 from bench import registry
-from bench.contracts import PlantInstance, TuneResult, Tuner
+from bench.contracts import Plant, PlantInstance, TuneResult, Tuner, delay_in_samples, range_problem
+from bench.engine import simulate
 from bench.lti import controllable_form
+from bench.spec import parse_spec
 from bench.problems import BOX_TOLERANCE, Problem
 from bench.tuning import run_tuner
 
@@ -90,8 +95,7 @@ def same_result(a: TuneResult, b: TuneResult) -> bool:
 
 def check_constructs_with_defaults(cls: type) -> None:
     """Every constructor parameter is keyword-only with a default; ``cls()`` works."""
-    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
-    for p in params:
+    for p in cls.init_parameters().values():
         assert p.kind is inspect.Parameter.KEYWORD_ONLY, f"{cls.__name__}: parameter {p.name!r} must be keyword-only"
         assert p.default is not inspect.Parameter.empty, f"{cls.__name__}: parameter {p.name!r} needs a default"
     assert isinstance(cls(), Tuner)
@@ -101,11 +105,11 @@ def check_constructs_with_defaults(cls: type) -> None:
 def check_init_only_stores_params(cls: type) -> None:
     """``get_params()`` returns exactly the constructor's defaults, stored as given, and round-trips."""
     tuner = cls()
-    sig = inspect.signature(cls.__init__)
+    declared = cls.init_parameters()
     params = tuner.get_params()
-    assert list(params) == [p for p in sig.parameters if p != "self"]
+    assert list(params) == list(declared)
     for key, value in params.items():
-        assert value is sig.parameters[key].default, f"{cls.__name__}.__init__ changed parameter {key!r}"
+        assert value is declared[key].default, f"{cls.__name__}.__init__ changed parameter {key!r}"
     public_state = {k for k in vars(tuner) if not k.startswith("_")}
     assert public_state == set(params), f"{cls.__name__}() stores {sorted(public_state - set(params))} besides its parameters"
     clone = cls(**params)
@@ -223,3 +227,178 @@ def tuner_checks(cls: type) -> Iterator[tuple[str, Callable[[], None]]]:
     """``(name, check)`` for every conformance check of the tuner class ``cls``."""
     for check in CHECKS:
         yield check.__name__.removeprefix("check_"), functools.partial(check, cls)
+
+
+def check_tuner(cls: type) -> None:
+    """Run every tuner check on ``cls``; the first failure propagates, noting the check's name."""
+    run_all(cls, tuner_checks(cls))
+
+
+# --------------------------------------------------------------------------- plant checks
+
+
+def instance_fingerprint(inst: PlantInstance) -> tuple:
+    """Everything that defines ``inst`` (its data, a nonlinear model's fields) and its response to the hand gains.
+
+    Two instances with equal fingerprints simulate alike; the response covers
+    nonlinear models whose data is not plain fields.
+    """
+    response = simulate(inst, [inst.hand_gains]).integrals
+    return data_fingerprint(inst), response.tobytes()
+
+
+def data_fingerprint(value: Any) -> Any:
+    """A comparable form of ``value``: arrays as bytes, dataclasses and objects field by field, scalars by repr."""
+    if isinstance(value, np.ndarray):
+        return value.shape, value.dtype.str, value.tobytes()
+    if isinstance(value, (tuple, list)):
+        return tuple(data_fingerprint(v) for v in value)
+    if isinstance(value, dict):
+        return tuple((k, data_fingerprint(v)) for k, v in value.items())
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return type(value).__name__, tuple((f.name, data_fingerprint(getattr(value, f.name))) for f in dataclasses.fields(value))
+    if hasattr(value, "__dict__") and not callable(value):
+        return type(value).__name__, data_fingerprint(vars(value))
+    return repr(value)
+
+
+def perturbed(plant: Plant, seed: int) -> PlantInstance:
+    """The perturbed instance of ``plant`` drawn from the generator of ``seed``."""
+    return plant.instance(np.random.default_rng(np.random.SeedSequence(seed)))
+
+
+def check_plant_defaults(cls: type) -> None:
+    """Every spec parameter has a default inside its declared range; ``cls()`` works, with a name and a docstring."""
+    assert issubclass(cls, Plant) and dataclasses.is_dataclass(cls), f"{cls.__name__} must be a dataclass subclass of Plant"
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    for f in fields.values():
+        assert f.default is not dataclasses.MISSING, f"{cls.__name__}: parameter {f.name!r} needs a default"
+        problem = range_problem(cls.ranges, f.name, f.default)
+        assert problem is None, f"{cls.__name__}: the default of {f.name!r} {problem}, got {f.default!r}"
+    unknown = set(cls.ranges) - set(fields)
+    assert not unknown, f"{cls.__name__}: ranges name {sorted(unknown)}, which are not parameters"
+    plant = cls()
+    assert isinstance(cls.name, str) and cls.name and cls.describe(), f"{cls.__name__}: needs a name and a docstring"
+    assert plant.parameters() == {k: f.default for k, f in fields.items()}
+
+
+def check_plant_spec_round_trip(cls: type) -> None:
+    """``cls.from_params`` of a plant's parsed spec string rebuilds that plant, for the defaults and for each changed parameter."""
+    plant = cls()
+    variants = [plant]
+    for key, value in plant.parameters().items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        changed = value + 1 if isinstance(value, int) else (2.0 * value if value else 0.5)
+        try:
+            variants.append(dataclasses.replace(plant, **{key: changed}))
+        except ValueError:  # outside its range: try the parameter the other way
+            try:
+                variants.append(dataclasses.replace(plant, **{key: value - 1 if isinstance(value, int) else 0.5 * value}))
+            except ValueError:
+                pass
+    for variant in variants:
+        name, raw = parse_spec(variant.spec)
+        assert name == cls.name, f"{cls.__name__}: spec {variant.spec!r} does not start with its name {cls.name!r}"
+        rebuilt = cls.from_params(raw)
+        assert rebuilt == variant, f"{cls.__name__}: spec {variant.spec!r} rebuilds {rebuilt!r}, not {variant!r}"
+        assert rebuilt.spec == variant.spec
+
+
+def check_plant_nominal_simulates(cls: type) -> None:
+    """The nominal instance carries the plant's spec, is the same every time, and its hand gains give a stable loop with finite integrals."""
+    plant = cls()
+    inst = plant.instance()
+    assert isinstance(inst, PlantInstance), f"{cls.__name__}.instance() must return a PlantInstance, got {type(inst).__name__}"
+    assert inst.spec == plant.spec, f"{cls.__name__}: instance spec {inst.spec!r} is not the plant's {plant.spec!r}"
+    sim = simulate(inst, [inst.hand_gains])
+    assert bool(sim.stable[0]) and np.all(np.isfinite(sim.integrals)), \
+        f"{cls.__name__}: the hand gains {inst.hand_gains} do not give a stable loop with finite integrals"  # fmt: skip
+    assert instance_fingerprint(plant.instance()) == instance_fingerprint(inst), f"{cls.__name__}: the nominal instance changes from call to call"
+
+
+def check_plant_perturbed_reproducible(cls: type) -> None:
+    """One seed gives the same perturbed instance, another seed another one; numpy's global random state is untouched."""
+    plant = cls()
+    np.random.seed(13)
+    before = np.random.get_state()
+    first, again, other = (instance_fingerprint(perturbed(plant, seed)) for seed in (SEEDS[0], SEEDS[0], SEEDS[1]))
+    after = np.random.get_state()
+    assert first == again, f"{cls.__name__}: the same seed gives different perturbed instances"
+    assert first != other, f"{cls.__name__}: another seed gives the same perturbed instance"
+    assert first != instance_fingerprint(plant.instance()), f"{cls.__name__}: a perturbed instance equals the nominal one"
+    assert before[0] == after[0] and np.array_equal(before[1], after[1]) and before[2:] == after[2:], \
+        f"{cls.__name__} changed numpy's global random state"  # fmt: skip
+
+
+def check_plant_instance_valid(cls: type) -> None:
+    """Nominal and perturbed instances have finite ``dt < horizon``, a delay that is a whole number of samples, a positive ``time_scale``."""
+    plant = cls()
+    for inst in (plant.instance(), perturbed(plant, SEEDS[0])):
+        where = f"{cls.__name__} ({inst.spec})"
+        assert math.isfinite(inst.dt) and 0 < inst.dt < inst.horizon and math.isfinite(inst.horizon), \
+            f"{where}: need finite 0 < dt < horizon, got dt={inst.dt}, horizon={inst.horizon}"  # fmt: skip
+        assert math.isfinite(inst.delay) and inst.delay >= 0, f"{where}: the delay must be finite and >= 0, got {inst.delay}"
+        try:
+            delay_in_samples(inst.delay, inst.dt)
+        except ValueError as exc:
+            raise AssertionError(f"{where}: {exc}") from None
+        assert math.isfinite(inst.time_scale) and inst.time_scale > 0, f"{where}: time_scale must be finite and > 0, got {inst.time_scale}"
+        assert inst.u_limit > 0, f"{where}: u_limit must be > 0, got {inst.u_limit}"
+        assert len(inst.hand_gains) == 2 and all(math.isfinite(g) for g in inst.hand_gains), f"{where}: hand_gains must be two finite numbers"
+        if inst.is_lti:
+            assert all(np.all(np.isfinite(M)) for M in (inst.A, inst.B, inst.C)), f"{where}: A, B, C must be finite"
+
+
+PLANT_CHECKS: tuple[Callable[[type], None], ...] = (
+    check_plant_defaults,
+    check_plant_spec_round_trip,
+    check_plant_nominal_simulates,
+    check_plant_perturbed_reproducible,
+    check_plant_instance_valid,
+)
+
+
+def plant_checks(cls: type) -> Iterator[tuple[str, Callable[[], None]]]:
+    """``(name, check)`` for every conformance check of the plant class ``cls``."""
+    for check in PLANT_CHECKS:
+        yield check.__name__.removeprefix("check_plant_"), functools.partial(check, cls)
+
+
+def check_plant(cls: type) -> None:
+    """Run every plant check on ``cls``; the first failure propagates, noting the check's name."""
+    run_all(cls, plant_checks(cls))
+
+
+# --------------------------------------------------------------------------- entry points
+
+
+def run_all(cls: type, checks: Iterable[tuple[str, Callable[[], None]]]) -> None:
+    """Run ``checks`` in order; the first exception propagates with a note naming ``cls`` and the check."""
+    for name, check in checks:
+        try:
+            check()
+        except Exception as exc:
+            exc.add_note(f"conformance check {name!r} failed for {cls.__name__}")
+            raise
+
+
+def checks_of(cls: type) -> Iterator[tuple[str, Callable[[], None]]]:
+    """The tuner or plant checks of ``cls``, by its base class (TypeError for anything else)."""
+    if isinstance(cls, type) and issubclass(cls, Tuner):
+        return tuner_checks(cls)
+    if isinstance(cls, type) and issubclass(cls, Plant):
+        return plant_checks(cls)
+    raise TypeError(f"expected a Tuner or Plant subclass, got {cls!r}")
+
+
+def parametrize_with_checks(classes: Iterable[type]):
+    """A pytest mark that runs every check of each tuner or plant class as its own test, with a readable id.
+
+    The decorated test takes one argument, ``check``, and calls it; ids read
+    ``<registry name>-<check name>``.
+    """
+    import pytest
+
+    cases = [(f"{cls.name}-{name}", check) for cls in classes for name, check in checks_of(cls)]
+    return pytest.mark.parametrize("check", [check for _, check in cases], ids=[case_id for case_id, _ in cases])

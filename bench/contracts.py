@@ -363,10 +363,27 @@ class Tuner(ABC):
     ranges: ClassVar[dict[str, Range | OneOf | Pair]] = {}
 
     @classmethod
+    def init_parameters(cls) -> dict[str, inspect.Parameter]:
+        """The constructor's parameters after ``self``; none for a tuner without its own ``__init__``.
+
+        ``object.__init__`` would otherwise show as ``(*args, **kwargs)``, as in scikit-learn.
+
+        Examples
+        --------
+        >>> class Fixed(Tuner):
+        ...     name = "fixed"
+        ...     def tune(self, problem, rng): ...
+        >>> Fixed.init_parameters(), Fixed().get_params(), repr(Fixed())
+        ({}, {}, 'Fixed()')
+        """
+        if cls.__init__ is object.__init__:
+            return {}
+        return {k: p for k, p in inspect.signature(cls.__init__).parameters.items() if k != "self"}
+
+    @classmethod
     def parameters(cls) -> dict[str, Any]:
         """The constructor parameters and their defaults."""
-        sig = inspect.signature(cls.__init__)
-        return {k: p.default for k, p in sig.parameters.items() if k != "self"}
+        return {k: p.default for k, p in cls.init_parameters().items()}
 
     @classmethod
     def parameters_text(cls) -> str:
@@ -385,8 +402,7 @@ class Tuner(ABC):
 
     def get_params(self) -> dict[str, Any]:
         """Constructor parameters and their current values (the config columns of a run)."""
-        sig = inspect.signature(type(self).__init__)
-        return {p: getattr(self, p) for p in sig.parameters if p != "self"}
+        return {p: getattr(self, p) for p in type(self).init_parameters()}
 
     def search_box(self, instance: PlantInstance) -> tuple[np.ndarray, np.ndarray] | None:
         """The box this tuner searches on ``instance``; None means the plant's default PI box."""
@@ -397,11 +413,11 @@ class Tuner(ABC):
         """Search ``problem`` (calling ``problem.evaluate``) and return ``problem.result(...)``."""
 
     def __repr__(self) -> str:
-        sig = inspect.signature(type(self).__init__)
+        params = type(self).init_parameters()
         changed = [
             f"{k}={v!r}"
             for k, v in self.get_params().items()
-            if sig.parameters[k].default is inspect.Parameter.empty or sig.parameters[k].default != v
+            if params[k].default is inspect.Parameter.empty or params[k].default != v
         ]
         return f"{type(self).__name__}({', '.join(changed)})"
 

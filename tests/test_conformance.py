@@ -1,19 +1,48 @@
-"""Every registered tuner (built-in or plugin) passes every conformance check of bench/conformance.py."""
+"""Every registered tuner and plant (built-in or plugin) passes every conformance check of bench/conformance.py."""
+
+import dataclasses
+import subprocess
+import sys
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from bench import registry
-from bench.contracts import Tuner
+import bench
+from bench import Plant, PlantInstance, Range, Tuner, check_plant, check_tuner, parametrize_with_checks, plant_checks, registry
 from bench.conformance import (check_gains_finite_and_in_box, check_init_only_stores_params, check_no_global_side_effects,
-                               check_respects_budget, check_seed_changes_result, tuner_checks)  # fmt: skip
+                               check_plant_defaults, check_plant_instance_valid, check_plant_nominal_simulates,
+                               check_plant_perturbed_reproducible, check_plant_spec_round_trip, check_respects_budget,
+                               check_seed_changes_result, tuner_checks)  # fmt: skip
+from bench.lti import controllable_form
 
 CASES = [(f"{name}-{check_name}", check) for name, cls in registry.tuners().items() for check_name, check in tuner_checks(cls)]
+PLANT_CASES = [(f"{name}-{check_name}", check) for name, cls in registry.plants().items() for check_name, check in plant_checks(cls)]
 
 
 @pytest.mark.parametrize("check", [check for _, check in CASES], ids=[case_id for case_id, _ in CASES])
 def test_tuner_conformance(check):
     check()
+
+
+@pytest.mark.parametrize("check", [check for _, check in PLANT_CASES], ids=[case_id for case_id, _ in PLANT_CASES])
+def test_plant_conformance(check):
+    check()
+
+
+# --------------------------------------------------------------------------- the public API
+
+
+def test_import_bench_loads_no_numerics_and_every_public_name_resolves():
+    code = ("import sys, bench; heavy = [m for m in ('numpy', 'numba', 'scipy') if m in sys.modules]; "
+            "from bench import Tuner, Plant, Problem, NotApplicable, check_tuner, plant_checks; print(heavy)")  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
+    for name in bench.__all__:
+        assert getattr(bench, name) is not None
+    assert bench.propose.__module__ == "bench.candidates" and bench.Problem.__module__ == "bench.problems"
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        bench.nope
 
 
 # --------------------------------------------------------------------------- the checks can fail
@@ -81,6 +110,30 @@ class IgnoresSeed(_Sampler):
         return super().draw(problem, np.random.default_rng(0))
 
 
+class WithoutInit(_Sampler):
+    """No constructor of its own anywhere in its bases but Tuner's: it has no parameters."""
+
+    __init__ = object.__init__
+    n = 5
+
+
+def test_a_tuner_without_init_has_no_parameters_and_passes_check_tuner():
+    assert WithoutInit.parameters() == {} and WithoutInit().get_params() == {} and repr(WithoutInit()) == "WithoutInit()"
+    check_tuner(WithoutInit)
+
+
+def test_check_tuner_raises_the_first_failure_naming_its_check():
+    with pytest.raises(AssertionError) as caught:
+        check_tuner(WorksInInit)
+    assert "conformance check 'init_only_stores_params' failed for WorksInInit" in caught.value.__notes__
+
+
+@parametrize_with_checks([_Sampler])
+def test_parametrize_with_checks_gives_one_test_per_check(check, request):
+    assert request.node.callspec.id.startswith("sampler-")
+    check()
+
+
 @pytest.mark.parametrize("faulty, check", [
     (UsesGlobalRNG, check_no_global_side_effects),
     (IgnoresBudget, check_respects_budget),
@@ -93,3 +146,110 @@ def test_a_check_fails_for_a_tuner_that_breaks_its_rule(faulty, check):
     check(_Sampler)  # the well-behaved version passes
     with pytest.raises(AssertionError):
         check(faulty)
+
+
+# --------------------------------------------------------------------------- the plant checks can fail
+
+
+@dataclass(frozen=True)
+class _Lag(Plant):
+    """A well-behaved first-order lag K e^(-Ls)/(1+Ts), K and T perturbed by up to 10 %; the faulty plants below each break one rule."""
+
+    name = "lag"
+    ranges = {"K": Range(float, 0.0, lo_open=True), "T": Range(float, 0.0, lo_open=True), "L": Range(float, 0.0)}
+    K: float = 1.0
+    T: float = 2.0
+    L: float = 0.5
+
+    def draw(self, rng):
+        if rng is None:
+            return self.K, self.T
+        return self.K * (1 + 0.1 * rng.uniform(-1, 1)), self.T * (1 + 0.1 * rng.uniform(-1, 1))
+
+    def instance(self, rng=None, *, delay=None, dt=0.01, time_scale=None, hand_gains=(0.5, 0.3)):
+        K, T = self.draw(rng)
+        A, B, C = controllable_form(np.array([K]), np.array([T, 1.0]))
+        return PlantInstance(spec=self.spec, A=A, B=B, C=C, horizon=20.0, dt=dt, bounds=(np.zeros(2), np.array([5.0, 2.0])),
+                             hand_gains=hand_gains, time_scale=T if time_scale is None else time_scale,
+                             delay=self.L if delay is None else delay)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class DefaultOutOfRange(_Lag):
+    """Its default gain lies outside its own range."""
+
+    ranges = {**_Lag.ranges, "K": Range(float, 2.0, 3.0)}
+
+
+class LosesItsSpec(_Lag):
+    """Its spec string drops the changed parameters."""
+
+    @property
+    def spec(self):
+        return self.name
+
+
+class UnstableHandGains(_Lag):
+    """Its documented hand gains destabilise the loop."""
+
+    def instance(self, rng=None):
+        return super().instance(rng, hand_gains=(-5.0, 1.0))
+
+
+class UsesGlobalRandom(_Lag):
+    """Perturbs with numpy's global generator."""
+
+    def draw(self, rng):
+        return super().draw(None if rng is None else np.random.default_rng(np.random.randint(2**31)))
+
+
+class IgnoresItsSeed(_Lag):
+    """Perturbs the same way whatever the generator."""
+
+    def draw(self, rng):
+        return super().draw(None if rng is None else np.random.default_rng(0))
+
+
+class NegativeDelay(_Lag):
+    """Reports a negative input delay."""
+
+    def instance(self, rng=None):
+        return super().instance(rng, delay=-0.5)
+
+
+class DelayOffTheGrid(_Lag):
+    """Its delay is not a whole number of samples."""
+
+    def instance(self, rng=None):
+        return super().instance(rng, dt=0.02, delay=0.51)
+
+
+class NoTimeScale(_Lag):
+    """Reports a zero time scale."""
+
+    def instance(self, rng=None):
+        return super().instance(rng, time_scale=0.0)
+
+
+@pytest.mark.parametrize("faulty, check", [
+    (DefaultOutOfRange, check_plant_defaults),
+    (LosesItsSpec, check_plant_spec_round_trip),
+    (UnstableHandGains, check_plant_nominal_simulates),
+    (UsesGlobalRandom, check_plant_perturbed_reproducible),
+    (IgnoresItsSeed, check_plant_perturbed_reproducible),
+    (NegativeDelay, check_plant_instance_valid),
+    (DelayOffTheGrid, check_plant_instance_valid),
+    (NoTimeScale, check_plant_instance_valid),
+], ids=lambda value: getattr(value, "__name__", None))  # fmt: skip
+def test_a_plant_check_fails_for_a_plant_that_breaks_its_rule(faulty, check):
+    check(_Lag)  # the well-behaved version passes
+    with pytest.raises(AssertionError):
+        check(faulty)
+
+
+def test_check_plant_passes_a_good_plant_and_names_the_failing_check():
+    check_plant(_Lag)
+    assert dataclasses.replace(_Lag(), K=2.0).spec == "lag:K=2"
+    with pytest.raises(AssertionError) as caught:
+        check_plant(NoTimeScale)
+    assert "conformance check 'instance_valid' failed for NoTimeScale" in caught.value.__notes__

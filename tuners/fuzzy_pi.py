@@ -12,10 +12,10 @@ import math
 
 import numpy as np
 
+from bench.candidates import propose
 from bench.contracts import PlantInstance, Range, Tuner
 from bench.errors import NotApplicable, UsageError
 from bench.fuzzy import default_scaling, fuzzy_box
-from tuners.search import propose
 
 
 class FuzzyPITuner(Tuner):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from bench.candidates import propose
 from bench.contracts import Tuner
 from bench.errors import NotApplicable
-from tuners.search import propose
 
 
 class HandPI(Tuner):
@@ -14,9 +14,6 @@ class HandPI(Tuner):
 
     name = "hand-pi"
     stochastic = False
-
-    def __init__(self) -> None:
-        pass
 
     def tune(self, problem, rng):
         gains = np.asarray(problem.instance.hand_gains, dtype=float)

@@ -22,10 +22,10 @@ from abc import abstractmethod
 
 import numpy as np
 
+from bench.candidates import propose
 from bench.contracts import Range, Tuner
 from bench.errors import NotApplicable
 from bench.fopdt import FOPDT, has_ultimate_gain, reduce_to_fopdt
-from tuners.search import propose
 
 # below this fraction of the lag T, the model's delay counts as none
 NEGLIGIBLE_DELAY = 0.01
@@ -120,9 +120,6 @@ class ZieglerNichols(RuleTuner):
 
     name = "ziegler-nichols"
 
-    def __init__(self) -> None:
-        pass
-
     def gains(self, model):
         return ziegler_nichols(model)
 
@@ -150,9 +147,6 @@ class AMIGO(RuleTuner):
     """Astrom-Hagglund AMIGO PI rule on the FOPDT model."""
 
     name = "amigo"
-
-    def __init__(self) -> None:
-        pass
 
     def gains(self, model):
         return amigo(model)

@@ -62,9 +62,6 @@ class GridSearch(Tuner):
     name = "grid-search"
     stochastic = False
 
-    def __init__(self) -> None:
-        pass
-
     def tune(self, problem, rng):
         lo, hi = problem.bounds
         shape = grid_shape(problem.remaining, problem.dim)

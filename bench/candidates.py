@@ -1,4 +1,4 @@
-"""What the tuners share: a unit-cube view of the search box, a hard budget stop, one-shot proposals.
+"""Candidate helpers for tuners: a unit-cube view of the search box, a hard budget stop, one-shot proposals.
 
 Optimisers whose step sizes or velocity limits are scalars (PSO, Nelder-Mead)
 search the unit cube ``[0, 1]^dim`` and map each candidate affinely onto the
@@ -8,10 +8,13 @@ with the same resolution in every direction.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from bench.contracts import TuneResult
-from bench.problems import Problem
+if TYPE_CHECKING:  # pragma: no cover
+    from bench.contracts import TuneResult
+    from bench.problems import Problem
 
 
 class BudgetSpent(Exception):

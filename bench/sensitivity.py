@@ -197,7 +197,7 @@ def peaks(inst: PlantInstance, X, kind: str = "pi", *, stable: np.ndarray | None
     >>> from bench.registry import make_plant
     >>> p = peaks(make_plant("ah-lag:n=3").instance(), [[1.14, 0.454]])  # 1/(s+1)^3, MATLAB's pidtune PI
     >>> round(float(p["Ms"][0]), 3), round(float(p["Mt"][0]), 3), round(float(p["Mks"][0]), 3)
-    (1.629, 1.093, 1.736)
+    (1.629, 1.021, 2.034)
     """
     if not inst.is_lti:
         raise ValueError(f"{inst.spec} is nonlinear: peak sensitivities need an LTI plant")

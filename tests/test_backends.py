@@ -12,6 +12,8 @@ import pytest
 from bench.config import parse_experiment
 from bench.runner import TIMING_COLUMNS, run_experiment
 
+pytestmark = pytest.mark.slow  # whole experiments, subprocesses and a Dask cluster
+
 EXPERIMENT = {"name": "ways", "tuners": ["hand-pi", "random-search", "pso", "fuzzy-pi"],
               "plants": ["stepper", "ah-fotd:T=1"], "seeds": 2, "budget": 40}  # fmt: skip
 

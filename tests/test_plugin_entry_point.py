@@ -12,8 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from bench import registry
-from bench.conformance import tuner_checks
+from bench import check_tuner, registry
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -52,8 +51,7 @@ def test_the_readme_plugin_shows_up_in_list_and_runs_in_tune(plugin):
 def test_the_readme_plugin_passes_the_conformance_checks(plugin):
     cls = registry.tuners()[plugin]
     assert cls.__module__ == "my_tuners"
-    for check_name, check in tuner_checks(cls):
-        check()
+    check_tuner(cls)
 
 
 def test_without_the_entry_point_the_plugin_is_unknown():

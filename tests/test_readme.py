@@ -19,6 +19,7 @@ def test_console_example_matches_the_code(args, shown):
     assert tunebench(args) == shown, f"README example `tunebench {args}` is stale: run `make readme`"
 
 
+@pytest.mark.slow  # tunes every tuner of the table through the command line
 @pytest.mark.parametrize("name, shown", generated_blocks(TEXT), ids=lambda v: v if "\n" not in v else "")
 def test_generated_table_matches_the_code(name, shown):
     assert GENERATORS[name]() == shown, f"README table {name!r} is stale: run `make readme`"

@@ -279,7 +279,7 @@ def check_plant_defaults(cls: type) -> None:
     assert not unknown, f"{cls.__name__}: ranges name {sorted(unknown)}, which are not parameters"
     plant = cls()
     assert isinstance(cls.name, str) and cls.name and cls.describe(), f"{cls.__name__}: needs a name and a docstring"
-    assert plant.parameters() == {k: f.default for k, f in fields.items()}
+    assert cls.spec_shows_defaults or plant.spec == cls.name, f"{cls.__name__}(): the defaults' spec is {plant.spec!r}, not {cls.name!r}"
 
 
 def check_plant_spec_round_trip(cls: type) -> None:

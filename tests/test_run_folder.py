@@ -361,7 +361,7 @@ def test_a_stored_row_round_trips_non_finite_floats_and_string_parameters(tmp_pa
 
 
 def synthetic(path: Path) -> Path:
-    from synthetic import make_runs, write_run
+    from tests.synthetic import make_runs, write_run
 
     runs, history = make_runs(tuners=("hand-pi", "pso"), plants=("stepper",), seeds=range(3), budget=12)
     return write_run(path, runs, history)

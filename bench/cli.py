@@ -50,6 +50,16 @@ def nonnegative(text: str) -> float:
     return value
 
 
+def timeout_seconds(text: str) -> float:
+    """argparse type: a case timeout, > 0 and at most :data:`bench.config.MAX_CASE_TIMEOUT` seconds."""
+    from bench.config import MAX_CASE_TIMEOUT
+
+    value = positive(text)
+    if value > MAX_CASE_TIMEOUT:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_CASE_TIMEOUT:g} s, got {text!r}")
+    return value
+
+
 def positive(text: str) -> float:
     """argparse type: a finite float > 0."""
     value = finite(text)
@@ -243,6 +253,8 @@ def cmd_run(args) -> int:
 
     from bench.runner import run_experiment
 
+    if args.resume and args.force:
+        raise UsageError(f"--resume {args.resume} continues that run; it cannot go with --force")
     if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
         raise UsageError(f"--resume {args.resume} continues the run in that folder; it cannot go with --out {args.out}")
     exp = experiment_from_args(args)
@@ -485,7 +497,7 @@ def build_parser() -> Parser:
     p.add_argument("--seeds", type=int)
     p.add_argument("--budget", type=int)
     p.add_argument("--n-jobs", dest="n_jobs", type=int)
-    p.add_argument("--case-timeout", dest="case_timeout", type=positive, metavar="SECONDS",
+    p.add_argument("--case-timeout", dest="case_timeout", type=timeout_seconds, metavar="SECONDS",
                    help="stop a case after this long (an error row); default 60 s + 0.25 s per evaluation")  # fmt: skip
     p.add_argument("--out", metavar="DIR", type=nonempty)
     p.add_argument("--resume", metavar="DIR", type=nonempty, help="run only the missing cases of the run in DIR")
@@ -513,7 +525,7 @@ def build_parser() -> Parser:
     p.add_argument("--seed", default=0, type=count)
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])
     p.add_argument("--box", type=box, metavar="KP_LO,KI_LO,KP_HI,KI_HI", help="PI search box (default: the plant's)")
-    p.add_argument("--case-timeout", dest="case_timeout", type=positive, metavar="SECONDS",
+    p.add_argument("--case-timeout", dest="case_timeout", type=timeout_seconds, metavar="SECONDS",
                    help="stop the tuner after this long (status error); default 60 s + 0.25 s per evaluation")  # fmt: skip
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)

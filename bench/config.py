@@ -41,6 +41,7 @@ from bench.sizes import MAX_BUDGET, MAX_ROBUSTNESS_SAMPLES, MAX_SEEDS, check_run
 DEFAULT_EXPERIMENT = "default_experiment.toml"
 # default case_timeout: a fixed allowance (process start, kernel loading) plus a generous time per evaluation
 CASE_TIMEOUT_BASE_S = 60.0
+MAX_CASE_TIMEOUT = 1e6  # seconds (11.6 days): beyond it the operating system's timers overflow
 CASE_TIMEOUT_PER_EVAL_S = 0.25
 
 
@@ -75,8 +76,8 @@ class Experiment(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     name: StrictStr = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$")
-    tuners: list[TunerEntry] = Field(default_factory=list, description="empty: every registered tuner")
-    plants: list[StrictStr] = Field(default_factory=list, description="spec strings; empty: the built-in suite")
+    tuners: list[TunerEntry] = Field(default_factory=list, description="left out: every registered tuner")
+    plants: list[StrictStr] = Field(default_factory=list, description="spec strings; left out: the built-in suite")
     objectives: list[Literal["ise", "iae", "itae", "itse"]] = Field(default_factory=lambda: ["itse"], min_length=1)
     scenario: Literal["servo", "load"] = "servo"
     seeds: StrictInt = Field(default=20, gt=0, le=MAX_SEEDS)
@@ -87,7 +88,7 @@ class Experiment(BaseModel):
     rope: StrictFloat = Field(default=0.01, gt=0.0, lt=1.0, description="region of practical equivalence on the relative cost difference")
     robustness_samples: StrictInt = Field(default=0, ge=0, le=MAX_ROBUSTNESS_SAMPLES,
                                           description="re-evaluate each tuned controller on M perturbed instances")  # fmt: skip
-    case_timeout: float | None = Field(default=None, gt=0, allow_inf_nan=False,
+    case_timeout: float | None = Field(default=None, gt=0, le=MAX_CASE_TIMEOUT, allow_inf_nan=False,
                                        description="seconds a case may take; default from the budget")  # fmt: skip
     boxes: dict[str, tuple[tuple[StrictFloat, StrictFloat], tuple[StrictFloat, StrictFloat]]] = Field(
         default_factory=dict, description="plant spec -> PI search box [[kp_lo, ki_lo], [kp_hi, ki_hi]]"
@@ -96,6 +97,13 @@ class Experiment(BaseModel):
     # folder's digest and of the resume comparison; to_toml writes it
     figure_formats: list[StrictStr] = Field(default_factory=lambda: ["png"], min_length=1, exclude=True,
                                             description="file formats of every report figure, among png, pdf, svg")  # fmt: skip
+
+    @field_validator("tuners", "plants", mode="before")
+    @classmethod
+    def _not_empty(cls, value):
+        if isinstance(value, list) and not value:
+            raise ValueError("an empty list; leave the key out for the default")
+        return value
 
     @field_validator("case_timeout", mode="before")
     @classmethod
@@ -135,6 +143,9 @@ class Experiment(BaseModel):
             registry.make_tuner(entry.name, **entry.params)
         if len({e.name for e in tuners}) != len(tuners):
             raise UsageError("config field 'tuners': a tuner is listed twice")
+        if len(set(plants)) != len(plants):
+            twice = next(p for p in plants if plants.count(p) > 1)
+            raise UsageError(f"config field 'plants': plant {twice!r} is listed twice")
         boxes = {}
         for spec, (lo, hi) in self.boxes.items():
             plant = registry.make_plant(spec)

@@ -23,6 +23,7 @@ import errno
 import fcntl
 import json
 import os
+import re
 import socket
 import sys
 from dataclasses import asdict
@@ -181,6 +182,7 @@ def clear(out: Path) -> None:
     if not (out / MARKER).is_file():
         raise UsageError(f"--force: {out} is not a tunebench run folder (no {MARKER}); nothing was deleted")
     foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p)]
+    foreign += [f"{p.relative_to(out)}" for p in _foreign_inside(out)]
     if foreign:
         raise UsageError(f"--force: {out} holds {foreign[0]!r}, which a run does not write; nothing was deleted")
     try:
@@ -191,6 +193,25 @@ def clear(out: Path) -> None:
                 path.unlink()
     except OSError as exc:
         raise OutputError(f"--force: cannot delete {exc.filename or out}: {exc.strerror or exc}") from None
+
+
+# what a run writes inside its sub-folders (name patterns); anything else there is the user's, and --force keeps it
+RUN_FILES_INSIDE = {
+    CASES_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)|.*\.tmp.*"),
+    QUARANTINE_DIR: re.compile(r".+"),
+    "stats": re.compile(r"[\w.=-]+\.(csv|json)|\..*\.tmp"),
+    "figures": re.compile(r"[\w.=-]+\.(png|pdf|svg)|\..*\.tmp"),
+}
+
+
+def _foreign_inside(out: Path) -> list[Path]:
+    """Entries of the run's sub-folders that a run does not write (a sub-folder of them always counts)."""
+    found = []
+    for name, pattern in RUN_FILES_INSIDE.items():
+        folder = out / name
+        if folder.is_dir() and not folder.is_symlink():
+            found += [p for p in sorted(folder.iterdir()) if p.is_dir() or not pattern.fullmatch(p.name)]
+    return found
 
 
 def _is_temporary(path: Path) -> bool:

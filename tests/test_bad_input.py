@@ -561,3 +561,34 @@ def test_a_response_with_nan_is_never_reported_as_a_stable_result(monkeypatch, s
     monkeypatch.setattr(metrics, "simulate", broken)
     with pytest.raises(NotRepresentable, match=r"NaN values \(peak_u\)"):
         metrics.evaluate_controller(stepper, Controller("pi", (20.0, 40.0)))
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--case-timeout", "1e308"], ["--case-timeout", "at most 1e+06 s"]),
+    (["--plants", "ah-fotd:T=1,ah-fotd:T=1"], ["plant 'ah-fotd:T=1' is listed twice"]),
+    (["--plants", "ah-fotd,ah-fotd:T=1"], ["plant 'ah-fotd:T=1' is listed twice"]),
+])  # fmt: skip
+def test_run_flags_beyond_limits_or_listing_a_plant_twice_are_refused(capsys, tmp_path, argv, words):
+    assert_one_line(*run(capsys, "run", "--tuners", "hand-pi", "--seeds", "1", *argv, "--out", str(tmp_path / "o"))[::2], *words)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("text, words", [
+    ("tuners = []\n", ["config field 'tuners'", "empty list"]),
+    ("plants = []\n", ["config field 'plants'", "empty list"]),
+    ("case_timeout = 1e300\n", ["config field 'case_timeout'"]),
+    ("plants = ['stepper', 'stepper:R=8']\n", ["plant 'stepper' is listed twice"]),
+])  # fmt: skip
+def test_a_config_with_an_empty_list_a_huge_timeout_or_a_plant_twice_is_refused(capsys, tmp_path, text, words):
+    (tmp_path / "exp.toml").write_text(text)
+    assert_one_line(*run(capsys, "run", str(tmp_path / "exp.toml"), "--out", str(tmp_path / "o"))[::2], *words)
+
+
+def test_tune_refuses_a_huge_case_timeout_and_a_tuner_without_parameters_says_so(capsys):
+    assert_one_line(*run(capsys, "tune", "--tuner", "random-search", "--plant", "ah-fotd:T=1", "--case-timeout", "1e300")[::2],
+                    "--case-timeout")  # fmt: skip
+    from bench.errors import UsageError
+    from bench.registry import make_tuner
+
+    with pytest.raises(UsageError, match=r"tuner 'hand-pi' has no parameter 'bogus'; valid: \(none\)"):
+        make_tuner("hand-pi", bogus=1)

@@ -118,6 +118,16 @@ def test_force_on_a_run_folder_holding_foreign_files_deletes_nothing(capsys, run
     assert tree(run_copy) == before
 
 
+@pytest.mark.parametrize("inside", ["cases/my-notes.txt", "stats/analysis.R", "figures/paper/fig1.pdf", "quarantine/keep/x"])
+def test_force_keeps_a_run_folder_whose_sub_folders_hold_foreign_files(capsys, run_copy, inside):
+    (run_copy / inside).parent.mkdir(parents=True, exist_ok=True)
+    (run_copy / inside).write_text("precious")
+    before = tree(run_copy)
+    code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
+    assert_one_line(code, err, "which a run does not write", "nothing was deleted")
+    assert tree(run_copy) == before
+
+
 def test_force_replaces_a_run_folder_and_keeps_the_folder_itself(tmp_path, no_report, finished):
     out = tmp_path / "run"
     shutil.copytree(finished, out)

@@ -22,6 +22,7 @@ import contextlib
 import errno
 import fcntl
 import json
+import math
 import os
 import re
 import socket
@@ -43,6 +44,9 @@ FORMAT = 1
 # the columns without which a stored table is not one a run wrote
 RUNS_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "status", "cost", "budget")
 HISTORY_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "eval", "best")
+# the text columns of a stored row; every other column is a number (or null), except the two flags
+STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_params", "controller", "status", "message",
+                            "traceback"})  # fmt: skip
 # what a run writes at the top of its folder: all that --force may delete
 RUN_ENTRIES = frozenset({
     MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet",
@@ -242,8 +246,42 @@ def save_case(cases_dir: Path, case, row: dict, history: np.ndarray) -> None:
     atomic.write_text(cases_dir / case.file_name, json.dumps(record, default=_plain))
 
 
-def load_case(cases_dir: Path, case) -> tuple[dict, np.ndarray] | None:
-    """The stored result of a case; None when it has not finished or its files were quarantined."""
+STATUSES = ("ok", "error", "not-applicable")
+
+
+def row_problem(row: dict, expect: dict | None) -> str | None:
+    """What is wrong with a stored row (wrong types, an unknown status, a cost that is not its metric's), or None.
+
+    ``expect`` holds the values the experiment fixes for every row (``budget``, ``scenario``).
+    """
+    for column, value in row.items():
+        if column in STRING_COLUMNS:
+            if not isinstance(value, str):
+                return f"its {column!r} is not text"
+        elif column == "stable" or column == "on_boundary":
+            if not isinstance(value, bool):
+                return f"its {column!r} is not true or false"
+        elif value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            return f"its {column!r} is not a number"
+    if row["status"] not in STATUSES:
+        return f"its status {row['status']!r} is none of {', '.join(STATUSES)}"
+    if math.isnan(row["cost"]) or row["cost"] < 0:
+        return f"its cost {row['cost']!r} is not a cost"
+    metric = str(row.get("objective", "")).upper()
+    if metric in row and row[metric] != row["cost"]:
+        return f"its cost {row['cost']!r} is not its {metric} {row[metric]!r}"
+    for column, value in (expect or {}).items():
+        if row.get(column) != value:
+            return f"its {column} is {row.get(column)!r}, the experiment's {value!r}"
+    return None
+
+
+def load_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, np.ndarray] | None:
+    """The stored result of a case; None when it has not finished or its files were quarantined.
+
+    A row that :func:`row_problem` finds wrong (with ``expect``, the values the
+    experiment fixes) is quarantined like a file that does not parse.
+    """
     path = cases_dir / case.file_name
     npy = path.with_suffix(".npy")
     if not path.exists() and not path.is_symlink():
@@ -259,8 +297,11 @@ def load_case(cases_dir: Path, case) -> tuple[dict, np.ndarray] | None:
         if key != asdict(case) or any(row.get(k) != v for k, v in key.items()):
             raise ValueError(f"holds the case {key!r}, not the one its name stands for")
         missing = [c for c in RUNS_COLUMNS if c not in row]
-        if missing or not isinstance(row["cost"], (int, float)) or not isinstance(row["status"], str):
-            raise ValueError(f"its row lacks {missing[0]!r}" if missing else "its row's cost or status has the wrong type")
+        if missing:
+            raise ValueError(f"its row lacks {missing[0]!r}")
+        problem = row_problem(row, expect)
+        if problem:
+            raise ValueError(problem)
         reading = npy
         with open(npy, "rb") as fh:
             history = np.load(fh, allow_pickle=False)
@@ -304,6 +345,12 @@ def _plain(obj):
 # --------------------------------------------------------------------------- stored tables
 
 
+# the numeric columns of the stored tables and the dtype test each must pass
+COLUMN_KINDS = {"seed": pd.api.types.is_integer_dtype, "eval": pd.api.types.is_integer_dtype,
+                "budget": pd.api.types.is_integer_dtype, "cost": pd.api.types.is_float_dtype,
+                "best": pd.api.types.is_float_dtype}  # fmt: skip
+
+
 def read_table(path: Path, columns) -> pd.DataFrame:
     """A stored Parquet table; a missing, unreadable or foreign file is one UsageError naming it."""
     if not path.is_file():
@@ -316,4 +363,11 @@ def read_table(path: Path, columns) -> pd.DataFrame:
     missing = [c for c in columns if c not in table.columns]
     if missing:
         raise UsageError(f"{path}: not a tunebench table (no column {missing[0]!r})")
+    for column in columns:
+        kind = COLUMN_KINDS.get(column)
+        if kind is not None and not kind(table[column].dtype):
+            raise UsageError(f"{path}: not a tunebench table (column {column!r} holds {table[column].dtype}, not numbers)")
+    key = [c for c in ("tuner", "plant", "objective", "seed", "eval") if c in columns]
+    if table.duplicated(subset=key).any():
+        raise UsageError(f"{path}: not a tunebench table (a row stands twice under the same key)")
     return table

@@ -63,6 +63,11 @@ class Case:
         return hashlib.sha1(text.encode()).hexdigest()[:16] + ".json"
 
 
+def expected_row_values(exp: Experiment) -> dict:
+    """The values every stored row of ``exp`` must hold (a hand-edited case that differs is quarantined)."""
+    return {"budget": exp.budget, "scenario": exp.scenario}
+
+
 def cases(exp: Experiment) -> list[Case]:
     """All cases of a resolved experiment, in the order of its tables."""
     return [
@@ -299,7 +304,7 @@ def run_experiment(
             lock.enter_context(run_folder.locked(Path(out), create=not resume))
             prepare_folder(out, exp, force=force, resume=resume)
             cases_dir = (out / CASES_DIR).absolute()  # workers store here, whatever a plugin does to their working directory
-            todo = [c for c in cases(exp) if load_case(cases_dir, c) is None]  # a damaged case file is quarantined and re-run
+            todo = [c for c in cases(exp) if load_case(cases_dir, c, expected_row_values(exp)) is None]  # a damaged case file is quarantined and re-run
             warm_up(exp)
             start = time.perf_counter()
             bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),

@@ -388,14 +388,19 @@ def test_report_replaces_symlinked_outputs_and_leaves_their_targets_alone(capsys
     assert not list(out.glob(".*.tmp")) and not list((out / "figures").glob(".*.tmp"))
 
 
-@pytest.mark.parametrize("damage", ["truncated", "empty", "foreign"])
+@pytest.mark.parametrize("damage", ["truncated", "empty", "foreign", "rows twice", "cost as text"])
 def test_a_damaged_runs_table_is_one_line_naming_it(capsys, tmp_path, damage):
     out = synthetic(tmp_path / "run")
     path = out / "runs.parquet"
+    runs = pd.read_parquet(path)
     if damage == "truncated":
         path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     elif damage == "empty":
         path.write_bytes(b"")
+    elif damage == "rows twice":
+        pd.concat([runs, runs]).to_parquet(path)
+    elif damage == "cost as text":
+        runs.astype({"cost": str}).to_parquet(path)
     else:
         pd.DataFrame({"x": [1.0, 2.0]}).to_parquet(path)
     code, _, err = cli(capsys, "report", out)
@@ -493,3 +498,18 @@ def test_a_full_standard_output_is_one_line():
         proc = subprocess.run([sys.executable, "-m", "bench.cli", "list"], stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count("\n") == 1 and "No space left on device" in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("edit", [
+    {"budget": 5}, {"status": "weird"}, {"cost": -1e308}, {"ITSE": "abc"}, {"stable": "yes"}, {"scenario": "load"},
+    {"cost": 1e-30},  # no longer the row's own ITSE
+])  # fmt: skip
+def test_a_hand_edited_case_row_is_quarantined_and_run_again_on_resume(capsys, run_copy, finished, no_report, edit):
+    path = sorted((run_copy / "cases").glob("*.json"))[0]
+    record = json.loads(path.read_text())
+    record["row"].update(edit)
+    path.write_text(json.dumps(record))
+    code, _, err = cli(capsys, "run", "--resume", run_copy, "--quiet")
+    assert code == 0 and "quarantine" in err and err.count("\n") == 1, err
+    assert (run_copy / "quarantine" / path.name).is_file()
+    pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))  # the case ran again, identically

@@ -675,11 +675,18 @@ def cached_delay_loop_polynomials(A, B, C, dt, nd):
     return _delay_loop_polynomials(plant_key(A, B, C), float(dt), int(nd))
 
 
+# an integrator root closer to z = 1 than this is judged by first-order perturbation, not by Schur-Cohn
+SLOW_ROOT_SHIFT = 1e-9
+
+
 def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     """True where the PI recursion of :func:`simulate_delay` is stable (Schur-Cohn test).
 
     PI polynomial: ``kp (z - 1) + ki dt/2 (z + 1)`` over ``(z - 1)``; with ``ki = 0``
     the integrator's root at 1 is unobservable and only ``open_den + kp num`` is judged.
+    With a ``ki`` so small that the integrator's root lies within
+    :data:`SLOW_ROOT_SHIFT` of 1 (beyond what the test's arithmetic resolves), the
+    proportional loop is judged and the slow root by its first-order position.
     """
     open_den, num = cached_delay_loop_polynomials(A, B, C, dt, nd)
     width = len(open_den) + 1  # the PI loop's polynomial has degree m + nd + 1
@@ -691,8 +698,16 @@ def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     base, per_kp, per_ki = (padded(np.polymul(open_den, [1.0, -1.0])), padded(np.polymul(num, [1.0, -1.0])),
                             padded(np.polymul(num, [0.5 * dt, 0.5 * dt])))  # fmt: skip
     kp, ki = np.asarray(kp, dtype=float)[:, None], np.asarray(ki, dtype=float)[:, None]
-    coeffs = np.where(ki == 0, padded(open_den) + kp * padded(num), base + kp * per_kp + ki * per_ki)
-    return schur_stable(coeffs)
+    # the integrator's closed-loop root near z = 1 sits at 1 - shift, shift = ki dt num(1) / (open_den(1) + kp num(1))
+    # to first order; when it is too small for the Schur-Cohn arithmetic to resolve, the loop is judged as the
+    # proportional loop (the other roots) and the sign of the shift (the slow root inside the unit circle or not)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        shift = ki[:, 0] * dt * num.sum() / (open_den.sum() + kp[:, 0] * num.sum())
+    slow = (ki[:, 0] != 0) & (np.abs(shift) < SLOW_ROOT_SHIFT)
+    coeffs = np.where((ki == 0) | slow[:, None], padded(open_den) + kp * padded(num), base + kp * per_kp + ki * per_ki)
+    # the slow root is inside the unit circle when the shift is positive (judged by signs: the product may underflow)
+    inward = np.sign(ki[:, 0]) * np.sign(num.sum()) * np.sign(open_den.sum() + kp[:, 0] * num.sum()) > 0
+    return schur_stable(coeffs) & ~(slow & ~inward)
 
 
 @njit(cache=True)

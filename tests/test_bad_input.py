@@ -592,3 +592,18 @@ def test_tune_refuses_a_huge_case_timeout_and_a_tuner_without_parameters_says_so
 
     with pytest.raises(UsageError, match=r"tuner 'hand-pi' has no parameter 'bogus'; valid: \(none\)"):
         make_tuner("hand-pi", bogus=1)
+
+
+@pytest.mark.parametrize("spec", ["ah-fotd:T=1", "ah-sotd:T=1"])
+@pytest.mark.parametrize("kp", [0.5, 1.0, 2.0, 4.0])
+@pytest.mark.parametrize("ki", [1e-20, 1e-300, 5e-324])
+def test_a_vanishing_integral_gain_is_judged_like_no_integral_action_on_the_delay_path(spec, kp, ki):
+    """The integrator's root then sits within rounding of z = 1: the verdict is the P loop's, never a false 'unstable'."""
+    from bench.metrics import evaluate_controller
+
+    inst = make_plant(spec).instance()
+    tiny = evaluate_controller(inst, Controller("pi", (kp, ki)))
+    none = evaluate_controller(inst, Controller("pi", (kp, 0.0)))
+    assert tiny["stable"] == none["stable"]
+    if none["stable"]:
+        assert tiny["ISE"] == pytest.approx(none["ISE"], rel=1e-9)

@@ -27,7 +27,7 @@ import math
 import numpy as np
 import scipy.optimize
 
-from bench.contracts import PlantInstance, delay_in_samples
+from bench.contracts import PlantInstance
 from bench.errors import NotRepresentable
 from bench.sizes import check_memory
 
@@ -85,13 +85,9 @@ def frequency_grid(inst: PlantInstance, kp: float, ki: float) -> np.ndarray:
 
 def is_stable(inst: PlantInstance, kp: float, ki: float) -> bool:
     """The engine's stability verdict for this fixed PI (same as the simulation's)."""
-    from bench import engine
+    from bench.sensitivity import is_stable as batch_is_stable
 
-    kp_, ki_ = np.array([kp]), np.array([ki])
-    if inst.delay == 0:
-        return bool(engine.closed_loop_stable(inst.A, inst.B, inst.C, kp_, ki_)[0])
-    nd = delay_in_samples(inst.delay, inst.dt)
-    return bool(engine.delay_loop_stable(inst.A, inst.B, inst.C, kp_, ki_, inst.dt, nd)[0])
+    return bool(batch_is_stable(inst, np.array([[kp, ki]], dtype=float))[0])
 
 
 def sensitivity_peak(inst: PlantInstance, kp: float, ki: float, w: np.ndarray) -> float:

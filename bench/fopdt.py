@@ -1,6 +1,6 @@
-"""First-order-plus-dead-time (FOPDT) reduction of an LTI plant, for the classic tuning rules.
+"""First-order-plus-dead-time (FOPDT) and integrating-plus-dead-time (IPDT) reductions of an LTI plant, for the classic tuning rules.
 
-``K e^{-Ls} / (1 + Ts)`` from the plant's state space and input delay:
+A self-regulating plant becomes ``K e^{-Ls} / (1 + Ts)``, from its state space and input delay:
 
 * **Skogestad's half rule** when every pole is real and stable and no zero is
   in the left half-plane: with the time constants sorted ``tau1 >= tau2 >= ...``,
@@ -11,7 +11,12 @@
   response reaches 28.3 % and 63.2 % of ``K``, ``T = 1.5 (t63 - t28)`` and
   ``L = delay + max(0, t63 - T)``.
 
-``K`` is the exact DC gain. A multiple pole comes out of the eigenvalue solver
+``K`` is the exact DC gain. A plant with one pole at the origin becomes
+``Kv e^{-Ls} / s`` (:func:`reduce_to_ipdt`): ``Kv = lim s P(s)`` exactly, and
+``L`` from the half rule with the integrator as the dominant lag (the largest
+remaining lag is split, half into ``L``), or, when the remaining poles are not
+all real, from the ramp asymptote of the step response, ``Kv (t - L)``, whose
+``L`` is the delay plus the mean residence time ``sum(-1/p) + sum(1/z)``. A multiple pole comes out of the eigenvalue solver
 split into a tight ring of complex poles (multiplicity 8: by about 2 %); poles
 within :data:`CLUSTER_RTOL` of a cluster's centroid are replaced by that
 centroid, which is accurate, so ``1/(s+1)^8`` reduces as eight real poles at -1.
@@ -57,6 +62,66 @@ class FOPDT:
         return {"K": self.gain, "T": self.lag, "L": self.delay, "method": self.method}
 
 
+@dataclass(frozen=True)
+class IPDT:
+    """The integrating model ``velocity_gain * exp(-delay s) / s`` and how it was obtained."""
+
+    velocity_gain: float
+    delay: float
+    method: str
+
+    def as_dict(self) -> dict[str, float | str]:
+        """The model as a flat record (Kv, L, method)."""
+        return {"Kv": self.velocity_gain, "L": self.delay, "method": self.method}
+
+
+def reduce_for_rules(inst: PlantInstance) -> FOPDT | IPDT:
+    """The IPDT model of a plant with one pole at the origin, else its FOPDT model (NotApplicable outside both)."""
+    import control
+
+    if inst.is_lti and np.sum(at_origin(np.asarray(control.poles(inst.ss)))) == 1:
+        return reduce_to_ipdt(inst)
+    return reduce_to_fopdt(inst)
+
+
+def at_origin(poles: np.ndarray) -> np.ndarray:
+    """Which of ``poles`` are at the origin (to rounding, relative to the largest)."""
+    return np.abs(poles) < 1e-12 * max(1.0, np.abs(poles).max(initial=0.0))
+
+
+def reduce_to_ipdt(inst: PlantInstance) -> IPDT:
+    """The IPDT model ``Kv e^{-Ls}/s`` of a plant with one integrator and otherwise stable poles."""
+    import control
+
+    poles = np.asarray(control.poles(inst.ss))
+    origin = at_origin(poles)
+    rest = poles[~origin]
+    if origin.sum() != 1 or np.any(rest.real >= 0):
+        raise NotApplicable(f"{inst.spec}: the integrating rules need one integrator and otherwise stable poles")
+    num, den = tf_coefficients(inst)
+    den = np.trim_zeros(den, "f")
+    velocity_gain = float(num[-1] / den[-2])  # s P(s) at s = 0: the denominator's constant term is the integrator's zero
+    if not velocity_gain > 0:
+        raise NotApplicable(f"{inst.spec} has velocity gain {velocity_gain:g}: the rules assume a positive gain")
+    zeros = np.asarray(control.zeros(inst.ss))
+    merged = merge_clusters(rest)
+    lhp_zeros, rhp_zeros = zeros[zeros.real < 0], zeros[zeros.real > 0]
+    if is_real(merged) and len(lhp_zeros) == 0 and is_real(rhp_zeros):
+        # the integrator is the dominant lag: the largest remaining lag is the one the half rule splits
+        dead = half_rule(velocity_gain, np.concatenate([[np.inf], -1.0 / merged.real]), 1.0 / rhp_zeros.real, inst.delay).delay
+        return IPDT(velocity_gain, dead, "half-rule")
+    residence = float(np.real(np.sum(-1.0 / rest) + np.sum(1.0 / zeros)))
+    return IPDT(velocity_gain, inst.delay + residence, "ramp-asymptote")
+
+
+def tf_coefficients(inst: PlantInstance) -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator coefficients of the delay-free SISO plant (highest power first)."""
+    import control
+
+    tf = control.ss2tf(inst.ss)
+    return np.asarray(tf.num[0][0], dtype=float), np.asarray(tf.den[0][0], dtype=float)
+
+
 def reduce_to_fopdt(inst: PlantInstance) -> FOPDT:
     """The FOPDT model of ``inst``; NotApplicable for a nonlinear, unstable, integrating or sign-reversing plant."""
     import control
@@ -64,7 +129,7 @@ def reduce_to_fopdt(inst: PlantInstance) -> FOPDT:
     if not inst.is_lti:
         raise NotApplicable(f"{inst.spec} is nonlinear: no LTI model to reduce to first order plus delay")
     poles = np.asarray(control.poles(inst.ss))
-    if np.any(np.abs(poles) < 1e-12 * max(1.0, np.abs(poles).max())):
+    if np.any(at_origin(poles)):
         raise NotApplicable(f"{inst.spec} is integrating: the FOPDT rules need a self-regulating plant")
     if np.any(poles.real >= 0):
         raise NotApplicable(f"{inst.spec} is open-loop unstable: the FOPDT rules need a stable plant")

@@ -15,7 +15,7 @@ from bench import engine
 from bench.cli import main
 from bench.contracts import PlantInstance
 from bench.errors import NotApplicable
-from bench.fopdt import has_ultimate_gain, reduce_to_fopdt
+from bench.fopdt import IPDT, has_ultimate_gain, reduce_for_rules, reduce_to_fopdt, reduce_to_ipdt
 from bench.problems import Problem
 from bench.tuning import run_tuner
 from bench.conformance import fopdt_plant
@@ -93,6 +93,39 @@ def test_reduction_refuses_plants_outside_the_rules_premise(num, den, words):
         reduce_to_fopdt(lti_instance(num, den))
 
 
+@pytest.mark.parametrize("num, den, delay, kv, dead", [
+    ([1], np.polymul([1, 0], np.poly(-np.ones(3))), 0.0, 1.0, 0.5 + 2.0),  # 1/(s(s+1)^3): the first lag halved, the rest delay
+    ([2], [2, 1, 0], 0.3, 2.0, 0.3 + 1.0),                                # 2/(s(2s+1)), delay 0.3
+    ([-0.5, 1], np.polymul([1, 0], [1, 1]), 0.0, 1.0, 0.5 + 0.5),        # RHP zero at 2 joins the delay
+])  # fmt: skip
+def test_integrating_half_rule_matches_skogestad_by_hand(num, den, delay, kv, dead):
+    model = reduce_for_rules(lti_instance(num, den, delay=delay))
+    assert isinstance(model, IPDT) and model.method == "half-rule"
+    np.testing.assert_allclose([model.velocity_gain, model.delay], [kv, dead], rtol=1e-9)
+
+
+def test_integrating_ramp_asymptote_matches_the_simulated_step_response():
+    # complex poles: no half rule; the step response of Kv G0(s)/s approaches Kv (t - L), checked on
+    # python-control's own step response (the delay added to the delay-free asymptote)
+    num, den, delay = [3.0], np.polymul([1, 0], [1.0, 0.8, 4.0]), 0.2
+    model = reduce_to_ipdt(lti_instance(num, den, delay=delay))
+    t = np.linspace(0.0, 60.0, 60001)
+    y = control.step_response(control.tf(num, den), T=t).outputs.squeeze()
+    kv, lag = 3.0 / 4.0, (y[-1] - 0.75 * t[-1]) / -0.75
+    assert model.method == "ramp-asymptote"
+    np.testing.assert_allclose([model.velocity_gain, model.delay], [kv, delay + lag], rtol=1e-6)
+
+
+@pytest.mark.parametrize("num, den, words", [
+    ([1], [1, 0], "no delay"),                  # a pure integrator: nothing for the rules to scale by
+    ([1], [1, 0, 0], "integrating"),            # two integrators are outside both models
+    ([-1], [1, 1, 0], "velocity gain"),
+])  # fmt: skip
+def test_integrating_rules_refuse_plants_outside_their_premise(num, den, words):
+    with pytest.raises(NotApplicable, match=words):
+        rule_model(lti_instance(num, den))
+
+
 def test_reduction_refuses_a_nonlinear_plant():
     inst = PlantInstance("nl", None, None, None, 1.0, 0.01, (np.zeros(2), np.ones(2)), (1.0, 1.0), 1.0, nonlinear=object())
     with pytest.raises(NotApplicable, match="nonlinear"):
@@ -123,6 +156,19 @@ def test_rules_on_first_order_plus_delay(tuner, kp, ti):
     result = tuner.tune(wide_box(fopdt_plant()), rng())
     np.testing.assert_allclose(result.controller.values, [kp, kp / ti], rtol=1e-12)
     assert result.extra["model"] == {"K": 1.0, "T": 2.0, "L": 1.0, "method": "half-rule"}
+
+
+@pytest.mark.parametrize("tuner, kp, ti", [
+    # 2 e^{-0.3 s}/(s(2s+1)): Kv = 2, L = 0.3 + 1 = 1.3, worked by hand from the rules' published integrating forms
+    (ZieglerNichols(), 0.9 / (2 * 1.3), 3.33 * 1.3),                     # a = Kv L
+    (SIMC(), 1 / (2 * 2.6), 4 * 2.6),                                      # tau_c = L
+    (AMIGO(), 0.35 / (2 * 1.3), 13.4 * 1.3),
+    (IMC(), (2 * 1.7 * 1.3 + 1.3) / (2 * (2.7 * 1.3) ** 2), 2 * 1.7 * 1.3 + 1.3),  # lambda = 1.7 L
+])  # fmt: skip
+def test_rules_on_integrating_plus_delay(tuner, kp, ti):
+    result = tuner.tune(wide_box(lti_instance([2], [2, 1, 0], delay=0.3, horizon=200.0, dt=0.01)), rng())
+    np.testing.assert_allclose(result.controller.values, [kp, kp / ti], rtol=1e-9)
+    assert result.extra["model"]["method"] == "half-rule" and np.isfinite(result.cost)
 
 
 @pytest.mark.parametrize("rule", [ZieglerNichols, SIMC, AMIGO, IMC])

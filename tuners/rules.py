@@ -1,14 +1,18 @@
-"""Classic PI tuning rules from a first-order-plus-dead-time model.
+"""Classic PI tuning rules from a first-order or integrating plus-dead-time model.
 
-The model ``K e^{-Ls}/(1 + Ts)`` comes from :func:`bench.fopdt.reduce_to_fopdt`.
-Premises, each a ``not-applicable`` result with its reason when it fails:
+A self-regulating plant's model ``K e^{-Ls}/(1 + Ts)`` comes from
+:func:`bench.fopdt.reduce_to_fopdt`, an integrating plant's ``Kv e^{-Ls}/s``
+from :func:`bench.fopdt.reduce_to_ipdt`; every rule has a published form for
+each. Premises, each a ``not-applicable`` result with its reason when it fails:
 
-* the plant is LTI, stable, self-regulating, with a positive DC gain;
+* the plant is LTI and either stable and self-regulating with a positive DC
+  gain, or has one integrator, otherwise stable poles and a positive velocity gain;
 * the model has a real apparent delay: ``L >= NEGLIGIBLE_DELAY * T`` (every
-  rule's gain grows like ``T/L``, so it means nothing as ``L -> 0``), and when
-  the model is a step-response fit, the plant's phase reaches -180 degrees (a
-  delay-free plant without an ultimate gain has no dead time to find: the
-  fitted ``L`` is an artefact). The seed paper's ``stepper`` fails both.
+  rule's gain grows like ``T/L``, so it means nothing as ``L -> 0``; an
+  integrating model needs ``L > 0``), and when the model is a step-response
+  fit, the plant's phase reaches -180 degrees (a delay-free plant without an
+  ultimate gain has no dead time to find: the fitted ``L`` is an artefact).
+  The seed paper's ``stepper`` fails both.
 
 Gains outside the search box are clipped into it (the box is the benchmark's
 admissible set for every tuner); the result then says so in its ``message``,
@@ -27,7 +31,7 @@ import numpy as np
 from bench.candidates import propose
 from bench.contracts import Range, Tuner
 from bench.errors import NotApplicable
-from bench.fopdt import FOPDT, has_ultimate_gain, reduce_to_fopdt
+from bench.fopdt import FOPDT, IPDT, has_ultimate_gain, reduce_for_rules
 
 # below this fraction of the lag T, the model's delay counts as none
 NEGLIGIBLE_DELAY = 0.01
@@ -38,8 +42,8 @@ NEGLIGIBLE_DELAY = 0.01
 _MODELS: dict[tuple, FOPDT | str] = {}
 
 
-def rule_model(inst) -> FOPDT:
-    """The FOPDT model of ``inst`` if the rules' premises hold, else NotApplicable with the reason (cached)."""
+def rule_model(inst) -> FOPDT | IPDT:
+    """The FOPDT or IPDT model of ``inst`` if the rules' premises hold, else NotApplicable with the reason (cached)."""
     key = (inst.spec, inst.delay, *(m.tobytes() for m in (inst.A, inst.B, inst.C))) if inst.is_lti else (inst.spec,)
     if key not in _MODELS:
         try:
@@ -52,9 +56,13 @@ def rule_model(inst) -> FOPDT:
     return found
 
 
-def checked_model(inst) -> FOPDT:
+def checked_model(inst) -> FOPDT | IPDT:
     """:func:`rule_model` without the cache."""
-    model = reduce_to_fopdt(inst)
+    model = reduce_for_rules(inst)
+    if isinstance(model, IPDT):
+        if not model.delay > 0:
+            raise NotApplicable(f"{inst.spec}: the integrating model has no delay (L={model.delay:.3g} s); the rules need L > 0")
+        return model
     if model.method == "step-fit" and not has_ultimate_gain(inst):
         raise NotApplicable(
             f"{inst.spec} has no dead time (delay {inst.delay:g} s) and no ultimate gain (its phase never reaches "
@@ -68,39 +76,50 @@ def checked_model(inst) -> FOPDT:
     return model
 
 
-def ziegler_nichols(m: FOPDT) -> tuple[float, float]:
-    """Ziegler-Nichols step-response PI: Kp = 0.9 T/(K L), Ti = 3.33 L; returns (kp, ki)."""
-    kp = 0.9 * m.lag / (m.gain * m.delay)
+def ziegler_nichols(m: FOPDT | IPDT) -> tuple[float, float]:
+    """Ziegler-Nichols step-response PI: Kp = 0.9/a, Ti = 3.33 L with a = K L/T (Kv L when integrating); returns (kp, ki)."""
+    a = m.velocity_gain * m.delay if isinstance(m, IPDT) else m.gain * m.delay / m.lag
+    kp = 0.9 / a
     return kp, kp / (3.33 * m.delay)
 
 
-def simc(m: FOPDT, tau_c: float) -> tuple[float, float]:
-    """Skogestad's SIMC PI: Kc = T/(K (tau_c + L)), Ti = min(T, 4 (tau_c + L)); returns (kp, ki)."""
+def simc(m: FOPDT | IPDT, tau_c: float) -> tuple[float, float]:
+    """Skogestad's SIMC PI: Kc = T/(K (tau_c + L)), Ti = min(T, 4 (tau_c + L)); integrating: Kc = 1/(Kv (tau_c + L)), Ti = 4 (tau_c + L); returns (kp, ki)."""
+    if isinstance(m, IPDT):
+        kp = 1.0 / (m.velocity_gain * (tau_c + m.delay))
+        return kp, kp / (4.0 * (tau_c + m.delay))
     kp = m.lag / (m.gain * (tau_c + m.delay))
     return kp, kp / min(m.lag, 4.0 * (tau_c + m.delay))
 
 
-def amigo(m: FOPDT) -> tuple[float, float]:
-    """Astrom-Hagglund AMIGO PI; returns (kp, ki)."""
+def amigo(m: FOPDT | IPDT) -> tuple[float, float]:
+    """Astrom-Hagglund AMIGO PI (integrating: K = 0.35/(Kv L), Ti = 13.4 L); returns (kp, ki)."""
+    if isinstance(m, IPDT):
+        kp = 0.35 / (m.velocity_gain * m.delay)
+        return kp, kp / (13.4 * m.delay)
     K, T, L = m.gain, m.lag, m.delay
     kp = 0.15 / K + (0.35 - L * T / (L + T) ** 2) * T / (K * L)
     ti = 0.35 * L + 13.0 * L * T**2 / (T**2 + 12.0 * L * T + 7.0 * L**2)
     return kp, kp / ti
 
 
-def imc(m: FOPDT, lam: float) -> tuple[float, float]:
-    """IMC / lambda PI: Kc K = (2T + L)/(2 lambda), Ti = T + L/2; returns (kp, ki)."""
+def imc(m: FOPDT | IPDT, lam: float) -> tuple[float, float]:
+    """IMC / lambda PI: Kc K = (2T + L)/(2 lambda), Ti = T + L/2; integrating: Kc = (2 lambda + L)/(Kv (lambda + L)^2), Ti = 2 lambda + L; returns (kp, ki)."""
+    if isinstance(m, IPDT):
+        ti = 2.0 * lam + m.delay
+        kp = ti / (m.velocity_gain * (lam + m.delay) ** 2)
+        return kp, kp / ti
     kp = (2.0 * m.lag + m.delay) / (2.0 * lam * m.gain)
     return kp, kp / (m.lag + m.delay / 2.0)
 
 
 class RuleTuner(Tuner):
-    """Base of the rule tuners: subclasses turn the FOPDT model into (kp, ki)."""
+    """Base of the rule tuners: subclasses turn the FOPDT or IPDT model into (kp, ki)."""
 
     stochastic = False
 
     @abstractmethod
-    def gains(self, model: FOPDT) -> tuple[float, float]:
+    def gains(self, model: FOPDT | IPDT) -> tuple[float, float]:
         """The rule's PI gains for ``model``."""
 
     @classmethod
@@ -124,7 +143,7 @@ class RuleTuner(Tuner):
 
 
 class ZieglerNichols(RuleTuner):
-    """Ziegler-Nichols step-response PI rule on the FOPDT model."""
+    """Ziegler-Nichols step-response PI rule on the FOPDT or IPDT model."""
 
     name = "ziegler-nichols"
 
@@ -133,7 +152,7 @@ class ZieglerNichols(RuleTuner):
 
 
 class SIMC(RuleTuner):
-    """Skogestad's SIMC PI rule on the FOPDT model (tight: tau_c = L).
+    """Skogestad's SIMC PI rule on the FOPDT or IPDT model (tight: tau_c = L).
 
     Parameters
     ----------
@@ -152,7 +171,7 @@ class SIMC(RuleTuner):
 
 
 class AMIGO(RuleTuner):
-    """Astrom-Hagglund AMIGO PI rule on the FOPDT model."""
+    """Astrom-Hagglund AMIGO PI rule on the FOPDT or IPDT model."""
 
     name = "amigo"
 
@@ -161,7 +180,7 @@ class AMIGO(RuleTuner):
 
 
 class IMC(RuleTuner):
-    """IMC (lambda) PI rule on the FOPDT model, lambda = 1.7 L by default.
+    """IMC (lambda) PI rule on the FOPDT or IPDT model, lambda = 1.7 L by default.
 
     Parameters
     ----------

@@ -2,16 +2,20 @@
 
 A self-regulating plant becomes ``K e^{-Ls} / (1 + Ts)``, from its state space and input delay:
 
-* **Skogestad's half rule** when every pole is real and stable and no zero is
-  in the left half-plane: with the time constants sorted ``tau1 >= tau2 >= ...``,
+* **Skogestad's half rule** when every pole and zero is real and every pole
+  stable: with the time constants sorted ``tau1 >= tau2 >= ...``,
   ``T = tau1 + tau2/2`` and ``L = delay + tau2/2 + sum(tau3...) + sum(1/z)`` over
-  the right-half-plane zeros ``z`` (their inverse-response times).
+  the right-half-plane zeros ``z`` (their inverse-response times). A
+  left-half-plane zero ``(T0 s + 1)`` is first cancelled against a lag ``tau0``
+  by Skogestad's (2003) rules T1-T3 (:func:`cancel_lead`), which may scale the
+  gain (``K`` is then the gain that matters at the loop's bandwidth, not the
+  DC gain).
 * **Smith's two-point step-response fit** otherwise (complex poles, left-half-
   plane zeros): with ``t28``, ``t63`` the times at which the delay-free step
   response reaches 28.3 % and 63.2 % of ``K``, ``T = 1.5 (t63 - t28)`` and
   ``L = delay + max(0, t63 - T)``.
 
-``K`` is the exact DC gain. A plant with one pole at the origin becomes
+``K`` is otherwise the exact DC gain. A plant with one pole at the origin becomes
 ``Kv e^{-Ls} / s`` (:func:`reduce_to_ipdt`): ``Kv = lim s P(s)`` exactly, and
 ``L`` from the half rule with the integrator as the dominant lag (the largest
 remaining lag is split, half into ``L``), or, when the remaining poles are not
@@ -106,10 +110,11 @@ def reduce_to_ipdt(inst: PlantInstance) -> IPDT:
     zeros = np.asarray(control.zeros(inst.ss))
     merged = merge_clusters(rest)
     lhp_zeros, rhp_zeros = zeros[zeros.real < 0], zeros[zeros.real > 0]
-    if is_real(merged) and len(lhp_zeros) == 0 and is_real(rhp_zeros):
+    if is_real(merged) and is_real(zeros):
         # the integrator is the dominant lag: the largest remaining lag is the one the half rule splits
-        dead = half_rule(velocity_gain, np.concatenate([[np.inf], -1.0 / merged.real]), 1.0 / rhp_zeros.real, inst.delay).delay
-        return IPDT(velocity_gain, dead, "half-rule")
+        model = half_rule_with_leads(velocity_gain, -1.0 / merged.real, -1.0 / lhp_zeros.real, 1.0 / rhp_zeros.real, inst.delay,
+                                     integrating=True)  # fmt: skip
+        return IPDT(model.gain, model.delay, "half-rule")
     residence = float(np.real(np.sum(-1.0 / rest) + np.sum(1.0 / zeros)))
     return IPDT(velocity_gain, inst.delay + residence, "ramp-asymptote")
 
@@ -140,9 +145,63 @@ def reduce_to_fopdt(inst: PlantInstance) -> FOPDT:
     merged = merge_clusters(poles)
     lhp_zeros = zeros[zeros.real < 0]
     rhp_zeros = zeros[zeros.real > 0]
-    if is_real(merged) and len(lhp_zeros) == 0 and is_real(rhp_zeros):
-        return half_rule(gain, -1.0 / merged.real, 1.0 / rhp_zeros.real, inst.delay)
+    if is_real(merged) and is_real(zeros):
+        return half_rule_with_leads(gain, -1.0 / merged.real, -1.0 / lhp_zeros.real, 1.0 / rhp_zeros.real, inst.delay)
     return step_fit(inst, gain, poles)
+
+
+def half_rule_with_leads(gain: float, lags, leads, inverse_times, delay: float, *, integrating: bool = False,
+                         max_iterations: int = 50) -> FOPDT:  # fmt: skip
+    """The half rule after cancelling each lead ``(T0 s + 1)`` against a lag by Skogestad's rules.
+
+    The rules depend on the final model's effective delay, so the cancellation
+    and the half rule are repeated until that delay stops changing. With
+    ``integrating`` the integrator is the dominant lag (``lag`` is then infinite).
+    """
+    lags = np.asarray(lags, dtype=float)
+    dominant = [np.inf] if integrating else []
+
+    def reduce(gain, lags):
+        return half_rule(gain, np.concatenate([dominant, lags]), inverse_times, delay)
+
+    model = reduce(gain, lags)
+    for _ in range(max_iterations):
+        factor, remaining = 1.0, lags
+        for t0 in sorted(np.asarray(leads, dtype=float), reverse=True):
+            f, remaining = cancel_lead(t0, remaining, model.delay)
+            factor *= f
+        new = reduce(gain * factor, remaining)
+        if abs(new.delay - model.delay) <= 1e-12 * max(1.0, new.delay) and new.gain == model.gain:
+            return new
+        model = new
+    return model
+
+
+def cancel_lead(t0: float, lags: np.ndarray, theta: float) -> tuple[float, np.ndarray]:
+    """Skogestad's (2003) approximation of ``(t0 s + 1)/(tau0 s + 1)``, ``theta`` the effective delay.
+
+    ``tau0`` is the closest lag above ``t0`` or, when there is none, the closest
+    below. Returns the gain factor and the lags with ``tau0`` replaced:
+
+    * T3, ``min(tau0, 5 theta) = tt0 >= t0``: ``(tt0/tau0) / ((tt0 - t0) s + 1)``;
+    * T2, ``tau0 >= t0 >= 5 theta``: ``t0/tau0``;
+    * T1, ``t0 >= tau0 >= theta``: ``t0/tau0``; T1a, ``t0 >= theta >= tau0``:
+      ``t0/theta``; T1b, ``theta >= t0 >= tau0``: 1.
+
+    >>> cancel_lead(0.08, np.array([2.0, 1.0, 0.4, 0.2, 0.05]), 1.47)  # his example: T3 leaves a 0.12 lag
+    (1.0, array([2.  , 1.  , 0.4 , 0.05, 0.12]))
+    """
+    above = np.flatnonzero(lags >= t0)
+    i = above[np.argmin(lags[above])] if len(above) else int(np.argmax(lags))
+    tau0, rest = float(lags[i]), np.delete(lags, i)
+    if tau0 >= t0:
+        capped = min(tau0, 5.0 * theta)
+        if capped >= t0:
+            return capped / tau0, (np.append(rest, capped - t0) if capped > t0 else rest)
+        return t0 / tau0, rest
+    if tau0 >= theta:
+        return t0 / tau0, rest
+    return (float(t0 / theta) if t0 >= theta else 1.0), rest
 
 
 def merge_clusters(roots: np.ndarray, rtol: float = CLUSTER_RTOL) -> np.ndarray:
@@ -171,7 +230,7 @@ def half_rule(gain: float, lags, inverse_times, delay: float) -> FOPDT:
     second = tau[1] if len(tau) > 1 else 0.0
     lag = tau[0] + second / 2.0
     dead = delay + second / 2.0 + float(np.sum(tau[2:])) + float(np.sum(inverse_times))
-    return FOPDT(gain, float(lag), float(dead), "half-rule")
+    return FOPDT(float(gain), float(lag), float(dead), "half-rule")
 
 
 def step_fit(inst: PlantInstance, gain: float, poles: np.ndarray) -> FOPDT:

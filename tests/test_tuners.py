@@ -15,7 +15,7 @@ from bench import engine
 from bench.cli import main
 from bench.contracts import PlantInstance
 from bench.errors import NotApplicable
-from bench.fopdt import IPDT, has_ultimate_gain, reduce_for_rules, reduce_to_fopdt, reduce_to_ipdt
+from bench.fopdt import IPDT, cancel_lead, has_ultimate_gain, reduce_for_rules, reduce_to_fopdt, reduce_to_ipdt
 from bench.problems import Problem
 from bench.tuning import run_tuner
 from bench.conformance import fopdt_plant
@@ -62,6 +62,31 @@ def test_half_rule_matches_skogestad_by_hand(num, den, delay, lag, dead):
     model = reduce_to_fopdt(lti_instance(num, den, delay=delay))
     assert model.method == "half-rule"
     np.testing.assert_allclose([model.gain, model.lag, model.delay], [1.0, lag, dead], rtol=1e-9)
+
+
+def test_left_half_plane_zero_follows_skogestads_rules_on_his_example():
+    # Skogestad (2003): (-0.3s+1)(0.08s+1)/((2s+1)(s+1)(0.4s+1)(0.2s+1)(0.05s+1)^3); the 0.08 lead
+    # cancels against the 0.2 lag (rule T3) leaving a 0.12 lag, so T = 2 + 1/2 and
+    # L = 1/2 + 0.4 + 0.12 + 3 (0.05) + 0.3 = 1.47 (a step fit would give 1.631)
+    num = np.polymul([-0.3, 1], [0.08, 1])
+    den = np.polymul(np.polymul([2, 1], [1, 1]), np.polymul(np.polymul([0.4, 1], [0.2, 1]), np.poly([-20.0] * 3) / 8000))
+    model = reduce_to_fopdt(lti_instance(num, den))
+    assert model.method == "half-rule"
+    np.testing.assert_allclose([model.gain, model.lag, model.delay], [1.0, 2.5, 1.47], rtol=1e-9)
+
+
+@pytest.mark.parametrize("t0, lags, theta, factor, left", [
+    (0.5, [1.0, 0.25], 0.5, 1.0, [0.25, 0.5]),     # T3: tau0 = 1 >= t0, 5 theta above tau0
+    (0.5, [1.0, 0.25], 0.05, 0.5, [0.25]),         # T2: tau0 = 1 >= t0 = 0.5 >= 5 theta: the lead becomes the gain t0/tau0
+    (0.5, [0.3, 0.25], 0.2, 0.5 / 0.3, [0.25]),    # no lag above t0: the closest below, and tau0 >= theta: T1
+    (5.0, [1.0, 0.25], 0.125, 5.0, [0.25]),        # T1: t0 >= tau0 >= theta
+    (5.0, [1.0, 0.25], 2.0, 2.5, [0.25]),          # T1a: t0 >= theta >= tau0, factor t0/theta
+    (0.5, [0.2], 2.0, 1.0, []),                    # T1b: theta >= t0 >= tau0: lead and lag cancel
+])  # fmt: skip
+def test_each_of_skogestads_lead_rules(t0, lags, theta, factor, left):
+    f, rest = cancel_lead(t0, np.array(lags), theta)
+    assert f == pytest.approx(factor, rel=1e-12)
+    np.testing.assert_allclose(np.sort(rest), np.sort(left), rtol=1e-12)
 
 
 def test_step_fit_passes_through_the_two_points_of_the_true_response():

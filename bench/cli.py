@@ -268,6 +268,7 @@ def cmd_run(args) -> int:
         out = Path("results") / f"{exp.name}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
     run_experiment(exp, out, quiet=args.quiet, force=args.force, resume=bool(args.resume),
                    backend=args.backend, scheduler=args.scheduler)  # fmt: skip
+    write_report(out)
     print_run_summary(out)
     return 0
 
@@ -296,17 +297,27 @@ def cmd_report(args) -> int:
     from pathlib import Path
 
     from bench import run_folder
-    from bench.report import build_report
-    from bench.runner import restore_tables
 
     folder = Path(args.folder)
     if not (folder / "runs.parquet").exists() and not (folder / run_folder.MARKER).is_file():
         raise UsageError(f"{folder} holds no runs.parquet: not a finished run folder")
-    with run_folder.locked(folder, create=False):
-        restore_tables(folder)
-        report = build_report(folder)
-    print(f"report: {report}")
+    print(f"report: {write_report(folder, restore=True)}")
     return 0
+
+
+def write_report(folder, *, restore: bool = False):
+    """Build the report of a finished run folder under its writer's lock; returns the report's path.
+
+    With ``restore``, damaged or missing tables are first rebuilt from the stored cases.
+    """
+    from bench import run_folder
+    from bench.report import build_report
+    from bench.runner import restore_tables
+
+    with run_folder.locked(folder, create=False):
+        if restore:
+            restore_tables(folder)
+        return build_report(folder)
 
 
 def count(text: str, lo: int = 0, hi: int | None = None) -> int:

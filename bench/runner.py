@@ -281,7 +281,7 @@ def run_experiment(
     backend: str = "loky",
     scheduler: str | None = None,
 ) -> Path:
-    """Run every missing case of ``exp`` into ``out``, then write the tables and the report.
+    """Run every missing case of ``exp`` into ``out``, then write the tables (the report is the caller's: ``tunebench run`` builds it).
 
     Each case runs in a supervised child process (:mod:`bench.execution`), on a
     loky pool of at most this machine's cores or on Dask.
@@ -297,7 +297,7 @@ def run_experiment(
     if exp.case_timeout is None:
         exp = exp.model_copy(update={"case_timeout": default_case_timeout(exp.budget, exp.robustness_samples)})
     n_jobs = execution.local_jobs(exp.n_jobs) if backend == "loky" else exp.n_jobs
-    with contextlib.ExitStack() as lock:  # the writer's lock, from before the folder is touched to the report
+    with contextlib.ExitStack() as lock:  # the writer's lock, from before the folder is touched to the tables
         with contextlib.ExitStack() as stack:
             # a Dask scheduler that cannot be reached is bad input: found before the run folder is touched
             client = stack.enter_context(execution.dask_client(exp.n_jobs, scheduler)) if backend == "dask" else None
@@ -330,7 +330,4 @@ def run_experiment(
         atomic.to_parquet(history, out / "history.parquet", index=False)
         atomic.write_text(out / "timing.json", json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
                                                            "n_jobs": n_jobs}))  # fmt: skip
-        from bench.report import build_report
-
-        build_report(out)
     return out

@@ -18,18 +18,11 @@ EXPERIMENT = {"name": "ways", "tuners": ["hand-pi", "random-search", "pso", "fuz
               "plants": ["stepper", "ah-fotd:T=1"], "seeds": 2, "budget": 40}  # fmt: skip
 
 
-@pytest.fixture
-def no_report(monkeypatch):
-    import bench.report
-
-    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
-
-
 def runs_of(folder):
     return pd.read_parquet(folder / "runs.parquet").drop(columns=list(TIMING_COLUMNS))
 
 
-def test_four_ways_of_running_give_identical_results(tmp_path, no_report):
+def test_four_ways_of_running_give_identical_results(tmp_path):
     pytest.importorskip("distributed")
     ways = {
         "n_jobs=1": dict(n_jobs=1, backend="loky"),
@@ -55,7 +48,7 @@ def test_four_ways_of_running_give_identical_results(tmp_path, no_report):
         pd.testing.assert_frame_equal(reference, table, check_exact=True, obj=label)
 
 
-def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, no_report):
+def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     argv = ["--tuners", "random-search,pso", "--plants", "stepper", "--seeds", "10", "--budget", "400", "--n-jobs", "1"]
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", *argv, "--out", str(killed), "--quiet"],

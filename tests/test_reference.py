@@ -170,14 +170,6 @@ def test_an_unwritable_cache_does_not_stop_the_computation(tmp_path, monkeypatch
 # --------------------------------------------------------------------------- the references of a run
 
 
-@pytest.fixture
-def no_report(monkeypatch):
-    """Skip the report build: these tests are about references.parquet."""
-    import bench.report
-
-    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
-
-
 def small_run(tmp_path, **overrides):
     from bench.config import parse_experiment
     from bench.runner import run_experiment
@@ -188,7 +180,7 @@ def small_run(tmp_path, **overrides):
     return exp, run_experiment(exp, tmp_path, quiet=True, resume=(tmp_path / "config.toml").exists())
 
 
-def test_a_run_writes_one_reference_per_block_and_a_resume_reuses_them(tmp_path, monkeypatch, no_report):
+def test_a_run_writes_one_reference_per_block_and_a_resume_reuses_them(tmp_path, monkeypatch):
     exp, out = small_run(tmp_path / "run", plants=["ah-lag:n=2", "ah-fotd:T=1"])
     table = pd.read_parquet(out / "references.parquet")
     assert list(table.columns) == list(reference.COLUMNS) and len(table) == 4
@@ -205,7 +197,7 @@ def test_a_run_writes_one_reference_per_block_and_a_resume_reuses_them(tmp_path,
     pd.testing.assert_frame_equal(pd.read_parquet(out / "references.parquet"), table)
 
 
-def test_a_damaged_references_file_is_rebuilt(tmp_path, no_report):
+def test_a_damaged_references_file_is_rebuilt(tmp_path):
     exp, out = small_run(tmp_path / "run", seeds=1)
     table = pd.read_parquet(out / "references.parquet")
     (out / "references.parquet").write_bytes(b"PAR1 damaged")
@@ -213,7 +205,7 @@ def test_a_damaged_references_file_is_rebuilt(tmp_path, no_report):
     pd.testing.assert_frame_equal(pd.read_parquet(out / "references.parquet"), table)
 
 
-def test_nominal_seeds_share_one_reference(tmp_path, monkeypatch, no_report):
+def test_nominal_seeds_share_one_reference(tmp_path, monkeypatch):
     calls = []
     real = reference.safe_compute
     monkeypatch.setattr(reference, "safe_compute", lambda *a: calls.append(a) or real(*a))

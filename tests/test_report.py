@@ -164,7 +164,9 @@ def real_run(tmp_path_factory):
     exp = parse_experiment({"name": "agree", "tuners": ["hand-pi", "simc", "random-search"], "plants": ["ah-lag:n=2", "ah-fotd:T=1"],
                             "seeds": 4, "budget": 30, "n_jobs": 1}).resolved()  # fmt: skip
     assert exp.perturbed  # the default: a seed is a plant instance
-    return run_experiment(exp, tmp_path_factory.mktemp("real") / "run", quiet=True)
+    out = run_experiment(exp, tmp_path_factory.mktemp("real") / "run", quiet=True)
+    build_report(out)
+    return out
 
 
 def test_deterministic_tuners_vary_across_seeds(real_run):

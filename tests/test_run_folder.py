@@ -51,14 +51,7 @@ def no_report(monkeypatch):
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     """One finished run (no report), its folder copied by each test that changes it."""
-    import bench.report
-
-    saved, bench.report.build_report = bench.report.build_report, lambda folder: folder / "report.html"
-    try:
-        out = run_experiment(small_experiment(), tmp_path_factory.mktemp("finished") / "run", quiet=True)
-    finally:
-        bench.report.build_report = saved
-    return out
+    return run_experiment(small_experiment(), tmp_path_factory.mktemp("finished") / "run", quiet=True)
 
 
 @pytest.fixture

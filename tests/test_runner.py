@@ -7,6 +7,7 @@ import pytest
 from bench import seeding
 from bench.config import parse_experiment
 from bench.errors import UsageError
+from bench.report import build_report
 from bench.runner import TIMING_COLUMNS, cases, run_experiment
 
 FAILING_PLUGIN = '''
@@ -29,19 +30,11 @@ def small_experiment(**overrides):
     return parse_experiment(data).resolved()
 
 
-@pytest.fixture
-def no_report(monkeypatch):
-    """Skip the report build: these tests are about the tables."""
-    import bench.report
-
-    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
-
-
 def without_timing(runs: pd.DataFrame) -> pd.DataFrame:
     return runs.drop(columns=list(TIMING_COLUMNS))
 
 
-def test_one_and_two_workers_give_identical_tables(tmp_path, no_report):
+def test_one_and_two_workers_give_identical_tables(tmp_path):
     one = run_experiment(small_experiment(n_jobs=1), tmp_path / "one", quiet=True)
     two = run_experiment(small_experiment(n_jobs=2), tmp_path / "two", quiet=True)
     a, b = pd.read_parquet(one / "runs.parquet"), pd.read_parquet(two / "runs.parquet")
@@ -50,7 +43,7 @@ def test_one_and_two_workers_give_identical_tables(tmp_path, no_report):
     pd.testing.assert_frame_equal(pd.read_parquet(one / "history.parquet"), pd.read_parquet(two / "history.parquet"))
 
 
-def test_rows_hold_key_params_metrics_and_a_monotone_history(tmp_path, no_report):
+def test_rows_hold_key_params_metrics_and_a_monotone_history(tmp_path):
     out = run_experiment(small_experiment(), tmp_path / "run", quiet=True)
     runs = pd.read_parquet(out / "runs.parquet")
     for column in ("tuner", "plant", "seed", "objective", "tuner_params", "kp", "ki", "cost", "ISE", "ITSE",
@@ -79,7 +72,7 @@ def test_a_case_depends_only_on_its_key():
     np.testing.assert_array_equal(seeding.plant_rng(0, 3, "stepper").random(3), seeding.plant_rng(0, 3, "stepper").random(3))
 
 
-def test_a_failing_plugin_becomes_error_rows_and_the_rest_completes(tmp_path, no_report, install_plugin):
+def test_a_failing_plugin_becomes_error_rows_and_the_rest_completes(tmp_path, install_plugin):
     install_plugin("tunebench_exploding", FAILING_PLUGIN, {"tunebench.tuners": {"exploding": "tunebench_exploding:Exploding"}})
     exp = small_experiment(tuners=["hand-pi", "exploding"], n_jobs=1)  # in-process: reused loky workers predate the plugin
     runs = pd.read_parquet(run_experiment(exp, tmp_path / "run", quiet=True) / "runs.parquet")
@@ -90,14 +83,14 @@ def test_a_failing_plugin_becomes_error_rows_and_the_rest_completes(tmp_path, no
     assert (runs[runs.tuner == "hand-pi"]["status"] == "ok").all()
 
 
-def test_an_existing_folder_is_not_overwritten(tmp_path, no_report):
+def test_an_existing_folder_is_not_overwritten(tmp_path):
     out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
     with pytest.raises(UsageError, match="exists and is not empty"):
         run_experiment(small_experiment(seeds=1), out, quiet=True)
     run_experiment(small_experiment(seeds=1), out, quiet=True, force=True)
 
 
-def test_resume_runs_only_the_missing_cases(tmp_path, no_report):
+def test_resume_runs_only_the_missing_cases(tmp_path):
     exp = small_experiment()
     out = run_experiment(exp, tmp_path / "run", quiet=True)
     full = pd.read_parquet(out / "runs.parquet")
@@ -150,7 +143,7 @@ def test_the_resolved_config_round_trips(tmp_path):
     assert parse_experiment(read_toml(tmp_path / "c.toml")) == exp
 
 
-def test_tune_reproduces_the_case_of_a_run(tmp_path, no_report, capsys):
+def test_tune_reproduces_the_case_of_a_run(tmp_path, capsys):
     import json
 
     from bench.cli import main
@@ -163,7 +156,7 @@ def test_tune_reproduces_the_case_of_a_run(tmp_path, no_report, capsys):
     assert (record["kp"], record["ki"], record["cost"]) == (row["kp"], row["ki"], row["cost"])
 
 
-def test_runs_carry_margins_for_fixed_pi_on_lti_plants(tmp_path, no_report):
+def test_runs_carry_margins_for_fixed_pi_on_lti_plants(tmp_path):
     from bench.margins import margins
     from bench.registry import make_plant
 
@@ -181,7 +174,7 @@ def test_a_run_in_which_nothing_was_evaluated_still_reports(tmp_path):
     runs = pd.read_parquet(out / "runs.parquet")
     assert (runs["status"] == "not-applicable").all() and (runs["n_evals"] == 0).all()
     assert len(pd.read_parquet(out / "history.parquet")) == 0
-    assert "not applicable" in (out / "report.md").read_text().lower()
+    assert "not applicable" in build_report(out).with_suffix(".md").read_text().lower()
 
 
 def test_tuner_parameters_are_type_checked_before_any_work():
@@ -195,11 +188,11 @@ def test_tuner_parameters_are_type_checked_before_any_work():
 def test_a_run_in_which_every_case_failed_still_reports(tmp_path, install_plugin):
     install_plugin("tunebench_exploding", FAILING_PLUGIN, {"tunebench.tuners": {"exploding": "tunebench_exploding:Exploding"}})
     out = run_experiment(small_experiment(tuners=["exploding"], plants=["stepper"], seeds=2), tmp_path / "run", quiet=True)
-    report = (out / "report.md").read_text()
+    report = build_report(out).with_suffix(".md").read_text()
     assert "RuntimeError: boom" in report
 
 
-def test_robustness_columns_re_evaluate_on_perturbed_plants(tmp_path, no_report):
+def test_robustness_columns_re_evaluate_on_perturbed_plants(tmp_path):
     exp = small_experiment(tuners=["hand-pi"], plants=["ah-fotd:T=1"], seeds=2, robustness_samples=4)
     runs = pd.read_parquet(run_experiment(exp, tmp_path / "r", quiet=True) / "runs.parquet")
     assert (runs["cost_worst_perturbed"] >= runs["cost_mean_perturbed"]).all()

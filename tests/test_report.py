@@ -13,7 +13,8 @@ from tests.synthetic import case_row, make_runs, write_run
 
 from bench import figures
 from bench.errors import UsageError
-from bench.report import box_optimum_facts, build_report, load_run, paper_pi_facts
+from bench.paper import box_optimum_facts, paper_pi_facts
+from bench.report import build_report, load_run
 
 TUNERS = ("hand-pi", "fuzzy-pi", "pso", "ziegler-nichols")
 PLANTS = ("stepper", "ah-lag:n=2")

@@ -158,11 +158,19 @@ def margins(inst: PlantInstance, kp: float, ki: float) -> dict[str, float]:
     return {"gain_margin": gm, "phase_margin_deg": pm, "Ms": max_sensitivity(inst, kp, ki)}
 
 
-MARGINS = ("gain_margin", "phase_margin_deg", "Ms")
+MARGINS = ("gain_margin", "phase_margin_deg", "Ms", "Mt", "Mks")
 
 
 def margin_record(inst: PlantInstance, controller) -> dict[str, float | None]:
-    """``gain_margin``, ``phase_margin_deg``, ``Ms`` of a fixed PI on an LTI plant; None otherwise."""
+    """``gain_margin``, ``phase_margin_deg`` and the peaks ``Ms``, ``Mt``, ``Mks`` of a fixed PI on an LTI plant; None otherwise.
+
+    The peaks come from :func:`bench.sensitivity.peaks`, the batched computation
+    the searches use, so a row's Ms is the number a tuner's constraint saw.
+    """
     if inst.is_lti and controller.kind == "pi":
-        return margins(inst, controller.kp, controller.ki)
+        from bench.sensitivity import peaks
+
+        m = margins(inst, controller.kp, controller.ki)
+        found = peaks(inst, [[controller.kp, controller.ki]])
+        return {"gain_margin": m["gain_margin"], "phase_margin_deg": m["phase_margin_deg"]} | {k: float(v[0]) for k, v in found.items()}
     return dict.fromkeys(MARGINS)

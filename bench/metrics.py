@@ -2,14 +2,17 @@
 
 Integral metrics over [0, horizon] by the trapezoid rule on the sample grid
 (accumulated inside the engine's kernels), and step metrics in the vocabulary
-of python-control's ``step_info``: overshoot %, 10-90 % rise time, 2 %
-settling time, steady-state error ``e(horizon)``, and peak ``|u|``.
+of python-control's ``step_info``: overshoot %, undershoot % (the inverse
+response before the rise), 10-90 % rise time, 2 % settling time (interpolated
+between samples), steady-state error ``e(horizon)``, peak ``|u|`` and the total
+variation of ``u``, ``|u_0| + sum |u_{k+1} - u_k|`` (the jump at the step
+included: the controller's output is 0 before it).
 
-Servo scenario (unit reference step): overshoot and the bands refer to the
-reference. Load scenario (unit step at the plant input, zero reference):
+Servo scenario (unit reference step): overshoot, undershoot and the bands refer
+to the reference. Load scenario (unit step at the plant input, zero reference):
 ``overshoot_pct`` is the peak output deviation in % of the disturbance step,
-``rise_time`` the time of that peak, and the settling band is 2 % of the
-disturbance step around zero.
+``rise_time`` the time of that peak, ``undershoot_pct`` 0, and the settling
+band is 2 % of the disturbance step around zero.
 
 Unstable loops get ``inf`` for every metric: never NaN. A loop that double
 precision cannot represent (see :func:`bench.engine.in_numeric_range`) has no
@@ -26,7 +29,8 @@ from bench.contracts import Controller, PlantInstance
 from bench.engine import INTEGRALS, Simulation, simulate
 from bench.errors import NotRepresentable
 
-STEP_METRICS = ("overshoot_pct", "rise_time", "settling_time", "steady_state_error", "peak_u")
+STEP_METRICS = ("overshoot_pct", "undershoot_pct", "rise_time", "settling_time", "steady_state_error", "peak_u",
+                "total_variation_u")  # fmt: skip
 METRICS = INTEGRALS + STEP_METRICS
 SETTLING_BAND = 0.02
 
@@ -44,12 +48,24 @@ def crossing_time(t: np.ndarray, y: np.ndarray, level: float) -> float:
 
 
 def settling_time(t: np.ndarray, y: np.ndarray, target: float, band: float) -> float:
-    """Time after which ``|y - target| <= band`` for good; ``inf`` if still outside at the end."""
-    outside = np.flatnonzero(np.abs(y - target) > band)
+    """Time after which ``|y - target| <= band`` for good; ``inf`` if still outside at the end.
+
+    The last exit from the band is interpolated linearly between the two
+    samples around it, so the time is not rounded up to the next sample.
+
+    >>> t = np.linspace(0.0, 10.0, 101)
+    >>> round(settling_time(t, 1 - np.exp(-t), 1.0, 0.02), 2), round(float(np.log(50)), 2)  # 1 - e^{-t} settles at ln 50
+    (3.91, 3.91)
+    """
+    e = y - target
+    outside = np.flatnonzero(np.abs(e) > band)
     if len(outside) == 0:
         return 0.0
     k = outside[-1]
-    return np.inf if k == len(t) - 1 else float(t[k + 1])
+    if k == len(t) - 1:
+        return np.inf
+    edge = np.sign(e[k]) * band  # the band edge the response crosses last, from e[k] towards e[k + 1]
+    return float(t[k] + (e[k] - edge) / (e[k] - e[k + 1]) * (t[k + 1] - t[k]))
 
 
 def step_metrics(t: np.ndarray, y: np.ndarray, u: np.ndarray, r: float, d: float) -> dict[str, float]:
@@ -57,19 +73,23 @@ def step_metrics(t: np.ndarray, y: np.ndarray, u: np.ndarray, r: float, d: float
     if r != 0:
         s = np.sign(r) * y  # work on the positive-going response
         overshoot = max(0.0, (s.max() - abs(r)) / abs(r) * 100.0)
+        undershoot = max(0.0, -s.min() / abs(r) * 100.0)
         t90 = crossing_time(t, s, 0.9 * abs(r))
         rise = np.inf if np.isinf(t90) else t90 - crossing_time(t, s, 0.1 * abs(r))
         band = SETTLING_BAND * abs(r)
     else:
         overshoot = float(np.abs(y).max() / abs(d) * 100.0)
+        undershoot = 0.0
         rise = float(t[np.argmax(np.abs(y))])
         band = SETTLING_BAND * abs(d)
     return {
         "overshoot_pct": float(overshoot),
+        "undershoot_pct": float(undershoot),
         "rise_time": float(rise),
         "settling_time": settling_time(t, y, r, band),
         "steady_state_error": float(r - y[-1]),
         "peak_u": float(np.abs(u).max()),
+        "total_variation_u": float(abs(u[0]) + np.abs(np.diff(u)).sum()),
     }
 
 

@@ -30,7 +30,7 @@ CASE = [*GROUP, "seed"]
 # a block: every tuner of it sees the same plant instance; its reference cost is the fixed-target target
 BLOCK = [*STUDY, "plant", "seed"]
 # metrics a run may add; shown when present, never required
-OPTIONAL_METRICS = ("gain_margin", "phase_margin_deg", "Ms", "cost_mean_perturbed", "cost_worst_perturbed")
+OPTIONAL_METRICS = ("gain_margin", "phase_margin_deg", "Ms", "Mt", "Mks", "cost_mean_perturbed", "cost_worst_perturbed")
 STATS = ("mean", "std", "median", "q25", "q75", "min", "max")
 BUDGET_FRACTIONS = (0.10, 0.25, 0.50, 1.00)
 TARGET_PRECISIONS = (0.01, 0.05, 0.20)

@@ -9,8 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-METRIC_NAMES = ("ISE", "IAE", "ITAE", "ITSE", "overshoot_pct", "rise_time", "settling_time",
-                "steady_state_error", "peak_u")  # fmt: skip
+from bench.metrics import METRICS as METRIC_NAMES  # the runner's metric columns
 
 
 def make_runs(

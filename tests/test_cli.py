@@ -10,8 +10,8 @@ import pytest
 from bench.cli import main
 from tests.test_engine import control_reference
 
-EVALUATE_KEYS = {"plant", "kp", "ki", "horizon", "dt", "ISE", "IAE", "ITAE", "ITSE", "overshoot_pct",
-                 "rise_time", "settling_time", "steady_state_error", "peak_u", "stable"}  # fmt: skip
+EVALUATE_KEYS = {"plant", "kp", "ki", "horizon", "dt", "ISE", "IAE", "ITAE", "ITSE", "overshoot_pct", "undershoot_pct",
+                 "rise_time", "settling_time", "steady_state_error", "peak_u", "total_variation_u", "stable"}  # fmt: skip
 
 
 def run(capsys, *argv):

@@ -6,6 +6,7 @@ import pytest
 import scipy.linalg
 
 from bench import engine
+from bench.registry import make_plant
 from bench.metrics import evaluate_controller
 from bench.contracts import Controller
 from tests.conftest import lti_instance
@@ -128,6 +129,31 @@ def test_step_metrics_of_a_second_order_loop_match_python_control():
     assert m["overshoot_pct"] == pytest.approx(info["Overshoot"], rel=1e-3)
     assert m["rise_time"] == pytest.approx(info["RiseTime"], abs=2e-3)
     assert m["settling_time"] == pytest.approx(info["SettlingTime"], abs=2e-3)
+
+
+def test_undershoot_and_total_variation_of_u_match_python_control():
+    # the IMC rule's PI on (1 - s)/(s + 1)^3 undershoots by 8.6 %: python-control's closed-loop
+    # responses r -> y and r -> u on the same grid give the same undershoot, total variation and peak
+    inst = make_plant("ah-nmp:a=1").instance()
+    kp, ki = 0.6470588235294118, 0.2352941176470587  # imc on the half-rule model K = 1, T = 1.5, L = 2.5
+    m = evaluate_controller(inst, Controller("pi", (kp, ki)))
+    G = control.ss(inst.A, inst.B, inst.C, np.zeros((1, 1)))
+    C = control.ss([[0.0]], [[1.0]], [[ki]], [[kp]])  # kp + ki/s, kept in state space (no ill-conditioned tf)
+    t = np.arange(round(inst.horizon / inst.dt) + 1) * inst.dt
+    y = control.step_response(control.feedback(C * G, 1), T=t).outputs.squeeze()
+    u = control.step_response(control.feedback(C, G), T=t).outputs.squeeze()
+    assert m["undershoot_pct"] == pytest.approx(-100 * y.min(), rel=1e-9) and m["undershoot_pct"] == pytest.approx(8.6, abs=0.01)
+    assert m["total_variation_u"] == pytest.approx(abs(u[0]) + np.abs(np.diff(u)).sum(), rel=1e-9)
+    assert m["peak_u"] == pytest.approx(np.abs(u).max(), rel=1e-9)
+    assert evaluate_controller(inst, Controller("pi", (kp, ki)), scenario="load")["undershoot_pct"] == 0.0
+
+
+def test_settling_time_is_interpolated_between_samples():
+    # P control kp = 1 on 1/s: y = 1 - e^{-t} settles into the 2 % band at ln 50 = 3.912 s; on a
+    # 0.1 s grid the first sample inside is 4.0 s, the interpolated time within O(dt^2) of ln 50
+    inst = lti_instance([1.0], [1.0, 0.0], horizon=10.0, dt=0.1)
+    m = evaluate_controller(inst, Controller("pi", (1.0, 0.0)))
+    assert m["settling_time"] == pytest.approx(np.log(50.0), abs=2e-3) and m["settling_time"] < 3.95
 
 
 def test_settling_time_is_inf_not_nan_when_it_never_settles(stepper):

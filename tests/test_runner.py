@@ -157,7 +157,7 @@ def test_tune_reproduces_the_case_of_a_run(tmp_path, capsys):
 
 
 def test_runs_carry_margins_for_fixed_pi_on_lti_plants(tmp_path):
-    from bench.margins import margins
+    from bench.margins import loop_response, margins
     from bench.registry import make_plant
 
     out = run_experiment(small_experiment(tuners=["hand-pi"], plants=["ah-lag:n=4"], seeds=1), tmp_path / "r", quiet=True)
@@ -166,6 +166,11 @@ def test_runs_carry_margins_for_fixed_pi_on_lti_plants(tmp_path):
     expected = margins(instance, row["kp"], row["ki"])
     assert row["phase_margin_deg"] == pytest.approx(expected["phase_margin_deg"])
     assert row["Ms"] == pytest.approx(expected["Ms"])
+    # Mt = max |L/(1+L)| and Mks = max |C/(1+L)| on a dense grid of the exact loop (an independent evaluation)
+    w = np.logspace(-3, 3, 200001)
+    L = loop_response(instance, row["kp"], row["ki"], w)
+    assert row["Mt"] == pytest.approx(np.abs(L / (1 + L)).max(), rel=1e-4)
+    assert row["Mks"] == pytest.approx(np.abs((row["kp"] + row["ki"] / (1j * w)) / (1 + L)).max(), rel=1e-4)
 
 
 def test_a_run_in_which_nothing_was_evaluated_still_reports(tmp_path):

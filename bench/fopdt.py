@@ -67,6 +67,25 @@ class FOPDT:
 
 
 @dataclass(frozen=True)
+class SOPDT:
+    """The model ``gain * exp(-delay s) / ((lag s + 1)(lag2 s + 1))`` and how it was obtained.
+
+    From the half rule, ``lag`` is the largest lag and ``lag2`` the second plus
+    half the third, so ``lag2`` may exceed ``lag`` (``1/(s+1)^4``: 1 and 1.5).
+    """
+
+    gain: float
+    lag: float
+    lag2: float
+    delay: float
+    method: str
+
+    def as_dict(self) -> dict[str, float | str]:
+        """The model as a flat record (K, T1, T2, L, method)."""
+        return {"K": self.gain, "T1": self.lag, "T2": self.lag2, "L": self.delay, "method": self.method}
+
+
+@dataclass(frozen=True)
 class IPDT:
     """The integrating model ``velocity_gain * exp(-delay s) / s`` and how it was obtained."""
 
@@ -151,18 +170,21 @@ def reduce_to_fopdt(inst: PlantInstance) -> FOPDT:
 
 
 def half_rule_with_leads(gain: float, lags, leads, inverse_times, delay: float, *, integrating: bool = False,
-                         max_iterations: int = 50) -> FOPDT:  # fmt: skip
+                         rule=None, max_iterations: int = 50):  # fmt: skip
     """The half rule after cancelling each lead ``(T0 s + 1)`` against a lag by Skogestad's rules.
 
     The rules depend on the final model's effective delay, so the cancellation
     and the half rule are repeated until that delay stops changing. With
     ``integrating`` the integrator is the dominant lag (``lag`` is then infinite).
+    ``rule`` is the reduction applied after the cancellation: :func:`half_rule`
+    (first order, the default) or :func:`half_rule_second_order`.
     """
     lags = np.asarray(lags, dtype=float)
     dominant = [np.inf] if integrating else []
+    rule = rule or half_rule
 
     def reduce(gain, lags):
-        return half_rule(gain, np.concatenate([dominant, lags]), inverse_times, delay)
+        return rule(gain, np.concatenate([dominant, lags]), inverse_times, delay)
 
     model = reduce(gain, lags)
     for _ in range(max_iterations):
@@ -231,6 +253,31 @@ def half_rule(gain: float, lags, inverse_times, delay: float) -> FOPDT:
     lag = tau[0] + second / 2.0
     dead = delay + second / 2.0 + float(np.sum(tau[2:])) + float(np.sum(inverse_times))
     return FOPDT(float(gain), float(lag), float(dead), "half-rule")
+
+
+def half_rule_second_order(gain: float, lags, inverse_times, delay: float) -> SOPDT:
+    """Skogestad's half rule to second order: keep the two largest lags, split the third, the rest become delay."""
+    tau = np.concatenate([np.sort(np.asarray(lags, dtype=float))[::-1], [0.0, 0.0]])
+    dead = delay + tau[2] / 2.0 + float(np.sum(tau[3:])) + float(np.sum(inverse_times))
+    return SOPDT(float(gain), float(tau[0]), float(tau[1] + tau[2] / 2.0), float(dead), "half-rule")
+
+
+def reduce_to_sopdt(inst: PlantInstance) -> SOPDT:
+    """The second-order model ``K e^{-Ls}/((T1 s + 1)(T2 s + 1))`` of ``inst`` for the SIMC PID rule.
+
+    The half rule when every pole and zero is real (leads cancelled as for the
+    first-order model); otherwise the first-order model with ``T2 = 0``.
+    """
+    import control
+
+    first = reduce_to_fopdt(inst)  # the premises: LTI, stable, self-regulating, positive gain
+    if first.method != "half-rule":
+        return SOPDT(first.gain, first.lag, 0.0, first.delay, first.method)
+    poles, zeros = np.asarray(control.poles(inst.ss)), np.asarray(control.zeros(inst.ss))
+    lags = -1.0 / merge_clusters(poles).real
+    gain = float(np.real(control.dcgain(inst.ss)))
+    return half_rule_with_leads(gain, lags, -1.0 / zeros[zeros.real < 0].real, 1.0 / zeros[zeros.real > 0].real, inst.delay,
+                                rule=half_rule_second_order)  # fmt: skip
 
 
 def step_fit(inst: PlantInstance, gain: float, poles: np.ndarray) -> FOPDT:

@@ -15,15 +15,16 @@ from bench import engine
 from bench.cli import main
 from bench.contracts import PlantInstance
 from bench.errors import NotApplicable
-from bench.fopdt import IPDT, cancel_lead, has_ultimate_gain, reduce_for_rules, reduce_to_fopdt, reduce_to_ipdt
+from bench.fopdt import IPDT, cancel_lead, has_ultimate_gain, reduce_for_rules, reduce_to_fopdt, reduce_to_ipdt, reduce_to_sopdt
 from bench.problems import Problem
+from bench.registry import make_plant
 from bench.tuning import run_tuner
 from bench.conformance import fopdt_plant
 from tests.conftest import lti_instance
 from tuners.hand_pi import HandPI
 from tuners.optuna_samplers import OptunaCMAES, OptunaTPE
 from tuners.pso import PSOTuner, StandardPSOTuner
-from tuners.rules import AMIGO, IMC, SIMC, ZieglerNichols, rule_model
+from tuners.rules import AMIGO, IMC, SIMC, ZieglerNichols, amigo_pid, imc_pid, rule_model, simc_pid, ziegler_nichols_pid
 from tuners.sampling import GridSearch, RandomSearch, cell_centres
 from tuners.scipy_optimisers import DifferentialEvolution, NelderMead
 
@@ -194,6 +195,30 @@ def test_rules_on_integrating_plus_delay(tuner, kp, ti):
     result = tuner.tune(wide_box(lti_instance([2], [2, 1, 0], delay=0.3, horizon=200.0, dt=0.01)), rng())
     np.testing.assert_allclose(result.controller.values, [kp, kp / ti], rtol=1e-9)
     assert result.extra["model"]["method"] == "half-rule" and np.isfinite(result.cost)
+
+
+@pytest.mark.parametrize("spec, rule, expected", [
+    # e^{-s}/(1+s): K = T = L = 1; parallel (kp, ki = kp/Ti, kd = kp Td, tf = Td/10), worked by hand
+    ("ah-fotd:T=1", lambda m1, m2: ziegler_nichols_pid(m1), (1.2, 1.2 / 2, 1.2 * 0.5, 0.05)),
+    ("ah-fotd:T=1", lambda m1, m2: amigo_pid(m1), (0.65, 0.65 / (1.2 / 1.1), 0.65 * 0.5 / 1.3, 0.5 / 13)),
+    ("ah-fotd:T=1", lambda m1, m2: imc_pid(m1, 0.8), (3 / 3.6, (3 / 3.6) / 1.5, (3 / 3.6) / 3, 1 / 30)),
+    ("ah-fotd:T=1", lambda m1, m2: simc_pid(m2, 1.0), (0.5, 0.5, 0.0, 0.0)),  # T2 = 0: SIMC's PID is its PI
+    # e^{-s}/(1+s)^2: first order by the half rule K = 1, T = 1.5, L = 1.5; second order T1 = T2 = L = 1
+    ("ah-sotd:T=1", lambda m1, m2: ziegler_nichols_pid(m1), (1.2, 1.2 / 3, 1.2 * 0.75, 0.075)),
+    ("ah-sotd:T=1", lambda m1, m2: amigo_pid(m1), (0.65, 0.65 / (1.8 / 1.65 * 1.5), 0.65 * 1.125 / 1.95, 1.125 / 19.5)),
+    ("ah-sotd:T=1", lambda m1, m2: imc_pid(m1, 1.2), (4.5 / 5.4, (4.5 / 5.4) / 2.25, (4.5 / 5.4) * 0.5, 0.05)),
+    # tau_c = L = 1: Kc = 1/2, tau_I = min(1, 8) = 1, tau_D = 1 -> Kp = 1, Ti = 2, Td = 1/2
+    ("ah-sotd:T=1", lambda m1, m2: simc_pid(m2, 1.0), (1.0, 0.5, 0.5, 0.05)),
+])  # fmt: skip
+def test_pid_rules_reproduce_their_formulas(spec, rule, expected):
+    inst = make_plant(spec).instance()
+    np.testing.assert_allclose(rule(rule_model(inst), reduce_to_sopdt(inst)), expected, rtol=1e-12)
+
+
+def test_second_order_half_rule_matches_skogestad_by_hand():
+    # 1/(s+1)^4 to second order: T1 = 1, T2 = 1 + 1/2, L = 1/2 + 1; his worked example keeps the same split
+    model = reduce_to_sopdt(lti_instance([1], np.poly(-np.ones(4))))
+    np.testing.assert_allclose([model.gain, model.lag, model.lag2, model.delay], [1.0, 1.0, 1.5, 1.5], rtol=1e-9)
 
 
 @pytest.mark.parametrize("rule", [ZieglerNichols, SIMC, AMIGO, IMC])

@@ -31,7 +31,7 @@ import numpy as np
 from bench.candidates import propose
 from bench.contracts import Range, Tuner
 from bench.errors import NotApplicable
-from bench.fopdt import FOPDT, IPDT, has_ultimate_gain, reduce_for_rules
+from bench.fopdt import FOPDT, IPDT, SOPDT, has_ultimate_gain, reduce_for_rules
 
 # below this fraction of the lag T, the model's delay counts as none
 NEGLIGIBLE_DELAY = 0.01
@@ -111,6 +111,45 @@ def imc(m: FOPDT | IPDT, lam: float) -> tuple[float, float]:
         return kp, kp / ti
     kp = (2.0 * m.lag + m.delay) / (2.0 * lam * m.gain)
     return kp, kp / (m.lag + m.delay / 2.0)
+
+
+# ------------------------------------------------------------------- PID forms (parallel, filtered derivative)
+
+# the derivative filter of every PID rule: tf = Td / N
+DERIVATIVE_FILTER_N = 10.0
+
+
+def parallel_pidf(kp: float, ti: float, td: float, n: float = DERIVATIVE_FILTER_N) -> tuple[float, float, float, float]:
+    """``(kp, ki, kd, tf)`` of ``kp (1 + 1/(Ti s) + Td s)`` with the derivative filtered by ``tf = Td/N``."""
+    return kp, kp / ti, kp * td, td / n
+
+
+def ziegler_nichols_pid(m: FOPDT) -> tuple[float, float, float, float]:
+    """Ziegler-Nichols step-response PID: Kp = 1.2 T/(K L), Ti = 2 L, Td = 0.5 L."""
+    return parallel_pidf(1.2 * m.lag / (m.gain * m.delay), 2.0 * m.delay, 0.5 * m.delay)
+
+
+def simc_pid(m: SOPDT, tau_c: float) -> tuple[float, float, float, float]:
+    """Skogestad's SIMC PID on the second-order model: Kc = T1/(K (tau_c + L)), tau_I = min(T1, 4 (tau_c + L)), tau_D = T2.
+
+    SIMC's cascade form ``Kc (1 + 1/(tau_I s)) (tau_D s + 1)`` in parallel form:
+    Kp = Kc (1 + tau_D/tau_I), Ti = tau_I + tau_D, Td = tau_I tau_D/(tau_I + tau_D).
+    """
+    kc = m.lag / (m.gain * (tau_c + m.delay))
+    tau_i, tau_d = min(m.lag, 4.0 * (tau_c + m.delay)), m.lag2
+    return parallel_pidf(kc * (1.0 + tau_d / tau_i), tau_i + tau_d, tau_i * tau_d / (tau_i + tau_d))
+
+
+def amigo_pid(m: FOPDT) -> tuple[float, float, float, float]:
+    """Astrom-Hagglund AMIGO PID: K = (0.2 + 0.45 T/L)/Kp, Ti = (0.4 L + 0.8 T)/(L + 0.1 T) L, Td = 0.5 L T/(0.3 L + T)."""
+    K, T, L = m.gain, m.lag, m.delay
+    return parallel_pidf((0.2 + 0.45 * T / L) / K, (0.4 * L + 0.8 * T) / (L + 0.1 * T) * L, 0.5 * L * T / (0.3 * L + T))
+
+
+def imc_pid(m: FOPDT, lam: float) -> tuple[float, float, float, float]:
+    """IMC PID (Rivera, Morari and Skogestad 1986): Kc K = (2T + L)/(2 (lambda + L)), Ti = T + L/2, Td = T L/(2T + L)."""
+    K, T, L = m.gain, m.lag, m.delay
+    return parallel_pidf((2.0 * T + L) / (2.0 * K * (lam + L)), T + L / 2.0, T * L / (2.0 * T + L))
 
 
 class RuleTuner(Tuner):

@@ -157,16 +157,14 @@ def make_tuner(name: str, **params: Any):
     accepted for a float), so a typo in a config fails before any work starts.
     """
     cls = lookup("tuner", name)
-    known = cls.init_parameters() if hasattr(cls, "init_parameters") else {
-        k: v for k, v in inspect.signature(cls.__init__).parameters.items() if k != "self"}
+    known = cls.init_parameters()  # none for a tuner without its own __init__, never object's (*args, **kwargs)
     for key, value in params.items():
         if key not in known:
             raise UsageError(f"tuner {name!r} has no parameter {key!r}; valid: {', '.join(known) or '(none)'}")
         default = known[key].default
         if not type_matches(value, default):
             raise UsageError(f"tuner {name!r}: parameter {key} must be {type(default).__name__}, got {value!r}")
-    if hasattr(cls, "check_params"):  # the values against the tuner's declared ranges
-        cls.check_params(params)
+    cls.check_params(params)  # the values against the tuner's declared ranges
     try:
         return cls(**params)
     except (TypeError, ValueError) as exc:

@@ -117,9 +117,31 @@ class WithoutInit(_Sampler):
     n = 5
 
 
-def test_a_tuner_without_init_has_no_parameters_and_passes_check_tuner():
-    assert WithoutInit.parameters() == {} and WithoutInit().get_params() == {} and repr(WithoutInit()) == "WithoutInit()"
-    check_tuner(WithoutInit)
+class Bare(Tuner):
+    """Subclasses Tuner directly and writes no constructor (its ``__init__`` is ``object.__init__``)."""
+
+    name = "bare"
+
+    def tune(self, problem, rng):
+        problem.evaluate(rng.uniform(*problem.bounds, size=(1, problem.dim)))
+        return problem.result()
+
+
+@pytest.mark.parametrize("cls", [WithoutInit, Bare])
+def test_a_tuner_without_init_has_no_parameters_and_passes_check_tuner(cls):
+    assert cls.__init__ is object.__init__
+    assert cls.parameters() == {} and cls().get_params() == {} and repr(cls()) == f"{cls.__name__}()"
+    assert cls.parameters_text() == ""
+    check_tuner(cls)
+
+
+def test_make_tuner_takes_a_tuner_without_init_and_refuses_any_parameter_for_it(monkeypatch):
+    from bench.errors import UsageError
+
+    monkeypatch.setattr(registry, "lookup", lambda kind, name: Bare)
+    assert registry.make_tuner("bare").get_params() == {}
+    with pytest.raises(UsageError, match=r"tuner 'bare' has no parameter 'args'; valid: \(none\)"):
+        registry.make_tuner("bare", args=1)
 
 
 def test_check_tuner_raises_the_first_failure_naming_its_check():

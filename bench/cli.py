@@ -179,10 +179,10 @@ def cmd_evaluate(args) -> int:
     from bench.registry import make_plant
 
     controller = controller_from_args(args)
-    plant = make_plant(args.plant)
-    inst = plant.instance()
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
+    plant = make_plant(args.plant)
+    inst = plant.instance()
     try:
         record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario)
     except ValueError as exc:  # e.g. a dt that does not divide the plant's delay
@@ -248,15 +248,25 @@ def split_specs(text: str) -> list[str]:
     return specs
 
 
-def cmd_run(args) -> int:
+def check_run_flags(args) -> None:
+    """Every combination of ``run``'s flags, checked before the experiment is parsed or any folder touched."""
     from pathlib import Path
 
-    from bench.runner import run_experiment
+    from bench.execution import check_backend
 
     if args.resume and args.force:
         raise UsageError(f"--resume {args.resume} continues that run; it cannot go with --force")
     if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
         raise UsageError(f"--resume {args.resume} continues the run in that folder; it cannot go with --out {args.out}")
+    check_backend(args.backend, args.scheduler)
+
+
+def cmd_run(args) -> int:
+    from pathlib import Path
+
+    from bench.runner import run_experiment
+
+    check_run_flags(args)
     exp = experiment_from_args(args)
     if args.resume:
         out = Path(args.resume)

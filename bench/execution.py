@@ -216,6 +216,22 @@ def quiet_loggers(*names: str):
             logger.setLevel(level)
 
 
+BACKENDS = ("loky", "dask")
+
+
+def check_backend(backend: str, scheduler: str | None) -> None:
+    """A one-line UsageError for an unknown backend, a ``scheduler`` without the Dask backend or a malformed address.
+
+    Cheap and import-free, so a run checks it before it parses the experiment or touches a folder.
+    """
+    if backend not in BACKENDS:
+        raise UsageError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if scheduler is not None:
+        if backend != "dask":
+            raise UsageError("--scheduler goes with --backend dask")
+        check_scheduler_address(scheduler)
+
+
 def check_scheduler_address(address: str) -> None:
     """A one-line UsageError unless ``address`` is ``[tcp|tls|inproc|ucx]://HOST:PORT`` or ``HOST:PORT``."""
     scheme, sep, rest = address.rpartition("://")

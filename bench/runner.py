@@ -42,7 +42,6 @@ BOUNDARY_TOLERANCE = 1e-3
 TIMING_COLUMNS = ("wall_time_s", "sim_time_s")
 # experiment fields that say how to run, not what: a resumed run may change them
 EXECUTION_FIELDS = {"n_jobs", "case_timeout"}
-BACKENDS = ("loky", "dask")
 # the parameter columns of runs.parquet: the union of every controller family's, in order
 CONTROLLER_COLUMNS = tuple(dict.fromkeys(p for params in CONTROLLER_PARAMS.values() for p in params))
 
@@ -290,10 +289,7 @@ def run_experiment(
 
     from bench import execution
 
-    if backend not in BACKENDS:
-        raise UsageError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    if backend == "loky" and scheduler:
-        raise UsageError("--scheduler goes with --backend dask")
+    execution.check_backend(backend, scheduler)
     if exp.case_timeout is None:
         exp = exp.model_copy(update={"case_timeout": default_case_timeout(exp.budget, exp.robustness_samples)})
     n_jobs = execution.local_jobs(exp.n_jobs) if backend == "loky" else exp.n_jobs

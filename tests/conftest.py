@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -24,6 +27,29 @@ def reference_cache(tmp_path_factory):
         path = tmp_path_factory.mktemp("tunebench-cache")
         mp.setenv("TUNEBENCH_CACHE", str(path))
         yield path
+
+
+ROOT = Path(__file__).resolve().parents[1]
+# folders whose entries a test may not add to: the tree, the run folders' default home and the packages
+WATCHED = ("", "results", "bench", "tuners", "plants", "tests")
+# what Python, pytest, hypothesis and the install write there by design (all in .gitignore)
+BY_DESIGN = {"__pycache__", ".pytest_cache", ".hypothesis", ".venv", "build", "tunebench.egg-info"}
+
+
+def tree_entries() -> set[str]:
+    """The entries of the watched folders, but the caches and build products."""
+    return {f"{folder}/{name}" for folder in WATCHED if (ROOT / folder).is_dir()
+            for name in os.listdir(ROOT / folder) if name not in BY_DESIGN}  # fmt: skip
+
+
+@pytest.fixture(autouse=True)
+def leaves_the_tree_alone():
+    """A test writes into temporary folders only: a file it leaves in the working tree fails it."""
+    before = tree_entries()
+    yield
+    left = sorted(tree_entries() - before)
+    if left:
+        pytest.fail(f"the test left {left} in the working tree; write into tmp_path instead", pytrace=False)
 
 
 @pytest.fixture

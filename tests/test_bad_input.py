@@ -47,8 +47,51 @@ def assert_one_line(code, err, *words):
     (["evaluate", "--plant", "stepper", "--kp", "inf", "--ki", "1"], ["--kp", "finite"]),
     (["report", "/nonexistent/folder"], ["no runs.parquet"]),
 ])  # fmt: skip
-def test_bad_flags(capsys, argv, words):
+def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a check that came too late would write its results/ here, not into the tree
     assert_one_line(*run(capsys, *argv)[::2], *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--scheduler", "tcp://127.0.0.1:1"], ["--scheduler goes with --backend dask"]),
+    (["--backend", "loky", "--scheduler", "tcp://127.0.0.1:1"], ["--scheduler goes with --backend dask"]),
+    (["--backend", "dask", "--scheduler", "no-port"], ["--scheduler 'no-port'", "tcp://HOST:PORT"]),
+    (["--backend", "dask", "--scheduler", ""], ["--scheduler ''", "tcp://HOST:PORT"]),
+    (["--resume", "r", "--force"], ["--resume r", "--force"]),
+    (["--resume", "r", "--out", "elsewhere"], ["--resume r", "--out elsewhere"]),
+])  # fmt: skip
+def test_a_bad_flag_combination_is_refused_before_the_experiment_is_read(capsys, tmp_path, monkeypatch, argv, words):
+    """No config is read, no plugin imported, no kernel compiled and no folder created: here a bad plant name would come second."""
+    import bench.cli
+
+    def too_late(args):
+        raise AssertionError("the experiment was read before the flags were checked")
+
+    monkeypatch.setattr(bench.cli, "experiment_from_args", too_late)
+    monkeypatch.chdir(tmp_path)
+    assert_one_line(*run(capsys, "run", "--plants", "steper", *argv)[::2], *words)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_evaluate_checks_dt_against_horizon_before_it_builds_the_plant(capsys, monkeypatch):
+    import bench.registry
+
+    monkeypatch.setattr(bench.registry, "make_plant", lambda spec: pytest.fail("the plant was built first"))
+    assert_one_line(*run(capsys, "evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--dt", "2", "--horizon", "1")[::2],
+                    "--dt (2) must be smaller than --horizon (1)")  # fmt: skip
+
+
+def test_a_file_left_in_the_working_tree_is_seen():
+    from tests.conftest import ROOT, tree_entries
+
+    stray = ROOT / "results" / "stray-run"
+    stray.mkdir()
+    try:
+        assert "results/stray-run" in tree_entries()
+    finally:
+        stray.rmdir()
+    assert "results/stray-run" not in tree_entries()
 
 
 @pytest.mark.parametrize("text, words", [

@@ -386,7 +386,8 @@ def tune_record(args) -> dict:
     record = {"tuner": args.tuner, "params": tuner.get_params(), "plant": plant.spec, "objective": args.objective,
               "scenario": args.scenario, "seed": args.seed, "budget": args.budget, "n_evals": result.n_evals,
               "kp": None, "ki": None, "controller": None, "cost": math.inf, "status": result.status,
-              "message": result.message, "wall_time_s": result.wall_time_s, "extra": result.extra, "metrics": None}  # fmt: skip
+              "message": result.message, "traceback": result.traceback, "wall_time_s": result.wall_time_s,
+              "extra": result.extra, "metrics": None}  # fmt: skip
     if result.controller is not None:
         metrics = evaluation_record(plant.spec, inst, result.controller, horizon=None, dt=None, scenario=args.scenario)
         record.update(kp=result.controller.kp, ki=result.controller.ki, controller=result.controller.as_dict(),
@@ -416,8 +417,8 @@ def isolated_tune_record(args) -> dict:
         return answer["record"]
     return {"tuner": args.tuner, "params": None, "plant": args.plant, "objective": args.objective, "scenario": args.scenario,
             "seed": args.seed, "budget": args.budget, "n_evals": 0, "kp": None, "ki": None, "controller": None,
-            "cost": math.inf, "status": "error", "message": out.message, "wall_time_s": None, "extra": {},
-            "metrics": None}  # fmt: skip
+            "cost": math.inf, "status": "error", "message": out.message, "traceback": out.traceback, "wall_time_s": None,
+            "extra": {}, "metrics": None}  # fmt: skip
 
 
 def cmd_tune(args) -> int:
@@ -426,7 +427,9 @@ def cmd_tune(args) -> int:
     if args.json:
         print(json.dumps(record, default=json_plain))
     else:
-        print_record({k: v for k, v in record.items() if k not in ("params", "controller", "extra", "metrics")})
+        print_record({k: v for k, v in record.items() if k not in ("params", "controller", "extra", "metrics", "traceback")})
+        if record["traceback"]:
+            print(record["traceback"])
         if record["metrics"]:
             print("metrics:")
             shown = ("plant", "scenario", "controller", *record["controller"])  # already in the record above

@@ -332,7 +332,8 @@ class TuneResult:
     """What a tuner hands back: its controller and how it got there.
 
     ``status`` is ``"ok"``, ``"not-applicable"`` (``message`` says why) or
-    ``"error"`` (``message`` holds the exception).
+    ``"error"`` (``message`` holds the exception, ``traceback`` the last frames
+    of its traceback when it was raised).
     """
 
     controller: Controller | None
@@ -344,6 +345,7 @@ class TuneResult:
     message: str = ""
     sim_time_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
+    traceback: str = ""
 
 
 class Tuner(ABC):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import gc
+import json
 import os
 import pickle
 import select
@@ -38,11 +39,34 @@ _PR_SET_PDEATHSIG = 1
 _RAISED = 70
 
 
+# how many of a traceback's innermost frames an error row keeps
+TRACEBACK_FRAMES = 5
+
+
 @dataclass(frozen=True)
 class ChildFailure:
-    """The child returned no result: ``message`` says why (a signal, an exit code, a timeout, an exception)."""
+    """The child returned no result: ``message`` says why (a signal, an exit code, a timeout, an exception).
+
+    ``traceback`` holds the last frames of the exception's traceback (see :func:`traceback_tail`), else ''.
+    """
 
     message: str
+    traceback: str = ""
+
+
+def traceback_tail(exc: BaseException, frames: int = TRACEBACK_FRAMES) -> str:
+    """The innermost ``frames`` frames of ``exc``'s traceback and its last line, as Python prints them."""
+    return "".join(traceback.format_exception(exc, limit=-frames, chain=False)).rstrip("\n")
+
+
+def _exception_body(exc: BaseException) -> bytes:
+    """What a child sends for an exception: its one-line message and its traceback's tail."""
+    return json.dumps({"message": f"{type(exc).__name__}: {exc}", "traceback": traceback_tail(exc)}).encode()
+
+
+def _exception_failure(body: bytes) -> ChildFailure:
+    answer = json.loads(body.decode(errors="replace"))
+    return ChildFailure(answer["message"], answer["traceback"])
 
 
 def call_in_child(fn: Callable[..., bytes], *args, timeout: float | None) -> bytes | ChildFailure:
@@ -96,7 +120,7 @@ def _decode(data: bytes, status: int) -> bytes | ChildFailure:
             if kind == b"R" and status == 0:
                 return body
             if kind == b"X":
-                return ChildFailure(body.decode(errors="replace"))
+                return _exception_failure(body)
     if os.WIFSIGNALED(status):
         number = os.WTERMSIG(status)
         try:
@@ -154,7 +178,7 @@ def _child_main(write_end: int, supervisor: int, fn, args, mask) -> None:
         try:
             kind, body = b"R", fn(*args)
         except BaseException as exc:  # noqa: BLE001 - everything the callable raises is reported
-            kind, body, code = b"X", f"{type(exc).__name__}: {exc}".encode(), _RAISED
+            kind, body, code = b"X", _exception_body(exc), _RAISED
         _write_all(write_end, _HEADER.pack(kind, len(body)) + body)
     except BaseException:  # noqa: BLE001 - the child must never return into the supervisor's code
         code = _RAISED
@@ -223,7 +247,7 @@ class CaseServer:
         if answer is None:  # the child died: its exit status says how
             return _decode(b"", self.close(kill=False))
         kind, body = answer
-        return body if kind == b"R" else ChildFailure(body.decode(errors="replace"))
+        return body if kind == b"R" else _exception_failure(body)
 
     def close(self, *, kill: bool = True) -> int:
         """Stop the child (at once with ``kill``, else when it sees its input closed); returns its wait status."""
@@ -276,7 +300,7 @@ def _serve(requests: int, answers: int, supervisor: int, mask) -> None:
                 with preserved_global_state():
                     kind, body = b"R", fn(*args)
             except BaseException as exc:  # noqa: BLE001 - everything the callable raises is reported
-                kind, body = b"X", f"{type(exc).__name__}: {exc}".encode()
+                kind, body = b"X", _exception_body(exc)
             _flush_streams()
             _write_all(answers, _HEADER.pack(kind, len(body)) + body, close=False)
     except BaseException:  # noqa: BLE001 - the child must never return into the supervisor's code

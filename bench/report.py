@@ -756,6 +756,13 @@ def section_failures(doc: Doc, runs: pd.DataFrame) -> None:
             {"tuner": t, "plant": p, "objective": o, "cases": len(s), "seeds": " ".join(map(str, sorted(s))), "message": m}
             for (t, p, o, m), s in g
         ]))  # fmt: skip
+        # the innermost frames of each distinct failure, once (rows stored before the column existed have none)
+        tracebacks = err.assign(traceback=err.get("traceback", pd.Series("", index=err.index)).fillna(""))
+        for (t, p, o, m), frames in tracebacks.groupby(["tuner", "plant", "objective", "message"], sort=False)["traceback"]:
+            shown = next((text for text in frames if text), "")
+            if shown:
+                doc.p(f"{t} on {p} ({o}), {m}; where it was raised:")
+                doc.code(shown)
     if len(na):
         pairs = na.groupby(["tuner", "plant"], sort=False)["message"].first()
         doc.p("Not applicable (the rule's premise does not hold; not a failure):")

@@ -28,6 +28,7 @@ from bench import atomic, run_folder, seeding
 from bench.config import Experiment, default_case_timeout
 from bench.contracts import CONTROLLER_PARAMS
 from bench.errors import NotRepresentable, RunAborted, UsageError
+from bench.isolation import traceback_tail
 from bench.margins import MARGINS, margin_record
 from bench.metrics import METRICS, evaluate_controller
 from bench.problems import OBJECTIVES, Problem
@@ -100,7 +101,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
         warm_kernels(inst, tuner.controller, exp.scenario)  # keep numba's first-call loading out of the timing
         result = run_tuner(tuner, problem, seeding.tuner_rng(exp.root_seed, case.seed, case.plant, case.objective, case.tuner))
     except (Exception, SystemExit, KeyboardInterrupt) as exc:  # noqa: BLE001 - a case that cannot even be set up is an error row
-        row.update(error_record(f"{type(exc).__name__}: {exc}"))
+        row.update(error_record(f"{type(exc).__name__}: {exc}", traceback_tail(exc)))
         return row, np.empty(0)
     row.update(controller_record(result.controller, problem.controller))
     if result.controller is not None:
@@ -119,7 +120,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     row.update(metrics)
     row["cost"] = metrics[case.objective.upper()]
     row.update(n_evals=result.n_evals, wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
-               status=result.status, message=result.message)  # fmt: skip
+               status=result.status, message=result.message, traceback=result.traceback)  # fmt: skip
     return row, result.history
 
 
@@ -145,11 +146,11 @@ def controller_record(controller, kind: str) -> dict:
     return record
 
 
-def error_record(message: str) -> dict:
-    """The columns of a case that failed before its tuner ran."""
+def error_record(message: str, traceback: str = "") -> dict:
+    """The columns of a case that failed before its tuner ran (``traceback``: the last frames of the exception's)."""
     return {**controller_record(None, ""), "cost": math.inf, **dict.fromkeys(METRICS, math.inf), **dict.fromkeys(MARGINS),
             "stable": False, "on_boundary": False, "n_evals": 0, "wall_time_s": 0.0, "sim_time_s": 0.0,
-            "status": "error", "message": message}  # fmt: skip
+            "status": "error", "message": message, "traceback": traceback}  # fmt: skip
 
 
 def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:

@@ -9,7 +9,7 @@ import numpy as np
 
 from bench.contracts import TuneResult, Tuner
 from bench.errors import NotApplicable
-from bench.isolation import preserved_global_state
+from bench.isolation import preserved_global_state, traceback_tail
 from bench.problems import BOX_TOLERANCE, Problem
 
 
@@ -31,12 +31,12 @@ def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneR
     except NotApplicable as exc:
         result = failed(problem, "not-applicable", str(exc))
     except (Exception, SystemExit, KeyboardInterrupt) as exc:  # noqa: BLE001 - a plugin's failure (even an exit) is an error row
-        result = failed(problem, "error", f"{type(exc).__name__}: {exc}")
+        result = failed(problem, "error", f"{type(exc).__name__}: {exc}", traceback_tail(exc))
     result.wall_time_s = time.perf_counter() - start
     return result
 
 
-def failed(problem: Problem, status: str, message: str) -> TuneResult:
+def failed(problem: Problem, status: str, message: str, traceback: str = "") -> TuneResult:
     """A result with no controller."""
     return TuneResult(
         controller=None,
@@ -46,6 +46,7 @@ def failed(problem: Problem, status: str, message: str) -> TuneResult:
         status=status,
         message=message,
         sim_time_s=problem.sim_time_s,
+        traceback=traceback,
     )
 
 

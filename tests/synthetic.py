@@ -47,7 +47,7 @@ def make_runs(
     return pd.DataFrame(runs), pd.DataFrame(history)
 
 
-def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="ok", message="", controller="pi"):
+def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="ok", message="", controller="pi", traceback=""):
     """One runs.parquet row; metrics follow the cost (``inf`` everywhere when it is infinite)."""
     stable = math.isfinite(cost) and status == "ok"
     m = {name: (cost * (j + 1) if stable else math.inf) for j, name in enumerate(METRIC_NAMES)}
@@ -58,7 +58,7 @@ def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="o
         "ke": 1.0 if controller == "fuzzy-pi" else math.nan, "kec": 1.0 if controller == "fuzzy-pi" else math.nan,
         "cost": cost if status == "ok" else math.inf, **m, "stable": stable,
         "n_evals": budget if status == "ok" else 0, "budget": budget, "wall_time_s": 0.5, "sim_time_s": 0.25,
-        "status": status, "message": message, "on_boundary": False,
+        "status": status, "message": message, "traceback": traceback, "on_boundary": False,
     }  # fmt: skip
 
 

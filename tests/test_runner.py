@@ -19,7 +19,10 @@ class Exploding(Tuner):
         self.fuse = fuse
     def tune(self, problem, rng):
         problem.evaluate([[1.0, 1.0]])
-        raise RuntimeError("boom")
+        light(self.fuse)
+
+def light(fuse):
+    raise RuntimeError("boom")
 '''
 
 
@@ -86,6 +89,11 @@ def test_a_failing_plugin_becomes_error_rows_and_the_rest_completes(tmp_path, no
     bad = runs[runs.tuner == "exploding"]
     assert len(bad) == 6 and (bad["status"] == "error").all()
     assert bad["message"].str.contains("RuntimeError: boom").all()
+    # the traceback's innermost frames: where in the plugin it raised, and what
+    for text in bad["traceback"]:
+        assert text.startswith("Traceback (most recent call last):") and text.endswith("RuntimeError: boom")
+        assert "in light" in text and 'raise RuntimeError("boom")' in text and "in tune" in text
+    assert (runs[runs.tuner == "hand-pi"]["traceback"] == "").all()
     assert np.isinf(bad["cost"]).all() and (bad["n_evals"] == 1).all()
     assert (runs[runs.tuner == "hand-pi"]["status"] == "ok").all()
 
@@ -197,6 +205,49 @@ def test_a_run_in_which_every_case_failed_still_reports(tmp_path, install_plugin
     out = run_experiment(small_experiment(tuners=["exploding"], plants=["stepper"], seeds=2), tmp_path / "run", quiet=True)
     report = (out / "report.md").read_text()
     assert "RuntimeError: boom" in report
+    failures = report[report.index("## Failures"):]
+    assert 'raise RuntimeError("boom")' in failures and "in light" in failures
+
+
+def test_a_case_that_cannot_be_set_up_keeps_its_traceback():
+    from bench.runner import Case, run_case
+
+    row, history = run_case(Case("hand-pi", "no-such-plant", "itse", 0), small_experiment())
+    assert row["status"] == "error" and row["message"].startswith("UsageError: unknown plant 'no-such-plant'")
+    assert "in make_plant" in row["traceback"] and row["traceback"].endswith(row["message"]) and len(history) == 0
+
+
+def test_an_error_row_keeps_only_the_last_frames():
+    from bench.isolation import traceback_tail
+
+    def deep(n):
+        if n == 0:
+            raise ValueError("at the bottom")
+        deep(n - 1)
+
+    try:
+        deep(10)
+    except ValueError as exc:
+        text = traceback_tail(exc, frames=3)
+    assert text.count("\n  File ") == 3 and text.count("in deep") == 3 and "test_an_error_row" not in text
+    assert text.endswith('raise ValueError("at the bottom")\nValueError: at the bottom')
+
+
+def fails():
+    raise KeyError("lost")
+
+
+def test_an_exception_in_a_child_comes_back_with_its_traceback():
+    from bench.isolation import CaseServer, ChildFailure, call_in_child
+
+    server = CaseServer()
+    try:
+        answers = [call_in_child(fails, timeout=30), server.call(fails, timeout=30)]
+    finally:
+        server.close()
+    for out in answers:
+        assert isinstance(out, ChildFailure) and out.message == "KeyError: 'lost'"
+        assert "in fails" in out.traceback and out.traceback.endswith("KeyError: 'lost'")
 
 
 def test_robustness_columns_re_evaluate_on_perturbed_plants(tmp_path, no_report):
@@ -206,3 +257,16 @@ def test_robustness_columns_re_evaluate_on_perturbed_plants(tmp_path, no_report)
     # hand gains are fixed; different seeds draw different perturbed plants
     assert runs["cost_mean_perturbed"].nunique() == 2
     assert not np.allclose(runs["cost_mean_perturbed"], runs["cost"], rtol=1e-3)
+
+
+def test_tune_of_a_failing_tuner_reports_its_traceback(install_plugin, capsys):
+    import json
+
+    from bench.cli import main
+
+    install_plugin("tunebench_exploding", FAILING_PLUGIN, {"tunebench.tuners": {"exploding": "tunebench_exploding:Exploding"}})
+    assert main(["tune", "--tuner", "exploding", "--plant", "stepper", "--budget", "5", "--json"]) == 1
+    record = json.loads(capsys.readouterr().out)
+    assert record["message"] == "RuntimeError: boom" and "in light" in record["traceback"]
+    assert main(["tune", "--tuner", "exploding", "--plant", "stepper", "--budget", "5"]) == 1
+    assert 'raise RuntimeError("boom")' in capsys.readouterr().out

@@ -152,8 +152,8 @@ def paper_schedule() -> GainSchedule:
     return tabulate(*SCHEDULE_SHAPE)
 
 
-def lookup(schedule: GainSchedule, E, EC) -> tuple[np.ndarray, np.ndarray]:
-    """``(kp, ki)`` looked up in ``schedule`` at ``(E, EC)`` by the engine's own bilinear kernel."""
+def scheduled_multipliers(schedule: GainSchedule, E, EC) -> tuple[np.ndarray, np.ndarray]:
+    """The gain multipliers ``(kp, ki)`` read from ``schedule`` at ``(E, EC)`` by the engine's own bilinear kernel."""
     from bench.engine import schedule_arrays
 
     _, geometry, Tp, Ti = schedule_arrays(schedule)

@@ -39,7 +39,7 @@ ITSE = engine.INTEGRALS.index("ITSE")
 
 
 @dataclass(frozen=True)
-class Case:
+class TimedCase:
     """One timed configuration: plant spec, controller, batch, and its targets."""
 
     name: str
@@ -54,12 +54,12 @@ class Case:
 
 
 CASES = (
-    Case("lti-single", "stepper", "pi", 1, "python-control step_response", STEPPER_DT, max_us_per_call=150.0),
-    Case("lti-batch64", "stepper", "pi", 64, "python-control step_response", STEPPER_DT, max_ns=8.0, min_speedup=300.0),
-    Case("lti-batch1024", "stepper", "pi", 1024, "python-control step_response", STEPPER_DT),
-    Case("delay-batch64", "ah-fotd:T=1", "pi", 64, "numpy loop", max_ns=10.0),
-    Case("fuzzy-batch64", "stepper", "fuzzy-pi", 64, "numpy loop", STEPPER_DT, max_ns=30.0),
-    Case("grinding-batch64", "grinding", "pi", 64, "numpy loop", max_ns=30.0),
+    TimedCase("lti-single", "stepper", "pi", 1, "python-control step_response", STEPPER_DT, max_us_per_call=150.0),
+    TimedCase("lti-batch64", "stepper", "pi", 64, "python-control step_response", STEPPER_DT, max_ns=8.0, min_speedup=300.0),
+    TimedCase("lti-batch1024", "stepper", "pi", 1024, "python-control step_response", STEPPER_DT),
+    TimedCase("delay-batch64", "ah-fotd:T=1", "pi", 64, "numpy loop", max_ns=10.0),
+    TimedCase("fuzzy-batch64", "stepper", "fuzzy-pi", 64, "numpy loop", STEPPER_DT, max_ns=30.0),
+    TimedCase("grinding-batch64", "grinding", "pi", 64, "numpy loop", max_ns=30.0),
 )
 
 
@@ -262,7 +262,7 @@ BASELINES = {
 # --------------------------------------------------------------------------- measurement
 
 
-def run_case(case: Case, repeats: int, baseline_candidates: int) -> dict:
+def time_case(case: TimedCase, repeats: int, baseline_candidates: int) -> dict:
     """Time one case and its baseline; the row of the table (and of ``--json``)."""
     inst = make_plant(case.plant).instance()
     dt = inst.dt if case.dt is None else case.dt
@@ -282,11 +282,11 @@ def run_case(case: Case, repeats: int, baseline_candidates: int) -> dict:
         "baseline": case.baseline, "baseline_us_per_candidate": base * 1e6, "speedup": base / ours,
         "max_rel_err": float(np.max(np.abs(itse - reference) / np.abs(reference))),
     }  # fmt: skip
-    row["target"], row["met"] = verdict(case, row)
+    row["target"], row["met"] = target_check(case, row)
     return row
 
 
-def verdict(case: Case, row: dict) -> tuple[str, bool]:
+def target_check(case: TimedCase, row: dict) -> tuple[str, bool]:
     """The case's targets in words, and whether this row meets them (ITSE to 1e-6 always)."""
     checks = [("ITSE rel err <= 1e-6", row["max_rel_err"] <= 1e-6)]
     if case.max_ns is not None:
@@ -346,7 +346,7 @@ def compile_times(cold: bool) -> tuple[dict[str, float] | None, dict[str, float]
 def main(*, json_out: bool = False, quick: bool = False) -> int:
     """Run every case and print the table (or a JSON list of rows); a missed target is marked, not an error."""
     repeats, baseline_candidates = (3, 1) if quick else (15, 3)
-    rows = [run_case(case, repeats, baseline_candidates) for case in CASES]
+    rows = [time_case(case, repeats, baseline_candidates) for case in CASES]
     compiled, cached = compile_times(cold=not quick)
     for row in rows:
         row["compile_s"] = None if compiled is None else compiled[row["case"]]

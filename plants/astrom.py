@@ -55,7 +55,7 @@ the delay. Shared conventions, all derived from that description:
   from 0.01 to 100. Every value in range gives a working instance, hand gains
   and margins (a test sweeps the ends of each range).
 * **Uncertainty** -- ``instance(rng)`` scales the gain and every time constant
-  (each lag, ``a``, ``1/w0``) independently by ``1 + SPREAD u`` with ``u``
+  (each lag, ``a``, ``1/w0``) independently by ``1 + UNIFORM_SPREAD u`` with ``u``
   uniform on [-1, 1]; the delay and the damping stay nominal. Hand gains, box,
   window and time scale always come from the nominal model (the tuner does not
   know the perturbation).
@@ -72,8 +72,9 @@ import numpy as np
 from bench.contracts import Plant, PlantInstance, Range
 from bench.lti import controllable_form
 
-# relative half-width of the uniform perturbation of the gain and of each time constant
-SPREAD = 0.10
+# relative half-width of the uniform perturbation of the gain and of each time constant (one value for
+# all of them; the SPREAD of the other plants maps each parameter to its own)
+UNIFORM_SPREAD = 0.10
 MS_TARGET = 2.0
 HORIZON_FACTOR = 12.0
 TARGET_SAMPLES = 2000
@@ -131,10 +132,10 @@ class Factored:
         return kc, kc / ti
 
     def perturbed(self, rng: np.random.Generator) -> Factored:
-        """Gain and every time constant scaled independently within :data:`SPREAD`."""
+        """Gain and every time constant scaled independently within :data:`UNIFORM_SPREAD`."""
 
         def scale() -> float:
-            return 1.0 + SPREAD * rng.uniform(-1.0, 1.0)
+            return 1.0 + UNIFORM_SPREAD * rng.uniform(-1.0, 1.0)
 
         resonance = None if self.resonance is None else (self.resonance[0] / scale(), self.resonance[1])
         return replace(self, gain=self.gain * scale(), lags=tuple(T * scale() for T in self.lags),
@@ -197,7 +198,7 @@ class AstromFamily(Plant):
         raise NotImplementedError
 
     def instance(self, rng: np.random.Generator | None = None) -> PlantInstance:
-        """The nominal model, or one with gain and time constants drawn within :data:`SPREAD`."""
+        """The nominal model, or one with gain and time constants drawn within :data:`UNIFORM_SPREAD`."""
         nominal = self.model()
         plan = design(nominal)
         model = nominal if rng is None else nominal.perturbed(rng)

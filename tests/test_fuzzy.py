@@ -97,7 +97,7 @@ def test_lookup_matches_direct_inference():
     rng = np.random.default_rng(3)
     E, EC = rng.uniform(-3.2, 3.2, 20000), rng.uniform(-1.1, 1.1, 20000)
     kp, ki = fuzzy.infer(E, EC)
-    lp, li = fuzzy.lookup(schedule, E, EC)
+    lp, li = fuzzy.scheduled_multipliers(schedule, E, EC)
     # measured on 200,000 points: 0.013 (kp), 0.034 (ki), at the cusp of ki around Z/Z
     assert np.abs(lp - kp).max() < 0.02
     assert np.abs(li - ki).max() < 0.05
@@ -105,7 +105,7 @@ def test_lookup_matches_direct_inference():
     # at the knots the lookup is the inference itself
     n_e, n_ec = schedule.kp_table.shape
     i, j = rng.integers(n_e, size=50), rng.integers(n_ec, size=50)
-    knots = fuzzy.lookup(schedule, -3 + 6 * i / (n_e - 1), -1 + 2 * j / (n_ec - 1))
+    knots = fuzzy.scheduled_multipliers(schedule, -3 + 6 * i / (n_e - 1), -1 + 2 * j / (n_ec - 1))
     np.testing.assert_allclose(knots[0], schedule.kp_table[i, j], atol=1e-12)
     np.testing.assert_allclose(knots[1], schedule.ki_table[i, j], atol=1e-12)
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-METRIC_NAMES = ("ISE", "IAE", "ITAE", "ITSE", "overshoot_pct", "rise_time", "settling_time",
-                "steady_state_error", "peak_u")  # fmt: skip
+from bench.margins import MARGINS
+from bench.metrics import METRICS as METRIC_NAMES
 
 
 def make_runs(
@@ -48,10 +48,18 @@ def make_runs(
 
 
 def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="ok", message="", controller="pi", traceback=""):
-    """One runs.parquet row; metrics follow the cost (``inf`` everywhere when it is infinite)."""
+    """One runs.parquet row; metrics follow the cost (``inf`` everywhere when it is infinite).
+
+    The margins are those of a stable fixed PI, a phase margin falling and a peak sensitivity rising with the
+    seed; a scheduled or failed controller has none, as in the runner's rows.
+    """
     stable = math.isfinite(cost) and status == "ok"
     m = {name: (cost * (j + 1) if stable else math.inf) for j, name in enumerate(METRIC_NAMES)}
     m[objective.upper()] = cost if stable else math.inf
+    if stable and controller == "pi":
+        m |= dict(zip(MARGINS, (4.0, 60.0 - seed, 1.2 + 0.05 * seed)))
+    else:
+        m |= dict.fromkeys(MARGINS)
     return {
         "tuner": tuner, "plant": plant, "seed": int(seed), "objective": objective, "scenario": scenario,
         "tuner_params": json.dumps({}), "controller": controller, "kp": 1.0 + seed, "ki": 2.0,

@@ -10,13 +10,13 @@ from bench.problems import Problem
 from bench.registry import make_tuner
 from bench.tuning import run_tuner
 
-# The issue's rule tables as numbers: centroid of each output set on [0, 6].
+# The README's rule tables ("The fuzzy PI"), written out again, as numbers: centroid of each output set on [0, 6].
 # Interior triangles have their centre as centroid; VS and VB are cut in half by
 # the universe, a right triangle whose centroid is a third of the way from its
 # vertical side: VS -> 1/3, VB -> 6 - 1/3.
 SET_CENTROID = {"VS": 1 / 3, "S": 1.0, "MS": 2.0, "M": 3.0, "MB": 4.0, "B": 5.0, "VB": 17 / 3}
-ISSUE_KP = ["VB B MB M M MS S", "VB B MB MS MB B VB", "S MS M M MB B VB"]  # rows ec = N, Z, P
-ISSUE_KI = ["VS VS S B MB MS S", "VS S M VB M S VS", "S MS MB B S VS VS"]  # columns e = NB .. PB
+README_KP = ["VB B MB M M MS S", "VB B MB MS MB B VB", "S MS M M MB B VB"]  # rows ec = N, Z, P
+README_KI = ["VS VS S B MB MS S", "VS S M VB M S VS", "S MS MB B S VS VS"]  # columns e = NB .. PB
 
 
 def table_values(rows):
@@ -30,12 +30,12 @@ def test_zero_error_and_zero_change_fire_only_the_zz_rule():
 
 
 @pytest.mark.parametrize("j", range(3))
-def test_every_rule_centre_gives_the_centroid_of_its_issue_table_entry(j):
+def test_every_rule_centre_gives_the_centroid_of_its_readme_table_entry(j):
     E = fuzzy.E_CENTRES
     EC = np.full(7, fuzzy.EC_CENTRES[j])
     kp, ki = fuzzy.infer(E, EC)
-    np.testing.assert_allclose(kp, table_values(ISSUE_KP)[j], atol=1e-12)
-    np.testing.assert_allclose(ki, table_values(ISSUE_KI)[j], atol=1e-12)
+    np.testing.assert_allclose(kp, table_values(README_KP)[j], atol=1e-12)
+    np.testing.assert_allclose(ki, table_values(README_KI)[j], atol=1e-12)
 
 
 def test_two_rules_at_half_strength_by_hand():
@@ -133,7 +133,7 @@ def test_scikit_fuzzy_agrees():
         for name, c in zip(fuzzy.OUT_SETS, fuzzy.OUT_CENTRES):
             out[name] = fz.trimf(out.universe, [c - 1, c, c + 1])
     rules = [
-        ctrl.Rule(e[a] & ec[b], (outs["kp"][ISSUE_KP[j].split()[i]], outs["ki"][ISSUE_KI[j].split()[i]]))
+        ctrl.Rule(e[a] & ec[b], (outs["kp"][README_KP[j].split()[i]], outs["ki"][README_KI[j].split()[i]]))
         for j, b in enumerate(fuzzy.EC_SETS)
         for i, a in enumerate(fuzzy.E_SETS)
     ]

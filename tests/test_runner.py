@@ -78,8 +78,35 @@ def test_a_case_depends_only_on_its_key():
     c = seeding.tuner_rng(0, 4, "stepper", "itse", "pso").random(4)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
-    # every tuner of a block tunes the same perturbed plant (common random numbers)
-    np.testing.assert_array_equal(seeding.plant_rng(0, 3, "stepper").random(3), seeding.plant_rng(0, 3, "stepper").random(3))
+
+
+PROBE_PLUGIN = '''
+import numpy as np
+from bench import Tuner, propose
+
+class Probe(Tuner):
+    """Evaluates one fixed PI, the nominal hand gains, as hand-pi does (for tests)."""
+    name = "probe"
+    stochastic = False
+    def tune(self, problem, rng):
+        return propose(problem, np.array([20.0, 40.0]))
+'''
+
+
+def test_every_tuner_of_a_block_tunes_the_same_perturbed_instance(tmp_path, no_report, install_plugin):
+    """Common random numbers: two tuners evaluating the same PI get the same cost on a block, that block's instance."""
+    from bench.contracts import Controller
+    from bench.metrics import evaluate_controller
+
+    install_plugin("tunebench_probe", PROBE_PLUGIN, {"tunebench.tuners": {"probe": "tunebench_probe:Probe"}})
+    exp = small_experiment(tuners=["hand-pi", "probe"], n_jobs=1)
+    runs = pd.read_parquet(run_experiment(exp, tmp_path / "run", quiet=True) / "runs.parquet")
+    by_tuner = runs.pivot_table(index=["plant", "seed"], columns="tuner", values="cost")
+    np.testing.assert_array_equal(by_tuner["hand-pi"], by_tuner["probe"])
+    for (plant, seed), cost in by_tuner["probe"].items():
+        inst = exp.instance(plant, seeding.plant_rng(exp.root_seed, seed, plant))
+        assert cost == evaluate_controller(inst, Controller("pi", (20.0, 40.0)))["ITSE"]
+    assert by_tuner["probe"].groupby("plant").nunique().eq(exp.seeds).all()  # each seed its own instance
 
 
 def test_a_failing_plugin_becomes_error_rows_and_the_rest_completes(tmp_path, no_report, install_plugin):
@@ -270,3 +297,14 @@ def test_tune_of_a_failing_tuner_reports_its_traceback(install_plugin, capsys):
     assert record["message"] == "RuntimeError: boom" and "in light" in record["traceback"]
     assert main(["tune", "--tuner", "exploding", "--plant", "stepper", "--budget", "5"]) == 1
     assert 'raise RuntimeError("boom")' in capsys.readouterr().out
+
+
+def test_synthetic_rows_have_exactly_the_columns_of_the_runners_rows():
+    from bench.runner import Case, run_case
+    from tests.synthetic import case_row
+
+    real, _ = run_case(Case("hand-pi", "stepper", "itse", 0), small_experiment())
+    failed, _ = run_case(Case("hand-pi", "no-such-plant", "itse", 0), small_experiment())
+    synthetic = case_row("hand-pi", "stepper", 0, "itse", "servo", 1.0, 12)
+    assert set(synthetic) == set(real) == set(failed)
+    assert {k: type(v) for k, v in synthetic.items() if v is not None} == {k: type(v) for k, v in real.items() if v is not None}

@@ -123,7 +123,7 @@ def test_latex_table_escapes_every_special_and_bolds_the_best_per_plant():
 
 def test_optional_metrics_are_summarised_when_present():
     runs, _ = make_runs(tuners=("a",), plants=("p",), seeds=range(3))
-    assert "Ms.median" not in summary_table(runs)
+    assert "Ms.median" not in summary_table(runs.drop(columns=["gain_margin", "phase_margin_deg", "Ms"]))
     runs["Ms"] = [1.2, 1.4, 1.6]
     assert summary_table(runs)["Ms.median"].iloc[0] == pytest.approx(1.4)
 

@@ -116,7 +116,7 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario) -> 
 
 def controller_names(kind: str) -> tuple[str, ...]:
     """The parameter names of controller family ``kind`` (a one-line error for an unknown one)."""
-    from bench.contracts import CONTROLLER_PARAMS
+    from bench.controllers import CONTROLLER_PARAMS
 
     if kind not in CONTROLLER_PARAMS:
         raise UsageError(f"unknown controller {kind!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
@@ -126,7 +126,7 @@ def controller_names(kind: str) -> tuple[str, ...]:
 def parse_controller(kind: str, gains: str):
     """``--controller KIND --gains NAME=VALUE,...`` as a :class:`~bench.contracts.Controller`.
 
-    The names are the family's in :data:`bench.contracts.CONTROLLER_PARAMS`, each
+    The names are the family's in :data:`bench.controllers.CONTROLLER_PARAMS`, each
     given once, every one of them; values are finite and >= 0. A family added there
     is parsed without any change here.
 

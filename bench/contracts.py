@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from bench.controllers import CONTROLLER_PARAMS
 from bench.spec import coerce_params, format_spec
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -124,15 +125,6 @@ def range_problem(ranges: dict[str, Any], key: str, value: Any) -> str | None:
 def parameter_text(defaults: dict[str, Any], ranges: dict[str, Any]) -> str:
     """``name=default (constraint)`` for each parameter, for ``tunebench list``."""
     return ", ".join(f"{k}={v!r}" + (f" ({ranges[k]})" if k in ranges else "") for k, v in defaults.items())
-
-
-# Parameter layout of each controller family: the base PI gains always come first,
-# so ``X[:, :2]`` are (kp, ki) whatever the family. ``tunebench evaluate --controller KIND --gains
-# NAME=VALUE,...`` reads these names, so a family declared here is usable from the command line.
-CONTROLLER_PARAMS: dict[str, tuple[str, ...]] = {
-    "pi": ("kp", "ki"),
-    "fuzzy-pi": ("kp", "ki", "ke", "kec"),
-}
 
 
 @dataclass(frozen=True, eq=False)
@@ -299,7 +291,7 @@ class Plant(ABC):
 
 @dataclass(frozen=True)
 class Controller:
-    """A tuned controller: a family from :data:`CONTROLLER_PARAMS` and its parameter values."""
+    """A tuned controller: a family of :mod:`bench.controllers` and its parameter values."""
 
     kind: str
     values: tuple[float, ...]

@@ -66,7 +66,8 @@ import numpy as np
 import scipy.linalg
 from numba import njit
 
-from bench.contracts import CONTROLLER_PARAMS, GainSchedule, PlantInstance, delay_in_samples
+from bench.contracts import GainSchedule, PlantInstance, delay_in_samples
+from bench.controllers import CONTROLLER_PARAMS, family
 from bench.lti import balanced
 from bench.sizes import check_memory
 
@@ -132,7 +133,7 @@ def simulate(
         (``(kp, ki)`` for ``"pi"``; ``(kp, ki, ke, kec)`` for ``"fuzzy-pi"``).
     controller : {"pi", "fuzzy-pi"}
     schedule : GainSchedule, optional
-        Gain tables of a scheduled controller; default the paper's fuzzy rule base.
+        Gain tables of a scheduled controller; default the family's (:mod:`bench.controllers`).
     horizon, dt : float, optional
         Window and sample time; default the instance's.
     scenario : {"servo", "load"}
@@ -165,10 +166,8 @@ def simulate(
     check_memory("a simulation grid", horizon / dt + 1.0, "samples", 8.0 * (3 + (2 * len(X) if store else 0)),
                  "use a larger dt or a shorter horizon")  # fmt: skip
     n_samples = int(round(horizon / dt)) + 1
-    if controller == "fuzzy-pi" and schedule is None:
-        from bench.fuzzy import paper_schedule
-
-        schedule = paper_schedule()
+    if schedule is None:
+        schedule = family(controller).default_schedule()
     if not inst.is_lti:
         return inst.nonlinear.simulate(X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
     if controller == "pi" and math.isinf(inst.u_limit):

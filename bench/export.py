@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from bench import atomic
-from bench.contracts import CONTROLLER_PARAMS
+from bench.controllers import CONTROLLER_PARAMS
 from bench.errors import UsageError
 from bench.figures import slug
 

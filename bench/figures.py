@@ -22,7 +22,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from bench import atomic
-from bench.contracts import CONTROLLER_PARAMS
+from bench.controllers import CONTROLLER_PARAMS
 from bench.summary import quantile
 
 matplotlib.use("Agg")

@@ -8,7 +8,8 @@ import time
 
 import numpy as np
 
-from bench.contracts import CONTROLLER_PARAMS, Controller, GainSchedule, PlantInstance, TuneResult
+from bench.contracts import Controller, GainSchedule, PlantInstance, TuneResult
+from bench.controllers import CONTROLLER_PARAMS, family
 from bench.engine import INTEGRALS, SCENARIOS, simulate
 from bench.errors import BudgetExceeded, UsageError
 
@@ -35,12 +36,12 @@ class Problem:
     budget : int
         Maximum number of candidate evaluations; :meth:`evaluate` refuses to go past it.
     bounds : (array_like, array_like), optional
-        Search box ``(lo, hi)``; default the instance's PI box.
+        Search box ``(lo, hi)``; default the family's (the instance's PI box for a PI).
     controller : {"pi", "fuzzy-pi"}
         Family of the candidates; rows of ``X`` follow ``CONTROLLER_PARAMS[controller]``.
     scenario : {"servo", "load"}
     schedule : GainSchedule, optional
-        Gain tables for a scheduled controller (default: the paper's fuzzy rule base).
+        Gain tables for a scheduled controller (default: the family's, see :mod:`bench.controllers`).
 
     Examples
     --------
@@ -73,7 +74,7 @@ class Problem:
         self._controller = controller
         self._scenario = scenario
         self._schedule = schedule
-        lo, hi = instance.bounds if bounds is None else bounds
+        lo, hi = family(controller).default_box(instance) if bounds is None else bounds
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
         if lo.shape != (self.dim,) or hi.shape != (self.dim,):
             raise UsageError(f"a {controller} search box needs {self.dim} bounds per side, got {lo.shape} and {hi.shape}")

@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from bench import atomic, figures, stats
-from bench.contracts import CONTROLLER_PARAMS
+from bench.controllers import CONTROLLER_PARAMS
 from bench.errors import UsageError
 from bench.reference import BEAT_TOLERANCE
 from bench.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table

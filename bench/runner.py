@@ -26,7 +26,7 @@ import pandas as pd
 
 from bench import atomic, run_folder, seeding
 from bench.config import Experiment, default_case_timeout
-from bench.contracts import CONTROLLER_PARAMS
+from bench.controllers import CONTROLLER_PARAMS
 from bench.errors import NotRepresentable, RunAborted, UsageError
 from bench.isolation import traceback_tail
 from bench.margins import MARGINS, margin_record

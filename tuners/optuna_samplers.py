@@ -13,7 +13,8 @@ from abc import abstractmethod
 
 import numpy as np
 
-from bench.contracts import CONTROLLER_PARAMS, Range, Tuner
+from bench.contracts import Range, Tuner
+from bench.controllers import CONTROLLER_PARAMS
 
 
 @contextlib.contextmanager

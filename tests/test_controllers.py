@@ -1,0 +1,56 @@
+"""Controller families, declared in one module above the engine: names, parameters, default box and schedule."""
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import controllers, engine, fuzzy
+from bench.problems import Problem
+from bench.registry import make_plant
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every module ``path`` imports, at module level or inside a function."""
+    tree = ast.parse(path.read_text())
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            found.add(node.module)
+    return found
+
+
+def test_the_engine_does_not_import_the_fuzzy_module_and_the_families_import_no_bench_module_at_run_time():
+    assert "bench.fuzzy" not in imported_modules(ROOT / "bench" / "engine.py")
+    assert "bench.controllers" in imported_modules(ROOT / "bench" / "engine.py")
+    runtime = {m for m in imported_modules(ROOT / "bench" / "controllers.py") if m.startswith("bench")}
+    assert runtime <= {"bench.contracts", "bench.errors"}  # typing only, and the one-line error
+
+
+def test_each_family_has_its_parameters_box_and_schedule():
+    inst = make_plant("stepper").instance()
+    pi, scheduled = controllers.family("pi"), controllers.family("fuzzy-pi")
+    assert pi.params == ("kp", "ki") and scheduled.params == ("kp", "ki", "ke", "kec")
+    assert controllers.CONTROLLER_PARAMS == {"pi": ("kp", "ki"), "fuzzy-pi": ("kp", "ki", "ke", "kec")}
+    assert pi.default_schedule() is None and scheduled.default_schedule() is fuzzy.paper_schedule()
+    for got, expected in ((pi.default_box(inst), inst.bounds), (scheduled.default_box(inst), fuzzy.fuzzy_box(inst))):
+        np.testing.assert_array_equal(got[0], expected[0])
+        np.testing.assert_array_equal(got[1], expected[1])
+    with pytest.raises(ValueError, match="unknown controller 'pid'; valid: pi, fuzzy-pi"):
+        controllers.family("pid")
+
+
+def test_the_engine_and_the_problem_take_a_familys_defaults():
+    inst = make_plant("stepper").instance()
+    x = [[*inst.hand_gains, *fuzzy.default_scaling(inst)]]
+    default = engine.simulate(inst, x, controller="fuzzy-pi")
+    given = engine.simulate(inst, x, controller="fuzzy-pi", schedule=fuzzy.paper_schedule())
+    np.testing.assert_array_equal(default.integrals, given.integrals)
+    problem = Problem(inst, controller="fuzzy-pi", budget=1)
+    np.testing.assert_array_equal(problem.bounds[1], fuzzy.fuzzy_box(inst)[1])
+    assert problem.evaluate(x)[0] == default.integrals[0, engine.INTEGRALS.index("ITSE")]

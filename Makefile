@@ -5,15 +5,20 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install test test-fast bench perf readme clean
+.PHONY: install lint test test-fast bench perf readme clean
 
 install: $(STAMP)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,dist]'
+	$(BIN)/python -m pip install --quiet -e '.[test,dist,lint]'
 	touch $(STAMP)
+
+# ruff over the code (rules in pyproject.toml) and mypy over bench/
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 # every test and the packages' doctests; test-fast leaves out the slow and the Dask tests
 test: $(STAMP)

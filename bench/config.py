@@ -25,14 +25,13 @@ and the run's size is estimated against the memory limit when it is resolved.
 
 from __future__ import annotations
 
+import math
 import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-import math
-
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, StrictStr, ValidationError, field_validator
 
 from bench.errors import UsageError
@@ -78,7 +77,7 @@ class Experiment(BaseModel):
     name: StrictStr = Field(default="default", pattern=r"^[A-Za-z0-9_.-]+$")
     tuners: list[TunerEntry] = Field(default_factory=list, description="left out: every registered tuner")
     plants: list[StrictStr] = Field(default_factory=list, description="spec strings; left out: the built-in suite")
-    objectives: list[Literal["ise", "iae", "itae", "itse"]] = Field(default_factory=lambda: ["itse"], min_length=1)
+    objectives: list[Literal["ise", "iae", "itae", "itse"]] = Field(default=["itse"], min_length=1)
     scenario: Literal["servo", "load"] = "servo"
     seeds: StrictInt = Field(default=20, gt=0, le=MAX_SEEDS)
     budget: StrictInt = Field(default=400, gt=0, le=MAX_BUDGET)

@@ -34,11 +34,11 @@ from typing import Any
 import numpy as np
 
 from bench import registry
-from bench.contracts import Plant, PlantInstance, TuneResult, Tuner, delay_in_samples, range_problem
+from bench.contracts import Plant, PlantInstance, Tuner, TuneResult, delay_in_samples, range_problem
 from bench.engine import simulate
 from bench.lti import controllable_form
-from bench.spec import parse_spec
 from bench.problems import BOX_TOLERANCE, Problem
+from bench.spec import parse_spec
 from bench.tuning import run_tuner
 
 BUDGET = 20
@@ -73,7 +73,7 @@ def run(tuner: Tuner, inst: PlantInstance, seed: int, budget: int = BUDGET) -> t
 
 
 @functools.cache
-def working_plant(cls: type) -> PlantInstance:
+def working_plant(cls: type[Tuner]) -> PlantInstance:
     """The first reference plant on which ``cls()`` tunes with status ``ok`` (AssertionError if none)."""
     messages = []
     for inst in reference_plants():
@@ -82,6 +82,11 @@ def working_plant(cls: type) -> PlantInstance:
             return inst
         messages.append(f"{inst.spec}: {result.status}: {result.message}")
     raise AssertionError(f"{cls.__name__} tunes none of the reference plants: {'; '.join(messages)}")
+
+
+def global_random_state() -> bytes:
+    """numpy's global random state, in a form ``==`` compares whole."""
+    return pickle.dumps(np.random.get_state())
 
 
 def same_result(a: TuneResult, b: TuneResult) -> bool:
@@ -93,7 +98,7 @@ def same_result(a: TuneResult, b: TuneResult) -> bool:
 # --------------------------------------------------------------------------- the checks
 
 
-def check_constructs_with_defaults(cls: type) -> None:
+def check_constructs_with_defaults(cls: type[Tuner]) -> None:
     """Every constructor parameter is keyword-only with a default; ``cls()`` works."""
     for p in cls.init_parameters().values():
         assert p.kind is inspect.Parameter.KEYWORD_ONLY, f"{cls.__name__}: parameter {p.name!r} must be keyword-only"
@@ -102,7 +107,7 @@ def check_constructs_with_defaults(cls: type) -> None:
     assert isinstance(cls.name, str) and cls.name and cls.describe(), f"{cls.__name__}: needs a name and a docstring"
 
 
-def check_init_only_stores_params(cls: type) -> None:
+def check_init_only_stores_params(cls: type[Tuner]) -> None:
     """``get_params()`` returns exactly the constructor's defaults, stored as given, and round-trips."""
     tuner = cls()
     declared = cls.init_parameters()
@@ -116,20 +121,20 @@ def check_init_only_stores_params(cls: type) -> None:
     assert clone.get_params() == params and repr(clone) == repr(tuner) == f"{cls.__name__}()"
 
 
-def check_picklable(cls: type) -> None:
+def check_picklable(cls: type[Tuner]) -> None:
     """A pickled and restored tuner has the same parameters and tunes to the same result."""
-    tuner = cls()
+    tuner, inst = cls(), working_plant(cls)
     restored = pickle.loads(pickle.dumps(tuner))
     assert type(restored) is cls and restored.get_params() == tuner.get_params()
-    inst = working_plant(cls)
     assert same_result(run(restored, inst, SEEDS[0])[0], run(tuner, inst, SEEDS[0])[0])
 
 
-def check_gains_finite_and_in_box(cls: type) -> None:
+def check_gains_finite_and_in_box(cls: type[Tuner]) -> None:
     """The proposed controller is of the tuner's family, finite and inside the box; its cost is its own."""
     tuner = cls()
     result, problem = run(tuner, working_plant(cls), SEEDS[0])
     assert result.status == "ok", result.message
+    assert result.controller is not None
     values = np.asarray(result.controller.values)
     lo, hi = problem.bounds
     assert result.controller.kind == tuner.controller
@@ -139,7 +144,7 @@ def check_gains_finite_and_in_box(cls: type) -> None:
     assert fresh.evaluate(values[None])[0] == result.cost, "the reported cost is not the proposed controller's cost"
 
 
-def check_respects_budget(cls: type) -> None:
+def check_respects_budget(cls: type[Tuner]) -> None:
     """``n_evals <= budget`` for several budgets (tiny ones included), counted by the problem itself."""
     inst = working_plant(cls)
     for budget in (1, 7, BUDGET):
@@ -149,20 +154,20 @@ def check_respects_budget(cls: type) -> None:
         assert len(result.history) == result.n_evals
 
 
-def check_history_non_increasing(cls: type) -> None:
+def check_history_non_increasing(cls: type[Tuner]) -> None:
     """The best-so-far curve never increases and ends at the reported cost."""
     result, _ = run(cls(), working_plant(cls), SEEDS[0])
     assert len(result.history) >= 1 and np.all(np.diff(result.history) <= 0)
     assert result.history[-1] == result.cost, "the proposed controller must be the best evaluated"
 
 
-def check_same_seed_same_result(cls: type) -> None:
+def check_same_seed_same_result(cls: type[Tuner]) -> None:
     """Two runs with one seed give identical results."""
     inst = working_plant(cls)
     assert same_result(run(cls(), inst, SEEDS[1])[0], run(cls(), inst, SEEDS[1])[0])
 
 
-def check_seed_changes_result(cls: type) -> None:
+def check_seed_changes_result(cls: type[Tuner]) -> None:
     """Another seed gives another result for a stochastic tuner, the same one for a deterministic tuner."""
     inst = working_plant(cls)
     a, b = (run(cls(), inst, seed)[0] for seed in SEEDS)
@@ -172,7 +177,7 @@ def check_seed_changes_result(cls: type) -> None:
         assert same_result(a, b), f"{cls.__name__} says stochastic = False but depends on its seed"
 
 
-def check_no_global_side_effects(cls: type) -> None:
+def check_no_global_side_effects(cls: type[Tuner]) -> None:
     """numpy's global random state, the root logger and the working directory are as they were.
 
     The tuner must also not *read* the global state: its result is the same
@@ -188,11 +193,9 @@ def check_no_global_side_effects(cls: type) -> None:
         try:
             for global_seed in (11, 12):
                 np.random.seed(global_seed)
-                before = np.random.get_state()
+                before = global_random_state()
                 results.append(run(cls(), inst, SEEDS[0])[0])
-                after = np.random.get_state()
-                assert before[0] == after[0] and np.array_equal(before[1], after[1]) and before[2:] == after[2:], \
-                    f"{cls.__name__} changed numpy's global random state"  # fmt: skip
+                assert global_random_state() == before, f"{cls.__name__} changed numpy's global random state"
             assert os.listdir(scratch) == [], f"{cls.__name__} wrote {os.listdir(scratch)} to the working directory"
         finally:
             os.chdir(cwd)
@@ -200,7 +203,7 @@ def check_no_global_side_effects(cls: type) -> None:
     assert same_result(*results), f"{cls.__name__} depends on numpy's global random state"
 
 
-def check_every_registered_plant(cls: type) -> None:
+def check_every_registered_plant(cls: type[Tuner]) -> None:
     """On every registered plant's nominal model: ``ok``, or ``not-applicable`` with a reason; never ``error``."""
     for name, plant_cls in registry.plants().items():
         inst = plant_cls().instance()
@@ -223,13 +226,13 @@ CHECKS: tuple[Callable[[type], None], ...] = (
 )
 
 
-def tuner_checks(cls: type) -> Iterator[tuple[str, Callable[[], None]]]:
+def tuner_checks(cls: type[Tuner]) -> Iterator[tuple[str, Callable[[], None]]]:
     """``(name, check)`` for every conformance check of the tuner class ``cls``."""
     for check in CHECKS:
         yield check.__name__.removeprefix("check_"), functools.partial(check, cls)
 
 
-def check_tuner(cls: type) -> None:
+def check_tuner(cls: type[Tuner]) -> None:
     """Run every tuner check on ``cls``; the first failure propagates, noting the check's name."""
     run_all(cls, tuner_checks(cls))
 
@@ -267,7 +270,7 @@ def perturbed(plant: Plant, seed: int) -> PlantInstance:
     return plant.instance(np.random.default_rng(np.random.SeedSequence(seed)))
 
 
-def check_plant_defaults(cls: type) -> None:
+def check_plant_defaults(cls: type[Plant]) -> None:
     """Every spec parameter has a default inside its declared range; ``cls()`` works, with a name and a docstring."""
     assert issubclass(cls, Plant) and dataclasses.is_dataclass(cls), f"{cls.__name__} must be a dataclass subclass of Plant"
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
@@ -282,7 +285,7 @@ def check_plant_defaults(cls: type) -> None:
     assert cls.spec_shows_defaults or plant.spec == cls.name, f"{cls.__name__}(): the defaults' spec is {plant.spec!r}, not {cls.name!r}"
 
 
-def check_plant_spec_round_trip(cls: type) -> None:
+def check_plant_spec_round_trip(cls: type[Plant]) -> None:
     """``cls.from_params`` of a plant's parsed spec string rebuilds that plant, for the defaults and for each changed parameter."""
     plant = cls()
     variants = [plant]
@@ -305,7 +308,7 @@ def check_plant_spec_round_trip(cls: type) -> None:
         assert rebuilt.spec == variant.spec
 
 
-def check_plant_nominal_simulates(cls: type) -> None:
+def check_plant_nominal_simulates(cls: type[Plant]) -> None:
     """The nominal instance carries the plant's spec, is the same every time, and its hand gains give a stable loop with finite integrals."""
     plant = cls()
     inst = plant.instance()
@@ -317,21 +320,20 @@ def check_plant_nominal_simulates(cls: type) -> None:
     assert instance_fingerprint(plant.instance()) == instance_fingerprint(inst), f"{cls.__name__}: the nominal instance changes from call to call"
 
 
-def check_plant_perturbed_reproducible(cls: type) -> None:
+def check_plant_perturbed_reproducible(cls: type[Plant]) -> None:
     """One seed gives the same perturbed instance, another seed another one; numpy's global random state is untouched."""
     plant = cls()
     np.random.seed(13)
-    before = np.random.get_state()
+    before = global_random_state()
     first, again, other = (instance_fingerprint(perturbed(plant, seed)) for seed in (SEEDS[0], SEEDS[0], SEEDS[1]))
-    after = np.random.get_state()
+    after = global_random_state()
     assert first == again, f"{cls.__name__}: the same seed gives different perturbed instances"
     assert first != other, f"{cls.__name__}: another seed gives the same perturbed instance"
     assert first != instance_fingerprint(plant.instance()), f"{cls.__name__}: a perturbed instance equals the nominal one"
-    assert before[0] == after[0] and np.array_equal(before[1], after[1]) and before[2:] == after[2:], \
-        f"{cls.__name__} changed numpy's global random state"  # fmt: skip
+    assert after == before, f"{cls.__name__} changed numpy's global random state"
 
 
-def check_plant_instance_valid(cls: type) -> None:
+def check_plant_instance_valid(cls: type[Plant]) -> None:
     """Nominal and perturbed instances have finite ``dt < horizon``, a delay that is a whole number of samples, a positive ``time_scale``."""
     plant = cls()
     for inst in (plant.instance(), perturbed(plant, SEEDS[0])):
@@ -359,13 +361,13 @@ PLANT_CHECKS: tuple[Callable[[type], None], ...] = (
 )
 
 
-def plant_checks(cls: type) -> Iterator[tuple[str, Callable[[], None]]]:
+def plant_checks(cls: type[Plant]) -> Iterator[tuple[str, Callable[[], None]]]:
     """``(name, check)`` for every conformance check of the plant class ``cls``."""
     for check in PLANT_CHECKS:
         yield check.__name__.removeprefix("check_plant_"), functools.partial(check, cls)
 
 
-def check_plant(cls: type) -> None:
+def check_plant(cls: type[Plant]) -> None:
     """Run every plant check on ``cls``; the first failure propagates, noting the check's name."""
     run_all(cls, plant_checks(cls))
 
@@ -373,7 +375,7 @@ def check_plant(cls: type) -> None:
 # --------------------------------------------------------------------------- entry points
 
 
-def run_all(cls: type, checks: Iterable[tuple[str, Callable[[], None]]]) -> None:
+def run_all(cls: type[Tuner] | type[Plant], checks: Iterable[tuple[str, Callable[[], None]]]) -> None:
     """Run ``checks`` in order; the first exception propagates with a note naming ``cls`` and the check."""
     for name, check in checks:
         try:
@@ -383,7 +385,7 @@ def run_all(cls: type, checks: Iterable[tuple[str, Callable[[], None]]]) -> None
             raise
 
 
-def checks_of(cls: type) -> Iterator[tuple[str, Callable[[], None]]]:
+def checks_of(cls: type[Tuner] | type[Plant]) -> Iterator[tuple[str, Callable[[], None]]]:
     """The tuner or plant checks of ``cls``, by its base class (TypeError for anything else)."""
     if isinstance(cls, type) and issubclass(cls, Tuner):
         return tuner_checks(cls)
@@ -392,7 +394,7 @@ def checks_of(cls: type) -> Iterator[tuple[str, Callable[[], None]]]:
     raise TypeError(f"expected a Tuner or Plant subclass, got {cls!r}")
 
 
-def parametrize_with_checks(classes: Iterable[type]):
+def parametrize_with_checks(classes: Iterable[type[Tuner] | type[Plant]]):
     """A pytest mark that runs every check of each tuner or plant class as its own test, with a readable id.
 
     The decorated test takes one argument, ``check``, and calls it; ids read

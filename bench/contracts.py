@@ -406,7 +406,7 @@ class Tuner(ABC):
     def tune(self, problem: Problem, rng: np.random.Generator) -> TuneResult:
         """Search ``problem`` (calling ``problem.evaluate``) and return ``problem.result(...)``."""
 
-    @classmethod
+    @classmethod  # noqa: B027 - an optional hook: doing nothing is its default
     def warm(cls, instance: PlantInstance) -> None:
         """Optional hook: fill caches for ``instance``, called once per plant in the process that runs the cases."""
 

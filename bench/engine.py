@@ -64,6 +64,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 from numba import njit
 
 from bench.contracts import GainSchedule, PlantInstance, delay_in_samples
@@ -114,7 +115,7 @@ class Simulation:
 
 def simulate(
     inst: PlantInstance,
-    X: np.ndarray,
+    X: ArrayLike,
     *,
     controller: str = "pi",
     schedule: GainSchedule | None = None,
@@ -438,7 +439,7 @@ def in_numeric_range(inst: PlantInstance, X: np.ndarray, dt: float) -> np.ndarra
 
 
 @functools.lru_cache(maxsize=256)
-def _norms(key) -> tuple[float, float, float, float]:
+def _norms(key) -> tuple[float, ...]:
     """1-norms of A, B C, B and C of a plant (see :func:`in_numeric_range`)."""
     A, B, C = from_key(key)
     return tuple(float(np.max(np.sum(np.abs(M), axis=0))) for M in (A, B @ C, B, C))

@@ -21,8 +21,8 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -119,7 +119,7 @@ def _plain(obj):
 
 def store_case(case, exp, cases_dir: Path):
     """Run a case supervised and store it (on a loky worker); returns the case."""
-    from bench.runner import save_case
+    from bench.run_folder import save_case
 
     row, history = supervised_case(case, exp)
     save_case(cases_dir, case, row, history)
@@ -251,7 +251,7 @@ def run_dask(todo: list, exp, cases_dir: Path, client, progress: Callable[[], No
     from distributed import wait
     from distributed.client import FutureCancelledError, FuturesCancelledError
 
-    from bench.runner import save_case
+    from bench.run_folder import save_case
 
     futures = {client.submit(supervised_case, case, exp, pure=False): case for case in todo}
     pending = set(futures)

@@ -25,7 +25,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from bench import atomic
 from bench.controllers import CONTROLLER_PARAMS

@@ -188,10 +188,11 @@ def step_response_figure(runs: pd.DataFrame, objective: str, scenario: str, plan
     ax_y, ax_u = fig.subplots(2, 1, sharex=True)
     fig.subplots_adjust(left=0.07, right=0.82, top=0.94, bottom=0.09, hspace=0.08)
     rise = chosen["rise_time"].to_numpy(dtype=float)
-    fast = np.all(np.isfinite(rise)) and rise.max() < FAST_RISE * inst.horizon
+    fast = bool(np.all(np.isfinite(rise)) and rise.max() < FAST_RISE * inst.horizon)
     for kind, g in chosen.groupby("controller", sort=False):
         X = g[list(CONTROLLER_PARAMS[kind])].to_numpy(dtype=float)
         sim = simulate(inst, X, controller=kind, store=True, scenario=scenario)
+        assert sim.y is not None and sim.u is not None  # stored
         k = plot_samples(len(sim.t), fast)  # a log axis starts at k = 1, not t = 0
         for i, tuner in enumerate(g["tuner"]):
             ax_y.plot(sim.t[k], sim.y[i, k], lw=1.2, label=tuner, **line_style(styles[tuner]))
@@ -316,8 +317,8 @@ def draw_boxes(ax, data: list[np.ndarray], styles: list[Style]) -> None:
     for bar, style in zip(bars, styles):
         bar.set_hatch(style.hatch)
     ax.hlines(med, x - 0.3, x + 0.3, colors="k", lw=1.6)
-    fx = [np.full(np.sum((d < l) | (d > h)), xi) for d, l, h, xi in zip(data, lo, hi, x)]
-    fy = [d[(d < l) | (d > h)] for d, l, h in zip(data, lo, hi)]
+    fx = [np.full(np.sum((d < low) | (d > high)), xi) for d, low, high, xi in zip(data, lo, hi, x)]
+    fy = [d[(d < low) | (d > high)] for d, low, high in zip(data, lo, hi)]
     if fx and sum(map(len, fx)):
         ax.scatter(np.concatenate(fx), np.concatenate(fy), s=6, facecolors="none", edgecolors="k", lw=0.5)
 

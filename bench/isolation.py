@@ -28,8 +28,8 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -133,7 +133,7 @@ def _decode(data: bytes, status: int) -> bytes | ChildFailure:
 
 def _read_all(fd: int, deadline: float | None) -> bytes | None:
     """Everything written to ``fd`` until its writer closes it; None at the deadline."""
-    chunks = []
+    chunks: list[bytes] = []
     while True:
         wait = None if deadline is None else max(0.0, deadline - time.monotonic())
         ready, _, _ = select.select([fd], [], [], wait)

@@ -164,5 +164,5 @@ MARGINS = ("gain_margin", "phase_margin_deg", "Ms")
 def margin_record(inst: PlantInstance, controller) -> dict[str, float | None]:
     """``gain_margin``, ``phase_margin_deg``, ``Ms`` of a fixed PI on an LTI plant; None otherwise."""
     if inst.is_lti and controller.kind == "pi":
-        return margins(inst, controller.kp, controller.ki)
+        return dict(margins(inst, controller.kp, controller.ki))
     return dict.fromkeys(MARGINS)

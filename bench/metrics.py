@@ -75,7 +75,7 @@ def step_metrics(t: np.ndarray, y: np.ndarray, u: np.ndarray, r: float, d: float
 
 def metrics_table(sim: Simulation) -> dict[str, np.ndarray]:
     """All metrics of every candidate of a stored simulation, name -> array of shape (n,)."""
-    if sim.y is None:
+    if sim.y is None or sim.u is None:
         raise ValueError("step metrics need the trajectories: simulate with store=True")
     n = len(sim.stable)
     out = {name: sim.integrals[:, j].copy() for j, name in enumerate(INTEGRALS)}

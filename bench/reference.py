@@ -32,10 +32,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import inspect
 import json
 import math
 import os
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,8 +44,8 @@ import pandas as pd
 
 from bench import atomic
 from bench.contracts import PlantInstance
-from bench.errors import OutputError
 from bench.engine import simulate
+from bench.errors import OutputError
 from bench.problems import OBJECTIVES
 
 PROCEDURE_VERSION = 1
@@ -129,7 +129,7 @@ def grid_starts(grid: np.ndarray, n: int = STARTS) -> list[tuple[int, int]]:
     minima = [k for k in order if finite.flat[k] and grid.flat[k] <= neighbours.flat[k]]
     chosen = set(minima)
     rest = [k for k in order if finite.flat[k] and k not in chosen]
-    return [tuple(int(v) for v in np.unravel_index(k, grid.shape)) for k in (minima + rest)[:n]]
+    return [(int(i), int(j)) for i, j in (np.unravel_index(k, grid.shape) for k in (minima + rest)[:n])]
 
 
 def zoom_window(centre: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray):
@@ -196,7 +196,7 @@ def code_digest(inst: PlantInstance) -> str:
 
     files = [bench.engine.__file__]
     if inst.nonlinear is not None:
-        files.append(sys.modules[type(inst.nonlinear).__module__].__file__)
+        files.append(inspect.getfile(type(inst.nonlinear)))
     return hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
 
 
@@ -288,7 +288,8 @@ def run_references(exp, out: Path) -> pd.DataFrame:
 
     from bench import seeding
 
-    blocks, instances = [], {}
+    blocks: list[dict] = []
+    instances: dict[str, tuple[PlantInstance, str]] = {}
     for objective in exp.objectives:
         for plant in exp.plants:
             for seed in range(exp.seeds):
@@ -306,8 +307,8 @@ def run_references(exp, out: Path) -> pd.DataFrame:
             if isinstance(row.key, str) and row.key and row.procedure == PROCEDURE_VERSION and valid(ref):
                 known[row.key] = ref
     for slot in instances:
-        if slot not in known and (ref := read_cached(slot if not slot.startswith("unkeyed:") else None)) is not None:
-            known[slot] = ref
+        if slot not in known and (cached := read_cached(slot if not slot.startswith("unkeyed:") else None)) is not None:
+            known[slot] = cached
     todo = [slot for slot in instances if slot not in known]
     if todo:
         n_jobs = max(1, min(exp.n_jobs, len(todo)))

@@ -69,7 +69,7 @@ def _load(kind: str, name: str) -> Any:
             obj = ep.load()
     except Exception as exc:  # noqa: BLE001 - any import failure of a plugin is reported, not raised
         raise RegistryError(f"{kind} plugin {name!r} ({ep.value}) failed to import: {type(exc).__name__}: {exc}") from None
-    base = {"plant": Plant, "tuner": Tuner}[kind]
+    base: type[Plant] | type[Tuner] = Plant if kind == "plant" else Tuner
     if not (inspect.isclass(obj) and issubclass(obj, base)):
         raise RegistryError(f"{kind} plugin {name!r} ({ep.value}) is not a {base.__name__} subclass")
     if getattr(obj, "name", name) != name:

@@ -35,7 +35,6 @@ from bench.errors import UsageError
 from bench.reference import BEAT_TOLERANCE
 from bench.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
 from bench.summary import (
-    GROUP,
     STUDY,
     best_so_far,
     ecdf_auc,

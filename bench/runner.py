@@ -33,7 +33,7 @@ from bench.margins import MARGINS, margin_record
 from bench.metrics import METRICS, evaluate_controller
 from bench.problems import OBJECTIVES, Problem
 from bench.registry import make_plant, make_tuner
-from bench.run_folder import CASES_DIR, load_case, save_case
+from bench.run_folder import CASES_DIR, load_case
 from bench.tuning import run_tuner
 
 KEY = ("tuner", "plant", "objective", "seed")
@@ -106,8 +106,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     row.update(controller_record(result.controller, problem.controller))
     if result.controller is not None:
         try:
-            metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario)
-            metrics.update(margin_record(inst, result.controller))
+            metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario) | margin_record(inst, result.controller)
         except NotRepresentable as exc:  # beyond double precision: neither stable nor unstable, an error row saying so
             metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
             result.status, result.message = "error", str(exc)

@@ -460,7 +460,7 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
     mean_ranks = ranks.mean().sort_index().sort_values(kind="stable") if n else pd.Series(0.0, index=values.columns)
     tuners = [str(t) for t in mean_ranks.index]
     notes = []
-    omnibus = {"test": "friedman", "statistic": None, "p": None}
+    omnibus: dict[str, str | float | None] = {"test": "friedman", "statistic": None, "p": None}
     fully_tied = bool(n) and bool(np.all(ranks.to_numpy() == (k + 1) / 2))
     if k < 2 or n < 2:
         notes.append(f"{k} tuner(s) over {n} block(s): at least 2 of each are needed to compare")
@@ -610,7 +610,7 @@ def verdict(e: dict | Comparison) -> str:
         real = "a significant" if o["p"] < s["alpha"] else "no significant"
         words.append(f"The Friedman test finds {real} difference among the {k} tuners (chi2={o['statistic']:.1f}, {pformat(o['p'])}).")
     words += [f"{note[0].upper()}{note[1:]}." for note in e["notes"]]
-    by = {d: [] for d in DECISIONS}
+    by: dict[str, list[str]] = {d: [] for d in DECISIONS}
     for t in tuners[1:]:
         by[record_pair(e, best, t)["decision"]].append(t)
     said = [f"{lead} {', '.join(by[d])}" for d, lead in (("better", "better than"), ("equivalent", "practically equivalent to"),

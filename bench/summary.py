@@ -159,7 +159,7 @@ def latex_table(summary: pd.DataFrame) -> str:
         best = pd.Series(best, dtype=float)
         is_best = np.isfinite(best) & (best == best.groupby(table["plant"]).transform("min"))
         styler = table.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
-        styler = styler.apply(lambda col: np.where(is_best, "textbf:--rwrap;", ""), subset=[f"{m} median"])
+        styler = styler.apply(lambda col, is_best=is_best: np.where(is_best, "textbf:--rwrap;", ""), subset=[f"{m} median"])
         blocks.append(f"% objective {objective}, scenario {scenario}\n" + styler.to_latex(column_format="ll" + "r" * 6, hrules=True))
     return "\n".join(blocks)
 
@@ -341,9 +341,9 @@ def ecdf_curves(hits: pd.DataFrame, width: int, n_points: int = 60) -> pd.DataFr
             fraction = np.searchsorted(h, grid, side="right") / len(h)
             rows += [
                 {"objective": objective, "scenario": scenario, "tuner": tuner,
-                 "precision": str(precision), "evals": int(e), "fraction": float(f)}  # fmt: skip
+                 "precision": str(precision), "evals": int(e), "fraction": float(f)}
                 for e, f in zip(grid, fraction)
-            ]
+            ]  # fmt: skip
     return pd.DataFrame(rows, columns=["objective", "scenario", "tuner", "precision", "evals", "fraction"])
 
 

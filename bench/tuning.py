@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from bench.contracts import TuneResult, Tuner
+from bench.contracts import Tuner, TuneResult
 from bench.errors import NotApplicable
 from bench.isolation import preserved_global_state, traceback_tail
 from bench.problems import BOX_TOLERANCE, Problem

@@ -41,9 +41,9 @@ def make_runs(
                     runs.append(case_row(tuner, plant, seed, objective, scenario, cost, budget))
                     history += [
                         {"tuner": tuner, "plant": plant, "seed": seed, "objective": objective,
-                         "scenario": scenario, "eval": e + 1, "best": float(b)}  # fmt: skip
+                         "scenario": scenario, "eval": e + 1, "best": float(b)}
                         for e, b in enumerate(curve)
-                    ]
+                    ]  # fmt: skip
     return pd.DataFrame(runs), pd.DataFrame(history)
 
 

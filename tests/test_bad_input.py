@@ -1,12 +1,17 @@
 """The catalogue of bad input: one line on stderr naming the problem, exit 2, nothing damaged."""
 
+import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.contracts import Controller, Tuner, TuneResult
+from bench.contracts import Controller, Tuner
 from bench.problems import Problem
 from bench.registry import make_plant
 from bench.tuning import run_tuner
@@ -108,7 +113,7 @@ def test_a_file_left_in_the_working_tree_is_seen():
 def test_bad_config_files(capsys, tmp_path, text, words):
     path = tmp_path / "exp.toml"
     path.write_text(text)
-    code, out, err = run(capsys, "run", str(path), "--out", str(tmp_path / "out"))
+    code, _, err = run(capsys, "run", str(path), "--out", str(tmp_path / "out"))
     assert_one_line(code, err, *words)
     assert not (tmp_path / "out").exists(), "nothing is written before the config is valid"
 
@@ -202,7 +207,7 @@ def test_a_tuner_breaking_the_contract_is_an_error_case_not_a_result(tuner, word
 
 def test_a_box_override_reaches_the_tuner(tmp_path):
     from bench.config import parse_experiment
-    from bench.runner import run_case, cases
+    from bench.runner import cases, run_case
 
     exp = parse_experiment({"tuners": ["grid-search"], "plants": ["stepper"], "seeds": 1, "budget": 4,
                             "boxes": {"stepper": [[0, 0], [2, 4]]}}).resolved()  # fmt: skip
@@ -230,12 +235,6 @@ def test_a_registry_name_collision_is_a_warning_and_the_built_in_wins(install_pl
 # These commands run in one child process (one interpreter start for all of them), each in a fresh
 # empty folder with an alarm: a hang fails its test instead of stalling the suite, the batch has a
 # timeout as well, and a traceback from any layer is recorded as the case's stderr.
-
-import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE_TIMEOUT = 60  # seconds per command; each answers in well under one
@@ -487,7 +486,7 @@ def test_plant_specs_are_split_between_specs_not_inside_them(text, specs):
 
     assert split_specs(text) == specs
     exp = experiment_from_args(build_parser().parse_args(["run", "--tuners", "hand-pi", "--plants", text]))
-    assert exp.plants == [p for p in dict.fromkeys(make_plant(s).spec for s in specs)]
+    assert exp.plants == list(dict.fromkeys(make_plant(s).spec for s in specs))
 
 
 @pytest.mark.parametrize("text, words", [

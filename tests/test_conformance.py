@@ -42,7 +42,7 @@ def test_import_bench_loads_no_numerics_and_every_public_name_resolves():
         assert getattr(bench, name) is not None
     assert bench.propose.__module__ == "bench.candidates" and bench.Problem.__module__ == "bench.problems"
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
-        bench.nope
+        _ = bench.nope
 
 
 # --------------------------------------------------------------------------- the checks can fail

@@ -320,7 +320,7 @@ def test_the_problem_state_is_read_only():
     for name in ("bounds", "budget", "n_evals", "instance", "objective", "controller", "best_x", "best_cost"):
         with pytest.raises(AttributeError):
             setattr(problem, name, None)
-    lo, hi = problem.bounds
+    lo, _ = problem.bounds
     for array in (lo, problem.instance.A, problem.instance.bounds[1]):
         with pytest.raises(ValueError):
             array[...] = 0
@@ -437,7 +437,7 @@ def test_a_stopped_run_keeps_its_finished_cases_and_leaves_no_process_behind(hos
     assert proc.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
     if sig == signal.SIGINT:
         assert "finished cases are kept" in err and "Traceback" not in err
-    gone, alive = psutil.wait_procs(family, timeout=20)
+    _, alive = psutil.wait_procs(family, timeout=20)
     assert not alive, [p.cmdline() for p in alive]
     assert len(stored_cases(out)) == 2 and not (out / "runs.parquet").exists()
 

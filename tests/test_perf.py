@@ -11,7 +11,7 @@ NUMBERS = ("us_per_candidate", "ns_per_sample_candidate", "baseline_us_per_candi
 
 def test_perf_quick_json_reports_every_case_with_finite_positive_figures(capsys):
     assert main(["perf", "--quick", "--json"]) == 0
-    out, err = capsys.readouterr()
+    out, _ = capsys.readouterr()
     rows = json.loads(out)
     assert [r["case"] for r in rows] == [c.name for c in CASES] + ["ms-batch64"]
     ms = rows.pop()

@@ -206,7 +206,7 @@ def test_a_run_writes_one_reference_per_block_and_a_resume_reuses_them(tmp_path,
 
 
 def test_a_damaged_references_file_is_rebuilt(tmp_path, no_report):
-    exp, out = small_run(tmp_path / "run", seeds=1)
+    _, out = small_run(tmp_path / "run", seeds=1)
     table = pd.read_parquet(out / "references.parquet")
     (out / "references.parquet").write_bytes(b"PAR1 damaged")
     small_run(tmp_path / "run", seeds=1)

@@ -26,7 +26,6 @@ import pandas as pd
 import pytest
 
 from bench import run_folder
-from bench.cli import main
 from bench.config import parse_experiment
 from bench.errors import UsageError
 from bench.runner import TIMING_COLUMNS, Case, cases, run_experiment
@@ -413,7 +412,7 @@ def test_report_rebuilds_a_damaged_runs_table_from_the_stored_cases(capsys, run_
     monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
     (run_copy / "runs.parquet").write_bytes(b"PAR1 not really")
     (run_copy / "history.parquet").unlink()
-    code, out, err = cli(capsys, "report", run_copy)
+    code, _, err = cli(capsys, "report", run_copy)
     assert code == 0 and err.count("\n") == 1 and "rebuilt runs.parquet" in err, err
     pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
     pd.testing.assert_frame_equal(pd.read_parquet(run_copy / "history.parquet"), pd.read_parquet(finished / "history.parquet"))

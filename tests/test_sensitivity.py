@@ -35,7 +35,7 @@ def dense_reference(inst, kp: float, ki: float) -> np.ndarray:
     for f in magnitudes:
         values = f(w)
         k = int(np.clip(np.argmax(values), 1, len(w) - 2))
-        polish = scipy.optimize.minimize_scalar(lambda x: -f(np.exp(x))[0], bounds=(np.log(w[k - 1]), np.log(w[k + 1])),
+        polish = scipy.optimize.minimize_scalar(lambda x, f=f: -f(np.exp(x))[0], bounds=(np.log(w[k - 1]), np.log(w[k + 1])),
                                                 method="bounded", options={"xatol": 1e-12})  # fmt: skip
         peaks_.append(max(values[k], -polish.fun))
     return np.array([max(peaks_[0], 1.0), peaks_[1], max(peaks_[2], kp)])

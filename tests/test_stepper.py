@@ -24,7 +24,7 @@ def test_state_space_matches_eq4_transfer_function(stepper):
 
 
 def test_TH_adds_the_third_order_term():
-    num, den = make_plant("stepper:TH=0.001").polynomials()
+    _, den = make_plant("stepper:TH=0.001").polynomials()
     np.testing.assert_allclose(den, [0.33e-3, 8e-3 + 0.33, 8.0 + 75.0, 7500.0])
 
 

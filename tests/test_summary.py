@@ -141,7 +141,7 @@ def tiny_run():
 
 def test_best_so_far_pads_early_stops_and_fills_rules_without_history():
     runs, history = tiny_run()
-    cases, curves = best_so_far(history, runs)
+    _, curves = best_so_far(history, runs)
     np.testing.assert_array_equal(curves[0], [math.inf, 3.0, 1.0, 1.0])
     np.testing.assert_array_equal(curves[1], [5.0, 1.1, 1.1, 1.1])  # stopped after 2: keeps its best
     np.testing.assert_array_equal(curves[2], [2.0] * 4)  # no evaluations: its cost from the start

@@ -19,7 +19,6 @@ evaluates its controller once.
 from __future__ import annotations
 
 import contextlib
-
 from abc import abstractmethod
 
 import numpy as np

@@ -116,7 +116,7 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario) -> 
 
 def controller_names(kind: str) -> tuple[str, ...]:
     """The parameter names of controller family ``kind`` (a one-line error for an unknown one)."""
-    from bench.contracts import CONTROLLER_PARAMS
+    from bench.controllers import CONTROLLER_PARAMS
 
     if kind not in CONTROLLER_PARAMS:
         raise UsageError(f"unknown controller {kind!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
@@ -126,7 +126,7 @@ def controller_names(kind: str) -> tuple[str, ...]:
 def parse_controller(kind: str, gains: str):
     """``--controller KIND --gains NAME=VALUE,...`` as a :class:`~bench.contracts.Controller`.
 
-    The names are the family's in :data:`bench.contracts.CONTROLLER_PARAMS`, each
+    The names are the family's in :data:`bench.controllers.CONTROLLER_PARAMS`, each
     given once, every one of them; values are finite and >= 0. A family added there
     is parsed without any change here.
 
@@ -179,10 +179,10 @@ def cmd_evaluate(args) -> int:
     from bench.registry import make_plant
 
     controller = controller_from_args(args)
-    plant = make_plant(args.plant)
-    inst = plant.instance()
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
+    plant = make_plant(args.plant)
+    inst = plant.instance()
     try:
         record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario)
     except ValueError as exc:  # e.g. a dt that does not divide the plant's delay
@@ -248,15 +248,25 @@ def split_specs(text: str) -> list[str]:
     return specs
 
 
-def cmd_run(args) -> int:
+def check_run_flags(args) -> None:
+    """Every combination of ``run``'s flags, checked before the experiment is parsed or any folder touched."""
     from pathlib import Path
 
-    from bench.runner import run_experiment
+    from bench.execution import check_backend
 
     if args.resume and args.force:
         raise UsageError(f"--resume {args.resume} continues that run; it cannot go with --force")
     if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
         raise UsageError(f"--resume {args.resume} continues the run in that folder; it cannot go with --out {args.out}")
+    check_backend(args.backend, args.scheduler)
+
+
+def cmd_run(args) -> int:
+    from pathlib import Path
+
+    from bench.runner import run_experiment
+
+    check_run_flags(args)
     exp = experiment_from_args(args)
     if args.resume:
         out = Path(args.resume)
@@ -387,7 +397,8 @@ def tune_record(args) -> dict:
     record = {"tuner": args.tuner, "params": tuner.get_params(), "plant": plant.spec, "objective": args.objective,
               "scenario": args.scenario, "seed": args.seed, "budget": args.budget, "n_evals": result.n_evals,
               "kp": None, "ki": None, "controller": None, "cost": math.inf, "status": result.status,
-              "message": result.message, "wall_time_s": result.wall_time_s, "extra": result.extra, "metrics": None}  # fmt: skip
+              "message": result.message, "traceback": result.traceback, "wall_time_s": result.wall_time_s,
+              "extra": result.extra, "metrics": None}  # fmt: skip
     if result.controller is not None:
         metrics = evaluation_record(plant.spec, inst, result.controller, horizon=None, dt=None, scenario=args.scenario)
         record.update(kp=result.controller.kp, ki=result.controller.ki, controller=result.controller.as_dict(),
@@ -417,8 +428,8 @@ def isolated_tune_record(args) -> dict:
         return answer["record"]
     return {"tuner": args.tuner, "params": None, "plant": args.plant, "objective": args.objective, "scenario": args.scenario,
             "seed": args.seed, "budget": args.budget, "n_evals": 0, "kp": None, "ki": None, "controller": None,
-            "cost": math.inf, "status": "error", "message": out.message, "wall_time_s": None, "extra": {},
-            "metrics": None}  # fmt: skip
+            "cost": math.inf, "status": "error", "message": out.message, "traceback": out.traceback, "wall_time_s": None,
+            "extra": {}, "metrics": None}  # fmt: skip
 
 
 def cmd_tune(args) -> int:
@@ -427,7 +438,9 @@ def cmd_tune(args) -> int:
     if args.json:
         print(json.dumps(record, default=json_plain))
     else:
-        print_record({k: v for k, v in record.items() if k not in ("params", "controller", "extra", "metrics")})
+        print_record({k: v for k, v in record.items() if k not in ("params", "controller", "extra", "metrics", "traceback")})
+        if record["traceback"]:
+            print(record["traceback"])
         if record["metrics"]:
             print("metrics:")
             shown = ("plant", "scenario", "controller", *record["controller"])  # already in the record above

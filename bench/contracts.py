@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from bench.controllers import CONTROLLER_PARAMS
 from bench.spec import coerce_params, format_spec
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -124,15 +125,6 @@ def range_problem(ranges: dict[str, Any], key: str, value: Any) -> str | None:
 def parameter_text(defaults: dict[str, Any], ranges: dict[str, Any]) -> str:
     """``name=default (constraint)`` for each parameter, for ``tunebench list``."""
     return ", ".join(f"{k}={v!r}" + (f" ({ranges[k]})" if k in ranges else "") for k, v in defaults.items())
-
-
-# Parameter layout of each controller family: the base PI gains always come first,
-# so ``X[:, :2]`` are (kp, ki) whatever the family. ``tunebench evaluate --controller KIND --gains
-# NAME=VALUE,...`` reads these names, so a family declared here is usable from the command line.
-CONTROLLER_PARAMS: dict[str, tuple[str, ...]] = {
-    "pi": ("kp", "ki"),
-    "fuzzy-pi": ("kp", "ki", "ke", "kec"),
-}
 
 
 @dataclass(frozen=True, eq=False)
@@ -299,7 +291,7 @@ class Plant(ABC):
 
 @dataclass(frozen=True)
 class Controller:
-    """A tuned controller: a family from :data:`CONTROLLER_PARAMS` and its parameter values."""
+    """A tuned controller: a family of :mod:`bench.controllers` and its parameter values."""
 
     kind: str
     values: tuple[float, ...]
@@ -332,7 +324,8 @@ class TuneResult:
     """What a tuner hands back: its controller and how it got there.
 
     ``status`` is ``"ok"``, ``"not-applicable"`` (``message`` says why) or
-    ``"error"`` (``message`` holds the exception).
+    ``"error"`` (``message`` holds the exception, ``traceback`` the last frames
+    of its traceback when it was raised).
     """
 
     controller: Controller | None
@@ -344,6 +337,7 @@ class TuneResult:
     message: str = ""
     sim_time_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
+    traceback: str = ""
 
 
 class Tuner(ABC):
@@ -412,7 +406,7 @@ class Tuner(ABC):
     def tune(self, problem: Problem, rng: np.random.Generator) -> TuneResult:
         """Search ``problem`` (calling ``problem.evaluate``) and return ``problem.result(...)``."""
 
-    @classmethod
+    @classmethod  # noqa: B027 - an optional hook: doing nothing is its default
     def warm(cls, instance: PlantInstance) -> None:
         """Optional hook: fill caches for ``instance``, called once per plant in the process that runs the cases."""
 

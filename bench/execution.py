@@ -21,8 +21,8 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -51,7 +51,7 @@ def supervised_case(case, exp) -> tuple[dict, np.ndarray]:
     start = time.perf_counter()
     out = case_server().call(_served_case, case, exp, timeout=exp.case_timeout)
     if isinstance(out, ChildFailure):
-        row = case_row(case, exp) | error_record(out.message)
+        row = case_row(case, exp) | error_record(out.message, out.traceback)
         row["wall_time_s"] = time.perf_counter() - start
         return row, np.empty(0)
     return decode_case(out)
@@ -119,7 +119,7 @@ def _plain(obj):
 
 def store_case(case, exp, cases_dir: Path):
     """Run a case supervised and store it (on a loky worker); returns the case."""
-    from bench.runner import save_case
+    from bench.run_folder import save_case
 
     row, history = supervised_case(case, exp)
     save_case(cases_dir, case, row, history)
@@ -216,6 +216,22 @@ def quiet_loggers(*names: str):
             logger.setLevel(level)
 
 
+BACKENDS = ("loky", "dask")
+
+
+def check_backend(backend: str, scheduler: str | None) -> None:
+    """A one-line UsageError for an unknown backend, a ``scheduler`` without the Dask backend or a malformed address.
+
+    Cheap and import-free, so a run checks it before it parses the experiment or touches a folder.
+    """
+    if backend not in BACKENDS:
+        raise UsageError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if scheduler is not None:
+        if backend != "dask":
+            raise UsageError("--scheduler goes with --backend dask")
+        check_scheduler_address(scheduler)
+
+
 def check_scheduler_address(address: str) -> None:
     """A one-line UsageError unless ``address`` is ``[tcp|tls|inproc|ucx]://HOST:PORT`` or ``HOST:PORT``."""
     scheme, sep, rest = address.rpartition("://")
@@ -235,7 +251,7 @@ def run_dask(todo: list, exp, cases_dir: Path, client, progress: Callable[[], No
     from distributed import wait
     from distributed.client import FutureCancelledError, FuturesCancelledError
 
-    from bench.runner import save_case
+    from bench.run_folder import save_case
 
     futures = {client.submit(supervised_case, case, exp, pure=False): case for case in todo}
     pending = set(futures)

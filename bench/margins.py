@@ -172,5 +172,6 @@ def margin_record(inst: PlantInstance, controller) -> dict[str, float | None]:
 
         m = margins(inst, controller.kp, controller.ki)
         found = peaks(inst, [[controller.kp, controller.ki]])
-        return {"gain_margin": m["gain_margin"], "phase_margin_deg": m["phase_margin_deg"]} | {k: float(v[0]) for k, v in found.items()}
+        record: dict[str, float | None] = {"gain_margin": m["gain_margin"], "phase_margin_deg": m["phase_margin_deg"]}
+        return record | {k: float(v[0]) for k, v in found.items()}
     return dict.fromkeys(MARGINS)

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from bench import figures
-from bench.contracts import CONTROLLER_PARAMS
+from bench.controllers import CONTROLLER_PARAMS
 from bench.summary import fmt
 
 PAPER_PLANT = "stepper"

@@ -69,7 +69,7 @@ def _load(kind: str, name: str) -> Any:
             obj = ep.load()
     except Exception as exc:  # noqa: BLE001 - any import failure of a plugin is reported, not raised
         raise RegistryError(f"{kind} plugin {name!r} ({ep.value}) failed to import: {type(exc).__name__}: {exc}") from None
-    base = {"plant": Plant, "tuner": Tuner}[kind]
+    base: type[Plant] | type[Tuner] = Plant if kind == "plant" else Tuner
     if not (inspect.isclass(obj) and issubclass(obj, base)):
         raise RegistryError(f"{kind} plugin {name!r} ({ep.value}) is not a {base.__name__} subclass")
     if getattr(obj, "name", name) != name:
@@ -157,16 +157,14 @@ def make_tuner(name: str, **params: Any):
     accepted for a float), so a typo in a config fails before any work starts.
     """
     cls = lookup("tuner", name)
-    known = cls.init_parameters() if hasattr(cls, "init_parameters") else {
-        k: v for k, v in inspect.signature(cls.__init__).parameters.items() if k != "self"}
+    known = cls.init_parameters()  # none for a tuner without its own __init__, never object's (*args, **kwargs)
     for key, value in params.items():
         if key not in known:
             raise UsageError(f"tuner {name!r} has no parameter {key!r}; valid: {', '.join(known) or '(none)'}")
         default = known[key].default
         if not type_matches(value, default):
             raise UsageError(f"tuner {name!r}: parameter {key} must be {type(default).__name__}, got {value!r}")
-    if hasattr(cls, "check_params"):  # the values against the tuner's declared ranges
-        cls.check_params(params)
+    cls.check_params(params)  # the values against the tuner's declared ranges
     try:
         return cls(**params)
     except (TypeError, ValueError) as exc:

@@ -26,13 +26,14 @@ import pandas as pd
 
 from bench import atomic, run_folder, seeding
 from bench.config import Experiment, default_case_timeout
-from bench.contracts import CONTROLLER_PARAMS
+from bench.controllers import CONTROLLER_PARAMS
 from bench.errors import NotRepresentable, RunAborted, UsageError
+from bench.isolation import traceback_tail
 from bench.margins import MARGINS, margin_record
 from bench.metrics import METRICS, evaluate_controller
 from bench.problems import OBJECTIVES, Problem
 from bench.registry import make_plant, make_tuner
-from bench.run_folder import CASES_DIR, load_case, save_case
+from bench.run_folder import CASES_DIR, load_case
 from bench.tuning import run_tuner
 
 KEY = ("tuner", "plant", "objective", "seed")
@@ -42,7 +43,6 @@ BOUNDARY_TOLERANCE = 1e-3
 TIMING_COLUMNS = ("wall_time_s", "sim_time_s")
 # experiment fields that say how to run, not what: a resumed run may change them
 EXECUTION_FIELDS = {"n_jobs", "case_timeout"}
-BACKENDS = ("loky", "dask")
 # the parameter columns of runs.parquet: the union of every controller family's, in order
 CONTROLLER_COLUMNS = tuple(dict.fromkeys(p for params in CONTROLLER_PARAMS.values() for p in params))
 
@@ -101,13 +101,12 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
         warm_kernels(inst, tuner.controller, exp.scenario)  # keep numba's first-call loading out of the timing
         result = run_tuner(tuner, problem, seeding.tuner_rng(exp.root_seed, case.seed, case.plant, case.objective, case.tuner))
     except (Exception, SystemExit, KeyboardInterrupt) as exc:  # noqa: BLE001 - a case that cannot even be set up is an error row
-        row.update(error_record(f"{type(exc).__name__}: {exc}"))
+        row.update(error_record(f"{type(exc).__name__}: {exc}", traceback_tail(exc)))
         return row, np.empty(0)
     row.update(controller_record(result.controller, problem.controller))
     if result.controller is not None:
         try:
-            metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario)
-            metrics.update(margin_record(inst, result.controller))
+            metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario) | margin_record(inst, result.controller)
         except NotRepresentable as exc:  # beyond double precision: neither stable nor unstable, an error row saying so
             metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
             result.status, result.message = "error", str(exc)
@@ -120,7 +119,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     row.update(metrics)
     row["cost"] = metrics[case.objective.upper()]
     row.update(n_evals=result.n_evals, wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
-               status=result.status, message=result.message)  # fmt: skip
+               status=result.status, message=result.message, traceback=result.traceback)  # fmt: skip
     return row, result.history
 
 
@@ -146,11 +145,11 @@ def controller_record(controller, kind: str) -> dict:
     return record
 
 
-def error_record(message: str) -> dict:
-    """The columns of a case that failed before its tuner ran."""
+def error_record(message: str, traceback: str = "") -> dict:
+    """The columns of a case that failed before its tuner ran (``traceback``: the last frames of the exception's)."""
     return {**controller_record(None, ""), "cost": math.inf, **dict.fromkeys(METRICS, math.inf), **dict.fromkeys(MARGINS),
             "stable": False, "on_boundary": False, "n_evals": 0, "wall_time_s": 0.0, "sim_time_s": 0.0,
-            "status": "error", "message": message}  # fmt: skip
+            "status": "error", "message": message, "traceback": traceback}  # fmt: skip
 
 
 def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:
@@ -290,10 +289,7 @@ def run_experiment(
 
     from bench import execution
 
-    if backend not in BACKENDS:
-        raise UsageError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    if backend == "loky" and scheduler:
-        raise UsageError("--scheduler goes with --backend dask")
+    execution.check_backend(backend, scheduler)
     if exp.case_timeout is None:
         exp = exp.model_copy(update={"case_timeout": default_case_timeout(exp.budget, exp.robustness_samples)})
     n_jobs = execution.local_jobs(exp.n_jobs) if backend == "loky" else exp.n_jobs

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench.metrics import METRICS as METRIC_NAMES  # the runner's metric columns
+from bench.margins import MARGINS
+from bench.metrics import METRICS as METRIC_NAMES
 
 
 def make_runs(
@@ -40,24 +41,32 @@ def make_runs(
                     runs.append(case_row(tuner, plant, seed, objective, scenario, cost, budget))
                     history += [
                         {"tuner": tuner, "plant": plant, "seed": seed, "objective": objective,
-                         "scenario": scenario, "eval": e + 1, "best": float(b)}  # fmt: skip
+                         "scenario": scenario, "eval": e + 1, "best": float(b)}
                         for e, b in enumerate(curve)
-                    ]
+                    ]  # fmt: skip
     return pd.DataFrame(runs), pd.DataFrame(history)
 
 
-def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="ok", message="", controller="pi"):
-    """One runs.parquet row; metrics follow the cost (``inf`` everywhere when it is infinite)."""
+def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="ok", message="", controller="pi", traceback=""):
+    """One runs.parquet row; metrics follow the cost (``inf`` everywhere when it is infinite).
+
+    The margins are those of a stable fixed PI, a phase margin falling and a peak sensitivity rising with the
+    seed; a scheduled or failed controller has none, as in the runner's rows.
+    """
     stable = math.isfinite(cost) and status == "ok"
     m = {name: (cost * (j + 1) if stable else math.inf) for j, name in enumerate(METRIC_NAMES)}
     m[objective.upper()] = cost if stable else math.inf
+    if stable and controller == "pi":
+        m |= dict(zip(MARGINS, (4.0, 60.0 - seed, 1.2 + 0.05 * seed)))
+    else:
+        m |= dict.fromkeys(MARGINS)
     return {
         "tuner": tuner, "plant": plant, "seed": int(seed), "objective": objective, "scenario": scenario,
         "tuner_params": json.dumps({}), "controller": controller, "kp": 1.0 + seed, "ki": 2.0,
         "ke": 1.0 if controller == "fuzzy-pi" else math.nan, "kec": 1.0 if controller == "fuzzy-pi" else math.nan,
         "cost": cost if status == "ok" else math.inf, **m, "stable": stable,
         "n_evals": budget if status == "ok" else 0, "budget": budget, "wall_time_s": 0.5, "sim_time_s": 0.25,
-        "status": status, "message": message, "on_boundary": False,
+        "status": status, "message": message, "traceback": traceback, "on_boundary": False,
     }  # fmt: skip
 
 

@@ -10,13 +10,13 @@ from bench.problems import Problem
 from bench.registry import make_tuner
 from bench.tuning import run_tuner
 
-# The issue's rule tables as numbers: centroid of each output set on [0, 6].
+# The README's rule tables ("The fuzzy PI"), written out again, as numbers: centroid of each output set on [0, 6].
 # Interior triangles have their centre as centroid; VS and VB are cut in half by
 # the universe, a right triangle whose centroid is a third of the way from its
 # vertical side: VS -> 1/3, VB -> 6 - 1/3.
 SET_CENTROID = {"VS": 1 / 3, "S": 1.0, "MS": 2.0, "M": 3.0, "MB": 4.0, "B": 5.0, "VB": 17 / 3}
-ISSUE_KP = ["VB B MB M M MS S", "VB B MB MS MB B VB", "S MS M M MB B VB"]  # rows ec = N, Z, P
-ISSUE_KI = ["VS VS S B MB MS S", "VS S M VB M S VS", "S MS MB B S VS VS"]  # columns e = NB .. PB
+README_KP = ["VB B MB M M MS S", "VB B MB MS MB B VB", "S MS M M MB B VB"]  # rows ec = N, Z, P
+README_KI = ["VS VS S B MB MS S", "VS S M VB M S VS", "S MS MB B S VS VS"]  # columns e = NB .. PB
 
 
 def table_values(rows):
@@ -30,12 +30,12 @@ def test_zero_error_and_zero_change_fire_only_the_zz_rule():
 
 
 @pytest.mark.parametrize("j", range(3))
-def test_every_rule_centre_gives_the_centroid_of_its_issue_table_entry(j):
+def test_every_rule_centre_gives_the_centroid_of_its_readme_table_entry(j):
     E = fuzzy.E_CENTRES
     EC = np.full(7, fuzzy.EC_CENTRES[j])
     kp, ki = fuzzy.infer(E, EC)
-    np.testing.assert_allclose(kp, table_values(ISSUE_KP)[j], atol=1e-12)
-    np.testing.assert_allclose(ki, table_values(ISSUE_KI)[j], atol=1e-12)
+    np.testing.assert_allclose(kp, table_values(README_KP)[j], atol=1e-12)
+    np.testing.assert_allclose(ki, table_values(README_KI)[j], atol=1e-12)
 
 
 def test_two_rules_at_half_strength_by_hand():
@@ -97,7 +97,7 @@ def test_lookup_matches_direct_inference():
     rng = np.random.default_rng(3)
     E, EC = rng.uniform(-3.2, 3.2, 20000), rng.uniform(-1.1, 1.1, 20000)
     kp, ki = fuzzy.infer(E, EC)
-    lp, li = fuzzy.lookup(schedule, E, EC)
+    lp, li = fuzzy.scheduled_multipliers(schedule, E, EC)
     # measured on 200,000 points: 0.013 (kp), 0.034 (ki), at the cusp of ki around Z/Z
     assert np.abs(lp - kp).max() < 0.02
     assert np.abs(li - ki).max() < 0.05
@@ -105,7 +105,7 @@ def test_lookup_matches_direct_inference():
     # at the knots the lookup is the inference itself
     n_e, n_ec = schedule.kp_table.shape
     i, j = rng.integers(n_e, size=50), rng.integers(n_ec, size=50)
-    knots = fuzzy.lookup(schedule, -3 + 6 * i / (n_e - 1), -1 + 2 * j / (n_ec - 1))
+    knots = fuzzy.scheduled_multipliers(schedule, -3 + 6 * i / (n_e - 1), -1 + 2 * j / (n_ec - 1))
     np.testing.assert_allclose(knots[0], schedule.kp_table[i, j], atol=1e-12)
     np.testing.assert_allclose(knots[1], schedule.ki_table[i, j], atol=1e-12)
 
@@ -133,7 +133,7 @@ def test_scikit_fuzzy_agrees():
         for name, c in zip(fuzzy.OUT_SETS, fuzzy.OUT_CENTRES):
             out[name] = fz.trimf(out.universe, [c - 1, c, c + 1])
     rules = [
-        ctrl.Rule(e[a] & ec[b], (outs["kp"][ISSUE_KP[j].split()[i]], outs["ki"][ISSUE_KI[j].split()[i]]))
+        ctrl.Rule(e[a] & ec[b], (outs["kp"][README_KP[j].split()[i]], outs["ki"][README_KI[j].split()[i]]))
         for j, b in enumerate(fuzzy.EC_SETS)
         for i, a in enumerate(fuzzy.E_SETS)
     ]

@@ -123,7 +123,7 @@ def test_latex_table_escapes_every_special_and_bolds_the_best_per_plant():
 
 def test_optional_metrics_are_summarised_when_present():
     runs, _ = make_runs(tuners=("a",), plants=("p",), seeds=range(3))
-    assert "Ms.median" not in summary_table(runs)
+    assert "Ms.median" not in summary_table(runs.drop(columns=["gain_margin", "phase_margin_deg", "Ms"]))
     runs["Ms"] = [1.2, 1.4, 1.6]
     assert summary_table(runs)["Ms.median"].iloc[0] == pytest.approx(1.4)
 
@@ -141,7 +141,7 @@ def tiny_run():
 
 def test_best_so_far_pads_early_stops_and_fills_rules_without_history():
     runs, history = tiny_run()
-    cases, curves = best_so_far(history, runs)
+    _, curves = best_so_far(history, runs)
     np.testing.assert_array_equal(curves[0], [math.inf, 3.0, 1.0, 1.0])
     np.testing.assert_array_equal(curves[1], [5.0, 1.1, 1.1, 1.1])  # stopped after 2: keeps its best
     np.testing.assert_array_equal(curves[2], [2.0] * 4)  # no evaluations: its cost from the start

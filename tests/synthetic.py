@@ -57,7 +57,7 @@ def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="o
     m = {name: (cost * (j + 1) if stable else math.inf) for j, name in enumerate(METRIC_NAMES)}
     m[objective.upper()] = cost if stable else math.inf
     if stable and controller == "pi":
-        m |= dict(zip(MARGINS, (4.0, 60.0 - seed, 1.2 + 0.05 * seed)))
+        m |= dict(zip(MARGINS, (4.0, 60.0 - seed, 1.2 + 0.05 * seed, 1.05, 2.0 + seed)))
     else:
         m |= dict.fromkeys(MARGINS)
     return {

@@ -601,7 +601,7 @@ def test_a_response_with_nan_is_never_reported_as_a_stable_result(monkeypatch, s
         return sim
 
     monkeypatch.setattr(metrics, "simulate", broken)
-    with pytest.raises(NotRepresentable, match=r"NaN values \(peak_u\)"):
+    with pytest.raises(NotRepresentable, match=r"NaN values \(peak_u, total_variation_u\)"):
         metrics.evaluate_controller(stepper, Controller("pi", (20.0, 40.0)))
 
 

@@ -86,7 +86,7 @@ class Probe(Tuner):
 '''
 
 
-def test_every_tuner_of_a_block_tunes_the_same_perturbed_instance(tmp_path, no_report, install_plugin):
+def test_every_tuner_of_a_block_tunes_the_same_perturbed_instance(tmp_path, install_plugin):
     """Common random numbers: two tuners evaluating the same PI get the same cost on a block, that block's instance."""
     from bench.contracts import Controller
     from bench.metrics import evaluate_controller

@@ -211,11 +211,26 @@ def experiment_from_args(args):
         data["plants"] = split_specs(args.plants)
     if args.objective is not None:
         data["objectives"] = split_list(args.objective, "--objective")
-    for flag, key in (("seeds", "seeds"), ("budget", "budget"), ("n_jobs", "n_jobs"), ("scenario", "scenario"),
-                      ("case_timeout", "case_timeout")):  # fmt: skip
+    for flag, key in (("seeds", "seeds"), ("first_seed", "first_seed"), ("budget", "budget"), ("n_jobs", "n_jobs"),
+                      ("scenario", "scenario"), ("case_timeout", "case_timeout")):  # fmt: skip
         if getattr(args, flag) is not None:
             data[key] = getattr(args, flag)
+    if growing_run(args):
+        from bench.growing import extended_data
+
+        data = extended_data(data, tuners=split_list(args.add_tuners, "--add-tuners") if args.add_tuners is not None else [],
+                             plants=split_specs(args.add_plants, "--add-plants") if args.add_plants is not None else [],
+                             seeds=args.add_seeds or 0)  # fmt: skip
     return parse_experiment(data).resolved()
+
+
+def growing_run(args) -> bool:
+    """Whether ``run`` was asked to extend the run it resumes (``--add-tuners/--add-plants/--add-seeds``)."""
+    given = [f for f, v in (("--add-tuners", args.add_tuners), ("--add-plants", args.add_plants),
+                            ("--add-seeds", args.add_seeds)) if v is not None]  # fmt: skip
+    if given and not args.resume:
+        raise UsageError(f"{given[0]} extends a finished or interrupted run: give it with --resume DIR")
+    return bool(given)
 
 
 def split_list(text: str, flag: str) -> list[str]:
@@ -228,7 +243,7 @@ def split_list(text: str, flag: str) -> list[str]:
     return items
 
 
-def split_specs(text: str) -> list[str]:
+def split_specs(text: str, flag: str = "--plants") -> list[str]:
     """Plant specs separated by commas, where a spec's own parameters are comma-separated too.
 
     A comma starts a new spec only before a token that begins with a plant name:
@@ -236,7 +251,7 @@ def split_specs(text: str) -> list[str]:
     is ``["stepper:TH=0.001,R=9", "ah-fotd:T=1"]``.
     """
     specs: list[str] = []
-    for token in split_list(text, "--plants"):
+    for token in split_list(text, flag):
         name = token.partition(":")[0]
         if "=" not in name:
             specs.append(token)
@@ -244,7 +259,7 @@ def split_specs(text: str) -> list[str]:
             specs[-1] += "," + token
         else:
             where = f"after {specs[-1]!r}, which has no ':'" if specs else "before any plant name"
-            raise UsageError(f"--plants: parameter {token!r} {where}; expected NAME[:key=value,...][,NAME...]")
+            raise UsageError(f"{flag}: parameter {token!r} {where}; expected NAME[:key=value,...][,NAME...]")
     return specs
 
 
@@ -266,8 +281,22 @@ def cmd_run(args) -> int:
         import datetime
 
         out = Path("results") / f"{exp.name}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
-    run_experiment(exp, out, quiet=args.quiet, force=args.force, resume=bool(args.resume),
-                   backend=args.backend, scheduler=args.scheduler)  # fmt: skip
+    run_experiment(exp, out, quiet=args.quiet, force=args.force, resume=bool(args.resume), grow=growing_run(args),
+                   allow_code_change=args.allow_code_change, backend=args.backend, scheduler=args.scheduler)  # fmt: skip
+    print_run_summary(out)
+    return 0
+
+
+def cmd_merge(args) -> int:
+    from pathlib import Path
+
+    from bench.growing import merge
+
+    out, missing = merge(Path(args.a), Path(args.b), Path(args.out), force=args.force,
+                         allow_code_change=args.allow_code_change)  # fmt: skip
+    if missing:
+        print(f"merged into {out}; it lacks {missing} case(s) neither run holds: run them with tunebench run --resume {out}")
+        return 0
     print_run_summary(out)
     return 0
 
@@ -495,6 +524,8 @@ def build_parser() -> Parser:
     p.add_argument("--objective", metavar="NAME[,NAME]", help="ise, iae, itae or itse")
     p.add_argument("--scenario", choices=["servo", "load"])
     p.add_argument("--seeds", type=int)
+    p.add_argument("--first-seed", dest="first_seed", type=int, metavar="N",
+                   help="the seeds are N .. N+seeds-1 (default 0): a slice of the seeds, to merge later")  # fmt: skip
     p.add_argument("--budget", type=int)
     p.add_argument("--n-jobs", dest="n_jobs", type=int)
     p.add_argument("--case-timeout", dest="case_timeout", type=timeout_seconds, metavar="SECONDS",
@@ -502,6 +533,12 @@ def build_parser() -> Parser:
     p.add_argument("--out", metavar="DIR", type=nonempty)
     p.add_argument("--resume", metavar="DIR", type=nonempty, help="run only the missing cases of the run in DIR")
     p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
+    p.add_argument("--add-tuners", dest="add_tuners", metavar="A,B", help="with --resume: add these tuners to the run")
+    p.add_argument("--add-plants", dest="add_plants", metavar="A,B", help="with --resume: add these plant specs to the run")
+    p.add_argument("--add-seeds", dest="add_seeds", type=lambda t: count(t, 1), metavar="N",
+                   help="with --resume: add N seeds after the run's last one")  # fmt: skip
+    p.add_argument("--allow-code-change", dest="allow_code_change", action="store_true",
+                   help="resume although the code fingerprint changed since the run started")  # fmt: skip
     p.add_argument("--backend", choices=["loky", "dask"], default="loky", help="joblib backend (dask: pip install 'tunebench[dist]')")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler (default: a LocalCluster)")
     p.add_argument("--quiet", action="store_true")
@@ -510,6 +547,15 @@ def build_parser() -> Parser:
     p = sub.add_parser("report", help="rebuild tables, statistics, figures and report of a run folder")
     p.add_argument("folder", metavar="DIR", type=nonempty)
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("merge", help="merge two run folders of the same settings (e.g. two slices of the seeds)")
+    p.add_argument("a", metavar="A", type=nonempty)
+    p.add_argument("b", metavar="B", type=nonempty)
+    p.add_argument("--out", required=True, metavar="DIR", type=nonempty)
+    p.add_argument("--force", action="store_true", help="overwrite the run folder DIR")
+    p.add_argument("--allow-code-change", dest="allow_code_change", action="store_true",
+                   help="merge runs whose cases were computed by different code")  # fmt: skip
+    p.set_defaults(func=cmd_merge)
 
     p = sub.add_parser("export", help="write a run folder's data for another tool (IOHprofiler)")
     p.add_argument("folder", metavar="DIR")

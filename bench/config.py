@@ -39,6 +39,7 @@ from bench.errors import UsageError
 from bench.sizes import MAX_BUDGET, MAX_ROBUSTNESS_SAMPLES, MAX_SEEDS, check_run
 
 DEFAULT_EXPERIMENT = "default_experiment.toml"
+MAX_FIRST_SEED = 10**9
 # default case_timeout: a fixed allowance (process start, kernel loading) plus a generous time per evaluation
 CASE_TIMEOUT_BASE_S = 60.0
 MAX_CASE_TIMEOUT = 1e6  # seconds (11.6 days): beyond it the operating system's timers overflow
@@ -81,6 +82,8 @@ class Experiment(BaseModel):
     objectives: list[Literal["ise", "iae", "itae", "itse"]] = Field(default_factory=lambda: ["itse"], min_length=1)
     scenario: Literal["servo", "load"] = "servo"
     seeds: StrictInt = Field(default=20, gt=0, le=MAX_SEEDS)
+    first_seed: StrictInt = Field(default=0, ge=0, le=MAX_FIRST_SEED,
+                                  description="the seeds are first_seed .. first_seed + seeds - 1 (a run may hold a slice of them)")  # fmt: skip
     budget: StrictInt = Field(default=400, gt=0, le=MAX_BUDGET)
     root_seed: StrictInt = Field(default=0, ge=0)
     n_jobs: StrictInt = Field(default=2, gt=0)
@@ -160,6 +163,10 @@ class Experiment(BaseModel):
         timeout = self.case_timeout or default_case_timeout(self.budget, self.robustness_samples)
         return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants)), "boxes": boxes,
                                        "case_timeout": timeout})  # fmt: skip
+
+    def seed_numbers(self) -> range:
+        """The seeds of the experiment's cases."""
+        return range(self.first_seed, self.first_seed + self.seeds)
 
     def instance(self, spec: str, rng=None):
         """The plant instance of ``spec`` in this experiment: perturbed by ``rng`` if given, with its box override."""

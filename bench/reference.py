@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench import atomic
+from bench import atomic, provenance
 from bench.contracts import PlantInstance
 from bench.errors import OutputError
 from bench.engine import simulate
@@ -291,7 +291,7 @@ def run_references(exp, out: Path) -> pd.DataFrame:
     blocks, instances = [], {}
     for objective in exp.objectives:
         for plant in exp.plants:
-            for seed in range(exp.seeds):
+            for seed in exp.seed_numbers():
                 inst = exp.instance(plant, seeding.plant_rng(exp.root_seed, seed, plant) if exp.perturbed else None)
                 key = instance_key(inst, objective, exp.scenario)
                 slot = key or f"unkeyed:{len(blocks)}"  # an instance without a key is computed on its own
@@ -323,7 +323,7 @@ def run_references(exp, out: Path) -> pd.DataFrame:
         rows.append({**{k: b[k] for k in BLOCK}, "key": b["key"] or "", **dataclasses.asdict(ref),
                      "on_boundary": on_boundary(np.array([ref.kp, ref.ki]), b["bounds"]), "procedure": PROCEDURE_VERSION})  # fmt: skip
     table = pd.DataFrame(rows, columns=list(COLUMNS)).astype({"seed": "int64", "n_evals": "int64", "procedure": "int64"})
-    atomic.to_parquet(table, out / REFERENCES_FILE, index=False)
+    provenance.to_parquet(table, out / REFERENCES_FILE)
     return table
 
 

@@ -17,13 +17,9 @@ import base64
 import html
 import json
 import math
-import os
-import platform
 import re
-import sys
 import tomllib
 from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +28,7 @@ import pandas as pd
 from bench import atomic, figures, stats
 from bench.contracts import CONTROLLER_PARAMS
 from bench.errors import UsageError
+from bench.provenance import environment
 from bench.reference import BEAT_TOLERANCE
 from bench.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
 from bench.summary import (
@@ -49,8 +46,6 @@ from bench.summary import (
     summary_table,
 )
 
-PACKAGES = ("numpy", "scipy", "control", "numba", "pyswarms", "optuna", "cmaes", "pandas", "pyarrow", "joblib",
-            "matplotlib", "scikit-posthocs")  # fmt: skip
 PAPER_PLANT = "stepper"
 # the seed paper's Table 2: method -> (overshoot %, rise time s, steady-state error)
 PAPER_TABLE2 = {"PI (Kp=20, Ki=40)": (20.0, 0.016, 0.083), "Fuzzy-PI": (10.0, 0.010, 0.035), "PSO-PI (ITAE)": (7.0, 0.013, 0.027)}
@@ -214,25 +209,6 @@ def render_html(doc: Doc, title: str) -> str:
 
 
 # --------------------------------------------------------------------------- facts
-
-
-def environment() -> dict[str, str]:
-    """Python, platform, CPU and the versions of the numerical packages."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    info = {"python": sys.version.split()[0], "platform": platform.platform(), "CPU": cpu, "cores": str(os.cpu_count())}
-    for name in PACKAGES:
-        try:
-            info[name] = version(name)
-        except PackageNotFoundError:
-            info[name] = "not installed"
-    return info
 
 
 def paper_pi_facts() -> dict:
@@ -457,11 +433,17 @@ def section_experiment(doc: Doc, run: Run) -> None:
         f"tuners ({len(tuners)}): {', '.join(tuners) or 'every registered tuner'}",
         f"plants ({len(c.get('plants', []))}): {', '.join(map(str, c.get('plants', []))) or 'the built-in suite'}",
         f"objectives: {', '.join(map(str, c.get('objectives', [])))}; scenario: {c.get('scenario', '?')}",
-        f"seeds: {c.get('seeds', '?')}; budget: {c.get('budget', '?')} evaluations per case; root seed: {c.get('root_seed', '?')}",
+        f"seeds: {c.get('seeds', '?')}{seed_numbers_text(c)}; budget: {c.get('budget', '?')} evaluations per case; root seed: {c.get('root_seed', '?')}",
         f"cases in runs.parquet: {len(run.runs)} ({', '.join(f'{n} {s}' for s, n in run.runs['status'].value_counts().sort_index().items())})",
     ])  # fmt: skip
     doc.p("The resolved configuration (`config.toml`; `tunebench run config.toml` reproduces the run):")
     doc.code(run.config_text)
+
+
+def seed_numbers_text(config: dict) -> str:
+    """`` (numbers 5 to 9)`` for a run whose seeds do not start at 0, else ''."""
+    first, n = config.get("first_seed", 0), config.get("seeds")
+    return f" (numbers {first} to {first + n - 1})" if first and isinstance(n, int) else ""
 
 
 def section_environment(doc: Doc, run: Run) -> None:
@@ -474,6 +456,7 @@ def section_environment(doc: Doc, run: Run) -> None:
         took = f"; its last invocation ran {t.get('cases_run', '?')} cases in {t.get('wall_time_s', math.nan):.1f} s"
     doc.p(f"The machine that built this report; the run used n_jobs = {run.config.get('n_jobs', '?')}{took}.")
     doc.table(pd.DataFrame({"item": list(env), "value": list(env.values())}))
+    section_code(doc, run.runs)
     runs = run.runs[run.runs["status"] == "ok"]
     if len(runs):
         order = list(dict.fromkeys(run.runs["tuner"]))
@@ -485,6 +468,22 @@ def section_environment(doc: Doc, run: Run) -> None:
             "simulation s": [fmt(v) for v in g["sim_time_s"]],
             "simulation share": [f"{s / w:.0%}" if w > 0 else "--" for s, w in zip(g["sim_time_s"], g["wall_time_s"])],
         }))  # fmt: skip
+
+
+def section_code(doc: Doc, runs: pd.DataFrame) -> None:
+    """Which code computed the cases: one line, or a table when a resumed or merged run mixes versions."""
+    columns = ["tunebench_version", "code_fingerprint"]
+    if not set(columns) <= set(runs.columns):
+        return
+    counts = runs.groupby(columns, sort=False, dropna=False).size()
+    if len(counts) == 1:
+        (ver, code), n = next(iter(counts.items()))
+        doc.p(f"Every case was computed by tunebench {ver}, code `{code}`.")
+        return
+    doc.p(f"The cases were computed by {len(counts)} versions of the code (the run was resumed, extended or merged "
+          "with --allow-code-change):")  # fmt: skip
+    doc.table(pd.DataFrame({"tunebench": [v for v, _ in counts.index], "code fingerprint": [c for _, c in counts.index],
+                            "cases": list(counts)}))  # fmt: skip
 
 
 def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats) -> None:

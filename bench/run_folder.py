@@ -46,7 +46,7 @@ RUNS_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "status", "co
 HISTORY_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "eval", "best")
 # the text columns of a stored row; every other column is a number (or null), except the two flags
 STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_params", "controller", "status", "message",
-                            "traceback"})  # fmt: skip
+                            "traceback", "tunebench_version", "code_fingerprint"})  # fmt: skip
 # what a run writes at the top of its folder: all that --force may delete
 RUN_ENTRIES = frozenset({
     MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet",
@@ -57,9 +57,31 @@ RUN_ENTRIES = frozenset({
 # --------------------------------------------------------------------------- marker and lock
 
 
-def write_marker(out: Path, experiment_digest: str) -> None:
-    """Mark ``out`` as a run folder of the experiment with this digest."""
-    atomic.write_text(out / MARKER, json.dumps({"tunebench": "run folder", "format": FORMAT, "experiment_sha256": experiment_digest}))
+def write_marker(out: Path, experiment_digest: str, code=(), *, previous: str | None = None) -> None:
+    """Mark ``out`` as a run folder of the experiment with this digest, whose cases the ``code`` fingerprints computed.
+
+    ``previous``: the digest of the experiment the folder held before it grew;
+    accepted until the grown ``config.toml`` is in place (see :func:`holds_experiment`).
+    """
+    marker = {"tunebench": "run folder", "format": FORMAT, "experiment_sha256": experiment_digest, "code": list(code)}
+    if previous is not None:
+        marker["previous_sha256"] = previous
+    atomic.write_text(out / MARKER, json.dumps(marker))
+
+
+def holds_experiment(marker: dict, digest: str) -> bool:
+    """Whether the experiment with ``digest`` describes the folder's stored cases.
+
+    A folder that was growing when it was interrupted holds the cases of the
+    experiment before the growth, a subset of those after it: both describe them.
+    """
+    return digest in (marker["experiment_sha256"], marker.get("previous_sha256"))
+
+
+def marker_code(marker: dict) -> list[str]:
+    """The code fingerprints a marker names (none for a folder from before they were recorded)."""
+    code = marker.get("code")
+    return [c for c in code if isinstance(c, str)] if isinstance(code, list) else []
 
 
 def read_marker(out: Path) -> dict:
@@ -276,11 +298,10 @@ def row_problem(row: dict, expect: dict | None) -> str | None:
     return None
 
 
-def load_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, np.ndarray] | None:
-    """The stored result of a case; None when it has not finished or its files were quarantined.
+def read_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, np.ndarray] | None:
+    """The stored result of a case, None when it is not stored; a ValueError naming the file when it is unusable.
 
-    A row that :func:`row_problem` finds wrong (with ``expect``, the values the
-    experiment fixes) is quarantined like a file that does not parse.
+    Never changes the folder (a merge reads its sources with it).
     """
     path = cases_dir / case.file_name
     npy = path.with_suffix(".npy")
@@ -308,9 +329,30 @@ def load_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, 
         if not isinstance(history, np.ndarray) or history.dtype != np.float64 or history.shape != (record.get("history_len"),):
             raise ValueError(f"{npy.name} is not the case's history")
     except (OSError, EOFError, ValueError, TypeError, RecursionError) as exc:
-        quarantine(cases_dir.parent, reading, [path, npy], f"{type(exc).__name__}: {exc}")
-        return None
+        raise UnusableCase(reading, f"{type(exc).__name__}: {exc}") from None
     return row, history
+
+
+class UnusableCase(ValueError):
+    """A stored case file that cannot be trusted: ``path`` is the culprit, ``reason`` says why."""
+
+    def __init__(self, path: Path, reason: str):
+        super().__init__(f"{path}: unusable ({' '.join(reason.split())[:200]})")
+        self.path, self.reason = path, reason
+
+
+def load_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, np.ndarray] | None:
+    """The stored result of a case; None when it has not finished or its files were quarantined.
+
+    A row that :func:`row_problem` finds wrong (with ``expect``, the values the
+    experiment fixes) is quarantined like a file that does not parse.
+    """
+    try:
+        return read_case(cases_dir, case, expect)
+    except UnusableCase as exc:
+        path = cases_dir / case.file_name
+        quarantine(cases_dir.parent, exc.path, [path, path.with_suffix(".npy")], exc.reason)
+        return None
 
 
 def quarantine(out: Path, culprit: Path, paths: list[Path], reason: str) -> None:

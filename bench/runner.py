@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench import atomic, run_folder, seeding
+from bench import atomic, provenance, run_folder, seeding
 from bench.config import Experiment, default_case_timeout
 from bench.contracts import CONTROLLER_PARAMS
 from bench.errors import NotRepresentable, RunAborted, UsageError
@@ -75,7 +75,7 @@ def cases(exp: Experiment) -> list[Case]:
         for objective in exp.objectives
         for plant in exp.plants
         for entry in exp.tuners
-        for seed in range(exp.seeds)
+        for seed in exp.seed_numbers()
     ]
 
 
@@ -130,8 +130,8 @@ def tuner_entry(case: Case, exp: Experiment):
 
 
 def case_row(case: Case, exp: Experiment) -> dict:
-    """The columns every row of ``case`` has, failed or not: key, scenario, tuner parameters, budget."""
-    row: dict = {**asdict(case), "scenario": exp.scenario, "tuner_params": "{}", "budget": exp.budget}
+    """The columns every row of ``case`` has, failed or not: key, scenario, tuner parameters, budget, provenance."""
+    row: dict = {**asdict(case), "scenario": exp.scenario, "tuner_params": "{}", "budget": exp.budget, **provenance.row_stamp()}
     with contextlib.suppress(Exception):
         params = make_tuner(case.tuner, **tuner_entry(case, exp).params).get_params()
         row["tuner_params"] = json.dumps(params, sort_keys=True, default=str)
@@ -171,7 +171,10 @@ def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:
 
 def experiment_digest(exp: Experiment) -> str:
     """SHA-256 of what the experiment asks for (not how it runs): the identity of a run folder's cases."""
-    text = json.dumps(exp.model_dump(mode="json", exclude=EXECUTION_FIELDS), sort_keys=True)
+    fields = exp.model_dump(mode="json", exclude=EXECUTION_FIELDS)
+    if fields["first_seed"] == 0:
+        del fields["first_seed"]  # the default leaves the digest as it was before runs could start at another seed
+    text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -183,7 +186,7 @@ def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
         if stored is None:
             raise UsageError(f"{out}: the case {case} is not stored; finish the run with --resume {out}")
         row, history = stored
-        rows.append(row)
+        rows.append(dict.fromkeys(provenance.ROW_COLUMNS, "unknown") | row)  # a case stored before rows carried them
         if len(history):
             hist.append(pd.DataFrame({**{k: row[k] for k in KEY}, "scenario": row["scenario"],
                                       "eval": np.arange(1, len(history) + 1), "best": history}))  # fmt: skip
@@ -196,35 +199,56 @@ def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     return runs, history
 
 
-def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool) -> None:
+def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, grow: bool = False, code=None,
+                   allow_code_change: bool = False) -> None:  # fmt: skip
     """Start, replace (``force``) or reopen (``resume``) the run folder ``out``, whose lock is held.
 
     Never overwrites an existing folder silently, never deletes one that is not
-    a run folder, and never resumes cases of an experiment other than ``exp``.
+    a run folder, and never resumes cases of an experiment other than ``exp``:
+    a difference is refused naming the first differing field. With ``grow``,
+    ``exp`` may append tuners, plants or seeds to the stored experiment
+    (:mod:`bench.growing`); the stored cases stay as they are. ``code``: the
+    fingerprints of the code that computed the cases (a new folder's marker).
     """
+    from bench import growing, provenance
+
     config = out / "config.toml"
     if resume:
-        marker = run_folder.read_marker(out)
-        if not config.is_file():
-            raise UsageError(f"--resume {out}: no config.toml there, nothing to resume")
-        from bench.config import parse_experiment, read_toml
-
-        stored = parse_experiment(read_toml(config))
-        if experiment_digest(stored) != marker["experiment_sha256"]:
-            raise UsageError(f"--resume {out}: config.toml there was changed after the run started and no longer "
-                             f"describes its stored cases; restore it, or start a new run")  # fmt: skip
-        if stored.model_dump(exclude=EXECUTION_FIELDS) != exp.model_dump(exclude=EXECUTION_FIELDS):
-            raise UsageError(f"--resume {out}: the experiment stored there differs from the one asked for")
+        stored, marker = growing.stored_experiment(out, "--resume")
+        if grow:
+            growing.check_extension(stored, exp, out)
+        else:
+            diff = growing.first_difference(stored, exp)
+            if diff is not None:
+                raise UsageError(f"--resume {out}: the experiment stored there differs from the one asked for "
+                                 f"({growing.difference_text(diff, 'stored', 'asked')})")  # fmt: skip
+        code = provenance.check_code(run_folder.marker_code(marker), out, allow_code_change)
         atomic.folder(out / CASES_DIR)
         run_folder.remove_temporaries(out)
+        digest, old = experiment_digest(exp), experiment_digest(stored)
+        if digest != old or code != run_folder.marker_code(marker) or "previous_sha256" in marker:
+            # the marker first: until config.toml is replaced, it accepts the old experiment as well
+            run_folder.write_marker(out, digest, code, previous=old if digest != old else None)
+            atomic.write_text(config, exp.to_toml())
+            run_folder.write_marker(out, digest, code)
         return
     if run_folder.entries(out):
         if not force:
             raise UsageError(f"output folder {out} exists and is not empty; use --resume to finish it or --force to overwrite")
         run_folder.clear(out)
     atomic.folder(out / CASES_DIR)
-    run_folder.write_marker(out, experiment_digest(exp))
+    run_folder.write_marker(out, experiment_digest(exp), [provenance.code_fingerprint()] if code is None else code)
     atomic.write_text(config, exp.to_toml())
+
+
+def finish_tables(exp: Experiment, out: Path) -> None:
+    """The reference costs of every block, then ``runs.parquet`` and ``history.parquet`` from the stored cases."""
+    from bench.reference import run_references
+
+    run_references(exp, out)  # the fixed targets of the report: cached, so a resumed run reuses them
+    runs, history = assemble(exp, out)
+    provenance.to_parquet(runs, out / "runs.parquet")
+    provenance.to_parquet(history, out / "history.parquet")
 
 
 def restore_tables(out: Path) -> bool:
@@ -244,13 +268,13 @@ def restore_tables(out: Path) -> bool:
 
         try:
             exp = parse_experiment(read_toml(out / "config.toml"))
-            if experiment_digest(exp) != run_folder.read_marker(out)["experiment_sha256"]:
+            if not run_folder.holds_experiment(run_folder.read_marker(out), experiment_digest(exp)):
                 raise UsageError("config.toml does not match the stored cases")
             runs, history = assemble(exp, out)
         except UsageError as exc:
             raise UsageError(f"{damaged}; the stored cases cannot rebuild it: {exc}") from None
-        atomic.to_parquet(runs, out / "runs.parquet", index=False)
-        atomic.to_parquet(history, out / "history.parquet", index=False)
+        provenance.to_parquet(runs, out / "runs.parquet")
+        provenance.to_parquet(history, out / "history.parquet")
         print(f"tunebench: {damaged}; rebuilt runs.parquet and history.parquet from {out / CASES_DIR}", file=sys.stderr)
         return True
 
@@ -278,10 +302,16 @@ def run_experiment(
     quiet: bool = False,
     force: bool = False,
     resume: bool = False,
+    grow: bool = False,
+    allow_code_change: bool = False,
     backend: str = "loky",
     scheduler: str | None = None,
 ) -> Path:
     """Run every missing case of ``exp`` into ``out``, then write the tables and the report.
+
+    ``grow`` (with ``resume``): ``exp`` extends the stored experiment by tuners,
+    plants or seeds (see :func:`prepare_folder`). ``allow_code_change``: resume
+    even though the code fingerprint differs from the one that started the run.
 
     Each case runs in a supervised child process (:mod:`bench.execution`), on a
     loky pool of at most this machine's cores or on Dask.
@@ -302,7 +332,7 @@ def run_experiment(
             # a Dask scheduler that cannot be reached is bad input: found before the run folder is touched
             client = stack.enter_context(execution.dask_client(exp.n_jobs, scheduler)) if backend == "dask" else None
             lock.enter_context(run_folder.locked(Path(out), create=not resume))
-            prepare_folder(out, exp, force=force, resume=resume)
+            prepare_folder(out, exp, force=force, resume=resume, grow=grow, allow_code_change=allow_code_change)
             cases_dir = (out / CASES_DIR).absolute()  # workers store here, whatever a plugin does to their working directory
             todo = [c for c in cases(exp) if load_case(cases_dir, c, expected_row_values(exp)) is None]  # a damaged case file is quarantined and re-run
             warm_up(exp)
@@ -322,12 +352,7 @@ def run_experiment(
                 raise
             except RunAborted as exc:
                 raise RunAborted(f"{exc}; finished cases are kept. {resume_hint}") from None
-        from bench.reference import run_references
-
-        run_references(exp, out)  # the fixed targets of the report: cached, so a resumed run reuses them
-        runs, history = assemble(exp, out)
-        atomic.to_parquet(runs, out / "runs.parquet", index=False)
-        atomic.to_parquet(history, out / "history.parquet", index=False)
+        finish_tables(exp, out)
         atomic.write_text(out / "timing.json", json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
                                                            "n_jobs": n_jobs}))  # fmt: skip
         from bench.report import build_report

@@ -1,0 +1,210 @@
+"""Growing runs: an extended or merged run folder equals the run from scratch, and mismatches are refused."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from bench import run_folder
+from bench.growing import merge
+from bench.runner import Case, cases, run_experiment
+from tests.test_bad_input import assert_one_line
+from tests.test_run_folder import cli, no_report, runs_of, small_experiment, tree  # noqa: F401 - no_report is a fixture
+
+TUNERS = ["hand-pi", "random-search"]
+
+
+def cases_bytes(out: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((out / "cases").iterdir())}
+
+
+def assert_same_tables(a: Path, b: Path) -> None:
+    pd.testing.assert_frame_equal(runs_of(a), runs_of(b), check_exact=True)
+    pd.testing.assert_frame_equal(pd.read_parquet(a / "history.parquet"), pd.read_parquet(b / "history.parquet"), check_exact=True)
+    pd.testing.assert_frame_equal(pd.read_parquet(a / "references.parquet"), pd.read_parquet(b / "references.parquet"))
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory):
+    """Runs from scratch: 3 tuners x 2 plants x 3 seeds, the whole that the grown runs must equal."""
+    import bench.report
+
+    saved, bench.report.build_report = bench.report.build_report, lambda folder: folder / "report.html"
+    try:
+        exp = small_experiment(tuners=[*TUNERS, "grid-search"], plants=["stepper", "stepper:R=9"], seeds=3)
+        return run_experiment(exp, tmp_path_factory.mktemp("scratch") / "run", quiet=True)
+    finally:
+        bench.report.build_report = saved
+
+
+def test_extending_by_a_tuner_a_plant_and_seeds_equals_the_run_from_scratch(tmp_path, scratch, no_report, capsys):
+    out = run_experiment(small_experiment(tuners=TUNERS, plants=["stepper"], seeds=2), tmp_path / "run", quiet=True)
+    before = cases_bytes(out)
+    code, _, err = cli(capsys, "run", "--resume", out, "--add-tuners", "grid-search", "--quiet")
+    assert code == 0, err
+    after = cases_bytes(out)
+    assert {k: after[k] for k in before} == before  # every finished case stays bit-identical
+    assert len(after) == len(before) + 2 * 2  # only grid-search's cases ran: one plant, two seeds, json + npy
+    code, _, err = cli(capsys, "run", "--resume", out, "--add-plants", "stepper:R=9", "--add-seeds", "1", "--quiet")
+    assert code == 0, err
+    assert {k: cases_bytes(out)[k] for k in after} == after
+    assert_same_tables(out, scratch)
+    assert (out / "config.toml").read_text() == (scratch / "config.toml").read_text()
+    assert run_folder.read_marker(out)["experiment_sha256"] == run_folder.read_marker(scratch)["experiment_sha256"]
+
+
+def test_an_added_seed_is_the_case_a_run_from_scratch_computes(tmp_path, scratch, no_report):
+    out = run_experiment(small_experiment(tuners=[*TUNERS, "grid-search"], plants=["stepper", "stepper:R=9"], seeds=2),
+                         tmp_path / "run", quiet=True)  # fmt: skip
+    run_experiment(small_experiment(tuners=[*TUNERS, "grid-search"], plants=["stepper", "stepper:R=9"], seeds=3), out,
+                   quiet=True, resume=True, grow=True)  # fmt: skip
+    assert cases_bytes(out).keys() == cases_bytes(scratch).keys()
+    assert_same_tables(out, scratch)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--add-seeds", "1", "--budget", "9"], ["differs", "budget: 8 (stored), 9 (asked)"]),
+    (["--add-tuners", "hand-pi"], ["--add-tuners: 'hand-pi' is already in the run"]),
+    (["--add-plants", "stepper"], ["--add-plants: 'stepper' is already in the run"]),
+    (["--add-tuners", "grid-search", "--objective", "iae"], ["differs", "objectives"]),
+    (["--add-seeds", "0"], ["--add-seeds", "must be >= 1"]),
+])  # fmt: skip
+def test_an_extension_that_changes_other_settings_is_refused_in_one_line(tmp_path, no_report, capsys, argv, words):
+    out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
+    before = tree(out)
+    code, _, err = cli(capsys, "run", "--resume", out, *argv, "--quiet")
+    assert_one_line(code, err, *words)
+    assert tree(out) == before
+
+
+def test_a_plain_resume_names_the_first_difference(tmp_path, no_report, capsys):
+    out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
+    code, _, err = cli(capsys, "run", "--resume", out, "--seeds", "2", "--quiet")
+    assert_one_line(code, err, "differs", "seeds: 1 (stored), 2 (asked)")
+    code, _, err = cli(capsys, "run", "--add-seeds", "2", "--quiet")
+    assert_one_line(code, err, "--add-seeds", "--resume")
+
+
+def test_an_interrupted_extension_leaves_a_folder_that_resumes(tmp_path, no_report):
+    out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
+    bigger = small_experiment(seeds=2)
+    from bench.runner import experiment_digest
+
+    # the marker was written, config.toml not yet: the folder still holds the smaller experiment's cases
+    run_folder.write_marker(out, experiment_digest(bigger), run_folder.marker_code(run_folder.read_marker(out)),
+                            previous=experiment_digest(small_experiment(seeds=1)))  # fmt: skip
+    run_experiment(bigger, out, quiet=True, resume=True, grow=True)
+    assert "previous_sha256" not in run_folder.read_marker(out)
+    assert len(pd.read_parquet(out / "runs.parquet")) == 2 * 2
+
+
+# --------------------------------------------------------------------------- merge
+
+
+def half(tmp_path: Path, name: str, first: int, n: int) -> Path:
+    exp = small_experiment(tuners=[*TUNERS, "grid-search"], plants=["stepper", "stepper:R=9"], seeds=n, first_seed=first)
+    return run_experiment(exp, tmp_path / name, quiet=True)
+
+
+def test_a_merge_of_two_half_seed_runs_equals_the_whole_run(tmp_path, scratch, no_report, capsys):
+    a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 2, 1)
+    sources = tree(a), tree(b)
+    code, out, err = cli(capsys, "merge", b, a, "--out", tmp_path / "c")
+    assert code == 0, err
+    assert (tree(a), tree(b)) == sources  # the sources are read, never changed
+    c = tmp_path / "c"
+    assert cases_bytes(c) == cases_bytes(a) | cases_bytes(b)  # copied byte for byte
+    assert len(cases_bytes(c)) == len(cases_bytes(scratch))
+    # b first: the tuners and plants keep b's order (the same), the seeds are sorted
+    assert_same_tables(c, scratch)
+    assert run_folder.read_marker(c)["experiment_sha256"] == run_folder.read_marker(scratch)["experiment_sha256"]
+    assert "median ITSE" in out
+
+
+def test_overlapping_runs_merge_when_their_common_cases_agree(tmp_path, scratch, no_report):
+    a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 1, 2)
+    _, missing = merge(a, b, tmp_path / "c")
+    assert missing == 0
+    assert_same_tables(tmp_path / "c", scratch)
+
+
+def test_a_conflicting_case_is_refused(tmp_path, no_report, capsys):
+    a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 1, 2)
+    path = b / "cases" / Case("hand-pi", "stepper", "itse", 1).file_name
+    record = json.loads(path.read_text())
+    record["row"]["message"] = "computed elsewhere"
+    path.write_text(json.dumps(record))
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+    assert_one_line(code, err, "conflicting case hand-pi/stepper/itse/seed 1")
+    assert not (tmp_path / "c").exists()
+
+
+def test_a_merge_with_a_gap_leaves_the_rest_to_resume(tmp_path, no_report, capsys):
+    a = run_experiment(small_experiment(tuners=["hand-pi"], seeds=1), tmp_path / "a", quiet=True)
+    b = run_experiment(small_experiment(tuners=["random-search"], seeds=1, first_seed=1), tmp_path / "b", quiet=True)
+    code, out, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+    assert code == 0, err
+    assert "lacks 2 case(s)" in out and not (tmp_path / "c" / "runs.parquet").exists()
+    code, _, err = cli(capsys, "run", "--resume", tmp_path / "c", "--quiet")
+    assert code == 0, err
+    whole = run_experiment(small_experiment(tuners=["hand-pi", "random-search"], seeds=2), tmp_path / "whole", quiet=True)
+    assert_same_tables(tmp_path / "c", whole)
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"budget": 9}, ["different settings", "budget: 8 (a), 9 (b)"]),
+    ({"first_seed": 5}, ["the seeds 0-1 (", "leave a gap"]),
+    ({"tuners": [{"name": "random-search", "params": {"batch_size": 3}}]}, ["tuner 'random-search' has other parameters"]),
+])  # fmt: skip
+def test_runs_of_different_settings_are_refused(tmp_path, no_report, capsys, change, words):
+    a = run_experiment(small_experiment(), tmp_path / "a", quiet=True)
+    b = run_experiment(small_experiment(**change), tmp_path / "b", quiet=True)
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+    assert_one_line(code, err, *words)
+
+
+def test_merge_keeps_the_run_folder_rules(tmp_path, no_report, capsys):
+    a, b = half(tmp_path, "a", 0, 1), half(tmp_path, "b", 1, 1)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    code, _, err = cli(capsys, "merge", a, b, "--out", mine)
+    assert_one_line(code, err, "exists and is not empty")
+    code, _, err = cli(capsys, "merge", a, b, "--out", mine, "--force")
+    assert_one_line(code, err, "not a tunebench run folder", "nothing was deleted")
+    assert (mine / "notes.txt").read_text() == "keep"
+    for argv, words in ((["merge", a, a, "--out", tmp_path / "c"], ["the same folder"]),
+                        (["merge", a, b, "--out", a], ["one of the folders merged"]),
+                        (["merge", a, tmp_path / "none", "--out", tmp_path / "c"], ["not a run folder"])):  # fmt: skip
+        assert_one_line(*cli(capsys, *argv)[::2], *words)
+    assert cli(capsys, "merge", a, b, "--out", tmp_path / "c")[0] == 0
+    assert cli(capsys, "merge", a, b, "--out", tmp_path / "c")[0] == 2  # not empty now
+    assert cli(capsys, "merge", a, b, "--out", tmp_path / "c", "--force")[0] == 0  # a run folder: replaced
+
+
+def test_a_source_being_written_is_refused(tmp_path, no_report, capsys):
+    a, b = half(tmp_path, "a", 0, 1), half(tmp_path, "b", 1, 1)
+    with run_folder.locked(b, create=False):
+        import subprocess
+        import sys
+
+        done = subprocess.run([sys.executable, "-m", "bench.cli", "merge", str(a), str(b), "--out", str(tmp_path / "c")],
+                              capture_output=True, text=True)  # fmt: skip
+    assert_one_line(done.returncode, done.stderr, "being written by another tunebench run")
+
+
+def test_an_unusable_source_case_is_refused_not_quarantined(tmp_path, no_report, capsys):
+    a, b = half(tmp_path, "a", 0, 1), half(tmp_path, "b", 1, 1)
+    path = b / "cases" / Case("hand-pi", "stepper", "itse", 1).file_name
+    path.write_text("{not json")
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+    assert_one_line(code, err, "unusable", f"--resume {b}")
+    assert path.read_text() == "{not json" and not (b / "quarantine").exists()
+
+
+def test_cases_of_a_seed_slice_are_numbered_from_its_first_seed():
+    exp = small_experiment(seeds=2, first_seed=5)
+    assert sorted({c.seed for c in cases(exp)}) == [5, 6]

@@ -85,20 +85,27 @@ def print_record(record: dict) -> None:
 
 
 def cmd_list(args) -> int:
+    """Names and one-line descriptions from the plugins' metadata (nothing imported); ``--verbose`` imports each."""
     from bench import registry
 
     if args.json:  # names come from the plugins' metadata: no plugin is imported
         print(dumps({"plants": registry.names("plant"), "tuners": registry.names("tuner")}))
         return 0
-    plants = registry.plants()
-    tuners = registry.tuners()
-    for title, table in (("plants", plants), ("tuners", tuners)):
+    for kind, title in (("plant", "plants"), ("tuner", "tuners")):
+        if args.verbose:
+            rows = []
+            for name, cls in {"plant": registry.plants, "tuner": registry.tuners}[kind]().items():
+                text = getattr(cls, "parameters_text", None)
+                rows.append((name, cls.describe() + (f"  [{text()}]" if text and text() else "")))
+        else:
+            rows = [(name, registry.description(kind, name) or "(no description in its metadata; see list --verbose)")
+                    for name in registry.names(kind)]  # fmt: skip
         print(f"{title}:")
-        width = max((len(n) for n in table), default=0)
-        for name, cls in table.items():
-            text = getattr(cls, "parameters_text", None)
-            keys = f"  [{text()}]" if text and text() else ""
-            print(f"  {name:<{width}}  {cls.describe()}{keys}")
+        width = max((len(n) for n, _ in rows), default=0)
+        for name, text in rows:
+            print(f"  {name:<{width}}  {text}")
+    if not args.verbose:
+        print("(tunebench list --verbose: each plugin's parameters, defaults and valid ranges)")
     return 0
 
 
@@ -503,6 +510,7 @@ def build_parser() -> Parser:
 
     p = sub.add_parser("list", help="registered plants and tuners")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--verbose", action="store_true", help="import each plugin: its parameters, defaults and valid ranges")
     p.set_defaults(func=cmd_list)
 
     p = sub.add_parser("evaluate", help="metrics of a controller on a plant")

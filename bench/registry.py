@@ -96,6 +96,48 @@ def time_limit(seconds: float, message: str):
         signal.signal(signal.SIGALRM, previous)
 
 
+# the package-data table of one-line descriptions, in the top-level package of a plugin's module
+DESCRIPTIONS_FILE = "plugins.toml"
+SECTIONS = {"plant": "plants", "tuner": "tuners"}
+
+
+@functools.cache
+def _descriptions(package: str) -> dict:
+    """The descriptions table shipped in top-level ``package``, found without importing it ({} when none)."""
+    import importlib.util
+    import tomllib
+    from pathlib import Path
+
+    try:
+        spec = importlib.util.find_spec(package)  # a top-level name: located, not imported
+    except (ImportError, ValueError):
+        return {}
+    for folder in (spec.submodule_search_locations or []) if spec else []:
+        path = Path(folder) / DESCRIPTIONS_FILE
+        try:
+            return tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            continue
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            warnings.warn(f"{path}: unreadable plugin descriptions ({exc})", PluginWarning, stacklevel=3)
+            return {}
+    return {}
+
+
+def description(kind: str, name: str) -> str | None:
+    """The one-line description of plugin ``name`` from package metadata, without importing it; None when it has none.
+
+    The metadata is a table ``plugins.toml`` in the top-level package of the
+    entry point's module, a section per kind keyed by entry-point name::
+
+        [tuners]
+        one-plus-one = "A (1+1) evolution strategy with the 1/5 success rule."
+    """
+    ep = _entry_points(kind)[name]
+    text = _descriptions(ep.module.partition(".")[0]).get(SECTIONS[kind], {}).get(name)
+    return text if isinstance(text, str) else None
+
+
 def names(kind: str) -> list[str]:
     """Registered names of ``kind`` ("plant" or "tuner"), without importing any plugin."""
     return list(_entry_points(kind))
@@ -130,6 +172,7 @@ def refresh() -> None:
     """Forget the cached discovery (after installing a plugin in the same process)."""
     _entry_points.cache_clear()
     _load.cache_clear()
+    _descriptions.cache_clear()
 
 
 def lookup(kind: str, name: str) -> Any:

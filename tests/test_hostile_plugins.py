@@ -361,7 +361,7 @@ def test_a_registered_non_plugin_is_skipped_with_a_warning(install_plugin, capsy
                    {"tunebench.tuners": {"x-not-a-tuner": "not_plugins:NotATuner"},
                     "tunebench.plants": {"x-not-a-plant": "not_plugins:NotAPlant"}})  # fmt: skip
     with pytest.warns(PluginWarning) as caught:
-        assert main(["list"]) == 0
+        assert main(["list", "--verbose"]) == 0  # the listing that imports each plugin
     messages = sorted(str(w.message) for w in caught)
     assert len(messages) == 2
     assert "plant plugin 'x-not-a-plant' (not_plugins:NotAPlant) is not a Plant subclass" in messages[0]

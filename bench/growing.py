@@ -75,6 +75,7 @@ def extended_data(data: dict, *, tuners: list[str], plants: list[str], seeds: in
     A tuner or plant the run already has is a UsageError: nothing would be added.
     """
     from bench.registry import make_plant
+    from bench.suite import expand
 
     data = dict(data)
     have = [t if isinstance(t, str) else t.get("name") for t in data.get("tuners", [])]
@@ -83,8 +84,9 @@ def extended_data(data: dict, *, tuners: list[str], plants: list[str], seeds: in
             raise UsageError(f"--add-tuners: {name!r} is already in the run")
     have_plants = [make_plant(p).spec for p in data.get("plants", [])]
     for spec in plants:
-        if make_plant(spec).spec in have_plants:
-            raise UsageError(f"--add-plants: {spec!r} is already in the run")
+        for one in expand(spec):
+            if make_plant(one).spec in have_plants:
+                raise UsageError(f"--add-plants: {one!r} is already in the run")
     data["tuners"] = [*data.get("tuners", []), *tuners]
     data["plants"] = [*data.get("plants", []), *plants]
     data["seeds"] = data.get("seeds", 20) + seeds
@@ -139,13 +141,14 @@ def merged_experiment(ea, eb, a: Path, b: Path):
 
 
 def same_result(one: tuple, other: tuple) -> bool:
-    """Whether two stored results of a case agree in everything but their timing."""
+    """Whether two stored results of a case agree in everything but their timing and provenance."""
     import numpy as np
 
     from bench.runner import TIMING_COLUMNS
 
     (ra, ha), (rb, hb) = one, other
-    strip = lambda row: {k: v for k, v in row.items() if k not in TIMING_COLUMNS}  # noqa: E731
+    ignored = {*TIMING_COLUMNS, *provenance.ROW_COLUMNS}  # other code may compute the same result (--allow-code-change)
+    strip = lambda row: {k: v for k, v in row.items() if k not in ignored}  # noqa: E731
     return json.dumps(strip(ra), sort_keys=True) == json.dumps(strip(rb), sort_keys=True) and np.array_equal(ha, hb)
 
 

@@ -208,3 +208,15 @@ def test_an_unusable_source_case_is_refused_not_quarantined(tmp_path, no_report,
 def test_cases_of_a_seed_slice_are_numbered_from_its_first_seed():
     exp = small_experiment(seeds=2, first_seed=5)
     assert sorted({c.seed for c in cases(exp)}) == [5, 6]
+
+
+def test_runs_of_different_code_merge_only_when_allowed(tmp_path, scratch, no_report, capsys):
+    a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 1, 2)
+    marker = run_folder.read_marker(b)
+    run_folder.write_marker(b, marker["experiment_sha256"], ["v0-elsewhere"])
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+    assert_one_line(code, err, "different code", "v0-elsewhere", "--allow-code-change")
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c", "--allow-code-change")
+    assert code == 0, err
+    assert run_folder.read_marker(tmp_path / "c")["code"] == [*run_folder.read_marker(a)["code"], "v0-elsewhere"]
+    assert_same_tables(tmp_path / "c", scratch)

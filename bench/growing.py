@@ -95,14 +95,13 @@ def extended_data(data: dict, *, tuners: list[str], plants: list[str], seeds: in
 
 def check_extension(stored, exp, out: Path) -> None:
     """Refuse (one line) unless ``exp`` is ``stored`` with tuners, plants or seeds appended."""
+    from bench.runner import EXECUTION_FIELDS
+
     diff = first_difference(stored, exp, skip=EXTENSION_AXES)
-    if diff is None:
-        for field in ("tuners", "plants"):
-            old, new = getattr(stored, field), getattr(exp, field)
-            if new[: len(old)] != old:
-                diff = (field, [e.model_dump(mode="json") if hasattr(e, "model_dump") else e for e in old],
-                        [e.model_dump(mode="json") if hasattr(e, "model_dump") else e for e in new])  # fmt: skip
-                break
+    old, new = stored.model_dump(mode="json", exclude=EXECUTION_FIELDS), exp.model_dump(mode="json", exclude=EXECUTION_FIELDS)
+    for field in ("tuners", "plants"):
+        if diff is None and new[field][: len(old[field])] != old[field]:
+            diff = (field, old[field], new[field])
     if diff is None and exp.seeds < stored.seeds:
         diff = ("seeds", stored.seeds, exp.seeds)
     if diff is not None:

@@ -210,7 +210,7 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
     (:mod:`bench.growing`); the stored cases stay as they are. ``code``: the
     fingerprints of the code that computed the cases (a new folder's marker).
     """
-    from bench import growing, provenance
+    from bench import growing
 
     config = out / "config.toml"
     if resume:
@@ -226,11 +226,12 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
         atomic.folder(out / CASES_DIR)
         run_folder.remove_temporaries(out)
         digest, old = experiment_digest(exp), experiment_digest(stored)
-        if digest != old or code != run_folder.marker_code(marker) or "previous_sha256" in marker:
-            # the marker first: until config.toml is replaced, it accepts the old experiment as well
-            run_folder.write_marker(out, digest, code, previous=old if digest != old else None)
+        if digest != old:  # grown: the marker first, which accepts the old experiment too until config.toml is replaced
+            run_folder.write_marker(out, digest, code, previous=old)
             atomic.write_text(config, exp.to_toml())
             run_folder.write_marker(out, digest, code)
+        elif code != run_folder.marker_code(marker) or "previous_sha256" in marker:
+            run_folder.write_marker(out, digest, code)  # config.toml stays as it is
         return
     if run_folder.entries(out):
         if not force:

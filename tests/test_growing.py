@@ -71,6 +71,8 @@ def test_an_added_seed_is_the_case_a_run_from_scratch_computes(tmp_path, scratch
     (["--add-plants", "stepper"], ["--add-plants: 'stepper' is already in the run"]),
     (["--add-tuners", "grid-search", "--objective", "iae"], ["differs", "objectives"]),
     (["--add-seeds", "0"], ["--add-seeds", "must be >= 1"]),
+    (["--tuners", "random-search,hand-pi", "--add-tuners", "grid-search"], ["in more than its added cases", "tuners: "]),
+    (["--first-seed", "1", "--add-seeds", "1"], ["in more than its added cases", "first_seed: 0 (stored), 1 (asked)"]),
 ])  # fmt: skip
 def test_an_extension_that_changes_other_settings_is_refused_in_one_line(tmp_path, no_report, capsys, argv, words):
     out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)

@@ -53,6 +53,14 @@ def leaves_the_tree_alone():
 
 
 @pytest.fixture
+def no_report(monkeypatch):
+    """Skip the report build: for tests of the command line about stored files, not the report."""
+    import bench.report
+
+    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
+
+
+@pytest.fixture
 def stepper():
     from bench.registry import make_plant
 

@@ -39,14 +39,6 @@ def small_experiment(**overrides):
     return parse_experiment(data).resolved()
 
 
-@pytest.fixture
-def no_report(monkeypatch):
-    """Skip the report build: these tests are about the stored files."""
-    import bench.report
-
-    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
-
-
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     """One finished run (no report), its folder copied by each test that changes it."""

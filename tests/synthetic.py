@@ -67,6 +67,7 @@ def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="o
         "cost": cost if status == "ok" else math.inf, **m, "stable": stable,
         "n_evals": budget if status == "ok" else 0, "budget": budget, "wall_time_s": 0.5, "sim_time_s": 0.25,
         "status": status, "message": message, "traceback": traceback, "on_boundary": False,
+        "tunebench_version": "0.0-synthetic", "code_fingerprint": "synthetic",
     }  # fmt: skip
 
 

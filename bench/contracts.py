@@ -250,6 +250,9 @@ class Plant(ABC):
     spec_shows_defaults: ClassVar[bool] = False
     # parameter -> Range: the physically sensible values (see the module docstring)
     ranges: ClassVar[dict[str, Range]] = {}
+    # metric -> bound: the constraints its hardware or its design practice imposes (bench.constraints),
+    # used by an experiment with plant_constraints = true
+    default_constraints: ClassVar[dict[str, float]] = {}
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -332,7 +335,9 @@ class TuneResult:
     """What a tuner hands back: its controller and how it got there.
 
     ``status`` is ``"ok"``, ``"not-applicable"`` (``message`` says why) or
-    ``"error"`` (``message`` holds the exception).
+    ``"error"`` (``message`` holds the exception). ``feasible`` says whether the
+    controller is stable and meets the problem's constraints, whose values
+    (``"Ms<=1.4" -> Ms``) are in ``constraint_values``.
     """
 
     controller: Controller | None
@@ -344,6 +349,8 @@ class TuneResult:
     message: str = ""
     sim_time_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
+    feasible: bool = True
+    constraint_values: dict[str, float] = field(default_factory=dict)
 
 
 class Tuner(ABC):

@@ -1,19 +1,45 @@
-"""A tuning problem: a plant instance, an objective, a search box and a budget."""
+"""A tuning problem: a plant instance, an objective, constraints, a search box and a budget.
+
+Constrained problems (:mod:`bench.constraints`) keep one scalar per candidate
+for every tuner, ordered by Deb's feasibility rules:
+
+* a feasible candidate scores its cost (the objective);
+* a stable infeasible one scores ``INFEASIBLE_BASE * (1 + v)``, ``v`` the sum
+  of its normalised violations, so every feasible candidate scores below every
+  infeasible one and infeasible ones are ordered by their violation. Feasible
+  costs are capped just below :data:`INFEASIBLE_BASE` (1e20, far above any
+  stable loop's integral: the divergence guard bounds them);
+* an unstable one scores ``inf`` (infeasible, like an unconstrained unstable loop).
+
+The values stay finite where they did before and small enough that their
+squares do not overflow, so comparison-based tuners, Nelder-Mead, CMA-ES and
+differential evolution work on them unchanged. :meth:`Problem.evaluate_full`
+gives the cost and the violations themselves, for tuners that handle
+constraints natively. A robust problem (:mod:`bench.robust`) aggregates the
+cost and each constraint over its K instances.
+"""
 
 from __future__ import annotations
 
 import copy
 import math
 import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
+from bench.constraints import METRICS, Constraint, check_applicable, constraint_set, frequency_model, frequency_values, linear_pi, time_values
 from bench.contracts import CONTROLLER_PARAMS, Controller, GainSchedule, PlantInstance, TuneResult
 from bench.engine import INTEGRALS, SCENARIOS, simulate
 from bench.errors import BudgetExceeded, UsageError
+from bench.robust import Robust
 
 # relative slack on the search box (a fraction of its width) for rounding in a tuner's box mapping
 BOX_TOLERANCE = 1e-9
+# the scalar of a stable infeasible candidate is INFEASIBLE_BASE * (1 + total normalised violation)
+INFEASIBLE_BASE = 1e20
+FEASIBLE_CEILING = float(np.nextafter(INFEASIBLE_BASE, 0.0))
 # objective name -> column of Simulation.integrals
 OBJECTIVES = {name.lower(): j for j, name in enumerate(INTEGRALS)}
 
@@ -25,8 +51,45 @@ def check_objective(objective: str) -> str:
     return objective
 
 
+@dataclass(frozen=True)
+class Evaluation:
+    """What :meth:`Problem.evaluate_full` returns for ``n`` candidates and ``m`` constraints.
+
+    Attributes
+    ----------
+    cost : ndarray, shape (n,)
+        The objective (aggregated over the instances of a robust problem; ``inf`` where unstable).
+    values : ndarray, shape (n, m)
+        Each constraint's metric (aggregated likewise).
+    violation : ndarray, shape (n, m)
+        Normalised violations, 0 where a constraint holds.
+    """
+
+    cost: np.ndarray
+    values: np.ndarray
+    violation: np.ndarray
+
+    @property
+    def feasible(self) -> np.ndarray:
+        """Stable (finite cost) and every constraint holding."""
+        return np.isfinite(self.cost) & np.all(self.violation == 0.0, axis=1)
+
+    @property
+    def total_violation(self) -> np.ndarray:
+        """Sum of the normalised violations of each candidate."""
+        return self.violation.sum(axis=1)
+
+    @property
+    def scalar(self) -> np.ndarray:
+        """The Deb-ordered scalar of each candidate (the module docstring); the cost itself without constraints."""
+        if self.violation.shape[1] == 0:
+            return self.cost
+        infeasible = np.where(np.isfinite(self.cost), INFEASIBLE_BASE * (1.0 + self.total_violation), np.inf)
+        return np.where(self.feasible, np.minimum(self.cost, FEASIBLE_CEILING), infeasible)
+
+
 class Problem:
-    """Minimise an integral error criterion over a box, within an evaluation budget.
+    """Minimise an integral error criterion over a box, within an evaluation budget, subject to constraints.
 
     Parameters
     ----------
@@ -41,6 +104,12 @@ class Problem:
     scenario : {"servo", "load"}
     schedule : GainSchedule, optional
         Gain tables for a scheduled controller (default: the paper's fuzzy rule base).
+    constraints : iterable of Constraint or str, optional
+        E.g. ``["Ms<=1.4"]`` (:mod:`bench.constraints`).
+    robust : Robust, optional
+        Aggregate over ``instances`` (its K perturbed instances) instead of simulating ``instance``.
+    instances : sequence of PlantInstance, optional
+        The K instances of a robust problem.
 
     Examples
     --------
@@ -60,6 +129,9 @@ class Problem:
         controller: str = "pi",
         scenario: str = "servo",
         schedule: GainSchedule | None = None,
+        constraints: Iterable[Constraint | str] = (),
+        robust: Robust | None = None,
+        instances: Sequence[PlantInstance] | None = None,
     ) -> None:
         self._instance = writable(instance)
         self._objective = check_objective(objective)
@@ -80,9 +152,22 @@ class Problem:
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
             raise UsageError(f"search box needs finite lo < hi, got lo={lo.tolist()}, hi={hi.tolist()}")
         self._bounds = (lo.copy(), hi.copy())
+        self._constraints = constraint_set(constraints)
+        if (robust is None) != (instances is None) or (robust is not None and len(instances) != robust.samples):
+            raise UsageError("a robust problem needs its K instances, and only it")
+        self._robust = robust
+        self._instances = [self._instance] if instances is None else [writable(i) for i in instances]
+        for inst in self._instances:
+            check_applicable(self._constraints, inst, scenario)
+        needs_model = any(METRICS[c.metric].domain == "frequency" for c in self._constraints)
+        self._models = [frequency_model(inst) if needs_model else None for inst in self._instances]
         self._n_evals = 0
+        self._n_feasible = 0
         self._best_x: np.ndarray | None = None
         self._best_cost = math.inf
+        self._best_scalar = math.inf
+        self._best_values: np.ndarray = np.full(len(self._constraints), math.nan)
+        self._best_feasible = False
         self._sim_time_s = 0.0
         self._history: list[np.ndarray] = []
         self._view: PlantInstance | None = None
@@ -121,6 +206,21 @@ class Problem:
     def schedule(self) -> GainSchedule | None:
         """The gain tables of a scheduled controller."""
         return self._schedule
+
+    @property
+    def constraints(self) -> tuple[Constraint, ...]:
+        """The constraints every candidate is judged against (empty: unconstrained)."""
+        return self._constraints
+
+    @property
+    def robust(self) -> Robust | None:
+        """The robust aggregation, or None for a single instance."""
+        return self._robust
+
+    @property
+    def n_feasible(self) -> int:
+        """Feasible candidates evaluated so far."""
+        return self._n_feasible
 
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -170,12 +270,16 @@ class Problem:
         return np.all((X >= lo - slack) & (X <= hi + slack), axis=1)
 
     def evaluate(self, X) -> np.ndarray:
-        """Costs of the candidates ``X`` (shape (n, dim) or (dim,)), counted against the budget.
+        """The Deb-ordered scalar of the candidates ``X`` (shape (n, dim) or (dim,)), counted against the budget.
 
-        Every candidate must lie in the search box (a tuner that wanders outside
-        would set the targets other tuners are measured against); NaN rows are
-        outside too.
+        Without constraints it is the cost. Every candidate must lie in the
+        search box (a tuner that wanders outside would set the targets other
+        tuners are measured against); NaN rows are outside too.
         """
+        return self.evaluate_full(X).scalar
+
+    def evaluate_full(self, X) -> Evaluation:
+        """Cost, constraint values and violations of the candidates ``X``, counted against the budget like :meth:`evaluate`."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         if X.ndim != 2 or X.shape[1] != self.dim:
             raise ValueError(f"candidates must have shape (n, {self.dim}), got {X.shape}")
@@ -186,33 +290,94 @@ class Problem:
             raise ValueError(f"candidate {X[outside][0].tolist()} lies outside the search box "
                              f"{self._bounds[0].tolist()}..{self._bounds[1].tolist()}")  # fmt: skip
         start = time.perf_counter()
-        sim = simulate(self._instance, X, controller=self._controller, schedule=self._schedule, scenario=self._scenario)
+        result = self._assess(X)
         self._sim_time_s += time.perf_counter() - start
-        cost = sim.integrals[:, OBJECTIVES[self._objective]].copy()
         self._n_evals += len(X)
-        if len(cost):
-            k = int(np.argmin(cost))
-            if cost[k] < self._best_cost or self._best_x is None:  # an all-unstable start still has a best candidate
-                self._best_cost, self._best_x = float(cost[k]), X[k].copy()
-            self._history.append(np.minimum.accumulate(np.concatenate([[self._last_best()], cost]))[1:])
-        return cost
+        if len(X):
+            scalar, feasible = result.scalar, result.feasible
+            self._n_feasible += int(feasible.sum())
+            k = int(np.argmin(scalar))
+            if scalar[k] < self._best_scalar or self._best_x is None:  # an all-unstable start still has a best candidate
+                self._best_scalar, self._best_cost, self._best_x = float(scalar[k]), float(result.cost[k]), X[k].copy()
+                self._best_values, self._best_feasible = result.values[k].copy(), bool(feasible[k])
+            best = np.where(feasible, result.cost, np.inf)  # the best-so-far curve follows feasible costs only
+            self._history.append(np.minimum.accumulate(np.concatenate([[self._last_best()], best]))[1:])
+        return result
+
+    def _assess(self, X: np.ndarray) -> Evaluation:
+        """The evaluation of ``X`` on every instance, aggregated; no budget, no bookkeeping."""
+        column = OBJECTIVES[self._objective]
+        costs, values = [], []
+        for inst, model in zip(self._instances, self._models):
+            sim = simulate(inst, X, controller=self._controller, schedule=self._schedule, scenario=self._scenario)
+            costs.append(sim.integrals[:, column].copy())
+            values.append(self._constraint_values(inst, model, X, sim))
+        m = len(self._constraints)
+        if self._robust is None:
+            cost, vals = costs[0], values[0]
+        else:
+            cost = self._robust.reduce(np.stack(costs))
+            stacked = np.stack(values)  # (K, n, m)
+            vals = np.column_stack([self._robust.reduce(stacked[:, :, q], c.upper) for q, c in enumerate(self._constraints)]) \
+                if m else np.empty((len(X), 0))  # fmt: skip
+        violation = np.column_stack([c.violation(vals[:, q]) for q, c in enumerate(self._constraints)]) if m else np.empty((len(X), 0))
+        return Evaluation(cost=cost, values=vals, violation=violation)
+
+    def _constraint_values(self, inst: PlantInstance, model, X: np.ndarray, sim) -> np.ndarray:
+        """The (n, m) constraint metrics of ``X`` on one instance, given its simulation."""
+        if not self._constraints:
+            return np.empty((len(X), 0))
+        names = [c.metric for c in self._constraints]
+        found: dict[str, np.ndarray] = {}
+        frequency = [n for n in names if METRICS[n].domain == "frequency"]
+        if frequency:
+            # the simulation's stability verdict is the frequency analysis' own on the exact and delay paths
+            same_loop = self._controller == "pi" and inst.is_lti and math.isinf(inst.u_limit)
+            found.update(frequency_values(model, linear_pi(X, self._controller, self._schedule), frequency,
+                                          stable=sim.stable if same_loop else None))  # fmt: skip
+        timed = [n for n in names if METRICS[n].domain == "time"]
+        if timed:
+            def stored(rows):
+                return simulate(inst, X[rows], controller=self._controller, schedule=self._schedule, scenario=self._scenario, store=True)
+
+            found.update(time_values(sim, timed, stored))
+        return np.column_stack([found[n] for n in names])
 
     def _last_best(self) -> float:
         return float(self._history[-1][-1]) if self._history else math.inf
 
     def result(self, x=None, **extra) -> TuneResult:
-        """The TuneResult of proposing ``x`` (default the best candidate evaluated so far)."""
+        """The TuneResult of proposing ``x`` (default the best candidate evaluated so far: the best feasible one if any)."""
         x = self._best_x if x is None else np.asarray(x, dtype=float)
         if x is None:
             raise RuntimeError("nothing was evaluated: no candidate to propose")
+        best = self._best_x is not None and np.array_equal(x, self._best_x)
+        if best:
+            feasible, values = self._best_feasible, self._best_values
+        else:  # a candidate the tuner did not evaluate: judged here, outside the budget
+            judged = self._assess(np.atleast_2d(x))
+            feasible, values = bool(judged.feasible[0]), judged.values[0]
         return TuneResult(
             controller=Controller(self._controller, tuple(x)),
-            cost=self._best_cost if self._best_x is not None and np.array_equal(x, self._best_x) else math.nan,
+            cost=self._best_cost if best else math.nan,
             n_evals=self._n_evals,
             history=self.history,
             sim_time_s=self._sim_time_s,
             extra=extra,
+            feasible=bool(feasible),
+            constraint_values={str(c): float(v) for c, v in zip(self._constraints, values)},
         )
+
+
+def problem_for(tuner, instance: PlantInstance, *, objective: str = "itse", budget: int = 400, scenario: str = "servo",
+                constraints: Iterable[Constraint | str] = (), robust: Robust | None = None,
+                instances: Sequence[PlantInstance] | None = None) -> Problem:  # fmt: skip
+    """The problem a run hands ``tuner`` on ``instance``: the tuner's controller family and search box.
+
+    The one place a run, ``tunebench tune`` and the conformance checks build their problems.
+    """
+    return Problem(instance, objective=objective, budget=budget, bounds=tuner.search_box(instance), controller=tuner.controller,
+                   scenario=scenario, constraints=constraints, robust=robust, instances=instances)  # fmt: skip
 
 
 def frozen_array(a) -> np.ndarray:

@@ -12,7 +12,7 @@ import zlib
 
 import numpy as np
 
-PLANT_STREAM, TUNER_STREAM, ROBUSTNESS_STREAM = 0, 1, 2
+PLANT_STREAM, TUNER_STREAM, ROBUSTNESS_STREAM, ROBUST_COST_STREAM = 0, 1, 2, 3
 
 
 def _code(text: str) -> int:
@@ -33,3 +33,8 @@ def tuner_rng(root_seed: int, seed: int, plant: str, objective: str, tuner: str)
 def robustness_rng(root_seed: int, seed: int, plant: str) -> np.random.Generator:
     """The stream of the M perturbed instances a tuned controller is re-evaluated on."""
     return np.random.default_rng(np.random.SeedSequence(root_seed, spawn_key=(seed, ROBUSTNESS_STREAM, _code(plant))))
+
+
+def robust_rng(root_seed: int, seed: int, plant: str) -> np.random.Generator:
+    """The stream of the K instances of a robust cost in block (plant, seed): the same for every tuner of the block."""
+    return np.random.default_rng(np.random.SeedSequence(root_seed, spawn_key=(seed, ROBUST_COST_STREAM, _code(plant))))

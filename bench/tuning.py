@@ -46,6 +46,7 @@ def failed(problem: Problem, status: str, message: str) -> TuneResult:
         status=status,
         message=message,
         sim_time_s=problem.sim_time_s,
+        feasible=False,
     )
 
 

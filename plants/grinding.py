@@ -250,6 +250,18 @@ class GrindingModel:
         c[IX] = self.k_c / self.F_nom
         return c
 
+    def linearised(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, B, C)`` of the contact mode from the current command ``u`` to the measured force / F_nom.
+
+        The frequency constraints of :mod:`bench.constraints` use it: the loop
+        the PI closes while the tool presses on the blade, without the current
+        limit, the lift-off and the 1 kHz sampling (a hold lags by half a sample,
+        about 2 degrees at the 11 Hz contact resonance).
+        """
+        c = np.zeros((1, NX))
+        c[0, IF] = 1.0 / self.F_nom
+        return self.A_contact.copy(), self.B_contact[:, [0]].copy(), c
+
     @property
     def time_scale(self) -> float:
         """The slowest time constant of the linear contact-mode dynamics (s)."""

@@ -102,8 +102,12 @@ def cmd_list(args) -> int:
     return 0
 
 
-def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario) -> dict:
-    """The JSON record of ``evaluate``: plant, controller family and its parameters by name, window, every metric."""
+def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, constraints=()) -> dict:
+    """The JSON record of ``evaluate``: plant, controller family and its parameters by name, window, every metric.
+
+    With ``constraints``, also ``feasible`` and ``constraints``: a list of
+    ``{"constraint", "value", "holds"}``, judged on the instance's own window.
+    """
     from bench.margins import margin_record
     from bench.metrics import evaluate_controller
 
@@ -111,7 +115,35 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario) -> 
               "horizon": inst.horizon if horizon is None else horizon, "dt": inst.dt if dt is None else dt}  # fmt: skip
     record.update(evaluate_controller(inst, controller, horizon=horizon, dt=dt, scenario=scenario))
     record.update(margin_record(inst, controller))
+    if constraints:
+        record.update(constraint_report(inst, controller, scenario, constraints))
     return record
+
+
+def constraint_report(inst, controller, scenario: str, constraints) -> dict:
+    """``feasible`` and each constraint's value and whether it holds, for one controller on ``inst``."""
+    from bench.problems import Problem
+
+    judge = Problem(inst, budget=1, controller=controller.kind, scenario=scenario, constraints=constraints)
+    ev = judge.evaluate_full([controller.values])
+    return {"feasible": bool(ev.feasible[0]),
+            "constraints": [{"constraint": str(c), "value": float(v), "holds": bool(x == 0.0)}
+                            for c, v, x in zip(judge.constraints, ev.values[0], ev.violation[0])]}  # fmt: skip
+
+
+def constraints_from_args(args, plant) -> tuple:
+    """``--constraint`` items (repeatable), on top of the plant's default set with ``--plant-constraints``."""
+    from bench.constraints import constraint_set, merged
+
+    given = constraint_set(args.constraint or ())
+    return merged(plant.default_constraints if args.plant_constraints else {}, given)
+
+
+def print_evaluation(record: dict) -> None:
+    """The ``evaluate``/``tune`` metrics as two columns, each constraint as ``value  holds|VIOLATED``."""
+    print_record({k: v for k, v in record.items() if k != "constraints"})
+    for item in record.get("constraints", ()):
+        print(f"{item['constraint']:<24}  {item['value']:.6g}  {'holds' if item['holds'] else 'VIOLATED'}")
 
 
 def controller_names(kind: str) -> tuple[str, ...]:
@@ -183,14 +215,16 @@ def cmd_evaluate(args) -> int:
     inst = plant.instance()
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
+    constraints = constraints_from_args(args, plant)
     try:
-        record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario)
+        record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario,
+                                   constraints=constraints)  # fmt: skip
     except ValueError as exc:  # e.g. a dt that does not divide the plant's delay
         raise UsageError(str(exc)) from None
     if args.json:
         print(dumps(record))
     else:
-        print_record(record)
+        print_evaluation(record)
     return 0
 
 
@@ -211,6 +245,13 @@ def experiment_from_args(args):
         data["plants"] = split_specs(args.plants)
     if args.objective is not None:
         data["objectives"] = split_list(args.objective, "--objective")
+    if args.constraint:
+        from bench.constraints import constraint_set
+
+        table = data.get("constraints", {})
+        data["constraints"] = (table if isinstance(table, dict) else {}) | {c.metric: c.bound for c in constraint_set(args.constraint)}
+    if args.plant_constraints is not None:
+        data["plant_constraints"] = args.plant_constraints
     for flag, key in (("seeds", "seeds"), ("budget", "budget"), ("n_jobs", "n_jobs"), ("scenario", "scenario"),
                       ("case_timeout", "case_timeout")):  # fmt: skip
         if getattr(args, flag) is not None:
@@ -284,6 +325,15 @@ def print_run_summary(out) -> None:
         print(f"median {objective.upper()} per tuner and plant ({part['seed'].nunique()} seeds):")
         with pd.option_context("display.width", 250, "display.max_columns", 50):
             print(table.to_string(float_format="{:.4g}".format, na_rep="n/a"))
+        if "constraints" in part and (part["constraints"].fillna("") != "").any():
+            from bench.summary import feasible_mask
+
+            applicable = part[part["status"] != "not-applicable"]
+            rate = applicable.assign(feasible=feasible_mask(applicable)).pivot_table(
+                index="tuner", columns="plant", values="feasible", aggfunc="mean", sort=False)  # fmt: skip
+            print("feasible share per tuner and plant (constraints met):")
+            with pd.option_context("display.width", 250, "display.max_columns", 50):
+                print(rate.to_string(float_format="{:.0%}".format, na_rep="n/a"))
     failures = runs[runs["status"] == "error"]
     if (runs["status"] == "not-applicable").any():
         print("(n/a: the tuner is not applicable to that plant)")
@@ -359,7 +409,7 @@ def tune_record(args) -> dict:
     ``kp`` and ``ki`` are the base gains of a scheduled controller.
     """
     from bench import seeding
-    from bench.problems import Problem
+    from bench.problems import problem_for
     from bench.registry import make_plant, make_tuner
     from bench.tuning import run_tuner
 
@@ -369,16 +419,22 @@ def tune_record(args) -> dict:
     inst = plant.instance()
     if args.box:
         inst = inst.with_bounds(*args.box)
-    problem = Problem(inst, objective=args.objective, budget=args.budget, bounds=tuner.search_box(inst),
-                      controller=tuner.controller, scenario=args.scenario)  # fmt: skip
+    constraints = constraints_from_args(args, plant)
+    problem = problem_for(tuner, inst, objective=args.objective, budget=args.budget, scenario=args.scenario,
+                          constraints=constraints)  # fmt: skip
     # the same stream as the case (tuner, plant, objective, seed) of a run with root seed 0
     result = run_tuner(tuner, problem, seeding.tuner_rng(0, args.seed, plant.spec, args.objective, args.tuner))
     record = {"tuner": args.tuner, "params": tuner.get_params(), "plant": plant.spec, "objective": args.objective,
               "scenario": args.scenario, "seed": args.seed, "budget": args.budget, "n_evals": result.n_evals,
               "kp": None, "ki": None, "controller": None, "cost": math.inf, "status": result.status,
               "message": result.message, "wall_time_s": result.wall_time_s, "extra": result.extra, "metrics": None}  # fmt: skip
+    if constraints:
+        record["feasible"] = False
     if result.controller is not None:
-        metrics = evaluation_record(plant.spec, inst, result.controller, horizon=None, dt=None, scenario=args.scenario)
+        metrics = evaluation_record(plant.spec, inst, result.controller, horizon=None, dt=None, scenario=args.scenario,
+                                    constraints=constraints)  # fmt: skip
+        if constraints:
+            record["feasible"] = metrics["feasible"]
         record.update(kp=result.controller.kp, ki=result.controller.ki, controller=result.controller.as_dict(),
                       cost=metrics[args.objective.upper()], metrics=metrics)  # fmt: skip
     return record
@@ -420,7 +476,7 @@ def cmd_tune(args) -> int:
         if record["metrics"]:
             print("metrics:")
             shown = ("plant", "scenario", "controller", *record["controller"])  # already in the record above
-            print_record({k: v for k, v in record["metrics"].items() if k not in shown})
+            print_evaluation({k: v for k, v in record["metrics"].items() if k not in shown and k != "feasible"})
     return 1 if record["status"] == "error" else 0
 
 
@@ -468,6 +524,15 @@ def cmd_perf(args) -> int:
     return perf.main(json_out=args.json, quick=args.quick)
 
 
+def add_constraint_flags(p) -> None:
+    """``--constraint`` (repeatable) and ``--plant-constraints`` of ``evaluate`` and ``tune``."""
+    p.add_argument("--constraint", action="append", metavar="METRIC<=BOUND",
+                   help="e.g. 'Ms<=1.4' or 'phase_margin_deg>=45' (repeatable); metrics: Ms, Mt, Mks, gain_margin, "
+                        "phase_margin_deg, peak_u, overshoot_pct, undershoot_pct")  # fmt: skip
+    p.add_argument("--plant-constraints", dest="plant_constraints", action="store_true",
+                   help="add the plant's default constraint set (a --constraint on the same metric wins)")
+
+
 def build_parser() -> Parser:
     parser = Parser(prog="tunebench", description="Benchmark PI controller tuning methods.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
@@ -485,6 +550,7 @@ def build_parser() -> Parser:
     p.add_argument("--horizon", type=positive)
     p.add_argument("--dt", type=positive)
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])
+    add_constraint_flags(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
@@ -494,6 +560,10 @@ def build_parser() -> Parser:
     p.add_argument("--plants", metavar="A,B", help="plant specs (default: the built-in suite)")
     p.add_argument("--objective", metavar="NAME[,NAME]", help="ise, iae, itae or itse")
     p.add_argument("--scenario", choices=["servo", "load"])
+    p.add_argument("--constraint", action="append", metavar="METRIC<=BOUND",
+                   help="a constraint on every plant, e.g. 'Ms<=1.4' (repeatable; replaces the config's on that metric)")  # fmt: skip
+    p.add_argument("--plant-constraints", dest="plant_constraints", action=argparse.BooleanOptionalAction, default=None,
+                   help="add each plant's default constraint set (default: the config's plant_constraints)")  # fmt: skip
     p.add_argument("--seeds", type=int)
     p.add_argument("--budget", type=int)
     p.add_argument("--n-jobs", dest="n_jobs", type=int)
@@ -525,6 +595,7 @@ def build_parser() -> Parser:
     p.add_argument("--seed", default=0, type=count)
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])
     p.add_argument("--box", type=box, metavar="KP_LO,KI_LO,KP_HI,KI_HI", help="PI search box (default: the plant's)")
+    add_constraint_flags(p)
     p.add_argument("--case-timeout", dest="case_timeout", type=timeout_seconds, metavar="SECONDS",
                    help="stop the tuner after this long (status error); default 60 s + 0.25 s per evaluation")  # fmt: skip
     p.add_argument("--json", action="store_true")

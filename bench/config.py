@@ -15,11 +15,17 @@ Example::
     [[tuners]]
     name = "hand-pi"
 
+    [constraints]          # metric -> bound, in its natural direction (bench.constraints)
+    Ms = 1.4
+
 A tuner may also be given by its name alone: ``tuners = ["pso", "hand-pi"]``.
 Unknown keys, wrong types and out-of-range values are one-line errors naming the
 field (:class:`~bench.errors.UsageError`). Types are strict: ``seeds = "10"``,
 ``seeds = true`` or ``perturbed = "yes"`` are refused, not converted (an integer
-stands for a float, as in box corners). Counts are bounded (:mod:`bench.sizes`),
+stands for a float, as in box corners). ``plant_constraints = true`` adds each
+plant's default constraint set (``Plant.default_constraints``; a ``[constraints]``
+entry on the same metric wins), and ``robust = { samples = 8, aggregate = "mean" }``
+makes the cost robust (:mod:`bench.robust`). Counts are bounded (:mod:`bench.sizes`),
 and the run's size is estimated against the memory limit when it is resolved.
 """
 
@@ -70,6 +76,29 @@ class TunerEntry(BaseModel):
         return value
 
 
+class RobustEntry(BaseModel):
+    """The robust cost of an experiment: K perturbed instances per case and their aggregate."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    samples: StrictInt = Field(gt=0, le=MAX_ROBUSTNESS_SAMPLES)
+    aggregate: StrictStr = "mean"
+
+    @field_validator("aggregate")
+    @classmethod
+    def _known_aggregate(cls, value: str) -> str:
+        from bench.robust import Robust
+
+        try:
+            Robust(1, value)
+        except UsageError as exc:
+            raise ValueError(str(exc)) from None
+        return value
+
+
+# fields that, at their defaults, are left out of the experiment's digest (run folders made before they existed)
+DIGEST_OPTIONAL = {"constraints": {}, "plant_constraints": False, "robust": None}
+
+
 class Experiment(BaseModel):
     """Everything that defines a benchmark run; ``config.toml`` of a run folder holds it resolved."""
 
@@ -90,6 +119,9 @@ class Experiment(BaseModel):
                                           description="re-evaluate each tuned controller on M perturbed instances")  # fmt: skip
     case_timeout: float | None = Field(default=None, gt=0, le=MAX_CASE_TIMEOUT, allow_inf_nan=False,
                                        description="seconds a case may take; default from the budget")  # fmt: skip
+    constraints: dict[str, StrictFloat] = Field(default_factory=dict, description="metric -> bound on every plant (bench.constraints)")
+    plant_constraints: StrictBool = Field(default=False, description="add each plant's default constraint set")
+    robust: RobustEntry | None = Field(default=None, description="aggregate cost and constraints over K perturbed instances")
     boxes: dict[str, tuple[tuple[StrictFloat, StrictFloat], tuple[StrictFloat, StrictFloat]]] = Field(
         default_factory=dict, description="plant spec -> PI search box [[kp_lo, ki_lo], [kp_hi, ki_hi]]"
     )
@@ -127,6 +159,17 @@ class Experiment(BaseModel):
             raise ValueError(f"objective {twice[0]!r} is listed twice")
         return value
 
+    @field_validator("constraints")
+    @classmethod
+    def _valid_constraints(cls, value):
+        from bench.constraints import constraint_set
+
+        try:
+            constraint_set(value)
+        except UsageError as exc:
+            raise ValueError(str(exc)) from None
+        return value
+
     @field_validator("figure_formats")
     @classmethod
     def _known_formats_once(cls, value):
@@ -156,10 +199,36 @@ class Experiment(BaseModel):
             except ValueError as exc:
                 raise UsageError(f"config field 'boxes.{spec}': {exc}") from None
             boxes[plant.spec] = (lo, hi)
+        from bench.constraints import check_applicable
+
+        for spec in dict.fromkeys(plants):
+            try:
+                check_applicable(self.constraints_for(spec), self.instance(spec), self.scenario)
+            except UsageError as exc:
+                raise UsageError(f"config field 'constraints' on plant {spec}: {exc}") from None
         check_run(len(tuners) * len(dict.fromkeys(plants)) * len(self.objectives) * self.seeds, self.budget)
-        timeout = self.case_timeout or default_case_timeout(self.budget, self.robustness_samples)
+        timeout = self.case_timeout or default_case_timeout(self.budget * self.robust_samples, self.robustness_samples)
         return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants)), "boxes": boxes,
                                        "case_timeout": timeout})  # fmt: skip
+
+    @property
+    def robust_samples(self) -> int:
+        """K, the instances each candidate is simulated on (1 without a robust cost)."""
+        return 1 if self.robust is None else self.robust.samples
+
+    def constraints_for(self, spec: str):
+        """The constraints of plant ``spec``: its default set (with ``plant_constraints``) overridden by ``[constraints]``."""
+        from bench.constraints import constraint_set, merged
+        from bench.registry import make_plant
+
+        defaults = make_plant(spec).default_constraints if self.plant_constraints else {}
+        return merged(defaults, constraint_set(self.constraints))
+
+    def robust_cost(self):
+        """The :class:`~bench.robust.Robust` of the experiment, or None."""
+        from bench.robust import Robust
+
+        return None if self.robust is None else Robust(self.robust.samples, self.robust.aggregate)
 
     def instance(self, spec: str, rng=None):
         """The plant instance of ``spec`` in this experiment: perturbed by ``rng`` if given, with its box override."""

@@ -39,12 +39,15 @@ from bench.engine import simulate
 from bench.lti import controllable_form
 from bench.spec import parse_spec
 from bench.problems import BOX_TOLERANCE, Problem
+from bench.problems import problem_for as build_problem
 from bench.tuning import run_tuner
 
 BUDGET = 20
 # per registered plant in check_every_registered_plant: small, since some plants simulate slowly
 PLANT_BUDGET = 10
 SEEDS = (0, 1)
+# constraints that part of each reference plant's box meets (the peak of u is about kp on stepper's servo step)
+FEASIBILITY_CONSTRAINTS = {"stepper": ("peak_u<=40",), "conformance-fopdt": ("Ms<=1.6",)}
 
 
 def fopdt_plant() -> PlantInstance:
@@ -61,14 +64,14 @@ def reference_plants() -> tuple[PlantInstance, ...]:
     return (registry.make_plant("stepper").instance(), fopdt_plant())
 
 
-def problem_for(tuner: Tuner, inst: PlantInstance, budget: int = BUDGET) -> Problem:
+def problem_for(tuner: Tuner, inst: PlantInstance, budget: int = BUDGET, constraints=()) -> Problem:
     """The ITSE problem a run would hand ``tuner`` on ``inst``: its controller family and search box."""
-    return Problem(inst, objective="itse", budget=budget, bounds=tuner.search_box(inst), controller=tuner.controller)
+    return build_problem(tuner, inst, objective="itse", budget=budget, constraints=constraints)
 
 
-def run(tuner: Tuner, inst: PlantInstance, seed: int, budget: int = BUDGET) -> tuple[TuneResult, Problem]:
+def run(tuner: Tuner, inst: PlantInstance, seed: int, budget: int = BUDGET, constraints=()) -> tuple[TuneResult, Problem]:
     """``run_tuner`` on a fresh problem with the generator of ``seed``."""
-    problem = problem_for(tuner, inst, budget)
+    problem = problem_for(tuner, inst, budget, constraints)
     return run_tuner(tuner, problem, np.random.default_rng(np.random.SeedSequence(seed))), problem
 
 
@@ -200,6 +203,18 @@ def check_no_global_side_effects(cls: type) -> None:
     assert same_result(*results), f"{cls.__name__} depends on numpy's global random state"
 
 
+def check_feasible_when_found(cls: type) -> None:
+    """Under constraints, a tuner that evaluated a feasible candidate proposes a feasible controller, flagged so."""
+    inst = working_plant(cls)
+    constraints = FEASIBILITY_CONSTRAINTS[inst.spec]
+    result, problem = run(cls(), inst, SEEDS[0], constraints=constraints)
+    assert result.status == "ok", result.message
+    judged = problem_for(cls(), problem.instance, budget=1, constraints=constraints).evaluate_full([result.controller.values])
+    assert result.feasible == bool(judged.feasible[0]), "the result's feasible flag is not its controller's"
+    if problem.n_feasible:
+        assert result.feasible, f"{cls.__name__} evaluated {problem.n_feasible} feasible candidate(s) but proposes an infeasible one"
+
+
 def check_every_registered_plant(cls: type) -> None:
     """On every registered plant's nominal model: ``ok``, or ``not-applicable`` with a reason; never ``error``."""
     for name, plant_cls in registry.plants().items():
@@ -219,6 +234,7 @@ CHECKS: tuple[Callable[[type], None], ...] = (
     check_same_seed_same_result,
     check_seed_changes_result,
     check_no_global_side_effects,
+    check_feasible_when_found,
     check_every_registered_plant,
 )
 

@@ -38,6 +38,7 @@ from bench.summary import (
     GROUP,
     STUDY,
     best_so_far,
+    feasibility_table,
     ecdf_auc,
     ecdf_curves,
     first_hits,
@@ -443,6 +444,7 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
             doc.figure(figures.boxplot_figure(runs, objective, scenario, metric, out / f"box-{tag}-{metric}.png", styles, formats),
                        f"{metric} over seeds per tuner and plant.")  # fmt: skip
         section_boundary(doc, summary, objective, scenario)
+        section_constraints(doc, runs, objective, scenario)
     section_fuzzy(doc, out, formats)
     section_paper(doc, runs)
     section_failures(doc, runs)
@@ -652,6 +654,42 @@ def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: 
         facts = box_optimum_facts(PAPER_PLANT, objective)
         if facts is not None:
             doc.p(box_optimum_sentence(facts, objective))
+
+
+def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: str) -> None:
+    """Feasibility rate per tuner and plant, the constraints active at the solutions, and the rules that break them."""
+    from bench.constraints import ACTIVE_TOLERANCE
+
+    table = feasibility_table(runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)])
+    if table.empty:
+        return
+    doc.h(2, f"Constraints ({objective.upper()}, {scenario})")
+    doc.p("Each tuned controller is judged afresh against its plant's constraints (`feasible`: stable and every constraint "
+          f"holding). Active: the share of feasible solutions at which a constraint lies within {ACTIVE_TOLERANCE:.0%} of its "
+          "bound; on the box: the share on the search-box boundary. A solution that is interior or on an active constraint "
+          "describes the plant, not the box. Reference costs and fixed targets are those of the unconstrained box optimum.")  # fmt: skip
+    doc.table(pd.DataFrame({"plant": table["plant"], "tuner": table["tuner"], "constraints": table["constraints"],
+                            "feasible": [f"{v:.0%}" for v in table["feasible_rate"]], "active": table["active"],
+                            "on the box": ["--" if pd.isna(v) else f"{v:.0%}" for v in table["boundary_rate"]]}))  # fmt: skip
+    rules = deterministic_tuners(table["tuner"])
+    broken = table[table["tuner"].isin(rules) & (table["feasible_rate"] < 1)]
+    if len(broken):
+        doc.p("Rules are evaluated as they are, never adjusted to the constraints; these break them: "
+              + "; ".join(f"{t} on {p} ({1 - r:.0%} of runs infeasible)" for t, p, r in zip(broken["tuner"], broken["plant"], broken["feasible_rate"])) + ".")  # fmt: skip
+
+
+def deterministic_tuners(names) -> set[str]:
+    """The tuners among ``names`` that are deterministic rules (``stochastic = False``), as far as the registry knows them."""
+    from bench import registry
+
+    out = set()
+    for name in dict.fromkeys(names):
+        try:
+            if not registry.tuners()[name].stochastic:
+                out.add(name)
+        except Exception:  # noqa: BLE001 - a tuner that is no longer installed is simply not known as a rule
+            continue
+    return out
 
 
 def box_optimum_sentence(facts: dict, objective: str) -> str:

@@ -44,9 +44,9 @@ FORMAT = 1
 # the columns without which a stored table is not one a run wrote
 RUNS_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "status", "cost", "budget")
 HISTORY_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "eval", "best")
-# the text columns of a stored row; every other column is a number (or null), except the two flags
+# the text columns of a stored row; every other column is a number (or null), except the flags stable, on_boundary and feasible
 STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_params", "controller", "status", "message",
-                            "traceback"})  # fmt: skip
+                            "traceback", "constraints", "active_constraints", "constraint_values"})  # fmt: skip
 # what a run writes at the top of its folder: all that --force may delete
 RUN_ENTRIES = frozenset({
     MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet",
@@ -258,7 +258,7 @@ def row_problem(row: dict, expect: dict | None) -> str | None:
         if column in STRING_COLUMNS:
             if not isinstance(value, str):
                 return f"its {column!r} is not text"
-        elif column == "stable" or column == "on_boundary":
+        elif column in ("stable", "on_boundary", "feasible"):
             if not isinstance(value, bool):
                 return f"its {column!r} is not true or false"
         elif value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):

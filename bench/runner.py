@@ -26,12 +26,14 @@ import pandas as pd
 
 from bench import atomic, run_folder, seeding
 from bench.config import Experiment, default_case_timeout
+from bench.constraints import describe
 from bench.contracts import CONTROLLER_PARAMS
 from bench.errors import NotRepresentable, RunAborted, UsageError
 from bench.margins import MARGINS, margin_record
 from bench.metrics import METRICS, evaluate_controller
-from bench.problems import OBJECTIVES, Problem
+from bench.problems import OBJECTIVES, Problem, problem_for
 from bench.registry import make_plant, make_tuner
+from bench.robust import draw_instances
 from bench.run_folder import CASES_DIR, load_case, save_case
 from bench.tuning import run_tuner
 
@@ -94,9 +96,15 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
         rng_plant = seeding.plant_rng(exp.root_seed, case.seed, case.plant) if exp.perturbed else None
         inst = exp.instance(case.plant, rng_plant)
         tuner = make_tuner(case.tuner, **tuner_entry(case, exp).params)
-        box = tuner.search_box(inst)
-        problem = Problem(inst, objective=case.objective, budget=exp.budget, bounds=box,
-                          controller=tuner.controller, scenario=exp.scenario)  # fmt: skip
+        robust = exp.robust_cost()
+        instances = draw_instances(plant, robust, seeding.robust_rng(exp.root_seed, case.seed, case.plant),
+                                   exp.boxes.get(case.plant)) if robust else None  # fmt: skip
+
+        def new_problem(budget: int) -> Problem:
+            return problem_for(tuner, inst, objective=case.objective, budget=budget, scenario=exp.scenario,
+                               constraints=exp.constraints_for(case.plant), robust=robust, instances=instances)  # fmt: skip
+
+        problem = new_problem(exp.budget)
         box = problem.bounds  # the runner's own copy: the result is checked against it, not against the tuner's view
         warm_kernels(inst, tuner.controller, exp.scenario)  # keep numba's first-call loading out of the timing
         result = run_tuner(tuner, problem, seeding.tuner_rng(exp.root_seed, case.seed, case.plant, case.objective, case.tuner))
@@ -108,8 +116,10 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
         try:
             metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario)
             metrics.update(margin_record(inst, result.controller))
+            row.update(constraint_record(new_problem(1), result.controller))
         except NotRepresentable as exc:  # beyond double precision: neither stable nor unstable, an error row saying so
             metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
+            row.update(infeasible_record(problem))
             result.status, result.message = "error", str(exc)
         row["on_boundary"] = on_boundary(np.asarray(result.controller.values), box)
         if exp.robustness_samples:
@@ -117,6 +127,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     else:
         metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
         row["on_boundary"] = False
+        row.update(infeasible_record(problem))
     row.update(metrics)
     row["cost"] = metrics[case.objective.upper()]
     row.update(n_evals=result.n_evals, wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
@@ -150,7 +161,29 @@ def error_record(message: str) -> dict:
     """The columns of a case that failed before its tuner ran."""
     return {**controller_record(None, ""), "cost": math.inf, **dict.fromkeys(METRICS, math.inf), **dict.fromkeys(MARGINS),
             "stable": False, "on_boundary": False, "n_evals": 0, "wall_time_s": 0.0, "sim_time_s": 0.0,
-            "status": "error", "message": message}  # fmt: skip
+            "status": "error", "message": message, **infeasible_record(None)}  # fmt: skip
+
+
+def constraint_record(judge: Problem, controller) -> dict:
+    """The feasibility columns of a tuned controller, judged afresh on the case's problem (a rule is judged as it is).
+
+    ``feasible``: stable and every constraint holding; ``violation``: the sum of
+    the normalised violations; ``active_constraints``: those within
+    :data:`~bench.constraints.ACTIVE_TOLERANCE` of their bound; ``constraint_values``:
+    JSON ``{"Ms<=1.4": value, ...}``; ``robust_cost``: the aggregated cost of a robust problem.
+    """
+    ev = judge.evaluate_full(np.asarray(controller.values)[None])
+    values = {str(c): float(v) for c, v in zip(judge.constraints, ev.values[0])}
+    return {"constraints": describe(judge.constraints), "feasible": bool(ev.feasible[0]),
+            "violation": float(ev.total_violation[0]),
+            "active_constraints": ",".join(c.metric for c, v in zip(judge.constraints, ev.values[0]) if c.active(float(v))),
+            "constraint_values": json.dumps(values), "robust_cost": float(ev.cost[0]) if judge.robust else None}  # fmt: skip
+
+
+def infeasible_record(problem: Problem | None) -> dict:
+    """The feasibility columns of a case without a controller."""
+    return {"constraints": describe(problem.constraints) if problem is not None else "", "feasible": False,
+            "violation": math.inf, "active_constraints": "", "constraint_values": "{}", "robust_cost": None}  # fmt: skip
 
 
 def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:
@@ -170,8 +203,16 @@ def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:
 
 
 def experiment_digest(exp: Experiment) -> str:
-    """SHA-256 of what the experiment asks for (not how it runs): the identity of a run folder's cases."""
-    text = json.dumps(exp.model_dump(mode="json", exclude=EXECUTION_FIELDS), sort_keys=True)
+    """SHA-256 of what the experiment asks for (not how it runs): the identity of a run folder's cases.
+
+    Constraints and a robust cost are part of it; left at their defaults they are
+    left out, so an unconstrained experiment keeps the digest it always had.
+    """
+    from bench.config import DIGEST_OPTIONAL
+
+    data = exp.model_dump(mode="json", exclude=EXECUTION_FIELDS)
+    data = {k: v for k, v in data.items() if not (k in DIGEST_OPTIONAL and v == DIGEST_OPTIONAL[k])}
+    text = json.dumps(data, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -295,7 +336,7 @@ def run_experiment(
     if backend == "loky" and scheduler:
         raise UsageError("--scheduler goes with --backend dask")
     if exp.case_timeout is None:
-        exp = exp.model_copy(update={"case_timeout": default_case_timeout(exp.budget, exp.robustness_samples)})
+        exp = exp.model_copy(update={"case_timeout": default_case_timeout(exp.budget * exp.robust_samples, exp.robustness_samples)})
     n_jobs = execution.local_jobs(exp.n_jobs) if backend == "loky" else exp.n_jobs
     with contextlib.ExitStack() as lock:  # the writer's lock, from before the folder is touched to the report
         with contextlib.ExitStack() as stack:

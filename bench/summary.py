@@ -30,7 +30,7 @@ CASE = [*GROUP, "seed"]
 # a block: every tuner of it sees the same plant instance; its reference cost is the fixed-target target
 BLOCK = [*STUDY, "plant", "seed"]
 # metrics a run may add; shown when present, never required
-OPTIONAL_METRICS = ("gain_margin", "phase_margin_deg", "Ms", "cost_mean_perturbed", "cost_worst_perturbed")
+OPTIONAL_METRICS = ("gain_margin", "phase_margin_deg", "Ms", "cost_mean_perturbed", "cost_worst_perturbed", "robust_cost", "violation")
 STATS = ("mean", "std", "median", "q25", "q75", "min", "max")
 BUDGET_FRACTIONS = (0.10, 0.25, 0.50, 1.00)
 TARGET_PRECISIONS = (0.01, 0.05, 0.20)
@@ -123,6 +123,8 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
             mean_evals=float(applicable["n_evals"].mean()) if len(applicable) else np.nan,
             mean_wall_time_s=float(applicable["wall_time_s"].mean()) if len(applicable) else np.nan,
         )
+        if "feasible" in g:
+            row["feasible_rate"] = float(feasible_mask(applicable).mean()) if len(applicable) else np.nan
         failed = (applicable["status"] == "error").to_numpy()
         for m in metrics:
             values = np.where(failed, np.inf, applicable[m].to_numpy(dtype=float))  # an error counts as inf
@@ -130,6 +132,42 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
                 row[f"{m}.{stat}"] = value
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def feasible_mask(runs: pd.DataFrame) -> pd.Series:
+    """Runs that ended ``ok`` with a feasible controller (stable, every constraint holding)."""
+    return (runs["status"] == "ok") & runs["feasible"].fillna(False).astype(bool)
+
+
+def feasibility_table(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per objective x scenario x plant x tuner of a constrained run: its constraints and how the solutions meet them.
+
+    Columns: the keys, ``constraints``, ``n_runs`` (applicable runs),
+    ``feasible_rate`` (ok and feasible), ``active`` (each constraint's share of
+    the feasible solutions at which it is active: within
+    :data:`bench.constraints.ACTIVE_TOLERANCE` of its bound) and
+    ``boundary_rate`` (share of feasible solutions on the search-box boundary).
+    Empty for a run without constraints.
+    """
+    columns = [*GROUP, "constraints", "n_runs", "feasible_rate", "active", "boundary_rate"]
+    if "constraints" not in runs or not (runs["constraints"].fillna("") != "").any():
+        return pd.DataFrame(columns=columns)
+    rows = []
+    for key, g in runs.groupby(GROUP, sort=False):
+        applicable = g[g["status"] != "not-applicable"]
+        given = [c for c in applicable["constraints"].fillna("") if c]
+        if not given:
+            continue
+        feasible = applicable[feasible_mask(applicable)]
+        counts: dict[str, int] = {}
+        for text in feasible["active_constraints"].fillna(""):
+            for metric in filter(None, text.split(",")):
+                counts[metric] = counts.get(metric, 0) + 1
+        active = "; ".join(f"{m} {n / len(feasible):.0%}" for m, n in counts.items()) if counts else "none"
+        rows.append(dict(zip(GROUP, key)) | {"constraints": given[0], "n_runs": len(applicable),
+                                              "feasible_rate": len(feasible) / len(applicable), "active": active,
+                                              "boundary_rate": float(feasible["on_boundary"].astype(bool).mean()) if len(feasible) else np.nan})  # fmt: skip
+    return pd.DataFrame(rows, columns=columns)
 
 
 def latex_table(summary: pd.DataFrame) -> str:

@@ -191,6 +191,8 @@ class AstromFamily(Plant):
     """Base of the A&H families: subclasses give their nominal :class:`Factored` model."""
 
     spec_shows_defaults = True  # "ah-fotd:T=1", not "ah-fotd": the parameter names the batch member
+    # the design value of AMIGO/MIGO tuning: gain margin >= 3.5 and phase margin >= 41 degrees follow from it
+    default_constraints = {"Ms": 1.4}
 
     def model(self) -> Factored:
         """The nominal factored model."""

@@ -113,6 +113,9 @@ class Grinding(Plant):
     """Robotic grinding force servo of the seed paper: stepper current loop, wrist, unilateral contact."""
 
     name = "grinding"
+    # on the contact-mode linearisation: the contact stiffness varies +/-30 % (disc wear, blade material) and the
+    # 11 Hz contact resonance is lightly damped; the drive's current limit is in the model already (a saturation)
+    default_constraints = {"Ms": 1.4}
 
     F_nom: float = 20.0
     k_e: float = 0.25

@@ -39,6 +39,8 @@ class Stepper(Plant):
     """Two-phase hybrid stepping motor current loop of the seed paper, eq. (1)-(4)."""
 
     name = "stepper"
+    # the drive's 2 A current rating (grinding's I_max for this motor size): the command of a 1 A step may not exceed it
+    default_constraints = {"peak_u": 2.0}
 
     L: float = 0.33
     R: float = 8.0

@@ -4,12 +4,20 @@ Each run builds an in-memory study with a sampler seeded from the run's
 generator and asks for the controller parameters as floats on the search box.
 Optuna's own logging is turned down to warnings for the run and restored
 afterwards.
+
+On a constrained problem TPE handles the constraints natively: each trial
+carries the normalised violation of every constraint (``Trial.set_constraint``,
+Optuna's successor of ``constraints_func``; ``inf`` for an unstable loop) and is
+told its cost, from :meth:`~bench.problems.Problem.evaluate_full`. CMA-ES is
+told the problem's Deb-ordered scalar.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 from abc import abstractmethod
+from typing import ClassVar
 
 import numpy as np
 
@@ -32,6 +40,9 @@ def optuna_verbosity(level: int):
 class OptunaTuner(Tuner):
     """Base of the Optuna tuners: subclasses build the seeded sampler."""
 
+    # True: the sampler handles constraints itself (trial constraints); False: it sees the Deb-ordered scalar
+    native_constraints: ClassVar[bool] = False
+
     @abstractmethod
     def sampler(self, seed: int):
         """The Optuna sampler of this tuner, seeded with ``seed``."""
@@ -44,10 +55,18 @@ class OptunaTuner(Tuner):
         space = {k: optuna.distributions.FloatDistribution(lo[j], hi[j]) for j, k in enumerate(names)}
         with optuna_verbosity(optuna.logging.WARNING):
             study = optuna.create_study(direction="minimize", sampler=self.sampler(int(rng.integers(2**32))))
+            native = self.native_constraints and bool(problem.constraints)
             while problem.remaining > 0:
                 trial = study.ask(space)
                 x = np.array([trial.params[k] for k in names])
-                study.tell(trial, float(problem.evaluate(x[None])[0]))
+                if native:
+                    ev = problem.evaluate_full(x[None])
+                    cost = float(ev.cost[0])
+                    for c, v in zip(problem.constraints, ev.violation[0]):
+                        trial.set_constraint(str(c), float(v) if math.isfinite(cost) else math.inf)
+                    study.tell(trial, cost)
+                else:
+                    study.tell(trial, float(problem.evaluate(x[None])[0]))
         return problem.result()
 
 
@@ -65,6 +84,7 @@ class OptunaTPE(OptunaTuner):
     """
 
     name = "optuna-tpe"
+    native_constraints = True
     ranges = {"n_startup_trials": Range(int, 0, 10**6), "multivariate": Range(bool)}
 
     def __init__(self, *, n_startup_trials: int = 10, multivariate: bool = True) -> None:

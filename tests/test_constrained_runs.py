@@ -1,0 +1,247 @@
+"""Constraints and robust costs through the command line, the config, the runner, the tables and the report."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench import seeding
+from bench.cli import main
+from bench.config import parse_experiment
+from bench.constraints import constraint_set
+from bench.problems import Problem
+from bench.registry import make_plant
+from bench.robust import Robust, draw_instances
+from bench.runner import experiment_digest, run_experiment
+from bench.suite import DEFAULT_SUITE
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def test_evaluate_reports_each_constraint_value_and_whether_it_holds(capsys):
+    code, out, err = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "0.5", "--ki", "0.3",
+                         "--constraint", "Ms<=1.4", "--constraint", "peak_u<=0.5", "--json")  # fmt: skip
+    assert code == 0 and err == ""
+    record = json.loads(out)
+    ms, peak = record["constraints"]
+    assert ms["constraint"] == "Ms<=1.4" and ms["value"] == pytest.approx(record["Ms"], rel=1e-3) and ms["holds"]
+    assert peak["constraint"] == "peak_u<=0.5" and peak["value"] == pytest.approx(record["peak_u"]) and not peak["holds"]
+    assert record["feasible"] is False
+    code, out, _ = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "0.5", "--ki", "0.3", "--constraint", "Ms<=1.4",
+                       "--constraint", "peak_u<=0.5")  # fmt: skip
+    assert code == 0 and "Ms<=1.4" in out and "holds" in out and "VIOLATED" in out
+
+
+def test_evaluate_without_constraints_keeps_its_record():
+    from bench.cli import build_parser, constraints_from_args
+
+    args = build_parser().parse_args(["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1"])
+    assert constraints_from_args(args, make_plant("stepper")) == ()
+
+
+def test_tune_with_plant_constraints_uses_the_plants_default_set(capsys):
+    code, out, _ = run(capsys, "tune", "--tuner", "hand-pi", "--plant", "stepper", "--plant-constraints", "--json")
+    record = json.loads(out)
+    assert code == 0 and record["feasible"] is False  # PI(20, 40) asks for 20 A of a 2 A drive
+    assert record["metrics"]["constraints"] == [{"constraint": "peak_u<=2", "value": 20.0, "holds": False}]
+
+
+@pytest.mark.parametrize("command", [
+    ["evaluate", "--plant", "ah-fotd:T=1", "--kp", "1", "--ki", "1"],
+    ["tune", "--tuner", "hand-pi", "--plant", "ah-fotd:T=1"],
+    ["run", "--tuners", "hand-pi", "--plants", "ah-fotd:T=1", "--seeds", "1", "--budget", "2"],
+])  # fmt: skip
+@pytest.mark.parametrize("constraint, fragment", [
+    ("Mss<=1.4", "unknown constraint metric 'Mss'"),
+    ("Mks<=-2", "must be in (0"),
+    ("Ms<=inf", "finite"),
+    ("Ms<=0.5", "Ms >= 1"),
+    ("gain_margin<=2", "lower bound"),
+])  # fmt: skip
+def test_bad_constraints_are_one_line_and_exit_2_on_every_command(capsys, tmp_path, command, constraint, fragment):
+    extra = ["--out", str(tmp_path / "r")] if command[0] == "run" else []
+    code, out, err = run(capsys, *command, *extra, "--constraint", constraint)
+    assert code == 2 and fragment in err and err.count("\n") == 1 and not (tmp_path / "r").exists()
+
+
+def test_a_frequency_constraint_on_a_plant_with_neither_lti_model_nor_linearisation_is_refused(capsys, monkeypatch, tmp_path):
+    from plants.grinding import GrindingModel
+
+    monkeypatch.delattr(GrindingModel, "linearised")
+    for argv in (["evaluate", "--plant", "grinding", "--kp", "0.1", "--ki", "10"], ["tune", "--tuner", "hand-pi", "--plant", "grinding"],
+                 ["run", "--tuners", "hand-pi", "--plants", "grinding", "--seeds", "1", "--out", str(tmp_path / "r")]):  # fmt: skip
+        code, _, err = run(capsys, *argv, "--constraint", "Ms<=1.4")
+        assert code == 2 and "no LTI model and no linearisation" in err and err.count("\n") == 1, err
+
+
+# --------------------------------------------------------------------------- config
+
+
+def test_config_constraints_table_defaults_and_flags():
+    exp = parse_experiment({"plants": ["stepper", "ah-lag:n=4"], "plant_constraints": True, "constraints": {"Mks": 3}}).resolved()
+    assert exp.constraints_for("stepper") == constraint_set(["peak_u<=2", "Mks<=3"])
+    assert exp.constraints_for("ah-lag:n=4") == constraint_set(["Ms<=1.4", "Mks<=3"])
+    override = parse_experiment({"plants": ["ah-lag:n=4"], "plant_constraints": True, "constraints": {"Ms": 1.6}}).resolved()
+    assert override.constraints_for("ah-lag:n=4") == constraint_set(["Ms<=1.6"])
+    assert parse_experiment({"plants": ["ah-lag:n=4"]}).resolved().constraints_for("ah-lag:n=4") == ()
+
+
+@pytest.mark.parametrize("data, fragment", [
+    ({"constraints": {"Ms": "1.4"}}, "constraints.Ms"),
+    ({"constraints": {"Ms": True}}, "constraints.Ms"),
+    ({"constraints": {"Ms": 0.2}}, "Ms >= 1"),
+    ({"constraints": {"bogus": 1.0}}, "unknown constraint metric 'bogus'"),
+    ({"constraints": {"Ms": float("nan")}}, "finite"),
+    ({"robust": {"samples": 0}}, "robust.samples"),
+    ({"robust": {"samples": 4, "aggregate": "median"}}, "unknown robust aggregate"),
+    ({"robust": {"samples": 4, "aggregate": "cvar:1.5"}}, "ALPHA must be a number in (0, 1]"),
+    ({"plants": ["ah-fotd:T=1"], "scenario": "load", "constraints": {"overshoot_pct": 10.0}}, "servo step"),
+])  # fmt: skip
+def test_bad_constraint_config_is_one_line(data, fragment):
+    from bench.errors import UsageError
+
+    with pytest.raises(UsageError) as info:
+        parse_experiment(data).resolved()
+    assert fragment in str(info.value) and "\n" not in str(info.value)
+
+
+def test_digest_of_an_unconstrained_experiment_is_unchanged_and_constraints_change_it():
+    import hashlib
+
+    from bench.runner import EXECUTION_FIELDS
+
+    exp = parse_experiment({"plants": ["stepper"]}).resolved()
+    old = {k: v for k, v in exp.model_dump(mode="json", exclude=EXECUTION_FIELDS).items()
+           if k not in ("constraints", "plant_constraints", "robust")}  # fmt: skip
+    assert experiment_digest(exp) == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()
+    constrained = parse_experiment({"plants": ["stepper"], "constraints": {"peak_u": 2.0}}).resolved()
+    robust = parse_experiment({"plants": ["stepper"], "robust": {"samples": 2}}).resolved()
+    assert len({experiment_digest(exp), experiment_digest(constrained), experiment_digest(robust)}) == 3
+    again = parse_experiment(json.loads(json.dumps(constrained.model_dump(mode="json")))).resolved()
+    assert experiment_digest(again) == experiment_digest(constrained)
+
+
+def test_every_suite_plant_has_a_valid_applicable_default_set_and_the_default_experiment_uses_them():
+    from bench.config import default_experiment_data
+    from bench.constraints import check_applicable
+
+    for spec in DEFAULT_SUITE:
+        plant = make_plant(spec)
+        constraints = constraint_set(plant.default_constraints)
+        assert constraints, spec
+        check_applicable(constraints, plant.instance(), "servo")
+    assert default_experiment_data()["plant_constraints"] is True
+
+
+def test_the_unconstrained_config_is_the_default_experiment_without_constraints():
+    import tomllib
+    from importlib import resources
+
+    from bench.config import default_experiment_data
+
+    free = tomllib.loads(resources.files("bench").joinpath("unconstrained_experiment.toml").read_text())
+    default = default_experiment_data()
+    assert free.pop("plant_constraints") is False and default.pop("plant_constraints") is True
+    assert {k: v for k, v in free.items() if k != "name"} == {k: v for k, v in default.items() if k != "name"}
+
+
+# --------------------------------------------------------------------------- runner, tables, report
+
+
+@pytest.fixture(scope="module")
+def constrained_run(tmp_path_factory):
+    exp = parse_experiment({"name": "c", "tuners": ["random-search", "simc", "hand-pi"], "plants": ["ah-fotd:T=1"],
+                            "seeds": 2, "budget": 30, "n_jobs": 1, "plant_constraints": True}).resolved()  # fmt: skip
+    out = run_experiment(exp, tmp_path_factory.mktemp("constrained") / "run", quiet=True)
+    return exp, out
+
+
+def test_rows_carry_feasibility_judged_independently(constrained_run):
+    exp, out = constrained_run
+    runs = pd.read_parquet(out / "runs.parquet")
+    assert set(runs["constraints"]) == {"Ms<=1.4"}
+    for _, row in runs.iterrows():
+        inst = exp.instance(row["plant"], seeding.plant_rng(exp.root_seed, int(row["seed"]), row["plant"]))
+        judged = Problem(inst, budget=1, constraints=["Ms<=1.4"]).evaluate_full([[row["kp"], row["ki"]]])
+        assert bool(row["feasible"]) == bool(judged.feasible[0])
+        assert json.loads(row["constraint_values"]) == {"Ms<=1.4": float(judged.values[0, 0])}
+        assert row["feasible"] == (row["Ms"] <= 1.4)  # the margins column, computed on its own grid, agrees
+        assert (row["active_constraints"] == "Ms") == (abs(row["Ms"] - 1.4) <= 0.014)
+    assert not runs.loc[runs["tuner"] == "hand-pi", "feasible"].any()  # PI(0.5, 0.5): Ms 1.64 (nominal) is evaluated as it is
+
+
+def test_feasibility_table_and_report_section(constrained_run):
+    from bench.summary import feasibility_table
+
+    _, out = constrained_run
+    runs = pd.read_parquet(out / "runs.parquet")
+    table = feasibility_table(runs)
+    rates = dict(zip(table["tuner"], table["feasible_rate"]))
+    expected = runs.groupby("tuner")["feasible"].mean()
+    assert rates == pytest.approx(expected.to_dict())
+    report = (out / "report.md").read_text()
+    assert "## Constraints (ITSE, servo)" in report and "| ah-fotd:T=1 | hand-pi | Ms<=1.4 | 0% |" in report
+    rules = report[report.index("Rules are evaluated as they are"):].split("\n")[0]
+    assert "simc on ah-fotd:T=1 (100% of runs infeasible)" in rules and "random-search" not in rules  # SIMC: Ms 1.59
+    summary = pd.read_csv(out / "summary.csv")
+    assert "feasible_rate" in summary
+
+
+def test_unconstrained_tables_say_feasible_means_stable(tmp_path):
+    from bench.summary import feasibility_table
+
+    exp = parse_experiment({"name": "u", "tuners": ["hand-pi"], "plants": ["stepper"], "seeds": 1, "budget": 2, "n_jobs": 1}).resolved()
+    runs = pd.read_parquet(run_experiment(exp, tmp_path / "u", quiet=True) / "runs.parquet")
+    assert runs["constraints"].tolist() == [""] and runs["feasible"].tolist() == runs["stable"].tolist()
+    assert feasibility_table(runs).empty
+
+
+# --------------------------------------------------------------------------- robust cost
+
+
+def test_robust_aggregates():
+    v = np.array([[1.0, 5.0], [4.0, 2.0], [3.0, np.inf], [2.0, 1.0]])
+    np.testing.assert_allclose(Robust(4, "mean").reduce(v), [2.5, np.inf])
+    np.testing.assert_allclose(Robust(4, "max").reduce(v), [4.0, np.inf])
+    np.testing.assert_allclose(Robust(4, "cvar:0.5").reduce(v), [3.5, np.inf])
+    np.testing.assert_allclose(Robust(4, "cvar:0.25").reduce(v), Robust(4, "max").reduce(v))
+    np.testing.assert_allclose(Robust(4, "cvar:1").reduce(v), Robust(4, "mean").reduce(v))
+    np.testing.assert_allclose(Robust(4, "max").reduce(v, larger_is_worse=False), [1.0, 1.0])  # a margin's worst is its least
+    assert np.isnan(Robust(2, "cvar:0.5").reduce(np.array([[np.nan], [1.0]])))[0]
+
+
+def test_robust_max_equals_the_worst_of_k_separate_evaluations_and_counts_candidates_once():
+    plant = make_plant("ah-fotd:T=1")
+    robust = Robust(5, "max")
+    instances = draw_instances(plant, robust, seeding.robust_rng(0, 3, plant.spec))
+    again = draw_instances(plant, robust, seeding.robust_rng(0, 3, plant.spec))
+    assert all(np.array_equal(a.A, b.A) and a.delay == b.delay for a, b in zip(instances, again))  # common random numbers
+    X = np.array([[0.3, 0.3], [0.5, 0.4], [0.6, 0.2]])
+    p = Problem(plant.instance(), budget=3, constraints=["Ms<=1.6", "phase_margin_deg>=45"], robust=robust, instances=instances)
+    ev = p.evaluate_full(X)
+    assert p.n_evals == 3
+    separate = [Problem(inst, budget=3, constraints=["Ms<=1.6", "phase_margin_deg>=45"]).evaluate_full(X) for inst in instances]
+    np.testing.assert_array_equal(ev.cost, np.max([s.cost for s in separate], axis=0))
+    np.testing.assert_array_equal(ev.values[:, 0], np.max([s.values[:, 0] for s in separate], axis=0))
+    np.testing.assert_array_equal(ev.values[:, 1], np.min([s.values[:, 1] for s in separate], axis=0))
+
+
+def test_robust_run_rows_hold_the_worst_case_of_each_tuned_controller(tmp_path):
+    exp = parse_experiment({"name": "r", "tuners": ["random-search", "simc"], "plants": ["ah-fotd:T=1"], "seeds": 2, "budget": 10,
+                            "n_jobs": 1, "robust": {"samples": 3, "aggregate": "max"}}).resolved()  # fmt: skip
+    runs = pd.read_parquet(run_experiment(exp, tmp_path / "r", quiet=True) / "runs.parquet")
+    plant = make_plant("ah-fotd:T=1")
+    for _, row in runs.iterrows():
+        instances = draw_instances(plant, exp.robust_cost(), seeding.robust_rng(exp.root_seed, int(row["seed"]), row["plant"]))
+        worst = max(Problem(inst, budget=1).evaluate([[row["kp"], row["ki"]]])[0] for inst in instances)
+        assert row["robust_cost"] == worst

@@ -1,0 +1,248 @@
+"""Constraints: parsing, bounds, normalised violations, the metrics' values, and the Deb-ordered problem."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench.constraints import Constraint, constraint_set, frequency_model, linear_pi, parse_constraint, time_values
+from bench.contracts import PlantInstance
+from bench.engine import Simulation, simulate
+from bench.errors import UsageError
+from bench.metrics import metrics_table
+from bench.problems import INFEASIBLE_BASE, Problem
+from bench.registry import make_plant
+from tests.conftest import lti_instance
+
+
+# --------------------------------------------------------------------------- parsing and bounds
+
+
+def test_parse_both_directions_and_spaces():
+    c = parse_constraint(" Ms <= 1.4 ")
+    assert (c.metric, c.bound, c.upper, str(c)) == ("Ms", 1.4, True, "Ms<=1.4")
+    g = parse_constraint("phase_margin_deg>=45")
+    assert (g.metric, g.bound, g.upper) == ("phase_margin_deg", 45.0, False)
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("Sm<=1.4", "unknown constraint metric 'Sm'"),
+    ("Ms>=1.4", "Ms takes an upper bound, write Ms<=BOUND"),
+    ("gain_margin<=2", "takes a lower bound"),
+    ("Ms<1.4", "takes an upper bound"),
+    ("Ms<=abc", "is not a number"),
+    ("Ms<=inf", "must be finite"),
+    ("Ms<=nan", "must be finite"),
+    ("Ms<=0.9", "Ms >= 1"),
+    ("Mt<=0.5", "Mt >= 1"),
+    ("Mks<=-1", "must be in (0"),
+    ("peak_u<=0", "must be in (0"),
+    ("phase_margin_deg>=180", "must be in (0, 180)"),
+    ("Ms", "malformed constraint"),
+    ("<=1.4", "malformed constraint"),
+])  # fmt: skip
+def test_bad_constraints_are_one_line_usage_errors(text, fragment):
+    with pytest.raises(UsageError, match=None) as info:
+        parse_constraint(text)
+    assert fragment in str(info.value) and "\n" not in str(info.value)
+
+
+def test_table_form_takes_the_natural_direction_and_refuses_bad_values():
+    assert constraint_set({"Ms": 1.4, "phase_margin_deg": 45}) == (Constraint("Ms", 1.4), Constraint("phase_margin_deg", 45.0))
+    for table in ({"Ms": True}, {"Ms": "1.4"}, {"Ms": math.inf}, {"bogus": 1.0}, {"Ms": 0.5}):
+        with pytest.raises(UsageError):
+            constraint_set(table)
+    with pytest.raises(UsageError, match="given twice"):
+        constraint_set(["Ms<=1.4", "Ms<=1.6"])
+
+
+def test_normalised_violation_of_upper_and_lower_bounds():
+    upper, lower = Constraint("Ms", 1.4), Constraint("gain_margin", 2.0)
+    np.testing.assert_allclose(upper.violation([1.2, 1.4, 2.1, np.inf]), [0.0, 0.0, 0.5, np.inf])
+    np.testing.assert_allclose(lower.violation([3.0, 2.0, 1.0, np.inf]), [0.0, 0.0, 0.5, 0.0])
+    assert upper.violation([np.nan])[0] == np.inf  # a value that cannot be computed violates
+    assert upper.active(1.395) and upper.active(1.41) and not upper.active(1.3)
+
+
+# --------------------------------------------------------------------------- where they apply
+
+
+class NoLinearisation:
+    def simulate(self, *args, **kwargs):  # pragma: no cover - never simulated here
+        raise AssertionError
+
+
+def nonlinear_instance(model) -> PlantInstance:
+    return PlantInstance(spec="opaque", A=None, B=None, C=None, horizon=1.0, dt=0.01, bounds=(np.zeros(2), np.ones(2)),
+                         hand_gains=(0.5, 0.5), time_scale=1.0, nonlinear=model)  # fmt: skip
+
+
+def test_frequency_constraint_on_a_plant_without_lti_model_is_refused():
+    with pytest.raises(UsageError, match="no LTI model and no linearisation"):
+        Problem(nonlinear_instance(NoLinearisation()), constraints=["Ms<=1.4"])
+    Problem(nonlinear_instance(NoLinearisation()), constraints=["peak_u<=3"])  # a time constraint is fine
+
+
+def test_step_constraints_need_the_servo_scenario():
+    with pytest.raises(UsageError, match="servo step"):
+        Problem(make_plant("ah-lag:n=3").instance(), scenario="load", constraints=["overshoot_pct<=10"])
+
+
+def test_grinding_frequency_model_is_its_contact_mode_from_command_to_measured_force():
+    inst = make_plant("grinding").instance()
+    model = frequency_model(inst)
+    nl = inst.nonlinear
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(model.A)), np.sort_complex(np.linalg.eigvals(nl.A_contact)))
+    # static gain from u to the measured force equals the contact force's (the sensor filter has unit DC gain)
+    dc_measured = float((-model.C @ np.linalg.solve(model.A, model.B))[0, 0])
+    dc_true = float(-nl.C_force @ np.linalg.solve(nl.A_contact, nl.B_contact[:, 0]))
+    assert dc_measured == pytest.approx(dc_true, rel=1e-9)
+
+
+def test_scheduled_pi_is_judged_by_its_linearisation_at_rest():
+    from bench.fuzzy import lookup, paper_schedule
+
+    kp0, ki0 = lookup(paper_schedule(), np.array([0.0]), np.array([0.0]))
+    P = linear_pi(np.array([[2.0, 3.0, 1.0, 1.0]]), "fuzzy-pi", None)
+    np.testing.assert_allclose(P[0], [2.0 * kp0[0] / 3.0, 3.0 * ki0[0] / 3.0])
+
+
+# --------------------------------------------------------------------------- values
+
+
+def dense_ms(inst, kp, ki):
+    """Ms by brute force: |1/(1 + C(jw) G(jw) e^{-jw L})| on a very dense grid, G = C (jwI - A)^-1 B."""
+    w = np.logspace(-4, 3, 200_000)
+    m = inst.A.shape[0]
+    G = np.array([(inst.C @ np.linalg.solve(1j * x * np.eye(m) - inst.A, inst.B))[0, 0] for x in w[::50]])
+    G = np.interp(np.log(w), np.log(w[::50]), G.real) + 1j * np.interp(np.log(w), np.log(w[::50]), G.imag)
+    L = (kp + ki / (1j * w)) * G * np.exp(-1j * w * inst.delay)
+    return float(np.abs(1.0 / (1.0 + L)).max())
+
+
+def test_ms_constraint_value_matches_a_direct_frequency_response():
+    inst = make_plant("ah-fotd:T=1").instance()
+    p = Problem(inst, constraints=["Ms<=1.4"], budget=5)
+    ev = p.evaluate_full([[0.3, 0.4], [0.6, 0.8]])
+    for (kp, ki), value in zip([[0.3, 0.4], [0.6, 0.8]], ev.values[:, 0]):
+        assert value == pytest.approx(dense_ms(inst, kp, ki), rel=1e-3)
+
+
+def test_time_values_use_running_maxima_when_the_simulation_has_them():
+    sim = Simulation(t=np.zeros(3), integrals=np.zeros((3, 4)), stable=np.array([True, True, False]), y=None, u=None, r=1.0, d=0.0)
+    sim.peak_u, sim.y_max, sim.y_min = np.array([3.0, 1.5, np.nan]), np.array([1.25, 0.9, np.nan]), np.array([-0.1, 0.0, np.nan])
+    out = time_values(sim, ["peak_u", "overshoot_pct", "undershoot_pct"], stored=None)  # no fallback needed
+    np.testing.assert_allclose(out["peak_u"], [3.0, 1.5, np.inf])
+    np.testing.assert_allclose(out["overshoot_pct"], [25.0, 0.0, np.inf])
+    np.testing.assert_allclose(out["undershoot_pct"], [10.0, 0.0, np.inf])
+
+
+def test_time_values_without_maxima_come_from_the_stored_trajectories():
+    inst = lti_instance([1.0], [1.0, 2.0, 1.0], horizon=20.0, dt=0.01, u_limit=5.0)
+    X = np.array([[2.0, 1.5], [0.5, 0.2], [8.0, 9.0]])
+    p = Problem(inst, constraints=["peak_u<=4", "overshoot_pct<=10", "undershoot_pct<=1"], budget=3)
+    values = p.evaluate_full(X).values
+    stored = metrics_table(simulate(inst, X, store=True))
+    np.testing.assert_allclose(values[:, 0], stored["peak_u"])
+    np.testing.assert_allclose(values[:, 1], stored["overshoot_pct"])
+    sim = simulate(inst, X, store=True)
+    np.testing.assert_allclose(values[:, 2], 100 * np.maximum(0, -sim.y.min(axis=1)))
+
+
+# --------------------------------------------------------------------------- the Deb-ordered problem
+
+
+def test_unconstrained_evaluate_is_the_simulated_cost_bit_for_bit():
+    inst = make_plant("ah-fotd:T=1").instance()
+    X = np.random.default_rng(1).uniform(inst.bounds[0], inst.bounds[1], size=(30, 2))
+    p = Problem(inst, budget=30)
+    cost = p.evaluate(X)
+    assert np.array_equal(cost, simulate(inst, X).integrals[:, 3])
+    assert np.array_equal(p.history, np.minimum.accumulate(cost)) and p.n_feasible == int(np.isfinite(cost).sum())
+
+
+def test_deb_order_feasible_below_infeasible_by_violation_unstable_infinite():
+    inst = make_plant("ah-fotd:T=1").instance()
+    X = np.random.default_rng(2).uniform(inst.bounds[0], inst.bounds[1], size=(60, 2))
+    p = Problem(inst, budget=60, constraints=["Ms<=1.4", "Mks<=2"])
+    ev = p.evaluate_full(X)
+    s, feasible, stable = ev.scalar, ev.feasible, np.isfinite(ev.cost)
+    assert feasible.any() and (stable & ~feasible).any() and (~stable).any()
+    assert s[feasible].max() < s[~feasible].min()
+    np.testing.assert_array_equal(s[feasible], ev.cost[feasible])
+    assert np.all(np.isinf(s[~stable]))
+    infeasible = stable & ~feasible
+    order = np.argsort(ev.total_violation[infeasible])
+    assert np.all(np.diff(s[infeasible][order]) > 0)
+    np.testing.assert_allclose(s[infeasible], INFEASIBLE_BASE * (1 + ev.total_violation[infeasible]))
+
+
+def test_result_is_the_best_feasible_candidate_and_history_follows_feasible_costs():
+    inst = make_plant("ah-fotd:T=1").instance()
+    aggressive, cautious = [0.9, 0.5], [0.3, 0.3]  # the first has a lower ITSE and Ms > 1.4
+    p = Problem(inst, budget=2, constraints=["Ms<=1.4"])
+    ev = p.evaluate_full([aggressive, cautious])
+    assert ev.cost[0] < ev.cost[1] and ev.values[0, 0] > 1.4 >= ev.values[1, 0]
+    r = p.result()
+    assert r.controller.values == tuple(cautious) and r.feasible and r.cost == ev.cost[1]
+    assert r.constraint_values == {"Ms<=1.4": ev.values[1, 0]}
+    np.testing.assert_array_equal(p.history, [np.inf, ev.cost[1]])
+    free = Problem(inst, budget=2)
+    free.evaluate([aggressive, cautious])
+    assert free.result().controller.values == tuple(aggressive) and free.result().feasible
+
+
+def test_no_feasible_candidate_gives_the_least_violating_one_flagged_infeasible():
+    inst = make_plant("ah-fotd:T=1").instance()
+    p = Problem(inst, budget=2, constraints=["Ms<=1.4"])
+    ev = p.evaluate_full([[1.0, 1.2], [1.2, 1.5]])
+    assert not ev.feasible.any()
+    r = p.result()
+    assert not r.feasible and r.controller.values == (1.0, 1.2) and r.cost == ev.cost[0]
+    assert np.all(np.isinf(p.history))
+
+
+def test_evaluate_full_counts_against_the_budget():
+    from bench.errors import BudgetExceeded
+
+    p = Problem(make_plant("ah-fotd:T=1").instance(), budget=2, constraints=["Ms<=1.4"])
+    p.evaluate_full([[0.3, 0.3]])
+    p.evaluate([[0.4, 0.3]])
+    assert p.n_evals == 2 and p.remaining == 0
+    with pytest.raises(BudgetExceeded):
+        p.evaluate_full([[0.3, 0.3]])
+
+
+# --------------------------------------------------------------------------- tuners under constraints
+
+
+def test_conformance_catches_a_tuner_that_proposes_an_infeasible_controller_after_a_feasible_one():
+    from bench.conformance import check_feasible_when_found
+    from bench.contracts import Tuner
+
+    class CheapestCost(Tuner):
+        """Proposes the candidate of lowest cost, feasible or not."""
+
+        name = "cheapest-cost"
+        stochastic = False
+
+        def tune(self, problem, rng):
+            lo, hi = problem.bounds
+            X = np.array([lo + 0.2 * (hi - lo), lo + 0.9 * (hi - lo)])
+            cost = problem.evaluate_full(X).cost
+            return problem.result(X[int(np.argmin(cost))])
+
+    with pytest.raises(AssertionError, match="proposes an infeasible one"):
+        check_feasible_when_found(CheapestCost)
+
+
+def test_tpe_gets_native_constraints_and_returns_a_feasible_controller():
+    from bench.problems import problem_for
+    from tuners.optuna_samplers import OptunaTPE
+
+    tuner = OptunaTPE()
+    problem = problem_for(tuner, make_plant("ah-fotd:T=1").instance(), budget=40, constraints=["Ms<=1.4"])
+    result = tuner.tune(problem, np.random.default_rng(0))
+    assert result.feasible and result.constraint_values["Ms<=1.4"] <= 1.4 and problem.n_feasible > 0

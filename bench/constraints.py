@@ -232,8 +232,12 @@ def linear_pi(X: np.ndarray, controller: str, schedule) -> np.ndarray:
     return X[:, :2] * np.array([mp, mi]) / 3.0
 
 
-def frequency_values(model: PlantInstance, P: np.ndarray, names: Iterable[str], stable=None) -> dict[str, np.ndarray]:
-    """The frequency metrics ``names`` of the PI rows ``P`` on the LTI ``model`` (``inf`` peaks where unstable)."""
+def frequency_values(model: PlantInstance, P: np.ndarray, names: Iterable[str], stable=None, rows=None) -> dict[str, np.ndarray]:
+    """The frequency metrics ``names`` of the PI rows ``P`` on the LTI ``model`` (``inf`` peaks where unstable).
+
+    ``rows``: a mask of the candidates whose margins are wanted (the others get
+    NaN: a candidate that is infeasible anyway need not pay for them).
+    """
     from bench.margins import margins
     from bench.sensitivity import peaks
 
@@ -245,7 +249,7 @@ def frequency_values(model: PlantInstance, P: np.ndarray, names: Iterable[str], 
     if wanted:
         values = {n: np.full(len(P), np.nan) for n in wanted}
         for i, (kp, ki) in enumerate(P):
-            if np.isfinite(kp) and np.isfinite(ki):
+            if np.isfinite(kp) and np.isfinite(ki) and (rows is None or rows[i]):
                 try:
                     record = margins(model, float(kp), float(ki))
                 except NotRepresentable:

@@ -333,8 +333,9 @@ class Problem:
         if frequency:
             # the simulation's stability verdict is the frequency analysis' own on the exact and delay paths
             same_loop = self._controller == "pi" and inst.is_lti and math.isinf(inst.u_limit)
+            # margins only where the loop is stable: an unstable candidate is infeasible whatever they are
             found.update(frequency_values(model, linear_pi(X, self._controller, self._schedule), frequency,
-                                          stable=sim.stable if same_loop else None))  # fmt: skip
+                                          stable=sim.stable if same_loop else None, rows=sim.stable))  # fmt: skip
         timed = [n for n in names if METRICS[n].domain == "time"]
         if timed:
             def stored(rows):

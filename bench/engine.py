@@ -48,12 +48,13 @@ the compiler vectorises across them (exact and delay kernels) or the processor
 overlaps their serial chains (sampled kernels). A candidate's arithmetic is the
 same whatever the batch it is in, so its results are bit-identical.
 
-The kernels accumulate the four integrals (trapezoid on the sample grid) while
+The kernels accumulate the four integrals (trapezoid on the sample grid) and
+the running maxima (``max |u|``, ``max y``, ``min y`` over the samples) while
 they run, so a cost evaluation stores no trajectory. A loop that is unstable
 (exact kernel: Routh-Hurwitz; delay kernel: Schur-Cohn; sampled
 kernel: divergence, or an error envelope that still grows over the last tenth
 of the window) gets
-``stable = False`` and infinite integrals, never NaN.
+``stable = False``, infinite integrals and maxima ``inf, inf, -inf``, never NaN.
 """
 
 from __future__ import annotations
@@ -71,6 +72,9 @@ from bench.lti import balanced
 from bench.sizes import check_memory
 
 INTEGRALS = ("ISE", "IAE", "ITAE", "ITSE")
+# the running maxima of Simulation, in the column order of the kernels' (n, 3) array, and their value when unstable
+MAXIMA = ("peak_u", "y_max", "y_min")
+UNSTABLE_MAXIMA = (np.inf, np.inf, -np.inf)
 # scenario -> (reference step r, step disturbance d at the plant input)
 SCENARIOS = {"servo": (1.0, 0.0), "load": (0.0, 1.0)}
 # |y| beyond this multiple of the input amplitude counts as divergence
@@ -99,6 +103,11 @@ class Simulation:
         False where double precision cannot represent the loop (exact path,
         see :func:`in_numeric_range`): neither stable nor unstable, ``stable``
         False and infinite integrals so that no search prefers it. None: all are.
+    peak_u, y_max, y_min : ndarray, shape (n,)
+        Running maxima kept by the kernels (no trajectory needed): ``max |u[k]|``
+        of the controller output, and the largest and smallest output sample,
+        over the samples of the window. An unstable (or unrepresentable) loop
+        has ``inf, inf, -inf``; NaN where a kernel does not keep them.
     """
 
     t: np.ndarray
@@ -109,6 +118,14 @@ class Simulation:
     r: float
     d: float
     representable: np.ndarray | None = None
+    peak_u: np.ndarray | None = None
+    y_max: np.ndarray | None = None
+    y_min: np.ndarray | None = None
+
+    def __post_init__(self):
+        for name in MAXIMA:
+            if getattr(self, name) is None:
+                setattr(self, name, np.full(len(self.stable), np.nan))
 
 
 def simulate(
@@ -197,11 +214,22 @@ def _allocate(n: int, n_samples: int, store: bool):
     return integrals, np.full(shape, np.nan), np.full(shape, np.nan)
 
 
-def _result(t, integrals, stable, Y, U, r, d, store) -> Simulation:
+def _allocate_maxima(n: int) -> np.ndarray:
+    """The kernels' running maxima, (n, 3) in :data:`MAXIMA` order, as an unstable loop has them."""
+    return np.tile(np.array(UNSTABLE_MAXIMA), (n, 1))
+
+
+def _result(t, integrals, stable, Y, U, r, d, store, maxima=None) -> Simulation:
+    """The :class:`Simulation` of a kernel's outputs; ``maxima`` (n, 3) or None (NaN: not kept)."""
     if store:
         Y[~stable] = np.nan
         U[~stable] = np.nan
-    return Simulation(t=t, integrals=integrals, stable=stable, y=Y if store else None, u=U if store else None, r=r, d=d)
+    columns = {}
+    if maxima is not None:
+        maxima[~stable] = UNSTABLE_MAXIMA
+        columns = dict(zip(MAXIMA, maxima.T.copy()))
+    return Simulation(t=t, integrals=integrals, stable=stable, y=Y if store else None, u=U if store else None, r=r, d=d,
+                      **columns)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- exact LTI
@@ -397,6 +425,7 @@ def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     """Fixed PI around a delay-free LTI plant, exact at the samples (on the plant's balanced realisation)."""
     t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(len(X), n_samples, store)
+    maxima = _allocate_maxima(len(X))
     stable = np.empty(len(X), dtype=np.bool_)
     key = balanced_key(plant_key(inst.A, inst.B, inst.C))
     A, B, C = (np.array(M) for M in from_key(key))
@@ -406,10 +435,10 @@ def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     if not in_range.all():
         X = np.where(in_range[:, None], X, np.nan)
     _exact_kernel(A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), _pi_loop_polynomials(key),
-                  np.ascontiguousarray(X), r, d, n_samples, dt, store, Y, U, integrals, stable)  # fmt: skip
+                  np.ascontiguousarray(X), r, d, n_samples, dt, store, Y, U, integrals, maxima, stable)  # fmt: skip
     lost = stable & ~np.all(np.isfinite(integrals), axis=1)  # overflow in a loop judged stable: no result
     stable[lost], integrals[lost] = False, np.inf
-    sim = _result(t, integrals, stable, Y, U, r, d, store)
+    sim = _result(t, integrals, stable, Y, U, r, d, store, maxima)
     sim.representable = representable & ~lost
     return sim
 
@@ -462,6 +491,39 @@ def trapezoid_weight(k, n_samples, dt):
     return 0.5 * dt if (k == 0 or k == n_samples - 1) else dt
 
 
+@njit(cache=True, inline="always")
+def running_maxima(n):
+    """The running maxima of n candidates, candidate-last: ``max |u|``, ``max y``, ``-min y`` (all start at -inf)."""
+    return np.full((3, n), -np.inf)
+
+
+@njit(cache=True, inline="always")
+def track(ext, i, u, y):
+    """Add sample ``(u, y)`` to candidate i's running maxima (selects, not branches: the loop stays vectorisable)."""
+    au = abs(u)
+    ny = -y
+    ext[0, i] = au if au > ext[0, i] else ext[0, i]
+    ext[1, i] = y if y > ext[1, i] else ext[1, i]
+    ext[2, i] = ny if ny > ext[2, i] else ext[2, i]
+
+
+@njit(cache=True, inline="always")
+def finish(acc, ext, out, top):
+    """Copy a block's integrals and maxima out to rows ``(n, 4)`` and ``(n, 3)`` (:data:`MAXIMA` order)."""
+    for i in range(acc.shape[1]):
+        for q in range(4):
+            out[i, q] = acc[q, i]
+        store_maxima(ext, i, top, i)
+
+
+@njit(cache=True, inline="always")
+def store_maxima(ext, i, top, row):
+    """Candidate i's running maxima into ``top[row]`` as ``(peak_u, y_max, y_min)``."""
+    top[row, 0] = ext[0, i]
+    top[row, 1] = ext[1, i]
+    top[row, 2] = -ext[2, i]
+
+
 # candidates per block of the exact recursion: its state stays in the L1 cache
 EXACT_BLOCK = 128
 # narrower blocks run the fused loop (no SIMD gain below a few vector widths)
@@ -500,8 +562,8 @@ def exact_discretisation(A, b, c, kp, ki, r, d, dt, Ad, bd):
 
 
 @njit(cache=True)
-def _exact_kernel(A, b, c, polys, X, r, d, n_samples, dt, store, Y, U, integrals, stable):
-    """Stability, discretisation and recursion of every candidate; fills ``integrals`` and ``stable``."""
+def _exact_kernel(A, b, c, polys, X, r, d, n_samples, dt, store, Y, U, integrals, maxima, stable):
+    """Stability, discretisation and recursion of every candidate; fills ``integrals``, ``maxima`` and ``stable``."""
     coeffs = np.empty(polys.shape[1])
     for i in range(X.shape[0]):
         stable[i] = (math.isfinite(X[i, 0]) and math.isfinite(X[i, 1])
@@ -518,38 +580,42 @@ def _exact_kernel(A, b, c, polys, X, r, d, n_samples, dt, store, Y, U, integrals
     bd = np.empty((s, n))
     ok = exact_discretisation(A, b, c, kp, ki, r, d, dt, Ad, bd)
     out = np.empty((n, 4))
+    top = np.empty((n, 3))
     Ys = np.empty((n, n_samples)) if store else Y
     Us = np.empty((n, n_samples)) if store else U
     for start in range(0, n, EXACT_BLOCK):
         stop = min(start + EXACT_BLOCK, n)
-        Adb, bdb, kpb, kib, outb = Ad[:, :, start:stop], bd[:, start:stop], kp[start:stop], ki[start:stop], out[start:stop]
+        Adb, bdb, kpb, kib = Ad[:, :, start:stop], bd[:, start:stop], kp[start:stop], ki[start:stop]
+        outb, topb = out[start:stop], top[start:stop]
         Yb, Ub = (Ys[start:stop], Us[start:stop]) if store else (Y, U)
-        # Two loop orders with the same arithmetic per candidate: a block wide enough for SIMD
-        # runs one simple pass per operation (the loop vectoriser gives up on a fused body
-        # touching this many arrays); a narrow one runs a fused body, with a literal state
+        # Three loop orders with the same arithmetic per candidate: a block wide enough for SIMD
+        # runs one fused body over a flat buffer with three closed-loop states (the paper
+        # plant), else one simple pass per operation (the loop vectoriser gives up on a fused
+        # body touching this many arrays); a narrow one runs a fused body, with a literal state
         # size so that numba unrolls the small matrix product. Literal flags drop the stores.
         if store:
-            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, True, Yb, Ub, outb)
+            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, True, Yb, Ub, outb, topb)
         elif stop - start >= SIMD_WIDTH and s == 3:
-            _exact_passes(Adb, bdb, c, r, n_samples, dt, 3, True, outb)
+            _exact_flat3(Adb, bdb, c, kpb, kib, r, n_samples, dt, outb, topb)
         elif stop - start >= SIMD_WIDTH:
-            _exact_passes(Adb, bdb, c, r, n_samples, dt, s, False, outb)
+            _exact_passes(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, outb, topb)
         elif s == 3:
-            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, 3, False, Yb, Ub, outb)
+            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, 3, False, Yb, Ub, outb, topb)
         else:
-            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, False, Yb, Ub, outb)
+            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, False, Yb, Ub, outb, topb)
     for i in range(n):
         if not ok[i]:
             stable[idx[i]] = False
             continue
         integrals[idx[i]] = out[i]
+        maxima[idx[i]] = top[i]
         if store:
             Y[idx[i]] = Ys[i]
             U[idx[i]] = Us[i]
 
 
 @njit(cache=True, inline="always")
-def _exact_passes(Ad, bd, c, r, n_samples, dt, s, unrolled, out):
+def _exact_passes(Ad, bd, c, kp, ki, r, n_samples, dt, s, out, top):
     """The recursion for a block of candidates, one pass over the block per operation.
 
     No candidate's arithmetic depends on another's or on the block's width, so a
@@ -560,40 +626,94 @@ def _exact_passes(Ad, bd, c, r, n_samples, dt, s, unrolled, out):
     z = np.zeros((s, n))
     zn = np.empty((s, n))
     e = np.empty(n)
+    y = np.empty(n)
     acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    ext = running_maxima(n)
     for k in range(n_samples):
         w = trapezoid_weight(k, n_samples, dt)
         tk = k * dt
         for i in range(n):
-            y = 0.0
-            for j in range(m):
-                y += c[j] * z[j, i]
-            e[i] = r - y
+            y[i] = 0.0
+        for j in range(m):  # the output one pass per state, each innermost loop over candidates
+            for i in range(n):
+                y[i] += c[j] * z[j, i]
+        for i in range(n):
+            e[i] = r - y[i]
+            track(ext, i, kp[i] * e[i] + ki[i] * z[m, i], y[i])
         for i in range(n):
             ei = e[i]
             accumulate(acc, i, w, tk, ei)
-        if unrolled:  # literal s: the product over j unrolls, one pass per row
-            for a in range(s):
+        for a in range(s):  # one pass per matrix entry, the same sums in the same order
+            for i in range(n):
+                zn[a, i] = bd[a, i]
+            for j in range(s):
                 for i in range(n):
-                    v = bd[a, i]
-                    for j in range(s):
-                        v += Ad[a, j, i] * z[j, i]
-                    zn[a, i] = v
-        else:  # one pass per matrix entry, the same sums in the same order
-            for a in range(s):
-                for i in range(n):
-                    zn[a, i] = bd[a, i]
-                for j in range(s):
-                    for i in range(n):
-                        zn[a, i] += Ad[a, j, i] * z[j, i]
+                    zn[a, i] += Ad[a, j, i] * z[j, i]
         z, zn = zn, z
-    for i in range(n):
-        for q in range(4):
-            out[i, q] = acc[q, i]
+    finish(acc, ext, out, top)
+
+
+# rows of the flat buffer of _exact_flat3, each EXACT_BLOCK wide: state, Ad row-major, bd, integrals, maxima, gains
+_F_Z, _F_AD, _F_BD, _F_ACC, _F_EXT, _F_KP, _F_KI, _F_ROWS = 0, 3, 12, 15, 19, 22, 23, 24
 
 
 @njit(cache=True, inline="always")
-def _exact_fused(Ad, bd, c, kp, ki, r, n_samples, dt, s, store, Y, U, out):
+def _exact_flat3(Ad, bd, c, kp, ki, r, n_samples, dt, out, top):
+    """The recursion of a block of candidates with three closed-loop states, one fused pass per sample.
+
+    Everything a candidate carries lives in one flat buffer at constant offsets
+    (rows of :data:`EXACT_BLOCK`), so the vectoriser sees no possible aliasing and
+    each value is loaded once per sample; the state is updated in place from its
+    old values held in registers. The arithmetic is :func:`_exact_fused`'s,
+    operation for operation, so the results are bit-identical to it.
+    """
+    n = bd.shape[1]
+    B = EXACT_BLOCK
+    W = np.zeros(_F_ROWS * B)
+    for i in range(n):
+        for a in range(3):
+            for j in range(3):
+                W[(_F_AD + 3 * a + j) * B + i] = Ad[a, j, i]
+            W[(_F_BD + a) * B + i] = bd[a, i]
+        for q in range(3):
+            W[(_F_EXT + q) * B + i] = -np.inf
+        W[_F_KP * B + i] = kp[i]
+        W[_F_KI * B + i] = ki[i]
+    c0, c1 = c[0], c[1]
+    for k in range(n_samples):
+        w = trapezoid_weight(k, n_samples, dt)
+        tk = k * dt
+        for i in range(n):
+            z0, z1, z2 = W[i], W[B + i], W[2 * B + i]
+            y = 0.0 + c0 * z0 + c1 * z1
+            e = r - y
+            au = abs(W[_F_KP * B + i] * e + W[_F_KI * B + i] * z2)
+            ny = -y
+            # the maxima as selects (track's arithmetic), written out: a helper would index another array
+            W[_F_EXT * B + i] = au if au > W[_F_EXT * B + i] else W[_F_EXT * B + i]
+            W[(_F_EXT + 1) * B + i] = y if y > W[(_F_EXT + 1) * B + i] else W[(_F_EXT + 1) * B + i]
+            W[(_F_EXT + 2) * B + i] = ny if ny > W[(_F_EXT + 2) * B + i] else W[(_F_EXT + 2) * B + i]
+            ae = abs(e)  # accumulate's arithmetic
+            W[_F_ACC * B + i] += w * e * e
+            W[(_F_ACC + 1) * B + i] += w * ae
+            W[(_F_ACC + 2) * B + i] += w * tk * ae
+            W[(_F_ACC + 3) * B + i] += w * tk * e * e
+            # written out: a loop over the rows here keeps the vectoriser away (four times slower)
+            W[i] = W[_F_BD * B + i] + W[_F_AD * B + i] * z0 + W[(_F_AD + 1) * B + i] * z1 + W[(_F_AD + 2) * B + i] * z2
+            W[B + i] = (W[(_F_BD + 1) * B + i] + W[(_F_AD + 3) * B + i] * z0 + W[(_F_AD + 4) * B + i] * z1
+                        + W[(_F_AD + 5) * B + i] * z2)  # fmt: skip
+            W[2 * B + i] = (W[(_F_BD + 2) * B + i] + W[(_F_AD + 6) * B + i] * z0 + W[(_F_AD + 7) * B + i] * z1
+                            + W[(_F_AD + 8) * B + i] * z2)  # fmt: skip
+    for i in range(n):
+        for q in range(4):
+            out[i, q] = W[(_F_ACC + q) * B + i]
+        top[i, 0] = W[_F_EXT * B + i]
+        top[i, 1] = W[(_F_EXT + 1) * B + i]
+        top[i, 2] = -W[(_F_EXT + 2) * B + i]
+
+
+@njit(cache=True, inline="always")
+def _exact_fused(Ad, bd, c, kp, ki, r, n_samples, dt, s, store, Y, U, out, top):
     """The recursion for a block of candidates, one fused body per candidate (same arithmetic as
     :func:`_exact_passes`); stores the trajectories when ``store``."""
     n = bd.shape[1]
@@ -601,6 +721,7 @@ def _exact_fused(Ad, bd, c, kp, ki, r, n_samples, dt, s, store, Y, U, out):
     z = np.zeros((s, n))
     zn = np.empty((s, n))
     acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    ext = running_maxima(n)
     for k in range(n_samples):
         w = trapezoid_weight(k, n_samples, dt)
         tk = k * dt
@@ -609,9 +730,11 @@ def _exact_fused(Ad, bd, c, kp, ki, r, n_samples, dt, s, store, Y, U, out):
             for j in range(m):
                 y += c[j] * z[j, i]
             e = r - y
+            u = kp[i] * e + ki[i] * z[m, i]
             if store:
                 Y[i, k] = y
-                U[i, k] = kp[i] * e + ki[i] * z[m, i]
+                U[i, k] = u
+            track(ext, i, u, y)
             accumulate(acc, i, w, tk, e)
             for a in range(s):
                 v = bd[a, i]
@@ -619,9 +742,7 @@ def _exact_fused(Ad, bd, c, kp, ki, r, n_samples, dt, s, store, Y, U, out):
                     v += Ad[a, j, i] * z[j, i]
                 zn[a, i] = v
         z, zn = zn, z
-    for i in range(n):
-        for q in range(4):
-            out[i, q] = acc[q, i]
+    finish(acc, ext, out, top)
 
 
 # --------------------------------------------------------------------------- LTI with input delay
@@ -755,14 +876,15 @@ def simulate_delay(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     n = len(X)
     t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(n, n_samples, store)
+    maxima = _allocate_maxima(n)
     nd = delay_in_samples(inst.delay, dt)
     stable = finite_rows(X)
     if stable.any():
         stable[stable] = delay_loop_stable(inst.A, inst.B, inst.C, X[stable, 0], X[stable, 1], dt, nd)
     Phi, G0, G1 = foh(inst.A, inst.B, dt)
     P = controller_rows(X)
-    _delay_kernel(Phi, G0, G1, inst.C[0].copy(), P, stable, r, d, n_samples, dt, nd, store, Y, U, integrals)
-    return _result(t, integrals, stable, Y, U, r, d, store)
+    _delay_kernel(Phi, G0, G1, inst.C[0].copy(), P, stable, r, d, n_samples, dt, nd, store, Y, U, integrals, maxima)
+    return _result(t, integrals, stable, Y, U, r, d, store, maxima)
 
 
 # candidates per block of the batched recursions (their state stays in the L1 cache)
@@ -770,18 +892,18 @@ BLOCK = 64
 
 
 @njit(cache=True)
-def _delay_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, store, Y, U, out):
+def _delay_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, store, Y, U, out, top):
     idx = np.flatnonzero(stable)
     for start in range(0, len(idx), BLOCK):
         rows = idx[start : start + BLOCK]
         if store:  # a literal flag: the loop without stores has no branch
-            _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, True, Y, U, stable, out)
+            _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, True, Y, U, stable, out, top)
         else:
-            _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, False, Y, U, stable, out)
+            _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, False, Y, U, stable, out, top)
 
 
 @njit(cache=True, inline="always")
-def _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, store, Y, U, stable, out):
+def _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, store, Y, U, stable, out, top):
     """The delay recursion for candidates ``rows``: samples outer, candidates inner (the SIMD axis).
 
     Each candidate's arithmetic is that of a one-candidate run, whatever the block.
@@ -805,6 +927,7 @@ def _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, store, Y, U, 
     left = np.zeros(n)
     slope = np.zeros(n)
     acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    ext = running_maxima(n)
     diverged = np.zeros(n, dtype=np.bool_)
     head = tail = 0  # where u[k] goes, where u[k - nd] is (by increment: an integer division costs ~12 %)
     for k in range(n_samples):
@@ -827,6 +950,7 @@ def _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, store, Y, U, 
             buf[head, i] = u
             e_prev[i] = ei
             accumulate(acc, i, w, tk, ei)
+            track(ext, i, u, y)
             if store:
                 U[rows[i], k] = u
         # the plant sees (u + d)(t - delay): zero before the delay (u and d jump at t = 0),
@@ -852,6 +976,7 @@ def _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, store, Y, U, 
             continue
         for q in range(4):
             out[rows[i], q] = acc[q, i]
+        store_maxima(ext, i, top, rows[i])
 
 
 # --------------------------------------------------------------------------- sampled-data
@@ -963,6 +1088,7 @@ def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store, digital=F
     n = len(X)
     t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(n, n_samples, store)
+    maxima = _allocate_maxima(n)
     stable = finite_rows(X)
     nd = delay_in_samples(inst.delay, dt)
     rec = sampled_recursion(inst.A, inst.B, inst.C, dt, nd, digital)
@@ -970,9 +1096,9 @@ def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store, digital=F
     scheduled, geometry, Tp, Ti = schedule_arrays(schedule)
     _sampled_kernel(
         rec.Phi, rec.H_now, rec.H_back, rec.H_left, rec.H_right, rec.g, rec.weights, rec.bdf2, inst.C[0].copy(), P, stable,
-        scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, float(inst.u_limit), store, Y, U, integrals,
+        scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, float(inst.u_limit), store, Y, U, integrals, maxima,
     )  # fmt: skip
-    return _result(t, integrals, stable, Y, U, r, d, store)
+    return _result(t, integrals, stable, Y, U, r, d, store, maxima)
 
 
 @njit(cache=True, inline="always")
@@ -1048,22 +1174,22 @@ def still_growing(late_max, last_max, amplitude):
 
 @njit(cache=True)
 def _sampled_kernel(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, stable, scheduled, geometry, Tp, Ti,
-                    r, d, n_samples, dt, nd, u_limit, store, Y, U, out):  # fmt: skip
+                    r, d, n_samples, dt, nd, u_limit, store, Y, U, out, top):  # fmt: skip
     idx = np.flatnonzero(stable)
     for start in range(0, len(idx), BLOCK):
         rows = idx[start : start + BLOCK]
         # a literal flag lets the compiler drop the schedule lookup of a fixed PI
         if scheduled:
             _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, rows, True, geometry, Tp, Ti,
-                           r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out)  # fmt: skip
+                           r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out, top)  # fmt: skip
         else:
             _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, rows, False, geometry, Tp, Ti,
-                           r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out)  # fmt: skip
+                           r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out, top)  # fmt: skip
 
 
 @njit(cache=True, inline="always")
 def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, rows, scheduled, geometry, Tp, Ti,
-                   r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out):  # fmt: skip
+                   r, d, n_samples, dt, nd, u_limit, store, Y, U, stable, out, top):  # fmt: skip
     """The recursion of :class:`SampledRecursion` for candidates ``rows``, samples outer and candidates inner.
 
     The loops are independent, so the processor overlaps their long serial chains
@@ -1100,6 +1226,7 @@ def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, 
     acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
     late_max = np.zeros(n)
     last_max = np.zeros(n)
+    ext = running_maxima(n)
     alive = np.ones(n, dtype=np.bool_)
     for k in range(n_samples):
         wk = trapezoid_weight(k, n_samples, dt)
@@ -1138,6 +1265,7 @@ def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, 
                 alive[i] = False
                 continue
             ae = accumulate(acc, i, wk, tk, e)
+            track(ext, i, u, y)
             # written out, not a helper: an inline helper for these four lines doubled the kernel's cost
             if k >= n_samples - window:
                 last_max[i] = max(last_max[i], ae)
@@ -1184,3 +1312,4 @@ def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, 
             continue
         for q in range(4):
             out[rows[i], q] = acc[q, i]
+        store_maxima(ext, i, top, rows[i])

@@ -139,8 +139,9 @@ def test_time_values_use_running_maxima_when_the_simulation_has_them():
     np.testing.assert_allclose(out["undershoot_pct"], [10.0, 0.0, np.inf])
 
 
-def test_time_values_without_maxima_come_from_the_stored_trajectories():
-    inst = lti_instance([1.0], [1.0, 2.0, 1.0], horizon=20.0, dt=0.01, u_limit=5.0)
+@pytest.mark.parametrize("u_limit", [5.0, np.inf])  # the sampled path; the exact path
+def test_time_values_are_those_of_the_stored_trajectories(u_limit):
+    inst = lti_instance([1.0], [1.0, 2.0, 1.0], horizon=20.0, dt=0.01, u_limit=u_limit)
     X = np.array([[2.0, 1.5], [0.5, 0.2], [8.0, 9.0]])
     p = Problem(inst, constraints=["peak_u<=4", "overshoot_pct<=10", "undershoot_pct<=1"], budget=3)
     values = p.evaluate_full(X).values
@@ -149,6 +150,15 @@ def test_time_values_without_maxima_come_from_the_stored_trajectories():
     np.testing.assert_allclose(values[:, 1], stored["overshoot_pct"])
     sim = simulate(inst, X, store=True)
     np.testing.assert_allclose(values[:, 2], 100 * np.maximum(0, -sim.y.min(axis=1)))
+
+
+def test_a_plant_kernel_without_running_maxima_falls_back_to_its_stored_trajectories():
+    inst = make_plant("grinding").instance()
+    X = np.array([[0.1, 14.0], [0.05, 6.0]])
+    assert np.isnan(simulate(inst, X).peak_u).all()  # the grinding kernel keeps no maxima
+    values = Problem(inst, constraints=["peak_u<=3", "overshoot_pct<=10"], budget=2).evaluate_full(X).values
+    stored = metrics_table(simulate(inst, X, store=True))
+    np.testing.assert_allclose(values, np.column_stack([stored["peak_u"], stored["overshoot_pct"]]))
 
 
 # --------------------------------------------------------------------------- the Deb-ordered problem

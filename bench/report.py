@@ -671,25 +671,18 @@ def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: 
     doc.table(pd.DataFrame({"plant": table["plant"], "tuner": table["tuner"], "constraints": table["constraints"],
                             "feasible": [f"{v:.0%}" for v in table["feasible_rate"]], "active": table["active"],
                             "on the box": ["--" if pd.isna(v) else f"{v:.0%}" for v in table["boundary_rate"]]}))  # fmt: skip
-    rules = deterministic_tuners(table["tuner"])
+    rules = rule_tuners(runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)])
     broken = table[table["tuner"].isin(rules) & (table["feasible_rate"] < 1)]
     if len(broken):
-        doc.p("Rules are evaluated as they are, never adjusted to the constraints; these break them: "
+        doc.p("Rules (tuners that propose a controller without searching: at most one evaluation) are evaluated as they "
+              "are, never adjusted to the constraints; these break them: "
               + "; ".join(f"{t} on {p} ({1 - r:.0%} of runs infeasible)" for t, p, r in zip(broken["tuner"], broken["plant"], broken["feasible_rate"])) + ".")  # fmt: skip
 
 
-def deterministic_tuners(names) -> set[str]:
-    """The tuners among ``names`` that are deterministic rules (``stochastic = False``), as far as the registry knows them."""
-    from bench import registry
-
-    out = set()
-    for name in dict.fromkeys(names):
-        try:
-            if not registry.tuners()[name].stochastic:
-                out.add(name)
-        except Exception:  # noqa: BLE001 - a tuner that is no longer installed is simply not known as a rule
-            continue
-    return out
+def rule_tuners(runs: pd.DataFrame) -> set[str]:
+    """The tuners that never evaluated more than one candidate in ``runs`` (rules and hand gains, not searches)."""
+    applicable = runs[runs["status"] != "not-applicable"]
+    return set(applicable.groupby("tuner")["n_evals"].max().loc[lambda n: n <= 1].index)
 
 
 def box_optimum_sentence(facts: dict, objective: str) -> str:

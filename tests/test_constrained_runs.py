@@ -191,7 +191,7 @@ def test_feasibility_table_and_report_section(constrained_run):
     assert rates == pytest.approx(expected.to_dict())
     report = (out / "report.md").read_text()
     assert "## Constraints (ITSE, servo)" in report and "| ah-fotd:T=1 | hand-pi | Ms<=1.4 | 0% |" in report
-    rules = report[report.index("Rules are evaluated as they are"):].split("\n")[0]
+    rules = report[report.index("Rules (tuners that propose"):].split("\n")[0]
     assert "simc on ah-fotd:T=1 (100% of runs infeasible)" in rules and "random-search" not in rules  # SIMC: Ms 1.59
     summary = pd.read_csv(out / "summary.csv")
     assert "feasible_rate" in summary

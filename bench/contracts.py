@@ -242,6 +242,9 @@ class Plant(ABC):
     spec_shows_defaults: ClassVar[bool] = False
     # parameter -> Range: the physically sensible values (see the module docstring)
     ranges: ClassVar[dict[str, Range]] = {}
+    # metric -> bound: the constraints its hardware or its design practice imposes (bench.constraints),
+    # used by an experiment with plant_constraints = true
+    default_constraints: ClassVar[dict[str, float]] = {}
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -325,7 +328,9 @@ class TuneResult:
 
     ``status`` is ``"ok"``, ``"not-applicable"`` (``message`` says why) or
     ``"error"`` (``message`` holds the exception, ``traceback`` the last frames
-    of its traceback when it was raised).
+    of its traceback when it was raised). ``feasible`` says whether the
+    controller is stable and meets the problem's constraints, whose values
+    (``"Ms<=1.4" -> Ms``) are in ``constraint_values``.
     """
 
     controller: Controller | None
@@ -338,6 +343,8 @@ class TuneResult:
     sim_time_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
     traceback: str = ""
+    feasible: bool = True
+    constraint_values: dict[str, float] = field(default_factory=dict)
 
 
 class Tuner(ABC):

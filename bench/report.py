@@ -33,6 +33,7 @@ from bench.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
 from bench.summary import (
     STUDY,
     best_so_far,
+    feasibility_table,
     ecdf_auc,
     ecdf_curves,
     first_hits,
@@ -348,6 +349,7 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
             doc.figure(figures.boxplot_figure(runs, objective, scenario, metric, out / f"box-{tag}-{metric}.png", styles, formats),
                        f"{metric} over seeds per tuner and plant.")  # fmt: skip
         section_boundary(doc, summary, objective, scenario)
+        section_constraints(doc, runs, objective, scenario)
     section_fuzzy(doc, out, formats)
     section_paper(doc, runs)
     section_failures(doc, runs)
@@ -580,6 +582,36 @@ def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: 
         facts = paper.box_optimum_facts(paper.PAPER_PLANT, objective)
         if facts is not None:
             doc.p(paper.box_optimum_sentence(facts, objective))
+
+
+
+def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: str) -> None:
+    """Feasibility rate per tuner and plant, the constraints active at the solutions, and the rules that break them."""
+    from bench.constraints import ACTIVE_TOLERANCE
+
+    table = feasibility_table(runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)])
+    if table.empty:
+        return
+    doc.h(2, f"Constraints ({objective.upper()}, {scenario})")
+    doc.p("Each tuned controller is judged afresh against its plant's constraints (`feasible`: stable and every constraint "
+          f"holding). Active: the share of feasible solutions at which a constraint lies within {ACTIVE_TOLERANCE:.0%} of its "
+          "bound; on the box: the share on the search-box boundary. A solution that is interior or on an active constraint "
+          "describes the plant, not the box. Reference costs and fixed targets are those of the unconstrained box optimum.")  # fmt: skip
+    doc.table(pd.DataFrame({"plant": table["plant"], "tuner": table["tuner"], "constraints": table["constraints"],
+                            "feasible": [f"{v:.0%}" for v in table["feasible_rate"]], "active": table["active"],
+                            "on the box": ["--" if pd.isna(v) else f"{v:.0%}" for v in table["boundary_rate"]]}))  # fmt: skip
+    rules = rule_tuners(runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)])
+    broken = table[table["tuner"].isin(rules) & (table["feasible_rate"] < 1)]
+    if len(broken):
+        doc.p("Rules (tuners that propose a controller without searching: at most one evaluation) are evaluated as they "
+              "are, never adjusted to the constraints; these break them: "
+              + "; ".join(f"{t} on {p} ({1 - r:.0%} of runs infeasible)" for t, p, r in zip(broken["tuner"], broken["plant"], broken["feasible_rate"])) + ".")  # fmt: skip
+
+
+def rule_tuners(runs: pd.DataFrame) -> set[str]:
+    """The tuners that never evaluated more than one candidate in ``runs`` (rules and hand gains, not searches)."""
+    applicable = runs[runs["status"] != "not-applicable"]
+    return set(applicable.groupby("tuner")["n_evals"].max().loc[lambda n: n <= 1].index)
 
 
 def section_fuzzy(doc: Doc, out: Path, formats) -> None:

@@ -47,6 +47,7 @@ def failed(problem: Problem, status: str, message: str, traceback: str = "") -> 
         message=message,
         sim_time_s=problem.sim_time_s,
         traceback=traceback,
+        feasible=False,
     )
 
 

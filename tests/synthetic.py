@@ -68,6 +68,8 @@ def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="o
         "n_evals": budget if status == "ok" else 0, "budget": budget, "wall_time_s": 0.5, "sim_time_s": 0.25,
         "status": status, "message": message, "traceback": traceback, "on_boundary": False,
         "tunebench_version": "0.0-synthetic", "code_fingerprint": "synthetic",
+        "constraints": "", "feasible": stable, "violation": 0.0 if stable else math.inf, "active_constraints": "",
+        "constraint_values": "{}", "robust_cost": None,
     }  # fmt: skip
 
 

@@ -13,6 +13,7 @@ from bench.cli import main
 from bench.config import parse_experiment
 from bench.constraints import constraint_set
 from bench.problems import Problem
+from bench.report import build_report
 from bench.registry import make_plant
 from bench.robust import Robust, draw_instances
 from bench.runner import experiment_digest, run_experiment
@@ -122,7 +123,7 @@ def test_digest_of_an_unconstrained_experiment_is_unchanged_and_constraints_chan
 
     exp = parse_experiment({"plants": ["stepper"]}).resolved()
     old = {k: v for k, v in exp.model_dump(mode="json", exclude=EXECUTION_FIELDS).items()
-           if k not in ("constraints", "plant_constraints", "robust")}  # fmt: skip
+           if k not in ("constraints", "plant_constraints", "robust", "first_seed")}  # fmt: skip
     assert experiment_digest(exp) == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()
     constrained = parse_experiment({"plants": ["stepper"], "constraints": {"peak_u": 2.0}}).resolved()
     robust = parse_experiment({"plants": ["stepper"], "robust": {"samples": 2}}).resolved()
@@ -189,7 +190,7 @@ def test_feasibility_table_and_report_section(constrained_run):
     rates = dict(zip(table["tuner"], table["feasible_rate"]))
     expected = runs.groupby("tuner")["feasible"].mean()
     assert rates == pytest.approx(expected.to_dict())
-    report = (out / "report.md").read_text()
+    report = build_report(out).with_suffix(".md").read_text()
     assert "## Constraints (ITSE, servo)" in report and "| ah-fotd:T=1 | hand-pi | Ms<=1.4 | 0% |" in report
     rules = report[report.index("Rules (tuners that propose"):].split("\n")[0]
     assert "simc on ah-fotd:T=1 (100% of runs infeasible)" in rules and "random-search" not in rules  # SIMC: Ms 1.59

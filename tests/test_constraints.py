@@ -102,9 +102,9 @@ def test_grinding_frequency_model_is_its_contact_mode_from_command_to_measured_f
 
 
 def test_scheduled_pi_is_judged_by_its_linearisation_at_rest():
-    from bench.fuzzy import lookup, paper_schedule
+    from bench.fuzzy import paper_schedule, scheduled_multipliers
 
-    kp0, ki0 = lookup(paper_schedule(), np.array([0.0]), np.array([0.0]))
+    kp0, ki0 = scheduled_multipliers(paper_schedule(), np.array([0.0]), np.array([0.0]))
     P = linear_pi(np.array([[2.0, 3.0, 1.0, 1.0]]), "fuzzy-pi", None)
     np.testing.assert_allclose(P[0], [2.0 * kp0[0] / 3.0, 3.0 * ki0[0] / 3.0])
 

@@ -26,6 +26,9 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "Plant": "bench.contracts",
     "PlantInstance": "bench.contracts",
+    "LTIInstance": "bench.contracts",
+    "NonlinearInstance": "bench.contracts",
+    "NonlinearModel": "bench.contracts",
     "Tuner": "bench.contracts",
     "TuneResult": "bench.contracts",
     "Controller": "bench.contracts",
@@ -52,7 +55,8 @@ __all__ = [*_EXPORTS, "__version__"]
 if TYPE_CHECKING:  # pragma: no cover
     from bench.candidates import BudgetSpent, budgeted, propose, to_box
     from bench.conformance import check_plant, check_tuner, parametrize_with_checks, plant_checks, tuner_checks
-    from bench.contracts import Controller, GainSchedule, OneOf, Pair, Plant, PlantInstance, Range, Tuner, TuneResult
+    from bench.contracts import (Controller, GainSchedule, LTIInstance, NonlinearInstance, NonlinearModel, OneOf, Pair, Plant,
+                                 PlantInstance, Range, Tuner, TuneResult)
     from bench.errors import NotApplicable, UsageError
     from bench.problems import Problem
 

@@ -34,8 +34,9 @@ from typing import Any
 import numpy as np
 
 from bench import registry
-from bench.contracts import Plant, PlantInstance, TuneResult, Tuner, delay_in_samples, range_problem
+from bench.contracts import LTIInstance, Plant, PlantInstance, TuneResult, Tuner, range_problem
 from bench.engine import simulate
+from bench.errors import UsageError
 from bench.lti import controllable_form
 from bench.spec import parse_spec
 from bench.problems import BOX_TOLERANCE, Problem
@@ -47,12 +48,12 @@ PLANT_BUDGET = 10
 SEEDS = (0, 1)
 
 
-def fopdt_plant() -> PlantInstance:
+def fopdt_plant() -> LTIInstance:
     """``e^{-s}/(1+2s)``: a plant with a real dead time, on a 40 s window at dt = 0.01 s."""
     A, B, C = controllable_form(np.array([1.0]), np.array([2.0, 1.0]))
-    return PlantInstance(spec="conformance-fopdt", A=A, B=B, C=C, horizon=40.0, dt=0.01,
-                         bounds=(np.zeros(2), np.array([5.0, 2.0])), hand_gains=(1.0, 0.5),
-                         time_scale=2.0, delay=1.0)  # fmt: skip
+    return LTIInstance(spec="conformance-fopdt", A=A, B=B, C=C, horizon=40.0, dt=0.01,
+                       bounds=(np.zeros(2), np.array([5.0, 2.0])), hand_gains=(1.0, 0.5),
+                       time_scale=2.0, delay=1.0)  # fmt: skip
 
 
 @functools.cache
@@ -332,30 +333,23 @@ def check_plant_perturbed_reproducible(cls: type) -> None:
 
 
 def check_plant_instance_valid(cls: type) -> None:
-    """Nominal and perturbed instances have finite ``dt < horizon``, a delay that is a whole number of samples, a positive ``time_scale``."""
+    """Nominal and perturbed instances are built: an instance refuses bad data itself (a ``dt`` that is not
+    finite, below ``horizon``, or does not divide the delay; a negative delay, ``time_scale`` or ``u_limit``)."""
     plant = cls()
-    for inst in (plant.instance(), perturbed(plant, SEEDS[0])):
-        where = f"{cls.__name__} ({inst.spec})"
-        assert math.isfinite(inst.dt) and 0 < inst.dt < inst.horizon and math.isfinite(inst.horizon), \
-            f"{where}: need finite 0 < dt < horizon, got dt={inst.dt}, horizon={inst.horizon}"  # fmt: skip
-        assert math.isfinite(inst.delay) and inst.delay >= 0, f"{where}: the delay must be finite and >= 0, got {inst.delay}"
+    for label, build in (("nominal", plant.instance), ("perturbed", lambda: perturbed(plant, SEEDS[0]))):
         try:
-            delay_in_samples(inst.delay, inst.dt)
-        except ValueError as exc:
-            raise AssertionError(f"{where}: {exc}") from None
-        assert math.isfinite(inst.time_scale) and inst.time_scale > 0, f"{where}: time_scale must be finite and > 0, got {inst.time_scale}"
-        assert inst.u_limit > 0, f"{where}: u_limit must be > 0, got {inst.u_limit}"
-        assert len(inst.hand_gains) == 2 and all(math.isfinite(g) for g in inst.hand_gains), f"{where}: hand_gains must be two finite numbers"
-        if inst.is_lti:
-            assert all(np.all(np.isfinite(M)) for M in (inst.A, inst.B, inst.C)), f"{where}: A, B, C must be finite"
+            inst = build()
+        except UsageError as exc:  # raised by the instance's own validation
+            raise AssertionError(f"{cls.__name__}: its {label} instance is refused: {exc}") from None
+        assert isinstance(inst, PlantInstance), f"{cls.__name__}: its {label} instance is a {type(inst).__name__}, not a PlantInstance"
 
 
 PLANT_CHECKS: tuple[Callable[[type], None], ...] = (
     check_plant_defaults,
     check_plant_spec_round_trip,
+    check_plant_instance_valid,  # before the checks that simulate the instances
     check_plant_nominal_simulates,
     check_plant_perturbed_reproducible,
-    check_plant_instance_valid,
 )
 
 

@@ -3,7 +3,10 @@
 A *plant* is a family with named physical parameters (a frozen dataclass, so its
 spec string ``NAME:key=value`` maps onto its fields). ``Plant.instance(rng)``
 returns a :class:`PlantInstance`, the concrete model the engine simulates: the
-nominal one for ``rng=None``, a perturbed one for a generator.
+nominal one for ``rng=None``, a perturbed one for a generator. An instance is
+either an :class:`LTIInstance` (state-space matrices, delay, actuator limit)
+or a :class:`NonlinearInstance` (a :class:`NonlinearModel`); both check their
+data when they are built.
 
 A *tuner* follows the scikit-learn rule: the constructor only stores its
 keyword hyper-parameters, ``get_params()`` returns them, and all work happens in
@@ -25,15 +28,18 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, NoReturn, Protocol
 
 import numpy as np
 
 from bench.spec import coerce_params, format_spec
 
 if TYPE_CHECKING:  # pragma: no cover
+    from typing import Self
+
     import control
 
+    from bench.engine import Simulation
     from bench.problems import Problem
 
 @dataclass(frozen=True)
@@ -135,39 +141,49 @@ CONTROLLER_PARAMS: dict[str, tuple[str, ...]] = {
 }
 
 
-@dataclass(frozen=True, eq=False)
+class NonlinearModel(Protocol):
+    """What the engine calls on a nonlinear plant's model (see :class:`NonlinearInstance`).
+
+    ``simulate`` has the signature of :func:`bench.engine.simulate_sampled`
+    without the instance: the closed-loop responses of the candidates ``X`` on
+    ``n_samples`` samples of ``dt`` for reference step ``r`` and input step ``d``.
+    """
+
+    def simulate(self, X: np.ndarray, *, schedule: GainSchedule | None, n_samples: int, dt: float, r: float, d: float,
+                 store: bool) -> Simulation: ...  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
 class PlantInstance:
-    """One concrete model, ready to simulate.
+    """One concrete model, ready to simulate: what every instance carries.
+
+    Build an :class:`LTIInstance` or a :class:`NonlinearInstance`; this base
+    holds their common data and checks it when the instance is built (a
+    one-line :class:`~bench.errors.UsageError` naming the spec and the field).
 
     Attributes
     ----------
     spec : str
         The spec string it came from, e.g. ``"stepper:R=9"``.
-    A, B, C : ndarray or None
-        Continuous-time state-space matrices of the strictly proper SISO LTI part
-        (shapes (m, m), (m, 1), (1, m)); None for a purely nonlinear model.
     horizon, dt : float
-        Default simulation window and sample grid, in seconds.
+        Default simulation window and sample grid, in seconds (``0 < dt < horizon``, finite).
     bounds : (ndarray, ndarray)
-        Default PI search box ``(lo, hi)`` for ``(kp, ki)``.
+        Default PI search box ``(lo, hi)`` for ``(kp, ki)``, finite with ``lo < hi``.
     hand_gains : (float, float)
         The plant's documented hand-tuned ``(kp, ki)``.
-    delay : float
-        Input delay in seconds, simulated exactly as a whole-sample buffer.
-    u_limit : float
-        Actuator limit ``|u| <= u_limit`` (``inf``: none).
-    nonlinear : object or None
-        A model with a ``simulate`` method (see :mod:`bench.engine`), for plants
-        that are not LTI.
     time_scale : float
-        A characteristic open-loop time constant in seconds (used to scale the
-        change of error for the fuzzy PI).
+        A characteristic open-loop time constant in seconds, finite and positive
+        (used to scale the change of error for the fuzzy PI).
+    delay : float
+        Input delay in seconds, ``>= 0`` and a whole number of samples of ``dt``,
+        simulated exactly as a whole-sample buffer.
+    u_limit : float
+        Actuator limit ``|u| <= u_limit`` (``inf``: none), positive.
     """
 
+    is_lti: ClassVar[bool]
+
     spec: str
-    A: np.ndarray | None
-    B: np.ndarray | None
-    C: np.ndarray | None
     horizon: float
     dt: float
     bounds: tuple[np.ndarray, np.ndarray]
@@ -175,23 +191,42 @@ class PlantInstance:
     time_scale: float
     delay: float = 0.0
     u_limit: float = math.inf
-    nonlinear: Any = None
 
     def __post_init__(self) -> None:
-        if self.nonlinear is None:
-            if self.A is None or self.B is None or self.C is None:
-                raise ValueError(f"{self.spec}: an LTI instance needs A, B and C")
-            m = self.A.shape[0]
-            if self.A.shape != (m, m) or self.B.shape != (m, 1) or self.C.shape != (1, m):
-                raise ValueError(f"{self.spec}: A, B, C must be (m,m), (m,1), (1,m) for a SISO plant")
-        if not (self.dt > 0 and self.horizon > self.dt):
-            raise ValueError(f"{self.spec}: need 0 < dt < horizon, got dt={self.dt}, horizon={self.horizon}")
+        if type(self) is PlantInstance:
+            raise TypeError("PlantInstance is the common base: build an LTIInstance or a NonlinearInstance")
+        for name in ("horizon", "dt", "time_scale", "delay", "u_limit"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+                self._refuse(f"{name} must be a number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if not (math.isfinite(self.dt) and math.isfinite(self.horizon) and 0 < self.dt < self.horizon):
+            self._refuse(f"need finite 0 < dt < horizon, got dt={self.dt:g}, horizon={self.horizon:g}")
+        if not (math.isfinite(self.time_scale) and self.time_scale > 0):
+            self._refuse(f"time_scale must be finite and > 0, got {self.time_scale:g}")
+        if not (math.isfinite(self.delay) and self.delay >= 0):
+            self._refuse(f"the delay must be finite and >= 0, got {self.delay:g}")
+        try:
+            delay_in_samples(self.delay, self.dt)
+        except ValueError as exc:
+            self._refuse(str(exc))
+        if not self.u_limit > 0:  # inf is no limit; NaN fails too
+            self._refuse(f"u_limit must be > 0 (inf: none), got {self.u_limit:g}")
         lo, hi = (np.asarray(b, dtype=float) for b in self.bounds)
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
-            raise ValueError(f"{self.spec}: search box needs finite lo < hi, got {lo}, {hi}")
+        if not (lo.shape == hi.shape == (2,) and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            self._refuse(f"the PI search box needs 2 finite values per side with lo < hi, got {lo.tolist()}, {hi.tolist()}")
         object.__setattr__(self, "bounds", (lo, hi))
+        gains = tuple(self.hand_gains)
+        if len(gains) != 2 or not all(isinstance(g, (int, float, np.number)) and math.isfinite(g) for g in gains):
+            self._refuse(f"hand_gains must be two finite numbers (kp, ki), got {self.hand_gains!r}")
+        object.__setattr__(self, "hand_gains", (float(gains[0]), float(gains[1])))
 
-    def with_bounds(self, lo, hi) -> PlantInstance:
+    def _refuse(self, problem: str) -> NoReturn:
+        from bench.errors import UsageError
+
+        raise UsageError(f"plant instance {self.spec!r}: {problem}")
+
+    def with_bounds(self, lo, hi) -> Self:
         """The same instance with another PI search box (``ValueError`` unless finite ``lo < hi``)."""
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
         if lo.shape != (2,) or hi.shape != (2,):
@@ -199,23 +234,73 @@ class PlantInstance:
         return dataclasses.replace(self, bounds=(lo, hi))
 
     @property
-    def is_lti(self) -> bool:
-        """True when the model is an LTI state space (with an optional input delay)."""
-        return self.nonlinear is None
+    def delay_samples(self) -> int:
+        """The input delay as a whole number of samples of the default grid."""
+        return delay_in_samples(self.delay, self.dt)
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class LTIInstance(PlantInstance):
+    """A strictly proper SISO LTI plant with an optional input delay and actuator limit.
+
+    ``A, B, C`` are its continuous-time state-space matrices, of shapes
+    ``(m, m)``, ``(m, 1)`` and ``(1, m)`` with ``m >= 1``, all finite (stored as float arrays).
+
+    Examples
+    --------
+    >>> inst = LTIInstance(spec="1/(s+1)", A=[[-1.0]], B=[[1.0]], C=[[1.0]], horizon=10.0, dt=0.01,
+    ...                    bounds=([0, 0], [5, 5]), hand_gains=(1.0, 1.0), time_scale=1.0, delay=0.5)
+    >>> inst.delay_samples, inst.is_lti
+    (50, True)
+    >>> LTIInstance(spec="late", A=[[-1.0]], B=[[1.0]], C=[[1.0]], horizon=10.0, dt=0.03,
+    ...             bounds=([0, 0], [5, 5]), hand_gains=(1.0, 1.0), time_scale=1.0, delay=0.5)
+    Traceback (most recent call last):
+    ...
+    bench.errors.UsageError: plant instance 'late': the sample time dt=0.03 must divide the delay 0.5 exactly
+    """
+
+    is_lti: ClassVar[bool] = True
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        try:
+            A, B, C = (np.array(M, dtype=float) for M in (self.A, self.B, self.C))
+        except (TypeError, ValueError):
+            self._refuse("A, B, C must be numeric matrices")
+        m = A.shape[0] if A.ndim == 2 else 0
+        if m < 1 or A.shape != (m, m) or B.shape != (m, 1) or C.shape != (1, m):
+            self._refuse(f"A, B, C must be (m,m), (m,1), (1,m) for a SISO plant, got {A.shape}, {B.shape}, {C.shape}")
+        if not all(np.all(np.isfinite(M)) for M in (A, B, C)):
+            self._refuse("A, B, C must be finite")
+        for name, M in zip("ABC", (A, B, C)):
+            object.__setattr__(self, name, M)
 
     @cached_property
     def ss(self) -> control.StateSpace:
         """The delay-free LTI part as a python-control state space (modelling layer only)."""
         import control
 
-        if not self.is_lti:
-            raise ValueError(f"{self.spec} is nonlinear: it has no state-space form")
         return control.ss(self.A, self.B, self.C, np.zeros((1, 1)))
 
-    @property
-    def delay_samples(self) -> int:
-        """The input delay as a whole number of samples of the default grid."""
-        return delay_in_samples(self.delay, self.dt)
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class NonlinearInstance(PlantInstance):
+    """A plant that is not LTI: ``model`` (a :class:`NonlinearModel`) is what the engine simulates."""
+
+    is_lti: ClassVar[bool] = False
+
+    model: NonlinearModel
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not callable(getattr(self.model, "simulate", None)):
+            self._refuse(f"the model must be a NonlinearModel (with a simulate method), got {type(self.model).__name__}")
+        if self.delay != 0:  # the model's simulate knows nothing of it
+            self._refuse(f"a nonlinear model carries its own input delay, got delay={self.delay:g}")
 
 
 def delay_in_samples(delay: float, dt: float) -> int:

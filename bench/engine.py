@@ -66,7 +66,7 @@ import numpy as np
 import scipy.linalg
 from numba import njit
 
-from bench.contracts import CONTROLLER_PARAMS, GainSchedule, PlantInstance, delay_in_samples
+from bench.contracts import CONTROLLER_PARAMS, GainSchedule, LTIInstance, NonlinearInstance, PlantInstance, delay_in_samples
 from bench.lti import balanced
 from bench.sizes import check_memory
 
@@ -169,8 +169,10 @@ def simulate(
         from bench.fuzzy import paper_schedule
 
         schedule = paper_schedule()
-    if not inst.is_lti:
-        return inst.nonlinear.simulate(X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
+    if isinstance(inst, NonlinearInstance):
+        return inst.model.simulate(X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
+    if not isinstance(inst, LTIInstance):
+        raise TypeError(f"expected an LTIInstance or a NonlinearInstance, got {type(inst).__name__}")
     if controller == "pi" and math.isinf(inst.u_limit):
         if inst.delay == 0:
             return simulate_exact(inst, X, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
@@ -393,7 +395,7 @@ def expm_small(M):
     return E
 
 
-def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
+def simulate_exact(inst: LTIInstance, X, *, n_samples, dt, r, d, store) -> Simulation:
     """Fixed PI around a delay-free LTI plant, exact at the samples (on the plant's balanced realisation)."""
     t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(len(X), n_samples, store)
@@ -420,7 +422,7 @@ def balanced_key(key):
     return plant_key(*balanced(*from_key(key)))
 
 
-def in_numeric_range(inst: PlantInstance, X: np.ndarray, dt: float) -> np.ndarray:
+def in_numeric_range(inst: LTIInstance, X: np.ndarray, dt: float) -> np.ndarray:
     """Candidates whose closed loop the exact path represents faithfully in double precision.
 
     A bound on ``||Acl|| dt`` (1-norms) of at most :data:`NUMERIC_RANGE`, on the
@@ -750,7 +752,7 @@ def schur_stable(coeffs) -> np.ndarray:
     return out
 
 
-def simulate_delay(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
+def simulate_delay(inst: LTIInstance, X, *, n_samples, dt, r, d, store) -> Simulation:
     """Fixed (continuous) PI around an LTI plant with an input delay; see the module docstring."""
     n = len(X)
     t = sample_times(n_samples, dt)
@@ -954,7 +956,7 @@ def sampled_recursion(A, B, C, dt, nd, digital=False) -> SampledRecursion:
                             H_right=contiguous(H_right), g=g, weights=dt * np.array(weights), bdf2=not digital)  # fmt: skip
 
 
-def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store, digital=False) -> Simulation:
+def simulate_sampled(inst: LTIInstance, X, *, schedule, n_samples, dt, r, d, store, digital=False) -> Simulation:
     """(Scheduled) PI around an LTI plant, with delay and actuator limit, on the sample grid.
 
     The continuous PI ``u = Kp(t) e + I``, ``I' = Ki(t) e`` by :func:`sampled_recursion`
@@ -1184,3 +1186,4 @@ def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, 
             continue
         for q in range(4):
             out[rows[i], q] = acc[q, i]
+

@@ -19,9 +19,10 @@ centroid, which is accurate, so ``1/(s+1)^8`` reduces as eight real poles at -1.
 Examples
 --------
 >>> from bench.lti import controllable_form
->>> from bench.contracts import PlantInstance
+>>> from bench.contracts import LTIInstance
 >>> A, B, C = controllable_form(np.array([1.0]), np.poly(-np.ones(4)))
->>> inst = PlantInstance("1/(s+1)^4", A, B, C, 20.0, 0.01, (np.zeros(2), np.ones(2)), (1.0, 1.0), 1.0)
+>>> inst = LTIInstance(spec="1/(s+1)^4", A=A, B=B, C=C, horizon=20.0, dt=0.01, bounds=(np.zeros(2), np.ones(2)),
+...                    hand_gains=(1.0, 1.0), time_scale=1.0)
 >>> m = reduce_to_fopdt(inst)
 >>> m.method, round(m.gain, 6), round(m.lag, 3), round(m.delay, 3)
 ('half-rule', 1.0, 1.5, 2.5)
@@ -33,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.contracts import PlantInstance
+from bench.contracts import LTIInstance, PlantInstance
 from bench.errors import NotApplicable
 from bench.metrics import crossing_time
 
@@ -61,7 +62,7 @@ def reduce_to_fopdt(inst: PlantInstance) -> FOPDT:
     """The FOPDT model of ``inst``; NotApplicable for a nonlinear, unstable, integrating or sign-reversing plant."""
     import control
 
-    if not inst.is_lti:
+    if not isinstance(inst, LTIInstance):
         raise NotApplicable(f"{inst.spec} is nonlinear: no LTI model to reduce to first order plus delay")
     poles = np.asarray(control.poles(inst.ss))
     if np.any(np.abs(poles) < 1e-12 * max(1.0, np.abs(poles).max())):
@@ -109,7 +110,7 @@ def half_rule(gain: float, lags, inverse_times, delay: float) -> FOPDT:
     return FOPDT(gain, float(lag), float(dead), "half-rule")
 
 
-def step_fit(inst: PlantInstance, gain: float, poles: np.ndarray) -> FOPDT:
+def step_fit(inst: LTIInstance, gain: float, poles: np.ndarray) -> FOPDT:
     """Smith's two-point fit (28.3 % and 63.2 %) of the delay-free step response, plus the input delay."""
     import control
 
@@ -120,7 +121,7 @@ def step_fit(inst: PlantInstance, gain: float, poles: np.ndarray) -> FOPDT:
     return FOPDT(gain, float(lag), float(inst.delay + max(0.0, t63 - lag)), "step-fit")
 
 
-def has_ultimate_gain(inst: PlantInstance) -> bool:
+def has_ultimate_gain(inst: LTIInstance) -> bool:
     """True when the loop transfer function's phase reaches -180 degrees (a finite ultimate gain exists)."""
     import control
 

@@ -27,7 +27,7 @@ import math
 import numpy as np
 import scipy.optimize
 
-from bench.contracts import PlantInstance
+from bench.contracts import LTIInstance, PlantInstance
 from bench.errors import NotRepresentable
 from bench.sizes import check_memory
 
@@ -41,7 +41,7 @@ GAIN_CROSSOVER_LEVEL = 0.5  # the grid extends upwards until |L| falls below thi
 MAX_DECADES = 40.0  # widest grid: 40 000 points
 
 
-def plant_response(inst: PlantInstance, w: np.ndarray) -> np.ndarray:
+def plant_response(inst: LTIInstance, w: np.ndarray) -> np.ndarray:
     """``C (jwI - A)^-1 B`` at the frequencies ``w`` (delay excluded)."""
     m = inst.A.shape[0]
     M = 1j * w[:, None, None] * np.eye(m)[None] - inst.A[None]
@@ -49,12 +49,12 @@ def plant_response(inst: PlantInstance, w: np.ndarray) -> np.ndarray:
     return (inst.C[None] @ np.linalg.solve(M, rhs))[:, 0, 0]
 
 
-def loop_response(inst: PlantInstance, kp: float, ki: float, w: np.ndarray) -> np.ndarray:
+def loop_response(inst: LTIInstance, kp: float, ki: float, w: np.ndarray) -> np.ndarray:
     """``L(jw)`` of the PI loop, the delay included exactly."""
     return (kp + ki / (1j * w)) * plant_response(inst, w) * np.exp(-1j * w * inst.delay)
 
 
-def frequency_grid(inst: PlantInstance, kp: float, ki: float) -> np.ndarray:
+def frequency_grid(inst: LTIInstance, kp: float, ki: float) -> np.ndarray:
     """Logarithmic grid spanning the plant's and the PI's corner frequencies with margin.
 
     The PI zero ``ki/kp`` counts only within :data:`PI_CORNER_DECADES` of the
@@ -83,14 +83,14 @@ def frequency_grid(inst: PlantInstance, kp: float, ki: float) -> np.ndarray:
     return np.logspace(lo, hi, int(points))
 
 
-def is_stable(inst: PlantInstance, kp: float, ki: float) -> bool:
+def is_stable(inst: LTIInstance, kp: float, ki: float) -> bool:
     """The engine's stability verdict for this fixed PI (same as the simulation's)."""
     from bench.sensitivity import is_stable as batch_is_stable
 
     return bool(batch_is_stable(inst, np.array([[kp, ki]], dtype=float))[0])
 
 
-def sensitivity_peak(inst: PlantInstance, kp: float, ki: float, w: np.ndarray) -> float:
+def sensitivity_peak(inst: LTIInstance, kp: float, ki: float, w: np.ndarray) -> float:
     """``max |1/(1 + L(jw))|`` over ``w``, refined on a fine grid between the neighbours of the peak."""
     S = np.abs(1.0 / (1.0 + loop_response(inst, kp, ki, w)))
     k = int(np.argmax(S))
@@ -99,7 +99,7 @@ def sensitivity_peak(inst: PlantInstance, kp: float, ki: float, w: np.ndarray) -
     return float(max(S[k], np.abs(1.0 / (1.0 + loop_response(inst, kp, ki, fine))).max(), 1.0))
 
 
-def max_sensitivity(inst: PlantInstance, kp: float, ki: float) -> float:
+def max_sensitivity(inst: LTIInstance, kp: float, ki: float) -> float:
     """Ms of PI ``(kp, ki)`` on ``inst``: the sensitivity peak, ``inf`` for an unstable loop."""
     if not is_stable(inst, kp, ki):
         return math.inf
@@ -129,7 +129,7 @@ def margins(inst: PlantInstance, kp: float, ki: float) -> dict[str, float]:
     >>> round(m["phase_margin_deg"], 1), round(m["gain_margin"], 2), round(m["Ms"], 3)
     (60.0, 4.4, 1.629)
     """
-    if not inst.is_lti:
+    if not isinstance(inst, LTIInstance):
         raise ValueError(f"{inst.spec} is nonlinear: margins need an LTI plant")
     if not (math.isfinite(kp) and math.isfinite(ki)):
         raise ValueError(f"margins need finite gains, got kp={kp}, ki={ki}")
@@ -163,6 +163,6 @@ MARGINS = ("gain_margin", "phase_margin_deg", "Ms")
 
 def margin_record(inst: PlantInstance, controller) -> dict[str, float | None]:
     """``gain_margin``, ``phase_margin_deg``, ``Ms`` of a fixed PI on an LTI plant; None otherwise."""
-    if inst.is_lti and controller.kind == "pi":
+    if isinstance(inst, LTIInstance) and controller.kind == "pi":
         return margins(inst, controller.kp, controller.ki)
     return dict.fromkeys(MARGINS)

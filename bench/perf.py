@@ -199,7 +199,7 @@ def sampled_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
 
 def grinding_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
     """The grinding servo (contact switching, filtered noisy force, current limit), one sample at a time."""
-    model = inst.nonlinear
+    model = inst.model
     Pc, Gc, Pf, Gf = model.discretised(dt)
     t = np.arange(n_samples) * dt
     surface, noise = model.surface(t), model.noise(n_samples)

@@ -224,7 +224,7 @@ def frozen_array(a) -> np.ndarray:
 def read_only(instance: PlantInstance) -> PlantInstance:
     """A copy of ``instance`` whose arrays (and those of its nonlinear model) cannot be written to."""
     view = copy.deepcopy(instance)
-    for obj in (view, view.nonlinear):
+    for obj in (view, getattr(view, "model", None)):
         for name, value in list(vars(obj).items()) if obj is not None and hasattr(obj, "__dict__") else ():
             if isinstance(value, np.ndarray):
                 object.__setattr__(obj, name, frozen_array(value))
@@ -235,11 +235,12 @@ def read_only(instance: PlantInstance) -> PlantInstance:
 
 def writable(instance: PlantInstance) -> PlantInstance:
     """``instance`` itself, or a writable copy if its arrays are read-only (the engine's kernels take writable arrays)."""
-    arrays = [v for v in (instance.A, instance.B, instance.C) if isinstance(v, np.ndarray)]
-    if all(a.flags.writeable for a in arrays) and (instance.nonlinear is None or not _has_frozen(instance.nonlinear)):
+    model = getattr(instance, "model", None)
+    arrays = [v for v in (getattr(instance, name, None) for name in "ABC") if isinstance(v, np.ndarray)]
+    if all(a.flags.writeable for a in arrays) and (model is None or not _has_frozen(model)):
         return instance
     view = copy.deepcopy(instance)
-    for obj in (view, view.nonlinear):
+    for obj in (view, getattr(view, "model", None)):
         for name, value in list(vars(obj).items()) if obj is not None and hasattr(obj, "__dict__") else ():
             if isinstance(value, np.ndarray) and not value.flags.writeable:
                 object.__setattr__(obj, name, value.copy())

@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 from bench import atomic
-from bench.contracts import PlantInstance
+from bench.contracts import LTIInstance, NonlinearInstance, PlantInstance
 from bench.errors import OutputError
 from bench.engine import simulate
 from bench.problems import OBJECTIVES
@@ -154,11 +154,13 @@ def instance_key(inst: PlantInstance, objective: str, scenario: str) -> str | No
     """
     parts = {"procedure": PROCEDURE_VERSION, "objective": objective, "scenario": scenario, "horizon": inst.horizon,
              "dt": inst.dt, "delay": inst.delay, "u_limit": inst.u_limit, "bounds": list(inst.bounds),
-             "A": inst.A, "B": inst.B, "C": inst.C, "code": code_digest(inst)}  # fmt: skip
-    if inst.nonlinear is not None:
-        if not dataclasses.is_dataclass(inst.nonlinear):
+             "code": code_digest(inst)}  # fmt: skip
+    if isinstance(inst, LTIInstance):
+        parts |= {"A": inst.A, "B": inst.B, "C": inst.C}
+    elif isinstance(inst, NonlinearInstance):
+        if not dataclasses.is_dataclass(inst.model):
             return None
-        parts["nonlinear"] = inst.nonlinear
+        parts["nonlinear"] = inst.model
     h = hashlib.sha256()
     _feed(h, parts)
     return h.hexdigest()[:32]
@@ -195,8 +197,8 @@ def code_digest(inst: PlantInstance) -> str:
     import bench.engine
 
     files = [bench.engine.__file__]
-    if inst.nonlinear is not None:
-        files.append(sys.modules[type(inst.nonlinear).__module__].__file__)
+    if isinstance(inst, NonlinearInstance):
+        files.append(sys.modules[type(inst.model).__module__].__file__)
     return hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
 
 

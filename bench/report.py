@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from bench import atomic, figures, stats
-from bench.contracts import CONTROLLER_PARAMS
+from bench.contracts import CONTROLLER_PARAMS, LTIInstance
 from bench.errors import UsageError
 from bench.reference import BEAT_TOLERANCE
 from bench.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
@@ -282,7 +282,7 @@ def box_optimum_facts(plant: str, objective: str, n: int = 15) -> dict | None:
     from bench.registry import make_plant
 
     inst = make_plant(plant).instance()
-    if not inst.is_lti:
+    if not isinstance(inst, LTIInstance):
         return None
     lo, hi = inst.bounds
     column = OBJECTIVES[objective]

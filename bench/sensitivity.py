@@ -33,7 +33,7 @@ import functools
 import numpy as np
 from numba import njit
 
-from bench.contracts import PlantInstance, delay_in_samples
+from bench.contracts import LTIInstance, PlantInstance, delay_in_samples
 
 PEAKS = ("Ms", "Mt", "Mks")
 POINTS_PER_DECADE = 40
@@ -58,7 +58,7 @@ def _plant_polynomials(key) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return den, num, poles[poles > 0]
 
 
-def plant_polynomials(inst: PlantInstance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def plant_polynomials(inst: LTIInstance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(den, num, corners)`` of the plant's rational part; corners are its nonzero pole magnitudes."""
     from bench.engine import plant_key
 
@@ -70,7 +70,7 @@ def high_frequency_gain(kind: str, X: np.ndarray) -> np.ndarray:
     return np.abs(X[:, 0])
 
 
-def is_stable(inst: PlantInstance, X: np.ndarray) -> np.ndarray:
+def is_stable(inst: LTIInstance, X: np.ndarray) -> np.ndarray:
     """The engine's stability verdict of each fixed PI candidate (the same as the simulation's)."""
     from bench import engine
 
@@ -81,7 +81,7 @@ def is_stable(inst: PlantInstance, X: np.ndarray) -> np.ndarray:
     return engine.delay_loop_stable(inst.A, inst.B, inst.C, kp, ki, inst.dt, nd)
 
 
-def frequency_grid(inst: PlantInstance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def frequency_grid(inst: LTIInstance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(w, Re G, Im G)`` on the plant's logarithmic grid (cached per plant and delay).
 
     The grid depends on the plant only, so a candidate's peaks never depend on
@@ -199,7 +199,7 @@ def peaks(inst: PlantInstance, X, kind: str = "pi", *, stable: np.ndarray | None
     >>> round(float(p["Ms"][0]), 3), round(float(p["Mt"][0]), 3), round(float(p["Mks"][0]), 3)
     (1.629, 1.021, 2.034)
     """
-    if not inst.is_lti:
+    if not isinstance(inst, LTIInstance):
         raise ValueError(f"{inst.spec} is nonlinear: peak sensitivities need an LTI plant")
     if kind != "pi":
         raise ValueError(f"peak sensitivities need a fixed PI, not {kind!r}")

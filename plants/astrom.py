@@ -69,7 +69,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from bench.contracts import Plant, PlantInstance, Range
+from bench.contracts import LTIInstance, Plant, Range
 from bench.lti import controllable_form
 
 # relative half-width of the uniform perturbation of the gain and of each time constant
@@ -178,12 +178,12 @@ def design(model: Factored) -> Design:
                   bounds=(np.zeros(2), np.array([BOX_KP * kp, BOX_KI * ki])))  # fmt: skip
 
 
-def lti_instance(spec, model: Factored, *, horizon, dt, hand, scale, bounds=None) -> PlantInstance:
-    """The PlantInstance of ``model`` (controllable canonical form, exact delay)."""
+def lti_instance(spec, model: Factored, *, horizon, dt, hand, scale, bounds=None) -> LTIInstance:
+    """The LTIInstance of ``model`` (controllable canonical form, exact delay)."""
     A, B, C = controllable_form(*model.polynomials())
     bounds = (np.zeros(2), np.ones(2)) if bounds is None else bounds
-    return PlantInstance(spec=spec, A=A, B=B, C=C, horizon=horizon, dt=dt, bounds=bounds,
-                         hand_gains=hand, time_scale=scale, delay=model.delay)  # fmt: skip
+    return LTIInstance(spec=spec, A=A, B=B, C=C, horizon=horizon, dt=dt, bounds=bounds,
+                       hand_gains=hand, time_scale=scale, delay=model.delay)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -196,7 +196,7 @@ class AstromFamily(Plant):
         """The nominal factored model."""
         raise NotImplementedError
 
-    def instance(self, rng: np.random.Generator | None = None) -> PlantInstance:
+    def instance(self, rng: np.random.Generator | None = None) -> LTIInstance:
         """The nominal model, or one with gain and time constants drawn within :data:`SPREAD`."""
         nominal = self.model()
         plan = design(nominal)

@@ -88,7 +88,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from bench.contracts import Plant, PlantInstance, Range
+from bench.contracts import NonlinearInstance, Plant, Range
 from bench.engine import (DIVERGENCE, Simulation, accumulate, _allocate, _result, controller_rows, finite_rows, pi_step, sample_times,
                           schedule_arrays, still_growing, trapezoid_weight, zoh)  # fmt: skip
 from bench.lti import controllable_form
@@ -154,7 +154,7 @@ class Grinding(Plant):
         """Actuator force per ampere, ``k_e 2 pi / lead`` (N/A)."""
         return self.k_e * 2.0 * math.pi / self.lead
 
-    def instance(self, rng: np.random.Generator | None = None) -> PlantInstance:
+    def instance(self, rng: np.random.Generator | None = None) -> NonlinearInstance:
         """The nominal machine, or one with perturbed L, R, KH, k_c, mass, damping, wrist stiffness and noise."""
         stepper = Stepper()
         values = {k: getattr(self, k) for k in SPREAD}
@@ -165,12 +165,11 @@ class Grinding(Plant):
             current = {k: v * (1.0 + STEPPER_SPREAD[k] * rng.uniform(-1.0, 1.0)) for k, v in current.items()}
             seed = int(rng.integers(2**63 - 1))
         model = GrindingModel.build(self, stepper.polynomials(**current), noise_seed=seed, **values)
-        nominal = model if rng is None else self.instance().nonlinear
+        nominal = model if rng is None else self.instance().model
         kp, ki = nominal.hand_gains()
-        return PlantInstance(
-            spec=self.spec, A=None, B=None, C=None, horizon=HORIZON, dt=DT,
-            bounds=(np.zeros(2), np.array([BOX_FACTOR * kp, BOX_FACTOR * ki])), hand_gains=(kp, ki),
-            time_scale=nominal.time_scale, u_limit=model.u_limit, nonlinear=model,
+        return NonlinearInstance(
+            spec=self.spec, horizon=HORIZON, dt=DT, bounds=(np.zeros(2), np.array([BOX_FACTOR * kp, BOX_FACTOR * ki])),
+            hand_gains=(kp, ki), time_scale=nominal.time_scale, u_limit=model.u_limit, model=model,
         )  # fmt: skip
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.contracts import Plant, PlantInstance, Range
+from bench.contracts import LTIInstance, Plant, Range
 from bench.lti import controllable_form
 
 # Relative half-widths of the uniform perturbations of a perturbed instance:
@@ -66,7 +66,7 @@ class Stepper(Plant):
         den = np.trim_zeros(den, "f")
         return num, den
 
-    def instance(self, rng: np.random.Generator | None = None) -> PlantInstance:
+    def instance(self, rng: np.random.Generator | None = None) -> LTIInstance:
         """The nominal current loop, or one with L, R, KH drawn within :data:`SPREAD`."""
         values = {k: getattr(self, k) for k in SPREAD}
         if rng is not None:
@@ -75,7 +75,7 @@ class Stepper(Plant):
         A, B, C = controllable_form(num, den)
         # from the nominal model, like the box and the hand gains: a tuner does not know the perturbation
         slowest = np.min(np.abs(np.roots(self.polynomials()[1]).real))
-        return PlantInstance(
+        return LTIInstance(
             spec=self.spec,
             A=A,
             B=B,

@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.contracts import PlantInstance
+from bench.contracts import LTIInstance
 from bench.lti import controllable_form
 
 
-def lti_instance(num, den, *, horizon=10.0, dt=1e-3, delay=0.0, u_limit=np.inf, spec="test") -> PlantInstance:
-    """A PlantInstance from a transfer function, for tests."""
+def lti_instance(num, den, *, horizon=10.0, dt=1e-3, delay=0.0, u_limit=np.inf, spec="test") -> LTIInstance:
+    """An LTIInstance from a transfer function, for tests."""
     A, B, C = controllable_form(np.asarray(num, float), np.asarray(den, float))
-    return PlantInstance(spec=spec, A=A, B=B, C=C, horizon=horizon, dt=dt,
-                         bounds=(np.zeros(2), np.array([10.0, 10.0])), hand_gains=(1.0, 1.0),
-                         time_scale=1.0, delay=delay, u_limit=u_limit)  # fmt: skip
+    return LTIInstance(spec=spec, A=A, B=B, C=C, horizon=horizon, dt=dt,
+                       bounds=(np.zeros(2), np.array([10.0, 10.0])), hand_gains=(1.0, 1.0),
+                       time_scale=1.0, delay=delay, u_limit=u_limit)  # fmt: skip
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import bench
-from bench import Plant, PlantInstance, Range, Tuner, check_plant, check_tuner, parametrize_with_checks, plant_checks, registry
+from bench import LTIInstance, Plant, Range, Tuner, check_plant, check_tuner, parametrize_with_checks, plant_checks, registry
 from bench.conformance import (check_gains_finite_and_in_box, check_init_only_stores_params, check_no_global_side_effects,
                                check_plant_defaults, check_plant_instance_valid, check_plant_nominal_simulates,
                                check_plant_perturbed_reproducible, check_plant_spec_round_trip, check_respects_budget,
@@ -169,9 +169,9 @@ class _Lag(Plant):
     def instance(self, rng=None, *, delay=None, dt=0.01, time_scale=None, hand_gains=(0.5, 0.3)):
         K, T = self.draw(rng)
         A, B, C = controllable_form(np.array([K]), np.array([T, 1.0]))
-        return PlantInstance(spec=self.spec, A=A, B=B, C=C, horizon=20.0, dt=dt, bounds=(np.zeros(2), np.array([5.0, 2.0])),
-                             hand_gains=hand_gains, time_scale=T if time_scale is None else time_scale,
-                             delay=self.L if delay is None else delay)  # fmt: skip
+        return LTIInstance(spec=self.spec, A=A, B=B, C=C, horizon=20.0, dt=dt, bounds=(np.zeros(2), np.array([5.0, 2.0])),
+                           hand_gains=hand_gains, time_scale=T if time_scale is None else time_scale,
+                           delay=self.L if delay is None else delay)  # fmt: skip
 
 
 @dataclass(frozen=True)

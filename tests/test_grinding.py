@@ -9,7 +9,7 @@ import pytest
 
 from bench import engine
 from bench.cli import main
-from bench.contracts import GainSchedule, PlantInstance
+from bench.contracts import GainSchedule, LTIInstance, NonlinearInstance
 from bench.registry import make_plant
 from plants.grinding import IF, Grinding, GrindingModel
 
@@ -19,7 +19,7 @@ def grinding():
     return make_plant("grinding").instance()
 
 
-def quiet(**overrides) -> PlantInstance:
+def quiet(**overrides) -> NonlinearInstance:
     """The machine without noise and without surface motion (a linear plant while in contact)."""
     return Grinding(sigma=0.0, v_feed=0.0, **overrides).instance()
 
@@ -27,7 +27,7 @@ def quiet(**overrides) -> PlantInstance:
 def test_contact_mode_is_the_series_of_its_parts():
     # current loop (paper eq. 4) -> i_scale -> force per ampere -> k_c/(m s^2 + c s + k_w + k_c) -> /F_nom
     p = Grinding()
-    model = p.instance().nonlinear
+    model = p.instance().model
     s = control.tf("s")
     current = control.tf([75.0, 7500.0], [0.33, 83.0, 7500.0])
     m = p.m_tool + p.J_rotor * (2 * np.pi / p.lead) ** 2
@@ -47,12 +47,12 @@ def test_contact_mode_is_the_series_of_its_parts():
 
 def test_in_permanent_contact_it_is_the_engines_sampled_loop_on_the_linear_model():
     inst = quiet()
-    model = inst.nonlinear
+    model = inst.model
     c_meas = np.zeros((1, 5))
     c_meas[0, IF] = 1.0 / model.F_nom
-    linear = PlantInstance(spec="linear", A=model.A_contact, B=model.B_contact[:, :1], C=c_meas, horizon=inst.horizon,
-                           dt=inst.dt, bounds=inst.bounds, hand_gains=inst.hand_gains, time_scale=1.0,
-                           u_limit=inst.u_limit)  # fmt: skip
+    linear = LTIInstance(spec="linear", A=model.A_contact, B=model.B_contact[:, :1], C=c_meas, horizon=inst.horizon,
+                         dt=inst.dt, bounds=inst.bounds, hand_gains=inst.hand_gains, time_scale=1.0,
+                         u_limit=inst.u_limit)  # fmt: skip
     X = np.array([inst.hand_gains, [0.1, 10.0]])
     ours = engine.simulate(inst, X, store=True)
     n_samples = int(round(inst.horizon / inst.dt)) + 1  # the servo's PI is digital (1 kHz): the engine's digital loop
@@ -70,7 +70,7 @@ def test_contact_is_unilateral_and_an_aggressive_loop_lifts_off(grinding):
 
 
 def test_the_load_scenario_starts_in_equilibrium_at_the_nominal_force():
-    model = quiet().nonlinear
+    model = quiet().model
     sim = model.simulate(np.array([[0.2, 13.0]]), schedule=None, n_samples=500, dt=1e-3, r=0.0, d=0.0, store=True)
     np.testing.assert_allclose(sim.y[0], 0.0, atol=1e-12)
     np.testing.assert_allclose(sim.u[0], model.u_eq, rtol=1e-12)
@@ -78,7 +78,7 @@ def test_the_load_scenario_starts_in_equilibrium_at_the_nominal_force():
 
 def test_load_step_integral_of_the_error_settles_at_minus_one_over_ki_times_the_static_gain():
     inst = quiet()
-    model = inst.nonlinear
+    model = inst.model
     kp, ki = inst.hand_gains
     sim = engine.simulate(inst, [[kp, ki]], scenario="load", horizon=3.0, store=True)
     # the controller integrates the measured error; at rest it cancels the extra unit of input
@@ -97,11 +97,11 @@ def test_noise_is_common_to_every_candidate_and_seeded_per_instance(grinding):
     a = plant.instance(np.random.default_rng(3))
     b = plant.instance(np.random.default_rng(3))
     c = plant.instance(np.random.default_rng(4))
-    np.testing.assert_array_equal(a.nonlinear.noise(100), b.nonlinear.noise(100))
+    np.testing.assert_array_equal(a.model.noise(100), b.model.noise(100))
     np.testing.assert_array_equal(engine.simulate(a, X).integrals, engine.simulate(b, X).integrals)
-    assert not np.array_equal(a.nonlinear.noise(100), c.nonlinear.noise(100))
+    assert not np.array_equal(a.model.noise(100), c.model.noise(100))
     assert not np.array_equal(engine.simulate(a, X).integrals, engine.simulate(c, X).integrals)
-    assert np.std(grinding.nonlinear.noise(100_000)) == pytest.approx(0.2, rel=0.02)
+    assert np.std(grinding.model.noise(100_000)) == pytest.approx(0.2, rel=0.02)
 
 
 def test_noise_and_surface_change_the_cost_but_not_the_verdict(grinding):
@@ -116,7 +116,7 @@ def test_perturbed_instances_stay_within_the_documented_spreads():
     nominal = plant.instance()
     for seed in range(50):
         inst = plant.instance(np.random.default_rng(seed))
-        assert 0.7 * 5e4 <= inst.nonlinear.k_c <= 1.3 * 5e4
+        assert 0.7 * 5e4 <= inst.model.k_c <= 1.3 * 5e4
         assert inst.hand_gains == nominal.hand_gains and np.array_equal(inst.bounds[1], nominal.bounds[1])
 
 
@@ -183,6 +183,6 @@ def test_bad_parameters_are_one_line_errors():
 
 def test_model_is_rebuilt_from_parameters(grinding):
     softer = replace(Grinding(), k_c=2.5e4).instance()
-    assert isinstance(softer.nonlinear, GrindingModel)
+    assert isinstance(softer.model, GrindingModel)
     assert softer.spec == "grinding:k_c=25000"
     assert softer.time_scale > grinding.time_scale  # a softer contact resonates lower, decays slower

@@ -13,7 +13,7 @@ import scipy.linalg
 import scipy.optimize
 
 from bench import reference, seeding
-from bench.contracts import PlantInstance
+from bench.contracts import LTIInstance
 from bench.engine import simulate
 from bench.lti import controllable_form
 from bench.problems import OBJECTIVES, Problem
@@ -24,11 +24,11 @@ from bench.tuning import run_tuner
 CUBIC = ([1.0], [1.0, 3.0, 3.0, 1.0])  # 1/(s+1)^3: an interior PI optimum for ISE and ITSE
 
 
-def lti_instance(num, den, *, horizon=10.0, dt=1e-3, box=10.0) -> PlantInstance:
-    """A delay-free PlantInstance of a transfer function with the PI box [0, box]^2."""
+def lti_instance(num, den, *, horizon=10.0, dt=1e-3, box=10.0) -> LTIInstance:
+    """A delay-free LTIInstance of a transfer function with the PI box [0, box]^2."""
     A, B, C = controllable_form(np.asarray(num, float), np.asarray(den, float))
-    return PlantInstance(spec="test", A=A, B=B, C=C, horizon=horizon, dt=dt, bounds=(np.zeros(2), np.full(2, box)),
-                         hand_gains=(1.0, 1.0), time_scale=1.0)  # fmt: skip
+    return LTIInstance(spec="test", A=A, B=B, C=C, horizon=horizon, dt=dt, bounds=(np.zeros(2), np.full(2, box)),
+                       hand_gains=(1.0, 1.0), time_scale=1.0)  # fmt: skip
 
 
 def lyapunov_integrals(num, den, kp, ki) -> tuple[float, float]:

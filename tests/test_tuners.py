@@ -13,10 +13,11 @@ import pytest
 
 from bench import engine
 from bench.cli import main
-from bench.contracts import PlantInstance
+from bench.contracts import NonlinearInstance
 from bench.errors import NotApplicable
 from bench.fopdt import has_ultimate_gain, reduce_to_fopdt
 from bench.problems import Problem
+from bench.registry import make_plant
 from bench.tuning import run_tuner
 from bench.conformance import fopdt_plant
 from tests.conftest import lti_instance
@@ -94,7 +95,8 @@ def test_reduction_refuses_plants_outside_the_rules_premise(num, den, words):
 
 
 def test_reduction_refuses_a_nonlinear_plant():
-    inst = PlantInstance("nl", None, None, None, 1.0, 0.01, (np.zeros(2), np.ones(2)), (1.0, 1.0), 1.0, nonlinear=object())
+    inst = make_plant("grinding").instance()
+    assert isinstance(inst, NonlinearInstance)
     with pytest.raises(NotApplicable, match="nonlinear"):
         reduce_to_fopdt(inst)
 

@@ -25,7 +25,7 @@ from abc import abstractmethod
 import numpy as np
 
 from bench.candidates import propose
-from bench.contracts import Range, Tuner
+from bench.contracts import LTIInstance, Range, Tuner
 from bench.errors import NotApplicable
 from bench.fopdt import FOPDT, has_ultimate_gain, reduce_to_fopdt
 
@@ -40,7 +40,7 @@ _MODELS: dict[tuple, FOPDT | str] = {}
 
 def rule_model(inst) -> FOPDT:
     """The FOPDT model of ``inst`` if the rules' premises hold, else NotApplicable with the reason (cached)."""
-    key = (inst.spec, inst.delay, *(m.tobytes() for m in (inst.A, inst.B, inst.C))) if inst.is_lti else (inst.spec,)
+    key = (inst.spec, inst.delay, *(m.tobytes() for m in (inst.A, inst.B, inst.C))) if isinstance(inst, LTIInstance) else (inst.spec,)
     if key not in _MODELS:
         try:
             _MODELS[key] = checked_model(inst)

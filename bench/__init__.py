@@ -3,6 +3,7 @@
 Everything a plugin needs is importable from here::
 
     from bench import Plant, PlantInstance, Problem, Range, Tuner, propose
+    from bench import Dynamics, NonlinearInstance, jit  # a nonlinear plant's toolkit
 
 The names load on first use (PEP 562), so ``import bench`` stays cheap: the
 simulation engine and its numba kernels are compiled only when a name that
@@ -36,6 +37,8 @@ _EXPORTS = {
     "Range": "bench.contracts",
     "OneOf": "bench.contracts",
     "Pair": "bench.contracts",
+    "Dynamics": "bench.dynamics",
+    "jit": "bench.dynamics",
     "Problem": "bench.problems",
     "NotApplicable": "bench.errors",
     "UsageError": "bench.errors",
@@ -57,6 +60,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from bench.conformance import check_plant, check_tuner, parametrize_with_checks, plant_checks, tuner_checks
     from bench.contracts import (Controller, GainSchedule, LTIInstance, NonlinearInstance, NonlinearModel, OneOf, Pair, Plant,
                                  PlantInstance, Range, Tuner, TuneResult)
+    from bench.dynamics import Dynamics, jit
     from bench.errors import NotApplicable, UsageError
     from bench.problems import Problem
 

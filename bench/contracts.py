@@ -28,6 +28,7 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from functools import cached_property
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, ClassVar, NoReturn, Protocol
 
 import numpy as np
@@ -39,7 +40,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
     import control
 
-    from bench.engine import Simulation
     from bench.problems import Problem
 
 @dataclass(frozen=True)
@@ -142,15 +142,26 @@ CONTROLLER_PARAMS: dict[str, tuple[str, ...]] = {
 
 
 class NonlinearModel(Protocol):
-    """What the engine calls on a nonlinear plant's model (see :class:`NonlinearInstance`).
+    """What the engine needs of a nonlinear plant: its compiled functions and their data (see :mod:`bench.dynamics`).
 
-    ``simulate`` has the signature of :func:`bench.engine.simulate_sampled`
-    without the instance: the closed-loop responses of the candidates ``X`` on
-    ``n_samples`` samples of ``dt`` for reference step ``r`` and input step ``d``.
+    ``output`` and exactly one of ``update`` (a discrete map over one sample)
+    or ``rate`` (a state derivative) are functions compiled with
+    :func:`bench.dynamics.jit`; the other is None. :class:`bench.dynamics.Dynamics`
+    is the ready-made implementation for data that does not depend on the grid.
     """
 
-    def simulate(self, X: np.ndarray, *, schedule: GainSchedule | None, n_samples: int, dt: float, r: float, d: float,
-                 store: bool) -> Simulation: ...  # fmt: skip
+    output: Callable[..., tuple[float, float]]
+    update: Callable[..., None] | None
+    rate: Callable[..., None] | None
+    growth_tolerance: float  # the still-growing envelope must exceed the one before by this fraction
+
+    def grid_data(self, t: np.ndarray, dt: float) -> tuple:
+        """The tuple handed to ``output`` and ``update``/``rate`` on the sample grid ``t``."""
+        ...
+
+    def start(self, r: float, d: float) -> tuple[np.ndarray, float, float]:
+        """``(x, u, y)``: the initial state, the controller's initial integral and the output's offset."""
+        ...
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -289,7 +300,12 @@ class LTIInstance(PlantInstance):
 
 @dataclass(frozen=True, eq=False, kw_only=True)
 class NonlinearInstance(PlantInstance):
-    """A plant that is not LTI: ``model`` (a :class:`NonlinearModel`) is what the engine simulates."""
+    """A plant that is not LTI: the engine runs its loop around ``model``, a :class:`NonlinearModel`.
+
+    The common data means the same as for an LTI plant: ``u_limit`` is the
+    actuator limit, ``delay`` an input delay of whole samples, both applied by
+    the engine (:func:`bench.engine.simulate_nonlinear`).
+    """
 
     is_lti: ClassVar[bool] = False
 
@@ -297,10 +313,15 @@ class NonlinearInstance(PlantInstance):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if not callable(getattr(self.model, "simulate", None)):
-            self._refuse(f"the model must be a NonlinearModel (with a simulate method), got {type(self.model).__name__}")
-        if self.delay != 0:  # the model's simulate knows nothing of it
-            self._refuse(f"a nonlinear model carries its own input delay, got delay={self.delay:g}")
+        model = self.model
+        functions = [callable(getattr(model, name, None)) for name in ("update", "rate")]
+        if not (callable(getattr(model, "output", None)) and sum(functions) == 1
+                and all(callable(getattr(model, name, None)) for name in ("grid_data", "start"))):  # fmt: skip
+            self._refuse(f"the model must be a NonlinearModel (output, update or rate, grid_data, start), "
+                         f"got {type(model).__name__}")  # fmt: skip
+        tolerance = getattr(model, "growth_tolerance", None)
+        if not (isinstance(tolerance, (int, float)) and 0 <= tolerance < math.inf):
+            self._refuse(f"the model's growth_tolerance must be a finite number >= 0, got {tolerance!r}")
 
 
 def delay_in_samples(delay: float, dt: float) -> int:

@@ -1,6 +1,6 @@
 """Closed-loop simulation engine, batched over candidates (the hot path).
 
-Three kernels serve every LTI plant:
+Three kernels serve every LTI plant, a fourth the nonlinear ones:
 
 * **exact** -- a fixed-gain PI around a delay-free LTI plant with no actuator
   limit. The closed loop is LTI; a step input is piecewise constant, so the ZOH
@@ -37,10 +37,13 @@ Three kernels serve every LTI plant:
   rectangular integral): the model of a controller that really runs at that
   rate, and an independent first-order reference in the tests.
 
-Nonlinear plants bring their own ``simulate`` (same signature as
-:func:`simulate_sampled`), built from the helpers below; the grinding servo's
-PI really is digital (1 kHz), so its kernel runs :func:`pi_step` for the fixed
-and the fuzzy PI alike.
+* **nonlinear** -- a digital (scheduled) PI at dt around a nonlinear plant
+  that supplies only its dynamics, outputs and data (:mod:`bench.dynamics`):
+  :func:`pi_step` for the fixed and the fuzzy PI alike (limit, conditional
+  integration), a whole-sample input delay, the plant's discrete map or
+  Runge-Kutta 4 on its rate. :func:`nonlinear_kernel` compiles the loop once
+  per plant with the plant's functions inlined. The grinding servo's PI really
+  is digital (1 kHz).
 
 Every kernel advances a block of candidates together, sample by sample, with
 the candidates in the inner loop: there is no dependency between candidates, so
@@ -170,7 +173,7 @@ def simulate(
 
         schedule = paper_schedule()
     if isinstance(inst, NonlinearInstance):
-        return inst.model.simulate(X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
+        return simulate_nonlinear(inst, X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
     if not isinstance(inst, LTIInstance):
         raise TypeError(f"expected an LTIInstance or a NonlinearInstance, got {type(inst).__name__}")
     if controller == "pi" and math.isinf(inst.u_limit):
@@ -1187,3 +1190,176 @@ def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, 
         for q in range(4):
             out[rows[i], q] = acc[q, i]
 
+
+# --------------------------------------------------------------------------- nonlinear plants
+
+
+def simulate_nonlinear(inst: NonlinearInstance, X, *, schedule, n_samples, dt, r, d, store) -> Simulation:
+    """A digital (scheduled) PI at dt around a nonlinear plant's dynamics (:mod:`bench.dynamics`).
+
+    Per sample and candidate: the plant's outputs, the error of ``y`` into the
+    integrals and the stability test, the controller on the measured output
+    (:func:`pi_step`: limit and anti-windup), then the plant's update, or four
+    evaluations of its rate (Runge-Kutta 4), with the control delayed by
+    ``inst.delay``.
+    """
+    model = inst.model
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    n = len(X)
+    t = sample_times(n_samples, dt)
+    integrals, Y, U = _allocate(n, n_samples, store)
+    stable = finite_rows(X)
+    x0, u0, y0 = model.start(r, d)
+    continuous = model.rate is not None
+    kernel = nonlinear_kernel(model.output, model.rate if continuous else model.update, continuous)
+    scheduled, geometry, Tp, Ti = schedule_arrays(schedule)
+    kernel(model.grid_data(t, dt), np.array(x0, dtype=float), float(u0), float(y0), controller_rows(X), stable, scheduled,
+           geometry, Tp, Ti, r, d, n_samples, dt, delay_in_samples(inst.delay, dt), float(inst.u_limit),
+           1.0 + float(model.growth_tolerance), store, Y, U, integrals)  # fmt: skip
+    return _result(t, integrals, stable, Y, U, r, d, store)
+
+
+@functools.lru_cache(maxsize=None)
+def nonlinear_kernel(output, step, continuous: bool):
+    """The engine's loop compiled around one plant's ``output`` and ``update`` (or ``rate``), cached per plant.
+
+    A generated kernel per plant, not the plant's functions passed as
+    arguments: numba inlines them into the loop (they are compiled with
+    ``inline="always"`` by :func:`bench.dynamics.jit`), as fast as a loop
+    written by hand for the plant (passed as arguments, they cost twice as
+    much), and the plant functions' stable identity lets numba's on-disk cache
+    serve the kernel to every process.
+    """
+    if continuous:
+
+        @njit(cache=True)
+        def rk4_kernel(data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth,
+                       store, Y, U, out):  # fmt: skip
+            _nonlinear_loop(output, step, _advance_by_rk4, True, data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti,
+                            r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out)  # fmt: skip
+
+        return rk4_kernel
+
+    @njit(cache=True)
+    def map_kernel(data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth,
+                   store, Y, U, out):  # fmt: skip
+        _nonlinear_loop(output, step, _advance_by_map, False, data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti,
+                        r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out)  # fmt: skip
+
+    return map_kernel
+
+
+@njit(cache=True, inline="always")
+def _advance_by_map(update, x, i, u, d, k, data, x_next, k1, k2, k3, k4, stage, dt):
+    """The next state of candidate i by the plant's own map over one sample."""
+    update(x, i, u, d, k, data, x_next)
+
+
+@njit(cache=True, inline="always")
+def _advance_by_rk4(rate, x, i, u, d, k, data, x_next, k1, k2, k3, k4, stage, dt):
+    """The next state of candidate i by the classic Runge-Kutta 4 rule on the plant's rate, ``u``, ``d`` and sample k held."""
+    m = x.shape[0]
+    rate(x, i, u, d, k, data, k1)
+    for a in range(m):
+        stage[a, i] = x[a, i] + 0.5 * dt * k1[a, i]
+    rate(stage, i, u, d, k, data, k2)
+    for a in range(m):
+        stage[a, i] = x[a, i] + 0.5 * dt * k2[a, i]
+    rate(stage, i, u, d, k, data, k3)
+    for a in range(m):
+        stage[a, i] = x[a, i] + dt * k3[a, i]
+    rate(stage, i, u, d, k, data, k4)
+    for a in range(m):
+        x_next[a, i] = x[a, i] + dt / 6.0 * (k1[a, i] + 2.0 * k2[a, i] + 2.0 * k3[a, i] + k4[a, i])
+
+
+@njit(cache=True, inline="always")
+def _nonlinear_loop(output, step, advance, stages, data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti,
+                    r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out):  # fmt: skip
+    idx = np.flatnonzero(stable)
+    for start in range(0, len(idx), BLOCK):
+        rows = idx[start : start + BLOCK]
+        # a literal flag lets the compiler drop the schedule lookup of a fixed PI (2x faster)
+        if scheduled:
+            _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, True, geometry, Tp, Ti,
+                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out)  # fmt: skip
+        else:
+            _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, False, geometry, Tp, Ti,
+                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out)  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, scheduled, geometry, Tp, Ti,
+                     r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out):  # fmt: skip
+    """The closed loops of candidates ``rows``, samples outer and candidates inner.
+
+    The loops are independent, so the processor overlaps their serial chains;
+    each candidate's arithmetic is that of a one-candidate run. A diverged loop
+    stops being updated. The outputs are taken relative to ``y0`` and the
+    integral starts at ``u0`` (the load scenario's equilibrium, or zero).
+    """
+    n = len(rows)
+    m = len(x0)
+    amplitude = max(abs(r), abs(d), 1e-12)
+    window = max(n_samples // 10, 1)
+    x = np.empty((m, n))
+    for i in range(n):
+        for a in range(m):
+            x[a, i] = x0[a]
+    xn = np.empty((m, n))
+    width = n if stages else 0  # the Runge-Kutta stages
+    k1 = np.empty((m, width))
+    k2 = np.empty((m, width))
+    k3 = np.empty((m, width))
+    k4 = np.empty((m, width))
+    stage = np.empty((m, width))
+    ring = nd + 1  # the controls u[k - nd] .. u[k]; before t = 0 the loop held u0
+    buf = np.full((ring, n if nd > 0 else 0), u0)
+    head = 0
+    integ = np.full(n, u0)
+    e_prev = np.zeros(n)
+    acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    late_max = np.zeros(n)
+    last_max = np.zeros(n)
+    alive = np.ones(n, dtype=np.bool_)
+    for k in range(n_samples):
+        w = trapezoid_weight(k, n_samples, dt)
+        tk = k * dt
+        tail = head + 1 if head + 1 < ring else 0
+        d_in = d if k >= nd else 0.0  # the disturbance steps at t = 0 and passes the delay like u
+        for i in range(n):
+            if not alive[i]:
+                continue
+            y, y_meas = output(x, i, k, data)
+            y = y - y0
+            if not (abs(y) < DIVERGENCE * amplitude):
+                alive[i] = False
+                continue
+            e = r - y
+            ae = accumulate(acc, i, w, tk, e)
+            # written out, not a helper: an inline helper for these four lines doubled the kernel's cost
+            if k >= n_samples - window:
+                last_max[i] = max(last_max[i], ae)
+            elif k >= n_samples - 2 * window:
+                late_max[i] = max(late_max[i], ae)
+            e_meas = r - (y_meas - y0)
+            row = rows[i]
+            u, integ[i] = pi_step(e_meas, e_prev[i] if k > 0 else e_meas, integ[i], P[row, 0], P[row, 1], P[row, 2],
+                                  P[row, 3], scheduled, geometry, Tp, Ti, dt, u_limit)  # fmt: skip
+            if store:
+                Y[row, k] = y
+                U[row, k] = u
+            u_in = u
+            if nd > 0:
+                buf[head, i] = u
+                u_in = buf[tail, i]
+            advance(step, x, i, u_in, d_in, k, data, xn, k1, k2, k3, k4, stage, dt)
+            e_prev[i] = e_meas
+        x, xn = xn, x
+        head = tail
+    for i in range(n):
+        if not alive[i] or still_growing(late_max[i] * growth, last_max[i], amplitude):
+            stable[rows[i]] = False
+            continue
+        for q in range(4):
+            out[rows[i], q] = acc[q, i]

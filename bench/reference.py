@@ -185,6 +185,8 @@ def _feed(h, value) -> None:
         for k in sorted(value):
             _feed(h, k)
             _feed(h, value[k])
+    elif callable(value) and hasattr(value, "py_func"):  # a plant's compiled function: its source is in code_digest
+        h.update(f"fn:{value.py_func.__module__}.{value.py_func.__qualname__};".encode())
     elif dataclasses.is_dataclass(value):
         h.update(f"c:{type(value).__module__}.{type(value).__qualname__};".encode())
         _feed(h, {f.name: getattr(value, f.name) for f in dataclasses.fields(value) if not f.name.startswith("_")})
@@ -193,12 +195,14 @@ def _feed(h, value) -> None:
 
 
 def code_digest(inst: PlantInstance) -> str:
-    """Digest of the engine's source and, for a nonlinear plant, its model's module source."""
+    """Digest of the engine's source and, for a nonlinear plant, the source of its model's and its functions' modules."""
     import bench.engine
 
     files = [bench.engine.__file__]
     if isinstance(inst, NonlinearInstance):
-        files.append(sys.modules[type(inst.model).__module__].__file__)
+        functions = (getattr(inst.model, name, None) for name in ("output", "update", "rate"))
+        modules = {type(inst.model).__module__, *(getattr(f, "py_func", f).__module__ for f in functions if f is not None)}
+        files += sorted(f for f in (getattr(sys.modules.get(m), "__file__", None) for m in modules) if f)
     return hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
 
 

@@ -86,11 +86,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from bench.contracts import NonlinearInstance, Plant, Range
-from bench.engine import (DIVERGENCE, Simulation, accumulate, _allocate, _result, controller_rows, finite_rows, pi_step, sample_times,
-                          schedule_arrays, still_growing, trapezoid_weight, zoh)  # fmt: skip
+from bench.dynamics import jit, zoh
 from bench.lti import controllable_form
 from plants.stepper import SPREAD as STEPPER_SPREAD
 from plants.stepper import Stepper
@@ -102,8 +100,8 @@ HORIZON = 1.0
 BOX_FACTOR = 3.0  # default PI box: [0, 3 kp_hand] x [0, 3 ki_hand] (holds the ITSE optimum inside)
 # state layout: [current loop (2), tool position x, tool velocity v, filtered force f]
 IX, IV, IF = 2, 3, 4
-# Sensor noise makes the window maxima of a settled loop random, so the envelope test
-# (bench.engine.still_growing) asks the last tenth to exceed the one before by this much.
+# Sensor noise makes the window maxima of a settled loop random, so the engine's envelope test
+# asks the last tenth to exceed the one before by this much.
 NOISE_GROWTH_TOL = 0.10
 NX = 5  # a compile-time constant: numba unrolls the 5x5 update (2x faster than a runtime size)
 
@@ -173,14 +171,43 @@ class Grinding(Plant):
         )  # fmt: skip
 
 
+@jit
+def grinding_output(x, i, k, data):
+    """The true contact force and the filtered, noisy measurement, both in units of F_nom."""
+    Phi, Gam, surface, noise, kc_n, inv_f = data
+    pen = x[IX, i] - surface[k]
+    return (kc_n * pen if pen >= 0.0 else 0.0), x[IF, i] * inv_f
+
+
+@jit
+def grinding_update(x, i, u, d, k, data, x_next):
+    """Exact ZOH over one sample of the mode the penetration selects (touching, zero penetration, is contact)."""
+    Phi, Gam, surface, noise, kc_n, inv_f = data
+    s = surface[k]
+    nk = noise[k]
+    u_in = u + d
+    mode = 0 if x[IX, i] - s >= 0.0 else 1  # index, not array aliasing: no reference counting in the loop
+    for a in range(NX):
+        v = Gam[mode, a, 0] * u_in + Gam[mode, a, 1] * s + Gam[mode, a, 2] * nk
+        for b in range(NX):
+            v += Phi[mode, a, b] * x[b, i]
+        x_next[a, i] = v
+
+
 @dataclass(frozen=True, eq=False)
 class GrindingModel:
-    """One machine: continuous matrices of both contact modes, surface and noise; :meth:`simulate` runs it.
+    """One machine: continuous matrices of both contact modes, surface and noise (a :class:`bench.NonlinearModel`).
 
     ``A_contact, A_free`` (5, 5) and ``B`` (5, 3) act on the state described
     in the module docstring with inputs ``(u, s, n)``: normalised current
-    command, surface position (m) and sensor noise (N).
+    command, surface position (m) and sensor noise (N). The engine runs the
+    loop around :func:`grinding_output` and :func:`grinding_update`.
     """
+
+    output = staticmethod(grinding_output)
+    update = staticmethod(grinding_update)
+    rate = None
+    growth_tolerance = NOISE_GROWTH_TOL
 
     A_contact: np.ndarray
     A_free: np.ndarray
@@ -269,112 +296,19 @@ class GrindingModel:
             self._cache[dt] = (*zoh_inputs(self.A_contact, self.B_contact, dt), *zoh_inputs(self.A_free, self.B_free, dt))
         return self._cache[dt]
 
-    def simulate(self, X, *, schedule, n_samples, dt, r, d, store) -> Simulation:
-        """Closed-loop responses of the (scheduled) PI candidates ``X``; see :func:`bench.engine.simulate`."""
-        X = np.atleast_2d(np.asarray(X, dtype=float))
-        n = len(X)
-        t = sample_times(n_samples, dt)
-        integrals, Y, U = _allocate(n, n_samples, store)
-        stable = finite_rows(X)
-        preloaded = r == 0.0
-        x0 = self.x_eq if preloaded else np.zeros(5)
+    def grid_data(self, t: np.ndarray, dt: float) -> tuple:
+        """``(Phi, Gamma, surface, noise, k_c/F_nom, 1/F_nom)`` on the grid ``t``: both modes' ZOH stacked, mode 0 contact."""
         Pc, Gc, Pf, Gf = self.discretised(dt)
-        scheduled, geometry, Tp, Ti = schedule_arrays(schedule)
-        _grinding_kernel(
-            np.stack([Pc, Pf]), np.stack([Gc, Gf]), self.k_c / self.F_nom, 1.0 / self.F_nom, x0, self.u_eq if preloaded else 0.0, 1.0 if preloaded else 0.0,
-            controller_rows(X), stable, scheduled, geometry, Tp, Ti, r, d, self.surface(t), self.noise(n_samples),
-            n_samples, dt, self.u_limit, store, Y, U, integrals,
-        )  # fmt: skip
-        return _result(t, integrals, stable, Y, U, r, d, store)
+        return np.stack([Pc, Pf]), np.stack([Gc, Gf]), self.surface(t), self.noise(len(t)), self.k_c / self.F_nom, 1.0 / self.F_nom
+
+    def start(self, r: float, d: float) -> tuple[np.ndarray, float, float]:
+        """Servo: at rest, touching the blade at zero force. Load (``r = 0``): in equilibrium at the nominal force."""
+        if r == 0.0:
+            return self.x_eq, self.u_eq, 1.0
+        return np.zeros(NX), 0.0, 0.0
 
 
 def zoh_inputs(A, B, dt):
     """ZOH ``(Phi, Gamma)`` of ``x' = A x + B u`` for several inputs: Gamma has one column per input."""
     columns = [zoh(A, B[:, [j]], dt) for j in range(B.shape[1])]
     return columns[0][0], np.ascontiguousarray(np.column_stack([gamma for _, gamma in columns]))
-
-
-BLOCK = 64  # candidates advanced together, sample by sample (their state stays in the L1 cache)
-
-
-@njit(cache=True)
-def _grinding_kernel(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, stable, scheduled, geometry, Tp, Ti,
-                     r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, out):  # fmt: skip
-    idx = np.flatnonzero(stable)
-    for start in range(0, len(idx), BLOCK):
-        rows = idx[start : start + BLOCK]
-        # a literal flag lets the compiler drop the schedule lookup of a fixed PI (2x faster)
-        if scheduled:
-            _block(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, rows, True, geometry, Tp, Ti,
-                   r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, stable, out)  # fmt: skip
-        else:
-            _block(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, rows, False, geometry, Tp, Ti,
-                   r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, stable, out)  # fmt: skip
-
-
-@njit(cache=True, inline="always")
-def _block(Phi, Gam, kc_n, inv_f, x0, integ0, offset, P, rows, scheduled, geometry, Tp, Ti,
-           r, d, surface, noise, n_samples, dt, u_limit, store, Y, U, stable, out):  # fmt: skip
-    """The closed loops of candidates ``rows``, samples outer and candidates inner.
-
-    The loops are independent, so the processor overlaps their serial chains;
-    each candidate's arithmetic is that of a one-candidate run.
-    """
-    n = len(rows)
-    amplitude = max(abs(r), abs(d), 1e-12)
-    window = max(n_samples // 10, 1)
-    x = np.empty((NX, n))
-    for i in range(n):
-        x[:, i] = x0
-    xn = np.empty(NX)
-    integ = np.full(n, integ0)
-    e_prev = np.zeros(n)
-    acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
-    late_max = np.zeros(n)
-    last_max = np.zeros(n)
-    alive = np.ones(n, dtype=np.bool_)
-    for k in range(n_samples):
-        s = surface[k]
-        nk = noise[k]
-        w = trapezoid_weight(k, n_samples, dt)
-        tk = k * dt
-        for i in range(n):
-            if not alive[i]:
-                continue
-            pen = x[IX, i] - s
-            contact = pen >= 0.0  # touching counts as contact (the mode of the tool at rest on the blade)
-            y = (kc_n * pen if contact else 0.0) - offset  # true contact force / F_nom
-            if not (abs(y) < DIVERGENCE * amplitude):
-                alive[i] = False
-                continue
-            e = r - y
-            ae = accumulate(acc, i, w, tk, e)
-            # written out, not a helper: an inline helper for these four lines doubled the kernel's cost
-            if k >= n_samples - window:
-                last_max[i] = max(last_max[i], ae)
-            elif k >= n_samples - 2 * window:
-                late_max[i] = max(late_max[i], ae)
-            e_meas = r - (x[IF, i] * inv_f - offset)  # what the controller sees: filtered, noisy
-            row = rows[i]
-            u, integ[i] = pi_step(e_meas, e_prev[i] if k > 0 else e_meas, integ[i], P[row, 0], P[row, 1], P[row, 2],
-                                  P[row, 3], scheduled, geometry, Tp, Ti, dt, u_limit)  # fmt: skip
-            if store:
-                Y[row, k] = y
-                U[row, k] = u
-            u_in = u + d
-            mode = 0 if contact else 1  # index, not array aliasing: no reference counting in the loop
-            for a in range(NX):
-                v = Gam[mode, a, 0] * u_in + Gam[mode, a, 1] * s + Gam[mode, a, 2] * nk
-                for b in range(NX):
-                    v += Phi[mode, a, b] * x[b, i]
-                xn[a] = v
-            for a in range(NX):
-                x[a, i] = xn[a]
-            e_prev[i] = e_meas
-    for i in range(n):
-        # sensor noise makes the window maxima random: the last tenth must exceed the one before by a margin
-        if not alive[i] or still_growing(late_max[i] * (1.0 + NOISE_GROWTH_TOL), last_max[i], amplitude):
-            stable[rows[i]] = False
-            continue
-        for q in range(4):
-            out[rows[i], q] = acc[q, i]

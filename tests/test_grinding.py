@@ -70,8 +70,9 @@ def test_contact_is_unilateral_and_an_aggressive_loop_lifts_off(grinding):
 
 
 def test_the_load_scenario_starts_in_equilibrium_at_the_nominal_force():
-    model = quiet().model
-    sim = model.simulate(np.array([[0.2, 13.0]]), schedule=None, n_samples=500, dt=1e-3, r=0.0, d=0.0, store=True)
+    inst = quiet()
+    model = inst.model
+    sim = engine.simulate_nonlinear(inst, np.array([[0.2, 13.0]]), schedule=None, n_samples=500, dt=1e-3, r=0.0, d=0.0, store=True)
     np.testing.assert_allclose(sim.y[0], 0.0, atol=1e-12)
     np.testing.assert_allclose(sim.u[0], model.u_eq, rtol=1e-12)
 

@@ -63,8 +63,9 @@ def test_a_nonlinear_instance_needs_a_model_and_checks_the_common_data():
     assert not inst.is_lti and not hasattr(inst, "A")
     with pytest.raises(UsageError, match="the model must be a NonlinearModel"):
         NonlinearInstance(model=object(), **COMMON)
-    with pytest.raises(UsageError, match="a nonlinear model carries its own input delay"):
-        NonlinearInstance(model=model, **(COMMON | {"delay": 0.01}))
+    with pytest.raises(UsageError, match="must divide the delay"):
+        NonlinearInstance(model=model, **(COMMON | {"delay": 0.015}))
+    assert NonlinearInstance(model=model, **(COMMON | {"delay": 0.02})).delay_samples == 2
 
 
 def test_with_bounds_and_replace_validate_again():

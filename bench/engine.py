@@ -809,26 +809,39 @@ def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     :data:`SLOW_ROOT_SHIFT` of 1 (beyond what the test's arithmetic resolves), the
     proportional loop is judged and the slow root by its first-order position.
     """
-    open_den, num = cached_delay_loop_polynomials(A, B, C, dt, nd)
-    width = len(open_den) + 1  # the PI loop's polynomial has degree m + nd + 1
-
-    def padded(poly):
-        return np.concatenate([np.zeros(width - len(poly)), poly])
-
-    # linear in the gains: base + kp * per_kp + ki * per_ki
-    base, per_kp, per_ki = (padded(np.polymul(open_den, [1.0, -1.0])), padded(np.polymul(num, [1.0, -1.0])),
-                            padded(np.polymul(num, [0.5 * dt, 0.5 * dt])))  # fmt: skip
+    (base, per_kp, per_ki, p_den, p_num), den_1, num_1 = _delay_pi_rows(plant_key(A, B, C), float(dt), int(nd))
     kp, ki = np.asarray(kp, dtype=float)[:, None], np.asarray(ki, dtype=float)[:, None]
     # the integrator's closed-loop root near z = 1 sits at 1 - shift, shift = ki dt num(1) / (open_den(1) + kp num(1))
     # to first order; when it is too small for the Schur-Cohn arithmetic to resolve, the loop is judged as the
     # proportional loop (the other roots) and the sign of the shift (the slow root inside the unit circle or not)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        shift = ki[:, 0] * dt * num.sum() / (open_den.sum() + kp[:, 0] * num.sum())
+        shift = ki[:, 0] * dt * num_1 / (den_1 + kp[:, 0] * num_1)
     slow = (ki[:, 0] != 0) & (np.abs(shift) < SLOW_ROOT_SHIFT)
-    coeffs = np.where((ki == 0) | slow[:, None], padded(open_den) + kp * padded(num), base + kp * per_kp + ki * per_ki)
+    coeffs = base + kp * per_kp + ki * per_ki
+    proportional = (ki[:, 0] == 0) | slow
+    if proportional.any():
+        coeffs[proportional] = p_den + kp[proportional] * p_num
     # the slow root is inside the unit circle when the shift is positive (judged by signs: the product may underflow)
-    inward = np.sign(ki[:, 0]) * np.sign(num.sum()) * np.sign(open_den.sum() + kp[:, 0] * num.sum()) > 0
+    inward = np.sign(ki[:, 0]) * np.sign(num_1) * np.sign(den_1 + kp[:, 0] * num_1) > 0
     return schur_stable(coeffs) & ~(slow & ~inward)
+
+
+@functools.lru_cache(maxsize=256)
+def _delay_pi_rows(key, dt: float, nd: int) -> tuple[tuple[np.ndarray, ...], float, float]:
+    """Rows ``(base, per_kp, per_ki, open_den, num)`` of :func:`delay_loop_stable`, padded to one width, and
+    ``open_den(1)``, ``num(1)``: the PI loop's polynomial is ``base + kp per_kp + ki per_ki``, the proportional
+    loop's ``open_den + kp num``. Cached per plant and grid (numpy's polynomial helpers cost ~0.1 ms a call)."""
+    open_den, num = _delay_loop_polynomials(key, dt, nd)
+    width = len(open_den) + 1  # the PI loop's polynomial has degree m + nd + 1
+
+    def padded(poly):
+        row = np.concatenate([np.zeros(width - len(poly)), poly])
+        row.flags.writeable = False
+        return row
+
+    rows = (padded(np.polymul(open_den, [1.0, -1.0])), padded(np.polymul(num, [1.0, -1.0])),
+            padded(np.polymul(num, [0.5 * dt, 0.5 * dt])), padded(open_den), padded(num))  # fmt: skip
+    return rows, float(open_den.sum()), float(num.sum())
 
 
 @njit(cache=True)
@@ -858,16 +871,67 @@ def _schur_kernel(coeffs, out):
         out[i] = ok
 
 
+@njit(cache=True)
+def _schur_batch_kernel(coeffs, out):
+    """:func:`_schur_kernel` for polynomials of full degree (nonzero leading coefficient), candidates inner.
+
+    A block of polynomials runs the recursion together, one pass over the block
+    per coefficient, so the compiler vectorises across them; a polynomial's
+    arithmetic is the scalar kernel's, operation for operation, so its verdict
+    is the same. A block stops as soon as every verdict in it is known.
+    """
+    n_poly, width = coeffs.shape
+    deg0 = width - 1
+    for start in range(0, n_poly, BLOCK):
+        n = min(BLOCK, n_poly - start)
+        a = np.empty((width, n))
+        b = np.empty((width, n))
+        for j in range(width):  # ascending powers
+            for i in range(n):
+                a[j, i] = coeffs[start + i, deg0 - j]
+        ok = np.ones(n, dtype=np.bool_)
+        k = np.empty(n)
+        scale = np.empty(n)
+        for deg in range(deg0, 0, -1):
+            for i in range(n):
+                k[i] = a[0, i] / a[deg, i]
+                scale[i] = 1.0 / (a[deg, i] * (1.0 - k[i] * k[i]))
+            alive = False
+            for i in range(n):
+                ok[i] = ok[i] and abs(k[i]) < 1.0
+                alive = alive or ok[i]
+            if not alive:
+                break
+            for j in range(deg):  # (p - k p*) / z, normalised to a monic polynomial
+                for i in range(n):
+                    b[j, i] = (a[j + 1, i] - k[i] * a[deg - 1 - j, i]) * scale[i]
+            a, b = b, a
+        for i in range(n):
+            out[start + i] = ok[i]
+
+
 def schur_stable(coeffs) -> np.ndarray:
     """True where every root of a real polynomial lies strictly inside the unit circle.
 
     ``coeffs`` has one polynomial per row, highest power first (leading zeros
     allowed). The Schur-Cohn recursion: a reflection coefficient of modulus >= 1
-    means a root on or outside the circle.
+    means a root on or outside the circle. Rows of full degree run batched
+    (:func:`_schur_batch_kernel`), the others one at a time, with the same verdicts.
     """
     coeffs = np.ascontiguousarray(np.atleast_2d(np.asarray(coeffs, dtype=float)))
     out = np.zeros(len(coeffs), dtype=np.bool_)
-    _schur_kernel(coeffs, out)
+    full = coeffs[:, 0] != 0.0 if coeffs.shape[1] else np.zeros(len(coeffs), dtype=np.bool_)
+    if full.all():
+        _schur_batch_kernel(coeffs, out)
+    elif full.any():
+        verdict = np.zeros(int(full.sum()), dtype=np.bool_)
+        _schur_batch_kernel(np.ascontiguousarray(coeffs[full]), verdict)
+        out[full] = verdict
+        rest = np.zeros(len(coeffs) - len(verdict), dtype=np.bool_)
+        _schur_kernel(np.ascontiguousarray(coeffs[~full]), rest)
+        out[~full] = rest
+    else:
+        _schur_kernel(coeffs, out)
     return out
 
 

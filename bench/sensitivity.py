@@ -14,7 +14,12 @@ response: :data:`REFINE_POINTS` points across the bracket of the current
 maximum's neighbours (in log frequency), which shrinks the bracket by 4 each
 time, until the bracket is flat to :data:`ZOOM_TOLERANCE` (at most :data:`ZOOMS` times), so
 a peak much sharper than the grid (a loop near its stability limit) is still
-resolved while a broad one costs two or three zooms. The supremum
+resolved while a broad one costs one or two zooms (after the first, the
+bracket's ends and centre are the last zoom's top three points, not evaluated
+again). A last evaluation at the vertex of the parabola through the top three
+points takes a smooth peak to its maximum to high order (the flat bracket
+alone would leave up to ``ZOOM_TOLERANCE``); every value kept is one the
+response takes, so the peak is never overestimated. The supremum
 over all frequencies also counts the limits: ``w -> inf`` (``|S| -> 1``,
 ``|T| -> 0``, ``|C S| -> |C(inf)|``; for a PI, ``kp``) and ``w -> 0`` (with
 integral action ``|T| -> 1``), the latter probed far below the grid. A closed loop that is
@@ -23,12 +28,14 @@ engine's verdict (Routh-Hurwitz, or Schur-Cohn on the delay path), so it
 matches the simulation's ``stable`` flag.
 
 Everything is batched over candidates: the plant response is computed once on
-the grid, then a numba kernel runs the grid and the zooms of every candidate.
+the grid, then a numba kernel runs the grid and the zooms of every candidate;
+the delay's phase is ``cos - j sin`` of ``w delay`` (no complex exponential).
 """
 
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 from numba import njit
@@ -42,7 +49,7 @@ DECADES_ABOVE = 1.5  # above the fastest one
 DELAY_PHASE_LIMIT = 100.0  # with a delay, no grid point beyond w = 100/delay unless |L| is still large there
 REFINE_POINTS = 9
 ZOOMS = 8  # at most; each zoom shrinks the bracket by 4
-ZOOM_TOLERANCE = 1e-6  # stop zooming when the bracket around the peak is this flat (relative, squared magnitude)
+ZOOM_TOLERANCE = 1e-4  # stop zooming when the bracket around the peak is this flat (relative, squared magnitude)
 LOW_PROBE = 1e-6  # the w -> 0 limit is evaluated at this fraction of the grid's lowest frequency
 CONTINUATION_GAIN = 0.05  # follow a candidate past the grid while |L| is above this
 CONTINUATION_POINTS = 400  # at most this many grid steps (10 decades)
@@ -120,7 +127,7 @@ def _pi_point(kp, ki, w, gr, gi):
 
 @njit(cache=True)
 def _plant_point(num, den, delay, w):
-    """``G(jw) e^(-jw delay)`` by Horner's rule, as (real, imaginary)."""
+    """``G(jw) e^(-jw delay)`` by Horner's rule, as (real, imaginary); the delay as ``cos - j sin`` (no complex exp)."""
     s = 1j * w
     n = 0j
     for c in num:
@@ -128,8 +135,11 @@ def _plant_point(num, den, delay, w):
     d = 0j
     for c in den:
         d = d * s + c
-    g = n / d * np.exp(-s * delay)
-    return g.real, g.imag
+    g = n / d
+    if delay == 0.0:
+        return g.real, g.imag
+    cr, ci = math.cos(w * delay), -math.sin(w * delay)
+    return g.real * cr - g.imag * ci, g.real * ci + g.imag * cr
 
 
 @njit(cache=True)
@@ -166,13 +176,24 @@ def _pi_peaks_kernel(num, den, delay, w, gr, gi, X, zooms, points, out):
                     best[q], arg[q] = m[q], x
         for q in range(3):
             lo, hi = arg[q] - h, arg[q] + h
-            for _ in range(zooms):
+            at, step, top, left, right, jt = arg[q], h, 0.0, 0.0, 0.0, 0
+            mid = (points - 1) // 2
+            for z in range(zooms):
                 step = (hi - lo) / (points - 1)
-                at, top, jt = arg[q], -1.0, 0
+                # after the first zoom the bracket's ends and centre are the last zoom's top three points
+                known_left, known_right = z > 0 and jt > 0, z > 0 and jt < points - 1
+                previous, at, top, jt = top, arg[q], -1.0, 0
                 for j in range(points):
                     x = lo + j * step
-                    wr, wi = _plant_point(num, den, delay, np.exp(x))
-                    zoom[j] = _pi_point(kp, ki, np.exp(x), wr, wi)[q]
+                    if j == 0 and known_left:
+                        zoom[j] = left
+                    elif j == points - 1 and known_right:
+                        zoom[j] = right
+                    elif j == mid and z > 0:
+                        zoom[j] = previous
+                    else:
+                        wr, wi = _plant_point(num, den, delay, np.exp(x))
+                        zoom[j] = _pi_point(kp, ki, np.exp(x), wr, wi)[q]
                     if zoom[j] > top:
                         top, at, jt = zoom[j], x, j
                 if top > best[q]:
@@ -182,6 +203,13 @@ def _pi_peaks_kernel(num, den, delay, w, gr, gi, X, zooms, points, out):
                 left, right = zoom[max(jt - 1, 0)], zoom[min(jt + 1, points - 1)]
                 if top - min(left, right) <= ZOOM_TOLERANCE * top:
                     break
+            # one more point, where the parabola through the top three has its vertex (a smooth peak's
+            # maximum to a high order); evaluated, so the result stays a value the response takes
+            curvature = left - 2.0 * top + right
+            if 0 < jt < points - 1 and curvature < 0.0:
+                x = at + 0.5 * step * (left - right) / curvature
+                wr, wi = _plant_point(num, den, delay, np.exp(x))
+                best[q] = max(best[q], _pi_point(kp, ki, np.exp(x), wr, wi)[q])
             out[q, i] = np.sqrt(best[q])
 
 

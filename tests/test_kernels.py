@@ -71,3 +71,20 @@ def test_results_do_not_depend_on_the_batch(plant, controller, n):
     np.testing.assert_array_equal(batch.integrals, integrals)
     stored = engine.simulate(inst, X, store=True, **kw)  # another loop order for the same arithmetic
     np.testing.assert_array_equal(stored.integrals, integrals)
+
+
+def test_batched_schur_cohn_gives_the_scalar_verdicts():
+    # real polynomials from roots scattered around the unit circle, some with leading zeros (lower degree)
+    rng = np.random.default_rng(3)
+    rows = []
+    for _ in range(2 * engine.BLOCK + 7):
+        roots = rng.uniform(0.6, 1.08, 6) * np.exp(1j * rng.uniform(0.0, np.pi, 6))
+        p = np.real(np.poly(np.concatenate([roots, roots.conj()])))[: 13 - rng.integers(0, 3)]
+        rows.append(np.concatenate([np.zeros(13 - len(p)), p]))
+    coeffs = np.array(rows)
+    scalar = np.zeros(len(coeffs), dtype=np.bool_)
+    engine._schur_kernel(coeffs, scalar)
+    assert 0.1 < scalar.mean() < 0.9 and (coeffs[:, 0] == 0).any()
+    np.testing.assert_array_equal(engine.schur_stable(coeffs), scalar)
+    roots_inside = np.array([np.all(np.abs(np.roots(np.trim_zeros(p, "f"))) < 1.0) for p in coeffs])
+    np.testing.assert_array_equal(scalar, roots_inside)

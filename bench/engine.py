@@ -1392,7 +1392,8 @@ def simulate_nonlinear(inst: NonlinearInstance, X, *, schedule, n_samples, dt, r
 
     Per sample and candidate: the plant's outputs, the error of ``y`` into the
     integrals and the stability test, the controller on the measured output
-    (:func:`pi_step`: limit and anti-windup), then the plant's update, or four
+    (:func:`pi_step`: limit and anti-windup), the running maxima of ``|u|``
+    and ``y``, then the plant's update, or four
     evaluations of its rate (Runge-Kutta 4), with the control delayed by
     ``inst.delay``.
     """
@@ -1401,6 +1402,7 @@ def simulate_nonlinear(inst: NonlinearInstance, X, *, schedule, n_samples, dt, r
     n = len(X)
     t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(n, n_samples, store)
+    maxima = _allocate_maxima(n)
     stable = finite_rows(X)
     x0, u0, y0 = model.start(r, d)
     continuous = model.rate is not None
@@ -1408,8 +1410,8 @@ def simulate_nonlinear(inst: NonlinearInstance, X, *, schedule, n_samples, dt, r
     scheduled, geometry, Tp, Ti = schedule_arrays(schedule)
     kernel(model.grid_data(t, dt), np.array(x0, dtype=float), float(u0), float(y0), controller_rows(X), stable, scheduled,
            geometry, Tp, Ti, r, d, n_samples, dt, delay_in_samples(inst.delay, dt), float(inst.u_limit),
-           1.0 + float(model.growth_tolerance), store, Y, U, integrals)  # fmt: skip
-    return _result(t, integrals, stable, Y, U, r, d, store)
+           1.0 + float(model.growth_tolerance), store, Y, U, integrals, maxima)  # fmt: skip
+    return _result(t, integrals, stable, Y, U, r, d, store, maxima)
 
 
 @functools.lru_cache(maxsize=None)
@@ -1427,17 +1429,17 @@ def nonlinear_kernel(output, step, continuous: bool):
 
         @njit(cache=True)
         def rk4_kernel(data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth,
-                       store, Y, U, out):  # fmt: skip
+                       store, Y, U, out, top):  # fmt: skip
             _nonlinear_loop(output, step, _advance_by_rk4, True, data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti,
-                            r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out)  # fmt: skip
+                            r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out, top)  # fmt: skip
 
         return rk4_kernel
 
     @njit(cache=True)
     def map_kernel(data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth,
-                   store, Y, U, out):  # fmt: skip
+                   store, Y, U, out, top):  # fmt: skip
         _nonlinear_loop(output, step, _advance_by_map, False, data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti,
-                        r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out)  # fmt: skip
+                        r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out, top)  # fmt: skip
 
     return map_kernel
 
@@ -1468,22 +1470,22 @@ def _advance_by_rk4(rate, x, i, u, d, k, data, x_next, k1, k2, k3, k4, stage, dt
 
 @njit(cache=True, inline="always")
 def _nonlinear_loop(output, step, advance, stages, data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti,
-                    r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out):  # fmt: skip
+                    r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out, top):  # fmt: skip
     idx = np.flatnonzero(stable)
     for start in range(0, len(idx), BLOCK):
         rows = idx[start : start + BLOCK]
         # a literal flag lets the compiler drop the schedule lookup of a fixed PI (2x faster)
         if scheduled:
             _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, True, geometry, Tp, Ti,
-                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out)  # fmt: skip
+                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out, top)  # fmt: skip
         else:
             _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, False, geometry, Tp, Ti,
-                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out)  # fmt: skip
+                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out, top)  # fmt: skip
 
 
 @njit(cache=True, inline="always")
 def _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, scheduled, geometry, Tp, Ti,
-                     r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out):  # fmt: skip
+                     r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out, top):  # fmt: skip
     """The closed loops of candidates ``rows``, samples outer and candidates inner.
 
     The loops are independent, so the processor overlaps their serial chains;
@@ -1512,6 +1514,7 @@ def _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, s
     integ = np.full(n, u0)
     e_prev = np.zeros(n)
     acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    ext = running_maxima(n)
     late_max = np.zeros(n)
     last_max = np.zeros(n)
     alive = np.ones(n, dtype=np.bool_)
@@ -1539,6 +1542,7 @@ def _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, s
             row = rows[i]
             u, integ[i] = pi_step(e_meas, e_prev[i] if k > 0 else e_meas, integ[i], P[row, 0], P[row, 1], P[row, 2],
                                   P[row, 3], scheduled, geometry, Tp, Ti, dt, u_limit)  # fmt: skip
+            track(ext, i, u, y)
             if store:
                 Y[row, k] = y
                 U[row, k] = u
@@ -1556,3 +1560,4 @@ def _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, s
             continue
         for q in range(4):
             out[rows[i], q] = acc[q, i]
+        store_maxima(ext, i, top, rows[i])

@@ -52,6 +52,8 @@ def test_a_plants_exact_map_is_the_digital_lti_loop(delay, u_limit, scenario):
     np.testing.assert_allclose(ours.u, ref.u, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(ours.y, ref.y, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(ours.integrals, ref.integrals, rtol=1e-9)
+    for name in engine.MAXIMA:  # the running maxima too
+        np.testing.assert_allclose(getattr(ours, name), getattr(ref, name), rtol=1e-9, atol=1e-12)
     if np.isfinite(u_limit):
         assert np.abs(ours.u).max() == u_limit  # the engine applies the instance's limit
 

@@ -85,6 +85,19 @@ def test_maxima_match_python_control_forced_response():
     assert sim.y_max[0] > 1.0 and sim.peak_u[0] > kp  # an overshoot, and u grows past its initial kp r
 
 
-def test_a_kernel_that_keeps_no_maxima_gives_nan():
-    sim = engine.simulate(make_plant("grinding").instance(), [[1.0, 1.0]], horizon=0.01)
-    assert all(np.isnan(getattr(sim, name)).all() and getattr(sim, name).shape == (1,) for name in engine.MAXIMA)
+@pytest.mark.parametrize("controller", ["pi", "fuzzy-pi"])
+@pytest.mark.parametrize("scenario", ["servo", "load"])
+def test_the_nonlinear_loop_keeps_the_maxima_too(controller, scenario):
+    inst = make_plant("grinding:I_max=0.2").instance()  # the current limit is reached
+    X = candidates(inst, controller, 6)
+    X[4] = [0.6, 40.0, *X[4, 2:]]
+    sim, stored = engine.simulate(inst, X, controller=controller, scenario=scenario), \
+        engine.simulate(inst, X, controller=controller, scenario=scenario, store=True)  # fmt: skip
+    assert_maxima_of_stored(sim, stored)
+    assert np.all(sim.peak_u[sim.stable] <= inst.u_limit)
+    assert controller != "pi" or sim.peak_u[4] == inst.u_limit
+
+
+def test_a_simulation_without_maxima_has_nan():
+    sim = engine.Simulation(t=np.zeros(3), integrals=np.zeros((2, 4)), stable=np.ones(2, bool), y=None, u=None, r=1.0, d=0.0)
+    assert all(np.isnan(getattr(sim, name)).all() and getattr(sim, name).shape == (2,) for name in engine.MAXIMA)

@@ -307,14 +307,15 @@ def check_plant_spec_round_trip(cls: type) -> None:
 
 
 def check_plant_nominal_simulates(cls: type) -> None:
-    """The nominal instance carries the plant's spec, is the same every time, and its hand gains give a stable loop with finite integrals."""
+    """The nominal instance carries the plant's spec, is the same every time, and its hand gains give a stable loop with finite integrals and maxima."""
     plant = cls()
     inst = plant.instance()
     assert isinstance(inst, PlantInstance), f"{cls.__name__}.instance() must return a PlantInstance, got {type(inst).__name__}"
     assert inst.spec == plant.spec, f"{cls.__name__}: instance spec {inst.spec!r} is not the plant's {plant.spec!r}"
     sim = simulate(inst, [inst.hand_gains])
-    assert bool(sim.stable[0]) and np.all(np.isfinite(sim.integrals)), \
-        f"{cls.__name__}: the hand gains {inst.hand_gains} do not give a stable loop with finite integrals"  # fmt: skip
+    maxima = [sim.peak_u[0], sim.y_max[0], sim.y_min[0]]
+    assert bool(sim.stable[0]) and np.all(np.isfinite(sim.integrals)) and np.all(np.isfinite(maxima)), \
+        f"{cls.__name__}: the hand gains {inst.hand_gains} do not give a stable loop with finite integrals and maxima"  # fmt: skip
     assert instance_fingerprint(plant.instance()) == instance_fingerprint(inst), f"{cls.__name__}: the nominal instance changes from call to call"
 
 
@@ -333,8 +334,14 @@ def check_plant_perturbed_reproducible(cls: type) -> None:
 
 
 def check_plant_instance_valid(cls: type) -> None:
-    """Nominal and perturbed instances are built: an instance refuses bad data itself (a ``dt`` that is not
-    finite, below ``horizon``, or does not divide the delay; a negative delay, ``time_scale`` or ``u_limit``)."""
+    """Nominal and perturbed instances are built, and refuse bad data themselves.
+
+    Building one checks it (a ``dt`` that is not finite, below ``horizon``, or
+    does not divide the delay; a negative delay, ``time_scale`` or
+    ``u_limit``); the same instance with a negative delay, a delay of half a
+    sample, ``dt`` equal to the horizon or a zero ``time_scale`` must be a
+    :class:`~bench.errors.UsageError`.
+    """
     plant = cls()
     for label, build in (("nominal", plant.instance), ("perturbed", lambda: perturbed(plant, SEEDS[0]))):
         try:
@@ -342,6 +349,12 @@ def check_plant_instance_valid(cls: type) -> None:
         except UsageError as exc:  # raised by the instance's own validation
             raise AssertionError(f"{cls.__name__}: its {label} instance is refused: {exc}") from None
         assert isinstance(inst, PlantInstance), f"{cls.__name__}: its {label} instance is a {type(inst).__name__}, not a PlantInstance"
+        for bad in ({"delay": -inst.dt}, {"delay": inst.delay + 0.5 * inst.dt}, {"dt": inst.horizon}, {"time_scale": 0.0}):
+            try:
+                dataclasses.replace(inst, **bad)
+            except UsageError:
+                continue
+            raise AssertionError(f"{cls.__name__}: its {label} instance accepts {bad} (an instance must check its data)")
 
 
 PLANT_CHECKS: tuple[Callable[[type], None], ...] = (

@@ -231,6 +231,22 @@ class NoTimeScale(_Lag):
         return super().instance(rng, time_scale=0.0)
 
 
+@dataclass(frozen=True, eq=False, kw_only=True)
+class UncheckedInstance(LTIInstance):
+    """An instance type that skips the data checks."""
+
+    def __post_init__(self):
+        pass
+
+
+class SkipsTheChecks(_Lag):
+    """Builds its instances with a type that does not check their data."""
+
+    def instance(self, rng=None):
+        inst = super().instance(rng)
+        return UncheckedInstance(**{f.name: getattr(inst, f.name) for f in dataclasses.fields(inst)})
+
+
 @pytest.mark.parametrize("faulty, check", [
     (DefaultOutOfRange, check_plant_defaults),
     (LosesItsSpec, check_plant_spec_round_trip),
@@ -240,6 +256,7 @@ class NoTimeScale(_Lag):
     (NegativeDelay, check_plant_instance_valid),
     (DelayOffTheGrid, check_plant_instance_valid),
     (NoTimeScale, check_plant_instance_valid),
+    (SkipsTheChecks, check_plant_instance_valid),
 ], ids=lambda value: getattr(value, "__name__", None))  # fmt: skip
 def test_a_plant_check_fails_for_a_plant_that_breaks_its_rule(faulty, check):
     check(_Lag)  # the well-behaved version passes

@@ -1,0 +1,72 @@
+"""The README's "Add a plant" example, registered only through an entry point, is a full plant.
+
+The test installs exactly the code and the entry-point line that README.md
+shows, lists it, tunes it, and runs the plant checks on it.
+"""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import NonlinearInstance, check_plant, engine, registry
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def readme_example() -> tuple[str, str, str]:
+    """``(module source, entry-point name, target)`` from the README's "Add a plant" section."""
+    section = README.read_text().split("## Add a plant", 1)[1].split("\n## ", 1)[0]
+    source = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    toml = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
+    assert '[project.entry-points."tunebench.plants"]' in toml
+    name, target = re.search(r'^([\w-]+) = "([\w.:]+)"$', toml, re.M).groups()
+    return source, name, target
+
+
+@pytest.fixture
+def plugin(install_plugin):
+    source, name, target = readme_example()
+    assert 25 <= len(source.strip().splitlines()) <= 45  # "about 30 lines"
+    assert not re.search(r"^(from|import) (?!bench\b|math\b|dataclasses\b)", source, re.M)  # bench is the only library
+    install_plugin(target.split(":")[0], source, {"tunebench.plants": {name: target}})
+    return name
+
+
+def tunebench(*argv):
+    done = subprocess.run([sys.executable, "-m", "bench.cli", *argv], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def test_the_readme_plant_shows_up_in_list_and_is_tuned(plugin):
+    assert plugin in tunebench("list", "--json")["plants"]
+    hand = tunebench("evaluate", "--plant", plugin, "--kp", "0.5", "--ki", "0.0625", "--json")
+    record = tunebench("tune", "--tuner", "random-search", "--plant", plugin, "--budget", "30", "--seed", "1", "--json")
+    assert record["plant"] == plugin and record["status"] == "ok" and record["n_evals"] == 30
+    assert hand["stable"] is True and record["cost"] < hand["ITSE"]  # 30 random gains beat the cautious hand gains
+
+
+def test_the_readme_plant_passes_the_plant_checks(plugin):
+    cls = registry.plants()[plugin]
+    assert cls.__module__ == "my_plants"
+    check_plant(cls)
+
+
+def test_the_readme_tank_settles_where_inflow_meets_outflow(plugin):
+    inst = registry.make_plant(plugin).instance()
+    assert isinstance(inst, NonlinearInstance)
+    sim = engine.simulate(inst, [inst.hand_gains], store=True)
+    area, c = inst.model.data
+    # at rest the level is the reference and the valve passes what the orifice lets out, c sqrt(1)
+    assert sim.stable[0] and sim.y[0, -1] == pytest.approx(1.0, abs=1e-3) and sim.u[0, -1] == pytest.approx(c, rel=1e-2)
+    assert np.abs(sim.u).max() <= inst.u_limit and np.all(sim.y[0] >= 0.0)
+
+
+def test_without_the_entry_point_the_plant_is_unknown():
+    _, name, _ = readme_example()
+    assert name not in registry.plants()

@@ -876,7 +876,8 @@ def _schur_kernel(coeffs, out):
         out[i] = ok
 
 
-@njit(cache=True)
+# numpy's error model: a polynomial whose verdict is known keeps being updated (the block runs on) and may divide by 0
+@njit(cache=True, error_model="numpy")
 def _schur_batch_kernel(coeffs, out):
     """:func:`_schur_kernel` for polynomials of full degree (nonzero leading coefficient), candidates inner.
 

@@ -88,3 +88,16 @@ def test_batched_schur_cohn_gives_the_scalar_verdicts():
     np.testing.assert_array_equal(engine.schur_stable(coeffs), scalar)
     roots_inside = np.array([np.all(np.abs(np.roots(np.trim_zeros(p, "f"))) < 1.0) for p in coeffs])
     np.testing.assert_array_equal(scalar, roots_inside)
+
+
+def test_batched_schur_cohn_with_a_reflection_coefficient_of_one_in_the_block():
+    # z^2 + 1 (|k| = 1 exactly, roots on the circle) and z^3 - 1 next to stable polynomials in one block:
+    # the batch keeps updating decided polynomials, which must not stop it with a division by zero
+    coeffs = np.array([[0.0, 1.0, 0.0, 1.0], [1.0, 0.0, 0.0, -1.0], [1.0, -0.5, 0.06, 0.0], [1.0, 0.1, 0.0, 0.0]])
+    scalar = np.zeros(len(coeffs), dtype=np.bool_)
+    engine._schur_kernel(coeffs, scalar)
+    assert scalar.tolist() == [False, False, True, True]
+    np.testing.assert_array_equal(engine.schur_stable(coeffs), scalar)
+    np.testing.assert_array_equal(engine.schur_stable(coeffs[1:]), scalar[1:])  # all of full degree: the batch alone
+    inst = make_plant("ah-fotd").instance()
+    assert engine.simulate(inst, [[0.0, 1.0], [0.0, -1e19]]).stable.tolist() == [True, False]

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.contracts import PlantInstance, Range
+from bench.contracts import LTIInstance, PlantInstance, Range
 from bench.errors import NotRepresentable, UsageError
 
 # a constraint whose value lies within this fraction of its bound counts as active at a solution
@@ -187,19 +187,19 @@ def describe(constraints: Iterable[Constraint]) -> str:
 # --------------------------------------------------------------------------- where they apply
 
 
-def frequency_model(inst: PlantInstance) -> PlantInstance:
+def frequency_model(inst: PlantInstance) -> LTIInstance:
     """The LTI model the frequency metrics use: the instance itself, or its nonlinear model's linearisation.
 
     A one-line UsageError when there is neither.
     """
-    if inst.is_lti:
+    if isinstance(inst, LTIInstance):
         return inst
-    linearised = getattr(inst.nonlinear, "linearised", None)
+    linearised = getattr(getattr(inst, "model", None), "linearised", None)
     if linearised is None:
         raise UsageError(f"plant {inst.spec} has no LTI model and no linearisation: frequency constraints "
                          f"({', '.join(FREQUENCY_PEAKS + MARGIN_METRICS)}) cannot be evaluated on it")  # fmt: skip
     A, B, C = linearised()
-    return PlantInstance(spec=f"{inst.spec} (linearised)", A=A, B=B, C=C, horizon=inst.horizon, dt=inst.dt,
+    return LTIInstance(spec=f"{inst.spec} (linearised)", A=A, B=B, C=C, horizon=inst.horizon, dt=inst.dt,
                          bounds=inst.bounds, hand_gains=inst.hand_gains, time_scale=inst.time_scale)  # fmt: skip
 
 

@@ -1,6 +1,6 @@
 """Closed-loop simulation engine, batched over candidates (the hot path).
 
-Three kernels serve every LTI plant:
+Three kernels serve every LTI plant, a fourth the nonlinear ones:
 
 * **exact** -- a fixed-gain PI around a delay-free LTI plant with no actuator
   limit. The closed loop is LTI; a step input is piecewise constant, so the ZOH
@@ -37,10 +37,13 @@ Three kernels serve every LTI plant:
   rectangular integral): the model of a controller that really runs at that
   rate, and an independent first-order reference in the tests.
 
-Nonlinear plants bring their own ``simulate`` (same signature as
-:func:`simulate_sampled`), built from the helpers below; the grinding servo's
-PI really is digital (1 kHz), so its kernel runs :func:`pi_step` for the fixed
-and the fuzzy PI alike.
+* **nonlinear** -- a digital (scheduled) PI at dt around a nonlinear plant
+  that supplies only its dynamics, outputs and data (:mod:`bench.dynamics`):
+  :func:`pi_step` for the fixed and the fuzzy PI alike (limit, conditional
+  integration), a whole-sample input delay, the plant's discrete map or
+  Runge-Kutta 4 on its rate. :func:`nonlinear_kernel` compiles the loop once
+  per plant with the plant's functions inlined. The grinding servo's PI really
+  is digital (1 kHz).
 
 Every kernel advances a block of candidates together, sample by sample, with
 the candidates in the inner loop: there is no dependency between candidates, so
@@ -68,7 +71,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike
 from numba import njit
 
-from bench.contracts import GainSchedule, PlantInstance, delay_in_samples
+from bench.contracts import GainSchedule, LTIInstance, NonlinearInstance, PlantInstance, delay_in_samples
 from bench.controllers import CONTROLLER_PARAMS, family
 from bench.lti import balanced
 from bench.sizes import check_memory
@@ -186,8 +189,10 @@ def simulate(
     n_samples = int(round(horizon / dt)) + 1
     if schedule is None:
         schedule = family(controller).default_schedule()
-    if not inst.is_lti:
-        return inst.nonlinear.simulate(X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
+    if isinstance(inst, NonlinearInstance):
+        return simulate_nonlinear(inst, X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
+    if not isinstance(inst, LTIInstance):
+        raise TypeError(f"expected an LTIInstance or a NonlinearInstance, got {type(inst).__name__}")
     if controller == "pi" and math.isinf(inst.u_limit):
         if inst.delay == 0:
             return simulate_exact(inst, X, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
@@ -421,7 +426,7 @@ def expm_small(M):
     return E
 
 
-def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
+def simulate_exact(inst: LTIInstance, X, *, n_samples, dt, r, d, store) -> Simulation:
     """Fixed PI around a delay-free LTI plant, exact at the samples (on the plant's balanced realisation)."""
     t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(len(X), n_samples, store)
@@ -449,7 +454,7 @@ def balanced_key(key):
     return plant_key(*balanced(*from_key(key)))
 
 
-def in_numeric_range(inst: PlantInstance, X: np.ndarray, dt: float) -> np.ndarray:
+def in_numeric_range(inst: LTIInstance, X: np.ndarray, dt: float) -> np.ndarray:
     """Candidates whose closed loop the exact path represents faithfully in double precision.
 
     A bound on ``||Acl|| dt`` (1-norms) of at most :data:`NUMERIC_RANGE`, on the
@@ -809,26 +814,39 @@ def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     :data:`SLOW_ROOT_SHIFT` of 1 (beyond what the test's arithmetic resolves), the
     proportional loop is judged and the slow root by its first-order position.
     """
-    open_den, num = cached_delay_loop_polynomials(A, B, C, dt, nd)
-    width = len(open_den) + 1  # the PI loop's polynomial has degree m + nd + 1
-
-    def padded(poly):
-        return np.concatenate([np.zeros(width - len(poly)), poly])
-
-    # linear in the gains: base + kp * per_kp + ki * per_ki
-    base, per_kp, per_ki = (padded(np.polymul(open_den, [1.0, -1.0])), padded(np.polymul(num, [1.0, -1.0])),
-                            padded(np.polymul(num, [0.5 * dt, 0.5 * dt])))  # fmt: skip
+    (base, per_kp, per_ki, p_den, p_num), den_1, num_1 = _delay_pi_rows(plant_key(A, B, C), float(dt), int(nd))
     kp, ki = np.asarray(kp, dtype=float)[:, None], np.asarray(ki, dtype=float)[:, None]
     # the integrator's closed-loop root near z = 1 sits at 1 - shift, shift = ki dt num(1) / (open_den(1) + kp num(1))
     # to first order; when it is too small for the Schur-Cohn arithmetic to resolve, the loop is judged as the
     # proportional loop (the other roots) and the sign of the shift (the slow root inside the unit circle or not)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        shift = ki[:, 0] * dt * num.sum() / (open_den.sum() + kp[:, 0] * num.sum())
+        shift = ki[:, 0] * dt * num_1 / (den_1 + kp[:, 0] * num_1)
     slow = (ki[:, 0] != 0) & (np.abs(shift) < SLOW_ROOT_SHIFT)
-    coeffs = np.where((ki == 0) | slow[:, None], padded(open_den) + kp * padded(num), base + kp * per_kp + ki * per_ki)
+    coeffs = base + kp * per_kp + ki * per_ki
+    proportional = (ki[:, 0] == 0) | slow
+    if proportional.any():
+        coeffs[proportional] = p_den + kp[proportional] * p_num
     # the slow root is inside the unit circle when the shift is positive (judged by signs: the product may underflow)
-    inward = np.sign(ki[:, 0]) * np.sign(num.sum()) * np.sign(open_den.sum() + kp[:, 0] * num.sum()) > 0
+    inward = np.sign(ki[:, 0]) * np.sign(num_1) * np.sign(den_1 + kp[:, 0] * num_1) > 0
     return schur_stable(coeffs) & ~(slow & ~inward)
+
+
+@functools.lru_cache(maxsize=256)
+def _delay_pi_rows(key, dt: float, nd: int) -> tuple[tuple[np.ndarray, ...], float, float]:
+    """Rows ``(base, per_kp, per_ki, open_den, num)`` of :func:`delay_loop_stable`, padded to one width, and
+    ``open_den(1)``, ``num(1)``: the PI loop's polynomial is ``base + kp per_kp + ki per_ki``, the proportional
+    loop's ``open_den + kp num``. Cached per plant and grid (numpy's polynomial helpers cost ~0.1 ms a call)."""
+    open_den, num = _delay_loop_polynomials(key, dt, nd)
+    width = len(open_den) + 1  # the PI loop's polynomial has degree m + nd + 1
+
+    def padded(poly):
+        row = np.concatenate([np.zeros(width - len(poly)), poly])
+        row.flags.writeable = False
+        return row
+
+    rows = (padded(np.polymul(open_den, [1.0, -1.0])), padded(np.polymul(num, [1.0, -1.0])),
+            padded(np.polymul(num, [0.5 * dt, 0.5 * dt])), padded(open_den), padded(num))  # fmt: skip
+    return rows, float(open_den.sum()), float(num.sum())
 
 
 @njit(cache=True)
@@ -858,20 +876,72 @@ def _schur_kernel(coeffs, out):
         out[i] = ok
 
 
+# numpy's error model: a polynomial whose verdict is known keeps being updated (the block runs on) and may divide by 0
+@njit(cache=True, error_model="numpy")
+def _schur_batch_kernel(coeffs, out):
+    """:func:`_schur_kernel` for polynomials of full degree (nonzero leading coefficient), candidates inner.
+
+    A block of polynomials runs the recursion together, one pass over the block
+    per coefficient, so the compiler vectorises across them; a polynomial's
+    arithmetic is the scalar kernel's, operation for operation, so its verdict
+    is the same. A block stops as soon as every verdict in it is known.
+    """
+    n_poly, width = coeffs.shape
+    deg0 = width - 1
+    for start in range(0, n_poly, BLOCK):
+        n = min(BLOCK, n_poly - start)
+        a = np.empty((width, n))
+        b = np.empty((width, n))
+        for j in range(width):  # ascending powers
+            for i in range(n):
+                a[j, i] = coeffs[start + i, deg0 - j]
+        ok = np.ones(n, dtype=np.bool_)
+        k = np.empty(n)
+        scale = np.empty(n)
+        for deg in range(deg0, 0, -1):
+            for i in range(n):
+                k[i] = a[0, i] / a[deg, i]
+                scale[i] = 1.0 / (a[deg, i] * (1.0 - k[i] * k[i]))
+            alive = False
+            for i in range(n):
+                ok[i] = ok[i] and abs(k[i]) < 1.0
+                alive = alive or ok[i]
+            if not alive:
+                break
+            for j in range(deg):  # (p - k p*) / z, normalised to a monic polynomial
+                for i in range(n):
+                    b[j, i] = (a[j + 1, i] - k[i] * a[deg - 1 - j, i]) * scale[i]
+            a, b = b, a
+        for i in range(n):
+            out[start + i] = ok[i]
+
+
 def schur_stable(coeffs) -> np.ndarray:
     """True where every root of a real polynomial lies strictly inside the unit circle.
 
     ``coeffs`` has one polynomial per row, highest power first (leading zeros
     allowed). The Schur-Cohn recursion: a reflection coefficient of modulus >= 1
-    means a root on or outside the circle.
+    means a root on or outside the circle. Rows of full degree run batched
+    (:func:`_schur_batch_kernel`), the others one at a time, with the same verdicts.
     """
     coeffs = np.ascontiguousarray(np.atleast_2d(np.asarray(coeffs, dtype=float)))
     out = np.zeros(len(coeffs), dtype=np.bool_)
-    _schur_kernel(coeffs, out)
+    full = coeffs[:, 0] != 0.0 if coeffs.shape[1] else np.zeros(len(coeffs), dtype=np.bool_)
+    if full.all():
+        _schur_batch_kernel(coeffs, out)
+    elif full.any():
+        verdict = np.zeros(int(full.sum()), dtype=np.bool_)
+        _schur_batch_kernel(np.ascontiguousarray(coeffs[full]), verdict)
+        out[full] = verdict
+        rest = np.zeros(len(coeffs) - len(verdict), dtype=np.bool_)
+        _schur_kernel(np.ascontiguousarray(coeffs[~full]), rest)
+        out[~full] = rest
+    else:
+        _schur_kernel(coeffs, out)
     return out
 
 
-def simulate_delay(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
+def simulate_delay(inst: LTIInstance, X, *, n_samples, dt, r, d, store) -> Simulation:
     """Fixed (continuous) PI around an LTI plant with an input delay; see the module docstring."""
     n = len(X)
     t = sample_times(n_samples, dt)
@@ -1079,7 +1149,7 @@ def sampled_recursion(A, B, C, dt, nd, digital=False) -> SampledRecursion:
                             H_right=contiguous(H_right), g=g, weights=dt * np.array(weights), bdf2=not digital)  # fmt: skip
 
 
-def simulate_sampled(inst, X, *, schedule, n_samples, dt, r, d, store, digital=False) -> Simulation:
+def simulate_sampled(inst: LTIInstance, X, *, schedule, n_samples, dt, r, d, store, digital=False) -> Simulation:
     """(Scheduled) PI around an LTI plant, with delay and actuator limit, on the sample grid.
 
     The continuous PI ``u = Kp(t) e + I``, ``I' = Ki(t) e`` by :func:`sampled_recursion`
@@ -1308,6 +1378,185 @@ def _sampled_block(Phi, H_now, H_back, H_left, H_right, g, weights, bdf2, c, P, 
                 z[a, i] = zn[a, i]
     for i in range(n):
         if not alive[i] or still_growing(late_max[i], last_max[i], amplitude):
+            stable[rows[i]] = False
+            continue
+        for q in range(4):
+            out[rows[i], q] = acc[q, i]
+        store_maxima(ext, i, top, rows[i])
+
+
+# --------------------------------------------------------------------------- nonlinear plants
+
+
+def simulate_nonlinear(inst: NonlinearInstance, X, *, schedule, n_samples, dt, r, d, store) -> Simulation:
+    """A digital (scheduled) PI at dt around a nonlinear plant's dynamics (:mod:`bench.dynamics`).
+
+    Per sample and candidate: the plant's outputs, the error of ``y`` into the
+    integrals and the stability test, the controller on the measured output
+    (:func:`pi_step`: limit and anti-windup), the running maxima of ``|u|``
+    and ``y``, then the plant's update, or four
+    evaluations of its rate (Runge-Kutta 4), with the control delayed by
+    ``inst.delay``.
+    """
+    model = inst.model
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    n = len(X)
+    t = sample_times(n_samples, dt)
+    integrals, Y, U = _allocate(n, n_samples, store)
+    maxima = _allocate_maxima(n)
+    stable = finite_rows(X)
+    x0, u0, y0 = model.start(r, d)
+    continuous = model.rate is not None
+    kernel = nonlinear_kernel(model.output, model.rate if continuous else model.update, continuous)
+    scheduled, geometry, Tp, Ti = schedule_arrays(schedule)
+    kernel(model.grid_data(t, dt), np.array(x0, dtype=float), float(u0), float(y0), controller_rows(X), stable, scheduled,
+           geometry, Tp, Ti, r, d, n_samples, dt, delay_in_samples(inst.delay, dt), float(inst.u_limit),
+           1.0 + float(model.growth_tolerance), store, Y, U, integrals, maxima)  # fmt: skip
+    return _result(t, integrals, stable, Y, U, r, d, store, maxima)
+
+
+@functools.cache
+def nonlinear_kernel(output, step, continuous: bool):
+    """The engine's loop compiled around one plant's ``output`` and ``update`` (or ``rate``), cached per plant.
+
+    A generated kernel per plant, not the plant's functions passed as
+    arguments: numba inlines them into the loop (they are compiled with
+    ``inline="always"`` by :func:`bench.dynamics.jit`), as fast as a loop
+    written by hand for the plant (passed as arguments, they cost twice as
+    much), and the plant functions' stable identity lets numba's on-disk cache
+    serve the kernel to every process.
+    """
+    if continuous:
+
+        @njit(cache=True)
+        def rk4_kernel(data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth,
+                       store, Y, U, out, top):  # fmt: skip
+            _nonlinear_loop(output, step, _advance_by_rk4, True, data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti,
+                            r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out, top)  # fmt: skip
+
+        return rk4_kernel
+
+    @njit(cache=True)
+    def map_kernel(data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth,
+                   store, Y, U, out, top):  # fmt: skip
+        _nonlinear_loop(output, step, _advance_by_map, False, data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti,
+                        r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out, top)  # fmt: skip
+
+    return map_kernel
+
+
+@njit(cache=True, inline="always")
+def _advance_by_map(update, x, i, u, d, k, data, x_next, k1, k2, k3, k4, stage, dt):
+    """The next state of candidate i by the plant's own map over one sample."""
+    update(x, i, u, d, k, data, x_next)
+
+
+@njit(cache=True, inline="always")
+def _advance_by_rk4(rate, x, i, u, d, k, data, x_next, k1, k2, k3, k4, stage, dt):
+    """The next state of candidate i by the classic Runge-Kutta 4 rule on the plant's rate, ``u``, ``d`` and sample k held."""
+    m = x.shape[0]
+    rate(x, i, u, d, k, data, k1)
+    for a in range(m):
+        stage[a, i] = x[a, i] + 0.5 * dt * k1[a, i]
+    rate(stage, i, u, d, k, data, k2)
+    for a in range(m):
+        stage[a, i] = x[a, i] + 0.5 * dt * k2[a, i]
+    rate(stage, i, u, d, k, data, k3)
+    for a in range(m):
+        stage[a, i] = x[a, i] + dt * k3[a, i]
+    rate(stage, i, u, d, k, data, k4)
+    for a in range(m):
+        x_next[a, i] = x[a, i] + dt / 6.0 * (k1[a, i] + 2.0 * k2[a, i] + 2.0 * k3[a, i] + k4[a, i])
+
+
+@njit(cache=True, inline="always")
+def _nonlinear_loop(output, step, advance, stages, data, x0, u0, y0, P, stable, scheduled, geometry, Tp, Ti,
+                    r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out, top):  # fmt: skip
+    idx = np.flatnonzero(stable)
+    for start in range(0, len(idx), BLOCK):
+        rows = idx[start : start + BLOCK]
+        # a literal flag lets the compiler drop the schedule lookup of a fixed PI (2x faster)
+        if scheduled:
+            _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, True, geometry, Tp, Ti,
+                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out, top)  # fmt: skip
+        else:
+            _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, False, geometry, Tp, Ti,
+                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out, top)  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, scheduled, geometry, Tp, Ti,
+                     r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out, top):  # fmt: skip
+    """The closed loops of candidates ``rows``, samples outer and candidates inner.
+
+    The loops are independent, so the processor overlaps their serial chains;
+    each candidate's arithmetic is that of a one-candidate run. A diverged loop
+    stops being updated. The outputs are taken relative to ``y0`` and the
+    integral starts at ``u0`` (the load scenario's equilibrium, or zero).
+    """
+    n = len(rows)
+    m = len(x0)
+    amplitude = max(abs(r), abs(d), 1e-12)
+    window = max(n_samples // 10, 1)
+    x = np.empty((m, n))
+    for i in range(n):
+        for a in range(m):
+            x[a, i] = x0[a]
+    xn = np.empty((m, n))
+    width = n if stages else 0  # the Runge-Kutta stages
+    k1 = np.empty((m, width))
+    k2 = np.empty((m, width))
+    k3 = np.empty((m, width))
+    k4 = np.empty((m, width))
+    stage = np.empty((m, width))
+    ring = nd + 1  # the controls u[k - nd] .. u[k]; before t = 0 the loop held u0
+    buf = np.full((ring, n if nd > 0 else 0), u0)
+    head = 0
+    integ = np.full(n, u0)
+    e_prev = np.zeros(n)
+    acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
+    ext = running_maxima(n)
+    late_max = np.zeros(n)
+    last_max = np.zeros(n)
+    alive = np.ones(n, dtype=np.bool_)
+    for k in range(n_samples):
+        w = trapezoid_weight(k, n_samples, dt)
+        tk = k * dt
+        tail = head + 1 if head + 1 < ring else 0
+        d_in = d if k >= nd else 0.0  # the disturbance steps at t = 0 and passes the delay like u
+        for i in range(n):
+            if not alive[i]:
+                continue
+            y, y_meas = output(x, i, k, data)
+            y = y - y0
+            if not (abs(y) < DIVERGENCE * amplitude):
+                alive[i] = False
+                continue
+            e = r - y
+            ae = accumulate(acc, i, w, tk, e)
+            # written out, not a helper: an inline helper for these four lines doubled the kernel's cost
+            if k >= n_samples - window:
+                last_max[i] = max(last_max[i], ae)
+            elif k >= n_samples - 2 * window:
+                late_max[i] = max(late_max[i], ae)
+            e_meas = r - (y_meas - y0)
+            row = rows[i]
+            u, integ[i] = pi_step(e_meas, e_prev[i] if k > 0 else e_meas, integ[i], P[row, 0], P[row, 1], P[row, 2],
+                                  P[row, 3], scheduled, geometry, Tp, Ti, dt, u_limit)  # fmt: skip
+            track(ext, i, u, y)
+            if store:
+                Y[row, k] = y
+                U[row, k] = u
+            u_in = u
+            if nd > 0:
+                buf[head, i] = u
+                u_in = buf[tail, i]
+            advance(step, x, i, u_in, d_in, k, data, xn, k1, k2, k3, k4, stage, dt)
+            e_prev[i] = e_meas
+        x, xn = xn, x
+        head = tail
+    for i in range(n):
+        if not alive[i] or still_growing(late_max[i] * growth, last_max[i], amplitude):
             stable[rows[i]] = False
             continue
         for q in range(4):

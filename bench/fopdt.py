@@ -28,9 +28,10 @@ centroid, which is accurate, so ``1/(s+1)^8`` reduces as eight real poles at -1.
 Examples
 --------
 >>> from bench.lti import controllable_form
->>> from bench.contracts import PlantInstance
+>>> from bench.contracts import LTIInstance
 >>> A, B, C = controllable_form(np.array([1.0]), np.poly(-np.ones(4)))
->>> inst = PlantInstance("1/(s+1)^4", A, B, C, 20.0, 0.01, (np.zeros(2), np.ones(2)), (1.0, 1.0), 1.0)
+>>> inst = LTIInstance(spec="1/(s+1)^4", A=A, B=B, C=C, horizon=20.0, dt=0.01, bounds=(np.zeros(2), np.ones(2)),
+...                    hand_gains=(1.0, 1.0), time_scale=1.0)
 >>> m = reduce_to_fopdt(inst)
 >>> m.method, round(m.gain, 6), round(m.lag, 3), round(m.delay, 3)
 ('half-rule', 1.0, 1.5, 2.5)
@@ -42,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.contracts import PlantInstance
+from bench.contracts import LTIInstance, PlantInstance
 from bench.errors import NotApplicable
 from bench.metrics import crossing_time
 
@@ -102,7 +103,7 @@ def reduce_for_rules(inst: PlantInstance) -> FOPDT | IPDT:
     """The IPDT model of a plant with one pole at the origin, else its FOPDT model (NotApplicable outside both)."""
     import control
 
-    if inst.is_lti and np.sum(at_origin(np.asarray(control.poles(inst.ss)))) == 1:
+    if isinstance(inst, LTIInstance) and np.sum(at_origin(np.asarray(control.poles(inst.ss)))) == 1:
         return reduce_to_ipdt(inst)
     return reduce_to_fopdt(inst)
 
@@ -112,7 +113,7 @@ def at_origin(poles: np.ndarray) -> np.ndarray:
     return np.abs(poles) < 1e-12 * max(1.0, np.abs(poles).max(initial=0.0))
 
 
-def reduce_to_ipdt(inst: PlantInstance) -> IPDT:
+def reduce_to_ipdt(inst: LTIInstance) -> IPDT:
     """The IPDT model ``Kv e^{-Ls}/s`` of a plant with one integrator and otherwise stable poles."""
     import control
 
@@ -138,7 +139,7 @@ def reduce_to_ipdt(inst: PlantInstance) -> IPDT:
     return IPDT(velocity_gain, inst.delay + residence, "ramp-asymptote")
 
 
-def tf_coefficients(inst: PlantInstance) -> tuple[np.ndarray, np.ndarray]:
+def tf_coefficients(inst: LTIInstance) -> tuple[np.ndarray, np.ndarray]:
     """Numerator and denominator coefficients of the delay-free SISO plant (highest power first)."""
     import control
 
@@ -150,7 +151,7 @@ def reduce_to_fopdt(inst: PlantInstance) -> FOPDT:
     """The FOPDT model of ``inst``; NotApplicable for a nonlinear, unstable, integrating or sign-reversing plant."""
     import control
 
-    if not inst.is_lti:
+    if not isinstance(inst, LTIInstance):
         raise NotApplicable(f"{inst.spec} is nonlinear: no LTI model to reduce to first order plus delay")
     poles = np.asarray(control.poles(inst.ss))
     if np.any(at_origin(poles)):
@@ -262,7 +263,7 @@ def half_rule_second_order(gain: float, lags, inverse_times, delay: float) -> SO
     return SOPDT(float(gain), float(tau[0]), float(tau[1] + tau[2] / 2.0), float(dead), "half-rule")
 
 
-def reduce_to_sopdt(inst: PlantInstance) -> SOPDT:
+def reduce_to_sopdt(inst: LTIInstance) -> SOPDT:
     """The second-order model ``K e^{-Ls}/((T1 s + 1)(T2 s + 1))`` of ``inst`` for the SIMC PID rule.
 
     The half rule when every pole and zero is real (leads cancelled as for the
@@ -280,7 +281,7 @@ def reduce_to_sopdt(inst: PlantInstance) -> SOPDT:
                                 rule=half_rule_second_order)  # fmt: skip
 
 
-def step_fit(inst: PlantInstance, gain: float, poles: np.ndarray) -> FOPDT:
+def step_fit(inst: LTIInstance, gain: float, poles: np.ndarray) -> FOPDT:
     """Smith's two-point fit (28.3 % and 63.2 %) of the delay-free step response, plus the input delay."""
     import control
 
@@ -291,7 +292,7 @@ def step_fit(inst: PlantInstance, gain: float, poles: np.ndarray) -> FOPDT:
     return FOPDT(gain, float(lag), float(inst.delay + max(0.0, t63 - lag)), "step-fit")
 
 
-def has_ultimate_gain(inst: PlantInstance) -> bool:
+def has_ultimate_gain(inst: LTIInstance) -> bool:
     """True when the loop transfer function's phase reaches -180 degrees (a finite ultimate gain exists)."""
     import control
 

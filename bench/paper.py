@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from bench import figures
+from bench.contracts import LTIInstance
 from bench.controllers import CONTROLLER_PARAMS
 from bench.summary import fmt
 
@@ -70,7 +71,7 @@ def box_optimum_facts(plant: str, objective: str, n: int = 15) -> dict | None:
     from bench.registry import make_plant
 
     inst = make_plant(plant).instance()
-    if not inst.is_lti:
+    if not isinstance(inst, LTIInstance):
         return None
     lo, hi = inst.bounds
     column = OBJECTIVES[objective]

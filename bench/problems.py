@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.constraints import METRICS, Constraint, check_applicable, constraint_set, frequency_model, frequency_values, linear_pi, time_values
-from bench.contracts import Controller, GainSchedule, PlantInstance, TuneResult
+from bench.contracts import Controller, GainSchedule, LTIInstance, PlantInstance, TuneResult
 from bench.controllers import CONTROLLER_PARAMS, family
 from bench.engine import INTEGRALS, SCENARIOS, simulate
 from bench.errors import BudgetExceeded, UsageError
@@ -333,7 +333,7 @@ class Problem:
         frequency = [n for n in names if METRICS[n].domain == "frequency"]
         if frequency:
             # the simulation's stability verdict is the frequency analysis' own on the exact and delay paths
-            same_loop = self._controller == "pi" and inst.is_lti and math.isinf(inst.u_limit)
+            same_loop = self._controller == "pi" and isinstance(inst, LTIInstance) and math.isinf(inst.u_limit)
             # margins only where the loop is stable: an unstable candidate is infeasible whatever they are
             found.update(frequency_values(model, linear_pi(X, self._controller, self._schedule), frequency,
                                           stable=sim.stable if same_loop else None, rows=sim.stable))  # fmt: skip
@@ -391,7 +391,7 @@ def frozen_array(a) -> np.ndarray:
 def read_only(instance: PlantInstance) -> PlantInstance:
     """A copy of ``instance`` whose arrays (and those of its nonlinear model) cannot be written to."""
     view = copy.deepcopy(instance)
-    for obj in (view, view.nonlinear):
+    for obj in (view, getattr(view, "model", None)):
         for name, value in list(vars(obj).items()) if obj is not None and hasattr(obj, "__dict__") else ():
             if isinstance(value, np.ndarray):
                 object.__setattr__(obj, name, frozen_array(value))
@@ -402,11 +402,12 @@ def read_only(instance: PlantInstance) -> PlantInstance:
 
 def writable(instance: PlantInstance) -> PlantInstance:
     """``instance`` itself, or a writable copy if its arrays are read-only (the engine's kernels take writable arrays)."""
-    arrays = [v for v in (instance.A, instance.B, instance.C) if isinstance(v, np.ndarray)]
-    if all(a.flags.writeable for a in arrays) and (instance.nonlinear is None or not _has_frozen(instance.nonlinear)):
+    model = getattr(instance, "model", None)
+    arrays = [v for v in (getattr(instance, name, None) for name in "ABC") if isinstance(v, np.ndarray)]
+    if all(a.flags.writeable for a in arrays) and (model is None or not _has_frozen(model)):
         return instance
     view = copy.deepcopy(instance)
-    for obj in (view, view.nonlinear):
+    for obj in (view, getattr(view, "model", None)):
         for name, value in list(vars(obj).items()) if obj is not None and hasattr(obj, "__dict__") else ():
             if isinstance(value, np.ndarray) and not value.flags.writeable:
                 object.__setattr__(obj, name, value.copy())

@@ -32,10 +32,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import inspect
 import json
 import math
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 from bench import atomic, provenance
-from bench.contracts import PlantInstance
+from bench.contracts import LTIInstance, NonlinearInstance, PlantInstance
 from bench.engine import simulate
 from bench.errors import OutputError
 from bench.problems import OBJECTIVES
@@ -154,11 +154,13 @@ def instance_key(inst: PlantInstance, objective: str, scenario: str) -> str | No
     """
     parts = {"procedure": PROCEDURE_VERSION, "objective": objective, "scenario": scenario, "horizon": inst.horizon,
              "dt": inst.dt, "delay": inst.delay, "u_limit": inst.u_limit, "bounds": list(inst.bounds),
-             "A": inst.A, "B": inst.B, "C": inst.C, "code": code_digest(inst)}  # fmt: skip
-    if inst.nonlinear is not None:
-        if not dataclasses.is_dataclass(inst.nonlinear):
+             "code": code_digest(inst)}  # fmt: skip
+    if isinstance(inst, LTIInstance):
+        parts |= {"A": inst.A, "B": inst.B, "C": inst.C}
+    elif isinstance(inst, NonlinearInstance):
+        if not dataclasses.is_dataclass(inst.model):
             return None
-        parts["nonlinear"] = inst.nonlinear
+        parts["nonlinear"] = inst.model
     h = hashlib.sha256()
     _feed(h, parts)
     return h.hexdigest()[:32]
@@ -183,6 +185,8 @@ def _feed(h, value) -> None:
         for k in sorted(value):
             _feed(h, k)
             _feed(h, value[k])
+    elif callable(value) and hasattr(value, "py_func"):  # a plant's compiled function: its source is in code_digest
+        h.update(f"fn:{value.py_func.__module__}.{value.py_func.__qualname__};".encode())
     elif dataclasses.is_dataclass(value):
         h.update(f"c:{type(value).__module__}.{type(value).__qualname__};".encode())
         _feed(h, {f.name: getattr(value, f.name) for f in dataclasses.fields(value) if not f.name.startswith("_")})
@@ -191,12 +195,14 @@ def _feed(h, value) -> None:
 
 
 def code_digest(inst: PlantInstance) -> str:
-    """Digest of the engine's source and, for a nonlinear plant, its model's module source."""
+    """Digest of the engine's source and, for a nonlinear plant, the source of its model's and its functions' modules."""
     import bench.engine
 
     files = [bench.engine.__file__]
-    if inst.nonlinear is not None:
-        files.append(inspect.getfile(type(inst.nonlinear)))
+    if isinstance(inst, NonlinearInstance):
+        functions = (getattr(inst.model, name, None) for name in ("output", "update", "rate"))
+        modules = {type(inst.model).__module__, *(getattr(f, "py_func", f).__module__ for f in functions if f is not None)}
+        files += sorted(f for f in (getattr(sys.modules.get(m), "__file__", None) for m in modules) if f)
     return hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
 
 

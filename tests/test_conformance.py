@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import bench
-from bench import Plant, PlantInstance, Range, Tuner, check_plant, check_tuner, parametrize_with_checks, plant_checks, registry
+from bench import LTIInstance, Plant, Range, Tuner, check_plant, check_tuner, parametrize_with_checks, plant_checks, registry
 from bench.conformance import (check_gains_finite_and_in_box, check_init_only_stores_params, check_no_global_side_effects,
                                check_plant_defaults, check_plant_instance_valid, check_plant_nominal_simulates,
                                check_plant_perturbed_reproducible, check_plant_spec_round_trip, check_respects_budget,
@@ -191,9 +191,9 @@ class _Lag(Plant):
     def instance(self, rng=None, *, delay=None, dt=0.01, time_scale=None, hand_gains=(0.5, 0.3)):
         K, T = self.draw(rng)
         A, B, C = controllable_form(np.array([K]), np.array([T, 1.0]))
-        return PlantInstance(spec=self.spec, A=A, B=B, C=C, horizon=20.0, dt=dt, bounds=(np.zeros(2), np.array([5.0, 2.0])),
-                             hand_gains=hand_gains, time_scale=T if time_scale is None else time_scale,
-                             delay=self.L if delay is None else delay)  # fmt: skip
+        return LTIInstance(spec=self.spec, A=A, B=B, C=C, horizon=20.0, dt=dt, bounds=(np.zeros(2), np.array([5.0, 2.0])),
+                           hand_gains=hand_gains, time_scale=T if time_scale is None else time_scale,
+                           delay=self.L if delay is None else delay)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -253,6 +253,22 @@ class NoTimeScale(_Lag):
         return super().instance(rng, time_scale=0.0)
 
 
+@dataclass(frozen=True, eq=False, kw_only=True)
+class UncheckedInstance(LTIInstance):
+    """An instance type that skips the data checks."""
+
+    def __post_init__(self):
+        pass
+
+
+class SkipsTheChecks(_Lag):
+    """Builds its instances with a type that does not check their data."""
+
+    def instance(self, rng=None):
+        inst = super().instance(rng)
+        return UncheckedInstance(**{f.name: getattr(inst, f.name) for f in dataclasses.fields(inst)})
+
+
 @pytest.mark.parametrize("faulty, check", [
     (DefaultOutOfRange, check_plant_defaults),
     (LosesItsSpec, check_plant_spec_round_trip),
@@ -262,6 +278,7 @@ class NoTimeScale(_Lag):
     (NegativeDelay, check_plant_instance_valid),
     (DelayOffTheGrid, check_plant_instance_valid),
     (NoTimeScale, check_plant_instance_valid),
+    (SkipsTheChecks, check_plant_instance_valid),
 ], ids=lambda value: getattr(value, "__name__", None))  # fmt: skip
 def test_a_plant_check_fails_for_a_plant_that_breaks_its_rule(faulty, check):
     check(_Lag)  # the well-behaved version passes

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bench.constraints import Constraint, constraint_set, frequency_model, linear_pi, parse_constraint, time_values
-from bench.contracts import PlantInstance
+from bench.contracts import NonlinearInstance
 from bench.engine import Simulation, simulate
 from bench.errors import UsageError
 from bench.metrics import metrics_table
@@ -74,9 +74,9 @@ class NoLinearisation:
         raise AssertionError
 
 
-def nonlinear_instance(model) -> PlantInstance:
-    return PlantInstance(spec="opaque", A=None, B=None, C=None, horizon=1.0, dt=0.01, bounds=(np.zeros(2), np.ones(2)),
-                         hand_gains=(0.5, 0.5), time_scale=1.0, nonlinear=model)  # fmt: skip
+def nonlinear_instance(model) -> NonlinearInstance:
+    return NonlinearInstance(spec="opaque", horizon=1.0, dt=0.01, bounds=(np.zeros(2), np.ones(2)),
+                             hand_gains=(0.5, 0.5), time_scale=1.0, model=model)  # fmt: skip
 
 
 def test_frequency_constraint_on_a_plant_without_lti_model_is_refused():
@@ -93,7 +93,7 @@ def test_step_constraints_need_the_servo_scenario():
 def test_grinding_frequency_model_is_its_contact_mode_from_command_to_measured_force():
     inst = make_plant("grinding").instance()
     model = frequency_model(inst)
-    nl = inst.nonlinear
+    nl = inst.model
     np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(model.A)), np.sort_complex(np.linalg.eigvals(nl.A_contact)))
     # static gain from u to the measured force equals the contact force's (the sensor filter has unit DC gain)
     dc_measured = float((-model.C @ np.linalg.solve(model.A, model.B))[0, 0])

@@ -13,7 +13,7 @@ import pytest
 
 from bench import engine
 from bench.cli import main
-from bench.contracts import PlantInstance
+from bench.contracts import NonlinearInstance
 from bench.errors import NotApplicable
 from bench.fopdt import IPDT, cancel_lead, has_ultimate_gain, reduce_for_rules, reduce_to_fopdt, reduce_to_ipdt, reduce_to_sopdt
 from bench.problems import Problem
@@ -153,7 +153,8 @@ def test_integrating_rules_refuse_plants_outside_their_premise(num, den, words):
 
 
 def test_reduction_refuses_a_nonlinear_plant():
-    inst = PlantInstance("nl", None, None, None, 1.0, 0.01, (np.zeros(2), np.ones(2)), (1.0, 1.0), 1.0, nonlinear=object())
+    inst = make_plant("grinding").instance()
+    assert isinstance(inst, NonlinearInstance)
     with pytest.raises(NotApplicable, match="nonlinear"):
         reduce_to_fopdt(inst)
 

@@ -25,10 +25,8 @@ model, from the current command to the measured force). A gain-scheduled PI is
 judged by its linearisation at the settled point ``e = ec = 0``: the base gains
 times the tables' multipliers there, divided by 3.
 
-The time metrics come from the running maxima of the simulation
-(``Simulation.peak_u``, ``y_max``, ``y_min``) when the engine path gives them;
-where it does not (missing or NaN), from the stored trajectory of the same
-candidates.
+The time metrics come from the running maxima every engine path keeps
+(``Simulation.peak_u``, ``y_max``, ``y_min``): no trajectory is stored.
 
 The normalised violation of ``g <= b`` is ``max(0, (g - b)/|b|)``, of ``g >= b``
 ``max(0, (b - g)/|b|)``; a value that cannot be computed (NaN) violates by
@@ -260,25 +258,12 @@ def frequency_values(model: PlantInstance, P: np.ndarray, names: Iterable[str], 
     return out
 
 
-def time_values(sim, names: Iterable[str], stored=None) -> dict[str, np.ndarray]:
-    """The time metrics ``names`` of a simulation, from its running maxima or, where they are missing, ``stored()``.
-
-    ``stored(rows)`` simulates those rows again keeping the trajectories. Unstable
-    candidates get ``inf``.
-    """
+def time_values(sim, names: Iterable[str]) -> dict[str, np.ndarray]:
+    """The time metrics ``names`` of a simulation, from its running maxima; unstable candidates get ``inf``."""
     names = list(names)
-    n = len(sim.stable)
-    maxima = {k: np.asarray(getattr(sim, k), dtype=float).copy() if getattr(sim, k, None) is not None else np.full(n, np.nan)
-              for k in ("peak_u", "y_max", "y_min")}  # fmt: skip
-    missing = sim.stable & np.any(np.isnan(np.stack(list(maxima.values()))), axis=0)
-    if missing.any():
-        if stored is None:
-            raise ValueError("the simulation has no running maxima and no way to store the trajectories")
-        rows = np.flatnonzero(missing)
-        again = stored(rows)
-        maxima["peak_u"][rows] = np.abs(again.u).max(axis=1)
-        maxima["y_max"][rows] = again.y.max(axis=1)
-        maxima["y_min"][rows] = again.y.min(axis=1)
+    if any(getattr(sim, k, None) is None for k in ("peak_u", "y_max", "y_min")):
+        raise ValueError("the simulation has no running maxima")
+    maxima = {k: np.asarray(getattr(sim, k), dtype=float) for k in ("peak_u", "y_max", "y_min")}
     r = sim.r
     out = {}
     for name in names:

@@ -339,10 +339,7 @@ class Problem:
                                           stable=sim.stable if same_loop else None, rows=sim.stable))  # fmt: skip
         timed = [n for n in names if METRICS[n].domain == "time"]
         if timed:
-            def stored(rows):
-                return simulate(inst, X[rows], controller=self._controller, schedule=self._schedule, scenario=self._scenario, store=True)
-
-            found.update(time_values(sim, timed, stored))
+            found.update(time_values(sim, timed))
         return np.column_stack([found[n] for n in names])
 
     def _last_best(self) -> float:

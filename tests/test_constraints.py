@@ -69,9 +69,12 @@ def test_normalised_violation_of_upper_and_lower_bounds():
 # --------------------------------------------------------------------------- where they apply
 
 
-class NoLinearisation:
-    def simulate(self, *args, **kwargs):  # pragma: no cover - never simulated here
-        raise AssertionError
+def no_linearisation():
+    """A nonlinear plant (a lag written as dynamics) that offers no linearisation."""
+    from bench.dynamics import Dynamics
+    from tests.dynamics_plants import lag_output, lag_rate
+
+    return Dynamics(output=lag_output, rate=lag_rate, x0=np.zeros(2))
 
 
 def nonlinear_instance(model) -> NonlinearInstance:
@@ -81,8 +84,8 @@ def nonlinear_instance(model) -> NonlinearInstance:
 
 def test_frequency_constraint_on_a_plant_without_lti_model_is_refused():
     with pytest.raises(UsageError, match="no LTI model and no linearisation"):
-        Problem(nonlinear_instance(NoLinearisation()), constraints=["Ms<=1.4"])
-    Problem(nonlinear_instance(NoLinearisation()), constraints=["peak_u<=3"])  # a time constraint is fine
+        Problem(nonlinear_instance(no_linearisation()), constraints=["Ms<=1.4"])
+    Problem(nonlinear_instance(no_linearisation()), constraints=["peak_u<=3"])  # a time constraint is fine
 
 
 def test_step_constraints_need_the_servo_scenario():
@@ -130,10 +133,10 @@ def test_ms_constraint_value_matches_a_direct_frequency_response():
         assert value == pytest.approx(dense_ms(inst, kp, ki), rel=1e-3)
 
 
-def test_time_values_use_running_maxima_when_the_simulation_has_them():
+def test_time_values_are_the_running_maxima_in_percent_of_the_step():
     sim = Simulation(t=np.zeros(3), integrals=np.zeros((3, 4)), stable=np.array([True, True, False]), y=None, u=None, r=1.0, d=0.0)
     sim.peak_u, sim.y_max, sim.y_min = np.array([3.0, 1.5, np.nan]), np.array([1.25, 0.9, np.nan]), np.array([-0.1, 0.0, np.nan])
-    out = time_values(sim, ["peak_u", "overshoot_pct", "undershoot_pct"], stored=None)  # no fallback needed
+    out = time_values(sim, ["peak_u", "overshoot_pct", "undershoot_pct"])
     np.testing.assert_allclose(out["peak_u"], [3.0, 1.5, np.inf])
     np.testing.assert_allclose(out["overshoot_pct"], [25.0, 0.0, np.inf])
     np.testing.assert_allclose(out["undershoot_pct"], [10.0, 0.0, np.inf])
@@ -152,10 +155,9 @@ def test_time_values_are_those_of_the_stored_trajectories(u_limit):
     np.testing.assert_allclose(values[:, 2], 100 * np.maximum(0, -sim.y.min(axis=1)))
 
 
-def test_a_plant_kernel_without_running_maxima_falls_back_to_its_stored_trajectories():
+def test_time_constraints_of_a_nonlinear_plant_are_its_stored_trajectories_metrics():
     inst = make_plant("grinding").instance()
     X = np.array([[0.1, 14.0], [0.05, 6.0]])
-    assert np.isnan(simulate(inst, X).peak_u).all()  # the grinding kernel keeps no maxima
     values = Problem(inst, constraints=["peak_u<=3", "overshoot_pct<=10"], budget=2).evaluate_full(X).values
     stored = metrics_table(simulate(inst, X, store=True))
     np.testing.assert_allclose(values, np.column_stack([stored["peak_u"], stored["overshoot_pct"]]))

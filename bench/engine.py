@@ -167,16 +167,7 @@ def simulate(
     """
     horizon = inst.horizon if horizon is None else float(horizon)
     dt = inst.dt if dt is None else float(dt)
-    if scenario not in SCENARIOS:
-        raise ValueError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
-    names = CONTROLLER_PARAMS.get(controller)
-    if names is None:
-        raise ValueError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
-    X = np.atleast_2d(np.asarray(X, dtype=float))
-    if X.ndim != 2 or X.shape[1] != len(names):
-        raise ValueError(f"a {controller} controller takes rows of {len(names)} values {names}, got shape {X.shape}")
-    if not (dt > 0 and horizon > dt and math.isfinite(horizon)):
-        raise ValueError(f"need 0 < dt < horizon, got dt={dt}, horizon={horizon}")
+    X = checked_call(X, controller=controller, horizon=horizon, dt=dt, scenario=scenario)
     r, d = SCENARIOS[scenario]
     # the time grid, the nonlinear models' input sequences and, when stored, y and u of every candidate
     check_memory("a simulation grid", horizon / dt + 1.0, "samples", 8.0 * (3 + (2 * len(X) if store else 0)),
@@ -193,6 +184,190 @@ def simulate(
             return simulate_exact(inst, X, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
         return simulate_delay(inst, X, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
     return simulate_sampled(inst, X, schedule=schedule, n_samples=n_samples, dt=dt, r=r, d=d, store=store)
+
+
+@dataclass
+class InstanceSimulations:
+    """The responses of n candidates on K plant instances (:func:`simulate_instances`).
+
+    Every array has the instance first: ``integrals`` (K, n, 4); ``stable``,
+    ``representable`` (False where the exact path cannot represent the loop),
+    ``peak_u``, ``y_max`` and ``y_min`` (K, n), each row equal to the same field
+    of ``simulate(insts[k], X)``.
+    """
+
+    integrals: np.ndarray
+    stable: np.ndarray
+    representable: np.ndarray
+    peak_u: np.ndarray
+    y_max: np.ndarray
+    y_min: np.ndarray
+    r: float
+    d: float
+
+    @classmethod
+    def stacked(cls, sims: list[Simulation]) -> InstanceSimulations:
+        """The K simulations of one candidate batch, stacked."""
+        representable = [np.ones(len(s.stable), dtype=bool) if s.representable is None else s.representable for s in sims]
+        fields = {name: np.stack([getattr(s, name) for s in sims]) for name in ("integrals", "stable", *MAXIMA)}
+        return cls(representable=np.stack(representable), r=sims[0].r, d=sims[0].d, **fields)
+
+
+def simulate_instances(
+    insts: list[PlantInstance],
+    X: np.ndarray,
+    *,
+    controller: str = "pi",
+    schedule: GainSchedule | None = None,
+    horizon: float | None = None,
+    dt: float | None = None,
+    scenario: str = "servo",
+) -> InstanceSimulations:
+    """Unit-step responses of ``len(X)`` candidates on each of K plant instances, in one call (robust costs).
+
+    The instances are K perturbed draws of one plant (common random numbers: the
+    same K for every candidate). Row k of every result is bit for bit
+    ``simulate(insts[k], X, ...)`` with the same arguments (``horizon`` and
+    ``dt`` default to each instance's own). A fixed PI on the exact path (no
+    delay, no limit) or on the delay path runs every instance in one numba call
+    when the instances share the path, the grid and their state size; on the
+    exact path the (instance, candidate) pairs fill the vectorised blocks
+    together, so a few candidates on many instances cost less than separate
+    calls. Any other combination runs :func:`simulate` per instance. No
+    trajectory is stored.
+
+    Examples
+    --------
+    >>> from bench.registry import make_plant
+    >>> plant = make_plant("ah-lag:n=4")
+    >>> insts = [plant.instance(np.random.default_rng(seed)) for seed in range(3)]
+    >>> sims = simulate_instances(insts, [[0.5, 0.2], [0.8, 0.3]])
+    >>> sims.integrals.shape, sims.peak_u.shape
+    ((3, 2, 4), (3, 2))
+    """
+    insts = list(insts)
+    if not insts:
+        raise ValueError("simulate_instances needs at least one plant instance")
+    kw = {"controller": controller, "schedule": schedule, "horizon": horizon, "dt": dt, "scenario": scenario}
+    grids = {(inst.horizon if horizon is None else float(horizon), inst.dt if dt is None else float(dt)) for inst in insts}
+    paths = {_fixed_pi_path(inst, controller) for inst in insts}
+    if len(grids) > 1 or len(paths) > 1 or None in paths or len({inst.A.shape[0] for inst in insts}) > 1:
+        return InstanceSimulations.stacked([simulate(inst, X, **kw) for inst in insts])
+    (span, step), = grids
+    X = checked_call(X, controller=controller, horizon=span, dt=step, scenario=scenario)
+    n_samples = int(round(span / step)) + 1
+    r, d = SCENARIOS[scenario]
+    simulate_batch = _exact_instances if paths == {"exact"} else _delay_instances
+    return InstanceSimulations.stacked(simulate_batch(insts, X, n_samples, step, r, d))
+
+
+def checked_call(X, *, controller: str, horizon: float, dt: float, scenario: str) -> np.ndarray:
+    """The candidates as a float array (n, d) after the checks of a simulation's arguments (ValueError)."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
+    names = CONTROLLER_PARAMS.get(controller)
+    if names is None:
+        raise ValueError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    if X.ndim != 2 or X.shape[1] != len(names):
+        raise ValueError(f"a {controller} controller takes rows of {len(names)} values {names}, got shape {X.shape}")
+    if not (dt > 0 and horizon > dt and math.isfinite(horizon)):
+        raise ValueError(f"need 0 < dt < horizon, got dt={dt}, horizon={horizon}")
+    return X
+
+
+def _fixed_pi_path(inst: PlantInstance, controller: str) -> str | None:
+    """``"exact"`` or ``"delay"``: the kernel of a fixed PI on ``inst``; None for any other."""
+    if not inst.is_lti or controller != "pi" or not math.isinf(inst.u_limit):
+        return None
+    return "exact" if inst.delay == 0 else "delay"
+
+
+def _exact_instances(insts, X, n_samples, dt, r, d) -> list[Simulation]:
+    """:func:`simulate_exact` of every instance, the kernels in one numba call."""
+    K, n = len(insts), len(X)
+    inputs = [exact_inputs(inst, X, dt) for inst in insts]
+    A, b, c, polys, X_in = (np.ascontiguousarray(np.stack([row[q] for row in inputs])) for q in range(5))
+    integrals, maxima, stable = np.full((K, n, 4), np.inf), _allocate_maxima(K * n).reshape(K, n, 3), np.empty((K, n), dtype=np.bool_)
+    _exact_instances_kernel(A, b, c, polys, X_in, r, d, n_samples, dt, integrals, maxima, stable)
+    t, unused = sample_times(n_samples, dt), np.full((1, 1), np.nan)
+    return [_exact_result(t, integrals[k], stable[k], unused, unused, r, d, False, maxima[k], inputs[k][5]) for k in range(K)]
+
+
+@njit(cache=True)
+def _exact_instances_kernel(A, b, c, polys, X, r, d, n_samples, dt, integrals, maxima, stable):
+    """:func:`_exact_kernel` of K instances (``A[k]``, ... ``X[k]``) with every stable (instance, candidate)
+    pair a column of one batch: a few candidates on many instances still fill the vectorised blocks.
+
+    A column carries its instance's output row ``c``; its arithmetic is that of the
+    same candidate in a call on its instance alone, so the results are the same bits.
+    """
+    K, n = X.shape[0], X.shape[1]
+    s = b.shape[1] + 1
+    coeffs = np.empty(polys.shape[2])
+    for k in range(K):
+        for i in range(n):
+            stable[k, i] = (math.isfinite(X[k, i, 0]) and math.isfinite(X[k, i, 1])
+                            and pi_loop_hurwitz(polys[k], X[k, i, 0], X[k, i, 1], coeffs))  # fmt: skip
+    total = 0
+    for k in range(K):
+        for i in range(n):
+            total += stable[k, i]
+    Ad = np.empty((s, s, total))
+    bd = np.empty((s, total))
+    cc = np.empty((s - 1, total))
+    kp = np.empty(total)
+    ki = np.empty(total)
+    ok = np.empty(total, dtype=np.bool_)
+    owner = np.empty(total, dtype=np.int64)
+    column = np.empty(total, dtype=np.int64)
+    p = 0
+    for k in range(K):
+        idx = np.flatnonzero(stable[k])
+        q = len(idx)
+        kpk, kik = np.empty(q), np.empty(q)
+        for j in range(q):
+            kpk[j], kik[j] = X[k, idx[j], 0], X[k, idx[j], 1]
+        Adk, bdk = np.empty((s, s, q)), np.empty((s, q))
+        okk = exact_discretisation(A[k], b[k], c[k], kpk, kik, r, d, dt, Adk, bdk)
+        for j in range(q):
+            Ad[:, :, p + j] = Adk[:, :, j]
+            bd[:, p + j] = bdk[:, j]
+            cc[:, p + j] = c[k]
+            kp[p + j], ki[p + j], ok[p + j], owner[p + j], column[p + j] = kpk[j], kik[j], okk[j], k, idx[j]
+        p += q
+    out = np.empty((total, 4))
+    top = np.empty((total, 3))
+    unused = np.full((1, 1), np.nan)
+    _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, False, unused, unused, out, top)
+    for p in range(total):
+        k, i = owner[p], column[p]
+        if not ok[p]:
+            stable[k, i] = False
+            continue
+        integrals[k, i] = out[p]
+        maxima[k, i] = top[p]
+
+
+def _delay_instances(insts, X, n_samples, dt, r, d) -> list[Simulation]:
+    """:func:`simulate_delay` of every instance, the kernels in one numba call."""
+    K, n = len(insts), len(X)
+    inputs = [delay_inputs(inst, X, dt) for inst in insts]
+    Phi, G0, G1, c = (np.ascontiguousarray(np.stack([row[q] for row in inputs])) for q in range(4))
+    nd = np.array([row[4] for row in inputs], dtype=np.int64)
+    stable = np.ascontiguousarray(np.stack([row[5] for row in inputs]))
+    integrals, maxima = np.full((K, n, 4), np.inf), _allocate_maxima(K * n).reshape(K, n, 3)
+    _delay_instances_kernel(Phi, G0, G1, c, controller_rows(X), stable, r, d, n_samples, dt, nd, integrals, maxima)
+    t, unused = sample_times(n_samples, dt), np.full((1, 1), np.nan)
+    return [_result(t, integrals[k], stable[k], unused, unused, r, d, False, maxima[k]) for k in range(K)]
+
+
+@njit(cache=True)
+def _delay_instances_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, integrals, maxima):
+    unused = np.full((1, 1), np.nan)
+    for k in range(Phi.shape[0]):
+        _delay_kernel(Phi[k], G0[k], G1[k], c[k], P, stable[k], r, d, n_samples, dt, nd[k], False, unused, unused,
+                      integrals[k], maxima[k])  # fmt: skip
 
 
 @functools.lru_cache(maxsize=64)
@@ -423,10 +598,20 @@ def expm_small(M):
 
 def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     """Fixed PI around a delay-free LTI plant, exact at the samples (on the plant's balanced realisation)."""
-    t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(len(X), n_samples, store)
     maxima = _allocate_maxima(len(X))
     stable = np.empty(len(X), dtype=np.bool_)
+    A, b, c, polys, X_in, representable = exact_inputs(inst, X, dt)
+    _exact_kernel(A, b, c, polys, X_in, r, d, n_samples, dt, store, Y, U, integrals, maxima, stable)
+    return _exact_result(sample_times(n_samples, dt), integrals, stable, Y, U, r, d, store, maxima, representable)
+
+
+def exact_inputs(inst, X, dt):
+    """``(A, b, c, polys, X, representable)`` of :func:`_exact_kernel` for one plant instance.
+
+    The balanced realisation, the PI loop's polynomial rows, and the candidates with
+    non-representable rows (see :func:`in_numeric_range`) set to NaN.
+    """
     key = balanced_key(plant_key(inst.A, inst.B, inst.C))
     A, B, C = (np.array(M) for M in from_key(key))
     # non-finite gains are unstable by definition (finite_rows), finite ones beyond the range not representable
@@ -434,8 +619,11 @@ def simulate_exact(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     in_range = representable & finite_rows(X)
     if not in_range.all():
         X = np.where(in_range[:, None], X, np.nan)
-    _exact_kernel(A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), _pi_loop_polynomials(key),
-                  np.ascontiguousarray(X), r, d, n_samples, dt, store, Y, U, integrals, maxima, stable)  # fmt: skip
+    return (A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), _pi_loop_polynomials(key),
+            np.ascontiguousarray(X), representable)  # fmt: skip
+
+
+def _exact_result(t, integrals, stable, Y, U, r, d, store, maxima, representable) -> Simulation:
     lost = stable & ~np.all(np.isfinite(integrals), axis=1)  # overflow in a loop judged stable: no result
     stable[lost], integrals[lost] = False, np.inf
     sim = _result(t, integrals, stable, Y, U, r, d, store, maxima)
@@ -579,30 +767,17 @@ def _exact_kernel(A, b, c, polys, X, r, d, n_samples, dt, store, Y, U, integrals
     Ad = np.empty((s, s, n))
     bd = np.empty((s, n))
     ok = exact_discretisation(A, b, c, kp, ki, r, d, dt, Ad, bd)
+    cc = np.empty((s - 1, n))
+    for j in range(s - 1):
+        cc[j, :] = c[j]
     out = np.empty((n, 4))
     top = np.empty((n, 3))
     Ys = np.empty((n, n_samples)) if store else Y
     Us = np.empty((n, n_samples)) if store else U
-    for start in range(0, n, EXACT_BLOCK):
-        stop = min(start + EXACT_BLOCK, n)
-        Adb, bdb, kpb, kib = Ad[:, :, start:stop], bd[:, start:stop], kp[start:stop], ki[start:stop]
-        outb, topb = out[start:stop], top[start:stop]
-        Yb, Ub = (Ys[start:stop], Us[start:stop]) if store else (Y, U)
-        # Three loop orders with the same arithmetic per candidate: a block wide enough for SIMD
-        # runs one fused body over a flat buffer with three closed-loop states (the paper
-        # plant), else one simple pass per operation (the loop vectoriser gives up on a fused
-        # body touching this many arrays); a narrow one runs a fused body, with a literal state
-        # size so that numba unrolls the small matrix product. Literal flags drop the stores.
-        if store:
-            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, True, Yb, Ub, outb, topb)
-        elif stop - start >= SIMD_WIDTH and s == 3:
-            _exact_flat3(Adb, bdb, c, kpb, kib, r, n_samples, dt, outb, topb)
-        elif stop - start >= SIMD_WIDTH:
-            _exact_passes(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, outb, topb)
-        elif s == 3:
-            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, 3, False, Yb, Ub, outb, topb)
-        else:
-            _exact_fused(Adb, bdb, c, kpb, kib, r, n_samples, dt, s, False, Yb, Ub, outb, topb)
+    if store:  # a literal flag: the loops without stores have no branch
+        _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, True, Ys, Us, out, top)
+    else:
+        _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, False, Ys, Us, out, top)
     for i in range(n):
         if not ok[i]:
             stable[idx[i]] = False
@@ -615,7 +790,33 @@ def _exact_kernel(A, b, c, polys, X, r, d, n_samples, dt, store, Y, U, integrals
 
 
 @njit(cache=True, inline="always")
-def _exact_passes(Ad, bd, c, kp, ki, r, n_samples, dt, s, out, top):
+def _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, store, Ys, Us, out, top):
+    """The recursion of candidates in blocks of :data:`EXACT_BLOCK` columns (``cc``: each column's output row ``c``)."""
+    n = bd.shape[1]
+    for start in range(0, n, EXACT_BLOCK):
+        stop = min(start + EXACT_BLOCK, n)
+        Adb, bdb, ccb, kpb, kib = Ad[:, :, start:stop], bd[:, start:stop], cc[:, start:stop], kp[start:stop], ki[start:stop]
+        outb, topb = out[start:stop], top[start:stop]
+        Yb, Ub = (Ys[start:stop], Us[start:stop]) if store else (Ys, Us)
+        # Three loop orders with the same arithmetic per candidate: a block wide enough for SIMD
+        # runs one fused body over a flat buffer with three closed-loop states (the paper
+        # plant), else one simple pass per operation (the loop vectoriser gives up on a fused
+        # body touching this many arrays); a narrow one runs a fused body, with a literal state
+        # size so that numba unrolls the small matrix product. Literal flags drop the stores.
+        if store:
+            _exact_fused(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, s, True, Yb, Ub, outb, topb)
+        elif stop - start >= SIMD_WIDTH and s == 3:
+            _exact_flat3(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, outb, topb)
+        elif stop - start >= SIMD_WIDTH:
+            _exact_passes(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, s, outb, topb)
+        elif s == 3:
+            _exact_fused(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, 3, False, Yb, Ub, outb, topb)
+        else:
+            _exact_fused(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, s, False, Yb, Ub, outb, topb)
+
+
+@njit(cache=True, inline="always")
+def _exact_passes(Ad, bd, cc, kp, ki, r, n_samples, dt, s, out, top):
     """The recursion for a block of candidates, one pass over the block per operation.
 
     No candidate's arithmetic depends on another's or on the block's width, so a
@@ -636,7 +837,7 @@ def _exact_passes(Ad, bd, c, kp, ki, r, n_samples, dt, s, out, top):
             y[i] = 0.0
         for j in range(m):  # the output one pass per state, each innermost loop over candidates
             for i in range(n):
-                y[i] += c[j] * z[j, i]
+                y[i] += cc[j, i] * z[j, i]
         for i in range(n):
             e[i] = r - y[i]
             track(ext, i, kp[i] * e[i] + ki[i] * z[m, i], y[i])
@@ -654,11 +855,11 @@ def _exact_passes(Ad, bd, c, kp, ki, r, n_samples, dt, s, out, top):
 
 
 # rows of the flat buffer of _exact_flat3, each EXACT_BLOCK wide: state, Ad row-major, bd, integrals, maxima, gains
-_F_Z, _F_AD, _F_BD, _F_ACC, _F_EXT, _F_KP, _F_KI, _F_ROWS = 0, 3, 12, 15, 19, 22, 23, 24
+_F_Z, _F_AD, _F_BD, _F_ACC, _F_EXT, _F_KP, _F_KI, _F_C, _F_ROWS = 0, 3, 12, 15, 19, 22, 23, 24, 26
 
 
 @njit(cache=True, inline="always")
-def _exact_flat3(Ad, bd, c, kp, ki, r, n_samples, dt, out, top):
+def _exact_flat3(Ad, bd, cc, kp, ki, r, n_samples, dt, out, top):
     """The recursion of a block of candidates with three closed-loop states, one fused pass per sample.
 
     Everything a candidate carries lives in one flat buffer at constant offsets
@@ -679,13 +880,14 @@ def _exact_flat3(Ad, bd, c, kp, ki, r, n_samples, dt, out, top):
             W[(_F_EXT + q) * B + i] = -np.inf
         W[_F_KP * B + i] = kp[i]
         W[_F_KI * B + i] = ki[i]
-    c0, c1 = c[0], c[1]
+        W[_F_C * B + i] = cc[0, i]
+        W[(_F_C + 1) * B + i] = cc[1, i]
     for k in range(n_samples):
         w = trapezoid_weight(k, n_samples, dt)
         tk = k * dt
         for i in range(n):
             z0, z1, z2 = W[i], W[B + i], W[2 * B + i]
-            y = 0.0 + c0 * z0 + c1 * z1
+            y = 0.0 + W[_F_C * B + i] * z0 + W[(_F_C + 1) * B + i] * z1
             e = r - y
             au = abs(W[_F_KP * B + i] * e + W[_F_KI * B + i] * z2)
             ny = -y
@@ -713,36 +915,51 @@ def _exact_flat3(Ad, bd, c, kp, ki, r, n_samples, dt, out, top):
 
 
 @njit(cache=True, inline="always")
-def _exact_fused(Ad, bd, c, kp, ki, r, n_samples, dt, s, store, Y, U, out, top):
-    """The recursion for a block of candidates, one fused body per candidate (same arithmetic as
-    :func:`_exact_passes`); stores the trajectories when ``store``."""
+def _exact_fused(Ad, bd, cc, kp, ki, r, n_samples, dt, s, store, Y, U, out, top):
+    """The recursion for a narrow block, one candidate after the other (same arithmetic as
+    :func:`_exact_passes`); stores the trajectories when ``store``.
+
+    The integrals and maxima are scalars through the sample loop (in registers): what
+    :func:`accumulate` and :func:`track` do, written out on scalars.
+    """
     n = bd.shape[1]
     m = s - 1
-    z = np.zeros((s, n))
-    zn = np.empty((s, n))
-    acc = np.zeros((4, n))  # ISE, IAE, ITAE, ITSE
-    ext = running_maxima(n)
-    for k in range(n_samples):
-        w = trapezoid_weight(k, n_samples, dt)
-        tk = k * dt
-        for i in range(n):
+    z = np.empty(s)
+    zn = np.empty(s)
+    for i in range(n):
+        z[:] = 0.0
+        kpi, kii = kp[i], ki[i]
+        ise = iae = itae = itse = 0.0
+        peak, hi, neg_lo = -np.inf, -np.inf, -np.inf
+        for k in range(n_samples):
+            w = trapezoid_weight(k, n_samples, dt)
+            tk = k * dt
             y = 0.0
             for j in range(m):
-                y += c[j] * z[j, i]
+                y += cc[j, i] * z[j]
             e = r - y
-            u = kp[i] * e + ki[i] * z[m, i]
+            u = kpi * e + kii * z[m]
             if store:
                 Y[i, k] = y
                 U[i, k] = u
-            track(ext, i, u, y)
-            accumulate(acc, i, w, tk, e)
+            au = abs(u)
+            ny = -y
+            peak = au if au > peak else peak
+            hi = y if y > hi else hi
+            neg_lo = ny if ny > neg_lo else neg_lo
+            ae = abs(e)
+            ise += w * e * e
+            iae += w * ae
+            itae += w * tk * ae
+            itse += w * tk * e * e
             for a in range(s):
                 v = bd[a, i]
                 for j in range(s):
-                    v += Ad[a, j, i] * z[j, i]
-                zn[a, i] = v
-        z, zn = zn, z
-    finish(acc, ext, out, top)
+                    v += Ad[a, j, i] * z[j]
+                zn[a] = v
+            z, zn = zn, z
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = ise, iae, itae, itse
+        top[i, 0], top[i, 1], top[i, 2] = peak, hi, -neg_lo
 
 
 # --------------------------------------------------------------------------- LTI with input delay
@@ -938,17 +1155,28 @@ def schur_stable(coeffs) -> np.ndarray:
 def simulate_delay(inst, X, *, n_samples, dt, r, d, store) -> Simulation:
     """Fixed (continuous) PI around an LTI plant with an input delay; see the module docstring."""
     n = len(X)
-    t = sample_times(n_samples, dt)
     integrals, Y, U = _allocate(n, n_samples, store)
     maxima = _allocate_maxima(n)
+    Phi, G0, G1, c, nd, stable = delay_inputs(inst, X, dt)
+    _delay_kernel(Phi, G0, G1, c, controller_rows(X), stable, r, d, n_samples, dt, nd, store, Y, U, integrals, maxima)
+    return _result(sample_times(n_samples, dt), integrals, stable, Y, U, r, d, store, maxima)
+
+
+def delay_inputs(inst, X, dt):
+    """``(Phi, G0, G1, c, nd, stable)`` of :func:`_delay_kernel` for one plant instance (``stable``: the Schur-Cohn verdict)."""
     nd = delay_in_samples(inst.delay, dt)
     stable = finite_rows(X)
     if stable.any():
         stable[stable] = delay_loop_stable(inst.A, inst.B, inst.C, X[stable, 0], X[stable, 1], dt, nd)
-    Phi, G0, G1 = foh(inst.A, inst.B, dt)
-    P = controller_rows(X)
-    _delay_kernel(Phi, G0, G1, inst.C[0].copy(), P, stable, r, d, n_samples, dt, nd, store, Y, U, integrals, maxima)
-    return _result(t, integrals, stable, Y, U, r, d, store, maxima)
+    Phi, G0, G1 = (M.copy() for M in _cached_foh(plant_key(inst.A, inst.B, inst.C), float(dt)))
+    return Phi, G0, G1, inst.C[0].copy(), nd, stable
+
+
+@functools.lru_cache(maxsize=256)
+def _cached_foh(key, dt: float):
+    """:func:`foh` per plant and grid (its ``expm`` costs tens of microseconds, most of a one-candidate call)."""
+    A, B, _ = from_key(key)
+    return foh(A, B, dt)
 
 
 # candidates per block of the batched recursions (their state stays in the L1 cache)

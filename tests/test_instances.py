@@ -1,0 +1,75 @@
+"""simulate_instances: n candidates on K perturbed plant instances in one call, equal to K separate simulate calls."""
+
+import numpy as np
+import pytest
+
+from bench import engine
+from bench.fuzzy import default_scaling
+from bench.registry import make_plant
+from tests.conftest import lti_instance
+
+FIELDS = ("integrals", "stable", "representable", *engine.MAXIMA)
+
+
+def separate(insts, X, **kw):
+    """The K simulate calls, stacked as simulate_instances stacks them."""
+    return engine.InstanceSimulations.stacked([engine.simulate(inst, X, **kw) for inst in insts])
+
+
+def assert_same(got, want):
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+
+
+def perturbed(spec, K=5):
+    plant = make_plant(spec)
+    return [plant.instance(np.random.default_rng(seed)) for seed in range(K)]
+
+
+def candidates(inst, n, seed=2):
+    X = np.asarray(inst.hand_gains, float) * np.random.default_rng(seed).uniform(0.3, 2.5, size=(n, 2))
+    X[1] *= -1.0
+    X[2, 1] = np.nan
+    return X
+
+
+@pytest.mark.parametrize(("spec", "n"), [("stepper", engine.EXACT_BLOCK + 3), ("ah-lag:n=4", 12), ("ah-osc:w0=2", 3),
+                                         ("ah-fotd:T=1", engine.BLOCK + 2), ("ah-sotd:T=1", 4)])  # fmt: skip
+@pytest.mark.parametrize("scenario", ["servo", "load"])
+def test_equals_separate_calls_bit_for_bit_on_the_exact_and_delay_paths(spec, n, scenario):
+    insts = perturbed(spec)
+    X = candidates(insts[0], n)
+    kw = {"horizon": insts[0].horizon / 2, "scenario": scenario}
+    got = engine.simulate_instances(insts, X, **kw)
+    assert got.integrals.shape == (len(insts), n, 4) and got.peak_u.shape == (len(insts), n)
+    assert_same(got, separate(insts, X, **kw))
+    assert 0 < got.stable.sum() < got.stable.size
+    both = got.stable[0] & got.stable[1]
+    assert not np.array_equal(got.integrals[0, both], got.integrals[1, both])  # the instances differ
+
+
+@pytest.mark.parametrize(("spec", "controller"), [("stepper", "fuzzy-pi"), ("grinding", "pi")])
+def test_other_paths_run_one_call_per_instance_with_the_same_results(spec, controller):
+    insts = perturbed(spec, K=3)
+    X = candidates(insts[0], 5)
+    if controller == "fuzzy-pi":
+        X = np.hstack([X, np.tile(default_scaling(insts[0]), (len(X), 1))])
+    kw = {"controller": controller, "horizon": insts[0].horizon / 8}
+    assert_same(engine.simulate_instances(insts, X, **kw), separate(insts, X, **kw))
+
+
+def test_instances_on_different_paths_or_sizes_are_simulated_each_on_its_own():
+    insts = [lti_instance([1.0], [1.0, 2.0, 1.0]), lti_instance([1.0], [1.0, 2.0, 1.0], delay=0.05),
+             lti_instance([1.0], [1.0, 3.0, 3.0, 1.0])]  # fmt: skip
+    X = np.array([[1.0, 0.5], [3.0, 2.0], [-2.0, 1.0]])
+    assert_same(engine.simulate_instances(insts, X), separate(insts, X))
+
+
+def test_bad_arguments_are_refused():
+    insts = perturbed("ah-lag:n=4", K=2)
+    with pytest.raises(ValueError, match="at least one"):
+        engine.simulate_instances([], [[1.0, 1.0]])
+    with pytest.raises(ValueError, match="rows of 2 values"):
+        engine.simulate_instances(insts, [[1.0, 1.0, 1.0]])
+    with pytest.raises(ValueError, match="unknown scenario"):
+        engine.simulate_instances(insts, [[1.0, 1.0]], scenario="ramp")

@@ -21,6 +21,7 @@ from bench.tuning import run_tuner
 from bench.conformance import fopdt_plant
 from tests.conftest import lti_instance
 from tuners.hand_pi import HandPI
+from tuners import optuna_samplers
 from tuners.optuna_samplers import OptunaCMAES, OptunaTPE
 from tuners.pso import PSOTuner, StandardPSOTuner
 from tuners.rules import AMIGO, IMC, SIMC, ZieglerNichols, rule_model
@@ -266,6 +267,67 @@ def test_optuna_tuners_use_the_budget_and_restore_optunas_verbosity(tuner, stepp
     finally:
         optuna.logging.set_verbosity(optuna.logging.INFO)
     assert result.n_evals == 25 and np.isfinite(result.cost)
+
+
+def tpe_proposals(sampler_class, problem, seed, **sampler_args):
+    """The candidates a TPE sampler proposes on ``problem`` (ask/tell, as OptunaTPE runs it)."""
+    import optuna
+
+    names, (lo, hi) = ("kp", "ki"), problem.bounds
+    space = {k: optuna.distributions.FloatDistribution(lo[j], hi[j]) for j, k in enumerate(names)}
+    with optuna_samplers.optuna_verbosity(optuna.logging.WARNING):
+        study = optuna.create_study(direction="minimize", sampler=sampler_class(seed=seed, **sampler_args))
+        out = []
+        while problem.remaining > 0:
+            trial = study.ask(space)
+            out.append([trial.params[k] for k in names])
+            study.tell(trial, float(problem.evaluate(np.array(out[-1])[None])[0]))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("plant, args", [
+    ("stepper", {}),
+    ("ah-fotd:T=1", {"n_startup_trials": 3, "multivariate": False}),  # unstable (inf) candidates among the trials
+    ("ah-lag:n=4", {"constant_liar": False}),
+])  # fmt: skip
+def test_lean_tpe_proposes_what_optunas_tpe_proposes(plant, args):
+    import optuna
+
+    from bench.registry import make_plant
+
+    inst = make_plant(plant).instance()
+    lean, stock = (tpe_proposals(cls, Problem(inst, budget=120), 7, **args) for cls in (optuna_samplers.lean_tpe_sampler(), optuna.samplers.TPESampler))
+    assert np.array_equal(lean, stock)  # bit for bit, trial by trial
+    if plant == "ah-fotd:T=1":
+        assert np.isinf(Problem(inst, budget=120).evaluate(stock)).any()
+
+
+def test_optuna_tpe_tunes_with_optunas_proposals(stepper):
+    import optuna
+
+    problem = Problem(stepper, budget=60)
+    OptunaTPE().tune(problem, rng(4))
+    stock = tpe_proposals(optuna.samplers.TPESampler, Problem(stepper, budget=60), int(rng(4).integers(2**32)), n_startup_trials=10, multivariate=True)
+    assert np.array_equal(problem.history, np.minimum.accumulate(Problem(stepper, budget=60).evaluate(stock)))
+
+
+def test_lean_tpe_splits_infeasible_trials_as_optuna_does():
+    import warnings
+
+    import optuna
+
+    def proposals(cls):
+        def objective(trial):
+            x, y = trial.suggest_float("x", 0.0, 10.0), trial.suggest_float("y", 0.0, 20.0)
+            return (x - 3.3) ** 2 + 10 * (y - 0.7 * x) ** 2
+
+        with warnings.catch_warnings(), optuna_samplers.optuna_verbosity(optuna.logging.WARNING):
+            warnings.simplefilter("ignore", FutureWarning)  # constraints_func is deprecated in Optuna 5
+            study = optuna.create_study(sampler=cls(seed=5, constraints_func=lambda t: [t.params["x"] - 6.0]))
+            study.optimize(objective, n_trials=60)
+        return [t.params for t in study.trials]
+
+    assert proposals(optuna_samplers.lean_tpe_sampler()) == proposals(optuna.samplers.TPESampler)
 
 
 def test_a_search_whose_every_candidate_is_unstable_still_proposes_one():

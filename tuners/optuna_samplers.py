@@ -9,6 +9,7 @@ afterwards.
 from __future__ import annotations
 
 import contextlib
+import functools
 from abc import abstractmethod
 
 import numpy as np
@@ -46,7 +47,8 @@ class OptunaTuner(Tuner):
             study = optuna.create_study(direction="minimize", sampler=self.sampler(int(rng.integers(2**32))))
             while problem.remaining > 0:
                 trial = study.ask(space)
-                x = np.array([trial.params[k] for k in names])
+                params = trial.params  # a deep copy per access
+                x = np.array([params[k] for k in names])
                 study.tell(trial, float(problem.evaluate(x[None])[0]))
         return problem.result()
 
@@ -74,7 +76,7 @@ class OptunaTPE(OptunaTuner):
     def sampler(self, seed):
         import optuna
 
-        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+        return lean_tpe_sampler()(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
 
 
 class OptunaCMAES(OptunaTuner):
@@ -100,3 +102,87 @@ class OptunaCMAES(OptunaTuner):
         import optuna
 
         return optuna.samplers.CmaEsSampler(seed=seed, sigma0=self.sigma0, popsize=self.popsize)
+
+
+@functools.cache
+def lean_tpe_sampler():
+    """Optuna's TPESampler with the same samples and less bookkeeping per trial (the class, made on first use).
+
+    Optuna's TPE reads every finished trial's value, constraints and parameters
+    again on every trial, in Python, which costs more than the Parzen estimators
+    for a few hundred trials. This subclass reads a finished trial once (its
+    value, infeasibility score and parameters never change again) and splits
+    the trials into the same below/above lists in the same order, so the
+    estimators, the random draws and the proposals are Optuna's own, bit for bit
+    (a test compares the proposals of both). It takes Optuna's own path wherever
+    that reasoning does not hold: several objectives, pruned trials, other running
+    trials (the constant liar's), a distribution other than a float one.
+    """
+    import optuna
+    from optuna.distributions import FloatDistribution
+    from optuna.samplers._tpe.sampler import default_gamma
+    from optuna.trial import TrialState
+
+    finished = (TrialState.COMPLETE, TrialState.PRUNED)
+
+    class LeanTPESampler(optuna.samplers.TPESampler):
+        def __init__(self, **kwargs) -> None:
+            super().__init__(**kwargs)
+            self._finished: dict[int, tuple[float, float]] = {}  # trial id -> (value, infeasibility score)
+            self._internal: dict[tuple[int, tuple[str, ...]], tuple[float, ...] | None] = {}
+
+        def _lean(self, study, search_space) -> bool:
+            return len(study.directions) == 1 and all(type(d) is FloatDistribution for d in search_space.values())
+
+        def _sample(self, study, trial, search_space):
+            if not self._lean(study, search_space):
+                return super()._sample(study, trial, search_space)
+            # the trials Optuna's _sample reads (with the constant liar, the running ones but this one)
+            liar = self._constant_liar
+            trials = study._get_trials(deepcopy=False, states=finished + (TrialState.RUNNING,) * liar, use_cache=not liar)
+            if liar:
+                trials = [t for t in trials if t.number != trial.number]
+            if any(t.state != TrialState.COMPLETE for t in trials):
+                return super()._sample(study, trial, search_space)
+            records = [self._record(t) for t in trials]
+            if self._gamma is None:
+                self._gamma = default_gamma
+            n_below = self._gamma(len(trials))
+            # optuna.samplers._tpe.sampler._split_trials on complete trials: feasible by value, then infeasible by score
+            feasible = [k for k, (_, score) in enumerate(records) if not score > 0]
+            infeasible = [k for k, (_, score) in enumerate(records) if score > 0]
+            by_value = sorted(feasible, key=lambda k: records[k][0])
+            n_feasible = min(n_below, len(by_value))
+            by_score = sorted(infeasible, key=lambda k: records[k][1])
+            n_infeasible = min(max(0, n_below - n_feasible), len(by_score))
+            below = sorted(by_value[:n_feasible] + by_score[:n_infeasible], key=lambda k: trials[k].number)
+            above = sorted(by_value[n_feasible:] + by_score[n_infeasible:], key=lambda k: trials[k].number)
+            mpe_below = self._build_parzen_estimator(study, search_space, [trials[k] for k in below], handle_below=True)
+            mpe_above = self._build_parzen_estimator(study, search_space, [trials[k] for k in above], handle_below=False)
+            samples_below = mpe_below.sample(self._rng.rng, self._n_ei_candidates)
+            ret = optuna.samplers.TPESampler._compare(samples_below, self._compute_acquisition_func(samples_below, mpe_below, mpe_above))
+            for name, dist in search_space.items():
+                ret[name] = dist.to_external_repr(ret[name])
+            return ret
+
+        def _record(self, t) -> tuple[float, float]:
+            record = self._finished.get(t._trial_id)
+            if record is None:
+                record = self._finished[t._trial_id] = (t.value, sum(v for v in t.constraints.values() if v > 0))
+            return record
+
+        def _get_internal_repr(self, trials, search_space, study):
+            if not self._lean(study, search_space) or any(not t.state.is_finished() for t in trials):
+                return super()._get_internal_repr(trials, search_space, study)
+            names = tuple(search_space)
+            rows = [row for row in (self._row(t, names) for t in trials) if row is not None]
+            return {name: np.asarray([row[j] for row in rows]) for j, name in enumerate(names)}
+
+        def _row(self, t, names: tuple[str, ...]) -> tuple[float, ...] | None:
+            key = (t._trial_id, names)
+            if key not in self._internal:
+                params = t.params
+                self._internal[key] = tuple(float(params[name]) for name in names) if set(names) <= params.keys() else None
+            return self._internal[key]
+
+    return LeanTPESampler

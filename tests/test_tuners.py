@@ -311,6 +311,25 @@ def test_optuna_tpe_tunes_with_optunas_proposals(stepper):
     assert np.array_equal(problem.history, np.minimum.accumulate(Problem(stepper, budget=60).evaluate(stock)))
 
 
+def test_tpe_kernels_give_optunas_values_bit_for_bit():
+    from optuna.samplers._tpe import _erf, _truncnorm
+
+    from tuners import tpe_kernels
+
+    gen = np.random.default_rng(0)
+    edges = [-20.0, np.nextafter(-20.0, 0), np.nextafter(-20.0, -np.inf), 6.0, np.nextafter(6.0, 7), 2**-0.5, -(2**-0.5), 0.0, -0.0,
+             1e-300, -38.5, -1e5, 40.0, np.inf, -np.inf]  # fmt: skip
+    for x in [gen.normal(0.0, scale, 20_000) for scale in (1.0, 8.0, 40.0)] + [np.array(edges)]:
+        _truncnorm._log_ndtr_single.cache_clear()
+        want, got = _truncnorm._log_ndtr(x), tpe_kernels.log_ndtr(x, _truncnorm._log_ndtr)
+        assert np.array_equal(want.view(np.int64), got.view(np.int64))
+        x = x[: tpe_kernels.ERF_POLYNOMIAL_SIZE - 1]
+        assert np.array_equal(_erf.erf(x).view(np.int64), tpe_kernels.erf(x, _erf.erf).view(np.int64))
+    with tpe_kernels.compiled():
+        assert _truncnorm._log_ndtr is not tpe_kernels.log_ndtr
+    assert _truncnorm._log_ndtr.__module__ == _truncnorm.__name__ and _truncnorm.erf is _erf.erf  # restored
+
+
 def test_lean_tpe_splits_infeasible_trials_as_optuna_does():
     import warnings
 

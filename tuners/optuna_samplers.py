@@ -74,9 +74,15 @@ class OptunaTPE(OptunaTuner):
         self.multivariate = multivariate
 
     def sampler(self, seed):
-        import optuna
-
         return lean_tpe_sampler()(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+
+    @classmethod
+    def warm(cls, instance) -> None:
+        """Load (or compile) the truncated-normal kernels once per process, outside the cases' timing."""
+        from tuners import tpe_kernels
+
+        tpe_kernels.log_ndtr(np.zeros(1), None)
+        tpe_kernels.erf(np.zeros(1), None)
 
 
 class OptunaCMAES(OptunaTuner):
@@ -109,12 +115,13 @@ def lean_tpe_sampler():
     """Optuna's TPESampler with the same samples and less bookkeeping per trial (the class, made on first use).
 
     Optuna's TPE reads every finished trial's value, constraints and parameters
-    again on every trial, in Python, which costs more than the Parzen estimators
-    for a few hundred trials. This subclass reads a finished trial once (its
+    again on every trial, in Python (about a tenth of a trial at a budget of
+    400). This subclass reads a finished trial once (its
     value, infeasibility score and parameters never change again) and splits
     the trials into the same below/above lists in the same order, so the
     estimators, the random draws and the proposals are Optuna's own, bit for bit
-    (a test compares the proposals of both). It takes Optuna's own path wherever
+    (a test compares the proposals of both); the estimators' truncated-normal
+    loops run compiled (:mod:`tuners.tpe_kernels`). It takes Optuna's own path wherever
     that reasoning does not hold: several objectives, pruned trials, other running
     trials (the constant liar's), a distribution other than a float one.
     """
@@ -122,6 +129,8 @@ def lean_tpe_sampler():
     from optuna.distributions import FloatDistribution
     from optuna.samplers._tpe.sampler import default_gamma
     from optuna.trial import TrialState
+
+    from tuners import tpe_kernels
 
     finished = (TrialState.COMPLETE, TrialState.PRUNED)
 
@@ -157,10 +166,12 @@ def lean_tpe_sampler():
             n_infeasible = min(max(0, n_below - n_feasible), len(by_score))
             below = sorted(by_value[:n_feasible] + by_score[:n_infeasible], key=lambda k: trials[k].number)
             above = sorted(by_value[n_feasible:] + by_score[n_infeasible:], key=lambda k: trials[k].number)
-            mpe_below = self._build_parzen_estimator(study, search_space, [trials[k] for k in below], handle_below=True)
-            mpe_above = self._build_parzen_estimator(study, search_space, [trials[k] for k in above], handle_below=False)
-            samples_below = mpe_below.sample(self._rng.rng, self._n_ei_candidates)
-            ret = optuna.samplers.TPESampler._compare(samples_below, self._compute_acquisition_func(samples_below, mpe_below, mpe_above))
+            with tpe_kernels.compiled():
+                mpe_below = self._build_parzen_estimator(study, search_space, [trials[k] for k in below], handle_below=True)
+                mpe_above = self._build_parzen_estimator(study, search_space, [trials[k] for k in above], handle_below=False)
+                samples_below = mpe_below.sample(self._rng.rng, self._n_ei_candidates)
+                acquisition = self._compute_acquisition_func(samples_below, mpe_below, mpe_above)
+            ret = optuna.samplers.TPESampler._compare(samples_below, acquisition)
             for name, dist in search_space.items():
                 ret[name] = dist.to_external_repr(ret[name])
             return ret

@@ -35,6 +35,8 @@ MAX_POOL_RESTARTS = 3
 NO_WORKERS_TIMEOUT_S = 60.0
 # how often the Dask client checks on its workers while waiting for cases
 DASK_POLL_S = 2.0
+# a reference computation may take this many case timeouts (it evaluates about 22 budgets' worth of candidates)
+REFERENCE_TIMEOUT_CASES = 25
 # (plant spec, tuner class, scenario) whose kernels and caches this (case server) process has loaded
 _warm: set[tuple[str, str, str]] = set()
 # each worker thread's case server
@@ -141,31 +143,71 @@ def local_jobs(n_jobs: int, *, quiet: bool = False) -> int:
     return n_jobs
 
 
-def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[[], None]) -> None:
+def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[[], None], references=()) -> dict:
     """Run ``todo`` on a loky pool of ``n_jobs`` (in this process's children for 1); workers store each case.
 
-    A worker process that dies (not a case's child: that is an error row) costs
-    the pool a restart and the unfinished cases a second try.
+    ``references``: ``(slot, instance, objective)`` of reference costs to compute
+    in the same pool (:func:`bench.reference.missing`), ahead of the cases, so
+    that no core waits for a second pool after the cases; each is put in the
+    user cache as it arrives. Returns slot -> reference.
+
+    One case per task (joblib's automatic batches would group a few dozen
+    consecutive cases of one tuner, and the slowest tuners' batches then run
+    alone at the end). A worker process that dies (not a case's child: that is
+    an error row) costs the pool a restart and the unfinished tasks a second try.
     """
     from joblib import Parallel, delayed
     from joblib.externals.loky.process_executor import TerminatedWorkerError
 
+    from bench.reference import store_computed
+
+    computed: dict = {}
     restarts = 0
-    while todo:
+    while todo or len(computed) < len(references):
         stored = 0
+        tasks = [delayed(reference_task)(slot, inst, objective, exp) for slot, inst, objective in references if slot not in computed]
+        tasks += [delayed(store_case)(case, exp, cases_dir) for case in todo]
         try:
-            with Parallel(n_jobs=n_jobs, return_as="generator_unordered", initializer=init_worker,
+            with Parallel(n_jobs=n_jobs, return_as="generator_unordered", batch_size=1, initializer=init_worker,
                           initargs=(os.getpid(),)) as parallel:  # fmt: skip
-                for _ in parallel(delayed(store_case)(case, exp, cases_dir) for case in todo):
+                for out in parallel(tasks):
                     stored += 1
-                    progress()
-            return
+                    if isinstance(out, tuple):  # a reference: (slot, Reference)
+                        computed[out[0]] = out[1]
+                        store_computed(*out)
+                    else:
+                        progress()
+            return computed
         except TerminatedWorkerError as exc:
             restarts = 0 if stored else restarts + 1
             todo = [c for c in todo if not (cases_dir / c.file_name).exists()]
             if restarts >= MAX_POOL_RESTARTS:
                 raise RunAborted(f"worker processes keep dying ({first_line(exc)}); {len(todo)} case(s) not run") from None
             print(f"tunebench: a worker process died ({first_line(exc)}); restarting the pool", file=sys.stderr)
+    return computed
+
+
+def reference_task(slot: str, inst, objective: str, exp):
+    """One reference cost, computed in this worker's case server; returns ``(slot, Reference)``.
+
+    A crash or an overrun of the plant's code is a reference with a NaN cost and
+    the message, as an exception is (:func:`bench.reference.safe_compute`).
+    """
+    from bench.reference import Reference
+
+    timeout = None if exp.case_timeout is None else REFERENCE_TIMEOUT_CASES * exp.case_timeout
+    out = case_server().call(_served_reference, inst, objective, exp.scenario, timeout=timeout)
+    if isinstance(out, ChildFailure):
+        return slot, Reference(float("nan"), float("nan"), float("nan"), 0, out.message)
+    return slot, Reference(**json.loads(out))
+
+
+def _served_reference(inst, objective: str, scenario: str) -> bytes:
+    import dataclasses
+
+    from bench.reference import safe_compute
+
+    return json.dumps(dataclasses.asdict(safe_compute(inst, objective, scenario))).encode()
 
 
 def first_line(exc: BaseException) -> str:

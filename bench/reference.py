@@ -275,17 +275,57 @@ def safe_compute(inst: PlantInstance, objective: str, scenario: str) -> Referenc
 # --------------------------------------------------------------------------- the references of a run
 
 
-def run_references(exp, out: Path) -> pd.DataFrame:
+def run_references(exp, out: Path, computed: dict[str, Reference] | None = None) -> pd.DataFrame:
     """Reference of every block of a resolved experiment, written to ``out/references.parquet``.
 
     Rows already in the run folder with the same key are kept (a resumed run
-    reuses them), then the user cache is asked; the rest are computed in
-    parallel (``exp.n_jobs`` joblib workers), once per distinct instance key.
+    reuses them), then ``computed`` (slot -> reference, those a run computed
+    beside its cases: see :func:`missing`), then the user cache is asked; the
+    rest are computed in parallel (``exp.n_jobs`` joblib workers), once per
+    distinct instance key.
     ``on_boundary``: the reference gains lie on a face of the box (as the
     runner's column of the same name), so the box, not the plant, sets them.
     """
     from joblib import Parallel, delayed
 
+    blocks, instances, known = _plan(exp, out)
+    known.update(computed or {})
+    todo = [slot for slot in instances if slot not in known]
+    if todo:
+        n_jobs = max(1, min(exp.n_jobs, len(todo)))
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(safe_compute)(*instances[s], exp.scenario) for s in todo)
+        for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
+            known[slot] = ref
+            store_computed(slot, ref)
+    from bench.runner import on_boundary
+
+    rows = []
+    for b in blocks:
+        ref = known[b["slot"]]
+        rows.append({**{k: b[k] for k in BLOCK}, "key": b["key"] or "", **dataclasses.asdict(ref),
+                     "on_boundary": on_boundary(np.array([ref.kp, ref.ki]), b["bounds"]), "procedure": PROCEDURE_VERSION})  # fmt: skip
+    table = pd.DataFrame(rows, columns=list(COLUMNS)).astype({"seed": "int64", "n_evals": "int64", "procedure": "int64"})
+    atomic.to_parquet(table, out / REFERENCES_FILE, index=False)
+    return table
+
+
+def missing(exp, out: Path) -> list[tuple[str, PlantInstance, str]]:
+    """``(slot, instance, objective)`` of each reference that neither the run folder nor the user cache holds.
+
+    A run computes these beside its cases and hands them to :func:`run_references`
+    (store each with :func:`store_computed` as it arrives).
+    """
+    _, instances, known = _plan(exp, out)
+    return [(slot, inst, objective) for slot, (inst, objective) in instances.items() if slot not in known]
+
+
+def store_computed(slot: str, ref: Reference) -> None:
+    """Put a reference computed for ``slot`` in the user cache (an unkeyed slot is not cached)."""
+    write_cached(None if slot.startswith("unkeyed:") else slot, ref)
+
+
+def _plan(exp, out: Path):
+    """The blocks of ``exp``, one ``(instance, objective)`` per distinct slot, and the references already known."""
     from bench import seeding
 
     blocks, instances = [], {}
@@ -308,23 +348,7 @@ def run_references(exp, out: Path) -> pd.DataFrame:
     for slot in instances:
         if slot not in known and (ref := read_cached(slot if not slot.startswith("unkeyed:") else None)) is not None:
             known[slot] = ref
-    todo = [slot for slot in instances if slot not in known]
-    if todo:
-        n_jobs = max(1, min(exp.n_jobs, len(todo)))
-        results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(safe_compute)(*instances[s], exp.scenario) for s in todo)
-        for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
-            known[slot] = ref
-            write_cached(None if slot.startswith("unkeyed:") else slot, ref)
-    from bench.runner import on_boundary
-
-    rows = []
-    for b in blocks:
-        ref = known[b["slot"]]
-        rows.append({**{k: b[k] for k in BLOCK}, "key": b["key"] or "", **dataclasses.asdict(ref),
-                     "on_boundary": on_boundary(np.array([ref.kp, ref.ki]), b["bounds"]), "procedure": PROCEDURE_VERSION})  # fmt: skip
-    table = pd.DataFrame(rows, columns=list(COLUMNS)).astype({"seed": "int64", "n_evals": "int64", "procedure": "int64"})
-    atomic.to_parquet(table, out / REFERENCES_FILE, index=False)
-    return table
+    return blocks, instances, known
 
 
 def load_references(folder: Path) -> pd.DataFrame | None:

@@ -310,9 +310,12 @@ def run_experiment(
             bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),
                                            dynamic_ncols=True))  # fmt: skip
             resume_hint = f"Resume with: tunebench run {out / 'config.toml'} --resume {out}"
+            computed = {}  # references computed in the case pool, ahead of the cases (loky only)
             try:
                 if client is None:
-                    execution.run_local(todo, exp, cases_dir, n_jobs, bar.update)
+                    from bench.reference import missing
+
+                    computed = execution.run_local(todo, exp, cases_dir, n_jobs, bar.update, missing(exp, out))
                 else:
                     execution.run_dask(todo, exp, cases_dir, client, bar.update)
                 execution.close_case_server()  # the one of this process (--n-jobs 1)
@@ -324,7 +327,7 @@ def run_experiment(
                 raise RunAborted(f"{exc}; finished cases are kept. {resume_hint}") from None
         from bench.reference import run_references
 
-        run_references(exp, out)  # the fixed targets of the report: cached, so a resumed run reuses them
+        run_references(exp, out, computed)  # the fixed targets of the report: cached, so a resumed run reuses them
         runs, history = assemble(exp, out)
         atomic.to_parquet(runs, out / "runs.parquet", index=False)
         atomic.to_parquet(history, out / "history.parquet", index=False)

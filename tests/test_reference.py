@@ -214,13 +214,17 @@ def test_a_damaged_references_file_is_rebuilt(tmp_path, no_report):
 
 
 def test_nominal_seeds_share_one_reference(tmp_path, monkeypatch, no_report):
-    calls = []
-    real = reference.safe_compute
+    from bench import execution
+
+    calls = []  # the computations asked for: in the case pool (n_jobs 1: this process asks its case server) or after it
+    real, real_task = reference.safe_compute, execution.reference_task
     monkeypatch.setattr(reference, "safe_compute", lambda *a: calls.append(a) or real(*a))
+    monkeypatch.setattr(execution, "reference_task", lambda *a: calls.append(a) or real_task(*a))
     monkeypatch.setenv("TUNEBENCH_CACHE", str(tmp_path / "empty-cache"))
     _, out = small_run(tmp_path / "run", perturbed=False, seeds=3, plants=["ah-lag:n=2"], n_jobs=1)
     table = pd.read_parquet(out / "references.parquet")
     assert len(table) == 3 and table["key"].nunique() == 1 and table["cost"].nunique() == 1 and len(calls) == 1
+    assert table["cost"].iloc[0] == compute(make_plant("ah-lag:n=2").instance(), "itse").cost  # computed in the case server: the same value
 
 
 def test_the_reference_command_prints_the_run_s_reference(capsys):

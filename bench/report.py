@@ -14,9 +14,11 @@ them can disagree with it.
 from __future__ import annotations
 
 import base64
+import concurrent.futures
 import html
 import json
 import math
+import multiprocessing
 import os
 import platform
 import re
@@ -58,6 +60,8 @@ PAPER_TUNERS = {"PI (Kp=20, Ki=40)": "hand-pi", "Fuzzy-PI": "fuzzy-pi", "PSO-PI 
 STEP_COLUMNS = ("overshoot_pct", "rise_time", "steady_state_error")
 # boxplots besides the study's own objective (the other metrics are in summary.csv)
 BOXPLOT_METRICS = ("overshoot_pct", "rise_time", "steady_state_error", "peak_u")
+# processes drawing the report's figures beside the statistics (a figure takes 0.2 to 2 s, the statistics several)
+MAX_FIGURE_WORKERS = 4
 
 
 # --------------------------------------------------------------------------- input
@@ -139,12 +143,61 @@ class Doc:
     def table(self, frame: pd.DataFrame) -> None:
         self.blocks.append(("table", frame.astype(str)))
 
-    def figure(self, path: Path | None, caption: str) -> None:
+    def figure(self, path, caption: str) -> None:
+        """A figure: its path, None (no figure: nothing is shown) or a future of either (:class:`FigureJobs`)."""
         if path is not None:
-            self.blocks.append(("figure", (Path(path), caption)))
+            self.blocks.append(("figure", (path, caption)))
 
     def code(self, text: str) -> None:
         self.blocks.append(("code", text))
+
+    def resolve(self) -> None:
+        """Wait for the figures still being drawn; drop those that came to nothing."""
+        blocks = []
+        for kind, payload in self.blocks:
+            if kind == "figure" and isinstance(payload[0], concurrent.futures.Future):
+                path = payload[0].result()
+                if path is None:
+                    continue
+                payload = (path, payload[1])
+            blocks.append((kind, (Path(payload[0]), payload[1]) if kind == "figure" else payload))
+        self.blocks = blocks
+
+
+class FigureJobs:
+    """Figures drawn by worker processes (forked) while this process computes the rest of the report.
+
+    :meth:`draw` returns a future of the figure function's result (its path or
+    None); asking for the same figure (function and output path) again returns
+    the first future, so :func:`build_report` can start the figures that need
+    only the runs before the statistics, and the document asks for them where
+    they belong. With one worker the figure is drawn here, at once.
+    """
+
+    def __init__(self, workers: int) -> None:
+        self._pool = None
+        if workers > 1:
+            self._pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+        self._jobs: dict[tuple[str, str], concurrent.futures.Future] = {}
+
+    def draw(self, fn, *args, **kwargs) -> concurrent.futures.Future:
+        key = (fn.__name__, next(str(a) for a in args if isinstance(a, Path)))
+        if key not in self._jobs:
+            if self._pool is not None:
+                self._jobs[key] = self._pool.submit(fn, *args, **kwargs)
+            else:
+                self._jobs[key] = done = concurrent.futures.Future()
+                done.set_result(fn(*args, **kwargs))
+        return self._jobs[key]
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def figure_workers() -> int:
+    """Worker processes for the report's figures: the cores, up to :data:`MAX_FIGURE_WORKERS` (1: none)."""
+    return max(1, min(MAX_FIGURE_WORKERS, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
 
 
 def render_markdown(doc: Doc, base: Path) -> str:
@@ -361,7 +414,20 @@ def build_report(run_dir) -> Path:
     out = run.path
     atomic.folder(out / "stats")
     atomic.folder(out / "figures")
-    runs = run.runs
+    jobs = FigureJobs(figure_workers())
+    try:
+        return _build_report(run, jobs)
+    finally:
+        jobs.close()
+
+
+def _build_report(run: Run, jobs: FigureJobs) -> Path:
+    out, runs = run.path, run.runs
+    # the figures that need only the stored runs: drawn while the statistics are computed
+    jobs.draw(figures.fuzzy_surfaces, out / "figures" / "fuzzy-surfaces.png", run.figure_formats)
+    for objective, scenario in run.studies:
+        for fn, args, _ in runs_figures(run, objective, scenario):
+            jobs.draw(fn, *args)
 
     summary = summary_table(runs)
     atomic.to_csv(summary, out / "summary.csv", index=False)
@@ -390,20 +456,36 @@ def build_report(run_dir) -> Path:
         atomic.to_csv(table, out / "stats" / f"{name}.csv", index=False)
 
     doc = Doc()
-    write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records, {"auc": auc, "profile": profile})
+    write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records, {"auc": auc, "profile": profile}, jobs)
+    doc.resolve()
     title = f"tunebench report: {run.config.get('name', out.name)}"
     atomic.write_text(out / "report.md", render_markdown(doc, out))
     atomic.write_text(out / "report.html", render_html(doc, title))
     return out / "report.html"
 
 
-def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records, anytime) -> None:
-    """Fill ``doc`` with every section, drawing the figures on the way.
+def runs_figures(run: Run, objective: str, scenario: str) -> list[tuple]:
+    """``(function, arguments, caption)`` of a study's figures that need only the runs: step responses, then distributions."""
+    runs, out, formats = run.runs, run.path / "figures", run.figure_formats
+    styles = figures.tuner_styles(dict.fromkeys(runs["tuner"]))
+    tag = figures.study_slug(objective, scenario)
+    plants = dict.fromkeys(runs.loc[(runs["objective"] == objective) & (runs["scenario"] == scenario), "plant"])
+    steps = [(figures.step_response_figure, (runs, objective, scenario, plant, out / f"step-{tag}-{figures.slug(plant)}.png", styles, formats),
+              f"{plant}: output and control signal of each tuner's median-{objective.upper()} controller (nominal plant).")
+             for plant in plants]  # fmt: skip
+    boxes = [(figures.boxplot_figure, (runs, objective, scenario, metric, out / f"box-{tag}-{metric}.png", styles, formats),
+              f"{metric} over seeds per tuner and plant.") for metric in (objective.upper(), *BOXPLOT_METRICS)]  # fmt: skip
+    return steps + boxes
+
+
+def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records, anytime, jobs: FigureJobs | None = None) -> None:
+    """Fill ``doc`` with every section; its figures are drawn by ``jobs`` (default: here, on the way).
 
     ``anytime``: the tables of :func:`~bench.summary.ecdf_auc` (``"auc"``) and of the performance profile (``"profile"``).
     """
     runs, out, formats = run.runs, run.path / "figures", run.figure_formats
     styles = figures.tuner_styles(dict.fromkeys(runs["tuner"]))
+    jobs = jobs or FigureJobs(1)
     doc.h(1, f"tunebench report: {run.config.get('name', run.path.name)}")
     section_experiment(doc, run)
     section_environment(doc, run)
@@ -426,24 +508,23 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
               "metric: `summary.csv`; a LaTeX table: `summary.tex`.")  # fmt: skip
         doc.table(summary_display(summary, objective, scenario))
 
-        section_statistics(doc, overall, out / f"cd-{tag}.png", styles, formats)
+        section_statistics(doc, overall, out / f"cd-{tag}.png", styles, formats, jobs)
         study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
         if (study["status"] != "not-applicable").any():
             section_reference(doc, run, objective, scenario)
             section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, styles,
-                            fixed_targets=run.references is not None, formats=formats, anytime=anytime)  # fmt: skip
+                            fixed_targets=run.references is not None, formats=formats, anytime=anytime, jobs=jobs)  # fmt: skip
         else:
             doc.p("No tuner was applicable to any plant of this study: there is no search to compare.")
+        steps_and_boxes = runs_figures(run, objective, scenario)
         doc.h(2, f"Step responses ({label})")
-        for plant in plants:
-            doc.figure(figures.step_response_figure(runs, objective, scenario, plant, out / f"step-{tag}-{figures.slug(plant)}.png", styles, formats),
-                       f"{plant}: output and control signal of each tuner's median-{objective.upper()} controller (nominal plant).")  # fmt: skip
+        for fn, args, caption in steps_and_boxes[:len(plants)]:
+            doc.figure(jobs.draw(fn, *args), caption)
         doc.h(2, f"Distributions ({label})")
-        for metric in (objective.upper(), *BOXPLOT_METRICS):
-            doc.figure(figures.boxplot_figure(runs, objective, scenario, metric, out / f"box-{tag}-{metric}.png", styles, formats),
-                       f"{metric} over seeds per tuner and plant.")  # fmt: skip
+        for fn, args, caption in steps_and_boxes[len(plants):]:
+            doc.figure(jobs.draw(fn, *args), caption)
         section_boundary(doc, summary, objective, scenario)
-    section_fuzzy(doc, out, formats)
+    section_fuzzy(doc, out, formats, jobs)
     section_paper(doc, runs)
     section_failures(doc, runs)
 
@@ -487,7 +568,7 @@ def section_environment(doc: Doc, run: Run) -> None:
         }))  # fmt: skip
 
 
-def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats) -> None:
+def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: FigureJobs | None = None) -> None:
     label = f"{e['metric']}, {e['scenario']}"
     st = e["settings"]
     doc.h(2, f"Statistics over all plants ({label})")
@@ -517,7 +598,7 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats) -> Non
     o = e["omnibus"]
     if o["p"] is not None:
         doc.p(f"Friedman: chi2 = {o['statistic']:.2f}, {stats.pformat(o['p'])} ({len(e['ranking'])} tuners, {e['blocks']} blocks).")
-    doc.figure(figures.cd_figure(e, cd_path, styles, formats), f"Critical-difference diagram, {label}: mean ranks over the plants; "
+    doc.figure((jobs or FigureJobs(1)).draw(figures.cd_figure, e, cd_path, styles, formats), f"Critical-difference diagram, {label}: mean ranks over the plants; "
                "bars join the tuners no decision separates (the groups of `stats/verdicts.json`).")  # fmt: skip
     if len(e["ranking"]) >= 2:
         doc.p("Groups no decision separates: " + "; ".join("{" + ", ".join(g) + "}" for g in e["groups"]) + ".")
@@ -536,7 +617,8 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats) -> Non
 
 
 def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, styles, fixed_targets=False,
-                    formats=("png",), anytime=None) -> None:  # fmt: skip
+                    formats=("png",), anytime=None, jobs: FigureJobs | None = None) -> None:  # fmt: skip
+    jobs = jobs or FigureJobs(1)
     doc.h(2, f"Fixed budget and fixed target ({objective.upper()}, {scenario})")
     b = budget_overall[(budget_overall["objective"] == objective) & (budget_overall["scenario"] == scenario)]
     rel = [c for c in b.columns if c.startswith("rel@")]
@@ -549,15 +631,15 @@ def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenari
               "a tuner is added or removed. `tunebench run --resume DIR` computes the fixed references.")  # fmt: skip
     doc.table(pd.DataFrame({"tuner": b["tuner"], "runs": b["n_runs"], **{f"excess {c[4:]}": [fmt(v) for v in b[c]] for c in rel}}))
     target = "the reference cost of" if fixed_targets else "the best cost found on"
-    doc.figure(figures.ecdf_figure(ecdf, objective, scenario, out / f"ecdf-{tag}.png", styles, fixed=fixed_targets, formats=formats),
+    doc.figure(jobs.draw(figures.ecdf_figure, ecdf, objective, scenario, out / f"ecdf-{tag}.png", styles, fixed=fixed_targets, formats=formats),
                f"Fraction of runs within 1 %, 5 % and 20 % of {target} their plant and seed, vs evaluations.")  # fmt: skip
     if anytime is not None:
-        section_anytime_areas(doc, anytime, objective, scenario, out, tag, styles, formats, curves.shape[1])
-    doc.figure(figures.convergence_figure(cases, curves, objective, scenario, out / f"convergence-{tag}.png", styles, formats),
+        section_anytime_areas(doc, anytime, objective, scenario, out, tag, styles, formats, curves.shape[1], jobs)
+    doc.figure(jobs.draw(figures.convergence_figure, cases, curves, objective, scenario, out / f"convergence-{tag}.png", styles, formats),
                "Best-so-far cost vs evaluations: median (line) and inter-quartile range (band) over seeds.")  # fmt: skip
 
 
-def section_anytime_areas(doc, anytime, objective, scenario, out, tag, styles, formats, width) -> None:
+def section_anytime_areas(doc, anytime, objective, scenario, out, tag, styles, formats, width, jobs: FigureJobs | None = None) -> None:
     """The area under the pooled fixed-target ECDF per tuner and plant, and the performance profile over the plants."""
     auc = anytime["auc"]
     auc = auc[(auc["objective"] == objective) & (auc["scenario"] == scenario) & (auc["precision"] == "all")]
@@ -570,7 +652,7 @@ def section_anytime_areas(doc, anytime, objective, scenario, out, tag, styles, f
         doc.table(pd.DataFrame([{"tuner": t, "all plants": f"{cells[(t, 'all')]:.3f}",
                                  **{p: f"{cells[(t, p)]:.3f}" if (t, p) in cells else "n/a" for p in plants}}
                                 for t in dict.fromkeys(auc["tuner"])]))  # fmt: skip
-    doc.figure(figures.profile_figure(anytime["profile"], objective, scenario, out / f"profile-{tag}.png", styles, formats),
+    doc.figure((jobs or FigureJobs(1)).draw(figures.profile_figure, anytime["profile"], objective, scenario, out / f"profile-{tag}.png", styles, formats),
                f"Dolan–Moré performance profile: share of plants on which a tuner's median {objective.upper()} is within "
                "a factor tau of the best tuner's median there (an inapplicable or failed tuner never is). Ratios: "
                "`stats/performance_ratios.csv`; profile: `stats/performance_profile.csv`.")  # fmt: skip
@@ -671,8 +753,8 @@ def box_optimum_sentence(facts: dict, objective: str) -> str:
     return text + "Any \"PSO-PI is optimal\" claim on this plant is therefore a claim about the chosen box."
 
 
-def section_fuzzy(doc: Doc, out: Path, formats) -> None:
-    path = figures.fuzzy_surfaces(out / "fuzzy-surfaces.png", formats)
+def section_fuzzy(doc: Doc, out: Path, formats, jobs: FigureJobs | None = None) -> None:
+    path = (jobs or FigureJobs(1)).draw(figures.fuzzy_surfaces, out / "fuzzy-surfaces.png", formats).result()
     if path is not None:
         doc.h(2, "Fuzzy PI gain surfaces")
         doc.figure(path, "Gain multipliers of the fuzzy PI over scaled error and change of error (3 = the base gain).")

@@ -270,7 +270,7 @@ def test_optuna_tuners_use_the_budget_and_restore_optunas_verbosity(tuner, stepp
 
 
 def tpe_proposals(sampler_class, problem, seed, **sampler_args):
-    """The candidates a TPE sampler proposes on ``problem`` (ask/tell, as OptunaTPE runs it)."""
+    """The candidates an Optuna sampler proposes on ``problem`` (ask/tell, as the Optuna tuners run it)."""
     import optuna
 
     names, (lo, hi) = ("kp", "ki"), problem.bounds
@@ -300,6 +300,17 @@ def test_lean_tpe_proposes_what_optunas_tpe_proposes(plant, args):
     assert np.array_equal(lean, stock)  # bit for bit, trial by trial
     if plant == "ah-fotd:T=1":
         assert np.isinf(Problem(inst, budget=120).evaluate(stock)).any()
+
+
+@pytest.mark.parametrize("plant, args", [("ah-fotd:T=1", {}), ("stepper", {"popsize": 4})])
+def test_lean_cmaes_proposes_what_optunas_cmaes_proposes(plant, args):
+    import optuna
+
+    from bench.registry import make_plant
+
+    inst = make_plant(plant).instance()
+    lean, stock = (tpe_proposals(cls, Problem(inst, budget=150), 11, **args) for cls in (optuna_samplers.lean_cmaes_sampler(), optuna.samplers.CmaEsSampler))
+    assert np.array_equal(lean, stock)  # bit for bit over some 25 generations
 
 
 def test_optuna_tpe_tunes_with_optunas_proposals(stepper):

@@ -107,7 +107,7 @@ class OptunaCMAES(OptunaTuner):
     def sampler(self, seed):
         import optuna
 
-        return optuna.samplers.CmaEsSampler(seed=seed, sigma0=self.sigma0, popsize=self.popsize)
+        return lean_cmaes_sampler()(seed=seed, sigma0=self.sigma0, popsize=self.popsize)
 
 
 @functools.cache
@@ -197,3 +197,40 @@ def lean_tpe_sampler():
             return self._internal[key]
 
     return LeanTPESampler
+
+
+@functools.cache
+def lean_cmaes_sampler():
+    """Optuna's CmaEsSampler that unpickles its stored CMA-ES state once per generation, not once per trial (the class).
+
+    Optuna stores the optimizer, pickled, in the trial that ends a generation
+    and unpickles it again for every trial of the next one (a third of the
+    sampler's time). This subclass keeps the object it unpickled and returns
+    it while it is still the stored state: same trial, same generation (a
+    ``tell`` moves the generation on, so a told object is never handed out as
+    the stored one). Between trials the object only reseeds its generator and
+    caches the eigendecomposition of the same covariance, which ``tell``
+    computes first in any case, so the proposals are Optuna's own, bit for bit
+    (a test compares them).
+    """
+    import optuna
+
+    class LeanCmaEsSampler(optuna.samplers.CmaEsSampler):
+        def __init__(self, **kwargs) -> None:
+            super().__init__(**kwargs)
+            self._restored: tuple | None = None  # (trial id, generation, optimizer)
+
+        def _restore_optimizer(self, completed_trials):
+            prefix = self._attr_key_optimizer
+            for trial in reversed(completed_trials):  # the trial that stored the latest optimizer, as Optuna finds it
+                if not any(key.startswith(prefix) for key in trial.system_attrs):
+                    continue
+                kept = self._restored
+                if kept is not None and kept[0] == trial._trial_id and kept[2].generation == kept[1]:
+                    return kept[2]
+                optimizer = super()._restore_optimizer([trial])
+                self._restored = (trial._trial_id, optimizer.generation, optimizer)
+                return optimizer
+            return None
+
+    return LeanCmaEsSampler

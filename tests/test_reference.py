@@ -253,3 +253,19 @@ def test_reference_command_bad_input_is_one_line(capsys, argv, words):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert words in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_reference_whose_plant_crashes_is_a_nan_reference_with_the_message(monkeypatch):
+    import os
+
+    from bench import execution
+    from bench.config import parse_experiment
+
+    exp = parse_experiment({"plants": ["ah-lag:n=2"], "seeds": 1}).resolved()
+    execution.close_case_server()  # the next call forks a case server that has the crash below
+    monkeypatch.setattr(reference, "safe_compute", lambda *a: os._exit(3))
+    try:
+        slot, ref = execution.reference_task("k", make_plant("ah-lag:n=2").instance(), "itse", exp)
+    finally:
+        execution.close_case_server()
+    assert slot == "k" and math.isnan(ref.cost) and ref.n_evals == 0 and "exit code 3" in ref.message and not reference.valid(ref)

@@ -315,7 +315,10 @@ def run_experiment(
                 if client is None:
                     from bench.reference import missing
 
-                    computed = execution.run_local(todo, exp, cases_dir, n_jobs, bar.update, missing(exp, out))
+                    refs = []
+                    with contextlib.suppress(Exception):  # a plant that cannot build its instances fails after its cases, as before
+                        refs = missing(exp, out)
+                    computed = execution.run_local(todo, exp, cases_dir, n_jobs, bar.update, refs)
                 else:
                     execution.run_dask(todo, exp, cases_dir, client, bar.update)
                 execution.close_case_server()  # the one of this process (--n-jobs 1)

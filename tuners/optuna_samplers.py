@@ -2,6 +2,9 @@
 
 Each run builds an in-memory study with a sampler seeded from the run's
 generator and asks for the controller parameters as floats on the search box.
+The samplers are subclasses of Optuna's (:func:`lean_tpe_sampler`,
+:func:`lean_cmaes_sampler`) that propose the same candidates, bit for bit, with
+less work per trial.
 Optuna's own logging is turned down to warnings for the run and restored
 afterwards.
 """
@@ -105,8 +108,6 @@ class OptunaCMAES(OptunaTuner):
         self.popsize = popsize
 
     def sampler(self, seed):
-        import optuna
-
         return lean_cmaes_sampler()(seed=seed, sigma0=self.sigma0, popsize=self.popsize)
 
 

@@ -279,11 +279,14 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
     atomic.write_text(config, exp.to_toml())
 
 
-def finish_tables(exp: Experiment, out: Path) -> None:
-    """The reference costs of every block, then ``runs.parquet`` and ``history.parquet`` from the stored cases."""
+def finish_tables(exp: Experiment, out: Path, computed: dict | None = None) -> None:
+    """The reference costs of every block, then ``runs.parquet`` and ``history.parquet`` from the stored cases.
+
+    ``computed``: references the case pool computed ahead of the cases (slot -> reference).
+    """
     from bench.reference import run_references
 
-    run_references(exp, out)  # the fixed targets of the report: cached, so a resumed run reuses them
+    run_references(exp, out, computed)  # the fixed targets of the report: cached, so a resumed run reuses them
     runs, history = assemble(exp, out)
     provenance.to_parquet(runs, out / "runs.parquet")
     provenance.to_parquet(history, out / "history.parquet")
@@ -375,9 +378,15 @@ def run_experiment(
             bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),
                                            dynamic_ncols=True))  # fmt: skip
             resume_hint = f"Resume with: tunebench run {out / 'config.toml'} --resume {out}"
+            computed = {}  # references computed in the case pool, ahead of the cases (loky only)
             try:
                 if client is None:
-                    execution.run_local(todo, exp, cases_dir, n_jobs, bar.update)
+                    from bench.reference import missing
+
+                    refs = []
+                    with contextlib.suppress(Exception):  # a plant that cannot build its instances fails after its cases, as before
+                        refs = missing(exp, out)
+                    computed = execution.run_local(todo, exp, cases_dir, n_jobs, bar.update, refs)
                 else:
                     execution.run_dask(todo, exp, cases_dir, client, bar.update)
                 execution.close_case_server()  # the one of this process (--n-jobs 1)
@@ -387,7 +396,7 @@ def run_experiment(
                 raise
             except RunAborted as exc:
                 raise RunAborted(f"{exc}; finished cases are kept. {resume_hint}") from None
-        finish_tables(exp, out)
+        finish_tables(exp, out, computed)
         atomic.write_text(out / "timing.json", json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
                                                            "n_jobs": n_jobs}))  # fmt: skip
     return out

@@ -206,13 +206,17 @@ def test_a_damaged_references_file_is_rebuilt(tmp_path):
 
 
 def test_nominal_seeds_share_one_reference(tmp_path, monkeypatch):
-    calls = []
-    real = reference.safe_compute
+    from bench import execution
+
+    calls = []  # the computations asked for: in the case pool (n_jobs 1: this process asks its case server) or after it
+    real, real_task = reference.safe_compute, execution.reference_task
     monkeypatch.setattr(reference, "safe_compute", lambda *a: calls.append(a) or real(*a))
+    monkeypatch.setattr(execution, "reference_task", lambda *a: calls.append(a) or real_task(*a))
     monkeypatch.setenv("TUNEBENCH_CACHE", str(tmp_path / "empty-cache"))
     _, out = small_run(tmp_path / "run", perturbed=False, seeds=3, plants=["ah-lag:n=2"], n_jobs=1)
     table = pd.read_parquet(out / "references.parquet")
     assert len(table) == 3 and table["key"].nunique() == 1 and table["cost"].nunique() == 1 and len(calls) == 1
+    assert table["cost"].iloc[0] == compute(make_plant("ah-lag:n=2").instance(), "itse").cost  # computed in the case server: the same value
 
 
 def test_the_reference_command_prints_the_run_s_reference(capsys):
@@ -241,3 +245,19 @@ def test_reference_command_bad_input_is_one_line(capsys, argv, words):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert words in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_reference_whose_plant_crashes_is_a_nan_reference_with_the_message(monkeypatch):
+    import os
+
+    from bench import execution
+    from bench.config import parse_experiment
+
+    exp = parse_experiment({"plants": ["ah-lag:n=2"], "seeds": 1}).resolved()
+    execution.close_case_server()  # the next call forks a case server that has the crash below
+    monkeypatch.setattr(reference, "safe_compute", lambda *a: os._exit(3))
+    try:
+        slot, ref = execution.reference_task("k", make_plant("ah-lag:n=2").instance(), "itse", exp)
+    finally:
+        execution.close_case_server()
+    assert slot == "k" and math.isnan(ref.cost) and ref.n_evals == 0 and "exit code 3" in ref.message and not reference.valid(ref)

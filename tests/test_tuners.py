@@ -22,6 +22,7 @@ from bench.tuning import run_tuner
 from bench.conformance import fopdt_plant
 from tests.conftest import lti_instance
 from tuners.hand_pi import HandPI
+from tuners import optuna_samplers
 from tuners.optuna_samplers import OptunaCMAES, OptunaTPE
 from tuners.pso import PSOTuner, StandardPSOTuner
 from tuners.rules import AMIGO, IMC, SIMC, ZieglerNichols, amigo_pid, imc_pid, rule_model, simc_pid, ziegler_nichols_pid
@@ -363,6 +364,97 @@ def test_optuna_tuners_use_the_budget_and_restore_optunas_verbosity(tuner, stepp
     finally:
         optuna.logging.set_verbosity(optuna.logging.INFO)
     assert result.n_evals == 25 and np.isfinite(result.cost)
+
+
+def tpe_proposals(sampler_class, problem, seed, **sampler_args):
+    """The candidates an Optuna sampler proposes on ``problem`` (ask/tell, as the Optuna tuners run it)."""
+    import optuna
+
+    names, (lo, hi) = ("kp", "ki"), problem.bounds
+    space = {k: optuna.distributions.FloatDistribution(lo[j], hi[j]) for j, k in enumerate(names)}
+    with optuna_samplers.optuna_verbosity(optuna.logging.WARNING):
+        study = optuna.create_study(direction="minimize", sampler=sampler_class(seed=seed, **sampler_args))
+        out = []
+        while problem.remaining > 0:
+            trial = study.ask(space)
+            out.append([trial.params[k] for k in names])
+            study.tell(trial, float(problem.evaluate(np.array(out[-1])[None])[0]))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("plant, args", [
+    ("stepper", {}),
+    ("ah-fotd:T=1", {"n_startup_trials": 3, "multivariate": False}),  # unstable (inf) candidates among the trials
+    ("ah-lag:n=4", {"constant_liar": False}),
+])  # fmt: skip
+def test_lean_tpe_proposes_what_optunas_tpe_proposes(plant, args):
+    import optuna
+
+    from bench.registry import make_plant
+
+    inst = make_plant(plant).instance()
+    lean, stock = (tpe_proposals(cls, Problem(inst, budget=120), 7, **args) for cls in (optuna_samplers.lean_tpe_sampler(), optuna.samplers.TPESampler))
+    assert np.array_equal(lean, stock)  # bit for bit, trial by trial
+    if plant == "ah-fotd:T=1":
+        assert np.isinf(Problem(inst, budget=120).evaluate(stock)).any()
+
+
+@pytest.mark.parametrize("plant, args", [("ah-fotd:T=1", {}), ("stepper", {"popsize": 4})])
+def test_lean_cmaes_proposes_what_optunas_cmaes_proposes(plant, args):
+    import optuna
+
+    from bench.registry import make_plant
+
+    inst = make_plant(plant).instance()
+    lean, stock = (tpe_proposals(cls, Problem(inst, budget=150), 11, **args) for cls in (optuna_samplers.lean_cmaes_sampler(), optuna.samplers.CmaEsSampler))
+    assert np.array_equal(lean, stock)  # bit for bit over some 25 generations
+
+
+def test_optuna_tpe_tunes_with_optunas_proposals(stepper):
+    import optuna
+
+    problem = Problem(stepper, budget=60)
+    OptunaTPE().tune(problem, rng(4))
+    stock = tpe_proposals(optuna.samplers.TPESampler, Problem(stepper, budget=60), int(rng(4).integers(2**32)), n_startup_trials=10, multivariate=True)
+    assert np.array_equal(problem.history, np.minimum.accumulate(Problem(stepper, budget=60).evaluate(stock)))
+
+
+def test_tpe_kernels_give_optunas_values_bit_for_bit():
+    from optuna.samplers._tpe import _erf, _truncnorm
+
+    from tuners import tpe_kernels
+
+    gen = np.random.default_rng(0)
+    edges = [-20.0, np.nextafter(-20.0, 0), np.nextafter(-20.0, -np.inf), 6.0, np.nextafter(6.0, 7), 2**-0.5, -(2**-0.5), 0.0, -0.0,
+             1e-300, -38.5, -1e5, 40.0, np.inf, -np.inf]  # fmt: skip
+    for x in [gen.normal(0.0, scale, 20_000) for scale in (1.0, 8.0, 40.0)] + [np.array(edges)]:
+        _truncnorm._log_ndtr_single.cache_clear()
+        want, got = _truncnorm._log_ndtr(x), tpe_kernels.log_ndtr(x, _truncnorm._log_ndtr)
+        assert np.array_equal(want.view(np.int64), got.view(np.int64))
+        x = x[: tpe_kernels.ERF_POLYNOMIAL_SIZE - 1]
+        assert np.array_equal(_erf.erf(x).view(np.int64), tpe_kernels.erf(x, _erf.erf).view(np.int64))
+    with tpe_kernels.compiled():
+        assert _truncnorm._log_ndtr is not tpe_kernels.log_ndtr
+    assert _truncnorm._log_ndtr.__module__ == _truncnorm.__name__ and _truncnorm.erf is _erf.erf  # restored
+
+
+def test_lean_tpe_splits_infeasible_trials_as_optuna_does():
+    import warnings
+
+    import optuna
+
+    def proposals(cls):
+        def objective(trial):
+            x, y = trial.suggest_float("x", 0.0, 10.0), trial.suggest_float("y", 0.0, 20.0)
+            return (x - 3.3) ** 2 + 10 * (y - 0.7 * x) ** 2
+
+        with warnings.catch_warnings(), optuna_samplers.optuna_verbosity(optuna.logging.WARNING):
+            warnings.simplefilter("ignore", FutureWarning)  # constraints_func is deprecated in Optuna 5
+            study = optuna.create_study(sampler=cls(seed=5, constraints_func=lambda t: [t.params["x"] - 6.0]))
+            study.optimize(objective, n_trials=60)
+        return [t.params for t in study.trials]
+
+    assert proposals(optuna_samplers.lean_tpe_sampler()) == proposals(optuna.samplers.TPESampler)
 
 
 def test_a_search_whose_every_candidate_is_unstable_still_proposes_one():

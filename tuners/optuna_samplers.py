@@ -2,6 +2,9 @@
 
 Each run builds an in-memory study with a sampler seeded from the run's
 generator and asks for the controller parameters as floats on the search box.
+The samplers are subclasses of Optuna's (:func:`lean_tpe_sampler`,
+:func:`lean_cmaes_sampler`) that propose the same candidates, bit for bit, with
+less work per trial.
 Optuna's own logging is turned down to warnings for the run and restored
 afterwards.
 
@@ -15,6 +18,7 @@ told the problem's Deb-ordered scalar.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from abc import abstractmethod
 from typing import ClassVar
@@ -59,7 +63,8 @@ class OptunaTuner(Tuner):
             native = self.native_constraints and bool(problem.constraints)
             while problem.remaining > 0:
                 trial = study.ask(space)
-                x = np.array([trial.params[k] for k in names])
+                params = trial.params  # a deep copy per access
+                x = np.array([params[k] for k in names])
                 if native:
                     ev = problem.evaluate_full(x[None])
                     cost = float(ev.cost[0])
@@ -93,9 +98,15 @@ class OptunaTPE(OptunaTuner):
         self.multivariate = multivariate
 
     def sampler(self, seed):
-        import optuna
+        return lean_tpe_sampler()(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
 
-        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+    @classmethod
+    def warm(cls, instance) -> None:
+        """Load (or compile) the truncated-normal kernels once per process, outside the cases' timing."""
+        from tuners import tpe_kernels
+
+        tpe_kernels.log_ndtr(np.zeros(1), None)
+        tpe_kernels.erf(np.zeros(1), None)
 
 
 class OptunaCMAES(OptunaTuner):
@@ -118,6 +129,130 @@ class OptunaCMAES(OptunaTuner):
         self.popsize = popsize
 
     def sampler(self, seed):
-        import optuna
+        return lean_cmaes_sampler()(seed=seed, sigma0=self.sigma0, popsize=self.popsize)
 
-        return optuna.samplers.CmaEsSampler(seed=seed, sigma0=self.sigma0, popsize=self.popsize)
+
+@functools.cache
+def lean_tpe_sampler():
+    """Optuna's TPESampler with the same samples and less bookkeeping per trial (the class, made on first use).
+
+    Optuna's TPE reads every finished trial's value, constraints and parameters
+    again on every trial, in Python (about a tenth of a trial at a budget of
+    400). This subclass reads a finished trial once (its
+    value, infeasibility score and parameters never change again) and splits
+    the trials into the same below/above lists in the same order, so the
+    estimators, the random draws and the proposals are Optuna's own, bit for bit
+    (a test compares the proposals of both); the estimators' truncated-normal
+    loops run compiled (:mod:`tuners.tpe_kernels`). It takes Optuna's own path wherever
+    that reasoning does not hold: several objectives, pruned trials, other running
+    trials (the constant liar's), a distribution other than a float one.
+    """
+    import optuna
+    from optuna.distributions import FloatDistribution
+    from optuna.samplers._tpe.sampler import default_gamma
+    from optuna.trial import TrialState
+
+    from tuners import tpe_kernels
+
+    finished = (TrialState.COMPLETE, TrialState.PRUNED)
+
+    class LeanTPESampler(optuna.samplers.TPESampler):
+        def __init__(self, **kwargs) -> None:
+            super().__init__(**kwargs)
+            self._finished: dict[int, tuple[float, float]] = {}  # trial id -> (value, infeasibility score)
+            self._internal: dict[tuple[int, tuple[str, ...]], tuple[float, ...] | None] = {}
+
+        def _lean(self, study, search_space) -> bool:
+            return len(study.directions) == 1 and all(type(d) is FloatDistribution for d in search_space.values())
+
+        def _sample(self, study, trial, search_space):
+            if not self._lean(study, search_space):
+                return super()._sample(study, trial, search_space)
+            # the trials Optuna's _sample reads (with the constant liar, the running ones but this one)
+            liar = self._constant_liar
+            trials = study._get_trials(deepcopy=False, states=finished + (TrialState.RUNNING,) * liar, use_cache=not liar)
+            if liar:
+                trials = [t for t in trials if t.number != trial.number]
+            if any(t.state != TrialState.COMPLETE for t in trials):
+                return super()._sample(study, trial, search_space)
+            records = [self._record(t) for t in trials]
+            if self._gamma is None:
+                self._gamma = default_gamma
+            n_below = self._gamma(len(trials))
+            # optuna.samplers._tpe.sampler._split_trials on complete trials: feasible by value, then infeasible by score
+            feasible = [k for k, (_, score) in enumerate(records) if not score > 0]
+            infeasible = [k for k, (_, score) in enumerate(records) if score > 0]
+            by_value = sorted(feasible, key=lambda k: records[k][0])
+            n_feasible = min(n_below, len(by_value))
+            by_score = sorted(infeasible, key=lambda k: records[k][1])
+            n_infeasible = min(max(0, n_below - n_feasible), len(by_score))
+            below = sorted(by_value[:n_feasible] + by_score[:n_infeasible], key=lambda k: trials[k].number)
+            above = sorted(by_value[n_feasible:] + by_score[n_infeasible:], key=lambda k: trials[k].number)
+            with tpe_kernels.compiled():
+                mpe_below = self._build_parzen_estimator(study, search_space, [trials[k] for k in below], handle_below=True)
+                mpe_above = self._build_parzen_estimator(study, search_space, [trials[k] for k in above], handle_below=False)
+                samples_below = mpe_below.sample(self._rng.rng, self._n_ei_candidates)
+                acquisition = self._compute_acquisition_func(samples_below, mpe_below, mpe_above)
+            ret = optuna.samplers.TPESampler._compare(samples_below, acquisition)
+            for name, dist in search_space.items():
+                ret[name] = dist.to_external_repr(ret[name])
+            return ret
+
+        def _record(self, t) -> tuple[float, float]:
+            record = self._finished.get(t._trial_id)
+            if record is None:
+                record = self._finished[t._trial_id] = (t.value, sum(v for v in t.constraints.values() if v > 0))
+            return record
+
+        def _get_internal_repr(self, trials, search_space, study):
+            if not self._lean(study, search_space) or any(not t.state.is_finished() for t in trials):
+                return super()._get_internal_repr(trials, search_space, study)
+            names = tuple(search_space)
+            rows = [row for row in (self._row(t, names) for t in trials) if row is not None]
+            return {name: np.asarray([row[j] for row in rows]) for j, name in enumerate(names)}
+
+        def _row(self, t, names: tuple[str, ...]) -> tuple[float, ...] | None:
+            key = (t._trial_id, names)
+            if key not in self._internal:
+                params = t.params
+                self._internal[key] = tuple(float(params[name]) for name in names) if set(names) <= params.keys() else None
+            return self._internal[key]
+
+    return LeanTPESampler
+
+
+@functools.cache
+def lean_cmaes_sampler():
+    """Optuna's CmaEsSampler that unpickles its stored CMA-ES state once per generation, not once per trial (the class).
+
+    Optuna stores the optimizer, pickled, in the trial that ends a generation
+    and unpickles it again for every trial of the next one (a third of the
+    sampler's time). This subclass keeps the object it unpickled and returns
+    it while it is still the stored state: same trial, same generation (a
+    ``tell`` moves the generation on, so a told object is never handed out as
+    the stored one). Between trials the object only reseeds its generator and
+    caches the eigendecomposition of the same covariance, which ``tell``
+    computes first in any case, so the proposals are Optuna's own, bit for bit
+    (a test compares them).
+    """
+    import optuna
+
+    class LeanCmaEsSampler(optuna.samplers.CmaEsSampler):
+        def __init__(self, **kwargs) -> None:
+            super().__init__(**kwargs)
+            self._restored: tuple | None = None  # (trial id, generation, optimizer)
+
+        def _restore_optimizer(self, completed_trials):
+            prefix = self._attr_key_optimizer
+            for trial in reversed(completed_trials):  # the trial that stored the latest optimizer, as Optuna finds it
+                if not any(key.startswith(prefix) for key in trial.system_attrs):
+                    continue
+                kept = self._restored
+                if kept is not None and kept[0] == trial._trial_id and kept[2].generation == kept[1]:
+                    return kept[2]
+                optimizer = super()._restore_optimizer([trial])
+                self._restored = (trial._trial_id, optimizer.generation, optimizer)
+                return optimizer
+            return None
+
+    return LeanCmaEsSampler

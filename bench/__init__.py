@@ -13,7 +13,7 @@ Examples
 --------
 >>> import bench
 >>> bench.Tuner.__module__, bench.check_tuner.__module__
-('bench.contracts', 'bench.conformance')
+('bench.model.contracts', 'bench.tuning.conformance')
 """
 
 from __future__ import annotations
@@ -25,44 +25,44 @@ __version__ = "0.1.0"
 
 # public name -> the module that defines it
 _EXPORTS = {
-    "Plant": "bench.contracts",
-    "PlantInstance": "bench.contracts",
-    "LTIInstance": "bench.contracts",
-    "NonlinearInstance": "bench.contracts",
-    "NonlinearModel": "bench.contracts",
-    "Tuner": "bench.contracts",
-    "TuneResult": "bench.contracts",
-    "Controller": "bench.contracts",
-    "GainSchedule": "bench.contracts",
-    "Range": "bench.contracts",
-    "OneOf": "bench.contracts",
-    "Pair": "bench.contracts",
-    "Dynamics": "bench.dynamics",
-    "jit": "bench.dynamics",
-    "Problem": "bench.problems",
-    "NotApplicable": "bench.errors",
-    "UsageError": "bench.errors",
-    "propose": "bench.candidates",
-    "budgeted": "bench.candidates",
-    "to_box": "bench.candidates",
-    "BudgetSpent": "bench.candidates",
-    "check_tuner": "bench.conformance",
-    "tuner_checks": "bench.conformance",
-    "check_plant": "bench.conformance",
-    "plant_checks": "bench.conformance",
-    "parametrize_with_checks": "bench.conformance",
+    "Plant": "bench.model.contracts",
+    "PlantInstance": "bench.model.contracts",
+    "LTIInstance": "bench.model.contracts",
+    "NonlinearInstance": "bench.model.contracts",
+    "NonlinearModel": "bench.model.contracts",
+    "Tuner": "bench.model.contracts",
+    "TuneResult": "bench.model.contracts",
+    "Controller": "bench.model.contracts",
+    "GainSchedule": "bench.model.contracts",
+    "Range": "bench.model.contracts",
+    "OneOf": "bench.model.contracts",
+    "Pair": "bench.model.contracts",
+    "Dynamics": "bench.simulation.dynamics",
+    "jit": "bench.simulation.dynamics",
+    "Problem": "bench.tuning.problem",
+    "NotApplicable": "bench.model.errors",
+    "UsageError": "bench.model.errors",
+    "propose": "bench.tuning.candidates",
+    "budgeted": "bench.tuning.candidates",
+    "to_box": "bench.tuning.candidates",
+    "BudgetSpent": "bench.tuning.candidates",
+    "check_tuner": "bench.tuning.conformance",
+    "tuner_checks": "bench.tuning.conformance",
+    "check_plant": "bench.tuning.conformance",
+    "plant_checks": "bench.tuning.conformance",
+    "parametrize_with_checks": "bench.tuning.conformance",
 }
 
 __all__ = [*_EXPORTS, "__version__"]
 
 if TYPE_CHECKING:  # pragma: no cover
-    from bench.candidates import BudgetSpent, budgeted, propose, to_box
-    from bench.conformance import check_plant, check_tuner, parametrize_with_checks, plant_checks, tuner_checks
-    from bench.contracts import (Controller, GainSchedule, LTIInstance, NonlinearInstance, NonlinearModel, OneOf, Pair, Plant,
+    from bench.tuning.candidates import BudgetSpent, budgeted, propose, to_box
+    from bench.tuning.conformance import check_plant, check_tuner, parametrize_with_checks, plant_checks, tuner_checks
+    from bench.model.contracts import (Controller, GainSchedule, LTIInstance, NonlinearInstance, NonlinearModel, OneOf, Pair, Plant,
                                  PlantInstance, Range, Tuner, TuneResult)
-    from bench.dynamics import Dynamics, jit
-    from bench.errors import NotApplicable, UsageError
-    from bench.problems import Problem
+    from bench.simulation.dynamics import Dynamics, jit
+    from bench.model.errors import NotApplicable, UsageError
+    from bench.tuning.problem import Problem
 
 
 def __getattr__(name: str) -> Any:

@@ -1,7 +1,7 @@
 """The ``tunebench`` command line.
 
 Bad input (an unknown name, a malformed spec, a non-finite number, an empty
-value, a size beyond the limits of :mod:`bench.sizes`) is one line on stderr and
+value, a size beyond the limits of :mod:`bench.model.sizes`) is one line on stderr and
 exit status 2, never a traceback. A closed pipe on stdout (``tunebench list |
 head -1``) ends the command quietly.
 """
@@ -16,8 +16,8 @@ import os
 import signal
 import sys
 
-from bench.errors import RunAborted, UsageError
-from bench.sizes import MAX_BUDGET, check_batch
+from bench.model.errors import RunAborted, UsageError
+from bench.model.sizes import MAX_BUDGET, check_batch
 
 EXIT_USAGE = 2
 EXIT_ABORTED = 1
@@ -51,8 +51,8 @@ def nonnegative(text: str) -> float:
 
 
 def timeout_seconds(text: str) -> float:
-    """argparse type: a case timeout, > 0 and at most :data:`bench.config.MAX_CASE_TIMEOUT` seconds."""
-    from bench.config import MAX_CASE_TIMEOUT
+    """argparse type: a case timeout, > 0 and at most :data:`bench.experiment.config.MAX_CASE_TIMEOUT` seconds."""
+    from bench.experiment.config import MAX_CASE_TIMEOUT
 
     value = positive(text)
     if value > MAX_CASE_TIMEOUT:
@@ -86,7 +86,7 @@ def print_record(record: dict) -> None:
 
 def cmd_list(args) -> int:
     """Names and one-line descriptions from the plugins' metadata (nothing imported); ``--verbose`` imports each."""
-    from bench import registry
+    from bench.model import registry
 
     if args.json:  # names come from the plugins' metadata: no plugin is imported
         print(dumps({"plants": registry.names("plant"), "tuners": registry.names("tuner")}))
@@ -115,8 +115,8 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, con
     With ``constraints``, also ``feasible`` and ``constraints``: a list of
     ``{"constraint", "value", "holds"}``, judged on the instance's own window.
     """
-    from bench.margins import margin_record
-    from bench.metrics import evaluate_controller
+    from bench.loop.margins import margin_record
+    from bench.loop.metrics import evaluate_controller
 
     record = {"plant": spec, "controller": controller.kind, **controller.as_dict(), "scenario": scenario,
               "horizon": inst.horizon if horizon is None else horizon, "dt": inst.dt if dt is None else dt}  # fmt: skip
@@ -129,7 +129,7 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, con
 
 def constraint_report(inst, controller, scenario: str, constraints) -> dict:
     """``feasible`` and each constraint's value and whether it holds, for one controller on ``inst``."""
-    from bench.problems import Problem
+    from bench.tuning.problem import Problem
 
     judge = Problem(inst, budget=1, controller=controller.kind, scenario=scenario, constraints=constraints)
     ev = judge.evaluate_full([controller.values])
@@ -140,7 +140,7 @@ def constraint_report(inst, controller, scenario: str, constraints) -> dict:
 
 def constraints_from_args(args, plant) -> tuple:
     """``--constraint`` items (repeatable), on top of the plant's default set with ``--plant-constraints``."""
-    from bench.constraints import constraint_set, merged
+    from bench.tuning.constraints import constraint_set, merged
 
     given = constraint_set(args.constraint or ())
     return merged(plant.default_constraints if args.plant_constraints else {}, given)
@@ -155,7 +155,7 @@ def print_evaluation(record: dict) -> None:
 
 def controller_names(kind: str) -> tuple[str, ...]:
     """The parameter names of controller family ``kind`` (a one-line error for an unknown one)."""
-    from bench.controllers import CONTROLLER_PARAMS
+    from bench.model.controllers import CONTROLLER_PARAMS
 
     if kind not in CONTROLLER_PARAMS:
         raise UsageError(f"unknown controller {kind!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
@@ -163,9 +163,9 @@ def controller_names(kind: str) -> tuple[str, ...]:
 
 
 def parse_controller(kind: str, gains: str):
-    """``--controller KIND --gains NAME=VALUE,...`` as a :class:`~bench.contracts.Controller`.
+    """``--controller KIND --gains NAME=VALUE,...`` as a :class:`~bench.model.contracts.Controller`.
 
-    The names are the family's in :data:`bench.controllers.CONTROLLER_PARAMS`, each
+    The names are the family's in :data:`bench.model.controllers.CONTROLLER_PARAMS`, each
     given once, every one of them; values are finite and >= 0. A family added there
     is parsed without any change here.
 
@@ -174,7 +174,7 @@ def parse_controller(kind: str, gains: str):
     >>> parse_controller("fuzzy-pi", "kp=20,ki=40,ke=3,kec=0.008").as_dict()
     {'kp': 20.0, 'ki': 40.0, 'ke': 3.0, 'kec': 0.008}
     """
-    from bench.contracts import Controller
+    from bench.model.contracts import Controller
 
     names = controller_names(kind)
     values: dict[str, float] = {}
@@ -198,7 +198,7 @@ def parse_controller(kind: str, gains: str):
 
 def controller_from_args(args):
     """The controller of ``evaluate``: ``--kp/--ki`` (a PI) or ``--controller KIND --gains ...``."""
-    from bench.contracts import Controller
+    from bench.model.contracts import Controller
 
     shorthand = [flag for flag, value in (("--kp", args.kp), ("--ki", args.ki)) if value is not None]
     if args.gains is not None:
@@ -215,7 +215,7 @@ def controller_from_args(args):
 
 
 def cmd_evaluate(args) -> int:
-    from bench.registry import make_plant
+    from bench.model.registry import make_plant
 
     controller = controller_from_args(args)
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
@@ -237,7 +237,7 @@ def cmd_evaluate(args) -> int:
 
 def experiment_from_args(args):
     """The experiment of ``run``: the config file (or the shipped default), then the flags."""
-    from bench.config import default_experiment_data, parse_experiment, read_toml
+    from bench.experiment.config import default_experiment_data, parse_experiment, read_toml
 
     if args.config:
         data = read_toml(args.config)
@@ -253,7 +253,7 @@ def experiment_from_args(args):
     if args.objective is not None:
         data["objectives"] = split_list(args.objective, "--objective")
     if args.constraint:
-        from bench.constraints import constraint_set
+        from bench.tuning.constraints import constraint_set
 
         table = data.get("constraints", {})
         data["constraints"] = (table if isinstance(table, dict) else {}) | {c.metric: c.bound for c in constraint_set(args.constraint)}
@@ -264,7 +264,7 @@ def experiment_from_args(args):
         if getattr(args, flag) is not None:
             data[key] = getattr(args, flag)
     if growing_run(args):
-        from bench.growing import extended_data
+        from bench.experiment.growing import extended_data
 
         data = extended_data(data, tuners=split_list(args.add_tuners, "--add-tuners") if args.add_tuners is not None else [],
                              plants=split_specs(args.add_plants, "--add-plants") if args.add_plants is not None else [],
@@ -315,7 +315,7 @@ def check_run_flags(args) -> None:
     """Every combination of ``run``'s flags, checked before the experiment is parsed or any folder touched."""
     from pathlib import Path
 
-    from bench.execution import check_backend
+    from bench.experiment.execution import check_backend
 
     if args.resume and args.force:
         raise UsageError(f"--resume {args.resume} continues that run; it cannot go with --force")
@@ -327,7 +327,7 @@ def check_run_flags(args) -> None:
 def cmd_run(args) -> int:
     from pathlib import Path
 
-    from bench.runner import run_experiment
+    from bench.experiment.runner import run_experiment
 
     check_run_flags(args)
     exp = experiment_from_args(args)
@@ -349,7 +349,7 @@ def cmd_run(args) -> int:
 def cmd_merge(args) -> int:
     from pathlib import Path
 
-    from bench.growing import merge
+    from bench.experiment.growing import merge
 
     out, missing = merge(Path(args.a), Path(args.b), Path(args.out), force=args.force,
                          allow_code_change=args.allow_code_change)  # fmt: skip
@@ -374,7 +374,7 @@ def print_run_summary(out) -> None:
         with pd.option_context("display.width", 250, "display.max_columns", 50):
             print(table.to_string(float_format="{:.4g}".format, na_rep="n/a"))
         if "constraints" in part and (part["constraints"].fillna("") != "").any():
-            from bench.summary import feasible_mask
+            from bench.reporting.summary import feasible_mask
 
             applicable = part[part["status"] != "not-applicable"]
             rate = applicable.assign(feasible=feasible_mask(applicable)).pivot_table(
@@ -393,7 +393,7 @@ def print_run_summary(out) -> None:
 def cmd_report(args) -> int:
     from pathlib import Path
 
-    from bench import run_folder
+    from bench.experiment import run_folder
 
     folder = Path(args.folder)
     if not (folder / "runs.parquet").exists() and not (folder / run_folder.MARKER).is_file():
@@ -407,9 +407,9 @@ def write_report(folder, *, restore: bool = False):
 
     With ``restore``, damaged or missing tables are first rebuilt from the stored cases.
     """
-    from bench import run_folder
-    from bench.report import build_report
-    from bench.runner import restore_tables
+    from bench.experiment import run_folder
+    from bench.reporting.report import build_report
+    from bench.experiment.runner import restore_tables
 
     with run_folder.locked(folder, create=False):
         if restore:
@@ -431,7 +431,7 @@ def count(text: str, lo: int = 0, hi: int | None = None) -> int:
 
 
 def budget_count(text: str) -> int:
-    """argparse type: an evaluation budget, 1 to :data:`bench.sizes.MAX_BUDGET`."""
+    """argparse type: an evaluation budget, 1 to :data:`bench.model.sizes.MAX_BUDGET`."""
     return count(text, 1, MAX_BUDGET)
 
 
@@ -466,10 +466,10 @@ def tune_record(args) -> dict:
     metrics of ``evaluate`` (``metrics``), so the two commands always agree;
     ``kp`` and ``ki`` are the base gains of a scheduled controller.
     """
-    from bench import seeding
-    from bench.problems import problem_for
-    from bench.registry import make_plant, make_tuner
-    from bench.tuning import run_tuner
+    from bench.experiment import seeding
+    from bench.tuning.problem import problem_for
+    from bench.model.registry import make_plant, make_tuner
+    from bench.tuning.run_tuner import run_tuner
 
     plant = make_plant(args.plant)
     tuner = make_tuner(args.tuner)
@@ -504,8 +504,8 @@ def isolated_tune_record(args) -> dict:
 
     The tuner's own output goes to stderr, so ``--json`` stays one JSON object.
     """
-    from bench.config import default_case_timeout
-    from bench.isolation import ChildFailure, call_in_child
+    from bench.experiment.config import default_case_timeout
+    from bench.experiment.isolation import ChildFailure, call_in_child
 
     def child() -> bytes:
         try:
@@ -544,7 +544,7 @@ def cmd_tune(args) -> int:
 def cmd_export(args) -> int:
     from pathlib import Path
 
-    from bench.export import export
+    from bench.reporting.export import export
 
     written = export(Path(args.folder), args.format, Path(args.out))
     print(f"{len(written)} dataset(s) written to {args.out}")
@@ -553,10 +553,10 @@ def cmd_export(args) -> int:
 
 def reference_record(args) -> dict:
     """The ``reference`` record: the block's reference fixed PI, from the user cache or computed now."""
-    from bench import seeding
-    from bench.problems import check_objective
-    from bench.reference import PROCEDURE_VERSION, instance_key, reference_for
-    from bench.registry import make_plant
+    from bench.experiment import seeding
+    from bench.tuning.problem import check_objective
+    from bench.experiment.reference import PROCEDURE_VERSION, instance_key, reference_for
+    from bench.model.registry import make_plant
 
     check_objective(args.objective)
     plant = make_plant(args.plant)

@@ -1,6 +1,6 @@
 """``tunebench perf``: time the simulation engine against straightforward baselines, in one process.
 
-Each case times :func:`bench.engine.simulate` after a warm-up, as the median of
+Each case times :func:`bench.simulation.engine.simulate` after a warm-up, as the median of
 several repeats, and a baseline of the same loop one candidate at a time in the
 same run, so the speed-up is a ratio measured under the same machine load:
 
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench import engine
-from bench.contracts import delay_in_samples
-from bench.registry import make_plant
+from bench.simulation import engine
+from bench.model.contracts import delay_in_samples
+from bench.model.registry import make_plant
 
 STEPPER_DT = 2e-5  # 10,001 samples over the stepper's 0.2 s window
 ITSE = engine.INTEGRALS.index("ITSE")
@@ -77,7 +77,7 @@ def median_time(fn: Callable[[], object], repeats: int) -> float:
 def stable_candidates(inst, controller: str, batch: int, dt: float, rng: np.random.Generator) -> np.ndarray:
     """``batch`` candidates drawn uniformly in the controller's box, all of them stable loops."""
     if controller == "fuzzy-pi":
-        from bench.fuzzy import fuzzy_box
+        from bench.loop.fuzzy import fuzzy_box
 
         lo, hi = fuzzy_box(inst)
     else:
@@ -169,7 +169,7 @@ def sampled_loop_itse(inst, x: np.ndarray, n_samples: int, dt: float) -> float:
     error the second-order backward difference; ``u[k+1]``, which the output at ``k+1``
     depends on through that hold, solves a linear equation.
     """
-    from bench.fuzzy import paper_schedule
+    from bench.loop.fuzzy import paper_schedule
 
     schedule = paper_schedule()
     Phi, G0, G1, G2 = engine.input_moments(inst.A, inst.B, dt)
@@ -223,7 +223,7 @@ def control_ms(inst, x: np.ndarray, points_per_decade: int = 1000) -> float:
     """Ms of one fixed PI from python-control's frequency response of the loop, on a dense log grid."""
     import control
 
-    from bench.margins import frequency_grid
+    from bench.loop.margins import frequency_grid
 
     kp, ki = x[:2]
     w = frequency_grid(inst, kp, ki)
@@ -234,8 +234,8 @@ def control_ms(inst, x: np.ndarray, points_per_decade: int = 1000) -> float:
 
 def run_ms_case(name: str, plant: str, batch: int, repeats: int, baseline_candidates: int, max_us: float,
                 min_speedup: float) -> dict:  # fmt: skip
-    """Time :func:`bench.sensitivity.peaks` on ``batch`` stable candidates against :func:`control_ms`."""
-    from bench.sensitivity import peaks
+    """Time :func:`bench.loop.sensitivity.peaks` on ``batch`` stable candidates against :func:`control_ms`."""
+    from bench.loop.sensitivity import peaks
 
     inst = make_plant(plant).instance()
     X = stable_candidates(inst, "pi", batch, inst.dt, np.random.default_rng(0))
@@ -302,15 +302,15 @@ def target_check(case: TimedCase, row: dict) -> tuple[str, bool]:
 FIRST_CALLS = """
 import json, sys, time
 import numpy as np
-from bench import engine
+from bench.simulation import engine
 from bench.perf import CASES
-from bench.registry import make_plant
+from bench.model.registry import make_plant
 times = {}
 for case in CASES:
     inst = make_plant(case.plant).instance()
     X = np.tile(inst.hand_gains, (2, 1))
     if case.controller == "fuzzy-pi":
-        from bench.fuzzy import default_scaling, paper_schedule
+        from bench.loop.fuzzy import default_scaling, paper_schedule
         paper_schedule()  # tabulating the rule base is not compilation
         X = np.hstack([X, np.tile(default_scaling(inst), (2, 1))])
     start = time.perf_counter()

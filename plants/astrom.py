@@ -69,8 +69,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from bench.contracts import LTIInstance, Plant, Range
-from bench.lti import controllable_form
+from bench.model.contracts import LTIInstance, Plant, Range
+from bench.model.lti import controllable_form
 
 # relative half-width of the uniform perturbation of the gain and of each time constant (one value for
 # all of them; the SPREAD of the other plants maps each parameter to its own)
@@ -156,7 +156,7 @@ class Design:
 @functools.lru_cache(maxsize=256)
 def design(model: Factored) -> Design:
     """Window, grid, SIMC hand gains (detuned to Ms <= MS_TARGET), PI box and time scale of ``model``."""
-    from bench.margins import max_sensitivity
+    from bench.loop.margins import max_sensitivity
 
     tau1, theta = model.half_rule()
     scale = theta + (0.0 if model.integrator else tau1)

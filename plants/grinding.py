@@ -30,7 +30,7 @@ tau_f     1/(2 pi 100 Hz)     force sensor anti-aliasing low-pass at 100 Hz, bel
 sigma     0.2 N               sensor noise (1 % of F_nom), white at 1 kHz, before the low-pass
 dt        1 ms                the controller rate (1 kHz)
 I_max     2 A                 drive current limit of a stepper of this size; anti-windup by
-                              conditional integration (:func:`bench.engine.pi_step`)
+                              conditional integration (:func:`bench.simulation.engine.pi_step`)
 v_feed    10 mm/s             feed speed along the profile
 R_err     5 m                 blade-curvature mismatch: the surface departs from the programmed
                               path by (v t)^2/(2 R_err), a force ramp of ~1 N/s after 1 s
@@ -63,7 +63,7 @@ drawn once per instance from its seed: every candidate of one instance sees
 the same noise (common random numbers).
 
 Stability follows the engine's sampled-data semantics (the divergence guard
-and the still-growing error envelope of :func:`bench.engine.still_growing`),
+and the still-growing error envelope of :func:`bench.simulation.engine.still_growing`),
 except that the last tenth must exceed the one before by
 :data:`NOISE_GROWTH_TOL`: with noise, the envelope of a settled loop is random.
 The current limit and the lift-off bound every trajectory, so a bad loop here
@@ -87,9 +87,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.contracts import NonlinearInstance, Plant, Range
-from bench.dynamics import jit, zoh
-from bench.lti import controllable_form
+from bench.model.contracts import NonlinearInstance, Plant, Range
+from bench.simulation.dynamics import jit, zoh
+from bench.model.lti import controllable_form
 from plants.stepper import SPREAD as STEPPER_SPREAD
 from plants.stepper import Stepper
 
@@ -282,7 +282,7 @@ class GrindingModel:
     def linearised(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(A, B, C)`` of the contact mode from the current command ``u`` to the measured force / F_nom.
 
-        The frequency constraints of :mod:`bench.constraints` use it: the loop
+        The frequency constraints of :mod:`bench.tuning.constraints` use it: the loop
         the PI closes while the tool presses on the blade, without the current
         limit, the lift-off and the 1 kHz sampling (a hold lags by half a sample,
         about 2 degrees at the 11 Hz contact resonance).

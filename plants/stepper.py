@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.contracts import LTIInstance, Plant, Range
-from bench.lti import controllable_form
+from bench.model.contracts import LTIInstance, Plant, Range
+from bench.model.lti import controllable_form
 
 # Relative half-widths of the uniform perturbations of a perturbed instance:
 # winding resistance and inductance drift with temperature and current (+/-10 %),

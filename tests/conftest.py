@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.contracts import LTIInstance
-from bench.lti import controllable_form
+from bench.model.contracts import LTIInstance
+from bench.model.lti import controllable_form
 
 
 def lti_instance(num, den, *, horizon=10.0, dt=1e-3, delay=0.0, u_limit=np.inf, spec="test") -> LTIInstance:
@@ -55,14 +55,14 @@ def leaves_the_tree_alone():
 @pytest.fixture
 def no_report(monkeypatch):
     """Skip the report build: for tests of the command line about stored files, not the report."""
-    import bench.report
+    import bench.reporting.report
 
-    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
+    monkeypatch.setattr(bench.reporting.report, "build_report", lambda folder: folder / "report.html")
 
 
 @pytest.fixture
 def stepper():
-    from bench.registry import make_plant
+    from bench.model.registry import make_plant
 
     return make_plant("stepper").instance()
 
@@ -79,7 +79,7 @@ def install_plugin(tmp_path, monkeypatch):
     import sys
     import textwrap
 
-    from bench import registry
+    from bench.model import registry
 
     installed: list[str] = []
 

@@ -4,7 +4,7 @@ The engine's digital LTI path (``simulate_sampled(..., digital=True)``) runs
 the same loop on the same plant, so the two must agree.
 """
 
-from bench.dynamics import jit
+from bench.simulation.dynamics import jit
 
 # x' = A x + B (u + d), y = C x with A = [[0, 1], [-2, -3]], B = [0, 2], C = [1, 0]: 2/((s+1)(s+2))
 

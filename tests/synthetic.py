@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench.margins import MARGINS
-from bench.metrics import METRICS as METRIC_NAMES
+from bench.loop.margins import MARGINS
+from bench.loop.metrics import METRICS as METRIC_NAMES
 
 
 def make_runs(

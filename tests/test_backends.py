@@ -9,8 +9,8 @@ import time
 import pandas as pd
 import pytest
 
-from bench.config import parse_experiment
-from bench.runner import TIMING_COLUMNS, run_experiment
+from bench.experiment.config import parse_experiment
+from bench.experiment.runner import TIMING_COLUMNS, run_experiment
 
 pytestmark = pytest.mark.slow  # whole experiments, subprocesses and a Dask cluster
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.contracts import Controller, Tuner
-from bench.problems import Problem
-from bench.registry import make_plant
-from bench.tuning import run_tuner
+from bench.model.contracts import Controller, Tuner
+from bench.tuning.problem import Problem
+from bench.model.registry import make_plant
+from bench.tuning.run_tuner import run_tuner
 
 
 def run(capsys, *argv):
@@ -80,9 +80,9 @@ def test_a_bad_flag_combination_is_refused_before_the_experiment_is_read(capsys,
 
 
 def test_evaluate_checks_dt_against_horizon_before_it_builds_the_plant(capsys, monkeypatch):
-    import bench.registry
+    import bench.model.registry
 
-    monkeypatch.setattr(bench.registry, "make_plant", lambda spec: pytest.fail("the plant was built first"))
+    monkeypatch.setattr(bench.model.registry, "make_plant", lambda spec: pytest.fail("the plant was built first"))
     assert_one_line(*run(capsys, "evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--dt", "2", "--horizon", "1")[::2],
                     "--dt (2) must be smaller than --horizon (1)")  # fmt: skip
 
@@ -141,8 +141,8 @@ def test_an_existing_run_is_neither_overwritten_nor_damaged(capsys, tmp_path):
 
 
 def test_a_plugin_that_fails_to_import_is_a_warning_and_the_others_still_run(install_plugin, capsys):
-    from bench import registry
-    from bench.errors import PluginWarning
+    from bench.model import registry
+    from bench.model.errors import PluginWarning
 
     install_plugin("tunebench_broken", "import not_a_module_anywhere\n",
                    {"tunebench.tuners": {"broken": "tunebench_broken:Broken"}})  # fmt: skip
@@ -206,8 +206,8 @@ def test_a_tuner_breaking_the_contract_is_an_error_case_not_a_result(tuner, word
 
 
 def test_a_box_override_reaches_the_tuner(tmp_path):
-    from bench.config import parse_experiment
-    from bench.runner import cases, run_case
+    from bench.experiment.config import parse_experiment
+    from bench.experiment.runner import cases, run_case
 
     exp = parse_experiment({"tuners": ["grid-search"], "plants": ["stepper"], "seeds": 1, "budget": 4,
                             "boxes": {"stepper": [[0, 0], [2, 4]]}}).resolved()  # fmt: skip
@@ -222,7 +222,7 @@ def test_spec_strings_keep_every_digit():
 
 
 def test_a_registry_name_collision_is_a_warning_and_the_built_in_wins(install_plugin, capsys):
-    from bench.errors import PluginWarning
+    from bench.model.errors import PluginWarning
 
     install_plugin("tunebench_clash", "from tuners.pso import PSOTuner as Clash\n",
                    {"tunebench.tuners": {"pso": "tunebench_clash:Clash"}})  # fmt: skip
@@ -413,7 +413,7 @@ def test_config_types_are_strict(outcomes, key, words):
 
 
 def test_numbers_in_box_lists_may_be_ints_or_floats():
-    from bench.config import parse_experiment
+    from bench.experiment.config import parse_experiment
 
     exp = parse_experiment({"plants": ["stepper"], "tuners": ["hand-pi"],
                             "boxes": {"stepper": [[0, 0.5], [200, 2000.0]]}}).resolved()  # fmt: skip
@@ -453,7 +453,7 @@ def test_tuner_parameters_are_checked_by_value_before_any_work(outcomes, key, wo
 
 
 def test_every_tuner_and_plant_declares_a_range_for_every_parameter_and_its_defaults_lie_in_it():
-    from bench import registry
+    from bench.model import registry
 
     for table in (registry.tuners(), registry.plants()):
         for name, cls in table.items():
@@ -463,8 +463,8 @@ def test_every_tuner_and_plant_declares_a_range_for_every_parameter_and_its_defa
 
 
 def test_tuner_ranges_are_checked_by_make_tuner_itself():
-    from bench.errors import UsageError
-    from bench.registry import make_tuner
+    from bench.model.errors import UsageError
+    from bench.model.registry import make_tuner
 
     with pytest.raises(UsageError, match="parameter w must be finite"):
         make_tuner("pso", w=math.nan)
@@ -526,15 +526,15 @@ def test_gains_beyond_double_precision_are_not_representable_never_unstable(outc
 
 
 def test_margins_of_an_overflowing_loop_are_not_representable_not_infinite(stepper):
-    from bench.errors import NotRepresentable
-    from bench.margins import margins
+    from bench.model.errors import NotRepresentable
+    from bench.loop.margins import margins
 
     with pytest.raises(NotRepresentable, match="not representable"):
         margins(stepper, 1e308, 1e308)
 
 
 def test_a_subnormal_gain_is_a_gain_like_any_other(stepper):
-    from bench.metrics import evaluate_controller
+    from bench.loop.metrics import evaluate_controller
 
     tiny = evaluate_controller(stepper, Controller("pi", (1e-320, 1.0)))
     zero = evaluate_controller(stepper, Controller("pi", (0.0, 1.0)))
@@ -550,7 +550,7 @@ def test_unrepresentable_candidates_cost_infinity_in_a_search():
 
 
 def range_ends():
-    from bench import registry
+    from bench.model import registry
 
     for name, cls in registry.plants().items():
         for key, r in cls.ranges.items():
@@ -561,9 +561,9 @@ def range_ends():
 @pytest.mark.parametrize("name, key, value", list(range_ends()))
 def test_every_end_of_every_plant_range_gives_a_working_plant(name, key, value):
     """Nominal and perturbed instances, the hand loop's metrics and margins: numbers, never NaN or an exception."""
-    from bench.margins import margin_record
-    from bench.metrics import evaluate_controller
-    from bench.registry import plants
+    from bench.loop.margins import margin_record
+    from bench.loop.metrics import evaluate_controller
+    from bench.model.registry import plants
 
     plant = plants()[name](**{key: value})
     inst = plant.instance()
@@ -577,9 +577,9 @@ def test_every_end_of_every_plant_range_gives_a_working_plant(name, key, value):
 
 
 def test_a_tuned_loop_beyond_double_precision_is_an_error_row_saying_so_not_an_unstable_result(monkeypatch):
-    from bench import engine
-    from bench.config import parse_experiment
-    from bench.runner import cases, run_case
+    from bench.simulation import engine
+    from bench.experiment.config import parse_experiment
+    from bench.experiment.runner import cases, run_case
 
     exp = parse_experiment({"tuners": ["hand-pi"], "plants": ["stepper"], "seeds": 1, "budget": 4}).resolved()
     monkeypatch.setattr(engine, "NUMERIC_RANGE", 1e-12)  # nothing is representable any more
@@ -590,8 +590,8 @@ def test_a_tuned_loop_beyond_double_precision_is_an_error_row_saying_so_not_an_u
 
 def test_a_response_with_nan_is_never_reported_as_a_stable_result(monkeypatch, stepper):
     """The guard behind ``grinding:sigma=1e308`` (now out of range), which gave stable=True with peak_u=NaN."""
-    from bench import metrics
-    from bench.errors import NotRepresentable
+    from bench.loop import metrics
+    from bench.model.errors import NotRepresentable
 
     real = metrics.simulate
 
@@ -629,8 +629,8 @@ def test_a_config_with_an_empty_list_a_huge_timeout_or_a_plant_twice_is_refused(
 def test_tune_refuses_a_huge_case_timeout_and_a_tuner_without_parameters_says_so(capsys):
     assert_one_line(*run(capsys, "tune", "--tuner", "random-search", "--plant", "ah-fotd:T=1", "--case-timeout", "1e300")[::2],
                     "--case-timeout")  # fmt: skip
-    from bench.errors import UsageError
-    from bench.registry import make_tuner
+    from bench.model.errors import UsageError
+    from bench.model.registry import make_tuner
 
     with pytest.raises(UsageError, match=r"tuner 'hand-pi' has no parameter 'bogus'; valid: \(none\)"):
         make_tuner("hand-pi", bogus=1)
@@ -641,7 +641,7 @@ def test_tune_refuses_a_huge_case_timeout_and_a_tuner_without_parameters_says_so
 @pytest.mark.parametrize("ki", [1e-20, 1e-300, 5e-324])
 def test_a_vanishing_integral_gain_is_judged_like_no_integral_action_on_the_delay_path(spec, kp, ki):
     """The integrator's root then sits within rounding of z = 1: the verdict is the P loop's, never a false 'unstable'."""
-    from bench.metrics import evaluate_controller
+    from bench.loop.metrics import evaluate_controller
 
     inst = make_plant(spec).instance()
     tiny = evaluate_controller(inst, Controller("pi", (kp, ki)))

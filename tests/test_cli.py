@@ -32,7 +32,7 @@ def test_evaluate_json_matches_an_independent_fine_grid_computation(capsys, step
 
 
 def test_evaluate_a_fuzzy_pi_names_its_four_parameters_and_is_the_engines_result(capsys, stepper):
-    from bench import engine
+    from bench.simulation import engine
 
     code, out, err = run(capsys, "evaluate", "--plant", "stepper", "--controller", "fuzzy-pi",
                          "--gains", "kp=20, ki=40,ke=3,kec=0.008", "--json")  # fmt: skip

@@ -1,4 +1,4 @@
-"""Every registered tuner and plant (built-in or plugin) passes every conformance check of bench/conformance.py."""
+"""Every registered tuner and plant (built-in or plugin) passes every conformance check of bench/tuning/conformance.py."""
 
 import dataclasses
 import subprocess
@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 import bench
-from bench import LTIInstance, Plant, Range, Tuner, check_plant, check_tuner, parametrize_with_checks, plant_checks, registry
-from bench.conformance import (check_gains_finite_and_in_box, check_init_only_stores_params, check_no_global_side_effects,
+from bench import LTIInstance, Plant, Range, Tuner, check_plant, check_tuner, parametrize_with_checks, plant_checks
+from bench.model import registry
+from bench.tuning.conformance import (check_gains_finite_and_in_box, check_init_only_stores_params, check_no_global_side_effects,
                                check_plant_defaults, check_plant_instance_valid, check_plant_nominal_simulates,
                                check_plant_perturbed_reproducible, check_plant_spec_round_trip, check_respects_budget,
                                check_seed_changes_result, tuner_checks)  # fmt: skip
-from bench.lti import controllable_form
+from bench.model.lti import controllable_form
 
 CASES = [(f"{name}-{check_name}", check) for name, cls in registry.tuners().items() for check_name, check in tuner_checks(cls)]
 PLANT_CASES = [(f"{name}-{check_name}", check) for name, cls in registry.plants().items() for check_name, check in plant_checks(cls)]
@@ -40,7 +41,7 @@ def test_import_bench_loads_no_numerics_and_every_public_name_resolves():
     assert done.stdout.strip() == "[]"
     for name in bench.__all__:
         assert getattr(bench, name) is not None
-    assert bench.propose.__module__ == "bench.candidates" and bench.Problem.__module__ == "bench.problems"
+    assert bench.propose.__module__ == "bench.tuning.candidates" and bench.Problem.__module__ == "bench.tuning.problem"
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = bench.nope
 
@@ -136,7 +137,7 @@ def test_a_tuner_without_init_has_no_parameters_and_passes_check_tuner(cls):
 
 
 def test_make_tuner_takes_a_tuner_without_init_and_refuses_any_parameter_for_it(monkeypatch):
-    from bench.errors import UsageError
+    from bench.model.errors import UsageError
 
     monkeypatch.setattr(registry, "lookup", lambda kind, name: Bare)
     assert registry.make_tuner("bare").get_params() == {}

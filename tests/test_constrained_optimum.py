@@ -2,7 +2,7 @@
 
 The independent optimum: a grid over the search box screened with Ms from the
 loop's frequency response evaluated directly, ``(kp + ki/(jw)) C (jwI - A)^-1 B
-e^{-jw L}`` on a dense grid (no bench.sensitivity), then a local polish along
+e^{-jw L}`` on a dense grid (no bench.loop.sensitivity), then a local polish along
 the constraint boundary: for each kp the ki at which Ms = 1.4 (Brent), and the
 best kp by a bounded scalar minimisation. ITSE is the engine's (checked against
 python-control elsewhere).
@@ -18,8 +18,8 @@ import pytest
 import scipy.optimize
 
 from bench.cli import main
-from bench.engine import simulate
-from bench.registry import make_plant
+from bench.simulation.engine import simulate
+from bench.model.registry import make_plant
 
 BOUND = 1.4
 W = np.logspace(-3, 2, 20_000)  # the peaks of these loops lie near 0.3-1 rad/s
@@ -44,7 +44,7 @@ def itse(inst, kp, ki):
 
 @functools.cache
 def constrained_optimum(spec: str):
-    """(ITSE, kp, ki) of the smallest ITSE with Ms <= BOUND, independently of the tuners and of bench.sensitivity."""
+    """(ITSE, kp, ki) of the smallest ITSE with Ms <= BOUND, independently of the tuners and of bench.loop.sensitivity."""
     inst = make_plant(spec).instance()
     G = plant_response(inst, W)
     coarse = slice(None, None, 10)
@@ -93,9 +93,9 @@ def test_pso_under_ms_bound_reaches_the_constrained_optimum(capsys, spec):
 @pytest.mark.slow
 @pytest.mark.parametrize("spec", ["ah-fotd:T=1", "ah-lag:n=4"])
 def test_the_independent_optimum_lies_on_the_constraint_and_pso_reaches_it_on_most_seeds(spec):
-    from bench import seeding
-    from bench.problems import problem_for
-    from bench.registry import make_tuner
+    from bench.experiment import seeding
+    from bench.tuning.problem import problem_for
+    from bench.model.registry import make_tuner
 
     inst = make_plant(spec).instance()
     G = plant_response(inst, W)

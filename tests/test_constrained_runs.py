@@ -8,16 +8,16 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import seeding
+from bench.experiment import seeding
 from bench.cli import main
-from bench.config import parse_experiment
-from bench.constraints import constraint_set
-from bench.problems import Problem
-from bench.report import build_report
-from bench.registry import make_plant
-from bench.robust import Robust, draw_instances
-from bench.runner import experiment_digest, run_experiment
-from bench.suite import DEFAULT_SUITE
+from bench.experiment.config import parse_experiment
+from bench.tuning.constraints import constraint_set
+from bench.tuning.problem import Problem
+from bench.reporting.report import build_report
+from bench.model.registry import make_plant
+from bench.tuning.robust import Robust, draw_instances
+from bench.experiment.runner import experiment_digest, run_experiment
+from bench.experiment.suite import DEFAULT_SUITE
 
 
 def run(capsys, *argv):
@@ -109,7 +109,7 @@ def test_config_constraints_table_defaults_and_flags():
     ({"plants": ["ah-fotd:T=1"], "scenario": "load", "constraints": {"overshoot_pct": 10.0}}, "servo step"),
 ])  # fmt: skip
 def test_bad_constraint_config_is_one_line(data, fragment):
-    from bench.errors import UsageError
+    from bench.model.errors import UsageError
 
     with pytest.raises(UsageError) as info:
         parse_experiment(data).resolved()
@@ -119,7 +119,7 @@ def test_bad_constraint_config_is_one_line(data, fragment):
 def test_digest_of_an_unconstrained_experiment_is_unchanged_and_constraints_change_it():
     import hashlib
 
-    from bench.runner import EXECUTION_FIELDS
+    from bench.experiment.runner import EXECUTION_FIELDS
 
     exp = parse_experiment({"plants": ["stepper"]}).resolved()
     old = {k: v for k, v in exp.model_dump(mode="json", exclude=EXECUTION_FIELDS).items()
@@ -133,8 +133,8 @@ def test_digest_of_an_unconstrained_experiment_is_unchanged_and_constraints_chan
 
 
 def test_every_suite_plant_has_a_valid_applicable_default_set_and_the_default_experiment_uses_them():
-    from bench.config import default_experiment_data
-    from bench.constraints import check_applicable
+    from bench.experiment.config import default_experiment_data
+    from bench.tuning.constraints import check_applicable
 
     for spec in DEFAULT_SUITE:
         plant = make_plant(spec)
@@ -148,9 +148,9 @@ def test_the_unconstrained_config_is_the_default_experiment_without_constraints(
     import tomllib
     from importlib import resources
 
-    from bench.config import default_experiment_data
+    from bench.experiment.config import default_experiment_data
 
-    free = tomllib.loads(resources.files("bench").joinpath("unconstrained_experiment.toml").read_text())
+    free = tomllib.loads(resources.files("bench.experiment").joinpath("unconstrained_experiment.toml").read_text())
     default = default_experiment_data()
     assert free.pop("plant_constraints") is False and default.pop("plant_constraints") is True
     assert {k: v for k, v in free.items() if k != "name"} == {k: v for k, v in default.items() if k != "name"}
@@ -182,7 +182,7 @@ def test_rows_carry_feasibility_judged_independently(constrained_run):
 
 
 def test_feasibility_table_and_report_section(constrained_run):
-    from bench.summary import feasibility_table
+    from bench.reporting.summary import feasibility_table
 
     _, out = constrained_run
     runs = pd.read_parquet(out / "runs.parquet")
@@ -199,7 +199,7 @@ def test_feasibility_table_and_report_section(constrained_run):
 
 
 def test_unconstrained_tables_say_feasible_means_stable(tmp_path):
-    from bench.summary import feasibility_table
+    from bench.reporting.summary import feasibility_table
 
     exp = parse_experiment({"name": "u", "tuners": ["hand-pi"], "plants": ["stepper"], "seeds": 1, "budget": 2, "n_jobs": 1}).resolved()
     runs = pd.read_parquet(run_experiment(exp, tmp_path / "u", quiet=True) / "runs.parquet")

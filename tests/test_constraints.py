@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from bench.constraints import Constraint, constraint_set, frequency_model, linear_pi, parse_constraint, time_values
-from bench.contracts import NonlinearInstance
-from bench.engine import Simulation, simulate
-from bench.errors import UsageError
-from bench.metrics import metrics_table
-from bench.problems import INFEASIBLE_BASE, Problem
-from bench.registry import make_plant
+from bench.tuning.constraints import Constraint, constraint_set, frequency_model, linear_pi, parse_constraint, time_values
+from bench.model.contracts import NonlinearInstance
+from bench.simulation.engine import Simulation, simulate
+from bench.model.errors import UsageError
+from bench.loop.metrics import metrics_table
+from bench.tuning.problem import INFEASIBLE_BASE, Problem
+from bench.model.registry import make_plant
 from tests.conftest import lti_instance
 
 
@@ -71,7 +71,7 @@ def test_normalised_violation_of_upper_and_lower_bounds():
 
 def no_linearisation():
     """A nonlinear plant (a lag written as dynamics) that offers no linearisation."""
-    from bench.dynamics import Dynamics
+    from bench.simulation.dynamics import Dynamics
     from tests.dynamics_plants import lag_output, lag_rate
 
     return Dynamics(output=lag_output, rate=lag_rate, x0=np.zeros(2))
@@ -105,7 +105,7 @@ def test_grinding_frequency_model_is_its_contact_mode_from_command_to_measured_f
 
 
 def test_scheduled_pi_is_judged_by_its_linearisation_at_rest():
-    from bench.fuzzy import paper_schedule, scheduled_multipliers
+    from bench.loop.fuzzy import paper_schedule, scheduled_multipliers
 
     kp0, ki0 = scheduled_multipliers(paper_schedule(), np.array([0.0]), np.array([0.0]))
     P = linear_pi(np.array([[2.0, 3.0, 1.0, 1.0]]), "fuzzy-pi", None)
@@ -217,7 +217,7 @@ def test_no_feasible_candidate_gives_the_least_violating_one_flagged_infeasible(
 
 
 def test_evaluate_full_counts_against_the_budget():
-    from bench.errors import BudgetExceeded
+    from bench.model.errors import BudgetExceeded
 
     p = Problem(make_plant("ah-fotd:T=1").instance(), budget=2, constraints=["Ms<=1.4"])
     p.evaluate_full([[0.3, 0.3]])
@@ -231,8 +231,8 @@ def test_evaluate_full_counts_against_the_budget():
 
 
 def test_conformance_catches_a_tuner_that_proposes_an_infeasible_controller_after_a_feasible_one():
-    from bench.conformance import check_feasible_when_found
-    from bench.contracts import Tuner
+    from bench.tuning.conformance import check_feasible_when_found
+    from bench.model.contracts import Tuner
 
     class CheapestCost(Tuner):
         """Proposes the candidate of lowest cost, feasible or not."""
@@ -251,7 +251,7 @@ def test_conformance_catches_a_tuner_that_proposes_an_infeasible_controller_afte
 
 
 def test_tpe_gets_native_constraints_and_returns_a_feasible_controller():
-    from bench.problems import problem_for
+    from bench.tuning.problem import problem_for
     from tuners.optuna_samplers import OptunaTPE
 
     tuner = OptunaTPE()

@@ -6,9 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import controllers, engine, fuzzy
-from bench.problems import Problem
-from bench.registry import make_plant
+from bench.model import controllers
+
+from bench.simulation import engine
+
+from bench.loop import fuzzy
+from bench.tuning.problem import Problem
+from bench.model.registry import make_plant
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,10 +30,10 @@ def imported_modules(path: Path) -> set[str]:
 
 
 def test_the_engine_does_not_import_the_fuzzy_module_and_the_families_import_no_bench_module_at_run_time():
-    assert "bench.fuzzy" not in imported_modules(ROOT / "bench" / "engine.py")
-    assert "bench.controllers" in imported_modules(ROOT / "bench" / "engine.py")
-    runtime = {m for m in imported_modules(ROOT / "bench" / "controllers.py") if m.startswith("bench")}
-    assert runtime <= {"bench.contracts", "bench.errors"}  # typing only, and the one-line error
+    assert "bench.loop.fuzzy" not in imported_modules(ROOT / "bench" / "simulation" / "engine.py")
+    assert "bench.model.controllers" in imported_modules(ROOT / "bench" / "simulation" / "engine.py")
+    runtime = {m for m in imported_modules(ROOT / "bench" / "model" / "controllers.py") if m.startswith("bench")}
+    assert runtime <= {"bench.model.contracts", "bench.model.errors"}  # typing only, and the one-line error
 
 
 def test_each_family_has_its_parameters_box_and_schedule():

@@ -7,9 +7,11 @@ import sys
 import numpy as np
 import pytest
 
-from bench import Dynamics, NonlinearInstance, engine
-from bench.dynamics import zoh
-from bench.fuzzy import paper_schedule
+from bench import Dynamics, NonlinearInstance
+
+from bench.simulation import engine
+from bench.simulation.dynamics import zoh
+from bench.loop.fuzzy import paper_schedule
 from tests.conftest import lti_instance
 from tests.dynamics_plants import lag_map, lag_output, lag_rate
 
@@ -115,8 +117,8 @@ def test_dynamics_needs_exactly_one_of_update_and_rate():
 
 FRESH_PROCESS = """
 import json, numpy as np
-from bench import engine
-from bench.registry import make_plant
+from bench.simulation import engine
+from bench.model.registry import make_plant
 inst = make_plant("grinding").instance()
 engine.simulate(inst, [inst.hand_gains])
 kernel = engine.nonlinear_kernel(inst.model.output, inst.model.update, False)

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from bench import engine
-from bench.registry import make_plant
-from bench.metrics import evaluate_controller
-from bench.contracts import Controller
+from bench.simulation import engine
+from bench.model.registry import make_plant
+from bench.loop.metrics import evaluate_controller
+from bench.model.contracts import Controller
 from tests.conftest import lti_instance
 
 GAINS = [(20.0, 40.0), (5.0, 500.0), (60.0, 900.0), (1.0, 2000.0), (0.5, 10.0), (100.0, 1000.0)]

@@ -8,8 +8,8 @@ import pytest
 from tests.test_report import synthetic_run
 
 from bench.cli import main
-from bench.figures import slug
-from bench.export import export
+from bench.reporting.figures import slug
+from bench.reporting.export import export
 
 iohinspector = pytest.importorskip("iohinspector")
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 from matplotlib.figure import Figure
 
-from bench import figures
-from bench.registry import tuners
+from bench.reporting import figures
+from bench.model.registry import tuners
 
 
 def test_fifteen_tuners_get_fifteen_different_styles():
@@ -43,8 +43,8 @@ def test_save_writes_each_format_and_returns_the_png(tmp_path):
 
 @pytest.mark.parametrize("value", [["gif"], ["svg", "svg"], []])
 def test_figure_formats_are_validated_in_the_config(value):
-    from bench.config import parse_experiment
-    from bench.errors import UsageError
+    from bench.experiment.config import parse_experiment
+    from bench.model.errors import UsageError
 
     with pytest.raises(UsageError, match="figure_formats"):
         parse_experiment({"figure_formats": value})

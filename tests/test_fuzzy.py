@@ -3,12 +3,14 @@
 import numpy as np
 import pytest
 
-from bench import engine, fuzzy
-from bench.contracts import GainSchedule
-from bench.errors import UsageError
-from bench.problems import Problem
-from bench.registry import make_tuner
-from bench.tuning import run_tuner
+from bench.simulation import engine
+
+from bench.loop import fuzzy
+from bench.model.contracts import GainSchedule
+from bench.model.errors import UsageError
+from bench.tuning.problem import Problem
+from bench.model.registry import make_tuner
+from bench.tuning.run_tuner import run_tuner
 
 # The README's rule tables ("The fuzzy PI"), written out again, as numbers: centroid of each output set on [0, 6].
 # Interior triangles have their centre as centroid; VS and VB are cut in half by

@@ -7,10 +7,10 @@ import control
 import numpy as np
 import pytest
 
-from bench import engine
+from bench.simulation import engine
 from bench.cli import main
-from bench.contracts import GainSchedule, LTIInstance, NonlinearInstance
-from bench.registry import make_plant
+from bench.model.contracts import GainSchedule, LTIInstance, NonlinearInstance
+from bench.model.registry import make_plant
 from plants.grinding import IF, Grinding, GrindingModel
 
 
@@ -174,7 +174,7 @@ def test_evaluate_load_scenario_end_to_end(capsys, grinding):
 
 
 def test_bad_parameters_are_one_line_errors():
-    from bench.errors import UsageError
+    from bench.model.errors import UsageError
 
     with pytest.raises(UsageError, match="k_c"):
         make_plant("grinding:k_c=0")

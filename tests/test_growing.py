@@ -8,9 +8,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from bench import run_folder
-from bench.growing import merge
-from bench.runner import Case, cases, run_experiment
+from bench.experiment import run_folder
+from bench.experiment.growing import merge
+from bench.experiment.runner import Case, cases, run_experiment
 from tests.test_bad_input import assert_one_line
 from tests.test_run_folder import cli, runs_of, small_experiment, tree
 
@@ -87,7 +87,7 @@ def test_a_plain_resume_names_the_first_difference(tmp_path, no_report, capsys):
 def test_an_interrupted_extension_leaves_a_folder_that_resumes(tmp_path, no_report):
     out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
     bigger = small_experiment(seeds=2)
-    from bench.runner import experiment_digest
+    from bench.experiment.runner import experiment_digest
 
     # the marker was written, config.toml not yet: the folder still holds the smaller experiment's cases
     run_folder.write_marker(out, experiment_digest(bigger), run_folder.marker_code(run_folder.read_marker(out)),

@@ -19,15 +19,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import registry
-from bench.errors import PluginWarning
-from bench.problems import Problem
-from bench.tuning import run_tuner
+from bench.model import registry
+from bench.model.errors import PluginWarning
+from bench.tuning.problem import Problem
+from bench.tuning.run_tuner import run_tuner
 
 HOSTILE = '''
 import ctypes, os, signal, sys, time
 import numpy as np
-from bench.contracts import Tuner
+from bench.model.contracts import Tuner
 
 
 class Hostile(Tuner):
@@ -191,7 +191,7 @@ def hostile(install_plugin):
 
 def tunebench(*argv, cwd=None, timeout=240, report=True, env=None):
     """The command line in a fresh process (``report=False``: ``run`` skips building the report, to save time)."""
-    code = "import sys, bench.cli" + ("" if report else "; import bench.report; bench.report.build_report = lambda f: f")
+    code = "import sys, bench.cli" + ("" if report else "; import bench.reporting.report; bench.reporting.report.build_report = lambda f: f")
     return subprocess.run([sys.executable, "-c", f"{code}; sys.exit(bench.cli.main(sys.argv[1:]))", *argv],
                           capture_output=True, text=True, cwd=cwd, timeout=timeout,
                           env=None if env is None else os.environ | env)  # fmt: skip
@@ -222,7 +222,7 @@ def check_rows(runs, tuners, reference):
 def reference():
     """The innocent tuners' rows, computed here without any isolation."""
     from bench.cli import build_parser, experiment_from_args
-    from bench.runner import cases, run_case
+    from bench.experiment.runner import cases, run_case
 
     exp = experiment_from_args(build_parser().parse_args(run_argv(INNOCENT, "unused")))
     return pd.DataFrame([run_case(case, exp)[0] for case in cases(exp)])
@@ -332,7 +332,7 @@ def test_the_problem_state_is_read_only():
 
 
 def test_the_result_is_checked_against_the_box_and_budget_the_runner_set():
-    from bench.tuning import check_result
+    from bench.tuning.run_tuner import check_result
 
     problem = stepper_problem()
     problem.evaluate([[20.0, 40.0]])
@@ -395,7 +395,7 @@ def test_a_plugin_that_blocks_at_import_hangs_nothing(install_plugin, monkeypatc
 def test_n_jobs_beyond_the_cores_is_capped_on_loky_with_a_note(capsys):
     from joblib import cpu_count
 
-    from bench.execution import local_jobs
+    from bench.experiment.execution import local_jobs
 
     assert local_jobs(1000) == cpu_count()
     assert "n_jobs 1000 capped at" in capsys.readouterr().err
@@ -447,10 +447,10 @@ def test_a_dask_run_whose_workers_all_die_stops_with_one_line_and_keeps_its_case
     distributed = pytest.importorskip("distributed")
     import threading
 
-    from bench import execution
+    from bench.experiment import execution
     from bench.cli import build_parser, experiment_from_args
-    from bench.errors import RunAborted
-    from bench.runner import run_experiment
+    from bench.model.errors import RunAborted
+    from bench.experiment.runner import run_experiment
 
     monkeypatch.setattr(execution, "NO_WORKERS_TIMEOUT_S", 2.0)
     monkeypatch.setattr(execution, "DASK_POLL_S", 0.5)

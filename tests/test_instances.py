@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bench import LTIInstance, NonlinearInstance, PlantInstance, UsageError
-from bench.registry import make_plant
+from bench.model.registry import make_plant
 
 LAG = {"A": [[-1.0]], "B": [[1.0]], "C": [[1.0]]}
 COMMON = {"spec": "lag", "horizon": 10.0, "dt": 0.01, "bounds": ([0.0, 0.0], [5.0, 5.0]), "hand_gains": (1.0, 0.5),

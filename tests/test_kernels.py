@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from bench import engine
-from bench.fuzzy import default_scaling
-from bench.registry import make_plant
+from bench.simulation import engine
+from bench.loop.fuzzy import default_scaling
+from bench.model.registry import make_plant
 
 
 @pytest.mark.parametrize(

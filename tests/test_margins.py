@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from bench import engine
+from bench.simulation import engine
 from bench.cli import main
-from bench.margins import margins
-from bench.registry import make_plant
+from bench.loop.margins import margins
+from bench.model.registry import make_plant
 
 S = control.tf("s")
 

@@ -4,9 +4,9 @@ import control
 import numpy as np
 import pytest
 
-from bench import engine
-from bench.fuzzy import default_scaling
-from bench.registry import make_plant
+from bench.simulation import engine
+from bench.loop.fuzzy import default_scaling
+from bench.model.registry import make_plant
 from tests.conftest import lti_instance
 
 

@@ -5,17 +5,17 @@ import importlib
 
 import pytest
 
-from bench import registry
+from bench.model import registry
 
 
 @pytest.mark.parametrize("module, name, meaning", [
-    ("bench.runner", "Case", "the key of one benchmark case"),
-    ("bench.runner", "run_case", "tune and assess one benchmark case"),
-    ("bench.stats", "verdict", "the statistical verdict of a comparison"),
-    ("bench.registry", "lookup", "the registered plugin class of a name"),
+    ("bench.experiment.runner", "Case", "the key of one benchmark case"),
+    ("bench.experiment.runner", "run_case", "tune and assess one benchmark case"),
+    ("bench.reporting.stats", "verdict", "the statistical verdict of a comparison"),
+    ("bench.model.registry", "lookup", "the registered plugin class of a name"),
 ])  # fmt: skip
 def test_each_name_is_defined_in_one_module_only(module, name, meaning):
-    owners = [m for m in ("bench.runner", "bench.perf", "bench.stats", "bench.registry", "bench.fuzzy", "bench.execution")
+    owners = [m for m in ("bench.experiment.runner", "bench.perf", "bench.reporting.stats", "bench.model.registry", "bench.loop.fuzzy", "bench.experiment.execution")
               if name in vars(importlib.import_module(m)) and getattr(importlib.import_module(m), name).__module__ == m]  # fmt: skip
     assert owners == [module], f"{name} ({meaning}) is defined in {owners}"
 

@@ -9,10 +9,10 @@ same for the sampled kernel running a fixed PI.
 import numpy as np
 import pytest
 
-from bench import engine
-from bench.fuzzy import default_scaling, fuzzy_box, infer, paper_schedule
-from bench.registry import make_plant
-from bench.suite import DEFAULT_SUITE, expand
+from bench.simulation import engine
+from bench.loop.fuzzy import default_scaling, fuzzy_box, infer, paper_schedule
+from bench.model.registry import make_plant
+from bench.experiment.suite import DEFAULT_SUITE, expand
 
 PLANTS = list(dict.fromkeys([*DEFAULT_SUITE, *expand("ah-batch")]))
 TOLERANCE = 2e-3  # relative, on each of ISE, IAE, ITAE, ITSE

@@ -13,7 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import NonlinearInstance, check_plant, engine, registry
+from bench import NonlinearInstance, check_plant
+
+from bench.simulation import engine
+
+from bench.model import registry
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from bench import engine
-from bench.errors import UsageError
-from bench.margins import margins
-from bench.registry import make_plant, plants
-from bench.suite import DEFAULT_SUITE, expand
+from bench.simulation import engine
+from bench.model.errors import UsageError
+from bench.loop.margins import margins
+from bench.model.registry import make_plant, plants
+from bench.experiment.suite import DEFAULT_SUITE, expand
 from plants import astrom
 from tests.conftest import lti_instance
 from tests.test_engine import trapezoid_integrals

@@ -12,7 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from bench import check_tuner, registry
+from bench import check_tuner
+
+from bench.model import registry
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench import registry
-from bench.engine import simulate
+from bench.model import registry
+from bench.simulation.engine import simulate
 
 PLANTS = sorted(registry.plants())
 huge = st.floats(0.0, 300.0).map(lambda e: 10.0**e)  # log-uniform magnitudes up to 1e300
@@ -31,8 +31,8 @@ def test_costs_are_finite_or_inf_never_nan_and_nonnegative(name, X):
 @settings(max_examples=10, deadline=None)
 @given(kp=st.floats(0.0, 1e3), ki=st.floats(0.0, 1e3))
 def test_step_metrics_are_never_nan(name, kp, ki):
-    from bench.contracts import Controller
-    from bench.metrics import evaluate_controller
+    from bench.model.contracts import Controller
+    from bench.loop.metrics import evaluate_controller
 
     m = evaluate_controller(registry.plants()[name]().instance(), Controller("pi", (kp, ki)))
     assert not any(isinstance(v, float) and np.isnan(v) for v in m.values()), m

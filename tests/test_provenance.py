@@ -11,9 +11,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import provenance, run_folder
-from bench.report import Doc, render_markdown, section_code
-from bench.runner import run_experiment
+from bench.experiment import provenance, run_folder
+from bench.reporting.report import Doc, render_markdown, section_code
+from bench.experiment.runner import run_experiment
 from tests.test_bad_input import assert_one_line
 from tests.test_run_folder import cli, small_experiment
 

@@ -12,14 +12,14 @@ import pytest
 import scipy.linalg
 import scipy.optimize
 
-from bench import reference, seeding
-from bench.contracts import LTIInstance
-from bench.engine import simulate
-from bench.lti import controllable_form
-from bench.problems import OBJECTIVES, Problem
-from bench.reference import BEAT_TOLERANCE, N_EVALS, Reference, compute, instance_key, reference_for
-from bench.registry import make_plant, make_tuner
-from bench.tuning import run_tuner
+from bench.experiment import reference, seeding
+from bench.model.contracts import LTIInstance
+from bench.simulation.engine import simulate
+from bench.model.lti import controllable_form
+from bench.tuning.problem import OBJECTIVES, Problem
+from bench.experiment.reference import BEAT_TOLERANCE, N_EVALS, Reference, compute, instance_key, reference_for
+from bench.model.registry import make_plant, make_tuner
+from bench.tuning.run_tuner import run_tuner
 
 CUBIC = ([1.0], [1.0, 3.0, 3.0, 1.0])  # 1/(s+1)^3: an interior PI optimum for ISE and ITSE
 
@@ -171,8 +171,8 @@ def test_an_unwritable_cache_does_not_stop_the_computation(tmp_path, monkeypatch
 
 
 def small_run(tmp_path, **overrides):
-    from bench.config import parse_experiment
-    from bench.runner import run_experiment
+    from bench.experiment.config import parse_experiment
+    from bench.experiment.runner import run_experiment
 
     data = {"name": "r", "tuners": ["hand-pi", "random-search"], "plants": ["ah-lag:n=2", "ah-int:n=1"], "seeds": 2,
             "budget": 10, "n_jobs": 2, "perturbed": True} | overrides  # fmt: skip
@@ -206,7 +206,7 @@ def test_a_damaged_references_file_is_rebuilt(tmp_path):
 
 
 def test_nominal_seeds_share_one_reference(tmp_path, monkeypatch):
-    from bench import execution
+    from bench.experiment import execution
 
     calls = []  # the computations asked for: in the case pool (n_jobs 1: this process asks its case server) or after it
     real, real_task = reference.safe_compute, execution.reference_task
@@ -250,8 +250,8 @@ def test_reference_command_bad_input_is_one_line(capsys, argv, words):
 def test_a_reference_whose_plant_crashes_is_a_nan_reference_with_the_message(monkeypatch):
     import os
 
-    from bench import execution
-    from bench.config import parse_experiment
+    from bench.experiment import execution
+    from bench.experiment.config import parse_experiment
 
     exp = parse_experiment({"plants": ["ah-lag:n=2"], "seeds": 1}).resolved()
     execution.close_case_server()  # the next call forks a case server that has the crash below

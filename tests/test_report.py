@@ -11,10 +11,10 @@ import pandas as pd
 import pytest
 from tests.synthetic import case_row, make_runs, write_run
 
-from bench import figures
-from bench.errors import UsageError
-from bench.paper import box_optimum_facts, paper_pi_facts
-from bench.report import build_report, load_run
+from bench.reporting import figures
+from bench.model.errors import UsageError
+from bench.reporting.paper import box_optimum_facts, paper_pi_facts
+from bench.reporting.report import build_report, load_run
 
 TUNERS = ("hand-pi", "fuzzy-pi", "pso", "ziegler-nichols")
 PLANTS = ("stepper", "ah-lag:n=2")
@@ -23,7 +23,7 @@ INPUTS = ("runs.parquet", "history.parquet", "config.toml", "references.parquet"
 
 def reference_table(runs, factor):
     """Rows of a ``references.parquet`` as the runner writes it: ``factor`` times the lowest finite cost of each block."""
-    from bench.reference import COLUMNS, N_EVALS, PROCEDURE_VERSION
+    from bench.experiment.reference import COLUMNS, N_EVALS, PROCEDURE_VERSION
 
     finite = runs.assign(cost=runs["cost"].where(np.isfinite(runs["cost"])))
     blocks = finite.groupby(["objective", "scenario", "plant", "seed"], sort=False)["cost"].min().reset_index()
@@ -133,8 +133,8 @@ def test_stepper_itse_optimum_is_set_by_the_box():
 
 
 def simulate_itse(plant, x):
-    from bench.engine import simulate
-    from bench.registry import make_plant
+    from bench.simulation.engine import simulate
+    from bench.model.registry import make_plant
 
     return float(simulate(make_plant(plant).instance(), [x]).integrals[0, 3])
 
@@ -159,8 +159,8 @@ def test_a_run_with_one_tuner_and_one_seed_still_reports(tmp_path):
 @pytest.fixture(scope="module")
 def real_run(tmp_path_factory):
     """A real small run: 3 tuners (two deterministic), 2 plants, 4 seeds, each seed a perturbed plant instance."""
-    from bench.config import parse_experiment
-    from bench.runner import run_experiment
+    from bench.experiment.config import parse_experiment
+    from bench.experiment.runner import run_experiment
 
     exp = parse_experiment({"name": "agree", "tuners": ["hand-pi", "simc", "random-search"], "plants": ["ah-lag:n=2", "ah-fotd:T=1"],
                             "seeds": 4, "budget": 30, "n_jobs": 1}).resolved()  # fmt: skip
@@ -179,10 +179,10 @@ def test_deterministic_tuners_vary_across_seeds(real_run):
     hand = runs[runs.tuner == "hand-pi"].groupby("plant")["kp"].nunique()
     assert (hand == 1).all()  # hand gains are the nominal design
     # every tuner of a (plant, seed) block was scored on that block's instance
-    from bench import seeding
-    from bench.contracts import Controller
-    from bench.metrics import evaluate_controller
-    from bench.registry import make_plant
+    from bench.experiment import seeding
+    from bench.model.contracts import Controller
+    from bench.loop.metrics import evaluate_controller
+    from bench.model.registry import make_plant
 
     for row in runs.itertuples():
         instance = make_plant(row.plant).instance(seeding.plant_rng(0, row.seed, row.plant))
@@ -194,7 +194,7 @@ def test_text_tables_and_diagram_agree_with_verdicts_json(real_run):
     import scikit_posthocs as sp
     from matplotlib.figure import Figure
 
-    from bench import stats
+    from bench.reporting import stats
 
     records = json.loads((real_run / "stats" / "verdicts.json").read_text())
     assert [(r["scope"], r["metric"]) for r in records[:3]] == [("all", "ITSE"), ("ah-lag:n=2", "ITSE"), ("ah-fotd:T=1", "ITSE")]

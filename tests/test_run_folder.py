@@ -25,10 +25,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import run_folder
-from bench.config import parse_experiment
-from bench.errors import UsageError
-from bench.runner import TIMING_COLUMNS, Case, cases, run_experiment
+from bench.experiment import run_folder
+from bench.experiment.config import parse_experiment
+from bench.model.errors import UsageError
+from bench.experiment.runner import TIMING_COLUMNS, Case, cases, run_experiment
 from tests.test_bad_input import assert_one_line, run
 
 RUN = ["run", "--tuners", "hand-pi,random-search", "--plants", "stepper", "--seeds", "2", "--budget", "8", "--n-jobs", "1", "--quiet"]
@@ -125,7 +125,7 @@ def test_force_replaces_a_run_folder_and_keeps_the_folder_itself(tmp_path, no_re
 LOCK_HOLDER = """
 import sys, time
 from pathlib import Path
-from bench.run_folder import locked
+from bench.experiment.run_folder import locked
 with locked(Path(sys.argv[1]), create=False):
     print("locked", flush=True)
     time.sleep(600)
@@ -229,7 +229,7 @@ def test_a_hand_edited_config_is_refused_on_resume(capsys, run_copy):
 
 
 def test_n_jobs_may_change_on_resume_and_the_digest_ignores_it(capsys, run_copy, finished):
-    from bench.runner import experiment_digest
+    from bench.experiment.runner import experiment_digest
 
     assert experiment_digest(small_experiment(n_jobs=1)) == experiment_digest(small_experiment(n_jobs=2))
     assert experiment_digest(small_experiment(budget=8)) != experiment_digest(small_experiment(budget=9))
@@ -392,9 +392,9 @@ def test_a_damaged_runs_table_is_one_line_naming_it(capsys, tmp_path, damage):
 
 
 def test_report_rebuilds_a_damaged_runs_table_from_the_stored_cases(capsys, run_copy, finished, monkeypatch):
-    import bench.report
+    import bench.reporting.report
 
-    monkeypatch.setattr(bench.report, "build_report", lambda folder: folder / "report.html")
+    monkeypatch.setattr(bench.reporting.report, "build_report", lambda folder: folder / "report.html")
     (run_copy / "runs.parquet").write_bytes(b"PAR1 not really")
     (run_copy / "history.parquet").unlink()
     code, _, err = cli(capsys, "report", run_copy)
@@ -456,7 +456,7 @@ def test_a_read_only_run_folder_on_resume_and_report_is_one_line(capsys, run_cop
 
 
 def test_a_full_disk_is_one_line_and_keeps_the_finished_cases(capsys, tmp_path, monkeypatch, no_report):
-    import bench.atomic
+    import bench.model.atomic
 
     real_fsync, calls = os.fsync, []
 
@@ -466,13 +466,13 @@ def test_a_full_disk_is_one_line_and_keeps_the_finished_cases(capsys, tmp_path, 
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real_fsync(fd)
 
-    monkeypatch.setattr(bench.atomic.os, "fsync", fsync)
+    monkeypatch.setattr(bench.model.atomic.os, "fsync", fsync)
     out = tmp_path / "run"
     code, _, err = cli(capsys, *RUN, "--out", out)
     assert_one_line(code, err, "No space left on device", str(out / "cases"))
     assert len(list((out / "cases").glob("*.json"))) == 2
     assert not [p for p in (out / "cases").iterdir() if p.name.endswith(".tmp")]
-    monkeypatch.setattr(bench.atomic.os, "fsync", real_fsync)
+    monkeypatch.setattr(bench.model.atomic.os, "fsync", real_fsync)
     code, _, err = cli(capsys, "run", "--resume", out, "--quiet")
     assert code == 0, err
 

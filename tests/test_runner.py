@@ -4,14 +4,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import seeding
-from bench.config import parse_experiment
-from bench.errors import UsageError
-from bench.report import build_report
-from bench.runner import TIMING_COLUMNS, cases, run_experiment
+from bench.experiment import seeding
+from bench.experiment.config import parse_experiment
+from bench.model.errors import UsageError
+from bench.reporting.report import build_report
+from bench.experiment.runner import TIMING_COLUMNS, cases, run_experiment
 
 FAILING_PLUGIN = '''
-from bench.contracts import Tuner
+from bench.model.contracts import Tuner
 
 class Exploding(Tuner):
     """A tuner that always raises (for tests)."""
@@ -88,8 +88,8 @@ class Probe(Tuner):
 
 def test_every_tuner_of_a_block_tunes_the_same_perturbed_instance(tmp_path, install_plugin):
     """Common random numbers: two tuners evaluating the same PI get the same cost on a block, that block's instance."""
-    from bench.contracts import Controller
-    from bench.metrics import evaluate_controller
+    from bench.model.contracts import Controller
+    from bench.loop.metrics import evaluate_controller
 
     install_plugin("tunebench_probe", PROBE_PLUGIN, {"tunebench.tuners": {"probe": "tunebench_probe:Probe"}})
     exp = small_experiment(tuners=["hand-pi", "probe"], n_jobs=1)
@@ -171,7 +171,7 @@ def test_unknown_names_in_a_config_are_caught_before_any_work():
 
 
 def test_the_resolved_config_round_trips(tmp_path):
-    from bench.config import read_toml
+    from bench.experiment.config import read_toml
 
     exp = small_experiment(tuners=[{"name": "random-search"}, "hand-pi"])
     (tmp_path / "c.toml").write_text(exp.to_toml())
@@ -192,8 +192,8 @@ def test_tune_reproduces_the_case_of_a_run(tmp_path, capsys):
 
 
 def test_runs_carry_margins_for_fixed_pi_on_lti_plants(tmp_path):
-    from bench.margins import loop_response, margins
-    from bench.registry import make_plant
+    from bench.loop.margins import loop_response, margins
+    from bench.model.registry import make_plant
 
     out = run_experiment(small_experiment(tuners=["hand-pi"], plants=["ah-lag:n=4"], seeds=1), tmp_path / "r", quiet=True)
     row = pd.read_parquet(out / "runs.parquet").iloc[0]
@@ -235,7 +235,7 @@ def test_a_run_in_which_every_case_failed_still_reports(tmp_path, install_plugin
 
 
 def test_a_case_that_cannot_be_set_up_keeps_its_traceback():
-    from bench.runner import Case, run_case
+    from bench.experiment.runner import Case, run_case
 
     row, history = run_case(Case("hand-pi", "no-such-plant", "itse", 0), small_experiment())
     assert row["status"] == "error" and row["message"].startswith("UsageError: unknown plant 'no-such-plant'")
@@ -243,7 +243,7 @@ def test_a_case_that_cannot_be_set_up_keeps_its_traceback():
 
 
 def test_an_error_row_keeps_only_the_last_frames():
-    from bench.isolation import traceback_tail
+    from bench.tuning.run_tuner import traceback_tail
 
     def deep(n):
         if n == 0:
@@ -263,7 +263,7 @@ def fails():
 
 
 def test_an_exception_in_a_child_comes_back_with_its_traceback():
-    from bench.isolation import CaseServer, ChildFailure, call_in_child
+    from bench.experiment.isolation import CaseServer, ChildFailure, call_in_child
 
     server = CaseServer()
     try:
@@ -298,7 +298,7 @@ def test_tune_of_a_failing_tuner_reports_its_traceback(install_plugin, capsys):
 
 
 def test_synthetic_rows_have_exactly_the_columns_of_the_runners_rows():
-    from bench.runner import Case, run_case
+    from bench.experiment.runner import Case, run_case
     from tests.synthetic import case_row
 
     real, _ = run_case(Case("hand-pi", "stepper", "itse", 0), small_experiment())

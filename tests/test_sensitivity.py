@@ -8,10 +8,10 @@ import pytest
 import scipy.optimize
 from tests.conftest import lti_instance
 
-from bench import engine
-from bench.margins import max_sensitivity
-from bench.registry import make_plant
-from bench.sensitivity import PEAKS, is_stable, peaks
+from bench.simulation import engine
+from bench.loop.margins import max_sensitivity
+from bench.model.registry import make_plant
+from bench.loop.sensitivity import PEAKS, is_stable, peaks
 
 PLANTS = ["ah-lag:n=4", "ah-osc:w0=2", "ah-nmp:a=1", "ah-alpha:a=0.5", "stepper", "ah-fotd:T=1", "ah-sotd:T=1", "ah-int:n=1",
           "ah-fotd:T=10", "ah-osc:w0=10"]  # fmt: skip

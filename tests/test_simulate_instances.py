@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from bench import engine
-from bench.fuzzy import default_scaling
-from bench.registry import make_plant
+from bench.simulation import engine
+from bench.loop.fuzzy import default_scaling
+from bench.model.registry import make_plant
 from tests.conftest import lti_instance
 
 FIELDS = ("integrals", "stable", "representable", *engine.MAXIMA)

@@ -12,7 +12,7 @@ import pytest
 import scipy.stats
 from tests.synthetic import case_row, make_runs
 
-from bench import stats
+from bench.reporting import stats
 
 # --------------------------------------------------------------------------- effect sizes
 

@@ -4,8 +4,8 @@ import control
 import numpy as np
 import pytest
 
-from bench.registry import make_plant
-from bench.errors import UsageError
+from bench.model.registry import make_plant
+from bench.model.errors import UsageError
 
 
 def test_paper_parameters_reproduce_eq4_exactly():
@@ -70,8 +70,8 @@ def test_a_stiff_current_loop_is_simulated_not_refused_and_matches_python_contro
     python-control is the oracle: every closed-loop pole stable (the slowest at
     -1.905), and the ISE of the unit step, integrated on a grid five times finer.
     """
-    from bench.contracts import Controller
-    from bench.metrics import evaluate_controller
+    from bench.model.contracts import Controller
+    from bench.loop.metrics import evaluate_controller
 
     inst = make_plant(f"stepper:TH={TH:g}").instance()
     loop = control.feedback(inst.ss * control.tf([20.0, 40.0], [1.0, 0.0]), 1)
@@ -86,7 +86,7 @@ def test_a_stiff_current_loop_is_simulated_not_refused_and_matches_python_contro
 
 
 def test_every_corner_of_the_default_box_of_a_stiff_current_loop_is_representable():
-    from bench.engine import simulate
+    from bench.simulation.engine import simulate
 
     inst = make_plant("stepper:TH=1e-9").instance()
     (kp_lo, ki_lo), (kp_hi, ki_hi) = inst.bounds
@@ -95,7 +95,7 @@ def test_every_corner_of_the_default_box_of_a_stiff_current_loop_is_representabl
 
 
 def test_the_balanced_realisation_has_the_same_transfer_function_and_small_entries():
-    from bench.lti import balanced
+    from bench.model.lti import balanced
 
     inst = make_plant("stepper:TH=1e-6").instance()
     A, B, C = balanced(inst.A, inst.B, inst.C)

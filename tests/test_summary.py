@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 from tests.synthetic import case_row, make_runs
 
-from bench.summary import (
+from bench.reporting.summary import (
     best_so_far,
     describe,
     ecdf_auc,

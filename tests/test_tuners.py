@@ -11,15 +11,15 @@ import control
 import numpy as np
 import pytest
 
-from bench import engine
+from bench.simulation import engine
 from bench.cli import main
-from bench.contracts import NonlinearInstance
-from bench.errors import NotApplicable
-from bench.fopdt import IPDT, cancel_lead, has_ultimate_gain, reduce_for_rules, reduce_to_fopdt, reduce_to_ipdt, reduce_to_sopdt
-from bench.problems import Problem
-from bench.registry import make_plant
-from bench.tuning import run_tuner
-from bench.conformance import fopdt_plant
+from bench.model.contracts import NonlinearInstance
+from bench.model.errors import NotApplicable
+from bench.loop.fopdt import IPDT, cancel_lead, has_ultimate_gain, reduce_for_rules, reduce_to_fopdt, reduce_to_ipdt, reduce_to_sopdt
+from bench.tuning.problem import Problem
+from bench.model.registry import make_plant
+from bench.tuning.run_tuner import run_tuner
+from bench.tuning.conformance import fopdt_plant
 from tests.conftest import lti_instance
 from tuners.hand_pi import HandPI
 from tuners import optuna_samplers
@@ -299,7 +299,7 @@ def test_pso_leaves_logging_and_the_working_directory_alone(tmp_path):
     script = (
         "import logging, numpy as np\n"
         "root = logging.getLogger(); marker = logging.NullHandler(); root.addHandler(marker); root.setLevel(logging.ERROR)\n"
-        "from plants.stepper import Stepper\nfrom bench.problems import Problem\nfrom tuners.pso import PSOTuner\n"
+        "from plants.stepper import Stepper\nfrom bench.tuning.problem import Problem\nfrom tuners.pso import PSOTuner\n"
         "PSOTuner().tune(Problem(Stepper().instance(), budget=40), np.random.default_rng(0))\n"
         "assert root.handlers == [marker] and root.level == logging.ERROR, (root.handlers, root.level)\n"
         "assert not marker.__dict__.get('_closed'), 'handler closed'\n"
@@ -340,7 +340,7 @@ def test_nelder_mead_starts_from_the_best_point_of_its_design_and_stops_at_the_b
 
 @pytest.mark.parametrize("spec", ["ah-fotd:T=1", "ah-nmp:a=1", "ah-osc:w0=2", "ah-sotd:T=1"])
 def test_nelder_mead_finds_a_stable_controller_where_the_box_centre_is_unstable(spec):
-    from bench.registry import make_plant
+    from bench.model.registry import make_plant
 
     plant = make_plant(spec)
     nominal = plant.instance()
@@ -390,7 +390,7 @@ def tpe_proposals(sampler_class, problem, seed, **sampler_args):
 def test_lean_tpe_proposes_what_optunas_tpe_proposes(plant, args):
     import optuna
 
-    from bench.registry import make_plant
+    from bench.model.registry import make_plant
 
     inst = make_plant(plant).instance()
     lean, stock = (tpe_proposals(cls, Problem(inst, budget=120), 7, **args) for cls in (optuna_samplers.lean_tpe_sampler(), optuna.samplers.TPESampler))
@@ -403,7 +403,7 @@ def test_lean_tpe_proposes_what_optunas_tpe_proposes(plant, args):
 def test_lean_cmaes_proposes_what_optunas_cmaes_proposes(plant, args):
     import optuna
 
-    from bench.registry import make_plant
+    from bench.model.registry import make_plant
 
     inst = make_plant(plant).instance()
     lean, stock = (tpe_proposals(cls, Problem(inst, budget=150), 11, **args) for cls in (optuna_samplers.lean_cmaes_sampler(), optuna.samplers.CmaEsSampler))

@@ -1,8 +1,8 @@
 """The seed paper's gain-scheduled fuzzy PI at its default settings (one evaluation).
 
-The rule base, inference and tabulated surfaces are in :mod:`bench.fuzzy`;
+The rule base, inference and tabulated surfaces are in :mod:`bench.loop.fuzzy`;
 this tuner only picks the four parameters ``(kp0, ki0, ke, kec)``: the plant's
-hand gains as base gains and :func:`bench.fuzzy.default_scaling` for the inputs,
+hand gains as base gains and :func:`bench.loop.fuzzy.default_scaling` for the inputs,
 unless given.
 """
 
@@ -12,10 +12,10 @@ import math
 
 import numpy as np
 
-from bench.candidates import propose
-from bench.contracts import PlantInstance, Range, Tuner
-from bench.errors import NotApplicable, UsageError
-from bench.fuzzy import default_scaling, fuzzy_box
+from bench.tuning.candidates import propose
+from bench.model.contracts import PlantInstance, Range, Tuner
+from bench.model.errors import NotApplicable, UsageError
+from bench.loop.fuzzy import default_scaling, fuzzy_box
 
 
 class FuzzyPITuner(Tuner):
@@ -28,7 +28,7 @@ class FuzzyPITuner(Tuner):
         None: the plant's hand gains.
     ke, kec : float or None
         Scaling of the error and of its rate of change onto the rule base's
-        universes; None: :func:`bench.fuzzy.default_scaling`.
+        universes; None: :func:`bench.loop.fuzzy.default_scaling`.
     """
 
     name = "fuzzy-pi"
@@ -54,7 +54,7 @@ class FuzzyPITuner(Tuner):
         return x
 
     def search_box(self, instance: PlantInstance) -> tuple[np.ndarray, np.ndarray]:
-        """The fuzzy PI's box (:func:`bench.fuzzy.fuzzy_box`), widened to contain :meth:`point`."""
+        """The fuzzy PI's box (:func:`bench.loop.fuzzy.fuzzy_box`), widened to contain :meth:`point`."""
         lo, hi = fuzzy_box(instance)
         x = self.point(instance)
         return np.minimum(lo, x), np.maximum(hi, x)

@@ -7,8 +7,8 @@ on the same evaluation budget as every other tuner.
 
 from __future__ import annotations
 
-from bench.contracts import PlantInstance
-from bench.fuzzy import fuzzy_box
+from bench.model.contracts import PlantInstance
+from bench.loop.fuzzy import fuzzy_box
 from tuners.pso import PSOTuner
 
 
@@ -21,7 +21,7 @@ class FuzzyPSOTuner(PSOTuner):
     def search_box(self, instance: PlantInstance):
         """Base gains over the plant's PI box, ``ke`` and ``kec`` from 0 to 10x their defaults.
 
-        See :func:`bench.fuzzy.fuzzy_box`. A scaling of 0 switches that input
+        See :func:`bench.loop.fuzzy.fuzzy_box`. A scaling of 0 switches that input
         off (only its zero set fires); with both at 0 the controller is the
         fixed PI ``(2/3 kp0, 17/9 ki0)`` of the Z/Z rule.
         """

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.candidates import propose
-from bench.contracts import Tuner
-from bench.errors import NotApplicable
+from bench.tuning.candidates import propose
+from bench.model.contracts import Tuner
+from bench.model.errors import NotApplicable
 
 
 class HandPI(Tuner):

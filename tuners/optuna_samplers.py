@@ -11,7 +11,7 @@ afterwards.
 On a constrained problem TPE handles the constraints natively: each trial
 carries the normalised violation of every constraint (``Trial.set_constraint``,
 Optuna's successor of ``constraints_func``; ``inf`` for an unstable loop) and is
-told its cost, from :meth:`~bench.problems.Problem.evaluate_full`. CMA-ES is
+told its cost, from :meth:`~bench.tuning.problem.Problem.evaluate_full`. CMA-ES is
 told the problem's Deb-ordered scalar.
 """
 
@@ -25,8 +25,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from bench.contracts import Range, Tuner
-from bench.controllers import CONTROLLER_PARAMS
+from bench.model.contracts import Range, Tuner
+from bench.model.controllers import CONTROLLER_PARAMS
 
 
 @contextlib.contextmanager

@@ -14,7 +14,7 @@ pyswarms 1.3.0 has two global side effects that this module contains:
   ``LOG_CFG`` (unless already set) at a configuration that changes nothing.
 
 The swarm flies in the unit cube and each particle is mapped onto the search
-box (:mod:`bench.candidates`), so the velocity clamp is a fraction of the box
+box (:mod:`bench.tuning.candidates`), so the velocity clamp is a fraction of the box
 width in every direction; positions leaving the cube are handled by pyswarms'
 boundary strategy (``"nearest"``: put back on the boundary), so every evaluated
 candidate lies in the box. The whole swarm is one batch of
@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.candidates import to_box
-from bench.contracts import OneOf, Range, Tuner
+from bench.tuning.candidates import to_box
+from bench.model.contracts import OneOf, Range, Tuner
 
 LOG_CONFIG = Path(__file__).with_name("pyswarms_logging.yaml")
 

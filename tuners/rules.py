@@ -1,8 +1,8 @@
 """Classic PI tuning rules from a first-order or integrating plus-dead-time model.
 
 A self-regulating plant's model ``K e^{-Ls}/(1 + Ts)`` comes from
-:func:`bench.fopdt.reduce_to_fopdt`, an integrating plant's ``Kv e^{-Ls}/s``
-from :func:`bench.fopdt.reduce_to_ipdt`; every rule has a published form for
+:func:`bench.loop.fopdt.reduce_to_fopdt`, an integrating plant's ``Kv e^{-Ls}/s``
+from :func:`bench.loop.fopdt.reduce_to_ipdt`; every rule has a published form for
 each. Premises, each a ``not-applicable`` result with its reason when it fails:
 
 * the plant is LTI and either stable and self-regulating with a positive DC
@@ -27,10 +27,10 @@ from abc import abstractmethod
 
 import numpy as np
 
-from bench.candidates import propose
-from bench.contracts import LTIInstance, Range, Tuner
-from bench.errors import NotApplicable
-from bench.fopdt import FOPDT, IPDT, SOPDT, has_ultimate_gain, reduce_for_rules
+from bench.tuning.candidates import propose
+from bench.model.contracts import LTIInstance, Range, Tuner
+from bench.model.errors import NotApplicable
+from bench.loop.fopdt import FOPDT, IPDT, SOPDT, has_ultimate_gain, reduce_for_rules
 
 # below this fraction of the lag T, the model's delay counts as none
 NEGLIGIBLE_DELAY = 0.01

@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 
-from bench.contracts import Range, Tuner
+from bench.model.contracts import Range, Tuner
 
 
 def grid_shape(budget: int, dim: int) -> tuple[int, ...]:

@@ -1,7 +1,7 @@
 """scipy's differential evolution and Nelder-Mead simplex, held to the evaluation budget.
 
 Neither optimiser can be told a budget in evaluations exactly, so both call an
-objective from :func:`bench.candidates.budgeted` that stops the run when the next
+objective from :func:`bench.tuning.candidates.budgeted` that stops the run when the next
 batch would not fit; the tuner then returns the best candidate evaluated.
 """
 
@@ -12,9 +12,9 @@ import contextlib
 import numpy as np
 import scipy.optimize
 
-from bench.candidates import BudgetSpent, budgeted
-from bench.contracts import OneOf, Pair, Range, Tuner
-from bench.errors import NotApplicable
+from bench.tuning.candidates import BudgetSpent, budgeted
+from bench.model.contracts import OneOf, Pair, Range, Tuner
+from bench.model.errors import NotApplicable
 from tuners.sampling import cell_centres
 
 # scipy's differential_evolution refuses populations smaller than this

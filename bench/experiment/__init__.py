@@ -1,0 +1,1 @@
+"""Experiments: configuration, the plant suite, seeding, the runner, run folders, isolation of plugins and reference targets."""

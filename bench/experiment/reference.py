@@ -1,0 +1,372 @@
+"""Reference costs: the best fixed PI of a block, found by a high-budget search that no tuner takes part in.
+
+A block is one (plant instance, objective, scenario). Its reference is what the
+fixed-target targets and the "gap to reference" columns are measured against,
+so it must not depend on which tuners run (COCO keeps stored reference values
+for the same reason). The procedure (version :data:`PROCEDURE_VERSION`):
+
+1. a dense grid of ``GRID x GRID`` fixed-PI candidates over the instance's PI
+   box, in one batch;
+2. from the ``STARTS`` best grid minima (grid points no neighbour beats, then the
+   best remaining points), ``LEVELS`` rounds of zooming: a ``ZOOM x ZOOM`` grid
+   over ``+-HALF_WIDTH`` cells around each start's best point, clipped to the box.
+   A round shrinks the cell by the factor ``2 HALF_WIDTH / (ZOOM - 1)`` (3/11), except where the
+   best point lies on the edge of its window inside the box: there the window
+   moves at the same cell size (a valley that leaves the window is followed).
+   All starts of a round are one batch.
+
+That is ``GRID**2 + STARTS * LEVELS * ZOOM**2`` = 8704 evaluations (fewer only
+when fewer than ``STARTS`` grid points are stable), 21.8 times the default
+budget of 400, in batched calls of :func:`bench.simulation.engine.simulate`; no random
+numbers. The reference is the best fixed PI **inside the plant's PI
+box**: a scheduled controller, or a rule whose gains lie outside the box, may
+beat it, and the report flags every tuner that does.
+
+References are cached twice: in the run folder (``references.parquet``, one row
+per block) and in a user cache keyed by a digest of the instance (see
+:func:`instance_key`), one JSON file per key under :func:`cache_dir`. A cache
+entry that cannot be read or does not check out is recomputed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.model import atomic
+
+from bench.experiment import provenance
+from bench.model.contracts import LTIInstance, NonlinearInstance, PlantInstance
+from bench.simulation.engine import simulate
+from bench.model.errors import OutputError
+from bench.tuning.problem import OBJECTIVES
+
+PROCEDURE_VERSION = 1
+GRID = 64
+STARTS = 4
+ZOOM = 12
+LEVELS = 8
+HALF_WIDTH = 1.5
+N_EVALS = GRID**2 + STARTS * LEVELS * ZOOM**2
+# a tuner's cost below reference * (1 - BEAT_TOLERANCE) beats the reference
+BEAT_TOLERANCE = 1e-6
+REFERENCES_FILE = "references.parquet"
+CACHE_ENV = "TUNEBENCH_CACHE"
+BLOCK = ("objective", "scenario", "plant", "seed")
+COLUMNS = (*BLOCK, "key", "kp", "ki", "on_boundary", "cost", "n_evals", "procedure", "message")
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The result of the reference procedure on one block.
+
+    ``kp, ki`` are NaN and ``cost`` is ``inf`` when no grid point gave a stable
+    loop; ``cost`` is NaN (and ``message`` says why) when the simulation failed.
+    """
+
+    kp: float
+    ki: float
+    cost: float
+    n_evals: int
+    message: str = ""
+
+
+def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo") -> Reference:
+    """The reference fixed PI of ``inst`` for ``objective`` and ``scenario`` (the procedure of the module docstring).
+
+    Examples
+    --------
+    >>> from bench.model.registry import make_plant
+    >>> ref = compute(make_plant("ah-lag:n=4").instance(), "itse")
+    >>> ref.n_evals, round(ref.cost, 4)
+    (8704, 4.0523)
+    """
+    column = OBJECTIVES[objective]
+    lo, hi = (np.asarray(b, dtype=float) for b in inst.bounds)
+
+    def cost(X: np.ndarray) -> np.ndarray:
+        return simulate(inst, X, controller="pi", scenario=scenario).integrals[:, column]
+
+    axes = [np.linspace(lo[j], hi[j], GRID) for j in range(2)]
+    kp, ki = np.meshgrid(*axes, indexing="ij")
+    grid = cost(np.c_[kp.ravel(), ki.ravel()]).reshape(GRID, GRID)
+    n_evals = GRID**2
+    starts = grid_starts(grid)
+    if not starts:
+        return Reference(math.nan, math.nan, math.inf, n_evals)
+    centre = np.array([[axes[0][i], axes[1][j]] for i, j in starts])
+    best = np.array([grid[i, j] for i, j in starts])
+    h = np.tile((hi - lo) / (GRID - 1), (len(starts), 1))
+    for _ in range(LEVELS):
+        windows = [zoom_window(c, s, lo, hi) for c, s in zip(centre, h)]
+        X = np.concatenate([w[0] for w in windows])
+        c = cost(X).reshape(len(starts), ZOOM * ZOOM)
+        n_evals += len(X)
+        for s, (points, w_lo, w_hi) in enumerate(windows):
+            k = int(np.argmin(c[s]))
+            if c[s, k] < best[s]:
+                best[s], centre[s] = c[s, k], points[k]
+            at_edge = ((centre[s] <= w_lo) & (w_lo > lo)) | ((centre[s] >= w_hi) & (w_hi < hi))
+            h[s] = np.where(at_edge, h[s], (w_hi - w_lo) / (ZOOM - 1))
+    s = int(np.argmin(best))
+    return Reference(float(centre[s, 0]), float(centre[s, 1]), float(best[s]), n_evals)
+
+
+def grid_starts(grid: np.ndarray, n: int = STARTS) -> list[tuple[int, int]]:
+    """Indices of the ``n`` best finite grid minima (no 8-neighbour lower), then the best other finite points."""
+    padded = np.pad(grid, 1, constant_values=np.inf)
+    neighbours = np.min([padded[1 + di:padded.shape[0] - 1 + di, 1 + dj:padded.shape[1] - 1 + dj]
+                         for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)], axis=0)  # fmt: skip
+    finite = np.isfinite(grid)
+    order = np.lexsort((np.arange(grid.size), grid.ravel()))  # by cost, ties by position: deterministic
+    minima = [k for k in order if finite.flat[k] and grid.flat[k] <= neighbours.flat[k]]
+    chosen = set(minima)
+    rest = [k for k in order if finite.flat[k] and k not in chosen]
+    return [(int(i), int(j)) for i, j in (np.unravel_index(k, grid.shape) for k in (minima + rest)[:n])]
+
+
+def zoom_window(centre: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """``ZOOM x ZOOM`` candidates over ``centre +- HALF_WIDTH h``, clipped to the box; returns ``(points, w_lo, w_hi)``."""
+    w_lo = np.maximum(lo, centre - HALF_WIDTH * h)
+    w_hi = np.minimum(hi, centre + HALF_WIDTH * h)
+    a, b = np.meshgrid(np.linspace(w_lo[0], w_hi[0], ZOOM), np.linspace(w_lo[1], w_hi[1], ZOOM), indexing="ij")
+    return np.c_[a.ravel(), b.ravel()], w_lo, w_hi
+
+
+# --------------------------------------------------------------------------- the instance key
+
+
+def instance_key(inst: PlantInstance, objective: str, scenario: str) -> str | None:
+    """A digest of everything the reference depends on, or None when the instance cannot be keyed.
+
+    It covers the matrices, delay, horizon, dt, PI box and actuator limit (or the
+    fields of a nonlinear model, which must be a dataclass), the objective, the
+    scenario, the procedure version and the source of the code that simulates
+    (so a changed kernel never serves a stale reference). The spec string is not
+    part of it: two specs that build the same model share their reference.
+    """
+    parts = {"procedure": PROCEDURE_VERSION, "objective": objective, "scenario": scenario, "horizon": inst.horizon,
+             "dt": inst.dt, "delay": inst.delay, "u_limit": inst.u_limit, "bounds": list(inst.bounds),
+             "code": code_digest(inst)}  # fmt: skip
+    if isinstance(inst, LTIInstance):
+        parts |= {"A": inst.A, "B": inst.B, "C": inst.C}
+    elif isinstance(inst, NonlinearInstance):
+        if not dataclasses.is_dataclass(inst.model):
+            return None
+        parts["nonlinear"] = inst.model
+    h = hashlib.sha256()
+    _feed(h, parts)
+    return h.hexdigest()[:32]
+
+
+def _feed(h, value) -> None:
+    """Feed a canonical, type-tagged encoding of ``value`` to the hash ``h``."""
+    if value is None or isinstance(value, (bool, int, str)):
+        h.update(f"{type(value).__name__}:{value!r};".encode())
+    elif isinstance(value, (float, np.floating)):
+        h.update(f"f:{float(value).hex()};".encode())
+    elif isinstance(value, (np.ndarray, np.integer, np.bool_)):
+        a = np.ascontiguousarray(value)
+        h.update(f"a:{a.dtype.str}:{a.shape};".encode())
+        h.update(a.tobytes())
+    elif isinstance(value, (list, tuple)):
+        h.update(f"l:{len(value)};".encode())
+        for v in value:
+            _feed(h, v)
+    elif isinstance(value, dict):
+        h.update(f"d:{len(value)};".encode())
+        for k in sorted(value):
+            _feed(h, k)
+            _feed(h, value[k])
+    elif callable(value) and hasattr(value, "py_func"):  # a plant's compiled function: its source is in code_digest
+        h.update(f"fn:{value.py_func.__module__}.{value.py_func.__qualname__};".encode())
+    elif dataclasses.is_dataclass(value):
+        h.update(f"c:{type(value).__module__}.{type(value).__qualname__};".encode())
+        _feed(h, {f.name: getattr(value, f.name) for f in dataclasses.fields(value) if not f.name.startswith("_")})
+    else:
+        raise TypeError(f"cannot key a {type(value).__name__}")
+
+
+def code_digest(inst: PlantInstance) -> str:
+    """Digest of the engine's source and, for a nonlinear plant, the source of its model's and its functions' modules."""
+    import bench.simulation.engine
+
+    files = [bench.simulation.engine.__file__]
+    if isinstance(inst, NonlinearInstance):
+        functions = (getattr(inst.model, name, None) for name in ("output", "update", "rate"))
+        modules = {type(inst.model).__module__, *(getattr(f, "py_func", f).__module__ for f in functions if f is not None)}
+        files += sorted(f for f in (getattr(sys.modules.get(m), "__file__", None) for m in modules) if f)
+    return hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
+
+
+# --------------------------------------------------------------------------- the user cache
+
+
+def cache_dir() -> Path:
+    """``$TUNEBENCH_CACHE``, else ``$XDG_CACHE_HOME/tunebench``, else ``~/.cache/tunebench``."""
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "tunebench"
+
+
+def cache_path(key: str) -> Path:
+    """The user-cache file of a key."""
+    return cache_dir() / "references" / f"{key}.json"
+
+
+def read_cached(key: str | None) -> Reference | None:
+    """The cached reference of ``key``; None when absent, unreadable or not a valid entry."""
+    if key is None:
+        return None
+    try:
+        entry = json.loads(cache_path(key).read_text())
+        if entry["key"] != key or entry["procedure"] != PROCEDURE_VERSION:
+            return None
+        ref = Reference(float(entry["kp"]), float(entry["ki"]), float(entry["cost"]), int(entry["n_evals"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return ref if valid(ref) else None
+
+
+def valid(ref: Reference) -> bool:
+    """True for a result the procedure can return: a finite PI with a cost >= 0, or no stable point (cost inf)."""
+    if ref.n_evals <= 0 or ref.message:
+        return False
+    if math.isinf(ref.cost):
+        return ref.cost > 0
+    return math.isfinite(ref.kp) and math.isfinite(ref.ki) and math.isfinite(ref.cost) and ref.cost >= 0
+
+
+def write_cached(key: str | None, ref: Reference) -> None:
+    """Store a reference in the user cache, atomically; a cache that cannot be written is skipped."""
+    if key is None or not valid(ref):
+        return
+    path = cache_path(key)
+    entry = {"key": key, "procedure": PROCEDURE_VERSION, **dataclasses.asdict(ref)}
+    entry.pop("message")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic.write_text(path, json.dumps(entry))
+    except (OSError, OutputError):
+        pass
+
+
+def reference_for(inst: PlantInstance, objective: str = "itse", scenario: str = "servo") -> tuple[Reference, bool]:
+    """The reference of a block from the user cache, or computed and cached; returns ``(reference, from_cache)``."""
+    key = instance_key(inst, objective, scenario)
+    ref = read_cached(key)
+    if ref is not None:
+        return ref, True
+    ref = compute(inst, objective, scenario)
+    write_cached(key, ref)
+    return ref, False
+
+
+def safe_compute(inst: PlantInstance, objective: str, scenario: str) -> Reference:
+    """:func:`compute` that turns an exception into a reference with a NaN cost and the message."""
+    try:
+        return compute(inst, objective, scenario)
+    except Exception as exc:  # noqa: BLE001 - a plant that cannot be simulated leaves its blocks without a target
+        return Reference(math.nan, math.nan, math.nan, 0, f"{type(exc).__name__}: {exc}")
+
+
+# --------------------------------------------------------------------------- the references of a run
+
+
+def run_references(exp, out: Path, computed: dict[str, Reference] | None = None) -> pd.DataFrame:
+    """Reference of every block of a resolved experiment, written to ``out/references.parquet``.
+
+    Rows already in the run folder with the same key are kept (a resumed run
+    reuses them), then ``computed`` (slot -> reference, those a run computed
+    beside its cases: see :func:`missing`), then the user cache is asked; the
+    rest are computed in parallel (``exp.n_jobs`` joblib workers), once per
+    distinct instance key.
+    ``on_boundary``: the reference gains lie on a face of the box (as the
+    runner's column of the same name), so the box, not the plant, sets them.
+    """
+    from joblib import Parallel, delayed
+
+    blocks, instances, known = _plan(exp, out)
+    known.update(computed or {})
+    todo = [slot for slot in instances if slot not in known]
+    if todo:
+        n_jobs = max(1, min(exp.n_jobs, len(todo)))
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(safe_compute)(*instances[s], exp.scenario) for s in todo)
+        for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
+            known[slot] = ref
+            store_computed(slot, ref)
+    from bench.experiment.runner import on_boundary
+
+    rows = []
+    for b in blocks:
+        ref = known[b["slot"]]
+        rows.append({**{k: b[k] for k in BLOCK}, "key": b["key"] or "", **dataclasses.asdict(ref),
+                     "on_boundary": on_boundary(np.array([ref.kp, ref.ki]), b["bounds"]), "procedure": PROCEDURE_VERSION})  # fmt: skip
+    table = pd.DataFrame(rows, columns=list(COLUMNS)).astype({"seed": "int64", "n_evals": "int64", "procedure": "int64"})
+    provenance.to_parquet(table, out / REFERENCES_FILE)
+    return table
+
+
+def missing(exp, out: Path) -> list[tuple[str, PlantInstance, str]]:
+    """``(slot, instance, objective)`` of each reference that neither the run folder nor the user cache holds.
+
+    A run computes these beside its cases and hands them to :func:`run_references`
+    (store each with :func:`store_computed` as it arrives).
+    """
+    _, instances, known = _plan(exp, out)
+    return [(slot, inst, objective) for slot, (inst, objective) in instances.items() if slot not in known]
+
+
+def store_computed(slot: str, ref: Reference) -> None:
+    """Put a reference computed for ``slot`` in the user cache (an unkeyed slot is not cached)."""
+    write_cached(None if slot.startswith("unkeyed:") else slot, ref)
+
+
+def _plan(exp, out: Path):
+    """The blocks of ``exp``, one ``(instance, objective)`` per distinct slot, and the references already known."""
+    from bench.experiment import seeding
+
+    blocks: list[dict] = []
+    instances: dict[str, tuple[PlantInstance, str]] = {}
+    for objective in exp.objectives:
+        for plant in exp.plants:
+            for seed in exp.seed_numbers():
+                inst = exp.instance(plant, seeding.plant_rng(exp.root_seed, seed, plant) if exp.perturbed else None)
+                key = instance_key(inst, objective, exp.scenario)
+                slot = key or f"unkeyed:{len(blocks)}"  # an instance without a key is computed on its own
+                instances.setdefault(slot, (inst, objective))
+                blocks.append({"objective": objective, "scenario": exp.scenario, "plant": plant, "seed": seed, "key": key,
+                               "slot": slot, "bounds": inst.bounds})  # fmt: skip
+    known: dict[str, Reference] = {}
+    stored = load_references(out)
+    if stored is not None:
+        for row in stored.itertuples(index=False):
+            ref = Reference(float(row.kp), float(row.ki), float(row.cost), int(row.n_evals), str(row.message))
+            if isinstance(row.key, str) and row.key and row.procedure == PROCEDURE_VERSION and valid(ref):
+                known[row.key] = ref
+    for slot in instances:
+        if slot not in known and (cached := read_cached(slot if not slot.startswith("unkeyed:") else None)) is not None:
+            known[slot] = cached
+    return blocks, instances, known
+
+
+def load_references(folder: Path) -> pd.DataFrame | None:
+    """``references.parquet`` of a run folder; None when it is absent or unreadable."""
+    path = Path(folder) / REFERENCES_FILE
+    if not path.is_file():
+        return None
+    try:
+        table = pd.read_parquet(path)
+    except Exception:  # noqa: BLE001 - a damaged file is recomputed, never trusted
+        return None
+    return table if set(COLUMNS) <= set(table.columns) else None

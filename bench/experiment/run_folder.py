@@ -1,0 +1,416 @@
+"""The run folder: the marker that makes it one, the lock of its writer, and its stored cases.
+
+A run folder is marked by ``tunebench-run.json``, written when the run starts;
+it holds the format and the digest of the experiment its cases belong to.
+``--force`` replaces only a marked folder, and deletes only the files a run
+writes there (:data:`RUN_ENTRIES`). The run that writes a folder (and
+``tunebench report``) holds ``tunebench.lock``: an exclusive ``flock`` on a file
+that names the writer's pid. The kernel drops the lock when its holder dies,
+so the lock of a dead run is taken over, while a live writer makes a second
+one refuse with one line.
+
+Each finished case is data, never code: ``cases/<name>.json`` (its key, its
+row; non-finite floats as ``NaN``/``Infinity``) and ``cases/<name>.npy`` (its
+best-so-far history, read with ``allow_pickle=False``). A stored case that
+does not parse, or whose key is not the one its name stands for, is moved to
+``quarantine/``, named in one line on stderr, and run again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import math
+import os
+import re
+import socket
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.model import atomic
+from bench.model.errors import OutputError, UsageError
+
+MARKER = "tunebench-run.json"
+LOCK = "tunebench.lock"
+CASES_DIR = "cases"
+QUARANTINE_DIR = "quarantine"
+FORMAT = 1
+# the columns without which a stored table is not one a run wrote
+RUNS_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "status", "cost", "budget")
+HISTORY_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "eval", "best")
+# the text columns of a stored row; every other column is a number (or null), except the flags stable, on_boundary and feasible
+STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_params", "controller", "status", "message",
+                            "traceback", "tunebench_version", "code_fingerprint", "constraints", "active_constraints",
+                            "constraint_values"})  # fmt: skip
+# what a run writes at the top of its folder: all that --force may delete
+RUN_ENTRIES = frozenset({
+    MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet",
+    "timing.json", "summary.csv", "summary.tex", "report.md", "report.html", "stats", "figures",
+})  # fmt: skip
+
+
+# --------------------------------------------------------------------------- marker and lock
+
+
+def write_marker(out: Path, experiment_digest: str, code=(), *, previous: str | None = None) -> None:
+    """Mark ``out`` as a run folder of the experiment with this digest, whose cases the ``code`` fingerprints computed.
+
+    ``previous``: the digest of the experiment the folder held before it grew;
+    accepted until the grown ``config.toml`` is in place (see :func:`holds_experiment`).
+    """
+    marker = {"tunebench": "run folder", "format": FORMAT, "experiment_sha256": experiment_digest, "code": list(code)}
+    if previous is not None:
+        marker["previous_sha256"] = previous
+    atomic.write_text(out / MARKER, json.dumps(marker))
+
+
+def holds_experiment(marker: dict, digest: str) -> bool:
+    """Whether the experiment with ``digest`` describes the folder's stored cases.
+
+    A folder that was growing when it was interrupted holds the cases of the
+    experiment before the growth, a subset of those after it: both describe them.
+    """
+    return digest in (marker["experiment_sha256"], marker.get("previous_sha256"))
+
+
+def marker_code(marker: dict) -> list[str]:
+    """The code fingerprints a marker names (none for a folder from before they were recorded)."""
+    code = marker.get("code")
+    return [c for c in code if isinstance(c, str)] if isinstance(code, list) else []
+
+
+def read_marker(out: Path) -> dict:
+    """The marker of a run folder; a folder without a readable one is a UsageError."""
+    path = out / MARKER
+    try:
+        marker = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UsageError(f"{out} is not a tunebench run folder (no {MARKER})") from None
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{path}: unreadable run marker ({exc})") from None
+    if not isinstance(marker, dict) or marker.get("format") != FORMAT or not isinstance(marker.get("experiment_sha256"), str):
+        raise UsageError(f"{path}: not a run marker of this version of tunebench")
+    return marker
+
+
+@contextlib.contextmanager
+def locked(out: Path, *, create: bool):
+    """Hold the writer's lock of ``out`` (created first when ``create``) for the block.
+
+    A folder another live process holds is a UsageError naming its pid; a path
+    that cannot hold a run folder (a file, a read-only folder, a name too long)
+    is an OutputError.
+    """
+    out = Path(out)
+    if create:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except FileExistsError:
+            raise OutputError(f"output path {out} exists and is not a folder") from None
+        except OSError as exc:
+            raise OutputError(f"cannot write to output folder {out}: {exc.strerror or exc}") from None
+    elif not out.is_dir():
+        raise UsageError(f"{out} is not a run folder (no such folder)")
+    fd = _acquire(out / LOCK)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(out / LOCK)  # under the lock: a waiting writer re-checks the inode it locked
+        os.close(fd)
+
+
+def _acquire(path: Path) -> int:
+    """An open, exclusively locked lock file at ``path`` that names this process."""
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise OutputError(f"cannot write to run folder {path.parent}: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            # a file system without flock: the pid in the file decides, a dead one's lock is taken over
+            unsupported = exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS)
+            if not unsupported or _holder_alive(fd):
+                holder = _holder(fd)
+                os.close(fd)
+                raise UsageError(f"{path.parent} is being written by another tunebench run ({holder}); "
+                                 "wait for it to finish, or stop it first") from None  # fmt: skip
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the previous holder removed the file we locked: lock the new one
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
+    except OSError as exc:
+        os.close(fd)
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    return fd
+
+
+def _lock_info(fd: int) -> tuple[int, str | None] | None:
+    """The (pid, host) a lock file names, or None when it names none."""
+    try:
+        info = json.loads(os.pread(fd, 4096, 0) or b"{}")
+        return int(info["pid"]), info.get("host")
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _holder(fd: int) -> str:
+    """Who holds a lock file, as its content says."""
+    info = _lock_info(fd)
+    return f"pid {info[0]} on {info[1] or '?'}" if info else "pid unknown"
+
+
+def _holder_alive(fd: int) -> bool:
+    """Whether the pid a lock file names is a live process (on another host: assumed live)."""
+    info = _lock_info(fd)
+    if info is None:
+        return False
+    if info[1] != socket.gethostname():
+        return True
+    try:
+        os.kill(info[0], 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # alive, another user's
+    return True
+
+
+def entries(out: Path) -> list[Path]:
+    """What ``out`` holds, besides a lock file; a path that is not a folder is an OutputError."""
+    try:
+        return sorted(p for p in out.iterdir() if p.name != LOCK)
+    except FileNotFoundError:
+        return []
+    except NotADirectoryError:
+        raise OutputError(f"output path {out} exists and is not a folder") from None
+    except OSError as exc:
+        raise OutputError(f"cannot read output folder {out}: {exc.strerror or exc}") from None
+
+
+def clear(out: Path) -> None:
+    """Delete a previous run from ``out`` for ``--force``: only a marked run folder, only what a run writes there."""
+    import shutil
+
+    if not (out / MARKER).is_file():
+        raise UsageError(f"--force: {out} is not a tunebench run folder (no {MARKER}); nothing was deleted")
+    foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p)]
+    foreign += [f"{p.relative_to(out)}" for p in _foreign_inside(out)]
+    if foreign:
+        raise UsageError(f"--force: {out} holds {foreign[0]!r}, which a run does not write; nothing was deleted")
+    try:
+        for path in entries(out):
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+    except OSError as exc:
+        raise OutputError(f"--force: cannot delete {exc.filename or out}: {exc.strerror or exc}") from None
+
+
+# what a run writes inside its sub-folders (name patterns); anything else there is the user's, and --force keeps it
+RUN_FILES_INSIDE = {
+    CASES_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)|.*\.tmp.*"),
+    QUARANTINE_DIR: re.compile(r".+"),
+    "stats": re.compile(r"[\w.=-]+\.(csv|json)|\..*\.tmp"),
+    "figures": re.compile(r"[\w.=-]+\.(png|pdf|svg)|\..*\.tmp"),
+}
+
+
+def _foreign_inside(out: Path) -> list[Path]:
+    """Entries of the run's sub-folders that a run does not write (a sub-folder of them always counts)."""
+    found = []
+    for name, pattern in RUN_FILES_INSIDE.items():
+        folder = out / name
+        if folder.is_dir() and not folder.is_symlink():
+            found += [p for p in sorted(folder.iterdir()) if p.is_dir() or not pattern.fullmatch(p.name)]
+    return found
+
+
+def _is_temporary(path: Path) -> bool:
+    return path.name.startswith(".") and path.name.endswith(atomic.TMP_SUFFIX)
+
+
+def remove_temporaries(out: Path) -> None:
+    """Delete what interrupted writes left behind (only under the lock: no other writer is live)."""
+    stale = [*atomic.temporaries(out), *(out / CASES_DIR).glob("*.tmp*")]
+    for sub in ("stats", "figures"):
+        if (out / sub).is_dir() and not (out / sub).is_symlink():
+            stale += atomic.temporaries(out / sub)
+    for path in stale:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
+# --------------------------------------------------------------------------- cases
+
+
+def save_case(cases_dir: Path, case, row: dict, history: np.ndarray) -> None:
+    """Store one finished case: its history, then its key and row (the row's file is the commit)."""
+    history = np.asarray(history, dtype=float)
+    stem = Path(case.file_name).stem
+    # not flushed to disk: after a power cut a lost history fails load_case's length check and the case re-runs
+    atomic.save_npy(cases_dir / f"{stem}.npy", history, durable=False)
+    record = {"format": FORMAT, "key": asdict(case), "history_len": len(history), "row": row}
+    atomic.write_text(cases_dir / case.file_name, json.dumps(record, default=_plain))
+
+
+STATUSES = ("ok", "error", "not-applicable")
+
+
+def row_problem(row: dict, expect: dict | None) -> str | None:
+    """What is wrong with a stored row (wrong types, an unknown status, a cost that is not its metric's), or None.
+
+    ``expect`` holds the values the experiment fixes for every row (``budget``, ``scenario``).
+    """
+    for column, value in row.items():
+        if column in STRING_COLUMNS:
+            if not isinstance(value, str):
+                return f"its {column!r} is not text"
+        elif column in ("stable", "on_boundary", "feasible"):
+            if not isinstance(value, bool):
+                return f"its {column!r} is not true or false"
+        elif value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            return f"its {column!r} is not a number"
+    if row["status"] not in STATUSES:
+        return f"its status {row['status']!r} is none of {', '.join(STATUSES)}"
+    if math.isnan(row["cost"]) or row["cost"] < 0:
+        return f"its cost {row['cost']!r} is not a cost"
+    metric = str(row.get("objective", "")).upper()
+    if metric in row and row[metric] != row["cost"]:
+        return f"its cost {row['cost']!r} is not its {metric} {row[metric]!r}"
+    for column, value in (expect or {}).items():
+        if row.get(column) != value:
+            return f"its {column} is {row.get(column)!r}, the experiment's {value!r}"
+    return None
+
+
+def read_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, np.ndarray] | None:
+    """The stored result of a case, None when it is not stored; a ValueError naming the file when it is unusable.
+
+    Never changes the folder (a merge reads its sources with it).
+    """
+    path = cases_dir / case.file_name
+    npy = path.with_suffix(".npy")
+    if not path.exists() and not path.is_symlink():
+        return None
+    reading = path
+    try:
+        if path.is_symlink() or npy.is_symlink():
+            raise ValueError("a symlink, not a stored case")
+        record = json.loads(path.read_bytes())
+        if not isinstance(record, dict) or record.get("format") != FORMAT or not isinstance(record.get("row"), dict):
+            raise ValueError("not a stored case of this version of tunebench")
+        key, row = record.get("key"), record["row"]
+        if key != asdict(case) or any(row.get(k) != v for k, v in key.items()):
+            raise ValueError(f"holds the case {key!r}, not the one its name stands for")
+        missing = [c for c in RUNS_COLUMNS if c not in row]
+        if missing:
+            raise ValueError(f"its row lacks {missing[0]!r}")
+        problem = row_problem(row, expect)
+        if problem:
+            raise ValueError(problem)
+        reading = npy
+        with open(npy, "rb") as fh:
+            history = np.load(fh, allow_pickle=False)
+        if not isinstance(history, np.ndarray) or history.dtype != np.float64 or history.shape != (record.get("history_len"),):
+            raise ValueError(f"{npy.name} is not the case's history")
+    except (OSError, EOFError, ValueError, TypeError, RecursionError) as exc:
+        raise UnusableCase(reading, f"{type(exc).__name__}: {exc}") from None
+    return row, history
+
+
+class UnusableCase(ValueError):
+    """A stored case file that cannot be trusted: ``path`` is the culprit, ``reason`` says why."""
+
+    def __init__(self, path: Path, reason: str):
+        super().__init__(f"{path}: unusable ({' '.join(reason.split())[:200]})")
+        self.path, self.reason = path, reason
+
+
+def load_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, np.ndarray] | None:
+    """The stored result of a case; None when it has not finished or its files were quarantined.
+
+    A row that :func:`row_problem` finds wrong (with ``expect``, the values the
+    experiment fixes) is quarantined like a file that does not parse.
+    """
+    try:
+        return read_case(cases_dir, case, expect)
+    except UnusableCase as exc:
+        path = cases_dir / case.file_name
+        quarantine(cases_dir.parent, exc.path, [path, path.with_suffix(".npy")], exc.reason)
+        return None
+
+
+def quarantine(out: Path, culprit: Path, paths: list[Path], reason: str) -> None:
+    """Move stored files that cannot be trusted to ``out/quarantine/``; one line on stderr names ``culprit``."""
+    target = atomic.folder(out / QUARANTINE_DIR)
+    moved = []
+    for path in paths:
+        if not path.exists() and not path.is_symlink():
+            continue
+        dest = target / path.name
+        n = 0
+        while dest.exists() or dest.is_symlink():
+            n += 1
+            dest = target / f"{path.name}.{n}"
+        try:
+            os.replace(path, dest)
+        except OSError as exc:
+            raise OutputError(f"cannot move {path} to {target}: {exc.strerror or exc}") from None
+        moved.append(path.name)
+    reason = " ".join(reason.split())[:200]
+    print(f"tunebench: {culprit}: unusable ({reason}); moved {', '.join(moved)} to {target}, the case runs again",
+          file=sys.stderr)  # fmt: skip
+
+
+def _plain(obj):
+    """``json.dumps`` fallback: numpy scalars as Python numbers."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not stored in a case row")
+
+
+# --------------------------------------------------------------------------- stored tables
+
+
+# the numeric columns of the stored tables and the dtype test each must pass
+COLUMN_KINDS = {"seed": pd.api.types.is_integer_dtype, "eval": pd.api.types.is_integer_dtype,
+                "budget": pd.api.types.is_integer_dtype, "cost": pd.api.types.is_float_dtype,
+                "best": pd.api.types.is_float_dtype}  # fmt: skip
+
+
+def read_table(path: Path, columns) -> pd.DataFrame:
+    """A stored Parquet table; a missing, unreadable or foreign file is one UsageError naming it."""
+    if not path.is_file():
+        raise UsageError(f"{path}: missing")
+    try:
+        table = pd.read_parquet(path)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises many kinds for a damaged file
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise UsageError(f"{path}: unreadable ({first})") from None
+    missing = [c for c in columns if c not in table.columns]
+    if missing:
+        raise UsageError(f"{path}: not a tunebench table (no column {missing[0]!r})")
+    for column in columns:
+        kind = COLUMN_KINDS.get(column)
+        if kind is not None and not kind(table[column].dtype):
+            raise UsageError(f"{path}: not a tunebench table (column {column!r} holds {table[column].dtype}, not numbers)")
+    key = [c for c in ("tuner", "plant", "objective", "seed", "eval") if c in columns]
+    if table.duplicated(subset=key).any():
+        raise UsageError(f"{path}: not a tunebench table (a row stands twice under the same key)")
+    return table

@@ -1,0 +1,404 @@
+"""Run an experiment: every tuner x plant x objective x seed, in parallel through joblib.
+
+Each case is one flat record (nevergrad's experiment style): its key, the
+tuner's parameters, the tuned controller, every metric of it, the evaluations,
+wall time, status and message. A tuner that raises becomes an ``error`` row,
+never a lost run. Each finished case is written at once, atomically, to
+``cases/`` in the run folder, so an interrupted run keeps what it finished and
+``--resume`` runs only the missing cases; the final tables are assembled from
+those files in the experiment's own order, so they do not depend on which
+worker finished first.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.model import atomic
+
+from bench.experiment import provenance, run_folder, seeding
+from bench.experiment.config import Experiment, default_case_timeout
+from bench.tuning.constraints import describe
+from bench.model.controllers import CONTROLLER_PARAMS
+from bench.model.errors import NotRepresentable, RunAborted, UsageError
+from bench.tuning.run_tuner import traceback_tail
+from bench.loop.margins import MARGINS, margin_record
+from bench.loop.metrics import METRICS, evaluate_controller
+from bench.tuning.problem import OBJECTIVES, Problem, problem_for
+from bench.model.registry import make_plant, make_tuner
+from bench.tuning.robust import draw_instances
+from bench.experiment.run_folder import CASES_DIR, load_case
+from bench.tuning.run_tuner import run_tuner
+
+KEY = ("tuner", "plant", "objective", "seed")
+# a parameter within this fraction of the box width from a face counts as on the boundary
+BOUNDARY_TOLERANCE = 1e-3
+# columns that legitimately differ between two runs of the same experiment
+TIMING_COLUMNS = ("wall_time_s", "sim_time_s")
+# experiment fields that say how to run, not what: a resumed run may change them
+EXECUTION_FIELDS = {"n_jobs", "case_timeout"}
+# the parameter columns of runs.parquet: the union of every controller family's, in order
+CONTROLLER_COLUMNS = tuple(dict.fromkeys(p for params in CONTROLLER_PARAMS.values() for p in params))
+
+
+@dataclass(frozen=True)
+class Case:
+    """The key of one benchmark case."""
+
+    tuner: str
+    plant: str
+    objective: str
+    seed: int
+
+    @property
+    def file_name(self) -> str:
+        """A stable file name for the case's stored row (its history is the ``.npy`` of the same stem)."""
+        text = json.dumps(asdict(self), sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:16] + ".json"
+
+
+def expected_row_values(exp: Experiment) -> dict:
+    """The values every stored row of ``exp`` must hold (a hand-edited case that differs is quarantined)."""
+    return {"budget": exp.budget, "scenario": exp.scenario}
+
+
+def cases(exp: Experiment) -> list[Case]:
+    """All cases of a resolved experiment, in the order of its tables."""
+    return [
+        Case(entry.name, plant, objective, seed)
+        for objective in exp.objectives
+        for plant in exp.plants
+        for entry in exp.tuners
+        for seed in exp.seed_numbers()
+    ]
+
+
+def on_boundary(values: np.ndarray, bounds) -> bool:
+    """True when any parameter lies on (within tolerance of) a face of the box."""
+    lo, hi = bounds
+    tol = BOUNDARY_TOLERANCE * (hi - lo)
+    return bool(np.any(values <= lo + tol) or np.any(values >= hi - tol))
+
+
+def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
+    """Tune and assess one case; returns its record and best-so-far history. Never raises."""
+    row = case_row(case, exp)
+    try:
+        plant = make_plant(case.plant)
+        rng_plant = seeding.plant_rng(exp.root_seed, case.seed, case.plant) if exp.perturbed else None
+        inst = exp.instance(case.plant, rng_plant)
+        tuner = make_tuner(case.tuner, **tuner_entry(case, exp).params)
+        robust = exp.robust_cost()
+        instances = draw_instances(plant, robust, seeding.robust_rng(exp.root_seed, case.seed, case.plant),
+                                   exp.boxes.get(case.plant)) if robust else None  # fmt: skip
+
+        def new_problem(budget: int) -> Problem:
+            return problem_for(tuner, inst, objective=case.objective, budget=budget, scenario=exp.scenario,
+                               constraints=exp.constraints_for(case.plant), robust=robust, instances=instances)  # fmt: skip
+
+        problem = new_problem(exp.budget)
+        box = problem.bounds  # the runner's own copy: the result is checked against it, not against the tuner's view
+        warm_kernels(inst, tuner.controller, exp.scenario)  # keep numba's first-call loading out of the timing
+        result = run_tuner(tuner, problem, seeding.tuner_rng(exp.root_seed, case.seed, case.plant, case.objective, case.tuner))
+    except (Exception, SystemExit, KeyboardInterrupt) as exc:  # noqa: BLE001 - a case that cannot even be set up is an error row
+        row.update(error_record(f"{type(exc).__name__}: {exc}", traceback_tail(exc)))
+        return row, np.empty(0)
+    row.update(controller_record(result.controller, problem.controller))
+    if result.controller is not None:
+        try:
+            metrics = evaluate_controller(inst, result.controller, scenario=exp.scenario) | margin_record(inst, result.controller)
+            row.update(constraint_record(new_problem(1), result.controller))
+        except NotRepresentable as exc:  # beyond double precision: neither stable nor unstable, an error row saying so
+            metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
+            row.update(infeasible_record(problem))
+            result.status, result.message = "error", str(exc)
+        row["on_boundary"] = on_boundary(np.asarray(result.controller.values), box)
+        if exp.robustness_samples:
+            row.update(robustness_record(plant, result.controller, exp, case))
+    else:
+        metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
+        row["on_boundary"] = False
+        row.update(infeasible_record(problem))
+    row.update(metrics)
+    row["cost"] = metrics[case.objective.upper()]
+    row.update(n_evals=result.n_evals, wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
+               status=result.status, message=result.message, traceback=result.traceback)  # fmt: skip
+    return row, result.history
+
+
+def tuner_entry(case: Case, exp: Experiment):
+    """The experiment's entry (name and parameters) of the case's tuner."""
+    return next(e for e in exp.tuners if e.name == case.tuner)
+
+
+def case_row(case: Case, exp: Experiment) -> dict:
+    """The columns every row of ``case`` has, failed or not: key, scenario, tuner parameters, budget, provenance."""
+    row: dict = {**asdict(case), "scenario": exp.scenario, "tuner_params": "{}", "budget": exp.budget, **provenance.row_stamp()}
+    with contextlib.suppress(Exception):
+        params = make_tuner(case.tuner, **tuner_entry(case, exp).params).get_params()
+        row["tuner_params"] = json.dumps(params, sort_keys=True, default=str)
+    return row
+
+
+def controller_record(controller, kind: str) -> dict:
+    """The controller columns: its family and every parameter of every family (NaN where unused)."""
+    record = {"controller": kind, **dict.fromkeys(CONTROLLER_COLUMNS, math.nan)}
+    if controller is not None:
+        record.update(controller.as_dict())
+    return record
+
+
+def error_record(message: str, traceback: str = "") -> dict:
+    """The columns of a case that failed before its tuner ran (``traceback``: the last frames of the exception's)."""
+    return {**controller_record(None, ""), "cost": math.inf, **dict.fromkeys(METRICS, math.inf), **dict.fromkeys(MARGINS),
+            "stable": False, "on_boundary": False, "n_evals": 0, "wall_time_s": 0.0, "sim_time_s": 0.0,
+            "status": "error", "message": message, "traceback": traceback, **infeasible_record(None)}  # fmt: skip
+
+
+def constraint_record(judge: Problem, controller) -> dict:
+    """The feasibility columns of a tuned controller, judged afresh on the case's problem (a rule is judged as it is).
+
+    ``feasible``: stable and every constraint holding; ``violation``: the sum of
+    the normalised violations; ``active_constraints``: those within
+    :data:`~bench.tuning.constraints.ACTIVE_TOLERANCE` of their bound; ``constraint_values``:
+    JSON ``{"Ms<=1.4": value, ...}``; ``robust_cost``: the aggregated cost of a robust problem.
+    """
+    ev = judge.evaluate_full(np.asarray(controller.values)[None])
+    values = {str(c): float(v) for c, v in zip(judge.constraints, ev.values[0])}
+    return {"constraints": describe(judge.constraints), "feasible": bool(ev.feasible[0]),
+            "violation": float(ev.total_violation[0]),
+            "active_constraints": ",".join(c.metric for c, v in zip(judge.constraints, ev.values[0]) if c.active(float(v))),
+            "constraint_values": json.dumps(values), "robust_cost": float(ev.cost[0]) if judge.robust else None}  # fmt: skip
+
+
+def infeasible_record(problem: Problem | None) -> dict:
+    """The feasibility columns of a case without a controller."""
+    return {"constraints": describe(problem.constraints) if problem is not None else "", "feasible": False,
+            "violation": math.inf, "active_constraints": "", "constraint_values": "{}", "robust_cost": None}  # fmt: skip
+
+
+def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:
+    """Mean and worst cost of the tuned controller over M perturbed instances of the plant."""
+    rng = seeding.robustness_rng(exp.root_seed, case.seed, case.plant)
+    column = OBJECTIVES[case.objective]
+    from bench.simulation.engine import simulate
+
+    costs = np.array([
+        simulate(plant.instance(rng), [controller.values], controller=controller.kind, scenario=exp.scenario).integrals[0, column]
+        for _ in range(exp.robustness_samples)
+    ])  # fmt: skip
+    return {"cost_mean_perturbed": float(np.mean(costs)), "cost_worst_perturbed": float(np.max(costs))}
+
+
+# --------------------------------------------------------------------------- the run folder
+
+
+def experiment_digest(exp: Experiment) -> str:
+    """SHA-256 of what the experiment asks for (not how it runs): the identity of a run folder's cases.
+
+    Constraints and a robust cost are part of it; left at their defaults they are
+    left out, so an unconstrained experiment keeps the digest it always had.
+    """
+    from bench.experiment.config import DIGEST_OPTIONAL
+
+    data = exp.model_dump(mode="json", exclude=EXECUTION_FIELDS)
+    data = {k: v for k, v in data.items() if not (k in DIGEST_OPTIONAL and v == DIGEST_OPTIONAL[k])}
+    text = json.dumps(data, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """runs and history tables from the stored cases, in the experiment's order."""
+    rows, hist = [], []
+    for case in cases(exp):
+        stored = load_case(out / CASES_DIR, case)
+        if stored is None:
+            raise UsageError(f"{out}: the case {case} is not stored; finish the run with --resume {out}")
+        row, history = stored
+        rows.append(dict.fromkeys(provenance.ROW_COLUMNS, "unknown") | row)  # a case stored before rows carried them
+        if len(history):
+            hist.append(pd.DataFrame({**{k: row[k] for k in KEY}, "scenario": row["scenario"],
+                                      "eval": np.arange(1, len(history) + 1), "best": history}))  # fmt: skip
+    runs = pd.DataFrame(rows)
+    if hist:
+        history = pd.concat(hist, ignore_index=True)
+    else:
+        history = pd.DataFrame({**{k: pd.Series(dtype=runs[k].dtype) for k in KEY}, "scenario": pd.Series(dtype=str),
+                                "eval": pd.Series(dtype="int64"), "best": pd.Series(dtype=float)})  # fmt: skip
+    return runs, history
+
+
+def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, grow: bool = False, code=None,
+                   allow_code_change: bool = False) -> None:  # fmt: skip
+    """Start, replace (``force``) or reopen (``resume``) the run folder ``out``, whose lock is held.
+
+    Never overwrites an existing folder silently, never deletes one that is not
+    a run folder, and never resumes cases of an experiment other than ``exp``:
+    a difference is refused naming the first differing field. With ``grow``,
+    ``exp`` may append tuners, plants or seeds to the stored experiment
+    (:mod:`bench.experiment.growing`); the stored cases stay as they are. ``code``: the
+    fingerprints of the code that computed the cases (a new folder's marker).
+    """
+    from bench.experiment import growing
+
+    config = out / "config.toml"
+    if resume:
+        stored, marker = growing.stored_experiment(out, "--resume")
+        if grow:
+            growing.check_extension(stored, exp, out)
+        else:
+            diff = growing.first_difference(stored, exp)
+            if diff is not None:
+                raise UsageError(f"--resume {out}: the experiment stored there differs from the one asked for "
+                                 f"({growing.difference_text(diff, 'stored', 'asked')})")  # fmt: skip
+        code = provenance.check_code(run_folder.marker_code(marker), out, allow_code_change)
+        atomic.folder(out / CASES_DIR)
+        run_folder.remove_temporaries(out)
+        digest, old = experiment_digest(exp), experiment_digest(stored)
+        if digest != old:  # grown: the marker first, which accepts the old experiment too until config.toml is replaced
+            run_folder.write_marker(out, digest, code, previous=old)
+            atomic.write_text(config, exp.to_toml())
+            run_folder.write_marker(out, digest, code)
+        elif code != run_folder.marker_code(marker) or "previous_sha256" in marker:
+            run_folder.write_marker(out, digest, code)  # config.toml stays as it is
+        return
+    if run_folder.entries(out):
+        if not force:
+            raise UsageError(f"output folder {out} exists and is not empty; use --resume to finish it or --force to overwrite")
+        run_folder.clear(out)
+    atomic.folder(out / CASES_DIR)
+    run_folder.write_marker(out, experiment_digest(exp), [provenance.code_fingerprint()] if code is None else code)
+    atomic.write_text(config, exp.to_toml())
+
+
+def finish_tables(exp: Experiment, out: Path, computed: dict | None = None) -> None:
+    """The reference costs of every block, then ``runs.parquet`` and ``history.parquet`` from the stored cases.
+
+    ``computed``: references the case pool computed ahead of the cases (slot -> reference).
+    """
+    from bench.experiment.reference import run_references
+
+    run_references(exp, out, computed)  # the fixed targets of the report: cached, so a resumed run reuses them
+    runs, history = assemble(exp, out)
+    provenance.to_parquet(runs, out / "runs.parquet")
+    provenance.to_parquet(history, out / "history.parquet")
+
+
+def restore_tables(out: Path) -> bool:
+    """Rebuild ``runs.parquet`` and ``history.parquet`` from ``cases/`` when either is missing or damaged.
+
+    Returns True when it rebuilt them; when the stored cases cannot (no marker,
+    another experiment, a case missing) the damaged file's UsageError stands.
+    """
+    try:
+        run_folder.read_table(out / "runs.parquet", run_folder.RUNS_COLUMNS)
+        run_folder.read_table(out / "history.parquet", run_folder.HISTORY_COLUMNS)
+        return False
+    except UsageError as damaged:
+        if not (out / run_folder.MARKER).is_file() or not (out / CASES_DIR).is_dir():
+            raise
+        from bench.experiment.config import parse_experiment, read_toml
+
+        try:
+            exp = parse_experiment(read_toml(out / "config.toml"))
+            if not run_folder.holds_experiment(run_folder.read_marker(out), experiment_digest(exp)):
+                raise UsageError("config.toml does not match the stored cases")
+            runs, history = assemble(exp, out)
+        except UsageError as exc:
+            raise UsageError(f"{damaged}; the stored cases cannot rebuild it: {exc}") from None
+        provenance.to_parquet(runs, out / "runs.parquet")
+        provenance.to_parquet(history, out / "history.parquet")
+        print(f"tunebench: {damaged}; rebuilt runs.parquet and history.parquet from {out / CASES_DIR}", file=sys.stderr)
+        return True
+
+
+def warm_up(exp: Experiment) -> None:
+    """Compile (or load from numba's cache) every kernel once in this process, before the workers start."""
+    kinds = {make_tuner(e.name, **e.params).controller for e in exp.tuners}
+    for spec in exp.plants:
+        for kind in kinds:
+            warm_kernels(exp.instance(spec), kind, exp.scenario)
+
+
+def warm_kernels(inst, kind: str, scenario: str) -> None:
+    """A ten-sample simulation: loads the kernels (and the fuzzy tables) a case will use."""
+    from bench.simulation.engine import simulate
+
+    x = np.array([list(inst.hand_gains) + [1.0] * (len(CONTROLLER_PARAMS[kind]) - 2)])
+    simulate(inst, x, controller=kind, horizon=10 * inst.dt, scenario=scenario)
+
+
+def run_experiment(
+    exp: Experiment,
+    out: Path,
+    *,
+    quiet: bool = False,
+    force: bool = False,
+    resume: bool = False,
+    grow: bool = False,
+    allow_code_change: bool = False,
+    backend: str = "loky",
+    scheduler: str | None = None,
+) -> Path:
+    """Run every missing case of ``exp`` into ``out``, then write the tables (the report is the caller's: ``tunebench run`` builds it).
+
+    ``grow`` (with ``resume``): ``exp`` extends the stored experiment by tuners,
+    plants or seeds (see :func:`prepare_folder`). ``allow_code_change``: resume
+    even though the code fingerprint differs from the one that started the run.
+
+    Each case runs in a supervised child process (:mod:`bench.experiment.execution`), on a
+    loky pool of at most this machine's cores or on Dask.
+    """
+    from tqdm import tqdm
+
+    from bench.experiment import execution
+
+    execution.check_backend(backend, scheduler)
+    if exp.case_timeout is None:
+        exp = exp.model_copy(update={"case_timeout": default_case_timeout(exp.budget * exp.robust_samples, exp.robustness_samples)})
+    n_jobs = execution.local_jobs(exp.n_jobs) if backend == "loky" else exp.n_jobs
+    with contextlib.ExitStack() as lock:  # the writer's lock, from before the folder is touched to the tables
+        with contextlib.ExitStack() as stack:
+            # a Dask scheduler that cannot be reached is bad input: found before the run folder is touched
+            client = stack.enter_context(execution.dask_client(exp.n_jobs, scheduler)) if backend == "dask" else None
+            lock.enter_context(run_folder.locked(Path(out), create=not resume))
+            prepare_folder(out, exp, force=force, resume=resume, grow=grow, allow_code_change=allow_code_change)
+            cases_dir = (out / CASES_DIR).absolute()  # workers store here, whatever a plugin does to their working directory
+            todo = [c for c in cases(exp) if load_case(cases_dir, c, expected_row_values(exp)) is None]  # a damaged case file is quarantined and re-run
+            warm_up(exp)
+            start = time.perf_counter()
+            bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),
+                                           dynamic_ncols=True))  # fmt: skip
+            resume_hint = f"Resume with: tunebench run {out / 'config.toml'} --resume {out}"
+            computed = {}  # references computed in the case pool, ahead of the cases (loky only)
+            try:
+                if client is None:
+                    from bench.experiment.reference import missing
+
+                    refs = []
+                    with contextlib.suppress(Exception):  # a plant that cannot build its instances fails after its cases, as before
+                        refs = missing(exp, out)
+                    computed = execution.run_local(todo, exp, cases_dir, n_jobs, bar.update, refs)
+                else:
+                    execution.run_dask(todo, exp, cases_dir, client, bar.update)
+                execution.close_case_server()  # the one of this process (--n-jobs 1)
+            except KeyboardInterrupt:
+                bar.close()
+                print(f"tunebench: interrupted; finished cases are kept. {resume_hint}", file=sys.stderr)
+                raise
+            except RunAborted as exc:
+                raise RunAborted(f"{exc}; finished cases are kept. {resume_hint}") from None
+        finish_tables(exp, out, computed)
+        atomic.write_text(out / "timing.json", json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
+                                                           "n_jobs": n_jobs}))  # fmt: skip
+    return out

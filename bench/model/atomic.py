@@ -1,0 +1,105 @@
+"""Write a file whole or not at all, and never through a symlink.
+
+Every output of a run folder goes through these helpers: the content is written
+to a temporary file in the same folder, flushed to disk, then renamed over the
+name. A reader never sees half a file, an interrupted write leaves the old file
+(or nothing) plus a temporary that the next run removes, and a symlink at the
+name is replaced by the new file instead of having its target overwritten.
+An OS error (a read-only folder, a full disk, a name too long) is an
+:class:`~bench.model.errors.OutputError` naming the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from bench.model.errors import OutputError
+
+TMP_SUFFIX = ".tmp"
+# files are created by mkstemp as 0600; give them the mode open() would (0666 less the umask)
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def temporaries(folder: Path) -> list[Path]:
+    """The temporaries these helpers leave in ``folder`` when a write is interrupted."""
+    return sorted(folder.glob(f".*{TMP_SUFFIX}"))
+
+
+def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = True) -> Path:
+    """Call ``write(fh)`` on a temporary file next to ``path``, then rename it over ``path``.
+
+    ``durable``: flush the content to disk before the rename (skip it only for a
+    file whose loss a later, durable file detects).
+    """
+    path = Path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TMP_SUFFIX)
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
+        with os.fdopen(fd, "w" if text else "wb", encoding="utf-8" if text else None) as fh:
+            write(fh)
+            fh.flush()
+            if durable:
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+        raise
+    return path
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return replace(path, lambda fh: fh.write(text), text=True)
+
+
+def write_bytes(path: Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically."""
+    return replace(path, lambda fh: fh.write(data))
+
+
+def to_parquet(frame, path: Path, **kwargs) -> Path:
+    """``frame.to_parquet(path, **kwargs)``, atomically."""
+    return replace(path, lambda fh: frame.to_parquet(fh, **kwargs))
+
+
+def to_csv(frame, path: Path, **kwargs) -> Path:
+    """``frame.to_csv(path, **kwargs)``, atomically."""
+    return replace(path, lambda fh: frame.to_csv(fh, **kwargs), text=True)
+
+
+def savefig(fig, path: Path, **kwargs) -> Path:
+    """``fig.savefig(path, **kwargs)``, atomically (the format follows the suffix)."""
+    return replace(path, lambda fh: fig.savefig(fh, format=Path(path).suffix.lstrip(".") or None, **kwargs))
+
+
+def save_npy(path: Path, array, *, durable: bool = True) -> Path:
+    """``numpy.save`` without pickles, atomically."""
+    import numpy as np
+
+    return replace(path, lambda fh: np.save(fh, np.asarray(array), allow_pickle=False), durable=durable)
+
+
+def folder(path: Path) -> Path:
+    """``path`` as a real folder: created if missing; a symlink there is removed first, never followed."""
+    path = Path(path)
+    try:
+        if path.is_symlink():
+            path.unlink()
+        path.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create folder {path}: {exc.strerror or exc}") from None
+    if not path.is_dir():
+        raise OutputError(f"cannot create folder {path}: a file of that name is in the way")
+    return path
+

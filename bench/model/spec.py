@@ -1,0 +1,71 @@
+"""Plant spec strings: ``NAME[:key=value,...]``, e.g. ``stepper:TH=0.001,R=9``."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+
+from bench.model.errors import UsageError
+
+
+def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
+    """Split a spec string into its name and raw ``key -> value`` strings.
+
+    Examples
+    --------
+    >>> parse_spec("stepper:TH=0.001,R=9")
+    ('stepper', {'TH': '0.001', 'R': '9'})
+    """
+    name, _, rest = spec.strip().partition(":")
+    name = name.strip()
+    if not name:
+        raise UsageError(f"empty plant name in spec {spec!r}; expected NAME[:key=value,...]")
+    params: dict[str, str] = {}
+    if rest.strip():
+        for item in rest.split(","):
+            key, sep, value = item.partition("=")
+            key, value = key.strip(), value.strip()
+            if not sep or not key or not value:
+                raise UsageError(f"malformed item {item.strip()!r} in spec {spec!r}; expected key=value")
+            if key in params:
+                raise UsageError(f"parameter {key!r} given twice in spec {spec!r}")
+            params[key] = value
+    return name, params
+
+
+def coerce_params(owner: str, cls: type, raw: dict[str, str]) -> dict[str, object]:
+    """Convert raw spec values to the types of the dataclass fields of ``cls``.
+
+    Raises a one-line :class:`UsageError` naming the valid keys on an unknown key,
+    and naming the field on a value that is not a finite number of the right kind.
+    """
+    fields = [f.name for f in dataclasses.fields(cls) if f.init]
+    hints = typing.get_type_hints(cls)
+    out: dict[str, object] = {}
+    for key, text in raw.items():
+        if key not in fields:
+            valid = ", ".join(fields) or "(none)"
+            raise UsageError(f"unknown parameter {key!r} for {owner}; valid: {valid}")
+        kind = hints[key]
+        try:
+            value = int(text) if kind is int else float(text)
+        except ValueError:
+            raise UsageError(f"parameter {key} of {owner} must be {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+        if not math.isfinite(value):
+            raise UsageError(f"parameter {key} of {owner} must be finite, got {text!r}")
+        out[key] = value
+    return out
+
+
+def format_spec(name: str, params: dict[str, object]) -> str:
+    """The canonical spec string of a plant: name, then its non-default parameters."""
+    if not params:
+        return name
+    return name + ":" + ",".join(f"{k}={number_text(v)}" for k, v in params.items())
+
+
+def number_text(value) -> str:
+    """The shortest text that reads back as exactly ``value`` (``9`` for 9.0, ``8.1234567``)."""
+    text = repr(value)
+    return text[:-2] if isinstance(value, float) and text.endswith(".0") else text

@@ -1,0 +1,1 @@
+"""Reporting: tables, statistics, verdicts, figures, the report, the seed paper's reproduction and exports."""

@@ -1,0 +1,677 @@
+"""Statistical comparison of tuners, and the verdict it supports, as one machine-readable record per scope.
+
+Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Vargha & Delaney 2000):
+
+* Blocks. A seed is a plant instance. *Within a plant* the blocks are its
+  instances and the tests are paired over them. *Across plants* (scope
+  ``"all"``) the blocks are the plants: each (plant, tuner) contributes one
+  value, the median over the plant's instances. Plant x seed blocks are never
+  pooled into one test. A block's value is the tuned controller's cost on the
+  study's objective (or another integral metric of the same controller).
+* Failures. An unstable loop and a tuner that raised both count as ``+inf``,
+  the worst possible value: ties among failures share their average rank.
+* Ties. In every block, costs within ``TIE_TOLERANCE`` (1e-6) relative of each
+  other are ties. The rule is transitive by construction: a block's costs are
+  sorted and each one joins the group of the lowest cost that starts its group
+  when within the tolerance of it (else it starts a new group); every member
+  takes the group's lowest value. A group therefore never spans more than the
+  tolerance, and "tied" is an equivalence relation.
+* Relative difference. A pair (a, b) is compared on ``d = (c_a - c_b) /
+  max(|c_a|, |c_b|)`` per block: negative favours a, in [-1, 1] for
+  non-negative costs, scale-free (so comparable across plants). Conventions:
+  ``d = 0`` when both costs are equal (both infinite, both zero, or tied),
+  ``d = +1`` when only a failed and ``-1`` when only b failed -- the limits of
+  the formula, and the largest differences possible.
+* One post-hoc family. Friedman is the omnibus test; every pairwise decision
+  comes from the Wilcoxon signed-rank test of ``d`` (``zero_method="zsplit"``;
+  exact null distribution when there are no zeros or tied magnitudes and at
+  most 50 blocks, else the normal approximation with tie correction), with
+  Holm's correction over all k(k-1)/2 pairs of the scope: the verdict, the
+  groups and the critical-difference diagram decide every pair, so the family
+  is every pair, in each scope and metric separately. No mean-rank post-hoc
+  test is used.
+* Practical equivalence. A region of practical equivalence (ROPE) of
+  ``rope`` (default 0.01) on ``d``. The Bayesian signed-rank test (Benavoli et
+  al. 2017, as ``baycomp.SignedRankTest``: Dirichlet process, prior weight 0.5
+  at a pseudo-observation d = 0, ``POSTERIOR_DRAWS`` posterior draws seeded
+  with ``POSTERIOR_SEED``) gives P(better), P(rope), P(worse) from a's side.
+* Decision of a pair, from a's side (b's is the mirror image):
+  ``equivalent`` when P(rope) >= 0.95; otherwise ``better`` when the
+  Holm-adjusted p < alpha, the signed ranks favour a (the sum of the ranks of
+  |d| where a is lower exceeds the sum where b is lower), and the median of
+  ``d`` favours a by more than the ROPE (median d < -rope); ``worse`` in the
+  mirror case; else ``undecided``. ``groups`` are the maximal sets of tuners
+  no decision separates (only ``better``/``worse`` separate).
+* Effect sizes. ``A12`` is the probability that a run of a gets a lower cost
+  than a run of b (ties one half; above 0.5 favours a): within a plant the
+  Vargha-Delaney statistic over instances, across plants the mean of the
+  per-plant values (raw costs of different plants are not commensurable).
+  Magnitudes by ``|A12 - 0.5|``: 0.06 small, 0.14 medium, 0.21 large. The
+  median relative difference is the median of ``d`` over the blocks. Both get
+  a percentile bootstrap 95 % interval (``BOOTSTRAP_DRAWS`` resamples seeded
+  with ``BOOTSTRAP_SEED``): blocks are resampled (instances jointly for both
+  tuners within a plant, plants across plants).
+* Incomplete blocks: a tuner that is not applicable (or missing) on some block
+  is left out of that scope and listed in ``excluded`` with the reason.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+import scipy.stats
+
+from bench.simulation.engine import INTEGRALS
+from bench.reporting.summary import STUDY, quantile
+
+ALPHA = 0.05
+ROPE = 0.01
+ALL_PLANTS = "all"
+A12_THRESHOLDS = ((0.71, "large"), (0.64, "medium"), (0.56, "small"))
+# costs within this relative tolerance of their group's lowest cost are ties in every statistic
+TIE_TOLERANCE = 1e-6
+EQUIVALENCE_PROBABILITY = 0.95
+EXACT_WILCOXON_MAX_N = 50
+POSTERIOR_DRAWS = 4000
+POSTERIOR_SEED = 0
+POSTERIOR_PRIOR = 0.5  # baycomp's default prior weight of the pseudo-observation d = 0
+BOOTSTRAP_DRAWS = 1000
+BOOTSTRAP_SEED = 0
+DECISIONS = ("better", "worse", "equivalent", "undecided")
+MIRROR = {"better": "worse", "worse": "better", "equivalent": "equivalent", "undecided": "undecided"}
+
+
+@dataclass
+class Comparison:
+    """All statistics of one study (objective, scenario) on one scope (all plants or one) and one metric.
+
+    Attributes
+    ----------
+    values : DataFrame
+        Blocks x compared tuners, ties merged (``inf`` = failed). Index ``seed``
+        within a plant, ``plant`` across plants.
+    ranks : DataFrame
+        Within-block ranks of ``values`` (1 = lowest cost; ties share the mean rank).
+    entry : dict
+        The scope's record of ``stats/verdicts.json`` (JSON-ready): everything the
+        text, the tables and the diagram are rendered from.
+    """
+
+    objective: str
+    scenario: str
+    scope: str
+    metric: str
+    values: pd.DataFrame
+    ranks: pd.DataFrame
+    entry: dict
+    excluded: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def tuners(self) -> list[str]:
+        """The compared tuners, best mean rank first."""
+        return [r["tuner"] for r in self.entry["ranking"]]
+
+    def pair(self, a: str, b: str) -> dict:
+        """The pair record of (a, b), seen from a's side whichever order it is stored in."""
+        return record_pair(self.entry, a, b)
+
+
+def mirror(p: dict) -> dict:
+    """A pair record seen from b's side."""
+    lo, hi = p["a12_ci"]
+    dlo, dhi = p["median_rel_diff_ci"]
+    return p | {"a": p["b"], "b": p["a"], "wins": p["losses"], "losses": p["wins"], "a12": 1.0 - p["a12"],
+                "a12_ci": [1.0 - hi, 1.0 - lo], "median_rel_diff": -p["median_rel_diff"],
+                "median_rel_diff_ci": [-dhi, -dlo], "p_better": p["p_worse"], "p_worse": p["p_better"],
+                "decision": MIRROR[p["decision"]]}  # fmt: skip
+
+
+# --------------------------------------------------------------------------- building blocks
+
+
+def merge_ties(values, tol: float = TIE_TOLERANCE) -> np.ndarray:
+    """Each row's values with ties merged: within ``tol`` relative of their group's lowest value (module doc).
+
+    Examples
+    --------
+    >>> merge_ties([[1.0, 1.0 + 5e-7, 1.0 + 1.2e-6, np.inf, np.inf]]).tolist()
+    [[1.0, 1.0, 1.0000012, inf, inf]]
+    """
+    v = np.atleast_2d(np.asarray(values, dtype=float))
+    order = np.argsort(v, axis=1, kind="stable")
+    s = np.take_along_axis(v, order, axis=1)
+    out = s.copy()
+    if s.shape[1]:
+        anchor = s[:, 0].copy()
+        for j in range(1, s.shape[1]):
+            x = s[:, j]
+            with np.errstate(invalid="ignore"):
+                close = np.abs(x - anchor) <= tol * np.maximum(np.abs(anchor), np.abs(x))
+                tied = (x == anchor) | (np.isfinite(x) & np.isfinite(anchor) & close)
+            anchor = np.where(tied, anchor, x)
+            out[:, j] = anchor
+    merged = np.empty_like(v)
+    np.put_along_axis(merged, order, out, axis=1)
+    return merged
+
+
+def relative_difference(x, y) -> np.ndarray:
+    """``(x - y) / max(|x|, |y|)`` with the conventions of the module doc (0 for equal values, +-1 for one failure).
+
+    Examples
+    --------
+    >>> relative_difference([2.0, np.inf, 1.0, np.inf, 0.0], [1.0, 1.0, np.inf, np.inf, 0.0]).tolist()
+    [0.5, 1.0, -1.0, 0.0, 0.0]
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    scale = np.maximum(np.abs(x), np.abs(y))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = (x - y) / scale
+    d = np.where(np.isinf(x) & np.isfinite(y), 1.0, d)
+    d = np.where(np.isinf(y) & np.isfinite(x), -1.0, d)
+    return np.where(x == y, 0.0, d)
+
+
+def holm(p) -> np.ndarray:
+    """Holm's step-down adjusted p-values (Holm 1979).
+
+    Examples
+    --------
+    >>> holm([0.01, 0.04, 0.03]).tolist()
+    [0.03, 0.06, 0.06]
+    """
+    p = np.asarray(p, dtype=float)
+    m = len(p)
+    order = np.argsort(p, kind="stable")
+    adjusted = np.minimum(1.0, np.maximum.accumulate((m - np.arange(m)) * p[order]))
+    out = np.empty(m)
+    out[order] = adjusted
+    return out
+
+
+def untied(d: np.ndarray) -> bool:
+    """True when the differences have no zero and no two equal magnitudes (the exact test applies)."""
+    a = np.abs(d)
+    return bool(np.all(a > 0) and len(np.unique(a)) == len(a))
+
+
+def paired_wilcoxon(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Wilcoxon signed-rank statistics and two-sided p-values of the columns of ``d`` (blocks x pairs).
+
+    A column of zeros gets p = 1. Exact where there is no zero or tied
+    magnitude and at most ``EXACT_WILCOXON_MAX_N`` blocks, else the normal
+    approximation with tie correction (scipy's default would run a permutation test).
+    """
+    d = np.atleast_2d(np.asarray(d, dtype=float).T).T
+    stat, p = np.full(d.shape[1], np.nan), np.ones(d.shape[1])
+    informative = ~np.all(d == 0, axis=0)
+    exact = informative & (len(d) <= EXACT_WILCOXON_MAX_N) & np.array([untied(col) for col in d.T], dtype=bool)
+    for method, columns in (("exact", exact), ("approx", informative & ~exact)):
+        if columns.any():
+            res = scipy.stats.wilcoxon(d[:, columns], zero_method="zsplit", method=method, axis=0)
+            stat[columns], p[columns] = res.statistic, res.pvalue
+    return stat, p
+
+
+def signed_rank_sums(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per column of ``d``: the rank sums of ``|d|`` where d < 0 (a lower) and where d > 0, zeros split evenly."""
+    r = scipy.stats.rankdata(np.abs(d), axis=0)
+    zero = 0.5 * np.sum(r * (d == 0), axis=0)
+    return np.sum(r * (d < 0), axis=0) + zero, np.sum(r * (d > 0), axis=0) + zero
+
+
+def sign_test(wins, losses) -> np.ndarray:
+    """Two-sided exact sign test p-values (ties left out).
+
+    Examples
+    --------
+    >>> round(float(sign_test(8, 1)), 4)  # 8 wins of 9
+    0.0391
+    """
+    wins, losses = np.asarray(wins), np.asarray(losses)
+    n = wins + losses
+    p = np.minimum(1.0, 2.0 * scipy.stats.binom.cdf(np.minimum(wins, losses), n, 0.5))
+    return np.where(n > 0, p, 1.0)
+
+
+def signed_rank_posterior(d: np.ndarray, rope: float, draws: int = POSTERIOR_DRAWS, seed: int = POSTERIOR_SEED) -> np.ndarray:
+    """P(better), P(rope), P(worse) of the Bayesian signed-rank test for each column of ``d`` (blocks x pairs).
+
+    The computation of ``baycomp.SignedRankTest(zeros, d, rope, random_state=seed)``
+    (Benavoli et al. 2017), vectorised: the same Dirichlet draws (they depend
+    on the number of blocks only, so every pair shares them), the same
+    pseudo-observation, the same winner-takes-the-draw probabilities.
+
+    Returns
+    -------
+    ndarray, shape (n_pairs, 3)
+    """
+    d = np.atleast_2d(np.asarray(d, dtype=float).T).T
+    n, m = d.shape
+    w = np.random.RandomState(seed).dirichlet(np.r_[POSTERIOR_PRIOR, np.ones(n)], draws)  # (draws, n + 1)
+    i, j = np.triu_indices(n + 1)  # the (i, j) and (j, i) terms are equal: each pair once, off-diagonal twice
+    ww = w[:, i] * w[:, j] * np.where(i == j, 1.0, 2.0)  # (draws, terms)
+    z = np.vstack([np.zeros(m), d]).T  # (pairs, n + 1): the pseudo-observation first
+    sums = z[:, i] + z[:, j]  # (pairs, terms)
+    left = ww @ ((sums < -2 * rope) + 0.5 * (sums == -2 * rope)).T  # (draws, pairs)
+    right = ww @ ((sums > 2 * rope) + 0.5 * (sums == 2 * rope)).T
+    inside = 1.0 - left - right
+    # the region with the largest mass takes the draw; ties go to the first of (left, rope, right), as in np.argmax
+    wins_left = (left >= inside) & (left >= right)
+    wins_rope = ~wins_left & (inside >= right)
+    wins_right = ~wins_left & ~wins_rope
+    return np.stack([wins_left.mean(axis=0), wins_rope.mean(axis=0), wins_right.mean(axis=0)], axis=1)
+
+
+def a12(x, y) -> float:
+    """Probability that a draw from ``x`` is lower than one from ``y`` (ties count one half).
+
+    Examples
+    --------
+    >>> a12([1, 2], [3, 4]), a12([1, 2], [2, 1]), a12([np.inf], [np.inf])
+    (1.0, 0.5, 0.5)
+    """
+    x, y = np.asarray(x, float)[:, None], np.asarray(y, float)[None, :]
+    return float(np.mean(x < y) + 0.5 * np.mean(x == y))
+
+
+def a12_matrix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """A12 of each column of ``x`` against the same column of ``y`` (blocks x pairs), unpaired over the blocks."""
+    return lower_matrix(x, y).mean(axis=(1, 2))
+
+
+def lower_matrix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``[x_s < y_r] + [x_s == y_r] / 2`` for every pair: shape (pairs, blocks, blocks)."""
+    return (x.T[:, :, None] < y.T[:, None, :]) + 0.5 * (x.T[:, :, None] == y.T[:, None, :])
+
+
+def a12_bootstrap(x: np.ndarray, y: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A12 of the columns of ``x`` against those of ``y`` (blocks x pairs), and its value on each resample.
+
+    ``counts`` (draws x blocks) says how often each block occurs in a
+    resample; the blocks are resampled jointly for both tuners. Returns
+    shapes (pairs,) and (pairs, draws).
+    """
+    n, m = x.shape
+    lower = lower_matrix(x, y)  # (pairs, n, n)
+    weighted = (counts @ lower.transpose(1, 0, 2).reshape(n, m * n)).reshape(len(counts), m, n)  # one matrix product
+    boot = np.einsum("bpr,br->pb", weighted, counts) / n**2
+    return lower.mean(axis=(1, 2)), boot
+
+
+def resample(n: int, draws: int = BOOTSTRAP_DRAWS, seed: int = BOOTSTRAP_SEED) -> np.ndarray:
+    """Bootstrap resamples of ``n`` blocks as block indices (draws x n); the same for every scope of ``n`` blocks."""
+    return np.random.default_rng(seed).integers(0, n, size=(draws, n))
+
+
+def counts(idx: np.ndarray) -> np.ndarray:
+    """How often each block occurs in each resample (draws x n)."""
+    draws, n = idx.shape
+    out = np.zeros((draws, n))
+    np.add.at(out, (np.repeat(np.arange(draws), n), idx.ravel()), 1.0)
+    return out
+
+
+def percentile_interval(boot: np.ndarray, level: float = 0.95) -> np.ndarray:
+    """Percentile bootstrap interval of each row of ``boot`` (pairs x draws): shape (pairs, 2)."""
+    q = (1.0 - level) / 2.0
+    return np.quantile(boot, [q, 1.0 - q], axis=1).T
+
+
+def median_bootstrap(d: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Median of each column of ``d`` (blocks x pairs) and its value on each resample: (pairs,), (pairs, draws).
+
+    ``counts`` (draws x blocks) as in :func:`a12_bootstrap`. Without sorting
+    each resample: a resample's k-th order statistic is the sorted column's
+    first value whose cumulative count exceeds k.
+    """
+    n, m = d.shape
+    order = np.argsort(d, axis=0, kind="stable")
+    ordered = np.take_along_axis(d, order, axis=0)
+    cum = np.cumsum(counts.astype(np.int32)[:, order.T], axis=-1)  # (draws, pairs, n)
+    columns = np.arange(m)
+    low, high = np.sum(cum <= (n - 1) // 2, axis=-1), np.sum(cum <= n // 2, axis=-1)  # (draws, pairs)
+    return np.median(d, axis=0), (0.5 * (ordered[low, columns] + ordered[high, columns])).T
+
+
+def magnitude(a: float) -> str:
+    """Vargha-Delaney magnitude of an A12 value (symmetric about 0.5)."""
+    s = max(a, 1.0 - a)
+    for threshold, name in A12_THRESHOLDS:
+        if s >= threshold:
+            return name
+    return "negligible"
+
+
+def decide(p_adj, favours_a, favours_b, median_d, p_rope, rope: float, alpha: float = ALPHA) -> np.ndarray:
+    """The decision of each pair from a's side (the rule of the module doc)."""
+    p_adj, median_d, p_rope = (np.asarray(v, dtype=float) for v in (p_adj, median_d, p_rope))
+    significant = p_adj < alpha
+    out = np.full(p_adj.shape, "undecided", dtype=object)
+    out[significant & np.asarray(favours_a) & (median_d < -rope)] = "better"
+    out[significant & np.asarray(favours_b) & (median_d > rope)] = "worse"
+    out[p_rope >= EQUIVALENCE_PROBABILITY] = "equivalent"
+    return out
+
+
+def maximal_groups(tuners: list[str], separated: set[frozenset]) -> list[list[str]]:
+    """The maximal sets of ``tuners`` no pair of which is ``separated`` (Bron-Kerbosch), in rank order."""
+    neighbours = {t: {u for u in tuners if u != t and frozenset((t, u)) not in separated} for t in tuners}
+    found = []
+
+    def expand(r, p, x):
+        if not p and not x:
+            found.append(r)
+            return
+        pivot = max(p | x, key=lambda u: len(neighbours[u] & p))
+        for v in sorted(p - neighbours[pivot], key=tuners.index):
+            expand(r | {v}, p & neighbours[v], x & neighbours[v])
+            p = p - {v}
+            x = x | {v}
+
+    expand(set(), set(tuners), set())
+    groups = [sorted(g, key=tuners.index) for g in found]
+    return sorted(groups, key=lambda g: [tuners.index(t) for t in g])
+
+
+# --------------------------------------------------------------------------- one scope
+
+
+def value_table(runs: pd.DataFrame, objective: str, scenario: str, metric: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """One metric (default: the cost) of one study as (plant, seed) x tuners, every tuner, in the run's order.
+
+    Returns the values (``inf`` = failed, NaN = no result) and a same-shaped
+    table that is True where the case was not applicable.
+    """
+    sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
+    column = "cost" if metric is None or metric == objective.upper() else metric
+    cost = sub[column].astype(float).where(sub["stable"].astype(bool), np.inf)
+    cost = cost.where(sub["status"] != "error", np.inf).where(sub["status"] != "not-applicable", np.nan)
+    tuners = list(dict.fromkeys(sub["tuner"]))
+    plants = list(dict.fromkeys(sub["plant"]))
+    keyed = sub.assign(value=cost, na=sub["status"] == "not-applicable").set_index(["plant", "seed", "tuner"])
+    table = keyed["value"].unstack("tuner")
+    order = sorted(range(len(table)), key=lambda i: (plants.index(table.index[i][0]), table.index[i][1]))
+    table = table.iloc[order].reindex(columns=tuners)
+    na = keyed["na"].unstack("tuner").reindex(index=table.index, columns=tuners).fillna(False).astype(bool)
+    table.columns.name = na.columns.name = None
+    return table, na
+
+
+def complete_tuners(table: pd.DataFrame, na: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, str]]:
+    """The tuners with a result on every block of ``table``, and why each other one is left out."""
+    excluded = {}
+    for t in table.columns:
+        missing = table[t].isna()
+        if missing.any():
+            where = list(dict.fromkeys(na.index[na[t].to_numpy()].get_level_values("plant")))
+            excluded[t] = "not applicable on " + ", ".join(where) if where else f"no result on {int(missing.sum())} of {len(table)} blocks"
+    return table.drop(columns=list(excluded)), excluded
+
+
+def block_values(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None, tables=None):
+    """One metric of one study as (plant, seed) x the tuners complete on every block, and the tuners left out (reasons).
+
+    ``plant=None``: every plant; ``tables`` may pass :func:`value_table`'s result to save recomputing it.
+    """
+    table, na = tables if tables is not None else value_table(runs, objective, scenario, metric)
+    if plant is not None:
+        keep = table.index.get_level_values("plant") == plant
+        table, na = table[keep], na[keep]
+    return complete_tuners(table, na)
+
+
+def merged(table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with the ties of each block (row) merged (:func:`merge_ties`)."""
+    return pd.DataFrame(merge_ties(table.to_numpy()) if table.size else table.to_numpy(), index=table.index, columns=table.columns)
+
+
+def plant_medians(values: pd.DataFrame) -> pd.DataFrame:
+    """One value per (plant, tuner): the median over the plant's instances (``inf`` counts as a value)."""
+    plants = list(dict.fromkeys(values.index.get_level_values("plant")))
+    rows = [np.atleast_1d(quantile(g.to_numpy(dtype=float), 0.5, axis=0)) for _, g in values.groupby(level="plant", sort=False)]
+    return pd.DataFrame(np.array(rows).reshape(len(plants), values.shape[1]), index=pd.Index(plants, name="plant"), columns=values.columns)
+
+
+def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None,
+            rope: float = ROPE, alpha: float = ALPHA, tables=None) -> Comparison:  # fmt: skip
+    """Every statistic of one study over all plants (``plant=None``, plants as blocks) or over one plant's instances.
+
+    ``metric`` defaults to the study's objective (the tuned cost); ``tables``
+    may pass :func:`value_table`'s result to save recomputing it.
+    """
+    raw, excluded = block_values(runs, objective, scenario, plant, metric, tables)
+    metric = metric or objective.upper()
+    if plant is None:
+        table = plant_medians(raw)
+        unit = "plant (median over its instances)"
+    else:
+        table = raw.droplevel("plant")
+        unit = "instance (seed)"
+    values = merged(table)
+    per_plant = [merged(g.droplevel("plant")) for _, g in raw.groupby(level="plant", sort=False)] if plant is None else [values]
+    n, k = values.shape
+    ranks = pd.DataFrame(scipy.stats.rankdata(values.to_numpy(), axis=1) if k and n else np.empty((n, k)),
+                         index=values.index, columns=values.columns)  # fmt: skip
+    mean_ranks = ranks.mean().sort_index().sort_values(kind="stable") if n else pd.Series(0.0, index=values.columns)
+    tuners = [str(t) for t in mean_ranks.index]
+    notes = []
+    omnibus: dict[str, str | float | None] = {"test": "friedman", "statistic": None, "p": None}
+    fully_tied = bool(n) and bool(np.all(ranks.to_numpy() == (k + 1) / 2))
+    if k < 2 or n < 2:
+        notes.append(f"{k} tuner(s) over {n} block(s): at least 2 of each are needed to compare")
+    elif fully_tied:
+        notes.append("every block is a tie: no test can separate the tuners")
+    elif k >= 3:
+        res = scipy.stats.friedmanchisquare(*values.to_numpy().T)
+        omnibus |= {"statistic": float(res.statistic), "p": float(res.pvalue)}
+    else:
+        notes.append("the Friedman test needs 3 tuners; with 2 the Wilcoxon test is the comparison")
+    pairs = pair_records(values[tuners], [g[tuners] for g in per_plant], plant is None, rope, alpha) if k >= 2 and n else []
+    if pairs and 2.0 ** (1 - n) * len(pairs) >= alpha:
+        notes.append(f"with {n} blocks the smallest two-sided Wilcoxon p-value is {2.0 ** (1 - n):.2g}, {min(1.0, 2.0 ** (1 - n) * len(pairs)):.2g} "
+                     f"after Holm over {len(pairs)} pair(s): no pair can be significant at {alpha}")  # fmt: skip
+    separated = {frozenset((p["a"], p["b"])) for p in pairs if p["decision"] in ("better", "worse")}
+    wins = ranks.eq(ranks.min(axis=1), axis=0).sum() if n else pd.Series(0, index=values.columns)
+    entry = {
+        "objective": objective, "scenario": scenario, "scope": plant or ALL_PLANTS, "metric": metric,
+        "blocks": int(n), "block": unit, "omnibus": omnibus,
+        "ranking": [{"tuner": t, "mean_rank": float(mean_ranks[t]), "median_cost": finite_or_none(quantile(values[t].to_numpy(), 0.5)),
+                     "n_first": int(wins[t]), "n_failed": int(np.isinf(values[t]).sum())} for t in tuners],
+        "pairs": pairs,
+        "groups": maximal_groups(tuners, separated) if tuners else [],
+        "excluded": excluded, "notes": notes,
+        "settings": {"alpha": alpha, "rope": rope, "tie_tolerance": TIE_TOLERANCE, "family": f"Wilcoxon signed-rank, Holm over all {len(pairs)} pairs",
+                     "equivalence_probability": EQUIVALENCE_PROBABILITY, "posterior_draws": POSTERIOR_DRAWS, "bootstrap_draws": BOOTSTRAP_DRAWS},
+    }  # fmt: skip
+    return Comparison(objective=objective, scenario=scenario, scope=plant or ALL_PLANTS, metric=metric, values=values,
+                      ranks=ranks, entry=entry, excluded=excluded, notes=notes)  # fmt: skip
+
+
+def finite_or_none(value: float) -> float | None:
+    """JSON has no infinity: non-finite values are stored as null."""
+    return float(value) if np.isfinite(value) else None
+
+
+def pair_records(values: pd.DataFrame, per_plant: list[pd.DataFrame], across_plants: bool, rope: float, alpha: float) -> list[dict]:
+    """The pair records of one scope: every pair (a, b) with a ranked before b."""
+    tuners = list(values.columns)
+    index = list(itertools.combinations(range(len(tuners)), 2))
+    v = values.to_numpy(dtype=float)
+    ia, ib = [i for i, _ in index], [j for _, j in index]
+    d = relative_difference(v[:, ia], v[:, ib])
+    stat, p = paired_wilcoxon(d)
+    p_adj = holm(p)
+    rank_a, rank_b = signed_rank_sums(d)
+    wins, losses = (d < 0).sum(axis=0), (d > 0).sum(axis=0)
+    p_sign = sign_test(wins, losses)
+    posterior = signed_rank_posterior(d, rope)
+    resampled = counts(resample(len(d)))
+    median_d, boot_d = median_bootstrap(d, resampled)
+    d_ci = percentile_interval(boot_d)
+    if across_plants:  # the mean of the per-plant A12, resampling the plants
+        per = np.array([a12_matrix(g.to_numpy(float)[:, ia], g.to_numpy(float)[:, ib]) for g in per_plant])  # (plants, pairs)
+        a12_point, a12_boot = per.mean(axis=0), (resampled @ per / len(per)).T
+    else:
+        g = per_plant[0].to_numpy(float)
+        a12_point, a12_boot = a12_bootstrap(g[:, ia], g[:, ib], resampled)
+    a12_ci = percentile_interval(a12_boot)
+    decision = decide(p_adj, rank_a > rank_b, rank_b > rank_a, median_d, posterior[:, 1], rope, alpha)
+    return [{
+        "a": tuners[i], "b": tuners[j], "n": int(len(d)), "wins": int(wins[q]), "ties": int(len(d) - wins[q] - losses[q]),
+        "losses": int(losses[q]), "statistic": finite_or_none(stat[q]), "p": float(p[q]), "p_adj": float(p_adj[q]),
+        "p_sign": float(p_sign[q]), "a12": float(a12_point[q]), "a12_ci": [float(c) for c in a12_ci[q]],
+        "median_rel_diff": float(median_d[q]), "median_rel_diff_ci": [float(c) for c in d_ci[q]],
+        "p_better": float(posterior[q, 0]), "p_rope": float(posterior[q, 1]), "p_worse": float(posterior[q, 2]),
+        "decision": str(decision[q]),
+    } for q, (i, j) in enumerate(index)]  # fmt: skip
+
+
+def compare_all(runs: pd.DataFrame, metrics=INTEGRALS, rope: float = ROPE) -> list[Comparison]:
+    """Over all plants and per plant, for every study of the run: its objective first, then the other ``metrics``."""
+    out = []
+    for objective, scenario in runs[STUDY].drop_duplicates().itertuples(index=False):
+        study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
+        plants = list(dict.fromkeys(study["plant"]))
+        for metric in dict.fromkeys([objective.upper(), *metrics]):
+            tables = value_table(study, objective, scenario, metric)
+            out += [compare(study, objective, scenario, plant, metric, rope=rope, tables=tables) for plant in [None, *plants]]
+    return out
+
+
+def verdicts(comparisons: list[Comparison]) -> list[dict]:
+    """The records of ``stats/verdicts.json``, one per comparison."""
+    return [c.entry for c in comparisons]
+
+
+# --------------------------------------------------------------------------- words (rendered from the records)
+
+
+def pformat(p: float | None) -> str:
+    """``p=...`` in two significant digits (``p<1e-16`` below double precision's resolution)."""
+    if p is None or np.isnan(p):
+        return "p=n/a"
+    return "p<1e-16" if p < 1e-16 else f"p={p:.2g}"
+
+
+def percent(x: float) -> str:
+    """A relative difference in per cent, signed (two significant digits)."""
+    return "0 %" if x == 0 else f"{100 * x:+.2g} %"
+
+
+def pair_sentence(p: dict) -> str:
+    """Every statistic of one pair in a clause, from a's side."""
+    lo, hi = p["a12_ci"]
+    dlo, dhi = p["median_rel_diff_ci"]
+    favour = "" if magnitude(p["a12"]) == "negligible" else f", in favour of {p['a'] if p['a12'] > 0.5 else p['b']}"
+    return (f"{p['a']} against {p['b']}: {p['decision']} (Wilcoxon {pformat(p['p'])}, Holm {pformat(p['p_adj'])}; "
+            f"wins {p['wins']} of {p['n']}, {p['ties']} ties; A12={p['a12']:.2f} [{lo:.2f}, {hi:.2f}] "
+            f"({magnitude(p['a12'])}{favour}); median relative difference {percent(p['median_rel_diff'])} "
+            f"[{percent(dlo)}, {percent(dhi)}]; P(better)={p['p_better']:.2f}, P(rope)={p['p_rope']:.2f}, "
+            f"P(worse)={p['p_worse']:.2f})")  # fmt: skip
+
+
+def record_pair(e: dict, a: str, b: str) -> dict:
+    """The pair (a, b) of a record, from a's side."""
+    for p in e["pairs"]:
+        if (p["a"], p["b"]) == (a, b):
+            return p
+        if (p["a"], p["b"]) == (b, a):
+            return mirror(p)
+    raise KeyError((a, b))
+
+
+def disagreements(e: dict) -> list[dict]:
+    """Pairs whose mean ranks and win counts point different ways: a ranks better, b wins more blocks."""
+    rank = {r["tuner"]: r["mean_rank"] for r in e["ranking"]}
+    return [p for p in e["pairs"] if rank[p["a"]] < rank[p["b"]] and p["losses"] > p["wins"]]
+
+
+def verdict(e: dict | Comparison) -> str:
+    """The record in a few sentences: who ranks first, what each decision says, the groups and the disagreements."""
+    e = e.entry if isinstance(e, Comparison) else e
+    s = e["settings"]
+    where = "over all plants" if e["scope"] == ALL_PLANTS else f"on {e['scope']}"
+    n, tuners = e["blocks"], [r["tuner"] for r in e["ranking"]]
+    k = len(tuners)
+    tail = f" Excluded: {'; '.join(f'{t} ({why})' for t, why in e['excluded'].items())}." if e["excluded"] else ""
+    if k < 2 or n < 1:
+        only = f" ({tuners[0]})" if k == 1 else ""
+        return f"{e['metric']} {where}: {k} tuner{only} with a result on every block, nothing to compare.{tail}"
+    kind = "plants, each the median over its instances" if e["scope"] == ALL_PLANTS else "its instances"
+    best = tuners[0]
+    words = [f"{best} ranks first on {e['metric']} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."]
+    o = e["omnibus"]
+    if o["p"] is not None:
+        real = "a significant" if o["p"] < s["alpha"] else "no significant"
+        words.append(f"The Friedman test finds {real} difference among the {k} tuners (chi2={o['statistic']:.1f}, {pformat(o['p'])}).")
+    words += [f"{note[0].upper()}{note[1:]}." for note in e["notes"]]
+    by: dict[str, list[str]] = {d: [] for d in DECISIONS}
+    for t in tuners[1:]:
+        by[record_pair(e, best, t)["decision"]].append(t)
+    said = [f"{lead} {', '.join(by[d])}" for d, lead in (("better", "better than"), ("equivalent", "practically equivalent to"),
+                                                          ("undecided", "undecided against"), ("worse", "worse than")) if by[d]]  # fmt: skip
+    words.append(f"Decisions for {best} ({s['family']}, ROPE ±{100 * s['rope']:g} %): {'; '.join(said)}.")
+    words.append(pair_sentence(record_pair(e, best, tuners[1])) + ".")
+    words.append("Groups no decision separates: " + "; ".join("{" + ", ".join(g) + "}" for g in e["groups"]) + ".")
+    split = disagreements(e)
+    if split:
+        words.append("Mean rank and win count point different ways (better mean rank first, then the tuner winning more "
+                     "blocks): " + "; ".join(f"{p['a']} / {p['b']} ({p['losses']} to {p['wins']} blocks, sign test "
+                                             f"{pformat(p['p_sign'])})" for p in split) + ".")  # fmt: skip
+    return " ".join(words) + tail
+
+
+# --------------------------------------------------------------------------- tables (rendered from the records)
+
+
+def _keys(e: dict) -> dict[str, str]:
+    return {"objective": e["objective"], "scenario": e["scenario"], "metric": e["metric"], "scope": e["scope"]}
+
+
+def tables(records: list[dict] | list[Comparison]) -> dict[str, pd.DataFrame]:
+    """The records as flat long tables, one per file of ``stats/`` (name -> table)."""
+    records = [r.entry if isinstance(r, Comparison) else r for r in records]
+    omnibus, ranks, pairs, groups, words = [], [], [], [], []
+    for e in records:
+        o = e["omnibus"]
+        omnibus.append(_keys(e) | {"k": len(e["ranking"]), "n_blocks": e["blocks"], "block": e["block"], "test": o["test"],
+                                   "statistic": np.nan if o["statistic"] is None else o["statistic"],
+                                   "p_value": np.nan if o["p"] is None else o["p"], "tuners": " ".join(r["tuner"] for r in e["ranking"]),
+                                   "excluded": "; ".join(f"{t} ({why})" for t, why in e["excluded"].items()), "note": "; ".join(e["notes"])})  # fmt: skip
+        ranks += [_keys(e) | r | {"median_cost": np.inf if r["median_cost"] is None else r["median_cost"]} for r in e["ranking"]]
+        for p in e["pairs"]:
+            flat = {k: v for k, v in p.items() if not k.endswith("_ci")}
+            flat |= {"a12_lo": p["a12_ci"][0], "a12_hi": p["a12_ci"][1],
+                     "median_rel_diff_lo": p["median_rel_diff_ci"][0], "median_rel_diff_hi": p["median_rel_diff_ci"][1]}  # fmt: skip
+            pairs.append(_keys(e) | flat)
+        groups += [_keys(e) | {"group": i + 1, "tuners": " ".join(g)} for i, g in enumerate(e["groups"])]
+        words.append(_keys(e) | {"verdict": verdict(e)})
+    return {"friedman": pd.DataFrame(omnibus), "mean_ranks": pd.DataFrame(ranks), "pairs": pd.DataFrame(pairs),
+            "groups": pd.DataFrame(groups), "verdicts": pd.DataFrame(words)}  # fmt: skip
+
+
+def decision_matrix(e: dict, column: str = "decision") -> pd.DataFrame:
+    """One field of every pair as a square matrix in rank order, each cell from the row tuner's side."""
+    tuners = [r["tuner"] for r in e["ranking"]]
+    m = pd.DataFrame("--", index=tuners, columns=tuners, dtype=object)
+    for a, b in itertools.permutations(tuners, 2):
+        m.loc[a, b] = record_pair(e, a, b)[column]
+    return m
+
+
+def separation_matrix(e: dict) -> pd.DataFrame:
+    """The diagram's significance matrix: the Holm p where a decision separates the pair, 1 elsewhere.
+
+    Drawn with this matrix, the critical-difference diagram's bars are exactly ``e["groups"]``.
+    """
+    tuners = [r["tuner"] for r in e["ranking"]]
+    m = pd.DataFrame(1.0, index=tuners, columns=tuners)
+    for p in e["pairs"]:
+        if p["decision"] in ("better", "worse"):
+            m.loc[p["a"], p["b"]] = m.loc[p["b"], p["a"]] = min(p["p_adj"], 0.5 * e["settings"]["alpha"])
+    return m

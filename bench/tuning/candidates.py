@@ -1,0 +1,59 @@
+"""Candidate helpers for tuners: a unit-cube view of the search box, a hard budget stop, one-shot proposals.
+
+Optimisers whose step sizes or velocity limits are scalars (PSO, Nelder-Mead)
+search the unit cube ``[0, 1]^dim`` and map each candidate affinely onto the
+problem's box, so that a gain box like ``[0, 100] x [0, 1000]`` is searched
+with the same resolution in every direction.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from bench.model.contracts import TuneResult
+    from bench.tuning.problem import Problem
+
+
+class BudgetSpent(Exception):
+    """Raised inside an optimiser's objective when the next batch would not fit the budget."""
+
+
+def to_box(problem: Problem, Z) -> np.ndarray:
+    """Points of the unit cube ``Z`` (shape (n, dim)) mapped onto the problem's box, clipped into it."""
+    lo, hi = problem.bounds
+    return np.clip(lo + np.asarray(Z, dtype=float) * (hi - lo), lo, hi)
+
+
+def budgeted(problem: Problem, *, unit: bool = False):
+    """An objective ``f(X) -> costs`` that refuses a batch the budget cannot take.
+
+    The returned function evaluates the rows of ``X`` on ``problem`` (after
+    :func:`to_box` if ``unit``) and raises :class:`BudgetSpent` instead of
+    :class:`~bench.model.errors.BudgetExceeded` when they would not all fit, so an
+    optimiser that cannot be told its budget stops cleanly at a generation
+    boundary and the tuner returns the best point evaluated so far.
+    """
+
+    def objective(X) -> np.ndarray:
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if len(X) > problem.remaining:
+            raise BudgetSpent
+        return problem.evaluate(to_box(problem, X) if unit else X)
+
+    return objective
+
+
+def propose(problem: Problem, x) -> TuneResult:
+    """Evaluate the single candidate ``x`` and return it as the result, with its own cost.
+
+    For the one-shot tuners (hand gains, tuning rules): their controller is the
+    proposal whatever it costs, even an unstable loop (infinite cost).
+    """
+    x = np.asarray(x, dtype=float)
+    cost = problem.evaluate(x[None])[0]
+    result = problem.result(x)
+    result.cost = float(cost)
+    return result

@@ -1,0 +1,279 @@
+"""Constraints on a closed loop: a metric, its direction and a bound, and their normalised violations.
+
+A constraint is written ``METRIC<=BOUND`` or ``METRIC>=BOUND`` (``--constraint
+"Ms<=1.4"``) or, in a config's ``[constraints]`` table, ``METRIC = BOUND`` in the
+metric's natural direction. The metrics (:data:`METRICS`):
+
+=================  =====  ==========================================================
+metric             bound  meaning
+=================  =====  ==========================================================
+Ms                 upper  max |S|, S = 1/(1 + L): robustness (bound >= 1)
+Mt                 upper  max |T|, T = L/(1 + L) (bound >= 1: |T(0)| = 1 with integral action)
+Mks                upper  max |C S|: measurement noise to control signal
+gain_margin        lower  a factor, python-control's convention (bound > 0)
+phase_margin_deg   lower  degrees (bound in (0, 180))
+peak_u             upper  max |u| over the run
+overshoot_pct      upper  100 max(0, y_max - r)/|r| on the servo step
+undershoot_pct     upper  100 max(0, -y_min)/|r| on the servo step
+=================  =====  ==========================================================
+
+The frequency metrics use the loop ``L(jw) = C(jw) G(jw) e^(-jw delay)``, the
+delay exact (:mod:`bench.loop.sensitivity`, :mod:`bench.loop.margins`). A plant without an
+LTI model is refused, unless its nonlinear model offers a linearisation (a
+``linearised()`` method giving ``(A, B, C)``: the grinding servo's contact-mode
+model, from the current command to the measured force). A gain-scheduled PI is
+judged by its linearisation at the settled point ``e = ec = 0``: the base gains
+times the tables' multipliers there, divided by 3.
+
+The time metrics come from the running maxima every engine path keeps
+(``Simulation.peak_u``, ``y_max``, ``y_min``): no trajectory is stored.
+
+The normalised violation of ``g <= b`` is ``max(0, (g - b)/|b|)``, of ``g >= b``
+``max(0, (b - g)/|b|)``; a value that cannot be computed (NaN) violates by
+``inf``. A candidate is feasible when every violation is 0.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.model.contracts import LTIInstance, PlantInstance, Range
+from bench.model.errors import NotRepresentable, UsageError
+
+# a constraint whose value lies within this fraction of its bound counts as active at a solution
+ACTIVE_TOLERANCE = 0.01
+
+
+@dataclass(frozen=True)
+class Metric:
+    """A constrainable quantity: its name, whether its bound is an upper one, its domain and its valid bounds."""
+
+    name: str
+    upper: bool
+    domain: str  # "frequency" or "time"
+    bounds: Range
+    meaning: str
+
+    @property
+    def operator(self) -> str:
+        """``<=`` for an upper bound, ``>=`` for a lower one."""
+        return "<=" if self.upper else ">="
+
+
+METRICS: dict[str, Metric] = {m.name: m for m in (
+    Metric("Ms", True, "frequency", Range(float, 1.0), "max |S| (|S| -> 1 at high frequency, so Ms >= 1)"),
+    Metric("Mt", True, "frequency", Range(float, 1.0), "max |T| (|T(0)| = 1 with integral action, so Mt >= 1)"),
+    Metric("Mks", True, "frequency", Range(float, 0.0, lo_open=True), "max |C S|, noise to control"),
+    Metric("gain_margin", False, "frequency", Range(float, 0.0, lo_open=True), "gain margin, a factor"),
+    Metric("phase_margin_deg", False, "frequency", Range(float, 0.0, 180.0, lo_open=True, hi_open=True), "phase margin in degrees"),
+    Metric("peak_u", True, "time", Range(float, 0.0, lo_open=True), "max |u| over the run"),
+    Metric("overshoot_pct", True, "time", Range(float, 0.0, lo_open=True), "overshoot of the servo step, %"),
+    Metric("undershoot_pct", True, "time", Range(float, 0.0, lo_open=True), "undershoot of the servo step, %"),
+)}  # fmt: skip
+FREQUENCY_PEAKS = ("Ms", "Mt", "Mks")
+MARGIN_METRICS = ("gain_margin", "phase_margin_deg")
+SERVO_ONLY = ("overshoot_pct", "undershoot_pct")
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """``metric <= bound`` (an upper-bound metric) or ``metric >= bound`` (a lower-bound one)."""
+
+    metric: str
+    bound: float
+
+    def __post_init__(self) -> None:
+        check_bound(self.metric, self.bound)
+
+    @property
+    def upper(self) -> bool:
+        """True for ``<=``."""
+        return METRICS[self.metric].upper
+
+    def __str__(self) -> str:
+        return f"{self.metric}{METRICS[self.metric].operator}{self.bound:g}"
+
+    def violation(self, values) -> np.ndarray:
+        """Normalised violation of each value (0 where it holds, ``inf`` where the value is NaN)."""
+        g = np.asarray(values, dtype=float)
+        with np.errstate(invalid="ignore"):
+            excess = (g - self.bound) if self.upper else (self.bound - g)
+            v = np.maximum(excess, 0.0) / abs(self.bound)
+        return np.where(np.isnan(g), np.inf, v)
+
+    def active(self, value: float) -> bool:
+        """True when ``value`` lies within :data:`ACTIVE_TOLERANCE` of the bound (relative), on either side."""
+        return math.isfinite(value) and abs(value - self.bound) <= ACTIVE_TOLERANCE * abs(self.bound)
+
+
+def check_bound(metric: str, bound) -> None:
+    """A one-line UsageError for an unknown metric or a bound it cannot take."""
+    if metric not in METRICS:
+        raise UsageError(f"unknown constraint metric {metric!r}; valid: {', '.join(METRICS)}")
+    m = METRICS[metric]
+    if isinstance(bound, bool) or not isinstance(bound, (int, float, np.integer, np.floating)):
+        raise UsageError(f"constraint {metric}: the bound must be a number, got {bound!r}")
+    problem = m.bounds.problem(float(bound))
+    if problem:
+        raise UsageError(f"constraint {metric}{m.operator}{bound!r}: the bound {problem} ({m.meaning})")
+
+
+CONSTRAINT_SYNTAX = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*(<=|>=|<|>|=)\s*(.*?)\s*$")
+
+
+def parse_constraint(text: str) -> Constraint:
+    """``"Ms<=1.4"`` as a :class:`Constraint` (a one-line UsageError for anything else).
+
+    Examples
+    --------
+    >>> str(parse_constraint("phase_margin_deg >= 45"))
+    'phase_margin_deg>=45'
+    """
+    match = CONSTRAINT_SYNTAX.match(text)
+    if not match:
+        raise UsageError(f"malformed constraint {text!r}; expected METRIC<=BOUND or METRIC>=BOUND, e.g. 'Ms<=1.4'")
+    name, op, number = match.groups()
+    if name not in METRICS:
+        raise UsageError(f"unknown constraint metric {name!r} in {text!r}; valid: {', '.join(METRICS)}")
+    m = METRICS[name]
+    if op != m.operator:
+        raise UsageError(f"constraint {text!r}: {name} takes {'an upper' if m.upper else 'a lower'} bound, "
+                         f"write {name}{m.operator}BOUND")  # fmt: skip
+    try:
+        bound = float(number)
+    except ValueError:
+        raise UsageError(f"constraint {text!r}: the bound {number!r} is not a number") from None
+    if not math.isfinite(bound):
+        raise UsageError(f"constraint {text!r}: the bound must be finite")
+    return Constraint(name, bound)
+
+
+def constraint_set(items: Iterable[Constraint | str] | Mapping[str, float] = ()) -> tuple[Constraint, ...]:
+    """Constraints from texts, Constraint objects or a ``metric -> bound`` table; a metric given twice is an error."""
+    if isinstance(items, Mapping):
+        items = [Constraint(_known(k), v) for k, v in items.items()]
+    out = [item if isinstance(item, Constraint) else parse_constraint(item) for item in items]
+    names = [c.metric for c in out]
+    twice = next((n for n in names if names.count(n) > 1), None)
+    if twice:
+        raise UsageError(f"a constraint on {twice} is given twice")
+    return tuple(out)
+
+
+def _known(metric: str) -> str:
+    if metric not in METRICS:
+        raise UsageError(f"unknown constraint metric {metric!r}; valid: {', '.join(METRICS)}")
+    return metric
+
+
+def merged(base: Mapping[str, float], override: Iterable[Constraint]) -> tuple[Constraint, ...]:
+    """``base`` (e.g. a plant's default set) with the constraints of ``override`` replacing those on the same metric."""
+    table = dict(base) | {c.metric: c.bound for c in override}
+    return constraint_set(table)
+
+
+def describe(constraints: Iterable[Constraint]) -> str:
+    """``"Ms<=1.4, peak_u<=2"`` (empty for none)."""
+    return ", ".join(str(c) for c in constraints)
+
+
+# --------------------------------------------------------------------------- where they apply
+
+
+def frequency_model(inst: PlantInstance) -> LTIInstance:
+    """The LTI model the frequency metrics use: the instance itself, or its nonlinear model's linearisation.
+
+    A one-line UsageError when there is neither.
+    """
+    if isinstance(inst, LTIInstance):
+        return inst
+    linearised = getattr(getattr(inst, "model", None), "linearised", None)
+    if linearised is None:
+        raise UsageError(f"plant {inst.spec} has no LTI model and no linearisation: frequency constraints "
+                         f"({', '.join(FREQUENCY_PEAKS + MARGIN_METRICS)}) cannot be evaluated on it")  # fmt: skip
+    A, B, C = linearised()
+    return LTIInstance(spec=f"{inst.spec} (linearised)", A=A, B=B, C=C, horizon=inst.horizon, dt=inst.dt,
+                         bounds=inst.bounds, hand_gains=inst.hand_gains, time_scale=inst.time_scale)  # fmt: skip
+
+
+def check_applicable(constraints: Iterable[Constraint], inst: PlantInstance, scenario: str) -> None:
+    """A one-line UsageError when a constraint cannot be evaluated on ``inst`` in ``scenario``."""
+    constraints = tuple(constraints)
+    if any(METRICS[c.metric].domain == "frequency" for c in constraints):
+        frequency_model(inst)
+    servo_only = [c.metric for c in constraints if c.metric in SERVO_ONLY]
+    if servo_only and scenario != "servo":
+        raise UsageError(f"constraint {servo_only[0]} is defined on the servo step; the {scenario} scenario has none")
+
+
+# --------------------------------------------------------------------------- values
+
+
+def linear_pi(X: np.ndarray, controller: str, schedule) -> np.ndarray:
+    """``(kp, ki)`` of each candidate's PI linearisation at ``e = ec = 0`` (a fixed PI: its own gains)."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    if controller == "pi":
+        return X[:, :2]
+    from bench.simulation.engine import bilinear_pair, schedule_arrays
+
+    if schedule is None:
+        from bench.loop.fuzzy import paper_schedule
+
+        schedule = paper_schedule()
+    _, (e0, de, c0, dc), Tp, Ti = schedule_arrays(schedule)
+    mp, mi = bilinear_pair(Tp, Ti, e0, de, c0, dc, 0.0, 0.0)
+    return X[:, :2] * np.array([mp, mi]) / 3.0
+
+
+def frequency_values(model: PlantInstance, P: np.ndarray, names: Iterable[str], stable=None, rows=None) -> dict[str, np.ndarray]:
+    """The frequency metrics ``names`` of the PI rows ``P`` on the LTI ``model`` (``inf`` peaks where unstable).
+
+    ``rows``: a mask of the candidates whose margins are wanted (the others get
+    NaN: a candidate that is infeasible anyway need not pay for them).
+    """
+    from bench.loop.margins import margins
+    from bench.loop.sensitivity import peaks
+
+    names = list(names)
+    out: dict[str, np.ndarray] = {}
+    if any(n in FREQUENCY_PEAKS for n in names):
+        out.update({k: v for k, v in peaks(model, P, "pi", stable=stable).items() if k in names})
+    wanted = [n for n in names if n in MARGIN_METRICS]
+    if wanted:
+        values = {n: np.full(len(P), np.nan) for n in wanted}
+        for i, (kp, ki) in enumerate(P):
+            if np.isfinite(kp) and np.isfinite(ki) and (rows is None or rows[i]):
+                try:
+                    record = margins(model, float(kp), float(ki))
+                except NotRepresentable:
+                    continue
+                for n in wanted:
+                    values[n][i] = record[n]
+        out.update(values)
+    return out
+
+
+def time_values(sim, names: Iterable[str]) -> dict[str, np.ndarray]:
+    """The time metrics ``names`` of a simulation, from its running maxima; unstable candidates get ``inf``."""
+    names = list(names)
+    if any(getattr(sim, k, None) is None for k in ("peak_u", "y_max", "y_min")):
+        raise ValueError("the simulation has no running maxima")
+    maxima = {k: np.asarray(getattr(sim, k), dtype=float) for k in ("peak_u", "y_max", "y_min")}
+    r = sim.r
+    out = {}
+    for name in names:
+        if name == "peak_u":
+            v = maxima["peak_u"]
+        elif name == "overshoot_pct":
+            v = 100.0 * np.maximum(0.0, maxima["y_max"] - r) / abs(r)
+        elif name == "undershoot_pct":
+            v = 100.0 * np.maximum(0.0, -maxima["y_min"]) / abs(r)
+        else:  # pragma: no cover - guarded by METRICS
+            raise KeyError(name)
+        out[name] = np.where(sim.stable, v, np.inf)
+    return out

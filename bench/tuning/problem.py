@@ -1,0 +1,415 @@
+"""A tuning problem: a plant instance, an objective, constraints, a search box and a budget.
+
+Constrained problems (:mod:`bench.tuning.constraints`) keep one scalar per candidate
+for every tuner, ordered by Deb's feasibility rules:
+
+* a feasible candidate scores its cost (the objective);
+* a stable infeasible one scores ``INFEASIBLE_BASE * (1 + v)``, ``v`` the sum
+  of its normalised violations, so every feasible candidate scores below every
+  infeasible one and infeasible ones are ordered by their violation. Feasible
+  costs are capped just below :data:`INFEASIBLE_BASE` (1e20, far above any
+  stable loop's integral: the divergence guard bounds them);
+* an unstable one scores ``inf`` (infeasible, like an unconstrained unstable loop).
+
+The values stay finite where they did before and small enough that their
+squares do not overflow, so comparison-based tuners, Nelder-Mead, CMA-ES and
+differential evolution work on them unchanged. :meth:`Problem.evaluate_full`
+gives the cost and the violations themselves, for tuners that handle
+constraints natively. A robust problem (:mod:`bench.tuning.robust`) aggregates the
+cost and each constraint over its K instances.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.tuning.constraints import METRICS, Constraint, check_applicable, constraint_set, frequency_model, frequency_values, linear_pi, time_values
+from bench.model.contracts import Controller, GainSchedule, LTIInstance, PlantInstance, TuneResult
+from bench.model.controllers import CONTROLLER_PARAMS, family
+from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate
+from bench.model.errors import BudgetExceeded, UsageError
+from bench.tuning.robust import Robust
+
+# relative slack on the search box (a fraction of its width) for rounding in a tuner's box mapping
+BOX_TOLERANCE = 1e-9
+# the scalar of a stable infeasible candidate is INFEASIBLE_BASE * (1 + total normalised violation)
+INFEASIBLE_BASE = 1e20
+FEASIBLE_CEILING = float(np.nextafter(INFEASIBLE_BASE, 0.0))
+# objective name -> column of Simulation.integrals
+OBJECTIVES = {name.lower(): j for j, name in enumerate(INTEGRALS)}
+
+
+def check_objective(objective: str) -> str:
+    """The objective name, or a one-line UsageError naming the valid ones."""
+    if objective not in OBJECTIVES:
+        raise UsageError(f"unknown objective {objective!r}; valid: {', '.join(OBJECTIVES)}")
+    return objective
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """What :meth:`Problem.evaluate_full` returns for ``n`` candidates and ``m`` constraints.
+
+    Attributes
+    ----------
+    cost : ndarray, shape (n,)
+        The objective (aggregated over the instances of a robust problem; ``inf`` where unstable).
+    values : ndarray, shape (n, m)
+        Each constraint's metric (aggregated likewise).
+    violation : ndarray, shape (n, m)
+        Normalised violations, 0 where a constraint holds.
+    """
+
+    cost: np.ndarray
+    values: np.ndarray
+    violation: np.ndarray
+
+    @property
+    def feasible(self) -> np.ndarray:
+        """Stable (finite cost) and every constraint holding."""
+        return np.isfinite(self.cost) & np.all(self.violation == 0.0, axis=1)
+
+    @property
+    def total_violation(self) -> np.ndarray:
+        """Sum of the normalised violations of each candidate."""
+        return self.violation.sum(axis=1)
+
+    @property
+    def scalar(self) -> np.ndarray:
+        """The Deb-ordered scalar of each candidate (the module docstring); the cost itself without constraints."""
+        if self.violation.shape[1] == 0:
+            return self.cost
+        infeasible = np.where(np.isfinite(self.cost), INFEASIBLE_BASE * (1.0 + self.total_violation), np.inf)
+        return np.where(self.feasible, np.minimum(self.cost, FEASIBLE_CEILING), infeasible)
+
+
+class Problem:
+    """Minimise an integral error criterion over a box, within an evaluation budget, subject to constraints.
+
+    Parameters
+    ----------
+    instance : PlantInstance
+    objective : {"ise", "iae", "itae", "itse"}
+    budget : int
+        Maximum number of candidate evaluations; :meth:`evaluate` refuses to go past it.
+    bounds : (array_like, array_like), optional
+        Search box ``(lo, hi)``; default the family's (the instance's PI box for a PI).
+    controller : {"pi", "fuzzy-pi"}
+        Family of the candidates; rows of ``X`` follow ``CONTROLLER_PARAMS[controller]``.
+    scenario : {"servo", "load"}
+    schedule : GainSchedule, optional
+        Gain tables for a scheduled controller (default: the family's, see :mod:`bench.model.controllers`).
+    constraints : iterable of Constraint or str, optional
+        E.g. ``["Ms<=1.4"]`` (:mod:`bench.tuning.constraints`).
+    robust : Robust, optional
+        Aggregate over ``instances`` (its K perturbed instances) instead of simulating ``instance``.
+    instances : sequence of PlantInstance, optional
+        The K instances of a robust problem.
+
+    Examples
+    --------
+    >>> from bench.model.registry import make_plant
+    >>> p = Problem(make_plant("stepper").instance(), budget=3)
+    >>> p.evaluate([[20.0, 40.0], [40.0, 80.0]]).shape, p.n_evals, p.remaining
+    ((2,), 2, 1)
+    """
+
+    def __init__(
+        self,
+        instance: PlantInstance,
+        *,
+        objective: str = "itse",
+        budget: int = 400,
+        bounds=None,
+        controller: str = "pi",
+        scenario: str = "servo",
+        schedule: GainSchedule | None = None,
+        constraints: Iterable[Constraint | str] = (),
+        robust: Robust | None = None,
+        instances: Sequence[PlantInstance] | None = None,
+    ) -> None:
+        self._instance = writable(instance)
+        self._objective = check_objective(objective)
+        if not (isinstance(budget, (int, np.integer)) and budget > 0):
+            raise UsageError(f"budget must be a positive integer, got {budget!r}")
+        if controller not in CONTROLLER_PARAMS:
+            raise UsageError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
+        if scenario not in SCENARIOS:
+            raise UsageError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
+        self._budget = int(budget)
+        self._controller = controller
+        self._scenario = scenario
+        self._schedule = schedule
+        lo, hi = family(controller).default_box(instance) if bounds is None else bounds
+        lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+        if lo.shape != (self.dim,) or hi.shape != (self.dim,):
+            raise UsageError(f"a {controller} search box needs {self.dim} bounds per side, got {lo.shape} and {hi.shape}")
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            raise UsageError(f"search box needs finite lo < hi, got lo={lo.tolist()}, hi={hi.tolist()}")
+        self._bounds = (lo.copy(), hi.copy())
+        self._constraints = constraint_set(constraints)
+        if (robust is None) != (instances is None) or (robust is not None and instances is not None and len(instances) != robust.samples):
+            raise UsageError("a robust problem needs its K instances, and only it")
+        self._robust = robust
+        self._instances = [self._instance] if instances is None else [writable(i) for i in instances]
+        for inst in self._instances:
+            check_applicable(self._constraints, inst, scenario)
+        needs_model = any(METRICS[c.metric].domain == "frequency" for c in self._constraints)
+        self._models = [frequency_model(inst) if needs_model else None for inst in self._instances]
+        self._n_evals = 0
+        self._n_feasible = 0
+        self._best_x: np.ndarray | None = None
+        self._best_cost = math.inf
+        self._best_scalar = math.inf
+        self._best_values: np.ndarray = np.full(len(self._constraints), math.nan)
+        self._best_feasible = False
+        self._sim_time_s = 0.0
+        self._history: list[np.ndarray] = []
+        self._view: PlantInstance | None = None
+
+    # The state is read-only from a tuner's side: properties over private attributes, and copies that
+    # cannot be written to, so a tuner cannot widen its box or budget, reset its count or change the plant.
+
+    @property
+    def instance(self) -> PlantInstance:
+        """The plant instance (a read-only copy: changing it does not change what :meth:`evaluate` simulates)."""
+        if self._view is None:
+            self._view = read_only(self._instance)
+        return self._view
+
+    @property
+    def objective(self) -> str:
+        """The integral criterion minimised."""
+        return self._objective
+
+    @property
+    def budget(self) -> int:
+        """Maximum number of candidate evaluations."""
+        return self._budget
+
+    @property
+    def controller(self) -> str:
+        """Family of the candidates."""
+        return self._controller
+
+    @property
+    def scenario(self) -> str:
+        """Servo (reference step) or load (input disturbance step)."""
+        return self._scenario
+
+    @property
+    def schedule(self) -> GainSchedule | None:
+        """The gain tables of a scheduled controller."""
+        return self._schedule
+
+    @property
+    def constraints(self) -> tuple[Constraint, ...]:
+        """The constraints every candidate is judged against (empty: unconstrained)."""
+        return self._constraints
+
+    @property
+    def robust(self) -> Robust | None:
+        """The robust aggregation, or None for a single instance."""
+        return self._robust
+
+    @property
+    def n_feasible(self) -> int:
+        """Feasible candidates evaluated so far."""
+        return self._n_feasible
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The search box ``(lo, hi)`` (read-only arrays)."""
+        return frozen_array(self._bounds[0]), frozen_array(self._bounds[1])
+
+    @property
+    def n_evals(self) -> int:
+        """Evaluations used so far."""
+        return self._n_evals
+
+    @property
+    def best_x(self) -> np.ndarray | None:
+        """The best candidate evaluated so far (a copy), or None."""
+        return None if self._best_x is None else self._best_x.copy()
+
+    @property
+    def best_cost(self) -> float:
+        """The cost of :attr:`best_x` (``inf`` before the first evaluation)."""
+        return self._best_cost
+
+    @property
+    def sim_time_s(self) -> float:
+        """Seconds spent simulating candidates."""
+        return self._sim_time_s
+
+    @property
+    def dim(self) -> int:
+        """Number of parameters per candidate."""
+        return len(CONTROLLER_PARAMS[self._controller])
+
+    @property
+    def remaining(self) -> int:
+        """Evaluations left in the budget."""
+        return self._budget - self._n_evals
+
+    @property
+    def history(self) -> np.ndarray:
+        """Best-so-far cost after each evaluation, shape (n_evals,)."""
+        return np.concatenate(self._history) if self._history else np.empty(0)
+
+    def contains(self, X) -> np.ndarray:
+        """Rows of ``X`` inside the box, with a slack of :data:`BOX_TOLERANCE` of its width for rounding."""
+        lo, hi = self._bounds
+        slack = BOX_TOLERANCE * (hi - lo)
+        X = np.atleast_2d(X)
+        return np.all((X >= lo - slack) & (X <= hi + slack), axis=1)
+
+    def evaluate(self, X) -> np.ndarray:
+        """The Deb-ordered scalar of the candidates ``X`` (shape (n, dim) or (dim,)), counted against the budget.
+
+        Without constraints it is the cost. Every candidate must lie in the
+        search box (a tuner that wanders outside would set the targets other
+        tuners are measured against); NaN rows are outside too.
+        """
+        return self.evaluate_full(X).scalar
+
+    def evaluate_full(self, X) -> Evaluation:
+        """Cost, constraint values and violations of the candidates ``X``, counted against the budget like :meth:`evaluate`."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if X.ndim != 2 or X.shape[1] != self.dim:
+            raise ValueError(f"candidates must have shape (n, {self.dim}), got {X.shape}")
+        if self._n_evals + len(X) > self._budget:
+            raise BudgetExceeded(f"{len(X)} more evaluations would exceed the budget of {self._budget} ({self._n_evals} used)")
+        outside = ~self.contains(X)
+        if outside.any():
+            raise ValueError(f"candidate {X[outside][0].tolist()} lies outside the search box "
+                             f"{self._bounds[0].tolist()}..{self._bounds[1].tolist()}")  # fmt: skip
+        start = time.perf_counter()
+        result = self._assess(X)
+        self._sim_time_s += time.perf_counter() - start
+        self._n_evals += len(X)
+        if len(X):
+            scalar, feasible = result.scalar, result.feasible
+            self._n_feasible += int(feasible.sum())
+            k = int(np.argmin(scalar))
+            if scalar[k] < self._best_scalar or self._best_x is None:  # an all-unstable start still has a best candidate
+                self._best_scalar, self._best_cost, self._best_x = float(scalar[k]), float(result.cost[k]), X[k].copy()
+                self._best_values, self._best_feasible = result.values[k].copy(), bool(feasible[k])
+            best = np.where(feasible, result.cost, np.inf)  # the best-so-far curve follows feasible costs only
+            self._history.append(np.minimum.accumulate(np.concatenate([[self._last_best()], best]))[1:])
+        return result
+
+    def _assess(self, X: np.ndarray) -> Evaluation:
+        """The evaluation of ``X`` on every instance, aggregated; no budget, no bookkeeping."""
+        column = OBJECTIVES[self._objective]
+        costs, values = [], []
+        for inst, model in zip(self._instances, self._models):
+            sim = simulate(inst, X, controller=self._controller, schedule=self._schedule, scenario=self._scenario)
+            costs.append(sim.integrals[:, column].copy())
+            values.append(self._constraint_values(inst, model, X, sim))
+        m = len(self._constraints)
+        if self._robust is None:
+            cost, vals = costs[0], values[0]
+        else:
+            cost = self._robust.reduce(np.stack(costs))
+            stacked = np.stack(values)  # (K, n, m)
+            vals = np.column_stack([self._robust.reduce(stacked[:, :, q], c.upper) for q, c in enumerate(self._constraints)]) \
+                if m else np.empty((len(X), 0))  # fmt: skip
+        violation = np.column_stack([c.violation(vals[:, q]) for q, c in enumerate(self._constraints)]) if m else np.empty((len(X), 0))
+        return Evaluation(cost=cost, values=vals, violation=violation)
+
+    def _constraint_values(self, inst: PlantInstance, model, X: np.ndarray, sim) -> np.ndarray:
+        """The (n, m) constraint metrics of ``X`` on one instance, given its simulation."""
+        if not self._constraints:
+            return np.empty((len(X), 0))
+        names = [c.metric for c in self._constraints]
+        found: dict[str, np.ndarray] = {}
+        frequency = [n for n in names if METRICS[n].domain == "frequency"]
+        if frequency:
+            # the simulation's stability verdict is the frequency analysis' own on the exact and delay paths
+            same_loop = self._controller == "pi" and isinstance(inst, LTIInstance) and math.isinf(inst.u_limit)
+            # margins only where the loop is stable: an unstable candidate is infeasible whatever they are
+            found.update(frequency_values(model, linear_pi(X, self._controller, self._schedule), frequency,
+                                          stable=sim.stable if same_loop else None, rows=sim.stable))  # fmt: skip
+        timed = [n for n in names if METRICS[n].domain == "time"]
+        if timed:
+            found.update(time_values(sim, timed))
+        return np.column_stack([found[n] for n in names])
+
+    def _last_best(self) -> float:
+        return float(self._history[-1][-1]) if self._history else math.inf
+
+    def result(self, x=None, **extra) -> TuneResult:
+        """The TuneResult of proposing ``x`` (default the best candidate evaluated so far: the best feasible one if any)."""
+        x = self._best_x if x is None else np.asarray(x, dtype=float)
+        if x is None:
+            raise RuntimeError("nothing was evaluated: no candidate to propose")
+        best = self._best_x is not None and np.array_equal(x, self._best_x)
+        if best:
+            feasible, values = self._best_feasible, self._best_values
+        else:  # a candidate the tuner did not evaluate: judged here, outside the budget
+            judged = self._assess(np.atleast_2d(x))
+            feasible, values = bool(judged.feasible[0]), judged.values[0]
+        return TuneResult(
+            controller=Controller(self._controller, tuple(x)),
+            cost=self._best_cost if best else math.nan,
+            n_evals=self._n_evals,
+            history=self.history,
+            sim_time_s=self._sim_time_s,
+            extra=extra,
+            feasible=bool(feasible),
+            constraint_values={str(c): float(v) for c, v in zip(self._constraints, values)},
+        )
+
+
+def problem_for(tuner, instance: PlantInstance, *, objective: str = "itse", budget: int = 400, scenario: str = "servo",
+                constraints: Iterable[Constraint | str] = (), robust: Robust | None = None,
+                instances: Sequence[PlantInstance] | None = None) -> Problem:  # fmt: skip
+    """The problem a run hands ``tuner`` on ``instance``: the tuner's controller family and search box.
+
+    The one place a run, ``tunebench tune`` and the conformance checks build their problems.
+    """
+    return Problem(instance, objective=objective, budget=budget, bounds=tuner.search_box(instance), controller=tuner.controller,
+                   scenario=scenario, constraints=constraints, robust=robust, instances=instances)  # fmt: skip
+
+
+def frozen_array(a) -> np.ndarray:
+    """A read-only copy of ``a`` whose WRITEABLE flag cannot be set back (its memory is an immutable bytes object)."""
+    a = np.asarray(a)
+    return np.frombuffer(a.tobytes(), dtype=a.dtype).reshape(a.shape)
+
+
+def read_only(instance: PlantInstance) -> PlantInstance:
+    """A copy of ``instance`` whose arrays (and those of its nonlinear model) cannot be written to."""
+    view = copy.deepcopy(instance)
+    for obj in (view, getattr(view, "model", None)):
+        for name, value in list(vars(obj).items()) if obj is not None and hasattr(obj, "__dict__") else ():
+            if isinstance(value, np.ndarray):
+                object.__setattr__(obj, name, frozen_array(value))
+            elif isinstance(value, tuple) and value and all(isinstance(v, np.ndarray) for v in value):
+                object.__setattr__(obj, name, tuple(frozen_array(v) for v in value))
+    return view
+
+
+def writable(instance: PlantInstance) -> PlantInstance:
+    """``instance`` itself, or a writable copy if its arrays are read-only (the engine's kernels take writable arrays)."""
+    model = getattr(instance, "model", None)
+    arrays = [v for v in (getattr(instance, name, None) for name in "ABC") if isinstance(v, np.ndarray)]
+    if all(a.flags.writeable for a in arrays) and (model is None or not _has_frozen(model)):
+        return instance
+    view = copy.deepcopy(instance)
+    for obj in (view, getattr(view, "model", None)):
+        for name, value in list(vars(obj).items()) if obj is not None and hasattr(obj, "__dict__") else ():
+            if isinstance(value, np.ndarray) and not value.flags.writeable:
+                object.__setattr__(obj, name, value.copy())
+    return view
+
+
+def _has_frozen(obj) -> bool:
+    return hasattr(obj, "__dict__") and any(isinstance(v, np.ndarray) and not v.flags.writeable for v in vars(obj).values())

@@ -1,0 +1,83 @@
+"""Robust cost: a candidate's cost and constraint values aggregated over K perturbed plant instances.
+
+Config: ``robust = { samples = 8, aggregate = "mean" }`` with ``aggregate`` one of
+``mean``, ``max`` (the worst case) or ``cvar:ALPHA`` (the mean of the worst
+``ceil(ALPHA K)`` instances, ``0 < ALPHA <= 1``). The K instances are drawn once
+per case from the block's seed (:func:`bench.experiment.seeding.robust_rng`), so every
+candidate and every tuner of a (plant, seed) block is judged on the same K
+(common random numbers). A candidate counts once against the budget, whatever K.
+
+"Worst" follows each quantity's direction: larger is worse for the cost and for
+upper-bound metrics (Ms, peak_u, ...), smaller for lower-bound ones (gain and
+phase margin), so ``max`` gives the smallest margin over the K instances. A loop
+unstable on one instance has an infinite mean, maximum and CVaR.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.model.errors import UsageError
+from bench.model.sizes import MAX_ROBUSTNESS_SAMPLES
+
+AGGREGATES = ("mean", "max", "cvar:ALPHA")
+
+
+@dataclass(frozen=True)
+class Robust:
+    """K = ``samples`` perturbed instances and how a candidate's values over them are aggregated."""
+
+    samples: int
+    aggregate: str = "mean"
+
+    def __post_init__(self) -> None:
+        if isinstance(self.samples, bool) or not isinstance(self.samples, (int, np.integer)) or not 1 <= self.samples <= MAX_ROBUSTNESS_SAMPLES:
+            raise UsageError(f"robust samples must be an integer in [1, {MAX_ROBUSTNESS_SAMPLES}], got {self.samples!r}")
+        _ = self.alpha  # validates the aggregate
+
+    @property
+    def alpha(self) -> float:
+        """The tail fraction: 1 for the mean, 1/K for the maximum, ALPHA for ``cvar:ALPHA``."""
+        a = self.aggregate
+        if a == "mean":
+            return 1.0
+        if a == "max":
+            return 1.0 / self.samples
+        if isinstance(a, str) and a.startswith("cvar:"):
+            try:
+                alpha = float(a[5:])
+            except ValueError:
+                alpha = math.nan
+            if 0.0 < alpha <= 1.0:
+                return alpha
+            raise UsageError(f"robust aggregate {a!r}: ALPHA must be a number in (0, 1]")
+        raise UsageError(f"unknown robust aggregate {a!r}; valid: {', '.join(AGGREGATES)}")
+
+    def reduce(self, values: np.ndarray, larger_is_worse: bool = True) -> np.ndarray:
+        """Aggregate ``values`` of shape (K, n) over the instances (axis 0)."""
+        v = np.asarray(values, dtype=float)
+        if not larger_is_worse:
+            return -self.reduce(-v)
+        if self.aggregate == "mean":
+            return v.mean(axis=0)
+        if self.aggregate == "max":
+            return v.max(axis=0)
+        tail = max(1, math.ceil(self.alpha * len(v) - 1e-12))
+        worst = -np.sort(-v, axis=0)[:tail]
+        return np.where(np.isnan(v).any(axis=0), np.nan, worst.mean(axis=0))  # a value that cannot be computed stays so
+
+
+def robust_from_config(value) -> Robust | None:
+    """``{samples = K, aggregate = ...}`` (or None) as a :class:`Robust`."""
+    if value is None:
+        return None
+    return Robust(samples=value["samples"], aggregate=value.get("aggregate", "mean"))
+
+
+def draw_instances(plant, robust: Robust, rng: np.random.Generator, bounds=None) -> list:
+    """The K perturbed instances of ``plant`` from ``rng``, each with the search box ``bounds`` if given."""
+    instances = [plant.instance(rng) for _ in range(robust.samples)]
+    return [inst.with_bounds(*bounds) for inst in instances] if bounds is not None else instances

@@ -1,0 +1,107 @@
+"""Run one tuner on one problem, turning every way it can fail into a status."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import time
+import traceback
+
+import numpy as np
+
+from bench.model.contracts import Tuner, TuneResult
+from bench.model.errors import NotApplicable
+from bench.tuning.problem import BOX_TOLERANCE, Problem
+
+# how many of a traceback's innermost frames an error row keeps
+TRACEBACK_FRAMES = 5
+
+
+def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneResult:
+    """``tuner.tune(problem, rng)``, timed and checked.
+
+    A tuner that raises, or proposes a controller that is non-finite, of the
+    wrong family or outside the search box, gives ``status="error"``; one that
+    raises :class:`NotApplicable` gives ``status="not-applicable"``. Nothing is
+    raised to the caller.
+    """
+    start = time.perf_counter()
+    # what the runner set, copied before the tuner sees the problem: the result is checked against these
+    bounds, budget = tuple(np.array(b) for b in problem.bounds), problem.budget
+    try:
+        with preserved_global_state():
+            result = tuner.tune(problem, rng)
+        result = check_result(result, problem, bounds=bounds, budget=budget)
+    except NotApplicable as exc:
+        result = failed(problem, "not-applicable", str(exc))
+    except (Exception, SystemExit, KeyboardInterrupt) as exc:  # noqa: BLE001 - a plugin's failure (even an exit) is an error row
+        result = failed(problem, "error", f"{type(exc).__name__}: {exc}", traceback_tail(exc))
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
+def failed(problem: Problem, status: str, message: str, traceback: str = "") -> TuneResult:
+    """A result with no controller."""
+    return TuneResult(
+        controller=None,
+        cost=math.inf,
+        n_evals=problem.n_evals,
+        history=problem.history,
+        status=status,
+        message=message,
+        sim_time_s=problem.sim_time_s,
+        traceback=traceback,
+        feasible=False,
+    )
+
+
+def check_result(result: TuneResult, problem: Problem, *, bounds=None, budget: int | None = None) -> TuneResult:
+    """The result itself if its controller is valid for ``problem``, else an error result.
+
+    ``bounds`` and ``budget`` are the box and budget the runner set (default
+    the problem's own), so a tuner that tampered with its view cannot pass.
+    """
+    bounds = problem.bounds if bounds is None else bounds
+    budget = problem.budget if budget is None else budget
+    if not isinstance(result, TuneResult) or result.controller is None:
+        return failed(problem, "error", f"tune() returned {type(result).__name__}, not a TuneResult with a controller")
+    values = np.asarray(result.controller.values)
+    if result.controller.kind != problem.controller:
+        return failed(problem, "error", f"returned a {result.controller.kind} controller for a {problem.controller} problem")
+    if not np.all(np.isfinite(values)):
+        return failed(problem, "error", f"returned non-finite parameters {values.tolist()}")
+    if not inside(values, bounds):
+        lo, hi = bounds
+        return failed(problem, "error", f"returned parameters {values.tolist()} outside the box {lo.tolist()}..{hi.tolist()}")
+    used = len(problem.history)  # one entry per evaluation, whatever the tuner did to its counters
+    if max(result.n_evals, problem.n_evals, used) > budget:
+        return failed(problem, "error", f"used {max(result.n_evals, problem.n_evals, used)} evaluations, budget {budget}")
+    if not result.n_evals == problem.n_evals == used:
+        return failed(problem, "error", f"claims {result.n_evals} evaluations, the problem counted {used}")
+    return result
+
+
+def inside(values: np.ndarray, bounds) -> bool:
+    """True when ``values`` lie in the box, with the rounding slack of :data:`~bench.tuning.problem.BOX_TOLERANCE`."""
+    lo, hi = bounds
+    slack = BOX_TOLERANCE * (hi - lo)
+    return bool(np.all((values >= lo - slack) & (values <= hi + slack)))
+
+
+def traceback_tail(exc: BaseException, frames: int = TRACEBACK_FRAMES) -> str:
+    """The innermost ``frames`` frames of ``exc``'s traceback and its last line, as Python prints them."""
+    return "".join(traceback.format_exception(exc, limit=-frames, chain=False)).rstrip("\n")
+
+
+@contextlib.contextmanager
+def preserved_global_state():
+    """Restore numpy's error state and the working directory after the block, whatever it did to them."""
+    errors = np.geterr()
+    cwd = os.getcwd()
+    try:
+        yield
+    finally:
+        np.seterr(**errors)
+        with contextlib.suppress(OSError):
+            os.chdir(cwd)

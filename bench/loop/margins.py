@@ -3,7 +3,7 @@
 The loop transfer function ``L(jw) = (kp + ki/(jw)) G(jw) e^(-jw delay)`` is
 evaluated on a dense logarithmic frequency grid (the delay as an exact phase
 ``-w delay``, never a Padé approximation). Crossover frequencies are sign
-changes on the grid refined by Brent's method on the exact ``L``, and the
+changes on the grid refined by regula falsi on the exact ``L``, and the
 margins follow python-control's ``stability_margins`` conventions (the tests
 use it as the oracle: on the rational loop without a delay, with a high-order
 Padé loop with one). Passing the grid to ``stability_margins`` itself would
@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.optimize
 
 from bench.model.contracts import LTIInstance, PlantInstance
 from bench.model.errors import NotRepresentable
@@ -106,16 +105,43 @@ def max_sensitivity(inst: LTIInstance, kp: float, ki: float) -> float:
     return sensitivity_peak(inst, kp, ki, frequency_grid(inst, kp, ki))
 
 
-def crossings(f, w: np.ndarray) -> np.ndarray:
-    """Roots of ``f`` between consecutive grid points where its sign changes (Brent's method)."""
-    values = f(w)
+def crossings(f, w: np.ndarray, values: np.ndarray | None = None, *, xtol: float = 1e-14, rtol: float = 1e-12,
+              max_iterations: int = 200) -> np.ndarray:  # fmt: skip
+    """Roots of ``f`` between consecutive grid points where its sign changes.
+
+    Every bracket is refined at once (vectorised Illinois regula falsi: one
+    call of ``f`` per iteration for all of them) to ``xtol + rtol |x|``, the
+    tolerance of Brent's method it replaces; a sign change that is a jump of
+    ``f`` converges to the jump, as Brent's would. ``values``: ``f(w)`` when
+    the caller has it.
+
+    >>> crossings(np.cos, np.linspace(0.0, 10.0, 11)) / np.pi  # the roots pi/2, 3 pi/2, 5 pi/2
+    array([0.5, 1.5, 2.5])
+    """
+    values = f(w) if values is None else values
     idx = np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)
-    return np.array([scipy.optimize.brentq(lambda x: f(np.array([x]))[0], w[i], w[i + 1], xtol=1e-14, rtol=1e-12)
-                     for i in idx])  # fmt: skip
+    a, b = w[idx].astype(float), w[idx + 1].astype(float)
+    fa, fb = values[idx].astype(float), values[idx + 1].astype(float)
+    active = np.ones(len(idx), dtype=bool)
+    for _ in range(max_iterations):
+        active &= np.abs(b - a) > xtol + rtol * np.abs(b)
+        if not active.any():
+            break
+        k = np.flatnonzero(active)
+        c = b[k] - fb[k] * (b[k] - a[k]) / (fb[k] - fa[k])
+        c = np.where((c - a[k]) * (c - b[k]) < 0, c, 0.5 * (a[k] + b[k]))  # inside the bracket, else bisect
+        fc = f(c)
+        crossed = np.sign(fc) * np.sign(fb[k]) < 0
+        a[k] = np.where(crossed, b[k], a[k])
+        fa[k] = np.where(crossed, fb[k], 0.5 * fa[k])  # Illinois: halve the retained end's value
+        b[k], fb[k] = c, fc
+        done = fc == 0
+        a[k[done]] = b[k[done]]
+    return b
 
 
-def margins(inst: PlantInstance, kp: float, ki: float) -> dict[str, float]:
-    """Gain margin, phase margin (degrees) and Ms of PI ``(kp, ki)`` on the LTI plant ``inst``.
+def margins(inst: PlantInstance, kp: float, ki: float, *, with_ms: bool = True) -> dict[str, float]:
+    """Gain margin, phase margin (degrees) and (``with_ms``) Ms of PI ``(kp, ki)`` on the LTI plant ``inst``.
 
     Crossovers are found as sign changes on the grid and refined on the exact
     ``L(jw)``, with python-control's conventions: of several phase crossovers
@@ -139,13 +165,14 @@ def margins(inst: PlantInstance, kp: float, ki: float) -> dict[str, float]:
         return loop_response(inst, kp, ki, x)
 
     with np.errstate(all="ignore"):
-        if not np.all(np.isfinite(L(w))):
+        Lw = L(w)
+        if not np.all(np.isfinite(Lw)):
             raise NotRepresentable(f"not representable: the loop response of {inst.spec} with kp={kp:g}, ki={ki:g} "
                                    f"overflows double precision, so it has no margins")  # fmt: skip
 
-    w180 = crossings(lambda x: np.angle(-L(x)), w)
+    w180 = crossings(lambda x: np.angle(-L(x)), w, np.angle(-Lw))
     w180 = w180[L(w180).real <= 0] if len(w180) else w180
-    wc = crossings(lambda x: np.abs(L(x)) - 1.0, w)
+    wc = crossings(lambda x: np.abs(L(x)) - 1.0, w, np.abs(Lw) - 1.0)
     gm = math.inf
     if len(w180):
         with np.errstate(divide="ignore"):
@@ -155,7 +182,8 @@ def margins(inst: PlantInstance, kp: float, ki: float) -> dict[str, float]:
     if len(wc):
         candidates = np.remainder(np.angle(L(wc), deg=True), 360.0) - 180.0
         pm = float(candidates[np.argmin(np.abs(candidates))])
-    return {"gain_margin": gm, "phase_margin_deg": pm, "Ms": max_sensitivity(inst, kp, ki)}
+    found = {"gain_margin": gm, "phase_margin_deg": pm}
+    return found | {"Ms": max_sensitivity(inst, kp, ki)} if with_ms else found
 
 
 MARGINS = ("gain_margin", "phase_margin_deg", "Ms", "Mt", "Mks")
@@ -170,7 +198,7 @@ def margin_record(inst: PlantInstance, controller) -> dict[str, float | None]:
     if isinstance(inst, LTIInstance) and controller.kind == "pi":
         from bench.loop.sensitivity import peaks
 
-        m = margins(inst, controller.kp, controller.ki)
+        m = margins(inst, controller.kp, controller.ki, with_ms=False)  # Ms from the peaks below
         found = peaks(inst, [[controller.kp, controller.ki]])
         record: dict[str, float | None] = {"gain_margin": m["gain_margin"], "phase_margin_deg": m["phase_margin_deg"]}
         return record | {k: float(v[0]) for k, v in found.items()}

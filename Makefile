@@ -18,6 +18,7 @@ $(STAMP): pyproject.toml
 # ruff over the code (rules in pyproject.toml) and mypy over bench/
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
 # every test and the packages' doctests; test-fast leaves out the slow and the Dask tests

@@ -58,8 +58,20 @@ __all__ = [*_EXPORTS, "__version__"]
 if TYPE_CHECKING:  # pragma: no cover
     from bench.tuning.candidates import BudgetSpent, budgeted, propose, to_box
     from bench.tuning.conformance import check_plant, check_tuner, parametrize_with_checks, plant_checks, tuner_checks
-    from bench.model.contracts import (Controller, GainSchedule, LTIInstance, NonlinearInstance, NonlinearModel, OneOf, Pair, Plant,
-                                 PlantInstance, Range, Tuner, TuneResult)
+    from bench.model.contracts import (
+        Controller,
+        GainSchedule,
+        LTIInstance,
+        NonlinearInstance,
+        NonlinearModel,
+        OneOf,
+        Pair,
+        Plant,
+        PlantInstance,
+        Range,
+        Tuner,
+        TuneResult,
+    )
     from bench.simulation.dynamics import Dynamics, jit
     from bench.model.errors import NotApplicable, UsageError
     from bench.tuning.problem import Problem

@@ -256,7 +256,9 @@ def experiment_from_args(args):
         from bench.tuning.constraints import constraint_set
 
         table = data.get("constraints", {})
-        data["constraints"] = (table if isinstance(table, dict) else {}) | {c.metric: c.bound for c in constraint_set(args.constraint)}
+        data["constraints"] = (table if isinstance(table, dict) else {}) | {
+            c.metric: c.bound for c in constraint_set(args.constraint)
+        }
     if args.plant_constraints is not None:
         data["plant_constraints"] = args.plant_constraints
     for flag, key in (("seeds", "seeds"), ("first_seed", "first_seed"), ("budget", "budget"), ("n_jobs", "n_jobs"),
@@ -590,8 +592,12 @@ def add_constraint_flags(p) -> None:
     p.add_argument("--constraint", action="append", metavar="METRIC<=BOUND",
                    help="e.g. 'Ms<=1.4' or 'phase_margin_deg>=45' (repeatable); metrics: Ms, Mt, Mks, gain_margin, "
                         "phase_margin_deg, peak_u, overshoot_pct, undershoot_pct")  # fmt: skip
-    p.add_argument("--plant-constraints", dest="plant_constraints", action="store_true",
-                   help="add the plant's default constraint set (a --constraint on the same metric wins)")
+    p.add_argument(
+        "--plant-constraints",
+        dest="plant_constraints",
+        action="store_true",
+        help="add the plant's default constraint set (a --constraint on the same metric wins)",
+    )
 
 
 def build_parser() -> Parser:
@@ -642,7 +648,9 @@ def build_parser() -> Parser:
                    help="with --resume: add N seeds after the run's last one")  # fmt: skip
     p.add_argument("--allow-code-change", dest="allow_code_change", action="store_true",
                    help="resume although the code fingerprint changed since the run started")  # fmt: skip
-    p.add_argument("--backend", choices=["loky", "dask"], default="loky", help="joblib backend (dask: pip install 'tunebench[dist]')")
+    p.add_argument(
+        "--backend", choices=["loky", "dask"], default="loky", help="joblib backend (dask: pip install 'tunebench[dist]')"
+    )
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler (default: a LocalCluster)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_run)
@@ -684,7 +692,9 @@ def build_parser() -> Parser:
     p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")
     p.add_argument("--objective", default="itse", help="ise, iae, itae or itse (default itse)")
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])
-    p.add_argument("--seed", type=count, help="the perturbed instance of seed N (root seed 0), as a run has it (default: nominal)")
+    p.add_argument(
+        "--seed", type=count, help="the perturbed instance of seed N (root seed 0), as a run has it (default: nominal)"
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_reference)
 

@@ -314,7 +314,14 @@ class GrindingModel:
     def grid_data(self, t: np.ndarray, dt: float) -> tuple:
         """``(Phi, Gamma, surface, noise, k_c/F_nom, 1/F_nom)`` on the grid ``t``: both modes' ZOH stacked, mode 0 contact."""
         Pc, Gc, Pf, Gf = self.discretised(dt)
-        return np.stack([Pc, Pf]), np.stack([Gc, Gf]), self.surface(t), self.noise(len(t)), self.k_c / self.F_nom, 1.0 / self.F_nom
+        return (
+            np.stack([Pc, Pf]),
+            np.stack([Gc, Gf]),
+            self.surface(t),
+            self.noise(len(t)),
+            self.k_c / self.F_nom,
+            1.0 / self.F_nom,
+        )
 
     def start(self, r: float, d: float) -> tuple[np.ndarray, float, float]:
         """Servo: at rest, touching the blade at zero force. Load (``r = 0``): in equilibrium at the nominal force."""

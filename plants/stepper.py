@@ -88,4 +88,3 @@ class Stepper(Plant):
             hand_gains=(20.0, 40.0),
             time_scale=float(1.0 / slowest),
         )
-

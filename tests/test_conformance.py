@@ -18,7 +18,9 @@ from bench.tuning.conformance import (check_gains_finite_and_in_box, check_init_
 from bench.model.lti import controllable_form
 
 CASES = [(f"{name}-{check_name}", check) for name, cls in registry.tuners().items() for check_name, check in tuner_checks(cls)]
-PLANT_CASES = [(f"{name}-{check_name}", check) for name, cls in registry.plants().items() for check_name, check in plant_checks(cls)]
+PLANT_CASES = [
+    (f"{name}-{check_name}", check) for name, cls in registry.plants().items() for check_name, check in plant_checks(cls)
+]
 
 
 @pytest.mark.parametrize("check", [check for _, check in CASES], ids=[case_id for case_id, _ in CASES])

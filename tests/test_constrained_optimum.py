@@ -51,7 +51,7 @@ def constrained_optimum(spec: str):
     (kp_lo, ki_lo), (kp_hi, ki_hi) = inst.bounds
     kp, ki = (g.ravel() for g in np.meshgrid(np.linspace(kp_lo, kp_hi, 61)[1:], np.linspace(ki_lo, ki_hi, 61)[1:]))
     cost = itse(inst, kp, ki)
-    ms = np.concatenate([ms_direct(G[coarse], W[coarse], kp[i:i + 400], ki[i:i + 400]) for i in range(0, len(kp), 400)])
+    ms = np.concatenate([ms_direct(G[coarse], W[coarse], kp[i : i + 400], ki[i : i + 400]) for i in range(0, len(kp), 400)])
     feasible = np.isfinite(cost) & (ms <= BOUND)
     best = np.flatnonzero(feasible)[np.argmin(cost[feasible])]
     h = (kp_hi - kp_lo) / 60

@@ -192,7 +192,7 @@ def test_feasibility_table_and_report_section(constrained_run):
     assert rates == pytest.approx(expected.to_dict())
     report = build_report(out).with_suffix(".md").read_text()
     assert "## Constraints (ITSE, servo)" in report and "| ah-fotd:T=1 | hand-pi | Ms<=1.4 | 0% |" in report
-    rules = report[report.index("Rules (tuners that propose"):].split("\n")[0]
+    rules = report[report.index("Rules (tuners that propose") :].split("\n")[0]
     assert "simc on ah-fotd:T=1 (100% of runs infeasible)" in rules and "random-search" not in rules  # SIMC: Ms 1.59
     summary = pd.read_csv(out / "summary.csv")
     assert "feasible_rate" in summary
@@ -201,7 +201,9 @@ def test_feasibility_table_and_report_section(constrained_run):
 def test_unconstrained_tables_say_feasible_means_stable(tmp_path):
     from bench.reporting.summary import feasibility_table
 
-    exp = parse_experiment({"name": "u", "tuners": ["hand-pi"], "plants": ["stepper"], "seeds": 1, "budget": 2, "n_jobs": 1}).resolved()
+    exp = parse_experiment(
+        {"name": "u", "tuners": ["hand-pi"], "plants": ["stepper"], "seeds": 1, "budget": 2, "n_jobs": 1}
+    ).resolved()
     runs = pd.read_parquet(run_experiment(exp, tmp_path / "u", quiet=True) / "runs.parquet")
     assert runs["constraints"].tolist() == [""] and runs["feasible"].tolist() == runs["stable"].tolist()
     assert feasibility_table(runs).empty

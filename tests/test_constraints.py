@@ -134,7 +134,9 @@ def test_ms_constraint_value_matches_a_direct_frequency_response():
 
 
 def test_time_values_are_the_running_maxima_in_percent_of_the_step():
-    sim = Simulation(t=np.zeros(3), integrals=np.zeros((3, 4)), stable=np.array([True, True, False]), y=None, u=None, r=1.0, d=0.0)
+    sim = Simulation(
+        t=np.zeros(3), integrals=np.zeros((3, 4)), stable=np.array([True, True, False]), y=None, u=None, r=1.0, d=0.0
+    )
     sim.peak_u, sim.y_max, sim.y_min = np.array([3.0, 1.5, np.nan]), np.array([1.25, 0.9, np.nan]), np.array([-0.1, 0.0, np.nan])
     out = time_values(sim, ["peak_u", "overshoot_pct", "undershoot_pct"])
     np.testing.assert_allclose(out["peak_u"], [3.0, 1.5, np.inf])

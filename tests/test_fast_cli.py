@@ -13,7 +13,17 @@ from bench.model import registry
 from bench.model.contracts import first_line
 from tests.test_bad_input import run
 
-HEAVY = ("numba", "scipy.optimize", "scipy", "pandas", "matplotlib", "optuna", "pyswarms", "bench.simulation.engine", "bench.model.contracts")
+HEAVY = (
+    "numba",
+    "scipy.optimize",
+    "scipy",
+    "pandas",
+    "matplotlib",
+    "optuna",
+    "pyswarms",
+    "bench.simulation.engine",
+    "bench.model.contracts",
+)
 
 
 def modules_after(*argv: str) -> tuple[set[str], str]:

@@ -56,7 +56,9 @@ def test_in_permanent_contact_it_is_the_engines_sampled_loop_on_the_linear_model
     X = np.array([inst.hand_gains, [0.1, 10.0]])
     ours = engine.simulate(inst, X, store=True)
     n_samples = int(round(inst.horizon / inst.dt)) + 1  # the servo's PI is digital (1 kHz): the engine's digital loop
-    ref = engine.simulate_sampled(linear, X, schedule=None, n_samples=n_samples, dt=inst.dt, r=1.0, d=0.0, store=True, digital=True)
+    ref = engine.simulate_sampled(
+        linear, X, schedule=None, n_samples=n_samples, dt=inst.dt, r=1.0, d=0.0, store=True, digital=True
+    )
     assert np.all(ours.y >= 0.0)  # never lost contact, so the comparison is of one linear system
     np.testing.assert_allclose(ours.u, ref.u, rtol=1e-9, atol=1e-12)
 
@@ -66,13 +68,15 @@ def test_contact_is_unilateral_and_an_aggressive_loop_lifts_off(grinding):
     assert np.all(sim.y[np.isfinite(sim.y)] >= 0.0)
     first = np.argmax(sim.y[1] > 0.5)
     assert np.any(sim.y[1, first:] == 0.0)  # the tool bounced off the blade
-    assert not np.any(sim.y[0, np.argmax(sim.y[0] > 0.5):] == 0.0)  # the hand gains keep contact
+    assert not np.any(sim.y[0, np.argmax(sim.y[0] > 0.5) :] == 0.0)  # the hand gains keep contact
 
 
 def test_the_load_scenario_starts_in_equilibrium_at_the_nominal_force():
     inst = quiet()
     model = inst.model
-    sim = engine.simulate_nonlinear(inst, np.array([[0.2, 13.0]]), schedule=None, n_samples=500, dt=1e-3, r=0.0, d=0.0, store=True)
+    sim = engine.simulate_nonlinear(
+        inst, np.array([[0.2, 13.0]]), schedule=None, n_samples=500, dt=1e-3, r=0.0, d=0.0, store=True
+    )
     np.testing.assert_allclose(sim.y[0], 0.0, atol=1e-12)
     np.testing.assert_allclose(sim.u[0], model.u_eq, rtol=1e-12)
 

@@ -23,7 +23,9 @@ def cases_bytes(out: Path) -> dict[str, bytes]:
 
 def assert_same_tables(a: Path, b: Path) -> None:
     pd.testing.assert_frame_equal(runs_of(a), runs_of(b), check_exact=True)
-    pd.testing.assert_frame_equal(pd.read_parquet(a / "history.parquet"), pd.read_parquet(b / "history.parquet"), check_exact=True)
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(a / "history.parquet"), pd.read_parquet(b / "history.parquet"), check_exact=True
+    )
     pd.testing.assert_frame_equal(pd.read_parquet(a / "references.parquet"), pd.read_parquet(b / "references.parquet"))
 
 

@@ -191,7 +191,9 @@ def hostile(install_plugin):
 
 def tunebench(*argv, cwd=None, timeout=240, report=True, env=None):
     """The command line in a fresh process (``report=False``: ``run`` skips building the report, to save time)."""
-    code = "import sys, bench.cli" + ("" if report else "; import bench.reporting.report; bench.reporting.report.build_report = lambda f: f")
+    code = "import sys, bench.cli" + (
+        "" if report else "; import bench.reporting.report; bench.reporting.report.build_report = lambda f: f"
+    )
     return subprocess.run([sys.executable, "-c", f"{code}; sys.exit(bench.cli.main(sys.argv[1:]))", *argv],
                           capture_output=True, text=True, cwd=cwd, timeout=timeout,
                           env=None if env is None else os.environ | env)  # fmt: skip
@@ -461,6 +463,7 @@ def test_a_dask_run_whose_workers_all_die_stops_with_one_line_and_keeps_its_case
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                   silence_logs=logging.ERROR) as cluster:  # fmt: skip
+
         def kill_all_workers():
             while not stored_cases(out):
                 time.sleep(0.05)

@@ -36,7 +36,9 @@ def fine_delay_reference(inst, X, *, scenario="servo"):
     for nd in (2000, 4000):
         dt = inst.delay / nd
         n = int(round(inst.horizon / dt)) + 1
-        out.append(engine.simulate_sampled(inst, X, schedule=None, n_samples=n, dt=dt, r=r, d=d, store=False, digital=True).integrals)
+        out.append(
+            engine.simulate_sampled(inst, X, schedule=None, n_samples=n, dt=dt, r=r, d=d, store=False, digital=True).integrals
+        )
     return 2.0 * out[1] - out[0]
 
 
@@ -99,7 +101,10 @@ def test_delay_path_stability_boundary_is_the_analytic_ultimate_gain(T):
     kp = Ku * np.array([0.99, 1.01])
     assert engine.simulate(inst, np.column_stack([kp, np.zeros(2)])).stable.tolist() == [True, False]
     nd = inst.delay_samples
-    assert engine.delay_loop_stable(inst.A, inst.B, inst.C, Ku * np.array([0.995, 1.005]), np.zeros(2), inst.dt, nd).tolist() == [True, False]
+    assert engine.delay_loop_stable(inst.A, inst.B, inst.C, Ku * np.array([0.995, 1.005]), np.zeros(2), inst.dt, nd).tolist() == [
+        True,
+        False,
+    ]
 
 
 def test_schur_cohn_agrees_with_the_roots():

@@ -118,7 +118,9 @@ def test_the_key_follows_the_instance_and_the_study():
     assert key not in others and len(others) == 5
     grinding = make_plant("grinding")
     assert instance_key(grinding.instance(), "itse", "servo") == instance_key(grinding.instance(), "itse", "servo")
-    assert instance_key(grinding.instance(), "itse", "servo") != instance_key(grinding.instance(np.random.default_rng(1)), "itse", "servo")
+    assert instance_key(grinding.instance(), "itse", "servo") != instance_key(
+        grinding.instance(np.random.default_rng(1)), "itse", "servo"
+    )
 
 
 def test_a_cache_hit_returns_the_identical_reference(tmp_path, monkeypatch):
@@ -216,7 +218,9 @@ def test_nominal_seeds_share_one_reference(tmp_path, monkeypatch):
     _, out = small_run(tmp_path / "run", perturbed=False, seeds=3, plants=["ah-lag:n=2"], n_jobs=1)
     table = pd.read_parquet(out / "references.parquet")
     assert len(table) == 3 and table["key"].nunique() == 1 and table["cost"].nunique() == 1 and len(calls) == 1
-    assert table["cost"].iloc[0] == compute(make_plant("ah-lag:n=2").instance(), "itse").cost  # computed in the case server: the same value
+    assert (
+        table["cost"].iloc[0] == compute(make_plant("ah-lag:n=2").instance(), "itse").cost
+    )  # computed in the case server: the same value
 
 
 def test_the_reference_command_prints_the_run_s_reference(capsys):

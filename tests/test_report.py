@@ -38,7 +38,13 @@ def synthetic_run(path):
     fuzzy = runs["tuner"] == "fuzzy-pi"
     runs.loc[fuzzy, ["controller", "ke", "kec"]] = ["fuzzy-pi", 1.0, 1.0]
     na = (runs["tuner"] == "ziegler-nichols") & (runs["plant"] == "stepper")
-    runs.loc[na, ["status", "message", "cost", "stable", "n_evals"]] = ["not-applicable", "no delay, no ultimate gain", math.inf, False, 0]
+    runs.loc[na, ["status", "message", "cost", "stable", "n_evals"]] = [
+        "not-applicable",
+        "no delay, no ultimate gain",
+        math.inf,
+        False,
+        0,
+    ]
     history = history[~history.set_index(["tuner", "plant"]).index.isin([("ziegler-nichols", "stepper")])]
     boom = (runs["tuner"] == "pso") & (runs["plant"] == "ah-lag:n=2") & (runs["seed"] == 1)
     runs.loc[boom, ["status", "message", "cost", "stable"]] = ["error", "RuntimeError: swarm exploded", math.inf, False]
@@ -68,7 +74,9 @@ def test_build_report_writes_every_file(built):
     pngs = {p.name for p in (run_dir / "figures").glob("*.png")}
     assert {"cd-itse.png", "convergence-itse.png", "ecdf-itse.png", "box-itse-ITSE.png"} <= pngs
     assert {"step-itse-stepper.png", "step-itse-ah-lag_n=2.png", "profile-itse.png"} <= pngs
-    assert not list((run_dir / "figures").glob("*.pdf")) and not list((run_dir / "figures").glob("*.svg"))  # the default: PNG only
+    assert not list((run_dir / "figures").glob("*.pdf")) and not list(
+        (run_dir / "figures").glob("*.svg")
+    )  # the default: PNG only
 
 
 def test_html_is_self_contained_and_says_what_the_markdown_says(built):
@@ -213,7 +221,9 @@ def test_text_tables_and_diagram_agree_with_verdicts_json(real_run):
         assert list(ranks["tuner"]) == [x["tuner"] for x in r["ranking"]]
         groups = csv["groups"][(csv["groups"]["scope"] == r["scope"]) & (csv["groups"]["metric"] == r["metric"])]
         assert [g.split() for g in groups["tuners"]] == r["groups"]
-        text = csv["verdicts"][(csv["verdicts"]["scope"] == r["scope"]) & (csv["verdicts"]["metric"] == r["metric"])]["verdict"].item()
+        text = csv["verdicts"][(csv["verdicts"]["scope"] == r["scope"]) & (csv["verdicts"]["metric"] == r["metric"])][
+            "verdict"
+        ].item()
         assert text == stats.verdict(r)
         if r["metric"] == "ITSE":
             assert text in md  # the report shows the study's own objective

@@ -31,11 +31,31 @@ from bench.model.errors import UsageError
 from bench.experiment.runner import TIMING_COLUMNS, Case, cases, run_experiment
 from tests.test_bad_input import assert_one_line, run
 
-RUN = ["run", "--tuners", "hand-pi,random-search", "--plants", "stepper", "--seeds", "2", "--budget", "8", "--n-jobs", "1", "--quiet"]
+RUN = [
+    "run",
+    "--tuners",
+    "hand-pi,random-search",
+    "--plants",
+    "stepper",
+    "--seeds",
+    "2",
+    "--budget",
+    "8",
+    "--n-jobs",
+    "1",
+    "--quiet",
+]
 
 
 def small_experiment(**overrides):
-    data = {"name": "t", "tuners": ["hand-pi", "random-search"], "plants": ["stepper"], "seeds": 2, "budget": 8, "n_jobs": 1} | overrides
+    data = {
+        "name": "t",
+        "tuners": ["hand-pi", "random-search"],
+        "plants": ["stepper"],
+        "seeds": 2,
+        "budget": 8,
+        "n_jobs": 1,
+    } | overrides
     return parse_experiment(data).resolved()
 
 
@@ -479,7 +499,9 @@ def test_a_full_disk_is_one_line_and_keeps_the_finished_cases(capsys, tmp_path, 
 
 def test_a_full_standard_output_is_one_line():
     with open("/dev/full", "w") as full:
-        proc = subprocess.run([sys.executable, "-m", "bench.cli", "list"], stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
+        proc = subprocess.run(
+            [sys.executable, "-m", "bench.cli", "list"], stdout=full, stderr=subprocess.PIPE, text=True, timeout=120
+        )
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count("\n") == 1 and "No space left on device" in proc.stderr, proc.stderr
 

@@ -183,7 +183,9 @@ def test_tune_reproduces_the_case_of_a_run(tmp_path, capsys):
 
     from bench.cli import main
 
-    exp = small_experiment(tuners=["random-search"], plants=["stepper:R=9"], seeds=2, perturbed=False)  # tune runs the nominal plant
+    exp = small_experiment(
+        tuners=["random-search"], plants=["stepper:R=9"], seeds=2, perturbed=False
+    )  # tune runs the nominal plant
     out = run_experiment(exp, tmp_path / "r", quiet=True)
     row = pd.read_parquet(out / "runs.parquet").query("seed == 1").iloc[0]
     assert main(["tune", "--tuner", "random-search", "--plant", "stepper:R=9", "--seed", "1", "--budget", "12", "--json"]) == 0
@@ -230,7 +232,7 @@ def test_a_run_in_which_every_case_failed_still_reports(tmp_path, install_plugin
     out = run_experiment(small_experiment(tuners=["exploding"], plants=["stepper"], seeds=2), tmp_path / "run", quiet=True)
     report = build_report(out).with_suffix(".md").read_text()
     assert "RuntimeError: boom" in report
-    failures = report[report.index("## Failures"):]
+    failures = report[report.index("## Failures") :]
     assert 'raise RuntimeError("boom")' in failures and "in light" in failures
 
 

@@ -104,7 +104,9 @@ def test_sign_test_of_eight_wins_in_nine_plants():
 
 
 def test_friedman_matches_the_textbook_statistic_and_ranks():
-    runs, _ = make_runs(tuners=("a", "b", "c", "d"), plants=("p",), seeds=range(10), scale={"a": 1, "b": 1.05, "c": 1.1, "d": 1.2})
+    runs, _ = make_runs(
+        tuners=("a", "b", "c", "d"), plants=("p",), seeds=range(10), scale={"a": 1, "b": 1.05, "c": 1.1, "d": 1.2}
+    )
     c = stats.compare(runs, "itse", "servo", "p")
     n, k = c.values.shape
     R = c.ranks.mean().to_numpy()
@@ -255,7 +257,10 @@ def test_verdict_names_the_winner_its_decisions_and_effect():
     text = stats.verdict(stats.compare(runs, "itse", "servo", "p"))
     assert text.startswith("good ranks first on ITSE on p (mean rank 1.00 of 3; 10 blocks: its instances)")
     assert "Decisions for good (Wilcoxon signed-rank, Holm over all 3 pairs, ROPE ±1 %): better than mid, bad." in text
-    assert "good against mid: better (Wilcoxon p=0.002, Holm p=0.0059; wins 10 of 10, 0 ties; A12=1.00 [1.00, 1.00] (large, in favour of good)" in text
+    assert (
+        "good against mid: better (Wilcoxon p=0.002, Holm p=0.0059; wins 10 of 10, 0 ties; A12=1.00 [1.00, 1.00] (large, in favour of good)"
+        in text
+    )
     assert "Groups no decision separates: {good}; {mid}; {bad}." in text
 
 
@@ -266,8 +271,10 @@ def test_the_verdict_says_when_mean_ranks_and_win_counts_disagree():
     e = stats.compare(pd.DataFrame(rows), "itse", "servo", "p").entry
     assert [(r["tuner"], r["mean_rank"]) for r in e["ranking"]] == [("a", 1.6), ("b", 1.8), ("c", 2.6)]
     assert [(p["a"], p["b"], p["wins"], p["losses"]) for p in stats.disagreements(e)] == [("a", "b", 2, 3)]
-    assert "Mean rank and win count point different ways (better mean rank first, then the tuner winning more blocks): " \
-           "a / b (3 to 2 blocks, sign test p=1)." in stats.verdict(e)
+    assert (
+        "Mean rank and win count point different ways (better mean rank first, then the tuner winning more blocks): "
+        "a / b (3 to 2 blocks, sign test p=1)." in stats.verdict(e)
+    )
 
 
 def test_too_few_tuners_or_blocks_say_so():

@@ -185,10 +185,17 @@ def test_blocks_where_every_tuner_failed_have_no_target():
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="no TeX engine installed")
 def test_latex_table_compiles(tmp_path):
     runs = pd.DataFrame([case_row(r"pso{w}~^ $#% a_b & \x", "p_1", 0, "itse", "servo", 1.0, 10)])
-    doc = "\\documentclass{article}\\usepackage{booktabs}\\begin{document}\n" + latex_table(summary_table(runs)) + "\\end{document}\n"
+    doc = (
+        "\\documentclass{article}\\usepackage{booktabs}\\begin{document}\n"
+        + latex_table(summary_table(runs))
+        + "\\end{document}\n"
+    )
     (tmp_path / "t.tex").write_text(doc)
-    done = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "t.tex"], cwd=tmp_path, capture_output=True, text=True)
+    done = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "t.tex"], cwd=tmp_path, capture_output=True, text=True
+    )
     assert done.returncode == 0, done.stdout[-2000:]
+
 
 def references_for(runs, factor=0.9):
     """A references table for a synthetic run: ``factor`` times the cheapest tuner's cost on every block."""
@@ -210,7 +217,9 @@ def test_adding_a_tuner_changes_no_other_tuner_s_targets_when_they_are_fixed(fix
     references = references_for(runs) if fixed else None
     full = fixed_target_tables(runs, history, references)
     keep = runs["tuner"] != "good"  # the best tuner: without fixed references it sets every target
-    part = fixed_target_tables(runs[keep].reset_index(drop=True), history[history["tuner"] != "good"].reset_index(drop=True), references)
+    part = fixed_target_tables(
+        runs[keep].reset_index(drop=True), history[history["tuner"] != "good"].reset_index(drop=True), references
+    )
     same = []
     for name, table in part.items():
         other = full[name][full[name]["tuner"] != "good"].reset_index(drop=True)

@@ -15,7 +15,15 @@ from bench.simulation import engine
 from bench.cli import main
 from bench.model.contracts import NonlinearInstance
 from bench.model.errors import NotApplicable
-from bench.loop.fopdt import IPDT, cancel_lead, has_ultimate_gain, reduce_for_rules, reduce_to_fopdt, reduce_to_ipdt, reduce_to_sopdt
+from bench.loop.fopdt import (
+    IPDT,
+    cancel_lead,
+    has_ultimate_gain,
+    reduce_for_rules,
+    reduce_to_fopdt,
+    reduce_to_ipdt,
+    reduce_to_sopdt,
+)
 from bench.tuning.problem import Problem
 from bench.model.registry import make_plant
 from bench.tuning.run_tuner import run_tuner
@@ -266,7 +274,9 @@ def test_grid_search_evaluates_the_cell_centres(stepper):
     result = GridSearch().tune(problem, rng())
     (X,) = problem.seen
     assert result.extra["grid"] == [4, 3] and len(X) == 12
-    np.testing.assert_allclose(sorted(map(tuple, X)), list(itertools.product([12.5, 37.5, 62.5, 87.5], [1000 / 6, 500.0, 5000 / 6])))
+    np.testing.assert_allclose(
+        sorted(map(tuple, X)), list(itertools.product([12.5, 37.5, 62.5, 87.5], [1000 / 6, 500.0, 5000 / 6]))
+    )
     np.testing.assert_allclose(cell_centres(np.zeros(2), np.ones(2), (2, 1)), [[0.25, 0.5], [0.75, 0.5]])
 
 
@@ -393,7 +403,10 @@ def test_lean_tpe_proposes_what_optunas_tpe_proposes(plant, args):
     from bench.model.registry import make_plant
 
     inst = make_plant(plant).instance()
-    lean, stock = (tpe_proposals(cls, Problem(inst, budget=120), 7, **args) for cls in (optuna_samplers.lean_tpe_sampler(), optuna.samplers.TPESampler))
+    lean, stock = (
+        tpe_proposals(cls, Problem(inst, budget=120), 7, **args)
+        for cls in (optuna_samplers.lean_tpe_sampler(), optuna.samplers.TPESampler)
+    )
     assert np.array_equal(lean, stock)  # bit for bit, trial by trial
     if plant == "ah-fotd:T=1":
         assert np.isinf(Problem(inst, budget=120).evaluate(stock)).any()
@@ -406,7 +419,10 @@ def test_lean_cmaes_proposes_what_optunas_cmaes_proposes(plant, args):
     from bench.model.registry import make_plant
 
     inst = make_plant(plant).instance()
-    lean, stock = (tpe_proposals(cls, Problem(inst, budget=150), 11, **args) for cls in (optuna_samplers.lean_cmaes_sampler(), optuna.samplers.CmaEsSampler))
+    lean, stock = (
+        tpe_proposals(cls, Problem(inst, budget=150), 11, **args)
+        for cls in (optuna_samplers.lean_cmaes_sampler(), optuna.samplers.CmaEsSampler)
+    )
     assert np.array_equal(lean, stock)  # bit for bit over some 25 generations
 
 
@@ -415,7 +431,13 @@ def test_optuna_tpe_tunes_with_optunas_proposals(stepper):
 
     problem = Problem(stepper, budget=60)
     OptunaTPE().tune(problem, rng(4))
-    stock = tpe_proposals(optuna.samplers.TPESampler, Problem(stepper, budget=60), int(rng(4).integers(2**32)), n_startup_trials=10, multivariate=True)
+    stock = tpe_proposals(
+        optuna.samplers.TPESampler,
+        Problem(stepper, budget=60),
+        int(rng(4).integers(2**32)),
+        n_startup_trials=10,
+        multivariate=True,
+    )
     assert np.array_equal(problem.history, np.minimum.accumulate(Problem(stepper, budget=60).evaluate(stock)))
 
 
@@ -478,7 +500,9 @@ def tune_json(capsys, *argv):
 
 
 def test_tune_json_cost_matches_evaluate(capsys):
-    code, record, err = tune_json(capsys, "--tuner", "random-search", "--plant", "stepper", "--budget", "30", "--objective", "iae")
+    code, record, err = tune_json(
+        capsys, "--tuner", "random-search", "--plant", "stepper", "--budget", "30", "--objective", "iae"
+    )
     assert code == 0 and err == "" and TUNE_KEYS <= set(record)
     assert record["status"] == "ok" and record["n_evals"] == 30 and record["objective"] == "iae"
     main(["evaluate", "--plant", "stepper", "--kp", repr(record["kp"]), "--ki", repr(record["ki"]), "--json"])

@@ -43,7 +43,11 @@ _MODELS: dict[tuple, FOPDT | str] = {}
 
 def rule_model(inst) -> FOPDT | IPDT:
     """The FOPDT or IPDT model of ``inst`` if the rules' premises hold, else NotApplicable with the reason (cached)."""
-    key = (inst.spec, inst.delay, *(m.tobytes() for m in (inst.A, inst.B, inst.C))) if isinstance(inst, LTIInstance) else (inst.spec,)
+    key = (
+        (inst.spec, inst.delay, *(m.tobytes() for m in (inst.A, inst.B, inst.C)))
+        if isinstance(inst, LTIInstance)
+        else (inst.spec,)
+    )
     if key not in _MODELS:
         try:
             _MODELS[key] = checked_model(inst)

@@ -55,6 +55,7 @@ def default_case_timeout(budget: int, robustness_samples: int = 0) -> float:
     """Seconds a case may take before it is stopped: 60 s plus 0.25 s per evaluation (budget and robustness samples)."""
     return CASE_TIMEOUT_BASE_S + CASE_TIMEOUT_PER_EVAL_S * (budget + robustness_samples)
 
+
 FIGURE_FORMATS = ("png", "pdf", "svg")
 
 
@@ -115,13 +116,19 @@ class Experiment(BaseModel):
     budget: StrictInt = Field(default=400, gt=0, le=MAX_BUDGET)
     root_seed: StrictInt = Field(default=0, ge=0)
     n_jobs: StrictInt = Field(default=2, gt=0)
-    perturbed: StrictBool = Field(default=True, description="a seed is a plant instance: tune each seed on its own perturbed plant")
-    rope: StrictFloat = Field(default=0.01, gt=0.0, lt=1.0, description="region of practical equivalence on the relative cost difference")
+    perturbed: StrictBool = Field(
+        default=True, description="a seed is a plant instance: tune each seed on its own perturbed plant"
+    )
+    rope: StrictFloat = Field(
+        default=0.01, gt=0.0, lt=1.0, description="region of practical equivalence on the relative cost difference"
+    )
     robustness_samples: StrictInt = Field(default=0, ge=0, le=MAX_ROBUSTNESS_SAMPLES,
                                           description="re-evaluate each tuned controller on M perturbed instances")  # fmt: skip
     case_timeout: float | None = Field(default=None, gt=0, le=MAX_CASE_TIMEOUT, allow_inf_nan=False,
                                        description="seconds a case may take; default from the budget")  # fmt: skip
-    constraints: dict[str, StrictFloat] = Field(default_factory=dict, description="metric -> bound on every plant (bench.tuning.constraints)")
+    constraints: dict[str, StrictFloat] = Field(
+        default_factory=dict, description="metric -> bound on every plant (bench.tuning.constraints)"
+    )
     plant_constraints: StrictBool = Field(default=False, description="add each plant's default constraint set")
     robust: RobustEntry | None = Field(default=None, description="aggregate cost and constraints over K perturbed instances")
     boxes: dict[str, tuple[tuple[StrictFloat, StrictFloat], tuple[StrictFloat, StrictFloat]]] = Field(
@@ -216,6 +223,7 @@ class Experiment(BaseModel):
     def seed_numbers(self) -> range:
         """The seeds of the experiment's cases."""
         return range(self.first_seed, self.first_seed + self.seeds)
+
     @property
     def robust_samples(self) -> int:
         """K, the instances each candidate is simulated on (1 without a robust cost)."""

@@ -165,7 +165,9 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
     restarts = 0
     while todo or len(computed) < len(references):
         stored = 0
-        tasks = [delayed(reference_task)(slot, inst, objective, exp) for slot, inst, objective in references if slot not in computed]
+        tasks = [
+            delayed(reference_task)(slot, inst, objective, exp) for slot, inst, objective in references if slot not in computed
+        ]
         tasks += [delayed(store_case)(case, exp, cases_dir) for case in todo]
         try:
             with Parallel(n_jobs=n_jobs, return_as="generator_unordered", batch_size=1, initializer=init_worker,
@@ -227,7 +229,9 @@ def dask_client(n_jobs: int, scheduler: str | None):
     except ImportError:
         raise UsageError("--backend dask needs dask.distributed: pip install 'tunebench[dist]'") from None
     with contextlib.ExitStack() as stack:
-        stack.enter_context(quiet_loggers("distributed", "distributed.client"))  # a lost connection is our one line, not its tracebacks
+        stack.enter_context(
+            quiet_loggers("distributed", "distributed.client")
+        )  # a lost connection is our one line, not its tracebacks
         if scheduler:
             check_scheduler_address(scheduler)
             try:
@@ -347,4 +351,3 @@ def workers_connected(client) -> bool:
         return bool(client.nthreads())
     except Exception:  # noqa: BLE001 - an unreachable scheduler counts as no worker
         return False
-

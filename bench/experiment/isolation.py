@@ -107,7 +107,7 @@ def call_in_child(fn: Callable[..., bytes], *args, timeout: float | None) -> byt
 def _decode(data: bytes, status: int) -> bytes | ChildFailure:
     if len(data) >= _HEADER.size:
         kind, size = _HEADER.unpack_from(data)
-        body = data[_HEADER.size:]
+        body = data[_HEADER.size :]
         if len(body) == size:
             if kind == b"R" and status == 0:
                 return body
@@ -195,7 +195,7 @@ def _flush_and_exit(code: int) -> None:
 def _write_all(fd: int, data: bytes, *, close: bool = True) -> None:
     view = memoryview(data)
     while view:
-        view = view[os.write(fd, view):]
+        view = view[os.write(fd, view) :]
     if close:
         os.close(fd)
 
@@ -357,4 +357,3 @@ def _watch_parent(parent: int) -> None:  # pragma: no cover - Linux uses PR_SET_
     while os.getppid() == parent:
         time.sleep(1.0)
     os._exit(1)
-

@@ -365,7 +365,9 @@ def run_experiment(
 
     execution.check_backend(backend, scheduler)
     if exp.case_timeout is None:
-        exp = exp.model_copy(update={"case_timeout": default_case_timeout(exp.budget * exp.robust_samples, exp.robustness_samples)})
+        exp = exp.model_copy(
+            update={"case_timeout": default_case_timeout(exp.budget * exp.robust_samples, exp.robustness_samples)}
+        )
     n_jobs = execution.local_jobs(exp.n_jobs) if backend == "loky" else exp.n_jobs
     with contextlib.ExitStack() as lock:  # the writer's lock, from before the folder is touched to the tables
         with contextlib.ExitStack() as stack:
@@ -374,7 +376,9 @@ def run_experiment(
             lock.enter_context(run_folder.locked(Path(out), create=not resume))
             prepare_folder(out, exp, force=force, resume=resume, grow=grow, allow_code_change=allow_code_change)
             cases_dir = (out / CASES_DIR).absolute()  # workers store here, whatever a plugin does to their working directory
-            todo = [c for c in cases(exp) if load_case(cases_dir, c, expected_row_values(exp)) is None]  # a damaged case file is quarantined and re-run
+            todo = [
+                c for c in cases(exp) if load_case(cases_dir, c, expected_row_values(exp)) is None
+            ]  # a damaged case file is quarantined and re-run
             warm_up(exp)
             start = time.perf_counter()
             bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),
@@ -386,7 +390,9 @@ def run_experiment(
                     from bench.experiment.reference import missing
 
                     refs = []
-                    with contextlib.suppress(Exception):  # a plant that cannot build its instances fails after its cases, as before
+                    with contextlib.suppress(
+                        Exception
+                    ):  # a plant that cannot build its instances fails after its cases, as before
                         refs = missing(exp, out)
                     computed = execution.run_local(todo, exp, cases_dir, n_jobs, bar.update, refs)
                 else:

@@ -75,7 +75,9 @@ def frequency_grid(inst: LTIInstance, kp: float, ki: float) -> np.ndarray:
         hi = max(min(hi, math.log10(DELAY_PHASE_LIMIT / inst.delay)), lo + 1.0)
     else:
         with np.errstate(all="ignore"):
-            while hi < lo + MAX_DECADES and not np.abs(loop_response(inst, kp, ki, np.array([10.0**hi])))[0] < GAIN_CROSSOVER_LEVEL:
+            while (
+                hi < lo + MAX_DECADES and not np.abs(loop_response(inst, kp, ki, np.array([10.0**hi])))[0] < GAIN_CROSSOVER_LEVEL
+            ):
                 hi = min(hi + DECADES_ABOVE, lo + MAX_DECADES)
     points = (hi - lo) * POINTS_PER_DECADE + 1
     check_memory("a frequency grid", points, "points", 16.0 * (inst.A.shape[0] ** 2 + 4))

@@ -102,4 +102,3 @@ def folder(path: Path) -> Path:
     if not path.is_dir():
         raise OutputError(f"cannot create folder {path}: a file of that name is in the way")
     return path
-

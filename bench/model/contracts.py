@@ -43,6 +43,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from bench.tuning.problem import Problem
 
+
 @dataclass(frozen=True)
 class Range:
     """The valid values of a numeric parameter: ``kind`` (int, float or bool) between ``lo`` and ``hi``.

@@ -51,7 +51,9 @@ def coerce_params(owner: str, cls: type, raw: dict[str, str]) -> dict[str, objec
         try:
             value = int(text) if kind is int else float(text)
         except ValueError:
-            raise UsageError(f"parameter {key} of {owner} must be {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+            raise UsageError(
+                f"parameter {key} of {owner} must be {'an integer' if kind is int else 'a number'}, got {text!r}"
+            ) from None
         if not math.isfinite(value):
             raise UsageError(f"parameter {key} of {owner} must be finite, got {text!r}")
         out[key] = value

@@ -166,7 +166,9 @@ def median_controllers(runs: pd.DataFrame, objective: str, scenario: str, plant:
     return pd.DataFrame(rows)
 
 
-def step_response_figure(runs: pd.DataFrame, objective: str, scenario: str, plant: str, path: Path, styles, formats=("png",)) -> Path | None:
+def step_response_figure(
+    runs: pd.DataFrame, objective: str, scenario: str, plant: str, path: Path, styles, formats=("png",)
+) -> Path | None:
     """Output and control signal of each tuner's median-cost controller on the nominal plant.
 
     One batched simulation per controller family: the figure re-simulates one
@@ -212,9 +214,13 @@ def step_response_figure(runs: pd.DataFrame, objective: str, scenario: str, plan
 # --------------------------------------------------------------------------- anytime views
 
 
-def convergence_figure(cases: pd.DataFrame, curves: np.ndarray, objective: str, scenario: str, path: Path, styles, formats=("png",)) -> Path | None:
+def convergence_figure(
+    cases: pd.DataFrame, curves: np.ndarray, objective: str, scenario: str, path: Path, styles, formats=("png",)
+) -> Path | None:
     """Median and inter-quartile band of the best-so-far cost vs evaluations, per tuner, per plant."""
-    mask = ((cases["objective"] == objective) & (cases["scenario"] == scenario) & (cases["status"] != "not-applicable")).to_numpy()
+    mask = (
+        (cases["objective"] == objective) & (cases["scenario"] == scenario) & (cases["status"] != "not-applicable")
+    ).to_numpy()
     sub = cases[mask]
     if sub.empty:
         return None
@@ -225,7 +231,9 @@ def convergence_figure(cases: pd.DataFrame, curves: np.ndarray, objective: str, 
     for ax, plant in zip(axes, plants):
         for tuner, idx in sub[sub["plant"] == plant].groupby("tuner", sort=False).groups.items():
             width = int(sub.loc[idx, "budget"].max())
-            q25, med, q75 = (np.where(np.isfinite(q), q, np.nan) for q in quantile(curves[idx, :width], [0.25, 0.5, 0.75], axis=0))
+            q25, med, q75 = (
+                np.where(np.isfinite(q), q, np.nan) for q in quantile(curves[idx, :width], [0.25, 0.5, 0.75], axis=0)
+            )
             if np.all(np.isnan(med)):
                 continue
             (line,) = ax.plot(evals[:width], med, lw=1.2, **line_style(styles[tuner]))
@@ -240,7 +248,9 @@ def convergence_figure(cases: pd.DataFrame, curves: np.ndarray, objective: str, 
     return save(fig, path, formats)
 
 
-def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, styles, fixed: bool = True, formats=("png",)) -> Path | None:
+def ecdf_figure(
+    ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, styles, fixed: bool = True, formats=("png",)
+) -> Path | None:
     """Fixed-target ECDF: fraction of runs within each precision of the target, vs evaluations.
 
     ``fixed``: the targets are the blocks' reference costs (else the best cost any tuner of the run found).
@@ -257,7 +267,11 @@ def ecdf_figure(ecdf: pd.DataFrame, objective: str, scenario: str, path: Path, s
             handles[tuner] = line
         log_axis(ax, "x")
         ax.set_ylim(-0.02, 1.02)
-        title = "all targets pooled" if precision == "all" else f"within {float(precision):.0%} of the {'reference' if fixed else 'best'}"
+        title = (
+            "all targets pooled"
+            if precision == "all"
+            else f"within {float(precision):.0%} of the {'reference' if fixed else 'best'}"
+        )
         ax.set_title(title, fontsize="medium")
         ax.set_xlabel("evaluations")
         ax.set_ylabel("fraction of runs")
@@ -281,7 +295,9 @@ def profile_figure(profile: pd.DataFrame, objective: str, scenario: str, path: P
     ax = fig.subplots()
     fig.subplots_adjust(left=0.09, right=0.74, top=0.9, bottom=0.12)
     for tuner, g in sub.groupby("tuner", sort=False):
-        ax.step([*g["tau"], right], [*g["rho"], g["rho"].iloc[-1]], where="post", lw=1.2, label=tuner, **line_style(styles[tuner]))
+        ax.step(
+            [*g["tau"], right], [*g["rho"], g["rho"].iloc[-1]], where="post", lw=1.2, label=tuner, **line_style(styles[tuner])
+        )
     log_axis(ax, "x", minor=True)
     ax.set_xlim(1, right)
     ax.set_ylim(-0.02, 1.02)
@@ -323,7 +339,9 @@ def draw_boxes(ax, data: list[np.ndarray], styles: list[Style]) -> None:
         ax.scatter(np.concatenate(fx), np.concatenate(fy), s=6, facecolors="none", edgecolors="k", lw=0.5)
 
 
-def boxplot_figure(runs: pd.DataFrame, objective: str, scenario: str, metric: str, path: Path, styles, formats=("png",)) -> Path | None:
+def boxplot_figure(
+    runs: pd.DataFrame, objective: str, scenario: str, metric: str, path: Path, styles, formats=("png",)
+) -> Path | None:
     """Distribution of one metric per tuner over seeds, one panel per plant.
 
     Infinite values (unstable loops, failed cases) cannot be drawn: the tick
@@ -338,7 +356,9 @@ def boxplot_figure(runs: pd.DataFrame, objective: str, scenario: str, metric: st
         groups = list(sub[sub["plant"] == plant].groupby("tuner", sort=False))
         data = [np.where(g["status"] == "ok", g[metric].to_numpy(dtype=float), np.inf) for _, g in groups]
         finite = [d[np.isfinite(d)] for d in data]
-        labels = [t + (f" ({int((~np.isfinite(d)).sum())} inf)" if (~np.isfinite(d)).any() else "") for (t, _), d in zip(groups, data)]
+        labels = [
+            t + (f" ({int((~np.isfinite(d)).sum())} inf)" if (~np.isfinite(d)).any() else "") for (t, _), d in zip(groups, data)
+        ]
         draw_boxes(ax, finite, [styles[t] for t, _ in groups])
         ax.set_xticks(np.arange(1, len(labels) + 1), labels, rotation=60, ha="right", fontsize="x-small")
         positive = np.concatenate(finite) if finite else np.empty(0)
@@ -376,7 +396,10 @@ def cd_figure(record: dict, path: Path, styles, formats=("png",)) -> Path | None
     ax = fig.subplots()
     sp.critical_difference_diagram(ranks, significance, ax=ax, alpha=record["settings"]["alpha"],
                                    color_palette={t: styles[t].colour for t in ranks.index})  # fmt: skip
-    fig.suptitle(f"Mean ranks on {record['metric']} over {n} blocks, one per {record['block']}; bars join tuners no decision separates", fontsize="medium")
+    fig.suptitle(
+        f"Mean ranks on {record['metric']} over {n} blocks, one per {record['block']}; bars join tuners no decision separates",
+        fontsize="medium",
+    )
     return save(fig, path, formats)
 
 

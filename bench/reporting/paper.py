@@ -104,7 +104,7 @@ def box_optimum_sentence(facts: dict, objective: str) -> str:
     if facts["stable_grid"]:
         text += ("The loop is stable for every positive gain (checked on a grid up to ten times the box), so nothing in "
                  "the plant stops the gains from growing: the optimum is set by the box, not by the plant. ")  # fmt: skip
-    return text + "Any \"PSO-PI is optimal\" claim on this plant is therefore a claim about the chosen box."
+    return text + 'Any "PSO-PI is optimal" claim on this plant is therefore a claim about the chosen box.'
 
 
 def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]]:
@@ -169,5 +169,7 @@ def pso_boundary_sentence(sub: pd.DataFrame) -> str:
     share = float(g["on_boundary"].astype(bool).mean())
     if share == 0:
         return f"PSO's gains on {PAPER_PLANT} never ended on the search-box boundary in this run."
-    return (f"In {share:.0%} of the runs PSO's gains ended on the search-box boundary (see the boundary section): "
-            "there its step metrics describe the box, not an optimum of the plant.")
+    return (
+        f"In {share:.0%} of the runs PSO's gains ended on the search-box boundary (see the boundary section): "
+        "there its step metrics describe the box, not an optimum of the plant."
+    )

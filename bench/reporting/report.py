@@ -190,7 +190,9 @@ class FigureJobs:
 
 def figure_workers() -> int:
     """Worker processes for the report's figures: the cores, up to :data:`MAX_FIGURE_WORKERS` (1: none)."""
-    return max(1, min(MAX_FIGURE_WORKERS, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+    return max(
+        1, min(MAX_FIGURE_WORKERS, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    )
 
 
 def render_markdown(doc: Doc, base: Path) -> str:
@@ -260,8 +262,6 @@ def render_html(doc: Doc, title: str) -> str:
 
 
 # --------------------------------------------------------------------------- facts
-
-
 
 
 # --------------------------------------------------------------------------- tables for the page
@@ -388,7 +388,9 @@ def runs_figures(run: Run, objective: str, scenario: str) -> list[tuple]:
     return steps + boxes
 
 
-def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records, anytime, jobs: FigureJobs | None = None) -> None:
+def write_document(
+    doc, run, summary, budget_overall, ecdf, cases, curves, records, anytime, jobs: FigureJobs | None = None
+) -> None:
     """Fill ``doc`` with every section; its figures are drawn by ``jobs`` (default: here, on the way).
 
     ``anytime``: the tables of :func:`~bench.reporting.summary.ecdf_auc` (``"auc"``) and of the performance profile (``"profile"``).
@@ -428,10 +430,10 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
             doc.p("No tuner was applicable to any plant of this study: there is no search to compare.")
         steps_and_boxes = runs_figures(run, objective, scenario)
         doc.h(2, f"Step responses ({label})")
-        for fn, args, caption in steps_and_boxes[:len(plants)]:
+        for fn, args, caption in steps_and_boxes[: len(plants)]:
             doc.figure(jobs.draw(fn, *args), caption)
         doc.h(2, f"Distributions ({label})")
-        for fn, args, caption in steps_and_boxes[len(plants):]:
+        for fn, args, caption in steps_and_boxes[len(plants) :]:
             doc.figure(jobs.draw(fn, *args), caption)
         section_boundary(doc, summary, objective, scenario)
         section_constraints(doc, runs, objective, scenario)
@@ -531,7 +533,9 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: 
     }))  # fmt: skip
     o = e["omnibus"]
     if o["p"] is not None:
-        doc.p(f"Friedman: chi2 = {o['statistic']:.2f}, {stats.pformat(o['p'])} ({len(e['ranking'])} tuners, {e['blocks']} blocks).")
+        doc.p(
+            f"Friedman: chi2 = {o['statistic']:.2f}, {stats.pformat(o['p'])} ({len(e['ranking'])} tuners, {e['blocks']} blocks)."
+        )
     doc.figure((jobs or FigureJobs(1)).draw(figures.cd_figure, e, cd_path, styles, formats), f"Critical-difference diagram, {label}: mean ranks over the plants; "
                "bars join the tuners no decision separates (the groups of `stats/verdicts.json`).")  # fmt: skip
     if len(e["ranking"]) >= 2:
@@ -563,7 +567,9 @@ def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenari
     if not fixed_targets:
         doc.p("This run folder has no `references.parquet`, so the targets are the best costs of this run: they move when "
               "a tuner is added or removed. `tunebench run --resume DIR` computes the fixed references.")  # fmt: skip
-    doc.table(pd.DataFrame({"tuner": b["tuner"], "runs": b["n_runs"], **{f"excess {c[4:]}": [fmt(v) for v in b[c]] for c in rel}}))
+    doc.table(
+        pd.DataFrame({"tuner": b["tuner"], "runs": b["n_runs"], **{f"excess {c[4:]}": [fmt(v) for v in b[c]] for c in rel}})
+    )
     target = "the reference cost of" if fixed_targets else "the best cost found on"
     doc.figure(jobs.draw(figures.ecdf_figure, ecdf, objective, scenario, out / f"ecdf-{tag}.png", styles, fixed=fixed_targets, formats=formats),
                f"Fraction of runs within 1 %, 5 % and 20 % of {target} their plant and seed, vs evaluations.")  # fmt: skip
@@ -573,7 +579,9 @@ def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenari
                "Best-so-far cost vs evaluations: median (line) and inter-quartile range (band) over seeds.")  # fmt: skip
 
 
-def section_anytime_areas(doc, anytime, objective, scenario, out, tag, styles, formats, width, jobs: FigureJobs | None = None) -> None:
+def section_anytime_areas(
+    doc, anytime, objective, scenario, out, tag, styles, formats, width, jobs: FigureJobs | None = None
+) -> None:
     """The area under the pooled fixed-target ECDF per tuner and plant, and the performance profile over the plants."""
     auc = anytime["auc"]
     auc = auc[(auc["objective"] == objective) & (auc["scenario"] == scenario) & (auc["precision"] == "all")]
@@ -663,12 +671,15 @@ def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: 
     else:
         doc.p("Plant x tuner pairs whose tuned gains lie on the search-box boundary in some runs: there the optimum "
               "found is the box's, not the plant's, and widening the box would change it.")  # fmt: skip
-        doc.table(pd.DataFrame({"plant": g["plant"], "tuner": g["tuner"], "runs on the boundary": [f"{v:.0%}" for v in g["boundary_rate"]]}))
+        doc.table(
+            pd.DataFrame(
+                {"plant": g["plant"], "tuner": g["tuner"], "runs on the boundary": [f"{v:.0%}" for v in g["boundary_rate"]]}
+            )
+        )
     if paper.PAPER_PLANT in set(summary["plant"]):
         facts = paper.box_optimum_facts(paper.PAPER_PLANT, objective)
         if facts is not None:
             doc.p(paper.box_optimum_sentence(facts, objective))
-
 
 
 def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: str) -> None:

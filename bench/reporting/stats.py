@@ -381,7 +381,9 @@ def maximal_groups(tuners: list[str], separated: set[frozenset]) -> list[list[st
 # --------------------------------------------------------------------------- one scope
 
 
-def value_table(runs: pd.DataFrame, objective: str, scenario: str, metric: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+def value_table(
+    runs: pd.DataFrame, objective: str, scenario: str, metric: str | None = None
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """One metric (default: the cost) of one study as (plant, seed) x tuners, every tuner, in the run's order.
 
     Returns the values (``inf`` = failed, NaN = no result) and a same-shaped
@@ -409,11 +411,15 @@ def complete_tuners(table: pd.DataFrame, na: pd.DataFrame) -> tuple[pd.DataFrame
         missing = table[t].isna()
         if missing.any():
             where = list(dict.fromkeys(na.index[na[t].to_numpy()].get_level_values("plant")))
-            excluded[t] = "not applicable on " + ", ".join(where) if where else f"no result on {int(missing.sum())} of {len(table)} blocks"
+            excluded[t] = (
+                "not applicable on " + ", ".join(where) if where else f"no result on {int(missing.sum())} of {len(table)} blocks"
+            )
     return table.drop(columns=list(excluded)), excluded
 
 
-def block_values(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None, tables=None):
+def block_values(
+    runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None, tables=None
+):
     """One metric of one study as (plant, seed) x the tuners complete on every block, and the tuners left out (reasons).
 
     ``plant=None``: every plant; ``tables`` may pass :func:`value_table`'s result to save recomputing it.
@@ -427,14 +433,18 @@ def block_values(runs: pd.DataFrame, objective: str, scenario: str, plant: str |
 
 def merged(table: pd.DataFrame) -> pd.DataFrame:
     """``table`` with the ties of each block (row) merged (:func:`merge_ties`)."""
-    return pd.DataFrame(merge_ties(table.to_numpy()) if table.size else table.to_numpy(), index=table.index, columns=table.columns)
+    return pd.DataFrame(
+        merge_ties(table.to_numpy()) if table.size else table.to_numpy(), index=table.index, columns=table.columns
+    )
 
 
 def plant_medians(values: pd.DataFrame) -> pd.DataFrame:
     """One value per (plant, tuner): the median over the plant's instances (``inf`` counts as a value)."""
     plants = list(dict.fromkeys(values.index.get_level_values("plant")))
     rows = [np.atleast_1d(quantile(g.to_numpy(dtype=float), 0.5, axis=0)) for _, g in values.groupby(level="plant", sort=False)]
-    return pd.DataFrame(np.array(rows).reshape(len(plants), values.shape[1]), index=pd.Index(plants, name="plant"), columns=values.columns)
+    return pd.DataFrame(
+        np.array(rows).reshape(len(plants), values.shape[1]), index=pd.Index(plants, name="plant"), columns=values.columns
+    )
 
 
 def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None,
@@ -497,7 +507,9 @@ def finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def pair_records(values: pd.DataFrame, per_plant: list[pd.DataFrame], across_plants: bool, rope: float, alpha: float) -> list[dict]:
+def pair_records(
+    values: pd.DataFrame, per_plant: list[pd.DataFrame], across_plants: bool, rope: float, alpha: float
+) -> list[dict]:
     """The pair records of one scope: every pair (a, b) with a ranked before b."""
     tuners = list(values.columns)
     index = list(itertools.combinations(range(len(tuners)), 2))
@@ -604,11 +616,15 @@ def verdict(e: dict | Comparison) -> str:
         return f"{e['metric']} {where}: {k} tuner{only} with a result on every block, nothing to compare.{tail}"
     kind = "plants, each the median over its instances" if e["scope"] == ALL_PLANTS else "its instances"
     best = tuners[0]
-    words = [f"{best} ranks first on {e['metric']} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."]
+    words = [
+        f"{best} ranks first on {e['metric']} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."
+    ]
     o = e["omnibus"]
     if o["p"] is not None:
         real = "a significant" if o["p"] < s["alpha"] else "no significant"
-        words.append(f"The Friedman test finds {real} difference among the {k} tuners (chi2={o['statistic']:.1f}, {pformat(o['p'])}).")
+        words.append(
+            f"The Friedman test finds {real} difference among the {k} tuners (chi2={o['statistic']:.1f}, {pformat(o['p'])})."
+        )
     words += [f"{note[0].upper()}{note[1:]}." for note in e["notes"]]
     by: dict[str, list[str]] = {d: [] for d in DECISIONS}
     for t in tuners[1:]:

@@ -61,7 +61,9 @@ def quantile(values, q, axis=None):
     g = (pos - lo).reshape(pos.shape + (1,) * (a.ndim - 1))
     below, above = a[lo], a[hi]
     with np.errstate(invalid="ignore"):
-        out = np.where(g == 0, below, np.where(np.isinf(above) | np.isinf(below), np.maximum(below, above), below + (above - below) * g))
+        out = np.where(
+            g == 0, below, np.where(np.isinf(above) | np.isinf(below), np.maximum(below, above), below + (above - below) * g)
+        )
     return float(out) if out.ndim == 0 else out
 
 
@@ -199,7 +201,9 @@ def latex_table(summary: pd.DataFrame) -> str:
         is_best = np.isfinite(best) & (best == best.groupby(table["plant"]).transform("min"))
         styler = table.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
         styler = styler.apply(lambda col, is_best=is_best: np.where(is_best, "textbf:--rwrap;", ""), subset=[f"{m} median"])
-        blocks.append(f"% objective {objective}, scenario {scenario}\n" + styler.to_latex(column_format="ll" + "r" * 6, hrules=True))
+        blocks.append(
+            f"% objective {objective}, scenario {scenario}\n" + styler.to_latex(column_format="ll" + "r" * 6, hrules=True)
+        )
     return "\n".join(blocks)
 
 
@@ -246,7 +250,9 @@ def best_so_far(history: pd.DataFrame, runs: pd.DataFrame) -> tuple[pd.DataFrame
     return cases, curves
 
 
-def fixed_budget_table(cases: pd.DataFrame, curves: np.ndarray, fractions=BUDGET_FRACTIONS, by=GROUP, references=None) -> pd.DataFrame:
+def fixed_budget_table(
+    cases: pd.DataFrame, curves: np.ndarray, fractions=BUDGET_FRACTIONS, by=GROUP, references=None
+) -> pd.DataFrame:
     """Median best cost at each fraction of the budget, per study x plant x tuner (or ``by``).
 
     ``median@F`` is the median best-so-far cost after ``ceil(F * budget)``
@@ -362,7 +368,9 @@ def reference_gaps(runs: pd.DataFrame, references: pd.DataFrame, tolerance: floa
             "n_beat_reference": int(g["beats"].sum()),
             "best_gap_pct": float(g.loc[g["beats"], "gap_pct"].min()) if g["beats"].any() else np.nan,
         })  # fmt: skip
-    return pd.DataFrame(rows, columns=[*GROUP, "reference.median", "gap_pct.median", "gap_pct.min", "n_beat_reference", "best_gap_pct"])
+    return pd.DataFrame(
+        rows, columns=[*GROUP, "reference.median", "gap_pct.median", "gap_pct.min", "n_beat_reference", "best_gap_pct"]
+    )
 
 
 def ecdf_curves(hits: pd.DataFrame, width: int, n_points: int = 60) -> pd.DataFrame:

@@ -259,7 +259,7 @@ def simulate_instances(
     if len(grids) > 1 or len(paths) > 1 or None in paths or len(lti) < len(insts) or len({inst.A.shape[0] for inst in lti}) > 1:
         return InstanceSimulations.stacked([simulate(inst, X, controller=controller, schedule=schedule, horizon=horizon, dt=dt,
                                                      scenario=scenario) for inst in insts])  # fmt: skip
-    (span, step), = grids
+    ((span, step),) = grids
     X = checked_call(X, controller=controller, horizon=span, dt=step, scenario=scenario)
     n_samples = int(round(span / step)) + 1
     r, d = SCENARIOS[scenario]
@@ -294,7 +294,11 @@ def _exact_instances(insts, X, n_samples, dt, r, d) -> list[Simulation]:
     K, n = len(insts), len(X)
     inputs = [exact_inputs(inst, X, dt) for inst in insts]
     A, b, c, polys, X_in = (np.ascontiguousarray(np.stack([row[q] for row in inputs])) for q in range(5))
-    integrals, maxima, stable = np.full((K, n, 4), np.inf), _allocate_maxima(K * n).reshape(K, n, 3), np.empty((K, n), dtype=np.bool_)
+    integrals, maxima, stable = (
+        np.full((K, n, 4), np.inf),
+        _allocate_maxima(K * n).reshape(K, n, 3),
+        np.empty((K, n), dtype=np.bool_),
+    )
     _exact_instances_kernel(A, b, c, polys, X_in, r, d, n_samples, dt, integrals, maxima, stable)
     t, unused = sample_times(n_samples, dt), np.full((1, 1), np.nan)
     return [_exact_result(t, integrals[k], stable[k], unused, unused, r, d, False, maxima[k], inputs[k][5]) for k in range(K)]
@@ -1421,8 +1425,6 @@ def bilinear_pair(Tp, Ti, x0, dx, y0, dy, x, y):
     w11 = ax * ay
     return (Tp[i, j] * w00 + Tp[i + 1, j] * w10 + Tp[i, j + 1] * w01 + Tp[i + 1, j + 1] * w11,
             Ti[i, j] * w00 + Ti[i + 1, j] * w10 + Ti[i, j + 1] * w01 + Ti[i + 1, j + 1] * w11)  # fmt: skip
-
-
 
 
 @njit(cache=True, inline="always")

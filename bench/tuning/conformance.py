@@ -216,7 +216,9 @@ def check_feasible_when_found(cls: type[Tuner]) -> None:
     judged = problem_for(cls(), problem.instance, budget=1, constraints=constraints).evaluate_full([result.controller.values])
     assert result.feasible == bool(judged.feasible[0]), "the result's feasible flag is not its controller's"
     if problem.n_feasible:
-        assert result.feasible, f"{cls.__name__} evaluated {problem.n_feasible} feasible candidate(s) but proposes an infeasible one"
+        assert result.feasible, (
+            f"{cls.__name__} evaluated {problem.n_feasible} feasible candidate(s) but proposes an infeasible one"
+        )
 
 
 def check_every_registered_plant(cls: type[Tuner]) -> None:
@@ -299,7 +301,9 @@ def check_plant_defaults(cls: type[Plant]) -> None:
     assert not unknown, f"{cls.__name__}: ranges name {sorted(unknown)}, which are not parameters"
     plant = cls()
     assert isinstance(cls.name, str) and cls.name and cls.describe(), f"{cls.__name__}: needs a name and a docstring"
-    assert cls.spec_shows_defaults or plant.spec == cls.name, f"{cls.__name__}(): the defaults' spec is {plant.spec!r}, not {cls.name!r}"
+    assert cls.spec_shows_defaults or plant.spec == cls.name, (
+        f"{cls.__name__}(): the defaults' spec is {plant.spec!r}, not {cls.name!r}"
+    )
 
 
 def check_plant_spec_round_trip(cls: type[Plant]) -> None:
@@ -335,7 +339,9 @@ def check_plant_nominal_simulates(cls: type[Plant]) -> None:
     maxima = [np.nan if m is None else m[0] for m in (sim.peak_u, sim.y_max, sim.y_min)]  # None: a path without maxima
     assert bool(sim.stable[0]) and np.all(np.isfinite(sim.integrals)) and np.all(np.isfinite(maxima)), \
         f"{cls.__name__}: the hand gains {inst.hand_gains} do not give a stable loop with finite integrals and maxima"  # fmt: skip
-    assert instance_fingerprint(plant.instance()) == instance_fingerprint(inst), f"{cls.__name__}: the nominal instance changes from call to call"
+    assert instance_fingerprint(plant.instance()) == instance_fingerprint(inst), (
+        f"{cls.__name__}: the nominal instance changes from call to call"
+    )
 
 
 def check_plant_perturbed_reproducible(cls: type[Plant]) -> None:
@@ -366,8 +372,15 @@ def check_plant_instance_valid(cls: type[Plant]) -> None:
             inst = build()
         except UsageError as exc:  # raised by the instance's own validation
             raise AssertionError(f"{cls.__name__}: its {label} instance is refused: {exc}") from None
-        assert isinstance(inst, PlantInstance), f"{cls.__name__}: its {label} instance is a {type(inst).__name__}, not a PlantInstance"
-        bad_data: list[dict[str, Any]] = [{"delay": -inst.dt}, {"delay": inst.delay + 0.5 * inst.dt}, {"dt": inst.horizon}, {"time_scale": 0.0}]
+        assert isinstance(inst, PlantInstance), (
+            f"{cls.__name__}: its {label} instance is a {type(inst).__name__}, not a PlantInstance"
+        )
+        bad_data: list[dict[str, Any]] = [
+            {"delay": -inst.dt},
+            {"delay": inst.delay + 0.5 * inst.dt},
+            {"dt": inst.horizon},
+            {"time_scale": 0.0},
+        ]
         for bad in bad_data:
             try:
                 dataclasses.replace(inst, **bad)

@@ -29,7 +29,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.tuning.constraints import METRICS, Constraint, check_applicable, constraint_set, frequency_model, frequency_values, linear_pi, time_values
+from bench.tuning.constraints import (
+    METRICS,
+    Constraint,
+    check_applicable,
+    constraint_set,
+    frequency_model,
+    frequency_values,
+    linear_pi,
+    time_values,
+)
 from bench.model.contracts import Controller, GainSchedule, LTIInstance, PlantInstance, TuneResult
 from bench.model.controllers import CONTROLLER_PARAMS, family
 from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate
@@ -154,7 +163,9 @@ class Problem:
             raise UsageError(f"search box needs finite lo < hi, got lo={lo.tolist()}, hi={hi.tolist()}")
         self._bounds = (lo.copy(), hi.copy())
         self._constraints = constraint_set(constraints)
-        if (robust is None) != (instances is None) or (robust is not None and instances is not None and len(instances) != robust.samples):
+        if (robust is None) != (instances is None) or (
+            robust is not None and instances is not None and len(instances) != robust.samples
+        ):
             raise UsageError("a robust problem needs its K instances, and only it")
         self._robust = robust
         self._instances = [self._instance] if instances is None else [writable(i) for i in instances]
@@ -321,7 +332,9 @@ class Problem:
             stacked = np.stack(values)  # (K, n, m)
             vals = np.column_stack([self._robust.reduce(stacked[:, :, q], c.upper) for q, c in enumerate(self._constraints)]) \
                 if m else np.empty((len(X), 0))  # fmt: skip
-        violation = np.column_stack([c.violation(vals[:, q]) for q, c in enumerate(self._constraints)]) if m else np.empty((len(X), 0))
+        violation = (
+            np.column_stack([c.violation(vals[:, q]) for q, c in enumerate(self._constraints)]) if m else np.empty((len(X), 0))
+        )
         return Evaluation(cost=cost, values=vals, violation=violation)
 
     def _constraint_values(self, inst: PlantInstance, model, X: np.ndarray, sim) -> np.ndarray:

@@ -34,7 +34,11 @@ class Robust:
     aggregate: str = "mean"
 
     def __post_init__(self) -> None:
-        if isinstance(self.samples, bool) or not isinstance(self.samples, (int, np.integer)) or not 1 <= self.samples <= MAX_ROBUSTNESS_SAMPLES:
+        if (
+            isinstance(self.samples, bool)
+            or not isinstance(self.samples, (int, np.integer))
+            or not 1 <= self.samples <= MAX_ROBUSTNESS_SAMPLES
+        ):
             raise UsageError(f"robust samples must be an integer in [1, {MAX_ROBUSTNESS_SAMPLES}], got {self.samples!r}")
         _ = self.alpha  # validates the aggregate
 

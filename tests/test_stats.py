@@ -249,6 +249,18 @@ def test_errors_count_as_failures():
     assert c.tuners[-1] == "a" and np.all(np.isinf(c.values["a"]))
 
 
+def test_an_infeasible_controller_counts_as_a_failure_whatever_its_cost():
+    # under constraints the cheapest controller on paper breaks them on every block: it has not solved the
+    # problem, so it ranks last (Deb's rule), and the order of the feasible ones is unchanged
+    runs, _ = make_runs(tuners=("good", "mid", "bad"), plants=("p",), seeds=range(6))
+    runs.loc[runs["tuner"] == "bad", "cost"] = 1e-3  # the lowest cost of all ...
+    runs.loc[runs["tuner"] == "bad", "feasible"] = False  # ... by an infeasible controller
+    c = stats.compare(runs, "itse", "servo", "p")
+    assert c.tuners == ["good", "mid", "bad"] and np.all(np.isinf(c.values["bad"]))
+    runs.loc[runs["tuner"] == "bad", "feasible"] = True  # the same costs, feasible: then it wins
+    assert stats.compare(runs, "itse", "servo", "p").tuners[0] == "bad"
+
+
 # --------------------------------------------------------------------------- the words and the records
 
 

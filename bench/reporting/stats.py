@@ -8,8 +8,10 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   value, the median over the plant's instances. Plant x seed blocks are never
   pooled into one test. A block's value is the tuned controller's cost on the
   study's objective (or another integral metric of the same controller).
-* Failures. An unstable loop and a tuner that raised both count as ``+inf``,
-  the worst possible value: ties among failures share their average rank.
+* Failures. An unstable loop, a tuner that raised and, under constraints, a
+  controller that breaks one (``feasible`` False: it has not solved the
+  problem, whatever its cost) all count as ``+inf`` in the cost, the worst
+  possible value: ties among failures share their average rank.
 * Ties. In every block, costs within ``TIE_TOLERANCE`` (1e-6) relative of each
   other are ties. The rule is transitive by construction: a block's costs are
   sorted and each one joins the group of the lowest cost that starts its group
@@ -392,6 +394,8 @@ def value_table(
     sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
     column = "cost" if metric is None or metric == objective.upper() else metric
     cost = sub[column].astype(float).where(sub["stable"].astype(bool), np.inf)
+    if column == "cost" and "feasible" in sub:  # Deb's rule: an infeasible controller loses to every feasible one
+        cost = cost.where(sub["feasible"].fillna(False).astype(bool) | (sub["status"] != "ok"), np.inf)
     cost = cost.where(sub["status"] != "error", np.inf).where(sub["status"] != "not-applicable", np.nan)
     tuners = list(dict.fromkeys(sub["tuner"]))
     plants = list(dict.fromkeys(sub["plant"]))

@@ -1,8 +1,9 @@
-"""Shared fixtures: small reference plants built directly from matrices."""
+"""Shared fixtures: small reference plants built directly from matrices, and the README's plugin examples."""
 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,20 @@ ROOT = Path(__file__).resolve().parents[1]
 WATCHED = ("", "results", "bench", "tuners", "plants", "tests")
 # what Python, pytest, hypothesis and the install write there by design (all in .gitignore)
 BY_DESIGN = {"__pycache__", ".pytest_cache", ".hypothesis", ".venv", "build", "tunebench.egg-info"}
+
+
+def readme_plugin_example(section: str, group: str) -> tuple[str, str, str]:
+    """``(module source, entry-point name, target)`` of the README section ``section`` (e.g. "Add a tuner").
+
+    The section's python block is the plugin's module, its toml block the
+    entry-point line of ``group`` (e.g. "tunebench.tuners").
+    """
+    text = (ROOT / "README.md").read_text().split(f"## {section}", 1)[1].split("\n## ", 1)[0]
+    source = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    toml = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
+    assert f'[project.entry-points."{group}"]' in toml
+    name, target = re.search(r'^([\w-]+) = "([\w.:]+)"$', toml, re.M).groups()
+    return source, name, target
 
 
 def tree_entries() -> set[str]:

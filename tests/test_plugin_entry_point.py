@@ -5,28 +5,20 @@ shows, so the documentation cannot drift from what works.
 """
 
 import json
-import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 from bench import check_tuner
 
 from bench.model import registry
-
-README = Path(__file__).resolve().parents[1] / "README.md"
+from tests.conftest import readme_plugin_example
 
 
 def readme_example() -> tuple[str, str, str]:
     """``(module source, entry-point name, target)`` from the README's "Add a tuner" section."""
-    section = README.read_text().split("## Add a tuner", 1)[1].split("\n## ", 1)[0]
-    source = re.search(r"```python\n(.*?)```", section, re.S).group(1)
-    toml = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
-    assert '[project.entry-points."tunebench.tuners"]' in toml
-    name, target = re.search(r'^([\w-]+) = "([\w.:]+)"$', toml, re.M).groups()
-    return source, name, target
+    return readme_plugin_example("Add a tuner", "tunebench.tuners")
 
 
 @pytest.fixture

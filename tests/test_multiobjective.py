@@ -233,17 +233,13 @@ def test_hypervolume_2d_by_hand_and_as_moocore_computes_it():
     assert hypervolume_2d(F, ref) == pytest.approx(pareto.hypervolume(F, ref), rel=1e-12)
 
 
-# the share of the dense grid's hypervolume each native tuner's front reaches at 1000 evaluations (seed 0 measured
-# 0.976, 1.002, 1.006): Optuna's NSGA-II falls short in the thin tail towards Ms = 1 near the zero-gain corner (its
-# mutation redraws a gain uniformly over the whole box, so it does not refine there); the other two match the grid
-OPTUNA_NSGA2_SHORT = pytest.mark.xfail(strict=True, reason="Optuna's NSGA-II with its default operators reaches 97.6 % of the "
-                                       "dense grid's hypervolume at 1000 evaluations (seeds 0-2: 0.976, 0.969, 0.940)")  # fmt: skip
-
-
+# the share of the dense grid's hypervolume each native tuner's front reaches at 1000 evaluations (measured: optuna-nsga2
+# 0.9996-1.0039 over seeds 0-9, pymoo-nsga2 0.999-1.004 and optuna-motpe 1.004-1.006 over seeds 0-2); with Optuna's
+# default mutation, a uniform redraw of a gene, NSGA-II stays short in the thin tail towards Ms = 1 near the zero-gain
+# corner (0.940-0.976 over seeds 0-2)
 @pytest.mark.slow
-@pytest.mark.parametrize("cls, share", [(OptunaNSGA2, 0.95), pytest.param(OptunaNSGA2, 0.99, marks=OPTUNA_NSGA2_SHORT),
-                                        (PymooNSGA2, 0.99), (OptunaMOTPE, 0.99)])  # fmt: skip
-def test_a_native_front_matches_a_dense_grid_front_of_itse_and_ms(cls, share, fotd):
+@pytest.mark.parametrize("tuner", [OptunaNSGA2(), PymooNSGA2(), OptunaMOTPE()], ids=lambda t: t.name)
+def test_a_native_front_matches_a_dense_grid_front_of_itse_and_ms(tuner, fotd):
     lo, hi = fotd.bounds
     axes = [lo[j] + (np.arange(200) + 0.5) * (hi[j] - lo[j]) / 200 for j in range(2)]
     G = np.array(list(itertools.product(*axes)))
@@ -255,11 +251,11 @@ def test_a_native_front_matches_a_dense_grid_front_of_itse_and_ms(cls, share, fo
     ref = np.array([1.1, 1.1])
 
     problem = Problem(fotd, criteria="itse,Ms", budget=1000)
-    found = tune_front(cls(), problem, np.random.default_rng(0))
+    found = tune_front(tuner, problem, np.random.default_rng(0))
     assert found.result.status == "ok" and problem.n_evals == 1000
     tuned = hypervolume_2d((found.front.F - ideal) / (nadir - ideal), ref)
     dense = hypervolume_2d((grid_front - ideal) / (nadir - ideal), ref)
-    assert tuned >= share * dense, (tuned, dense)
+    assert tuned >= 0.99 * dense, (tuned, dense)
 
 
 # --------------------------------------------------------------------------- plugin checks

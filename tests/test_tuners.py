@@ -678,6 +678,28 @@ def test_lean_tpe_splits_infeasible_trials_as_optuna_does():
     assert proposals(optuna_samplers.lean_tpe_sampler()) == proposals(optuna.samplers.TPESampler)
 
 
+@pytest.mark.parametrize("criteria, constraints", [("itse,Ms", []), ("itse,iae@load,Mks", ["Ms<=1.4"])])
+def test_lean_tpe_proposes_what_optunas_tpe_proposes_with_several_objectives(criteria, constraints):
+    import optuna
+
+    from tuners.optuna_motpe import OptunaMOTPE
+
+    class StockMOTPE(OptunaMOTPE):
+        def sampler(self, seed):
+            return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+
+    inst = make_plant("ah-fotd:T=1").instance()
+    archives = []
+    for tuner in (OptunaMOTPE(), StockMOTPE()):
+        problem = Problem(inst, criteria=criteria, budget=90, constraints=constraints)
+        tuner.tune(problem, rng(2))
+        archives.append(problem.archive())
+    lean, stock = archives
+    assert np.array_equal(lean.X, stock.X)  # bit for bit, trial by trial
+    if constraints:  # the infeasible trials are split too
+        assert 0 < np.count_nonzero(~stock.feasible) < len(stock)
+
+
 def test_a_search_whose_every_candidate_is_unstable_still_proposes_one():
     # on e^{-s}/(1+2s) the ultimate gain is about 4.7: the whole box is unstable
     problem = Problem(fopdt_plant(), budget=15, bounds=(np.array([6.0, 1.0]), np.array([7.0, 2.0])))

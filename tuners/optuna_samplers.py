@@ -144,20 +144,22 @@ class OptunaCMAES(OptunaTuner):
 def lean_tpe_sampler():
     """Optuna's TPESampler with the same samples and less bookkeeping per trial (the class, made on first use).
 
-    Optuna's TPE reads every finished trial's value, constraints and parameters
-    again on every trial, in Python (about a tenth of a trial at a budget of
-    400). This subclass reads a finished trial once (its
-    value, infeasibility score and parameters never change again) and splits
-    the trials into the same below/above lists in the same order, so the
-    estimators, the random draws and the proposals are Optuna's own, bit for bit
-    (a test compares the proposals of both); the estimators' truncated-normal
-    loops run compiled (:mod:`tuners.tpe_kernels`). It takes Optuna's own path wherever
-    that reasoning does not hold: several objectives, pruned trials, other running
-    trials (the constant liar's), a distribution other than a float one.
+    Optuna's TPE reads every finished trial's values, constraints and
+    parameters again on every trial, in Python (about a tenth of a trial at a
+    budget of 400 with one objective, a third with several). This subclass reads
+    a finished trial once (its values, infeasibility score and parameters never
+    change again) and splits the trials into the same below/above lists in the
+    same order (several objectives: by Optuna's own non-domination ranks and
+    hypervolume tie-break), so the estimators, the random draws and the
+    proposals are Optuna's own, bit for bit (tests compare the proposals of
+    both); the estimators' truncated-normal loops run compiled
+    (:mod:`tuners.tpe_kernels`). It takes Optuna's own path wherever that
+    reasoning does not hold: pruned trials, other running trials (the constant
+    liar's), a distribution other than a float one.
     """
     import optuna
     from optuna.distributions import FloatDistribution
-    from optuna.samplers._tpe.sampler import default_gamma
+    from optuna.samplers._tpe.sampler import _split_complete_trials_multi_objective, default_gamma, default_gamma_multiobjective
     from optuna.trial import TrialState
 
     from tuners import tpe_kernels
@@ -167,14 +169,15 @@ def lean_tpe_sampler():
     class LeanTPESampler(optuna.samplers.TPESampler):
         def __init__(self, **kwargs) -> None:
             super().__init__(**kwargs)
-            self._finished: dict[int, tuple[float, float]] = {}  # trial id -> (value, infeasibility score)
+            # trial id -> (value, or None with several objectives; infeasibility score)
+            self._finished: dict[int, tuple[float | None, float]] = {}
             self._internal: dict[tuple[int, tuple[str, ...]], tuple[float, ...] | None] = {}
 
-        def _lean(self, study, search_space) -> bool:
-            return len(study.directions) == 1 and all(type(d) is FloatDistribution for d in search_space.values())
+        def _lean(self, search_space) -> bool:
+            return all(type(d) is FloatDistribution for d in search_space.values())
 
         def _sample(self, study, trial, search_space):
-            if not self._lean(study, search_space):
+            if not self._lean(search_space):
                 return super()._sample(study, trial, search_space)
             # the trials Optuna's _sample reads (with the constant liar, the running ones but this one)
             liar = self._constant_liar
@@ -183,15 +186,21 @@ def lean_tpe_sampler():
                 trials = [t for t in trials if t.number != trial.number]
             if any(t.state != TrialState.COMPLETE for t in trials):
                 return super()._sample(study, trial, search_space)
-            records = [self._record(t) for t in trials]
+            multi = len(study.directions) > 1
+            records = [self._record(t, multi) for t in trials]
             if self._gamma is None:
-                self._gamma = default_gamma
+                self._gamma = default_gamma_multiobjective if multi else default_gamma
             n_below = self._gamma(len(trials))
-            # optuna.samplers._tpe.sampler._split_trials on complete trials: feasible by value, then infeasible by score
+            # optuna.samplers._tpe.sampler._split_trials on complete trials: feasible by value (several objectives:
+            # Optuna's split of them), then infeasible by score
             feasible = [k for k, (_, score) in enumerate(records) if not score > 0]
             infeasible = [k for k, (_, score) in enumerate(records) if score > 0]
-            by_value = sorted(feasible, key=lambda k: records[k][0])
-            n_feasible = min(n_below, len(by_value))
+            n_feasible = min(n_below, len(feasible))
+            if multi:
+                good = {t._trial_id for t in _split_complete_trials_multi_objective([trials[k] for k in feasible], study, n_feasible)[0]}
+                by_value = [k for k in feasible if trials[k]._trial_id in good] + [k for k in feasible if trials[k]._trial_id not in good]
+            else:
+                by_value = sorted(feasible, key=lambda k: records[k][0])
             by_score = sorted(infeasible, key=lambda k: records[k][1])
             n_infeasible = min(max(0, n_below - n_feasible), len(by_score))
             below = sorted(by_value[:n_feasible] + by_score[:n_infeasible], key=lambda k: trials[k].number)
@@ -206,14 +215,15 @@ def lean_tpe_sampler():
                 ret[name] = dist.to_external_repr(ret[name])
             return ret
 
-        def _record(self, t) -> tuple[float, float]:
+        def _record(self, t, multi: bool) -> tuple[float | None, float]:
             record = self._finished.get(t._trial_id)
             if record is None:
-                record = self._finished[t._trial_id] = (t.value, sum(v for v in t.constraints.values() if v > 0))
+                value = None if multi else t.value
+                record = self._finished[t._trial_id] = (value, sum(v for v in t.constraints.values() if v > 0))
             return record
 
         def _get_internal_repr(self, trials, search_space, study):
-            if not self._lean(study, search_space) or any(not t.state.is_finished() for t in trials):
+            if not self._lean(search_space) or any(not t.state.is_finished() for t in trials):
                 return super()._get_internal_repr(trials, search_space, study)
             names = tuple(search_space)
             rows = [row for row in (self._row(t, names) for t in trials) if row is not None]

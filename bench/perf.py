@@ -15,11 +15,17 @@ the candidates the baseline ran. Candidates are drawn in the plant's box and
 kept only if stable, so no case is flattered by early exits. Numba's compile
 time (first calls with an empty cache) and its warm time from the on-disk cache
 are measured in fresh subprocesses.
+
+Two cases time something else: ``ms-batch64`` the batched peak sensitivity
+against python-control's frequency response, and ``motpe-3obj`` a whole
+multi-objective TPE run of ``optuna-motpe`` (its lean sampler) against the same
+run with Optuna's own sampler, whose proposals it must repeat bit for bit.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -286,6 +292,40 @@ def run_ms_case(name: str, plant: str, batch: int, repeats: int, baseline_candid
     return row
 
 
+def run_sampler_case(name: str, plant: str, criteria: str, constraints: list[str], budget: int) -> dict:
+    """Time one multi-objective TPE run (``optuna-motpe``'s lean sampler) against Optuna's own TPESampler.
+
+    Both run the same problem from the same seed; their proposals must be the
+    same, bit for bit (``max_rel_err`` 0, else inf). A candidate's time includes
+    its evaluation.
+    """
+    import optuna
+
+    from bench.tuning.problem import Problem
+    from tuners.optuna_motpe import OptunaMOTPE
+
+    class StockMOTPE(OptunaMOTPE):
+        def sampler(self, seed):
+            return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+
+    inst = make_plant(plant).instance()
+
+    def run(tuner, n: int) -> tuple[float, np.ndarray]:
+        problem = Problem(inst, criteria=criteria, budget=n, constraints=constraints)
+        start = time.perf_counter()
+        tuner.tune(problem, np.random.default_rng(0))
+        return time.perf_counter() - start, problem.archive().X
+
+    run(OptunaMOTPE(), 30)  # imports and compiled kernels
+    (ours, X), (base, X_stock) = run(OptunaMOTPE(), budget), run(StockMOTPE(), budget)
+    same = bool(np.array_equal(X, X_stock))
+    row = {"case": name, "samples": None, "batch": 1, "us_per_candidate": ours / budget * 1e6, "ns_per_sample_candidate": None,
+           "baseline": "Optuna's TPESampler", "baseline_us_per_candidate": base / budget * 1e6, "speedup": base / ours,
+           "max_rel_err": 0.0 if same else math.inf}  # fmt: skip
+    row["target"], row["met"] = f"Optuna's proposals bit for bit ({criteria}, budget {budget})", same
+    return row
+
+
 BASELINES = {
     "lti": control_itse, "delay": delay_loop_itse, "fuzzy": sampled_loop_itse, "grinding": grinding_loop_itse,
     "pidf": control_pid_itse, "pidfdelay": delay_pid_loop_itse,
@@ -390,6 +430,8 @@ def main(*, json_out: bool = False, quick: bool = False) -> int:
         row["from_cache_s"] = cached[row["case"]]
     rows.append(run_ms_case("ms-batch64", "ah-fotd:T=1", 64, repeats, baseline_candidates, max_us=10.0, min_speedup=100.0)
                 | {"compile_s": None, "from_cache_s": None})  # fmt: skip
+    rows.append(run_sampler_case("motpe-3obj", "ah-fotd:T=1", "itse,iae@load,Mks", ["Ms<=1.4"], 120 if quick else 400)
+                | {"compile_s": None, "from_cache_s": None})  # fmt: skip
     load = os.getloadavg()[0]
     if json_out:
         print(json.dumps(rows))
@@ -402,7 +444,7 @@ def main(*, json_out: bool = False, quick: bool = False) -> int:
         samples = "-" if r["samples"] is None else r["samples"]
         ns = "-" if r["ns_per_sample_candidate"] is None else f"{r['ns_per_sample_candidate']:.2f}"
         print(f"{r['case']:<18}{samples:>8}{r['batch']:>6}{r['us_per_candidate']:>10.1f}{ns:>10}"
-              f"{r['baseline_us_per_candidate']:>13.0f}{r['speedup']:>8.0f}x{r['max_rel_err']:>9.0e}{compile_s:>10}"
+              f"{r['baseline_us_per_candidate']:>13.0f}{r['speedup']:>8.{0 if r['speedup'] >= 10 else 1}f}x{r['max_rel_err']:>9.0e}{compile_s:>10}"
               f"{cached_s:>9}  {r['target']} {'ok' if r['met'] else 'MISSED'}")  # fmt: skip
     print(f"median of {repeats} repeats after a warm-up; load average {load:.2f} on {os.cpu_count()} cores")
     return 0

@@ -197,8 +197,9 @@ def lean_tpe_sampler():
             infeasible = [k for k, (_, score) in enumerate(records) if score > 0]
             n_feasible = min(n_below, len(feasible))
             if multi:
-                good = {t._trial_id for t in _split_complete_trials_multi_objective([trials[k] for k in feasible], study, n_feasible)[0]}
-                by_value = [k for k in feasible if trials[k]._trial_id in good] + [k for k in feasible if trials[k]._trial_id not in good]
+                complete = [trials[k] for k in feasible]
+                good = {t._trial_id for t in _split_complete_trials_multi_objective(complete, study, n_feasible)[0]}
+                by_value = sorted(feasible, key=lambda k: trials[k]._trial_id not in good)  # stable: good first
             else:
                 by_value = sorted(feasible, key=lambda k: records[k][0])
             by_score = sorted(infeasible, key=lambda k: records[k][1])

@@ -67,7 +67,7 @@ def case_row(tuner, plant, seed, objective, scenario, cost, budget, *, status="o
         **dict.fromkeys(("kd", "tf", "b", "c"), math.nan),
         "cost": cost if status == "ok" else math.inf, **m, "stable": stable,
         "n_evals": budget if status == "ok" else 0, "budget": budget, "wall_time_s": 0.5, "sim_time_s": 0.25,
-        "status": status, "message": message, "traceback": traceback, "on_boundary": False,
+        "status": status, "message": message, "traceback": traceback, "on_boundary": False, "zero_terms": "",
         "tunebench_version": "0.0-synthetic", "code_fingerprint": "synthetic",
         "constraints": "", "feasible": stable, "violation": 0.0 if stable else math.inf, "active_constraints": "",
         "constraint_values": "{}", "robust_cost": None,

@@ -49,6 +49,7 @@ def synthetic_run(path):
     boom = (runs["tuner"] == "pso") & (runs["plant"] == "ah-lag:n=2") & (runs["seed"] == 1)
     runs.loc[boom, ["status", "message", "cost", "stable"]] = ["error", "RuntimeError: swarm exploded", math.inf, False]
     runs.loc[(runs["tuner"] == "pso") & (runs["plant"] == "stepper"), "on_boundary"] = True
+    runs.loc[(runs["tuner"] == "hand-pi") & (runs["plant"] == "ah-lag:n=2") & (runs["seed"] < 2), "zero_terms"] = "kp"
     write_run(path, runs, history)
     refs = reference_table(runs, factor=0.9)  # no tuner beats these ...
     refs.loc[(refs["plant"] == "stepper") & (refs["seed"] == 0), "cost"] *= 1.2 / 0.9  # hand-pi beats this one by 1/6
@@ -86,7 +87,8 @@ def test_html_is_self_contained_and_says_what_the_markdown_says(built):
     assert page.count("data:image/png;base64,") == md.count("](figures/") > 5
     assert "src='figures" not in page
     for text in ("RuntimeError: swarm exploded", "not applicable on stepper", "ziegler-nichols on stepper: no delay, no ultimate gain",
-                 "Paper reproduction", "0.016", "-4693", "on the box boundary (ki = 1000)", "set by the box", "n_jobs = 2"):  # fmt: skip
+                 "Paper reproduction", "0.016", "-4693", "on the box boundary (ki = 1000)", "set by the box", "n_jobs = 2",
+                 "runs with a gain at 0"):  # fmt: skip
         assert text in md, text
     assert "pso ranks" in md or "hand-pi ranks" in md
 
@@ -96,7 +98,8 @@ def test_summary_table_marks_not_applicable_and_failures(built):
     s = pd.read_csv(run_dir / "summary.csv").set_index(["plant", "tuner"])
     assert s.loc[("stepper", "ziegler-nichols"), "status"] == "not-applicable"
     assert s.loc[("ah-lag:n=2", "pso"), "success_rate"] == 0.75
-    assert s.loc[("stepper", "pso"), "boundary_rate"] == 1.0
+    assert s.loc[("stepper", "pso"), "boundary_rate"] == 1.0 and s.loc[("stepper", "pso"), "zero_term_rate"] == 0.0
+    assert s.loc[("ah-lag:n=2", "hand-pi"), "zero_term_rate"] == 0.5 and s.loc[("ah-lag:n=2", "hand-pi"), "boundary_rate"] == 0.0
     assert s.loc[("ah-lag:n=2", "pso"), "n_never_stable"] == 0 and s.loc[("ah-lag:n=2", "pso"), "n_error"] == 1
 
 

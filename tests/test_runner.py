@@ -8,7 +8,7 @@ from bench.experiment import seeding
 from bench.experiment.config import parse_experiment
 from bench.model.errors import UsageError
 from bench.reporting.report import build_report
-from bench.experiment.runner import TIMING_COLUMNS, cases, run_experiment
+from bench.experiment.runner import TIMING_COLUMNS, cases, on_boundary, run_experiment, zero_terms
 
 FAILING_PLUGIN = '''
 from bench.model.contracts import Tuner
@@ -308,3 +308,17 @@ def test_synthetic_rows_have_exactly_the_columns_of_the_runners_rows():
     synthetic = case_row("hand-pi", "stepper", 0, "itse", "servo", 1.0, 12)
     assert set(synthetic) == set(real) == set(failed)
     assert {k: type(v) for k, v in synthetic.items() if v is not None} == {k: type(v) for k, v in real.items() if v is not None}
+
+
+def test_a_gain_at_a_lower_bound_of_zero_is_a_term_switched_off_not_a_box_edge():
+    box = (np.array([0.0, 0.0, 0.0, 0.01]), np.array([10.0, 5.0, 4.0, 1.0]))  # kp, ki, kd, tf
+    names = ("kp", "ki", "kd", "tf")
+    interior = np.array([3.0, 1.0, 0.5, 0.1])
+    assert not on_boundary(interior, box) and zero_terms(interior, box, names) == ""
+    pure_i = np.array([0.004, 1.0, 0.0, 0.1])  # kp within the tolerance (1e-3 of the width) of 0, no derivative
+    assert not on_boundary(pure_i, box) and zero_terms(pure_i, box, names) == "kp,kd"
+    assert zero_terms(np.array([0.02, 1.0, 0.5, 0.1]), box, names) == ""  # kp beyond the tolerance
+    assert on_boundary(np.array([3.0, 5.0, 0.5, 0.1]), box)  # ki at its upper face
+    filter_floor = np.array([3.0, 1.0, 0.5, 0.01])  # tf at a lower bound that is not 0: an edge of the box
+    assert on_boundary(filter_floor, box) and zero_terms(filter_floor, box, names) == ""
+    assert on_boundary(np.array([0.0, 5.0, 0.0, 0.1]), box) and zero_terms(np.array([0.0, 5.0, 0.0, 0.1]), box, names) == "kp,kd"

@@ -46,7 +46,7 @@ HISTORY_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "eval", "b
 # the text columns of a stored row; every other column is a number (or null), except the flags stable, on_boundary and feasible
 STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_params", "controller", "status", "message",
                             "traceback", "tunebench_version", "code_fingerprint", "constraints", "active_constraints",
-                            "constraint_values", "front"})  # fmt: skip
+                            "constraint_values", "front", "zero_terms"})  # fmt: skip
 # what a run writes at the top of its folder: all that --force may delete
 RUN_ENTRIES = frozenset({
     MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet", "front.parquet",

@@ -123,11 +123,27 @@ def untunable(tuner, family: str) -> str | None:
     return f"{tuner.name} tunes {', '.join(dict.fromkeys([tuner.controller, *(tuner.families or ())]))}, not {family}"
 
 
+def _at_zero(values: np.ndarray, bounds) -> np.ndarray:
+    """Which parameters lie (within tolerance) on a lower bound of 0: a term switched off."""
+    lo, hi = bounds
+    return (lo == 0.0) & (values <= lo + BOUNDARY_TOLERANCE * (hi - lo))
+
+
 def on_boundary(values: np.ndarray, bounds) -> bool:
-    """True when any parameter lies on (within tolerance of) a face of the box."""
+    """True when a parameter lies on (within tolerance of) a face of the box other than a lower bound of 0.
+
+    A gain at a lower bound of 0 (``kp = 0``: no proportional action; ``kd = 0``:
+    no derivative) is a controller without that term, a structure the search
+    chose (:func:`zero_terms`), not an edge that a wider box would move.
+    """
     lo, hi = bounds
     tol = BOUNDARY_TOLERANCE * (hi - lo)
-    return bool(np.any(values <= lo + tol) or np.any(values >= hi - tol))
+    return bool(np.any((values <= lo + tol) & ~_at_zero(values, bounds)) or np.any(values >= hi - tol))
+
+
+def zero_terms(values: np.ndarray, bounds, names) -> str:
+    """The names of the parameters at a lower bound of 0 (within tolerance), comma-joined; "" for none."""
+    return ",".join(name for name, zero in zip(names, _at_zero(values, bounds)) if zero)
 
 
 def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
@@ -181,13 +197,14 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
             row.update(infeasible_record(problem))
             result.status, result.message = "error", str(exc)
         row["on_boundary"] = on_boundary(np.asarray(result.controller.values), box)
+        row["zero_terms"] = zero_terms(np.asarray(result.controller.values), box, CONTROLLER_PARAMS[problem.controller])
         if study:
             row["robust_cost"] = None  # the judge's robust cost is that of a scalar objective; a study's cost is its front's
         if exp.robustness_samples and not study:
             row.update(robustness_record(plant, result.controller, exp, case))
     else:
         metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
-        row["on_boundary"] = False
+        row["on_boundary"], row["zero_terms"] = False, ""
         row.update(infeasible_record(problem))
     row.update(metrics)
     row["cost"] = math.inf if study else metrics[case.objective.upper()]
@@ -252,7 +269,7 @@ def error_record(message: str, traceback: str = "", kind: str = "") -> dict:
     ``kind``: the family of a case on a family other than its tuner's own (part of its key), else empty.
     """
     return {**controller_record(None, kind), "cost": math.inf, **dict.fromkeys(METRICS, math.inf), **dict.fromkeys(MARGINS),
-            "stable": False, "on_boundary": False, "n_evals": 0, "wall_time_s": 0.0, "sim_time_s": 0.0,
+            "stable": False, "on_boundary": False, "zero_terms": "", "n_evals": 0, "wall_time_s": 0.0, "sim_time_s": 0.0,
             "status": "error", "message": message, "traceback": traceback, **infeasible_record(None)}  # fmt: skip
 
 

@@ -450,7 +450,8 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
         doc.p("Per plant and tuner over seeds: median [inter-quartile range] and mean ± std of the objective "
               "(mean and std over the finite values; unstable or failed runs count as inf in the median and "
               "quartiles), success rate (ok and stable), the runs that never found a stable controller, medians of the step metrics, mean evaluations and wall "
-              "time, and the share of runs whose gains lie on the search-box boundary. All statistics of every "
+              "time, and the share of runs whose gains lie on the search-box boundary (a gain at 0 aside: see the boundary "
+              "section). All statistics of every "
               "metric: `summary.csv`; a LaTeX table: `summary.tex`.")  # fmt: skip
         doc.table(summary_display(summary, objective, scenario))
 
@@ -768,15 +769,20 @@ def beats_reference_sentence(gaps: pd.DataFrame, controllers: pd.Series) -> str:
 
 def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: str) -> None:
     doc.h(2, f"Search-box boundary ({study_label(objective)}, {scenario})")
-    g = summary[(summary["objective"] == objective) & (summary["scenario"] == scenario) & (summary["boundary_rate"] > 0)]
+    g = summary[(summary["objective"] == objective) & (summary["scenario"] == scenario)]
+    zero = g["zero_term_rate"] if "zero_term_rate" in g else pd.Series(0.0, index=g.index)
+    g, zero = g[(g["boundary_rate"] > 0) | (zero > 0)], zero[(g["boundary_rate"] > 0) | (zero > 0)]
     if g.empty:
         doc.p("No tuned controller lies on the boundary of its search box.")
     else:
         doc.p("Plant x tuner pairs whose tuned gains lie on the search-box boundary in some runs: there the optimum "
-              "found is the box's, not the plant's, and widening the box would change it.")  # fmt: skip
+              "found is the box's, not the plant's, and widening the box would change it. A gain at its lower bound "
+              "of 0 is counted apart: that is a controller without the term (kp = 0: integral action alone; kd = 0: "
+              "no derivative), a structure rather than an edge of the box.")  # fmt: skip
         doc.table(
             pd.DataFrame(
-                {"plant": g["plant"], "tuner": g["tuner"], "runs on the boundary": [f"{v:.0%}" for v in g["boundary_rate"]]}
+                {"plant": g["plant"], "tuner": g["tuner"], "runs on the boundary": [f"{v:.0%}" for v in g["boundary_rate"]],
+                 "runs with a gain at 0": ["--" if pd.isna(v) else f"{v:.0%}" for v in zero]}  # fmt: skip
             )
         )
     if paper.PAPER_PLANT in set(summary["plant"]) and not is_study(objective):

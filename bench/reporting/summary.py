@@ -114,7 +114,9 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
     DataFrame
         Keys, ``status`` (``ok`` or ``not-applicable``), ``n_runs``,
         ``n_not_applicable``, ``n_error``, ``n_never_stable``, ``success_rate``, ``boundary_rate``
-        (share of ok runs whose gains lie on the search-box boundary),
+        (share of ok runs whose gains lie on the search-box boundary, a gain at
+        a lower bound of 0 aside), ``zero_term_rate`` (share of ok runs with a
+        term switched off: a gain at a lower bound of 0),
         ``mean_evals``, ``mean_wall_time_s``, then ``METRIC.mean`` ...
         ``METRIC.max`` and ``METRIC.n_finite`` for every metric.
     """
@@ -132,6 +134,7 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
             n_never_stable=int((~ok["stable"].astype(bool)).sum()),
             success_rate=float((ok["stable"].astype(bool)).sum() / len(applicable)) if len(applicable) else np.nan,
             boundary_rate=float(ok["on_boundary"].astype(bool).mean()) if len(ok) and "on_boundary" in ok else np.nan,
+            zero_term_rate=float((ok["zero_terms"].fillna("") != "").mean()) if len(ok) and "zero_terms" in ok else np.nan,
             mean_evals=float(applicable["n_evals"].mean()) if len(applicable) else np.nan,
             mean_wall_time_s=float(applicable["wall_time_s"].mean()) if len(applicable) else np.nan,
         )

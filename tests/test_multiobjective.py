@@ -191,7 +191,7 @@ def test_the_non_dominated_filter_agrees_with_the_definition():
         brute = [not any(dominates(g, f) for g in F) and not any(np.array_equal(g, f) for g in F[:i])
                  for i, f in enumerate(F)]  # fmt: skip
         assert non_dominated(F).tolist() == brute
-        assert non_dominated(F).tolist() == pareto.non_dominated(F).tolist()  # moocore's filter, the reports' one
+        assert non_dominated(F).tolist() == pareto.non_dominated(F).tolist()  # the reports' filter: the same one
     with pytest.raises(ValueError, match="finite"):
         non_dominated([[1.0, np.inf]])
 

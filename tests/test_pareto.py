@@ -5,7 +5,7 @@ import pytest
 
 from bench.model.errors import UsageError
 from bench.experiment.pareto import (Normalisation, anytime_hypervolume, attainment_surface, eaf_difference, hypervolume, knee_point,
-                                    non_dominated, normalise, reference_point)  # fmt: skip
+                                    non_dominated, normalisation_of, normalise, reference_point)  # fmt: skip
 
 
 def brute_non_dominated(F):
@@ -96,9 +96,9 @@ def test_normalise_maps_ideal_to_zero_and_nadir_to_one_and_only_shifts_a_degener
 
 def test_normalisation_of_fronts_takes_the_ideal_and_nadir_of_their_union_front():
     # the union front is (0, 4), (1, 1), (4, 0); (3, 3) and (5, 5) are dominated, the inf row is not finite
-    scale = Normalisation.of([[[0.0, 4.0], [3.0, 3.0]], [[1.0, 1.0], [4.0, 0.0], [5.0, 5.0], [-np.inf, -1.0]]])
+    scale = normalisation_of([[[0.0, 4.0], [3.0, 3.0]], [[1.0, 1.0], [4.0, 0.0], [5.0, 5.0], [-np.inf, -1.0]]])
     assert scale.ideal.tolist() == [0.0, 0.0] and scale.nadir.tolist() == [4.0, 4.0]
-    np.testing.assert_allclose(scale.apply([[1.0, 1.0], [4.4, 4.4]]), [[0.25, 0.25], [1.1, 1.1]])
+    np.testing.assert_allclose(scale([[1.0, 1.0], [4.4, 4.4]]), [[0.25, 0.25], [1.1, 1.1]])
 
 
 def test_reference_point_is_one_plus_one_over_the_divisions():
@@ -116,11 +116,11 @@ def test_a_malformed_normalisation_is_a_usage_error(ideal, nadir):
 
 def test_normalising_by_no_finite_point_is_a_usage_error():
     with pytest.raises(UsageError, match="no finite"):
-        Normalisation.of([[[np.nan, 1.0]]])
+        normalisation_of([[[np.nan, 1.0]]])
     with pytest.raises(UsageError):
-        Normalisation.of([])
+        normalisation_of([])
     with pytest.raises(UsageError):
-        Normalisation.of([[[1.0, 2.0]], [[1.0, 2.0, 3.0]]])
+        normalisation_of([[[1.0, 2.0]], [[1.0, 2.0, 3.0]]])
 
 
 # ------------------------------------------------------------------ hypervolume

@@ -34,6 +34,8 @@ import moocore
 import numpy as np
 
 from bench.model.errors import UsageError
+from bench.tuning import dominance
+from bench.tuning.dominance import Normalisation
 
 DEFAULT_DIVISIONS = 10
 # moocore computes attainment functions in 2 and 3 criteria, their differences in 2
@@ -95,8 +97,7 @@ def non_dominated(F) -> np.ndarray:
     F = _objectives(F)
     finite = _finite_rows(F)
     mask = np.zeros(len(F), dtype=bool)
-    if finite.any():
-        mask[finite] = moocore.is_nondominated(F[finite], keep_weakly=False)
+    mask[finite] = dominance.non_dominated(F[finite])
     return mask
 
 
@@ -130,57 +131,23 @@ def normalise(F, ideal, nadir) -> np.ndarray:
     """
     F = _objectives(F)
     m = F.shape[1]
-    scale = Normalisation(_point(ideal, m, "ideal point"), _point(nadir, m, "nadir point"))
-    return (F - scale.ideal) / scale.span
+    return Normalisation(_point(ideal, m, "ideal point"), _point(nadir, m, "nadir point"))(F)
 
 
-@dataclass(frozen=True, eq=False)
-class Normalisation:
-    """The ideal and nadir points that map a problem's fronts to [0, 1] in every criterion.
-
-    Attributes
-    ----------
-    ideal, nadir : ndarray, shape (m,)
-        Finite, ``nadir >= ideal`` in every criterion.
+def normalisation_of(fronts: Sequence) -> Normalisation:
+    """The ideal and nadir points of the front of the union of ``fronts`` (e.g. every run on one problem).
 
     Examples
     --------
-    >>> scale = Normalisation.of([[[1.0, 4.0], [3.0, 2.0]], [[2.0, 1.0], [5.0, 5.0]]])
-    >>> scale.ideal.tolist(), scale.nadir.tolist()
-    ([1.0, 1.0], [2.0, 4.0])
-    >>> scale.apply([[1.5, 2.5]]).tolist()
-    [[0.5, 0.5]]
+    >>> scale = normalisation_of([[[1.0, 4.0], [3.0, 2.0]], [[2.0, 1.0], [5.0, 5.0]]])
+    >>> scale.ideal.tolist(), scale.nadir.tolist(), scale([[1.5, 2.5]]).tolist()
+    ([1.0, 1.0], [2.0, 4.0], [[0.5, 0.5]])
     """
-
-    ideal: np.ndarray
-    nadir: np.ndarray
-
-    def __post_init__(self) -> None:
-        ideal = _point(self.ideal, np.size(self.ideal), "ideal point")
-        nadir = _point(self.nadir, ideal.size, "nadir point")
-        if (nadir < ideal).any():
-            raise UsageError(f"nadir point {nadir.tolist()} is below the ideal point {ideal.tolist()} in a criterion")
-        object.__setattr__(self, "ideal", ideal)
-        object.__setattr__(self, "nadir", nadir)
-
-    @classmethod
-    def of(cls, fronts: Sequence) -> Normalisation:
-        """The ideal and nadir points of the front of the union of ``fronts`` (e.g. every run on one problem)."""
-        union = np.vstack(_fronts(fronts, "the fronts to normalise by"))
-        front = union[non_dominated(union)]
-        if not len(front):
-            raise UsageError("no finite objective values to normalise by")
-        return cls(front.min(axis=0), front.max(axis=0))
-
-    @property
-    def span(self) -> np.ndarray:
-        """``nadir - ideal``, 1 where they coincide."""
-        span = self.nadir - self.ideal
-        return np.where(span > 0, span, 1.0)
-
-    def apply(self, F) -> np.ndarray:
-        """``F`` normalised (see :func:`normalise`)."""
-        return normalise(F, self.ideal, self.nadir)
+    union = np.vstack(_fronts(fronts, "the fronts to normalise by"))
+    front = union[non_dominated(union)]
+    if not len(front):
+        raise UsageError("no finite objective values to normalise by")
+    return Normalisation(front.min(axis=0), front.max(axis=0))
 
 
 def _dominating(F: np.ndarray, ref: np.ndarray) -> np.ndarray:

@@ -41,7 +41,8 @@ import numpy as np
 from bench.experiment.pareto import anytime_hypervolume, hypervolume, knee_point, reference_point
 from bench.model.contracts import PlantInstance
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.tuning.criteria import DEFAULT_SCENARIO, Criterion, Normalisation, parse_criteria
+from bench.tuning.criteria import DEFAULT_SCENARIO, Criterion, parse_criteria
+from bench.tuning.dominance import Normalisation
 from bench.tuning.problem import Archive, Problem
 from bench.tuning.robust import Robust
 

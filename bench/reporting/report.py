@@ -770,8 +770,9 @@ def beats_reference_sentence(gaps: pd.DataFrame, controllers: pd.Series) -> str:
 def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: str) -> None:
     doc.h(2, f"Search-box boundary ({study_label(objective)}, {scenario})")
     g = summary[(summary["objective"] == objective) & (summary["scenario"] == scenario)]
-    zero = g["zero_term_rate"] if "zero_term_rate" in g else pd.Series(0.0, index=g.index)
-    g, zero = g[(g["boundary_rate"] > 0) | (zero > 0)], zero[(g["boundary_rate"] > 0) | (zero > 0)]
+    zero = g["zero_term_rate"] if "zero_term_rate" in g else pd.Series(np.nan, index=g.index)  # a folder from before the column
+    shown = (g["boundary_rate"] > 0) | (zero > 0)
+    g, zero = g[shown], zero[shown]
     if g.empty:
         doc.p("No tuned controller lies on the boundary of its search box.")
     else:
@@ -781,8 +782,12 @@ def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: 
               "no derivative), a structure rather than an edge of the box.")  # fmt: skip
         doc.table(
             pd.DataFrame(
-                {"plant": g["plant"], "tuner": g["tuner"], "runs on the boundary": [f"{v:.0%}" for v in g["boundary_rate"]],
-                 "runs with a gain at 0": ["--" if pd.isna(v) else f"{v:.0%}" for v in zero]}  # fmt: skip
+                {
+                    "plant": g["plant"],
+                    "tuner": g["tuner"],
+                    "runs on the boundary": [f"{v:.0%}" for v in g["boundary_rate"]],
+                    "runs with a gain at 0": ["--" if pd.isna(v) else f"{v:.0%}" for v in zero],
+                }
             )
         )
     if paper.PAPER_PLANT in set(summary["plant"]) and not is_study(objective):

@@ -37,6 +37,7 @@ from bench.loop.metrics import total_variation
 from bench.model.errors import UsageError
 from bench.simulation.engine import INTEGRALS, SCENARIOS, Simulation
 from bench.tuning.constraints import FREQUENCY_PEAKS, MARGIN_METRICS, time_values
+from bench.tuning.dominance import Normalisation
 
 # criterion name -> column of Simulation.integrals
 INTEGRAL_CRITERIA = {name.lower(): j for j, name in enumerate(INTEGRALS)}
@@ -151,24 +152,6 @@ def criteria_values(criteria: Iterable[Criterion], sims: Mapping[str, Simulation
 
 
 # --------------------------------------------------------------------------- scalarisation
-
-
-@dataclass(frozen=True)
-class Normalisation:
-    """The ideal and nadir estimates that map each criterion onto ``[0, 1]`` over the design's front."""
-
-    ideal: np.ndarray
-    nadir: np.ndarray
-
-    @property
-    def span(self) -> np.ndarray:
-        """``nadir - ideal``, 1 where the design gives no spread (a criterion constant over its front)."""
-        span = self.nadir - self.ideal
-        return np.where(np.isfinite(span) & (span > 0), span, 1.0)
-
-    def __call__(self, F) -> np.ndarray:
-        """``(F - ideal)/span``."""
-        return (np.asarray(F, dtype=float) - self.ideal) / self.span
 
 
 def normalisation_from(F, non_dominated_mask) -> Normalisation:

@@ -1,14 +1,19 @@
-"""Pareto dominance between criteria vectors, all minimised: the non-dominated filter of a set of points.
+"""Pareto dominance between criteria vectors, all minimised: the non-dominated filter, the normalisation of fronts.
 
 ``a`` dominates ``b`` when ``a <= b`` in every criterion and ``a < b`` in at
 least one. A front is the set of rows no other row dominates, each distinct
 point once: of identical rows only the first is on it (the convention of
-:mod:`bench.experiment.pareto`, whose moocore filter gives the same mask).
+:mod:`bench.experiment.pareto` too). A :class:`Normalisation` maps an ideal
+point to 0 and a nadir point to 1 in every criterion.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+from bench.model.errors import UsageError
 
 
 def dominates(a, b) -> bool:
@@ -26,26 +31,63 @@ def dominates(a, b) -> bool:
 def non_dominated(F) -> np.ndarray:
     """Mask of the rows of ``F`` (shape (n, m), finite) that no other row dominates; of identical rows the first.
 
-    The rows are visited in lexicographic order (a stable sort: identical rows
-    in index order): no row can be dominated by a later one, so the first row
-    left is on the front and removes the rows it dominates or equals. The cost
-    is O(n log n + n p m), p the size of the front.
+    moocore's filter (``is_nondominated`` without weakly dominated rows), in C.
 
     Examples
     --------
     >>> non_dominated([[1, 4], [2, 2], [3, 3], [4, 1], [2, 2]]).tolist()
     [True, True, False, True, False]
     """
+    import moocore
+
     F = np.asarray(F, dtype=float)
     if F.ndim != 2:
         raise ValueError(f"criteria vectors must have shape (n, m), got {F.shape}")
     if not np.all(np.isfinite(F)):
         raise ValueError("the non-dominated filter takes finite vectors only")
-    keep = np.zeros(len(F), dtype=bool)
-    left = np.lexsort(F.T[::-1])
-    while len(left):
-        first, rest = left[0], left[1:]
-        keep[first] = True
-        p, others = F[first], F[rest]
-        left = rest[~np.all(p <= others, axis=1)]  # dominated by p, or equal to it
-    return keep
+    if not len(F):
+        return np.zeros(0, dtype=bool)
+    return np.asarray(moocore.is_nondominated(F, keep_weakly=False), dtype=bool)
+
+
+@dataclass(frozen=True, eq=False)
+class Normalisation:
+    """The ideal and nadir points that map each criterion onto ``[0, 1]``: ideal to 0, nadir to 1.
+
+    Attributes
+    ----------
+    ideal, nadir : ndarray, shape (m,)
+        Finite, ``nadir >= ideal`` in every criterion (else a UsageError).
+
+    Examples
+    --------
+    >>> scale = Normalisation(np.array([1.0, 10.0]), np.array([3.0, 10.0]))
+    >>> scale([[2.0, 11.0], [3.0, np.inf]]).tolist()  # the second criterion has no spread: only shifted
+    [[0.5, 1.0], [1.0, inf]]
+    """
+
+    ideal: np.ndarray
+    nadir: np.ndarray
+
+    def __post_init__(self) -> None:
+        ideal, nadir = np.asarray(self.ideal, dtype=float), np.asarray(self.nadir, dtype=float)  # no copy of a float array
+        if ideal.ndim != 1 or nadir.shape != ideal.shape or not ideal.size:
+            raise UsageError(
+                f"ideal and nadir points must be two vectors of the same criteria, got {ideal.shape} and {nadir.shape}"
+            )
+        if not (np.isfinite(ideal).all() and np.isfinite(nadir).all()):
+            raise UsageError(f"ideal and nadir points must be finite, got {ideal.tolist()} and {nadir.tolist()}")
+        if (nadir < ideal).any():
+            raise UsageError(f"nadir point {nadir.tolist()} is below the ideal point {ideal.tolist()} in a criterion")
+        object.__setattr__(self, "ideal", ideal)
+        object.__setattr__(self, "nadir", nadir)
+
+    @property
+    def span(self) -> np.ndarray:
+        """``nadir - ideal``, 1 where they coincide (a criterion without spread is only shifted)."""
+        span = self.nadir - self.ideal
+        return np.where(span > 0, span, 1.0)
+
+    def __call__(self, F) -> np.ndarray:
+        """``(F - ideal)/span``; non-finite values stay non-finite."""
+        return (np.asarray(F, dtype=float) - self.ideal) / self.span

@@ -58,9 +58,9 @@ from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate
 from bench.loop.sensitivity import FIXED_FAMILIES
 from bench.model.errors import BudgetExceeded, UsageError
 from bench.tuning.robust import Robust
-from bench.tuning.criteria import (Criterion, Normalisation, chebyshev, criteria_values, design, normalisation_from,
-                                   parse_criteria, scenarios, stored_scenarios)  # fmt: skip
-from bench.tuning.dominance import non_dominated
+from bench.tuning.criteria import (Criterion, chebyshev, criteria_values, design, normalisation_from, parse_criteria,
+                                   scenarios, stored_scenarios)  # fmt: skip
+from bench.tuning.dominance import Normalisation, non_dominated
 
 # relative slack on the search box (a fraction of its width) for rounding in a tuner's box mapping
 BOX_TOLERANCE = 1e-9

@@ -21,12 +21,14 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-# every test and the packages' doctests; test-fast leaves out the slow and the Dask tests
+# every test and the packages' doctests, on the machine's two cores (pytest-xdist); test-fast leaves out the slow
+# and the Dask tests
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS)
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow and not dask"
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m "not slow and not dask"
 
 bench: $(STAMP)
 	$(BIN)/tunebench run

@@ -71,6 +71,8 @@ def constrained_optimum(spec: str):
     return float(cost[best]), float(kp[best]), float(ki[best])
 
 
+# the miss is the budget's: with 15 iterations (budget 600) seeds 0-4 end 0.007-0.064 % above the optimum, with 20
+# (budget 800) 0.005-0.012 % (`tunebench tune ... --budget B --seed S`)
 SEED_ZERO_SHORT = pytest.mark.xfail(strict=True, reason="the paper's low-inertia swarm (w=0.3, c1=c2=0.8) of 40 particles "
                                     "makes 10 iterations at budget 400: 1.75 % above the optimum at seed 0 (median of seeds "
                                     "0-9: 0.41 %, worst 2.83 %)")  # fmt: skip

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from bench.model.contracts import Range
-from tuners.optuna_samplers import OptunaTuner, lean_tpe_sampler
+from tuners.optuna_samplers import OptunaTPE
 
 
-class OptunaMOTPE(OptunaTuner):
+class OptunaMOTPE(OptunaTPE):
     """Optuna's multi-objective TPE sampler (MOTPE), constraints as trial constraints.
 
     On a multi-objective problem the "good" trials are the best
@@ -26,12 +25,6 @@ class OptunaMOTPE(OptunaTuner):
     name = "optuna-motpe"
     multiobjective = True
     scalar = False  # made for trade-offs: the default (scalar) benchmark leaves it out
-    native_constraints = True
-    ranges = {"n_startup_trials": Range(int, 0, 10**6), "multivariate": Range(bool)}
 
     def __init__(self, *, n_startup_trials: int = 21, multivariate: bool = True) -> None:
-        self.n_startup_trials = n_startup_trials
-        self.multivariate = multivariate
-
-    def sampler(self, seed):
-        return lean_tpe_sampler()(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+        super().__init__(n_startup_trials=n_startup_trials, multivariate=multivariate)

@@ -32,22 +32,36 @@ def pairs(objective: str) -> list[tuple[str, str]]:
     return list(combinations(criteria(objective), 2))
 
 
-def seed_fronts(runs: pd.DataFrame, fronts: pd.DataFrame, objective: str, plant: str, tuner: str, columns) -> list[np.ndarray]:
-    """The front of each ok case of ``tuner`` on ``plant`` (one per seed; an empty array for an empty front)."""
+def seed_fronts(runs: pd.DataFrame, fronts: pd.DataFrame, objective: str, plant: str, tuner: str, columns,
+                *, by_case: dict | None = None) -> list[np.ndarray]:  # fmt: skip
+    """The front of each ok case of ``tuner`` on ``plant`` (one per seed; an empty array for an empty front).
+
+    ``by_case``: the study's points grouped by case (:func:`points_by_case`), to
+    look many cases up without filtering ``fronts`` again for each.
+    """
     seeds = runs.loc[(runs["objective"] == objective) & (runs["plant"] == plant) & (runs["tuner"] == tuner)
                      & (runs["status"] == "ok"), "seed"]  # fmt: skip
-    mine = fronts[(fronts["objective"] == objective) & (fronts["plant"] == plant) & (fronts["tuner"] == tuner)]
-    return [mine.loc[mine["seed"] == s, list(columns)].to_numpy(dtype=float) for s in seeds]
+    by_case = points_by_case(fronts, objective) if by_case is None else by_case
+    empty = np.empty((0, len(columns)))
+    return [by_case[(plant, tuner, s)][list(columns)].to_numpy(dtype=float) if (plant, tuner, s) in by_case else empty
+            for s in seeds]  # fmt: skip
+
+
+def points_by_case(fronts: pd.DataFrame, objective: str) -> dict[tuple, pd.DataFrame]:
+    """The points of ``objective``'s fronts per case, keyed ``(plant, tuner, seed)``."""
+    study = fronts[fronts["objective"] == objective]
+    return dict(iter(study.groupby(["plant", "tuner", "seed"], sort=False)))
 
 
 def attainment_table(runs: pd.DataFrame, fronts: pd.DataFrame, objective: str, level: float = MEDIAN_LEVEL) -> pd.DataFrame:
     """Each tuner's ``level`` % attainment surface over seeds, per plant and pair of criteria: one row per point."""
     rows = []
     study = runs[runs["objective"] == objective]
+    by_case = points_by_case(fronts, objective)
     for plant in dict.fromkeys(study["plant"]):
         for tuner in dict.fromkeys(study.loc[study["plant"] == plant, "tuner"]):
             for x, y in pairs(objective):
-                found = seed_fronts(runs, fronts, objective, plant, tuner, (x, y))
+                found = seed_fronts(study, fronts, objective, plant, tuner, (x, y), by_case=by_case)
                 if not found or not any(len(f) for f in found):
                     continue
                 for point in attainment_surface(found, level):
@@ -71,8 +85,9 @@ def eaf_difference_table(runs: pd.DataFrame, fronts: pd.DataFrame, objective: st
     """
     x, y = criteria(objective)
     rows = []
+    by_case = points_by_case(fronts, objective)
     for plant in dict.fromkeys(runs.loc[runs["objective"] == objective, "plant"]):
-        fa, fb = (seed_fronts(runs, fronts, objective, plant, t, (x, y)) for t in (a, b))
+        fa, fb = (seed_fronts(runs, fronts, objective, plant, t, (x, y), by_case=by_case) for t in (a, b))
         if not fa or len(fa) != len(fb):
             continue
         diff = eaf_difference(fa, fb)

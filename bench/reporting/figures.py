@@ -455,7 +455,8 @@ def eaf_difference_figure(diff: pd.DataFrame, path: Path, formats=("png",)) -> P
     """Where one tuner's fronts attain more than the other's: rectangles shaded by the difference, one panel per plant."""
     if diff.empty:
         return None
-    from matplotlib.patches import Rectangle
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import to_rgba
 
     panels = list(diff.groupby("plant", sort=False))
     fig, axes = grid(len(panels))
@@ -465,9 +466,14 @@ def eaf_difference_figure(diff: pd.DataFrame, path: Path, formats=("png",)) -> P
         upper = g[["x_upper", "y_upper"]].to_numpy(dtype=float)
         span = np.vstack([lower, np.where(np.isfinite(upper), upper, lower)])
         right, top = span.max(axis=0) + 0.05 * np.ptp(span, axis=0)
-        for (x0, y0), (x1, y1), d in zip(lower, upper, g["difference"]):
-            ax.add_patch(Rectangle((x0, y0), min(x1, right) - x0, min(y1, top) - y0, lw=0,
-                                   color="tab:blue" if d > 0 else "tab:red", alpha=min(1.0, abs(float(d)))))  # fmt: skip
+        # one collection of rectangles per panel (tens of thousands of them: one artist each would take minutes),
+        # rasterised in PDF and SVG
+        (x0, y0), (x1, y1) = lower.T, np.minimum(upper, [right, top]).T
+        corners = np.stack([np.column_stack(c) for c in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))], axis=1)
+        d = g["difference"].to_numpy(dtype=float)
+        colours = np.where((d > 0)[:, None], to_rgba("tab:blue"), to_rgba("tab:red"))
+        colours[:, 3] = np.minimum(1.0, np.abs(d))
+        ax.add_collection(PolyCollection(list(corners), facecolors=colours, edgecolors="none", linewidths=0, rasterized=True))
         ax.set_xlim(span[:, 0].min(), right)
         ax.set_ylim(span[:, 1].min(), top)
         ax.set_title(plant, fontsize="medium")

@@ -292,12 +292,12 @@ def run_ms_case(name: str, plant: str, batch: int, repeats: int, baseline_candid
     return row
 
 
-def run_sampler_case(name: str, plant: str, criteria: str, constraints: list[str], budget: int) -> dict:
+def run_sampler_case(name: str, plant: str, criteria: str, constraints: list[str], budget: int, repeats: int = 1) -> dict:
     """Time one multi-objective TPE run (``optuna-motpe``'s lean sampler) against Optuna's own TPESampler.
 
-    Both run the same problem from the same seed; their proposals must be the
-    same, bit for bit (``max_rel_err`` 0, else inf). A candidate's time includes
-    its evaluation.
+    Both run the same problem from the same seed, ``repeats`` times each,
+    alternately (the median counts); their proposals must be the same, bit for
+    bit (``max_rel_err`` 0, else inf). A candidate's time includes its evaluation.
     """
     import optuna
 
@@ -317,8 +317,13 @@ def run_sampler_case(name: str, plant: str, criteria: str, constraints: list[str
         return time.perf_counter() - start, problem.archive().X
 
     run(OptunaMOTPE(), 30)  # imports and compiled kernels
-    (ours, X), (base, X_stock) = run(OptunaMOTPE(), budget), run(StockMOTPE(), budget)
-    same = bool(np.array_equal(X, X_stock))
+    ours_t, base_t, same = [], [], True
+    for _ in range(repeats):  # alternated, so a drift of the machine's speed falls on both
+        (t, X), (t_stock, X_stock) = run(OptunaMOTPE(), budget), run(StockMOTPE(), budget)
+        ours_t.append(t)
+        base_t.append(t_stock)
+        same = same and bool(np.array_equal(X, X_stock))
+    ours, base = float(np.median(ours_t)), float(np.median(base_t))
     row = {"case": name, "samples": None, "batch": 1, "us_per_candidate": ours / budget * 1e6, "ns_per_sample_candidate": None,
            "baseline": "Optuna's TPESampler", "baseline_us_per_candidate": base / budget * 1e6, "speedup": base / ours,
            "max_rel_err": 0.0 if same else math.inf}  # fmt: skip
@@ -430,8 +435,8 @@ def main(*, json_out: bool = False, quick: bool = False) -> int:
         row["from_cache_s"] = cached[row["case"]]
     rows.append(run_ms_case("ms-batch64", "ah-fotd:T=1", 64, repeats, baseline_candidates, max_us=10.0, min_speedup=100.0)
                 | {"compile_s": None, "from_cache_s": None})  # fmt: skip
-    rows.append(run_sampler_case("motpe-3obj", "ah-fotd:T=1", "itse,iae@load,Mks", ["Ms<=1.4"], 120 if quick else 400)
-                | {"compile_s": None, "from_cache_s": None})  # fmt: skip
+    rows.append(run_sampler_case("motpe-3obj", "ah-fotd:T=1", "itse,iae@load,Mks", ["Ms<=1.4"], 120 if quick else 400,
+                                 1 if quick else 3) | {"compile_s": None, "from_cache_s": None})  # fmt: skip
     load = os.getloadavg()[0]
     if json_out:
         print(json.dumps(rows))

@@ -51,3 +51,20 @@ def test_figure_formats_are_validated_in_the_config(value):
     exp = parse_experiment({"figure_formats": ["pdf", "png"]})
     assert "figure_formats" not in exp.model_dump()  # not part of what the experiment asks for: not in its digest
     assert 'figure_formats = [\n    "pdf",\n    "png",\n]' in exp.to_toml()
+
+
+def test_a_median_run_whose_controller_is_unstable_draws_no_step_response(tmp_path):
+    import math
+
+    import pandas as pd
+
+    # a trade-off case with an empty front: finite cost 1, its reported controller unstable (no stable point found)
+    row = {"tuner": "random-search", "plant": "ah-fotd:T=1", "objective": "itse,Ms", "scenario": "servo", "seed": 0,
+           "status": "ok", "cost": 1.0, "stable": False, "controller": "pi", "kp": 2.73, "ki": 2.73, "rise_time": math.inf}  # fmt: skip
+    runs = pd.DataFrame([row])
+    assert figures.median_case(runs) is None
+    styles = figures.tuner_styles(["random-search"])
+    assert figures.step_response_figure(runs, "itse,Ms", "servo", "ah-fotd:T=1", tmp_path / "step.png", styles) is None
+    stable = pd.DataFrame([row | {"stable": True, "kp": 0.69, "ki": 0.99, "rise_time": 0.9}])
+    assert figures.median_case(stable) is not None
+    assert figures.step_response_figure(stable, "itse,Ms", "servo", "ah-fotd:T=1", tmp_path / "step.png", styles) is not None

@@ -152,12 +152,16 @@ def legend(fig: Figure, handles, labels) -> None:
 
 
 def median_case(group: pd.DataFrame) -> pd.Series | None:
-    """The run whose cost is the median of an ok group (the lower median; ties by seed), or None."""
+    """The run whose cost is the median of an ok group (the lower median; ties by seed), or None.
+
+    None too when that run's controller is unstable: a trade-off case whose
+    front is empty has a finite cost (1) but nothing stable to show.
+    """
     ok = group[group["status"] == "ok"].sort_values(["cost", "seed"], kind="stable")
     if ok.empty:
         return None
     row = ok.iloc[(len(ok) - 1) // 2]
-    return row if np.isfinite(row["cost"]) else None
+    return row if np.isfinite(row["cost"]) and bool(row.get("stable", True)) else None
 
 
 def median_controllers(runs: pd.DataFrame, objective: str, scenario: str, plant: str) -> pd.DataFrame:

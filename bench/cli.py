@@ -685,7 +685,7 @@ def build_parser() -> Parser:
 
     p = sub.add_parser("run", help="run a benchmark experiment (default: the shipped one)")
     p.add_argument("config", nargs="?", metavar="CONFIG.toml|NAME",
-                   help="an experiment file, or the name of a shipped one: default, pid, unconstrained")  # fmt: skip
+                   help="an experiment file, or the name of a shipped one: default, unconstrained, pid, tradeoffs, tradeoffs3")  # fmt: skip
     p.add_argument("--tuners", metavar="A,B", help="tuner names (default: every registered tuner made for scalar problems)")
     p.add_argument("--plants", metavar="A,B", help="plant specs (default: the built-in suite)")
     p.add_argument("--objective", metavar="NAME[,NAME]", help="ise, iae, itae or itse")

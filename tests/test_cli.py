@@ -107,3 +107,14 @@ def test_console_script_exits_2_without_traceback():
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("tunebench: error: unknown plant 'nope'")
     assert "Traceback" not in proc.stderr
+
+
+def test_run_help_names_every_shipped_experiment(capsys):
+    from bench.experiment.config import shipped_experiments
+
+    with pytest.raises(SystemExit) as stop:
+        main(["run", "--help"])
+    assert stop.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    listed = text.split("the name of a shipped one:", 1)[1].split(")")[0]
+    assert set(shipped_experiments()) <= {name.strip(" ,") for name in listed.split()}

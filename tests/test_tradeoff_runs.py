@@ -251,18 +251,22 @@ def test_tune_objectives_prints_the_front_and_its_hypervolume(capsys):
     assert record["front"][record["knee"]]["gains"] == {"kp": record["kp"], "ki": record["ki"]}
 
 
-def test_the_shipped_trade_off_experiment_pits_the_native_tuners_against_scalarised_ones():
+@pytest.mark.parametrize("name, study", [("tradeoffs", "itse,Ms"), ("tradeoffs3", "itse,iae@load,Mks")])
+def test_the_shipped_trade_off_experiments_pit_the_native_tuners_against_scalarised_ones(name, study):
     from bench.experiment.config import experiment_data, shipped_experiments
     from bench.model.registry import lookup
 
-    assert "tradeoffs" in shipped_experiments()
-    exp = parse_experiment(experiment_data("tradeoffs")).resolved()
-    assert exp.objective_names == ["itse,Ms", "itse,iae@load,Mks"]
+    assert name in shipped_experiments()
+    exp = parse_experiment(experiment_data(name)).resolved()
+    assert exp.objective_names == [study]
     assert exp.seeds == 10 and exp.budget == 400 and exp.plant_constraints
     assert exp.plants == parse_experiment({}).resolved().plants  # the built-in suite
     native = {t.name for t in exp.tuners if lookup("tuner", t.name).multiobjective}
     assert native == {"optuna-nsga2", "optuna-motpe", "pymoo-nsga2", "random-search"}
     assert {t.name for t in exp.tuners} - native == {"pso", "optuna-tpe", "differential-evolution"}
+    # the two differ in their study alone, so a run of both is the one experiment with both studies
+    other = parse_experiment(experiment_data("tradeoffs3" if name == "tradeoffs" else "tradeoffs")).resolved()
+    assert exp.model_dump(exclude={"name", "objectives"}) == other.model_dump(exclude={"name", "objectives"})
 
 
 def test_a_missing_front_table_is_rebuilt_from_the_stored_cases(study_run, capsys):

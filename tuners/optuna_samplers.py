@@ -146,7 +146,7 @@ def lean_tpe_sampler():
 
     Optuna's TPE reads every finished trial's values, constraints and
     parameters again on every trial, in Python (about a tenth of a trial at a
-    budget of 400 with one objective, a third with several). This subclass reads
+    budget of 400 with one objective, a tenth to a quarter with several). This subclass reads
     a finished trial once (its values, infeasibility score and parameters never
     change again) and splits the trials into the same below/above lists in the
     same order (several objectives: by Optuna's own non-domination ranks and

@@ -292,6 +292,19 @@ def run_ms_case(name: str, plant: str, batch: int, repeats: int, baseline_candid
     return row
 
 
+def stock_motpe():
+    """``optuna-motpe`` on Optuna's own TPESampler instead of the lean one: the reference its proposals must repeat."""
+    import optuna
+
+    from tuners.optuna_motpe import OptunaMOTPE
+
+    class StockMOTPE(OptunaMOTPE):
+        def sampler(self, seed):
+            return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+
+    return StockMOTPE()
+
+
 def run_sampler_case(name: str, plant: str, criteria: str, constraints: list[str], budget: int, repeats: int = 1) -> dict:
     """Time one multi-objective TPE run (``optuna-motpe``'s lean sampler) against Optuna's own TPESampler.
 
@@ -299,14 +312,8 @@ def run_sampler_case(name: str, plant: str, criteria: str, constraints: list[str
     alternately (the median counts); their proposals must be the same, bit for
     bit (``max_rel_err`` 0, else inf). A candidate's time includes its evaluation.
     """
-    import optuna
-
     from bench.tuning.problem import Problem
     from tuners.optuna_motpe import OptunaMOTPE
-
-    class StockMOTPE(OptunaMOTPE):
-        def sampler(self, seed):
-            return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
 
     inst = make_plant(plant).instance()
 
@@ -319,7 +326,7 @@ def run_sampler_case(name: str, plant: str, criteria: str, constraints: list[str
     run(OptunaMOTPE(), 30)  # imports and compiled kernels
     ours_t, base_t, same = [], [], True
     for _ in range(repeats):  # alternated, so a drift of the machine's speed falls on both
-        (t, X), (t_stock, X_stock) = run(OptunaMOTPE(), budget), run(StockMOTPE(), budget)
+        (t, X), (t_stock, X_stock) = run(OptunaMOTPE(), budget), run(stock_motpe(), budget)
         ours_t.append(t)
         base_t.append(t_stock)
         same = same and bool(np.array_equal(X, X_stock))

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from bench.model.contracts import LTIInstance
+from bench.model.errors import UsageError
 from bench.model.lti import controllable_form
 
 
@@ -19,6 +20,16 @@ def lti_instance(num, den, *, horizon=10.0, dt=1e-3, delay=0.0, u_limit=np.inf, 
     return LTIInstance(spec=spec, A=A, B=B, C=C, horizon=horizon, dt=dt,
                        bounds=(np.zeros(2), np.array([10.0, 10.0])), hand_gains=(1.0, 1.0),
                        time_scale=1.0, delay=delay, u_limit=u_limit)  # fmt: skip
+
+
+def assert_one_line_usage_error(call, *args, words=()) -> None:
+    """``call(*args)`` raises a UsageError whose message is one line holding every one of ``words``."""
+    with pytest.raises(UsageError) as info:
+        call(*args)
+    message = str(info.value)
+    assert "\n" not in message, message
+    for word in words:
+        assert word in message, message
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -15,6 +15,7 @@ from bench.experiment import seeding
 from bench.experiment.config import experiment_data, parse_experiment, shipped_experiments
 from bench.experiment.runner import Case, cases, experiment_digest, run_experiment
 from bench.model.errors import UsageError
+from tests.conftest import assert_one_line_usage_error
 from bench.reporting.entrants import entrant_table, family_gains, with_entrants
 from bench.reporting.report import build_report, load_run
 from tests.test_bad_input import assert_one_line
@@ -49,11 +50,7 @@ def test_controllers_parse_and_stay_out_of_the_digest_when_left_out():
     ([1], ["controllers.0", "string"]),
 ])  # fmt: skip
 def test_bad_controllers_are_one_line_errors_naming_the_field(value, words):
-    with pytest.raises(UsageError) as info:
-        parse_experiment({"controllers": value})
-    assert "\n" not in str(info.value)
-    for word in words:
-        assert word in str(info.value)
+    assert_one_line_usage_error(parse_experiment, {"controllers": value}, words=words)
 
 
 def test_the_shipped_pid_experiment_runs_every_scalar_tuner_that_tunes_its_families():

@@ -6,12 +6,11 @@ import pytest
 from scipy.optimize import brentq
 
 from bench.simulation import engine
-from bench.model.errors import UsageError
 from bench.loop.margins import margins
 from bench.model.registry import make_plant, plants
 from bench.experiment.suite import DEFAULT_SUITE, expand
 from plants import astrom
-from tests.conftest import lti_instance
+from tests.conftest import assert_one_line_usage_error, lti_instance
 from tests.test_engine import trapezoid_integrals
 
 BATCH = astrom.batch_specs()
@@ -261,8 +260,4 @@ def test_perturbed_instances_are_seeded_and_keep_the_nominal_design():
     ("ah-osc:w0=-2", ["w0", "in [0.01, 100]"]),
 ])  # fmt: skip
 def test_bad_specs_are_one_line_errors(spec, words):
-    with pytest.raises(UsageError) as info:
-        make_plant(spec)
-    assert "\n" not in str(info.value)
-    for word in words:
-        assert word in str(info.value)
+    assert_one_line_usage_error(make_plant, spec, words=words)

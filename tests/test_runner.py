@@ -7,6 +7,7 @@ import pytest
 from bench.experiment import seeding
 from bench.experiment.config import parse_experiment
 from bench.model.errors import UsageError
+from tests.conftest import assert_one_line_usage_error
 from bench.reporting.report import build_report
 from bench.experiment.runner import TIMING_COLUMNS, cases, on_boundary, run_experiment, zero_terms
 
@@ -156,11 +157,7 @@ def test_cases_enumerate_the_whole_experiment():
     ({"tuners": [{"name": "pso", "parms": {}}]}, ["tuners.0.parms"]),
 ])  # fmt: skip
 def test_config_errors_name_the_field(data, words):
-    with pytest.raises(UsageError) as info:
-        parse_experiment(data)
-    assert "\n" not in str(info.value)
-    for word in words:
-        assert word in str(info.value)
+    assert_one_line_usage_error(parse_experiment, data, words=words)
 
 
 def test_unknown_names_in_a_config_are_caught_before_any_work():

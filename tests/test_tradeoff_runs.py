@@ -11,7 +11,7 @@ from bench.experiment import seeding
 from bench.experiment.config import parse_experiment
 from bench.experiment.pareto import hypervolume, knee_point, non_dominated
 from bench.experiment.runner import FRONT_FILE, experiment_digest, run_experiment
-from bench.model.errors import UsageError
+from tests.conftest import assert_one_line_usage_error
 from bench.model.registry import make_plant
 from bench.tuning.criteria import design
 from bench.tuning.dominance import non_dominated as mutually_non_dominated
@@ -72,11 +72,7 @@ def test_a_list_of_criteria_is_one_study_in_its_canonical_spelling():
     (["mse"], ["objectives.0", "unknown objective 'mse'"]),
 ])  # fmt: skip
 def test_bad_criteria_in_a_config_are_one_line_errors(objectives, words):
-    with pytest.raises(UsageError) as info:
-        parse_experiment({"objectives": objectives})
-    assert "\n" not in str(info.value)
-    for word in words:
-        assert word in str(info.value)
+    assert_one_line_usage_error(parse_experiment, {"objectives": objectives}, words=words)
 
 
 def test_a_config_without_studies_keeps_its_digest():

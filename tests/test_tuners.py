@@ -680,17 +680,12 @@ def test_lean_tpe_splits_infeasible_trials_as_optuna_does():
 
 @pytest.mark.parametrize("criteria, constraints", [("itse,Ms", []), ("itse,iae@load,Mks", ["Ms<=1.4"])])
 def test_lean_tpe_proposes_what_optunas_tpe_proposes_with_several_objectives(criteria, constraints):
-    import optuna
-
+    from bench.perf import stock_motpe
     from tuners.optuna_motpe import OptunaMOTPE
-
-    class StockMOTPE(OptunaMOTPE):
-        def sampler(self, seed):
-            return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
 
     inst = make_plant("ah-fotd:T=1").instance()
     archives = []
-    for tuner in (OptunaMOTPE(), StockMOTPE()):
+    for tuner in (OptunaMOTPE(), stock_motpe()):
         problem = Problem(inst, criteria=criteria, budget=90, constraints=constraints)
         tuner.tune(problem, rng(2))
         archives.append(problem.archive())

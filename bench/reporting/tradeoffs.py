@@ -32,16 +32,13 @@ def pairs(objective: str) -> list[tuple[str, str]]:
     return list(combinations(criteria(objective), 2))
 
 
-def seed_fronts(runs: pd.DataFrame, fronts: pd.DataFrame, objective: str, plant: str, tuner: str, columns,
-                *, by_case: dict | None = None) -> list[np.ndarray]:  # fmt: skip
+def seed_fronts(runs: pd.DataFrame, by_case: dict, objective: str, plant: str, tuner: str, columns) -> list[np.ndarray]:
     """The front of each ok case of ``tuner`` on ``plant`` (one per seed; an empty array for an empty front).
 
-    ``by_case``: the study's points grouped by case (:func:`points_by_case`), to
-    look many cases up without filtering ``fronts`` again for each.
+    ``by_case``: the study's points grouped by case (:func:`points_by_case`).
     """
     seeds = runs.loc[(runs["objective"] == objective) & (runs["plant"] == plant) & (runs["tuner"] == tuner)
                      & (runs["status"] == "ok"), "seed"]  # fmt: skip
-    by_case = points_by_case(fronts, objective) if by_case is None else by_case
     empty = np.empty((0, len(columns)))
     return [by_case[(plant, tuner, s)][list(columns)].to_numpy(dtype=float) if (plant, tuner, s) in by_case else empty
             for s in seeds]  # fmt: skip
@@ -61,7 +58,7 @@ def attainment_table(runs: pd.DataFrame, fronts: pd.DataFrame, objective: str, l
     for plant in dict.fromkeys(study["plant"]):
         for tuner in dict.fromkeys(study.loc[study["plant"] == plant, "tuner"]):
             for x, y in pairs(objective):
-                found = seed_fronts(study, fronts, objective, plant, tuner, (x, y), by_case=by_case)
+                found = seed_fronts(study, by_case, objective, plant, tuner, (x, y))
                 if not found or not any(len(f) for f in found):
                     continue
                 for point in attainment_surface(found, level):
@@ -87,7 +84,7 @@ def eaf_difference_table(runs: pd.DataFrame, fronts: pd.DataFrame, objective: st
     rows = []
     by_case = points_by_case(fronts, objective)
     for plant in dict.fromkeys(runs.loc[runs["objective"] == objective, "plant"]):
-        fa, fb = (seed_fronts(runs, fronts, objective, plant, t, (x, y), by_case=by_case) for t in (a, b))
+        fa, fb = (seed_fronts(runs, by_case, objective, plant, t, (x, y)) for t in (a, b))
         if not fa or len(fa) != len(fb):
             continue
         diff = eaf_difference(fa, fb)

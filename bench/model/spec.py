@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import typing
 
@@ -40,8 +41,7 @@ def coerce_params(owner: str, cls: type, raw: dict[str, str]) -> dict[str, objec
     Raises a one-line :class:`UsageError` naming the valid keys on an unknown key,
     and naming the field on a value that is not a finite number of the right kind.
     """
-    fields = [f.name for f in dataclasses.fields(cls) if f.init]
-    hints = typing.get_type_hints(cls)
+    fields, hints = field_types(cls)
     out: dict[str, object] = {}
     for key, text in raw.items():
         if key not in fields:
@@ -58,6 +58,12 @@ def coerce_params(owner: str, cls: type, raw: dict[str, str]) -> dict[str, objec
             raise UsageError(f"parameter {key} of {owner} must be finite, got {text!r}")
         out[key] = value
     return out
+
+
+@functools.cache
+def field_types(cls: type) -> tuple[list[str], dict[str, object]]:
+    """The init fields of the dataclass ``cls`` and its type hints (resolving them costs about a millisecond)."""
+    return [f.name for f in dataclasses.fields(cls) if f.init], typing.get_type_hints(cls)
 
 
 def format_spec(name: str, params: dict[str, object]) -> str:

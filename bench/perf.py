@@ -16,10 +16,11 @@ kept only if stable, so no case is flattered by early exits. Numba's compile
 time (first calls with an empty cache) and its warm time from the on-disk cache
 are measured in fresh subprocesses.
 
-Two cases time something else: ``ms-batch64`` the batched peak sensitivity
-against python-control's frequency response, and ``motpe-3obj`` a whole
-multi-objective TPE run of ``optuna-motpe`` (its lean sampler) against the same
-run with Optuna's own sampler, whose proposals it must repeat bit for bit.
+Three cases time something else: ``ms-batch64`` the batched peak sensitivity
+against python-control's frequency response; ``tpe-ms`` a whole run of
+``optuna-tpe`` under Ms <= 1.4 and ``motpe-3obj`` one of the multi-objective
+``optuna-motpe`` (their lean sampler), each against the same run with Optuna's
+own sampler, whose proposals it must repeat bit for bit.
 """
 
 from __future__ import annotations
@@ -292,41 +293,59 @@ def run_ms_case(name: str, plant: str, batch: int, repeats: int, baseline_candid
     return row
 
 
-def stock_motpe():
-    """``optuna-motpe`` on Optuna's own TPESampler instead of the lean one: the reference its proposals must repeat."""
+def stock_tpe(tuner_class=None):
+    """A TPE tuner (default ``optuna-tpe``) on Optuna's own TPESampler instead of the lean one: the reference its
+    proposals must repeat."""
     import optuna
 
-    from tuners.optuna_motpe import OptunaMOTPE
+    from tuners.optuna_samplers import OptunaTPE
 
-    class StockMOTPE(OptunaMOTPE):
+    class Stock(tuner_class or OptunaTPE):
         def sampler(self, seed):
             return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
 
-    return StockMOTPE()
+    return Stock()
 
 
-def run_sampler_case(name: str, plant: str, criteria: str, constraints: list[str], budget: int, repeats: int = 1) -> dict:
-    """Time one multi-objective TPE run (``optuna-motpe``'s lean sampler) against Optuna's own TPESampler.
+def proposals(tuner, problem, rng) -> np.ndarray:
+    """Every candidate ``tuner`` evaluates on ``problem`` from ``rng``, in order, shape (n_evals, dim)."""
+    seen: list[np.ndarray] = []
+    evaluate_full = problem.evaluate_full
 
-    Both run the same problem from the same seed, ``repeats`` times each,
-    alternately (the median counts); their proposals must be the same, bit for
-    bit (``max_rel_err`` 0, else inf). A candidate's time includes its evaluation.
+    def recorded(X):
+        seen.append(np.atleast_2d(np.array(X, dtype=float)))
+        return evaluate_full(X)
+
+    problem.evaluate_full = recorded  # evaluate and evaluate_vector go through it
+    tuner.tune(problem, rng)
+    return np.concatenate(seen) if seen else np.empty((0, problem.dim))
+
+
+def run_sampler_case(name: str, tuner: str, plant: str, criteria: str | None, constraints: list[str], budget: int,
+                     repeats: int = 1) -> dict:  # fmt: skip
+    """Time one whole run of a TPE tuner (its lean sampler) against the same run on Optuna's own TPESampler.
+
+    Both run the same problem (``criteria``: a multi-objective one) from the
+    same seed, ``repeats`` times each, alternately (the median counts); their
+    proposals must be the same, bit for bit (``max_rel_err`` 0, else inf). A
+    candidate's time includes its evaluation.
     """
+    from bench.model.registry import lookup
     from bench.tuning.problem import Problem
-    from tuners.optuna_motpe import OptunaMOTPE
 
     inst = make_plant(plant).instance()
+    lean = lookup("tuner", tuner)
 
     def run(tuner, n: int) -> tuple[float, np.ndarray]:
         problem = Problem(inst, criteria=criteria, budget=n, constraints=constraints)
         start = time.perf_counter()
-        tuner.tune(problem, np.random.default_rng(0))
-        return time.perf_counter() - start, problem.archive().X
+        X = proposals(tuner, problem, np.random.default_rng(0))
+        return time.perf_counter() - start, X
 
-    run(OptunaMOTPE(), 30)  # imports and compiled kernels
+    run(lean(), 30)  # imports and compiled kernels
     ours_t, base_t, same = [], [], True
     for _ in range(repeats):  # alternated, so a drift of the machine's speed falls on both
-        (t, X), (t_stock, X_stock) = run(OptunaMOTPE(), budget), run(stock_motpe(), budget)
+        (t, X), (t_stock, X_stock) = run(lean(), budget), run(stock_tpe(lean), budget)
         ours_t.append(t)
         base_t.append(t_stock)
         same = same and bool(np.array_equal(X, X_stock))
@@ -334,7 +353,8 @@ def run_sampler_case(name: str, plant: str, criteria: str, constraints: list[str
     row = {"case": name, "samples": None, "batch": 1, "us_per_candidate": ours / budget * 1e6, "ns_per_sample_candidate": None,
            "baseline": "Optuna's TPESampler", "baseline_us_per_candidate": base / budget * 1e6, "speedup": base / ours,
            "max_rel_err": 0.0 if same else math.inf}  # fmt: skip
-    row["target"], row["met"] = f"Optuna's proposals bit for bit ({criteria}, budget {budget})", same
+    problem = criteria or "itse"
+    row["target"], row["met"] = f"Optuna's proposals bit for bit ({problem}, budget {budget})", same
     return row
 
 
@@ -442,8 +462,9 @@ def main(*, json_out: bool = False, quick: bool = False) -> int:
         row["from_cache_s"] = cached[row["case"]]
     rows.append(run_ms_case("ms-batch64", "ah-fotd:T=1", 64, repeats, baseline_candidates, max_us=10.0, min_speedup=100.0)
                 | {"compile_s": None, "from_cache_s": None})  # fmt: skip
-    rows.append(run_sampler_case("motpe-3obj", "ah-fotd:T=1", "itse,iae@load,Mks", ["Ms<=1.4"], 120 if quick else 400,
-                                 1 if quick else 3) | {"compile_s": None, "from_cache_s": None})  # fmt: skip
+    for name, tuner, criteria in (("tpe-ms", "optuna-tpe", None), ("motpe-3obj", "optuna-motpe", "itse,iae@load,Mks")):
+        rows.append(run_sampler_case(name, tuner, "ah-fotd:T=1", criteria, ["Ms<=1.4"], 120 if quick else 400, 1 if quick else 3)
+                    | {"compile_s": None, "from_cache_s": None})  # fmt: skip
     load = os.getloadavg()[0]
     if json_out:
         print(json.dumps(rows))

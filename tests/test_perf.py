@@ -13,10 +13,10 @@ def test_perf_quick_json_reports_every_case_with_finite_positive_figures(capsys)
     assert main(["perf", "--quick", "--json"]) == 0
     out, _ = capsys.readouterr()
     rows = json.loads(out)
-    assert [r["case"] for r in rows] == [c.name for c in CASES] + ["ms-batch64", "motpe-3obj"]
-    sampler = rows.pop()
-    assert sampler["max_rel_err"] == 0.0 and sampler["met"]  # the lean sampler proposes what Optuna's proposes
-    assert math.isclose(sampler["speedup"], sampler["baseline_us_per_candidate"] / sampler["us_per_candidate"], rel_tol=1e-9)
+    assert [r["case"] for r in rows] == [c.name for c in CASES] + ["ms-batch64", "tpe-ms", "motpe-3obj"]
+    for sampler in (rows.pop(), rows.pop()):
+        assert sampler["max_rel_err"] == 0.0 and sampler["met"]  # the lean sampler proposes what Optuna's proposes
+        assert math.isclose(sampler["speedup"], sampler["baseline_us_per_candidate"] / sampler["us_per_candidate"], rel_tol=1e-9)
     ms = rows.pop()
     for key in ("us_per_candidate", "baseline_us_per_candidate", "speedup"):
         assert math.isfinite(ms[key]) and ms[key] > 0, key

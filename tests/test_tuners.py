@@ -678,21 +678,25 @@ def test_lean_tpe_splits_infeasible_trials_as_optuna_does():
     assert proposals(optuna_samplers.lean_tpe_sampler()) == proposals(optuna.samplers.TPESampler)
 
 
-@pytest.mark.parametrize("criteria, constraints", [("itse,Ms", []), ("itse,iae@load,Mks", ["Ms<=1.4"])])
-def test_lean_tpe_proposes_what_optunas_tpe_proposes_with_several_objectives(criteria, constraints):
-    from bench.perf import stock_motpe
-    from tuners.optuna_motpe import OptunaMOTPE
+@pytest.mark.parametrize("tuner, criteria, constraints", [
+    ("optuna-tpe", None, ["Ms<=1.4"]),  # the native constraints: infeasible trials split by their score
+    ("optuna-motpe", "itse,Ms", []),
+    ("optuna-motpe", "itse,iae@load,Mks", ["Ms<=1.4"]),
+])  # fmt: skip
+def test_lean_tpe_tuners_propose_what_optunas_tpe_proposes(tuner, criteria, constraints):
+    from bench.model.registry import lookup
+    from bench.perf import proposals, stock_tpe
 
     inst = make_plant("ah-fotd:T=1").instance()
-    archives = []
-    for tuner in (OptunaMOTPE(), stock_motpe()):
+    runs = []
+    for t in (lookup("tuner", tuner)(), stock_tpe(lookup("tuner", tuner))):
         problem = Problem(inst, criteria=criteria, budget=90, constraints=constraints)
-        tuner.tune(problem, rng(2))
-        archives.append(problem.archive())
-    lean, stock = archives
-    assert np.array_equal(lean.X, stock.X)  # bit for bit, trial by trial
+        runs.append((proposals(t, problem, rng(2)), problem))
+    (lean, _), (stock, _) = runs
+    assert lean.shape == (90, 2) and np.array_equal(lean, stock)  # bit for bit, trial by trial
     if constraints:  # the infeasible trials are split too
-        assert 0 < np.count_nonzero(~stock.feasible) < len(stock)
+        feasible = Problem(inst, budget=90, constraints=constraints).evaluate_full(stock).feasible
+        assert 0 < np.count_nonzero(~feasible) < len(stock)
 
 
 def test_a_search_whose_every_candidate_is_unstable_still_proposes_one():

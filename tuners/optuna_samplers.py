@@ -147,15 +147,17 @@ def lean_tpe_sampler():
     Optuna's TPE reads every finished trial's values, constraints and
     parameters again on every trial, in Python (about a tenth of a trial at a
     budget of 400 with one objective, a tenth to a quarter with several). This subclass reads
-    a finished trial once (its values, infeasibility score and parameters never
-    change again) and splits the trials into the same below/above lists in the
-    same order (several objectives: by Optuna's own non-domination ranks and
-    hypervolume tie-break), so the estimators, the random draws and the
-    proposals are Optuna's own, bit for bit (tests compare the proposals of
-    both); the estimators' truncated-normal loops run compiled
-    (:mod:`tuners.tpe_kernels`). It takes Optuna's own path wherever that
-    reasoning does not hold: pruned trials, other running trials (the constant
-    liar's), a distribution other than a float one.
+    a finished trial once into a :class:`TrialTable` (its values, infeasibility
+    score and parameters never change again), splits the trials with array
+    sorts into the same below/above lists in the same order (several
+    objectives: by Optuna's own non-domination ranks and hypervolume
+    tie-break) and hands Optuna's estimators the same observations, so the
+    estimators, the random draws and the proposals are Optuna's own, bit for
+    bit (tests compare the proposals of both); the estimators'
+    truncated-normal loops run compiled (:mod:`tuners.tpe_kernels`). It takes
+    Optuna's own path wherever that reasoning does not hold: pruned trials,
+    other running trials (the constant liar's), a distribution other than a
+    float one, a trial without every parameter.
     """
     import optuna
     from optuna.distributions import FloatDistribution
@@ -169,9 +171,7 @@ def lean_tpe_sampler():
     class LeanTPESampler(optuna.samplers.TPESampler):
         def __init__(self, **kwargs) -> None:
             super().__init__(**kwargs)
-            # trial id -> (value, or None with several objectives; infeasibility score)
-            self._finished: dict[int, tuple[float | None, float]] = {}
-            self._internal: dict[tuple[int, tuple[str, ...]], tuple[float, ...] | None] = {}
+            self._table = TrialTable()
 
         def _lean(self, search_space) -> bool:
             return all(type(d) is FloatDistribution for d in search_space.values())
@@ -182,33 +182,35 @@ def lean_tpe_sampler():
             # the trials Optuna's _sample reads (with the constant liar, the running ones but this one)
             liar = self._constant_liar
             trials = study._get_trials(deepcopy=False, states=finished + (TrialState.RUNNING,) * liar, use_cache=not liar)
-            if liar:
-                trials = [t for t in trials if t.number != trial.number]
-            if any(t.state != TrialState.COMPLETE for t in trials):
-                return super()._sample(study, trial, search_space)
+            if liar:  # this trial is the newest running one when the trials are asked for one at a time
+                last = bool(trials) and trials[-1].number == trial.number
+                trials = trials[:-1] if last else [t for t in trials if t.number != trial.number]
             multi = len(study.directions) > 1
-            records = [self._record(t, multi) for t in trials]
+            table = self._table.read(trials, tuple(search_space), multi)
+            if table is None:  # a trial not complete, or without every parameter (Optuna leaves it out of the estimators)
+                return super()._sample(study, trial, search_space)
             if self._gamma is None:
                 self._gamma = default_gamma_multiobjective if multi else default_gamma
             n_below = self._gamma(len(trials))
             # optuna.samplers._tpe.sampler._split_trials on complete trials: feasible by value (several objectives:
-            # Optuna's split of them), then infeasible by score
-            feasible = [k for k, (_, score) in enumerate(records) if not score > 0]
-            infeasible = [k for k, (_, score) in enumerate(records) if score > 0]
+            # Optuna's split of them), then infeasible by score; stable sorts, as Python's sorted
+            infeasible = table.score > 0
+            feasible = np.flatnonzero(~infeasible)
             n_feasible = min(n_below, len(feasible))
             if multi:
-                complete = [trials[k] for k in feasible]
-                good = {t._trial_id for t in _split_complete_trials_multi_objective(complete, study, n_feasible)[0]}
-                by_value = sorted(feasible, key=lambda k: trials[k]._trial_id not in good)  # stable: good first
+                good = _split_complete_trials_multi_objective([trials[k] for k in feasible], study, n_feasible)[0]
+                good_ids = {t._trial_id for t in good}
+                by_value = feasible[np.argsort([table.ids[k] not in good_ids for k in feasible], kind="stable")]
             else:
-                by_value = sorted(feasible, key=lambda k: records[k][0])
-            by_score = sorted(infeasible, key=lambda k: records[k][1])
+                by_value = feasible[np.argsort(table.value[feasible], kind="stable")]
+            by_score = np.flatnonzero(infeasible)
+            by_score = by_score[np.argsort(table.score[by_score], kind="stable")]
             n_infeasible = min(max(0, n_below - n_feasible), len(by_score))
-            below = sorted(by_value[:n_feasible] + by_score[:n_infeasible], key=lambda k: trials[k].number)
-            above = sorted(by_value[n_feasible:] + by_score[n_infeasible:], key=lambda k: trials[k].number)
+            below = np.concatenate([by_value[:n_feasible], by_score[:n_infeasible]])
+            above = np.concatenate([by_value[n_feasible:], by_score[n_infeasible:]])
             with tpe_kernels.compiled():
-                mpe_below = self._build_parzen_estimator(study, search_space, [trials[k] for k in below], handle_below=True)
-                mpe_above = self._build_parzen_estimator(study, search_space, [trials[k] for k in above], handle_below=False)
+                mpe_below = self._estimator(study, search_space, table, below, handle_below=True)
+                mpe_above = self._estimator(study, search_space, table, above, handle_below=False)
                 samples_below = mpe_below.sample(self._rng.rng, self._n_ei_candidates)
                 acquisition = self._compute_acquisition_func(samples_below, mpe_below, mpe_above)
             ret = optuna.samplers.TPESampler._compare(samples_below, acquisition)
@@ -216,26 +218,14 @@ def lean_tpe_sampler():
                 ret[name] = dist.to_external_repr(ret[name])
             return ret
 
-        def _record(self, t, multi: bool) -> tuple[float | None, float]:
-            record = self._finished.get(t._trial_id)
-            if record is None:
-                value = None if multi else t.value
-                record = self._finished[t._trial_id] = (value, sum(v for v in t.constraints.values() if v > 0))
-            return record
-
-        def _get_internal_repr(self, trials, search_space, study):
-            if not self._lean(search_space) or any(not t.state.is_finished() for t in trials):
-                return super()._get_internal_repr(trials, search_space, study)
-            names = tuple(search_space)
-            rows = [row for row in (self._row(t, names) for t in trials) if row is not None]
-            return {name: np.asarray([row[j] for row in rows]) for j, name in enumerate(names)}
-
-        def _row(self, t, names: tuple[str, ...]) -> tuple[float, ...] | None:
-            key = (t._trial_id, names)
-            if key not in self._internal:
-                params = t.params
-                self._internal[key] = tuple(float(params[name]) for name in names) if set(names) <= params.keys() else None
-            return self._internal[key]
+        def _estimator(self, study, search_space, table, rows, handle_below: bool):
+            """Optuna's ``_build_parzen_estimator`` on the trials at ``rows`` of the table, taken in trial order."""
+            rows = rows[np.argsort(table.number[rows])]
+            observations = {name: np.ascontiguousarray(table.params[rows, j]) for j, name in enumerate(search_space)}
+            if handle_below and study._is_multi_objective():
+                return self._parzen_estimator_cls(observations, search_space, self._parzen_estimator_parameters,
+                                                  np.ones(len(rows)))  # fmt: skip
+            return self._parzen_estimator_cls(observations, search_space, self._parzen_estimator_parameters)
 
     return LeanTPESampler
 
@@ -275,3 +265,46 @@ def lean_cmaes_sampler():
             return None
 
     return LeanCmaEsSampler
+
+
+class TrialTable:
+    """The complete trials a TPE sampler has seen, read once each: ids, numbers, values, infeasibility scores, parameters.
+
+    :meth:`read` brings the table up to a study's list of trials (an
+    append-only list in one study; anything else starts the table again) and
+    returns it, or None when a trial is not complete or lacks one of the
+    parameters.
+    """
+
+    def __init__(self) -> None:
+        self._start(())
+
+    def _start(self, names: tuple[str, ...]) -> None:
+        """An empty table of the parameters ``names``."""
+        self.names = names
+        self.ids: list[int] = []
+        self.number = np.empty(0, dtype=np.int64)
+        self.value = np.empty(0)  # NaN with several objectives (Optuna's own split reads the trials' values)
+        self.score = np.empty(0)  # Optuna's infeasibility score: the sum of the positive constraint values
+        self.params = np.empty((0, len(names)))
+        self.complete = True  # every trial holds every parameter
+
+    def read(self, trials, names: tuple[str, ...], multi: bool) -> TrialTable | None:
+        from optuna.trial import TrialState
+
+        n = len(self.ids)
+        if names != self.names or len(trials) < n or [t._trial_id for t in trials[:n]] != self.ids:
+            self._start(names)
+            n = 0
+        new = trials[n:]
+        if any(t.state != TrialState.COMPLETE for t in new):  # a complete trial stays complete: only new ones are checked
+            return None
+        if new:
+            rows = [[t.params.get(name, math.nan) for name in names] for t in new]
+            self.complete &= all(set(names) <= t.params.keys() for t in new)
+            self.ids += [t._trial_id for t in new]
+            self.number = np.concatenate([self.number, [t.number for t in new]])
+            self.value = np.concatenate([self.value, [math.nan if multi else t.value for t in new]])
+            self.score = np.concatenate([self.score, [sum(v for v in t.constraints.values() if v > 0) for t in new]])
+            self.params = np.concatenate([self.params, np.asarray(rows, dtype=float).reshape(len(new), len(names))])
+        return self if self.complete else None

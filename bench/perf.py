@@ -273,18 +273,19 @@ def control_ms(inst, x: np.ndarray, points_per_decade: int = 1000) -> float:
 
 def run_ms_case(name: str, plant: str, batch: int, repeats: int, baseline_candidates: int, max_us: float,
                 min_speedup: float) -> dict:  # fmt: skip
-    """Time :func:`bench.loop.sensitivity.peaks` on ``batch`` stable candidates against :func:`control_ms`."""
+    """Time Ms by :func:`bench.loop.sensitivity.peaks` (Ms alone, as an Ms constraint asks for it) on ``batch`` stable
+    candidates against :func:`control_ms`."""
     from bench.loop.sensitivity import peaks
 
     inst = make_plant(plant).instance()
     X = stable_candidates(inst, "pi", batch, inst.dt, np.random.default_rng(0))
-    ours = median_time(lambda: peaks(inst, X), repeats) / batch
+    ours = median_time(lambda: peaks(inst, X, names=("Ms",)), repeats) / batch
     checked = X[: max(1, min(baseline_candidates, batch))]
     control_ms(inst, checked[0])
     start = time.perf_counter()
     reference = np.array([control_ms(inst, x) for x in checked])
     base = (time.perf_counter() - start) / len(checked)
-    rel_err = float(np.max(np.abs(peaks(inst, checked)["Ms"] - reference) / reference))
+    rel_err = float(np.max(np.abs(peaks(inst, checked, names=("Ms",))["Ms"] - reference) / reference))
     row = {"case": name, "samples": None, "batch": batch, "us_per_candidate": ours * 1e6, "ns_per_sample_candidate": None,
            "baseline": "python-control frequency_response", "baseline_us_per_candidate": base * 1e6,
            "speedup": base / ours, "max_rel_err": rel_err}  # fmt: skip

@@ -105,3 +105,19 @@ def test_a_given_stability_verdict_is_used_and_batches_do_not_interact():
     given = peaks(inst, X, stable=np.array([True] * 4 + [False] * 4))["Ms"]
     np.testing.assert_array_equal(given[:4], whole[:4])
     assert np.isinf(given[4:]).all()
+
+
+@pytest.mark.parametrize("spec, kind", [("ah-fotd:T=1", "pi"), ("ah-lag:n=4", "pi"), ("ah-fotd:T=1", "pidf")])
+def test_a_peak_asked_for_alone_has_the_value_it_has_among_all_three(spec, kind):
+    inst = make_plant(spec).instance()
+    X = stable_candidates(inst, 16, seed=3)
+    if kind == "pidf":  # a derivative's zooms start at the other peaks' grid maxima too
+        X = np.column_stack([X, 0.5 * X[:, 0], np.full(len(X), 0.05)])
+    every = peaks(inst, X, kind)
+    for name in PEAKS:
+        alone = peaks(inst, X, kind, names=(name,))
+        assert list(alone) == [name] and np.array_equal(alone[name], every[name]), name
+        assert np.isfinite(every[name]).sum() > len(X) // 2  # mostly stable rows, so the comparison bites
+    assert list(peaks(inst, X, kind, names=("Mks", "Ms"))) == ["Ms", "Mks"]
+    with pytest.raises(ValueError, match="unknown peak 'MS'; valid: Ms, Mt, Mks"):
+        peaks(inst, X, kind, names=("MS",))

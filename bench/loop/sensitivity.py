@@ -222,8 +222,12 @@ def _keep(m, x, step, best, arg, span):
 
 
 @njit(cache=True)
-def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, out):
-    """Maxima of the three squared magnitudes of every feedback row: the grid, its continuation, a ripple scan, the zooms."""
+def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
+    """Maxima of the three squared magnitudes of every feedback row: the grid, its continuation, a ripple scan, the zooms.
+
+    Only the peaks ``wanted`` (a mask over Ms, Mt, Mks) are zoomed and written; a peak's zooms start from the grid's
+    maxima of all three, so a peak's value does not depend on which others are wanted.
+    """
     nw = len(w)
     logw = np.log(w)
     h = logw[1] - logw[0]
@@ -276,6 +280,8 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, out):
         # and with a delay its |S| a ripple, either of which can top a sharp crossover peak on the grid
         centres = 3 if kd != 0.0 else 1
         for q in range(3):
+            if not wanted[q]:
+                continue
             for c in range(centres):
                 p = (q + c) % 3
                 best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, arg[p], span[p], zooms, points, zoom))
@@ -323,14 +329,16 @@ def _zoom(num, den, delay, kp, ki, kd, tf, q, centre, half, zooms, points, zoom)
     return found
 
 
-def peaks(inst: PlantInstance, P, kind: str = "pi", *, stable: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Ms, Mt and Mks of every feedback row of ``P`` on the LTI plant ``inst`` (``inf`` where unstable).
+def peaks(inst: PlantInstance, P, kind: str = "pi", *, stable: np.ndarray | None = None,
+          names=PEAKS) -> dict[str, np.ndarray]:  # fmt: skip
+    """The peaks ``names`` (default Ms, Mt and Mks) of every feedback row of ``P`` on the LTI plant ``inst`` (``inf`` where unstable).
 
     ``P`` holds ``(kp, ki, kd, tf)`` rows (:func:`feedback_rows`), or a PI's
     ``(kp, ki)``; ``kind`` is the family they come from, whose simulation path
     gives the stability verdict (:func:`is_stable`). ``stable`` is that verdict
     when the caller has it already (a simulation of the same candidates); by
-    default it is computed here.
+    default it is computed here. A peak costs its own zooms, so a caller that
+    needs Ms alone asks for it alone; the values do not depend on ``names``.
 
     Examples
     --------
@@ -341,6 +349,10 @@ def peaks(inst: PlantInstance, P, kind: str = "pi", *, stable: np.ndarray | None
     """
     if not isinstance(inst, LTIInstance):
         raise ValueError(f"{inst.spec} is nonlinear: peak sensitivities need an LTI plant")
+    unknown = [n for n in names if n not in PEAKS]
+    if unknown:
+        raise ValueError(f"unknown peak {unknown[0]!r}; valid: {', '.join(PEAKS)}")
+    wanted = np.array([n in names for n in PEAKS])
     P = _as_feedback(P)
     out = np.full((3, len(P)), np.inf)
     finite = np.all(np.isfinite(P), axis=1)
@@ -353,8 +365,9 @@ def peaks(inst: PlantInstance, P, kind: str = "pi", *, stable: np.ndarray | None
         Ps = np.ascontiguousarray(P[stable])
         den, num, _ = plant_polynomials(inst)
         w, gr, gi = frequency_grid(inst)
-        found = np.empty((3, len(Ps)))
-        _peaks_kernel(num.astype(complex), den.astype(complex), float(inst.delay), w, gr, gi, Ps, ZOOMS, REFINE_POINTS, found)
+        found = np.zeros((3, len(Ps)))
+        _peaks_kernel(num.astype(complex), den.astype(complex), float(inst.delay), w, gr, gi, Ps, ZOOMS, REFINE_POINTS, wanted,
+                      found)  # fmt: skip
         limits = np.stack([np.ones(len(Ps)), np.zeros(len(Ps)), high_frequency_gain(Ps)])
         out[:, stable] = np.maximum(found, limits)
-    return dict(zip(PEAKS, out))
+    return {name: row for name, row in zip(PEAKS, out) if name in names}

@@ -262,7 +262,7 @@ def frequency_values(model: PlantInstance, P: np.ndarray, names: Iterable[str], 
     names = list(names)
     out: dict[str, np.ndarray] = {}
     if any(n in FREQUENCY_PEAKS for n in names):
-        out.update({k: v for k, v in peaks(model, P, kind, stable=stable).items() if k in names})
+        out.update(peaks(model, P, kind, stable=stable, names=[n for n in names if n in FREQUENCY_PEAKS]))
     wanted = [n for n in names if n in MARGIN_METRICS]
     if wanted:
         values = {n: np.full(len(P), np.nan) for n in wanted}

@@ -354,8 +354,7 @@ def run_sampler_case(name: str, tuner: str, plant: str, criteria: str | None, co
     row = {"case": name, "samples": None, "batch": 1, "us_per_candidate": ours / budget * 1e6, "ns_per_sample_candidate": None,
            "baseline": "Optuna's TPESampler", "baseline_us_per_candidate": base / budget * 1e6, "speedup": base / ours,
            "max_rel_err": 0.0 if same else math.inf}  # fmt: skip
-    problem = criteria or "itse"
-    row["target"], row["met"] = f"Optuna's proposals bit for bit ({problem}, budget {budget})", same
+    row["target"], row["met"] = f"Optuna's proposals bit for bit ({criteria or 'itse'}, budget {budget})", same
     return row
 
 

@@ -129,6 +129,8 @@ def high_frequency_gain(P: np.ndarray) -> np.ndarray:
     """``|C(j inf)|`` of each feedback row: ``|kp + kd/tf|``, ``|kp|`` without a derivative."""
     P = _as_feedback(P)
     kp, kd, tf = P[:, 0], P[:, 2], P[:, 3]
+    if not kd.any():  # PI rows
+        return np.abs(kp)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(kd == 0.0, np.abs(kp), np.abs(kp + kd / tf))
 

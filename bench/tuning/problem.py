@@ -33,6 +33,7 @@ feasible part of the archive.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import time
 import weakref
@@ -117,7 +118,8 @@ class Evaluation:
     violation: np.ndarray
     vector: np.ndarray | None = None
 
-    @property
+    # feasible and scalar are computed once (the bookkeeping and the tuner both read them): the arrays are not to change
+    @functools.cached_property
     def feasible(self) -> np.ndarray:
         """Stable (finite cost) and every constraint holding."""
         return np.isfinite(self.cost) & np.all(self.violation == 0.0, axis=1)
@@ -127,7 +129,7 @@ class Evaluation:
         """Sum of the normalised violations of each candidate."""
         return self.violation.sum(axis=1)
 
-    @property
+    @functools.cached_property
     def scalar(self) -> np.ndarray:
         """The Deb-ordered scalar of each candidate (the module docstring); the cost itself without constraints."""
         if self.violation.shape[1] == 0:

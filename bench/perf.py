@@ -318,7 +318,10 @@ def proposals(tuner, problem, rng) -> np.ndarray:
         return evaluate_full(X)
 
     problem.evaluate_full = recorded  # evaluate and evaluate_vector go through it
-    tuner.tune(problem, rng)
+    try:
+        tuner.tune(problem, rng)
+    finally:
+        del problem.evaluate_full  # the class's method again (a scalarised view copied later must not inherit this one)
     return np.concatenate(seen) if seen else np.empty((0, problem.dim))
 
 
@@ -337,10 +340,10 @@ def run_sampler_case(name: str, tuner: str, plant: str, criteria: str | None, co
     inst = make_plant(plant).instance()
     lean = lookup("tuner", tuner)
 
-    def run(tuner, n: int) -> tuple[float, np.ndarray]:
+    def run(entrant, n: int) -> tuple[float, np.ndarray]:
         problem = Problem(inst, criteria=criteria, budget=n, constraints=constraints)
         start = time.perf_counter()
-        X = proposals(tuner, problem, np.random.default_rng(0))
+        X = proposals(entrant, problem, np.random.default_rng(0))
         return time.perf_counter() - start, X
 
     run(lean(), 30)  # imports and compiled kernels

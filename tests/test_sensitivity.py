@@ -118,6 +118,6 @@ def test_a_peak_asked_for_alone_has_the_value_it_has_among_all_three(spec, kind)
         alone = peaks(inst, X, kind, names=(name,))
         assert list(alone) == [name] and np.array_equal(alone[name], every[name]), name
         assert np.isfinite(every[name]).sum() > len(X) // 2  # mostly stable rows, so the comparison bites
-    assert list(peaks(inst, X, kind, names=("Mks", "Ms"))) == ["Ms", "Mks"]
+    assert list(peaks(inst, X, kind, names=("Mks", "Ms"))) == ["Ms", "Mks"] and list(peaks(inst, X, kind, names="Mt")) == ["Mt"]
     with pytest.raises(ValueError, match="unknown peak 'MS'; valid: Ms, Mt, Mks"):
         peaks(inst, X, kind, names=("MS",))

@@ -594,7 +594,7 @@ def tpe_proposals(sampler_class, problem, seed, **sampler_args):
 @pytest.mark.parametrize("plant, args", [
     ("stepper", {}),
     ("ah-fotd:T=1", {"n_startup_trials": 3, "multivariate": False}),  # unstable (inf) candidates among the trials
-    ("ah-lag:n=4", {"constant_liar": False}),
+    ("ah-lag:n=4", {"constant_liar": True}),  # Optuna's default is False
 ])  # fmt: skip
 def test_lean_tpe_proposes_what_optunas_tpe_proposes(plant, args):
     import optuna
@@ -678,6 +678,39 @@ def test_lean_tpe_splits_infeasible_trials_as_optuna_does():
     assert proposals(optuna_samplers.lean_tpe_sampler()) == proposals(optuna.samplers.TPESampler)
 
 
+# a first study of 6 trials leaves a table of 5 (TPE's first trial reads 5); the second study's first TPE trial reads 5
+# again, with the same trial ids (a new storage starts at 0)
+@pytest.mark.parametrize("direction, first_study", [("maximize", 0), ("minimize", 6), ("maximize", 30)])
+def test_lean_tpe_maximises_and_serves_a_second_study_as_optunas_tpe_does(direction, first_study):
+    import optuna
+
+    def proposals(cls):
+        def objective(trial):
+            x, y = trial.suggest_float("x", 0.0, 10.0), trial.suggest_float("y", 0.0, 20.0)
+            return (x - 3.3) ** 2 + 10 * (y - 0.7 * x) ** 2 + (x == 10.0)  # ties at the box edges too
+
+        sampler = cls(seed=9, n_startup_trials=5, multivariate=True)
+        with optuna_samplers.optuna_verbosity(optuna.logging.WARNING):
+            if first_study:  # the same sampler object, then a study whose trial ids start at 0 again
+                optuna.create_study(sampler=sampler).optimize(objective, n_trials=first_study)
+            study = optuna.create_study(direction=direction, sampler=sampler)
+            study.optimize(objective, n_trials=40)
+        return [t.params for t in study.trials]
+
+    assert proposals(optuna_samplers.lean_tpe_sampler()) == proposals(optuna.samplers.TPESampler)
+
+
+def test_lean_tpe_univariate_keeps_one_table_per_parameter():
+    import optuna
+
+    sampler = optuna_samplers.lean_tpe_sampler()(seed=1, n_startup_trials=3, multivariate=False)
+    with optuna_samplers.optuna_verbosity(optuna.logging.WARNING):
+        study = optuna.create_study(sampler=sampler)
+        study.optimize(lambda t: t.suggest_float("x", -1.0, 1.0) ** 2 + t.suggest_float("y", -1.0, 1.0) ** 2, n_trials=12)
+    assert sorted(sampler._tables) == [("x",), ("y",)]
+    assert [len(table.ids) for table in sampler._tables.values()] == [11, 11]  # read up to the last trial but one
+
+
 @pytest.mark.parametrize("tuner, criteria, constraints", [
     ("optuna-tpe", None, ["Ms<=1.4"]),  # the native constraints: infeasible trials split by their score
     ("optuna-motpe", "itse,Ms", []),
@@ -688,11 +721,10 @@ def test_lean_tpe_tuners_propose_what_optunas_tpe_proposes(tuner, criteria, cons
     from bench.perf import proposals, stock_tpe
 
     inst = make_plant("ah-fotd:T=1").instance()
-    runs = []
-    for t in (lookup("tuner", tuner)(), stock_tpe(lookup("tuner", tuner))):
-        problem = Problem(inst, criteria=criteria, budget=90, constraints=constraints)
-        runs.append((proposals(t, problem, rng(2)), problem))
-    (lean, _), (stock, _) = runs
+    lean, stock = (
+        proposals(t, Problem(inst, criteria=criteria, budget=90, constraints=constraints), rng(2))
+        for t in (lookup("tuner", tuner)(), stock_tpe(lookup("tuner", tuner)))
+    )
     assert lean.shape == (90, 2) and np.array_equal(lean, stock)  # bit for bit, trial by trial
     if constraints:  # the infeasible trials are split too
         feasible = Problem(inst, budget=90, constraints=constraints).evaluate_full(stock).feasible

@@ -157,11 +157,13 @@ def lean_tpe_sampler():
     truncated-normal loops run compiled (:mod:`tuners.tpe_kernels`). It takes
     Optuna's own path wherever that reasoning does not hold: pruned trials,
     other running trials (the constant liar's), a distribution other than a
-    float one, a trial without every parameter.
+    float one, a trial without every parameter; once a study holds a pruned
+    trial or one without every parameter, every later trial takes Optuna's path.
     """
     import optuna
     from optuna.distributions import FloatDistribution
     from optuna.samplers._tpe.sampler import _split_complete_trials_multi_objective, default_gamma, default_gamma_multiobjective
+    from optuna.study import StudyDirection
     from optuna.trial import TrialState
 
     from tuners import tpe_kernels
@@ -171,7 +173,7 @@ def lean_tpe_sampler():
     class LeanTPESampler(optuna.samplers.TPESampler):
         def __init__(self, **kwargs) -> None:
             super().__init__(**kwargs)
-            self._table = TrialTable()
+            self._tables: dict[tuple[str, ...], TrialTable] = {}  # per set of parameters (one per call when univariate)
 
         def _lean(self, search_space) -> bool:
             return all(type(d) is FloatDistribution for d in search_space.values())
@@ -186,7 +188,8 @@ def lean_tpe_sampler():
                 last = bool(trials) and trials[-1].number == trial.number
                 trials = trials[:-1] if last else [t for t in trials if t.number != trial.number]
             multi = len(study.directions) > 1
-            table = self._table.read(trials, tuple(search_space), multi)
+            names = tuple(search_space)
+            table = self._tables.setdefault(names, TrialTable()).read(study, trials, names, multi)
             if table is None:  # a trial not complete, or without every parameter (Optuna leaves it out of the estimators)
                 return super()._sample(study, trial, search_space)
             if self._gamma is None:
@@ -201,8 +204,9 @@ def lean_tpe_sampler():
                 good = _split_complete_trials_multi_objective([trials[k] for k in feasible], study, n_feasible)[0]
                 good_ids = {t._trial_id for t in good}
                 by_value = feasible[np.argsort([table.ids[k] not in good_ids for k in feasible], kind="stable")]
-            else:
-                by_value = feasible[np.argsort(table.value[feasible], kind="stable")]
+            else:  # sorted(..., reverse=True) when maximising: still stable, so ties keep their order
+                sign = 1.0 if study.direction == StudyDirection.MINIMIZE else -1.0
+                by_value = feasible[np.argsort(sign * table.value[feasible], kind="stable")]
             by_score = np.flatnonzero(infeasible)
             by_score = by_score[np.argsort(table.score[by_score], kind="stable")]
             n_infeasible = min(max(0, n_below - n_feasible), len(by_score))
@@ -268,43 +272,46 @@ def lean_cmaes_sampler():
 
 
 class TrialTable:
-    """The complete trials a TPE sampler has seen, read once each: ids, numbers, values, infeasibility scores, parameters.
+    """The complete trials of a study a TPE sampler has seen, read once each: ids, numbers, values, infeasibility
+    scores, parameters.
 
     :meth:`read` brings the table up to a study's list of trials (an
-    append-only list in one study; anything else starts the table again) and
-    returns it, or None when a trial is not complete or lacks one of the
-    parameters.
+    append-only list in one study; another study, or a list that is not this
+    one grown, starts the table again) and returns it, or None when a trial is
+    not complete or lacks one of the parameters.
     """
 
     def __init__(self) -> None:
-        self._start(())
+        self._start(None, ())
 
-    def _start(self, names: tuple[str, ...]) -> None:
-        """An empty table of the parameters ``names``."""
+    def _start(self, study, names: tuple[str, ...]) -> None:
+        """An empty table of the parameters ``names`` of ``study`` (its storage and id: ids restart in a new storage)."""
+        self.study = study
         self.names = names
         self.ids: list[int] = []
         self.number = np.empty(0, dtype=np.int64)
         self.value = np.empty(0)  # NaN with several objectives (Optuna's own split reads the trials' values)
         self.score = np.empty(0)  # Optuna's infeasibility score: the sum of the positive constraint values
         self.params = np.empty((0, len(names)))
-        self.complete = True  # every trial holds every parameter
+        self.has_all_params = True  # every trial holds every parameter
 
-    def read(self, trials, names: tuple[str, ...], multi: bool) -> TrialTable | None:
+    def read(self, study, trials, names: tuple[str, ...], multi: bool) -> TrialTable | None:
         from optuna.trial import TrialState
 
         n = len(self.ids)
-        if names != self.names or len(trials) < n or [t._trial_id for t in trials[:n]] != self.ids:
-            self._start(names)
+        same_study = self.study is not None and self.study[0] is study._storage and self.study[1] == study._study_id
+        if not same_study or names != self.names or len(trials) < n or [t._trial_id for t in trials[:n]] != self.ids:
+            self._start((study._storage, study._study_id), names)
             n = 0
         new = trials[n:]
         if any(t.state != TrialState.COMPLETE for t in new):  # a complete trial stays complete: only new ones are checked
             return None
         if new:
             rows = [[t.params.get(name, math.nan) for name in names] for t in new]
-            self.complete &= all(set(names) <= t.params.keys() for t in new)
+            self.has_all_params &= all(set(names) <= t.params.keys() for t in new)
             self.ids += [t._trial_id for t in new]
             self.number = np.concatenate([self.number, [t.number for t in new]])
             self.value = np.concatenate([self.value, [math.nan if multi else t.value for t in new]])
             self.score = np.concatenate([self.score, [sum(v for v in t.constraints.values() if v > 0) for t in new]])
             self.params = np.concatenate([self.params, np.asarray(rows, dtype=float).reshape(len(new), len(names))])
-        return self if self.complete else None
+        return self if self.has_all_params else None

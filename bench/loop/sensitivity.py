@@ -225,7 +225,8 @@ def _keep(m, x, step, best, arg, span):
 
 @njit(cache=True)
 def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
-    """Maxima of the three squared magnitudes of every feedback row: the grid, its continuation, a ripple scan, the zooms.
+    """Ms, Mt and Mks of every feedback row, into ``out``: the maxima of the squared magnitudes on the grid, its
+    continuation, a ripple scan and the zooms, then their square roots.
 
     Only the peaks ``wanted`` (a mask over Ms, Mt, Mks) are zoomed and written; a peak's zooms start from the grid's
     maxima of all three, so a peak's value does not depend on which others are wanted.
@@ -351,6 +352,7 @@ def peaks(inst: PlantInstance, P, kind: str = "pi", *, stable: np.ndarray | None
     """
     if not isinstance(inst, LTIInstance):
         raise ValueError(f"{inst.spec} is nonlinear: peak sensitivities need an LTI plant")
+    names = (names,) if isinstance(names, str) else tuple(names)
     unknown = [n for n in names if n not in PEAKS]
     if unknown:
         raise ValueError(f"unknown peak {unknown[0]!r}; valid: {', '.join(PEAKS)}")

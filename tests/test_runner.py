@@ -7,6 +7,7 @@ import pytest
 from bench.experiment import seeding
 from bench.experiment.config import parse_experiment
 from bench.model.errors import UsageError
+from bench.model.registry import make_tuner
 from tests.conftest import assert_one_line_usage_error
 from bench.reporting.report import build_report
 from bench.experiment.runner import TIMING_COLUMNS, cases, on_boundary, run_experiment, zero_terms
@@ -222,6 +223,10 @@ def test_tuner_parameters_are_type_checked_before_any_work():
     with pytest.raises(UsageError, match="has no parameter 'particles'; valid: n_particles"):
         small_experiment(tuners=[{"name": "pso", "params": {"particles": 3}}])
     assert small_experiment(tuners=[{"name": "pso", "params": {"w": 1}}]).tuners[0].params == {"w": 1}
+    # None where the declared range admits it (an unclamped swarm), and only there
+    assert make_tuner("pso", velocity_clamp=None).velocity_clamp is None
+    with pytest.raises(UsageError, match="parameter n_particles must be int, got None"):
+        make_tuner("pso", n_particles=None)
 
 
 def test_a_run_in_which_every_case_failed_still_reports(tmp_path, install_plugin):

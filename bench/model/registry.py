@@ -197,7 +197,8 @@ def make_tuner(name: str, **params: Any):
     """A tuner object from its registry name and hyper-parameters.
 
     Each given value must have the type of the parameter's default (an int is
-    accepted for a float), so a typo in a config fails before any work starts.
+    accepted for a float; None where the tuner's declared range admits it), so
+    a typo in a config fails before any work starts.
     """
     cls = lookup("tuner", name)
     known = cls.init_parameters()  # none for a tuner without its own __init__, never object's (*args, **kwargs)
@@ -205,7 +206,8 @@ def make_tuner(name: str, **params: Any):
         if key not in known:
             raise UsageError(f"tuner {name!r} has no parameter {key!r}; valid: {', '.join(known) or '(none)'}")
         default = known[key].default
-        if not type_matches(value, default):
+        optional = value is None and getattr(cls.ranges.get(key), "optional", False)
+        if not optional and not type_matches(value, default):
             raise UsageError(f"tuner {name!r}: parameter {key} must be {type(default).__name__}, got {value!r}")
     cls.check_params(params)  # the values against the tuner's declared ranges
     try:

@@ -302,8 +302,9 @@ def stock_tpe(tuner_class=None):
     from tuners.optuna_samplers import OptunaTPE
 
     class Stock(tuner_class or OptunaTPE):
-        def sampler(self, seed):
-            return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+        @staticmethod
+        def sampler_class():
+            return optuna.samplers.TPESampler
 
     return Stock()
 

@@ -106,7 +106,12 @@ class OptunaTPE(OptunaTuner):
         self.multivariate = multivariate
 
     def sampler(self, seed):
-        return lean_tpe_sampler()(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+        return self.sampler_class()(seed=seed, n_startup_trials=self.n_startup_trials, multivariate=self.multivariate)
+
+    @staticmethod
+    def sampler_class():
+        """The TPESampler class this tuner builds: the lean one (a subclass may put Optuna's own here)."""
+        return lean_tpe_sampler()
 
     @classmethod
     def warm(cls, instance) -> None:
@@ -189,7 +194,9 @@ def lean_tpe_sampler():
                 trials = trials[:-1] if last else [t for t in trials if t.number != trial.number]
             multi = len(study.directions) > 1
             names = tuple(search_space)
-            table = self._tables.setdefault(names, TrialTable()).read(study, trials, names, multi)
+            if names not in self._tables:
+                self._tables[names] = TrialTable(names)
+            table = self._tables[names].read(study, trials, multi)
             if table is None:  # a trial not complete, or without every parameter (Optuna leaves it out of the estimators)
                 return super()._sample(study, trial, search_space)
             if self._gamma is None:
@@ -273,7 +280,7 @@ def lean_cmaes_sampler():
 
 class TrialTable:
     """The complete trials of a study a TPE sampler has seen, read once each: ids, numbers, values, infeasibility
-    scores, parameters.
+    scores and the parameters ``names``.
 
     :meth:`read` brings the table up to a study's list of trials (an
     append-only list in one study; another study, or a list that is not this
@@ -281,27 +288,27 @@ class TrialTable:
     not complete or lacks one of the parameters.
     """
 
-    def __init__(self) -> None:
-        self._start(None, ())
-
-    def _start(self, study, names: tuple[str, ...]) -> None:
-        """An empty table of the parameters ``names`` of ``study`` (its storage and id: ids restart in a new storage)."""
-        self.study = study
+    def __init__(self, names: tuple[str, ...]) -> None:
         self.names = names
+        self._start(None)
+
+    def _start(self, study) -> None:
+        """An empty table of ``study`` (its storage and id: trial ids restart in a new storage)."""
+        self.study = study
         self.ids: list[int] = []
         self.number = np.empty(0, dtype=np.int64)
         self.value = np.empty(0)  # NaN with several objectives (Optuna's own split reads the trials' values)
         self.score = np.empty(0)  # Optuna's infeasibility score: the sum of the positive constraint values
-        self.params = np.empty((0, len(names)))
+        self.params = np.empty((0, len(self.names)))
         self.has_all_params = True  # every trial holds every parameter
 
-    def read(self, study, trials, names: tuple[str, ...], multi: bool) -> TrialTable | None:
+    def read(self, study, trials, multi: bool) -> TrialTable | None:
         from optuna.trial import TrialState
 
-        n = len(self.ids)
+        n, names = len(self.ids), self.names
         same_study = self.study is not None and self.study[0] is study._storage and self.study[1] == study._study_id
-        if not same_study or names != self.names or len(trials) < n or [t._trial_id for t in trials[:n]] != self.ids:
-            self._start((study._storage, study._study_id), names)
+        if not same_study or len(trials) < n or [t._trial_id for t in trials[:n]] != self.ids:
+            self._start((study._storage, study._study_id))
             n = 0
         new = trials[n:]
         if any(t.state != TrialState.COMPLETE for t in new):  # a complete trial stays complete: only new ones are checked

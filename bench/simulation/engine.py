@@ -829,7 +829,7 @@ def _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, store, Ys, Us, out, t
         elif stop - start >= SIMD_WIDTH:
             _exact_passes(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, s, outb, topb)
         elif s == 3:
-            _exact_fused(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, 3, False, Yb, Ub, outb, topb)
+            _exact_scalar3(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, outb, topb)
         else:
             _exact_fused(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, s, False, Yb, Ub, outb, topb)
 
@@ -981,6 +981,46 @@ def _exact_fused(Ad, bd, cc, kp, ki, r, n_samples, dt, s, store, Y, U, out, top)
         top[i, 0], top[i, 1], top[i, 2] = peak, hi, -neg_lo
 
 
+@njit(cache=True, inline="always")
+def _exact_scalar3(Ad, bd, cc, kp, ki, r, n_samples, dt, out, top):
+    """:func:`_exact_fused` without stores for three closed-loop states, the state in scalars.
+
+    A state kept in a small array makes every sample wait on a store and a
+    load; in scalars it stays in registers. The arithmetic is
+    :func:`_exact_fused`'s, operation for operation (left to right from the
+    same first term), so the results are bit-identical to it.
+    """
+    for i in range(bd.shape[1]):
+        a00, a01, a02 = Ad[0, 0, i], Ad[0, 1, i], Ad[0, 2, i]
+        a10, a11, a12 = Ad[1, 0, i], Ad[1, 1, i], Ad[1, 2, i]
+        a20, a21, a22 = Ad[2, 0, i], Ad[2, 1, i], Ad[2, 2, i]
+        b0, b1, b2 = bd[0, i], bd[1, i], bd[2, i]
+        c0, c1 = cc[0, i], cc[1, i]
+        kpi, kii = kp[i], ki[i]
+        z0 = z1 = z2 = 0.0
+        ise = iae = itae = itse = 0.0
+        peak, hi, neg_lo = -np.inf, -np.inf, -np.inf
+        for k in range(n_samples):
+            w = trapezoid_weight(k, n_samples, dt)
+            tk = k * dt
+            y = 0.0 + c0 * z0 + c1 * z1
+            e = r - y
+            au = abs(kpi * e + kii * z2)
+            ny = -y
+            peak = au if au > peak else peak
+            hi = y if y > hi else hi
+            neg_lo = ny if ny > neg_lo else neg_lo
+            ae = abs(e)
+            ise += w * e * e
+            iae += w * ae
+            itae += w * tk * ae
+            itse += w * tk * e * e
+            z0, z1, z2 = (b0 + a00 * z0 + a01 * z1 + a02 * z2, b1 + a10 * z0 + a11 * z1 + a12 * z2,
+                          b2 + a20 * z0 + a21 * z1 + a22 * z2)  # fmt: skip
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = ise, iae, itae, itse
+        top[i, 0], top[i, 1], top[i, 2] = peak, hi, -neg_lo
+
+
 # --------------------------------------------------------------------------- LTI with input delay
 
 
@@ -1045,21 +1085,39 @@ def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     :data:`SLOW_ROOT_SHIFT` of 1 (beyond what the test's arithmetic resolves), the
     proportional loop is judged and the slow root by its first-order position.
     """
-    (base, per_kp, per_ki, p_den, p_num), den_1, num_1 = _delay_pi_rows(plant_key(A, B, C), float(dt), int(nd))
-    kp, ki = np.asarray(kp, dtype=float)[:, None], np.asarray(ki, dtype=float)[:, None]
-    # the integrator's closed-loop root near z = 1 sits at 1 - shift, shift = ki dt num(1) / (open_den(1) + kp num(1))
-    # to first order; when it is too small for the Schur-Cohn arithmetic to resolve, the loop is judged as the
-    # proportional loop (the other roots) and the sign of the shift (the slow root inside the unit circle or not)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        shift = ki[:, 0] * dt * num_1 / (den_1 + kp[:, 0] * num_1)
-    slow = (ki[:, 0] != 0) & (np.abs(shift) < SLOW_ROOT_SHIFT)
-    coeffs = base + kp * per_kp + ki * per_ki
-    proportional = (ki[:, 0] == 0) | slow
-    if proportional.any():
-        coeffs[proportional] = p_den + kp[proportional] * p_num
-    # the slow root is inside the unit circle when the shift is positive (judged by signs: the product may underflow)
-    inward = np.sign(ki[:, 0]) * np.sign(num_1) * np.sign(den_1 + kp[:, 0] * num_1) > 0
-    return schur_stable(coeffs) & ~(slow & ~inward)
+    rows, den_1, num_1 = _delay_pi_rows(plant_key(A, B, C), float(dt), int(nd))
+    kp, ki = np.ascontiguousarray(kp, dtype=float), np.ascontiguousarray(ki, dtype=float)
+    out = np.empty(len(kp), dtype=np.bool_)
+    _delay_stable_kernel(*rows, den_1, num_1, kp, ki, float(dt), out)
+    return out
+
+
+# numpy's error model: the shift of a loop whose proportional part cancels divides by 0 (inf or NaN, as in numpy)
+@njit(cache=True, error_model="numpy")
+def _delay_stable_kernel(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp, ki, dt, out):
+    """:func:`delay_loop_stable` per candidate: its polynomial row, then the Schur-Cohn recursion of :func:`_schur_kernel`.
+
+    The integrator's closed-loop root near z = 1 sits at 1 - shift, shift = ki dt num(1) / (open_den(1) + kp num(1))
+    to first order; when it is too small for the Schur-Cohn arithmetic to resolve, the loop is judged as the
+    proportional loop (the other roots) and the sign of the shift (the slow root inside the unit circle or not).
+    The slow root is inside the unit circle when the shift is positive (judged by signs: the product may underflow).
+    """
+    row = np.empty((1, len(base)))
+    verdict = np.empty(1, dtype=np.bool_)
+    for i in range(len(kp)):
+        kpi, kii = kp[i], ki[i]
+        loop_1 = den_1 + kpi * num_1
+        shift = kii * dt * num_1 / loop_1
+        slow = kii != 0 and abs(shift) < SLOW_ROOT_SHIFT
+        if kii == 0 or slow:
+            for j in range(len(base)):
+                row[0, j] = p_den[j] + kpi * p_num[j]
+        else:
+            for j in range(len(base)):
+                row[0, j] = base[j] + kpi * per_kp[j] + kii * per_ki[j]
+        _schur_kernel(row, verdict)
+        inward = np.sign(kii) * np.sign(num_1) * np.sign(loop_1) > 0
+        out[i] = verdict[0] and not (slow and not inward)
 
 
 @functools.lru_cache(maxsize=256)

@@ -49,6 +49,12 @@ def one_at_a_time(inst, X, **kw):
     return np.vstack([s.integrals for s in sims]), np.concatenate([s.stable for s in sims])
 
 
+def maxima(sims):
+    """The running maxima of one simulation, or of a list of one-candidate simulations, as (n, 3)."""
+    sims = sims if isinstance(sims, list) else [sims]
+    return np.vstack([np.column_stack([s.peak_u, s.y_max, s.y_min]) for s in sims])
+
+
 @pytest.mark.parametrize(
     ("plant", "controller", "n"),
     [("stepper", "pi", engine.EXACT_BLOCK + engine.SIMD_WIDTH - 1),  # a wide block, then a narrow one
@@ -71,6 +77,9 @@ def test_results_do_not_depend_on_the_batch(plant, controller, n):
     np.testing.assert_array_equal(batch.integrals, integrals)
     stored = engine.simulate(inst, X, store=True, **kw)  # another loop order for the same arithmetic
     np.testing.assert_array_equal(stored.integrals, integrals)
+    alone = maxima([engine.simulate(inst, x[None], **kw) for x in X])  # narrow blocks keep the maxima in scalars
+    np.testing.assert_array_equal(maxima(batch), alone)
+    np.testing.assert_array_equal(maxima(stored), alone)
 
 
 def test_batched_schur_cohn_gives_the_scalar_verdicts():

@@ -1268,6 +1268,8 @@ def _delay_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, store, Y, 
         rows = idx[start : start + BLOCK]
         if store:  # a literal flag: the loop without stores has no branch
             _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, True, Y, U, stable, out, top)
+        elif len(rows) < SIMD_WIDTH:
+            _delay_narrow(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, stable, out, top)
         else:
             _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, False, Y, U, stable, out, top)
 
@@ -1347,6 +1349,73 @@ def _delay_block(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, store, Y, U, 
         for q in range(4):
             out[rows[i], q] = acc[q, i]
         store_maxima(ext, i, top, rows[i])
+
+
+@njit(cache=True, inline="always")
+def _delay_narrow(Phi, G0, G1, c, P, rows, r, d, n_samples, dt, nd, stable, out, top):
+    """:func:`_delay_block` without stores for a block too narrow for SIMD, one candidate after the other.
+
+    A block of one candidate pays for the block's arrays on every sample; here the
+    error, the integral, the held input and the integrals and maxima are scalars
+    (in registers). The arithmetic is :func:`_delay_block`'s, operation for
+    operation, so the results are bit-identical to it.
+    """
+    m = Phi.shape[0]
+    limit = DIVERGENCE * max(abs(r), abs(d), 1e-12)
+    ring = nd + 1
+    x = np.empty(m)
+    xn = np.empty(m)
+    buf = np.empty(ring)
+    for row in rows:
+        kp, ki = P[row, 0], P[row, 1]
+        x[:] = 0.0
+        buf[:] = 0.0
+        e_prev = integ = left = slope = 0.0
+        ise = iae = itae = itse = 0.0
+        peak, hi, neg_lo = -np.inf, -np.inf, -np.inf
+        diverged = False
+        head = tail = 0
+        for k in range(n_samples):
+            w = trapezoid_weight(k, n_samples, dt)
+            tk = k * dt
+            y = 0.0
+            for j in range(m):
+                y += c[j] * x[j]
+            half = 0.5 * dt if k > 0 else 0.0
+            diverged |= not (abs(y) < limit)
+            e = r - y
+            integ += half * (e_prev + e)
+            u = kp * e + ki * integ
+            buf[head] = u
+            e_prev = e
+            ae = abs(e)
+            ise += w * e * e
+            iae += w * ae
+            itae += w * tk * ae
+            itse += w * tk * e * e
+            au = abs(u)
+            ny = -y
+            peak = au if au > peak else peak
+            hi = y if y > hi else hi
+            neg_lo = ny if ny > neg_lo else neg_lo
+            if k >= nd:
+                nxt = tail + 1 if tail + 1 < ring else 0
+                left = buf[tail]
+                slope = buf[nxt] - left
+                left += d
+                tail = nxt
+            head = head + 1 if head + 1 < ring else 0
+            for a in range(m):
+                v = G0[a] * left + G1[a] * slope
+                for b in range(m):
+                    v += Phi[a, b] * x[b]
+                xn[a] = v
+            x, xn = xn, x
+        if diverged:
+            stable[row] = False
+            continue
+        out[row, 0], out[row, 1], out[row, 2], out[row, 3] = ise, iae, itae, itse
+        top[row, 0], top[row, 1], top[row, 2] = peak, hi, -neg_lo
 
 
 # --------------------------------------------------------------------------- sampled-data

@@ -229,6 +229,9 @@ def lean_tpe_sampler():
                 ret[name] = dist.to_external_repr(ret[name])
             return ret
 
+        def _compute_acquisition_func(self, samples, mpe_below, mpe_above):
+            return tpe_kernels.mixture_log_pdf(mpe_below, samples) - tpe_kernels.mixture_log_pdf(mpe_above, samples)
+
         def _estimator(self, study, search_space, table, rows, handle_below: bool):
             """Optuna's ``_build_parzen_estimator`` on the trials at ``rows`` of the table, taken in trial order."""
             rows = rows[np.argsort(table.number[rows])]

@@ -74,6 +74,60 @@ def erf(x, python_erf):
     return out
 
 
+# numpy's error model: the arithmetic is numpy's, inf and NaN included
+@njit(cache=True, error_model="numpy")
+def _truncnorm_terms_kernel(x, mu, sigma, a, b, log_mass, log_sigma, log_c, out):
+    n_x, d = x.shape
+    for i in range(n_x):
+        for k in range(mu.shape[0]):
+            for j in range(d):
+                z = (x[i, j] - mu[k, j]) / sigma[k, j]
+                if a[k, j] == b[k, j]:
+                    out[i, k, j] = np.nan
+                elif z < a[k, j] or z > b[k, j]:
+                    out[i, k, j] = -np.inf
+                else:
+                    out[i, k, j] = -(z * z) / 2.0 - log_c - log_mass[k, j] - log_sigma[k, j]
+
+
+def mixture_log_pdf(estimator, samples: dict[str, np.ndarray]) -> np.ndarray:
+    """``estimator.log_pdf(samples)`` (an Optuna ``_ParzenEstimator``) with its elementwise part compiled, bit for bit.
+
+    For a mixture of truncated normals only (float parameters, neither log nor
+    step) each (sample, kernel, parameter) term of Optuna's ``_truncnorm.logpdf``
+    (standardise, the normal's log density, minus the kernel's log mass and log
+    scale, NaN or -inf outside the support) is made in one compiled pass instead
+    of a dozen numpy passes over the same array; the same operations in the same
+    order, so the same doubles. Whatever calls a transcendental function (the
+    masses, ``log``, ``exp``) and the sums stay Optuna's numpy calls. Any other
+    estimator takes Optuna's own path.
+    """
+    from optuna.samplers._tpe import _truncnorm
+    from optuna.samplers._tpe.probability_distributions import _BatchedTruncNormDistributions
+
+    mixture = estimator._mixture_distribution
+    dists = mixture.distributions
+    if not dists or any(type(d) is not _BatchedTruncNormDistributions for d in dists):
+        return estimator.log_pdf(samples)
+    x = np.ascontiguousarray(estimator._transform(samples), dtype=float)
+    mu = np.asarray([d.mu for d in dists]).T
+    sigma = np.asarray([d.sigma for d in dists]).T
+    a = (np.asarray([d.low for d in dists]) - mu) / sigma
+    b = (np.asarray([d.high for d in dists]) - mu) / sigma
+    terms = np.empty((len(x), *mu.shape))
+    _truncnorm_terms_kernel(x, np.ascontiguousarray(mu), np.ascontiguousarray(sigma), np.ascontiguousarray(a),
+                            np.ascontiguousarray(b), np.ascontiguousarray(_truncnorm._log_gauss_mass(a, b)),
+                            np.ascontiguousarray(np.log(sigma)), _truncnorm._norm_pdf_logC, terms)  # fmt: skip
+    # Optuna's _MixtureOfProductDistribution.log_pdf from here on
+    weighted_log_pdf = np.zeros((len(x), len(mixture.weights)), dtype=np.float64)
+    weighted_log_pdf += terms.sum(axis=-1)
+    weighted_log_pdf += np.log(mixture.weights[np.newaxis])
+    max_ = weighted_log_pdf.max(axis=1)
+    max_[np.isneginf(max_)] = 0
+    with np.errstate(divide="ignore"):
+        return np.log(np.exp(weighted_log_pdf - max_[:, None]).sum(axis=1)) + max_
+
+
 @contextlib.contextmanager
 def compiled():
     """Optuna's truncated-normal module uses these kernels inside the block (its own functions again after it)."""

@@ -1085,10 +1085,10 @@ def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     :data:`SLOW_ROOT_SHIFT` of 1 (beyond what the test's arithmetic resolves), the
     proportional loop is judged and the slow root by its first-order position.
     """
-    rows, den_1, num_1 = _delay_pi_rows(plant_key(A, B, C), float(dt), int(nd))
+    (base, per_kp, per_ki, p_den, p_num), den_1, num_1 = _delay_pi_rows(plant_key(A, B, C), float(dt), int(nd))
     kp, ki = np.ascontiguousarray(kp, dtype=float), np.ascontiguousarray(ki, dtype=float)
     out = np.empty(len(kp), dtype=np.bool_)
-    _delay_stable_kernel(*rows, den_1, num_1, kp, ki, float(dt), out)
+    _delay_stable_kernel(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp, ki, float(dt), out)
     return out
 
 

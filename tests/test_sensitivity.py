@@ -55,6 +55,19 @@ def test_peaks_agree_with_a_dense_reference_within_0_1_percent(spec):
     np.testing.assert_allclose(got, want, rtol=1e-3)
 
 
+# loops whose peaks a coarse grid zoomed at its maximum alone got wrong: a sharp peak between grid points below a
+# broader one (the resonances), and a slow closed-loop pole that puts the peak of |T| below the grid (the small ki)
+HARD_LOOPS = [("ah-osc:w0=10", 0.5067, 2.537), ("ah-osc:w0=10", 1.0671, 3.8647), ("ah-osc:w0=1", 0.2993, 0.0549),
+              ("ah-fotd:T=1", 1.06, 0.05)]  # fmt: skip
+
+
+@pytest.mark.parametrize(("spec", "kp", "ki"), HARD_LOOPS)
+def test_peaks_of_loops_with_a_secondary_or_a_slow_peak_agree_with_the_dense_reference(spec, kp, ki):
+    inst = make_plant(spec).instance()
+    got = peaks(inst, [[kp, ki]])
+    np.testing.assert_allclose([got[name][0] for name in PEAKS], dense_reference(inst, kp, ki), rtol=1e-3)
+
+
 @pytest.mark.parametrize("spec", ["ah-lag:n=3", "ah-fotd:T=1", "ah-osc:w0=2", "stepper"])
 def test_ms_agrees_with_the_margins_module(spec):
     inst = make_plant(spec).instance()

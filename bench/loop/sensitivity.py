@@ -75,6 +75,8 @@ ZOOM_TOLERANCE = 1e-4  # stop zooming when the bracket around the peak is this f
 LOW_PROBE = 1e-6  # the w -> 0 limit is evaluated at this fraction of the grid's lowest frequency
 CONTINUATION_GAIN = 0.05  # follow a candidate past the grid while |L| is above this
 CONTINUATION_POINTS = 400  # at most this many grid steps (10 decades)
+LOCAL_PEAKS = 4  # the grid's highest local maxima of each peak that are zoomed, besides the overall maximum,
+LOCAL_PEAK_FRACTION = 0.25  # when their squared magnitude on the grid is at least this fraction of the maximum's
 FILTER_DECADES = 1.5  # and a derivative's at least this far above its filter corner 1/tf
 PHASE_STEP = 0.1  # radians of the delay's phase between the points of a derivative's ripple scan
 RIPPLE_POINTS = 4000  # at most this many points in a ripple scan
@@ -238,6 +240,8 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
     arg = np.zeros(3)
     span = np.zeros(3)
     zoom = np.empty(points)  # the zooms' workspace
+    grid = np.empty((3, nw))  # one candidate's squared magnitudes on the grid
+    local = np.empty(LOCAL_PEAKS, dtype=np.int64)
     for i in range(P.shape[0]):
         kp, ki, kd, tf = P[i, 0], P[i, 1], P[i, 2], P[i, 3]
         # the limit w -> 0 (T -> 1 with integral action), probed six decades below the grid
@@ -247,7 +251,23 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
         span[:] = h
         for k in range(nw):
             m = _loop_point(kp, ki, kd, tf, w[k], gr[k], gi[k])
+            grid[0, k], grid[1, k], grid[2, k] = m
             _keep(m, logw[k], h, best, arg, span)
+        # below the grid while |T| or |C S| still rise towards lower frequencies: a slow closed-loop pole (a
+        # small ki) puts their peak below the plant's corners; a rise flatter than ZOOM_TOLERANCE is the approach
+        # to the limit w -> 0, which the probe has
+        rise = 1.0 + ZOOM_TOLERANCE
+        x, rise_t, rise_ks = logw[0], grid[1, 0] > rise * grid[1, 1], grid[2, 0] > rise * grid[2, 1]
+        previous_t, previous_ks = grid[1, 0], grid[2, 0]
+        for _ in range(CONTINUATION_POINTS):
+            if not (rise_t or rise_ks):
+                break
+            x -= h
+            wr, wi = _plant_point(num, den, delay, np.exp(x))
+            below = _loop_point(kp, ki, kd, tf, np.exp(x), wr, wi)
+            _keep(below, x, h, best, arg, span)
+            rise_t, rise_ks = rise_t and below[1] > rise * previous_t, rise_ks and below[2] > rise * previous_ks
+            previous_t, previous_ks = below[1], below[2]
         # past the grid while the loop gain is still large (the crossover of a high-gain candidate), and a
         # derivative's past its filter corner, where |C| rises to its high-frequency gain
         reach = -math.inf if kd == 0.0 or tf <= 0.0 else FILTER_DECADES * math.log(10.0) - math.log(tf)
@@ -288,7 +308,33 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
             for c in range(centres):
                 p = (q + c) % 3
                 best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, arg[p], span[p], zooms, points, zoom))
+            # a sharp peak (a resonance, or the Nyquist curve passing fast near -1) can lie between grid points
+            # below a broader one that tops the grid: the grid's other high local maxima are zoomed too
+            for j in range(_local_maxima(grid[q], local)):
+                if logw[local[j]] != arg[q] and grid[q, local[j]] >= LOCAL_PEAK_FRACTION * best[q]:
+                    best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, logw[local[j]], h, zooms, points, zoom))
             out[q, i] = np.sqrt(best[q])
+
+
+@njit(cache=True)
+def _local_maxima(values, local):
+    """Fill ``local`` with the indices of the highest interior local maxima of ``values`` (a rise, then no rise),
+    highest first; returns how many there are (at most ``len(local)``)."""
+    n = 0
+    for k in range(1, len(values) - 1):
+        v = values[k]
+        if not (v > values[k - 1] and v >= values[k + 1]):
+            continue
+        if n < len(local):
+            n += 1
+        elif v <= values[local[n - 1]]:
+            continue
+        j = n - 1  # insertion: the lower ones move down, the lowest drops out when the list is full
+        while j > 0 and values[local[j - 1]] < v:
+            local[j] = local[j - 1]
+            j -= 1
+        local[j] = k
+    return n
 
 
 @njit(cache=True)

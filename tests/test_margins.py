@@ -1,6 +1,7 @@
 """Gain margin, phase margin and Ms against python-control, analytic ultimate gains and the engine."""
 
 import json
+import math
 
 import control
 import numpy as np
@@ -38,6 +39,7 @@ def test_textbook_case_has_a_60_degree_phase_margin():
 @pytest.mark.parametrize("spec, gains", [
     ("ah-lag:n=4", None), ("ah-alpha:a=0.5", (1.8, 0.9)), ("ah-nmp:a=1", (0.5, 0.3)),
     ("ah-osc:w0=2", None), ("ah-osc:w0=5", (0.5, 1.5)), ("ah-int:n=2", None),
+    ("ah-int:n=1", (0.1, 0.001)),  # round gains whose gain crossover lies exactly on a point of the frequency grid
 ])  # fmt: skip
 def test_delay_free_margins_match_python_control(spec, gains):
     inst = make_plant(spec).instance()
@@ -102,6 +104,20 @@ def test_unstable_loop_has_infinite_ms_and_no_nan():
     m = margins(inst, 10.0, 1.0)  # above the ultimate gain 8
     assert m["Ms"] == np.inf and m["gain_margin"] < 1.0
     assert not any(np.isnan(v) for v in m.values())
+
+
+def test_a_pi_cancelling_a_lag_is_an_integrator_loop_with_a_90_degree_phase_margin():
+    m = margins(make_plant("ah-lag:n=1").instance(), 1.0, 1.0)  # L = (s + 1)/s * 1/(s + 1) = 1/s, |L(j1)| = 1 on the grid
+    assert m["phase_margin_deg"] == pytest.approx(90.0, rel=1e-9)
+    assert m["gain_margin"] == math.inf and m["Ms"] == pytest.approx(1.0, rel=1e-9)
+
+
+def test_a_root_on_a_grid_point_is_found_once():
+    from bench.loop.margins import crossings
+
+    grid = np.linspace(0.0, 4.0, 5)
+    np.testing.assert_array_equal(crossings(lambda x: x - 2.0, grid), [2.0])  # no sign change between neighbours
+    np.testing.assert_allclose(crossings(lambda x: x - 2.5, grid), [2.5])
 
 
 def test_no_phase_crossover_gives_an_infinite_gain_margin():

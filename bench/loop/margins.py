@@ -124,7 +124,7 @@ def max_sensitivity(inst: LTIInstance, kp: float, ki: float, kd: float = 0.0, tf
 
 def crossings(f, w: np.ndarray, values: np.ndarray | None = None, *, xtol: float = 1e-14, rtol: float = 1e-12,
               max_iterations: int = 200) -> np.ndarray:  # fmt: skip
-    """Roots of ``f`` between consecutive grid points where its sign changes.
+    """Roots of ``f``: between consecutive grid points where its sign changes, and the grid points where it is 0.
 
     Every bracket is refined at once (vectorised Illinois regula falsi: one
     call of ``f`` per iteration for all of them) to ``xtol + rtol |x|``, the
@@ -154,7 +154,8 @@ def crossings(f, w: np.ndarray, values: np.ndarray | None = None, *, xtol: float
         b[k], fb[k] = c, fc
         done = fc == 0
         a[k[done]] = b[k[done]]
-    return b
+    # a root on a grid point leaves no sign change between neighbours (the product with a zero is zero)
+    return np.sort(np.concatenate([b, w[values == 0].astype(float)]))
 
 
 def margins(inst: PlantInstance, kp: float, ki: float, kd: float = 0.0, tf: float = 0.0, *,

@@ -129,10 +129,17 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, con
 
 def constraint_report(inst, controller, scenario: str, constraints) -> dict:
     """``feasible`` and each constraint's value and whether it holds, for one controller on ``inst``."""
+    import numpy as np
+
+    from bench.model.controllers import family
     from bench.tuning.problem import Problem
 
-    judge = Problem(inst, budget=1, controller=controller.kind, scenario=scenario, constraints=constraints)
-    ev = judge.evaluate_full([controller.values])
+    x = np.asarray(controller.values, dtype=float)
+    lo, hi = family(controller.kind).default_box(inst)
+    # a given controller is judged wherever it lies: the search box only bounds what tuners may propose
+    judge = Problem(inst, budget=1, controller=controller.kind, scenario=scenario, constraints=constraints,
+                    bounds=(np.minimum(lo, x), np.maximum(hi, x)))  # fmt: skip
+    ev = judge.evaluate_full([x])
     return {"feasible": bool(ev.feasible[0]),
             "constraints": [{"constraint": str(c), "value": float(v), "holds": bool(x == 0.0)}
                             for c, v, x in zip(judge.constraints, ev.values[0], ev.violation[0])]}  # fmt: skip
@@ -672,7 +679,7 @@ def build_parser() -> Parser:
 
     p = sub.add_parser("evaluate", help="metrics of a controller on a plant")
     p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")
-    p.add_argument("--controller", default="pi", metavar="KIND", help="controller family: pi (default), fuzzy-pi")
+    p.add_argument("--controller", default="pi", metavar="KIND", help="controller family: pi (default), pidf, pid2, fuzzy-pi")
     p.add_argument("--gains", metavar="NAME=VALUE,...", help="the family's parameters, e.g. kp=20,ki=40,ke=3,kec=0.008")
     p.add_argument("--kp", type=nonnegative, help="PI shorthand: --kp KP --ki KI")
     p.add_argument("--ki", type=nonnegative)

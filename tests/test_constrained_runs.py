@@ -43,6 +43,19 @@ def test_evaluate_reports_each_constraint_value_and_whether_it_holds(capsys):
     assert code == 0 and "Ms<=1.4" in out and "holds" in out and "VIOLATED" in out
 
 
+# beyond the PI box (and unstable); a pidf with tf below the box's floor
+OUTSIDE_THE_BOX = [["--kp", "3.5", "--ki", "1"], ["--controller", "pidf", "--gains", "kp=0.4,ki=0.3,kd=0.1,tf=0.005"]]
+
+
+@pytest.mark.parametrize("gains", OUTSIDE_THE_BOX)
+def test_evaluate_judges_a_controller_outside_the_search_box_under_constraints(capsys, gains):
+    code, out, err = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", *gains, "--constraint", "Ms<=2", "--json")
+    assert code == 0 and err == ""
+    record = json.loads(out)
+    (ms,) = record["constraints"]
+    assert ms["value"] == pytest.approx(record["Ms"], rel=1e-3) and record["feasible"] is ms["holds"] is (record["Ms"] <= 2)
+
+
 def test_evaluate_without_constraints_keeps_its_record():
     from bench.cli import build_parser, constraints_from_args
 

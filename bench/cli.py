@@ -267,10 +267,10 @@ def experiment_from_args(args):
     if args.constraint:
         from bench.tuning.constraints import constraint_set
 
+        given = {c.metric: c.bound for c in constraint_set(args.constraint)}
         table = data.get("constraints", {})
-        data["constraints"] = (table if isinstance(table, dict) else {}) | {
-            c.metric: c.bound for c in constraint_set(args.constraint)
-        }
+        if isinstance(table, dict):  # anything else is the config's error, which parse_experiment reports
+            data["constraints"] = table | given
     if args.plant_constraints is not None:
         data["plant_constraints"] = args.plant_constraints
     for flag, key in (("seeds", "seeds"), ("first_seed", "first_seed"), ("budget", "budget"), ("n_jobs", "n_jobs"),

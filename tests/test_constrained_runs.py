@@ -129,6 +129,14 @@ def test_bad_constraint_config_is_one_line(data, fragment):
     assert fragment in str(info.value) and "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize("flags", [[], ["--constraint", "peak_u<=2"]])
+def test_a_malformed_constraints_table_is_refused_with_or_without_constraint_flags(capsys, tmp_path, flags):
+    config = tmp_path / "c.toml"
+    config.write_text('plants = ["ah-fotd:T=1"]\ntuners = ["hand-pi"]\nseeds = 1\nconstraints = "Ms<=1.4"\n')
+    code, _, err = run(capsys, "run", str(config), "--out", str(tmp_path / "r"), *flags)
+    assert code == 2 and "constraints" in err and err.count("\n") == 1 and not (tmp_path / "r").exists()
+
+
 def test_digest_of_an_unconstrained_experiment_is_unchanged_and_constraints_change_it():
     import hashlib
 

@@ -12,8 +12,8 @@ from bench.model.contracts import NonlinearInstance
 from bench.simulation.engine import Simulation, simulate
 from bench.model.errors import UsageError
 from bench.loop.metrics import metrics_table
-from bench.tuning.problem import INFEASIBLE_BASE, Problem
-from bench.model.registry import make_plant
+from bench.tuning.problem import INFEASIBLE_BASE, Problem, problem_for
+from bench.model.registry import make_plant, make_tuner
 from tests.conftest import lti_instance
 
 
@@ -253,10 +253,22 @@ def test_conformance_catches_a_tuner_that_proposes_an_infeasible_controller_afte
 
 
 def test_tpe_gets_native_constraints_and_returns_a_feasible_controller():
-    from bench.tuning.problem import problem_for
     from tuners.optuna_samplers import OptunaTPE
 
     tuner = OptunaTPE()
     problem = problem_for(tuner, make_plant("ah-fotd:T=1").instance(), budget=40, constraints=["Ms<=1.4"])
     result = tuner.tune(problem, np.random.default_rng(0))
     assert result.feasible and result.constraint_values["Ms<=1.4"] <= 1.4 and problem.n_feasible > 0
+
+
+def test_a_one_shot_tuner_reports_its_cost_not_the_deb_scalar_when_infeasible():
+    inst = make_plant("ah-fotd:T=1").instance()
+    tuner = make_tuner("hand-pi")
+    result = tuner.tune(problem_for(tuner, inst, budget=1, constraints=["Ms<=1.05"]), np.random.default_rng(0))
+    unconstrained = Problem(inst, budget=1).evaluate([list(result.controller.values)])[0]
+    assert result.feasible is False and result.cost == unconstrained
+
+
+def test_a_constraint_is_shown_with_every_digit_of_its_bound():
+    assert [str(c) for c in constraint_set(["Ms<=1.4000001", "peak_u<=2", "phase_margin_deg>=45.5"])] == [
+        "Ms<=1.4000001", "peak_u<=2", "phase_margin_deg>=45.5"]  # fmt: skip

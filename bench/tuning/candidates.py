@@ -53,7 +53,7 @@ def propose(problem: Problem, x) -> TuneResult:
     proposal whatever it costs, even an unstable loop (infinite cost).
     """
     x = np.asarray(x, dtype=float)
-    cost = problem.evaluate(x[None])[0]
+    cost = problem.evaluate_full(x[None]).cost[0]  # the cost itself, not the Deb-ordered scalar of a constrained problem
     result = problem.result(x)
     result.cost = float(cost)
     return result

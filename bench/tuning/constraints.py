@@ -98,7 +98,7 @@ class Constraint:
         return METRICS[self.metric].upper
 
     def __str__(self) -> str:
-        return f"{self.metric}{METRICS[self.metric].operator}{self.bound:g}"
+        return f"{self.metric}{METRICS[self.metric].operator}{self.bound:.15g}"  # every digit a bound was given with
 
     def violation(self, values) -> np.ndarray:
         """Normalised violation of each value (0 where it holds, ``inf`` where the value is NaN)."""

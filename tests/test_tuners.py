@@ -27,6 +27,7 @@ from bench.loop.fopdt import (
     reduce_to_ilpdt,
     reduce_to_ipdt,
     reduce_to_sopdt,
+    step_response,
 )
 from bench.tuning.problem import Problem, problem_for
 from bench.model.registry import make_plant
@@ -113,6 +114,18 @@ def test_step_fit_passes_through_the_two_points_of_the_true_response():
     y = control.step_response(control.tf([4.0], [1.0, 1.2, 4.0]), T=np.linspace(0, 20, 40001)).outputs.squeeze()
     grid = np.linspace(0, 20, 40001)
     np.testing.assert_allclose(np.interp(t, grid, y), [1 - np.exp(-1 / 3), 1 - np.exp(-1)], atol=2e-3)
+
+
+@pytest.mark.parametrize(
+    "num, den", [([4.0], [1.0, 1.2, 4.0]), ([1.0, 0.5], np.poly([-1, -1, -1, -1])), ([-1.0, 1.0], [1.0, 0.2, 1.0, 0.3])]
+)
+def test_the_doubling_step_response_is_python_controls(num, den):
+    # lightly damped, a fourfold pole with a zero, an inverse response: x[k+m] = Ad^m x[k] + x[m] by matrix products
+    inst = lti_instance(num, den)
+    t = np.linspace(0.0, 40.0, 20001)
+    expected = control.step_response(control.tf(num, den), T=t).outputs.squeeze()
+    np.testing.assert_allclose(step_response(inst, t[1], len(t)), expected, rtol=0, atol=1e-11 * np.abs(expected).max())
+    assert len(step_response(inst, t[1], 5)) == 5 and step_response(inst, t[1], 1).tolist() == [0.0]
 
 
 def test_ultimate_gain_exists_only_where_the_phase_reaches_minus_180():

@@ -49,9 +49,11 @@ from dataclasses import dataclass
 from typing import TypeGuard
 
 import numpy as np
+import scipy.linalg
 
 from bench.model.contracts import LTIInstance, PlantInstance
 from bench.model.errors import NotApplicable
+from bench.loop.margins import plant_response
 from bench.loop.metrics import crossing_time
 
 # poles this close (relative to the magnitude) to a cluster's centroid are one multiple pole
@@ -345,10 +347,8 @@ def reduce_to_sopdt(inst: LTIInstance, first: FOPDT | None = None) -> SOPDT:
 
 def step_fit(inst: LTIInstance, gain: float, poles: np.ndarray) -> FOPDT:
     """Smith's two-point fit (28.3 % and 63.2 %) of the delay-free step response, plus the input delay."""
-    import control
-
     t = np.linspace(0.0, 10.0 / np.min(-poles.real), FIT_SAMPLES)
-    y = np.squeeze(control.step_response(inst.ss, T=t).outputs)
+    y = step_response(inst, t[1] - t[0], len(t))
     t28, t63 = crossing_time(t, y, 0.283 * gain), crossing_time(t, y, 0.632 * gain)
     lag = 1.5 * (t63 - t28)
     return FOPDT(gain, float(lag), float(inst.delay + max(0.0, t63 - lag)), "step-fit")
@@ -363,6 +363,29 @@ def has_ultimate_gain(inst: LTIInstance) -> bool:
     p = np.abs(np.concatenate([control.poles(inst.ss), control.zeros(inst.ss)]))
     p = p[p > 0]
     omega = np.logspace(np.log10(p.min()) - 3, np.log10(p.max()) + 3, 4000)
-    response = control.frequency_response(inst.ss, omega)
-    phase = np.unwrap(np.angle(np.squeeze(response.complex)))
+    phase = np.unwrap(np.angle(plant_response(inst, omega)))
     return bool(np.any(phase <= -np.pi))
+
+
+def step_response(inst: LTIInstance, dt: float, n: int) -> np.ndarray:
+    """The delay-free unit-step response of ``inst`` at ``t = 0, dt, ..., (n - 1) dt`` (a step is constant between samples: exact).
+
+    The zero-order-hold recursion ``x[k+1] = Ad x[k] + bd`` (from one matrix
+    exponential) by doubling: ``x[k+m] = Ad^m x[k] + x[m]`` fills ``m`` more
+    samples per matrix product, so ``n`` samples cost about ``log2(n)`` products
+    instead of ``n`` steps of a loop.
+    """
+    m = inst.A.shape[0]
+    M = np.zeros((m + 1, m + 1))
+    M[:m, :m], M[:m, m] = inst.A, inst.B[:, 0]
+    E = scipy.linalg.expm(dt * M)
+    Ad, bd = E[:m, :m], E[:m, m]
+    X = np.zeros((m, n))  # X[:, k] = x[k], x[0] = 0
+    filled, power = 1, Ad  # power = Ad^filled
+    while filled < n:
+        last = Ad @ X[:, filled - 1] + bd  # x[filled]
+        more = min(filled, n - filled)
+        X[:, filled : filled + more] = power @ X[:, :more] + last[:, None]
+        filled += more
+        power = power @ power
+    return inst.C[0] @ X

@@ -627,16 +627,19 @@ def reference_record(args) -> dict:
     from bench.tuning.problem import check_objective
     from bench.experiment.reference import PROCEDURE_VERSION, instance_key, reference_for
     from bench.model.registry import make_plant
+    from bench.tuning.constraints import describe
 
     check_objective(args.objective)
     plant = make_plant(args.plant)
     # --seed N: the perturbed instance of seed N in a run with root seed 0
     inst = plant.instance(None if args.seed is None else seeding.plant_rng(0, args.seed, plant.spec))
-    ref, cached = reference_for(inst, args.objective, args.scenario)
+    constraints = constraints_from_args(args, plant)
+    ref, cached = reference_for(inst, args.objective, args.scenario, constraints)
     return {"plant": plant.spec, "instance": "nominal" if args.seed is None else f"seed {args.seed}",
-            "objective": args.objective, "scenario": args.scenario, "kp": ref.kp, "ki": ref.ki, "cost": ref.cost,
+            "objective": args.objective, "scenario": args.scenario, "constraints": describe(constraints),
+            "kp": ref.kp, "ki": ref.ki, "cost": ref.cost,
             "n_evals": ref.n_evals, "procedure": PROCEDURE_VERSION, "cached": cached,
-            "key": instance_key(inst, args.objective, args.scenario),
+            "key": instance_key(inst, args.objective, args.scenario, constraints),
             "box": [inst.bounds[0].tolist(), inst.bounds[1].tolist()]}  # fmt: skip
 
 
@@ -768,13 +771,14 @@ def build_parser() -> Parser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)
 
-    p = sub.add_parser("reference", help="the reference cost of a plant instance: the best fixed PI in its box")
+    p = sub.add_parser("reference", help="the reference cost of a plant instance: the best (feasible) fixed PI in its box")
     p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")
     p.add_argument("--objective", default="itse", help="ise, iae, itae or itse (default itse)")
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])
     p.add_argument(
         "--seed", type=count, help="the perturbed instance of seed N (root seed 0), as a run has it (default: nominal)"
     )
+    add_constraint_flags(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_reference)
 

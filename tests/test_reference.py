@@ -100,6 +100,42 @@ def test_no_stable_point_in_the_box_gives_an_infinite_reference():
     assert math.isinf(ref.cost) and math.isnan(ref.kp) and ref.n_evals == reference.GRID**2
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("spec", ["ah-fotd:T=1", "ah-lag:n=4"])
+def test_a_constrained_reference_is_the_independent_constrained_optimum(spec):
+    # the optimum on Ms = 1.4 from a grid, Ms by direct evaluation of the loop and a Brent search along the boundary;
+    # the zoom alone stalled 0.26 % above it on ah-lag:n=4, the COBYLA polish reaches it
+    from tests.test_constrained_optimum import BOUND, W, constrained_optimum, ms_direct, plant_response
+
+    inst = make_plant(spec).instance()
+    ref = compute(inst, "itse", constraints=[f"Ms<={BOUND}"])
+    best, _, _ = constrained_optimum(spec)
+    assert ref.cost == pytest.approx(best, rel=1e-6) and ref.cost >= best * (1 - 1e-6)
+    assert ms_direct(plant_response(inst, W), W, ref.kp, ref.ki)[0] <= BOUND * (1 + 1e-9)
+    assert N_EVALS < ref.n_evals <= N_EVALS + reference.POLISH_EVALS
+    assert ref.cost > compute(inst, "itse").cost * 1.5  # the constraint is active and costs a lot: the old target was not one
+
+
+@pytest.mark.parametrize("spec, constraints", [("stepper", ["peak_u<=2"]), ("grinding", ["Ms<=1.4"]),
+                                                ("ah-osc:w0=2", ["Ms<=1.4", "overshoot_pct<=5"])])  # fmt: skip
+def test_a_constrained_reference_is_feasible_and_beats_every_feasible_grid_point(spec, constraints):
+    inst = make_plant(spec).instance()
+    ref = compute(inst, "itse", constraints=constraints)
+    judge = Problem(inst, objective="itse", budget=10**4, constraints=constraints)
+    ev = judge.evaluate_full([[ref.kp, ref.ki]])
+    assert ev.feasible[0] and ev.cost[0] == ref.cost
+    lo, hi = inst.bounds
+    kp, ki = np.meshgrid(np.linspace(lo[0], hi[0], 90), np.linspace(lo[1], hi[1], 90))  # not the procedure's grid
+    grid = judge.evaluate_full(np.c_[kp.ravel(), ki.ravel()])
+    assert grid.feasible.any() and ref.cost <= grid.cost[grid.feasible].min()
+
+
+def test_a_block_without_a_feasible_point_has_an_infinite_reference():
+    inst = make_plant("ah-lag:n=4").instance().with_bounds([0.5, 0.5], [3.0, 3.0])
+    ref = compute(inst, "itse", constraints=["peak_u<=0.4"])  # u(0+) = kp >= 0.5 on every stable candidate
+    assert math.isinf(ref.cost) and math.isnan(ref.kp) and math.isnan(ref.ki) and reference.valid(ref)
+
+
 # --------------------------------------------------------------------------- keys and the user cache
 
 
@@ -116,6 +152,12 @@ def test_the_key_follows_the_instance_and_the_study():
         instance_key(make_plant("ah-lag:n=3").instance(), "itse", "servo"),
     }
     assert key not in others and len(others) == 5
+    ms, mks = "Ms<=1.4", "Mks<=3"
+    constrained = instance_key(inst, "itse", "servo", [ms, mks])
+    assert constrained == instance_key(inst, "itse", "servo", [mks, ms])  # a set: in any order
+    assert (
+        len({key, constrained, instance_key(inst, "itse", "servo", [ms]), instance_key(inst, "itse", "servo", ["Ms<=1.5"])}) == 4
+    )
     grinding = make_plant("grinding")
     assert instance_key(grinding.instance(), "itse", "servo") == instance_key(grinding.instance(), "itse", "servo")
     assert instance_key(grinding.instance(), "itse", "servo") != instance_key(
@@ -199,6 +241,21 @@ def test_a_run_writes_one_reference_per_block_and_a_resume_reuses_them(tmp_path,
     pd.testing.assert_frame_equal(pd.read_parquet(out / "references.parquet"), table)
 
 
+def test_a_constrained_run_measures_its_feasible_tuners_against_the_constrained_reference(tmp_path):
+    exp, out = small_run(tmp_path / "run", plants=["ah-fotd:T=1"], tuners=["hand-pi", "random-search", "pso"], budget=200,
+                         plant_constraints=True)  # fmt: skip
+    table = pd.read_parquet(out / "references.parquet")
+    constraints = exp.constraints_for("ah-fotd:T=1")
+    assert [str(c) for c in constraints] == ["Ms<=1.4"]
+    for row in table.itertuples():
+        inst = exp.instance(row.plant, seeding.plant_rng(0, row.seed, row.plant))
+        assert row.key == instance_key(inst, "itse", "servo", constraints) != instance_key(inst, "itse", "servo")
+        assert Reference(row.kp, row.ki, row.cost, row.n_evals) == compute(inst, "itse", constraints=constraints)
+    runs = pd.read_parquet(out / "runs.parquet").merge(table[["seed", "cost"]].rename(columns={"cost": "ref"}), on="seed")
+    feasible = runs[runs["feasible"].astype(bool)]
+    assert len(feasible) >= 4 and (feasible["cost"] >= feasible["ref"] * (1 - BEAT_TOLERANCE)).all()
+
+
 def test_a_damaged_references_file_is_rebuilt(tmp_path):
     _, out = small_run(tmp_path / "run", seeds=1)
     table = pd.read_parquet(out / "references.parquet")
@@ -261,7 +318,7 @@ def test_a_reference_whose_plant_crashes_is_a_nan_reference_with_the_message(mon
     execution.close_case_server()  # the next call forks a case server that has the crash below
     monkeypatch.setattr(reference, "safe_compute", lambda *a: os._exit(3))
     try:
-        slot, ref = execution.reference_task("k", make_plant("ah-lag:n=2").instance(), "itse", exp)
+        slot, ref = execution.reference_task("k", make_plant("ah-lag:n=2").instance(), "itse", (), exp)
     finally:
         execution.close_case_server()
     assert slot == "k" and math.isnan(ref.cost) and ref.n_evals == 0 and "exit code 3" in ref.message and not reference.valid(ref)

@@ -253,6 +253,16 @@ def test_reference_gaps_flag_the_cases_below_the_reference():
     assert g.loc["a", "reference.median"] == 1.0 and np.isnan(g.loc["a", "best_gap_pct"])
 
 
+def test_an_infeasible_case_neither_beats_the_reference_nor_has_a_finite_gap():
+    # a rule that breaks the constraint may be cheaper than the best feasible fixed PI; it has not solved the problem
+    runs = pd.DataFrame([case_row("rule", "p", 0, "itse", "servo", 0.5, 1), case_row("rule", "p", 1, "itse", "servo", 1.5, 1)])
+    runs["feasible"] = [False, True]
+    refs = pd.DataFrame({"objective": "itse", "scenario": "servo", "plant": "p", "seed": [0, 1], "cost": [1.0, 1.0]})
+    g = reference_gaps(runs, refs, tolerance=1e-5).iloc[0]
+    assert g["n_beat_reference"] == 0 and g["gap_pct.min"] == pytest.approx(50.0) and g["gap_pct.median"] == math.inf
+    assert reference_gaps(runs.drop(columns="feasible"), refs, tolerance=1e-5).iloc[0]["n_beat_reference"] == 1
+
+
 def test_ecdf_auc_of_a_step_and_of_the_tiny_run():
     # every target first reached at evaluation 3 of 10: F = 0, 0, 1, ..., 1 -> area 8 / 10
     hits = pd.DataFrame({"objective": "itse", "scenario": "servo", "plant": "p", "tuner": "a", "seed": [0, 1],

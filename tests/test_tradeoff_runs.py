@@ -198,11 +198,12 @@ def test_a_studys_reference_is_the_cost_of_a_dense_grids_front(study_run):
     inst = case_instance(exp, "ah-lag:n=4", 1)
     lo, hi = inst.bounds
     X = np.array([[kp, ki] for kp in np.linspace(lo[0], hi[0], GRID) for ki in np.linspace(lo[1], hi[1], GRID)])
-    F = Problem(inst, criteria=STUDY, budget=len(X)).evaluate_vector(X)
-    finite = np.isfinite(F).all(axis=1)
+    ev = Problem(inst, criteria=STUDY, budget=len(X), constraints=exp.constraints_for("ah-lag:n=4")).evaluate_full(X)
+    F, feasible = ev.vector, ev.feasible & np.isfinite(ev.vector).all(axis=1)  # the front of the run's problem: Ms <= 1.4
     ideal, nadir = fixed_scale(inst, STUDY)
-    assert ref["n_evals"] == GRID**2 and 0.0 < ref["cost"] < 1.0
-    assert ref["cost"] == pytest.approx(direct_cost(F[finite], ideal, nadir), abs=1e-12)
+    assert ref["n_evals"] == GRID**2 and 0.0 < ref["cost"] < 1.0 and 0 < feasible.sum() < len(X)
+    assert ref["cost"] == pytest.approx(direct_cost(F[feasible], ideal, nadir), abs=1e-12)
+    assert ref["cost"] > direct_cost(F[np.isfinite(F).all(axis=1)], ideal, nadir)  # the constraint cuts the front
     # the tuners' costs lie above the grid's front's on that plant: 20 evaluations against 4096
     runs = pd.read_parquet(out / "runs.parquet")
     assert (runs.loc[runs.plant == "ah-lag:n=4", "cost"] > refs.loc[refs.plant == "ah-lag:n=4", "cost"].min()).all()

@@ -146,7 +146,7 @@ def local_jobs(n_jobs: int, *, quiet: bool = False) -> int:
 def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[[], None], references=()) -> dict:
     """Run ``todo`` on a loky pool of ``n_jobs`` (in this process's children for 1); workers store each case.
 
-    ``references``: ``(slot, instance, objective)`` of reference costs to compute
+    ``references``: ``(slot, instance, objective, constraints)`` of reference costs to compute
     in the same pool (:func:`bench.experiment.reference.missing`), ahead of the cases, so
     that no core waits for a second pool after the cases; each is put in the
     user cache as it arrives. Returns slot -> reference.
@@ -166,7 +166,9 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
     while todo or len(computed) < len(references):
         stored = 0
         tasks = [
-            delayed(reference_task)(slot, inst, objective, exp) for slot, inst, objective in references if slot not in computed
+            delayed(reference_task)(slot, inst, objective, constraints, exp)
+            for slot, inst, objective, constraints in references
+            if slot not in computed
         ]
         tasks += [delayed(store_case)(case, exp, cases_dir) for case in todo]
         try:
@@ -189,7 +191,7 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
     return computed
 
 
-def reference_task(slot: str, inst, objective: str, exp):
+def reference_task(slot: str, inst, objective: str, constraints, exp):
     """One reference cost, computed in this worker's case server; returns ``(slot, Reference)``.
 
     A crash or an overrun of the plant's code is a reference with a NaN cost and
@@ -198,18 +200,18 @@ def reference_task(slot: str, inst, objective: str, exp):
     from bench.experiment.reference import Reference
 
     timeout = None if exp.case_timeout is None else REFERENCE_TIMEOUT_CASES * exp.case_timeout
-    out = case_server().call(_served_reference, inst, objective, exp.scenario, timeout=timeout)
+    out = case_server().call(_served_reference, inst, objective, exp.scenario, constraints, timeout=timeout)
     if isinstance(out, ChildFailure):
         return slot, Reference(float("nan"), float("nan"), float("nan"), 0, out.message)
     return slot, Reference(**json.loads(out))
 
 
-def _served_reference(inst, objective: str, scenario: str) -> bytes:
+def _served_reference(inst, objective: str, scenario: str, constraints) -> bytes:
     import dataclasses
 
     from bench.experiment.reference import safe_compute
 
-    return json.dumps(dataclasses.asdict(safe_compute(inst, objective, scenario))).encode()
+    return json.dumps(dataclasses.asdict(safe_compute(inst, objective, scenario, constraints))).encode()
 
 
 def first_line(exc: BaseException) -> str:

@@ -1,9 +1,15 @@
 """Reference costs: the best fixed PI of a block, found by a high-budget search that no tuner takes part in.
 
-A block is one (plant instance, objective, scenario). Its reference is what the
-fixed-target targets and the "gap to reference" columns are measured against,
-so it must not depend on which tuners run (COCO keeps stored reference values
-for the same reason). The procedure (version :data:`PROCEDURE_VERSION`):
+A block is one (plant instance, objective, scenario) under the constraints of
+its plant in the run. Its reference is what the fixed-target targets and the
+"gap to reference" columns are measured against, so it must not depend on which
+tuners run (COCO keeps stored reference values for the same reason). Under
+constraints it is the best **feasible** fixed PI, the problem the tuners solve:
+the candidates are ranked by the tuners' Deb-ordered scalar
+(:meth:`bench.tuning.problem.Problem.evaluate`), so a feasible candidate beats
+every infeasible one and the zooms close in on an active constraint from its
+feasible side; a block with no feasible grid point has no reference (``inf``). The
+procedure (version :data:`PROCEDURE_VERSION`):
 
 1. a dense grid of ``GRID x GRID`` fixed-PI candidates over the instance's PI
    box, in one batch;
@@ -18,13 +24,23 @@ for the same reason). The procedure (version :data:`PROCEDURE_VERSION`):
 That is ``GRID**2 + STARTS * LEVELS * ZOOM**2`` = 8704 evaluations (fewer only
 when fewer than ``STARTS`` grid points are stable), 21.8 times the default
 budget of 400, in batched calls of :func:`bench.simulation.engine.simulate`; no random
-numbers. The reference is the best fixed PI **inside the plant's PI
+numbers.
+
+3. Under constraints, a polish: COBYLA (a deterministic, derivative-free
+   solver of inequality-constrained problems) from the best point, in the unit
+   box, on the cost with each constraint's normalised slack, at most
+   :data:`POLISH_EVALS` evaluations; the reference is the best feasible point
+   it evaluated, if better. A grid zoom stalls on an active constraint: the
+   feasible grid points nearest the boundary form a staircase, and the zoom
+   settles on the step closest to the unconstrained optimum instead of moving
+   along the boundary (on ``ah-lag:n=4`` under Ms <= 1.4, 0.26 % above the
+   optimum; on ``grinding``, 10 %). The reference is the best fixed PI **inside the plant's PI
 box**: a scheduled controller, or a rule whose gains lie outside the box, may
 beat it, and the report flags every tuner that does.
 
 The reference of a multi-objective study (:mod:`bench.experiment.tradeoff`) is
-the cost of the front of the ``GRID x GRID`` grid of fixed PIs over the PI box,
-unconstrained like the scalar reference, on the study's fixed normalisation of
+the cost of the front of the feasible points of the ``GRID x GRID`` grid of fixed PIs over the PI box,
+on the study's fixed normalisation of
 the PI family; ``kp, ki`` are the front's knee point (:func:`compute_front`).
 
 References are cached twice: in the run folder (``references.parquet``, one row
@@ -55,15 +71,20 @@ from bench.simulation.engine import simulate
 from bench.model.errors import OutputError
 from bench.experiment import tradeoff
 from bench.experiment.tradeoff import is_study
-from bench.tuning.problem import OBJECTIVES, Problem
+from bench.tuning.constraints import constraint_set
+from bench.tuning.problem import INFEASIBLE_BASE, OBJECTIVES, Problem
 
-PROCEDURE_VERSION = 1
+PROCEDURE_VERSION = 2  # 2: constraint-aware (1 ignored the constraints)
 GRID = 64
 STARTS = 4
 ZOOM = 12
 LEVELS = 8
 HALF_WIDTH = 1.5
 N_EVALS = GRID**2 + STARTS * LEVELS * ZOOM**2
+# the polish of a constrained reference: most evaluations, the first step and the final trust radius (unit box)
+POLISH_EVALS = 200
+POLISH_STEP = 0.02
+POLISH_TOL = 1e-8
 # a tuner's cost below reference * (1 - BEAT_TOLERANCE) beats the reference
 BEAT_TOLERANCE = 1e-6
 REFERENCES_FILE = "references.parquet"
@@ -87,22 +108,27 @@ class Reference:
     message: str = ""
 
 
-def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo") -> Reference:
-    """The reference fixed PI of ``inst`` for ``objective`` and ``scenario`` (the procedure of the module docstring).
+def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo", constraints=()) -> Reference:
+    """The reference fixed PI of ``inst`` for ``objective`` and ``scenario`` under ``constraints`` (the module docstring).
 
     Examples
     --------
     >>> from bench.model.registry import make_plant
-    >>> ref = compute(make_plant("ah-lag:n=4").instance(), "itse")
-    >>> ref.n_evals, round(ref.cost, 4)
-    (8704, 4.0523)
+    >>> inst = make_plant("ah-lag:n=4").instance()
+    >>> free, robust = compute(inst, "itse"), compute(inst, "itse", constraints=["Ms<=1.4"])
+    >>> free.n_evals, round(free.cost, 4), round(robust.cost, 4)
+    (8704, 4.0523, 7.8547)
     """
     if is_study(objective):
-        return compute_front(inst, objective, scenario)
+        return compute_front(inst, objective, scenario, constraints)
     column = OBJECTIVES[objective]
     lo, hi = (np.asarray(b, dtype=float) for b in inst.bounds)
+    judge = Problem(inst, objective=objective, scenario=scenario, budget=N_EVALS + POLISH_EVALS,
+                    constraints=constraints) if constraints else None  # fmt: skip
 
     def cost(X: np.ndarray) -> np.ndarray:
+        if judge is not None:  # the tuners' Deb-ordered scalar: below INFEASIBLE_BASE exactly where feasible
+            return judge.evaluate(X)
         return simulate(inst, X, controller="pi", scenario=scenario).integrals[:, column]
 
     axes = [np.linspace(lo[j], hi[j], GRID) for j in range(2)]
@@ -127,20 +153,65 @@ def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo
             at_edge = ((centre[s] <= w_lo) & (w_lo > lo)) | ((centre[s] >= w_hi) & (w_hi < hi))
             h[s] = np.where(at_edge, h[s], (w_hi - w_lo) / (ZOOM - 1))
     s = int(np.argmin(best))
-    return Reference(float(centre[s, 0]), float(centre[s, 1]), float(best[s]), n_evals)
+    if not best[s] < INFEASIBLE_BASE:  # every candidate broke a constraint: no feasible PI, no target
+        return Reference(math.nan, math.nan, math.inf, n_evals)
+    x, value = centre[s], float(best[s])
+    if judge is not None:
+        x, value = polish(judge, x, value)
+        n_evals = judge.n_evals
+    return Reference(float(x[0]), float(x[1]), value, n_evals)
 
 
-def compute_front(inst: PlantInstance, study: str, scenario: str = "servo") -> Reference:
-    """The reference of a multi-objective study: the cost of the front of a ``GRID x GRID`` grid of fixed PIs.
+def polish(judge: Problem, x0: np.ndarray, cost0: float) -> tuple[np.ndarray, float]:
+    """The best feasible point (and its cost) of a COBYLA run from the feasible ``x0`` on ``judge``'s constraints.
+
+    COBYLA sees the cost (``inf``: a large number) and each constraint's slack
+    normalised by its bound (NaN or infinite: a large violation) in the unit
+    box; every point it asks for is judged by ``judge``, and only a point that
+    is feasible there counts, so the result is feasible by the tuners' rules.
+    """
+    import scipy.optimize
+
+    lo, hi = (np.asarray(b, dtype=float) for b in judge.bounds)
+    best_x, best_cost = np.asarray(x0, dtype=float), float(cost0)
+    seen: dict[bytes, tuple[float, np.ndarray]] = {}
+
+    def judged(u: np.ndarray) -> tuple[float, np.ndarray]:
+        nonlocal best_x, best_cost
+        x = np.clip(lo + u * (hi - lo), lo, hi)
+        key = x.tobytes()
+        if key not in seen:  # COBYLA asks for the cost and the constraints of each point separately
+            if judge.remaining == 0:
+                return 1e300, np.full(len(judge.constraints), -1e3)
+            ev = judge.evaluate_full(x[None])
+            cost = float(ev.cost[0])
+            if ev.feasible[0] and cost < best_cost:
+                best_x, best_cost = x, cost
+            slack = [(c.bound - v if c.upper else v - c.bound) / abs(c.bound) for c, v in zip(judge.constraints, ev.values[0])]
+            seen[key] = (
+                cost if math.isfinite(cost) else 1e300,
+                np.nan_to_num(np.array(slack), nan=-1e3, posinf=1e3, neginf=-1e3),
+            )
+        return seen[key]
+
+    scipy.optimize.minimize(lambda u: judged(u)[0], (best_x - lo) / (hi - lo), method="COBYLA",
+                            constraints=[{"type": "ineq", "fun": lambda u: judged(u)[1]}],
+                            bounds=scipy.optimize.Bounds(np.zeros(2), np.ones(2)),
+                            options={"rhobeg": POLISH_STEP, "tol": POLISH_TOL, "maxiter": POLISH_EVALS})  # fmt: skip
+    return best_x, best_cost
+
+
+def compute_front(inst: PlantInstance, study: str, scenario: str = "servo", constraints=()) -> Reference:
+    """The reference of a multi-objective study: the cost of the front of the feasible fixed PIs of a ``GRID x GRID`` grid.
 
     The cost is :func:`~bench.experiment.tradeoff.front_cost` on the fixed
     normalisation of (instance, criteria, pi); ``kp, ki`` the front's knee, NaN
-    when no grid point is stable (cost 1). No random numbers.
+    when no grid point is stable and feasible (cost 1). No random numbers.
     """
     lo, hi = (np.asarray(b, dtype=float) for b in inst.bounds)
     kp, ki = np.meshgrid(*(np.linspace(lo[j], hi[j], GRID) for j in range(2)), indexing="ij")
     X = np.c_[kp.ravel(), ki.ravel()]
-    problem = Problem(inst, criteria=study, budget=len(X), scenario=scenario)
+    problem = Problem(inst, criteria=study, budget=len(X), scenario=scenario, constraints=constraints)
     problem.evaluate_vector(X)
     front = problem.front()
     scale = tradeoff.fixed_normalisation(inst, study, "pi", scenario=scenario)
@@ -173,18 +244,24 @@ def zoom_window(centre: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarra
 # --------------------------------------------------------------------------- the instance key
 
 
-def instance_key(inst: PlantInstance, objective: str, scenario: str) -> str | None:
+def instance_key(inst: PlantInstance, objective: str, scenario: str, constraints=()) -> str | None:
     """A digest of everything the reference depends on, or None when the instance cannot be keyed.
 
     It covers the matrices, delay, horizon, dt, PI box and actuator limit (or the
     fields of a nonlinear model, which must be a dataclass), the objective, the
-    scenario, the procedure version and the source of the code that simulates
-    (so a changed kernel never serves a stale reference). The spec string is not
-    part of it: two specs that build the same model share their reference.
+    scenario, the constraints (in any order), the procedure version and the
+    source of the code that simulates (so a changed kernel never serves a stale
+    reference). The spec string is not part of it: two specs that build the same
+    model share their reference.
     """
     parts = {"procedure": PROCEDURE_VERSION, "objective": objective, "scenario": scenario, "horizon": inst.horizon,
              "dt": inst.dt, "delay": inst.delay, "u_limit": inst.u_limit, "bounds": list(inst.bounds),
              "code": code_digest(inst)}  # fmt: skip
+    if constraints:  # the constraint code (frequency peaks, margins) is part of what the reference depends on then
+        parts["constraints"] = sorted([c.metric, c.bound] for c in constraint_set(constraints))
+        parts["constraint_code"] = hashlib.sha256(
+            b"".join(Path(m.__file__).read_bytes() for m in constraint_modules())
+        ).hexdigest()
     if is_study(objective):  # the criteria, the design of the normalisation and the cost are code of their own
         parts["front_code"] = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in front_modules())).hexdigest()
     if isinstance(inst, LTIInstance):
@@ -224,6 +301,16 @@ def _feed(h, value) -> None:
         _feed(h, {f.name: getattr(value, f.name) for f in dataclasses.fields(value) if not f.name.startswith("_")})
     else:
         raise TypeError(f"cannot key a {type(value).__name__}")
+
+
+def constraint_modules() -> list:
+    """The modules a constrained reference depends on beyond the engine: the constraints, peaks, margins and problem."""
+    import bench.loop.margins
+    import bench.loop.sensitivity
+    import bench.tuning.constraints
+    import bench.tuning.problem
+
+    return [bench.tuning.constraints, bench.loop.sensitivity, bench.loop.margins, bench.tuning.problem]
 
 
 def front_modules() -> list:
@@ -301,21 +388,22 @@ def write_cached(key: str | None, ref: Reference) -> None:
         pass
 
 
-def reference_for(inst: PlantInstance, objective: str = "itse", scenario: str = "servo") -> tuple[Reference, bool]:
+def reference_for(inst: PlantInstance, objective: str = "itse", scenario: str = "servo",
+                  constraints=()) -> tuple[Reference, bool]:  # fmt: skip
     """The reference of a block from the user cache, or computed and cached; returns ``(reference, from_cache)``."""
-    key = instance_key(inst, objective, scenario)
+    key = instance_key(inst, objective, scenario, constraints)
     ref = read_cached(key)
     if ref is not None:
         return ref, True
-    ref = compute(inst, objective, scenario)
+    ref = compute(inst, objective, scenario, constraints)
     write_cached(key, ref)
     return ref, False
 
 
-def safe_compute(inst: PlantInstance, objective: str, scenario: str) -> Reference:
+def safe_compute(inst: PlantInstance, objective: str, scenario: str, constraints=()) -> Reference:
     """:func:`compute` that turns an exception into a reference with a NaN cost and the message."""
     try:
-        return compute(inst, objective, scenario)
+        return compute(inst, objective, scenario, constraints)
     except Exception as exc:  # noqa: BLE001 - a plant that cannot be simulated leaves its blocks without a target
         return Reference(math.nan, math.nan, math.nan, 0, f"{type(exc).__name__}: {exc}")
 
@@ -341,7 +429,10 @@ def run_references(exp, out: Path, computed: dict[str, Reference] | None = None)
     todo = [slot for slot in instances if slot not in known]
     if todo:
         n_jobs = max(1, min(exp.n_jobs, len(todo)))
-        results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(safe_compute)(*instances[s], exp.scenario) for s in todo)
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(
+            delayed(safe_compute)(inst, objective, exp.scenario, constraints)
+            for inst, objective, constraints in (instances[s] for s in todo)
+        )
         for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
             known[slot] = ref
             store_computed(slot, ref)
@@ -357,14 +448,14 @@ def run_references(exp, out: Path, computed: dict[str, Reference] | None = None)
     return table
 
 
-def missing(exp, out: Path) -> list[tuple[str, PlantInstance, str]]:
-    """``(slot, instance, objective)`` of each reference that neither the run folder nor the user cache holds.
+def missing(exp, out: Path) -> list[tuple[str, PlantInstance, str, tuple]]:
+    """``(slot, instance, objective, constraints)`` of each reference that neither the run folder nor the user cache holds.
 
     A run computes these beside its cases and hands them to :func:`run_references`
     (store each with :func:`store_computed` as it arrives).
     """
     _, instances, known = _plan(exp, out)
-    return [(slot, inst, objective) for slot, (inst, objective) in instances.items() if slot not in known]
+    return [(slot, *task) for slot, task in instances.items() if slot not in known]
 
 
 def store_computed(slot: str, ref: Reference) -> None:
@@ -373,18 +464,19 @@ def store_computed(slot: str, ref: Reference) -> None:
 
 
 def _plan(exp, out: Path):
-    """The blocks of ``exp``, one ``(instance, objective)`` per distinct slot, and the references already known."""
+    """The blocks of ``exp``, one ``(instance, objective, constraints)`` per distinct slot, and the references already known."""
     from bench.experiment import seeding
 
     blocks: list[dict] = []
-    instances: dict[str, tuple[PlantInstance, str]] = {}
+    instances: dict[str, tuple[PlantInstance, str, tuple]] = {}
     for objective in exp.objective_names:
         for plant in exp.plants:
+            constraints = exp.constraints_for(plant)
             for seed in exp.seed_numbers():
                 inst = exp.instance(plant, seeding.plant_rng(exp.root_seed, seed, plant) if exp.perturbed else None)
-                key = instance_key(inst, objective, exp.scenario)
+                key = instance_key(inst, objective, exp.scenario, constraints)
                 slot = key or f"unkeyed:{len(blocks)}"  # an instance without a key is computed on its own
-                instances.setdefault(slot, (inst, objective))
+                instances.setdefault(slot, (inst, objective, constraints))
                 blocks.append({"objective": objective, "scenario": exp.scenario, "plant": plant, "seed": seed, "key": key,
                                "slot": slot, "bounds": inst.bounds})  # fmt: skip
     known: dict[str, Reference] = {}

@@ -712,9 +712,12 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
 
     m = objective.upper()
     doc.h(2, f"Reference costs ({m}, {scenario})")
+    constrained = bool(run.config.get("constraints")) or bool(run.config.get("plant_constraints"))
+    meets = " that meets the block's constraints" if constrained else ""
+    polish = ", then a COBYLA polish from the best point" if constrained else ""
     doc.p(f"Every block (plant instance, objective, scenario) has a reference cost: the lowest {m} of a fixed PI inside "
-          f"the plant's PI box, found by a deterministic search of {N_EVALS} evaluations (a dense grid, then zooming "
-          f"grids around its best minima; procedure version {PROCEDURE_VERSION}) that no tuner takes part in, so it does "
+          f"the plant's PI box{meets}, found by a deterministic search of {N_EVALS} evaluations (a dense grid, then "
+          f"zooming grids around its best minima{polish}; procedure version {PROCEDURE_VERSION}) that no tuner takes part in, so it does "
           "not change when tuners are added or removed. Fixed-target targets and excesses are relative to it. Table: "
           "median over seeds of each tuner's gap to the reference in % (0 = the reference; inf = half or more of the "
           "runs failed) and how many runs beat it. Per block: `references.parquet`; per tuner and plant: "

@@ -348,7 +348,8 @@ def reference_gaps(runs: pd.DataFrame, references: pd.DataFrame, tolerance: floa
     """Gap of every case's final cost to its block's reference, per study x plant x tuner.
 
     ``gap_pct`` (per case) is ``100 * (cost / reference - 1)``: ``inf`` for a
-    failed or unstable case, NaN where the block has no finite reference. A case
+    failed, unstable or infeasible case (the reference is the best feasible
+    fixed PI), NaN where the block has no finite reference. A case
     *beats the reference* when ``cost < reference * (1 - tolerance)``.
 
     Returns
@@ -361,7 +362,8 @@ def reference_gaps(runs: pd.DataFrame, references: pd.DataFrame, tolerance: floa
     """
     runs = runs[runs["status"] != "not-applicable"].reset_index(drop=True)
     reference = lookup_reference(runs, references)
-    cost = np.where(runs["status"] == "ok", runs["cost"].to_numpy(dtype=float), np.inf)
+    solved = feasible_mask(runs) if "feasible" in runs else runs["status"] == "ok"  # Deb: an infeasible one has not solved it
+    cost = np.where(solved, runs["cost"].to_numpy(dtype=float), np.inf)
     usable = np.isfinite(reference) & (reference > 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         gap = np.where(usable, 100.0 * (cost / np.where(usable, reference, 1.0) - 1.0), np.nan)

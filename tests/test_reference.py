@@ -116,6 +116,20 @@ def test_a_constrained_reference_is_the_independent_constrained_optimum(spec):
     assert ref.cost > compute(inst, "itse").cost * 1.5  # the constraint is active and costs a lot: the old target was not one
 
 
+def test_a_constrained_reference_in_a_corner_of_the_box_and_the_constraint_is_that_corner():
+    # ah-osc:w0=2 seed 6 under Ms <= 1.4: pure integral action (kp = 0) with the largest ki that keeps Ms <= 1.4.
+    # COBYLA's answer there broke the bound by 1e-12 and was refused, so the reference stayed 0.1 % above three tuners
+    from tests.test_constrained_optimum import W, itse, ms_direct, plant_response
+
+    plant = make_plant("ah-osc:w0=2")
+    inst = plant.instance(seeding.plant_rng(0, 6, plant.spec))
+    G = plant_response(inst, W)
+    ki = scipy.optimize.brentq(lambda k: ms_direct(G, W, 0.0, k)[0] - 1.4, 0.1, 0.6, xtol=1e-14)
+    ref = compute(inst, "itse", constraints=["Ms<=1.4"])
+    assert ref.kp == 0.0 and ref.ki == pytest.approx(ki, rel=1e-6)
+    assert ref.cost == pytest.approx(itse(inst, 0.0, ki)[0], rel=1e-6)
+
+
 @pytest.mark.parametrize("spec, constraints", [("stepper", ["peak_u<=2"]), ("grinding", ["Ms<=1.4"]),
                                                 ("ah-osc:w0=2", ["Ms<=1.4", "overshoot_pct<=5"])])  # fmt: skip
 def test_a_constrained_reference_is_feasible_and_beats_every_feasible_grid_point(spec, constraints):

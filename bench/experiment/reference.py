@@ -85,6 +85,9 @@ N_EVALS = GRID**2 + STARTS * LEVELS * ZOOM**2
 POLISH_EVALS = 200
 POLISH_STEP = 0.02
 POLISH_TOL = 1e-8
+# COBYLA's answer may break a constraint by its own tolerance (1e-12 seen), which the tuners' rules do not forgive:
+# it sees each bound tightened by this relative margin
+POLISH_MARGIN = 1e-9
 # a tuner's cost below reference * (1 - BEAT_TOLERANCE) beats the reference
 BEAT_TOLERANCE = 1e-6
 REFERENCES_FILE = "references.parquet"
@@ -166,9 +169,10 @@ def polish(judge: Problem, x0: np.ndarray, cost0: float) -> tuple[np.ndarray, fl
     """The best feasible point (and its cost) of a COBYLA run from the feasible ``x0`` on ``judge``'s constraints.
 
     COBYLA sees the cost (``inf``: a large number) and each constraint's slack
-    normalised by its bound (NaN or infinite: a large violation) in the unit
-    box; every point it asks for is judged by ``judge``, and only a point that
-    is feasible there counts, so the result is feasible by the tuners' rules.
+    normalised by its bound, less :data:`POLISH_MARGIN` (NaN or infinite: a
+    large violation), in the unit box; every point it asks for is judged by
+    ``judge``, and only a point that is feasible there counts, so the result is
+    feasible by the tuners' rules.
     """
     import scipy.optimize
 
@@ -187,7 +191,8 @@ def polish(judge: Problem, x0: np.ndarray, cost0: float) -> tuple[np.ndarray, fl
             cost = float(ev.cost[0])
             if ev.feasible[0] and cost < best_cost:
                 best_x, best_cost = x, cost
-            slack = [(c.bound - v if c.upper else v - c.bound) / abs(c.bound) for c, v in zip(judge.constraints, ev.values[0])]
+            slack = [(c.bound - v if c.upper else v - c.bound) / abs(c.bound) - POLISH_MARGIN
+                     for c, v in zip(judge.constraints, ev.values[0])]  # fmt: skip
             seen[key] = (
                 cost if math.isfinite(cost) else 1e300,
                 np.nan_to_num(np.array(slack), nan=-1e3, posinf=1e3, neginf=-1e3),

@@ -76,7 +76,9 @@ LOW_PROBE = 1e-6  # the w -> 0 limit is evaluated at this fraction of the grid's
 CONTINUATION_GAIN = 0.05  # follow a candidate past the grid while |L| is above this
 CONTINUATION_POINTS = 400  # at most this many grid steps (10 decades)
 LOCAL_PEAKS = 4  # the grid's highest local maxima of each peak that are zoomed, besides the overall maximum,
-LOCAL_PEAK_FRACTION = 0.25  # when their squared magnitude on the grid is at least this fraction of the maximum's
+# ... when their squared magnitude's height above its high-frequency limit (1, 0, |C(j inf)|^2) is at least this
+# fraction of the maximum's
+LOCAL_PEAK_FRACTION = 0.25
 FILTER_DECADES = 1.5  # and a derivative's at least this far above its filter corner 1/tf
 PHASE_STEP = 0.1  # radians of the delay's phase between the points of a derivative's ripple scan
 RIPPLE_POINTS = 4000  # at most this many points in a ripple scan
@@ -302,6 +304,7 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
         # a derivative's peaks are also zoomed at the other two's frequencies: its |C S| has a plateau at |C(j inf)|,
         # and with a delay its |S| a ripple, either of which can top a sharp crossover peak on the grid
         centres = 3 if kd != 0.0 else 1
+        asymptote_ks = kp * kp if kd == 0.0 else ((kp + kd / tf) * (kp + kd / tf) if tf > 0.0 else math.inf)
         for q in range(3):
             if not wanted[q]:
                 continue
@@ -310,8 +313,12 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
                 best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, arg[p], span[p], zooms, points, zoom))
             # a sharp peak (a resonance, or the Nyquist curve passing fast near -1) can lie between grid points
             # below a broader one that tops the grid: the grid's other high local maxima are zoomed too
+            # (by their height above the high-frequency asymptote: |S| -> 1 and |C S| -> |C(j inf)| there, and a
+            # delay's ripple about them is no peak)
+            floor = 1.0 if q == 0 else (0.0 if q == 1 else asymptote_ks)
             for j in range(_local_maxima(grid[q], local)):
-                if logw[local[j]] != arg[q] and grid[q, local[j]] >= LOCAL_PEAK_FRACTION * best[q]:
+                high = grid[q, local[j]] - floor >= LOCAL_PEAK_FRACTION * (best[q] - floor) and floor < math.inf
+                if logw[local[j]] != arg[q] and high:
                     best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, logw[local[j]], h, zooms, points, zoom))
             out[q, i] = np.sqrt(best[q])
 

@@ -134,6 +134,21 @@ def test_delay_path_stability_agrees_with_the_roots_of_its_characteristic_polyno
     assert 0 < verdict.sum() < len(X)
 
 
+@pytest.mark.parametrize("spec", ["ah-fotd:T=1", "ah-sotd:T=2", "ah-lag:n=4"])
+def test_delay_path_stability_one_at_a_time_is_the_batched_verdict(spec):
+    # one candidate: a fused row-and-recursion kernel; a batch: the rows, then the recursion across candidates
+    inst = make_plant(spec).instance(np.random.default_rng(3))
+    lo, hi = inst.bounds
+    X = np.random.default_rng(2).uniform(lo, 2.0 * hi, size=(2000, 2))
+    X[:200, 1] = 0.0  # proportional loops
+    X[200:400, 1] = 1e-13  # a slow root the recursion cannot resolve, judged by its first-order position
+    X[400:420, 1] = -1e-13
+    args = (inst.A, inst.B, inst.C)
+    batch = engine.delay_loop_stable(*args, X[:, 0], X[:, 1], inst.dt, inst.delay_samples)
+    single = [engine.delay_loop_stable(*args, x[:1], x[1:], inst.dt, inst.delay_samples)[0] for x in X]
+    assert batch.tolist() == single and 100 < batch.sum() < 1900 and not batch[400:420].any()
+
+
 def grid_optimum(inst, n=41):
     """Grid indices and gains of the ITSE optimum over the default box."""
     lo, hi = inst.bounds

@@ -501,7 +501,8 @@ def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs
           "each criterion. 0 is the best, 1 a front that adds no volume; the statistics above compare it as any cost, "
           "and its history is the cost of the front found so far. The gains and metrics of a row are those of its front's "
           "knee point (nearest the ideal in the normalised space). The reference of a block (the fixed targets below) is "
-          f"the cost of the front of a {GRID} x {GRID} grid of fixed PIs over the plant's PI box, unconstrained. Fronts "
+          f"the cost of the front of the feasible points of a {GRID} x {GRID} grid of fixed PIs over the plant's PI box "
+          "(under the block's constraints, if any). Fronts "
           "per case and point: `front.parquet`.")  # fmt: skip
     if run.fronts is None:
         return

@@ -1088,36 +1088,57 @@ def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     (base, per_kp, per_ki, p_den, p_num), den_1, num_1 = _delay_pi_rows(plant_key(A, B, C), float(dt), int(nd))
     kp, ki = np.ascontiguousarray(kp, dtype=float), np.ascontiguousarray(ki, dtype=float)
     out = np.empty(len(kp), dtype=np.bool_)
-    _delay_stable_kernel(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp, ki, float(dt), out)
-    return out
+    if len(kp) < SCHUR_BATCH_MIN:  # one kernel call and no array work here: a sequential tuner's candidate
+        _delay_stable_kernel(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp, ki, float(dt), out)
+        return out
+    coeffs = np.empty((len(kp), len(base)))
+    _delay_rows_kernel(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp, ki, float(dt), coeffs, out)
+    return schur_stable(coeffs) & out  # the recursion vectorised across the candidates, the same verdicts
+
+
+# a batch of at least this many delay-loop candidates runs the Schur-Cohn recursion across candidates (SIMD)
+SCHUR_BATCH_MIN = 4
 
 
 # numpy's error model: the shift of a loop whose proportional part cancels divides by 0 (inf or NaN, as in numpy)
-@njit(cache=True, error_model="numpy")
-def _delay_stable_kernel(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp, ki, dt, out):
-    """:func:`delay_loop_stable` per candidate: its polynomial row, then the Schur-Cohn recursion of :func:`_schur_kernel`.
+@njit(cache=True, inline="always", error_model="numpy")
+def _delay_row(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kpi, kii, dt, row):
+    """Fill ``row`` with one candidate's polynomial of :func:`delay_loop_stable`; False when its slow root is outside.
 
     The integrator's closed-loop root near z = 1 sits at 1 - shift, shift = ki dt num(1) / (open_den(1) + kp num(1))
     to first order; when it is too small for the Schur-Cohn arithmetic to resolve, the loop is judged as the
     proportional loop (the other roots) and the sign of the shift (the slow root inside the unit circle or not).
     The slow root is inside the unit circle when the shift is positive (judged by signs: the product may underflow).
     """
+    loop_1 = den_1 + kpi * num_1
+    shift = kii * dt * num_1 / loop_1
+    slow = kii != 0 and abs(shift) < SLOW_ROOT_SHIFT
+    if kii == 0 or slow:
+        for j in range(len(base)):
+            row[j] = p_den[j] + kpi * p_num[j]
+    else:
+        for j in range(len(base)):
+            row[j] = base[j] + kpi * per_kp[j] + kii * per_ki[j]
+    inward = np.sign(kii) * np.sign(num_1) * np.sign(loop_1) > 0
+    return not (slow and not inward)
+
+
+@njit(cache=True, error_model="numpy")
+def _delay_stable_kernel(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp, ki, dt, out):
+    """:func:`delay_loop_stable` one candidate at a time: its row (:func:`_delay_row`), then :func:`_schur_kernel`."""
     row = np.empty((1, len(base)))
     verdict = np.empty(1, dtype=np.bool_)
     for i in range(len(kp)):
-        kpi, kii = kp[i], ki[i]
-        loop_1 = den_1 + kpi * num_1
-        shift = kii * dt * num_1 / loop_1
-        slow = kii != 0 and abs(shift) < SLOW_ROOT_SHIFT
-        if kii == 0 or slow:
-            for j in range(len(base)):
-                row[0, j] = p_den[j] + kpi * p_num[j]
-        else:
-            for j in range(len(base)):
-                row[0, j] = base[j] + kpi * per_kp[j] + kii * per_ki[j]
+        keep = _delay_row(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp[i], ki[i], dt, row[0])
         _schur_kernel(row, verdict)
-        inward = np.sign(kii) * np.sign(num_1) * np.sign(loop_1) > 0
-        out[i] = verdict[0] and not (slow and not inward)
+        out[i] = verdict[0] and keep
+
+
+@njit(cache=True, error_model="numpy")
+def _delay_rows_kernel(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp, ki, dt, coeffs, keep):
+    """Every candidate's row of :func:`delay_loop_stable` into ``coeffs``, and whether its slow root is inside."""
+    for i in range(len(kp)):
+        keep[i] = _delay_row(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp[i], ki[i], dt, coeffs[i])
 
 
 @functools.lru_cache(maxsize=256)

@@ -78,8 +78,9 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
 
 def test_ctrl_c_stops_keeps_the_finished_cases_and_says_how_to_resume(tmp_path):
     out = tmp_path / "run"
+    # 12 seeds: the run computes each seed's reference (about a second on stepper) before its first case
     proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--tuners", "random-search", "--plants", "stepper",
-                             "--seeds", "40", "--budget", "400", "--n-jobs", "1", "--out", str(out), "--quiet"],
+                             "--seeds", "12", "--budget", "400", "--n-jobs", "1", "--out", str(out), "--quiet"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:

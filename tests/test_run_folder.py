@@ -486,6 +486,7 @@ def test_a_full_disk_is_one_line_and_keeps_the_finished_cases(capsys, tmp_path, 
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real_fsync(fd)
 
+    assert cli(capsys, *RUN, "--out", tmp_path / "first")[0] == 0  # the references in the user cache: no fsync of theirs
     monkeypatch.setattr(bench.model.atomic.os, "fsync", fsync)
     out = tmp_path / "run"
     code, _, err = cli(capsys, *RUN, "--out", out)

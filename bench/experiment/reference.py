@@ -19,29 +19,29 @@ procedure (version :data:`PROCEDURE_VERSION`):
    A round shrinks the cell by the factor ``2 HALF_WIDTH / (ZOOM - 1)`` (3/11), except where the
    best point lies on the edge of its window inside the box: there the window
    moves at the same cell size (a valley that leaves the window is followed).
-   All starts of a round are one batch.
+   All starts of a round are one batch;
+3. under constraints, a polish: COBYLA (a deterministic, derivative-free
+   solver of inequality-constrained problems) from the best point, in the unit
+   box, on the cost and each constraint's normalised slack, at most
+   :data:`POLISH_EVALS` evaluations (:func:`polish`); the reference is the best
+   feasible point it evaluated, if better. A grid zoom stalls on an active
+   constraint: the feasible grid points nearest the boundary form a staircase,
+   and the zoom settles on the step closest to the unconstrained optimum instead
+   of moving along the boundary (on ``ah-lag:n=4`` under Ms <= 1.4, 0.26 %
+   above the optimum; on ``grinding``, 10 %).
 
 That is ``GRID**2 + STARTS * LEVELS * ZOOM**2`` = 8704 evaluations (fewer only
 when fewer than ``STARTS`` grid points are stable), 21.8 times the default
-budget of 400, in batched calls of :func:`bench.simulation.engine.simulate`; no random
-numbers.
-
-3. Under constraints, a polish: COBYLA (a deterministic, derivative-free
-   solver of inequality-constrained problems) from the best point, in the unit
-   box, on the cost with each constraint's normalised slack, at most
-   :data:`POLISH_EVALS` evaluations; the reference is the best feasible point
-   it evaluated, if better. A grid zoom stalls on an active constraint: the
-   feasible grid points nearest the boundary form a staircase, and the zoom
-   settles on the step closest to the unconstrained optimum instead of moving
-   along the boundary (on ``ah-lag:n=4`` under Ms <= 1.4, 0.26 % above the
-   optimum; on ``grinding``, 10 %). The reference is the best fixed PI **inside the plant's PI
-box**: a scheduled controller, or a rule whose gains lie outside the box, may
-beat it, and the report flags every tuner that does.
+budget of 400, in batched calls of :func:`bench.simulation.engine.simulate`, and
+at most :data:`POLISH_EVALS` more under constraints; no random numbers. The
+reference is the best fixed PI **inside the plant's PI box**: a scheduled
+controller, or a rule whose gains lie outside the box, may beat it, and the
+report flags every tuner that does.
 
 The reference of a multi-objective study (:mod:`bench.experiment.tradeoff`) is
-the cost of the front of the feasible points of the ``GRID x GRID`` grid of fixed PIs over the PI box,
-on the study's fixed normalisation of
-the PI family; ``kp, ki`` are the front's knee point (:func:`compute_front`).
+the cost of the front of the feasible points of the ``GRID x GRID`` grid of
+fixed PIs over the PI box, on the study's fixed normalisation of the PI family;
+``kp, ki`` are the front's knee point (:func:`compute_front`).
 
 References are cached twice: in the run folder (``references.parquet``, one row
 per block) and in a user cache keyed by a digest of the instance (see
@@ -118,8 +118,8 @@ def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo
     --------
     >>> from bench.model.registry import make_plant
     >>> inst = make_plant("ah-lag:n=4").instance()
-    >>> free, robust = compute(inst, "itse"), compute(inst, "itse", constraints=["Ms<=1.4"])
-    >>> free.n_evals, round(free.cost, 4), round(robust.cost, 4)
+    >>> free, constrained = compute(inst, "itse"), compute(inst, "itse", constraints=["Ms<=1.4"])
+    >>> free.n_evals, round(free.cost, 4), round(constrained.cost, 4)
     (8704, 4.0523, 7.8547)
     """
     if is_study(objective):

@@ -215,6 +215,7 @@ def test_feasibility_table_and_report_section(constrained_run):
     assert "## Constraints (ITSE, servo)" in report and "| ah-fotd:T=1 | hand-pi | Ms<=1.4 | 0% |" in report
     rules = report[report.index("Rules (tuners that propose") :].split("\n")[0]
     assert "simc on ah-fotd:T=1 (100% of runs infeasible)" in rules and "random-search" not in rules  # SIMC: Ms 1.59
+    assert "fixed PI inside the plant's PI box that meets the block's constraints" in report  # the references' section
     summary = pd.read_csv(out / "summary.csv")
     assert "feasible_rate" in summary
 

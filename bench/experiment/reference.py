@@ -191,12 +191,8 @@ def polish(judge: Problem, x0: np.ndarray, cost0: float) -> tuple[np.ndarray, fl
             cost = float(ev.cost[0])
             if ev.feasible[0] and cost < best_cost:
                 best_x, best_cost = x, cost
-            slack = [(c.bound - v if c.upper else v - c.bound) / abs(c.bound) - POLISH_MARGIN
-                     for c, v in zip(judge.constraints, ev.values[0])]  # fmt: skip
-            seen[key] = (
-                cost if math.isfinite(cost) else 1e300,
-                np.nan_to_num(np.array(slack), nan=-1e3, posinf=1e3, neginf=-1e3),
-            )
+            slack = np.array([-c.excess(v) / abs(c.bound) - POLISH_MARGIN for c, v in zip(judge.constraints, ev.values[0])])
+            seen[key] = (cost if math.isfinite(cost) else 1e300, np.nan_to_num(slack, nan=-1e3, posinf=1e3, neginf=-1e3))
         return seen[key]
 
     scipy.optimize.minimize(lambda u: judged(u)[0], (best_x - lo) / (hi - lo), method="COBYLA",
@@ -264,11 +260,9 @@ def instance_key(inst: PlantInstance, objective: str, scenario: str, constraints
              "code": code_digest(inst)}  # fmt: skip
     if constraints:  # the constraint code (frequency peaks, margins) is part of what the reference depends on then
         parts["constraints"] = sorted([c.metric, c.bound] for c in constraint_set(constraints))
-        parts["constraint_code"] = hashlib.sha256(
-            b"".join(Path(m.__file__).read_bytes() for m in constraint_modules())
-        ).hexdigest()
+        parts["constraint_code"] = files_digest(m.__file__ for m in constraint_modules())
     if is_study(objective):  # the criteria, the design of the normalisation and the cost are code of their own
-        parts["front_code"] = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in front_modules())).hexdigest()
+        parts["front_code"] = files_digest(m.__file__ for m in front_modules())
     if isinstance(inst, LTIInstance):
         parts |= {"A": inst.A, "B": inst.B, "C": inst.C}
     elif isinstance(inst, NonlinearInstance):
@@ -337,7 +331,12 @@ def code_digest(inst: PlantInstance) -> str:
         functions = (getattr(inst.model, name, None) for name in ("output", "update", "rate"))
         modules = {type(inst.model).__module__, *(getattr(f, "py_func", f).__module__ for f in functions if f is not None)}
         files += sorted(f for f in (getattr(sys.modules.get(m), "__file__", None) for m in modules) if f)
-    return hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
+    return files_digest(files)
+
+
+def files_digest(paths) -> str:
+    """SHA-256 of the concatenated contents of the files ``paths``, in order."""
+    return hashlib.sha256(b"".join(Path(p).read_bytes() for p in paths)).hexdigest()
 
 
 # --------------------------------------------------------------------------- the user cache

@@ -282,10 +282,11 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
             wr, wi = _plant_point(num, den, delay, np.exp(x))
             m = _loop_point(kp, ki, kd, tf, np.exp(x), wr, wi)
             _keep(m, x, h, best, arg, span)
+        # |C(j inf)|^2, the limit of |C S|^2 at high frequency
+        gain_inf = kp * kp if kd == 0.0 else ((kp + kd / tf) * (kp + kd / tf) if tf > 0.0 else math.inf)
         if kd != 0.0 and tf > 0.0 and delay > 0.0:
             # the delay's ripple, resolved in steps of PHASE_STEP radians; past the grid, it ends where its
             # envelopes (bounds whatever the phase) fall below the maxima found and the limits
-            gain_inf = (kp + kd / tf) * (kp + kd / tf)
             x = max(logw[0], math.log(PHASE_STEP / (delay * h)))
             for _ in range(RIPPLE_POINTS):
                 step = PHASE_STEP / (np.exp(x) * delay)
@@ -304,7 +305,6 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
         # a derivative's peaks are also zoomed at the other two's frequencies: its |C S| has a plateau at |C(j inf)|,
         # and with a delay its |S| a ripple, either of which can top a sharp crossover peak on the grid
         centres = 3 if kd != 0.0 else 1
-        asymptote_ks = kp * kp if kd == 0.0 else ((kp + kd / tf) * (kp + kd / tf) if tf > 0.0 else math.inf)
         for q in range(3):
             if not wanted[q]:
                 continue
@@ -315,7 +315,7 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
             # below a broader one that tops the grid: the grid's other high local maxima are zoomed too
             # (by their height above the high-frequency asymptote: |S| -> 1 and |C S| -> |C(j inf)| there, and a
             # delay's ripple about them is no peak)
-            floor = 1.0 if q == 0 else (0.0 if q == 1 else asymptote_ks)
+            floor = 1.0 if q == 0 else (0.0 if q == 1 else gain_inf)
             for j in range(_local_maxima(grid[q], local)):
                 high = grid[q, local[j]] - floor >= LOCAL_PEAK_FRACTION * (best[q] - floor) and floor < math.inf
                 if logw[local[j]] != arg[q] and high:

@@ -39,6 +39,7 @@ from bench.experiment.reference import BEAT_TOLERANCE
 from bench.experiment.tradeoff import is_study
 from bench.experiment.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
 from bench.reporting.summary import (
+    is_constrained,
     STUDY,
     best_so_far,
     feasibility_table,
@@ -713,7 +714,7 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
 
     m = objective.upper()
     doc.h(2, f"Reference costs ({m}, {scenario})")
-    constrained = bool(run.config.get("constraints")) or bool(run.config.get("plant_constraints"))
+    constrained = is_constrained(run.runs)
     meets = " that meets the block's constraints" if constrained else ""
     polish = ", then a COBYLA polish from the best point" if constrained else ""
     doc.p(f"Every block (plant instance, objective, scenario) has a reference cost: the lowest {m} of a fixed PI inside "

@@ -154,6 +154,11 @@ def feasible_mask(runs: pd.DataFrame) -> pd.Series:
     return (runs["status"] == "ok") & runs["feasible"].fillna(False).astype(bool)
 
 
+def is_constrained(runs: pd.DataFrame) -> bool:
+    """True when some run of the table was subject to constraints."""
+    return "constraints" in runs and bool((runs["constraints"].fillna("") != "").any())
+
+
 def feasibility_table(runs: pd.DataFrame) -> pd.DataFrame:
     """Per objective x scenario x plant x tuner of a constrained run: its constraints and how the solutions meet them.
 
@@ -165,7 +170,7 @@ def feasibility_table(runs: pd.DataFrame) -> pd.DataFrame:
     Empty for a run without constraints.
     """
     columns = [*GROUP, "constraints", "n_runs", "feasible_rate", "active", "boundary_rate"]
-    if "constraints" not in runs or not (runs["constraints"].fillna("") != "").any():
+    if not is_constrained(runs):
         return pd.DataFrame(columns=columns)
     rows = []
     for key, g in runs.groupby(GROUP, sort=False):

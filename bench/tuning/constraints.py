@@ -100,13 +100,17 @@ class Constraint:
     def __str__(self) -> str:
         return f"{self.metric}{METRICS[self.metric].operator}{self.bound:.15g}"  # every digit a bound was given with
 
+    def excess(self, values) -> np.ndarray:
+        """How far each value lies beyond the bound (negative where it holds), in the metric's units."""
+        g = np.asarray(values, dtype=float)
+        return (g - self.bound) if self.upper else (self.bound - g)
+
     def violation(self, values) -> np.ndarray:
         """Normalised violation of each value (0 where it holds, ``inf`` where the value is NaN)."""
-        g = np.asarray(values, dtype=float)
+        excess = self.excess(values)
         with np.errstate(invalid="ignore"):
-            excess = (g - self.bound) if self.upper else (self.bound - g)
             v = np.maximum(excess, 0.0) / abs(self.bound)
-        return np.where(np.isnan(g), np.inf, v)
+        return np.where(np.isnan(excess), np.inf, v)
 
     def active(self, value: float) -> bool:
         """True when ``value`` lies within :data:`ACTIVE_TOLERANCE` of the bound (relative), on either side."""

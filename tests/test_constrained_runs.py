@@ -269,4 +269,55 @@ def test_robust_run_rows_hold_the_worst_case_of_each_tuned_controller(tmp_path):
     for _, row in runs.iterrows():
         instances = draw_instances(plant, exp.robust_cost(), seeding.robust_rng(exp.root_seed, int(row["seed"]), row["plant"]))
         worst = max(Problem(inst, budget=1).evaluate([[row["kp"], row["ki"]]])[0] for inst in instances)
-        assert row["robust_cost"] == worst
+        assert row["robust_cost"] == worst and row["cost"] == worst  # the cost the statistics rank is the robust one
+
+
+def worst_over(instances, X, constraints):
+    """(cost, feasible) of candidates ``X`` as the worst case over ``instances``, each judged by its own Problem."""
+    separate = [Problem(inst, budget=len(X), constraints=constraints).evaluate_full(X) for inst in instances]
+    return np.max([e.cost for e in separate], axis=0), np.all([e.feasible for e in separate], axis=0)
+
+
+@pytest.mark.slow
+def test_a_robust_blocks_reference_is_the_best_fixed_pi_of_the_robust_problem(tmp_path):
+    from bench.experiment import reference
+
+    exp = parse_experiment({"name": "r", "tuners": ["random-search", "simc"], "plants": ["ah-fotd:T=1"], "seeds": 2,
+                            "budget": 20, "n_jobs": 1, "plant_constraints": True,
+                            "robust": {"samples": 3, "aggregate": "max"}}).resolved()  # fmt: skip
+    out = run_experiment(exp, tmp_path / "r", quiet=True)
+    runs, refs = pd.read_parquet(out / "runs.parquet"), pd.read_parquet(out / "references.parquet")
+    plant, constraints = make_plant("ah-fotd:T=1"), ["Ms<=1.4"]
+    lo, hi = plant.instance().bounds
+    kp, ki = (g.ravel() for g in np.meshgrid(np.linspace(lo[0], hi[0], 41), np.linspace(lo[1], hi[1], 41)))
+    for ref in refs.itertuples():
+        instances = draw_instances(plant, exp.robust_cost(), seeding.robust_rng(exp.root_seed, ref.seed, ref.plant))
+        # its gains' worst case over the K instances, each simulated on its own, is its cost, and it is feasible on each
+        cost, feasible = worst_over(instances, np.array([[ref.kp, ref.ki]]), constraints)
+        assert feasible[0] and cost[0] == pytest.approx(ref.cost, rel=1e-12)
+        # no feasible point of an independent grid has a lower worst case
+        grid_cost, grid_feasible = worst_over(instances, np.c_[kp, ki], constraints)
+        assert grid_feasible.any() and ref.cost <= grid_cost[grid_feasible].min()
+        # the robust target is not the block instance's own: the worst case costs more than the nominal optimum
+        nominal = reference.compute(exp.block_instance(ref.plant, ref.seed), "itse", constraints=constraints)
+        assert ref.cost > nominal.cost * 1.01
+        # no case's robust cost lies below its block's reference
+        block = runs[(runs["seed"] == ref.seed) & runs["feasible"]]
+        assert (block["cost"] >= ref.cost * (1 - reference.BEAT_TOLERANCE)).all()
+    assert (runs["cost"] == runs["robust_cost"].astype(float).fillna(np.inf)).all()
+
+
+def test_the_reference_key_holds_the_robust_cost():
+    from bench.experiment.reference import instance_key
+
+    plant = make_plant("ah-fotd:T=1")
+    inst = plant.instance()
+    draws = {a: draw_instances(plant, Robust(3, a), seeding.robust_rng(0, 0, plant.spec)) for a in ("mean", "max")}
+    other = draw_instances(plant, Robust(3), seeding.robust_rng(0, 1, plant.spec))
+    keys = {instance_key(inst, "itse", "servo"), instance_key(inst, "itse", "servo", (), Robust(3, "mean"), draws["mean"]),
+            instance_key(inst, "itse", "servo", (), Robust(3, "max"), draws["max"]),
+            instance_key(inst, "itse", "servo", (), Robust(3, "mean"), other)}  # fmt: skip
+    assert len(keys) == 4 and None not in keys
+    assert instance_key(inst, "itse", "servo", (), Robust(3), draws["mean"]) == instance_key(
+        plant.instance(), "itse", "servo", (), Robust(3), draw_instances(plant, Robust(3), seeding.robust_rng(0, 0, plant.spec))
+    )

@@ -332,7 +332,7 @@ def test_a_reference_whose_plant_crashes_is_a_nan_reference_with_the_message(mon
     execution.close_case_server()  # the next call forks a case server that has the crash below
     monkeypatch.setattr(reference, "safe_compute", lambda *a: os._exit(3))
     try:
-        slot, ref = execution.reference_task("k", make_plant("ah-lag:n=2").instance(), "itse", (), exp)
+        slot, ref = execution.reference_task("k", reference.Task(make_plant("ah-lag:n=2").instance(), "itse"), exp)
     finally:
         execution.close_case_server()
     assert slot == "k" and math.isnan(ref.cost) and ref.n_evals == 0 and "exit code 3" in ref.message and not reference.valid(ref)

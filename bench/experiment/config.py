@@ -310,6 +310,23 @@ class Experiment(BaseModel):
         inst = make_plant(spec).instance(rng)
         return inst.with_bounds(*self.boxes[spec]) if spec in self.boxes else inst
 
+    def block_instance(self, spec: str, seed: int):
+        """The plant instance of block (``spec``, ``seed``): perturbed from the block's stream when the run is."""
+        from bench.experiment import seeding
+
+        return self.instance(spec, seeding.plant_rng(self.root_seed, seed, spec) if self.perturbed else None)
+
+    def robust_instances(self, spec: str, seed: int) -> list | None:
+        """The K instances of the robust cost of block (``spec``, ``seed``), from the block's own stream; None without one."""
+        from bench.experiment import seeding
+        from bench.model.registry import make_plant
+        from bench.tuning.robust import draw_instances
+
+        robust = self.robust_cost()
+        if robust is None:
+            return None
+        return draw_instances(make_plant(spec), robust, seeding.robust_rng(self.root_seed, seed, spec), self.boxes.get(spec))
+
     def to_toml(self) -> str:
         """The experiment as TOML text that :func:`load_experiment` reads back unchanged."""
         return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True) | {"figure_formats": self.figure_formats})

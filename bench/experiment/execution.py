@@ -165,11 +165,7 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
     restarts = 0
     while todo or len(computed) < len(references):
         stored = 0
-        tasks = [
-            delayed(reference_task)(slot, inst, objective, constraints, exp)
-            for slot, inst, objective, constraints in references
-            if slot not in computed
-        ]
+        tasks = [delayed(reference_task)(slot, task, exp) for slot, task in references if slot not in computed]
         tasks += [delayed(store_case)(case, exp, cases_dir) for case in todo]
         try:
             with Parallel(n_jobs=n_jobs, return_as="generator_unordered", batch_size=1, initializer=init_worker,
@@ -191,8 +187,9 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
     return computed
 
 
-def reference_task(slot: str, inst, objective: str, constraints, exp):
-    """One reference cost, computed in this worker's case server; returns ``(slot, Reference)``.
+def reference_task(slot: str, task, exp):
+    """The reference of a block's :class:`~bench.experiment.reference.Task`, computed in this worker's case server;
+    returns ``(slot, Reference)``.
 
     A crash or an overrun of the plant's code is a reference with a NaN cost and
     the message, as an exception is (:func:`bench.experiment.reference.safe_compute`).
@@ -200,18 +197,18 @@ def reference_task(slot: str, inst, objective: str, constraints, exp):
     from bench.experiment.reference import Reference
 
     timeout = None if exp.case_timeout is None else REFERENCE_TIMEOUT_CASES * exp.case_timeout
-    out = case_server().call(_served_reference, inst, objective, exp.scenario, constraints, timeout=timeout)
+    out = case_server().call(_served_reference, task, exp.scenario, timeout=timeout)
     if isinstance(out, ChildFailure):
         return slot, Reference(float("nan"), float("nan"), float("nan"), 0, out.message)
     return slot, Reference(**json.loads(out))
 
 
-def _served_reference(inst, objective: str, scenario: str, constraints) -> bytes:
+def _served_reference(task, scenario: str) -> bytes:
     import dataclasses
 
     from bench.experiment.reference import safe_compute
 
-    return json.dumps(dataclasses.asdict(safe_compute(inst, objective, scenario, constraints))).encode()
+    return json.dumps(dataclasses.asdict(safe_compute(task, scenario))).encode()
 
 
 def first_line(exc: BaseException) -> str:

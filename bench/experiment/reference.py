@@ -1,10 +1,13 @@
 """Reference costs: the best fixed PI of a block, found by a high-budget search that no tuner takes part in.
 
 A block is one (plant instance, objective, scenario) under the constraints of
-its plant in the run. Its reference is what the fixed-target targets and the
-"gap to reference" columns are measured against, so it must not depend on which
-tuners run (COCO keeps stored reference values for the same reason). Under
-constraints it is the best **feasible** fixed PI, the problem the tuners solve:
+its plant in the run and, in a run with a robust cost, the block's K perturbed
+instances and their aggregate. Its reference is what the fixed-target targets
+and the "gap to reference" columns are measured against, so it must not depend
+on which tuners run (COCO keeps stored reference values for the same reason).
+It is the best fixed PI of the problem the tuners solve: with a robust cost,
+of the aggregate over the same K instances (each candidate simulated on each).
+Under constraints it is the best **feasible** fixed PI:
 the candidates are ranked by the tuners' Deb-ordered scalar
 (:meth:`bench.tuning.problem.Problem.evaluate`), so a feasible candidate beats
 every infeasible one and the zooms close in on an active constraint from its
@@ -59,6 +62,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -73,6 +77,7 @@ from bench.experiment import tradeoff
 from bench.experiment.tradeoff import is_study
 from bench.tuning.constraints import constraint_set
 from bench.tuning.problem import INFEASIBLE_BASE, OBJECTIVES, Problem
+from bench.tuning.robust import Robust
 
 PROCEDURE_VERSION = 2  # 2: constraint-aware (1 ignored the constraints)
 GRID = 64
@@ -111,8 +116,22 @@ class Reference:
     message: str = ""
 
 
-def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo", constraints=()) -> Reference:
+class Task(NamedTuple):
+    """What the reference of a block is computed from (the scenario is the run's)."""
+
+    inst: PlantInstance
+    objective: str
+    constraints: tuple = ()
+    robust: Robust | None = None
+    instances: tuple | None = None  # the K instances of a robust cost
+
+
+def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo", constraints=(),
+            robust: Robust | None = None, instances=None) -> Reference:  # fmt: skip
     """The reference fixed PI of ``inst`` for ``objective`` and ``scenario`` under ``constraints`` (the module docstring).
+
+    ``robust`` and ``instances``: a robust cost, the aggregate over those K
+    instances (``inst`` then gives the PI box).
 
     Examples
     --------
@@ -123,14 +142,14 @@ def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo
     (8704, 4.0523, 7.8547)
     """
     if is_study(objective):
-        return compute_front(inst, objective, scenario, constraints)
+        return compute_front(inst, objective, scenario, constraints, robust, instances)
     column = OBJECTIVES[objective]
     lo, hi = (np.asarray(b, dtype=float) for b in inst.bounds)
-    judge = Problem(inst, objective=objective, scenario=scenario, budget=N_EVALS + POLISH_EVALS,
-                    constraints=constraints) if constraints else None  # fmt: skip
+    judge = Problem(inst, objective=objective, scenario=scenario, budget=N_EVALS + POLISH_EVALS, constraints=constraints,
+                    robust=robust, instances=instances) if constraints or robust else None  # fmt: skip
 
     def cost(X: np.ndarray) -> np.ndarray:
-        if judge is not None:  # the tuners' Deb-ordered scalar: below INFEASIBLE_BASE exactly where feasible
+        if judge is not None:  # the tuners' (robust, Deb-ordered) scalar: below INFEASIBLE_BASE exactly where feasible
             return judge.evaluate(X)
         return simulate(inst, X, controller="pi", scenario=scenario).integrals[:, column]
 
@@ -159,8 +178,9 @@ def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo
     if not best[s] < INFEASIBLE_BASE:  # every candidate broke a constraint: no feasible PI, no target
         return Reference(math.nan, math.nan, math.inf, n_evals)
     x, value = centre[s], float(best[s])
-    if judge is not None:
+    if constraints:
         x, value = polish(judge, x, value)
+    if judge is not None:
         n_evals = judge.n_evals
     return Reference(float(x[0]), float(x[1]), value, n_evals)
 
@@ -202,20 +222,24 @@ def polish(judge: Problem, x0: np.ndarray, cost0: float) -> tuple[np.ndarray, fl
     return best_x, best_cost
 
 
-def compute_front(inst: PlantInstance, study: str, scenario: str = "servo", constraints=()) -> Reference:
+def compute_front(inst: PlantInstance, study: str, scenario: str = "servo", constraints=(), robust: Robust | None = None,
+                  instances=None) -> Reference:  # fmt: skip
     """The reference of a multi-objective study: the cost of the front of the feasible fixed PIs of a ``GRID x GRID`` grid.
 
     The cost is :func:`~bench.experiment.tradeoff.front_cost` on the fixed
     normalisation of (instance, criteria, pi); ``kp, ki`` the front's knee, NaN
-    when no grid point is stable and feasible (cost 1). No random numbers.
+    when no grid point is stable and feasible (cost 1). No random numbers. With
+    a robust cost, every criterion is the aggregate over ``instances``, as the
+    tuners' are.
     """
     lo, hi = (np.asarray(b, dtype=float) for b in inst.bounds)
     kp, ki = np.meshgrid(*(np.linspace(lo[j], hi[j], GRID) for j in range(2)), indexing="ij")
     X = np.c_[kp.ravel(), ki.ravel()]
-    problem = Problem(inst, criteria=study, budget=len(X), scenario=scenario, constraints=constraints)
+    problem = Problem(inst, criteria=study, budget=len(X), scenario=scenario, constraints=constraints, robust=robust,
+                      instances=instances)  # fmt: skip
     problem.evaluate_vector(X)
     front = problem.front()
-    scale = tradeoff.fixed_normalisation(inst, study, "pi", scenario=scenario)
+    scale = tradeoff.fixed_normalisation(inst, study, "pi", scenario=scenario, robust=robust, instances=instances)
     knee = tradeoff.knee(front, scale)
     gains = front.X[knee] if knee is not None else (math.nan, math.nan)
     return Reference(float(gains[0]), float(gains[1]), tradeoff.front_cost(front.F, scale)[1], len(X))
@@ -245,33 +269,43 @@ def zoom_window(centre: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarra
 # --------------------------------------------------------------------------- the instance key
 
 
-def instance_key(inst: PlantInstance, objective: str, scenario: str, constraints=()) -> str | None:
+def instance_key(inst: PlantInstance, objective: str, scenario: str, constraints=(), robust: Robust | None = None,
+                 instances=None) -> str | None:  # fmt: skip
     """A digest of everything the reference depends on, or None when the instance cannot be keyed.
 
     It covers the matrices, delay, horizon, dt, PI box and actuator limit (or the
     fields of a nonlinear model, which must be a dataclass), the objective, the
-    scenario, the constraints (in any order), the procedure version and the
-    source of the code that simulates (so a changed kernel never serves a stale
-    reference). The spec string is not part of it: two specs that build the same
-    model share their reference.
+    scenario, the constraints (in any order), a robust cost's aggregate and each
+    of its K instances (in order), the procedure version and the source of the
+    code that simulates (so a changed kernel never serves a stale reference).
+    The spec string is not part of it: two specs that build the same model share
+    their reference.
     """
-    parts = {"procedure": PROCEDURE_VERSION, "objective": objective, "scenario": scenario, "horizon": inst.horizon,
-             "dt": inst.dt, "delay": inst.delay, "u_limit": inst.u_limit, "bounds": list(inst.bounds),
-             "code": code_digest(inst)}  # fmt: skip
+    parts = {"procedure": PROCEDURE_VERSION, "objective": objective, "scenario": scenario, "code": code_digest(inst),
+             "instance": model_parts(inst)}  # fmt: skip
     if constraints:  # the constraint code (frequency peaks, margins) is part of what the reference depends on then
         parts["constraints"] = sorted([c.metric, c.bound] for c in constraint_set(constraints))
         parts["constraint_code"] = files_digest(m.__file__ for m in constraint_modules())
     if is_study(objective):  # the criteria, the design of the normalisation and the cost are code of their own
         parts["front_code"] = files_digest(m.__file__ for m in front_modules())
-    if isinstance(inst, LTIInstance):
-        parts |= {"A": inst.A, "B": inst.B, "C": inst.C}
-    elif isinstance(inst, NonlinearInstance):
-        if not dataclasses.is_dataclass(inst.model):
-            return None
-        parts["nonlinear"] = inst.model
+    if robust is not None:
+        parts["robust"] = {"aggregate": robust.aggregate, "instances": [model_parts(i) for i in instances],
+                           "code": files_digest(sys.modules[c.__module__].__file__ for c in (Robust, Problem))}  # fmt: skip
+    if parts["instance"] is None or (robust is not None and None in parts["robust"]["instances"]):
+        return None
     h = hashlib.sha256()
     _feed(h, parts)
     return h.hexdigest()[:32]
+
+
+def model_parts(inst: PlantInstance) -> dict | None:
+    """What an instance's simulation depends on, for :func:`instance_key`; None for a model that cannot be keyed."""
+    parts = {"horizon": inst.horizon, "dt": inst.dt, "delay": inst.delay, "u_limit": inst.u_limit, "bounds": list(inst.bounds)}
+    if isinstance(inst, LTIInstance):
+        return parts | {"A": inst.A, "B": inst.B, "C": inst.C}
+    if isinstance(inst, NonlinearInstance) and dataclasses.is_dataclass(inst.model):
+        return parts | {"nonlinear": inst.model}
+    return None
 
 
 def _feed(h, value) -> None:
@@ -404,10 +438,10 @@ def reference_for(inst: PlantInstance, objective: str = "itse", scenario: str = 
     return ref, False
 
 
-def safe_compute(inst: PlantInstance, objective: str, scenario: str, constraints=()) -> Reference:
-    """:func:`compute` that turns an exception into a reference with a NaN cost and the message."""
+def safe_compute(task: Task, scenario: str) -> Reference:
+    """:func:`compute` of a block's task that turns an exception into a reference with a NaN cost and the message."""
     try:
-        return compute(inst, objective, scenario, constraints)
+        return compute(task.inst, task.objective, scenario, task.constraints, task.robust, task.instances)
     except Exception as exc:  # noqa: BLE001 - a plant that cannot be simulated leaves its blocks without a target
         return Reference(math.nan, math.nan, math.nan, 0, f"{type(exc).__name__}: {exc}")
 
@@ -433,10 +467,7 @@ def run_references(exp, out: Path, computed: dict[str, Reference] | None = None)
     todo = [slot for slot in instances if slot not in known]
     if todo:
         n_jobs = max(1, min(exp.n_jobs, len(todo)))
-        results = Parallel(n_jobs=n_jobs, return_as="generator")(
-            delayed(safe_compute)(inst, objective, exp.scenario, constraints)
-            for inst, objective, constraints in (instances[s] for s in todo)
-        )
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(safe_compute)(instances[s], exp.scenario) for s in todo)
         for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
             known[slot] = ref
             store_computed(slot, ref)
@@ -452,14 +483,14 @@ def run_references(exp, out: Path, computed: dict[str, Reference] | None = None)
     return table
 
 
-def missing(exp, out: Path) -> list[tuple[str, PlantInstance, str, tuple]]:
-    """``(slot, instance, objective, constraints)`` of each reference that neither the run folder nor the user cache holds.
+def missing(exp, out: Path) -> list[tuple[str, Task]]:
+    """``(slot, task)`` of each reference that neither the run folder nor the user cache holds.
 
     A run computes these beside its cases and hands them to :func:`run_references`
     (store each with :func:`store_computed` as it arrives).
     """
     _, instances, known = _plan(exp, out)
-    return [(slot, *task) for slot, task in instances.items() if slot not in known]
+    return [(slot, task) for slot, task in instances.items() if slot not in known]
 
 
 def store_computed(slot: str, ref: Reference) -> None:
@@ -468,19 +499,20 @@ def store_computed(slot: str, ref: Reference) -> None:
 
 
 def _plan(exp, out: Path):
-    """The blocks of ``exp``, one ``(instance, objective, constraints)`` per distinct slot, and the references already known."""
-    from bench.experiment import seeding
-
+    """The blocks of ``exp``, one :class:`Task` per distinct slot, and the references already known."""
     blocks: list[dict] = []
-    instances: dict[str, tuple[PlantInstance, str, tuple]] = {}
+    instances: dict[str, Task] = {}
+    robust = exp.robust_cost()
     for objective in exp.objective_names:
         for plant in exp.plants:
             constraints = exp.constraints_for(plant)
             for seed in exp.seed_numbers():
-                inst = exp.instance(plant, seeding.plant_rng(exp.root_seed, seed, plant) if exp.perturbed else None)
-                key = instance_key(inst, objective, exp.scenario, constraints)
+                inst = exp.block_instance(plant, seed)
+                drawn = exp.robust_instances(plant, seed)
+                key = instance_key(inst, objective, exp.scenario, constraints, robust, drawn)
                 slot = key or f"unkeyed:{len(blocks)}"  # an instance without a key is computed on its own
-                instances.setdefault(slot, (inst, objective, constraints))
+                instances.setdefault(slot, Task(inst, objective, tuple(constraints), robust,
+                                                None if drawn is None else tuple(drawn)))  # fmt: skip
                 blocks.append({"objective": objective, "scenario": exp.scenario, "plant": plant, "seed": seed, "key": key,
                                "slot": slot, "bounds": inst.bounds})  # fmt: skip
     known: dict[str, Reference] = {}

@@ -274,6 +274,8 @@ STATUSES = ("ok", "error", "not-applicable")
 def row_problem(row: dict, expect: dict | None) -> str | None:
     """What is wrong with a stored row (wrong types, an unknown status, a cost that is not its metric's), or None.
 
+    A row's cost is its objective's metric, or its ``robust_cost`` when it has one (a run with a robust cost).
+
     ``expect`` holds the values the experiment fixes for every row (``budget``, ``scenario``).
     """
     for column, value in row.items():
@@ -290,7 +292,10 @@ def row_problem(row: dict, expect: dict | None) -> str | None:
     if math.isnan(row["cost"]) or row["cost"] < 0:
         return f"its cost {row['cost']!r} is not a cost"
     metric = str(row.get("objective", "")).upper()
-    if metric in row and row[metric] != row["cost"]:
+    if row.get("robust_cost") is not None:
+        if row["robust_cost"] != row["cost"]:
+            return f"its cost {row['cost']!r} is not its robust cost {row['robust_cost']!r}"
+    elif metric in row and row[metric] != row["cost"]:
         return f"its cost {row['cost']!r} is not its {metric} {row[metric]!r}"
     for column, value in (expect or {}).items():
         if row.get(column) != value:

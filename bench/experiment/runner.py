@@ -37,7 +37,6 @@ from bench.loop.margins import MARGINS, margin_record
 from bench.loop.metrics import METRICS, evaluate_controller
 from bench.tuning.problem import OBJECTIVES, Problem, problem_for
 from bench.model.registry import lookup, make_plant, make_tuner
-from bench.tuning.robust import draw_instances
 from bench.experiment.run_folder import CASES_DIR, load_case
 from bench.tuning.run_tuner import failed, run_tuner
 from bench.tuning.front import FrontResult, tune_front
@@ -151,12 +150,10 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     row = case_row(case, exp)
     try:
         plant = make_plant(case.plant)
-        rng_plant = seeding.plant_rng(exp.root_seed, case.seed, case.plant) if exp.perturbed else None
-        inst = exp.instance(case.plant, rng_plant)
+        inst = exp.block_instance(case.plant, case.seed)
         tuner = make_tuner(case.tuner, **tuner_entry(case, exp).params)
         robust = exp.robust_cost()
-        instances = draw_instances(plant, robust, seeding.robust_rng(exp.root_seed, case.seed, case.plant),
-                                   exp.boxes.get(case.plant)) if robust else None  # fmt: skip
+        instances = exp.robust_instances(case.plant, case.seed)
 
         study = case.objective if is_study(case.objective) else None
 
@@ -207,12 +204,19 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
         row["on_boundary"], row["zero_terms"] = False, ""
         row.update(infeasible_record(problem))
     row.update(metrics)
-    row["cost"] = math.inf if study else metrics[case.objective.upper()]
+    # the cost the tuners minimised: the block instance's objective, or with a robust cost the aggregate over the K
+    row["cost"] = math.inf if study else metrics[case.objective.upper()] if robust is None else _robust_cost(row)
     if study and reason is None:
         row.update(front_columns)  # its cost: the front's
     row.update(n_evals=result.n_evals, wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
                status=result.status, message=result.message, traceback=result.traceback)  # fmt: skip
     return row, result.history
+
+
+def _robust_cost(row: dict) -> float:
+    """The robust cost of a row: its tuned controller's aggregate, ``inf`` without a controller."""
+    value = row.get("robust_cost")
+    return math.inf if value is None else float(value)
 
 
 def study_result(found: FrontResult, problem: Problem, scale) -> tuple:

@@ -326,7 +326,19 @@ def summary_display(summary: pd.DataFrame, objective: str, scenario: str) -> pd.
             "wall s": fmt(r["mean_wall_time_s"]),
             "on boundary": f"{r['boundary_rate']:.0%}" if np.isfinite(r["boundary_rate"]) else "--",
         })  # fmt: skip
+        if np.isfinite(r.get("robust_cost.median", np.nan)) or np.isinf(r.get("robust_cost.median", np.nan)):
+            rows[-1][f"robust {m} median [IQR]"] = interval(r["robust_cost.median"], r["robust_cost.q25"], r["robust_cost.q75"])
     return pd.DataFrame(rows).fillna("")
+
+
+def robust_phrase(config: dict) -> str:
+    """How a robust run aggregates, e.g. "the mean over the block's 8 perturbed instances"; "" without a robust cost."""
+    robust = config.get("robust")
+    if not isinstance(robust, dict):
+        return ""
+    aggregate = str(robust.get("aggregate", "mean"))
+    what = {"mean": "the mean", "max": "the worst"}.get(aggregate, f"the {aggregate.replace(':', ' ')} (mean of the worst tail)")
+    return f"{what} over the block's {robust.get('samples', '?')} perturbed instances"
 
 
 def square(matrix: pd.DataFrame, digits: str | None) -> pd.DataFrame:
@@ -454,6 +466,11 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
               "time, and the share of runs whose gains lie on the search-box boundary (a gain at 0 aside: see the boundary "
               "section). All statistics of every "
               "metric: `summary.csv`; a LaTeX table: `summary.tex`.")  # fmt: skip
+        if robust_phrase(run.config) and not is_study(objective):
+            doc.p(f"The cost is robust: the statistics, the verdict, the reference gaps and the fixed targets rank each "
+                  f"case by its controller's {objective.upper()} as {robust_phrase(run.config)} (column `robust "
+                  f"{objective.upper()}`, the `robust_cost` of `runs.parquet`); the other columns are on the block's own "
+                  "instance.")  # fmt: skip
         doc.table(summary_display(summary, objective, scenario))
 
         section_statistics(doc, overall, out / f"cd-{tag}.png", styles, formats, jobs)
@@ -540,6 +557,8 @@ def section_experiment(doc: Doc, run: Run) -> None:
         f"plants ({len(c.get('plants', []))}): {', '.join(map(str, c.get('plants', []))) or 'the built-in suite'}",
         f"objectives: {', '.join(map(str, c.get('objectives', [])))}; scenario: {c.get('scenario', '?')}",
         f"seeds: {c.get('seeds', '?')}{seed_numbers_text(c)}; budget: {c.get('budget', '?')} evaluations per case; root seed: {c.get('root_seed', '?')}",
+        *([f"robust cost: each candidate's cost and constraint values are {robust_phrase(c)} (the same K for every tuner "
+           "of the block)"] if robust_phrase(c) else []),
         f"cases in runs.parquet: {len(run.runs)} ({', '.join(f'{n} {s}' for s, n in run.runs['status'].value_counts().sort_index().items())})",
     ])  # fmt: skip
     doc.p("The resolved configuration (`config.toml`; `tunebench run config.toml` reproduces the run):")
@@ -717,7 +736,8 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
     constrained = is_constrained(run.runs)
     meets = " that meets the block's constraints" if constrained else ""
     polish = ", then a COBYLA polish from the best point" if constrained else ""
-    doc.p(f"Every block (plant instance, objective, scenario) has a reference cost: the lowest {m} of a fixed PI inside "
+    over = f" ({robust_phrase(run.config)}, the tuners' robust cost)" if robust_phrase(run.config) else ""
+    doc.p(f"Every block (plant instance, objective, scenario) has a reference cost: the lowest {m}{over} of a fixed PI inside "
           f"the plant's PI box{meets}, found by a deterministic search of {N_EVALS} evaluations (a dense grid, then "
           f"zooming grids around its best minima{polish}; procedure version {PROCEDURE_VERSION}) that no tuner takes part in, so it does "
           "not change when tuners are added or removed. Fixed-target targets and excesses are relative to it. Table: "

@@ -154,10 +154,14 @@ def constraints_from_args(args, plant) -> tuple:
 
 
 def print_evaluation(record: dict) -> None:
-    """The ``evaluate``/``tune`` metrics as two columns, each constraint as ``value  holds|VIOLATED``."""
+    """The ``evaluate``/``tune`` metrics as two columns, each constraint as ``value  holds|VIOLATED``.
+
+    A margin of an unstable loop has no value: ``n/a``.
+    """
     print_record({k: v for k, v in record.items() if k != "constraints"})
     for item in record.get("constraints", ()):
-        print(f"{item['constraint']:<24}  {item['value']:.6g}  {'holds' if item['holds'] else 'VIOLATED'}")
+        value = "n/a" if math.isnan(item["value"]) else f"{item['value']:.6g}"
+        print(f"{item['constraint']:<24}  {value}  {'holds' if item['holds'] else 'VIOLATED'}")
 
 
 def controller_names(kind: str) -> tuple[str, ...]:

@@ -43,6 +43,27 @@ def test_evaluate_reports_each_constraint_value_and_whether_it_holds(capsys):
     assert code == 0 and "Ms<=1.4" in out and "holds" in out and "VIOLATED" in out
 
 
+def test_an_unstable_loop_has_no_margins_and_its_margin_constraint_no_value(capsys):
+    # PI(5, 3) on e^-s/(s+1): the loop's crossings give a "gain margin" of 1.59 that it does not have
+    code, out, err = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "5", "--ki", "3", "--constraint",
+                         "gain_margin>=2", "--json")  # fmt: skip
+    record = json.loads(out)
+    assert code == 0 and err == "" and record["stable"] is False and record["Ms"] == float("inf")
+    assert record["gain_margin"] is None and record["phase_margin_deg"] is None
+    assert record["feasible"] is False and not record["constraints"][0]["holds"]
+    code, out, _ = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "5", "--ki", "3", "--constraint", "gain_margin>=2")
+    assert code == 0 and [line.split() for line in out.splitlines()][-1] == ["gain_margin>=2", "n/a", "VIOLATED"]
+    # a stable loop keeps its margins: PI(0.5, 0.3) crosses -180 deg where atan2(-0.3/w, 0.5) - w - atan(w) = -pi
+    import scipy.optimize
+
+    def loop(w):
+        return (0.5 - 0.3j / w) * np.exp(-1j * w) / (1 + 1j * w)
+
+    w180 = scipy.optimize.brentq(lambda w: np.arctan2(-0.3 / w, 0.5) - w - np.arctan(w) + np.pi, 0.5, 3.0, xtol=1e-14)
+    code, out, _ = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "0.5", "--ki", "0.3", "--json")
+    assert json.loads(out)["gain_margin"] == pytest.approx(1 / abs(loop(w180)), rel=1e-6)
+
+
 # beyond the PI box (and unstable); a pidf with tf below the box's floor
 OUTSIDE_THE_BOX = [["--kp", "3.5", "--ki", "1"], ["--controller", "pidf", "--gains", "kp=0.4,ki=0.3,kd=0.1,tf=0.005"]]
 

@@ -216,14 +216,18 @@ def margin_record(inst: PlantInstance, controller) -> dict[str, float | None]:
     A ``pidf`` or ``pid2`` is judged by its feedback part ``C(s)`` (a ``pid2``'s
     setpoint weights change neither). The peaks come from
     :func:`bench.loop.sensitivity.peaks`, the batched computation the searches
-    use, so a row's Ms is the number a tuner's constraint saw.
+    use, so a row's Ms is the number a tuner's constraint saw. An unstable loop
+    has infinite peaks and no margins (None): a margin is a stable loop's
+    distance to instability, and the crossings of an unstable one give numbers
+    that look like margins (a gain margin of 1.59 for PI(5, 3) on ``ah-fotd:T=1``).
     """
     from bench.loop.sensitivity import FIXED_FAMILIES, feedback_rows, peaks
 
     if isinstance(inst, LTIInstance) and controller.kind in FIXED_FAMILIES:
         row = feedback_rows([controller.values], controller.kind)
-        m = margins(inst, *(float(v) for v in row[0]), with_ms=False)  # Ms from the peaks below
-        found = peaks(inst, row, controller.kind)
-        record: dict[str, float | None] = {"gain_margin": m["gain_margin"], "phase_margin_deg": m["phase_margin_deg"]}
-        return record | {k: float(v[0]) for k, v in found.items()}
+        found = {k: float(v[0]) for k, v in peaks(inst, row, controller.kind).items()}
+        if math.isinf(found["Ms"]):  # the peaks' stability verdict: inf exactly where the loop is unstable
+            return dict.fromkeys(("gain_margin", "phase_margin_deg")) | found
+        m = margins(inst, *(float(v) for v in row[0]), with_ms=False)  # Ms from the peaks above
+        return {"gain_margin": m["gain_margin"], "phase_margin_deg": m["phase_margin_deg"]} | found
     return dict.fromkeys(MARGINS)

@@ -342,3 +342,18 @@ def test_the_reference_key_holds_the_robust_cost():
     assert instance_key(inst, "itse", "servo", (), Robust(3), draws["mean"]) == instance_key(
         plant.instance(), "itse", "servo", (), Robust(3), draw_instances(plant, Robust(3), seeding.robust_rng(0, 0, plant.spec))
     )
+
+
+@pytest.mark.slow
+def test_a_robust_studys_reference_is_the_front_of_the_robust_problem(tmp_path):
+    from bench.experiment import reference
+
+    exp = parse_experiment({"name": "rs", "tuners": ["random-search"], "plants": ["ah-fotd:T=1"], "objectives": [["itse", "Ms"]],
+                            "seeds": 1, "budget": 20, "n_jobs": 1, "robust": {"samples": 3, "aggregate": "max"}}).resolved()  # fmt: skip
+    refs = pd.read_parquet(run_experiment(exp, tmp_path / "rs", quiet=True) / "references.parquet")
+    (ref,) = refs.itertuples()
+    inst, drawn = exp.block_instance(ref.plant, ref.seed), exp.robust_instances(ref.plant, ref.seed)
+    again = draw_instances(make_plant(ref.plant), Robust(3, "max"), seeding.robust_rng(exp.root_seed, ref.seed, ref.plant))
+    assert all(np.array_equal(a.A, b.A) and a.delay == b.delay for a, b in zip(drawn, again))
+    robust = reference.compute_front(inst, ref.objective, robust=Robust(3, "max"), instances=again)
+    assert ref.cost == robust.cost != reference.compute_front(inst, ref.objective).cost

@@ -57,7 +57,32 @@ def stepper_tuners() -> str:
     return "\n".join(lines) + "\n"
 
 
-GENERATORS = {"stepper-tuners": stepper_tuners}
+REFERENCE_ARGS = "reference --plant ah-fotd:T=1 --plant-constraints"
+
+
+def reference_example() -> str:
+    """``tunebench reference`` of the constrained nominal ``ah-fotd:T=1``, computed afresh (an empty user cache), its key
+    elided: a text block."""
+    import os
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        saved = os.environ.get("TUNEBENCH_CACHE")
+        os.environ["TUNEBENCH_CACHE"] = cache
+        try:
+            out = tunebench(REFERENCE_ARGS)
+        finally:
+            if saved is None:
+                del os.environ["TUNEBENCH_CACHE"]
+            else:
+                os.environ["TUNEBENCH_CACHE"] = saved
+    out = re.sub(r"^(key +)\S+$", r"\1...", out, flags=re.M)
+    return f"```text\n$ tunebench {REFERENCE_ARGS}\n{out}```\n"
+
+
+GENERATORS = {"stepper-tuners": stepper_tuners, "reference-example": reference_example}
+# generated blocks whose numbers may differ in the last bits between processors (checked within tolerances)
+TOLERANT = {"stepper-tuners"}
 
 
 def console_blocks(text: str) -> list[tuple[str, str]]:

@@ -404,6 +404,8 @@ def print_run_summary(out) -> None:
         table = part.assign(cost=cost).pivot_table(index="tuner", columns="plant", values="cost", aggfunc="median",
                                                    sort=False, dropna=False)  # fmt: skip
         what = f"cost (1 - HV/prod(r)) of the trade-off {objective}" if is_study(objective) else objective.upper()
+        if "robust_cost" in part and part["robust_cost"].notna().any():
+            what = f"robust {what} (over each block's perturbed instances)"
         print(f"median {what} per tuner and plant ({part['seed'].nunique()} seeds):")
         with pd.option_context("display.width", 250, "display.max_columns", 50):
             print(table.to_string(float_format="{:.4g}".format, na_rep="n/a"))

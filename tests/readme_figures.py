@@ -81,8 +81,6 @@ def reference_example() -> str:
 
 
 GENERATORS = {"stepper-tuners": stepper_tuners, "reference-example": reference_example}
-# generated blocks whose numbers may differ in the last bits between processors (checked within tolerances)
-TOLERANT = {"stepper-tuners"}
 
 
 def console_blocks(text: str) -> list[tuple[str, str]]:

@@ -303,8 +303,8 @@ def worst_over(instances, X, constraints):
 def test_a_robust_blocks_reference_is_the_best_fixed_pi_of_the_robust_problem(tmp_path):
     from bench.experiment import reference
 
-    exp = parse_experiment({"name": "r", "tuners": ["random-search", "simc"], "plants": ["ah-fotd:T=1"], "seeds": 2,
-                            "budget": 20, "n_jobs": 1, "plant_constraints": True,
+    exp = parse_experiment({"name": "r", "tuners": ["nelder-mead", "simc"], "plants": ["ah-fotd:T=1"], "seeds": 2,
+                            "budget": 100, "n_jobs": 1, "plant_constraints": True,
                             "robust": {"samples": 3, "aggregate": "max"}}).resolved()  # fmt: skip
     out = run_experiment(exp, tmp_path / "r", quiet=True)
     runs, refs = pd.read_parquet(out / "runs.parquet"), pd.read_parquet(out / "references.parquet")
@@ -326,6 +326,11 @@ def test_a_robust_blocks_reference_is_the_best_fixed_pi_of_the_robust_problem(tm
         block = runs[(runs["seed"] == ref.seed) & runs["feasible"]]
         assert (block["cost"] >= ref.cost * (1 - reference.BEAT_TOLERANCE)).all()
     assert (runs["cost"] == runs["robust_cost"].astype(float).fillna(np.inf)).all()
+    # the report and the tables say the cost is robust
+    build_report(out)
+    text = (out / "report.md").read_text()
+    assert "The cost is robust" in text and "the worst over the block's 3 perturbed instances" in text
+    assert "robust ITSE median" in (out / "summary.tex").read_text()
 
 
 def test_the_reference_key_holds_the_robust_cost():
@@ -339,6 +344,10 @@ def test_the_reference_key_holds_the_robust_cost():
             instance_key(inst, "itse", "servo", (), Robust(3, "max"), draws["max"]),
             instance_key(inst, "itse", "servo", (), Robust(3, "mean"), other)}  # fmt: skip
     assert len(keys) == 4 and None not in keys
+    # the constraints, and the K instances' own box, are part of it too
+    boxed = [i.with_bounds([0.0, 0.0], [2.0, 2.0]) for i in draws["mean"]]
+    assert len({*keys, instance_key(inst, "itse", "servo", ["Ms<=1.4"], Robust(3, "mean"), draws["mean"]),
+                instance_key(inst, "itse", "servo", (), Robust(3, "mean"), boxed)}) == 6  # fmt: skip
     assert instance_key(inst, "itse", "servo", (), Robust(3), draws["mean"]) == instance_key(
         plant.instance(), "itse", "servo", (), Robust(3), draw_instances(plant, Robust(3), seeding.robust_rng(0, 0, plant.spec))
     )
@@ -357,3 +366,32 @@ def test_a_robust_studys_reference_is_the_front_of_the_robust_problem(tmp_path):
     assert all(np.array_equal(a.A, b.A) and a.delay == b.delay for a, b in zip(drawn, again))
     robust = reference.compute_front(inst, ref.objective, robust=Robust(3, "max"), instances=again)
     assert ref.cost == robust.cost != reference.compute_front(inst, ref.objective).cost
+
+
+def test_a_stored_row_of_a_robust_run_holds_its_robust_cost():
+    from bench.experiment.run_folder import row_problem
+
+    base = {"tuner": "pso", "plant": "ah-fotd:T=1", "objective": "itse", "seed": 0, "status": "ok", "ITSE": 2.0}
+    robust, nominal = {"robust": True}, {"robust": False}
+    assert row_problem(base | {"cost": 2.1, "robust_cost": 2.1}, robust) is None
+    assert row_problem(base | {"cost": 2.0, "robust_cost": None}, nominal) is None
+    assert row_problem(base | {"cost": float("inf"), "ITSE": float("inf"), "robust_cost": None}, robust) is None  # none
+    assert "not its robust cost" in row_problem(base | {"cost": 2.0, "robust_cost": 2.1}, robust)  # the old rows' cost
+    assert "not a robust cost" in row_problem(base | {"cost": 2.0, "robust_cost": None}, robust)
+    assert "the experiment has none" in row_problem(base | {"cost": 2.1, "robust_cost": 2.1}, nominal)
+
+
+@pytest.mark.slow
+def test_a_resumed_robust_run_runs_again_a_case_stored_with_the_nominal_cost(tmp_path, capsys):
+    exp = parse_experiment({"name": "r", "tuners": ["simc"], "plants": ["ah-fotd:T=1"], "seeds": 2, "n_jobs": 1,
+                            "robust": {"samples": 2, "aggregate": "mean"}}).resolved()  # fmt: skip
+    out = run_experiment(exp, tmp_path / "r", quiet=True)
+    before = pd.read_parquet(out / "runs.parquet")
+    stored = sorted((out / "cases").glob("*.json"))[0]
+    record = json.loads(stored.read_text())
+    record["row"]["cost"] = record["row"]["ITSE"]  # what a robust run stored before its cost was the robust one
+    stored.write_text(json.dumps(record))
+    run_experiment(exp, out, quiet=True, resume=True)
+    assert "not its robust cost" in capsys.readouterr().err and stored.name in {p.name for p in (out / "quarantine").iterdir()}
+    after = pd.read_parquet(out / "runs.parquet")
+    assert (after["cost"] == after["robust_cost"]).all() and after["cost"].tolist() == before["cost"].tolist()

@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from tests.readme_figures import GENERATORS, README, TOLERANT, console_blocks, generated_blocks, tunebench
+from tests.readme_figures import GENERATORS, README, console_blocks, generated_blocks, tunebench
 
 TEXT = README.read_text()
 
@@ -24,13 +24,15 @@ def test_console_example_matches_the_code(args, shown):
 @pytest.mark.slow  # tunes every tuner of the table through the command line; computes a reference
 @pytest.mark.parametrize("name, shown", generated_blocks(TEXT), ids=lambda v: v if "\n" not in v else "")
 def test_generated_table_matches_the_code(name, shown):
+    generated = GENERATORS[name]()
+    assert NUMBER.sub("#", generated) == NUMBER.sub("#", shown), f"README block {name!r} is stale: run `make readme`"
+    if name == "reference-example":
+        # the polish's path, hence its evaluation count, may follow processors' last bits: every number within 1e-3
+        numbers = [(float(a), float(b)) for a, b in zip(NUMBER.findall(generated), NUMBER.findall(shown))]
+        assert all(a == pytest.approx(b, rel=1e-3) for a, b in numbers), f"README block {name!r} is stale: run `make readme`"
+        return
     # a swarm amplifies the last bits in which processors differ (README, "The fuzzy PI"): the words
     # of the table must match exactly, its costs (third column) within 2 % and its gains within 10 %
-    generated = GENERATORS[name]()
-    if name not in TOLERANT:
-        assert generated == shown, f"README block {name!r} is stale: run `make readme`"
-        return
-    assert NUMBER.sub("#", generated) == NUMBER.sub("#", shown), f"README table {name!r} is stale: run `make readme`"
     for new, old in zip(generated.splitlines()[2:], shown.splitlines()[2:]):
         cost_new, *gains_new = (float(x) for x in NUMBER.findall(new.split("|", 3)[3]))
         cost_old, *gains_old = (float(x) for x in NUMBER.findall(old.split("|", 3)[3]))

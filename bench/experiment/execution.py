@@ -146,7 +146,7 @@ def local_jobs(n_jobs: int, *, quiet: bool = False) -> int:
 def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[[], None], references=()) -> dict:
     """Run ``todo`` on a loky pool of ``n_jobs`` (in this process's children for 1); workers store each case.
 
-    ``references``: ``(slot, instance, objective, constraints)`` of reference costs to compute
+    ``references``: ``(slot, task)`` of the reference costs to compute
     in the same pool (:func:`bench.experiment.reference.missing`), ahead of the cases, so
     that no core waits for a second pool after the cases; each is put in the
     user cache as it arrives. Returns slot -> reference.

@@ -503,12 +503,13 @@ def _plan(exp, out: Path):
     blocks: list[dict] = []
     instances: dict[str, Task] = {}
     robust = exp.robust_cost()
+    draws = {(plant, seed): (exp.block_instance(plant, seed), exp.robust_instances(plant, seed))
+             for plant in exp.plants for seed in exp.seed_numbers()}  # fmt: skip
     for objective in exp.objective_names:
         for plant in exp.plants:
             constraints = exp.constraints_for(plant)
             for seed in exp.seed_numbers():
-                inst = exp.block_instance(plant, seed)
-                drawn = exp.robust_instances(plant, seed)
+                inst, drawn = draws[plant, seed]
                 key = instance_key(inst, objective, exp.scenario, constraints, robust, drawn)
                 slot = key or f"unkeyed:{len(blocks)}"  # an instance without a key is computed on its own
                 instances.setdefault(slot, Task(inst, objective, tuple(constraints), robust,

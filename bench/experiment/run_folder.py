@@ -274,9 +274,9 @@ STATUSES = ("ok", "error", "not-applicable")
 def row_problem(row: dict, expect: dict | None) -> str | None:
     """What is wrong with a stored row (wrong types, an unknown status, a cost that is not its metric's), or None.
 
-    A row's cost is its objective's metric, or its ``robust_cost`` when it has one (a run with a robust cost).
-
-    ``expect`` holds the values the experiment fixes for every row (``budget``, ``scenario``).
+    ``expect`` holds the values the experiment fixes for every row (``budget``, ``scenario``), and ``robust``:
+    whether the run has a robust cost. A row's cost is its objective's metric, or in a run with a robust cost its
+    ``robust_cost`` (a row of such a run without one has no controller, and an infinite cost).
     """
     for column, value in row.items():
         if column in STRING_COLUMNS:
@@ -292,13 +292,18 @@ def row_problem(row: dict, expect: dict | None) -> str | None:
     if math.isnan(row["cost"]) or row["cost"] < 0:
         return f"its cost {row['cost']!r} is not a cost"
     metric = str(row.get("objective", "")).upper()
+    robust = (expect or {}).get("robust")
     if row.get("robust_cost") is not None:
+        if robust is False:
+            return "it has a robust cost, and the experiment has none"
         if row["robust_cost"] != row["cost"]:
             return f"its cost {row['cost']!r} is not its robust cost {row['robust_cost']!r}"
+    elif robust and metric in row and math.isfinite(row["cost"]):
+        return f"its cost {row['cost']!r} is not a robust cost, which the experiment has"
     elif metric in row and row[metric] != row["cost"]:
         return f"its cost {row['cost']!r} is not its {metric} {row[metric]!r}"
     for column, value in (expect or {}).items():
-        if row.get(column) != value:
+        if column != "robust" and row.get(column) != value:
             return f"its {column} is {row.get(column)!r}, the experiment's {value!r}"
     return None
 

@@ -85,8 +85,9 @@ class Case:
 
 
 def expected_row_values(exp: Experiment) -> dict:
-    """The values every stored row of ``exp`` must hold (a hand-edited case that differs is quarantined)."""
-    return {"budget": exp.budget, "scenario": exp.scenario}
+    """The values every stored row of ``exp`` must hold (a hand-edited case that differs is quarantined), and whether
+    its cost is robust (see :func:`bench.experiment.run_folder.row_problem`)."""
+    return {"budget": exp.budget, "scenario": exp.scenario, "robust": exp.robust is not None}
 
 
 def cases(exp: Experiment) -> list[Case]:

@@ -27,7 +27,8 @@ the same cost of the front of its first ``k`` evaluations, for every ``k``
 (:func:`~bench.experiment.pareto.anytime_hypervolume`), and the controller its row
 reports is the front's knee point (:func:`~bench.experiment.pareto.knee_point`).
 The reference of a study's block is the same cost of the front of a dense grid
-(:func:`bench.experiment.reference.compute_front`). ``robustness_samples``
+(:func:`bench.experiment.reference.compute_front`; with a robust cost, of the
+criteria aggregated over the block's K instances). ``robustness_samples``
 re-evaluate a scalar objective; a study's rows leave those columns out.
 """
 

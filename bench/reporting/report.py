@@ -326,9 +326,15 @@ def summary_display(summary: pd.DataFrame, objective: str, scenario: str) -> pd.
             "wall s": fmt(r["mean_wall_time_s"]),
             "on boundary": f"{r['boundary_rate']:.0%}" if np.isfinite(r["boundary_rate"]) else "--",
         })  # fmt: skip
-        if np.isfinite(r.get("robust_cost.median", np.nan)) or np.isinf(r.get("robust_cost.median", np.nan)):
+        if pd.notna(r.get("robust_cost.median", np.nan)):
             rows[-1][f"robust {m} median [IQR]"] = interval(r["robust_cost.median"], r["robust_cost.q25"], r["robust_cost.q75"])
     return pd.DataFrame(rows).fillna("")
+
+
+def cost_label(run: Run, objective: str) -> str:
+    """What a case's cost is called: its objective's metric (``ITSE``), ``robust ITSE`` with a robust cost."""
+    m = objective_metric(objective)
+    return f"robust {m}" if robust_phrase(run.config) and not is_study(objective) else m
 
 
 def robust_phrase(config: dict) -> str:
@@ -337,7 +343,10 @@ def robust_phrase(config: dict) -> str:
     if not isinstance(robust, dict):
         return ""
     aggregate = str(robust.get("aggregate", "mean"))
-    what = {"mean": "the mean", "max": "the worst"}.get(aggregate, f"the {aggregate.replace(':', ' ')} (mean of the worst tail)")
+    alpha = aggregate.partition(":")[2]
+    what = {"mean": "the mean", "max": "the worst"}.get(
+        aggregate, f"the CVaR at alpha = {alpha} (mean of the worst ceil(alpha K))"
+    )
     return f"{what} over the block's {robust.get('samples', '?')} perturbed instances"
 
 
@@ -428,7 +437,7 @@ def runs_figures(run: Run, objective: str, scenario: str) -> list[tuple]:
     tag = figures.study_slug(objective, scenario)
     plants = dict.fromkeys(runs.loc[(runs["objective"] == objective) & (runs["scenario"] == scenario), "plant"])
     steps = [(figures.step_response_figure, (runs, objective, scenario, plant, out / f"step-{tag}-{figures.slug(plant)}.png", styles, formats),
-              f"{plant}: output and control signal of each tuner's median-{objective_metric(objective)} controller (nominal plant).")
+              f"{plant}: output and control signal of each tuner's median-{cost_label(run, objective)} controller (nominal plant).")
              for plant in plants]  # fmt: skip
     boxes = [(figures.boxplot_figure, (runs, objective, scenario, metric, out / f"box-{tag}-{metric}.png", styles, formats),
               f"{metric} over seeds per tuner and plant.") for metric in (objective_metric(objective), *BOXPLOT_METRICS)]  # fmt: skip
@@ -469,8 +478,8 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
         if robust_phrase(run.config) and not is_study(objective):
             doc.p(f"The cost is robust: the statistics, the verdict, the reference gaps and the fixed targets rank each "
                   f"case by its controller's {objective.upper()} as {robust_phrase(run.config)} (column `robust "
-                  f"{objective.upper()}`, the `robust_cost` of `runs.parquet`); the other columns are on the block's own "
-                  "instance.")  # fmt: skip
+                  f"{objective.upper()} median [IQR]`, the `robust_cost` of `runs.parquet`), and its success by its "
+                  "stability on each of them; the other columns are on the block's own instance.")  # fmt: skip
         doc.table(summary_display(summary, objective, scenario))
 
         section_statistics(doc, overall, out / f"cd-{tag}.png", styles, formats, jobs)

@@ -15,6 +15,11 @@ Conventions (they hold for every table here):
 * ``success_rate`` is the share of applicable cases with ``status == "ok"`` and
   a stable loop; ``n_never_stable`` counts the ok cases whose tuner never found
   a stable controller (its best controller, the one it proposes, is unstable).
+  With a robust cost, stable means stable on each of the block's K instances
+  (:func:`judged_stable`).
+* The gain and phase margins are statistics of the stable loops: an unstable
+  loop has none, nor has a failed case, and both are left out of them (the
+  success rate counts them).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import pandas as pd
 
 from bench.experiment.tradeoff import is_study
 from bench.loop.metrics import METRICS
+from bench.tuning.constraints import MARGIN_METRICS
 
 STUDY = ["objective", "scenario"]
 GROUP = [*STUDY, "plant", "tuner"]
@@ -131,8 +137,8 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
             n_runs=len(g),
             n_not_applicable=len(g) - len(applicable),
             n_error=int((applicable["status"] == "error").sum()),
-            n_never_stable=int((~ok["stable"].astype(bool)).sum()),
-            success_rate=float((ok["stable"].astype(bool)).sum() / len(applicable)) if len(applicable) else np.nan,
+            n_never_stable=int((~judged_stable(ok)).sum()),
+            success_rate=float(judged_stable(ok).sum() / len(applicable)) if len(applicable) else np.nan,
             boundary_rate=float(ok["on_boundary"].astype(bool).mean()) if len(ok) and "on_boundary" in ok else np.nan,
             zero_term_rate=float((ok["zero_terms"].fillna("") != "").mean()) if len(ok) and "zero_terms" in ok else np.nan,
             mean_evals=float(applicable["n_evals"].mean()) if len(applicable) else np.nan,
@@ -142,11 +148,22 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
             row["feasible_rate"] = float(feasible_mask(applicable).mean()) if len(applicable) else np.nan
         failed = (applicable["status"] == "error").to_numpy()
         for m in metrics:
-            values = np.where(failed, np.inf, applicable[m].to_numpy(dtype=float))  # an error counts as inf
+            # an error counts as inf, the worst cost; a margin (larger is better) it has not, as an unstable loop
+            values = np.where(failed, np.nan if m in MARGIN_METRICS else np.inf, applicable[m].to_numpy(dtype=float))
             for stat, value in describe(values).items():
                 row[f"{m}.{stat}"] = value
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def judged_stable(runs: pd.DataFrame) -> pd.Series:
+    """Runs whose controller was stable where it was judged: on the block's instance (``stable``) or, with a robust
+    cost, on each of the block's K instances (a finite ``robust_cost``; the block's own instance is not one of them)."""
+    stable = runs["stable"].astype(bool)
+    if "robust_cost" not in runs:
+        return stable
+    robust = pd.to_numeric(runs["robust_cost"], errors="coerce")
+    return stable.where(robust.isna(), np.isfinite(robust))
 
 
 def feasible_mask(runs: pd.DataFrame) -> pd.Series:
@@ -194,14 +211,17 @@ def latex_table(summary: pd.DataFrame) -> str:
     """A compact LaTeX table (booktabs) of a summary: cost median [IQR], step metrics, success.
 
     One ``tabular`` per study; the cost column is the study's own objective
-    metric, and the best (lowest) median cost of each plant is bold. Every cell
+    metric (with a robust cost, its robust aggregate), and the best (lowest)
+    median cost of each plant is bold. Every cell
     goes through pandas' LaTeX escaping, so plant specs, tuner names and
     parameters may hold any of ``& % $ # _ { } ~ ^ \\``.
     """
     blocks = []
     for (objective, scenario), g in summary.groupby(STUDY, sort=False):
-        m = objective_metric(objective)
-        columns = ["plant", "tuner", f"{m} median", f"{m} IQR", "overshoot %", "rise time s", "e_ss", "success"]
+        label = m = objective_metric(objective)
+        if "robust_cost.median" in g and g["robust_cost.median"].notna().any():  # the cost the tuners were ranked by
+            label, m = f"robust {m}", "robust_cost"
+        columns = ["plant", "tuner", f"{label} median", f"{label} IQR", "overshoot %", "rise time s", "e_ss", "success"]
         cells, best = [], []
         for _, r in g.iterrows():
             row = [r["plant"], r["tuner"]]
@@ -217,7 +237,7 @@ def latex_table(summary: pd.DataFrame) -> str:
         best = pd.Series(best, dtype=float)
         is_best = np.isfinite(best) & (best == best.groupby(table["plant"]).transform("min"))
         styler = table.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
-        styler = styler.apply(lambda col, is_best=is_best: np.where(is_best, "textbf:--rwrap;", ""), subset=[f"{m} median"])
+        styler = styler.apply(lambda col, is_best=is_best: np.where(is_best, "textbf:--rwrap;", ""), subset=[f"{label} median"])
         blocks.append(
             f"% objective {objective}, scenario {scenario}\n" + styler.to_latex(column_format="ll" + "r" * 6, hrules=True)
         )

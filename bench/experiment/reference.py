@@ -178,9 +178,9 @@ def compute(inst: PlantInstance, objective: str = "itse", scenario: str = "servo
     if not best[s] < INFEASIBLE_BASE:  # every candidate broke a constraint: no feasible PI, no target
         return Reference(math.nan, math.nan, math.inf, n_evals)
     x, value = centre[s], float(best[s])
-    if constraints:
-        x, value = polish(judge, x, value)
     if judge is not None:
+        if constraints:
+            x, value = polish(judge, x, value)
         n_evals = judge.n_evals
     return Reference(float(x[0]), float(x[1]), value, n_evals)
 
@@ -289,9 +289,12 @@ def instance_key(inst: PlantInstance, objective: str, scenario: str, constraints
     if is_study(objective):  # the criteria, the design of the normalisation and the cost are code of their own
         parts["front_code"] = files_digest(m.__file__ for m in front_modules())
     if robust is not None:
-        parts["robust"] = {"aggregate": robust.aggregate, "instances": [model_parts(i) for i in instances],
+        drawn = [model_parts(i) for i in instances or ()]
+        if None in drawn:
+            return None
+        parts["robust"] = {"aggregate": robust.aggregate, "instances": drawn,
                            "code": files_digest(sys.modules[c.__module__].__file__ for c in (Robust, Problem))}  # fmt: skip
-    if parts["instance"] is None or (robust is not None and None in parts["robust"]["instances"]):
+    if parts["instance"] is None:
         return None
     h = hashlib.sha256()
     _feed(h, parts)

@@ -226,8 +226,9 @@ def margin_record(inst: PlantInstance, controller) -> dict[str, float | None]:
     if isinstance(inst, LTIInstance) and controller.kind in FIXED_FAMILIES:
         row = feedback_rows([controller.values], controller.kind)
         found = {k: float(v[0]) for k, v in peaks(inst, row, controller.kind).items()}
-        if math.isinf(found["Ms"]):  # the peaks' stability verdict: inf exactly where the loop is unstable
-            return dict.fromkeys(("gain_margin", "phase_margin_deg")) | found
-        m = margins(inst, *(float(v) for v in row[0]), with_ms=False)  # Ms from the peaks above
-        return {"gain_margin": m["gain_margin"], "phase_margin_deg": m["phase_margin_deg"]} | found
+        record: dict[str, float | None] = dict.fromkeys(("gain_margin", "phase_margin_deg"))
+        if not math.isinf(found["Ms"]):  # the peaks' stability verdict: inf exactly where the loop is unstable
+            m = margins(inst, *(float(v) for v in row[0]), with_ms=False)  # Ms from the peaks above
+            record.update(gain_margin=m["gain_margin"], phase_margin_deg=m["phase_margin_deg"])
+        return record | found
     return dict.fromkeys(MARGINS)

@@ -39,6 +39,15 @@ also zoomed at the other two's maxima: its ``|C S|`` has a plateau near
 sharp crossover peak on the grid. A PI's loop gain falls with the plant's at
 high frequency: its peaks keep the plant's grid and one zoom each.
 
+The ripple scan's limit: where ``|L|`` stays within a few per cent of 1 over
+many turns of the delay's phase (a loop that passes close to -1 again and
+again, Ms of 10 and more), a lobe can be far sharper than :data:`PHASE_STEP`,
+its highest point can fall between the scan's points, and the zoom then
+refines a lower lobe. Such peaks can come out well below their value (an Ms of
+81 for 180, an Mks 3 % low, among random PIDF rows near the ``tf`` floor on
+``ah-fotd:T=1``), still far above any bound a constraint sets; the rows of the
+same search with Ms up to 3 were within 3e-4 of a dense reference.
+
 The supremum over all frequencies also counts the limits: ``w -> inf``
 (``|S| -> 1``, ``|T| -> 0``, ``|C S| -> |C(j inf)| = |kp + kd/tf|``, for a PI
 ``|kp|``) and ``w -> 0`` (with integral action ``|T| -> 1``), the latter probed

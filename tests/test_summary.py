@@ -310,3 +310,32 @@ def test_performance_profile_counts_errors_and_inapplicable_tuners_as_failures()
     # on p: b's median over (1, inf) is inf, so a is the best; rule is not applicable; on q every tuner failed
     assert r[("p", "a")] == 1.0 and r[("p", "b")] == math.inf and r[("p", "rule")] == math.inf
     assert np.isinf(r.xs("q")).all()
+
+
+def test_a_robust_case_is_stable_where_it_was_judged_on_its_k_instances():
+    from bench.reporting.stats import value_table
+
+    rows = [case_row("a", "p", 0, "itse", "servo", 2.0, 10), case_row("a", "p", 1, "itse", "servo", 3.0, 10),
+            case_row("b", "p", 0, "itse", "servo", 4.0, 10), case_row("b", "p", 1, "itse", "servo", 5.0, 10)]  # fmt: skip
+    runs = pd.DataFrame(rows)
+    runs["robust_cost"] = [2.5, np.inf, 4.5, 5.5]
+    runs["cost"] = runs["robust_cost"]
+    # a: stable on the block's instance at seed 1, unstable on one of its K; b: the other way round at seed 0
+    runs.loc[0, "stable"] = True
+    runs.loc[2, "stable"] = False
+    runs.loc[2, "ITSE"] = np.inf
+    values, _ = value_table(runs, "itse", "servo")
+    assert values["a"].tolist() == [2.5, np.inf] and values["b"].tolist() == [4.5, 5.5]  # the robust verdicts
+    s = summary_table(runs).set_index("tuner")
+    assert s.loc["a", "success_rate"] == 0.5 and s.loc["b", "success_rate"] == 1.0 and s.loc["a", "n_never_stable"] == 1
+    # the block-instance metrics keep the instance's own verdict
+    iae, _ = value_table(runs, "itse", "servo", metric="IAE")
+    assert np.isinf(iae["b"].iloc[0]) and np.isfinite(iae["a"].iloc[1])
+
+
+def test_a_failed_case_has_no_margin_in_the_statistics():
+    rows = [case_row("a", "p", s, "itse", "servo", 1.0 + s, 10) for s in range(3)]
+    rows.append(case_row("a", "p", 3, "itse", "servo", math.inf, 10, status="error", message="boom"))
+    s = summary_table(pd.DataFrame(rows)).set_index("tuner")
+    assert s.loc["a", "gain_margin.max"] == 4.0 and s.loc["a", "phase_margin_deg.min"] == 58.0  # not inf, the best
+    assert s.loc["a", "ITSE.max"] == math.inf  # a cost still counts a failure as the worst

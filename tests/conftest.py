@@ -34,9 +34,18 @@ def assert_one_line_usage_error(call, *args, words=()) -> None:
 
 @pytest.fixture(scope="session", autouse=True)
 def reference_cache(tmp_path_factory):
-    """Every test (and every subprocess it starts) keeps reference costs in one temporary user cache."""
+    """Every test (and every subprocess it starts) keeps reference costs in one temporary user cache.
+
+    Under pytest-xdist the workers of a session share it (its writes are atomic), so a reference that tests in both
+    workers need is computed once.
+    """
+    import os
+
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base  # the session's folder above the workers'
     with pytest.MonkeyPatch.context() as mp:
-        path = tmp_path_factory.mktemp("tunebench-cache")
+        path = shared / "tunebench-cache"
+        path.mkdir(exist_ok=True)
         mp.setenv("TUNEBENCH_CACHE", str(path))
         yield path
 
@@ -100,6 +109,10 @@ def install_plugin(tmp_path, monkeypatch):
     The module and a ``*.dist-info`` with its ``entry_points.txt`` go into a
     temporary folder put on ``sys.path`` and on ``PYTHONPATH`` (so subprocesses
     and joblib workers see it too); the registry cache is refreshed before and after.
+    ``install(..., folder=F)`` puts them in ``F`` instead, writing a file only
+    when its text changes: a plant plugin's module then keeps its path and its
+    timestamp, so numba's cache of the engine's loop compiled for it (half a
+    minute) serves every test and every run of the suite.
     """
     import os
     import sys
@@ -109,16 +122,23 @@ def install_plugin(tmp_path, monkeypatch):
 
     installed: list[str] = []
 
-    def install(module: str, source: str, entry_points: dict[str, dict[str, str]]) -> None:
+    def write(path, text: str) -> None:
+        if not (path.is_file() and path.read_text() == text):  # atomically: another worker may be importing it
+            part = path.with_name(f"{path.name}.{os.getpid()}.part")
+            part.write_text(text)
+            os.replace(part, path)
+
+    def install(module: str, source: str, entry_points: dict[str, dict[str, str]], folder=None) -> None:
         installed.append(module)
-        (tmp_path / f"{module}.py").write_text(textwrap.dedent(source))
-        info = tmp_path / f"{module}-0.1.dist-info"
-        info.mkdir()
-        (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {module}\nVersion: 0.1\n")
+        folder = tmp_path if folder is None else folder
+        write(folder / f"{module}.py", textwrap.dedent(source))
+        info = folder / f"{module}-0.1.dist-info"
+        info.mkdir(exist_ok=True)
+        write(info / "METADATA", f"Metadata-Version: 2.1\nName: {module}\nVersion: 0.1\n")
         lines = [f"[{group}]\n" + "".join(f"{n} = {t}\n" for n, t in names.items()) for group, names in entry_points.items()]
-        (info / "entry_points.txt").write_text("\n".join(lines))
-        monkeypatch.syspath_prepend(str(tmp_path))
-        monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path), *filter(None, [os.environ.get("PYTHONPATH")])]))
+        write(info / "entry_points.txt", "\n".join(lines))
+        monkeypatch.syspath_prepend(str(folder))
+        monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(folder), *filter(None, [os.environ.get("PYTHONPATH")])]))
         registry.refresh()
 
     yield install

@@ -168,20 +168,25 @@ def continuous_saturated_reference(inst, row, u_limit, M=200):
     return t[::M], y[::M], u[::M]
 
 
-@pytest.mark.parametrize("dt, rtol", [(0.02, 1.5e-2), (0.005, 2.5e-3)])
-def test_a_saturated_pidf_converges_to_the_continuous_loop(dt, rtol):
+def test_a_saturated_pidf_converges_to_the_continuous_loop():
     # the limit's kinks, here hit by the derivative kick, cost the scheme its order: 1.3 % on ITAE at dt = 0.02
-    # (the PI's 0.2 %), 0.2 % at dt/4
-    inst = lti_instance([1.0], [1.0, 3.0, 3.0, 1.0], horizon=20.0, dt=dt, u_limit=1.5)
-    row = [3.0, 1.5, 1.5, 0.2]
-    ours = engine.simulate(inst, [row], controller="pidf", store=True)
-    t, y, _ = continuous_saturated_reference(inst, row, 1.5, M=int(round(dt / 1e-4)))
-    assert ours.stable[0] and ours.peak_u[0] == pytest.approx(1.5) and np.all(np.abs(ours.u) <= 1.5)
-    e = 1.0 - y
-    trap = np.trapezoid
-    expected = [trap(e**2, t), trap(np.abs(e), t), trap(t * np.abs(e), t), trap(t * e**2, t)]
-    np.testing.assert_allclose(ours.integrals[0], expected, rtol=rtol)
-    np.testing.assert_allclose(ours.y[0], y, atol=1e-2)
+    # (the PI's 0.2 %), 0.2 % at dt/4; one reference at 1e-4 (half a minute of Python) serves both grids
+    row, fine = [3.0, 1.5, 1.5, 0.2], 1e-4
+    t_fine, y_fine, _ = continuous_saturated_reference(
+        lti_instance([1.0], [1.0, 3.0, 3.0, 1.0], horizon=20.0, dt=fine, u_limit=1.5), row, 1.5, M=1
+    )
+    for dt, rtol in [(0.02, 1.5e-2), (0.005, 2.5e-3)]:
+        inst = lti_instance([1.0], [1.0, 3.0, 3.0, 1.0], horizon=20.0, dt=dt, u_limit=1.5)
+        ours = engine.simulate(inst, [row], controller="pidf", store=True)
+        step = int(round(dt / fine))
+        t, y = t_fine[::step], y_fine[::step]
+        assert len(t) == len(ours.y[0]) and t[-1] == pytest.approx(inst.horizon)
+        assert ours.stable[0] and ours.peak_u[0] == pytest.approx(1.5) and np.all(np.abs(ours.u) <= 1.5)
+        e = 1.0 - y
+        trap = np.trapezoid
+        expected = [trap(e**2, t), trap(np.abs(e), t), trap(t * np.abs(e), t), trap(t * e**2, t)]
+        np.testing.assert_allclose(ours.integrals[0], expected, rtol=rtol)
+        np.testing.assert_allclose(ours.y[0], y, atol=1e-2)
 
 
 def test_a_nonpositive_filter_time_is_one_line_and_exit_2(capsys):

@@ -26,11 +26,13 @@ def readme_example() -> tuple[str, str, str]:
 
 
 @pytest.fixture
-def plugin(install_plugin):
+def plugin(install_plugin, request):
     source, name, target = readme_example()
     assert 25 <= len(source.strip().splitlines()) <= 45  # "about 30 lines"
     assert not re.search(r"^(from|import) (?!bench\b|math\b|dataclasses\b)", source, re.M)  # bench is the only library
-    install_plugin(target.split(":")[0], source, {"tunebench.plants": {name: target}})
+    # one folder for every test and run: the engine's loop compiled for the plant comes from numba's cache
+    install_plugin(target.split(":")[0], source, {"tunebench.plants": {name: target}},
+                   folder=request.config.cache.mkdir("readme-plant"))  # fmt: skip
     return name
 
 

@@ -65,17 +65,12 @@ def reference_example() -> str:
     elided: a text block."""
     import os
     import tempfile
+    from unittest import mock
 
-    with tempfile.TemporaryDirectory() as cache:
-        saved = os.environ.get("TUNEBENCH_CACHE")
-        os.environ["TUNEBENCH_CACHE"] = cache
-        try:
-            out = tunebench(REFERENCE_ARGS)
-        finally:
-            if saved is None:
-                del os.environ["TUNEBENCH_CACHE"]
-            else:
-                os.environ["TUNEBENCH_CACHE"] = saved
+    from bench.experiment.reference import CACHE_ENV
+
+    with tempfile.TemporaryDirectory() as cache, mock.patch.dict(os.environ, {CACHE_ENV: cache}):
+        out = tunebench(REFERENCE_ARGS)
     out = re.sub(r"^(key +)\S+$", r"\1...", out, flags=re.M)
     return f"```text\n$ tunebench {REFERENCE_ARGS}\n{out}```\n"
 

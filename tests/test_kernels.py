@@ -110,3 +110,28 @@ def test_batched_schur_cohn_with_a_reflection_coefficient_of_one_in_the_block():
     np.testing.assert_array_equal(engine.schur_stable(coeffs[1:]), scalar[1:])  # all of full degree: the batch alone
     inst = make_plant("ah-fotd").instance()
     assert engine.simulate(inst, [[0.0, 1.0], [0.0, -1e19]]).stable.tolist() == [True, False]
+
+
+def test_a_kernels_inputs_have_one_numba_type_whatever_the_callers_arrays():
+    """numba compiles a kernel once per argument type (tens of seconds on the exact path): a read-only, a strided
+    or a writable array must reach it as the same type, and a fixed PI's table as a schedule's."""
+    from numba import typeof
+
+    from bench.loop.fuzzy import paper_schedule
+    from bench.model.contracts import GainSchedule
+
+    inst = make_plant("ah-lag:n=2").instance()
+    writable = np.array([[1.0, 0.5], [2.0, 1.0]])
+    frozen = writable.copy()
+    frozen.flags.writeable = False
+    types = {typeof(engine.exact_inputs(inst, X, inst.dt)[4]) for X in (writable, frozen, np.asfortranarray(writable))}
+    assert len(types) == 1
+    paper = paper_schedule()
+    own = GainSchedule(paper.e_range, paper.ec_range, paper.kp_table.copy(), paper.ki_table.copy())
+    assert own.kp_table.flags.writeable and not paper.kp_table.flags.writeable
+    tables = {typeof(table) for s in (None, paper, own) for table in engine.schedule_arrays(s)[2:]}
+    assert len(tables) == 1
+    column = np.ones((3, 2))[:, 0]
+    assert not column.flags.c_contiguous
+    engine.closed_loop_stable(inst.A, inst.B, inst.C, column, column)
+    assert {sig[1].layout for sig in engine._pi_hurwitz_kernel.signatures} == {"C"}

@@ -495,8 +495,8 @@ def closed_loop_stable(A, B, C, kp, ki) -> np.ndarray:
     With ``ki = 0`` the integrator state does not feed back (its pole at 0 is
     unobservable from y and u), so only the proportional loop ``den + kp num`` is judged.
     """
-    kp = np.atleast_1d(np.asarray(kp, dtype=float))
-    ki = np.atleast_1d(np.asarray(ki, dtype=float))
+    kp = np.ascontiguousarray(np.atleast_1d(kp), dtype=float)  # contiguous: a column of a batch would compile a
+    ki = np.ascontiguousarray(np.atleast_1d(ki), dtype=float)  # ... second kernel
     out = np.zeros(len(kp), dtype=np.bool_)
     _pi_hurwitz_kernel(pi_loop_polynomials(A, B, C), kp, ki, out)
     return out
@@ -638,8 +638,8 @@ def exact_inputs(inst, X, dt):
     in_range = representable & finite_rows(X)
     if not in_range.all():
         X = np.where(in_range[:, None], X, np.nan)
-    return (A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), _pi_loop_polynomials(key),
-            np.ascontiguousarray(X), representable)  # fmt: skip
+    return (A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), _pi_loop_polynomials(key), read_only(X),
+            representable)  # fmt: skip
 
 
 def _exact_result(t, integrals, stable, Y, U, r, d, store, maxima, representable) -> Simulation:
@@ -1453,14 +1453,32 @@ def zoh(A, B, dt):
 
 
 def schedule_arrays(schedule: GainSchedule | None):
-    """The schedule as plain arrays for the kernels (a 1x1 table of ones for a fixed PI)."""
+    """The schedule as plain arrays for the kernels (a 1x1 table of ones for a fixed PI).
+
+    The tables are read-only whatever the schedule's, so a fixed and a scheduled PI, and every schedule, share
+    one compiled kernel (:func:`read_only`).
+    """
     if schedule is None:
-        one = np.ones((1, 1))
-        return False, (-1.0, 2.0, -1.0, 2.0), one, one
+        return False, (-1.0, 2.0, -1.0, 2.0), FIXED_TABLE, FIXED_TABLE
     (e0, e1), (c0, c1) = schedule.e_range, schedule.ec_range
     ne, nc = schedule.kp_table.shape
     geometry = (e0, (e1 - e0) / (ne - 1), c0, (c1 - c0) / (nc - 1))
-    return True, geometry, np.ascontiguousarray(schedule.kp_table), np.ascontiguousarray(schedule.ki_table)
+    return True, geometry, read_only(schedule.kp_table), read_only(schedule.ki_table)
+
+
+def read_only(a) -> np.ndarray:
+    """``a`` as a C-contiguous float array that cannot be written (a view where it already is one; no copy).
+
+    numba compiles a kernel once per argument type, and a read-only array is a type of its own: an input that is
+    read-only on some calls (a cached or a frozen array) and writable on others would compile the kernel twice, a
+    cost of tens of seconds on the exact path. The kernels' inputs are always handed over read-only.
+    """
+    view = np.ascontiguousarray(a, dtype=float).view()
+    view.flags.writeable = False
+    return view
+
+
+FIXED_TABLE = read_only(np.ones((1, 1)))  # a fixed PI's "schedule": the gains times one
 
 
 def controller_rows(X: np.ndarray) -> np.ndarray:

@@ -114,7 +114,8 @@ def test_batched_schur_cohn_with_a_reflection_coefficient_of_one_in_the_block():
 
 def test_a_kernels_inputs_have_one_numba_type_whatever_the_callers_arrays():
     """numba compiles a kernel once per argument type (tens of seconds on the exact path): a read-only, a strided
-    or a writable array must reach it as the same type, and a fixed PI's table as a schedule's."""
+    or a writable array must reach it as the same type, a fixed PI's table as a schedule's, and any schedule's
+    geometry as floats."""
     from numba import typeof
 
     from bench.loop.fuzzy import paper_schedule
@@ -129,9 +130,13 @@ def test_a_kernels_inputs_have_one_numba_type_whatever_the_callers_arrays():
     paper = paper_schedule()
     own = GainSchedule(paper.e_range, paper.ec_range, paper.kp_table.copy(), paper.ki_table.copy())
     assert own.kp_table.flags.writeable and not paper.kp_table.flags.writeable
-    tables = {typeof(table) for s in (None, paper, own) for table in engine.schedule_arrays(s)[2:]}
-    assert len(tables) == 1
+    whole = GainSchedule((-1, 1), (-1, 1), own.kp_table, own.ki_table)  # ranges of ints
+    arrays = [engine.schedule_arrays(s) for s in (None, paper, own, whole)]
+    assert len({typeof(a[1]) for a in arrays}) == 1 and len({typeof(t) for a in arrays for t in a[2:]}) == 1
     column = np.ones((3, 2))[:, 0]
     assert not column.flags.c_contiguous
-    engine.closed_loop_stable(inst.A, inst.B, inst.C, column, column)
-    assert {sig[1].layout for sig in engine._pi_hurwitz_kernel.signatures} == {"C"}
+    engine.closed_loop_stable(inst.A, inst.B, inst.C, column, frozen[:, 1])
+    assert {(sig[1].layout, sig[1].mutable, sig[2].mutable) for sig in engine._pi_hurwitz_kernel.signatures} == {
+        ("C", False, False)
+    }
+    assert column.flags.writeable and not frozen.flags.writeable  # the callers' arrays keep their flags

@@ -46,6 +46,8 @@ def test_equals_separate_calls_bit_for_bit_on_the_exact_and_delay_paths(spec, n,
     assert 0 < got.stable.sum() < got.stable.size
     both = got.stable[0] & got.stable[1]
     assert not np.array_equal(got.integrals[0, both], got.integrals[1, both])  # the instances differ
+    # the instances kernel calls the delay kernel with a runtime store flag, as one simulation does: one compilation
+    assert all(str(sig[11]) == "bool" for sig in engine._delay_kernel.signatures)
 
 
 @pytest.mark.parametrize(("spec", "controller"), [("stepper", "fuzzy-pi"), ("grinding", "pi")])

@@ -376,16 +376,18 @@ def _delay_instances(insts, X, n_samples, dt, r, d) -> list[Simulation]:
     nd = np.array([row[4] for row in inputs], dtype=np.int64)
     stable = np.ascontiguousarray(np.stack([row[5] for row in inputs]))
     integrals, maxima = np.full((K, n, 4), np.inf), _allocate_maxima(K * n).reshape(K, n, 3)
-    _delay_instances_kernel(Phi, G0, G1, c, controller_rows(X), stable, r, d, n_samples, dt, nd, integrals, maxima)
+    _delay_instances_kernel(Phi, G0, G1, c, controller_rows(X), stable, r, d, n_samples, dt, nd, False, integrals, maxima)
     t, unused = sample_times(n_samples, dt), np.full((1, 1), np.nan)
     return [_result(t, integrals[k], stable[k], unused, unused, r, d, False, maxima[k]) for k in range(K)]
 
 
 @njit(cache=True)
-def _delay_instances_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, integrals, maxima):
+def _delay_instances_kernel(Phi, G0, G1, c, P, stable, r, d, n_samples, dt, nd, store, integrals, maxima):
+    """:func:`_delay_kernel` of each instance; ``store`` is False, passed in so that it is a runtime flag as in
+    :func:`simulate_delay`'s call (a constant would be a literal type, and compile :func:`_delay_kernel` again)."""
     unused = np.full((1, 1), np.nan)
     for k in range(Phi.shape[0]):
-        _delay_kernel(Phi[k], G0[k], G1[k], c[k], P, stable[k], r, d, n_samples, dt, nd[k], False, unused, unused,
+        _delay_kernel(Phi[k], G0[k], G1[k], c[k], P, stable[k], r, d, n_samples, dt, nd[k], store, unused, unused,
                       integrals[k], maxima[k])  # fmt: skip
 
 
@@ -495,8 +497,7 @@ def closed_loop_stable(A, B, C, kp, ki) -> np.ndarray:
     With ``ki = 0`` the integrator state does not feed back (its pole at 0 is
     unobservable from y and u), so only the proportional loop ``den + kp num`` is judged.
     """
-    kp = np.ascontiguousarray(np.atleast_1d(kp), dtype=float)  # contiguous: a column of a batch would compile a
-    ki = np.ascontiguousarray(np.atleast_1d(ki), dtype=float)  # ... second kernel
+    kp, ki = frozen_view(np.atleast_1d(kp)), frozen_view(np.atleast_1d(ki))  # a batch's column: one kernel type
     out = np.zeros(len(kp), dtype=np.bool_)
     _pi_hurwitz_kernel(pi_loop_polynomials(A, B, C), kp, ki, out)
     return out
@@ -638,7 +639,7 @@ def exact_inputs(inst, X, dt):
     in_range = representable & finite_rows(X)
     if not in_range.all():
         X = np.where(in_range[:, None], X, np.nan)
-    return (A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), _pi_loop_polynomials(key), read_only(X),
+    return (A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), _pi_loop_polynomials(key), frozen_view(X),
             representable)  # fmt: skip
 
 
@@ -1086,7 +1087,7 @@ def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     proportional loop is judged and the slow root by its first-order position.
     """
     (base, per_kp, per_ki, p_den, p_num), den_1, num_1 = _delay_pi_rows(plant_key(A, B, C), float(dt), int(nd))
-    kp, ki = np.ascontiguousarray(kp, dtype=float), np.ascontiguousarray(ki, dtype=float)
+    kp, ki = frozen_view(kp), frozen_view(ki)
     out = np.empty(len(kp), dtype=np.bool_)
     if len(kp) < SCHUR_BATCH_MIN:  # one kernel call and no array work here: a sequential tuner's candidate
         _delay_stable_kernel(base, per_kp, per_ki, p_den, p_num, den_1, num_1, kp, ki, float(dt), out)
@@ -1456,29 +1457,32 @@ def schedule_arrays(schedule: GainSchedule | None):
     """The schedule as plain arrays for the kernels (a 1x1 table of ones for a fixed PI).
 
     The tables are read-only whatever the schedule's, so a fixed and a scheduled PI, and every schedule, share
-    one compiled kernel (:func:`read_only`).
+    one compiled kernel (:func:`frozen_view`).
     """
     if schedule is None:
         return False, (-1.0, 2.0, -1.0, 2.0), FIXED_TABLE, FIXED_TABLE
     (e0, e1), (c0, c1) = schedule.e_range, schedule.ec_range
     ne, nc = schedule.kp_table.shape
-    geometry = (e0, (e1 - e0) / (ne - 1), c0, (c1 - c0) / (nc - 1))
-    return True, geometry, read_only(schedule.kp_table), read_only(schedule.ki_table)
+    geometry = (float(e0), (e1 - e0) / (ne - 1), float(c0), (c1 - c0) / (nc - 1))  # floats: one type, as the tables
+    return True, geometry, frozen_view(schedule.kp_table), frozen_view(schedule.ki_table)
 
 
-def read_only(a) -> np.ndarray:
-    """``a`` as a C-contiguous float array that cannot be written (a view where it already is one; no copy).
+def frozen_view(a) -> np.ndarray:
+    """``a`` as a read-only C-contiguous float array: a view, with no copy when ``a`` already is C-contiguous float.
 
     numba compiles a kernel once per argument type, and a read-only array is a type of its own: an input that is
     read-only on some calls (a cached or a frozen array) and writable on others would compile the kernel twice, a
-    cost of tens of seconds on the exact path. The kernels' inputs are always handed over read-only.
+    cost of tens of seconds on the exact path. The inputs that callers hand over either way (the candidates of
+    the exact path, a schedule's tables, the gains of the stability tests) go to the kernels through this view.
+    The caller's own array keeps its flags.
     """
     view = np.ascontiguousarray(a, dtype=float).view()
     view.flags.writeable = False
     return view
 
 
-FIXED_TABLE = read_only(np.ones((1, 1)))  # a fixed PI's "schedule": the gains times one
+FIXED_TABLE = np.frombuffer(np.ones(1).tobytes()).reshape(1, 1)  # a fixed PI's "schedule": the gains times one
+# (its memory is immutable bytes: no caller can make it writable again and change every later fixed PI)
 
 
 def controller_rows(X: np.ndarray) -> np.ndarray:

@@ -603,7 +603,11 @@ def read_only(instance: PlantInstance) -> PlantInstance:
 
 
 def writable(instance: PlantInstance) -> PlantInstance:
-    """``instance`` itself, or a writable copy if its arrays are read-only (the engine's kernels take writable arrays)."""
+    """``instance`` itself, or a writable copy if its arrays are read-only.
+
+    The engine's kernels take the plant's arrays writable: a read-only array is another numba type, and would
+    compile the plant's kernel a second time.
+    """
     model = getattr(instance, "model", None)
     arrays = [v for v in (getattr(instance, name, None) for name in "ABC") if isinstance(v, np.ndarray)]
     if all(a.flags.writeable for a in arrays) and (model is None or not _has_frozen(model)):

@@ -1476,8 +1476,10 @@ def frozen_view(a) -> np.ndarray:
     the exact path, a schedule's tables, the gains of the stability tests) go to the kernels through this view.
     The caller's own array keeps its flags.
     """
-    view = np.ascontiguousarray(a, dtype=float).view()
-    view.flags.writeable = False
+    view = np.ascontiguousarray(a, dtype=float)
+    if view.flags.writeable:
+        view = view.view()
+        view.setflags(write=False)
     return view
 
 

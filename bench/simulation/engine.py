@@ -497,7 +497,7 @@ def closed_loop_stable(A, B, C, kp, ki) -> np.ndarray:
     With ``ki = 0`` the integrator state does not feed back (its pole at 0 is
     unobservable from y and u), so only the proportional loop ``den + kp num`` is judged.
     """
-    kp, ki = frozen_view(np.atleast_1d(kp)), frozen_view(np.atleast_1d(ki))  # a batch's column: one kernel type
+    kp, ki = frozen_view(kp), frozen_view(ki)  # at least 1-d; a batch's column reaches the kernel as one type
     out = np.zeros(len(kp), dtype=np.bool_)
     _pi_hurwitz_kernel(pi_loop_polynomials(A, B, C), kp, ki, out)
     return out

@@ -15,12 +15,14 @@ import math
 import os
 import signal
 import sys
+import traceback
 
 from bench.model.errors import RunAborted, UsageError
 from bench.model.sizes import MAX_BUDGET, check_batch
 
 EXIT_USAGE = 2
 EXIT_ABORTED = 1
+EXIT_PLUGIN_ERROR = 1  # a tuner or plant plugin raised
 EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE  # what a shell reports for a process ended by SIGPIPE
 
 
@@ -128,7 +130,8 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, con
 
 
 def constraint_report(inst, controller, scenario: str, constraints) -> dict:
-    """``feasible`` and each constraint's value and whether it holds, for one controller on ``inst``."""
+    """``feasible`` and each constraint's value (None: a margin of an unstable loop) and whether it holds, for one
+    controller on ``inst``."""
     import numpy as np
 
     from bench.model.controllers import family
@@ -141,7 +144,7 @@ def constraint_report(inst, controller, scenario: str, constraints) -> dict:
                     bounds=(np.minimum(lo, x), np.maximum(hi, x)))  # fmt: skip
     ev = judge.evaluate_full([x])
     return {"feasible": bool(ev.feasible[0]),
-            "constraints": [{"constraint": str(c), "value": float(v), "holds": bool(x == 0.0)}
+            "constraints": [{"constraint": str(c), "value": None if math.isnan(v) else float(v), "holds": bool(x == 0.0)}
                             for c, v, x in zip(judge.constraints, ev.values[0], ev.violation[0])]}  # fmt: skip
 
 
@@ -160,7 +163,7 @@ def print_evaluation(record: dict) -> None:
     """
     print_record({k: v for k, v in record.items() if k != "constraints"})
     for item in record.get("constraints", ()):
-        value = "n/a" if math.isnan(item["value"]) else f"{item['value']:.6g}"
+        value = "n/a" if item["value"] is None else f"{item['value']:.6g}"
         print(f"{item['constraint']:<24}  {value}  {'holds' if item['holds'] else 'VIOLATED'}")
 
 
@@ -232,13 +235,19 @@ def cmd_evaluate(args) -> int:
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
     plant = make_plant(args.plant)
-    inst = plant.instance()
-    constraints = constraints_from_args(args, plant)
     try:
+        inst = plant.instance()
+        constraints = constraints_from_args(args, plant)
         record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario,
                                    constraints=constraints)  # fmt: skip
+    except UsageError:
+        raise
     except ValueError as exc:  # e.g. a dt that does not divide the plant's delay
         raise UsageError(str(exc)) from None
+    except Exception as exc:  # noqa: BLE001 - the plant plugin's fault: its traceback, then one line, as tune reports a tuner's
+        traceback.print_exc()
+        print(f"tunebench: error: plant {plant.spec} raised {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_PLUGIN_ERROR
     if args.json:
         print(dumps(record))
     else:
@@ -398,18 +407,21 @@ def print_run_summary(out) -> None:
     from bench.experiment.tradeoff import is_study
     from bench.reporting.entrants import with_entrants
 
+    from bench.reporting.summary import infeasible_mask, is_constrained
+
     runs = with_entrants(pd.read_parquet(out / "runs.parquet"))
     for objective, part in runs.groupby("objective", sort=False):
-        cost = part["cost"].where(part["status"] != "not-applicable")
+        cost = part["cost"].where(~infeasible_mask(part), math.inf).where(part["status"] != "not-applicable")
         table = part.assign(cost=cost).pivot_table(index="tuner", columns="plant", values="cost", aggfunc="median",
                                                    sort=False, dropna=False)  # fmt: skip
         what = f"cost (1 - HV/prod(r)) of the trade-off {objective}" if is_study(objective) else objective.upper()
         if "robust_cost" in part and part["robust_cost"].notna().any():
             what = f"robust {what} (over each block's perturbed instances)"
-        print(f"median {what} per tuner and plant ({part['seed'].nunique()} seeds):")
+        broken = "; a controller that breaks a constraint counts as inf" if is_constrained(part) else ""
+        print(f"median {what} per tuner and plant ({part['seed'].nunique()} seeds{broken}):")
         with pd.option_context("display.width", 250, "display.max_columns", 50):
             print(table.to_string(float_format="{:.4g}".format, na_rep="n/a"))
-        if "constraints" in part and (part["constraints"].fillna("") != "").any():
+        if is_constrained(part):
             from bench.reporting.summary import feasible_mask
 
             applicable = part[part["status"] != "not-applicable"]
@@ -614,7 +626,7 @@ def cmd_tune(args) -> int:
             print("metrics:")
             shown = ("plant", "scenario", "controller", *record["controller"])  # already in the record above
             print_evaluation({k: v for k, v in record["metrics"].items() if k not in shown and k != "feasible"})
-    return 1 if record["status"] == "error" else 0
+    return EXIT_PLUGIN_ERROR if record["status"] == "error" else 0
 
 
 def cmd_export(args) -> int:

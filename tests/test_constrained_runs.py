@@ -47,10 +47,11 @@ def test_an_unstable_loop_has_no_margins_and_its_margin_constraint_no_value(caps
     # PI(5, 3) on e^-s/(s+1): the loop's crossings give a "gain margin" of 1.59 that it does not have
     code, out, err = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "5", "--ki", "3", "--constraint",
                          "gain_margin>=2", "--json")  # fmt: skip
-    record = json.loads(out)
+    record = json.loads(out, parse_constant=lambda c: float(c) if c != "NaN" else pytest.fail("NaN is not JSON"))
     assert code == 0 and err == "" and record["stable"] is False and record["Ms"] == float("inf")
     assert record["gain_margin"] is None and record["phase_margin_deg"] is None
-    assert record["feasible"] is False and not record["constraints"][0]["holds"]
+    assert record["feasible"] is False and record["constraints"][0] == {"constraint": "gain_margin>=2", "value": None,
+                                                                        "holds": False}  # fmt: skip
     code, out, _ = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "5", "--ki", "3", "--constraint", "gain_margin>=2")
     assert code == 0 and [line.split() for line in out.splitlines()][-1] == ["gain_margin>=2", "n/a", "VIOLATED"]
     # a stable loop keeps its margins: PI(0.5, 0.3) crosses -180 deg where atan2(-0.3/w, 0.5) - w - atan(w) = -pi
@@ -117,6 +118,29 @@ def test_a_frequency_constraint_on_a_plant_with_neither_lti_model_nor_linearisat
                  ["run", "--tuners", "hand-pi", "--plants", "grinding", "--seeds", "1", "--out", str(tmp_path / "r")]):  # fmt: skip
         code, _, err = run(capsys, *argv, "--constraint", "Ms<=1.4")
         assert code == 2 and "no LTI model and no linearisation" in err and err.count("\n") == 1, err
+
+
+def test_a_plant_that_raises_in_evaluate_is_its_traceback_and_one_line_exit_1(capsys, monkeypatch):
+    from plants.grinding import GrindingModel
+
+    def broken(self):
+        raise RuntimeError("no linearisation today")
+
+    monkeypatch.setattr(GrindingModel, "linearised", broken)
+    code, out, err = run(capsys, "evaluate", "--plant", "grinding", "--kp", "0.1", "--ki", "10", "--constraint", "Ms<=1.4")
+    assert code == 1 and out == "" and err.startswith("Traceback (most recent call last):")
+    assert err.splitlines()[-1] == "tunebench: error: plant grinding raised RuntimeError: no linearisation today"
+
+
+def test_a_default_set_that_cannot_be_applied_names_plant_constraints(capsys, monkeypatch, tmp_path):
+    from plants.grinding import GrindingModel
+
+    monkeypatch.delattr(GrindingModel, "linearised")  # grinding's default Ms <= 1.4 has no model to be evaluated on
+    argv = ["run", "--tuners", "hand-pi", "--plants", "grinding", "--seeds", "1", "--out", str(tmp_path / "r")]
+    code, _, err = run(capsys, *argv, "--plant-constraints")
+    assert code == 2 and err.startswith("tunebench: error: config field 'plant_constraints' on plant grinding:"), err
+    code, _, err = run(capsys, *argv, "--plant-constraints", "--constraint", "peak_u<=5")
+    assert code == 2 and err.startswith("tunebench: error: config fields 'constraints' and 'plant_constraints'"), err
 
 
 # --------------------------------------------------------------------------- config
@@ -203,7 +227,7 @@ def test_the_unconstrained_config_is_the_default_experiment_without_constraints(
 
 @pytest.fixture(scope="module")
 def constrained_run(tmp_path_factory):
-    exp = parse_experiment({"name": "c", "tuners": ["random-search", "simc", "hand-pi"], "plants": ["ah-fotd:T=1"],
+    exp = parse_experiment({"name": "c", "tuners": ["random-search", "simc", "hand-pi", "nelder-mead"], "plants": ["ah-fotd:T=1"],
                             "seeds": 2, "budget": 30, "n_jobs": 1, "plant_constraints": True}).resolved()  # fmt: skip
     out = run_experiment(exp, tmp_path_factory.mktemp("constrained") / "run", quiet=True)
     return exp, out
@@ -239,6 +263,29 @@ def test_feasibility_table_and_report_section(constrained_run):
     assert "fixed PI inside the plant's PI box that meets the block's constraints" in report  # the references' section
     summary = pd.read_csv(out / "summary.csv")
     assert "feasible_rate" in summary
+
+
+def test_a_controller_that_breaks_a_constraint_counts_as_inf_in_every_summary(constrained_run, capsys):
+    from bench.cli import print_run_summary
+
+    _, out = constrained_run
+    runs = pd.read_parquet(out / "runs.parquet").set_index(["tuner", "seed"])
+    # SIMC's ITSE is below Nelder-Mead's, but SIMC breaks Ms <= 1.4 (Ms 1.59) where Nelder-Mead meets it
+    assert not runs.loc["simc", "feasible"].any() and runs.loc["nelder-mead", "feasible"].all()
+    assert runs.loc["simc", "ITSE"].max() < runs.loc["nelder-mead", "ITSE"].min()
+    build_report(out)
+    summary = pd.read_csv(out / "summary.csv").set_index("tuner")
+    assert np.isinf(summary.loc[["simc", "hand-pi"], "ITSE.median"]).all()
+    assert summary.loc["nelder-mead", "ITSE.median"] == pytest.approx(runs.loc["nelder-mead", "ITSE"].median(), rel=1e-12)
+    assert summary.loc["simc", "IAE.median"] == pytest.approx(runs.loc["simc", "IAE"].median(), rel=1e-12)  # its own metric
+    bold = [line.split(" & ")[1] for line in (out / "summary.tex").read_text().splitlines() if "textbf" in line]
+    assert bold == ["nelder-mead"] and "robust" not in (out / "summary.tex").read_text()
+    print_run_summary(out)
+    printed = capsys.readouterr().out
+    assert "a controller that breaks a constraint counts as inf" in printed
+    medians = dict(line.split() for line in printed.splitlines()[3:7])
+    assert medians["simc"] == medians["hand-pi"] == "inf" and float(medians["nelder-mead"]) == pytest.approx(
+        runs.loc["nelder-mead", "ITSE"].median(), rel=1e-3)  # fmt: skip
 
 
 def test_unconstrained_tables_say_feasible_means_stable(tmp_path):

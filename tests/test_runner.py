@@ -120,6 +120,43 @@ def test_a_failing_plugin_becomes_error_rows_and_the_rest_completes(tmp_path, in
     assert (runs[runs.tuner == "hand-pi"]["status"] == "ok").all()
 
 
+BROKEN_PLANT = """
+from dataclasses import dataclass
+
+from plants.astrom import AhLag
+
+
+@dataclass(frozen=True)
+class Broken(AhLag):
+    \"\"\"ah-lag whose instance raises (for tests).\"\"\"
+
+    name = "broken-lag"
+
+    def instance(self, rng=None):
+        raise RuntimeError("no instance today")
+"""
+
+
+@pytest.mark.parametrize("constraint", [None, "Ms"])
+def test_a_plant_that_raises_gives_error_rows_and_the_run_finishes(tmp_path, install_plugin, constraint):
+    # the experiment's checks, the kernels' warm-up and the references all ask the plant for an instance
+    install_plugin("tunebench_broken", BROKEN_PLANT, {"tunebench.plants": {"broken-lag": "tunebench_broken:Broken"}})
+    exp = small_experiment(plants=["broken-lag", "ah-lag:n=2"], seeds=2,
+                           constraints={"Ms": 1.6} if constraint else {})  # fmt: skip
+    out = run_experiment(exp, tmp_path / "run", quiet=True)
+    runs = pd.read_parquet(out / "runs.parquet")
+    broken, fine = runs[runs["plant"] == "broken-lag:n=4"], runs[runs["plant"] == "ah-lag:n=2"]
+    assert len(broken) == 4 and (broken["status"] == "error").all()
+    assert broken["message"].str.contains("RuntimeError: no instance today").all()
+    assert len(fine) == 4 and (fine["status"] == "ok").all()
+    refs = pd.read_parquet(out / "references.parquet").set_index("plant")
+    assert refs.loc["broken-lag:n=4", "message"].eq("RuntimeError: no instance today").all()
+    assert np.isnan(refs.loc["broken-lag:n=4", "cost"]).all() and np.isfinite(refs.loc["ah-lag:n=2", "cost"]).all()
+    md = build_report(out).with_suffix(".md").read_text()
+    assert "could not be computed on 2 block(s), which have no target: broken-lag:n=4: RuntimeError: no instance today" in md
+    assert "robust ITSE" not in md  # failed cases do not make a run robust
+
+
 def test_an_existing_folder_is_not_overwritten(tmp_path):
     out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
     with pytest.raises(UsageError, match="exists and is not empty"):

@@ -270,10 +270,15 @@ class Experiment(BaseModel):
         from bench.tuning.constraints import check_applicable
 
         for spec in dict.fromkeys(plants):
+            constraints = self.constraints_for(spec)
+            if not constraints:
+                continue
             try:
-                check_applicable(self.constraints_for(spec), self.instance(spec), self.scenario)
+                check_applicable(constraints, self.instance(spec), self.scenario)
             except UsageError as exc:
-                raise UsageError(f"config field 'constraints' on plant {spec}: {exc}") from None
+                raise UsageError(f"{self.constraints_origin()} on plant {spec}: {exc}") from None
+            except Exception:  # noqa: BLE001 - the plant plugin's own fault: each of its cases records it as an error row
+                pass
         n_families = len(self.controllers) if self.controllers else 1
         check_run(len(tuners) * len(dict.fromkeys(plants)) * len(self.objectives) * n_families * self.seeds, self.budget)
         timeout = self.case_timeout or default_case_timeout(self.budget * self.robust_samples, self.robustness_samples)
@@ -296,6 +301,11 @@ class Experiment(BaseModel):
 
         defaults = make_plant(spec).default_constraints if self.plant_constraints else {}
         return merged(defaults, constraint_set(self.constraints))
+
+    def constraints_origin(self) -> str:
+        """Where the experiment's constraints come from, as an error message names it."""
+        fields = [f for f, given in (("constraints", self.constraints), ("plant_constraints", self.plant_constraints)) if given]
+        return f"config field{'s' if len(fields) > 1 else ''} {' and '.join(repr(f) for f in fields)}"
 
     def robust_cost(self):
         """The :class:`~bench.tuning.robust.Robust` of the experiment, or None."""

@@ -480,7 +480,8 @@ def run_references(exp, out: Path, computed: dict[str, Reference] | None = None)
     for b in blocks:
         ref = known[b["slot"]]
         rows.append({**{k: b[k] for k in BLOCK}, "key": b["key"] or "", **dataclasses.asdict(ref),
-                     "on_boundary": on_boundary(np.array([ref.kp, ref.ki]), b["bounds"]), "procedure": PROCEDURE_VERSION})  # fmt: skip
+                     "on_boundary": b["bounds"] is not None and on_boundary(np.array([ref.kp, ref.ki]), b["bounds"]),
+                     "procedure": PROCEDURE_VERSION})  # fmt: skip
     table = pd.DataFrame(rows, columns=list(COLUMNS)).astype({"seed": "int64", "n_evals": "int64", "procedure": "int64"})
     provenance.to_parquet(table, out / REFERENCES_FILE)
     return table
@@ -506,12 +507,18 @@ def _plan(exp, out: Path):
     blocks: list[dict] = []
     instances: dict[str, Task] = {}
     robust = exp.robust_cost()
-    draws = {(plant, seed): (exp.block_instance(plant, seed), exp.robust_instances(plant, seed))
-             for plant in exp.plants for seed in exp.seed_numbers()}  # fmt: skip
+    draws = {(plant, seed): _draw(exp, plant, seed) for plant in exp.plants for seed in exp.seed_numbers()}
+    known: dict[str, Reference] = {}
     for objective in exp.objective_names:
         for plant in exp.plants:
             constraints = exp.constraints_for(plant)
             for seed in exp.seed_numbers():
+                if isinstance(draws[plant, seed], Reference):  # the plant raised: the block has no target
+                    slot = f"failed:{len(blocks)}"
+                    known[slot] = draws[plant, seed]
+                    blocks.append({"objective": objective, "scenario": exp.scenario, "plant": plant, "seed": seed,
+                                   "key": None, "slot": slot, "bounds": None})  # fmt: skip
+                    continue
                 inst, drawn = draws[plant, seed]
                 key = instance_key(inst, objective, exp.scenario, constraints, robust, drawn)
                 slot = key or f"unkeyed:{len(blocks)}"  # an instance without a key is computed on its own
@@ -519,7 +526,6 @@ def _plan(exp, out: Path):
                                                 None if drawn is None else tuple(drawn)))  # fmt: skip
                 blocks.append({"objective": objective, "scenario": exp.scenario, "plant": plant, "seed": seed, "key": key,
                                "slot": slot, "bounds": inst.bounds})  # fmt: skip
-    known: dict[str, Reference] = {}
     stored = load_references(out)
     if stored is not None:
         for row in stored.itertuples(index=False):
@@ -530,6 +536,14 @@ def _plan(exp, out: Path):
         if slot not in known and (cached := read_cached(slot if not slot.startswith("unkeyed:") else None)) is not None:
             known[slot] = cached
     return blocks, instances, known
+
+
+def _draw(exp, plant: str, seed: int):
+    """``(instance, robust instances)`` of a block; a reference with a NaN cost and the message when the plant raises."""
+    try:
+        return exp.block_instance(plant, seed), exp.robust_instances(plant, seed)
+    except Exception as exc:  # noqa: BLE001 - a plant plugin's fault: its cases record it as their error rows
+        return Reference(math.nan, math.nan, math.nan, 0, f"{type(exc).__name__}: {exc}")
 
 
 def load_references(folder: Path) -> pd.DataFrame | None:

@@ -457,11 +457,15 @@ def restore_tables(out: Path) -> bool:
 
 
 def warm_up(exp: Experiment) -> None:
-    """Compile (or load from numba's cache) every kernel once in this process, before the workers start."""
+    """Compile (or load from numba's cache) every kernel once in this process, before the workers start.
+
+    A plant plugin that raises here is left to its cases, which record the error as their rows.
+    """
     kinds = set(exp.controllers or ()) or {make_tuner(e.name, **e.params).controller for e in exp.tuners}
     for spec in exp.plants:
         for kind in kinds:
-            warm_kernels(exp.instance(spec), kind, exp.scenario)
+            with contextlib.suppress(Exception):
+                warm_kernels(exp.instance(spec), kind, exp.scenario)
 
 
 def warm_kernels(inst, kind: str, scenario: str) -> None:

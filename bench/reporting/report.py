@@ -470,8 +470,8 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
 
         doc.h(2, f"Summary ({label})")
         doc.p("Per plant and tuner over seeds: median [inter-quartile range] and mean ± std of the objective "
-              "(mean and std over the finite values; unstable or failed runs count as inf in the median and "
-              "quartiles), success rate (ok and stable), the runs that never found a stable controller, medians of the step metrics, mean evaluations and wall "
+              "(mean and std over the finite values; unstable or failed runs, and under constraints runs that break "
+              "one, count as inf in the median and quartiles), success rate (ok and stable), the runs that never found a stable controller, medians of the step metrics, mean evaluations and wall "
               "time, and the share of runs whose gains lie on the search-box boundary (a gain at 0 aside: see the boundary "
               "section). All statistics of every "
               "metric: `summary.csv`; a LaTeX table: `summary.tex`.")  # fmt: skip
@@ -841,7 +841,9 @@ def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: 
     doc.p("Each tuned controller is judged afresh against its plant's constraints (`feasible`: stable and every constraint "
           f"holding). Active: the share of feasible solutions at which a constraint lies within {ACTIVE_TOLERANCE:.0%} of its "
           "bound; on the box: the share on the search-box boundary. A solution that is interior or on an active constraint "
-          "describes the plant, not the box. Reference costs and fixed targets are those of the unconstrained box optimum.")  # fmt: skip
+          "describes the plant, not the box. A controller that breaks a constraint has not solved the problem: the "
+          "summary, the verdict, the reference gaps and the fixed targets count its cost as inf, and the reference is "
+          "the best fixed PI that meets the constraints.")  # fmt: skip
     doc.table(pd.DataFrame({"plant": table["plant"], "tuner": table["tuner"], "constraints": table["constraints"],
                             "feasible": [f"{v:.0%}" for v in table["feasible_rate"]], "active": table["active"],
                             "on the box": ["--" if pd.isna(v) else f"{v:.0%}" for v in table["boundary_rate"]]}))  # fmt: skip

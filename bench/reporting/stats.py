@@ -67,7 +67,7 @@ import pandas as pd
 import scipy.stats
 
 from bench.simulation.engine import INTEGRALS
-from bench.reporting.summary import STUDY, judged_stable, quantile
+from bench.reporting.summary import STUDY, infeasible_mask, judged_stable, quantile
 
 ALPHA = 0.05
 ROPE = 0.01
@@ -396,8 +396,8 @@ def value_table(
     # the cost of a robust run was judged on the block's K instances, its other metrics on the block's own
     stable = judged_stable(sub) if column == "cost" else sub["stable"].astype(bool)
     cost = sub[column].astype(float).where(stable, np.inf)
-    if column == "cost" and "feasible" in sub:  # Deb's rule: an infeasible controller loses to every feasible one
-        cost = cost.where(sub["feasible"].fillna(False).astype(bool) | (sub["status"] != "ok"), np.inf)
+    if column == "cost":  # Deb's rule: an infeasible controller loses to every feasible one
+        cost = cost.where(~infeasible_mask(sub), np.inf)
     cost = cost.where(sub["status"] != "error", np.inf).where(sub["status"] != "not-applicable", np.nan)
     tuners = list(dict.fromkeys(sub["tuner"]))
     plants = list(dict.fromkeys(sub["plant"]))

@@ -5,9 +5,12 @@ Conventions (they hold for every table here):
 * A *study* is one (objective, scenario) pair; every table is keyed by it, then
   by plant and tuner.
 * An unstable or failed controller has an infinite cost and infinite metrics.
-  Medians, quartiles, minimum and maximum count it as ``+inf`` (so a median is
-  infinite when half the runs failed); mean and standard deviation are taken
-  over the finite values only, and ``n_finite`` says how many there were.
+  Under constraints, a controller that breaks one has an infinite cost (the
+  study's objective metric and ``robust_cost``), as in the verdict; its other
+  metrics are its own. Medians, quartiles, minimum and maximum count ``+inf``
+  as such (so a median is infinite when half the runs failed); mean and
+  standard deviation are taken over the finite values only, and ``n_finite``
+  says how many there were.
 * ``not-applicable`` cases (a rule whose premise does not hold on a plant) are
   not failures: they are counted in ``n_not_applicable`` and left out of every
   statistic and of the success rate. A plant x tuner group with only such cases
@@ -147,9 +150,15 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
         if "feasible" in g:
             row["feasible_rate"] = float(feasible_mask(applicable).mean()) if len(applicable) else np.nan
         failed = (applicable["status"] == "error").to_numpy()
+        infeasible = infeasible_mask(applicable).to_numpy()
+        costs = (objective_metric(row["objective"]), "robust_cost")
         for m in metrics:
-            # an error counts as inf, the worst cost; a margin (larger is better) it has not, as an unstable loop
-            values = np.where(failed, np.nan if m in MARGIN_METRICS else np.inf, applicable[m].to_numpy(dtype=float))
+            values = applicable[m].to_numpy(dtype=float)
+            if m != "robust_cost" or not np.isnan(values).all():  # (all NaN: a run without a robust cost)
+                # an error counts as inf, the worst cost; a margin (larger is better) it has not, as an unstable loop
+                values = np.where(failed, np.nan if m in MARGIN_METRICS else np.inf, values)
+                if m in costs:  # the cost the tuners are ranked by: an infeasible controller has not solved the problem
+                    values = np.where(infeasible, np.inf, values)
             for stat, value in describe(values).items():
                 row[f"{m}.{stat}"] = value
         rows.append(row)
@@ -169,6 +178,14 @@ def judged_stable(runs: pd.DataFrame) -> pd.Series:
 def feasible_mask(runs: pd.DataFrame) -> pd.Series:
     """Runs that ended ``ok`` with a feasible controller (stable, every constraint holding)."""
     return (runs["status"] == "ok") & runs["feasible"].fillna(False).astype(bool)
+
+
+def infeasible_mask(runs: pd.DataFrame) -> pd.Series:
+    """Runs that ended ``ok`` with a controller that is not feasible: ranked as cost ``inf`` (Deb's rule), as an
+    unstable one; all False for a table without ``feasible`` (an unstable loop's cost is ``inf`` already)."""
+    if "feasible" not in runs:
+        return pd.Series(False, index=runs.index)
+    return (runs["status"] == "ok") & ~runs["feasible"].fillna(False).astype(bool)
 
 
 def is_constrained(runs: pd.DataFrame) -> bool:

@@ -87,6 +87,28 @@ def leaves_the_tree_alone():
         pytest.fail(f"the test left {left} in the working tree; write into tmp_path instead", pytrace=False)
 
 
+def run_cli(*argv, cwd=None, timeout=240, report=True, env=None):
+    """The command line in a fresh process (``report=False``: ``run`` skips building the report, to save time)."""
+    import subprocess
+    import sys
+
+    code = "import sys, bench.cli" + (
+        "" if report else "; import bench.reporting.report; bench.reporting.report.build_report = lambda f: f"
+    )
+    return subprocess.run([sys.executable, "-c", f"{code}; sys.exit(bench.cli.main(sys.argv[1:]))", *map(str, argv)],
+                          capture_output=True, text=True, cwd=cwd, timeout=timeout,
+                          env=None if env is None else os.environ | env)  # fmt: skip
+
+
+def cli_json(*argv):
+    """The JSON a command prints, in a fresh process; the command must succeed."""
+    import json
+
+    done = run_cli(*argv)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
 @pytest.fixture
 def no_report(monkeypatch):
     """Skip the report build: for tests of the command line about stored files, not the report."""

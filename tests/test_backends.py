@@ -11,6 +11,7 @@ import pytest
 
 from bench.experiment.config import parse_experiment
 from bench.experiment.runner import TIMING_COLUMNS, run_experiment
+from tests.conftest import run_cli
 
 pytestmark = pytest.mark.slow  # whole experiments, subprocesses and a Dask cluster
 
@@ -49,7 +50,8 @@ def test_four_ways_of_running_give_identical_results(tmp_path):
 
 
 def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
-    argv = ["--tuners", "random-search,pso", "--plants", "stepper", "--seeds", "10", "--budget", "400", "--n-jobs", "1"]
+    # the run computes each seed's reference (seconds on stepper) ahead of its cases, then a case takes a fifth of a second
+    argv = ["--tuners", "random-search,pso", "--plants", "stepper", "--seeds", "5", "--budget", "400", "--n-jobs", "1"]
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", *argv, "--out", str(killed), "--quiet"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
@@ -62,12 +64,11 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     done = len(list((killed / "cases").glob("*.json")))
-    assert 3 <= done < 20, f"the kill should land part way ({done} of 20 cases stored)"
+    assert 3 <= done < 10, f"the kill should land part way ({done} of 10 cases stored)"
     assert not (killed / "runs.parquet").exists()
     # a half-written temporary may remain: --resume removes it and only trusts complete, parsable cases
 
-    resumed = subprocess.run([sys.executable, "-m", "bench.cli", "run", *argv, "--resume", str(killed), "--quiet"],
-                             capture_output=True, text=True)  # fmt: skip
+    resumed = run_cli("run", *argv, "--resume", killed, "--quiet", report=False)
     assert resumed.returncode == 0, resumed.stderr
     from bench.cli import experiment_from_args, build_parser
 
@@ -78,9 +79,9 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
 
 def test_ctrl_c_stops_keeps_the_finished_cases_and_says_how_to_resume(tmp_path):
     out = tmp_path / "run"
-    # 12 seeds: the run computes each seed's reference (about a second on stepper) before its first case
+    # the interrupt lands after 2 of 6 cases: the other 4 take most of a second
     proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--tuners", "random-search", "--plants", "stepper",
-                             "--seeds", "12", "--budget", "400", "--n-jobs", "1", "--out", str(out), "--quiet"],
+                             "--seeds", "6", "--budget", "400", "--n-jobs", "1", "--out", str(out), "--quiet"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:

@@ -23,6 +23,7 @@ from bench.model import registry
 from bench.model.errors import PluginWarning
 from bench.tuning.problem import Problem
 from bench.tuning.run_tuner import run_tuner
+from tests.conftest import run_cli as tunebench
 
 HOSTILE = '''
 import ctypes, os, signal, sys, time
@@ -187,16 +188,6 @@ def hostile(install_plugin):
     targets = {n: f"hostile_tuners:{c}" for n, c in classes.items()} | {"x-kill-worker": "hostile_tuners:KillWorker"}
     install_plugin("hostile_tuners", HOSTILE, {"tunebench.tuners": targets})
     return names
-
-
-def tunebench(*argv, cwd=None, timeout=240, report=True, env=None):
-    """The command line in a fresh process (``report=False``: ``run`` skips building the report, to save time)."""
-    code = "import sys, bench.cli" + (
-        "" if report else "; import bench.reporting.report; bench.reporting.report.build_report = lambda f: f"
-    )
-    return subprocess.run([sys.executable, "-c", f"{code}; sys.exit(bench.cli.main(sys.argv[1:]))", *argv],
-                          capture_output=True, text=True, cwd=cwd, timeout=timeout,
-                          env=None if env is None else os.environ | env)  # fmt: skip
 
 
 def run_argv(tuners, out, *extra):

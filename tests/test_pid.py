@@ -170,8 +170,9 @@ def continuous_saturated_reference(inst, row, u_limit, M=200):
 
 def test_a_saturated_pidf_converges_to_the_continuous_loop():
     # the limit's kinks, here hit by the derivative kick, cost the scheme its order: 1.3 % on ITAE at dt = 0.02
-    # (the PI's 0.2 %), 0.2 % at dt/4; one reference at 1e-4 (half a minute of Python) serves both grids
-    row, fine = [3.0, 1.5, 1.5, 0.2], 1e-4
+    # (the PI's 0.2 %), 0.2 % at dt/4; one reference at 2.5e-4 serves both grids (its integrals are within 1.5e-5
+    # of a reference at 1e-4, a hundredth of the tolerance at dt/4)
+    row, fine = [3.0, 1.5, 1.5, 0.2], 2.5e-4
     t_fine, y_fine, _ = continuous_saturated_reference(
         lti_instance([1.0], [1.0, 3.0, 3.0, 1.0], horizon=20.0, dt=fine, u_limit=1.5), row, 1.5, M=1
     )

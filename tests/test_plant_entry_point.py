@@ -4,10 +4,7 @@ The test installs exactly the code and the entry-point line that README.md
 shows, lists it, tunes it, and runs the plant checks on it.
 """
 
-import json
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -17,7 +14,7 @@ from bench import NonlinearInstance, check_plant
 from bench.simulation import engine
 
 from bench.model import registry
-from tests.conftest import readme_plugin_example
+from tests.conftest import cli_json as tunebench, readme_plugin_example
 
 
 def readme_example() -> tuple[str, str, str]:
@@ -34,12 +31,6 @@ def plugin(install_plugin, request):
     install_plugin(target.split(":")[0], source, {"tunebench.plants": {name: target}},
                    folder=request.config.cache.mkdir("readme-plant"))  # fmt: skip
     return name
-
-
-def tunebench(*argv):
-    done = subprocess.run([sys.executable, "-m", "bench.cli", *argv], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)
 
 
 def test_the_readme_plant_shows_up_in_list_and_is_tuned(plugin):

@@ -4,16 +4,12 @@ The test installs exactly the code and the entry-point line that README.md
 shows, so the documentation cannot drift from what works.
 """
 
-import json
-import subprocess
-import sys
-
 import pytest
 
 from bench import check_tuner
 
 from bench.model import registry
-from tests.conftest import readme_plugin_example
+from tests.conftest import cli_json as tunebench, readme_plugin_example
 
 
 def readme_example() -> tuple[str, str, str]:
@@ -27,12 +23,6 @@ def plugin(install_plugin):
     assert 15 <= len(source.strip().splitlines()) <= 35  # "about 20 lines"
     install_plugin(target.split(":")[0], source, {"tunebench.tuners": {name: target}})
     return name
-
-
-def tunebench(*argv):
-    done = subprocess.run([sys.executable, "-m", "bench.cli", *argv], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)
 
 
 def test_the_readme_plugin_shows_up_in_list_and_runs_in_tune(plugin):

@@ -84,8 +84,6 @@ def _served_case(case, exp) -> bytes:
 
 
 def _warm_this_process(case, exp) -> None:
-    from bench.model.contracts import Controller
-    from bench.loop.margins import margin_record
     from bench.model.registry import lookup
     from bench.experiment.runner import warm_kernels
 
@@ -96,7 +94,6 @@ def _warm_this_process(case, exp) -> None:
             _warm.add(key)
             inst = exp.instance(case.plant)
             warm_kernels(inst, cls.controller, exp.scenario)
-            margin_record(inst, Controller("pi", inst.hand_gains))  # the stability kernel of the margins
             cls.warm(inst)
 
 

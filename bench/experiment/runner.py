@@ -469,11 +469,18 @@ def warm_up(exp: Experiment) -> None:
 
 
 def warm_kernels(inst, kind: str, scenario: str) -> None:
-    """A ten-sample simulation: loads the kernels (and the fuzzy tables) a case will use."""
+    """A ten-sample simulation and the hand gains' margins: loads the kernels (and the fuzzy tables) a case will use.
+
+    In the run's own process, before the case servers fork from it, so that no case compiles a kernel within its
+    timeout (the peak sensitivities' take seconds to compile).
+    """
+    from bench.loop.margins import margin_record
+    from bench.model.contracts import Controller
     from bench.simulation.engine import simulate
 
     x = np.array([list(inst.hand_gains) + [1.0] * (len(CONTROLLER_PARAMS[kind]) - 2)])
     simulate(inst, x, controller=kind, horizon=10 * inst.dt, scenario=scenario)
+    margin_record(inst, Controller("pi", inst.hand_gains))  # the peaks' and the stability test's kernels
 
 
 def run_experiment(

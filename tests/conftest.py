@@ -50,6 +50,17 @@ def reference_cache(tmp_path_factory):
         yield path
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    """Under pytest-xdist the first two workers each compile one half of the engine's kernels before their first
+    test, so that neither compiles the other's (:mod:`tests.kernel_halves`: minutes saved from an empty cache)."""
+    from tests.kernel_halves import HALVES, compile_half
+
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if worker in {f"gw{i}" for i in range(len(HALVES))}:
+        compile_half(int(worker[2:]))
+
+
 ROOT = Path(__file__).resolve().parents[1]
 # folders whose entries a test may not add to: the tree, the run folders' default home and the packages
 WATCHED = ("", "results", "bench", "tuners", "plants", "tests")

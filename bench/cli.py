@@ -406,8 +406,7 @@ def print_run_summary(out) -> None:
 
     from bench.experiment.tradeoff import is_study
     from bench.reporting.entrants import with_entrants
-
-    from bench.reporting.summary import infeasible_mask, is_constrained
+    from bench.reporting.summary import feasible_mask, infeasible_mask, is_constrained
 
     runs = with_entrants(pd.read_parquet(out / "runs.parquet"))
     for objective, part in runs.groupby("objective", sort=False):
@@ -422,8 +421,6 @@ def print_run_summary(out) -> None:
         with pd.option_context("display.width", 250, "display.max_columns", 50):
             print(table.to_string(float_format="{:.4g}".format, na_rep="n/a"))
         if is_constrained(part):
-            from bench.reporting.summary import feasible_mask
-
             applicable = part[part["status"] != "not-applicable"]
             rate = applicable.assign(feasible=feasible_mask(applicable)).pivot_table(
                 index="tuner", columns="plant", values="feasible", aggfunc="mean", sort=False)  # fmt: skip

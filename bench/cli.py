@@ -406,12 +406,11 @@ def print_run_summary(out) -> None:
 
     from bench.experiment.tradeoff import is_study
     from bench.reporting.entrants import with_entrants
-    from bench.reporting.summary import feasible_mask, infeasible_mask, is_constrained
+    from bench.reporting.summary import feasible_mask, is_constrained, ranked_cost
 
     runs = with_entrants(pd.read_parquet(out / "runs.parquet"))
     for objective, part in runs.groupby("objective", sort=False):
-        cost = part["cost"].where(~infeasible_mask(part), math.inf).where(part["status"] != "not-applicable")
-        table = part.assign(cost=cost).pivot_table(index="tuner", columns="plant", values="cost", aggfunc="median",
+        table = part.assign(cost=ranked_cost(part)).pivot_table(index="tuner", columns="plant", values="cost", aggfunc="median",
                                                    sort=False, dropna=False)  # fmt: skip
         what = f"cost (1 - HV/prod(r)) of the trade-off {objective}" if is_study(objective) else objective.upper()
         if "robust_cost" in part and part["robust_cost"].notna().any():

@@ -231,7 +231,8 @@ def test_text_tables_and_diagram_agree_with_verdicts_json(real_run):
         if r["metric"] == "ITSE":
             assert text in md  # the report shows the study's own objective
             best = r["ranking"][0]["tuner"]
-            assert text.startswith(f"{best} ranks first")
+            first = [x["tuner"] for x in r["ranking"] if x["mean_rank"] == r["ranking"][0]["mean_rank"]]
+            assert text.startswith(f"{best} ranks first" if len(first) == 1 else f"{', '.join(first)} tie for first")
             for p in r["pairs"]:
                 if best in (p["a"], p["b"]):
                     other = p["b"] if p["a"] == best else p["a"]

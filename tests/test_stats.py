@@ -66,10 +66,11 @@ def test_the_bootstrap_is_deterministic():
 
 
 def exact_wilcoxon_p(d: np.ndarray) -> float:
-    """Two-sided p of the signed-rank statistic, by enumerating all 2^n sign patterns (no ties, no zeros)."""
-    r = scipy.stats.rankdata(np.abs(d))
-    observed = r[d > 0].sum()
-    totals = np.array([sum(r[i] for i in range(len(d)) if signs >> i & 1) for signs in range(2 ** len(d))])
+    """Two-sided p of the signed-rank statistic by enumerating all sign patterns of the nonzero differences, their
+    midranks held (zeros ranked, a constant half to each side, as zsplit counts them)."""
+    r = scipy.stats.rankdata(np.abs(d))[d != 0]
+    observed = r[d[d != 0] > 0].sum()
+    totals = np.array([sum(r[i] for i in range(len(r)) if signs >> i & 1) for signs in range(2 ** len(r))])
     mean = r.sum() / 2
     return float(np.mean(np.abs(totals - mean) >= abs(observed - mean) - 1e-12))
 
@@ -80,10 +81,34 @@ def test_wilcoxon_p_equals_the_enumerated_exact_distribution():
     assert p[0] == pytest.approx(exact_wilcoxon_p(d), rel=1e-12)
 
 
-def test_wilcoxon_with_ties_and_zeros_is_scipys_zsplit_normal_approximation():
-    d = np.array([0.1, 0.1, -0.2, 0.0, 0.3, 0.3, 0.3, -0.05, 1.0, 0.2])
+@pytest.mark.parametrize("d", [
+    [0.1, 0.1, -0.2, 0.0, 0.3, 0.3, 0.3, -0.05, 1.0, 0.2],  # ties and a zero
+    [-1.0, -1.0, -1.0],  # three one-sided failures: the normal approximation gives 0.083, below the least possible 0.25
+    [-1.0, -1.0, -1.0, -0.4, 0.0],
+])  # fmt: skip
+def test_wilcoxon_with_ties_and_zeros_on_few_blocks_is_the_exact_conditional_distribution(d):
+    d = np.array(d)
+    _, p = stats.paired_wilcoxon(d[:, None])
+    assert p[0] == pytest.approx(exact_wilcoxon_p(d), rel=1e-12)
+    assert p[0] >= 2.0 ** (1 - len(d))  # never below what the blocks allow, which the verdict's note quotes
+
+
+def test_wilcoxon_with_ties_on_many_blocks_is_scipys_zsplit_normal_approximation():
+    d = np.repeat([0.1, -0.2, 0.0, 0.3, 1.0, 0.2], 10)  # 60 blocks
     _, p = stats.paired_wilcoxon(d[:, None])
     assert p[0] == pytest.approx(scipy.stats.wilcoxon(d, zero_method="zsplit", method="approx").pvalue)
+
+
+def test_one_block_decides_nothing_not_even_equivalence():
+    runs = pd.DataFrame([case_row(t, "p", 0, "itse", "servo", math.inf, 10, status="error") for t in ("a", "b")])
+    e = stats.compare(runs, "itse", "servo").entry
+    assert e["blocks"] == 1 and [p["decision"] for p in e["pairs"]] == ["undecided"]
+    assert "practically equivalent" not in stats.verdict(e) and "a, b tie for first" in stats.verdict(e)
+
+
+def test_the_verdict_and_its_numbers_read_as_they_are():
+    assert stats.percent(-1.0) == "-100 %" and stats.percent(0.5) == "+50 %" and stats.percent(-0.0123) == "-1.2 %"
+    assert stats.pformat(0.0498) == "p=0.0498" and stats.pformat(0.05) == "p=0.05" and stats.pformat(0.012) == "p=0.012"
 
 
 def test_holm_against_its_definition():

@@ -312,6 +312,19 @@ def test_performance_profile_counts_errors_and_inapplicable_tuners_as_failures()
     assert np.isinf(r.xs("q")).all()
 
 
+def test_performance_profile_ranks_a_controller_that_breaks_a_constraint_as_failed_and_ties_as_the_best():
+    rows = [case_row("a", "p", 0, "itse", "servo", 2.0, 10), case_row("rule", "p", 0, "itse", "servo", 1.0, 10),
+            case_row("a", "q", 0, "itse", "servo", 1.0, 10), case_row("rule", "q", 0, "itse", "servo", 1.0 + 5e-7, 10)]  # fmt: skip
+    runs = pd.DataFrame(rows).assign(constraints="Ms<=1.4")
+    runs.loc[0:1, "feasible"] = [True, False]  # on p the rule's lower cost breaks the constraint
+    ratios, profile = performance_profile(runs)
+    r = ratios.set_index(["plant", "tuner"])["ratio"]
+    assert r[("p", "a")] == 1.0 and r[("p", "rule")] == math.inf
+    assert r[("q", "a")] == r[("q", "rule")] == 1.0  # within the statistics' tie tolerance of the best
+    rho1 = profile[profile["tau"] == 1.0].set_index("tuner")["rho"]
+    assert rho1["a"] == 1.0 and rho1["rule"] == 0.5
+
+
 def test_a_robust_case_is_stable_where_it_was_judged_on_its_k_instances():
     from bench.reporting.stats import value_table
 

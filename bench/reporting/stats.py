@@ -26,8 +26,9 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   the formula, and the largest differences possible.
 * One post-hoc family. Friedman is the omnibus test; every pairwise decision
   comes from the Wilcoxon signed-rank test of ``d`` (``zero_method="zsplit"``;
-  exact null distribution when there are no zeros or tied magnitudes and at
-  most 50 blocks, else the normal approximation with tie correction), with
+  up to 50 blocks exact: the null distribution, or with zeros or tied
+  magnitudes the exact conditional one of the midranks; beyond, the normal
+  approximation with tie correction), with
   Holm's correction over all k(k-1)/2 pairs of the scope: the verdict, the
   groups and the critical-difference diagram decide every pair, so the family
   is every pair, in each scope and metric separately. No mean-rank post-hoc
@@ -42,8 +43,9 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   Holm-adjusted p < alpha, the signed ranks favour a (the sum of the ranks of
   |d| where a is lower exceeds the sum where b is lower), and the median of
   ``d`` favours a by more than the ROPE (median d < -rope); ``worse`` in the
-  mirror case; else ``undecided``. ``groups`` are the maximal sets of tuners
-  no decision separates (only ``better``/``worse`` separate).
+  mirror case; else ``undecided``; on a single block every pair is
+  ``undecided``. ``groups`` are the maximal sets of tuners no decision
+  separates (only ``better``/``worse`` separate).
 * Effect sizes. ``A12`` is the probability that a run of a gets a lower cost
   than a run of b (ties one half; above 0.5 favours a): within a plant the
   Vargha-Delaney statistic over instances, across plants the mean of the
@@ -67,7 +69,7 @@ import pandas as pd
 import scipy.stats
 
 from bench.simulation.engine import INTEGRALS
-from bench.reporting.summary import STUDY, infeasible_mask, judged_stable, quantile
+from bench.reporting.summary import STUDY, quantile, ranked_cost
 
 ALPHA = 0.05
 ROPE = 0.01
@@ -204,19 +206,55 @@ def untied(d: np.ndarray) -> bool:
 def paired_wilcoxon(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Wilcoxon signed-rank statistics and two-sided p-values of the columns of ``d`` (blocks x pairs).
 
-    A column of zeros gets p = 1. Exact where there is no zero or tied
-    magnitude and at most ``EXACT_WILCOXON_MAX_N`` blocks, else the normal
-    approximation with tie correction (scipy's default would run a permutation test).
+    A column of zeros gets p = 1. With at most ``EXACT_WILCOXON_MAX_N`` blocks
+    the p-value is exact: scipy's exact null distribution where there is no
+    zero or tied magnitude, else the exact conditional one of the midranks
+    (:func:`conditional_signed_rank_p`). Beyond, the normal approximation with
+    tie correction (scipy's default would run a permutation test). The normal
+    approximation is not used on few blocks: where one-sided failures give
+    ``d = ±1`` again and again it can fall below the smallest p-value the
+    blocks allow.
     """
     d = np.atleast_2d(np.asarray(d, dtype=float).T).T
     stat, p = np.full(d.shape[1], np.nan), np.ones(d.shape[1])
     informative = ~np.all(d == 0, axis=0)
-    exact = informative & (len(d) <= EXACT_WILCOXON_MAX_N) & np.array([untied(col) for col in d.T], dtype=bool)
+    small = len(d) <= EXACT_WILCOXON_MAX_N
+    exact = informative & small & np.array([untied(col) for col in d.T], dtype=bool)
     for method, columns in (("exact", exact), ("approx", informative & ~exact)):
         if columns.any():
             res = scipy.stats.wilcoxon(d[:, columns], zero_method="zsplit", method=method, axis=0)
             stat[columns], p[columns] = res.statistic, res.pvalue
+    if small:
+        for q in np.flatnonzero(informative & ~exact):
+            p[q] = conditional_signed_rank_p(d[:, q])
     return stat, p
+
+
+def conditional_signed_rank_p(d: np.ndarray) -> float:
+    """Two-sided p-value of the signed-rank statistic (``zsplit``) given the blocks' midranks: exact, over the
+    ``2^m`` equally likely signs of the ``m`` nonzero differences.
+
+    The midranks of ``|d|`` (zeros included, as ``zsplit`` ranks them) are fixed
+    and only the signs are random; a zero's rank counts half to each side, a
+    constant. The null distribution of the positive rank sum is counted exactly
+    over the doubled (integer) midranks; p is the probability of a sum at least
+    as far from its mean as the observed one.
+
+    Examples
+    --------
+    >>> conditional_signed_rank_p(np.array([-1.0, -1.0, -1.0]))  # three one-sided failures: 2 / 2^3
+    0.25
+    """
+    d = np.asarray(d, dtype=float)
+    doubled = np.rint(2.0 * scipy.stats.rankdata(np.abs(d))).astype(np.int64)[d != 0]
+    counts = np.zeros(int(doubled.sum()) + 1)
+    counts[0] = 1.0
+    for r in doubled:  # the sign of each difference doubles the ways: sums without it, and with it
+        counts[r:] = counts[r:] + counts[: len(counts) - r].copy()
+    observed = int(doubled[d[d != 0] > 0].sum())
+    centre2 = int(doubled.sum())  # twice the mean of the positive rank sum, in doubled units
+    far = np.abs(2 * np.arange(len(counts)) - centre2) >= abs(2 * observed - centre2)
+    return float(min(1.0, counts[far].sum() / counts.sum()))
 
 
 def signed_rank_sums(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -393,12 +431,11 @@ def value_table(
     """
     sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
     column = "cost" if metric is None or metric == objective.upper() else metric
-    # the cost of a robust run was judged on the block's K instances, its other metrics on the block's own
-    stable = judged_stable(sub) if column == "cost" else sub["stable"].astype(bool)
-    cost = sub[column].astype(float).where(stable, np.inf)
-    if column == "cost":  # Deb's rule: an infeasible controller loses to every feasible one
-        cost = cost.where(~infeasible_mask(sub), np.inf)
-    cost = cost.where(sub["status"] != "error", np.inf).where(sub["status"] != "not-applicable", np.nan)
+    if column == "cost":  # judged on a robust run's K instances, and by Deb's rule: infeasible loses to feasible
+        cost = ranked_cost(sub)
+    else:  # the other metrics of the same controller, on the block's own instance
+        cost = sub[column].astype(float).where(sub["stable"].astype(bool), np.inf)
+        cost = cost.where(sub["status"] != "error", np.inf).where(sub["status"] != "not-applicable", np.nan)
     tuners = list(dict.fromkeys(sub["tuner"]))
     plants = list(dict.fromkeys(sub["plant"]))
     keyed = sub.assign(value=cost, na=sub["status"] == "not-applicable").set_index(["plant", "seed", "tuner"])
@@ -539,6 +576,8 @@ def pair_records(
         a12_point, a12_boot = a12_bootstrap(g[:, ia], g[:, ib], resampled)
     a12_ci = percentile_interval(a12_boot)
     decision = decide(p_adj, rank_a > rank_b, rank_b > rank_a, median_d, posterior[:, 1], rope, alpha)
+    if len(d) < 2:  # one block decides nothing, not even equivalence (the posterior then is mostly its prior)
+        decision[:] = "undecided"
     return [{
         "a": tuners[i], "b": tuners[j], "n": int(len(d)), "wins": int(wins[q]), "ties": int(len(d) - wins[q] - losses[q]),
         "losses": int(losses[q]), "statistic": finite_or_none(stat[q]), "p": float(p[q]), "p_adj": float(p_adj[q]),
@@ -573,12 +612,23 @@ def pformat(p: float | None) -> str:
     """``p=...`` in two significant digits (``p<1e-16`` below double precision's resolution)."""
     if p is None or np.isnan(p):
         return "p=n/a"
-    return "p<1e-16" if p < 1e-16 else f"p={p:.2g}"
+    if p < 1e-16:
+        return "p<1e-16"
+    text = f"{p:.2g}"
+    return f"p={p:.3g}" if float(text) == ALPHA != p else f"p={text}"  # never shown as alpha when it is not
 
 
 def percent(x: float) -> str:
-    """A relative difference in per cent, signed (two significant digits)."""
-    return "0 %" if x == 0 else f"{100 * x:+.2g} %"
+    """A relative difference in per cent, signed (two significant digits, whole per cents from 100 %).
+
+    Examples
+    --------
+    >>> percent(-1.0), percent(0.0123), percent(0)
+    ('-100 %', '+1.2 %', '0 %')
+    """
+    if x == 0:
+        return "0 %"
+    return f"{100 * x:+.0f} %" if abs(x) >= 0.995 else f"{100 * x:+.2g} %"
 
 
 def pair_sentence(p: dict) -> str:
@@ -622,9 +672,9 @@ def verdict(e: dict | Comparison) -> str:
         return f"{e['metric']} {where}: {k} tuner{only} with a result on every block, nothing to compare.{tail}"
     kind = "plants, each the median over its instances" if e["scope"] == ALL_PLANTS else "its instances"
     best = tuners[0]
-    words = [
-        f"{best} ranks first on {e['metric']} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."
-    ]
+    first = [r["tuner"] for r in e["ranking"] if r["mean_rank"] == e["ranking"][0]["mean_rank"]]
+    lead = f"{best} ranks first" if len(first) == 1 else f"{', '.join(first)} tie for first"
+    words = [f"{lead} on {e['metric']} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."]
     o = e["omnibus"]
     if o["p"] is not None:
         real = "a significant" if o["p"] < s["alpha"] else "no significant"

@@ -188,6 +188,23 @@ def infeasible_mask(runs: pd.DataFrame) -> pd.Series:
     return (runs["status"] == "ok") & ~runs["feasible"].fillna(False).astype(bool)
 
 
+def ranked_cost(runs: pd.DataFrame) -> pd.Series:
+    """The cost each case is ranked by: its ``cost``, ``inf`` for a loop unstable where it was judged
+    (:func:`judged_stable`), a failed case and, under constraints, a controller that breaks one
+    (:func:`infeasible_mask`); NaN for a case that is not applicable."""
+    cost = runs["cost"].astype(float).where(judged_stable(runs), np.inf).where(~infeasible_mask(runs), np.inf)
+    return cost.where(runs["status"] != "error", np.inf).where(runs["status"] != "not-applicable", np.nan)
+
+
+def within_tie(values: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """Finite ``values`` tied with ``best`` (within :data:`bench.reporting.stats.TIE_TOLERANCE` relative, as the
+    statistics merge ties)."""
+    from bench.reporting.stats import TIE_TOLERANCE
+
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(values) & (values - best <= TIE_TOLERANCE * np.maximum(np.abs(values), np.abs(best)))
+
+
 def is_constrained(runs: pd.DataFrame) -> bool:
     """True when some run of the table was subject to constraints."""
     return "constraints" in runs and bool((runs["constraints"].fillna("") != "").any())
@@ -252,7 +269,7 @@ def latex_table(summary: pd.DataFrame) -> str:
             best.append(r[f"{m}.median"] if r["status"] != "not-applicable" else np.inf)
         table = pd.DataFrame(cells, columns=columns)
         best = pd.Series(best, dtype=float)
-        is_best = np.isfinite(best) & (best == best.groupby(table["plant"]).transform("min"))
+        is_best = within_tie(best.to_numpy(), best.groupby(table["plant"]).transform("min").to_numpy())
         styler = table.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
         styler = styler.apply(lambda col, is_best=is_best: np.where(is_best, "textbf:--rwrap;", ""), subset=[f"{label} median"])
         blocks.append(
@@ -476,9 +493,11 @@ def ecdf_auc(hits: pd.DataFrame, width: int) -> pd.DataFrame:
 def performance_profile(runs: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Dolan-Moré performance profile of the tuners over the plants, per study.
 
-    On each plant a tuner's performance is its median cost over seeds (an error
-    counts as ``inf``, not-applicable cases are left out); its *ratio* is that
-    median over the best tuner's median on the plant. A tuner that is not
+    On each plant a tuner's performance is its median cost over seeds (the
+    cost it is ranked by, :func:`ranked_cost`: an error, an unstable loop and a
+    controller that breaks a constraint count as ``inf``; not-applicable cases
+    are left out); its *ratio* is that median over the best tuner's median on
+    the plant, 1 for a median tied with the best (as the statistics tie). A tuner that is not
     applicable to a plant, or whose median is infinite, has an infinite ratio
     there, as every tuner has on a plant where all fail. ``rho(tau)`` is the
     share of the study's plants on which the tuner's ratio is at most ``tau``:
@@ -494,8 +513,7 @@ def performance_profile(runs: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]
         every finite ratio of the study (its steps), in increasing ``tau``.
     """
     applicable = runs[runs["status"] != "not-applicable"]
-    cost = np.where(applicable["status"] == "ok", applicable["cost"].to_numpy(dtype=float), np.inf)
-    medians = applicable.assign(cost=cost).groupby(GROUP, sort=False)["cost"].agg(lambda v: quantile(v, 0.5))
+    medians = applicable.assign(cost=ranked_cost(applicable)).groupby(GROUP, sort=False)["cost"].agg(lambda v: quantile(v, 0.5))
     ratio_rows, profile_rows = [], []
     for (objective, scenario), study in runs.groupby(STUDY, sort=False):
         plants, tuners = list(dict.fromkeys(study["plant"])), list(dict.fromkeys(study["tuner"]))
@@ -503,7 +521,7 @@ def performance_profile(runs: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]
         best = table.min(axis=1, keepdims=True)
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = np.where(np.isfinite(table), table / best, np.inf)
-        ratio[np.isfinite(table) & (table == best)] = 1.0  # also when the best median is 0
+        ratio[within_tie(table, best)] = 1.0  # a tie with the best (also when the best median is 0)
         for i, p in enumerate(plants):
             ratio_rows += [{"objective": objective, "scenario": scenario, "plant": p, "tuner": t,
                             "median": table[i, j], "ratio": ratio[i, j]} for j, t in enumerate(tuners)]  # fmt: skip

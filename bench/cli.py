@@ -235,24 +235,32 @@ def cmd_evaluate(args) -> int:
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
     plant = make_plant(args.plant)
+    constraints = constraints_from_args(args, plant)
     try:
         inst = plant.instance()
-        constraints = constraints_from_args(args, plant)
+    except Exception as exc:  # noqa: BLE001 - the plant plugin's fault, whatever it raised
+        return plugin_failure(f"plant {plant.spec}'s instance", exc)
+    try:
         record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario,
                                    constraints=constraints)  # fmt: skip
     except UsageError:
         raise
     except ValueError as exc:  # e.g. a dt that does not divide the plant's delay
         raise UsageError(str(exc)) from None
-    except Exception as exc:  # noqa: BLE001 - the plant plugin's fault: its traceback, then one line, as tune reports a tuner's
-        traceback.print_exc()
-        print(f"tunebench: error: plant {plant.spec} raised {type(exc).__name__}: {exc}", file=sys.stderr)
-        return EXIT_PLUGIN_ERROR
+    except Exception as exc:  # noqa: BLE001 - a plant plugin's model (or the engine): the traceback says which
+        return plugin_failure(f"evaluating on plant {plant.spec}", exc)
     if args.json:
         print(dumps(record))
     else:
         print_evaluation(record)
     return 0
+
+
+def plugin_failure(what: str, exc: Exception) -> int:
+    """The traceback of an exception a plugin raised, then one line; the exit status of a plugin error."""
+    traceback.print_exc()
+    print(f"tunebench: error: {what} raised {type(exc).__name__}: {exc}", file=sys.stderr)
+    return EXIT_PLUGIN_ERROR
 
 
 def experiment_from_args(args):

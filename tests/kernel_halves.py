@@ -8,8 +8,10 @@ cache when it first needs it. With the cache warm, this only loads the kernels,
 which the tests would load anyway. Each call is a public entry point with the
 argument types the tests pass, so the signatures compiled here are theirs.
 
-The halves, by their compile time from an empty cache on one core (seconds, in
-order): the exact path (43), its instances kernel (18), the peaks (8) and the
+The halves, by the compile time of each call from an empty cache on one core
+(seconds, timing each call of the two functions below in turn, with
+``NUMBA_CACHE_DIR`` set to an empty folder; BENCHMARKS.md, "The test suite's
+time"): the exact path (43), its instances kernel (18), the peaks (8) and the
 PIDF's exact path (4); then the nonlinear loop of ``grinding`` (33), the sampled
 path (12) with the fuzzy PI, the delay path (11) and its instances kernel (2),
 and the PIDF's delay (6) and sampled (5) paths.

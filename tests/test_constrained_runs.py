@@ -129,7 +129,16 @@ def test_a_plant_that_raises_in_evaluate_is_its_traceback_and_one_line_exit_1(ca
     monkeypatch.setattr(GrindingModel, "linearised", broken)
     code, out, err = run(capsys, "evaluate", "--plant", "grinding", "--kp", "0.1", "--ki", "10", "--constraint", "Ms<=1.4")
     assert code == 1 and out == "" and err.startswith("Traceback (most recent call last):")
-    assert err.splitlines()[-1] == "tunebench: error: plant grinding raised RuntimeError: no linearisation today"
+    assert err.splitlines()[-1] == "tunebench: error: evaluating on plant grinding raised RuntimeError: no linearisation today"
+    from plants.astrom import AhLag
+
+    def no_instance(self, rng=None):
+        raise ValueError("no instance today")  # a plugin's ValueError is its fault, not the user's
+
+    monkeypatch.setattr(AhLag, "instance", no_instance)
+    code, out, err = run(capsys, "evaluate", "--plant", "ah-lag:n=2", "--kp", "1", "--ki", "1")
+    assert code == 1 and out == "" and "Traceback (most recent call last):" in err
+    assert err.splitlines()[-1] == "tunebench: error: plant ah-lag:n=2's instance raised ValueError: no instance today"
 
 
 def test_a_default_set_that_cannot_be_applied_names_plant_constraints(capsys, monkeypatch, tmp_path):

@@ -90,7 +90,7 @@ def test_wilcoxon_with_ties_and_zeros_on_few_blocks_is_the_exact_conditional_dis
     d = np.array(d)
     _, p = stats.paired_wilcoxon(d[:, None])
     assert p[0] == pytest.approx(exact_wilcoxon_p(d), rel=1e-12)
-    assert p[0] >= 2.0 ** (1 - len(d))  # never below what the blocks allow, which the verdict's note quotes
+    assert p[0] >= 2.0 ** (1 - np.count_nonzero(d))  # never below what the signed blocks allow
 
 
 def test_wilcoxon_with_ties_on_many_blocks_is_scipys_zsplit_normal_approximation():

@@ -325,6 +325,15 @@ def test_performance_profile_ranks_a_controller_that_breaks_a_constraint_as_fail
     assert rho1["a"] == 1.0 and rho1["rule"] == 0.5
 
 
+def test_a_robust_runs_tuner_that_failed_everywhere_has_an_infinite_robust_cost_and_a_plain_run_none():
+    rows = [case_row("a", "p", s, "itse", "servo", 2.0, 10) | {"robust_cost": 3.0} for s in (0, 1)]
+    rows += [case_row("b", "p", s, "itse", "servo", math.inf, 10, status="error") for s in (0, 1)]
+    robust = summary_table(pd.DataFrame(rows)).set_index("tuner")["robust_cost.median"]
+    assert robust["a"] == 3.0 and robust["b"] == math.inf
+    plain = summary_table(pd.DataFrame(rows).assign(robust_cost=None))["robust_cost.median"]
+    assert plain.isna().all()  # a failed case does not make a run robust
+
+
 def test_a_robust_case_is_stable_where_it_was_judged_on_its_k_instances():
     from bench.reporting.stats import value_table
 

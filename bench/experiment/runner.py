@@ -464,7 +464,7 @@ def warm_up(exp: Experiment) -> None:
     kinds = set(exp.controllers or ()) or {make_tuner(e.name, **e.params).controller for e in exp.tuners}
     for spec in exp.plants:
         for kind in kinds:
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(Exception):  # an engine fault too: it then shows in every case's error row
                 warm_kernels(exp.instance(spec), kind, exp.scenario)
 
 
@@ -474,13 +474,13 @@ def warm_kernels(inst, kind: str, scenario: str) -> None:
     In the run's own process, before the case servers fork from it, so that no case compiles a kernel within its
     timeout (the peak sensitivities' take seconds to compile).
     """
-    from bench.loop.margins import margin_record
-    from bench.model.contracts import Controller
+    from bench.loop.sensitivity import FIXED_FAMILIES
     from bench.simulation.engine import simulate
 
     x = np.array([list(inst.hand_gains) + [1.0] * (len(CONTROLLER_PARAMS[kind]) - 2)])
     simulate(inst, x, controller=kind, horizon=10 * inst.dt, scenario=scenario)
-    margin_record(inst, Controller("pi", inst.hand_gains))  # the peaks' and the stability test's kernels
+    # the peaks' and the stability test's kernels, of the family whose margins the case reports (a PI's otherwise)
+    margin_record(inst, Controller(kind, x[0]) if kind in FIXED_FAMILIES else Controller("pi", inst.hand_gains))
 
 
 def run_experiment(

@@ -69,14 +69,13 @@ import pandas as pd
 import scipy.stats
 
 from bench.simulation.engine import INTEGRALS
-from bench.reporting.summary import STUDY, quantile, ranked_cost
+from bench.reporting.summary import STUDY, TIE_TOLERANCE, quantile, ranked_cost
 
 ALPHA = 0.05
 ROPE = 0.01
 ALL_PLANTS = "all"
 A12_THRESHOLDS = ((0.71, "large"), (0.64, "medium"), (0.56, "small"))
 # costs within this relative tolerance of their group's lowest cost are ties in every statistic
-TIE_TOLERANCE = 1e-6
 EQUIVALENCE_PROBABILITY = 0.95
 EXACT_WILCOXON_MAX_N = 50
 POSTERIOR_DRAWS = 4000
@@ -250,7 +249,7 @@ def conditional_signed_rank_p(d: np.ndarray) -> float:
     counts = np.zeros(int(doubled.sum()) + 1)
     counts[0] = 1.0
     for r in doubled:  # the sign of each difference doubles the ways: sums without it, and with it
-        counts[r:] = counts[r:] + counts[: len(counts) - r].copy()
+        counts[r:] = counts[r:] + counts[: len(counts) - r]
     observed = int(doubled[d[d != 0] > 0].sum())
     centre2 = int(doubled.sum())  # twice the mean of the positive rank sum, in doubled units
     far = np.abs(2 * np.arange(len(counts)) - centre2) >= abs(2 * observed - centre2)
@@ -608,14 +607,23 @@ def verdicts(comparisons: list[Comparison]) -> list[dict]:
 # --------------------------------------------------------------------------- words (rendered from the records)
 
 
-def pformat(p: float | None) -> str:
-    """``p=...`` in two significant digits (``p<1e-16`` below double precision's resolution)."""
+def pformat(p: float | None, alpha: float = ALPHA) -> str:
+    """``p=...`` in two significant digits, more where that would show ``alpha`` for a p that is not (``p<1e-16``
+    below double precision's resolution).
+
+    Examples
+    --------
+    >>> pformat(0.012), pformat(0.0498), pformat(0.04996), pformat(0.05)
+    ('p=0.012', 'p=0.0498', 'p=0.04996', 'p=0.05')
+    """
     if p is None or np.isnan(p):
         return "p=n/a"
     if p < 1e-16:
         return "p<1e-16"
-    text = f"{p:.2g}"
-    return f"p={p:.3g}" if float(text) == ALPHA != p else f"p={text}"  # never shown as alpha when it is not
+    digits = 2
+    while float(f"{p:.{digits}g}") == alpha != p and digits < 17:
+        digits += 1
+    return f"p={p:.{digits}g}"
 
 
 def percent(x: float) -> str:
@@ -673,13 +681,13 @@ def verdict(e: dict | Comparison) -> str:
     kind = "plants, each the median over its instances" if e["scope"] == ALL_PLANTS else "its instances"
     best = tuners[0]
     first = [r["tuner"] for r in e["ranking"] if r["mean_rank"] == e["ranking"][0]["mean_rank"]]
-    lead = f"{best} ranks first" if len(first) == 1 else f"{', '.join(first)} tie for first"
-    words = [f"{lead} on {e['metric']} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."]
+    opening = f"{best} ranks first" if len(first) == 1 else f"{', '.join(first)} tie for first"
+    words = [f"{opening} on {e['metric']} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."]
     o = e["omnibus"]
     if o["p"] is not None:
         real = "a significant" if o["p"] < s["alpha"] else "no significant"
         words.append(
-            f"The Friedman test finds {real} difference among the {k} tuners (chi2={o['statistic']:.1f}, {pformat(o['p'])})."
+            f"The Friedman test finds {real} difference among the {k} tuners (chi2={o['statistic']:.1f}, {pformat(o['p'], s['alpha'])})."
         )
     words += [f"{note[0].upper()}{note[1:]}." for note in e["notes"]]
     by: dict[str, list[str]] = {d: [] for d in DECISIONS}
@@ -687,7 +695,9 @@ def verdict(e: dict | Comparison) -> str:
         by[record_pair(e, best, t)["decision"]].append(t)
     said = [f"{lead} {', '.join(by[d])}" for d, lead in (("better", "better than"), ("equivalent", "practically equivalent to"),
                                                           ("undecided", "undecided against"), ("worse", "worse than")) if by[d]]  # fmt: skip
-    words.append(f"Decisions for {best} ({s['family']}, ROPE ±{100 * s['rope']:g} %): {'; '.join(said)}.")
+    words.append(
+        f"Decisions for {best}{' (tied first)' if len(first) > 1 else ''} ({s['family']}, ROPE ±{100 * s['rope']:g} %): {'; '.join(said)}."
+    )
     words.append(pair_sentence(record_pair(e, best, tuners[1])) + ".")
     words.append("Groups no decision separates: " + "; ".join("{" + ", ".join(g) + "}" for g in e["groups"]) + ".")
     split = disagreements(e)

@@ -34,6 +34,8 @@ from bench.experiment.tradeoff import is_study
 from bench.loop.metrics import METRICS
 from bench.tuning.constraints import MARGIN_METRICS
 
+# costs within this relative difference are ties, in the statistics and in every table that names a best
+TIE_TOLERANCE = 1e-6
 STUDY = ["objective", "scenario"]
 GROUP = [*STUDY, "plant", "tuner"]
 CASE = [*GROUP, "seed"]
@@ -130,6 +132,7 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
         ``METRIC.max`` and ``METRIC.n_finite`` for every metric.
     """
     metrics = metric_columns(runs)
+    robust_run = "robust_cost" in runs and bool(runs["robust_cost"].notna().any())
     rows = []
     for key, g in runs.groupby(GROUP, sort=False):
         applicable = g[g["status"] != "not-applicable"]
@@ -154,7 +157,7 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
         costs = (objective_metric(row["objective"]), "robust_cost")
         for m in metrics:
             values = applicable[m].to_numpy(dtype=float)
-            if m != "robust_cost" or not np.isnan(values).all():  # (all NaN: a run without a robust cost)
+            if m != "robust_cost" or robust_run:  # a run without a robust cost has none, whatever failed
                 # an error counts as inf, the worst cost; a margin (larger is better) it has not, as an unstable loop
                 values = np.where(failed, np.nan if m in MARGIN_METRICS else np.inf, values)
                 if m in costs:  # the cost the tuners are ranked by: an infeasible controller has not solved the problem
@@ -197,10 +200,7 @@ def ranked_cost(runs: pd.DataFrame) -> pd.Series:
 
 
 def within_tie(values: np.ndarray, best: np.ndarray) -> np.ndarray:
-    """Finite ``values`` tied with ``best`` (within :data:`bench.reporting.stats.TIE_TOLERANCE` relative, as the
-    statistics merge ties)."""
-    from bench.reporting.stats import TIE_TOLERANCE
-
+    """Finite ``values`` tied with ``best`` (within :data:`TIE_TOLERANCE` relative, as the statistics merge ties)."""
     with np.errstate(invalid="ignore"):
         return np.isfinite(values) & (values - best <= TIE_TOLERANCE * np.maximum(np.abs(values), np.abs(best)))
 
@@ -246,7 +246,7 @@ def latex_table(summary: pd.DataFrame) -> str:
 
     One ``tabular`` per study; the cost column is the study's own objective
     metric (with a robust cost, its robust aggregate), and the best (lowest)
-    median cost of each plant is bold. Every cell
+    median cost of each plant is bold, with the medians tied with it. Every cell
     goes through pandas' LaTeX escaping, so plant specs, tuner names and
     parameters may hold any of ``& % $ # _ { } ~ ^ \\``.
     """

@@ -238,7 +238,9 @@ def cmd_evaluate(args) -> int:
     constraints = constraints_from_args(args, plant)
     try:
         inst = plant.instance()
-    except Exception as exc:  # noqa: BLE001 - the plant plugin's fault, whatever it raised
+    except UsageError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the plant plugin's fault, whatever else it raised
         return plugin_failure(f"plant {plant.spec}'s instance", exc)
     try:
         record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario,

@@ -430,11 +430,7 @@ def value_table(
     """
     sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
     column = "cost" if metric is None or metric == objective.upper() else metric
-    if column == "cost":  # judged on a robust run's K instances, and by Deb's rule: infeasible loses to feasible
-        cost = ranked_cost(sub)
-    else:  # the other metrics of the same controller, on the block's own instance
-        cost = sub[column].astype(float).where(sub["stable"].astype(bool), np.inf)
-        cost = cost.where(sub["status"] != "error", np.inf).where(sub["status"] != "not-applicable", np.nan)
+    cost = ranked_cost(sub, column)
     tuners = list(dict.fromkeys(sub["tuner"]))
     plants = list(dict.fromkeys(sub["plant"]))
     keyed = sub.assign(value=cost, na=sub["status"] == "not-applicable").set_index(["plant", "seed", "tuner"])

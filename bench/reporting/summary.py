@@ -191,12 +191,19 @@ def infeasible_mask(runs: pd.DataFrame) -> pd.Series:
     return (runs["status"] == "ok") & ~runs["feasible"].fillna(False).astype(bool)
 
 
-def ranked_cost(runs: pd.DataFrame) -> pd.Series:
-    """The cost each case is ranked by: its ``cost``, ``inf`` for a loop unstable where it was judged
-    (:func:`judged_stable`), a failed case and, under constraints, a controller that breaks one
-    (:func:`infeasible_mask`); NaN for a case that is not applicable."""
-    cost = runs["cost"].astype(float).where(judged_stable(runs), np.inf).where(~infeasible_mask(runs), np.inf)
-    return cost.where(runs["status"] != "error", np.inf).where(runs["status"] != "not-applicable", np.nan)
+def ranked_cost(runs: pd.DataFrame, column: str = "cost") -> pd.Series:
+    """The value each case is ranked by: ``inf`` for an unstable loop and a failed case, NaN for a case that is not
+    applicable.
+
+    For the ``cost``, a loop is unstable where it was judged (:func:`judged_stable`: on a robust run's K
+    instances), and under constraints a controller that breaks one counts as ``inf`` too (:func:`infeasible_mask`);
+    another metric of the same controller is judged on the block's own instance.
+    """
+    if column == "cost":
+        value = runs["cost"].astype(float).where(judged_stable(runs), np.inf).where(~infeasible_mask(runs), np.inf)
+    else:
+        value = runs[column].astype(float).where(runs["stable"].astype(bool), np.inf)
+    return value.where(runs["status"] != "error", np.inf).where(runs["status"] != "not-applicable", np.nan)
 
 
 def within_tie(values: np.ndarray, best: np.ndarray) -> np.ndarray:

@@ -42,8 +42,34 @@ def test_bootstrap_resamples_agree_with_explicit_resampling():
         assert point[p] == pytest.approx(stats.a12(x[:, p], y[:, p]))
         assert median[p] == np.median(d[:, p])
         for b in range(50):
-            assert boot[p, b] == pytest.approx(stats.a12(x[idx[b], p], y[idx[b], p]))
+            # A12's two parts on the resample: within a block over its 7 draws, across over its pairs of
+            # draws from distinct blocks, weighted 1/7 and 6/7 as in the estimate
+            xs, ys, blocks = x[idx[b], p], y[idx[b], p], idx[b]
+            within = np.mean((xs < ys) + 0.5 * (xs == ys))
+            across = [float(xs[i] < ys[j]) + 0.5 * (xs[i] == ys[j]) for i in range(7) for j in range(7) if blocks[i] != blocks[j]]
+            assert boot[p, b] == pytest.approx(within / 7 + 6 / 7 * np.mean(across))
             assert mboot[p, b] == pytest.approx(np.median(d[idx[b], p]))
+
+
+def test_a12_interval_covers_the_expected_a12_about_95_percent_of_the_time_when_instances_swamp_a_win():
+    """b is 3 % worse on every instance, and the instances' costs spread over decades: A12's comparisons within an
+    instance all favour a, those across instances mostly the instance. Resampling the blocks, a repeated instance
+    must not count as two: the plain resample's interval sat 0.017 above the estimate and covered 84 %."""
+    rng = np.random.default_rng(3)
+
+    def draw(size):
+        scale = rng.lognormal(0.0, 1.0, size=size)
+        return scale * rng.lognormal(0.0, 0.02, size=size), 1.03 * scale * rng.lognormal(0.0, 0.02, size=size)
+
+    x, y = draw(10**6)  # E[A12] of 20 instances: 1/20 of the within-instance part, 19/20 of the across part
+    within, across = np.mean(x < y), np.mean(x < np.roll(y, 1))
+    expected = within / 20 + 19 / 20 * across
+    x, y = draw((20, 400))  # 400 independent studies of 20 instances
+    point, boot = stats.a12_bootstrap(x, y, stats.counts(stats.resample(20)))
+    ci = stats.percentile_interval(boot)
+    assert 0.92 <= np.mean((ci[:, 0] <= expected) & (expected <= ci[:, 1])) <= 0.98
+    assert np.all((ci[:, 0] <= point) & (point <= ci[:, 1]))
+    assert abs(np.mean(boot.mean(axis=1) - point)) < 0.002
 
 
 def test_bootstrap_interval_of_the_median_covers_the_true_median_about_95_percent_of_the_time():

@@ -54,7 +54,9 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   median relative difference is the median of ``d`` over the blocks. Both get
   a percentile bootstrap 95 % interval (``BOOTSTRAP_DRAWS`` resamples seeded
   with ``BOOTSTRAP_SEED``): blocks are resampled (instances jointly for both
-  tuners within a plant, plants across plants).
+  tuners within a plant, plants across plants); A12's comparisons within an
+  instance and across instances keep their weights in a resample
+  (:func:`a12_bootstrap`).
 * Incomplete blocks: a tuner that is not applicable (or missing) on some block
   is left out of that scope and listed in ``excluded`` with the reason.
 """
@@ -332,13 +334,29 @@ def a12_bootstrap(x: np.ndarray, y: np.ndarray, counts: np.ndarray) -> tuple[np.
     """A12 of the columns of ``x`` against those of ``y`` (blocks x pairs), and its value on each resample.
 
     ``counts`` (draws x blocks) says how often each block occurs in a
-    resample; the blocks are resampled jointly for both tuners. Returns
+    resample; the blocks are resampled jointly for both tuners. Of the ``n^2``
+    comparisons of A12, the ``n`` within a block (a's run against b's on the
+    same instance) weigh ``1/n`` and those across blocks ``1 - 1/n``; a
+    resample keeps these weights, the within part the mean over its ``n``
+    draws and the across part the mean over its pairs of distinct blocks. (A
+    resample's plain A12 would also count a repeated block against itself as a
+    comparison across blocks: its within part would weigh about ``2/n``, and
+    the interval would sit off the estimate wherever the two parts differ, as
+    they do when the instances' spread swamps a consistent win.) Returns
     shapes (pairs,) and (pairs, draws).
     """
     n, m = x.shape
     lower = lower_matrix(x, y)  # (pairs, n, n)
     weighted = (counts @ lower.transpose(1, 0, 2).reshape(n, m * n)).reshape(len(counts), m, n)  # one matrix product
-    boot = np.einsum("bpr,br->pb", weighted, counts) / n**2
+    every = np.einsum("bpr,br->pb", weighted, counts)  # sum of c_k c_l L_kl over all (k, l)
+    within = np.diagonal(lower, axis1=1, axis2=2)  # (pairs, n)
+    within_boot = within @ counts.T / n  # (pairs, draws)
+    repeated = within @ (counts**2).T  # the (k, k) terms of ``every``
+    distinct = n * n - np.sum(counts**2, axis=1)  # pairs of draws from distinct blocks
+    across = (lower.sum(axis=(1, 2)) - within.sum(axis=1)) / max(n * n - n, 1)  # the estimate's across part
+    # a resample of a single block has no comparison across blocks: there the estimate's part stands
+    across_boot = np.where(distinct > 0, (every - repeated) / np.maximum(distinct, 1), across[:, None])
+    boot = within_boot / n + (1.0 - 1.0 / n) * across_boot
     return lower.mean(axis=(1, 2)), boot
 
 

@@ -13,7 +13,7 @@ from tests.synthetic import case_row, make_runs, write_run
 
 from bench.reporting import figures
 from bench.model.errors import UsageError
-from bench.reporting.paper import box_optimum_facts, paper_pi_facts
+from bench.reporting.paper import box_optimum_facts, box_optimum_sentence, constrained_box_sentence, paper_pi_facts
 from bench.reporting.report import build_report, load_run
 
 TUNERS = ("hand-pi", "fuzzy-pi", "pso", "ziegler-nichols")
@@ -141,6 +141,28 @@ def test_stepper_itse_optimum_is_set_by_the_box():
     assert facts["enlarged"][10] < facts["enlarged"][2] < facts["best"]
     hand = simulate_itse("stepper", [20.0, 40.0])
     assert facts["best"] < hand / 100  # far below the paper's hand gains
+
+
+def test_a_constrained_run_says_its_box_optimum_is_the_unconstrained_problems_and_where_its_solutions_lie():
+    facts = box_optimum_facts("stepper", "itse")
+    assert box_optimum_sentence(facts, "itse").startswith("On stepper")
+    assert box_optimum_sentence(facts, "itse").endswith("claim on this plant is therefore a claim about the chosen box.")
+    constrained = box_optimum_sentence(facts, "itse", constrained=True)
+    assert constrained.startswith("Without constraints, on stepper") and "on the unconstrained plant" in constrained
+    runs = pd.DataFrame({
+        "plant": ["stepper"] * 6 + ["ah-lag:n=4"],
+        "status": ["ok"] * 5 + ["not-applicable", "ok"],
+        "constraints": ["peak_u<=2"] * 6 + ["Ms<=1.4"],
+        "feasible": [True, True, True, True, False, False, True],
+        "on_boundary": [True, False, False, False, True, False, True],
+        "active_constraints": ["peak_u", "peak_u", "", "", "", "", "Ms"],
+    })  # fmt: skip
+    assert constrained_box_sentence(runs) == (
+        "This run constrains stepper (peak_u<=2): of its 4 feasible solutions there, 25% lie on the search-box "
+        "boundary and 50% on an active constraint (the constraints section).")  # fmt: skip
+    assert constrained_box_sentence(runs.assign(feasible=False)).endswith("no tuned controller there meets it.")
+    assert constrained_box_sentence(runs.assign(constraints="")) is None
+    assert constrained_box_sentence(runs.drop(columns="constraints")) is None
 
 
 def simulate_itse(plant, x):

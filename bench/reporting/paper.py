@@ -90,12 +90,14 @@ def box_optimum_facts(plant: str, objective: str, n: int = 15) -> dict | None:
     return {"hi": hi, "best_x": best_x, "best": best, "faces": faces, "enlarged": enlarged, "stable_grid": stable}
 
 
-def box_optimum_sentence(facts: dict, objective: str) -> str:
-    """What :func:`box_optimum_facts` found, in words."""
+def box_optimum_sentence(facts: dict, objective: str, constrained: bool = False) -> str:
+    """What :func:`box_optimum_facts` found, in words; ``constrained``: the run itself constrains the plant, so the
+    words are about the problem without its constraints."""
     m = objective.upper()
     kp, ki = facts["best_x"]
-    text = (f"On {PAPER_PLANT} (no actuator limit) the smallest {m} on a grid over the search box is {fmt(facts['best'])} "
-            f"at (kp, ki) = ({kp:.4g}, {ki:.4g})")  # fmt: skip
+    text = ("Without constraints, on " if constrained else "On ") + (
+        f"{PAPER_PLANT} (no actuator limit) the smallest {m} on a grid over the search box is {fmt(facts['best'])} "
+        f"at (kp, ki) = ({kp:.4g}, {ki:.4g})")  # fmt: skip
     text += f", on the box boundary ({', '.join(facts['faces'])}). " if facts["faces"] else ", inside the box. "
     e2, e10 = facts["enlarged"][2], facts["enlarged"][10]
     if not (e10 < e2 < facts["best"]):
@@ -104,7 +106,27 @@ def box_optimum_sentence(facts: dict, objective: str) -> str:
     if facts["stable_grid"]:
         text += ("The loop is stable for every positive gain (checked on a grid up to ten times the box), so nothing in "
                  "the plant stops the gains from growing: the optimum is set by the box, not by the plant. ")  # fmt: skip
-    return text + 'Any "PSO-PI is optimal" claim on this plant is therefore a claim about the chosen box.'
+    problem = "the unconstrained plant" if constrained else "this plant"
+    return text + f'Any "PSO-PI is optimal" claim on {problem} is therefore a claim about the chosen box.'
+
+
+def constrained_box_sentence(runs: pd.DataFrame) -> str | None:
+    """Where the feasible solutions on the paper's plant lie when the run constrains it (the runs of one study):
+    the shares on the search-box boundary and on an active constraint. None when the plant is unconstrained."""
+    from bench.reporting.summary import feasible_mask
+
+    sub = runs[(runs["plant"] == PAPER_PLANT) & (runs["status"] != "not-applicable")]
+    given = [c for c in sub["constraints"].fillna("") if c] if "constraints" in sub else []
+    if not given:
+        return None
+    feasible = sub[feasible_mask(sub)]
+    if feasible.empty:
+        return f"This run constrains {PAPER_PLANT} ({given[0]}), and no tuned controller there meets it."
+    on_box = feasible["on_boundary"].astype(bool).mean()
+    active = (feasible["active_constraints"].fillna("") != "").mean()
+    return (f"This run constrains {PAPER_PLANT} ({given[0]}): of its {len(feasible)} feasible solutions there, "
+            f"{on_box:.0%} lie on the search-box boundary and {active:.0%} on an active constraint (the constraints "
+            "section).")  # fmt: skip
 
 
 def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]]:

@@ -502,7 +502,7 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
         doc.h(2, f"Distributions ({label})")
         for fn, args, caption in steps_and_boxes[len(plants) :]:
             doc.figure(jobs.draw(fn, *args), caption)
-        section_boundary(doc, summary, objective, scenario)
+        section_boundary(doc, summary, study, objective, scenario)
         section_constraints(doc, runs, objective, scenario)
     section_fuzzy(doc, out, formats, jobs)
     section_paper(doc, runs)
@@ -801,7 +801,9 @@ def beats_reference_sentence(gaps: pd.DataFrame, controllers: pd.Series) -> str:
             "a fixed PI inside the box that does means the reference search missed the optimum there.")  # fmt: skip
 
 
-def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: str) -> None:
+def section_boundary(doc: Doc, summary: pd.DataFrame, runs: pd.DataFrame, objective: str, scenario: str) -> None:
+    """The tuners whose gains end on the search box, and where the paper plant's box sets its optimum (``runs``: the
+    study's)."""
     doc.h(2, f"Search-box boundary ({study_label(objective)}, {scenario})")
     g = summary[(summary["objective"] == objective) & (summary["scenario"] == scenario)]
     zero = g["zero_term_rate"] if "zero_term_rate" in g else pd.Series(np.nan, index=g.index)  # a folder from before the column
@@ -826,8 +828,10 @@ def section_boundary(doc: Doc, summary: pd.DataFrame, objective: str, scenario: 
         )
     if paper.PAPER_PLANT in set(summary["plant"]) and not is_study(objective):
         facts = paper.box_optimum_facts(paper.PAPER_PLANT, objective)
+        constrained = paper.constrained_box_sentence(runs)
         if facts is not None:
-            doc.p(paper.box_optimum_sentence(facts, objective))
+            doc.p(paper.box_optimum_sentence(facts, objective, constrained is not None)
+                  + ("" if constrained is None else " " + constrained))  # fmt: skip
 
 
 def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: str) -> None:

@@ -13,7 +13,13 @@ from tests.synthetic import case_row, make_runs, write_run
 
 from bench.reporting import figures
 from bench.model.errors import UsageError
-from bench.reporting.paper import box_optimum_facts, box_optimum_sentence, constrained_box_sentence, paper_pi_facts
+from bench.reporting.paper import (
+    box_optimum_facts,
+    box_optimum_sentence,
+    constrained_box_sentence,
+    constraints_of,
+    paper_pi_facts,
+)
 from bench.reporting.report import build_report, load_run
 
 TUNERS = ("hand-pi", "fuzzy-pi", "pso", "ziegler-nichols")
@@ -163,6 +169,7 @@ def test_a_constrained_run_says_its_box_optimum_is_the_unconstrained_problems_an
     assert constrained_box_sentence(runs.assign(feasible=False)).endswith("no tuned controller there meets it.")
     assert constrained_box_sentence(runs.assign(constraints="")) is None
     assert constrained_box_sentence(runs.drop(columns="constraints")) is None
+    assert constraints_of(runs) == "peak_u<=2" and constraints_of(runs.assign(constraints=None)) == ""
 
 
 def simulate_itse(plant, x):

@@ -116,15 +116,15 @@ def constrained_box_sentence(runs: pd.DataFrame) -> str | None:
     from bench.reporting.summary import feasible_mask
 
     sub = runs[(runs["plant"] == PAPER_PLANT) & (runs["status"] != "not-applicable")]
-    given = [c for c in sub["constraints"].fillna("") if c] if "constraints" in sub else []
+    given = constraints_of(sub)
     if not given:
         return None
     feasible = sub[feasible_mask(sub)]
     if feasible.empty:
-        return f"This run constrains {PAPER_PLANT} ({given[0]}), and no tuned controller there meets it."
+        return f"This run constrains {PAPER_PLANT} ({given}), and no tuned controller there meets it."
     on_box = feasible["on_boundary"].astype(bool).mean()
     active = (feasible["active_constraints"].fillna("") != "").mean()
-    return (f"This run constrains {PAPER_PLANT} ({given[0]}): of its {len(feasible)} feasible solutions there, "
+    return (f"This run constrains {PAPER_PLANT} ({given}): of its {len(feasible)} feasible solutions there, "
             f"{on_box:.0%} lie on the search-box boundary and {active:.0%} on an active constraint (the constraints "
             "section).")  # fmt: skip
 
@@ -165,9 +165,16 @@ def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]
         "The paper gives neither the fuzzy scaling factors nor the PSO search box. Its PSO listing (PSO_PI.m) sets "
         "2 particles and 2 steps with positions from rand() in [0, 1], which cannot reach gains like Kp=20; its text "
         "selects ITSE (eq. 6) while its Table 2 labels the PSO row ITAE. Here every tuner works under the same budget "
-        f"and box and, in this table, minimises {objective.upper()}.",
+        f"and box and, in this table, minimises {objective.upper()}"
+        + (f" subject to {constraints_of(sub)}." if constraints_of(sub) else "."),
     ] + ([pso_boundary_sentence(sub)] if "pso" in set(sub["tuner"]) else [])  # fmt: skip
     return intro, pd.DataFrame(rows), reasons
+
+
+def constraints_of(sub: pd.DataFrame) -> str:
+    """The constraints of the runs ``sub`` as written in ``runs.parquet`` (``"peak_u<=2"``); empty when unconstrained."""
+    given = [c for c in sub["constraints"].fillna("") if c] if "constraints" in sub else []
+    return given[0] if given else ""
 
 
 def nominal_step_metrics(sub: pd.DataFrame, objective: str) -> dict[str, dict]:

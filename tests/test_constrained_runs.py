@@ -146,10 +146,21 @@ def test_a_default_set_that_cannot_be_applied_names_plant_constraints(capsys, mo
 
     monkeypatch.delattr(GrindingModel, "linearised")  # grinding's default Ms <= 1.4 has no model to be evaluated on
     argv = ["run", "--tuners", "hand-pi", "--plants", "grinding", "--seeds", "1", "--out", str(tmp_path / "r")]
+    origin = (
+        "tunebench: error: config field 'plant_constraints' (or --plant-constraints: the plant's default set) on plant grinding:"
+    )
     code, _, err = run(capsys, *argv, "--plant-constraints")
-    assert code == 2 and err.startswith("tunebench: error: config field 'plant_constraints' on plant grinding:"), err
-    code, _, err = run(capsys, *argv, "--plant-constraints", "--constraint", "peak_u<=5")
-    assert code == 2 and err.startswith("tunebench: error: config fields 'constraints' and 'plant_constraints'"), err
+    assert code == 2 and err.startswith(origin), err
+    code, _, err = run(capsys, *argv, "--plant-constraints", "--constraint", "peak_u<=5")  # Ms, the default set's, fails
+    assert code == 2 and err.startswith(origin), err
+
+
+def test_a_constraint_flag_that_cannot_be_applied_is_named_as_the_users_not_the_default_sets(capsys, tmp_path):
+    argv = ["run", "--tuners", "hand-pi", "--plants", "ah-fotd:T=1", "--seeds", "1", "--scenario", "load",
+            "--constraint", "overshoot_pct<=5", "--out", str(tmp_path / "r")]  # fmt: skip
+    code, _, err = run(capsys, *argv)  # the default experiment also sets plant_constraints (Ms <= 1.4 applies)
+    assert code == 2 and err == ("tunebench: error: config field 'constraints' (or --constraint) on plant ah-fotd:T=1: "
+                                 "constraint overshoot_pct is defined on the servo step; the load scenario has none\n")  # fmt: skip
 
 
 # --------------------------------------------------------------------------- config
@@ -171,6 +182,7 @@ def test_config_constraints_table_defaults_and_flags():
     ({"constraints": {"bogus": 1.0}}, "unknown constraint metric 'bogus'"),
     ({"constraints": {"Ms": float("nan")}}, "finite"),
     ({"robust": {"samples": 0}}, "robust.samples"),
+    ({"robust": 8}, "config field 'robust': Input should be a table (got 8)"),
     ({"robust": {"samples": 4, "aggregate": "median"}}, "unknown robust aggregate"),
     ({"robust": {"samples": 4, "aggregate": "cvar:1.5"}}, "ALPHA must be a number in (0, 1]"),
     ({"plants": ["ah-fotd:T=1"], "scenario": "load", "constraints": {"overshoot_pct": 10.0}}, "servo step"),
@@ -205,6 +217,15 @@ def test_digest_of_an_unconstrained_experiment_is_unchanged_and_constraints_chan
     assert len({experiment_digest(exp), experiment_digest(constrained), experiment_digest(robust)}) == 3
     again = parse_experiment(json.loads(json.dumps(constrained.model_dump(mode="json")))).resolved()
     assert experiment_digest(again) == experiment_digest(constrained)
+
+
+def test_a_derived_case_timeout_is_capped_so_the_run_folder_config_resumes():
+    from bench.experiment.config import MAX_CASE_TIMEOUT
+
+    exp = parse_experiment({"plants": ["ah-fotd:T=1"], "tuners": ["hand-pi"], "budget": 2000,
+                            "robust": {"samples": 2000}}).resolved()  # fmt: skip
+    assert exp.case_timeout == MAX_CASE_TIMEOUT  # 60 s + 0.25 s x 4e6 evaluations would be 1,000,060 s
+    assert parse_experiment(json.loads(json.dumps(exp.model_dump(mode="json")))).resolved().case_timeout == MAX_CASE_TIMEOUT
 
 
 def test_every_suite_plant_has_a_valid_applicable_default_set_and_the_default_experiment_uses_them():

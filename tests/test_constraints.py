@@ -7,7 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from bench.tuning.constraints import Constraint, constraint_set, frequency_model, linear_pi, parse_constraint, time_values
+from bench.tuning.constraints import (
+    Constraint,
+    constraint_set,
+    frequency_model,
+    frequency_values,
+    linear_pi,
+    parse_constraint,
+    time_values,
+)
 from bench.model.contracts import NonlinearInstance
 from bench.simulation.engine import Simulation, simulate
 from bench.model.errors import UsageError
@@ -31,7 +39,9 @@ def test_parse_both_directions_and_spaces():
     ("Sm<=1.4", "unknown constraint metric 'Sm'"),
     ("Ms>=1.4", "Ms takes an upper bound, write Ms<=BOUND"),
     ("gain_margin<=2", "takes a lower bound"),
-    ("Ms<1.4", "takes an upper bound"),
+    ("Ms<1.4", "'Ms<1.4': a bound is not strict, write Ms<=BOUND"),
+    ("gain_margin>2", "a bound is not strict, write gain_margin>=BOUND"),
+    ("gain_margin<2", "takes a lower bound"),
     ("Ms<=abc", "is not a number"),
     ("Ms<=inf", "must be finite"),
     ("Ms<=nan", "must be finite"),
@@ -102,6 +112,21 @@ def test_grinding_frequency_model_is_its_contact_mode_from_command_to_measured_f
     dc_measured = float((-model.C @ np.linalg.solve(model.A, model.B))[0, 0])
     dc_true = float(-nl.C_force @ np.linalg.solve(nl.A_contact, nl.B_contact[:, 0]))
     assert dc_measured == pytest.approx(dc_true, rel=1e-9)
+
+
+def test_grinding_margins_are_those_of_its_linear_model_and_absent_where_that_loop_is_unstable():
+    import control
+
+    inst = make_plant("grinding").instance()
+    model = frequency_model(inst)
+    X = np.array([[0.5, 5.0], [50.0, 5000.0]])  # the second's linear loop is unstable, its saturated simulation bounded
+    values = frequency_values(model, X, ["Ms", "gain_margin", "phase_margin_deg"])
+    assert simulate(inst, X).stable.all()
+    loops = [control.tf([kp, ki], [1, 0]) * control.ss2tf(control.ss(model.A, model.B, model.C, 0)) for kp, ki in X]
+    assert [bool(np.all(control.feedback(L).poles().real < 0)) for L in loops] == [True, False]
+    gm, pm = control.stability_margins(loops[0])[:2]
+    np.testing.assert_allclose([values["gain_margin"][0], values["phase_margin_deg"][0]], [gm, pm], rtol=1e-3)
+    assert values["Ms"][1] == np.inf and np.isnan(values["gain_margin"][1]) and np.isnan(values["phase_margin_deg"][1])
 
 
 def test_scheduled_pi_is_judged_by_its_linearisation_at_rest():
@@ -191,6 +216,24 @@ def test_deb_order_feasible_below_infeasible_by_violation_unstable_infinite():
     order = np.argsort(ev.total_violation[infeasible])
     assert np.all(np.diff(s[infeasible][order]) > 0)
     np.testing.assert_allclose(s[infeasible], INFEASIBLE_BASE * (1 + ev.total_violation[infeasible]))
+
+
+@pytest.mark.parametrize("constraint", ["peak_u<=1e-290", "Mks<=1e-320"])
+def test_a_tiny_bound_keeps_stable_infeasible_candidates_finite_and_below_unstable_ones_without_warnings(constraint):
+    import warnings
+
+    from bench.tuning.problem import VIOLATION_CEILING
+
+    inst = make_plant("ah-fotd:T=1").instance()
+    X = np.random.default_rng(2).uniform(inst.bounds[0], inst.bounds[1], size=(40, 2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an overflow warning fails the test
+        ev = Problem(inst, budget=40, constraints=[constraint]).evaluate_full(X)
+        scalar = ev.scalar
+    stable = np.isfinite(ev.cost)
+    assert stable.any() and (~stable).any() and not ev.feasible.any()
+    np.testing.assert_array_equal(scalar[stable], INFEASIBLE_BASE * (1 + VIOLATION_CEILING))
+    assert np.all(np.isfinite(scalar[stable] ** 2)) and np.all(np.isinf(scalar[~stable]))
 
 
 def test_result_is_the_best_feasible_candidate_and_history_follows_feasible_costs():

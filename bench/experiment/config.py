@@ -67,8 +67,9 @@ CASE_TIMEOUT_PER_EVAL_S = 0.25
 
 
 def default_case_timeout(budget: int, robustness_samples: int = 0) -> float:
-    """Seconds a case may take before it is stopped: 60 s plus 0.25 s per evaluation (budget and robustness samples)."""
-    return CASE_TIMEOUT_BASE_S + CASE_TIMEOUT_PER_EVAL_S * (budget + robustness_samples)
+    """Seconds a case may take before it is stopped: 60 s plus 0.25 s per evaluation (budget and robustness
+    samples), at most :data:`MAX_CASE_TIMEOUT` (the value a run folder's config may hold, so it resumes)."""
+    return min(CASE_TIMEOUT_BASE_S + CASE_TIMEOUT_PER_EVAL_S * (budget + robustness_samples), MAX_CASE_TIMEOUT)
 
 
 FIGURE_FORMATS = ("png", "pdf", "svg")
@@ -274,11 +275,14 @@ class Experiment(BaseModel):
             if not constraints:
                 continue
             try:
-                check_applicable(constraints, self.instance(spec), self.scenario)
-            except UsageError as exc:
-                raise UsageError(f"{self.constraints_origin()} on plant {spec}: {exc}") from None
+                inst = self.instance(spec)
             except Exception:  # noqa: BLE001 - the plant plugin's own fault: each of its cases records it as an error row
-                pass
+                continue
+            for constraint in constraints:  # one at a time, so the message names where the failing one was set
+                try:
+                    check_applicable((constraint,), inst, self.scenario)
+                except UsageError as exc:
+                    raise UsageError(f"{self.constraint_origin(constraint.metric)} on plant {spec}: {exc}") from None
         n_families = len(self.controllers) if self.controllers else 1
         check_run(len(tuners) * len(dict.fromkeys(plants)) * len(self.objectives) * n_families * self.seeds, self.budget)
         timeout = self.case_timeout or default_case_timeout(self.budget * self.robust_samples, self.robustness_samples)
@@ -302,10 +306,12 @@ class Experiment(BaseModel):
         defaults = make_plant(spec).default_constraints if self.plant_constraints else {}
         return merged(defaults, constraint_set(self.constraints))
 
-    def constraints_origin(self) -> str:
-        """Where the experiment's constraints come from, as an error message names it."""
-        fields = [f for f, given in (("constraints", self.constraints), ("plant_constraints", self.plant_constraints)) if given]
-        return f"config field{'s' if len(fields) > 1 else ''} {' and '.join(repr(f) for f in fields)}"
+    def constraint_origin(self, metric: str) -> str:
+        """Where the constraint on ``metric`` comes from, as an error message names it: the experiment's own
+        ``constraints`` (a config or ``--constraint``), else the plant's default set."""
+        if metric in self.constraints:
+            return "config field 'constraints' (or --constraint)"
+        return "config field 'plant_constraints' (or --plant-constraints: the plant's default set)"
 
     def robust_cost(self):
         """The :class:`~bench.tuning.robust.Robust` of the experiment, or None."""
@@ -360,6 +366,8 @@ def one_line(exc: ValidationError) -> str:
     extra = f" (got {err['input']!r})" if err["type"] not in ("extra_forbidden", "missing") else ""
     more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
     message = err["msg"].removeprefix("Value error, ")  # pydantic's prefix for a validator's own ValueError
+    if err["type"] == "model_type":  # pydantic names the model class ("a valid dictionary or instance of RobustEntry")
+        message = "Input should be a table"
     return f"config field {where!r}: {message}{extra}{more}"
 
 

@@ -108,7 +108,7 @@ class Constraint:
     def violation(self, values) -> np.ndarray:
         """Normalised violation of each value (0 where it holds, ``inf`` where the value is NaN)."""
         excess = self.excess(values)
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", over="ignore"):  # a bound such as 1e-320 makes a violation inf, not a warning
             v = np.maximum(excess, 0.0) / abs(self.bound)
         return np.where(np.isnan(excess), np.inf, v)
 
@@ -147,6 +147,8 @@ def parse_constraint(text: str) -> Constraint:
     if name not in METRICS:
         raise UsageError(f"unknown constraint metric {name!r} in {text!r}; valid: {', '.join(METRICS)}")
     m = METRICS[name]
+    if op == m.operator[0]:  # "<" for "<=": the direction is right, the strict comparison is not kept
+        raise UsageError(f"constraint {text!r}: a bound is not strict, write {name}{m.operator}BOUND")
     if op != m.operator:
         raise UsageError(f"constraint {text!r}: {name} takes {'an upper' if m.upper else 'a lower'} bound, "
                          f"write {name}{m.operator}BOUND")  # fmt: skip
@@ -250,28 +252,37 @@ def linear_rows(X: np.ndarray, controller: str, schedule) -> np.ndarray:
     return feedback_rows(linear_pi(X, controller, schedule))
 
 
-def frequency_values(model: PlantInstance, P: np.ndarray, names: Iterable[str], kind: str = "pi", stable=None,
+def frequency_values(model: LTIInstance, P: np.ndarray, names: Iterable[str], kind: str = "pi", stable=None,
                      rows=None) -> dict[str, np.ndarray]:  # fmt: skip
     """The frequency metrics ``names`` of the feedback rows ``P`` on the LTI ``model`` (``inf`` peaks where unstable).
 
     ``P``: :func:`linear_rows` of candidates of the family ``kind``, whose
     simulation path judges their stability (:func:`bench.loop.sensitivity.is_stable`)
-    unless ``stable`` gives that verdict. ``rows``: a mask of the candidates
-    whose margins are wanted (the others get NaN: a candidate that is
-    infeasible anyway need not pay for them).
+    unless ``stable`` gives that verdict. A loop that is unstable on ``model``
+    has no margins (NaN), as in :func:`bench.loop.margins.margin_record`, even
+    where a nonlinear plant's simulation stays bounded. ``rows``: a mask of the
+    candidates whose margins are wanted (the others get NaN: a candidate that
+    is infeasible anyway need not pay for them).
     """
     from bench.loop.margins import margins
-    from bench.loop.sensitivity import peaks
+    from bench.loop.sensitivity import is_stable, peaks
 
     names = list(names)
+    P = np.atleast_2d(np.asarray(P, dtype=float))
+    finite = np.all(np.isfinite(P), axis=1)
+    if stable is None:
+        stable = np.zeros(len(P), dtype=bool)
+        if finite.any():
+            stable[finite] = is_stable(model, P[finite], kind)
+    stable = finite & np.asarray(stable, dtype=bool)
     out: dict[str, np.ndarray] = {}
     if any(n in FREQUENCY_PEAKS for n in names):
         out.update(peaks(model, P, kind, stable=stable, names=[n for n in names if n in FREQUENCY_PEAKS]))
     wanted = [n for n in names if n in MARGIN_METRICS]
     if wanted:
         values = {n: np.full(len(P), np.nan) for n in wanted}
-        for i, row in enumerate(np.atleast_2d(P)):
-            if np.all(np.isfinite(row)) and (rows is None or rows[i]):
+        for i, row in enumerate(P):
+            if stable[i] and (rows is None or rows[i]):
                 try:
                     record = margins(model, *(float(v) for v in row), with_ms=False)
                 except NotRepresentable:

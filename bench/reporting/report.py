@@ -697,7 +697,9 @@ def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenari
     against = "the block's reference cost (0 = the reference; below 0 = better than it)" if fixed_targets else \
         "the best cost any tuner found on that plant and seed (0 = the best)"  # fmt: skip
     doc.p(f"Median over all (plant, seed) runs of the best cost found so far relative to {against}, at each share of "
-          "the budget. Per plant, with absolute costs: `stats/fixed_budget.csv`.")  # fmt: skip
+          "the budget. The excess is a fraction: 0.01 is 1 % above"
+          + (", where the reference gaps above are in %" if fixed_targets else "")
+          + ". Per plant, with absolute costs: `stats/fixed_budget.csv`.")  # fmt: skip
     if not fixed_targets:
         doc.p("This run folder has no `references.parquet`, so the targets are the best costs of this run: they move when "
               "a tuner is added or removed. `tunebench run --resume DIR` computes the fixed references.")  # fmt: skip

@@ -293,6 +293,13 @@ def test_feasibility_table_and_report_section(constrained_run):
     assert "fixed PI inside the plant's PI box that meets the block's constraints" in report  # the references' section
     summary = pd.read_csv(out / "summary.csv")
     assert "feasible_rate" in summary
+    # the report's summary shows the feasible share beside the success rate: SIMC's loops are stable, not feasible
+    head = next(line for line in report.splitlines() if line.startswith("| plant | tuner | ITSE median [IQR]"))
+    assert "| success | feasible |" in head
+    simc = next(line for line in report.splitlines() if line.startswith("| ah-fotd:T=1 | simc | "))
+    assert simc.split(" | ")[head.split(" | ").index("success")] == "100%"
+    assert simc.split(" | ")[head.split(" | ").index("feasible")] == "0%"
+    assert "drawn with its own values, where the tables count its cost as inf" in report  # the figures' captions
 
 
 def test_a_controller_that_breaks_a_constraint_counts_as_inf_in_every_summary(constrained_run, capsys):

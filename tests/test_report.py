@@ -172,6 +172,23 @@ def test_a_constrained_run_says_its_box_optimum_is_the_unconstrained_problems_an
     assert constraints_of(runs) == "peak_u<=2" and constraints_of(runs.assign(constraints=None)) == ""
 
 
+def test_the_boundary_section_says_a_rules_boundary_gains_are_clipped_not_found():
+    from bench.reporting.report import Doc, section_boundary
+
+    keys = {"objective": "itse", "scenario": "servo", "plant": "ah-int:n=1"}
+    summary = pd.DataFrame([keys | {"tuner": "imc", "boundary_rate": 0.55, "zero_term_rate": 0.0},
+                            keys | {"tuner": "pso", "boundary_rate": 0.1, "zero_term_rate": 0.9},
+                            keys | {"tuner": "simc", "boundary_rate": 0.0, "zero_term_rate": 0.5}])  # fmt: skip
+    runs = pd.DataFrame({"tuner": ["imc", "pso", "simc"], "status": ["ok"] * 3, "n_evals": [1, 400, 1]})
+    doc = Doc()
+    section_boundary(doc, summary, runs, "itse", "servo")
+    text = " ".join(payload for kind, payload in doc.blocks if kind == "p")
+    assert "The boundary gains of a rule (imc) are the rule's own gains clipped into the box" in text
+    doc = Doc()
+    section_boundary(doc, summary[summary["tuner"] != "imc"], runs, "itse", "servo")
+    assert "clipped" not in " ".join(payload for kind, payload in doc.blocks if kind == "p")
+
+
 def simulate_itse(plant, x):
     from bench.simulation.engine import simulate
     from bench.model.registry import make_plant

@@ -335,8 +335,8 @@ def test_the_verdict_says_when_mean_ranks_and_win_counts_disagree():
     assert [(r["tuner"], r["mean_rank"]) for r in e["ranking"]] == [("a", 1.6), ("b", 1.8), ("c", 2.6)]
     assert [(p["a"], p["b"], p["wins"], p["losses"]) for p in stats.disagreements(e)] == [("a", "b", 2, 3)]
     assert (
-        "Mean rank and win count point different ways (better mean rank first, then the tuner winning more blocks): "
-        "a / b (3 to 2 blocks, sign test p=1)." in stats.verdict(e)
+        "Mean rank and win count point different ways: a ranks better, b wins 3 blocks to 2 (sign test p=1; a undecided "
+        "against b)." in stats.verdict(e)
     )
 
 

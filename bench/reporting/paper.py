@@ -164,8 +164,8 @@ def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]
         "steady-state error of this type-1 loop is zero, so any 'steady-state error' here is a property of the window length.",
         "The paper gives neither the fuzzy scaling factors nor the PSO search box. Its PSO listing (PSO_PI.m) sets "
         "2 particles and 2 steps with positions from rand() in [0, 1], which cannot reach gains like Kp=20; its text "
-        "selects ITSE (eq. 6) while its Table 2 labels the PSO row ITAE. Here every tuner works under the same budget "
-        f"and box and, in this table, minimises {objective.upper()}"
+        "selects ITSE (eq. 6) while its Table 2 labels the PSO row ITAE. Here every tuner that searches works under the "
+        f"same budget and box and, in this table, minimises {objective.upper()}"
         + (f" subject to {constraints_of(sub)}." if constraints_of(sub) else "."),
     ] + ([pso_boundary_sentence(sub)] if "pso" in set(sub["tuner"]) else [])  # fmt: skip
     return intro, pd.DataFrame(rows), reasons

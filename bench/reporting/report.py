@@ -303,8 +303,8 @@ def interval(median, q25, q75) -> str:
     return f"{fmt(median)} [{fmt(q25)}, {fmt(q75)}]"
 
 
-def summary_display(summary: pd.DataFrame, objective: str, scenario: str) -> pd.DataFrame:
-    """The summary of one study as the report shows it."""
+def summary_display(summary: pd.DataFrame, objective: str, scenario: str, constrained: bool = False) -> pd.DataFrame:
+    """The summary of one study as the report shows it (``constrained``: with the share of feasible runs)."""
     g = summary[(summary["objective"] == objective) & (summary["scenario"] == scenario)]
     m = objective_metric(objective)
     rows = []
@@ -317,6 +317,7 @@ def summary_display(summary: pd.DataFrame, objective: str, scenario: str) -> pd.
             f"{m} median [IQR]": interval(r[f"{m}.median"], r[f"{m}.q25"], r[f"{m}.q75"]),
             f"{m} mean ± std": f"{fmt(r[f'{m}.mean'])} ± {fmt(r[f'{m}.std'])}",
             "success": f"{r['success_rate']:.0%}",
+            **({"feasible": f"{r['feasible_rate']:.0%}"} if constrained else {}),
             "never stable": str(int(r["n_never_stable"])),
             "overshoot %": fmt(r["overshoot_pct.median"]),
             "rise s": fmt(r["rise_time.median"]),
@@ -435,12 +436,16 @@ def runs_figures(run: Run, objective: str, scenario: str) -> list[tuple]:
     runs, out, formats = run.runs, run.path / "figures", run.figure_formats
     styles = figures.tuner_styles(dict.fromkeys(runs["tuner"]))
     tag = figures.study_slug(objective, scenario)
-    plants = dict.fromkeys(runs.loc[(runs["objective"] == objective) & (runs["scenario"] == scenario), "plant"])
+    study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
+    plants = dict.fromkeys(study["plant"])
+    # the figures draw each run's own values: under constraints say that an infeasible controller is among them
+    own = (" A controller that breaks a constraint is drawn with its own values, where the tables count its cost as "
+           "inf.") if is_constrained(study) else ""  # fmt: skip
     steps = [(figures.step_response_figure, (runs, objective, scenario, plant, out / f"step-{tag}-{figures.slug(plant)}.png", styles, formats),
-              f"{plant}: output and control signal of each tuner's median-{cost_label(run, objective)} controller (nominal plant).")
+              f"{plant}: output and control signal of each tuner's median-{cost_label(run, objective)} controller (nominal plant).{own}")
              for plant in plants]  # fmt: skip
     boxes = [(figures.boxplot_figure, (runs, objective, scenario, metric, out / f"box-{tag}-{metric}.png", styles, formats),
-              f"{metric} over seeds per tuner and plant.") for metric in (objective_metric(objective), *BOXPLOT_METRICS)]  # fmt: skip
+              f"{metric} over seeds per tuner and plant.{own}") for metric in (objective_metric(objective), *BOXPLOT_METRICS)]  # fmt: skip
     return steps + boxes
 
 
@@ -465,13 +470,16 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
         overall = by_scope[(objective, scenario, stats.ALL_PLANTS)]
         doc.h(2, f"Verdict ({label})")
         doc.p(stats.verdict(overall))
-        plants = list(dict.fromkeys(runs.loc[(runs["objective"] == objective) & (runs["scenario"] == scenario), "plant"]))
+        study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
+        plants = list(dict.fromkeys(study["plant"]))
         doc.ul(stats.verdict(by_scope[(objective, scenario, p)]) for p in plants)
 
         doc.h(2, f"Summary ({label})")
         doc.p("Per plant and tuner over seeds: median [inter-quartile range] and mean ± std of the objective "
               "(mean and std over the finite values; unstable or failed runs, and under constraints runs that break "
-              "one, count as inf in the median and quartiles), success rate (ok and stable), the runs that never found a stable controller, medians of the step metrics, mean evaluations and wall "
+              "one, count as inf in the median and quartiles), success rate (ok and stable), under constraints the feasible "
+              "share (ok, stable and every constraint holding), the runs that never found a stable controller, medians "
+              "of the step metrics, mean evaluations and wall "
               "time, and the share of runs whose gains lie on the search-box boundary (a gain at 0 aside: see the boundary "
               "section). All statistics of every "
               "metric: `summary.csv`; a LaTeX table: `summary.tex`.")  # fmt: skip
@@ -480,12 +488,11 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
                   f"case by its controller's {objective.upper()} as {robust_phrase(run.config)} (column `robust "
                   f"{objective.upper()} median [IQR]`, the `robust_cost` of `runs.parquet`), and its success by its "
                   "stability on each of them; the other columns are on the block's own instance.")  # fmt: skip
-        doc.table(summary_display(summary, objective, scenario))
+        doc.table(summary_display(summary, objective, scenario, is_constrained(study)))
 
         section_statistics(doc, overall, out / f"cd-{tag}.png", styles, formats, jobs)
         if gains is not None:
             section_families(doc, gains, objective, scenario)
-        study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
         if is_study(objective):
             section_tradeoffs(doc, run, objective, scenario, out, tag, styles, jobs)
         if (study["status"] != "not-applicable").any():
@@ -645,7 +652,7 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: 
     doc.table(pd.DataFrame({
         "tuner": [r["tuner"] for r in e["ranking"]], "mean rank": [f"{r['mean_rank']:.2f}" for r in e["ranking"]],
         "median of the plant medians": [fmt(math.inf if r["median_cost"] is None else r["median_cost"]) for r in e["ranking"]],
-        "plants ranked first": [r["n_first"] for r in e["ranking"]], "plants failed": [r["n_failed"] for r in e["ranking"]],
+        "plants with the lowest median": [r["n_first"] for r in e["ranking"]], "plants failed": [r["n_failed"] for r in e["ranking"]],
     }))  # fmt: skip
     o = e["omnibus"]
     if o["p"] is not None:
@@ -740,16 +747,16 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
     """The reference costs of a study, each tuner's gap to them, and which tuners beat them."""
     if run.references is None:
         return
-    from bench.experiment.reference import N_EVALS, PROCEDURE_VERSION
+    from bench.experiment.reference import N_EVALS, POLISH_EVALS, PROCEDURE_VERSION
 
     m = objective.upper()
     doc.h(2, f"Reference costs ({m}, {scenario})")
     constrained = is_constrained(run.runs)
     meets = " that meets the block's constraints" if constrained else ""
-    polish = ", then a COBYLA polish from the best point" if constrained else ""
+    polish = f", then a COBYLA polish from the best point of at most {POLISH_EVALS} more" if constrained else ""
     over = f" ({robust_phrase(run.config)}, the tuners' robust cost)" if robust_phrase(run.config) else ""
     doc.p(f"Every block (plant instance, objective, scenario) has a reference cost: the lowest {m}{over} of a fixed PI inside "
-          f"the plant's PI box{meets}, found by a deterministic search of {N_EVALS} evaluations (a dense grid, then "
+          f"the plant's PI box{meets}, found by a deterministic search of {N_EVALS} grid evaluations (a dense grid, then "
           f"zooming grids around its best minima{polish}; procedure version {PROCEDURE_VERSION}) that no tuner takes part in, so it does "
           "not change when tuners are added or removed. Fixed-target targets and excesses are relative to it. Table: "
           "median over seeds of each tuner's gap to the reference in % (0 = the reference; inf = half or more of the "
@@ -814,10 +821,13 @@ def section_boundary(doc: Doc, summary: pd.DataFrame, runs: pd.DataFrame, object
     if g.empty:
         doc.p("No tuned controller lies on the boundary of its search box.")
     else:
-        doc.p("Plant x tuner pairs whose tuned gains lie on the search-box boundary in some runs: there the optimum "
-              "found is the box's, not the plant's, and widening the box would change it. A gain at its lower bound "
-              "of 0 is counted apart: that is a controller without the term (kp = 0: integral action alone; kd = 0: "
-              "no derivative), a structure rather than an edge of the box.")  # fmt: skip
+        rules = sorted(rule_tuners(runs) & set(g.loc[g["boundary_rate"] > 0, "tuner"])) if len(runs) else []
+        clipped = (f" The boundary gains of a rule ({', '.join(rules)}) are the rule's own gains clipped into the box "
+                   "(each such case's message says so), not an optimum found.") if rules else ""  # fmt: skip
+        doc.p("Plant x tuner pairs whose tuned gains lie on the search-box boundary, or have a gain at 0, in some runs. "
+              "On the boundary the optimum found is the box's, not the plant's, and widening the box would change it. "
+              "A gain at its lower bound of 0 is counted apart: that is a controller without the term (kp = 0: integral "
+              "action alone; kd = 0: no derivative), a structure rather than an edge of the box." + clipped)  # fmt: skip
         doc.table(
             pd.DataFrame(
                 {
@@ -857,7 +867,8 @@ def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: 
     broken = table[table["tuner"].isin(rules) & (table["feasible_rate"] < 1)]
     if len(broken):
         doc.p("Rules (tuners that propose a controller without searching: at most one evaluation) are evaluated as they "
-              "are, never adjusted to the constraints; these break them: "
+              "are, never adjusted to the constraints (only clipped into the search box where a rule's gains fall outside "
+              "it); these break them: "
               + "; ".join(f"{t} on {p} ({1 - r:.0%} of runs infeasible)" for t, p, r in zip(broken["tuner"], broken["plant"], broken["feasible_rate"])) + ".")  # fmt: skip
 
 

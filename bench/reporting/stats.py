@@ -653,13 +653,22 @@ def percent(x: float) -> str:
     return f"{100 * x:+.0f} %" if abs(x) >= 0.995 else f"{100 * x:+.2g} %"
 
 
+def a12_text(a: float) -> str:
+    """A12 to two decimals, three where two would put it across a magnitude threshold (0.556 is negligible, 0.56 not).
+
+    >>> a12_text(0.5564), a12_text(0.5612), a12_text(1.0)
+    ('0.556', '0.56', '1.00')
+    """
+    return f"{a:.3f}" if magnitude(float(f"{a:.2f}")) != magnitude(a) else f"{a:.2f}"
+
+
 def pair_sentence(p: dict) -> str:
     """Every statistic of one pair in a clause, from a's side."""
     lo, hi = p["a12_ci"]
     dlo, dhi = p["median_rel_diff_ci"]
     favour = "" if magnitude(p["a12"]) == "negligible" else f", in favour of {p['a'] if p['a12'] > 0.5 else p['b']}"
     return (f"{p['a']} against {p['b']}: {p['decision']} (Wilcoxon {pformat(p['p'])}, Holm {pformat(p['p_adj'])}; "
-            f"wins {p['wins']} of {p['n']}, {p['ties']} ties; A12={p['a12']:.2f} [{lo:.2f}, {hi:.2f}] "
+            f"wins {p['wins']} of {p['n']}, {p['ties']} ties; A12={a12_text(p['a12'])} [{lo:.2f}, {hi:.2f}] "
             f"({magnitude(p['a12'])}{favour}); median relative difference {percent(p['median_rel_diff'])} "
             f"[{percent(dlo)}, {percent(dhi)}]; P(better)={p['p_better']:.2f}, P(rope)={p['p_rope']:.2f}, "
             f"P(worse)={p['p_worse']:.2f})")  # fmt: skip
@@ -673,6 +682,11 @@ def record_pair(e: dict, a: str, b: str) -> dict:
         if (p["a"], p["b"]) == (b, a):
             return mirror(p)
     raise KeyError((a, b))
+
+
+# a pair's decision from a's side, as the verdict words it before b
+DECISION_WORDS = {"better": "better than", "equivalent": "practically equivalent to", "undecided": "undecided against",
+                  "worse": "worse than"}  # fmt: skip
 
 
 def disagreements(e: dict) -> list[dict]:
@@ -707,8 +721,7 @@ def verdict(e: dict | Comparison) -> str:
     by: dict[str, list[str]] = {d: [] for d in DECISIONS}
     for t in tuners[1:]:
         by[record_pair(e, best, t)["decision"]].append(t)
-    said = [f"{lead} {', '.join(by[d])}" for d, lead in (("better", "better than"), ("equivalent", "practically equivalent to"),
-                                                          ("undecided", "undecided against"), ("worse", "worse than")) if by[d]]  # fmt: skip
+    said = [f"{DECISION_WORDS[d]} {', '.join(by[d])}" for d in ("better", "equivalent", "undecided", "worse") if by[d]]
     words.append(
         f"Decisions for {best}{' (tied first)' if len(first) > 1 else ''} ({s['family']}, ROPE ±{100 * s['rope']:g} %): {'; '.join(said)}."
     )
@@ -716,9 +729,9 @@ def verdict(e: dict | Comparison) -> str:
     words.append("Groups no decision separates: " + "; ".join("{" + ", ".join(g) + "}" for g in e["groups"]) + ".")
     split = disagreements(e)
     if split:
-        words.append("Mean rank and win count point different ways (better mean rank first, then the tuner winning more "
-                     "blocks): " + "; ".join(f"{p['a']} / {p['b']} ({p['losses']} to {p['wins']} blocks, sign test "
-                                             f"{pformat(p['p_sign'])})" for p in split) + ".")  # fmt: skip
+        words.append("Mean rank and win count point different ways: " + "; ".join(
+            f"{p['a']} ranks better, {p['b']} wins {p['losses']} blocks to {p['wins']} (sign test {pformat(p['p_sign'])}; "
+            f"{p['a']} {DECISION_WORDS[p['decision']]} {p['b']})" for p in split) + ".")  # fmt: skip
     return " ".join(words) + tail
 
 

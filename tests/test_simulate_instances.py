@@ -1,4 +1,4 @@
-"""simulate_instances: n candidates on K perturbed plant instances in one call, equal to K separate simulate calls."""
+"""simulate_instances and simulate_each: n candidates on K perturbed plant instances in one call, equal to K separate simulate calls."""
 
 import numpy as np
 import pytest
@@ -75,3 +75,41 @@ def test_bad_arguments_are_refused():
         engine.simulate_instances(insts, [[1.0, 1.0, 1.0]])
     with pytest.raises(ValueError, match="unknown scenario"):
         engine.simulate_instances(insts, [[1.0, 1.0]], scenario="ramp")
+
+
+def test_simulate_each_stores_trajectories_as_separate_calls_do():
+    insts = perturbed("ah-lag:n=4", K=3)
+    X = candidates(insts[0], 4)
+    for got, want in zip(engine.simulate_each(insts, X, store=True), [engine.simulate(i, X, store=True) for i in insts]):
+        np.testing.assert_array_equal(got.y, want.y)
+        np.testing.assert_array_equal(got.integrals, want.integrals)
+
+
+@pytest.mark.parametrize("spec", ["ah-lag:n=4", "ah-fotd:T=1"])  # the exact and the delay path
+def test_a_robust_problem_simulates_its_instances_in_one_engine_call_per_scenario(monkeypatch, spec):
+    from bench.tuning import problem as problem_module
+    from bench.tuning.robust import Robust
+
+    calls = {"each": 0, "single": 0}
+    each, single = problem_module.simulate_each, problem_module.simulate
+
+    def counted_each(*args, **kwargs):
+        calls["each"] += 1
+        return each(*args, **kwargs)
+
+    def counted_single(*args, **kwargs):
+        calls["single"] += 1
+        return single(*args, **kwargs)
+
+    monkeypatch.setattr(problem_module, "simulate_each", counted_each)
+    monkeypatch.setattr(problem_module, "simulate", counted_single)
+    insts = perturbed(spec, K=4)
+    p = problem_module.Problem(insts[0], budget=10, constraints=["Ms<=1.4"], robust=Robust(4, "max"), instances=insts)
+    X = np.asarray(insts[0].hand_gains, float) * np.array([[1.0, 1.0], [0.5, 0.7]])
+    robust = p.evaluate_full(X)
+    assert calls == {"each": 1, "single": 0}
+    for inst in insts:  # the aggregate is that of K nominal problems
+        nominal = problem_module.Problem(inst, budget=10, constraints=["Ms<=1.4"]).evaluate_full(X)
+        assert np.all(robust.cost >= nominal.cost) and np.all(robust.values >= nominal.values)
+    worst = np.max([problem_module.Problem(i, budget=10).evaluate_full(X).cost for i in insts], axis=0)
+    np.testing.assert_array_equal(robust.cost, worst)

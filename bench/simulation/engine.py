@@ -242,13 +242,8 @@ def simulate_instances(
     The instances are K perturbed draws of one plant (common random numbers: the
     same K for every candidate). Row k of every result is bit for bit
     ``simulate(insts[k], X, ...)`` with the same arguments (``horizon`` and
-    ``dt`` default to each instance's own). A fixed PI on the exact path (no
-    delay, no limit) or on the delay path runs every instance in one numba call
-    when the instances share the path, the grid and their state size; on the
-    exact path the (instance, candidate) pairs fill the vectorised blocks
-    together, so a few candidates on many instances cost less than separate
-    calls. Any other combination runs :func:`simulate` per instance. No
-    trajectory is stored.
+    ``dt`` default to each instance's own); :func:`simulate_each` gives the K
+    simulations themselves. No trajectory is stored.
 
     Examples
     --------
@@ -259,21 +254,46 @@ def simulate_instances(
     >>> sims.integrals.shape, sims.peak_u.shape
     ((3, 2, 4), (3, 2))
     """
+    return InstanceSimulations.stacked(simulate_each(insts, X, controller=controller, schedule=schedule, horizon=horizon,
+                                                     dt=dt, scenario=scenario))  # fmt: skip
+
+
+def simulate_each(
+    insts: list[PlantInstance],
+    X: np.ndarray,
+    *,
+    controller: str = "pi",
+    schedule: GainSchedule | None = None,
+    horizon: float | None = None,
+    dt: float | None = None,
+    scenario: str = "servo",
+    store: bool = False,
+) -> list[Simulation]:
+    """``[simulate(inst, X, ...) for inst in insts]``, bit for bit, with the K instances batched where a path allows.
+
+    A fixed PI on the exact path (no delay, no limit) or on the delay path runs
+    every instance in one numba call when the instances share the path, the
+    grid and their state size; on the exact path the (instance, candidate)
+    pairs fill the vectorised blocks together, so a few candidates on many
+    instances cost less than separate calls. Any other combination, and
+    ``store``, runs :func:`simulate` per instance.
+    """
     insts = list(insts)
     if not insts:
-        raise ValueError("simulate_instances needs at least one plant instance")
+        raise ValueError("a simulation of instances needs at least one plant instance")
     grids = {(inst.horizon if horizon is None else float(horizon), inst.dt if dt is None else float(dt)) for inst in insts}
     paths = {_fixed_pi_path(inst, controller) for inst in insts}
     lti = [inst for inst in insts if isinstance(inst, LTIInstance)]
-    if len(grids) > 1 or len(paths) > 1 or None in paths or len(lti) < len(insts) or len({inst.A.shape[0] for inst in lti}) > 1:
-        return InstanceSimulations.stacked([simulate(inst, X, controller=controller, schedule=schedule, horizon=horizon, dt=dt,
-                                                     scenario=scenario) for inst in insts])  # fmt: skip
+    if (store or len(grids) > 1 or len(paths) > 1 or None in paths or len(lti) < len(insts)
+            or len({inst.A.shape[0] for inst in lti}) > 1):  # fmt: skip
+        return [simulate(inst, X, controller=controller, schedule=schedule, horizon=horizon, dt=dt, scenario=scenario,
+                         store=store) for inst in insts]  # fmt: skip
     ((span, step),) = grids
     X = checked_call(X, controller=controller, horizon=span, dt=step, scenario=scenario)
     n_samples = int(round(span / step)) + 1
     r, d = SCENARIOS[scenario]
     simulate_batch = _exact_instances if paths == {"exact"} else _delay_instances
-    return InstanceSimulations.stacked(simulate_batch(insts, X, n_samples, step, r, d))
+    return simulate_batch(insts, X, n_samples, step, r, d)
 
 
 def checked_call(X, *, controller: str, horizon: float, dt: float, scenario: str) -> np.ndarray:

@@ -56,7 +56,7 @@ from bench.tuning.constraints import (
 )
 from bench.model.contracts import Controller, GainSchedule, LTIInstance, PlantInstance, TuneResult
 from bench.model.controllers import CONTROLLER_PARAMS, family
-from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate
+from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate, simulate_each
 from bench.loop.sensitivity import FIXED_FAMILIES
 from bench.model.errors import BudgetExceeded, UsageError
 from bench.tuning.robust import Robust
@@ -420,9 +420,14 @@ class Problem:
     def _assess(self, X: np.ndarray) -> Evaluation:
         """The evaluation of ``X`` on every instance, aggregated; no budget, no bookkeeping."""
         costs, values = [], []
-        for inst, model in zip(self._instances, self._models):
-            sims = {s: simulate(inst, X, controller=self._controller, schedule=self._schedule, scenario=s, store=s in self._stored)
-                    for s in self._scenarios}  # fmt: skip
+        if len(self._instances) == 1:  # a nominal problem: the plain call, nothing to batch
+            each = {s: [simulate(self._instances[0], X, controller=self._controller, schedule=self._schedule, scenario=s,
+                                 store=s in self._stored)] for s in self._scenarios}  # fmt: skip
+        else:  # a robust one: the candidates on the K instances in one engine call where the path allows
+            each = {s: simulate_each(self._instances, X, controller=self._controller, schedule=self._schedule, scenario=s,
+                                     store=s in self._stored) for s in self._scenarios}  # fmt: skip
+        for k, (inst, model) in enumerate(zip(self._instances, self._models)):
+            sims = {s: each[s][k] for s in self._scenarios}
             if self._criteria:
                 sim = next(iter(sims.values()))
                 peaks = self._frequency_values(inst, model, X, sim, self._peaks, rows=None) if self._peaks else {}

@@ -155,6 +155,17 @@ def test_a_default_set_that_cannot_be_applied_names_plant_constraints(capsys, mo
     assert code == 2 and err.startswith(origin), err
 
 
+def test_a_linearisation_that_raises_is_the_plugins_fault_not_a_usage_error(monkeypatch):
+    from plants.grinding import GrindingModel
+
+    def broken(self):
+        raise RuntimeError("no model today")
+
+    monkeypatch.setattr(GrindingModel, "linearised", broken)  # its cases record the fault as error rows
+    exp = parse_experiment({"plants": ["grinding"], "tuners": ["hand-pi"], "seeds": 1, "plant_constraints": True}).resolved()
+    assert exp.constraints_for("grinding")
+
+
 def test_a_constraint_flag_that_cannot_be_applied_is_named_as_the_users_not_the_default_sets(capsys, tmp_path):
     argv = ["run", "--tuners", "hand-pi", "--plants", "ah-fotd:T=1", "--seeds", "1", "--scenario", "load",
             "--constraint", "overshoot_pct<=5", "--out", str(tmp_path / "r")]  # fmt: skip
@@ -183,6 +194,7 @@ def test_config_constraints_table_defaults_and_flags():
     ({"constraints": {"Ms": float("nan")}}, "finite"),
     ({"robust": {"samples": 0}}, "robust.samples"),
     ({"robust": 8}, "config field 'robust': Input should be a table (got 8)"),
+    ({"tuners": [8]}, "config field 'tuners.0': Input should be a tuner name or a table (got 8)"),
     ({"robust": {"samples": 4, "aggregate": "median"}}, "unknown robust aggregate"),
     ({"robust": {"samples": 4, "aggregate": "cvar:1.5"}}, "ALPHA must be a number in (0, 1]"),
     ({"plants": ["ah-fotd:T=1"], "scenario": "load", "constraints": {"overshoot_pct": 10.0}}, "servo step"),

@@ -222,7 +222,7 @@ def test_deb_order_feasible_below_infeasible_by_violation_unstable_infinite():
 def test_a_tiny_bound_keeps_stable_infeasible_candidates_finite_and_below_unstable_ones_without_warnings(constraint):
     import warnings
 
-    from bench.tuning.problem import VIOLATION_CEILING
+    from bench.tuning.constraints import VIOLATION_CEILING
 
     inst = make_plant("ah-fotd:T=1").instance()
     X = np.random.default_rng(2).uniform(inst.bounds[0], inst.bounds[1], size=(40, 2))
@@ -234,6 +234,8 @@ def test_a_tiny_bound_keeps_stable_infeasible_candidates_finite_and_below_unstab
     assert stable.any() and (~stable).any() and not ev.feasible.any()
     np.testing.assert_array_equal(scalar[stable], INFEASIBLE_BASE * (1 + VIOLATION_CEILING))
     assert np.all(np.isfinite(scalar[stable] ** 2)) and np.all(np.isinf(scalar[~stable]))
+    # a value that is infinite or cannot be computed still violates by inf (a stable simulation with Ms = inf)
+    np.testing.assert_array_equal(Constraint("Ms", 1.4).violation([np.inf, np.nan, 2.8, 1.0]), [np.inf, np.inf, 1.0, 0.0])
 
 
 def test_result_is_the_best_feasible_candidate_and_history_follows_feasible_costs():

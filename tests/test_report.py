@@ -179,14 +179,18 @@ def test_the_boundary_section_says_a_rules_boundary_gains_are_clipped_not_found(
     summary = pd.DataFrame([keys | {"tuner": "imc", "boundary_rate": 0.55, "zero_term_rate": 0.0},
                             keys | {"tuner": "pso", "boundary_rate": 0.1, "zero_term_rate": 0.9},
                             keys | {"tuner": "simc", "boundary_rate": 0.0, "zero_term_rate": 0.5}])  # fmt: skip
-    runs = pd.DataFrame({"tuner": ["imc", "pso", "simc"], "status": ["ok"] * 3, "n_evals": [1, 400, 1]})
-    doc = Doc()
-    section_boundary(doc, summary, runs, "itse", "servo")
-    text = " ".join(payload for kind, payload in doc.blocks if kind == "p")
-    assert "The boundary gains of a rule (imc) are the rule's own gains clipped into the box" in text
-    doc = Doc()
-    section_boundary(doc, summary[summary["tuner"] != "imc"], runs, "itse", "servo")
-    assert "clipped" not in " ".join(payload for kind, payload in doc.blocks if kind == "p")
+    clipped = "rule gains kp=0.9, ki=0.7 clipped into the search box [0.0, 0.0]..[3.0, 0.5]"  # as tuners/rules.py writes it
+    runs = pd.DataFrame({"tuner": ["imc", "pso", "simc"], "status": ["ok"] * 3, "n_evals": [1, 400, 1],
+                         "message": [clipped, "", ""]})  # fmt: skip
+
+    def words(summary, runs):
+        doc = Doc()
+        section_boundary(doc, summary, runs, "itse", "servo")
+        return " ".join(payload for kind, payload in doc.blocks if kind == "p")
+
+    assert "The boundary gains of imc are a rule's own gains clipped into the box" in words(summary, runs)
+    assert "clipped" not in words(summary[summary["tuner"] != "imc"], runs)
+    assert "clipped" not in words(summary, runs.assign(message=""))  # gains on a face of the box, not moved there
 
 
 def simulate_itse(plant, x):

@@ -90,8 +90,8 @@ def test_a_robust_problem_simulates_its_instances_in_one_engine_call_per_scenari
     from bench.tuning import problem as problem_module
     from bench.tuning.robust import Robust
 
-    calls = {"each": 0, "single": 0}
-    each, single = problem_module.simulate_each, problem_module.simulate
+    calls = {"each": 0, "single": 0, "engine": 0}
+    each, single, engine_single = problem_module.simulate_each, problem_module.simulate, engine.simulate
 
     def counted_each(*args, **kwargs):
         calls["each"] += 1
@@ -101,13 +101,18 @@ def test_a_robust_problem_simulates_its_instances_in_one_engine_call_per_scenari
         calls["single"] += 1
         return single(*args, **kwargs)
 
+    def counted_engine(*args, **kwargs):  # simulate_each's fallback: one simulate per instance
+        calls["engine"] += 1
+        return engine_single(*args, **kwargs)
+
     monkeypatch.setattr(problem_module, "simulate_each", counted_each)
     monkeypatch.setattr(problem_module, "simulate", counted_single)
+    monkeypatch.setattr(engine, "simulate", counted_engine)
     insts = perturbed(spec, K=4)
     p = problem_module.Problem(insts[0], budget=10, constraints=["Ms<=1.4"], robust=Robust(4, "max"), instances=insts)
     X = np.asarray(insts[0].hand_gains, float) * np.array([[1.0, 1.0], [0.5, 0.7]])
     robust = p.evaluate_full(X)
-    assert calls == {"each": 1, "single": 0}
+    assert calls == {"each": 1, "single": 0, "engine": 0}  # one engine call for the K instances, no fallback
     for inst in insts:  # the aggregate is that of K nominal problems
         nominal = problem_module.Problem(inst, budget=10, constraints=["Ms<=1.4"]).evaluate_full(X)
         assert np.all(robust.cost >= nominal.cost) and np.all(robust.values >= nominal.values)

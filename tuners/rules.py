@@ -45,7 +45,7 @@ from abc import abstractmethod
 
 import numpy as np
 
-from bench.tuning.candidates import propose
+from bench.tuning.candidates import CLIPPED, propose
 from bench.model.contracts import LTIInstance, Range, Tuner
 from bench.model.controllers import PID_FAMILIES, family
 from bench.model.errors import NotApplicable
@@ -267,7 +267,7 @@ class RuleTuner(Tuner):
         result.extra.update(model=model.as_dict(), rule_gains=rule_gains.tolist(), clipped=clipped)
         if clipped:
             named = ", ".join(f"{name}={value:.4g}" for name, value in zip(family(problem.controller).params, rule_gains))
-            result.message = f"rule gains {named} clipped into the search box {lo.tolist()}..{hi.tolist()}"
+            result.message = f"rule gains {named} {CLIPPED} {lo.tolist()}..{hi.tolist()}"
         return result
 
 

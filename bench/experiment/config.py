@@ -283,6 +283,8 @@ class Experiment(BaseModel):
                     check_applicable((constraint,), inst, self.scenario)
                 except UsageError as exc:
                     raise UsageError(f"{self.constraint_origin(constraint.metric)} on plant {spec}: {exc}") from None
+                except Exception:  # noqa: BLE001 - the plugin's linearised() failed: its cases record it as error rows
+                    break
         n_families = len(self.controllers) if self.controllers else 1
         check_run(len(tuners) * len(dict.fromkeys(plants)) * len(self.objectives) * n_families * self.seeds, self.budget)
         timeout = self.case_timeout or default_case_timeout(self.budget * self.robust_samples, self.robustness_samples)
@@ -367,7 +369,7 @@ def one_line(exc: ValidationError) -> str:
     more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
     message = err["msg"].removeprefix("Value error, ")  # pydantic's prefix for a validator's own ValueError
     if err["type"] == "model_type":  # pydantic names the model class ("a valid dictionary or instance of RobustEntry")
-        message = "Input should be a table"
+        message = "Input should be a tuner name or a table" if err["loc"][0] == "tuners" else "Input should be a table"
     return f"config field {where!r}: {message}{extra}{more}"
 
 

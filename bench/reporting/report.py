@@ -38,6 +38,7 @@ from bench.experiment.pareto import reference_point
 from bench.experiment.reference import BEAT_TOLERANCE
 from bench.experiment.tradeoff import is_study
 from bench.experiment.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
+from bench.tuning.candidates import CLIPPED
 from bench.reporting.summary import (
     is_constrained,
     STUDY,
@@ -351,9 +352,11 @@ def robust_phrase(config: dict) -> str:
     return f"{what} over the block's {robust.get('samples', '?')} perturbed instances"
 
 
-def square(matrix: pd.DataFrame, digits: str | None) -> pd.DataFrame:
-    """A k x k matrix with row labels as its first column, values formatted (``digits=None``: as they are)."""
-    shown = matrix.map(lambda v: str(v) if digits is None or isinstance(v, str) else format(v, digits))
+def square(matrix: pd.DataFrame, digits) -> pd.DataFrame:
+    """A k x k matrix with row labels as its first column, values formatted (``digits``: a format spec, a function, or
+    None: as they are)."""
+    text = digits if callable(digits) else (lambda v: format(v, digits))
+    shown = matrix.map(lambda v: str(v) if digits is None or isinstance(v, str) else text(v))
     for t in shown.index:
         shown.loc[t, t] = "--"
     return shown.reset_index(names="").astype(str)
@@ -670,7 +673,7 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: 
         doc.p("P(rope) of the Bayesian signed-rank test:")
         doc.table(square(stats.decision_matrix(e, "p_rope"), ".2f"))
         doc.p("Vargha–Delaney A12 (row beats column):")
-        doc.table(square(stats.decision_matrix(e, "a12"), ".2f"))
+        doc.table(square(stats.decision_matrix(e, "a12"), stats.a12_text))
         split = stats.disagreements(e)
         if split:
             doc.p("Mean rank and win count point different ways for: " + "; ".join(
@@ -705,7 +708,7 @@ def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenari
         "the best cost any tuner found on that plant and seed (0 = the best)"  # fmt: skip
     doc.p(f"Median over all (plant, seed) runs of the best cost found so far relative to {against}, at each share of "
           "the budget. The excess is a fraction: 0.01 is 1 % above"
-          + (", where the reference gaps above are in %" if fixed_targets else "")
+          + (", where the reference gaps above are in %" if fixed_targets and not is_study(objective) else "")
           + ". Per plant, with absolute costs: `stats/fixed_budget.csv`.")  # fmt: skip
     if not fixed_targets:
         doc.p("This run folder has no `references.parquet`, so the targets are the best costs of this run: they move when "
@@ -821,9 +824,12 @@ def section_boundary(doc: Doc, summary: pd.DataFrame, runs: pd.DataFrame, object
     if g.empty:
         doc.p("No tuned controller lies on the boundary of its search box.")
     else:
-        rules = sorted(rule_tuners(runs) & set(g.loc[g["boundary_rate"] > 0, "tuner"])) if len(runs) else []
-        clipped = (f" The boundary gains of a rule ({', '.join(rules)}) are the rule's own gains clipped into the box "
-                   "(each such case's message says so), not an optimum found.") if rules else ""  # fmt: skip
+        said = (
+            runs["message"].fillna("").str.contains(CLIPPED, regex=False) if "message" in runs else pd.Series(False, runs.index)
+        )
+        rules = sorted(set(runs.loc[said, "tuner"]) & set(g.loc[g["boundary_rate"] > 0, "tuner"]))
+        clipped = (f" The boundary gains of {', '.join(rules)} are a rule's own gains clipped into the box (each such "
+                   "case's message says so), not an optimum found.") if rules else ""  # fmt: skip
         doc.p("Plant x tuner pairs whose tuned gains lie on the search-box boundary, or have a gain at 0, in some runs. "
               "On the boundary the optimum found is the box's, not the plant's, and widening the box would change it. "
               "A gain at its lower bound of 0 is counted apart: that is a controller without the term (kp = 0: integral "

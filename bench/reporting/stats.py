@@ -654,12 +654,15 @@ def percent(x: float) -> str:
 
 
 def a12_text(a: float) -> str:
-    """A12 to two decimals, three where two would put it across a magnitude threshold (0.556 is negligible, 0.56 not).
+    """A12 to two decimals, more where fewer would put it across a magnitude threshold (0.556 is negligible, 0.56 not).
 
-    >>> a12_text(0.5564), a12_text(0.5612), a12_text(1.0)
-    ('0.556', '0.56', '1.00')
+    >>> a12_text(0.5564), a12_text(0.5596), a12_text(0.5612), a12_text(1.0)
+    ('0.556', '0.5596', '0.56', '1.00')
     """
-    return f"{a:.3f}" if magnitude(float(f"{a:.2f}")) != magnitude(a) else f"{a:.2f}"
+    digits = 2
+    while magnitude(float(f"{a:.{digits}f}")) != magnitude(a) and digits < 17:
+        digits += 1
+    return f"{a:.{digits}f}"
 
 
 def pair_sentence(p: dict) -> str:

@@ -46,6 +46,10 @@ def budgeted(problem: Problem, *, unit: bool = False):
     return objective
 
 
+# the words of a one-shot tuner's message when it moved its own gains into the search box (the report looks for them)
+CLIPPED = "clipped into the search box"
+
+
 def propose(problem: Problem, x) -> TuneResult:
     """Evaluate the single candidate ``x`` and return it as the result, with its own cost.
 

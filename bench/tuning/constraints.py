@@ -31,8 +31,9 @@ The time metrics come from the running maxima every engine path keeps
 (``Simulation.peak_u``, ``y_max``, ``y_min``): no trajectory is stored.
 
 The normalised violation of ``g <= b`` is ``max(0, (g - b)/|b|)``, of ``g >= b``
-``max(0, (b - g)/|b|)``; a value that cannot be computed (NaN) violates by
-``inf``. A candidate is feasible when every violation is 0.
+``max(0, (b - g)/|b|)``, up to :data:`VIOLATION_CEILING` for a finite ``g``; a
+value that is infinite or cannot be computed (NaN) violates by ``inf``. A
+candidate is feasible when every violation is 0.
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ from bench.model.errors import NotRepresentable, UsageError
 
 # a constraint whose value lies within this fraction of its bound counts as active at a solution
 ACTIVE_TOLERANCE = 0.01
+# a finite value's normalised violation counts up to this (a bound such as peak_u <= 1e-290 would overflow the
+# Deb scalar of every stable candidate to inf, the unstable ones' score); only candidates violating by more than
+# 1e100 times their bound lose their order among themselves
+VIOLATION_CEILING = 1e100
 
 
 @dataclass(frozen=True)
@@ -106,10 +111,12 @@ class Constraint:
         return (g - self.bound) if self.upper else (self.bound - g)
 
     def violation(self, values) -> np.ndarray:
-        """Normalised violation of each value (0 where it holds, ``inf`` where the value is NaN)."""
+        """Normalised violation of each value (0 where it holds, ``inf`` where the value is NaN or infinite; a finite
+        value counts up to :data:`VIOLATION_CEILING`)."""
         excess = self.excess(values)
-        with np.errstate(invalid="ignore", over="ignore"):  # a bound such as 1e-320 makes a violation inf, not a warning
+        with np.errstate(invalid="ignore", over="ignore"):  # a bound such as 1e-320 overflows the quotient: capped
             v = np.maximum(excess, 0.0) / abs(self.bound)
+        v = np.where(np.isfinite(excess), np.minimum(v, VIOLATION_CEILING), v)
         return np.where(np.isnan(excess), np.inf, v)
 
     def active(self, value: float) -> bool:

@@ -5,9 +5,10 @@ for every tuner, ordered by Deb's feasibility rules:
 
 * a feasible candidate scores its cost (the objective);
 * a stable infeasible one scores ``INFEASIBLE_BASE * (1 + v)``, ``v`` the sum
-  of its normalised violations (counted up to :data:`VIOLATION_CEILING`), so
-  every feasible candidate scores below every infeasible one and infeasible
-  ones are ordered by their violation. Feasible
+  of its normalised violations (each finite one counted up to
+  :data:`bench.tuning.constraints.VIOLATION_CEILING`), so every feasible
+  candidate scores below every infeasible one and infeasible ones are ordered
+  by their violation. Feasible
   costs are capped just below :data:`INFEASIBLE_BASE` (1e20, far above any
   stable loop's integral: the divergence guard bounds them);
 * an unstable one scores ``inf`` (infeasible, like an unconstrained unstable loop).
@@ -69,9 +70,6 @@ BOX_TOLERANCE = 1e-9
 # the scalar of a stable infeasible candidate is INFEASIBLE_BASE * (1 + total normalised violation)
 INFEASIBLE_BASE = 1e20
 FEASIBLE_CEILING = float(np.nextafter(INFEASIBLE_BASE, 0.0))
-# a total violation counts up to this: the scalar's square stays finite even for a bound such as peak_u <= 1e-290
-# (only candidates violating by more than 1e100 times their bound lose their order among themselves)
-VIOLATION_CEILING = 1e100
 # objective name -> column of Simulation.integrals
 OBJECTIVES = {name.lower(): j for j, name in enumerate(INTEGRALS)}
 # instance -> {(criteria, family, box, schedule): the normalisation of a problem on it} (not robust ones: per problem)
@@ -138,9 +136,7 @@ class Evaluation:
         """The Deb-ordered scalar of each candidate (the module docstring); the cost itself without constraints."""
         if self.violation.shape[1] == 0:
             return self.cost
-        with np.errstate(over="ignore"):  # a sum of huge violations is inf, then capped
-            violation = np.minimum(self.total_violation, VIOLATION_CEILING)
-        infeasible = np.where(np.isfinite(self.cost), INFEASIBLE_BASE * (1.0 + violation), np.inf)
+        infeasible = np.where(np.isfinite(self.cost), INFEASIBLE_BASE * (1.0 + self.total_violation), np.inf)
         return np.where(self.feasible, np.minimum(self.cost, FEASIBLE_CEILING), infeasible)
 
 

@@ -312,6 +312,7 @@ def test_feasibility_table_and_report_section(constrained_run):
     assert simc.split(" | ")[head.split(" | ").index("success")] == "100%"
     assert simc.split(" | ")[head.split(" | ").index("feasible")] == "0%"
     assert "drawn with its own values, where the tables count its cost as inf" in report  # the figures' captions
+    assert "The median is over the runs' own costs, feasible or not" in report  # the step responses' caption
 
 
 def test_a_controller_that_breaks_a_constraint_counts_as_inf_in_every_summary(constrained_run, capsys):
@@ -426,6 +427,10 @@ def test_a_robust_blocks_reference_is_the_best_fixed_pi_of_the_robust_problem(tm
     build_report(out)
     text = (out / "report.md").read_text()
     assert "The cost is robust" in text and "the worst over the block's 3 perturbed instances" in text
+    verdict = text[text.index("## Verdict") : text.index("## Summary")]  # said where the ranking is first given
+    assert "here and in every ranking below, ITSE means the controller's ITSE as the worst over" in verdict
+    constraints_section = text[text.index("## Constraints") :]
+    assert "each holds on the aggregate of its metric over the block's perturbed instances" in constraints_section
     assert "robust ITSE median" in (out / "summary.tex").read_text()
 
 

@@ -444,8 +444,10 @@ def runs_figures(run: Run, objective: str, scenario: str) -> list[tuple]:
     # the figures draw each run's own values: under constraints say that an infeasible controller is among them
     own = (" A controller that breaks a constraint is drawn with its own values, where the tables count its cost as "
            "inf.") if is_constrained(study) else ""  # fmt: skip
+    median = (" The median is over the runs' own costs, feasible or not, so its run can differ from the one at the "
+              "tables' median.") if is_constrained(study) else ""  # fmt: skip
     steps = [(figures.step_response_figure, (runs, objective, scenario, plant, out / f"step-{tag}-{figures.slug(plant)}.png", styles, formats),
-              f"{plant}: output and control signal of each tuner's median-{cost_label(run, objective)} controller (nominal plant).{own}")
+              f"{plant}: output and control signal of each tuner's median-{cost_label(run, objective)} controller (nominal plant).{own}{median}")
              for plant in plants]  # fmt: skip
     boxes = [(figures.boxplot_figure, (runs, objective, scenario, metric, out / f"box-{tag}-{metric}.png", styles, formats),
               f"{metric} over seeds per tuner and plant.{own}") for metric in (objective_metric(objective), *BOXPLOT_METRICS)]  # fmt: skip
@@ -472,6 +474,10 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
         label = f"{study_label(objective)}, {scenario}"
         overall = by_scope[(objective, scenario, stats.ALL_PLANTS)]
         doc.h(2, f"Verdict ({label})")
+        if robust_phrase(run.config) and not is_study(objective):
+            doc.p(f"The cost is robust: here and in every ranking below, {objective.upper()} means the controller's "
+                  f"{objective.upper()} as {robust_phrase(run.config)}; the summary's other columns are on the block's "
+                  "own instance.")  # fmt: skip
         doc.p(stats.verdict(overall))
         study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
         plants = list(dict.fromkeys(study["plant"]))
@@ -643,7 +649,8 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: 
           f"pairs, and the Bayesian signed-rank test with a region of practical equivalence of ±{100 * st['rope']:g} % "
           f"on d. Decision from the row's side: equivalent when P(rope) >= {st['equivalence_probability']:g}; better "
           f"(worse) when the Holm p < {st['alpha']:g}, the signed ranks favour the row (the column) and the median d "
-          "lies beyond the ROPE on that side; else undecided. A12[row, column] is the probability that the row tuner "
+          "lies beyond the ROPE on that side; else undecided (and on a single block every pair is undecided). "
+          "A12[row, column] is the probability that the row tuner "
           "gets the lower cost (per plant over instances, averaged over plants); 0.56 / 0.64 / 0.71 mark small / "
           "medium / large effects. Every value, for every plant and metric too, is in `stats/verdicts.json` and "
           "`stats/pairs.csv`.")  # fmt: skip
@@ -866,10 +873,15 @@ def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: 
           "describes the plant, not the box. A controller that breaks a constraint has not solved the problem: the "
           "summary, the verdict, the reference gaps and the fixed targets count its cost as inf, and the reference is "
           "the best fixed PI that meets the constraints.")  # fmt: skip
+    study = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)]
+    if "robust_cost" in study and study["robust_cost"].notna().any():
+        doc.p("The cost is robust, and so are the constraints: each holds on the aggregate of its metric over the block's "
+              "perturbed instances, as the tuners were asked, so a feasible controller may break it on some of those "
+              "instances and on the block's own.")  # fmt: skip
     doc.table(pd.DataFrame({"plant": table["plant"], "tuner": table["tuner"], "constraints": table["constraints"],
                             "feasible": [f"{v:.0%}" for v in table["feasible_rate"]], "active": table["active"],
                             "on the box": ["--" if pd.isna(v) else f"{v:.0%}" for v in table["boundary_rate"]]}))  # fmt: skip
-    rules = rule_tuners(runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)])
+    rules = rule_tuners(study)
     broken = table[table["tuner"].isin(rules) & (table["feasible_rate"] < 1)]
     if len(broken):
         doc.p("Rules (tuners that propose a controller without searching: at most one evaluation) are evaluated as they "

@@ -130,6 +130,8 @@ def test_one_block_decides_nothing_not_even_equivalence():
     e = stats.compare(runs, "itse", "servo").entry
     assert e["blocks"] == 1 and [p["decision"] for p in e["pairs"]] == ["undecided"]
     assert "practically equivalent" not in stats.verdict(e) and "a, b tie for first" in stats.verdict(e)
+    # a single block's bootstrap has nothing to resample: no interval is shown, only the values
+    assert "A12=0.50 (negligible); median relative difference 0 %; P(better)" in stats.verdict(e)
 
 
 def test_the_verdict_and_its_numbers_read_as_they_are():

@@ -670,11 +670,12 @@ def pair_sentence(p: dict) -> str:
     lo, hi = p["a12_ci"]
     dlo, dhi = p["median_rel_diff_ci"]
     favour = "" if magnitude(p["a12"]) == "negligible" else f", in favour of {p['a'] if p['a12'] > 0.5 else p['b']}"
+    # a single block's bootstrap resamples that block alone: its "interval" is the point, so none is shown
+    a12_ci, d_ci = ("", "") if p["n"] < 2 else (f" [{lo:.2f}, {hi:.2f}]", f" [{percent(dlo)}, {percent(dhi)}]")
     return (f"{p['a']} against {p['b']}: {p['decision']} (Wilcoxon {pformat(p['p'])}, Holm {pformat(p['p_adj'])}; "
-            f"wins {p['wins']} of {p['n']}, {p['ties']} ties; A12={a12_text(p['a12'])} [{lo:.2f}, {hi:.2f}] "
-            f"({magnitude(p['a12'])}{favour}); median relative difference {percent(p['median_rel_diff'])} "
-            f"[{percent(dlo)}, {percent(dhi)}]; P(better)={p['p_better']:.2f}, P(rope)={p['p_rope']:.2f}, "
-            f"P(worse)={p['p_worse']:.2f})")  # fmt: skip
+            f"wins {p['wins']} of {p['n']}, {p['ties']} ties; A12={a12_text(p['a12'])}{a12_ci} "
+            f"({magnitude(p['a12'])}{favour}); median relative difference {percent(p['median_rel_diff'])}{d_ci}; "
+            f"P(better)={p['p_better']:.2f}, P(rope)={p['p_rope']:.2f}, P(worse)={p['p_worse']:.2f})")  # fmt: skip
 
 
 def record_pair(e: dict, a: str, b: str) -> dict:

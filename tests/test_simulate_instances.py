@@ -80,6 +80,8 @@ def test_bad_arguments_are_refused():
 def test_simulate_each_stores_trajectories_as_separate_calls_do():
     insts = perturbed("ah-lag:n=4", K=3)
     X = candidates(insts[0], 4)
+    with pytest.raises(ValueError, match="keeps no trajectory"):  # its stacked fields would drop them unseen
+        engine.simulate_instances(insts, X, store=True)
     for got, want in zip(engine.simulate_each(insts, X, store=True), [engine.simulate(i, X, store=True) for i in insts]):
         np.testing.assert_array_equal(got.y, want.y)
         np.testing.assert_array_equal(got.integrals, want.integrals)

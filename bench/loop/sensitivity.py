@@ -171,6 +171,18 @@ def is_stable(inst: LTIInstance, P, kind: str = "pi") -> np.ndarray:
     return engine.delay_loop_stable(inst.A, inst.B, inst.C, kp, ki, inst.dt, nd)
 
 
+def stability_verdict(inst: LTIInstance, P, kind: str = "pi", stable=None) -> np.ndarray:
+    """Which feedback rows ``P`` close a stable loop: ``stable`` (a verdict the caller has already, e.g. from a
+    simulation) or :func:`is_stable`'s, and False wherever a row is not finite."""
+    P = _as_feedback(P)
+    finite = np.all(np.isfinite(P), axis=1)
+    if stable is None:
+        stable = np.zeros(len(P), dtype=bool)
+        if finite.any():
+            stable[finite] = is_stable(inst, P[finite], kind)
+    return finite & np.asarray(stable, dtype=bool)
+
+
 def frequency_grid(inst: LTIInstance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(w, Re G, Im G)`` on the plant's logarithmic grid (cached per plant and delay).
 
@@ -421,12 +433,7 @@ def peaks(inst: PlantInstance, P, kind: str = "pi", *, stable: np.ndarray | None
     wanted = np.array([n in names for n in PEAKS])
     P = _as_feedback(P)
     out = np.full((3, len(P)), np.inf)
-    finite = np.all(np.isfinite(P), axis=1)
-    if stable is None:
-        stable = np.zeros(len(P), dtype=bool)
-        if finite.any():
-            stable[finite] = is_stable(inst, P[finite], kind)
-    stable = finite & np.asarray(stable, dtype=bool)
+    stable = stability_verdict(inst, P, kind, stable)
     if stable.any():
         Ps = np.ascontiguousarray(P[stable])
         den, num, _ = plant_polynomials(inst)

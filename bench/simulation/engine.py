@@ -227,23 +227,14 @@ class InstanceSimulations:
         return cls(representable=np.stack(representable), r=sims[0].r, d=sims[0].d, **fields)
 
 
-def simulate_instances(
-    insts: list[PlantInstance],
-    X: np.ndarray,
-    *,
-    controller: str = "pi",
-    schedule: GainSchedule | None = None,
-    horizon: float | None = None,
-    dt: float | None = None,
-    scenario: str = "servo",
-) -> InstanceSimulations:
+def simulate_instances(insts: list[PlantInstance], X: np.ndarray, **options) -> InstanceSimulations:
     """Unit-step responses of ``len(X)`` candidates on each of K plant instances, in one call (robust costs).
 
     The instances are K perturbed draws of one plant (common random numbers: the
     same K for every candidate). Row k of every result is bit for bit
-    ``simulate(insts[k], X, ...)`` with the same arguments (``horizon`` and
-    ``dt`` default to each instance's own); :func:`simulate_each` gives the K
-    simulations themselves. No trajectory is stored.
+    ``simulate(insts[k], X, ...)`` with the same ``options`` (those of
+    :func:`simulate_each`, which gives the K simulations themselves, but
+    ``store``: no trajectory is kept).
 
     Examples
     --------
@@ -254,8 +245,9 @@ def simulate_instances(
     >>> sims.integrals.shape, sims.peak_u.shape
     ((3, 2, 4), (3, 2))
     """
-    return InstanceSimulations.stacked(simulate_each(insts, X, controller=controller, schedule=schedule, horizon=horizon,
-                                                     dt=dt, scenario=scenario))  # fmt: skip
+    if options.get("store"):
+        raise ValueError("simulate_instances keeps no trajectory: use simulate_each(..., store=True)")
+    return InstanceSimulations.stacked(simulate_each(insts, X, **options))
 
 
 def simulate_each(

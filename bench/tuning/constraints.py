@@ -272,16 +272,11 @@ def frequency_values(model: LTIInstance, P: np.ndarray, names: Iterable[str], ki
     is infeasible anyway need not pay for them).
     """
     from bench.loop.margins import margins
-    from bench.loop.sensitivity import is_stable, peaks
+    from bench.loop.sensitivity import peaks, stability_verdict
 
     names = list(names)
     P = np.atleast_2d(np.asarray(P, dtype=float))
-    finite = np.all(np.isfinite(P), axis=1)
-    if stable is None:
-        stable = np.zeros(len(P), dtype=bool)
-        if finite.any():
-            stable[finite] = is_stable(model, P[finite], kind)
-    stable = finite & np.asarray(stable, dtype=bool)
+    stable = stability_verdict(model, P, kind, stable)
     out: dict[str, np.ndarray] = {}
     if any(n in FREQUENCY_PEAKS for n in names):
         out.update(peaks(model, P, kind, stable=stable, names=[n for n in names if n in FREQUENCY_PEAKS]))

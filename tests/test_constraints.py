@@ -12,6 +12,7 @@ from bench.tuning.constraints import (
     constraint_set,
     frequency_model,
     frequency_values,
+    frequency_values_each,
     linear_pi,
     parse_constraint,
     time_values,
@@ -127,6 +128,20 @@ def test_grinding_margins_are_those_of_its_linear_model_and_absent_where_that_lo
     gm, pm = control.stability_margins(loops[0])[:2]
     np.testing.assert_allclose([values["gain_margin"][0], values["phase_margin_deg"][0]], [gm, pm], rtol=1e-3)
     assert values["Ms"][1] == np.inf and np.isnan(values["gain_margin"][1]) and np.isnan(values["phase_margin_deg"][1])
+
+
+def test_frequency_values_on_several_models_are_each_models_own():
+    insts = [make_plant("ah-fotd:T=1").instance(np.random.default_rng(k)) for k in range(3)]
+    X = np.asarray(insts[0].hand_gains, float) * np.array([[1.0, 1.0], [0.6, 0.8], [3.0, 3.0]])
+    names = ["Ms", "Mks", "phase_margin_deg"]
+    rows = [None, np.array([True, False, True]), None]
+    for inst, mask, got in zip(insts, rows, frequency_values_each(insts, X, names, rows=rows)):
+        want = frequency_values(inst, X, names, rows=mask)
+        for name in names:
+            np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+    assert np.isnan(frequency_values_each(insts, X, names, rows=rows)[1]["phase_margin_deg"][1])
+    with pytest.raises(ValueError, match="3 stability verdicts and 5 masks for 3 models"):
+        frequency_values_each(insts, X, ["Ms"], rows=[None] * 5)
 
 
 def test_scheduled_pi_is_judged_by_its_linearisation_at_rest():

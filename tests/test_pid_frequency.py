@@ -10,7 +10,7 @@ import pytest
 
 from bench.cli import main
 from bench.loop.margins import margin_record, margins
-from bench.loop.sensitivity import PEAKS, feedback_rows, high_frequency_gain, is_stable, peaks
+from bench.loop.sensitivity import PEAKS, feedback_rows, is_stable, peaks
 from bench.model.contracts import Controller
 from bench.model.controllers import pid_box
 from bench.model.registry import make_plant
@@ -78,8 +78,9 @@ def test_on_a_delay_the_ripple_lifts_mks_above_the_high_frequency_gain():
     inst = make_plant("ah-fotd:T=1").instance()
     P = np.array(FOTD)
     found = peaks(inst, P, "pidf")["Mks"]
-    assert np.all(found > 1.001 * high_frequency_gain(P))
-    assert found[0] > 1.02 * high_frequency_gain(P)[0]
+    limit = np.abs(P[:, 0] + P[:, 2] / P[:, 3])  # |C(j inf)|
+    assert np.all(found > 1.001 * limit)
+    assert found[0] > 1.02 * limit[0]
     # on the delay-free plant the supremum is the limit itself
     lag = np.array(LAG)
     np.testing.assert_allclose(peaks(make_plant("ah-lag:n=4").instance(), lag, "pidf")["Mks"], lag[:, 0] + lag[:, 2] / lag[:, 3])

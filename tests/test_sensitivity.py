@@ -11,7 +11,7 @@ from tests.conftest import lti_instance
 from bench.simulation import engine
 from bench.loop.margins import max_sensitivity
 from bench.model.registry import make_plant
-from bench.loop.sensitivity import PEAKS, is_stable, peaks
+from bench.loop.sensitivity import PEAKS, is_stable, peaks, peaks_each
 
 PLANTS = ["ah-lag:n=4", "ah-osc:w0=2", "ah-nmp:a=1", "ah-alpha:a=0.5", "stepper", "ah-fotd:T=1", "ah-sotd:T=1", "ah-int:n=1",
           "ah-fotd:T=10", "ah-osc:w0=10"]  # fmt: skip
@@ -118,6 +118,30 @@ def test_a_given_stability_verdict_is_used_and_batches_do_not_interact():
     given = peaks(inst, X, stable=np.array([True] * 4 + [False] * 4))["Ms"]
     np.testing.assert_array_equal(given[:4], whole[:4])
     assert np.isinf(given[4:]).all()
+
+
+def test_peaks_on_several_plants_in_one_call_equal_separate_calls_bit_for_bit():
+    """One kernel call packs plants of different orders, grids and delays; each plant's rows are its own."""
+    specs = ["ah-fotd:T=1", "ah-lag:n=4", "stepper", "ah-fotd:T=1", "ah-osc:w0=2"]
+    insts = [make_plant(spec).instance(np.random.default_rng(k)) for k, spec in enumerate(specs)]
+    X = np.vstack([stable_candidates(inst, 3, seed=k) for k, inst in enumerate(insts)])  # each stable on its own plant
+    X[0] = [np.nan, 1.0]
+    pidf = np.column_stack([X, 0.2 * X[:, 0], np.full(len(X), 0.02)])
+    for kind, rows in (("pi", X), ("pidf", pidf)):
+        together = peaks_each(insts, rows, kind)
+        for inst, got in zip(insts, together):
+            want = peaks(inst, rows, kind)
+            for name in PEAKS:
+                np.testing.assert_array_equal(got[name], want[name], err_msg=f"{inst.spec} {kind} {name}")
+            assert 0 < np.isfinite(got["Ms"]).sum() < len(rows)  # stable and unstable rows on every plant
+    verdicts = [np.arange(len(X)) % 2 == k % 2 for k in range(len(insts))]  # a given verdict is each plant's own
+    for inst, verdict, got in zip(insts, verdicts, peaks_each(insts, X, stable=verdicts, names="Ms")):
+        np.testing.assert_array_equal(got["Ms"], peaks(inst, X, stable=verdict, names="Ms")["Ms"])
+        assert np.isinf(got["Ms"][~verdict]).all()
+    with pytest.raises(ValueError, match="2 stability verdicts for 5 plants"):
+        peaks_each(insts, X, stable=verdicts[:2])
+    with pytest.raises(ValueError, match=r"one entry per row: 2 rows, verdict of shape \(\)"):  # one verdict, not one per plant
+        peaks_each(insts[:2], X[:2], stable=np.array([True, False]))
 
 
 @pytest.mark.parametrize("spec, kind", [("ah-fotd:T=1", "pi"), ("ah-lag:n=4", "pi"), ("ah-fotd:T=1", "pidf")])

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from bench.simulation import engine
+from bench.loop import sensitivity
 from bench.loop.fuzzy import default_scaling
 from bench.model.registry import make_plant
 from tests.conftest import lti_instance
@@ -110,13 +111,20 @@ def test_a_robust_problem_simulates_its_instances_in_one_engine_call_per_scenari
     monkeypatch.setattr(problem_module, "simulate_each", counted_each)
     monkeypatch.setattr(problem_module, "simulate", counted_single)
     monkeypatch.setattr(engine, "simulate", counted_engine)
+    kernel = sensitivity._peaks_instances_kernel
+
+    def counted_kernel(*args):  # the peaks of every instance: one call
+        calls["peaks"] = calls.get("peaks", 0) + 1
+        return kernel(*args)
+
+    monkeypatch.setattr(sensitivity, "_peaks_instances_kernel", counted_kernel)
     insts = perturbed(spec, K=4)
     p = problem_module.Problem(insts[0], budget=10, constraints=["Ms<=1.4"], robust=Robust(4, "max"), instances=insts)
     X = np.asarray(insts[0].hand_gains, float) * np.array([[1.0, 1.0], [0.5, 0.7]])
     robust = p.evaluate_full(X)
-    assert calls == {"each": 1, "single": 0, "engine": 0}  # one engine call for the K instances, no fallback
-    for inst in insts:  # the aggregate is that of K nominal problems
-        nominal = problem_module.Problem(inst, budget=10, constraints=["Ms<=1.4"]).evaluate_full(X)
-        assert np.all(robust.cost >= nominal.cost) and np.all(robust.values >= nominal.values)
-    worst = np.max([problem_module.Problem(i, budget=10).evaluate_full(X).cost for i in insts], axis=0)
-    np.testing.assert_array_equal(robust.cost, worst)
+    assert calls == {"each": 1, "single": 0, "engine": 0, "peaks": 1}  # one engine call and one peaks call for the K
+    nominal = [problem_module.Problem(inst, budget=10, constraints=["Ms<=1.4"]).evaluate_full(X) for inst in insts]
+    # the worst case is that of K nominal problems
+    np.testing.assert_array_equal(robust.cost, np.max([n.cost for n in nominal], axis=0))
+    np.testing.assert_array_equal(robust.values, np.max([n.values for n in nominal], axis=0))
+    assert np.isfinite(robust.values).all()

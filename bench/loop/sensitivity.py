@@ -57,15 +57,17 @@ the family on (for a PI Routh-Hurwitz, or Schur-Cohn on the delay path; for
 ``pidf`` and ``pid2`` the PID path's, :func:`bench.simulation.pid.loop_stable`,
 which needs ``tf > 0``), so it matches the simulation's ``stable`` flag.
 
-Everything is batched over candidates: the plant response is computed once on
-the grid, then a numba kernel runs the grid and the zooms of every candidate;
-the delay's phase is ``cos - j sin`` of ``w delay`` (no complex exponential).
+Everything is batched over candidates, and over plants (:func:`peaks_each`:
+the K instances of a robust problem): each plant's response is computed once
+on its grid and cached, then one numba call runs the grid and the zooms of
+every candidate on every plant; the delay's phase is ``cos - j sin`` of ``w delay`` (no complex exponential).
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numba import njit
@@ -98,19 +100,14 @@ FIXED_FAMILIES = ("pi", *PID_FAMILIES)
 
 @functools.lru_cache(maxsize=256)
 def _plant_polynomials(key) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(den, num, corners)`` of the rational part of the plant ``key`` (a ``plant_key``); corners are its
+    nonzero pole magnitudes."""
     from bench.simulation.engine import from_key, transfer_polynomials
 
     A, B, C = from_key(key)
     den, num = transfer_polynomials(A, B, C)
     poles = np.abs(np.linalg.eigvals(A))
     return den, num, poles[poles > 0]
-
-
-def plant_polynomials(inst: LTIInstance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(den, num, corners)`` of the plant's rational part; corners are its nonzero pole magnitudes."""
-    from bench.simulation.engine import plant_key
-
-    return _plant_polynomials(plant_key(inst.A, inst.B, inst.C))
 
 
 def feedback_rows(X, kind: str = "pi") -> np.ndarray:
@@ -136,16 +133,6 @@ def _as_feedback(P) -> np.ndarray:
     if P.ndim != 2 or P.shape[1] not in (2, 4):
         raise ValueError(f"feedback rows are (kp, ki, kd, tf) or a PI's (kp, ki), got shape {P.shape}")
     return feedback_rows(P) if P.shape[1] == 2 else P
-
-
-def high_frequency_gain(P: np.ndarray) -> np.ndarray:
-    """``|C(j inf)|`` of each feedback row: ``|kp + kd/tf|``, ``|kp|`` without a derivative."""
-    P = _as_feedback(P)
-    kp, kd, tf = P[:, 0], P[:, 2], P[:, 3]
-    if not kd.any():  # PI rows
-        return np.abs(kp)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(kd == 0.0, np.abs(kp), np.abs(kp + kd / tf))
 
 
 def is_stable(inst: LTIInstance, P, kind: str = "pi") -> np.ndarray:
@@ -176,6 +163,8 @@ def stability_verdict(inst: LTIInstance, P, kind: str = "pi", stable=None) -> np
     simulation) or :func:`is_stable`'s, and False wherever a row is not finite."""
     P = _as_feedback(P)
     finite = np.all(np.isfinite(P), axis=1)
+    if stable is not None and np.shape(stable) != (len(P),):
+        raise ValueError(f"a stability verdict has one entry per row: {len(P)} rows, verdict of shape {np.shape(stable)}")
     if stable is None:
         stable = np.zeros(len(P), dtype=bool)
         if finite.any():
@@ -183,8 +172,9 @@ def stability_verdict(inst: LTIInstance, P, kind: str = "pi", stable=None) -> np
     return finite & np.asarray(stable, dtype=bool)
 
 
-def frequency_grid(inst: LTIInstance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(w, Re G, Im G)`` on the plant's logarithmic grid (cached per plant and delay).
+@functools.lru_cache(maxsize=256)
+def _frequency_grid(key, delay: float, time_scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(w, Re G, Im G)`` on the logarithmic grid of the plant ``key`` with ``delay``.
 
     The grid depends on the plant only, so a candidate's peaks never depend on
     the batch it is evaluated in. It spans the plant's corner frequencies with
@@ -192,13 +182,6 @@ def frequency_grid(inst: LTIInstance) -> tuple[np.ndarray, np.ndarray, np.ndarra
     most up to ``DELAY_PHASE_LIMIT / delay``); a candidate whose loop gain is
     still large at the top is followed further by the kernel.
     """
-    from bench.simulation.engine import plant_key
-
-    return _frequency_grid(plant_key(inst.A, inst.B, inst.C), float(inst.delay), float(inst.time_scale))
-
-
-@functools.lru_cache(maxsize=256)
-def _frequency_grid(key, delay: float, time_scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     den, num, corners = _plant_polynomials(key)
     corners = corners if len(corners) else np.array([1.0 / time_scale])
     lo = np.log10(corners.min()) - DECADES_BELOW
@@ -249,9 +232,10 @@ def _keep(m, x, step, best, arg, span):
 
 
 @njit(cache=True)
-def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
-    """Ms, Mt and Mks of every feedback row, into ``out``: the maxima of the squared magnitudes on the grid, its
-    continuation, a ripple scan and the zooms, then their square roots.
+def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, out):
+    """Ms, Mt and Mks of the feedback rows ``P[todo]`` on one plant, into ``out``: the maxima of the squared
+    magnitudes on the grid, its continuation, a ripple scan and the zooms, then their square roots, and at least
+    the limits ``w -> inf`` (1, 0 and ``|C(j inf)|``).
 
     Only the peaks ``wanted`` (a mask over Ms, Mt, Mks) are zoomed and written; a peak's zooms start from the grid's
     maxima of all three, so a peak's value does not depend on which others are wanted.
@@ -266,6 +250,8 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
     grid = np.empty((3, nw))  # one candidate's squared magnitudes on the grid
     local = np.empty(LOCAL_PEAKS, dtype=np.int64)
     for i in range(P.shape[0]):
+        if not todo[i]:
+            continue
         kp, ki, kd, tf = P[i, 0], P[i, 1], P[i, 2], P[i, 3]
         # the limit w -> 0 (T -> 1 with integral action), probed six decades below the grid
         wr, wi = _plant_point(num, den, delay, w[0] * LOW_PROBE)
@@ -341,7 +327,28 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, zooms, points, wanted, out):
                 high = grid[q, local[j]] - floor >= LOCAL_PEAK_FRACTION * (best[q] - floor) and floor < math.inf
                 if logw[local[j]] != arg[q] and high:
                     best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, logw[local[j]], h, zooms, points, zoom))
-            out[q, i] = np.sqrt(best[q])
+            # the supremum includes the limit w -> inf: |S| -> 1, |T| -> 0, |C S| -> |C(j inf)|
+            limit = 1.0 if q == 0 else (0.0 if q == 1 else high_frequency_limit(kp, kd, tf))
+            peak = np.sqrt(best[q])
+            out[q, i] = peak if peak > limit or math.isnan(peak) else limit  # np.maximum's: NaN stays NaN
+
+
+@njit(cache=True)
+def high_frequency_limit(kp, kd, tf):
+    """``|C(j inf)|`` of one feedback row: ``|kp + kd/tf|``, ``|kp|`` without a derivative, ``inf`` at ``tf = 0``."""
+    if kd == 0.0:
+        return abs(kp)
+    return abs(kp + kd / tf) if tf != 0.0 else math.inf
+
+
+@njit(cache=True)
+def _peaks_instances_kernel(num, n_num, den, n_den, delay, w, gr, gi, n_w, P, todo, zooms, points, wanted, out):
+    """:func:`_peaks_kernel` on each of K plants: row k of the packed plant arrays is plant k's (its first
+    ``n_num[k]``, ``n_den[k]``, ``n_w[k]`` entries), ``todo[k]`` its rows to do and ``out[k]`` its (3, n) peaks."""
+    for k in range(len(delay)):
+        m = n_w[k]
+        _peaks_kernel(num[k, : n_num[k]], den[k, : n_den[k]], delay[k], w[k, :m], gr[k, :m], gi[k, :m], P, todo[k],
+                      zooms, points, wanted, out[k])  # fmt: skip
 
 
 @njit(cache=True)
@@ -424,23 +431,65 @@ def peaks(inst: PlantInstance, P, kind: str = "pi", *, stable: np.ndarray | None
     >>> round(float(p["Ms"][0]), 3), round(float(p["Mt"][0]), 3), round(float(p["Mks"][0]), 3)
     (1.629, 1.021, 2.034)
     """
-    if not isinstance(inst, LTIInstance):
-        raise ValueError(f"{inst.spec} is nonlinear: peak sensitivities need an LTI plant")
+    return peaks_each([inst], P, kind, stable=[stable], names=names)[0]
+
+
+def peaks_each(insts: Sequence[PlantInstance], P, kind: str = "pi", *, stable: Sequence | None = None,
+               names=PEAKS) -> list[dict[str, np.ndarray]]:  # fmt: skip
+    """:func:`peaks` of the same feedback rows ``P`` on each of the LTI plants ``insts``, in one kernel call.
+
+    ``stable``: for each plant its stability verdict of the rows, or None to
+    compute it (:func:`stability_verdict`); each plant's values are those
+    :func:`peaks` gives on it alone, bit for bit.
+    """
+    models: list[LTIInstance] = []
+    for inst in insts:
+        if not isinstance(inst, LTIInstance):
+            raise ValueError(f"{inst.spec} is nonlinear: peak sensitivities need an LTI plant")
+        models.append(inst)
     names = (names,) if isinstance(names, str) else tuple(names)
     unknown = [n for n in names if n not in PEAKS]
     if unknown:
         raise ValueError(f"unknown peak {unknown[0]!r}; valid: {', '.join(PEAKS)}")
     wanted = np.array([n in names for n in PEAKS])
-    P = _as_feedback(P)
-    out = np.full((3, len(P)), np.inf)
-    stable = stability_verdict(inst, P, kind, stable)
-    if stable.any():
-        Ps = np.ascontiguousarray(P[stable])
-        den, num, _ = plant_polynomials(inst)
-        w, gr, gi = frequency_grid(inst)
-        found = np.zeros((3, len(Ps)))
-        _peaks_kernel(num.astype(complex), den.astype(complex), float(inst.delay), w, gr, gi, Ps, ZOOMS, REFINE_POINTS, wanted,
-                      found)  # fmt: skip
-        limits = np.stack([np.ones(len(Ps)), np.zeros(len(Ps)), high_frequency_gain(Ps)])
-        out[:, stable] = np.maximum(found, limits)
-    return {name: row for name, row in zip(PEAKS, out) if name in names}
+    P = np.array(_as_feedback(P), dtype=float, order="C")  # a writable C array: one type for numba
+    verdicts = [None] * len(models) if stable is None else list(stable)
+    if len(verdicts) != len(models):
+        raise ValueError(f"{len(verdicts)} stability verdicts for {len(models)} plants")
+    todo = np.zeros((len(models), len(P)), dtype=bool)
+    for k, (model, verdict) in enumerate(zip(models, verdicts)):
+        todo[k] = stability_verdict(model, P, kind, verdict)
+    out = np.full((len(models), 3, len(P)), np.inf)
+    if todo.any():
+        num, n_num, den, n_den, delay, w, gr, gi, n_w = _packed_responses(tuple(_response_key(m) for m in models))
+        _peaks_instances_kernel(num, n_num, den, n_den, delay, w, gr, gi, n_w, P, todo, ZOOMS, REFINE_POINTS, wanted, out)
+    return [{name: row for name, row in zip(PEAKS, found) if name in names} for found in out]
+
+
+def _response_key(inst: LTIInstance) -> tuple:
+    from bench.simulation.engine import plant_key
+
+    return plant_key(inst.A, inst.B, inst.C), float(inst.delay), float(inst.time_scale)
+
+
+@functools.lru_cache(maxsize=256)
+def _packed_responses(keys: tuple) -> tuple[np.ndarray, ...]:
+    """The kernel's inputs for the plants ``keys`` (:func:`_response_key`), packed row by row and zero-padded:
+    ``(num, n_num, den, n_den, delay, w, gr, gi, n_w)``."""
+    polynomials = [_plant_polynomials(key)[:2] for key, _, _ in keys]
+    grids = [_frequency_grid(*key) for key in keys]
+
+    def pack(rows, dtype):
+        packed = np.zeros((len(rows), max(len(r) for r in rows)), dtype=dtype)
+        for k, r in enumerate(rows):
+            packed[k, : len(r)] = r
+        return packed, np.array([len(r) for r in rows], dtype=np.int64)
+
+    num, n_num = pack([n for _, n in polynomials], complex)
+    den, n_den = pack([d for d, _ in polynomials], complex)
+    delay = np.array([d for _, d, _ in keys], dtype=float)
+    (w, n_w), (gr, _), (gi, _) = (pack([g[j] for g in grids], float) for j in range(3))
+    packed = num, n_num, den, n_den, delay, w, gr, gi, n_w
+    for a in packed:
+        a.flags.writeable = False  # shared by every call on these plants
+    return packed

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -271,27 +271,40 @@ def frequency_values(model: LTIInstance, P: np.ndarray, names: Iterable[str], ki
     candidates whose margins are wanted (the others get NaN: a candidate that
     is infeasible anyway need not pay for them).
     """
-    from bench.loop.margins import margins
-    from bench.loop.sensitivity import peaks, stability_verdict
+    return frequency_values_each([model], P, names, kind, stable=[stable], rows=[rows])[0]
 
-    names = list(names)
+
+def frequency_values_each(models: Sequence[LTIInstance], P: np.ndarray, names: Iterable[str], kind: str = "pi",
+                          stable=None, rows=None) -> list[dict[str, np.ndarray]]:  # fmt: skip
+    """:func:`frequency_values` of the same rows ``P`` on each of ``models``, the peaks in one kernel call.
+
+    ``stable`` and ``rows``: None, or one verdict (or None) and one mask (or None) per model.
+    """
+    from bench.loop.margins import margins
+    from bench.loop.sensitivity import peaks_each, stability_verdict
+
+    names, models = list(names), list(models)
     P = np.atleast_2d(np.asarray(P, dtype=float))
-    stable = stability_verdict(model, P, kind, stable)
-    out: dict[str, np.ndarray] = {}
-    if any(n in FREQUENCY_PEAKS for n in names):
-        out.update(peaks(model, P, kind, stable=stable, names=[n for n in names if n in FREQUENCY_PEAKS]))
+    stable = [None] * len(models) if stable is None else list(stable)
+    rows = [None] * len(models) if rows is None else list(rows)
+    if not len(stable) == len(rows) == len(models):
+        raise ValueError(f"{len(stable)} stability verdicts and {len(rows)} masks for {len(models)} models")
+    verdicts = [stability_verdict(m, P, kind, v) for m, v in zip(models, stable)]
+    wanted_peaks = [n for n in names if n in FREQUENCY_PEAKS]
+    out = peaks_each(models, P, kind, stable=verdicts, names=wanted_peaks) if wanted_peaks else [{} for _ in models]
     wanted = [n for n in names if n in MARGIN_METRICS]
     if wanted:
-        values = {n: np.full(len(P), np.nan) for n in wanted}
-        for i, row in enumerate(P):
-            if stable[i] and (rows is None or rows[i]):
-                try:
-                    record = margins(model, *(float(v) for v in row), with_ms=False)
-                except NotRepresentable:
-                    continue
-                for n in wanted:
-                    values[n][i] = record[n]
-        out.update(values)
+        for model, stable_rows, mask, found in zip(models, verdicts, rows, out):
+            values = {n: np.full(len(P), np.nan) for n in wanted}
+            for i, row in enumerate(P):
+                if stable_rows[i] and (mask is None or mask[i]):
+                    try:
+                        record = margins(model, *(float(v) for v in row), with_ms=False)
+                    except NotRepresentable:
+                        continue
+                    for n in wanted:
+                        values[n][i] = record[n]
+            found.update(values)
     return out
 
 

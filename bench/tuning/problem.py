@@ -51,7 +51,7 @@ from bench.tuning.constraints import (
     check_applicable,
     constraint_set,
     frequency_model,
-    frequency_values,
+    frequency_values_each,
     linear_rows,
     time_values,
 )
@@ -226,7 +226,8 @@ class Problem:
             self._scenarios = (*self._scenarios, scenario)
         self._stored = stored_scenarios(self._criteria)
         needs_model = bool(self._peaks) or any(METRICS[c.metric].domain == "frequency" for c in self._constraints)
-        self._models = [frequency_model(inst) if needs_model else None for inst in self._instances]
+        # the LTI models of the frequency metrics, one per instance (none when no metric needs them)
+        self._models = [frequency_model(inst) for inst in self._instances] if needs_model else []
         k = len(self._criteria)
         self._weights = np.full(k, 1.0 / k) if k else np.empty(0)
         self._normalisation: Normalisation | None = None
@@ -415,22 +416,20 @@ class Problem:
 
     def _assess(self, X: np.ndarray) -> Evaluation:
         """The evaluation of ``X`` on every instance, aggregated; no budget, no bookkeeping."""
-        costs, values = [], []
         if len(self._instances) == 1:  # a nominal problem: the plain call, nothing to batch
             each = {s: [simulate(self._instances[0], X, controller=self._controller, schedule=self._schedule, scenario=s,
                                  store=s in self._stored)] for s in self._scenarios}  # fmt: skip
         else:  # a robust one: the candidates on the K instances in one engine call where the path allows
             each = {s: simulate_each(self._instances, X, controller=self._controller, schedule=self._schedule, scenario=s,
                                      store=s in self._stored) for s in self._scenarios}  # fmt: skip
-        for k, (inst, model) in enumerate(zip(self._instances, self._models)):
-            sims = {s: each[s][k] for s in self._scenarios}
-            if self._criteria:
-                sim = next(iter(sims.values()))
-                peaks = self._frequency_values(inst, model, X, sim, self._peaks, rows=None) if self._peaks else {}
-                costs.append(criteria_values(self._criteria, sims, peaks))
-            else:
-                costs.append(sims[self._scenario].integrals[:, OBJECTIVES[self._objective]].copy())
-            values.append(self._constraint_values(inst, model, X, sims.get(self._scenario)))
+        sims = [{s: each[s][k] for s in self._scenarios} for k in range(len(self._instances))]
+        if self._criteria:
+            first = [next(iter(by_scenario.values())) for by_scenario in sims]
+            peaks = self._frequency_values(X, first, self._peaks, rows=None) if self._peaks else [{} for _ in sims]
+            costs = [criteria_values(self._criteria, by_scenario, found) for by_scenario, found in zip(sims, peaks)]
+        else:
+            costs = [by_scenario[self._scenario].integrals[:, OBJECTIVES[self._objective]].copy() for by_scenario in sims]
+        values = self._constraint_values(X, [by_scenario.get(self._scenario) for by_scenario in sims])
         m = len(self._constraints)
         if self._robust is None:
             cost, vals = costs[0], values[0]
@@ -526,27 +525,31 @@ class Problem:
         feasible = everything.subset(everything.feasible)
         return feasible.subset(non_dominated(feasible.F)) if len(feasible) else feasible
 
-    def _constraint_values(self, inst: PlantInstance, model, X: np.ndarray, sim) -> np.ndarray:
-        """The (n, m) constraint metrics of ``X`` on one instance, given its simulation."""
+    def _constraint_values(self, X: np.ndarray, sims: list) -> list[np.ndarray]:
+        """The (n, m) constraint metrics of ``X`` on each instance, given its simulation ``sims[k]``."""
         if not self._constraints:
-            return np.empty((len(X), 0))
+            return [np.empty((len(X), 0)) for _ in sims]
         names = [c.metric for c in self._constraints]
-        found: dict[str, np.ndarray] = {}
+        found: list[dict[str, np.ndarray]] = [{} for _ in sims]
         frequency = [n for n in names if METRICS[n].domain == "frequency"]
         if frequency:
             # margins only where the loop is stable: an unstable candidate is infeasible whatever they are
-            found.update(self._frequency_values(inst, model, X, sim, frequency, rows=sim.stable))
+            for values, more in zip(found, self._frequency_values(X, sims, frequency, rows=[sim.stable for sim in sims])):
+                values.update(more)
         timed = [n for n in names if METRICS[n].domain == "time"]
         if timed:
-            found.update(time_values(sim, timed))
-        return np.column_stack([found[n] for n in names])
+            for values, sim in zip(found, sims):
+                values.update(time_values(sim, timed))
+        return [np.column_stack([values[n] for n in names]) for values in found]
 
-    def _frequency_values(self, inst: PlantInstance, model, X: np.ndarray, sim, names, rows) -> dict[str, np.ndarray]:
-        """The frequency metrics ``names`` of ``X`` on one instance (:func:`~bench.tuning.constraints.frequency_values`)."""
+    def _frequency_values(self, X: np.ndarray, sims: list, names, rows) -> list[dict[str, np.ndarray]]:
+        """The frequency metrics ``names`` of ``X`` on each instance (:func:`~bench.tuning.constraints.frequency_values_each`)."""
         # a fixed controller's simulation judges stability as the frequency analysis does on its paths without a limit
-        same_loop = self._controller in FIXED_FAMILIES and isinstance(inst, LTIInstance) and math.isinf(inst.u_limit)
-        return frequency_values(model, linear_rows(X, self._controller, self._schedule), names, self._controller,
-                                stable=sim.stable if same_loop else None, rows=rows)  # fmt: skip
+        fixed = self._controller in FIXED_FAMILIES
+        stable = [sim.stable if fixed and isinstance(inst, LTIInstance) and math.isinf(inst.u_limit) else None
+                  for inst, sim in zip(self._instances, sims)]  # fmt: skip
+        return frequency_values_each(self._models, linear_rows(X, self._controller, self._schedule), names,
+                                     self._controller, stable=stable, rows=rows)  # fmt: skip
 
     def _last_best(self) -> float:
         return float(self._history[-1][-1]) if self._history else math.inf

@@ -25,6 +25,31 @@ def control_margins(inst, kp, ki, pade_order=None):
     return gm, pm, 1.0 / sm
 
 
+@pytest.mark.parametrize(
+    "spec", ["stepper", "grinding", "ah-lag:n=4", "ah-alpha:a=0.5", "ah-osc:w0=2", "ah-nmp:a=1", "ah-lag:n=8"]
+)
+def test_plant_response_agrees_with_a_batched_linear_solve(spec):
+    """The compiled elimination against numpy's batched LAPACK solve of (jw I - A) x = B, over ten decades (the
+    lag of order 8 is a companion form whose two solves differ by up to 3e-9 where |G| is 1e-11)."""
+    from bench.loop.margins import plant_response
+    from bench.tuning.constraints import frequency_model
+
+    inst = frequency_model(make_plant(spec).instance(np.random.default_rng(1)))  # grinding: its linearised model
+    w = np.logspace(-4, 6, 2001)
+    m = inst.A.shape[0]
+    solved = np.linalg.solve(1j * w[:, None, None] * np.eye(m) - inst.A, np.broadcast_to(inst.B.astype(complex), (len(w), m, 1)))
+    np.testing.assert_allclose(plant_response(inst, w), (inst.C @ solved)[:, 0, 0], rtol=1e-8)
+
+
+def test_plant_response_of_a_lag_is_its_closed_form():
+    from bench.loop.margins import plant_response
+
+    inst = make_plant("ah-lag:n=3").instance()  # 1/(s+1)^3
+    w = np.logspace(-3, 3, 600)
+    np.testing.assert_allclose(plant_response(inst, w), 1.0 / (1j * w + 1.0) ** 3, rtol=1e-12)
+    np.testing.assert_array_equal(plant_response(inst, w.reshape(3, -1)), plant_response(inst, w).reshape(3, -1))
+
+
 def test_textbook_case_has_a_60_degree_phase_margin():
     # MATLAB's pidtune example: 1/(s+1)^3 with Kp = 1.14, Ki = 0.454 -> PM 60 deg at 0.52 rad/s
     inst = make_plant("ah-lag:n=3").instance()

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from bench.model.contracts import LTIInstance, PlantInstance
 from bench.model.errors import NotRepresentable
@@ -44,10 +45,50 @@ MAX_DECADES = 40.0  # widest grid: 40 000 points
 
 def plant_response(inst: LTIInstance, w: np.ndarray) -> np.ndarray:
     """``C (jwI - A)^-1 B`` at the frequencies ``w`` (delay excluded)."""
-    m = inst.A.shape[0]
-    M = 1j * w[:, None, None] * np.eye(m)[None] - inst.A[None]
-    rhs = np.broadcast_to(inst.B.astype(complex), (len(w), m, 1))
-    return (inst.C[None] @ np.linalg.solve(M, rhs))[:, 0, 0]
+    w = np.ascontiguousarray(w, dtype=float)
+    out = np.empty(w.shape, dtype=complex)
+    A, B, C = (np.ascontiguousarray(M, dtype=float) for M in (inst.A, inst.B, inst.C))
+    _response_kernel(A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), w.reshape(-1), out.reshape(-1))
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _response_kernel(A, b, c, w, out):
+    """``c (jw I - A)^-1 b`` at each ``w``: one small complex system per frequency, solved by Gaussian elimination
+    with partial pivoting on ``|re| + |im|`` (LAPACK's ``zgesv``, without the call overhead per system that made
+    numpy's batched solve most of a margin's cost). A singular system gives ``inf`` or NaN, not an exception."""
+    m = A.shape[0]
+    M = np.empty((m, m), dtype=np.complex128)
+    x = np.empty(m, dtype=np.complex128)
+    for k in range(len(w)):
+        for i in range(m):
+            for j in range(m):
+                M[i, j] = -A[i, j]
+            M[i, i] += 1j * w[k]
+            x[i] = b[i]
+        for col in range(m):
+            p, top = col, abs(M[col, col].real) + abs(M[col, col].imag)
+            for r in range(col + 1, m):
+                size = abs(M[r, col].real) + abs(M[r, col].imag)
+                if size > top:
+                    p, top = r, size
+            if p != col:
+                for j in range(m):
+                    M[col, j], M[p, j] = M[p, j], M[col, j]
+                x[col], x[p] = x[p], x[col]
+            for r in range(col + 1, m):
+                f = M[r, col] / M[col, col]
+                for j in range(col + 1, m):
+                    M[r, j] -= f * M[col, j]
+                x[r] -= f * x[col]
+        acc = 0j
+        for i in range(m - 1, -1, -1):
+            s = x[i]
+            for j in range(i + 1, m):
+                s -= M[i, j] * x[j]
+            x[i] = s / M[i, i]
+            acc += c[i] * x[i]
+        out[k] = acc
 
 
 def controller_response(kp: float, ki: float, w: np.ndarray, kd: float = 0.0, tf: float = 0.0) -> np.ndarray:

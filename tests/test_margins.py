@@ -41,6 +41,28 @@ def test_plant_response_agrees_with_a_batched_linear_solve(spec):
     np.testing.assert_allclose(plant_response(inst, w), (inst.C @ solved)[:, 0, 0], rtol=1e-8)
 
 
+def test_plant_response_reaches_numba_as_one_type_and_refuses_complex_frequencies():
+    """Read-only (a tuner's frozen instance), writable and strided inputs compile the kernel once; a pole on the
+    axis is NaN, not an exception."""
+    import dataclasses
+
+    from bench.loop.margins import _response_kernel, plant_response
+    from bench.tuning.problem import read_only
+
+    inst = make_plant("ah-int:n=1").instance()  # a pole at s = 0
+    frozen = read_only(inst)
+    assert not frozen.A.flags.writeable
+    fortran = dataclasses.replace(inst, A=np.asfortranarray(inst.A))
+    w = np.logspace(-2, 2, 9)
+    want = plant_response(inst, w)
+    for variant, x in ((frozen, w), (fortran, w), (inst, np.logspace(-2, 2, 17)[::2]), (inst, w.tolist())):
+        np.testing.assert_array_equal(plant_response(variant, x), want)
+    assert len(_response_kernel.signatures) == 1
+    assert np.isnan(plant_response(inst, np.array([0.0, 1.0]))[0]) and np.isfinite(plant_response(inst, np.array([1.0])))[0]
+    with pytest.raises(ValueError, match="real frequencies"):
+        plant_response(inst, w * (1 + 0j))
+
+
 def test_plant_response_of_a_lag_is_its_closed_form():
     from bench.loop.margins import plant_response
 

@@ -44,19 +44,23 @@ MAX_DECADES = 40.0  # widest grid: 40 000 points
 
 
 def plant_response(inst: LTIInstance, w: np.ndarray) -> np.ndarray:
-    """``C (jwI - A)^-1 B`` at the frequencies ``w`` (delay excluded)."""
-    w = np.ascontiguousarray(w, dtype=float)
+    """``C (jwI - A)^-1 B`` at the real frequencies ``w`` (any shape; delay excluded); NaN at a pole on the axis."""
+    if np.iscomplexobj(w):
+        raise ValueError("plant_response takes real frequencies w (it evaluates at s = jw)")
+    from bench.simulation.engine import frozen_view  # read-only views: one type for numba, whoever calls
+
+    w = frozen_view(w)
     out = np.empty(w.shape, dtype=complex)
-    A, B, C = (np.ascontiguousarray(M, dtype=float) for M in (inst.A, inst.B, inst.C))
-    _response_kernel(A, np.ascontiguousarray(B[:, 0]), np.ascontiguousarray(C[0]), w.reshape(-1), out.reshape(-1))
+    A, b, c = frozen_view(inst.A), frozen_view(np.asarray(inst.B)[:, 0]), frozen_view(np.asarray(inst.C)[0])
+    _response_kernel(A, b, c, w.reshape(-1), out.reshape(-1))
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _response_kernel(A, b, c, w, out):
     """``c (jw I - A)^-1 b`` at each ``w``: one small complex system per frequency, solved by Gaussian elimination
     with partial pivoting on ``|re| + |im|`` (LAPACK's ``zgesv``, without the call overhead per system that made
-    numpy's batched solve most of a margin's cost). A singular system gives ``inf`` or NaN, not an exception."""
+    numpy's batched solve most of a margin's cost). A singular system (``w`` at a pole on the axis) gives NaN."""
     m = A.shape[0]
     M = np.empty((m, m), dtype=np.complex128)
     x = np.empty(m, dtype=np.complex128)
@@ -66,12 +70,16 @@ def _response_kernel(A, b, c, w, out):
                 M[i, j] = -A[i, j]
             M[i, i] += 1j * w[k]
             x[i] = b[i]
+        singular = False
         for col in range(m):
             p, top = col, abs(M[col, col].real) + abs(M[col, col].imag)
             for r in range(col + 1, m):
                 size = abs(M[r, col].real) + abs(M[r, col].imag)
                 if size > top:
                     p, top = r, size
+            if not top > 0.0:
+                singular = True
+                break
             if p != col:
                 for j in range(m):
                     M[col, j], M[p, j] = M[p, j], M[col, j]
@@ -81,6 +89,9 @@ def _response_kernel(A, b, c, w, out):
                 for j in range(col + 1, m):
                     M[r, j] -= f * M[col, j]
                 x[r] -= f * x[col]
+        if singular:
+            out[k] = complex(math.nan, math.nan)
+            continue
         acc = 0j
         for i in range(m - 1, -1, -1):
             s = x[i]

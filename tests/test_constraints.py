@@ -142,6 +142,8 @@ def test_frequency_values_on_several_models_are_each_models_own():
     assert np.isnan(frequency_values_each(insts, X, names, rows=rows)[1]["phase_margin_deg"][1])
     with pytest.raises(ValueError, match="3 stability verdicts and 5 masks for 3 models"):
         frequency_values_each(insts, X, ["Ms"], rows=[None] * 5)
+    with pytest.raises(ValueError, match=r"one entry per row \(3\)"):
+        frequency_values_each(insts, X, ["phase_margin_deg"], rows=[None, np.array([True]), None])
 
 
 def test_scheduled_pi_is_judged_by_its_linearisation_at_rest():

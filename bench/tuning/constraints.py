@@ -289,6 +289,8 @@ def frequency_values_each(models: Sequence[LTIInstance], P: np.ndarray, names: I
     rows = [None] * len(models) if rows is None else list(rows)
     if not len(stable) == len(rows) == len(models):
         raise ValueError(f"{len(stable)} stability verdicts and {len(rows)} masks for {len(models)} models")
+    if any(mask is not None and np.shape(mask) != (len(P),) for mask in rows):
+        raise ValueError(f"a mask of the rows whose margins are wanted has one entry per row ({len(P)})")
     verdicts = [stability_verdict(m, P, kind, v) for m, v in zip(models, stable)]
     wanted_peaks = [n for n in names if n in FREQUENCY_PEAKS]
     out = peaks_each(models, P, kind, stable=verdicts, names=wanted_peaks) if wanted_peaks else [{} for _ in models]

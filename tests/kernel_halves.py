@@ -1,7 +1,7 @@
 """The engine's kernels in two halves of about equal compile time, for the two test workers to compile first.
 
 From an empty numba cache (a new checkout, as on CI) each kernel is compiled on
-its first call, a minute for the slowest. Under pytest-xdist both workers would
+its first call, up to a minute for the slowest. Under pytest-xdist both workers would
 compile every kernel the suite calls; instead each compiles one half before its
 first test (:func:`compile_half`), and finds the other worker's half in the
 cache when it first needs it. With the cache warm, this only loads the kernels,
@@ -11,10 +11,11 @@ argument types the tests pass, so the signatures compiled here are theirs.
 The halves, by the compile time of each call from an empty cache on one core
 (seconds, timing each call of the two functions below in turn, with
 ``NUMBA_CACHE_DIR`` set to an empty folder; BENCHMARKS.md, "The test suite's
-time"): the exact path (43), its instances kernel (18), the peaks (8) and the
-PIDF's exact path (4); then the nonlinear loop of ``grinding`` (33), the sampled
-path (12) with the fuzzy PI, the delay path (11) and its instances kernel (2),
-and the PIDF's delay (6) and sampled (5) paths.
+time"): the exact path (41), the peaks (6, and 1 more for PID rows) and the
+PIDF's exact path (4); then the exact path's instances kernel (18), the
+nonlinear loop of ``grinding`` for the fixed PI (6) and the fuzzy PI (7), the
+sampled path (13) with the fuzzy PI, the delay path (10) and its instances
+kernel (1), and the PIDF's delay (3) and sampled (5) paths.
 """
 
 from __future__ import annotations
@@ -41,7 +42,6 @@ def _exact_half() -> None:
     lag, fotd = _instance("ah-lag:n=2"), _instance("ah-fotd:T=1")
     engine.simulate(lag, X)
     engine.simulate(lag, X, store=True)
-    engine.simulate_instances([_instance("ah-lag:n=2", k) for k in range(2)], X)
     engine.closed_loop_stable(lag.A, lag.B, lag.C, X[:, 0], X[:, 1])
     engine.simulate(lag, PIDF, controller="pidf")
     peaks(fotd, X)
@@ -53,6 +53,7 @@ def _sampled_half() -> None:
 
     lag, fotd, grinding = _instance("ah-lag:n=2"), _instance("ah-fotd:T=1"), _instance("grinding")
     limited = dataclasses.replace(lag, u_limit=1.0)
+    engine.simulate_instances([_instance("ah-lag:n=2", k) for k in range(2)], X)
     engine.simulate(grinding, X)
     engine.simulate(grinding, FUZZY, controller="fuzzy-pi")
     engine.simulate(limited, X)

@@ -121,8 +121,11 @@ from bench.simulation import engine
 from bench.model.registry import make_plant
 inst = make_plant("grinding").instance()
 engine.simulate(inst, [inst.hand_gains])
-kernel = engine.nonlinear_kernel(inst.model.output, inst.model.update, False)
-print(json.dumps([inst.model.output._uuid, sum(kernel.stats.cache_hits.values()), sum(kernel.stats.cache_misses.values())]))
+kernel = engine.nonlinear_kernel(inst.model.output, inst.model.update, False, "pi")
+laws = [len(engine.nonlinear_kernel(inst.model.output, inst.model.update, False, law).signatures)
+        for law in engine.NONLINEAR_LAWS]
+print(json.dumps([inst.model.output._uuid, sum(kernel.stats.cache_hits.values()), sum(kernel.stats.cache_misses.values()),
+                  laws]))
 """
 
 
@@ -130,4 +133,10 @@ def test_a_fresh_process_loads_the_plants_kernel_from_numbas_cache():
     runs = [json.loads(subprocess.run([sys.executable, "-c", FRESH_PROCESS], capture_output=True, text=True, check=True).stdout)
             for _ in range(2)]  # fmt: skip
     assert runs[0][0] == runs[1][0] and runs[0][0].startswith("tunebench:plants.grinding.grinding_output:")
-    assert runs[1][1:] == [1, 0]  # the second one at the latest finds what the first compiled
+    assert runs[1][1:3] == [1, 0]  # the second one at the latest finds what the first compiled
+    assert engine.NONLINEAR_LAWS[0] == "pi" and runs[0][3] == runs[1][3] == [1, 0, 0]  # a fixed PI loads only its law
+
+
+def test_an_unknown_control_law_is_refused():
+    with pytest.raises(ValueError, match="unknown control law 'pd': one of pi, scheduled, pid"):
+        engine.nonlinear_kernel(lag_output, lag_map, False, "pd")

@@ -45,7 +45,7 @@ on the same principles (exact without delay or limit, second order in dt otherwi
   PID families (limit, conditional integration; a backward-Euler derivative
   filter), a whole-sample input delay, the plant's discrete map or
   Runge-Kutta 4 on its rate. :func:`nonlinear_kernel` compiles the loop once
-  per plant with the plant's functions inlined. The grinding servo's PI really
+  per plant and control law, with the plant's functions inlined. The grinding servo's PI really
   is digital (1 kHz), and so is its PID here.
 
 Every kernel advances a block of candidates together, sample by sample, with
@@ -1853,50 +1853,63 @@ def simulate_nonlinear(inst: NonlinearInstance, X, *, schedule, n_samples, dt, r
     stable = finite_rows(X)
     x0, u0, y0 = model.start(r, d)
     continuous = model.rate is not None
-    kernel = nonlinear_kernel(model.output, model.rate if continuous else model.update, continuous)
-    derivative = controller in PID_FAMILIES
-    if derivative:
+    if controller in PID_FAMILIES:
         from bench.simulation.pid import pid_rows
 
-        P = pid_rows(X, controller)
-        scheduled, geometry, Tp, Ti = schedule_arrays(None)
+        P, law = pid_rows(X, controller), "pid"
+        _, geometry, Tp, Ti = schedule_arrays(None)
     else:
         P = controller_rows(X)
         scheduled, geometry, Tp, Ti = schedule_arrays(schedule)
-    kernel(model.grid_data(t, dt), np.array(x0, dtype=float), float(u0), float(y0), P, stable, scheduled, derivative,
-           geometry, Tp, Ti, r, d, n_samples, dt, delay_in_samples(inst.delay, dt), float(inst.u_limit),
-           1.0 + float(model.growth_tolerance), store, Y, U, integrals, maxima)  # fmt: skip
+        law = "scheduled" if scheduled else "pi"
+    kernel = nonlinear_kernel(model.output, model.rate if continuous else model.update, continuous, law)
+    kernel(model.grid_data(t, dt), np.array(x0, dtype=float), float(u0), float(y0), P, stable, geometry, Tp, Ti, r, d,
+           n_samples, dt, delay_in_samples(inst.delay, dt), float(inst.u_limit), 1.0 + float(model.growth_tolerance),
+           store, Y, U, integrals, maxima)  # fmt: skip
     return _result(t, integrals, stable, Y, U, r, d, store, maxima)
 
 
+NONLINEAR_LAWS = ("pi", "scheduled", "pid")
+
+
 @functools.cache
-def nonlinear_kernel(output, step, continuous: bool):
-    """The engine's loop compiled around one plant's ``output`` and ``update`` (or ``rate``), cached per plant.
+def nonlinear_kernel(output, step, continuous: bool, law: str):
+    """The engine's loop compiled around one plant's ``output`` and ``update`` (or ``rate``) and one control law.
 
     A generated kernel per plant, not the plant's functions passed as
     arguments: numba inlines them into the loop (they are compiled with
     ``inline="always"`` by :func:`bench.simulation.dynamics.jit`), as fast as a loop
     written by hand for the plant (passed as arguments, they cost twice as
     much), and the plant functions' stable identity lets numba's on-disk cache
-    serve the kernel to every process.
+    serve the kernel to every process. One kernel per ``law`` of
+    :data:`NONLINEAR_LAWS` (fixed PI, scheduled PI, PID), each with its law as a
+    constant, not one kernel with a branch per law: numba compiles only the laws
+    a process runs, and compiles the three apart faster than one function
+    holding all three.
     """
-    if continuous:
+    if law not in NONLINEAR_LAWS:
+        raise ValueError(f"unknown control law {law!r}: one of {', '.join(NONLINEAR_LAWS)}")
+    scheduled, derivative = law == "scheduled", law == "pid"
 
-        @njit(cache=True)
-        def rk4_kernel(data, x0, u0, y0, P, stable, scheduled, derivative, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
-                       growth, store, Y, U, out, top):  # fmt: skip
-            _nonlinear_loop(output, step, _advance_by_rk4, True, data, x0, u0, y0, P, stable, scheduled, derivative, geometry,
-                            Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out, top)  # fmt: skip
-
-        return rk4_kernel
-
+    # the closure holds only the plant's functions and constants: numba's cache key pickles it, and the plant's
+    # functions have a stable identity where the engine's dispatchers (the advance rules) would not
     @njit(cache=True)
-    def map_kernel(data, x0, u0, y0, P, stable, scheduled, derivative, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit,
-                   growth, store, Y, U, out, top):  # fmt: skip
-        _nonlinear_loop(output, step, _advance_by_map, False, data, x0, u0, y0, P, stable, scheduled, derivative, geometry,
-                        Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out, top)  # fmt: skip
+    def kernel(data, x0, u0, y0, P, stable, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out,
+               top):  # fmt: skip
+        idx = np.flatnonzero(stable)
+        for start in range(0, len(idx), BLOCK):
+            rows = idx[start : start + BLOCK]
+            # constant flags: the compiler drops the schedule lookup of a fixed PI (2x faster) and the PID's filter
+            if continuous:
+                _nonlinear_block(output, step, _advance_by_rk4, True, data, x0, u0, y0, P, rows, scheduled, derivative,
+                                 geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out,
+                                 top)  # fmt: skip
+            else:
+                _nonlinear_block(output, step, _advance_by_map, False, data, x0, u0, y0, P, rows, scheduled, derivative,
+                                 geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out,
+                                 top)  # fmt: skip
 
-    return map_kernel
+    return kernel
 
 
 @njit(cache=True, inline="always")
@@ -1921,24 +1934,6 @@ def _advance_by_rk4(rate, x, i, u, d, k, data, x_next, k1, k2, k3, k4, stage, dt
     rate(stage, i, u, d, k, data, k4)
     for a in range(m):
         x_next[a, i] = x[a, i] + dt / 6.0 * (k1[a, i] + 2.0 * k2[a, i] + 2.0 * k3[a, i] + k4[a, i])
-
-
-@njit(cache=True, inline="always")
-def _nonlinear_loop(output, step, advance, stages, data, x0, u0, y0, P, stable, scheduled, derivative, geometry, Tp, Ti,
-                    r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out, top):  # fmt: skip
-    idx = np.flatnonzero(stable)
-    for start in range(0, len(idx), BLOCK):
-        rows = idx[start : start + BLOCK]
-        # literal flags let the compiler drop the schedule lookup of a fixed PI (2x faster) and the PID's filter
-        if scheduled:
-            _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, True, False, geometry, Tp, Ti,
-                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out, top)  # fmt: skip
-        elif derivative:
-            _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, False, True, geometry, Tp, Ti,
-                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out, top)  # fmt: skip
-        else:
-            _nonlinear_block(output, step, advance, stages, data, x0, u0, y0, P, rows, False, False, geometry, Tp, Ti,
-                             r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out, top)  # fmt: skip
 
 
 @njit(cache=True, inline="always")

@@ -11,11 +11,11 @@ argument types the tests pass, so the signatures compiled here are theirs.
 The halves, by the compile time of each call from an empty cache on one core
 (seconds, timing each call of the two functions below in turn, with
 ``NUMBA_CACHE_DIR`` set to an empty folder; BENCHMARKS.md, "The test suite's
-time"): the exact path (41), the peaks (6, and 1 more for PID rows) and the
-PIDF's exact path (4); then the exact path's instances kernel (18), the
-nonlinear loop of ``grinding`` for the fixed PI (6) and the fuzzy PI (7), the
-sampled path (13) with the fuzzy PI, the delay path (10) and its instances
-kernel (1), and the PIDF's delay (3) and sampled (5) paths.
+time"): the exact path (33), the peaks (6, and 1 more for PID rows) and the
+PIDF's exact path (4); then the exact path's instances kernel (10), the
+nonlinear loop of ``grinding`` for the fixed PI (8) and the fuzzy PI (8), the
+sampled path (14) with the fuzzy PI, the delay path (10) and its instances
+kernel (2), and the PIDF's delay (3) and sampled (5) paths.
 """
 
 from __future__ import annotations

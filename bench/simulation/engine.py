@@ -806,10 +806,7 @@ def _exact_kernel(A, b, c, polys, X, r, d, n_samples, dt, store, Y, U, integrals
     top = np.empty((n, 3))
     Ys = np.empty((n, n_samples)) if store else Y
     Us = np.empty((n, n_samples)) if store else U
-    if store:  # a literal flag: the loops without stores have no branch
-        _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, True, Ys, Us, out, top)
-    else:
-        _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, False, Ys, Us, out, top)
+    _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, store, Ys, Us, out, top)
     for i in range(n):
         if not ok[i]:
             stable[idx[i]] = False
@@ -835,6 +832,8 @@ def _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, store, Ys, Us, out, t
         # plant), else one simple pass per operation (the loop vectoriser gives up on a fused
         # body touching this many arrays); a narrow one runs a fused body, with a literal state
         # size so that numba unrolls the small matrix product. Literal flags drop the stores.
+        # Only the passes are inlined (called, they lose the vectoriser); the others are called,
+        # each compiled once rather than once per call site, for a third less compile time.
         if store:
             _exact_fused(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, s, True, Yb, Ub, outb, topb)
         elif stop - start >= SIMD_WIDTH and s == 3:
@@ -890,7 +889,7 @@ def _exact_passes(Ad, bd, cc, kp, ki, r, n_samples, dt, s, out, top):
 _F_Z, _F_AD, _F_BD, _F_ACC, _F_EXT, _F_KP, _F_KI, _F_C, _F_ROWS = 0, 3, 12, 15, 19, 22, 23, 24, 26
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _exact_flat3(Ad, bd, cc, kp, ki, r, n_samples, dt, out, top):
     """The recursion of a block of candidates with three closed-loop states, one fused pass per sample.
 
@@ -946,7 +945,7 @@ def _exact_flat3(Ad, bd, cc, kp, ki, r, n_samples, dt, out, top):
         top[i, 2] = -W[(_F_EXT + 2) * B + i]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _exact_fused(Ad, bd, cc, kp, ki, r, n_samples, dt, s, store, Y, U, out, top):
     """The recursion for a narrow block, one candidate after the other (same arithmetic as
     :func:`_exact_passes`); stores the trajectories when ``store``.
@@ -994,7 +993,7 @@ def _exact_fused(Ad, bd, cc, kp, ki, r, n_samples, dt, s, store, Y, U, out, top)
         top[i, 0], top[i, 1], top[i, 2] = peak, hi, -neg_lo
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _exact_scalar3(Ad, bd, cc, kp, ki, r, n_samples, dt, out, top):
     """:func:`_exact_fused` without stores for three closed-loop states, the state in scalars.
 

@@ -244,6 +244,43 @@ def test_a_worker_process_that_dies_restarts_the_pool_and_its_cases_run_again(ho
     check_rows(runs.reset_index(), tuners, reference)
 
 
+def freeze_once_then_store(case, exp, cases_dir):
+    """``store_case`` on a pool worker, except that the first call freezes its worker (SIGSTOP): alive, never done."""
+    from bench.experiment import execution
+
+    flag = cases_dir.parent.parent / "frozen-once"  # beside the run folder
+    if not flag.exists():
+        flag.touch()
+        os.kill(os.getpid(), signal.SIGSTOP)
+    return execution.store_case(case, exp, cases_dir)
+
+
+def test_a_worker_that_stops_answering_restarts_the_pool_and_its_case_runs_again(reference, tmp_path, monkeypatch, capsys):
+    from bench.cli import build_parser, experiment_from_args
+    from bench.experiment import execution
+    from bench.experiment.runner import run_experiment
+
+    # a live worker that never finishes: the loky pool sees no death, only the stall limit ends the wait
+    monkeypatch.setattr(execution, "store_case", freeze_once_then_store)
+    monkeypatch.setattr(execution, "pool_stall_timeout", lambda exp, references: 15.0)
+    exp = experiment_from_args(build_parser().parse_args(run_argv(INNOCENT, tmp_path / "run", "--n-jobs", "2")))
+    out = run_experiment(exp, tmp_path / "run", quiet=True)
+    assert (tmp_path / "frozen-once").exists()
+    assert "the worker pool finished no task in 15 s; restarting the pool" in capsys.readouterr().err
+    check_rows(pd.read_parquet(out / "runs.parquet"), INNOCENT, reference)  # the frozen case ran again, in the new pool
+
+
+def test_pool_stall_limit_is_the_longest_tasks_limit_and_some_slack():
+    from bench.experiment import execution
+    from bench.experiment.config import parse_experiment
+
+    exp = parse_experiment({"name": "s", "tuners": INNOCENT, "plants": ["stepper"], "case_timeout": 8}).resolved()
+    slack = execution.POOL_STALL_SLACK_S
+    assert execution.pool_stall_timeout(exp, references=False) == 8 + slack
+    assert execution.pool_stall_timeout(exp, references=True) == execution.REFERENCE_TIMEOUT_CASES * 8 + slack
+    assert execution.pool_stall_timeout(exp.model_copy(update={"case_timeout": None}), references=True) is None
+
+
 @pytest.mark.dask
 def test_a_crash_a_hang_and_an_exit_are_error_rows_on_dask(hostile, reference, tmp_path):
     pytest.importorskip("distributed")

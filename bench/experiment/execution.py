@@ -37,6 +37,8 @@ NO_WORKERS_TIMEOUT_S = 60.0
 DASK_POLL_S = 2.0
 # a reference computation may take this many case timeouts (it evaluates about 22 budgets' worth of candidates)
 REFERENCE_TIMEOUT_CASES = 25
+# a local pool may finish no task for this long past its longest task's own limit (a worker's start, the pickling)
+POOL_STALL_SLACK_S = 20.0
 # (plant spec, tuner class, scenario) whose kernels and caches this (case server) process has loaded
 _warm: set[tuple[str, str, str]] = set()
 # each worker thread's case server
@@ -151,8 +153,12 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
     One case per task (joblib's automatic batches would group a few dozen
     consecutive cases of one tuner, and the slowest tuners' batches then run
     alone at the end). A worker process that dies (not a case's child: that is
-    an error row) costs the pool a restart and the unfinished tasks a second try.
+    an error row), or a pool that finishes no task for longer than any task may
+    take (:func:`pool_stall_timeout`: a worker frozen, a completion lost), costs
+    the pool a restart and the unfinished tasks a second try.
     """
+    from multiprocessing import TimeoutError as PoolStalled
+
     from joblib import Parallel, delayed
     from joblib.externals.loky.process_executor import TerminatedWorkerError
 
@@ -163,10 +169,11 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
     while todo or len(computed) < len(references):
         stored = 0
         tasks = [delayed(reference_task)(slot, task, exp) for slot, task in references if slot not in computed]
+        stall = pool_stall_timeout(exp, references=bool(tasks)) if n_jobs > 1 else None  # 1: no pool, in this process
         tasks += [delayed(store_case)(case, exp, cases_dir) for case in todo]
         try:
             with Parallel(n_jobs=n_jobs, return_as="generator_unordered", batch_size=1, initializer=init_worker,
-                          initargs=(os.getpid(),)) as parallel:  # fmt: skip
+                          initargs=(os.getpid(),), timeout=stall) as parallel:  # fmt: skip
                 for out in parallel(tasks):
                     stored += 1
                     if isinstance(out, tuple):  # a reference: (slot, Reference)
@@ -175,13 +182,30 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
                     else:
                         progress()
             return computed
-        except TerminatedWorkerError as exc:
+        except (TerminatedWorkerError, PoolStalled) as exc:
             restarts = 0 if stored else restarts + 1
             todo = [c for c in todo if not (cases_dir / c.file_name).exists()]
+            if isinstance(exc, TerminatedWorkerError):
+                what, again = f"a worker process died ({first_line(exc)})", f"worker processes keep dying ({first_line(exc)})"
+            else:
+                what = again = f"the worker pool finished no task in {stall:g} s"
             if restarts >= MAX_POOL_RESTARTS:
-                raise RunAborted(f"worker processes keep dying ({first_line(exc)}); {len(todo)} case(s) not run") from None
-            print(f"tunebench: a worker process died ({first_line(exc)}); restarting the pool", file=sys.stderr)
+                raise RunAborted(f"{again}; {len(todo)} case(s) not run") from None
+            print(f"tunebench: {what}; restarting the pool", file=sys.stderr)
     return computed
+
+
+def pool_stall_timeout(exp, *, references: bool) -> float | None:
+    """Seconds a local pool may finish no task before it counts as stopped; None without a case timeout.
+
+    Every task is one supervised call within its own limit (a case's
+    ``case_timeout``, a reference's :data:`REFERENCE_TIMEOUT_CASES` times it),
+    so a pool that finishes none for longer than the longest limit plus
+    :data:`POOL_STALL_SLACK_S` is not computing.
+    """
+    if exp.case_timeout is None:
+        return None
+    return (REFERENCE_TIMEOUT_CASES if references else 1) * exp.case_timeout + POOL_STALL_SLACK_S
 
 
 def reference_task(slot: str, task, exp):

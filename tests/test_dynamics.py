@@ -134,7 +134,9 @@ def test_a_fresh_process_loads_the_plants_kernel_from_numbas_cache():
             for _ in range(2)]  # fmt: skip
     assert runs[0][0] == runs[1][0] and runs[0][0].startswith("tunebench:plants.grinding.grinding_output:")
     assert runs[1][1:3] == [1, 0]  # the second one at the latest finds what the first compiled
-    assert engine.NONLINEAR_LAWS[0] == "pi" and runs[0][3] == runs[1][3] == [1, 0, 0]  # a fixed PI loads only its law
+    # a fixed PI loads only its law's kernel (that this kernel holds only its law shows in the compile time alone:
+    # BENCHMARKS.md, "Compiling only what runs")
+    assert engine.NONLINEAR_LAWS[0] == "pi" and runs[0][3] == runs[1][3] == [1, 0, 0]
 
 
 def test_an_unknown_control_law_is_refused():

@@ -245,26 +245,44 @@ def test_a_worker_process_that_dies_restarts_the_pool_and_its_cases_run_again(ho
 
 
 def freeze_once_then_store(case, exp, cases_dir):
-    """``store_case`` on a pool worker, except that the first call freezes its worker (SIGSTOP): alive, never done."""
+    """``store_case`` on a pool worker, except that the first call freezes its worker (SIGSTOP): alive, never done.
+
+    It never freezes the test's own process (``supervisor.pid`` beside the run folder), and writes the frozen pid
+    to ``frozen-once`` there.
+    """
     from bench.experiment import execution
 
-    flag = cases_dir.parent.parent / "frozen-once"  # beside the run folder
-    if not flag.exists():
-        flag.touch()
+    beside = cases_dir.parent.parent
+    flag = beside / "frozen-once"
+    if not flag.exists() and os.getpid() != int((beside / "supervisor.pid").read_text()):
+        flag.write_text(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGSTOP)
     return execution.store_case(case, exp, cases_dir)
 
 
 def test_a_worker_that_stops_answering_restarts_the_pool_and_its_case_runs_again(reference, tmp_path, monkeypatch, capsys):
+    import threading
+
+    from joblib import cpu_count
+
     from bench.cli import build_parser, experiment_from_args
     from bench.experiment import execution
     from bench.experiment.runner import run_experiment
 
+    if cpu_count() < 2:
+        pytest.skip("needs a pool of two workers")
+    (tmp_path / "supervisor.pid").write_text(str(os.getpid()))
     # a live worker that never finishes: the loky pool sees no death, only the stall limit ends the wait
     monkeypatch.setattr(execution, "store_case", freeze_once_then_store)
     monkeypatch.setattr(execution, "pool_stall_timeout", lambda exp, references: 15.0)
-    exp = experiment_from_args(build_parser().parse_args(run_argv(INNOCENT, tmp_path / "run", "--n-jobs", "2")))
-    out = run_experiment(exp, tmp_path / "run", quiet=True)
+    # should the limit not work, kill the frozen worker after 3 minutes: the test then fails instead of hanging
+    rescue = threading.Timer(180.0, lambda: os.kill(int((tmp_path / "frozen-once").read_text()), signal.SIGKILL))
+    rescue.start()
+    try:
+        exp = experiment_from_args(build_parser().parse_args(run_argv(INNOCENT, tmp_path / "run", "--n-jobs", "2")))
+        out = run_experiment(exp, tmp_path / "run", quiet=True)
+    finally:
+        rescue.cancel()
     assert (tmp_path / "frozen-once").exists()
     assert "the worker pool finished no task in 15 s; restarting the pool" in capsys.readouterr().err
     check_rows(pd.read_parquet(out / "runs.parquet"), INNOCENT, reference)  # the frozen case ran again, in the new pool

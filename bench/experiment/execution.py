@@ -29,7 +29,7 @@ import numpy as np
 from bench.model.errors import RunAborted, UsageError
 from bench.experiment.isolation import CaseServer, ChildFailure, init_worker
 
-# consecutive pool restarts (a worker process itself died) without a stored case before the run gives up
+# consecutive pool failures (a worker process itself died, or the pool stalled) with no task finished: the run gives up
 MAX_POOL_RESTARTS = 3
 # a Dask run with no worker (or no scheduler connection) for this long stops with one line
 NO_WORKERS_TIMEOUT_S = 60.0

@@ -28,8 +28,8 @@ gain-scheduled fuzzy PI), the actuator limit with conditional-integration
 anti-windup, an input delay of whole samples, the four integrals of the error
 of ``y``, the stability verdict (divergence, or an error envelope that still
 grows over the last tenth of the window) and, with ``store=True``, the
-trajectories. The engine compiles its loop once per plant (the plant's
-functions are inlined into it) and keeps it in numba's on-disk cache.
+trajectories. The engine compiles its loop once per plant and control law
+(the plant's functions are inlined into it) and keeps it in numba's on-disk cache.
 
 :class:`Dynamics` bundles the three for a plant whose data does not depend on
 the sample grid; a model whose data does (matrices discretised at ``dt``, a

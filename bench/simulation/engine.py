@@ -832,8 +832,9 @@ def _exact_blocks(Ad, bd, cc, kp, ki, r, n_samples, dt, s, store, Ys, Us, out, t
         # plant), else one simple pass per operation (the loop vectoriser gives up on a fused
         # body touching this many arrays); a narrow one runs a fused body, with a literal state
         # size so that numba unrolls the small matrix product. Literal flags drop the stores.
-        # Only the passes are inlined (called, they lose the vectoriser); the others are called,
-        # each compiled once rather than once per call site, for a third less compile time.
+        # Only the passes are inlined (called, they lose the vectoriser); the others are called, each
+        # compiled once per literal flag rather than inlined into every copy of this function (this
+        # function is inlined into two kernels): a third less compile time.
         if store:
             _exact_fused(Adb, bdb, ccb, kpb, kib, r, n_samples, dt, s, True, Yb, Ub, outb, topb)
         elif stop - start >= SIMD_WIDTH and s == 3:
@@ -1467,8 +1468,8 @@ def zoh(A, B, dt):
 def schedule_arrays(schedule: GainSchedule | None):
     """The schedule as plain arrays for the kernels (a 1x1 table of ones for a fixed PI).
 
-    The tables are read-only whatever the schedule's, so a fixed and a scheduled PI, and every schedule, share
-    one compiled kernel (:func:`frozen_view`).
+    The tables are read-only whatever the schedule's, so every schedule shares one compiled kernel
+    (:func:`frozen_view`), and on the sampled path a fixed PI shares it too.
     """
     if schedule is None:
         return False, (-1.0, 2.0, -1.0, 2.0), FIXED_TABLE, FIXED_TABLE
@@ -1892,7 +1893,6 @@ def nonlinear_kernel(output, step, continuous: bool, law: str):
 
     # the closure holds only the plant's functions and constants: numba's cache key pickles it, and the plant's
     # functions have a stable identity where the engine's dispatchers (the advance rules) would not
-    @njit(cache=True)
     def kernel(data, x0, u0, y0, P, stable, geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, out,
                top):  # fmt: skip
         idx = np.flatnonzero(stable)
@@ -1908,7 +1908,10 @@ def nonlinear_kernel(output, step, continuous: bool, law: str):
                                  geometry, Tp, Ti, r, d, n_samples, dt, nd, u_limit, growth, store, Y, U, stable, out,
                                  top)  # fmt: skip
 
-    return kernel
+    # a name per law and rule: each gets its own index file in numba's cache, which two processes then do not
+    # rewrite at once for different kernels
+    kernel.__name__ = kernel.__qualname__ = f"nonlinear_{law}_{'rk4' if continuous else 'map'}_kernel"
+    return njit(cache=True)(kernel)
 
 
 @njit(cache=True, inline="always")

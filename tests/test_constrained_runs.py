@@ -363,6 +363,27 @@ def test_robust_aggregates():
     assert np.isnan(Robust(2, "cvar:0.5").reduce(np.array([[np.nan], [1.0]])))[0]
 
 
+def test_an_infinite_margin_is_left_out_of_a_mean_and_of_a_cvar_tail():
+    # a margin (larger is better) infinite on one instance limits nothing: the mean is over the others
+    m = np.array([[np.inf, np.inf, 2.0], [0.5, np.inf, np.inf], [3.0, np.inf, np.inf], [3.0, np.inf, np.inf]])
+    np.testing.assert_array_equal(Robust(4, "mean").reduce(m, larger_is_worse=False), [6.5 / 3, np.inf, 2.0])
+    np.testing.assert_array_equal(Robust(4, "cvar:0.5").reduce(m, larger_is_worse=False), [1.75, np.inf, 2.0])
+    np.testing.assert_array_equal(Robust(4, "max").reduce(m, larger_is_worse=False), [0.5, np.inf, 2.0])
+    assert np.isnan(Robust(2, "mean").reduce(np.array([[np.inf], [np.nan]]), larger_is_worse=False))[0]
+
+
+def test_a_robust_mean_gain_margin_is_the_mean_of_the_instances_crossovers():
+    # a PI on a second-order lag: on some instances the phase never reaches -180 degrees (gain margin inf)
+    plant, constraints = make_plant("ah-lag:n=2"), ["gain_margin>=3"]
+    robust = Robust(8, "mean")
+    instances = draw_instances(plant, robust, np.random.default_rng(0))
+    x = np.array([[2.9676, 6.3074]])
+    each = np.array([Problem(inst, budget=1, constraints=constraints).evaluate_full(x).values[0, 0] for inst in instances])
+    assert np.isinf(each).any() and (each < 3).any() and np.isfinite(each).sum() >= 2
+    ev = Problem(plant.instance(), budget=1, constraints=constraints, robust=robust, instances=instances).evaluate_full(x)
+    assert ev.values[0, 0] == pytest.approx(each[np.isfinite(each)].mean(), rel=1e-12)
+
+
 def test_robust_max_equals_the_worst_of_k_separate_evaluations_and_counts_candidates_once():
     plant = make_plant("ah-fotd:T=1")
     robust = Robust(5, "max")

@@ -32,8 +32,10 @@ The time metrics come from the running maxima every engine path keeps
 
 The normalised violation of ``g <= b`` is ``max(0, (g - b)/|b|)``, of ``g >= b``
 ``max(0, (b - g)/|b|)``, up to :data:`VIOLATION_CEILING` for a finite ``g``; a
-value that is infinite or cannot be computed (NaN) violates by ``inf``. A
-candidate is feasible when every violation is 0.
+value that cannot be computed (NaN) or is infinite on the wrong side of its
+bound (the Ms of an unstable loop) violates by ``inf``, and one infinite on the
+right side (the gain margin of a loop whose phase never reaches -180 degrees)
+by 0. A candidate is feasible when every violation is 0.
 """
 
 from __future__ import annotations
@@ -111,8 +113,8 @@ class Constraint:
         return (g - self.bound) if self.upper else (self.bound - g)
 
     def violation(self, values) -> np.ndarray:
-        """Normalised violation of each value (0 where it holds, ``inf`` where the value is NaN or infinite; a finite
-        value counts up to :data:`VIOLATION_CEILING`)."""
+        """Normalised violation of each value (0 where it holds, ``inf`` where the value is NaN or infinite on the
+        wrong side of the bound; a finite value counts up to :data:`VIOLATION_CEILING`)."""
         excess = self.excess(values)
         with np.errstate(invalid="ignore", over="ignore"):  # a bound such as 1e-320 overflows the quotient: capped
             v = np.maximum(excess, 0.0) / abs(self.bound)

@@ -10,7 +10,12 @@ candidate and every tuner of a (plant, seed) block is judged on the same K
 "Worst" follows each quantity's direction: larger is worse for the cost and for
 upper-bound metrics (Ms, peak_u, ...), smaller for lower-bound ones (gain and
 phase margin), so ``max`` gives the smallest margin over the K instances. A loop
-unstable on one instance has an infinite mean, maximum and CVaR.
+unstable on one instance has an infinite mean, maximum and CVaR. An infinitely
+good value is left out of a mean (of all K, or of the CVaR's tail): a margin
+is infinite on an instance without a crossover (no phase crossover, say, of a PI on a
+lag of order two), which limits nothing, and would otherwise make the mean
+infinite whatever the other instances' margins. The mean is then over the other
+values, and the aggregate is infinite only when every value of the mean is.
 """
 
 from __future__ import annotations
@@ -61,17 +66,20 @@ class Robust:
         raise UsageError(f"unknown robust aggregate {a!r}; valid: {', '.join(AGGREGATES)}")
 
     def reduce(self, values: np.ndarray, larger_is_worse: bool = True) -> np.ndarray:
-        """Aggregate ``values`` of shape (K, n) over the instances (axis 0)."""
+        """Aggregate ``values`` of shape (K, n) over the instances (axis 0); NaN where a value is NaN."""
         v = np.asarray(values, dtype=float)
         if not larger_is_worse:
             return -self.reduce(-v)
-        if self.aggregate == "mean":
-            return v.mean(axis=0)
         if self.aggregate == "max":
             return v.max(axis=0)
-        tail = max(1, math.ceil(self.alpha * len(v) - 1e-12))
-        worst = -np.sort(-v, axis=0)[:tail]
-        return np.where(np.isnan(v).any(axis=0), np.nan, worst.mean(axis=0))  # a value that cannot be computed stays so
+        if self.aggregate == "mean":
+            worst = v
+        else:
+            worst = -np.sort(-v, axis=0)[: max(1, math.ceil(self.alpha * len(v) - 1e-12))]
+        best = worst == -np.inf  # infinitely good (larger is worse): left out of the mean
+        count = len(worst) - best.sum(axis=0)
+        mean = np.where(best, 0.0, worst).sum(axis=0) / np.maximum(count, 1)
+        return np.where(np.isnan(v).any(axis=0), np.nan, np.where(count > 0, mean, -np.inf))
 
 
 def robust_from_config(value) -> Robust | None:

@@ -276,8 +276,12 @@ def experiment_from_args(args):
     else:
         data = default_experiment_data()
     if args.tuners is not None:
-        given = {(t if isinstance(t, str) else t.get("name")): t for t in data.get("tuners", [])}
-        data["tuners"] = [given.get(name, name) for name in split_list(args.tuners, "--tuners")]
+        table = data.get("tuners", [])
+        if isinstance(table, list) and all(isinstance(t, str) or (isinstance(t, dict) and isinstance(t.get("name"), str))
+                                           for t in table):  # fmt: skip
+            given = {(t if isinstance(t, str) else t["name"]): t for t in table}
+            data["tuners"] = [given.get(name, name) for name in split_list(args.tuners, "--tuners")]
+        # anything else is the config's error, which parse_experiment reports
     if args.plants is not None:
         data["plants"] = split_specs(args.plants)
     if args.objective is not None:
@@ -497,11 +501,11 @@ def nonempty(text: str) -> str:
 
 
 def box(text: str) -> tuple[list[float], list[float]]:
-    """argparse type: ``KP_LO,KI_LO,KP_HI,KI_HI``, finite, with lo < hi."""
+    """argparse type: ``KP_LO,KI_LO,KP_HI,KI_HI``, finite gains >= 0 (as ``evaluate`` takes them), with lo < hi."""
     parts = text.split(",")
     if len(parts) != 4:
         raise argparse.ArgumentTypeError(f"expected KP_LO,KI_LO,KP_HI,KI_HI, got {text!r}")
-    values = [finite(p) for p in parts]
+    values = [nonnegative(p) for p in parts]
     lo, hi = values[:2], values[2:]
     if not all(a < b for a, b in zip(lo, hi)):
         raise argparse.ArgumentTypeError(f"need lo < hi on each axis, got lo={lo}, hi={hi}")
@@ -522,13 +526,17 @@ def tune_record(args) -> dict:
     """
     from bench.experiment import seeding
     from bench.experiment.runner import untunable
-    from bench.tuning.problem import problem_for
+    from bench.tuning.problem import check_objective, problem_for
     from bench.model.registry import make_plant, make_tuner
     from bench.tuning.run_tuner import run_tuner
 
+    check_objective(args.objective)  # with --objectives too: a wrong name is refused, not ignored
     plant = make_plant(args.plant)
     tuner = make_tuner(args.tuner)
-    family = tuner.controller if args.controller is None else controller_list([args.controller], "--controller")[0]
+    families = [tuner.controller] if args.controller is None else controller_list([args.controller], "--controller")
+    if len(families) > 1:
+        raise UsageError(f"--controller: tune tunes one family, got {', '.join(families)}")
+    family = families[0]
     reason = untunable(tuner, family)
     if reason is not None:
         raise UsageError(f"--controller {family}: {reason}")
@@ -668,7 +676,12 @@ def reference_record(args) -> dict:
 
 
 def cmd_reference(args) -> int:
-    record = reference_record(args)
+    try:
+        record = reference_record(args)
+    except UsageError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a plant plugin's instance or model (or the engine): the traceback says which
+        return plugin_failure(f"the reference on plant {args.plant}", exc)
     if args.json:
         print(dumps(record))
     else:
@@ -773,9 +786,9 @@ def build_parser() -> Parser:
     p.set_defaults(func=cmd_merge)
 
     p = sub.add_parser("export", help="write a run folder's data for another tool (IOHprofiler)")
-    p.add_argument("folder", metavar="DIR")
+    p.add_argument("folder", metavar="DIR", type=nonempty)
     p.add_argument("--format", required=True, choices=["ioh"])
-    p.add_argument("out", metavar="OUT")
+    p.add_argument("out", metavar="OUT", type=nonempty)
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("tune", help="tune a controller for a plant with one tuner")

@@ -48,6 +48,11 @@ def assert_one_line(code, err, *words):
     (["tune", "--tuner", "pso", "--plant", "stepper", "--box", "1,1,1,2"], ["--box", "lo < hi"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--box", "0,0,nan,2"], ["--box", "finite"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--budget", "0"], ["budget"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--box=-2,-2,-1,-1"], ["--box", "must be >= 0"]),  # as evaluate's gains
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--controller", "pi,pidf"], ["--controller", "one family"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--objectives", "itse,iae", "--objective", "mse"], ["unknown objective 'mse'"]),
+    (["run", "--objectives", "itse,iae", "--objectives", "iae,itse"], ["study 'iae,itse' is listed twice (as 'itse,iae')"]),
+    (["export", "", "--format", "ioh", "out"], ["DIR", "must not be empty"]),
     (["evaluate", "--plant", "stepper", "--kp", "-1", "--ki", "1"], ["--kp", ">= 0"]),
     (["evaluate", "--plant", "stepper", "--kp", "inf", "--ki", "1"], ["--kp", "finite"]),
     (["report", "/nonexistent/folder"], ["no runs.parquet"]),
@@ -109,6 +114,8 @@ def test_a_file_left_in_the_working_tree_is_seen():
     ("plants = ['stepper']\n[boxes]\nstepper = [[0, 0], [0, 10]]\n", ["boxes.stepper", "lo < hi"]),
     ("plants = ['stepper']\n[boxes]\nstepper = [[0, 0], [inf, 10]]\n", ["boxes.stepper", "finite"]),
     ("plants = ['stepper']\n[boxes]\n'ah-lag:n=4' = [[0, 0], [1, 1]]\n", ["not in the experiment"]),
+    ("plants = ['stepper']\n[boxes]\nstepper = [[-1, 0], [1, 10]]\n", ["boxes.stepper", "gains >= 0"]),
+    ("plants = ['ah-fotd']\n[boxes]\nah-fotd = [[0, 0], [1, 1]]\n'ah-fotd:T=1' = [[0, 0], [2, 2]]\n", ["boxes.ah-fotd:T=1", "a box already"]),
 ])  # fmt: skip
 def test_bad_config_files(capsys, tmp_path, text, words):
     path = tmp_path / "exp.toml"
@@ -649,3 +656,12 @@ def test_a_vanishing_integral_gain_is_judged_like_no_integral_action_on_the_dela
     assert tiny["stable"] == none["stable"]
     if none["stable"]:
         assert tiny["ISE"] == pytest.approx(none["ISE"], rel=1e-9)
+
+
+@pytest.mark.parametrize("tuners", ["[1]", "5", "[{ name = ['x'] }]", "[['pso']]"])
+def test_a_malformed_tuners_key_is_the_configs_error_when_tuners_are_given_too(capsys, tmp_path, tuners):
+    path = tmp_path / "exp.toml"
+    path.write_text(f"plants = ['stepper']\nseeds = 1\ntuners = {tuners}\n")
+    code, _, err = run(capsys, "run", str(path), "--tuners", "hand-pi", "--out", str(tmp_path / "out"))
+    assert_one_line(code, err, "config field 'tuners")
+    assert not (tmp_path / "out").exists()

@@ -118,6 +118,13 @@ def test_a_frequency_constraint_on_a_plant_with_neither_lti_model_nor_linearisat
                  ["run", "--tuners", "hand-pi", "--plants", "grinding", "--seeds", "1", "--out", str(tmp_path / "r")]):  # fmt: skip
         code, _, err = run(capsys, *argv, "--constraint", "Ms<=1.4")
         assert code == 2 and "no LTI model and no linearisation" in err and err.count("\n") == 1, err
+    # a study with Ms among its criteria needs the model too: refused before any case, as by tune
+    for argv in (["tune", "--tuner", "random-search", "--plant", "grinding", "--budget", "10"],
+                 ["run", "--tuners", "random-search", "--plants", "grinding", "--seeds", "1", "--out", str(tmp_path / "r")]):  # fmt: skip
+        code, _, err = run(capsys, *argv, "--objectives", "itse,Ms")
+        assert code == 2 and "no LTI model and no linearisation" in err and err.count("\n") == 1, err
+        assert argv[0] == "tune" or "config field 'objectives' (or --objectives) itse,Ms on plant grinding" in err
+    assert not (tmp_path / "r").exists()
 
 
 def test_a_plant_that_raises_in_evaluate_is_its_traceback_and_one_line_exit_1(capsys, monkeypatch):
@@ -139,6 +146,9 @@ def test_a_plant_that_raises_in_evaluate_is_its_traceback_and_one_line_exit_1(ca
     code, out, err = run(capsys, "evaluate", "--plant", "ah-lag:n=2", "--kp", "1", "--ki", "1")
     assert code == 1 and out == "" and "Traceback (most recent call last):" in err
     assert err.splitlines()[-1] == "tunebench: error: plant ah-lag:n=2's instance raised ValueError: no instance today"
+    code, out, err = run(capsys, "reference", "--plant", "ah-lag:n=2")  # the reference too: a plugin error, not a crash
+    assert code == 1 and out == "" and "Traceback (most recent call last):" in err
+    assert err.splitlines()[-1] == "tunebench: error: the reference on plant ah-lag:n=2 raised ValueError: no instance today"
 
 
 def test_a_default_set_that_cannot_be_applied_names_plant_constraints(capsys, monkeypatch, tmp_path):

@@ -450,6 +450,33 @@ def test_n_jobs_beyond_the_cores_is_capped_on_loky_with_a_note(capsys):
     assert local_jobs(1) == 1 and capsys.readouterr().err == ""
 
 
+@pytest.mark.parametrize("scheduler, workers", [(None, "cores"), ("tcp://127.0.0.1:8786", 10**8)])
+def test_a_dask_local_cluster_gets_at_most_the_cores_and_a_scheduler_the_n_jobs_asked(monkeypatch, tmp_path, scheduler, workers):
+    import contextlib
+
+    from joblib import cpu_count
+
+    from bench.experiment import execution, runner
+    from bench.experiment.config import parse_experiment
+
+    asked = []
+
+    class Stop(Exception):
+        pass
+
+    @contextlib.contextmanager
+    def no_cluster(n_jobs, address):
+        asked.append(n_jobs)
+        raise Stop  # before any folder is touched
+        yield
+
+    monkeypatch.setattr(execution, "dask_client", no_cluster)
+    exp = parse_experiment({"tuners": ["hand-pi"], "plants": ["stepper"], "seeds": 1, "n_jobs": 10**8}).resolved()
+    with pytest.raises(Stop):
+        runner.run_experiment(exp, tmp_path / "r", quiet=True, backend="dask", scheduler=scheduler)
+    assert asked == [cpu_count() if workers == "cores" else workers] and not (tmp_path / "r").exists()
+
+
 @pytest.mark.parametrize("address", ["garbage", "http://127.0.0.1:8786", "tcp://127.0.0.1:port"])
 def test_a_bad_scheduler_address_is_one_line_before_anything_is_written(address, tmp_path, capsys):
     pytest.importorskip("distributed")

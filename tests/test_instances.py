@@ -43,6 +43,7 @@ def test_a_valid_instance_keeps_its_data_as_floats_and_arrays():
     ({"C": [["x"]]}, "A, B, C must be numeric matrices"),
     ({"bounds": ([0.0, 0.0], [5.0, 0.0])}, "the PI search box needs 2 finite values per side with lo < hi"),
     ({"bounds": ([0.0], [5.0])}, "the PI search box needs 2 finite values per side"),
+    ({"bounds": ([-1e308, 0.0], [1e308, 1.0])}, "a finite width hi - lo"),  # a tuner scales by the width
     ({"hand_gains": (1.0, math.nan)}, "hand_gains must be two finite numbers"),
 ], ids=str)  # fmt: skip
 def test_bad_data_is_refused_in_one_line_naming_the_spec(changes, words):
@@ -73,3 +74,5 @@ def test_with_bounds_and_replace_validate_again():
     assert inst.with_bounds([0, 0], [1, 2]).bounds[1].tolist() == [1.0, 2.0]
     with pytest.raises(ValueError, match="lo < hi"):
         inst.with_bounds([0, 3], [1, 2])
+    with pytest.raises(ValueError, match="gains >= 0"):  # a box set by the user holds the gains evaluate takes
+        inst.with_bounds([-1, 0], [1, 2])

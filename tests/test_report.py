@@ -376,3 +376,16 @@ def test_the_report_shows_the_ecdf_area_and_the_performance_profile(built):
         first = profile[(profile["tuner"] == tuner) & (profile["tau"] == 1.0)]["rho"].iloc[0]
         assert first == pytest.approx((g["ratio"] == 1.0).mean())
     assert ratios.loc[(ratios["tuner"] == "ziegler-nichols") & (ratios["plant"] == "stepper"), "ratio"].iloc[0] == math.inf
+
+
+def test_a_multi_objective_study_whose_every_case_failed_still_reports(tmp_path):
+    # its error rows carry a cost (inf) and no hypervolume: the summary and its LaTeX table still have the cost
+    _, history = make_runs(tuners=("random-search",), plants=("ah-lag:n=2",), seeds=range(1), budget=3)
+    rows = [case_row("random-search", "ah-lag:n=2", s, "itse,iae", "servo", math.inf, 3, status="error",
+                     message="RuntimeError: boom") for s in range(2)]  # fmt: skip
+    write_run(tmp_path, pd.DataFrame(rows), history.iloc[:0])
+    config = tmp_path / "config.toml"
+    config.write_text(config.read_text().replace('objectives = ["itse,iae"]', 'objectives = [["itse", "iae"]]'))
+    md = build_report(tmp_path).with_suffix(".md").read_text()
+    assert "RuntimeError: boom" in md
+    assert "inf" in (tmp_path / "summary.tex").read_text()

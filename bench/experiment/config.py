@@ -207,6 +207,11 @@ class Experiment(BaseModel):
         twice = sorted({v for v in names if names.count(v) > 1})
         if twice:
             raise ValueError(f"objective {twice[0]!r} is listed twice")
+        # a study is its set of criteria: the same ones in another order are the same trade-off
+        sets = [frozenset(n.split(",")) for n in names]
+        again = next((n for i, n in enumerate(names) if "," in n and sets[i] in sets[:i]), None)
+        if again is not None:
+            raise ValueError(f"study {again!r} is listed twice (as {names[sets.index(frozenset(again.split(',')))]!r})")
         return value
 
     @property
@@ -263,21 +268,36 @@ class Experiment(BaseModel):
             plant = registry.make_plant(spec)
             if plant.spec not in plants:
                 raise UsageError(f"config field 'boxes.{spec}': that plant is not in the experiment")
+            if plant.spec in boxes:
+                raise UsageError(f"config field 'boxes.{spec}': plant {plant.spec!r} has a box already")
             try:
                 plant.instance().with_bounds(lo, hi)
             except ValueError as exc:
                 raise UsageError(f"config field 'boxes.{spec}': {exc}") from None
             boxes[plant.spec] = (lo, hi)
-        from bench.tuning.constraints import check_applicable
+        from bench.tuning.constraints import FREQUENCY_PEAKS, check_applicable, frequency_model
+        from bench.tuning.criteria import parse_criteria
 
+        # a study with a peak sensitivity among its criteria needs each plant's LTI model, as a frequency constraint does
+        peaks = next((e for e in self.objectives if not isinstance(e, str)
+                      and any(c.metric in FREQUENCY_PEAKS for c in parse_criteria(e))), None)  # fmt: skip
         for spec in dict.fromkeys(plants):
             constraints = self.constraints_for(spec)
-            if not constraints:
+            if not constraints and peaks is None:
                 continue
             try:
                 inst = self.instance(spec)
             except Exception:  # noqa: BLE001 - the plant plugin's own fault: each of its cases records it as an error row
                 continue
+            if peaks is not None:
+                try:
+                    frequency_model(inst)
+                except UsageError as exc:
+                    raise UsageError(
+                        f"config field 'objectives' (or --objectives) {','.join(peaks)} on plant {spec}: {exc}"
+                    ) from None
+                except Exception:  # noqa: BLE001 - the plugin's linearised() failed: its cases record it as error rows
+                    pass
             for constraint in constraints:  # one at a time, so the message names where the failing one was set
                 try:
                     check_applicable((constraint,), inst, self.scenario)

@@ -513,11 +513,12 @@ def run_experiment(
         exp = exp.model_copy(
             update={"case_timeout": default_case_timeout(exp.budget * exp.robust_samples, exp.robustness_samples)}
         )
-    n_jobs = execution.local_jobs(exp.n_jobs) if backend == "loky" else exp.n_jobs
+    # a local pool or LocalCluster gains nothing beyond the cores; a scheduler's workers are its own
+    n_jobs = exp.n_jobs if backend == "dask" and scheduler else execution.local_jobs(exp.n_jobs)
     with contextlib.ExitStack() as lock:  # the writer's lock, from before the folder is touched to the tables
         with contextlib.ExitStack() as stack:
             # a Dask scheduler that cannot be reached is bad input: found before the run folder is touched
-            client = stack.enter_context(execution.dask_client(exp.n_jobs, scheduler)) if backend == "dask" else None
+            client = stack.enter_context(execution.dask_client(n_jobs, scheduler)) if backend == "dask" else None
             lock.enter_context(run_folder.locked(Path(out), create=not resume))
             prepare_folder(out, exp, force=force, resume=resume, grow=grow, allow_code_change=allow_code_change)
             cases_dir = (out / CASES_DIR).absolute()  # workers store here, whatever a plugin does to their working directory

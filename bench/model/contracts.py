@@ -217,8 +217,11 @@ class PlantInstance:
         if not self.u_limit > 0:  # inf is no limit; NaN fails too
             self._refuse(f"u_limit must be > 0 (inf: none), got {self.u_limit:g}")
         lo, hi = (np.asarray(b, dtype=float) for b in self.bounds)
-        if not (lo.shape == hi.shape == (2,) and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
-            self._refuse(f"the PI search box needs 2 finite values per side with lo < hi, got {lo.tolist()}, {hi.tolist()}")
+        with np.errstate(over="ignore"):
+            finite = lo.shape == hi.shape == (2,) and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi - lo))
+        if not (finite and np.all(lo < hi)):  # hi - lo: a tuner draws and scales by the width
+            self._refuse(f"the PI search box needs 2 finite values per side with lo < hi and a finite width hi - lo, got "
+                         f"{lo.tolist()}, {hi.tolist()}")  # fmt: skip
         object.__setattr__(self, "bounds", (lo, hi))
         gains = tuple(self.hand_gains)
         if len(gains) != 2 or not all(isinstance(g, (int, float, np.number)) and math.isfinite(g) for g in gains):
@@ -231,10 +234,13 @@ class PlantInstance:
         raise UsageError(f"plant instance {self.spec!r}: {problem}")
 
     def with_bounds(self, lo, hi) -> Self:
-        """The same instance with another PI search box (``ValueError`` unless finite ``lo < hi``)."""
+        """The same instance with another PI search box (``ValueError`` unless finite ``0 <= lo < hi``, the gains
+        ``evaluate`` takes)."""
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
         if lo.shape != (2,) or hi.shape != (2,):
             raise ValueError(f"{self.spec}: a PI search box needs 2 values per side, got {lo.tolist()} and {hi.tolist()}")
+        if np.any(lo < 0):
+            raise ValueError(f"{self.spec}: a PI search box holds gains >= 0, got lo={lo.tolist()}")
         return dataclasses.replace(self, bounds=(lo, hi))
 
     @property

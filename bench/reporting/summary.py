@@ -82,9 +82,16 @@ def quantile(values, q, axis=None):
 
 
 def metric_columns(runs: pd.DataFrame) -> list[str]:
-    """The metric columns of ``runs``: the standard ones, the optional ones present, then a study's cost and hypervolume."""
-    studies = "hypervolume" in runs
-    return [m for m in METRICS if m in runs] + [m for m in OPTIONAL_METRICS if m in runs] + list(STUDY_METRICS if studies else ())
+    """The metric columns of ``runs``: the standard ones, the optional ones present, then a study's cost and hypervolume.
+
+    A multi-objective study's cost is there whenever the run has one, even when every case of it failed (its error
+    rows have a cost, ``inf``, and no hypervolume)."""
+    studies = "hypervolume" in runs or ("objective" in runs and bool(runs["objective"].map(is_study).any()))
+    return (
+        [m for m in METRICS if m in runs]
+        + [m for m in OPTIONAL_METRICS if m in runs]
+        + [m for m in STUDY_METRICS if studies and m in runs]
+    )
 
 
 def objective_metric(objective: str) -> str:

@@ -211,7 +211,7 @@ def frequency_model(inst: PlantInstance) -> LTIInstance:
         return inst
     linearised = getattr(getattr(inst, "model", None), "linearised", None)
     if linearised is None:
-        raise UsageError(f"plant {inst.spec} has no LTI model and no linearisation: frequency constraints "
+        raise UsageError(f"plant {inst.spec} has no LTI model and no linearisation: frequency metrics "
                          f"({', '.join(FREQUENCY_PEAKS + MARGIN_METRICS)}) cannot be evaluated on it")  # fmt: skip
     A, B, C = linearised()
     return LTIInstance(spec=f"{inst.spec} (linearised)", A=A, B=B, C=C, horizon=inst.horizon, dt=inst.dt,

@@ -295,6 +295,22 @@ def test_not_applicable_tuner_is_excluded_overall_and_compared_where_it_applies(
     assert "Excluded: rule (not applicable on q)" in stats.verdict(overall)
 
 
+def test_a_tuner_missing_somewhere_else_too_is_excluded_with_both_reasons():
+    runs, _ = make_runs(tuners=("a", "b", "rule"), plants=("p", "q", "r"), seeds=range(3))
+    na = (runs["tuner"] == "rule") & (runs["plant"] == "q")
+    runs.loc[na, ["status", "cost", "stable"]] = ["not-applicable", math.inf, False]
+    runs = runs.drop(runs.index[(runs["tuner"] == "rule") & (runs["plant"] == "r") & (runs["seed"] == 0)])
+    overall = stats.compare(runs, "itse", "servo")
+    assert overall.excluded == {"rule": "not applicable on q; no result on 1 of 9 instances"}
+
+
+def test_a_block_where_every_tuner_failed_is_nobodys_first():
+    runs, _ = make_runs(tuners=("a", "b"), plants=("p1", "p2", "p3"), seeds=range(1))
+    runs.loc[runs["plant"] == "p3", ["cost", "ITSE", "stable"]] = [math.inf, math.inf, False]
+    first = {r["tuner"]: (r["n_first"], r["n_failed"]) for r in stats.compare(runs, "itse", "servo").entry["ranking"]}
+    assert first == {"a": (2, 1), "b": (0, 1)}
+
+
 def test_errors_count_as_failures():
     runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p",), seeds=range(6))
     runs.loc[runs["tuner"] == "a", "status"] = "error"  # best costs on paper, but every case raised

@@ -147,6 +147,8 @@ def test_best_so_far_pads_early_stops_and_fills_rules_without_history():
     np.testing.assert_array_equal(curves[2], [2.0] * 4)  # no evaluations: its cost from the start
     runs.loc[0, "status"] = "error"
     assert np.all(np.isinf(best_so_far(history, runs)[1][0]))  # an error proposes nothing
+    runs.loc[2, "feasible"] = False  # a rule that breaks a constraint: inf from the start, as the statistics rank it
+    assert np.all(np.isinf(best_so_far(history, runs)[1][2]))
 
 
 def test_fixed_budget_medians_at_budget_fractions():

@@ -461,15 +461,18 @@ def value_table(
 
 
 def complete_tuners(table: pd.DataFrame, na: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, str]]:
-    """The tuners with a result on every block of ``table``, and why each other one is left out."""
+    """The tuners with a result on every (plant, seed) instance of ``table``, and why each other one is left out."""
     excluded = {}
     for t in table.columns:
-        missing = table[t].isna()
+        missing = table[t].isna().to_numpy()
         if missing.any():
-            where = list(dict.fromkeys(na.index[na[t].to_numpy()].get_level_values("plant")))
-            excluded[t] = (
-                "not applicable on " + ", ".join(where) if where else f"no result on {int(missing.sum())} of {len(table)} blocks"
+            inapplicable = na[t].to_numpy()
+            where = list(dict.fromkeys(na.index[inapplicable].get_level_values("plant")))
+            absent = int((missing & ~inapplicable).sum())
+            reasons = (["not applicable on " + ", ".join(where)] if where else []) + (
+                [f"no result on {absent} of {len(table)} instances"] if absent else []
             )
+            excluded[t] = "; ".join(reasons)
     return table.drop(columns=list(excluded)), excluded
 
 
@@ -542,7 +545,9 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
         notes.append(f"with {n} blocks the smallest two-sided Wilcoxon p-value is {2.0 ** (1 - n):.2g}, {min(1.0, 2.0 ** (1 - n) * len(pairs)):.2g} "
                      f"after Holm over {len(pairs)} pair(s): no pair can be significant at {alpha}")  # fmt: skip
     separated = {frozenset((p["a"], p["b"])) for p in pairs if p["decision"] in ("better", "worse")}
-    wins = ranks.eq(ranks.min(axis=1), axis=0).sum() if n else pd.Series(0, index=values.columns)
+    # a block's lowest cost is a first when it is finite: a block where every tuner failed has no first
+    solved = np.isfinite(values.to_numpy(dtype=float)).any(axis=1) if n else np.zeros(0, bool)
+    wins = ranks[solved].eq(ranks[solved].min(axis=1), axis=0).sum() if n else pd.Series(0, index=values.columns)
     entry = {
         "objective": objective, "scenario": scenario, "scope": plant or ALL_PLANTS, "metric": metric,
         "blocks": int(n), "block": unit, "omnibus": omnibus,

@@ -309,7 +309,8 @@ def best_so_far(history: pd.DataFrame, runs: pd.DataFrame) -> tuple[pd.DataFrame
 
     A case that stopped early keeps its last best value; a case with no recorded
     evaluation (a rule that needs none) has its final cost from the first
-    evaluation on; a case that ended in an error proposed nothing and stays at ``inf``.
+    evaluation on (the cost it is ranked by, :func:`ranked_cost`: ``inf`` for an
+    infeasible controller); a case that ended in an error proposed nothing and stays at ``inf``.
 
     Returns
     -------
@@ -330,7 +331,7 @@ def best_so_far(history: pd.DataFrame, runs: pd.DataFrame) -> tuple[pd.DataFrame
     recorded = np.zeros(len(cases), bool)
     recorded[rows[keep]] = True
     no_history = ~recorded & (cases["status"] == "ok").to_numpy()
-    curves[no_history] = cases["cost"].to_numpy(dtype=float)[no_history, None]
+    curves[no_history] = ranked_cost(runs).to_numpy(dtype=float)[no_history, None]
     curves[(cases["status"] != "ok").to_numpy()] = np.inf
     return cases, curves
 

@@ -530,6 +530,50 @@ def test_differential_evolution_shrinks_its_population_to_a_small_budget(stepper
     assert [len(X) for X in problem.seen] == [12]
 
 
+# ah-osc:w0=10 in a box where about 0.9 % of the gains give a stable loop: the first population is all unstable
+SPARSE_BOX = ((1.9, 3.0), (4.69, 6.2))
+
+
+@pytest.mark.parametrize("popsize, spent", [(15, 390), (20, 400)])
+def test_differential_evolution_does_not_evaluate_an_all_unstable_population_again(popsize, spent):
+    # scipy takes a population whose energies are all inf for one not evaluated yet, and evaluated it again at
+    # every generation (seed 1: 390 evaluations, 209 points); unstable candidates are now finite to it, and 40
+    # equal ones (their standard deviation exactly 0) are not a converged population
+    problem = Recording(make_plant("ah-osc:w0=10").instance(), budget=400, bounds=SPARSE_BOX)
+    DifferentialEvolution(popsize=popsize).tune(problem, rng(1))
+    first = Problem(problem.instance, budget=2 * popsize, bounds=SPARSE_BOX).evaluate(problem.seen[0])
+    assert not np.isfinite(first).any()
+    assert problem.n_evals == spent and not any(np.array_equal(a, b) for a, b in itertools.combinations(problem.seen, 2))
+
+
+def test_differential_evolution_is_not_applicable_below_its_smallest_population():
+    # scipy's population is max(5, popsize x dim): a pid2 has 6 parameters
+    problem = Problem(make_plant("ah-fotd:T=2").instance(), budget=5, controller="pid2")
+    result = run_tuner(DifferentialEvolution(), problem, rng())
+    assert result.status == "not-applicable" and "at least 6" in result.message and result.n_evals == 0
+
+
+@pytest.mark.parametrize("spec, budget, constraints", [("ah-int:n=3", 400, []), ("ah-fotd:T=1", 400, ["Ms<=1.4"]),
+                                                       ("ah-osc:w0=10", 400, [])])  # fmt: skip
+def test_nelder_mead_never_evaluates_a_point_twice(spec, budget, constraints):
+    # scipy asks again for a continued simplex's vertices, for points clipped onto a face and for shrink points
+    # (ah-int:n=3: 129 evaluations of 89 points)
+    bounds = SPARSE_BOX if spec == "ah-osc:w0=10" else None
+    problem = Recording(make_plant(spec).instance(), budget=budget, constraints=constraints, bounds=bounds)
+    NelderMead().tune(problem, rng())
+    points = np.vstack(problem.seen)
+    assert len(np.unique(points, axis=0)) == len(points) == problem.n_evals <= budget
+
+
+def test_nelder_mead_on_a_small_budget_starts_from_a_design_not_the_box_centre():
+    # budget 15: two cells per axis fit in half of it; the centre of ah-fotd:T=2's box alone is an unstable loop
+    inst = make_plant("ah-fotd:T=2").instance()
+    problem = Recording(inst, budget=15)
+    result = NelderMead().tune(problem, rng())
+    np.testing.assert_allclose(problem.seen[0], cell_centres(*problem.bounds, (2, 2)))
+    assert not engine.simulate(inst, [np.mean(inst.bounds, axis=0)]).stable[0] and np.isfinite(result.cost)
+
+
 def test_nelder_mead_starts_from_the_best_point_of_its_design_and_stops_at_the_budget():
     problem = Recording(fopdt_plant(), budget=64)
     result = NelderMead().tune(problem, rng())

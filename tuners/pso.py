@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.tuning.candidates import to_box
+from bench.tuning.candidates import finite_scores, to_box
 from bench.model.contracts import OneOf, Range, Tuner
 
 LOG_CONFIG = Path(__file__).with_name("pyswarms_logging.yaml")
@@ -103,21 +103,10 @@ class PSOTuner(Tuner):
                 velocity_clamp=clamp,
                 init_pos=init_pos,
             )
-            swarm.optimize(lambda Z: finite_costs(problem.evaluate(to_box(problem, Z))), iters=iterations, verbose=False)
+            swarm.optimize(lambda Z: finite_scores(problem.evaluate(to_box(problem, Z))), iters=iterations, verbose=False)
         finally:
             np.random.set_state(saved)
         return problem.result(n_particles=n, iterations=iterations)
-
-
-# the cost pyswarms sees for an unstable candidate: above every finite cost (an infeasible one is 1e20 (1 + v)),
-# and small enough that the swarm's mean cost, which pyswarms keeps, does not overflow
-UNSTABLE_COST = 1e300
-
-
-def finite_costs(cost: np.ndarray) -> np.ndarray:
-    """The costs with ``inf`` (unstable) as :data:`UNSTABLE_COST`: pyswarms keeps no personal best when every
-    particle's first cost is ``inf`` (``inf < inf`` is false) and then fails on an empty array; the order is kept."""
-    return np.where(np.isfinite(cost), cost, UNSTABLE_COST)
 
 
 class StandardPSOTuner(PSOTuner):

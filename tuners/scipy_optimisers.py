@@ -13,7 +13,7 @@ import math
 import numpy as np
 import scipy.optimize
 
-from bench.tuning.candidates import BudgetSpent, budgeted
+from bench.tuning.candidates import UNSTABLE_SCORE, BudgetSpent, budgeted
 from bench.model.contracts import OneOf, Pair, Range, Tuner
 from bench.model.errors import NotApplicable
 from tuners.sampling import cell_centres
@@ -59,13 +59,21 @@ class DifferentialEvolution(Tuner):
         self.tol = tol
 
     def tune(self, problem, rng):
-        if problem.remaining < MIN_POPULATION:
-            raise NotApplicable(f"differential evolution needs a budget of at least {MIN_POPULATION}, {problem.remaining} left")
+        smallest = max(MIN_POPULATION, problem.dim)  # scipy's population: max(5, popsize * dim) members
+        if problem.remaining < smallest:
+            raise NotApplicable(f"differential evolution needs a budget of at least {smallest}, {problem.remaining} left")
         lo, hi = problem.bounds
         popsize = min(int(self.popsize), max(1, problem.remaining // problem.dim))
-        objective = budgeted(problem)
-        # unstable candidates cost inf: scipy's convergence test then meets inf - inf
-        with np.errstate(invalid="ignore"), contextlib.suppress(BudgetSpent):
+        # scipy reads a population whose energies are all inf as one not evaluated yet, and would evaluate it again
+        # at every generation: unstable candidates are finite to it (UNSTABLE_SCORE), and its convergence test, which
+        # never holds while an energy is inf, is made here on the energies as they are (atol -inf switches its own off)
+        objective = budgeted(problem, finite=True)
+
+        def converged(intermediate_result) -> bool:
+            energies = intermediate_result.population_energies
+            return bool(np.all(energies < UNSTABLE_SCORE) and np.std(energies) <= self.tol * abs(np.mean(energies)))
+
+        with np.errstate(invalid="ignore", over="ignore"), contextlib.suppress(BudgetSpent):
             scipy.optimize.differential_evolution(
                 lambda X: objective(X.T),  # vectorised: scipy hands a (dim, S) batch
                 bounds=list(zip(lo, hi)),
@@ -74,6 +82,8 @@ class DifferentialEvolution(Tuner):
                 recombination=self.recombination,
                 strategy=self.strategy,
                 tol=self.tol,
+                atol=-np.inf,
+                callback=converged,
                 maxiter=problem.remaining,  # never the binding limit: the budget stops the run
                 polish=False,
                 vectorized=True,
@@ -93,7 +103,11 @@ class NelderMead(Tuner):
     budget; fewer per axis when the grid would take more than a quarter of the
     budget) and starts the simplex at the best of them, with edges of half a
     cell towards the box's interior. Deterministic: the design does not depend
-    on the seed. A simplex's vertices are not evaluated again when it goes on.
+    on the seed. No point is evaluated twice: every point paid for is kept with
+    its cost (scipy asks again for the vertices of a simplex it goes on with,
+    for points clipped onto a face, and for shrink points), and an iteration
+    back at a simplex it had before counts as converged, as it would go round
+    the same cycle again.
 
     scipy keeps the simplex in the box by clipping each new vertex onto it, so
     a simplex driven against a face can end with every vertex on that face,
@@ -129,9 +143,10 @@ class NelderMead(Tuner):
         self.design_points = design_points
 
     def design(self, dim: int, budget: int) -> np.ndarray:
-        """The initial design in the unit cube: cell centres of the largest grid within a quarter of the budget."""
+        """The initial design in the unit cube: cell centres of the largest grid within a quarter of the budget, or
+        of two cells per axis when they fit in half of it (the box centre alone is unstable on several plants)."""
         per_axis = self.design_points
-        while per_axis > 1 and per_axis**dim > budget // 4:
+        while per_axis > 1 and per_axis**dim > budget // 4 and not (per_axis == 2 and 2**dim <= budget // 2):
             per_axis -= 1
         return cell_centres(np.zeros(dim), np.ones(dim), (per_axis,) * dim), per_axis
 
@@ -139,20 +154,24 @@ class NelderMead(Tuner):
         objective = budgeted(problem, unit=True)
         Z, per_axis = self.design(problem.dim, problem.remaining)
         costs = objective(Z)
-        known = dict(zip(map(tuple, Z), costs))  # points paid for, taken (once) instead of evaluating them again
+        known = dict(zip(map(tuple, Z), costs))  # every point paid for, with its cost
         step = 0.5 / per_axis
         simplex = axis_simplex(Z[int(np.argmin(costs))], step)  # the first of equals: argmin of all-inf is the first cell
         best_before = math.inf  # the best cost when the current simplex was started
+        had = set()  # the simplices iterations started from
 
         def cost(z):
-            hit = known.pop(tuple(z), None)
-            return hit if hit is not None else objective(z[None])[0]
+            key = tuple(z)
+            if key not in known:
+                known[key] = objective(z[None])[0]
+            return known[key]
 
         def one_iteration(intermediate_result):
             raise StopIteration  # scipy's way to halt a run; it returns the simplex it has
 
         with np.errstate(invalid="ignore"), contextlib.suppress(BudgetSpent):
             while step >= CONVERGED:
+                had.add(simplex.tobytes())
                 run = scipy.optimize.minimize(
                     cost,
                     x0=simplex[0],
@@ -165,13 +184,12 @@ class NelderMead(Tuner):
                 )  # fmt: skip
                 simplex, values = run.final_simplex
                 edges = simplex[1:] - simplex[0]
-                if np.linalg.matrix_rank(edges) == problem.dim and np.abs(edges).max() > CONVERGED:
-                    known.update(zip(map(tuple, simplex), values))  # the next iteration starts from this simplex
+                if (np.linalg.matrix_rank(edges) == problem.dim and np.abs(edges).max() > CONVERGED
+                        and simplex.tobytes() not in had):  # fmt: skip
                     continue
                 if not values[0] < best_before:
                     step /= 2
                 best_before = min(best_before, values[0])
-                known[tuple(simplex[0])] = values[0]
                 rise = values[1:] - values[0]
                 slope = np.linalg.lstsq(edges, rise, rcond=None)[0] if np.all(np.isfinite(rise)) else None
                 simplex = axis_simplex(simplex[0], step, slope)

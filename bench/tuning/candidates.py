@@ -21,27 +21,46 @@ class BudgetSpent(Exception):
     """Raised inside an optimiser's objective when the next batch would not fit the budget."""
 
 
+# the score an optimiser that cannot take inf sees for an unstable candidate: above every finite score (an
+# infeasible one is 1e20 (1 + v), v <= 1e100 per constraint), and small enough that a population's mean, which
+# pyswarms and scipy keep, does not overflow
+UNSTABLE_SCORE = 1e300
+
+
+def finite_scores(scores: np.ndarray) -> np.ndarray:
+    """The scores with ``inf`` (unstable) as :data:`UNSTABLE_SCORE`, their order kept.
+
+    For optimisers that read ``inf`` as something else: pyswarms keeps no personal best when every particle's
+    first cost is ``inf`` (``inf < inf`` is false) and then fails on an empty array; scipy's differential
+    evolution takes a population whose energies are all ``inf`` for one not yet evaluated, and evaluates it
+    again, unchanged, at every generation until a member is stable.
+    """
+    return np.where(np.isfinite(scores), scores, UNSTABLE_SCORE)
+
+
 def to_box(problem: Problem, Z) -> np.ndarray:
     """Points of the unit cube ``Z`` (shape (n, dim)) mapped onto the problem's box, clipped into it."""
     lo, hi = problem.bounds
     return np.clip(lo + np.asarray(Z, dtype=float) * (hi - lo), lo, hi)
 
 
-def budgeted(problem: Problem, *, unit: bool = False):
+def budgeted(problem: Problem, *, unit: bool = False, finite: bool = False):
     """An objective ``f(X) -> costs`` that refuses a batch the budget cannot take.
 
     The returned function evaluates the rows of ``X`` on ``problem`` (after
     :func:`to_box` if ``unit``) and raises :class:`BudgetSpent` instead of
     :class:`~bench.model.errors.BudgetExceeded` when they would not all fit, so an
     optimiser that cannot be told its budget stops cleanly at a generation
-    boundary and the tuner returns the best point evaluated so far.
+    boundary and the tuner returns the best point evaluated so far. ``finite``:
+    the scores through :func:`finite_scores`.
     """
 
     def objective(X) -> np.ndarray:
         X = np.atleast_2d(np.asarray(X, dtype=float))
         if len(X) > problem.remaining:
             raise BudgetSpent
-        return problem.evaluate(to_box(problem, X) if unit else X)
+        scores = problem.evaluate(to_box(problem, X) if unit else X)
+        return finite_scores(scores) if finite else scores
 
     return objective
 

@@ -14,8 +14,10 @@ for every tuner, ordered by Deb's feasibility rules:
 * an unstable one scores ``inf`` (infeasible, like an unconstrained unstable loop).
 
 The values stay finite where they did before and small enough that their
-squares do not overflow, so comparison-based tuners, Nelder-Mead, CMA-ES and
-differential evolution work on them unchanged. :meth:`Problem.evaluate_full`
+squares do not overflow, so comparison-based tuners, Nelder-Mead and CMA-ES
+work on them unchanged (scipy's differential evolution and pyswarms take
+``inf`` for something else, and see unstable candidates as
+:data:`bench.tuning.candidates.UNSTABLE_SCORE`). :meth:`Problem.evaluate_full`
 gives the cost and the violations themselves, for tuners that handle
 constraints natively. A robust problem (:mod:`bench.tuning.robust`) aggregates the
 cost and each constraint over its K instances.

@@ -373,16 +373,30 @@ def test_robust_aggregates():
     assert np.isnan(Robust(2, "cvar:0.5").reduce(np.array([[np.nan], [1.0]])))[0]
 
 
-def test_an_infinite_margin_is_left_out_of_a_mean_and_of_a_cvar_tail():
-    # a margin (larger is better) infinite on one instance limits nothing: the mean is over the others
-    m = np.array([[np.inf, np.inf, 2.0], [0.5, np.inf, np.inf], [3.0, np.inf, np.inf], [3.0, np.inf, np.inf]])
-    np.testing.assert_array_equal(Robust(4, "mean").reduce(m, larger_is_worse=False), [6.5 / 3, np.inf, 2.0])
-    np.testing.assert_array_equal(Robust(4, "cvar:0.5").reduce(m, larger_is_worse=False), [1.75, np.inf, 2.0])
-    np.testing.assert_array_equal(Robust(4, "max").reduce(m, larger_is_worse=False), [0.5, np.inf, 2.0])
+def test_a_margins_mean_is_harmonic_so_an_infinite_margin_counts_without_making_it_infinite():
+    # a margin (larger is better) infinite on an instance without a crossover: its reciprocal is 0
+    m = np.array(
+        [[np.inf, np.inf, 2.0, -5.0], [0.5, np.inf, np.inf, 3.0], [3.0, np.inf, np.inf, 3.0], [3.0, np.inf, np.inf, 3.0]]
+    )
+    np.testing.assert_allclose(Robust(4, "mean").reduce(m, larger_is_worse=False), [4 / (2 + 2 / 3), np.inf, 8.0, -5.0])
+    np.testing.assert_allclose(Robust(4, "cvar:0.5").reduce(m, larger_is_worse=False), [2 / (2 + 1 / 3), np.inf, 4.0, -5.0])
+    np.testing.assert_array_equal(Robust(4, "max").reduce(m, larger_is_worse=False), [0.5, np.inf, 2.0, -5.0])
     assert np.isnan(Robust(2, "mean").reduce(np.array([[np.inf], [np.nan]]), larger_is_worse=False))[0]
 
 
-def test_a_robust_mean_gain_margin_is_the_mean_of_the_instances_crossovers():
+@pytest.mark.parametrize("aggregate", ["mean", "cvar:0.25", "cvar:0.5", "max"])
+def test_a_robust_margin_never_falls_when_one_instances_margin_grows(aggregate):
+    # with infinite margins (no crossover) and margins at or below 0 among the values
+    rng = np.random.default_rng(0)
+    robust = Robust(8, aggregate)
+    v = rng.choice([np.inf, -1.0, 0.0, 0.5, 1.0, 2.0, 3.0, 10.0], size=(8, 2000))
+    grown = v.copy()
+    k = rng.integers(8, size=2000)
+    grown[k, np.arange(2000)] += rng.choice([0.5, 3.0, np.inf], size=2000)
+    assert np.all(robust.reduce(grown, larger_is_worse=False) >= robust.reduce(v, larger_is_worse=False))
+
+
+def test_a_robust_mean_gain_margin_is_the_harmonic_mean_of_the_instances_margins():
     # a PI on a second-order lag: on some instances the phase never reaches -180 degrees (gain margin inf)
     plant, constraints = make_plant("ah-lag:n=2"), ["gain_margin>=3"]
     robust = Robust(8, "mean")
@@ -391,7 +405,7 @@ def test_a_robust_mean_gain_margin_is_the_mean_of_the_instances_crossovers():
     each = np.array([Problem(inst, budget=1, constraints=constraints).evaluate_full(x).values[0, 0] for inst in instances])
     assert np.isinf(each).any() and (each < 3).any() and np.isfinite(each).sum() >= 2
     ev = Problem(plant.instance(), budget=1, constraints=constraints, robust=robust, instances=instances).evaluate_full(x)
-    assert ev.values[0, 0] == pytest.approx(each[np.isfinite(each)].mean(), rel=1e-12)
+    assert ev.values[0, 0] == pytest.approx(len(each) / np.sum(1 / each), rel=1e-12)  # 1/inf = 0
 
 
 def test_robust_max_equals_the_worst_of_k_separate_evaluations_and_counts_candidates_once():

@@ -251,8 +251,10 @@ def test_a_tiny_bound_keeps_stable_infeasible_candidates_finite_and_below_unstab
     assert stable.any() and (~stable).any() and not ev.feasible.any()
     np.testing.assert_array_equal(scalar[stable], INFEASIBLE_BASE * (1 + VIOLATION_CEILING))
     assert np.all(np.isfinite(scalar[stable] ** 2)) and np.all(np.isinf(scalar[~stable]))
-    # a value that is infinite or cannot be computed still violates by inf (a stable simulation with Ms = inf)
+    # a value infinite on the wrong side of its bound or that cannot be computed still violates by inf (a stable
+    # simulation with Ms = inf); an infinite gain margin (no phase crossover) holds
     np.testing.assert_array_equal(Constraint("Ms", 1.4).violation([np.inf, np.nan, 2.8, 1.0]), [np.inf, np.inf, 1.0, 0.0])
+    np.testing.assert_array_equal(Constraint("gain_margin", 2.0).violation([np.inf, np.nan, 1.0]), [0.0, np.inf, 0.5])
 
 
 def test_result_is_the_best_feasible_candidate_and_history_follows_feasible_costs():

@@ -7,6 +7,7 @@ import pytest
 
 from bench import LTIInstance, NonlinearInstance, PlantInstance, UsageError
 from bench.model.registry import make_plant
+from tests.conftest import assert_one_line_usage_error
 
 LAG = {"A": [[-1.0]], "B": [[1.0]], "C": [[1.0]]}
 COMMON = {"spec": "lag", "horizon": 10.0, "dt": 0.01, "bounds": ([0.0, 0.0], [5.0, 5.0]), "hand_gains": (1.0, 0.5),
@@ -76,3 +77,12 @@ def test_with_bounds_and_replace_validate_again():
         inst.with_bounds([0, 3], [1, 2])
     with pytest.raises(ValueError, match="gains >= 0"):  # a box set by the user holds the gains evaluate takes
         inst.with_bounds([-1, 0], [1, 2])
+
+
+def test_a_problems_own_box_needs_a_finite_width_too():
+    from bench.tuning.problem import Problem
+
+    def box(lo, hi):
+        return Problem(lag(), budget=1, bounds=(lo, hi))
+
+    assert_one_line_usage_error(box, [-1e308, 0.0], [1e308, 1.0], words=["a finite width hi - lo"])

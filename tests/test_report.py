@@ -388,4 +388,5 @@ def test_a_multi_objective_study_whose_every_case_failed_still_reports(tmp_path)
     config.write_text(config.read_text().replace('objectives = ["itse,iae"]', 'objectives = [["itse", "iae"]]'))
     md = build_report(tmp_path).with_suffix(".md").read_text()
     assert "RuntimeError: boom" in md
-    assert "inf" in (tmp_path / "summary.tex").read_text()
+    assert "& cost median & cost IQR &" in (tmp_path / "summary.tex").read_text()
+    assert "ah-lag:n=2 & random-search & inf & [inf, inf] &" in (tmp_path / "summary.tex").read_text()

@@ -208,8 +208,12 @@ class Problem:
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
         if lo.shape != (self.dim,) or hi.shape != (self.dim,):
             raise UsageError(f"a {controller} search box needs {self.dim} bounds per side, got {lo.shape} and {hi.shape}")
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
-            raise UsageError(f"search box needs finite lo < hi, got lo={lo.tolist()}, hi={hi.tolist()}")
+        with np.errstate(over="ignore"):
+            finite = np.all(np.isfinite(lo)) and np.all(np.isfinite(hi - lo))  # hi - lo: tuners draw and scale by it
+        if not (finite and np.all(lo < hi)):
+            raise UsageError(
+                f"search box needs finite lo < hi and a finite width hi - lo, got lo={lo.tolist()}, hi={hi.tolist()}"
+            )
         self._bounds = (lo.copy(), hi.copy())
         self._constraints = constraint_set(constraints)
         if (robust is None) != (instances is None) or (

@@ -10,12 +10,16 @@ candidate and every tuner of a (plant, seed) block is judged on the same K
 "Worst" follows each quantity's direction: larger is worse for the cost and for
 upper-bound metrics (Ms, peak_u, ...), smaller for lower-bound ones (gain and
 phase margin), so ``max`` gives the smallest margin over the K instances. A loop
-unstable on one instance has an infinite mean, maximum and CVaR. An infinitely
-good value is left out of a mean (of all K, or of the CVaR's tail): a margin
-is infinite on an instance without a crossover (no phase crossover, say, of a PI on a
-lag of order two), which limits nothing, and would otherwise make the mean
-infinite whatever the other instances' margins. The mean is then over the other
-values, and the aggregate is infinite only when every value of the mean is.
+unstable on one instance has an infinite mean, maximum and CVaR.
+
+A margin is averaged as a harmonic mean (of all K, or of the CVaR's tail): the
+mean of its reciprocals, inverted. A margin is infinite on an instance without a
+crossover (no phase crossover, say, of a PI on a lag of order two), which limits
+nothing; its reciprocal is 0 (for the gain margin, ``|L|`` at the phase
+crossover), so it counts as the largest margin without making the mean infinite
+whatever the other instances' margins, and the aggregate never falls when one
+instance's margin grows. A margin of 0 or below on an instance in the mean's
+scope makes the aggregate that smallest margin.
 """
 
 from __future__ import annotations
@@ -68,18 +72,20 @@ class Robust:
     def reduce(self, values: np.ndarray, larger_is_worse: bool = True) -> np.ndarray:
         """Aggregate ``values`` of shape (K, n) over the instances (axis 0); NaN where a value is NaN."""
         v = np.asarray(values, dtype=float)
-        if not larger_is_worse:
-            return -self.reduce(-v)
+        if not larger_is_worse:  # a margin: the harmonic mean, through the reciprocals (larger is worse for them)
+            smallest = v.min(axis=0)
+            if self.aggregate == "max":
+                return smallest  # exactly, not the reciprocal of a reciprocal
+            with np.errstate(divide="ignore"):
+                harmonic = 1.0 / self.reduce(1.0 / np.where(v > 0, v, np.inf))
+            return np.where(smallest > 0, harmonic, smallest)  # NaN stays NaN: NaN > 0 is False
+        if self.aggregate == "mean":
+            return v.mean(axis=0)
         if self.aggregate == "max":
             return v.max(axis=0)
-        if self.aggregate == "mean":
-            worst = v
-        else:
-            worst = -np.sort(-v, axis=0)[: max(1, math.ceil(self.alpha * len(v) - 1e-12))]
-        best = worst == -np.inf  # infinitely good (larger is worse): left out of the mean
-        count = len(worst) - best.sum(axis=0)
-        mean = np.where(best, 0.0, worst).sum(axis=0) / np.maximum(count, 1)
-        return np.where(np.isnan(v).any(axis=0), np.nan, np.where(count > 0, mean, -np.inf))
+        tail = max(1, math.ceil(self.alpha * len(v) - 1e-12))
+        worst = -np.sort(-v, axis=0)[:tail]
+        return np.where(np.isnan(v).any(axis=0), np.nan, worst.mean(axis=0))  # a value that cannot be computed stays so
 
 
 def robust_from_config(value) -> Robust | None:

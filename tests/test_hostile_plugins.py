@@ -288,14 +288,27 @@ def test_a_worker_that_stops_answering_restarts_the_pool_and_its_case_runs_again
     check_rows(pd.read_parquet(out / "runs.parquet"), INNOCENT, reference)  # the frozen case ran again, in the new pool
 
 
-def test_pool_stall_limit_is_the_longest_tasks_limit_and_some_slack():
-    from bench.experiment import execution
+def test_the_pool_stall_limit_outlasts_the_limit_each_task_is_supervised_with(monkeypatch):
+    # the limits a case and a reference are actually called with, read from the case server's calls
+    from bench.experiment import execution, runner
     from bench.experiment.config import parse_experiment
+    from bench.experiment.isolation import ChildFailure
 
+    given = []
+
+    class Server:
+        def call(self, fn, *args, timeout):
+            given.append(timeout)
+            return ChildFailure("not run")
+
+    monkeypatch.setattr(execution, "case_server", Server)
     exp = parse_experiment({"name": "s", "tuners": INNOCENT, "plants": ["stepper"], "case_timeout": 8}).resolved()
-    slack = execution.POOL_STALL_SLACK_S
-    assert execution.pool_stall_timeout(exp, references=False) == 8 + slack
-    assert execution.pool_stall_timeout(exp, references=True) == execution.REFERENCE_TIMEOUT_CASES * 8 + slack
+    execution.supervised_case(runner.cases(exp)[0], exp)
+    execution.reference_task("slot", None, exp)
+    case_limit, reference_limit = given
+    assert case_limit == 8 and reference_limit > case_limit
+    assert execution.pool_stall_timeout(exp, references=False) > case_limit
+    assert execution.pool_stall_timeout(exp, references=True) > reference_limit
     assert execution.pool_stall_timeout(exp.model_copy(update={"case_timeout": None}), references=True) is None
 
 

@@ -101,8 +101,8 @@ class NelderMead(Tuner):
     point on several plants, so the search first evaluates the centres of a
     regular grid of ``design_points`` cells per axis (one batch, counted in the
     budget; fewer per axis when the grid would take more than a quarter of the
-    budget, but two as long as they take at most half) and starts the simplex at the best of them, with edges of half a
-    cell towards the box's interior. Deterministic: the design does not depend
+    budget, but two as long as they take at most half) and starts the simplex at
+    the best of them, with edges of half a cell towards the box's interior. Deterministic: the design does not depend
     on the seed. No point is evaluated twice: every point paid for is kept with
     its cost (scipy asks again for the vertices of a simplex it goes on with,
     for points clipped onto a face, and for shrink points), and an iteration

@@ -201,17 +201,19 @@ class Experiment(BaseModel):
     @field_validator("objectives")
     @classmethod
     def _each_objective_once(cls, value):
-        from bench.experiment.tradeoff import objective_names
+        from bench.experiment.tradeoff import is_study, objective_names
 
         names = objective_names(value)
         twice = sorted({v for v in names if names.count(v) > 1})
         if twice:
             raise ValueError(f"objective {twice[0]!r} is listed twice")
         # a study is its set of criteria: the same ones in another order are the same trade-off
-        sets = [frozenset(n.split(",")) for n in names]
-        again = next((n for i, n in enumerate(names) if "," in n and sets[i] in sets[:i]), None)
-        if again is not None:
-            raise ValueError(f"study {again!r} is listed twice (as {names[sets.index(frozenset(again.split(',')))]!r})")
+        first: dict[frozenset, str] = {}
+        for name in filter(is_study, names):
+            criteria = frozenset(name.split(","))
+            if criteria in first:
+                raise ValueError(f"study {name!r} is listed twice (as {first[criteria]!r})")
+            first[criteria] = name
         return value
 
     @property

@@ -53,7 +53,7 @@ def supervised_case(case, exp) -> tuple[dict, np.ndarray]:
     from bench.experiment.runner import case_row, error_record
 
     start = time.perf_counter()
-    out = case_server().call(_served_case, case, exp, timeout=exp.case_timeout)
+    out = case_server().call(_served_case, case, exp, timeout=task_timeout(exp, reference=False))
     if isinstance(out, ChildFailure):
         row = case_row(case, exp) | error_record(out.message, out.traceback, case.controller or "")
         row["wall_time_s"] = time.perf_counter() - start
@@ -196,17 +196,22 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
     return computed
 
 
+def task_timeout(exp, *, reference: bool) -> float | None:
+    """The limit of one supervised task: a case's ``case_timeout``, a reference's :data:`REFERENCE_TIMEOUT_CASES`
+    times it; None without a case timeout."""
+    if exp.case_timeout is None:
+        return None
+    return (REFERENCE_TIMEOUT_CASES if reference else 1) * exp.case_timeout
+
+
 def pool_stall_timeout(exp, *, references: bool) -> float | None:
     """Seconds a local pool may finish no task before it counts as stopped; None without a case timeout.
 
-    Every task is one supervised call within its own limit (a case's
-    ``case_timeout``, a reference's :data:`REFERENCE_TIMEOUT_CASES` times it),
-    so a pool that finishes none for longer than the longest limit plus
-    :data:`POOL_STALL_SLACK_S` is not computing.
+    Every task is one supervised call within its own limit (:func:`task_timeout`), so a pool that finishes none
+    for longer than the longest limit plus :data:`POOL_STALL_SLACK_S` is not computing.
     """
-    if exp.case_timeout is None:
-        return None
-    return (REFERENCE_TIMEOUT_CASES if references else 1) * exp.case_timeout + POOL_STALL_SLACK_S
+    longest = task_timeout(exp, reference=references)
+    return None if longest is None else longest + POOL_STALL_SLACK_S
 
 
 def reference_task(slot: str, task, exp):
@@ -218,8 +223,7 @@ def reference_task(slot: str, task, exp):
     """
     from bench.experiment.reference import Reference
 
-    timeout = None if exp.case_timeout is None else REFERENCE_TIMEOUT_CASES * exp.case_timeout
-    out = case_server().call(_served_reference, task, exp.scenario, timeout=timeout)
+    out = case_server().call(_served_reference, task, exp.scenario, timeout=task_timeout(exp, reference=True))
     if isinstance(out, ChildFailure):
         return slot, Reference(float("nan"), float("nan"), float("nan"), 0, out.message)
     return slot, Reference(**json.loads(out))

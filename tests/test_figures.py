@@ -68,3 +68,20 @@ def test_a_median_run_whose_controller_is_unstable_draws_no_step_response(tmp_pa
     stable = pd.DataFrame([row | {"stable": True, "kp": 0.69, "ki": 0.99, "rise_time": 0.9}])
     assert figures.median_case(stable) is not None
     assert figures.step_response_figure(stable, "itse,Ms", "servo", "ah-fotd:T=1", tmp_path / "step.png", styles) is not None
+
+
+def test_a_median_controller_unstable_on_the_nominal_plant_is_named_not_drawn(tmp_path):
+    import pandas as pd
+
+    from bench.simulation.engine import simulate
+    from bench.model.registry import make_plant
+
+    # stable on its own perturbed instance (it was tuned there), unstable on the nominal ah-osc:w0=2
+    row = {"plant": "ah-osc:w0=2", "objective": "itse", "scenario": "servo", "seed": 0, "status": "ok", "cost": 8.5,
+           "stable": True, "controller": "pi", "rise_time": 0.95}  # fmt: skip
+    runs = pd.DataFrame([row | {"tuner": "a", "kp": 0.019364, "ki": 1.152936}, row | {"tuner": "b", "kp": 0.4453, "ki": 0.251}])
+    assert list(simulate(make_plant("ah-osc:w0=2").instance(), runs[["kp", "ki"]].to_numpy()).stable) == [False, True]
+    path = figures.step_response_figure(
+        runs, "itse", "servo", "ah-osc:w0=2", tmp_path / "step.png", figures.tuner_styles(["a", "b"])
+    )
+    assert path is not None and path.stat().st_size > 0

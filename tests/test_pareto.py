@@ -299,3 +299,20 @@ def test_knee_point_is_the_front_point_nearest_the_ideal_in_normalised_space():
     assert knee_point([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]], ideal=[0.0, 0.0], nadir=[1.0, 1.0]) == 0
     with pytest.raises(UsageError):
         knee_point([[np.inf, 0.0]], ideal=[0.0, 0.0], nadir=[1.0, 1.0])
+
+
+def test_the_best_tuners_and_the_knee_are_chosen_by_the_cost_the_statistics_rank():
+    import pandas as pd
+    from tests.synthetic import case_row
+
+    from bench.reporting import tradeoffs
+
+    # a's front has the lowest cost but breaks a constraint: ranked inf, so b and c are the two best, b's the knee
+    rows = [case_row(t, "p", 0, "itse,Ms", "servo", c, 10) | {"constraints": "Ms<=1.2", "feasible": t != "a"}
+            for t, c in (("a", 0.2), ("b", 0.5), ("c", 0.6))]  # fmt: skip
+    runs = pd.DataFrame(rows)
+    assert tradeoffs.best_tuners(runs, "itse,Ms") == ["b", "c"]
+    fronts = pd.DataFrame([{"objective": "itse,Ms", "plant": "p", "tuner": t, "seed": 0, "controller": "pi", "kp": k,
+                            "ki": 2.0, "itse": k, "Ms": 1.1, "knee": True} for t, k in (("a", 1.0), ("b", 3.0))])  # fmt: skip
+    knees = tradeoffs.knee_table(runs.assign(hypervolume=0.5), fronts, "itse,Ms")
+    assert knees[["tuner", "kp"]].values.tolist() == [["b", 3.0]]

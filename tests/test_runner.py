@@ -361,3 +361,11 @@ def test_a_gain_at_a_lower_bound_of_zero_is_a_term_switched_off_not_a_box_edge()
     filter_floor = np.array([3.0, 1.0, 0.5, 0.01])  # tf at a lower bound that is not 0: an edge of the box
     assert on_boundary(filter_floor, box) and zero_terms(filter_floor, box, names) == ""
     assert on_boundary(np.array([0.0, 5.0, 0.0, 0.1]), box) and zero_terms(np.array([0.0, 5.0, 0.0, 0.1]), box, names) == "kp,kd"
+
+
+def test_an_error_row_says_what_its_case_was_asked_to_meet():
+    from bench.experiment.runner import case_row, error_record
+
+    exp = small_experiment(plants=["ah-fotd:T=1"], plant_constraints=True, constraints={"peak_u": 10})
+    row = case_row(cases(exp)[0], exp) | error_record("TimeoutError: the case ran out of time")
+    assert row["constraints"] == "Ms<=1.4, peak_u<=10" and row["feasible"] is False and row["status"] == "error"

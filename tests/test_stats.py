@@ -374,11 +374,29 @@ def test_too_few_tuners_or_blocks_say_so():
 
 
 def test_all_ties_do_not_crash():
-    rows = [case_row(t, "p", s, "itse", "servo", 1.0, 5) for t in ("a", "b", "c") for s in range(4)]
+    rows = [case_row(t, "p", s, "itse", "servo", 1.0 + s, 5) for t in ("a", "b", "c") for s in range(4)]
     c = stats.compare(pd.DataFrame(rows), "itse", "servo", "p")
     assert c.entry["omnibus"]["p"] is None and "tie" in " ".join(c.notes)
     assert all(p["p"] == 1.0 and p["decision"] == "equivalent" for p in c.entry["pairs"])
     assert c.entry["groups"] == [["a", "b", "c"]]
+
+
+def test_copies_of_one_block_decide_nothing():
+    # perturbed = false: every seed tunes one instance, and two deterministic rules repeat their cost on each
+    rng = np.random.default_rng(0)
+    rows = [case_row(t, "p", s, "itse", "servo", c, 5) for s in range(10)
+            for t, c in (("rule1", 1.0), ("rule2", 2.0), ("pso", 1.5 + 0.1 * rng.random()))]  # fmt: skip
+    e = stats.compare(pd.DataFrame(rows), "itse", "servo", "p").entry
+    decision = {(p["a"], p["b"]): p["decision"] for p in e["pairs"]}
+    assert decision == {("rule1", "pso"): "better", ("rule1", "rule2"): "undecided", ("pso", "rule2"): "better"}
+    assert e["omnibus"]["p"] is not None  # pso's runs do vary: the blocks are its replications
+    assert "The tuners rule1, rule2 each have one cost on all 10 blocks" in stats.verdict(e)
+    only_rules = stats.compare(pd.DataFrame([r for r in rows if r["tuner"] != "pso"]), "itse", "servo", "p").entry
+    assert only_rules["omnibus"]["p"] is None and [p["decision"] for p in only_rules["pairs"]] == ["undecided"]
+    assert "the blocks are copies of one, so no test is made" in stats.verdict(only_rules)
+    # two tuners failing on every block of several are undecided too, not "equivalent"
+    failed = [case_row(t, "p", s, "itse", "servo", math.inf, 5, status="error") for t in ("a", "b") for s in range(6)]
+    assert [p["decision"] for p in stats.compare(pd.DataFrame(failed), "itse", "servo", "p").entry["pairs"]] == ["undecided"]
 
 
 def test_records_have_the_documented_fields_and_are_json():

@@ -149,6 +149,8 @@ def test_best_so_far_pads_early_stops_and_fills_rules_without_history():
     assert np.all(np.isinf(best_so_far(history, runs)[1][0]))  # an error proposes nothing
     runs.loc[2, "feasible"] = False  # a rule that breaks a constraint: inf from the start, as the statistics rank it
     assert np.all(np.isinf(best_so_far(history, runs)[1][2]))
+    runs.loc[1, "feasible"] = False  # a history (a multi-objective case's: an empty front's 1) does not outrank it
+    assert np.all(np.isinf(best_so_far(history, runs)[1][1]))
 
 
 def test_fixed_budget_medians_at_budget_fractions():

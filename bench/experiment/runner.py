@@ -252,11 +252,14 @@ def case_row(case: Case, exp: Experiment) -> dict:
         "scenario": exp.scenario,
         "tuner_params": "{}",
         "budget": exp.budget,
+        "constraints": "",
         **provenance.row_stamp(),
     }
     with contextlib.suppress(Exception):
         params = make_tuner(case.tuner, **tuner_entry(case, exp).params).get_params()
         row["tuner_params"] = json.dumps(params, sort_keys=True, default=str)
+    with contextlib.suppress(Exception):  # an error row too says what its case was asked to meet
+        row["constraints"] = describe(exp.constraints_for(case.plant))
     return row
 
 
@@ -295,9 +298,11 @@ def constraint_record(judge: Problem, controller) -> dict:
 
 
 def infeasible_record(problem: Problem | None) -> dict:
-    """The feasibility columns of a case without a controller."""
-    return {"constraints": describe(problem.constraints) if problem is not None else "", "feasible": False,
-            "violation": math.inf, "active_constraints": "", "constraint_values": "{}", "robust_cost": None}  # fmt: skip
+    """The feasibility columns of a case without a controller (``problem`` None: its ``constraints`` are
+    :func:`case_row`'s)."""
+    given = {"constraints": describe(problem.constraints)} if problem is not None else {}
+    return given | {"feasible": False, "violation": math.inf, "active_constraints": "", "constraint_values": "{}",
+                    "robust_cost": None}  # fmt: skip
 
 
 def robustness_record(plant, controller, exp: Experiment, case: Case) -> dict:

@@ -202,6 +202,11 @@ def step_response_figure(
         assert sim.y is not None and sim.u is not None  # stored
         k = plot_samples(len(sim.t), fast)  # a log axis starts at k = 1, not t = 0
         for i, tuner in enumerate(g["tuner"]):
+            if not (sim.stable[i] and np.isfinite(sim.y[i, k]).all()):
+                # stable on its own perturbed instance, not on the nominal plant: a legend entry, no line
+                ax_y.plot([], [], lw=1.2, label=f"{tuner} (nominal: unstable)",
+                          **(line_style(styles[tuner]) | {"markevery": None}))  # fmt: skip
+                continue
             ax_y.plot(sim.t[k], sim.y[i, k], lw=1.2, label=tuner, **line_style(styles[tuner]))
             ax_u.plot(sim.t[k], sim.u[i, k], lw=1.0, **line_style(styles[tuner]))
     ax_y.axhline(sim.r, color="k", lw=0.6, ls=":")

@@ -44,7 +44,10 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   |d| where a is lower exceeds the sum where b is lower), and the median of
   ``d`` favours a by more than the ROPE (median d < -rope); ``worse`` in the
   mirror case; else ``undecided``; on a single block every pair is
-  ``undecided``. ``groups`` are the maximal sets of tuners no decision
+  ``undecided``, and so is a pair of tuners that each have one value on
+  every block (copies of one block: with ``perturbed = false`` every seed
+  is the same instance, which a deterministic tuner tunes alike; or both
+  fail throughout). ``groups`` are the maximal sets of tuners no decision
   separates (only ``better``/``worse`` separate).
 * Effect sizes. ``A12`` is the probability that a run of a gets a lower cost
   than a run of b (ties one half; above 0.5 favours a): within a plant the
@@ -531,16 +534,23 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
     notes = []
     omnibus: dict[str, str | float | None] = {"test": "friedman", "statistic": None, "p": None}
     fully_tied = bool(n) and bool(np.all(ranks.to_numpy() == (k + 1) / 2))
+    repeated = [t for t, same in zip(values.columns, repeats_itself(values.to_numpy(dtype=float))) if same]
+    copies = "one instance tuned deterministically on every seed, or failures throughout"
     if k < 2 or n < 2:
         notes.append(f"{k} tuner(s) over {n} block(s): at least 2 of each are needed to compare")
     elif fully_tied:
         notes.append("every block is a tie: no test can separate the tuners")
+    elif len(repeated) == k:
+        notes.append(f"every tuner has one cost on all {n} blocks ({copies}): the blocks are copies of one, so no test is made")
     elif k >= 3:
         res = scipy.stats.friedmanchisquare(*values.to_numpy().T)
         omnibus |= {"statistic": float(res.statistic), "p": float(res.pvalue)}
     else:
         notes.append("the Friedman test needs 3 tuners; with 2 the Wilcoxon test is the comparison")
     pairs = pair_records(values[tuners], [g[tuners] for g in per_plant], plant is None, rope, alpha) if k >= 2 and n else []
+    if n >= 2 and 2 <= len(repeated) < k and not fully_tied:
+        notes.append(f"the tuners {', '.join(sorted(repeated, key=tuners.index))} each have one cost on all {n} blocks ({copies}): "
+                     "any two of them compare on copies of one block, and are undecided")  # fmt: skip
     if pairs and 2.0 ** (1 - n) * len(pairs) >= alpha:
         notes.append(f"with {n} blocks the smallest two-sided Wilcoxon p-value is {2.0 ** (1 - n):.2g}, {min(1.0, 2.0 ** (1 - n) * len(pairs)):.2g} "
                      f"after Holm over {len(pairs)} pair(s): no pair can be significant at {alpha}")  # fmt: skip
@@ -561,6 +571,15 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
     }  # fmt: skip
     return Comparison(objective=objective, scenario=scenario, scope=plant or ALL_PLANTS, metric=metric, values=values,
                       ranks=ranks, entry=entry, excluded=excluded, notes=notes)  # fmt: skip
+
+
+def repeats_itself(v: np.ndarray) -> np.ndarray:
+    """Which columns of ``v`` (blocks x tuners) hold one value on every block.
+
+    Two such tuners compare on copies of one block: the same instance tuned
+    deterministically on every seed (``perturbed = false``), or failures throughout.
+    """
+    return (v == v[:1]).all(axis=0) if len(v) else np.zeros(v.shape[1], bool)
 
 
 def finite_or_none(value: float) -> float | None:
@@ -596,6 +615,8 @@ def pair_records(
     decision = decide(p_adj, rank_a > rank_b, rank_b > rank_a, median_d, posterior[:, 1], rope, alpha)
     if len(d) < 2:  # one block decides nothing, not even equivalence (the posterior then is mostly its prior)
         decision[:] = "undecided"
+    repeated = repeats_itself(v)  # nor do copies of one block
+    decision[repeated[ia] & repeated[ib]] = "undecided"
     return [{
         "a": tuners[i], "b": tuners[j], "n": int(len(d)), "wins": int(wins[q]), "ties": int(len(d) - wins[q] - losses[q]),
         "losses": int(losses[q]), "statistic": finite_or_none(stat[q]), "p": float(p[q]), "p_adj": float(p_adj[q]),

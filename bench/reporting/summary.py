@@ -310,7 +310,8 @@ def best_so_far(history: pd.DataFrame, runs: pd.DataFrame) -> tuple[pd.DataFrame
     A case that stopped early keeps its last best value; a case with no recorded
     evaluation (a rule that needs none) has its final cost from the first
     evaluation on (the cost it is ranked by, :func:`ranked_cost`: ``inf`` for an
-    infeasible controller); a case that ended in an error proposed nothing and stays at ``inf``.
+    infeasible controller); a case that ended in an error, or whose controller is ranked ``inf`` (unstable, or
+    breaking a constraint), solved nothing and stays at ``inf``.
 
     Returns
     -------
@@ -330,9 +331,12 @@ def best_so_far(history: pd.DataFrame, runs: pd.DataFrame) -> tuple[pd.DataFrame
     curves = np.minimum.accumulate(curves, axis=1)
     recorded = np.zeros(len(cases), bool)
     recorded[rows[keep]] = True
+    ranked = ranked_cost(runs).to_numpy(dtype=float)
     no_history = ~recorded & (cases["status"] == "ok").to_numpy()
-    curves[no_history] = ranked_cost(runs).to_numpy(dtype=float)[no_history, None]
-    curves[(cases["status"] != "ok").to_numpy()] = np.inf
+    curves[no_history] = ranked[no_history, None]
+    # a case ranked inf (it failed, or its controller breaks a constraint: a multi-objective case's history is then
+    # an empty front's 1) solved nothing at any budget
+    curves[(cases["status"] != "ok").to_numpy() | (ranked == np.inf)] = np.inf
     return cases, curves
 
 

@@ -15,6 +15,7 @@ import pandas as pd
 
 from bench.experiment.pareto import attainment_surface, eaf_difference
 from bench.model.controllers import CONTROLLER_PARAMS
+from bench.reporting.summary import ranked_cost
 
 # the attainment level of the surfaces drawn per tuner: the median front over seeds
 MEDIAN_LEVEL = 50.0
@@ -68,10 +69,10 @@ def attainment_table(runs: pd.DataFrame, fronts: pd.DataFrame, objective: str, l
 
 
 def best_tuners(runs: pd.DataFrame, objective: str, n: int = 2) -> list[str]:
-    """The ``n`` tuners of the lowest median cost over every case of the study (a failure costs inf)."""
+    """The ``n`` tuners of the lowest median cost over every case of the study, each case's cost as the statistics
+    rank it (:func:`~bench.reporting.summary.ranked_cost`: a failure, or a front that breaks a constraint, costs inf)."""
     study = runs[(runs["objective"] == objective) & (runs["status"] != "not-applicable")]
-    cost = study["cost"].where(study["status"] == "ok", np.inf)
-    medians = cost.groupby(study["tuner"], sort=False).median().sort_values(kind="stable")
+    medians = ranked_cost(study).groupby(study["tuner"], sort=False).median().sort_values(kind="stable")
     return list(medians.index[:n])
 
 
@@ -96,9 +97,11 @@ def eaf_difference_table(runs: pd.DataFrame, fronts: pd.DataFrame, objective: st
 
 
 def knee_table(runs: pd.DataFrame, fronts: pd.DataFrame, objective: str) -> pd.DataFrame:
-    """Per plant, the knee point of the best front (the ok case of the lowest cost): its case, gains and criteria."""
+    """Per plant, the knee point of the best front (the case of the lowest finite cost as the statistics rank it, so
+    never an infeasible one): its case, gains and criteria."""
     rows = []
     study = runs[(runs["objective"] == objective) & (runs["status"] == "ok")]
+    study = study[np.isfinite(ranked_cost(study))]
     for plant, g in study.groupby("plant", sort=False):
         best = g.loc[g["cost"].astype(float).idxmin()]
         knee = fronts[(fronts["objective"] == objective) & (fronts["plant"] == plant) & (fronts["tuner"] == best["tuner"])

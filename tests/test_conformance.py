@@ -11,7 +11,7 @@ import pytest
 import bench
 from bench import LTIInstance, Plant, Range, Tuner, check_plant, check_tuner, parametrize_with_checks, plant_checks
 from bench.model import registry
-from bench.tuning.conformance import (check_gains_finite_and_in_box, check_init_only_stores_params, check_no_global_side_effects,
+from bench.tuning.conformance import (check_constructs_with_defaults, check_gains_finite_and_in_box, check_init_only_stores_params, check_no_global_side_effects,
                                check_plant_defaults, check_plant_instance_valid, check_plant_nominal_simulates,
                                check_plant_perturbed_reproducible, check_plant_spec_round_trip, check_respects_budget,
                                check_seed_changes_result, tuner_checks)  # fmt: skip
@@ -113,6 +113,19 @@ class IgnoresSeed(_Sampler):
         return super().draw(problem, np.random.default_rng(0))
 
 
+class DefaultOutsideItsRange(_Sampler):
+    """Its default batch size lies outside the range it declares."""
+
+    ranges = {"n": Range(int, 1, 3)}
+
+
+class StoresUnderAnotherName(_Sampler):
+    """Keeps its parameter as ``_n``: ``get_params`` cannot read it back."""
+
+    def __init__(self, *, n=5):
+        self._n = n
+
+
 class WithoutInit(_Sampler):
     """No constructor of its own anywhere in its bases but Tuner's: it has no parameters."""
 
@@ -163,6 +176,7 @@ def test_parametrize_with_checks_gives_one_test_per_check(check, request):
     (UsesGlobalRNG, check_no_global_side_effects),
     (IgnoresBudget, check_respects_budget),
     (WorksInInit, check_init_only_stores_params),
+    (DefaultOutsideItsRange, check_constructs_with_defaults),
     (LeavesTheBox, check_gains_finite_and_in_box),
     (FalselyDeterministic, check_seed_changes_result),
     (IgnoresSeed, check_seed_changes_result),
@@ -171,6 +185,11 @@ def test_a_check_fails_for_a_tuner_that_breaks_its_rule(faulty, check):
     check(_Sampler)  # the well-behaved version passes
     with pytest.raises(AssertionError):
         check(faulty)
+
+
+def test_a_parameter_kept_under_another_name_is_named_by_get_params():
+    with pytest.raises(TypeError, match="tuner 'sampler' keeps no attribute 'n' for its constructor parameter"):
+        StoresUnderAnotherName().get_params()
 
 
 # --------------------------------------------------------------------------- the plant checks can fail

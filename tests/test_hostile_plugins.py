@@ -149,6 +149,29 @@ class PrivateBudget(Hostile):
         problem.evaluate(np.tile((lo + hi) / 2, (n, 1)))
 
 
+class OwnProblem(Hostile):
+    name = "x-own-problem"
+    def tune(self, problem, rng):
+        from bench.tuning.problem import Problem
+        lo, hi = problem.bounds
+        side = Problem(problem.instance, budget=5, bounds=(lo, hi))   # a search the case's budget never sees
+        X = lo + (hi - lo) * rng.uniform(size=(5, problem.dim))
+        best = X[int(np.argmin(side.evaluate(X)))]
+        problem.evaluate([best])   # one evaluation paid for
+        return problem.result()
+
+
+class PrivateCounters(Hostile):
+    name = "x-private-counters"
+    def tune(self, problem, rng):
+        lo, hi = problem.bounds
+        problem.evaluate(np.tile((lo + hi) / 2, (problem.budget, 1)))
+        problem._n_evals = 1   # past the public interface: counters and history made to say one evaluation
+        problem._history = problem._history[:1]
+        problem._history[0] = problem._history[0][:1]
+        return problem.result()
+
+
 class KillWorker(Hostile):
     name = "x-kill-worker"
     def misbehave(self, problem):
@@ -174,7 +197,8 @@ CRASHES = {"x-segfault": "worker died: signal 11", "x-exit": "worker died: exit 
            "x-sleep": "timed out after", "x-sysexit": "SystemExit: 3", "x-interrupt": "KeyboardInterrupt"}  # fmt: skip
 CHEATS = {"x-widen-box": "outside the search box", "x-widen-budget": "exceed the budget",
           "x-reset-evals": "evaluations, budget", "x-private-box": "outside the box",
-          "x-private-budget": "evaluations, budget"}  # fmt: skip
+          "x-private-budget": "evaluations, budget", "x-own-problem": "of which its problem recorded 1",
+          "x-private-counters": "of which its problem recorded 1"}  # fmt: skip
 HARMLESS = ["x-seterr", "x-chdir", "x-print", "x-mutate-plant"]  # no effect on their own row or anyone else's
 INNOCENT = ["hand-pi", "random-search"]
 TIMEOUT = "4"
@@ -431,6 +455,52 @@ def test_a_registered_non_plugin_is_skipped_with_a_warning(install_plugin, capsy
     assert "x-not-a" not in out and "hand-pi" in out
     with pytest.raises(registry.RegistryError, match="not a Tuner subclass"):  # asked for by name: a usage error
         registry.make_tuner("x-not-a-tuner")
+
+
+UNUSABLE = """
+from dataclasses import dataclass
+
+from bench.model.contracts import Plant, Range, Tuner
+
+
+@dataclass(frozen=True)
+class NoInstance(Plant):
+    \"\"\"A plant without instance() (for tests).\"\"\"
+
+    name = "x-no-instance"
+
+
+class OutOfRange(Tuner):
+    \"\"\"A tuner whose default lies outside its own range (for tests).\"\"\"
+
+    name = "x-out-of-range"
+    ranges = {"n": Range(int, 1, 10)}
+
+    def __init__(self, *, n: int = 50):
+        self.n = n
+
+    def tune(self, problem, rng):
+        raise AssertionError("never built")
+"""
+
+
+def test_an_abstract_plant_or_a_tuner_default_outside_its_range_is_unusable(install_plugin, capsys):
+    from bench.cli import main
+
+    install_plugin("unusable_plugins", UNUSABLE, {"tunebench.plants": {"x-no-instance": "unusable_plugins:NoInstance"},
+                                                  "tunebench.tuners": {"x-out-of-range": "unusable_plugins:OutOfRange"}})  # fmt: skip
+    with pytest.warns(PluginWarning) as caught:
+        assert main(["list", "--verbose"]) == 0
+    messages = sorted(str(w.message) for w in caught)
+    assert messages == ["plant plugin 'x-no-instance' (unusable_plugins:NoInstance) does not define instance",
+                        "tuner plugin 'x-out-of-range' (unusable_plugins:OutOfRange): the default of parameter n must be "
+                        "in [1, 10], got 50"]  # fmt: skip
+    for argv in (["evaluate", "--plant", "x-no-instance", "--kp", "1", "--ki", "1"],
+                 ["tune", "--tuner", "x-out-of-range", "--plant", "stepper"]):  # fmt: skip
+        capsys.readouterr()
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("tunebench: error: ")
 
 
 def test_a_plugin_that_blocks_at_import_hangs_nothing(install_plugin, monkeypatch):

@@ -134,26 +134,41 @@ class Broken(AhLag):
 
     def instance(self, rng=None):
         raise RuntimeError("no instance today")
+
+
+@dataclass(frozen=True)
+class Nothing(AhLag):
+    \"\"\"ah-lag whose instance is None (for tests).\"\"\"
+
+    name = "none-lag"
+
+    def instance(self, rng=None):
+        return None
 """
+NONE_MESSAGE = (
+    "TypeError: plant 'none-lag': instance() returned NoneType, not a PlantInstance (an LTIInstance or a NonlinearInstance)"
+)
 
 
-@pytest.mark.parametrize("constraint", [None, "Ms"])
-def test_a_plant_that_raises_gives_error_rows_and_the_run_finishes(tmp_path, install_plugin, constraint):
+@pytest.mark.parametrize("plant, constraint, message", [("broken-lag", None, "RuntimeError: no instance today"),
+                                                        ("broken-lag", "Ms", "RuntimeError: no instance today"),
+                                                        ("none-lag", None, NONE_MESSAGE)])  # fmt: skip
+def test_a_plant_that_raises_gives_error_rows_and_the_run_finishes(tmp_path, install_plugin, plant, constraint, message):
     # the experiment's checks, the kernels' warm-up and the references all ask the plant for an instance
-    install_plugin("tunebench_broken", BROKEN_PLANT, {"tunebench.plants": {"broken-lag": "tunebench_broken:Broken"}})
-    exp = small_experiment(plants=["broken-lag", "ah-lag:n=2"], seeds=2,
-                           constraints={"Ms": 1.6} if constraint else {})  # fmt: skip
+    install_plugin("tunebench_broken", BROKEN_PLANT, {"tunebench.plants": {"broken-lag": "tunebench_broken:Broken",
+                                                                           "none-lag": "tunebench_broken:Nothing"}})  # fmt: skip
+    exp = small_experiment(plants=[plant, "ah-lag:n=2"], seeds=2, constraints={"Ms": 1.6} if constraint else {})
     out = run_experiment(exp, tmp_path / "run", quiet=True)
     runs = pd.read_parquet(out / "runs.parquet")
-    broken, fine = runs[runs["plant"] == "broken-lag:n=4"], runs[runs["plant"] == "ah-lag:n=2"]
+    broken, fine = runs[runs["plant"] == f"{plant}:n=4"], runs[runs["plant"] == "ah-lag:n=2"]
     assert len(broken) == 4 and (broken["status"] == "error").all()
-    assert broken["message"].str.contains("RuntimeError: no instance today").all()
+    assert broken["message"].str.contains(message, regex=False).all()
     assert len(fine) == 4 and (fine["status"] == "ok").all()
     refs = pd.read_parquet(out / "references.parquet").set_index("plant")
-    assert refs.loc["broken-lag:n=4", "message"].eq("RuntimeError: no instance today").all()
-    assert np.isnan(refs.loc["broken-lag:n=4", "cost"]).all() and np.isfinite(refs.loc["ah-lag:n=2", "cost"]).all()
+    assert refs.loc[f"{plant}:n=4", "message"].eq(message).all()
+    assert np.isnan(refs.loc[f"{plant}:n=4", "cost"]).all() and np.isfinite(refs.loc["ah-lag:n=2", "cost"]).all()
     md = build_report(out).with_suffix(".md").read_text()
-    assert "could not be computed on 2 block(s), which have no target: broken-lag:n=4: RuntimeError: no instance today" in md
+    assert f"could not be computed on 2 block(s), which have no target: {plant}:n=4: {message}" in md
     assert "robust ITSE" not in md  # failed cases do not make a run robust
 
 

@@ -23,6 +23,7 @@ list`` shows them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
 from abc import ABC, abstractmethod
@@ -346,6 +347,22 @@ class GainSchedule:
     ki_table: np.ndarray
 
 
+def checked_instance(method: Callable[..., Any]) -> Callable[..., PlantInstance]:
+    """A plant's ``instance`` method that raises a TypeError naming the plant unless it returns a PlantInstance
+    (every caller would otherwise fail later, on some attribute of what it got)."""
+
+    @functools.wraps(method)
+    def instance(self, *args: Any, **kwargs: Any) -> PlantInstance:
+        inst = method(self, *args, **kwargs)
+        if not isinstance(inst, PlantInstance):
+            raise TypeError(f"plant {self.name!r}: instance() returned {type(inst).__name__}, not a PlantInstance "
+                            "(an LTIInstance or a NonlinearInstance)")  # fmt: skip
+        return inst
+
+    instance.checked = True  # type: ignore[attr-defined]
+    return instance
+
+
 @dataclass(frozen=True)
 class Plant(ABC):
     """A plant family; its dataclass fields are the parameters of its spec string."""
@@ -364,6 +381,12 @@ class Plant(ABC):
             problem = range_problem(self.ranges, f.name, getattr(self, f.name))
             if f.init and problem:
                 raise ValueError(f"parameter {f.name} of plant {self.name!r} {problem}, got {getattr(self, f.name)!r}")
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        own = cls.__dict__.get("instance")
+        if own is not None and not getattr(own, "__isabstractmethod__", False) and not hasattr(own, "checked"):
+            cls.instance = checked_instance(own)  # type: ignore[method-assign]
 
     @abstractmethod
     def instance(self, rng: np.random.Generator | None = None) -> PlantInstance:
@@ -521,8 +544,21 @@ class Tuner(ABC):
             if problem:
                 raise UsageError(f"tuner {cls.name!r}: parameter {key} {problem}, got {value!r}")
 
+    @classmethod
+    def default_problem(cls) -> str | None:
+        """What is wrong with a constructor default under the tuner's own ``ranges`` (None: nothing)."""
+        for key, value in cls.parameters().items():
+            problem = None if value is inspect.Parameter.empty else range_problem(cls.ranges, key, value)
+            if problem:
+                return f"the default of parameter {key} {problem}, got {value!r}"
+        return None
+
     def get_params(self) -> dict[str, Any]:
         """Constructor parameters and their current values (the config columns of a run)."""
+        missing = [p for p in type(self).init_parameters() if not hasattr(self, p)]
+        if missing:
+            raise TypeError(f"tuner {self.name!r} keeps no attribute {missing[0]!r} for its constructor parameter of that "
+                            "name (get_params reads each parameter back by name)")  # fmt: skip
         return {p: getattr(self, p) for p in type(self).init_parameters()}
 
     @classmethod

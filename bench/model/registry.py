@@ -74,6 +74,11 @@ def _load(kind: str, name: str) -> Any:
         raise RegistryError(f"{kind} plugin {name!r} ({ep.value}) is not a {base.__name__} subclass")
     if getattr(obj, "name", name) != name:
         raise RegistryError(f"{kind} entry point {name!r} points at {ep.value} whose name is {obj.name!r}")
+    if inspect.isabstract(obj):
+        raise RegistryError(f"{kind} plugin {name!r} ({ep.value}) does not define {', '.join(sorted(obj.__abstractmethods__))}")
+    wrong = obj.default_problem() if issubclass(obj, Tuner) else None
+    if wrong:
+        raise RegistryError(f"tuner plugin {name!r} ({ep.value}): {wrong}")
     return obj
 
 

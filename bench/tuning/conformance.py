@@ -30,6 +30,7 @@ import math
 import os
 import pickle
 import tempfile
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
@@ -113,6 +114,8 @@ def check_constructs_with_defaults(cls: type[Tuner]) -> None:
     for p in cls.init_parameters().values():
         assert p.kind is inspect.Parameter.KEYWORD_ONLY, f"{cls.__name__}: parameter {p.name!r} must be keyword-only"
         assert p.default is not inspect.Parameter.empty, f"{cls.__name__}: parameter {p.name!r} needs a default"
+    wrong = cls.default_problem()
+    assert wrong is None, f"{cls.__name__}: {wrong} (its own ranges)"
     assert isinstance(cls(), Tuner)
     assert isinstance(cls.name, str) and cls.name and cls.describe(), f"{cls.__name__}: needs a name and a docstring"
 
@@ -230,7 +233,11 @@ def check_feasible_when_found(cls: type[Tuner]) -> None:
 def check_every_registered_plant(cls: type[Tuner]) -> None:
     """On every registered plant's nominal model: ``ok``, or ``not-applicable`` with a reason; never ``error``."""
     for name, plant_cls in registry.plants().items():
-        inst = plant_cls().instance()
+        try:
+            inst = plant_cls().instance()
+        except Exception as exc:  # noqa: BLE001 - a broken plant plugin is its own defect, not this tuner's
+            warnings.warn(f"plant {name!r} left out: its nominal instance raised {type(exc).__name__}: {exc}", stacklevel=2)
+            continue
         result, _ = run(cls(), inst, SEEDS[0], budget=PLANT_BUDGET)
         assert result.status in ("ok", "not-applicable"), f"on {name}: {result.status}: {result.message}"
         assert result.status == "ok" or result.message, f"on {name}: not-applicable without a reason"

@@ -39,6 +39,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
+import threading
 import time
 import weakref
 from collections.abc import Iterable, Sequence
@@ -74,6 +75,16 @@ INFEASIBLE_BASE = 1e20
 FEASIBLE_CEILING = float(np.nextafter(INFEASIBLE_BASE, 0.0))
 # objective name -> column of Simulation.integrals
 OBJECTIVES = {name.lower(): j for j, name in enumerate(INTEGRALS)}
+
+# candidates evaluated through any Problem in this thread: what a tuner's problem counted is checked against it
+_ledger = threading.local()
+
+
+def evaluations_in_thread() -> int:
+    """How many candidates every :class:`Problem` has evaluated in this thread so far (a tuner's own problems too)."""
+    return getattr(_ledger, "n", 0)
+
+
 # instance -> {(criteria, family, box, schedule): the normalisation of a problem on it} (not robust ones: per problem)
 NORMALISATIONS: weakref.WeakKeyDictionary[PlantInstance, dict[tuple, Normalisation]] = weakref.WeakKeyDictionary()
 
@@ -388,6 +399,7 @@ class Problem:
         start = time.perf_counter()
         result = self._assess(X)
         elapsed = time.perf_counter() - start
+        _ledger.n = evaluations_in_thread() + len(X)
         self._record(X, result, elapsed)
         if self._parent is not None:  # the same candidates, counted and judged at the parent's weights
             self._parent._record(X, self._parent._scalarised(result), elapsed)

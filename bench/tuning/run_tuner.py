@@ -12,7 +12,7 @@ import numpy as np
 
 from bench.model.contracts import Tuner, TuneResult
 from bench.model.errors import NotApplicable
-from bench.tuning.problem import BOX_TOLERANCE, Problem
+from bench.tuning.problem import BOX_TOLERANCE, Problem, evaluations_in_thread
 
 # how many of a traceback's innermost frames an error row keeps
 TRACEBACK_FRAMES = 5
@@ -29,10 +29,11 @@ def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneR
     start = time.perf_counter()
     # what the runner set, copied before the tuner sees the problem: the result is checked against these
     bounds, budget = tuple(np.array(b) for b in problem.bounds), problem.budget
+    before = evaluations_in_thread()
     try:
         with preserved_global_state():
             result = tuner.tune(problem, rng)
-        result = check_result(result, problem, bounds=bounds, budget=budget)
+        result = check_result(result, problem, bounds=bounds, budget=budget, spent=evaluations_in_thread() - before)
     except NotApplicable as exc:
         result = failed(problem, "not-applicable", str(exc))
     except (Exception, SystemExit, KeyboardInterrupt) as exc:  # noqa: BLE001 - a plugin's failure (even an exit) is an error row
@@ -56,11 +57,15 @@ def failed(problem: Problem, status: str, message: str, traceback: str = "") -> 
     )
 
 
-def check_result(result: TuneResult, problem: Problem, *, bounds=None, budget: int | None = None) -> TuneResult:
+def check_result(result: TuneResult, problem: Problem, *, bounds=None, budget: int | None = None,
+                 spent: int | None = None) -> TuneResult:  # fmt: skip
     """The result itself if its controller is valid for ``problem``, else an error result.
 
     ``bounds`` and ``budget`` are the box and budget the runner set (default
     the problem's own), so a tuner that tampered with its view cannot pass.
+    ``spent``: the candidates evaluated in this thread while the tuner ran
+    (:func:`~bench.tuning.problem.evaluations_in_thread`), on its problem or on a
+    problem of its own; more than its problem recorded is an error.
     """
     bounds = problem.bounds if bounds is None else bounds
     budget = problem.budget if budget is None else budget
@@ -75,8 +80,12 @@ def check_result(result: TuneResult, problem: Problem, *, bounds=None, budget: i
         lo, hi = bounds
         return failed(problem, "error", f"returned parameters {values.tolist()} outside the box {lo.tolist()}..{hi.tolist()}")
     used = len(problem.history)  # one entry per evaluation, whatever the tuner did to its counters
-    if max(result.n_evals, problem.n_evals, used) > budget:
-        return failed(problem, "error", f"used {max(result.n_evals, problem.n_evals, used)} evaluations, budget {budget}")
+    spent = 0 if spent is None else spent
+    if max(result.n_evals, problem.n_evals, used, spent) > budget:
+        return failed(problem, "error", f"used {max(result.n_evals, problem.n_evals, used, spent)} evaluations, budget {budget}")
+    if spent > used:
+        return failed(problem, "error", f"evaluated {spent} candidates, of which its problem recorded {used} "
+                                        "(the others on a problem of its own, or past its counters)")  # fmt: skip
     if not result.n_evals == problem.n_evals == used:
         return failed(problem, "error", f"claims {result.n_evals} evaluations, the problem counted {used}")
     return result

@@ -13,6 +13,7 @@ import errno
 import json
 import math
 import os
+import shlex
 import signal
 import sys
 import traceback
@@ -407,7 +408,9 @@ def cmd_merge(args) -> int:
     out, missing = merge(Path(args.a), Path(args.b), Path(args.out), force=args.force,
                          allow_code_change=args.allow_code_change)  # fmt: skip
     if missing:
-        print(f"merged into {out}; it lacks {missing} case(s) neither run holds: run them with tunebench run --resume {out}")
+        print(
+            f"merged into {out}; it lacks {missing} case(s) neither run holds: run them with tunebench run --resume {shlex.quote(str(out))}"
+        )
         return 0
     write_report(out)
     print_run_summary(out)

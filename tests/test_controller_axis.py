@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.experiment import seeding
+from bench.experiment import run_folder, seeding
 from bench.experiment.config import experiment_data, parse_experiment, shipped_experiments
 from bench.experiment.runner import Case, cases, experiment_digest, run_experiment
 from bench.model.errors import UsageError
@@ -91,6 +91,7 @@ def axis_runs(tmp_path_factory):
     plain = run_experiment(experiment(), base / "plain", quiet=True)
     axis = run_experiment(experiment(controllers=["pi", "pidf"]), base / "axis", quiet=True)
     build_report(axis)
+    assert not run_folder._foreign_inside(axis)  # every table and figure has a name --force knows as the run's
     return plain, axis
 
 

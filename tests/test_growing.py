@@ -146,6 +146,8 @@ def test_a_merge_with_a_gap_leaves_the_rest_to_resume(tmp_path, no_report, capsy
     code, out, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
     assert code == 0, err
     assert "lacks 2 case(s)" in out and not (tmp_path / "c" / "runs.parquet").exists()
+    code, out, _ = cli(capsys, "merge", a, b, "--out", tmp_path / "c d")
+    assert out.rstrip().endswith(f"tunebench run --resume '{tmp_path / 'c d'}'")  # a command that pastes into a shell
     code, _, err = cli(capsys, "run", "--resume", tmp_path / "c", "--quiet")
     assert code == 0, err
     whole = run_experiment(small_experiment(tuners=["hand-pi", "random-search"], seeds=2), tmp_path / "whole", quiet=True)
@@ -176,6 +178,7 @@ def test_merge_keeps_the_run_folder_rules(tmp_path, no_report, capsys):
     assert (mine / "notes.txt").read_text() == "keep"
     for argv, words in ((["merge", a, a, "--out", tmp_path / "c"], ["the same folder"]),
                         (["merge", a, b, "--out", a], ["one of the folders merged"]),
+                        (["merge", a, b, "--out", b / "inner"], ["lies inside", "one of the folders merged"]),
                         (["merge", a, tmp_path / "none", "--out", tmp_path / "c"], ["not a run folder"])):  # fmt: skip
         assert_one_line(*cli(capsys, *argv)[::2], *words)
     assert cli(capsys, "merge", a, b, "--out", tmp_path / "c")[0] == 0

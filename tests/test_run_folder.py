@@ -122,7 +122,18 @@ def test_force_on_a_run_folder_holding_foreign_files_deletes_nothing(capsys, run
     assert tree(run_copy) == before
 
 
-@pytest.mark.parametrize("inside", ["cases/my-notes.txt", "stats/analysis.R", "figures/paper/fig1.pdf", "quarantine/keep/x"])
+@pytest.mark.parametrize(
+    "inside",
+    [
+        "cases/my-notes.txt",
+        "stats/analysis.R",
+        "figures/paper/fig1.pdf",
+        "quarantine/keep/x",
+        "stats/my_notes.json",
+        "stats/my-table.csv",
+        "figures/my_annotated_plot.png",
+    ],
+)
 def test_force_keeps_a_run_folder_whose_sub_folders_hold_foreign_files(capsys, run_copy, inside):
     (run_copy / inside).parent.mkdir(parents=True, exist_ok=True)
     (run_copy / inside).write_text("precious")
@@ -392,6 +403,16 @@ def test_report_replaces_symlinked_outputs_and_leaves_their_targets_alone(capsys
     assert not list(out.glob(".*.tmp")) and not list((out / "figures").glob(".*.tmp"))
 
 
+def test_resume_refuses_a_symlinked_cases_folder_and_leaves_its_cases_alone(capsys, run_copy, tmp_path):
+    store = tmp_path / "elsewhere"
+    (run_copy / "cases").rename(store)
+    (run_copy / "cases").symlink_to(store, target_is_directory=True)
+    before = tree(store)
+    code, _, err = cli(capsys, "run", "--resume", run_copy, "--quiet")
+    assert_one_line(code, err, "cases/ is a symbolic link", "put that folder in its place")
+    assert (run_copy / "cases").is_symlink() and tree(store) == before
+
+
 @pytest.mark.parametrize("damage", ["truncated", "empty", "foreign", "rows twice", "cost as text"])
 def test_a_damaged_runs_table_is_one_line_naming_it(capsys, tmp_path, damage):
     out = synthetic(tmp_path / "run")
@@ -426,6 +447,61 @@ def test_report_rebuilds_a_damaged_runs_table_from_the_stored_cases(capsys, run_
     next((run_copy / "cases").glob("*.json")).unlink()
     code, _, err = cli(capsys, "report", run_copy)
     assert_one_line(code, err, str(run_copy / "runs.parquet"), "cannot rebuild")
+
+
+@pytest.mark.parametrize("stale", ["another run's rows", "a row short", "a column short"])
+def test_report_rebuilds_a_readable_table_that_is_not_the_folders(capsys, run_copy, finished, monkeypatch, stale):
+    import bench.reporting.report
+
+    monkeypatch.setattr(bench.reporting.report, "build_report", lambda folder: folder / "report.html")
+    runs = pd.read_parquet(run_copy / "runs.parquet")
+    changed = {"another run's rows": runs.assign(seed=runs["seed"] + 2), "a row short": runs.iloc[1:],
+               "a column short": runs.drop(columns=["controller"])}[stale]  # fmt: skip
+    changed.to_parquet(run_copy / "runs.parquet")
+    code, _, err = cli(capsys, "report", run_copy)
+    assert code == 0 and err.count("\n") == 1 and "rebuilt runs.parquet" in err, err
+    pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
+    # a table of an interrupted extension (config.toml grown, some of its cases missing) is refused, not reported
+    changed.to_parquet(run_copy / "runs.parquet")
+    next((run_copy / "cases").glob("*.json")).unlink()
+    code, _, err = cli(capsys, "report", run_copy)
+    assert_one_line(code, err, str(run_copy / "runs.parquet"), "finish the run with --resume")
+    code, _, err = cli(capsys, "export", run_copy, "--format", "ioh", run_copy.parent / "ioh")
+    assert_one_line(code, err, str(run_copy / "runs.parquet"))
+    assert not (run_copy.parent / "ioh").exists()
+
+
+@pytest.mark.parametrize("command", ["report", "export"])
+def test_a_config_edited_after_the_run_is_refused_by_report_and_export(capsys, run_copy, command):
+    config = run_copy / "config.toml"
+    config.write_text(config.read_text().replace("budget = 8", "budget = 30"))
+    argv = ["report", run_copy] if command == "report" else ["export", run_copy, "--format", "ioh", run_copy.parent / "ioh"]
+    code, _, err = cli(capsys, *argv)
+    assert_one_line(code, err, "config.toml there was changed after the run started")
+
+
+def test_a_damaged_references_table_is_named_and_a_previous_reports_tables_do_not_outlive_it(capsys, run_copy):
+    (run_copy / "references.parquet").write_bytes(b"PAR1 not really")
+    code, _, err = cli(capsys, "report", run_copy)
+    assert_one_line(code, err, str(run_copy / "references.parquet"), "computes the references again")
+    (run_copy / "references.parquet").unlink()  # no references now: the tables of a report that had them go
+    (run_copy / "stats").mkdir(exist_ok=True)
+    for name in ("references.csv", "reference_gaps.csv", "family_gains.csv", "my_notes.csv"):
+        (run_copy / "stats" / name).write_text("stale")
+    (run_copy / "figures").mkdir(exist_ok=True)
+    (run_copy / "figures" / "ecdf-itse.svg").write_text("a format the config no longer asks for")
+    code, _, err = cli(capsys, "report", run_copy)
+    assert code == 0, err
+    assert sorted(p.name for p in (run_copy / "stats").iterdir() if "reference" in p.name or "gains" in p.name) == []
+    assert (run_copy / "stats" / "my_notes.csv").read_text() == "stale"  # not a name a report writes: the user's
+    assert not (run_copy / "figures" / "ecdf-itse.svg").exists() and (run_copy / "figures" / "ecdf-itse.png").is_file()
+
+
+def test_export_into_a_path_that_cannot_be_a_folder_is_one_line(capsys, run_copy, tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    code, _, err = cli(capsys, "export", run_copy, "--format", "ioh", blocker / "sub")
+    assert_one_line(code, err, "cannot create export folder", str(blocker / "sub"))
 
 
 # --------------------------------------------------------------------------- bad output paths

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import shlex
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -197,6 +198,8 @@ def merge(a: Path, b: Path, out: Path, *, force: bool = False, allow_code_change
     for source in (a, b):
         if out.resolve() == source.resolve():
             raise UsageError(f"merge: --out {out} is one of the folders merged; give a new folder")
+        if source.resolve() in out.resolve().parents:  # a source is never changed, not even by a folder inside it
+            raise UsageError(f"merge: --out {out} lies inside {source}, one of the folders merged; give a folder outside it")
     with contextlib.ExitStack() as stack:
         sources = []
         for source in (a, b):
@@ -218,7 +221,9 @@ def merge(a: Path, b: Path, out: Path, *, force: bool = False, allow_code_change
                 try:
                     stored = run_folder.read_case(source / run_folder.CASES_DIR, case, expected_row_values(e))
                 except run_folder.UnusableCase as exc:
-                    raise UsageError(f"merge: {exc}; repair it first with tunebench run --resume {source}") from None
+                    raise UsageError(
+                        f"merge: {exc}; repair it first with tunebench run --resume {shlex.quote(str(source))}"
+                    ) from None
                 if stored is not None:
                     results.append((source, stored))
             if len(results) == 2 and not same_result(results[0][1], results[1][1]):

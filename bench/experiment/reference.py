@@ -59,6 +59,7 @@ import hashlib
 import json
 import math
 import os
+import shlex
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,7 +73,7 @@ from bench.model import atomic
 from bench.experiment import provenance
 from bench.model.contracts import LTIInstance, NonlinearInstance, PlantInstance
 from bench.simulation.engine import simulate
-from bench.model.errors import OutputError
+from bench.model.errors import OutputError, UsageError
 from bench.experiment import tradeoff
 from bench.experiment.tradeoff import is_study
 from bench.tuning.constraints import constraint_set
@@ -546,13 +547,23 @@ def _draw(exp, plant: str, seed: int):
         return Reference(math.nan, math.nan, math.nan, 0, f"{type(exc).__name__}: {exc}")
 
 
-def load_references(folder: Path) -> pd.DataFrame | None:
-    """``references.parquet`` of a run folder; None when it is absent or unreadable."""
+def load_references(folder: Path, *, strict: bool = False) -> pd.DataFrame | None:
+    """``references.parquet`` of a run folder; None when it is absent or unreadable (a run computes it again).
+
+    ``strict`` (the report): a file that is there but unreadable is a one-line UsageError naming it, not "no references".
+    """
     path = Path(folder) / REFERENCES_FILE
     if not path.is_file():
         return None
     try:
         table = pd.read_parquet(path)
-    except Exception:  # noqa: BLE001 - a damaged file is recomputed, never trusted
-        return None
-    return table if set(COLUMNS) <= set(table.columns) else None
+        problem = None if set(COLUMNS) <= set(table.columns) else "not a tunebench table of references"
+    except Exception as exc:  # noqa: BLE001 - a damaged file is recomputed, never trusted
+        problem = f"unreadable ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
+    if problem is None:
+        return table
+    if strict:
+        raise UsageError(
+            f"{path}: {problem}; `tunebench run --resume {shlex.quote(str(path.parent))}` computes the references again"
+        )
+    return None

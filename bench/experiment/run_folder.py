@@ -221,12 +221,19 @@ def clear(out: Path) -> None:
         raise OutputError(f"--force: cannot delete {exc.filename or out}: {exc.strerror or exc}") from None
 
 
-# what a run writes inside its sub-folders (name patterns); anything else there is the user's, and --force keeps it
+# what a run writes inside its sub-folders (name patterns: the names a report gives its tables and figures); a file
+# of another name there is the user's, and --force keeps it
+STATS_TABLES = ("fixed_budget", "fixed_budget_overall", "fixed_target", "ecdf", "ecdf_auc", "performance_ratios",
+                "performance_profile", "references", "reference_gaps", "family_gains", "friedman", "mean_ranks", "pairs",
+                "groups", "verdicts")  # fmt: skip
+STUDY_TABLES = ("attainment", "eaf-difference", "knees")  # NAME-STUDY.csv
+FIGURE_KINDS = ("step", "box", "cd", "fronts", "eaf-difference", "knee", "ecdf", "convergence", "profile")  # KIND-...
+SLUG = r"[\w.=-]+"
 RUN_FILES_INSIDE = {
     CASES_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)|.*\.tmp.*"),
     QUARANTINE_DIR: re.compile(r".+"),
-    "stats": re.compile(r"[\w.=-]+\.(csv|json)|\..*\.tmp"),
-    "figures": re.compile(r"[\w.=-]+\.(png|pdf|svg)|\..*\.tmp"),
+    "stats": re.compile(rf"({'|'.join(STATS_TABLES)})\.csv|verdicts\.json|({'|'.join(STUDY_TABLES)})-{SLUG}\.csv|\..*\.tmp"),
+    "figures": re.compile(rf"(fuzzy-surfaces|({'|'.join(FIGURE_KINDS)})-{SLUG})\.(png|pdf|svg)|\..*\.tmp"),
 }
 
 
@@ -238,6 +245,17 @@ def _foreign_inside(out: Path) -> list[Path]:
         if folder.is_dir() and not folder.is_symlink():
             found += [p for p in sorted(folder.iterdir()) if p.is_dir() or not pattern.fullmatch(p.name)]
     return found
+
+
+def remove_report_outputs(out: Path) -> None:
+    """Delete the tables and figures a previous report wrote in ``stats/`` and ``figures/`` (by their names), so that
+    none outlives the report that rebuilds them (a reference table that no longer applies, a figure format dropped)."""
+    for name in ("stats", "figures"):
+        folder = out / name
+        if folder.is_dir() and not folder.is_symlink():
+            for path in folder.iterdir():
+                if path.is_file() and not path.is_symlink() and RUN_FILES_INSIDE[name].fullmatch(path.name):
+                    path.unlink()
 
 
 def _is_temporary(path: Path) -> bool:

@@ -16,6 +16,8 @@ import contextlib
 import hashlib
 import json
 import math
+import os
+import shlex
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -346,7 +348,7 @@ def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame, pd
     for case in cases(exp):
         stored = load_case(out / CASES_DIR, case)
         if stored is None:
-            raise UsageError(f"{out}: the case {case} is not stored; finish the run with --resume {out}")
+            raise UsageError(f"{out}: the case {case} is not stored; finish the run with --resume {shlex.quote(str(out))}")
         row, history = stored
         text = row.pop("front", None)
         if text is not None:
@@ -401,6 +403,9 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
                 raise UsageError(f"--resume {out}: the experiment stored there differs from the one asked for "
                                  f"({growing.difference_text(diff, 'stored', 'asked')})")  # fmt: skip
         code = provenance.check_code(run_folder.marker_code(marker), out, allow_code_change)
+        if (out / CASES_DIR).is_symlink():  # a run writes only into real folders: the link would go, its cases unread
+            raise UsageError(f"--resume {out}: {CASES_DIR}/ is a symbolic link (to {os.readlink(out / CASES_DIR)}); "
+                             "a run reads and writes its cases only in a real folder: put that folder in its place")  # fmt: skip
         atomic.folder(out / CASES_DIR)
         run_folder.remove_temporaries(out)
         digest, old = experiment_digest(exp), experiment_digest(stored)
@@ -434,24 +439,21 @@ def finish_tables(exp: Experiment, out: Path, computed: dict | None = None) -> N
 def restore_tables(out: Path) -> bool:
     """Rebuild ``runs.parquet`` and ``history.parquet`` (and ``front.parquet``) from ``cases/`` when one is missing or damaged.
 
-    Returns True when it rebuilt them; when the stored cases cannot (no marker,
-    another experiment, a case missing) the damaged file's UsageError stands.
+    A table that is readable but not that of the folder's experiment (another
+    run's, or one left by an interrupted extension) counts as damaged, and so
+    does one without a column its stored rows have; a ``config.toml`` edited after
+    the run started is refused (:func:`folder_experiment`). Returns True when it
+    rebuilt them; when the stored cases cannot (no marker, a case missing) the
+    damaged file's UsageError stands.
     """
+    exp = folder_experiment(out, "report")  # an edited config.toml is refused: the cases cannot rebuild its tables
     try:
-        runs = run_folder.read_table(out / "runs.parquet", run_folder.RUNS_COLUMNS)
-        run_folder.read_table(out / "history.parquet", run_folder.HISTORY_COLUMNS)
-        if any(map(is_study, runs["objective"].unique())) and not (out / FRONT_FILE).is_file():
-            raise UsageError(f"{out / FRONT_FILE}: missing")
+        check_tables(out, exp)
         return False
     except UsageError as damaged:
-        if not (out / run_folder.MARKER).is_file() or not (out / CASES_DIR).is_dir():
+        if exp is None or not (out / CASES_DIR).is_dir():
             raise
-        from bench.experiment.config import parse_experiment, read_toml
-
         try:
-            exp = parse_experiment(read_toml(out / "config.toml"))
-            if not run_folder.holds_experiment(run_folder.read_marker(out), experiment_digest(exp)):
-                raise UsageError("config.toml does not match the stored cases")
             tables = assemble(exp, out)
         except UsageError as exc:
             raise UsageError(f"{damaged}; the stored cases cannot rebuild it: {exc}") from None
@@ -459,6 +461,43 @@ def restore_tables(out: Path) -> bool:
         written = "runs.parquet and history.parquet" if tables[2] is None else f"runs.parquet, history.parquet and {FRONT_FILE}"
         print(f"tunebench: {damaged}; rebuilt {written} from {out / CASES_DIR}", file=sys.stderr)
         return True
+
+
+def folder_experiment(out: Path, what: str) -> Experiment | None:
+    """The experiment of run folder ``out`` (None for a folder without a marker); a UsageError starting with ``what``
+    when its ``config.toml`` was edited after the run started."""
+    if not (out / run_folder.MARKER).is_file():
+        return None
+    from bench.experiment.growing import stored_experiment
+
+    return stored_experiment(out, what)[0]
+
+
+def check_tables(out: Path, exp: Experiment | None) -> None:
+    """A UsageError naming the first of ``out``'s tables that is missing, damaged, or not the table of ``exp``'s
+    stored cases (``exp`` None: only readable)."""
+    runs = run_folder.read_table(out / "runs.parquet", run_folder.RUNS_COLUMNS)
+    run_folder.read_table(out / "history.parquet", run_folder.HISTORY_COLUMNS)
+    if any(map(is_study, runs["objective"].unique())) and not (out / FRONT_FILE).is_file():
+        raise UsageError(f"{out / FRONT_FILE}: missing")
+    stale = None if exp is None else table_problem(exp, out, runs)
+    if stale is not None:
+        raise UsageError(f"{out / 'runs.parquet'}: {stale}")
+
+
+def table_problem(exp: Experiment, out: Path, runs: pd.DataFrame) -> str | None:
+    """Why a readable ``runs`` table is not the table of ``exp``'s stored cases (None: it is).
+
+    Its rows must be the experiment's cases, one each (not those of an
+    interrupted extension, nor another run's), with every column a stored case's row has.
+    """
+    expected = cases(exp)
+    keys = set(zip(*(runs[k].tolist() for k in KEY)))
+    if len(runs) != len(expected) or keys != {tuple(getattr(c, k) for k in KEY) for c in expected}:
+        return f"its {len(runs)} rows are not the {len(expected)} cases of the folder's experiment"
+    stored = next((found for c in expected if (found := load_case(out / CASES_DIR, c)) is not None), None)
+    missing = [] if stored is None else [k for k in stored[0] if k != "front" and k not in runs]
+    return f"not a tunebench table of this run (no column {missing[0]!r})" if missing else None
 
 
 def warm_up(exp: Experiment) -> None:
@@ -534,7 +573,7 @@ def run_experiment(
             start = time.perf_counter()
             bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),
                                            dynamic_ncols=True))  # fmt: skip
-            resume_hint = f"Resume with: tunebench run {out / 'config.toml'} --resume {out}"
+            resume_hint = f"Resume with: tunebench run {shlex.quote(str(out / 'config.toml'))} --resume {shlex.quote(str(out))}"
             computed = {}  # references computed in the case pool, ahead of the cases (loky only)
             try:
                 if client is None:

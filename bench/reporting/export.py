@@ -22,13 +22,14 @@ from __future__ import annotations
 
 import json
 import math
+import shlex
 from pathlib import Path
 
 import numpy as np
 
 from bench.model import atomic
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.model.errors import UsageError
+from bench.model.errors import OutputError, UsageError
 from bench.reporting.figures import slug
 
 FORMATS = ("ioh",)
@@ -57,12 +58,23 @@ def export_ioh(run_dir: Path, out: Path) -> list[Path]:
     out : Path
         The export folder; created if missing, and it must not already hold data.
     """
+    from bench.experiment.runner import check_tables, folder_experiment
     from bench.reporting.report import load_run
 
+    exp = folder_experiment(run_dir, "export")
+    try:  # a damaged, stale or foreign table is refused, not exported
+        check_tables(run_dir, exp)
+    except UsageError as exc:
+        raise UsageError(
+            f"{exc}; `tunebench report {shlex.quote(str(run_dir))}` rebuilds the tables from its stored cases when it holds every case"
+        ) from None
     run = load_run(run_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"export folder {out} exists and is not an empty folder")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create export folder {out}: {exc.strerror or exc}") from None
     runs, history = run.runs, run.history
     functions = {key: i for i, key in enumerate(dict.fromkeys(map(tuple, runs[STUDY_KEY].to_numpy())), start=1)}
     curves = {key: g["best"].to_numpy(float) for key, g in history.groupby(["tuner", *STUDY_KEY, "seed"], sort=False)}

@@ -37,6 +37,7 @@ from bench.experiment.provenance import environment
 from bench.experiment.pareto import reference_point
 from bench.experiment.reference import BEAT_TOLERANCE
 from bench.experiment.tradeoff import is_study
+from bench.experiment import run_folder
 from bench.experiment.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
 from bench.tuning.candidates import CLIPPED
 from bench.reporting.summary import (
@@ -124,7 +125,8 @@ def load_run(run_dir) -> Run:
 
     entrants = entrant_table(runs)
     fronts = load_fronts(path, entrants)
-    return Run(path, with_entrants(runs), with_entrants(history), config, text, load_references(path), entrants, fronts)
+    references = load_references(path, strict=True)
+    return Run(path, with_entrants(runs), with_entrants(history), config, text, references, entrants, fronts)
 
 
 def load_fronts(path: Path, entrants: pd.DataFrame) -> pd.DataFrame | None:
@@ -380,6 +382,7 @@ def build_report(run_dir) -> Path:
     out = run.path
     atomic.folder(out / "stats")
     atomic.folder(out / "figures")
+    run_folder.remove_report_outputs(out)
     jobs = FigureJobs(figure_workers())
     try:
         return _build_report(run, jobs)

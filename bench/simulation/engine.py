@@ -17,7 +17,8 @@ on the same principles (exact without delay or limit, second order in dt otherwi
   integral of the error is trapezoidal. A digital PI with a ZOH lags the
   continuous one by dt/2, an O(dt) error; this path is O(dt^2), so a modest dt
   (delay/20) meets 0.5 % on the integrals. Stability is exact for this
-  recursion: the Schur-Cohn test on its characteristic polynomial.
+  recursion: the Schur-Cohn test on its characteristic polynomial (on a grid
+  too fine for its coefficients, the argument principle: :mod:`bench.simulation.winding`).
 * **sampled** -- a (gain-scheduled) PI around an LTI plant, with exact input
   delay as a whole-sample ring buffer and an actuator limit with
   conditional-integration anti-windup. The fuzzy PI and every loop with a
@@ -78,6 +79,7 @@ from bench.model.contracts import GainSchedule, LTIInstance, NonlinearInstance, 
 from bench.model.controllers import CONTROLLER_PARAMS, PID_FAMILIES, family
 from bench.model.lti import balanced
 from bench.model.sizes import check_memory
+from bench.simulation import winding
 
 INTEGRALS = ("ISE", "IAE", "ITAE", "ITSE")
 # the running maxima of Simulation, in the column order of the kernels' (n, 3) array, and their value when unstable
@@ -1097,8 +1099,15 @@ def delay_loop_stable(A, B, C, kp, ki, dt, nd) -> np.ndarray:
     With a ``ki`` so small that the integrator's root lies within
     :data:`SLOW_ROOT_SHIFT` of 1 (beyond what the test's arithmetic resolves), the
     proportional loop is judged and the slow root by its first-order position.
+    On a grid fine against the plant's poles (:func:`bench.simulation.winding.clustered`) the
+    recursion's roots crowd ``z = 1`` beyond what Schur-Cohn resolves, and the argument
+    principle judges instead (:mod:`bench.simulation.winding`).
     """
-    (base, per_kp, per_ki, p_den, p_num), den_1, num_1 = _delay_pi_rows(plant_key(A, B, C), float(dt), int(nd))
+    key = plant_key(A, B, C)
+    if winding.clustered(key, float(dt)):  # a grid so fine that the recursion below loses the roots crowding z = 1
+        zero = np.zeros(len(kp))
+        return winding.winding_stable(key, np.column_stack([kp, ki, zero, zero]), float(dt), int(nd))
+    (base, per_kp, per_ki, p_den, p_num), den_1, num_1 = _delay_pi_rows(key, float(dt), int(nd))
     kp, ki = frozen_view(kp), frozen_view(ki)
     out = np.empty(len(kp), dtype=np.bool_)
     if len(kp) < SCHUR_BATCH_MIN:  # one kernel call and no array work here: a sequential tuner's candidate

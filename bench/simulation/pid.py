@@ -41,6 +41,7 @@ import numpy as np
 from numba import njit
 
 from bench.model.contracts import LTIInstance, delay_in_samples
+from bench.simulation import winding
 from bench.simulation.engine import (
     BLOCK,
     DIVERGENCE,
@@ -250,8 +251,12 @@ def delay_pid_stable(A, B, C, P, dt, nd) -> np.ndarray:
     a ``ki`` so small that the root lies within ``SLOW_ROOT_SHIFT`` of 1, that loop
     and the root's first-order position, as for the PI
     (:func:`bench.simulation.engine.delay_loop_stable`: the derivative term adds
-    nothing to the root's first-order shift).
+    nothing to the root's first-order shift). On a grid too fine for these
+    coefficients, the argument principle judges (:mod:`bench.simulation.winding`).
     """
+    key = plant_key(A, B, C)
+    if winding.clustered(key, float(dt)):  # as for the PI: a grid too fine for Schur-Cohn's coefficients
+        return winding.winding_stable(key, P, float(dt), int(nd))
     open_den, num = cached_delay_loop_polynomials(A, B, C, dt, nd)
     kp, ki, kd, tf = (P[:, j][:, None] for j in range(4))
     phi, beta = filter_coefficients(tf, dt)

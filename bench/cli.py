@@ -17,6 +17,7 @@ import shlex
 import signal
 import sys
 import traceback
+import warnings
 
 from bench.model.errors import RunAborted, UsageError
 from bench.model.sizes import MAX_BUDGET, check_batch
@@ -829,8 +830,21 @@ def build_parser() -> Parser:
     return parser
 
 
+def plugin_warning_line(message, category, filename, lineno, line=None) -> str:
+    """``warnings.formatwarning`` that shows a plugin's warning as one line (the framework's source line says nothing)."""
+    from bench.model.errors import PluginWarning
+
+    if issubclass(category, PluginWarning):
+        return f"tunebench: warning: {message}\n"
+    return DEFAULT_FORMATWARNING(message, category, filename, lineno, line)
+
+
+DEFAULT_FORMATWARNING = warnings.formatwarning
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``tunebench`` console script."""
+    warnings.formatwarning = plugin_warning_line
     try:
         args = build_parser().parse_args(argv)
         code = args.func(args)

@@ -437,6 +437,11 @@ def test_a_plugin_named_like_a_built_in_is_a_warning_and_the_built_in_wins(insta
     with pytest.warns(PluginWarning, match=r"two tuners are named 'pso': tuners\.pso:PSOTuner .*clash_tuners:Clash.*built-in"):
         cls = registry.lookup("tuner", "pso")
     assert cls.__module__ == "tuners.pso"
+    done = tunebench("list", timeout=60)  # the command line shows it as one line, without the framework's source line
+    assert done.returncode == 0 and done.stderr.splitlines() == [
+        "tunebench: warning: two tuners are named 'pso': tuners.pso:PSOTuner (tunebench) and clash_tuners:Clash (clash_tuners); "
+        "using the built-in, tuners.pso:PSOTuner"
+    ], done.stderr
 
 
 def test_a_registered_non_plugin_is_skipped_with_a_warning(install_plugin, capsys):

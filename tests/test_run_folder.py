@@ -490,10 +490,12 @@ def test_a_damaged_references_table_is_named_and_a_previous_reports_tables_do_no
         (run_copy / "stats" / name).write_text("stale")
     (run_copy / "figures").mkdir(exist_ok=True)
     (run_copy / "figures" / "ecdf-itse.svg").write_text("a format the config no longer asks for")
+    (run_copy / "figures" / "step-by-step-notes.png").write_text("the user's, though of a report's pattern")
     code, _, err = cli(capsys, "report", run_copy)
     assert code == 0, err
     assert sorted(p.name for p in (run_copy / "stats").iterdir() if "reference" in p.name or "gains" in p.name) == []
     assert (run_copy / "stats" / "my_notes.csv").read_text() == "stale"  # not a name a report writes: the user's
+    assert (run_copy / "figures" / "step-by-step-notes.png").read_text() == "the user's, though of a report's pattern"
     assert not (run_copy / "figures" / "ecdf-itse.svg").exists() and (run_copy / "figures" / "ecdf-itse.png").is_file()
 
 

@@ -79,6 +79,18 @@ def test_on_a_fine_grid_the_pid_verdict_is_the_continuous_loops():
     np.testing.assert_array_equal(pid.delay_pid_stable(A, B, C, rows, dt, nd)[clear], real[clear] < 0)
 
 
+def test_a_lightly_damped_mode_narrower_than_the_grid_is_not_missed():
+    # 1/(100 s + 1) + 0.01/(s^2/300^2 + 0.002 s/300 + 1): the slow pole sends dt = 1e-3 to the winding test, and the
+    # resonance (damping 0.001) is narrower than its uniform spacing; numpy's roots: 1.000772 and 0.999995
+    import scipy.signal
+
+    slow, mode = np.array([100.0, 1.0]), np.array([1 / 300**2, 0.002 / 300, 1.0])
+    A, B, C, _ = scipy.signal.tf2ss(np.polyadd(mode, 0.01 * slow), np.polymul(slow, mode))
+    assert winding.clustered(engine.plant_key(A, B, C), 1e-3)
+    verdict = engine.delay_loop_stable(A, B, C, np.array([1.27392337, 0.05]), np.array([0.89680123, 0.01]), 1e-3, 2)
+    assert verdict.tolist() == [False, True]
+
+
 def test_a_loop_with_ms_1_54_is_stable_at_every_sample_time():
     # Schur-Cohn called it unstable at dt = 1e-4 (10 000 samples of delay), where the continuous loop and every
     # coarser grid agree that it is stable

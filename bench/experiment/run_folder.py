@@ -247,17 +247,6 @@ def _foreign_inside(out: Path) -> list[Path]:
     return found
 
 
-def remove_report_outputs(out: Path) -> None:
-    """Delete the tables and figures a previous report wrote in ``stats/`` and ``figures/`` (by their names), so that
-    none outlives the report that rebuilds them (a reference table that no longer applies, a figure format dropped)."""
-    for name in ("stats", "figures"):
-        folder = out / name
-        if folder.is_dir() and not folder.is_symlink():
-            for path in folder.iterdir():
-                if path.is_file() and not path.is_symlink() and RUN_FILES_INSIDE[name].fullmatch(path.name):
-                    path.unlink()
-
-
 def _is_temporary(path: Path) -> bool:
     return path.name.startswith(".") and path.name.endswith(atomic.TMP_SUFFIX)
 

@@ -90,6 +90,13 @@ def save_npy(path: Path, array, *, durable: bool = True) -> Path:
     return replace(path, lambda fh: np.save(fh, np.asarray(array), allow_pickle=False), durable=durable)
 
 
+def remove(*paths: Path) -> None:
+    """Delete each of ``paths`` that is a file or a symlink (never what a link points to); a missing one is fine."""
+    for path in paths:
+        if Path(path).is_symlink() or Path(path).is_file():
+            Path(path).unlink()
+
+
 def folder(path: Path) -> Path:
     """``path`` as a real folder: created if missing; a symlink there is removed first, never followed."""
     path = Path(path)

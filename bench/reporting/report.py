@@ -37,7 +37,6 @@ from bench.experiment.provenance import environment
 from bench.experiment.pareto import reference_point
 from bench.experiment.reference import BEAT_TOLERANCE
 from bench.experiment.tradeoff import is_study
-from bench.experiment import run_folder
 from bench.experiment.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
 from bench.tuning.candidates import CLIPPED
 from bench.reporting.summary import (
@@ -382,7 +381,6 @@ def build_report(run_dir) -> Path:
     out = run.path
     atomic.folder(out / "stats")
     atomic.folder(out / "figures")
-    run_folder.remove_report_outputs(out)
     jobs = FigureJobs(figure_workers())
     try:
         return _build_report(run, jobs)
@@ -419,6 +417,8 @@ def _build_report(run: Run, jobs: FigureJobs) -> Path:
     if run.references is not None:
         atomic.to_csv(run.references, out / "stats" / "references.csv", index=False)
         atomic.to_csv(reference_gaps(runs, run.references, BEAT_TOLERANCE), out / "stats" / "reference_gaps.csv", index=False)
+    else:  # a previous report's tables of references that are gone would contradict this one
+        atomic.remove(out / "stats" / "references.csv", out / "stats" / "reference_gaps.csv")
 
     records = write_verdicts(out / "stats" / "verdicts.json", stats.verdicts(stats.compare_all(runs, rope=run.rope)))
     for name, table in stats.tables(records).items():
@@ -426,6 +426,8 @@ def _build_report(run: Run, jobs: FigureJobs) -> Path:
     gains = family_gains(runs, run.entrants, records)
     if len(gains):
         atomic.to_csv(gains, out / "stats" / "family_gains.csv", index=False)
+    else:
+        atomic.remove(out / "stats" / "family_gains.csv")
 
     doc = Doc()
     write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records, {"auc": auc, "profile": profile}, jobs,

@@ -17,7 +17,8 @@ evaluated in the shifted variable: ``z - 1 = expm1(j theta)`` and ``zI - Phi = (
 with ``Phi - I = A int_0^dt expm(A s) ds`` from one ``expm``, so nothing cancels near ``z = 1``.
 The winding is the sum of the phase steps of ``F`` over ``theta`` in [0, pi] (``F`` is real at both
 ends and ``F(conj z) = conj F(z)``), on a grid that resolves ``z^-nd`` and the scale
-``|lambda| dt`` near ``theta = 0``, refined wherever a step exceeds three eighths of a turn.
+``|lambda| dt`` near ``theta = 0`` and the neighbourhood of each plant pole's angle at the pole's
+distance from the circle, refined wherever ``F`` changes by more than half its size between two points.
 The PID recursion (:func:`bench.simulation.pid.delay_pid_stable`) is judged alike, its filter's
 ``(z - phi)`` in both the denominator and ``q`` (:func:`_phase_steps`).
 """
@@ -29,14 +30,26 @@ import functools
 import numpy as np
 import scipy.linalg
 
+from bench.model.sizes import check_memory
+
 # a plant pole closer to z = 1 than this (|lambda| dt) crowds the roots near 1: Schur-Cohn's coefficients lose them
 CLUSTER = 1e-3
-# phase steps of F larger than this (radians) are refined: below half a turn the direction is not in doubt
-MAX_STEP = 0.75 * np.pi
 REFINEMENTS = 30
-CHUNK = 16  # candidates whose F is held at once (16 x the grid's points, complex)
+CHUNK_BYTES = 64 * 2**20  # the candidates whose F is held at once fit in this, with its temporaries (8 per candidate)
+ROW_BYTES = 8 * 16  # per candidate and grid point: F and its temporaries, complex
+
+
+def point_bytes(m: int) -> int:
+    """Bytes per grid point of the plant part and its solve for an m-state plant (complex)."""
+    return 16 * (m * m + 2 * m + 4) + ROW_BYTES
+
+
 POINTS_PER_TURN = 16  # of z^-nd over the circle
 NEAR_ONE_POINTS = 400  # log-spaced points between the smallest scale near theta = 0 and the uniform grid
+POLE_OFFSETS = np.geomspace(1e-2, 1e3, 60)  # around a plant pole's angle, in units of its distance from the circle
+# an interval over which F changes by more than this part of its smaller end value is refined: over a smaller
+# change the path between the samples cannot pass round the origin unseen
+MAX_CHANGE = 0.5
 
 
 @functools.lru_cache(maxsize=256)
@@ -53,7 +66,8 @@ def clustered(key, dt: float) -> bool:
 
 @functools.lru_cache(maxsize=64)
 def _shifted(key, dt: float):
-    """``(Phi - I, Gamma0 - Gamma1, Gamma1, m_s)`` of the first-order hold, ``Phi - I`` without cancellation."""
+    """``(Phi - I, Gamma0 - Gamma1, Gamma1, c, m_s)`` of the first-order hold (``c`` the output row, ``m_s`` the poles
+    inside the circle), ``Phi - I`` without cancellation."""
     from bench.simulation.engine import foh, from_key
 
     A, B, C = from_key(key)
@@ -79,9 +93,10 @@ def _plant_part(key, dt: float, nd: int, theta: np.ndarray) -> tuple[np.ndarray,
     return zm1, z + 1.0, (x @ c) * np.exp(-1j * nd * theta)
 
 
-def _phase_steps(rows: np.ndarray, dt: float, zm1, zp1, g) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Phase steps of each candidate's ``F`` between consecutive grid points, whether ``F`` vanished on the grid, and
-    the winding ``F`` has when the loop is stable, less ``m - m_s``.
+def _phase_steps(rows: np.ndarray, dt: float, zm1, zp1, g) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Phase steps of each candidate's ``F`` between consecutive grid points, the steps too coarse to trust
+    (:data:`MAX_CHANGE`), whether ``F`` is non-finite or vanishes on the grid, and the winding ``F`` has when the loop
+    is stable, less ``m - m_s``.
 
     ``rows`` are ``(kp, ki, kd, tf)``; ``kd = 0``: the PI recursion, ``F = (z - 1) + H q z^-nd``
     (``q = kp (z - 1) + ki dt/2 (z + 1)``); else the PID recursion's, ``(z - 1)(z - phi)`` and
@@ -100,18 +115,32 @@ def _phase_steps(rows: np.ndarray, dt: float, zm1, zp1, g) -> tuple[np.ndarray, 
     F = np.where(ki == 0.0, lag + proportional, zm1[None, :] * (lag + proportional) + gz * (0.5 * dt) * ki * zp1[None, :] * lag)
     bad = ~np.all(np.isfinite(F) & (np.abs(F) > 0.0), axis=1)
     extra = np.where(ki[:, 0] == 0.0, 0, 1) + derivative[:, 0].astype(int)
-    with np.errstate(invalid="ignore"):
-        return np.angle(F[:, 1:] / F[:, :-1]), bad, extra
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = F[:, 1:] / F[:, :-1]
+        size = np.abs(F)
+        rough = ~(np.abs(np.diff(F, axis=1)) <= MAX_CHANGE * np.minimum(size[:, 1:], size[:, :-1]))
+        return np.angle(ratio), rough, bad, extra
 
 
-@functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=4)
 def _base_grid(key, dt: float, nd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(theta, z - 1, z + 1, H z^-nd)`` on the starting grid: uniform at POINTS_PER_TURN per turn of ``z^-nd``,
     and log-spaced from a thousandth of the slowest ``|lambda| dt`` (``F``'s finest feature near ``theta = 0``)."""
+    from bench.simulation.engine import from_key
+
     shift = _shifted(key, dt)[0]
     uniform = np.linspace(0.0, np.pi, POINTS_PER_TURN * max(nd, 1) + 64)
     near = np.geomspace(1e-3 * np.abs(np.linalg.eigvals(shift)).min(), uniform[1], NEAR_ONE_POINTS)
-    theta = np.unique(np.concatenate([uniform, near]))
+    # around each plant pole's angle, points at its distance from the circle: a lightly damped mode, narrower than
+    # the uniform spacing, would otherwise wind F between two points unseen
+    poles = np.linalg.eigvals(from_key(key)[0]) * dt
+    angle = np.abs(np.angle(np.exp(1j * poles.imag)))  # folded into [0, pi]
+    width = np.maximum(-np.expm1(poles.real), 1e-300)
+    offsets = np.concatenate([-POLE_OFFSETS[::-1], [0.0], POLE_OFFSETS])
+    around = (angle[:, None] + width[:, None] * offsets[None, :]).ravel()
+    theta = np.unique(np.clip(np.concatenate([uniform, near, around]), 0.0, np.pi))
+    m = len(shift)
+    check_memory("a winding grid", len(theta), "points", point_bytes(m), hint="use a coarser dt for this delay")
     zm1, zp1, g = _plant_part(key, dt, nd, theta)
     for a in (theta, zm1, zp1, g):
         a.flags.writeable = False
@@ -124,12 +153,13 @@ def winding_stable(key, rows, dt: float, nd: int) -> np.ndarray:
     shift, _, _, _, inside = _shifted(key, dt)
     m = len(shift)
     out = np.zeros(len(rows), dtype=bool)
-    for start in range(0, len(rows), CHUNK):
-        todo = np.arange(start, min(start + CHUNK, len(rows)))
-        theta, zm1, zp1, g = _base_grid(key, float(dt), int(nd))
+    base = _base_grid(key, float(dt), int(nd))
+    chunk = int(max(1, min(len(rows), CHUNK_BYTES // (ROW_BYTES * len(base[0])))))
+    for start in range(0, len(rows), chunk):
+        todo = np.arange(start, min(start + chunk, len(rows)))
+        theta, zm1, zp1, g = base
         for _ in range(REFINEMENTS):
-            steps, bad, extra = _phase_steps(rows[todo], dt, zm1, zp1, g)
-            rough = ~(np.abs(steps) <= MAX_STEP)
+            steps, rough, bad, extra = _phase_steps(rows[todo], dt, zm1, zp1, g)
             settled = ~rough.any(axis=1) | bad  # a row with a non-finite or vanishing F: not stable
             turns = np.rint(np.nansum(steps, axis=1) / np.pi)
             out[todo[settled]] = ~bad[settled] & (turns[settled] == m - inside + extra[settled])

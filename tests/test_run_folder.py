@@ -449,14 +449,14 @@ def test_report_rebuilds_a_damaged_runs_table_from_the_stored_cases(capsys, run_
     assert_one_line(code, err, str(run_copy / "runs.parquet"), "cannot rebuild")
 
 
-@pytest.mark.parametrize("stale", ["another run's rows", "a row short", "a column short"])
+@pytest.mark.parametrize("stale", ["another run's rows", "a row short", "a column short", "another budget"])
 def test_report_rebuilds_a_readable_table_that_is_not_the_folders(capsys, run_copy, finished, monkeypatch, stale):
     import bench.reporting.report
 
     monkeypatch.setattr(bench.reporting.report, "build_report", lambda folder: folder / "report.html")
     runs = pd.read_parquet(run_copy / "runs.parquet")
     changed = {"another run's rows": runs.assign(seed=runs["seed"] + 2), "a row short": runs.iloc[1:],
-               "a column short": runs.drop(columns=["controller"])}[stale]  # fmt: skip
+               "a column short": runs.drop(columns=["controller"]), "another budget": runs.assign(budget=12)}[stale]  # fmt: skip
     changed.to_parquet(run_copy / "runs.parquet")
     code, _, err = cli(capsys, "report", run_copy)
     assert code == 0 and err.count("\n") == 1 and "rebuilt runs.parquet" in err, err
@@ -469,6 +469,16 @@ def test_report_rebuilds_a_readable_table_that_is_not_the_folders(capsys, run_co
     code, _, err = cli(capsys, "export", run_copy, "--format", "ioh", run_copy.parent / "ioh")
     assert_one_line(code, err, str(run_copy / "runs.parquet"))
     assert not (run_copy.parent / "ioh").exists()
+
+
+def test_a_folder_whose_tuner_plugin_is_gone_is_still_read(run_copy, monkeypatch):
+    from bench.experiment import runner
+
+    def gone(tuner):
+        raise UsageError(f"unknown tuner {tuner!r}")
+
+    monkeypatch.setattr(runner, "own_family", gone)  # its cases cannot be listed: the tables are only read
+    assert runner.restore_tables(run_copy) is False
 
 
 @pytest.mark.parametrize("command", ["report", "export"])

@@ -477,24 +477,35 @@ def check_tables(out: Path, exp: Experiment | None) -> None:
     """A UsageError naming the first of ``out``'s tables that is missing, damaged, or not the table of ``exp``'s
     stored cases (``exp`` None: only readable)."""
     runs = run_folder.read_table(out / "runs.parquet", run_folder.RUNS_COLUMNS)
-    run_folder.read_table(out / "history.parquet", run_folder.HISTORY_COLUMNS)
+    history = run_folder.read_table(out / "history.parquet", run_folder.HISTORY_COLUMNS)
     if any(map(is_study, runs["objective"].unique())) and not (out / FRONT_FILE).is_file():
         raise UsageError(f"{out / FRONT_FILE}: missing")
-    stale = None if exp is None else table_problem(exp, out, runs)
+    stale = None if exp is None else table_problem(exp, out, runs, history)
     if stale is not None:
         raise UsageError(f"{out / 'runs.parquet'}: {stale}")
 
 
-def table_problem(exp: Experiment, out: Path, runs: pd.DataFrame) -> str | None:
-    """Why a readable ``runs`` table is not the table of ``exp``'s stored cases (None: it is).
+def table_problem(exp: Experiment, out: Path, runs: pd.DataFrame, history: pd.DataFrame) -> str | None:
+    """Why readable ``runs`` and ``history`` tables are not the tables of ``exp``'s stored cases (None: they are).
 
-    Its rows must be the experiment's cases, one each (not those of an
-    interrupted extension, nor another run's), with every column a stored case's row has.
+    Their rows must be the experiment's cases, one each (not those of an
+    interrupted extension, nor another run's), with the budget and scenario it
+    fixes and every column a stored case's row has; the history only of those cases.
     """
-    expected = cases(exp)
-    keys = set(zip(*(runs[k].tolist() for k in KEY)))
-    if len(runs) != len(expected) or keys != {tuple(getattr(c, k) for k in KEY) for c in expected}:
+    try:
+        expected = cases(exp)
+    except UsageError:  # a tuner's plugin gone (its own family unknown): the cases cannot be listed, only read
+        return None
+    family = (lambda c: c) if exp.controllers else (lambda c: None)  # without an axis a case names no family
+    keys = set(zip(*(runs[k].tolist() for k in KEY), map(family, runs["controller"].tolist() if "controller" in runs
+                                                          else [None] * len(runs))))  # fmt: skip
+    if len(runs) != len(expected) or keys != {(*(getattr(c, k) for k in KEY), c.controller) for c in expected}:
         return f"its {len(runs)} rows are not the {len(expected)} cases of the folder's experiment"
+    for column, value in expected_row_values(exp).items():
+        if column in runs and not (runs[column] == value).all():
+            return f"its rows were run with another {column} than the folder's experiment's, {value!r}"
+    if not set(zip(*(history[k].tolist() for k in KEY))) <= {k[: len(KEY)] for k in keys}:
+        return "history.parquet holds cases that are not the folder's experiment's"
     stored = next((found for c in expected if (found := load_case(out / CASES_DIR, c)) is not None), None)
     missing = [] if stored is None else [k for k in stored[0] if k != "front" and k not in runs]
     return f"not a tunebench table of this run (no column {missing[0]!r})" if missing else None

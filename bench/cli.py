@@ -844,7 +844,15 @@ DEFAULT_FORMATWARNING = warnings.formatwarning
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``tunebench`` console script."""
-    warnings.formatwarning = plugin_warning_line
+    previous, warnings.formatwarning = warnings.formatwarning, plugin_warning_line
+    try:
+        return run_command(argv)
+    finally:
+        warnings.formatwarning = previous
+
+
+def run_command(argv: list[str] | None) -> int:
+    """Parse ``argv`` and run its command; an error is one line and an exit status (:func:`main`)."""
     try:
         args = build_parser().parse_args(argv)
         code = args.func(args)

@@ -534,7 +534,8 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
     notes = []
     omnibus: dict[str, str | float | None] = {"test": "friedman", "statistic": None, "p": None}
     fully_tied = bool(n) and bool(np.all(ranks.to_numpy() == (k + 1) / 2))
-    repeated = [t for t, same in zip(values.columns, repeats_itself(values.to_numpy(dtype=float))) if same]
+    same = repeats_itself(values[tuners].to_numpy(dtype=float))  # per tuner, in rank order
+    repeated = [t for t, one in zip(tuners, same) if one]
     copies = "one instance tuned deterministically on every seed, or failures throughout"
     if k < 2 or n < 2:
         notes.append(f"{k} tuner(s) over {n} block(s): at least 2 of each are needed to compare")
@@ -547,9 +548,9 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
         omnibus |= {"statistic": float(res.statistic), "p": float(res.pvalue)}
     else:
         notes.append("the Friedman test needs 3 tuners; with 2 the Wilcoxon test is the comparison")
-    pairs = pair_records(values[tuners], [g[tuners] for g in per_plant], plant is None, rope, alpha) if k >= 2 and n else []
+    pairs = pair_records(values[tuners], [g[tuners] for g in per_plant], plant is None, rope, alpha, same) if k >= 2 and n else []
     if n >= 2 and 2 <= len(repeated) < k and not fully_tied:
-        notes.append(f"the tuners {', '.join(sorted(repeated, key=tuners.index))} each have one cost on all {n} blocks ({copies}): "
+        notes.append(f"the tuners {', '.join(repeated)} each have one cost on all {n} blocks ({copies}): "
                      "any two of them compare on copies of one block, and are undecided")  # fmt: skip
     if pairs and 2.0 ** (1 - n) * len(pairs) >= alpha:
         notes.append(f"with {n} blocks the smallest two-sided Wilcoxon p-value is {2.0 ** (1 - n):.2g}, {min(1.0, 2.0 ** (1 - n) * len(pairs)):.2g} "
@@ -588,9 +589,10 @@ def finite_or_none(value: float) -> float | None:
 
 
 def pair_records(
-    values: pd.DataFrame, per_plant: list[pd.DataFrame], across_plants: bool, rope: float, alpha: float
+    values: pd.DataFrame, per_plant: list[pd.DataFrame], across_plants: bool, rope: float, alpha: float, repeated
 ) -> list[dict]:
-    """The pair records of one scope: every pair (a, b) with a ranked before b."""
+    """The pair records of one scope: every pair (a, b) with a ranked before b; ``repeated``: per column of
+    ``values``, whether it holds one value on every block (:func:`repeats_itself`)."""
     tuners = list(values.columns)
     index = list(itertools.combinations(range(len(tuners)), 2))
     v = values.to_numpy(dtype=float)
@@ -615,7 +617,7 @@ def pair_records(
     decision = decide(p_adj, rank_a > rank_b, rank_b > rank_a, median_d, posterior[:, 1], rope, alpha)
     if len(d) < 2:  # one block decides nothing, not even equivalence (the posterior then is mostly its prior)
         decision[:] = "undecided"
-    repeated = repeats_itself(v)  # nor do copies of one block
+    repeated = np.asarray(repeated, dtype=bool)  # nor do copies of one block
     decision[repeated[ia] & repeated[ib]] = "undecided"
     return [{
         "a": tuners[i], "b": tuners[j], "n": int(len(d)), "wins": int(wins[q]), "ties": int(len(d) - wins[q] - losses[q]),

@@ -91,7 +91,7 @@ def axis_runs(tmp_path_factory):
     plain = run_experiment(experiment(), base / "plain", quiet=True)
     axis = run_experiment(experiment(controllers=["pi", "pidf"]), base / "axis", quiet=True)
     build_report(axis)
-    assert not run_folder._foreign_inside(axis)  # every table and figure has a name --force knows as the run's
+    assert not run_folder._foreign_inside(axis)  # the report recorded every table and figure: --force may delete them
     return plain, axis
 
 

@@ -344,7 +344,7 @@ def test_figure_formats_write_every_figure_as_pdf_and_svg_and_the_report_embeds_
     pngs = sorted(p.stem for p in folder.glob("*.png"))
     assert len(pngs) > 5 and "profile-itse" in pngs
     assert sorted(p.stem for p in folder.glob("*.pdf")) == pngs == sorted(p.stem for p in folder.glob("*.svg"))
-    assert not run_folder._foreign_inside(tmp_path)  # every table and figure has a name --force knows as the run's
+    assert not run_folder._foreign_inside(tmp_path)  # the report recorded every table and figure: --force may delete them
     assert (folder / "ecdf-itse.pdf").read_bytes().startswith(b"%PDF") and b"<svg" in (folder / "ecdf-itse.svg").read_bytes()
     with Image.open(folder / "ecdf-itse.png") as im:
         assert round(im.info["dpi"][0]) >= 150

@@ -29,6 +29,7 @@ from bench.experiment import run_folder
 from bench.experiment.config import parse_experiment
 from bench.model.errors import UsageError
 from bench.experiment.runner import TIMING_COLUMNS, Case, cases, run_experiment
+from bench.reporting.report import build_report
 from tests.test_bad_input import assert_one_line, run
 
 RUN = [
@@ -495,18 +496,61 @@ def test_a_damaged_references_table_is_named_and_a_previous_reports_tables_do_no
     code, _, err = cli(capsys, "report", run_copy)
     assert_one_line(code, err, str(run_copy / "references.parquet"), "computes the references again")
     (run_copy / "references.parquet").unlink()  # no references now: the tables of a report that had them go
-    (run_copy / "stats").mkdir(exist_ok=True)
-    for name in ("references.csv", "reference_gaps.csv", "family_gains.csv", "my_notes.csv"):
-        (run_copy / "stats" / name).write_text("stale")
-    (run_copy / "figures").mkdir(exist_ok=True)
-    (run_copy / "figures" / "ecdf-itse.svg").write_text("a format the config no longer asks for")
-    (run_copy / "figures" / "step-by-step-notes.png").write_text("the user's, though of a report's pattern")
+    stale = ["stats/references.csv", "stats/reference_gaps.csv", "stats/family_gains.csv", "figures/ecdf-itse.svg"]
+    for name in [*stale, "stats/my_notes.csv", "figures/step-by-step-notes.png"]:
+        (run_copy / name).parent.mkdir(exist_ok=True)
+        (run_copy / name).write_text("stale, or the user's")
+    run_folder.record_report_files(run_copy, stale)  # as a report with references, gains and SVG figures recorded it
     code, _, err = cli(capsys, "report", run_copy)
     assert code == 0, err
-    assert sorted(p.name for p in (run_copy / "stats").iterdir() if "reference" in p.name or "gains" in p.name) == []
-    assert (run_copy / "stats" / "my_notes.csv").read_text() == "stale"  # not a name a report writes: the user's
-    assert (run_copy / "figures" / "step-by-step-notes.png").read_text() == "the user's, though of a report's pattern"
-    assert not (run_copy / "figures" / "ecdf-itse.svg").exists() and (run_copy / "figures" / "ecdf-itse.png").is_file()
+    assert not any((run_copy / name).exists() for name in stale) and (run_copy / "figures" / "ecdf-itse.png").is_file()
+    for name in ("stats/my_notes.csv", "figures/step-by-step-notes.png"):  # recorded by no report: the user's
+        assert (run_copy / name).read_text() == "stale, or the user's"
+    written = run_folder.recorded_report_files(run_copy)
+    assert written == set(run_folder.report_outputs(run_copy)) - {"stats/my_notes.csv", "figures/step-by-step-notes.png"}
+    assert {"stats/verdicts.json", "stats/pairs.csv", "figures/fuzzy-surfaces.png"} <= written
+
+
+@pytest.fixture(scope="module")
+def reported(finished, tmp_path_factory):
+    """The finished run with its report."""
+    out = tmp_path_factory.mktemp("reported") / "run"
+    shutil.copytree(finished, out)
+    build_report(out)
+    return out
+
+
+@pytest.fixture
+def reported_copy(reported, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(reported, out)
+    return out
+
+
+def test_force_deletes_what_the_last_report_recorded_and_keeps_a_file_of_a_reports_name(capsys, reported_copy):
+    mine = reported_copy / "figures" / "step-my-notes.png"  # the name a report could give a figure, but none did
+    mine.write_text("precious")
+    before = tree(reported_copy)
+    code, _, err = cli(capsys, *RUN, "--out", reported_copy, "--force")
+    assert_one_line(code, err, "'figures/step-my-notes.png'", "which a run does not write", "nothing was deleted")
+    assert tree(reported_copy) == before
+    mine.unlink()
+    run_experiment(small_experiment(seeds=1), reported_copy, quiet=True, force=True)
+    assert not (reported_copy / "stats").exists() and not (reported_copy / run_folder.REPORT_FILES).exists()
+
+
+@pytest.mark.parametrize("record", ["{not json", '{"files": ["stats/../../victim.txt"]}', '{"files": "stats/pairs.csv"}'])
+def test_a_damaged_record_of_a_reports_files_stops_force_and_the_next_report_replaces_it(capsys, reported_copy, record):
+    victim = reported_copy.parent / "victim.txt"
+    victim.write_text("precious")
+    (reported_copy / run_folder.REPORT_FILES).write_text(record)
+    before = tree(reported_copy)
+    code, _, err = cli(capsys, *RUN, "--out", reported_copy, "--force")
+    assert_one_line(code, err, str(reported_copy / run_folder.REPORT_FILES), "delete it")
+    assert tree(reported_copy) == before
+    build_report(reported_copy)
+    assert victim.read_text() == "precious"
+    assert run_folder.recorded_report_files(reported_copy) == set(run_folder.report_outputs(reported_copy))
 
 
 def test_export_into_a_path_that_cannot_be_a_folder_is_one_line(capsys, run_copy, tmp_path):

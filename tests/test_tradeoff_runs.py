@@ -216,7 +216,7 @@ def test_the_report_has_a_trade_off_section_with_its_figures_and_tables(study_ru
     build_report(out)
     text = (out / "report.md").read_text()
     assert "## Trade-offs (trade-off itse / Ms, servo)" in text and "1 - HV/1.21" in text
-    assert not run_folder._foreign_inside(out)  # every table and figure has a name --force knows as the run's
+    assert not run_folder._foreign_inside(out)  # the report recorded every table and figure: --force may delete them
     for name in ("fronts-itse_Ms.png", "eaf-difference-itse_Ms.png", "knee-itse_Ms.png", "convergence-itse_Ms.png"):
         assert (out / "figures" / name).is_file() and f"figures/{name}" in text
     knees = pd.read_csv(out / "stats" / "knees-itse_Ms.csv")

@@ -3,7 +3,8 @@
 A run folder is marked by ``tunebench-run.json``, written when the run starts;
 it holds the format and the digest of the experiment its cases belong to.
 ``--force`` replaces only a marked folder, and deletes only the files a run
-writes there (:data:`RUN_ENTRIES`). The run that writes a folder (and
+writes there (:data:`RUN_ENTRIES`; in ``stats/`` and ``figures/``, the files
+the last report recorded writing in ``report-files.json``). The run that writes a folder (and
 ``tunebench report``) holds ``tunebench.lock``: an exclusive ``flock`` on a file
 that names the writer's pid. The kernel drops the lock when its holder dies,
 so the lock of a dead run is taken over, while a live writer makes a second
@@ -37,6 +38,8 @@ from bench.model.errors import OutputError, UsageError
 
 MARKER = "tunebench-run.json"
 LOCK = "tunebench.lock"
+REPORT_FILES = "report-files.json"
+REPORT_FOLDERS = ("stats", "figures")
 CASES_DIR = "cases"
 QUARANTINE_DIR = "quarantine"
 FORMAT = 1
@@ -50,7 +53,7 @@ STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_pa
 # what a run writes at the top of its folder: all that --force may delete
 RUN_ENTRIES = frozenset({
     MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet", "front.parquet",
-    "timing.json", "summary.csv", "summary.tex", "report.md", "report.html", "stats", "figures",
+    "timing.json", "summary.csv", "summary.tex", "report.md", "report.html", REPORT_FILES, *REPORT_FOLDERS,
 })  # fmt: skip
 
 
@@ -221,8 +224,8 @@ def clear(out: Path) -> None:
         raise OutputError(f"--force: cannot delete {exc.filename or out}: {exc.strerror or exc}") from None
 
 
-# what a run writes inside its sub-folders (name patterns: the names a report gives its tables and figures); a file
-# of another name there is the user's, and --force keeps it
+# what a report of a version before report-files.json wrote in its folders (name patterns: the names a report gives
+# its tables and figures); in a folder without that record a file of another name there is the user's
 STATS_TABLES = ("fixed_budget", "fixed_budget_overall", "fixed_target", "ecdf", "ecdf_auc", "performance_ratios",
                 "performance_profile", "references", "reference_gaps", "family_gains", "friedman", "mean_ranks", "pairs",
                 "groups", "verdicts")  # fmt: skip
@@ -238,13 +241,75 @@ RUN_FILES_INSIDE = {
 
 
 def _foreign_inside(out: Path) -> list[Path]:
-    """Entries of the run's sub-folders that a run does not write (a sub-folder of them always counts)."""
+    """Entries of the run's sub-folders that a run does not write (a sub-folder of them always counts).
+
+    In ``stats/`` and ``figures/`` a run wrote what its last report recorded (:func:`recorded_report_files`);
+    in a folder without that record, the names of :data:`RUN_FILES_INSIDE`.
+    """
+    recorded = recorded_report_files(out)
     found = []
     for name, pattern in RUN_FILES_INSIDE.items():
         folder = out / name
         if folder.is_dir() and not folder.is_symlink():
-            found += [p for p in sorted(folder.iterdir()) if p.is_dir() or not pattern.fullmatch(p.name)]
+            for p in sorted(folder.iterdir()):
+                if recorded is not None and name in REPORT_FOLDERS:
+                    ours = p.is_file() and (f"{name}/{p.name}" in recorded or _is_temporary(p))
+                else:
+                    ours = not p.is_dir() and bool(pattern.fullmatch(p.name))
+                if not ours:
+                    found.append(p)
     return found
+
+
+# --------------------------------------------------------------------------- what a report wrote
+
+
+def report_outputs(out: Path) -> dict[str, tuple[int, int]]:
+    """The files of the report's folders (``stats/NAME``, ``figures/NAME``), each with its inode and mtime.
+
+    Every output is written to a new file renamed over its name, so a file the
+    report writes has another identity afterwards: comparing two calls tells
+    what was written in between.
+    """
+    found = {}
+    for sub in REPORT_FOLDERS:
+        folder = out / sub
+        if folder.is_dir() and not folder.is_symlink():
+            for p in folder.iterdir():
+                if not p.is_symlink() and p.is_file() and not _is_temporary(p):
+                    st = p.stat()
+                    found[f"{sub}/{p.name}"] = (st.st_ino, st.st_mtime_ns)
+    return found
+
+
+def recorded_report_files(out: Path) -> set[str] | None:
+    """The files of ``stats/`` and ``figures/`` the last report recorded writing; None when no report recorded any.
+
+    A record that does not parse, or names anything but a file of those two folders, is a UsageError.
+    """
+    path = out / REPORT_FILES
+    try:
+        record = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{path}: unreadable record of a report's files ({exc}); delete it and run "
+                         "`tunebench report` on the folder again") from None  # fmt: skip
+    files = record.get("files") if isinstance(record, dict) else None
+    if not isinstance(files, list) or not all(isinstance(f, str) and _report_file_name(f) for f in files):
+        raise UsageError(f"{path}: not a record of a report's files (a list of stats/NAME and figures/NAME); delete it "
+                         "and run `tunebench report` on the folder again")  # fmt: skip
+    return set(files)
+
+
+def _report_file_name(name: str) -> bool:
+    sub, _, file = name.partition("/")
+    return sub in REPORT_FOLDERS and file not in ("", ".", "..") and "/" not in file
+
+
+def record_report_files(out: Path, files) -> None:
+    """Write ``report-files.json``: the files of ``stats/`` and ``figures/`` a report wrote (what --force may delete)."""
+    atomic.write_text(out / REPORT_FILES, json.dumps({"format": FORMAT, "files": sorted(files)}, indent=1) + "\n")
 
 
 def _is_temporary(path: Path) -> bool:

@@ -124,8 +124,6 @@ def save(fig: Figure, path: Path, formats=("png",)) -> Path:
         if fmt != "png":
             with matplotlib.rc_context({"svg.hashsalt": "tunebench"}):  # fixed element ids
                 atomic.savefig(fig, Path(path).with_suffix(f".{fmt}"), dpi=DPI, metadata=VECTOR_METADATA[fmt])
-    # this figure in a format no longer asked for, from an earlier report, would outlive it
-    atomic.remove(*(Path(path).with_suffix(f".{fmt}") for fmt in VECTOR_METADATA if fmt not in formats))
     return Path(path)
 
 

@@ -4,7 +4,9 @@
 ``config.toml`` and writes ``summary.csv``, ``summary.tex``, ``stats/*.csv``,
 ``stats/verdicts.json``, ``figures/*.png`` (and ``*.pdf``, ``*.svg`` when the config's
 ``figure_formats`` asks), ``report.md`` and ``report.html`` (self-contained: figures
-embedded as base64 PNG). The document is assembled once as a list of blocks
+embedded as base64 PNG), and ``report-files.json``: the files of ``stats/`` and
+``figures/`` it wrote. A file the previous report recorded and this one did not
+write is removed; no other file there is touched. The document is assembled once as a list of blocks
 and rendered to both formats, so the two always say the same thing. The
 verdicts, the statistics tables and the critical-difference diagram are all
 rendered from the records read back from ``stats/verdicts.json``, so none of
@@ -37,6 +39,7 @@ from bench.experiment.provenance import environment
 from bench.experiment.pareto import reference_point
 from bench.experiment.reference import BEAT_TOLERANCE
 from bench.experiment.tradeoff import is_study
+from bench.experiment import run_folder
 from bench.experiment.run_folder import HISTORY_COLUMNS, RUNS_COLUMNS, read_table
 from bench.tuning.candidates import CLIPPED
 from bench.reporting.summary import (
@@ -381,11 +384,23 @@ def build_report(run_dir) -> Path:
     out = run.path
     atomic.folder(out / "stats")
     atomic.folder(out / "figures")
-    jobs = FigureJobs(figure_workers())
     try:
-        return _build_report(run, jobs)
+        previous = run_folder.recorded_report_files(out) or set()
+    except UsageError:  # a damaged record: this report's replaces it
+        previous = set()
+    before = run_folder.report_outputs(out)
+    jobs = FigureJobs(figure_workers())
+    done = False
+    try:
+        path = _build_report(run, jobs)
+        done = True
+        return path
     finally:
         jobs.close()
+        written = {name for name, identity in run_folder.report_outputs(out).items() if before.get(name) != identity}
+        if done:  # what the previous report wrote and this one did not would contradict it
+            atomic.remove(*(out / name for name in sorted(previous - written)))
+        run_folder.record_report_files(out, written if done else previous | written)
 
 
 def _build_report(run: Run, jobs: FigureJobs) -> Path:
@@ -417,8 +432,6 @@ def _build_report(run: Run, jobs: FigureJobs) -> Path:
     if run.references is not None:
         atomic.to_csv(run.references, out / "stats" / "references.csv", index=False)
         atomic.to_csv(reference_gaps(runs, run.references, BEAT_TOLERANCE), out / "stats" / "reference_gaps.csv", index=False)
-    else:  # a previous report's tables of references that are gone would contradict this one
-        atomic.remove(out / "stats" / "references.csv", out / "stats" / "reference_gaps.csv")
 
     records = write_verdicts(out / "stats" / "verdicts.json", stats.verdicts(stats.compare_all(runs, rope=run.rope)))
     for name, table in stats.tables(records).items():
@@ -426,8 +439,6 @@ def _build_report(run: Run, jobs: FigureJobs) -> Path:
     gains = family_gains(runs, run.entrants, records)
     if len(gains):
         atomic.to_csv(gains, out / "stats" / "family_gains.csv", index=False)
-    else:
-        atomic.remove(out / "stats" / "family_gains.csv")
 
     doc = Doc()
     write_document(doc, run, summary, budget_overall, ecdf, cases, curves, records, {"auc": auc, "profile": profile}, jobs,

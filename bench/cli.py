@@ -773,7 +773,7 @@ def build_parser() -> Parser:
         "--backend", choices=["loky", "dask"], default="loky", help="joblib backend (dask: pip install 'tunebench[dist]')"
     )
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler (default: a LocalCluster)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no notes (warnings and errors still print)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", help="rebuild tables, statistics, figures and report of a run folder")

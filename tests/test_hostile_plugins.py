@@ -528,7 +528,7 @@ def test_a_plugin_that_blocks_at_import_hangs_nothing(install_plugin, monkeypatc
 # --------------------------------------------------------------------------- the run around the plugins
 
 
-def test_n_jobs_beyond_the_cores_is_capped_on_loky_with_a_note(capsys):
+def test_n_jobs_beyond_the_cores_is_capped_on_loky_with_a_note_but_for_quiet(capsys):
     from joblib import cpu_count
 
     from bench.experiment.execution import local_jobs
@@ -536,6 +536,7 @@ def test_n_jobs_beyond_the_cores_is_capped_on_loky_with_a_note(capsys):
     assert local_jobs(1000) == cpu_count()
     assert "n_jobs 1000 capped at" in capsys.readouterr().err
     assert local_jobs(1) == 1 and capsys.readouterr().err == ""
+    assert local_jobs(1000, quiet=True) == cpu_count() and capsys.readouterr().err == ""  # --quiet: no note
 
 
 @pytest.mark.parametrize("scheduler, workers", [(None, "cores"), ("tcp://127.0.0.1:8786", 10**8)])

@@ -130,15 +130,16 @@ def store_case(case, exp, cases_dir: Path):
 # --------------------------------------------------------------------------- loky
 
 
-def local_jobs(n_jobs: int) -> int:
+def local_jobs(n_jobs: int, *, quiet: bool = False) -> int:
     """``n_jobs`` capped at this machine's cores (a local pool or Dask LocalCluster gains nothing beyond them), with a
-    note when capped."""
+    note when capped (none when ``quiet``)."""
     from joblib import cpu_count
 
     cores = max(1, cpu_count())
     if n_jobs > cores:
-        print(f"tunebench: note: n_jobs {n_jobs} capped at {cores}, the cores of this machine "
-              "(a Dask scheduler's workers, --backend dask --scheduler, may be more)", file=sys.stderr)  # fmt: skip
+        if not quiet:
+            print(f"tunebench: note: n_jobs {n_jobs} capped at {cores}, the cores of this machine "
+                  "(a Dask scheduler's workers, --backend dask --scheduler, may be more)", file=sys.stderr)  # fmt: skip
         return cores
     return n_jobs
 

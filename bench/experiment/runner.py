@@ -569,7 +569,7 @@ def run_experiment(
             update={"case_timeout": default_case_timeout(exp.budget * exp.robust_samples, exp.robustness_samples)}
         )
     # a local pool or LocalCluster gains nothing beyond the cores; a scheduler's workers are its own
-    n_jobs = exp.n_jobs if backend == "dask" and scheduler else execution.local_jobs(exp.n_jobs)
+    n_jobs = exp.n_jobs if backend == "dask" and scheduler else execution.local_jobs(exp.n_jobs, quiet=quiet)
     with contextlib.ExitStack() as lock:  # the writer's lock, from before the folder is touched to the tables
         with contextlib.ExitStack() as stack:
             # a Dask scheduler that cannot be reached is bad input: found before the run folder is touched

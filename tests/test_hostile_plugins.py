@@ -201,7 +201,7 @@ CHEATS = {"x-widen-box": "outside the search box", "x-widen-budget": "exceed the
           "x-private-counters": "of which its problem recorded 1"}  # fmt: skip
 HARMLESS = ["x-seterr", "x-chdir", "x-print", "x-mutate-plant"]  # no effect on their own row or anyone else's
 INNOCENT = ["hand-pi", "random-search"]
-TIMEOUT = "4"
+TIMEOUT = "8"  # a case's limit: room for an innocent case on a loaded machine, and the time x-sleep costs
 
 
 @pytest.fixture

@@ -92,6 +92,15 @@ def test_summary_separates_failures_from_not_applicable():
     assert "not applicable" in tex and r"\toprule" in tex
 
 
+def test_the_reports_summary_shows_no_mean_of_no_finite_value():
+    from bench.reporting.report import summary_display
+
+    rows = [case_row("opt", "p", 0, "itse", "servo", 1.0, 10), case_row("opt", "p", 1, "itse", "servo", 3.0, 10),
+            *(case_row("lost", "p", s, "itse", "servo", math.inf, 10) for s in (0, 1))]  # fmt: skip
+    shown = summary_display(summary_table(pd.DataFrame(rows)), "itse", "servo").set_index("tuner")["ITSE mean ± std"]
+    assert shown["opt"] == "2 ± 1.414" and shown["lost"] == "--"  # the std over the finite values, ddof 1
+
+
 UNESCAPE = {r"\textbackslash ": "\\", r"\textasciitilde ": "~", r"\textasciicircum ": "^", r"\&": "&", r"\%": "%",
             r"\$": "$", r"\#": "#", r"\_": "_", r"\{": "{", r"\}": "}"}  # fmt: skip
 

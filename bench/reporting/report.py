@@ -320,7 +320,8 @@ def summary_display(summary: pd.DataFrame, objective: str, scenario: str, constr
         rows.append({
             "plant": r["plant"], "tuner": r["tuner"],
             f"{m} median [IQR]": interval(r[f"{m}.median"], r[f"{m}.q25"], r[f"{m}.q75"]),
-            f"{m} mean ± std": f"{fmt(r[f'{m}.mean'])} ± {fmt(r[f'{m}.std'])}",
+            # over the finite values: none, none to show
+            f"{m} mean ± std": f"{fmt(r[f'{m}.mean'])} ± {fmt(r[f'{m}.std'])}" if np.isfinite(r[f"{m}.mean"]) else "--",
             "success": f"{r['success_rate']:.0%}",
             **({"feasible": f"{r['feasible_rate']:.0%}"} if constrained else {}),
             "never stable": str(int(r["n_never_stable"])),
@@ -501,7 +502,7 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
 
         doc.h(2, f"Summary ({label})")
         doc.p("Per plant and tuner over seeds: median [inter-quartile range] and mean ± std of the objective "
-              "(mean and std over the finite values; unstable or failed runs, and under constraints runs that break "
+              "(mean and std over the finite values, -- when there is none; unstable or failed runs, and under constraints runs that break "
               "one, count as inf in the median and quartiles), success rate (ok and stable), under constraints the feasible "
               "share (ok, stable and every constraint holding), the runs that never found a stable controller, medians "
               "of the step metrics, mean evaluations and wall "

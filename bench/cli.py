@@ -631,9 +631,7 @@ def cmd_tune(args) -> int:
     if args.json:
         print(json.dumps(record, default=json_plain))
     else:
-        print_record(
-            {k: v for k, v in record.items() if k not in ("params", "controller", "extra", "metrics", "traceback", "front")}
-        )
+        print_record(tune_text(record))
         if record["traceback"]:
             print(record["traceback"])
         if "front" in record:
@@ -645,6 +643,19 @@ def cmd_tune(args) -> int:
             shown = ("plant", "scenario", "controller", *record["controller"])  # already in the record above
             print_evaluation({k: v for k, v in record["metrics"].items() if k not in shown and k != "feasible"})
     return EXIT_PLUGIN_ERROR if record["status"] == "error" else 0
+
+
+def tune_text(record: dict) -> dict:
+    """The flat part of a ``tune`` record as the text output shows it: where ``kp`` and ``ki`` stand, the controller's
+    family and every one of its parameters (``none`` without a controller)."""
+    flat: dict = {}
+    for key, value in record.items():
+        if key == "kp":
+            flat["controller"] = (record["metrics"] or {}).get("controller", "none")
+            flat.update(record["controller"] or {})
+        elif key not in ("ki", "params", "controller", "extra", "metrics", "traceback", "front"):
+            flat[key] = value
+    return flat
 
 
 def cmd_export(args) -> int:

@@ -861,6 +861,18 @@ def test_tune_prints_a_readable_table(capsys):
     assert "grid-search" in out and "metrics:" in out and "ITSE" in out
 
 
+@pytest.mark.parametrize("argv", [["--tuner", "random-search", "--plant", "ah-fotd:T=1", "--controller", "pidf"],
+                                  ["--tuner", "fuzzy-pso", "--plant", "stepper"]])  # fmt: skip
+def test_tune_text_names_the_family_and_every_parameter_of_the_json(capsys, argv):
+    _, record, _ = tune_json(capsys, *argv, "--budget", "20")
+    assert main(["tune", *argv, "--budget", "20"]) == 0
+    lines = dict(line.split(maxsplit=1) for line in capsys.readouterr().out.partition("metrics:")[0].splitlines()
+                 if len(line.split(maxsplit=1)) == 2)  # fmt: skip
+    assert lines["controller"] == record["metrics"]["controller"] and len(record["controller"]) == 4
+    for name, value in record["controller"].items():  # each parameter, to the 6 digits shown
+        assert float(lines[name]) == pytest.approx(value, rel=1e-5, abs=1e-12), name
+
+
 def test_no_tuner_writes_a_log_or_touches_the_root_logger_in_process(stepper):
     root = logging.getLogger()
     handlers, level = list(root.handlers), root.level

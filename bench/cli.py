@@ -231,12 +231,10 @@ def controller_from_args(args):
 
 
 def cmd_evaluate(args) -> int:
-    from bench.model.registry import make_plant
-
     controller = controller_from_args(args)
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
-    plant = make_plant(args.plant)
+    plant = one_plant(args.plant)
     constraints = constraints_from_args(args, plant)
     try:
         inst = plant.instance()
@@ -286,6 +284,8 @@ def experiment_from_args(args):
         # anything else is the config's error, which parse_experiment reports
     if args.plants is not None:
         data["plants"] = split_specs(args.plants)
+        if isinstance(data.get("boxes"), dict):  # the config's boxes of the plants left out go with them
+            data["boxes"] = boxes_of(data["plants"], data["boxes"])
     if args.objective is not None:
         data["objectives"] = split_list(args.objective, "--objective")
     if args.objectives:
@@ -314,6 +314,30 @@ def experiment_from_args(args):
                              seeds=args.add_seeds or 0,
                              controllers=controller_list(args.add_controllers, "--add-controllers") if args.add_controllers else [])  # fmt: skip
     return parse_experiment(data).resolved()
+
+
+def one_plant(spec: str):
+    """The plant of ``--plant``; a batch of plants (``ah-batch``) is a one-line error saying where it belongs."""
+    from bench.experiment.suite import BATCHES
+    from bench.model.registry import make_plant
+
+    if spec.strip() in BATCHES:
+        raise UsageError(f"--plant {spec.strip()} is {BATCHES[spec.strip()]}: a run takes it (--plants, or a config's "
+                         "plants); give one plant here, such as ah-fotd:T=1")  # fmt: skip
+    return make_plant(spec)
+
+
+def boxes_of(plants: list[str], boxes: dict) -> dict:
+    """The entries of a config's ``boxes`` for ``plants`` (batches expanded), and every entry when a spec does not
+    parse (``parse_experiment`` names it)."""
+    from bench.experiment.suite import expand
+    from bench.model.registry import make_plant
+
+    try:
+        kept = {make_plant(spec).spec for given in plants for spec in expand(given)}
+        return {key: box for key, box in boxes.items() if make_plant(key).spec in kept}
+    except UsageError:
+        return boxes
 
 
 def controller_list(given: list[str], flag: str) -> list[str]:
@@ -531,11 +555,11 @@ def tune_record(args) -> dict:
     from bench.experiment import seeding
     from bench.experiment.runner import untunable
     from bench.tuning.problem import check_objective, problem_for
-    from bench.model.registry import make_plant, make_tuner
+    from bench.model.registry import make_tuner
     from bench.tuning.run_tuner import run_tuner
 
     check_objective(args.objective)  # with --objectives too: a wrong name is refused, not ignored
-    plant = make_plant(args.plant)
+    plant = one_plant(args.plant)
     tuner = make_tuner(args.tuner)
     families = [tuner.controller] if args.controller is None else controller_list([args.controller], "--controller")
     if len(families) > 1:
@@ -673,11 +697,10 @@ def reference_record(args) -> dict:
     from bench.experiment import seeding
     from bench.tuning.problem import check_objective
     from bench.experiment.reference import PROCEDURE_VERSION, instance_key, reference_for
-    from bench.model.registry import make_plant
     from bench.tuning.constraints import describe
 
     check_objective(args.objective)
-    plant = make_plant(args.plant)
+    plant = one_plant(args.plant)
     # --seed N: the perturbed instance of seed N in a run with root seed 0
     inst = plant.instance(None if args.seed is None else seeding.plant_rng(0, args.seed, plant.spec))
     constraints = constraints_from_args(args, plant)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from bench.cli import main
+from bench.model.errors import UsageError
 from tests.test_engine import control_reference
 
 EVALUATE_KEYS = {"plant", "kp", "ki", "horizon", "dt", "ISE", "IAE", "ITAE", "ITSE", "overshoot_pct", "undershoot_pct",
@@ -68,6 +69,10 @@ def test_list_json_names_the_builtins(capsys):
 
 @pytest.mark.parametrize("argv, words", [
     (["evaluate", "--plant", "steper", "--kp", "1", "--ki", "1"], ["unknown plant 'steper'", "did you mean 'stepper'"]),
+    (["evaluate", "--plant", "nosuch", "--kp", "1", "--ki", "1"], ["unknown plant 'nosuch'", "valid: ah-alpha"]),
+    (["evaluate", "--plant", "ah-batch", "--kp", "1", "--ki", "1"], ["ah-batch is the whole", "(--plants", "one plant"]),
+    (["tune", "--tuner", "pso", "--plant", "ah-batch"], ["ah-batch is the whole", "one plant"]),
+    (["reference", "--plant", " ah-batch"], ["ah-batch is the whole", "one plant"]),
     (["evaluate", "--plant", "stepper:Q=3", "--kp", "1", "--ki", "1"], ["unknown parameter 'Q'", "valid:"]),
     (["evaluate", "--plant", "stepper:R=x", "--kp", "1", "--ki", "1"], ["parameter R"]),
     (["evaluate", "--plant", "stepper:R", "--kp", "1", "--ki", "1"], ["malformed"]),
@@ -118,3 +123,17 @@ def test_run_help_names_every_shipped_experiment(capsys):
     text = " ".join(capsys.readouterr().out.split())
     listed = text.split("the name of a shipped one:", 1)[1].split(")")[0]
     assert set(shipped_experiments()) <= {name.strip(" ,") for name in listed.split()}
+
+
+def test_the_plants_flag_narrows_a_config_and_its_boxes_go_with_the_plants_left_out(tmp_path):
+    from bench.cli import build_parser, experiment_from_args
+
+    config = tmp_path / "paper.toml"
+    config.write_text('name = "paper"\ntuners = ["hand-pi"]\nplants = ["stepper", "ah-fotd:T=1"]\n\n[boxes]\n'
+                      '"stepper" = [[0, 0], [200, 2000]]\n')  # fmt: skip
+    narrowed = lambda *argv: experiment_from_args(build_parser().parse_args(["run", str(config), *argv]))  # noqa: E731
+    assert narrowed("--plants", "ah-fotd:T=1").boxes == {}
+    assert narrowed("--plants", "stepper:R=1.5,stepper").boxes == {"stepper": ((0.0, 0.0), (200.0, 2000.0))}
+    config.write_text(config.read_text().replace('"stepper" =', '"steper" ='))  # a typo is still named
+    with pytest.raises(UsageError, match="unknown plant 'steper'"):
+        narrowed("--plants", "ah-fotd:T=1")

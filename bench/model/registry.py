@@ -185,7 +185,7 @@ def lookup(kind: str, name: str) -> Any:
     table = _entry_points(kind)
     if name in table:
         return _load(kind, name)
-    close = difflib.get_close_matches(name, table, n=1, cutoff=0.5)
+    close = difflib.get_close_matches(name, table, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else f"; valid: {', '.join(table)}"
     raise UsageError(f"unknown {kind} {name!r}{hint}")
 

@@ -142,7 +142,12 @@ def test_an_existing_run_is_neither_overwritten_nor_damaged(capsys, tmp_path):
     out = tmp_path / "run"
     out.mkdir()
     (out / "runs.parquet").write_text("precious")
-    code, _, err = run(capsys, "run", "--tuners", "hand-pi", "--plants", "stepper", "--seeds", "1", "--out", str(out))
+    argv = ["run", "--tuners", "hand-pi", "--plants", "stepper", "--seeds", "1", "--out", str(out)]
+    code, _, err = run(capsys, *argv)  # not a run folder: neither --resume nor --force would take it
+    assert_one_line(code, err, "exists and is not empty", "not a tunebench run folder", "choose another --out")
+    assert "--resume" not in err and "--force" not in err
+    (out / "tunebench-run.json").write_text("{}")
+    code, _, err = run(capsys, *argv)
     assert_one_line(code, err, "exists and is not empty", "--resume", "--force")
     assert (out / "runs.parquet").read_text() == "precious"
 

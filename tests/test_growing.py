@@ -182,7 +182,9 @@ def test_merge_keeps_the_run_folder_rules(tmp_path, no_report, capsys):
                         (["merge", a, tmp_path / "none", "--out", tmp_path / "c"], ["not a run folder"])):  # fmt: skip
         assert_one_line(*cli(capsys, *argv)[::2], *words)
     assert cli(capsys, "merge", a, b, "--out", tmp_path / "c")[0] == 0
-    assert cli(capsys, "merge", a, b, "--out", tmp_path / "c")[0] == 2  # not empty now
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")  # not empty now; merge has no --resume
+    assert_one_line(code, err, "exists and is not empty", "use --force to replace it")
+    assert "--resume" not in err
     assert cli(capsys, "merge", a, b, "--out", tmp_path / "c", "--force")[0] == 0  # a run folder: replaced
 
 

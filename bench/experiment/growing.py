@@ -232,7 +232,7 @@ def merge(a: Path, b: Path, out: Path, *, force: bool = False, allow_code_change
             if results:
                 found[case] = results[0][0]
         stack.enter_context(run_folder.locked(out, create=True))
-        prepare_folder(out, exp, force=force, resume=False, code=code)
+        prepare_folder(out, exp, force=force, resume=False, code=code, resumable=False)
         for case, source in found.items():
             for suffix in (".npy", ".json"):  # the row's file last: it is the commit of a stored case
                 name = Path(case.file_name).with_suffix(suffix).name

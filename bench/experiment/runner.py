@@ -380,7 +380,7 @@ def write_tables(out: Path, runs: pd.DataFrame, history: pd.DataFrame, front: pd
 
 
 def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, grow: bool = False, code=None,
-                   allow_code_change: bool = False) -> None:  # fmt: skip
+                   allow_code_change: bool = False, resumable: bool = True) -> None:  # fmt: skip
     """Start, replace (``force``) or reopen (``resume``) the run folder ``out``, whose lock is held.
 
     Never overwrites an existing folder silently, never deletes one that is not
@@ -388,7 +388,8 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
     a difference is refused naming the first differing field. With ``grow``,
     ``exp`` may append tuners, plants or seeds to the stored experiment
     (:mod:`bench.experiment.growing`); the stored cases stay as they are. ``code``: the
-    fingerprints of the code that computed the cases (a new folder's marker).
+    fingerprints of the code that computed the cases (a new folder's marker). ``resumable``: the command can
+    ``--resume`` a run folder (a refusal suggests it).
     """
     from bench.experiment import growing
 
@@ -417,8 +418,12 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
             run_folder.write_marker(out, digest, code)  # config.toml stays as it is
         return
     if run_folder.entries(out):
+        if not force and not (out / run_folder.MARKER).is_file():
+            raise UsageError(f"output folder {out} exists and is not empty, and is not a tunebench run folder; "
+                             "choose another --out")  # fmt: skip
         if not force:
-            raise UsageError(f"output folder {out} exists and is not empty; use --resume to finish it or --force to overwrite")
+            hint = "use --resume to finish it or --force to replace it" if resumable else "use --force to replace it"
+            raise UsageError(f"output folder {out} exists and is not empty (a tunebench run folder); {hint}")
         run_folder.clear(out)
     atomic.folder(out / CASES_DIR)
     run_folder.write_marker(out, experiment_digest(exp), [provenance.code_fingerprint()] if code is None else code)

@@ -450,6 +450,16 @@ def test_report_rebuilds_a_damaged_runs_table_from_the_stored_cases(capsys, run_
     assert_one_line(code, err, str(run_copy / "runs.parquet"), "cannot rebuild")
 
 
+def test_a_damaged_case_stops_the_report_rebuilding_the_tables_and_stays_where_it_is(capsys, run_copy):
+    (run_copy / "runs.parquet").unlink()
+    damaged = sorted((run_copy / "cases").glob("*.json"))[1]
+    damaged.write_text("{not json")
+    before = tree(run_copy)
+    code, _, err = cli(capsys, "report", run_copy)  # the report runs no case: it moves none to quarantine/
+    assert_one_line(code, err, str(damaged), "unusable", "cannot rebuild", "--resume", "quarantine/")
+    assert tree(run_copy) == before and not (run_copy / "quarantine").exists()
+
+
 @pytest.mark.parametrize("stale", ["another run's rows", "a row short", "a column short", "another budget"])
 def test_report_rebuilds_a_readable_table_that_is_not_the_folders(capsys, run_copy, finished, monkeypatch, stale):
     import bench.reporting.report

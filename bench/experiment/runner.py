@@ -337,16 +337,19 @@ def experiment_digest(exp: Experiment) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame | None]:
+def assemble(exp: Experiment, out: Path, *, runs_cases: bool = True) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame | None]:
     """runs, history and front tables from the stored cases, in the experiment's order.
 
     The front table (None without a multi-objective study) has one row per
     (case, point of its front): the case key, the point's number, gains,
     criteria and whether it is the knee; its ``front`` text leaves the row.
+    ``runs_cases``: the caller runs missing cases, so an unusable one is
+    quarantined (as the run does); otherwise (``report``, ``export``) it stays
+    where it is, a UsageError naming it.
     """
     rows, hist, fronts = [], [], []
     for case in cases(exp):
-        stored = load_case(out / CASES_DIR, case)
+        stored = load_case(out / CASES_DIR, case) if runs_cases else stored_case(out, case)
         if stored is None:
             raise UsageError(f"{out}: the case {case} is not stored; finish the run with --resume {shlex.quote(str(out))}")
         row, history = stored
@@ -369,6 +372,15 @@ def assemble(exp: Experiment, out: Path) -> tuple[pd.DataFrame, pd.DataFrame, pd
     front = pd.DataFrame(fronts, columns=list(dict.fromkeys([*KEY, "controller", "point", "knee", *CONTROLLER_COLUMNS,
                                                                *(k for r in fronts for k in r)])))  # fmt: skip
     return runs, history, front.astype({"seed": "int64", "point": "int64", "knee": bool})
+
+
+def stored_case(out: Path, case: Case) -> tuple[dict, np.ndarray] | None:
+    """The stored result of a case, read without moving anything: an unusable one is a UsageError naming it."""
+    try:
+        return run_folder.read_case(out / CASES_DIR, case)
+    except run_folder.UnusableCase as exc:
+        raise UsageError(f"{exc}; finish the run with --resume {shlex.quote(str(out))}: it moves the case to "
+                         f"{run_folder.QUARANTINE_DIR}/ and runs it again") from None  # fmt: skip
 
 
 def write_tables(out: Path, runs: pd.DataFrame, history: pd.DataFrame, front: pd.DataFrame | None) -> None:
@@ -459,7 +471,7 @@ def restore_tables(out: Path) -> bool:
         if exp is None or not (out / CASES_DIR).is_dir():
             raise
         try:
-            tables = assemble(exp, out)
+            tables = assemble(exp, out, runs_cases=False)
         except UsageError as exc:
             raise UsageError(f"{damaged}; the stored cases cannot rebuild it: {exc}") from None
         write_tables(out, *tables)
@@ -511,7 +523,11 @@ def table_problem(exp: Experiment, out: Path, runs: pd.DataFrame, history: pd.Da
             return f"its rows were run with another {column} than the folder's experiment's, {value!r}"
     if not set(zip(*(history[k].tolist() for k in KEY))) <= {k[: len(KEY)] for k in keys}:
         return "history.parquet holds cases that are not the folder's experiment's"
-    stored = next((found for c in expected if (found := load_case(out / CASES_DIR, c)) is not None), None)
+    stored = None
+    for c in expected:  # the first usable stored row (this check moves no file)
+        with contextlib.suppress(run_folder.UnusableCase):
+            if (stored := run_folder.read_case(out / CASES_DIR, c)) is not None:
+                break
     missing = [] if stored is None else [k for k in stored[0] if k != "front" and k not in runs]
     return f"not a tunebench table of this run (no column {missing[0]!r})" if missing else None
 

@@ -27,7 +27,7 @@ import pytest
 
 from bench.experiment import run_folder
 from bench.experiment.config import parse_experiment
-from bench.model.errors import UsageError
+from bench.model.errors import OutputError, UsageError
 from bench.experiment.runner import TIMING_COLUMNS, Case, cases, run_experiment
 from bench.reporting.report import build_report
 from tests.test_bad_input import assert_one_line, run
@@ -501,24 +501,92 @@ def test_a_config_edited_after_the_run_is_refused_by_report_and_export(capsys, r
     assert_one_line(code, err, "config.toml there was changed after the run started")
 
 
+def report_folder_files(out: Path) -> set[str]:
+    """Every file of ``stats/`` and ``figures/``, named as the record names them."""
+    return {f"{p.parent.name}/{p.name}" for sub in run_folder.REPORT_FOLDERS for p in (out / sub).iterdir() if p.is_file()}
+
+
 def test_a_damaged_references_table_is_named_and_a_previous_reports_tables_do_not_outlive_it(capsys, run_copy):
     (run_copy / "references.parquet").write_bytes(b"PAR1 not really")
     code, _, err = cli(capsys, "report", run_copy)
     assert_one_line(code, err, str(run_copy / "references.parquet"), "computes the references again")
     (run_copy / "references.parquet").unlink()  # no references now: the tables of a report that had them go
     stale = ["stats/references.csv", "stats/reference_gaps.csv", "stats/family_gains.csv", "figures/ecdf-itse.svg"]
-    for name in [*stale, "stats/my_notes.csv", "figures/step-by-step-notes.png"]:
+    mine = {"stats/my_notes.csv", "figures/step-by-step-notes.png"}
+    for name in [*stale, *mine]:
         (run_copy / name).parent.mkdir(exist_ok=True)
         (run_copy / name).write_text("stale, or the user's")
-    run_folder.record_report_files(run_copy, stale)  # as a report with references, gains and SVG figures recorded it
+    # as a report with references, gains and SVG figures recorded it
+    run_folder.record_report_files(run_copy, run_folder.ReportFiles(frozenset(stale), frozenset()))
     code, _, err = cli(capsys, "report", run_copy)
     assert code == 0, err
     assert not any((run_copy / name).exists() for name in stale) and (run_copy / "figures" / "ecdf-itse.png").is_file()
-    for name in ("stats/my_notes.csv", "figures/step-by-step-notes.png"):  # recorded by no report: the user's
+    for name in mine:  # recorded by no report: the user's
         assert (run_copy / name).read_text() == "stale, or the user's"
-    written = run_folder.recorded_report_files(run_copy)
-    assert written == set(run_folder.report_outputs(run_copy)) - {"stats/my_notes.csv", "figures/step-by-step-notes.png"}
-    assert {"stats/verdicts.json", "stats/pairs.csv", "figures/fuzzy-surfaces.png"} <= written
+    record = run_folder.recorded_report_files(run_copy)
+    assert record.written == report_folder_files(run_copy) - mine and not record.earlier
+    assert {"stats/verdicts.json", "stats/pairs.csv", "figures/fuzzy-surfaces.png"} <= record.written
+
+
+def test_a_file_the_user_writes_while_a_report_runs_is_not_recorded_as_the_reports(run_copy, monkeypatch):
+    from bench.reporting import report
+
+    notes = run_copy / "stats" / "my_notes.md"
+    original = report.write_verdicts
+
+    def write_verdicts_and_touch_the_notes(path, records):
+        notes.parent.mkdir(exist_ok=True)
+        notes.write_text("written by the user while the report runs")
+        return original(path, records)
+
+    monkeypatch.setattr(report, "write_verdicts", write_verdicts_and_touch_the_notes)
+    build_report(run_copy)
+    monkeypatch.undo()
+    record = run_folder.recorded_report_files(run_copy)
+    assert "stats/my_notes.md" not in record.written and record.written == report_folder_files(run_copy) - {"stats/my_notes.md"}
+    build_report(run_copy)
+    assert notes.read_text() == "written by the user while the report runs"
+    assert run_folder._foreign_inside(run_copy) == [notes]  # --force keeps the folder
+
+
+def test_a_folder_of_an_earlier_version_keeps_its_report_files_and_force_still_replaces_it(capsys, reported_copy):
+    (reported_copy / run_folder.REPORT_FILES).unlink()  # as an earlier version left it, one earlier figure besides
+    (reported_copy / "figures" / "box-itse-ITSE.svg").write_text("an SVG no longer asked for")
+    before = report_folder_files(reported_copy)
+    build_report(reported_copy)
+    build_report(reported_copy)  # the second with a record: the earlier files are still not removed
+    assert report_folder_files(reported_copy) == before
+    record = run_folder.recorded_report_files(reported_copy)
+    assert record.earlier == {"figures/box-itse-ITSE.svg"} and record.written == before - record.earlier
+    assert not run_folder._foreign_inside(reported_copy)
+    run_experiment(small_experiment(seeds=1), reported_copy, quiet=True, force=True)
+    assert not (reported_copy / "figures").exists()
+
+
+def test_a_report_that_fails_names_its_own_error_and_records_what_it_wrote(capsys, reported_copy, monkeypatch):
+    from bench.reporting import report
+
+    (reported_copy / run_folder.REPORT_FILES).unlink()  # a folder of an earlier version
+    (reported_copy / "figures" / "step-my-notes.png").write_text("the user's")
+
+    def full_disk(*args, **kwargs):
+        raise OutputError("cannot write the verdicts: No space left on device")
+
+    monkeypatch.setattr(report, "write_verdicts", full_disk)
+    (reported_copy / run_folder.REPORT_FILES).mkdir()  # nor can the record be written: the report's error stands
+    with pytest.raises(OutputError, match="the verdicts"):
+        build_report(reported_copy)
+    (reported_copy / run_folder.REPORT_FILES).rmdir()
+    with pytest.raises(OutputError, match="the verdicts"):
+        build_report(reported_copy)
+    record = run_folder.recorded_report_files(reported_copy)
+    assert {"stats/fixed_budget.csv", "figures/fuzzy-surfaces.png"} <= record.written  # what it wrote before it failed
+    assert "stats/pairs.csv" in record.earlier and "stats/pairs.csv" not in record.written
+    assert "figures/step-my-notes.png" in record.earlier  # a report's name in a folder without a record: the run's
+    assert not run_folder._foreign_inside(reported_copy)
+    monkeypatch.undo()
+    build_report(reported_copy)
+    assert (reported_copy / "figures" / "step-my-notes.png").read_text() == "the user's"
 
 
 @pytest.fixture(scope="module")
@@ -549,7 +617,9 @@ def test_force_deletes_what_the_last_report_recorded_and_keeps_a_file_of_a_repor
     assert not (reported_copy / "stats").exists() and not (reported_copy / run_folder.REPORT_FILES).exists()
 
 
-@pytest.mark.parametrize("record", ["{not json", '{"files": ["stats/../../victim.txt"]}', '{"files": "stats/pairs.csv"}'])
+@pytest.mark.parametrize("record", ["{not json", '{"format": 1, "written": ["stats/../../victim.txt"], "earlier": []}',
+                                    '{"format": 1, "written": "stats/pairs.csv", "earlier": []}',
+                                    '{"format": 2, "written": [], "earlier": []}', '{"format": 1, "files": []}'])  # fmt: skip
 def test_a_damaged_record_of_a_reports_files_stops_force_and_the_next_report_replaces_it(capsys, reported_copy, record):
     victim = reported_copy.parent / "victim.txt"
     victim.write_text("precious")
@@ -560,7 +630,8 @@ def test_a_damaged_record_of_a_reports_files_stops_force_and_the_next_report_rep
     assert tree(reported_copy) == before
     build_report(reported_copy)
     assert victim.read_text() == "precious"
-    assert run_folder.recorded_report_files(reported_copy) == set(run_folder.report_outputs(reported_copy))
+    record = run_folder.recorded_report_files(reported_copy)
+    assert record.written | record.earlier == report_folder_files(reported_copy)
 
 
 def test_export_into_a_path_that_cannot_be_a_folder_is_one_line(capsys, run_copy, tmp_path):

@@ -29,6 +29,7 @@ import re
 import socket
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -213,7 +214,10 @@ def clear(out: Path) -> None:
     foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p)]
     foreign += [f"{p.relative_to(out)}" for p in _foreign_inside(out)]
     if foreign:
-        raise UsageError(f"--force: {out} holds {foreign[0]!r}, which a run does not write; nothing was deleted")
+        # a report stopped before it recorded its files leaves them unrecorded; the next report records what it writes
+        stopped = (f" (a file of a report stopped before it recorded it: `tunebench report {out}` records it)"
+                   if foreign[0].partition("/")[0] in REPORT_FOLDERS else "")  # fmt: skip
+        raise UsageError(f"--force: {out} holds {foreign[0]!r}, which a run does not write; nothing was deleted{stopped}")
     try:
         for path in entries(out):
             if path.is_dir() and not path.is_symlink():
@@ -246,7 +250,8 @@ def _foreign_inside(out: Path) -> list[Path]:
     In ``stats/`` and ``figures/`` a run wrote what its last report recorded (:func:`recorded_report_files`);
     in a folder without that record, the names of :data:`RUN_FILES_INSIDE`.
     """
-    recorded = recorded_report_files(out)
+    record = recorded_report_files(out)
+    recorded = None if record is None else record.written | record.earlier
     found = []
     for name, pattern in RUN_FILES_INSIDE.items():
         folder = out / name
@@ -264,28 +269,23 @@ def _foreign_inside(out: Path) -> list[Path]:
 # --------------------------------------------------------------------------- what a report wrote
 
 
-def report_outputs(out: Path) -> dict[str, tuple[int, int]]:
-    """The files of the report's folders (``stats/NAME``, ``figures/NAME``), each with its inode and mtime.
+class ReportFiles(NamedTuple):
+    """The record of a report's files in ``stats/`` and ``figures/`` (names ``stats/NAME``, ``figures/NAME``).
 
-    Every output is written to a new file renamed over its name, so a file the
-    report writes has another identity afterwards: comparing two calls tells
-    what was written in between.
+    ``written``: what the last report wrote; the next one removes those it does
+    not write again. ``earlier``: files of a report's names found in a folder
+    without a record (from a version before it): the run's for ``--force``, and
+    never removed by a report.
     """
-    found = {}
-    for sub in REPORT_FOLDERS:
-        folder = out / sub
-        if folder.is_dir() and not folder.is_symlink():
-            for p in folder.iterdir():
-                if not p.is_symlink() and p.is_file() and not _is_temporary(p):
-                    st = p.stat()
-                    found[f"{sub}/{p.name}"] = (st.st_ino, st.st_mtime_ns)
-    return found
+
+    written: frozenset[str]
+    earlier: frozenset[str]
 
 
-def recorded_report_files(out: Path) -> set[str] | None:
-    """The files of ``stats/`` and ``figures/`` the last report recorded writing; None when no report recorded any.
+def recorded_report_files(out: Path) -> ReportFiles | None:
+    """The record of ``report-files.json``; None when no report recorded any.
 
-    A record that does not parse, or names anything but a file of those two folders, is a UsageError.
+    A record that does not parse, or names anything but a file of ``stats/`` and ``figures/``, is a UsageError.
     """
     path = out / REPORT_FILES
     try:
@@ -295,21 +295,36 @@ def recorded_report_files(out: Path) -> set[str] | None:
     except (OSError, ValueError) as exc:
         raise UsageError(f"{path}: unreadable record of a report's files ({exc}); delete it and run "
                          "`tunebench report` on the folder again") from None  # fmt: skip
-    files = record.get("files") if isinstance(record, dict) else None
-    if not isinstance(files, list) or not all(isinstance(f, str) and _report_file_name(f) for f in files):
-        raise UsageError(f"{path}: not a record of a report's files (a list of stats/NAME and figures/NAME); delete it "
-                         "and run `tunebench report` on the folder again")  # fmt: skip
-    return set(files)
+    lists = [record.get(k) for k in ReportFiles._fields] if isinstance(record, dict) and record.get("format") == FORMAT else []
+    if not lists or not all(isinstance(names, list) and all(map(_report_file_name, names)) for names in lists):
+        raise UsageError(f"{path}: not a record of a report's files of this version (lists of stats/NAME and "
+                         "figures/NAME); delete it and run `tunebench report` on the folder again")  # fmt: skip
+    return ReportFiles(*(frozenset(names) for names in lists if isinstance(names, list)))
 
 
-def _report_file_name(name: str) -> bool:
-    sub, _, file = name.partition("/")
+def _report_file_name(name) -> bool:
+    sub, _, file = name.partition("/") if isinstance(name, str) else ("", "", "")
     return sub in REPORT_FOLDERS and file not in ("", ".", "..") and "/" not in file
 
 
-def record_report_files(out: Path, files) -> None:
-    """Write ``report-files.json``: the files of ``stats/`` and ``figures/`` a report wrote (what --force may delete)."""
-    atomic.write_text(out / REPORT_FILES, json.dumps({"format": FORMAT, "files": sorted(files)}, indent=1) + "\n")
+def record_report_files(out: Path, files: ReportFiles) -> None:
+    """Write ``report-files.json``: what ``--force`` may delete in ``stats/`` and ``figures/``."""
+    record = {"format": FORMAT, **{k: sorted(v) for k, v in files._asdict().items()}}
+    atomic.write_text(out / REPORT_FILES, json.dumps(record, indent=1) + "\n")
+
+
+def report_file_names(out: Path, paths) -> frozenset[str]:
+    """The names (``stats/NAME``, ``figures/NAME``) of those of ``paths`` that are files of the report's folders of ``out``."""
+    return frozenset(f"{Path(p).parent.name}/{Path(p).name}" for p in paths
+                     if Path(p).parent.name in REPORT_FOLDERS and Path(p).parent == out / Path(p).parent.name)  # fmt: skip
+
+
+def earlier_report_files(out: Path) -> frozenset[str]:
+    """The files of ``stats/`` and ``figures/`` with a report's names (:data:`RUN_FILES_INSIDE`): in a folder without
+    a record, what a report of an earlier version wrote."""
+    return frozenset(f"{sub}/{p.name}" for sub in REPORT_FOLDERS if (out / sub).is_dir() and not (out / sub).is_symlink()
+                     for p in (out / sub).iterdir()
+                     if not p.is_symlink() and p.is_file() and RUN_FILES_INSIDE[sub].fullmatch(p.name) and not _is_temporary(p))  # fmt: skip
 
 
 def _is_temporary(path: Path) -> bool:
@@ -319,7 +334,7 @@ def _is_temporary(path: Path) -> bool:
 def remove_temporaries(out: Path) -> None:
     """Delete what interrupted writes left behind (only under the lock: no other writer is live)."""
     stale = [*atomic.temporaries(out), *(out / CASES_DIR).glob("*.tmp*")]
-    for sub in ("stats", "figures"):
+    for sub in REPORT_FOLDERS:
         if (out / sub).is_dir() and not (out / sub).is_symlink():
             stale += atomic.temporaries(out / sub)
     for path in stale:

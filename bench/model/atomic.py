@@ -6,7 +6,9 @@ name. A reader never sees half a file, an interrupted write leaves the old file
 (or nothing) plus a temporary that the next run removes, and a symlink at the
 name is replaced by the new file instead of having its target overwritten.
 An OS error (a read-only folder, a full disk, a name too long) is an
-:class:`~bench.model.errors.OutputError` naming the file.
+:class:`~bench.model.errors.OutputError` naming the file. Inside
+:func:`recording`, every file written is collected (a report records what it
+wrote this way).
 """
 
 from __future__ import annotations
@@ -23,6 +25,20 @@ TMP_SUFFIX = ".tmp"
 # files are created by mkstemp as 0600; give them the mode open() would (0666 less the umask)
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+
+
+_recorders: list[set[Path]] = []
+
+
+@contextlib.contextmanager
+def recording():
+    """Collect, in the set this yields, the path of every file these helpers write in this process during the block."""
+    written: set[Path] = set()
+    _recorders.append(written)
+    try:
+        yield written
+    finally:
+        _recorders.remove(written)
 
 
 def temporaries(folder: Path) -> list[Path]:
@@ -49,6 +65,8 @@ def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = 
             if durable:
                 os.fsync(fh.fileno())
         os.replace(tmp, path)
+        for written in _recorders:
+            written.add(path)
     except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)

@@ -16,6 +16,7 @@ them can disagree with it.
 from __future__ import annotations
 
 import base64
+import contextlib
 import concurrent.futures
 import html
 import json
@@ -34,7 +35,7 @@ from bench.model import atomic
 
 from bench.reporting import figures, paper, stats, tradeoffs
 from bench.reporting.entrants import RICHER_FAMILIES, entrant_table, family_gains, with_entrants
-from bench.model.errors import UsageError
+from bench.model.errors import OutputError, UsageError
 from bench.experiment.provenance import environment
 from bench.experiment.pareto import reference_point
 from bench.experiment.reference import BEAT_TOLERANCE
@@ -207,21 +208,45 @@ class FigureJobs:
         if workers > 1:
             self._pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
         self._jobs: dict[tuple[str, str], concurrent.futures.Future] = {}
+        self.written: set[Path] = set()  # the files the workers wrote (complete once closed)
 
     def draw(self, fn, *args, **kwargs) -> concurrent.futures.Future:
         key = (fn.__name__, next(str(a) for a in args if isinstance(a, Path)))
         if key not in self._jobs:
             if self._pool is not None:
-                self._jobs[key] = self._pool.submit(fn, *args, **kwargs)
-            else:
+                self._jobs[key] = self._relay(self._pool.submit(_draw_recording, fn, *args, **kwargs))
+            else:  # drawn here: the caller's atomic.recording sees what it writes
                 done: concurrent.futures.Future = concurrent.futures.Future()
                 self._jobs[key] = done
                 done.set_result(fn(*args, **kwargs))
         return self._jobs[key]
 
+    def _relay(self, drawn: concurrent.futures.Future) -> concurrent.futures.Future:
+        """A future of the figure function's result, the files it wrote kept in :attr:`written`."""
+        result: concurrent.futures.Future = concurrent.futures.Future()
+
+        def relay(f: concurrent.futures.Future) -> None:
+            if f.cancelled():
+                result.cancel()
+            elif f.exception() is not None:
+                result.set_exception(f.exception())
+            else:
+                value, written = f.result()
+                self.written |= written
+                result.set_result(value)
+
+        drawn.add_done_callback(relay)
+        return result
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _draw_recording(fn, *args, **kwargs) -> tuple:
+    """``fn(*args, **kwargs)`` in a figure worker, and the files it wrote."""
+    with atomic.recording() as written:
+        return fn(*args, **kwargs), written
 
 
 def figure_workers() -> int:
@@ -386,22 +411,28 @@ def build_report(run_dir) -> Path:
     atomic.folder(out / "stats")
     atomic.folder(out / "figures")
     try:
-        previous = run_folder.recorded_report_files(out) or set()
+        record = run_folder.recorded_report_files(out)
     except UsageError:  # a damaged record: this report's replaces it
-        previous = set()
-    before = run_folder.report_outputs(out)
-    jobs = FigureJobs(figure_workers())
+        record = None
+    if record is None:  # a folder of an earlier version: the files of a report's names stay the run's, none is removed
+        record = run_folder.ReportFiles(frozenset(), run_folder.earlier_report_files(out))
     done = False
-    try:
-        path = _build_report(run, jobs)
-        done = True
-        return path
-    finally:
-        jobs.close()
-        written = {name for name, identity in run_folder.report_outputs(out).items() if before.get(name) != identity}
-        if done:  # what the previous report wrote and this one did not would contradict it
-            atomic.remove(*(out / name for name in sorted(previous - written)))
-        run_folder.record_report_files(out, written if done else previous | written)
+    with atomic.recording() as here:
+        jobs = FigureJobs(figure_workers())
+        try:
+            path = _build_report(run, jobs)
+            done = True
+            return path
+        finally:
+            jobs.close()
+            written = run_folder.report_file_names(out, here | jobs.written)
+            if done:  # what the previous report wrote and this one did not would contradict it
+                atomic.remove(*(out / name for name in sorted(record.written - written)))
+                earlier = frozenset(name for name in record.earlier - written if (out / name).is_file())
+                run_folder.record_report_files(out, run_folder.ReportFiles(written, earlier))
+            else:
+                with contextlib.suppress(OutputError):  # the report's own error is the one to name
+                    run_folder.record_report_files(out, run_folder.ReportFiles(record.written | written, record.earlier))
 
 
 def _build_report(run: Run, jobs: FigureJobs) -> Path:

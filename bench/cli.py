@@ -330,12 +330,11 @@ def one_plant(spec: str):
 def boxes_of(plants: list[str], boxes: dict) -> dict:
     """The entries of a config's ``boxes`` for ``plants`` (batches expanded), and every entry when a spec does not
     parse (``parse_experiment`` names it)."""
-    from bench.experiment.suite import expand
-    from bench.model.registry import make_plant
+    from bench.experiment.suite import canonical_specs
 
     try:
-        kept = {make_plant(spec).spec for given in plants for spec in expand(given)}
-        return {key: box for key, box in boxes.items() if make_plant(key).spec in kept}
+        kept = set(canonical_specs(plants))
+        return {key: box for key, box in boxes.items() if kept.intersection(canonical_specs([key]))}
     except UsageError:
         return boxes
 
@@ -669,17 +668,16 @@ def cmd_tune(args) -> int:
     return EXIT_PLUGIN_ERROR if record["status"] == "error" else 0
 
 
+TUNE_TEXT_HEAD = ("tuner", "plant", "objective", "scenario", "seed", "budget", "n_evals")
+
+
 def tune_text(record: dict) -> dict:
-    """The flat part of a ``tune`` record as the text output shows it: where ``kp`` and ``ki`` stand, the controller's
-    family and every one of its parameters (``none`` without a controller)."""
-    flat: dict = {}
-    for key, value in record.items():
-        if key == "kp":
-            flat["controller"] = (record["metrics"] or {}).get("controller", "none")
-            flat.update(record["controller"] or {})
-        elif key not in ("ki", "params", "controller", "extra", "metrics", "traceback", "front"):
-            flat[key] = value
-    return flat
+    """The flat part of a ``tune`` record as the text output shows it: the case, the controller's family and every one
+    of its parameters (family ``none`` without a controller), then the outcome."""
+    controller = record["controller"] or {}
+    nested = ("kp", "ki", "params", "controller", "extra", "metrics", "traceback", "front")  # kp, ki: in the controller
+    return {**{k: record[k] for k in TUNE_TEXT_HEAD}, "controller": (record["metrics"] or {}).get("controller", "none"),
+            **controller, **{k: v for k, v in record.items() if k not in (*TUNE_TEXT_HEAD, *nested)}}  # fmt: skip
 
 
 def cmd_export(args) -> int:

@@ -137,3 +137,11 @@ def test_the_plants_flag_narrows_a_config_and_its_boxes_go_with_the_plants_left_
     config.write_text(config.read_text().replace('"stepper" =', '"steper" ='))  # a typo is still named
     with pytest.raises(UsageError, match="unknown plant 'steper'"):
         narrowed("--plants", "ah-fotd:T=1")
+
+
+def test_quiet_silences_the_note_that_n_jobs_was_capped(capsys, tmp_path, no_report):
+    argv = ["run", "--tuners", "hand-pi", "--plants", "stepper", "--seeds", "1", "--budget", "4", "--n-jobs", "64"]
+    code, _, err = run(capsys, *argv, "--out", str(tmp_path / "loud"))
+    assert code == 0 and "n_jobs 64 capped at" in err, err
+    code, _, err = run(capsys, *argv, "--quiet", "--out", str(tmp_path / "quiet"))
+    assert code == 0 and err == "", err

@@ -254,10 +254,10 @@ class Experiment(BaseModel):
     def resolved(self) -> Experiment:
         """A copy with the defaults made explicit (every tuner, the built-in suite), names checked."""
         from bench.model import registry
-        from bench.experiment.suite import DEFAULT_SUITE, expand
+        from bench.experiment.suite import DEFAULT_SUITE, canonical_specs
 
         tuners = self.tuners or [TunerEntry(name=n) for n, cls in registry.tuners().items() if cls.scalar]
-        plants = [registry.make_plant(spec).spec for s in (self.plants or DEFAULT_SUITE) for spec in expand(s)]
+        plants = canonical_specs(self.plants or DEFAULT_SUITE)
         for entry in tuners:
             registry.make_tuner(entry.name, **entry.params)
         if len({e.name for e in tuners}) != len(tuners):

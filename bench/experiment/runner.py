@@ -337,19 +337,19 @@ def experiment_digest(exp: Experiment) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def assemble(exp: Experiment, out: Path, *, runs_cases: bool = True) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame | None]:
+def assemble(exp: Experiment, out: Path, *, quarantine: bool = True) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame | None]:
     """runs, history and front tables from the stored cases, in the experiment's order.
 
     The front table (None without a multi-objective study) has one row per
     (case, point of its front): the case key, the point's number, gains,
     criteria and whether it is the knee; its ``front`` text leaves the row.
-    ``runs_cases``: the caller runs missing cases, so an unusable one is
-    quarantined (as the run does); otherwise (``report``, ``export``) it stays
-    where it is, a UsageError naming it.
+    ``quarantine``: move an unusable case to ``quarantine/`` and leave it out
+    (a run, which runs it again); otherwise (the report's rebuild of the
+    tables) it stays where it is, a UsageError naming it.
     """
     rows, hist, fronts = [], [], []
     for case in cases(exp):
-        stored = load_case(out / CASES_DIR, case) if runs_cases else stored_case(out, case)
+        stored = load_case(out / CASES_DIR, case) if quarantine else stored_case(out, case)
         if stored is None:
             raise UsageError(f"{out}: the case {case} is not stored; finish the run with --resume {shlex.quote(str(out))}")
         row, history = stored
@@ -471,7 +471,7 @@ def restore_tables(out: Path) -> bool:
         if exp is None or not (out / CASES_DIR).is_dir():
             raise
         try:
-            tables = assemble(exp, out, runs_cases=False)
+            tables = assemble(exp, out, quarantine=False)
         except UsageError as exc:
             raise UsageError(f"{damaged}; the stored cases cannot rebuild it: {exc}") from None
         write_tables(out, *tables)

@@ -32,3 +32,10 @@ def expand(spec: str) -> list[str]:
 
         return batch_specs()
     return [spec]
+
+
+def canonical_specs(specs) -> list[str]:
+    """Each plant's canonical spec, batches expanded, in order (an unknown plant or parameter: a UsageError)."""
+    from bench.model import registry
+
+    return [registry.make_plant(spec).spec for given in specs for spec in expand(given)]

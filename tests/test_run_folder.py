@@ -26,6 +26,7 @@ import pandas as pd
 import pytest
 
 from bench.experiment import run_folder
+from bench.model import atomic
 from bench.experiment.config import parse_experiment
 from bench.model.errors import OutputError, UsageError
 from bench.experiment.runner import TIMING_COLUMNS, Case, cases, run_experiment
@@ -141,6 +142,7 @@ def test_force_keeps_a_run_folder_whose_sub_folders_hold_foreign_files(capsys, r
     before = tree(run_copy)
     code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
     assert_one_line(code, err, "which a run does not write", "nothing was deleted")
+    assert "tunebench report" not in err  # not a name a report gives a file: no hint that a report wrote it
     assert tree(run_copy) == before
 
 
@@ -610,7 +612,8 @@ def test_force_deletes_what_the_last_report_recorded_and_keeps_a_file_of_a_repor
     mine.write_text("precious")
     before = tree(reported_copy)
     code, _, err = cli(capsys, *RUN, "--out", reported_copy, "--force")
-    assert_one_line(code, err, "'figures/step-my-notes.png'", "which a run does not write", "nothing was deleted")
+    assert_one_line(code, err, "'figures/step-my-notes.png'", "which a run does not write", "nothing was deleted",
+                    "if it is a file of a report that was stopped")  # fmt: skip
     assert tree(reported_copy) == before
     mine.unlink()
     run_experiment(small_experiment(seeds=1), reported_copy, quiet=True, force=True)
@@ -626,12 +629,44 @@ def test_a_damaged_record_of_a_reports_files_stops_force_and_the_next_report_rep
     (reported_copy / run_folder.REPORT_FILES).write_text(record)
     before = tree(reported_copy)
     code, _, err = cli(capsys, *RUN, "--out", reported_copy, "--force")
-    assert_one_line(code, err, str(reported_copy / run_folder.REPORT_FILES), "delete it")
+    assert_one_line(code, err, str(reported_copy / run_folder.REPORT_FILES), "writes it again")
     assert tree(reported_copy) == before
+    mine = reported_copy / "figures" / "step-my-notes.png"  # refused before the record was damaged: refused after
+    mine.write_text("precious")
     build_report(reported_copy)
-    assert victim.read_text() == "precious"
+    assert victim.read_text() == "precious" and mine.read_text() == "precious"
     record = run_folder.recorded_report_files(reported_copy)
-    assert record.written | record.earlier == report_folder_files(reported_copy)
+    assert record.written == report_folder_files(reported_copy) - {"figures/step-my-notes.png"} and not record.earlier
+    assert run_folder._foreign_inside(reported_copy) == [mine]
+
+
+def test_nested_recordings_each_collect_what_is_written_in_them(tmp_path):
+    with atomic.recording() as outer:
+        with atomic.recording() as inner:  # equal to outer when it ends: the one removed must be inner
+            atomic.write_text(tmp_path / "a", "1")
+        atomic.write_text(tmp_path / "b", "2")
+    assert outer == {tmp_path / "a", tmp_path / "b"} and inner == {tmp_path / "a"} and not atomic._recorders
+
+
+def write_then_fail(path: Path) -> None:
+    atomic.write_text(path, "half a figure")
+    raise RuntimeError("the figure failed")
+
+
+def test_figure_workers_give_what_they_wrote_even_when_the_figure_fails(tmp_path):
+    from bench.reporting.report import FigureJobs
+
+    jobs = FigureJobs(2)
+    try:
+        failed = jobs.draw(write_then_fail, tmp_path / "a.png")
+        drawn = jobs.draw(atomic.write_text, tmp_path / "b.png", "a figure")
+        with pytest.raises(RuntimeError, match="the figure failed") as raised:
+            failed.result()
+        assert drawn.result() == tmp_path / "b.png"
+    finally:
+        jobs.close()
+    assert jobs.written == {tmp_path / "a.png", tmp_path / "b.png"}
+    assert "write_then_fail" in "".join(raised.value.__notes__)  # the worker's traceback
 
 
 def test_export_into_a_path_that_cannot_be_a_folder_is_one_line(capsys, run_copy, tmp_path):

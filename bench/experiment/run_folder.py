@@ -215,8 +215,9 @@ def clear(out: Path) -> None:
     foreign += [f"{p.relative_to(out)}" for p in _foreign_inside(out)]
     if foreign:
         # a report stopped before it recorded its files leaves them unrecorded; the next report records what it writes
-        stopped = (f" (a file of a report stopped before it recorded it: `tunebench report {out}` records it)"
-                   if foreign[0].partition("/")[0] in REPORT_FOLDERS else "")  # fmt: skip
+        sub, _, name = foreign[0].partition("/")
+        stopped = (f" (if it is a file of a report that was stopped before it recorded it, `tunebench report {out}` "
+                   "records it)" if sub in REPORT_FOLDERS and RUN_FILES_INSIDE[sub].fullmatch(name) else "")  # fmt: skip
         raise UsageError(f"--force: {out} holds {foreign[0]!r}, which a run does not write; nothing was deleted{stopped}")
     try:
         for path in entries(out):
@@ -293,12 +294,12 @@ def recorded_report_files(out: Path) -> ReportFiles | None:
     except FileNotFoundError:
         return None
     except (OSError, ValueError) as exc:
-        raise UsageError(f"{path}: unreadable record of a report's files ({exc}); delete it and run "
-                         "`tunebench report` on the folder again") from None  # fmt: skip
+        raise UsageError(f"{path}: unreadable record of a report's files ({exc}); `tunebench report {out}` writes it "
+                         "again") from None  # fmt: skip
     lists = [record.get(k) for k in ReportFiles._fields] if isinstance(record, dict) and record.get("format") == FORMAT else []
     if not lists or not all(isinstance(names, list) and all(map(_report_file_name, names)) for names in lists):
         raise UsageError(f"{path}: not a record of a report's files of this version (lists of stats/NAME and "
-                         "figures/NAME); delete it and run `tunebench report` on the folder again")  # fmt: skip
+                         f"figures/NAME); `tunebench report {out}` writes it again")  # fmt: skip
     return ReportFiles(*(frozenset(names) for names in lists if isinstance(names, list)))
 
 

@@ -28,6 +28,8 @@ os.umask(_UMASK)
 
 
 _recorders: list[set[Path]] = []
+# a forked child records for itself: its writes never reach the parent's sets
+os.register_at_fork(after_in_child=_recorders.clear)
 
 
 @contextlib.contextmanager
@@ -38,7 +40,7 @@ def recording():
     try:
         yield written
     finally:
-        _recorders.remove(written)
+        del _recorders[next(i for i, r in enumerate(_recorders) if r is written)]  # this set, not an equal one
 
 
 def temporaries(folder: Path) -> list[Path]:

@@ -25,6 +25,7 @@ import multiprocessing
 import os
 import re
 import tomllib
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -228,12 +229,15 @@ class FigureJobs:
         def relay(f: concurrent.futures.Future) -> None:
             if f.cancelled():
                 result.cancel()
-            elif f.exception() is not None:
+            elif f.exception() is not None:  # the worker itself failed
                 result.set_exception(f.exception())
             else:
-                value, written = f.result()
-                self.written |= written
-                result.set_result(value)
+                value, written, failure = f.result()
+                self.written |= written  # what it wrote before a failure too
+                if failure is None:
+                    result.set_result(value)
+                else:
+                    result.set_exception(failure)
 
         drawn.add_done_callback(relay)
         return result
@@ -244,9 +248,13 @@ class FigureJobs:
 
 
 def _draw_recording(fn, *args, **kwargs) -> tuple:
-    """``fn(*args, **kwargs)`` in a figure worker, and the files it wrote."""
+    """``fn(*args, **kwargs)`` in a figure worker: its result, the files it wrote, and the exception it raised (or None)."""
     with atomic.recording() as written:
-        return fn(*args, **kwargs), written
+        try:
+            return fn(*args, **kwargs), written, None
+        except Exception as exc:  # noqa: BLE001 - raised again in the report's process, with what was written kept
+            exc.add_note("".join(traceback.format_exception(exc)).rstrip())  # the worker's traceback
+            return None, written, exc
 
 
 def figure_workers() -> int:
@@ -412,10 +420,10 @@ def build_report(run_dir) -> Path:
     atomic.folder(out / "figures")
     try:
         record = run_folder.recorded_report_files(out)
-    except UsageError:  # a damaged record: this report's replaces it
-        record = None
-    if record is None:  # a folder of an earlier version: the files of a report's names stay the run's, none is removed
-        record = run_folder.ReportFiles(frozenset(), run_folder.earlier_report_files(out))
+        if record is None:  # a folder of an earlier version: the files of a report's names stay the run's, none removed
+            record = run_folder.ReportFiles(frozenset(), run_folder.earlier_report_files(out))
+    except UsageError:  # a damaged record: this report's replaces it, and no file it does not write is the run's
+        record = run_folder.ReportFiles(frozenset(), frozenset())
     done = False
     with atomic.recording() as here:
         jobs = FigureJobs(figure_workers())
@@ -426,7 +434,8 @@ def build_report(run_dir) -> Path:
         finally:
             jobs.close()
             written = run_folder.report_file_names(out, here | jobs.written)
-            if done:  # what the previous report wrote and this one did not would contradict it
+            if done:  # what the previous report wrote and this one did not would contradict it: removed
+                run_folder.record_report_files(out, run_folder.ReportFiles(record.written | written, record.earlier))
                 atomic.remove(*(out / name for name in sorted(record.written - written)))
                 earlier = frozenset(name for name in record.earlier - written if (out / name).is_file())
                 run_folder.record_report_files(out, run_folder.ReportFiles(written, earlier))

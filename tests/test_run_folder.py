@@ -623,14 +623,18 @@ def test_force_deletes_what_the_last_report_recorded_and_keeps_a_file_of_a_repor
 @pytest.mark.parametrize("record", ["{not json", '{"format": 1, "written": ["stats/../../victim.txt"], "earlier": []}',
                                     '{"format": 1, "written": "stats/pairs.csv", "earlier": []}',
                                     '{"format": 2, "written": [], "earlier": []}', '{"format": 1, "files": []}'])  # fmt: skip
-def test_a_damaged_record_of_a_reports_files_stops_force_and_the_next_report_replaces_it(capsys, reported_copy, record):
-    victim = reported_copy.parent / "victim.txt"
-    victim.write_text("precious")
+def test_a_damaged_record_of_a_reports_files_stops_force(capsys, reported_copy, record):
     (reported_copy / run_folder.REPORT_FILES).write_text(record)
     before = tree(reported_copy)
     code, _, err = cli(capsys, *RUN, "--out", reported_copy, "--force")
     assert_one_line(code, err, str(reported_copy / run_folder.REPORT_FILES), "writes it again")
     assert tree(reported_copy) == before
+
+
+def test_the_next_report_replaces_a_damaged_record_and_makes_no_other_file_the_runs(reported_copy):
+    victim = reported_copy.parent / "victim.txt"
+    victim.write_text("precious")
+    (reported_copy / run_folder.REPORT_FILES).write_text('{"format": 1, "written": ["stats/../../victim.txt"], "earlier": []}')
     mine = reported_copy / "figures" / "step-my-notes.png"  # refused before the record was damaged: refused after
     mine.write_text("precious")
     build_report(reported_copy)

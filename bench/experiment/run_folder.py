@@ -314,13 +314,50 @@ def record_report_files(out: Path, files: ReportFiles) -> None:
     atomic.write_text(out / REPORT_FILES, json.dumps(record, indent=1) + "\n")
 
 
-def report_file_names(out: Path, paths) -> frozenset[str]:
+@contextlib.contextmanager
+def recorded_report(out: Path):
+    """Record in ``report-files.json`` the files of ``stats/`` and ``figures/`` that a report writes in the block.
+
+    The block's own writes are collected (:func:`bench.model.atomic.recording`); it adds those of other processes
+    to the set this yields. When the block ends normally, what the previous record listed as written and the block
+    did not write again is removed (it would contradict the new report). When it raises, the record keeps the
+    previous files and adds the new ones, and that exception is the one that propagates. Without a record (a
+    folder of an earlier version) the files of a report's names are kept as ``earlier``; a damaged record is
+    replaced, and no file the block does not write is the run's.
+    """
+    try:
+        record = recorded_report_files(out)
+        if record is None:
+            record = ReportFiles(frozenset(), _earlier_report_files(out))
+    except UsageError:
+        record = ReportFiles(frozenset(), frozenset())
+    elsewhere: set[Path] = set()
+    done = False
+    with atomic.recording() as here:
+        try:
+            yield elsewhere
+            done = True
+        finally:
+            written = _report_file_names(out, here | elsewhere)
+            both = ReportFiles(record.written | written, record.earlier)  # first: a stop before the removals loses none
+            try:
+                record_report_files(out, both)
+            except OutputError:
+                if done:
+                    raise  # else the block's own exception is the one to name
+            if done:
+                atomic.remove(*(out / name for name in sorted(record.written - written)))
+                earlier = frozenset(name for name in record.earlier - written if (out / name).is_file())
+                record_report_files(out, ReportFiles(written, earlier))
+
+
+def _report_file_names(out: Path, paths) -> frozenset[str]:
     """The names (``stats/NAME``, ``figures/NAME``) of those of ``paths`` that are files of the report's folders of ``out``."""
     return frozenset(f"{Path(p).parent.name}/{Path(p).name}" for p in paths
                      if Path(p).parent.name in REPORT_FOLDERS and Path(p).parent == out / Path(p).parent.name)  # fmt: skip
 
 
-def earlier_report_files(out: Path) -> frozenset[str]:
+def _earlier_report_files(out: Path) -> frozenset[str]:
     """The files of ``stats/`` and ``figures/`` with a report's names (:data:`RUN_FILES_INSIDE`): in a folder without
     a record, what a report of an earlier version wrote."""
     return frozenset(f"{sub}/{p.name}" for sub in REPORT_FOLDERS if (out / sub).is_dir() and not (out / sub).is_symlink()

@@ -16,7 +16,6 @@ them can disagree with it.
 from __future__ import annotations
 
 import base64
-import contextlib
 import concurrent.futures
 import html
 import json
@@ -36,7 +35,7 @@ from bench.model import atomic
 
 from bench.reporting import figures, paper, stats, tradeoffs
 from bench.reporting.entrants import RICHER_FAMILIES, entrant_table, family_gains, with_entrants
-from bench.model.errors import OutputError, UsageError
+from bench.model.errors import UsageError
 from bench.experiment.provenance import environment
 from bench.experiment.pareto import reference_point
 from bench.experiment.reference import BEAT_TOLERANCE
@@ -353,7 +352,7 @@ def summary_display(summary: pd.DataFrame, objective: str, scenario: str, constr
         rows.append({
             "plant": r["plant"], "tuner": r["tuner"],
             f"{m} median [IQR]": interval(r[f"{m}.median"], r[f"{m}.q25"], r[f"{m}.q75"]),
-            # over the finite values: none, none to show
+            # mean and std are over the finite values: with none there is nothing to show
             f"{m} mean ± std": f"{fmt(r[f'{m}.mean'])} ± {fmt(r[f'{m}.std'])}" if np.isfinite(r[f"{m}.mean"]) else "--",
             "success": f"{r['success_rate']:.0%}",
             **({"feasible": f"{r['feasible_rate']:.0%}"} if constrained else {}),
@@ -418,30 +417,13 @@ def build_report(run_dir) -> Path:
     out = run.path
     atomic.folder(out / "stats")
     atomic.folder(out / "figures")
-    try:
-        record = run_folder.recorded_report_files(out)
-        if record is None:  # a folder of an earlier version: the files of a report's names stay the run's, none removed
-            record = run_folder.ReportFiles(frozenset(), run_folder.earlier_report_files(out))
-    except UsageError:  # a damaged record: this report's replaces it, and no file it does not write is the run's
-        record = run_folder.ReportFiles(frozenset(), frozenset())
-    done = False
-    with atomic.recording() as here:
+    with run_folder.recorded_report(out) as elsewhere:
         jobs = FigureJobs(figure_workers())
         try:
-            path = _build_report(run, jobs)
-            done = True
-            return path
+            return _build_report(run, jobs)
         finally:
             jobs.close()
-            written = run_folder.report_file_names(out, here | jobs.written)
-            if done:  # what the previous report wrote and this one did not would contradict it: removed
-                run_folder.record_report_files(out, run_folder.ReportFiles(record.written | written, record.earlier))
-                atomic.remove(*(out / name for name in sorted(record.written - written)))
-                earlier = frozenset(name for name in record.earlier - written if (out / name).is_file())
-                run_folder.record_report_files(out, run_folder.ReportFiles(written, earlier))
-            else:
-                with contextlib.suppress(OutputError):  # the report's own error is the one to name
-                    run_folder.record_report_files(out, run_folder.ReportFiles(record.written | written, record.earlier))
+            elsewhere |= jobs.written
 
 
 def _build_report(run: Run, jobs: FigureJobs) -> Path:

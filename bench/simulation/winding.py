@@ -52,15 +52,23 @@ POLE_OFFSETS = np.geomspace(1e-2, 1e3, 60)  # around a plant pole's angle, in un
 MAX_CHANGE = 0.5
 
 
+@functools.lru_cache(maxsize=64)
+def _poles(key) -> np.ndarray:
+    """The poles (eigenvalues of ``A``) of the plant ``key``."""
+    from bench.simulation.engine import from_key
+
+    poles = np.linalg.eigvals(from_key(key)[0])
+    poles.flags.writeable = False
+    return poles
+
+
 @functools.lru_cache(maxsize=256)
 def clustered(key, dt: float) -> bool:
     """Whether ``dt`` is fine enough against the poles of the plant ``key`` (:func:`~bench.simulation.engine.plant_key`)
     that Schur-Cohn's coefficients cannot be trusted, and the argument principle applies (no pole on the
     imaginary axis, so ``Phi`` has none on the circle). No instance of the built-in plants is: the nearest,
     ``ah-fotd:T=10`` and ``ah-sotd:T=10`` on their own grid, have ``|lambda| dt`` = 4.6e-3 at the least."""
-    from bench.simulation.engine import from_key
-
-    poles = np.linalg.eigvals(from_key(key)[0])
+    poles = _poles(key)
     return bool(np.min(np.abs(poles)) * dt < CLUSTER and np.all(np.abs(poles.real) * dt > 1e-12))
 
 
@@ -77,7 +85,7 @@ def _shifted(key, dt: float):
     M[:m, m:] = np.eye(m) * dt
     shift = A @ scipy.linalg.expm(M)[:m, m:]  # Phi - I = A int_0^dt expm(A s) ds
     _, G0, G1 = foh(A, B, dt)
-    inside = int(np.sum(np.linalg.eigvals(A).real < 0))
+    inside = int(np.sum(_poles(key).real < 0))
     return shift, G0 - G1, G1, C[0].copy(), inside
 
 
@@ -126,20 +134,18 @@ def _phase_steps(rows: np.ndarray, dt: float, zm1, zp1, g) -> tuple[np.ndarray, 
 def _base_grid(key, dt: float, nd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(theta, z - 1, z + 1, H z^-nd)`` on the starting grid: uniform at POINTS_PER_TURN per turn of ``z^-nd``,
     and log-spaced from a thousandth of the slowest ``|lambda| dt`` (``F``'s finest feature near ``theta = 0``)."""
-    from bench.simulation.engine import from_key
-
-    shift = _shifted(key, dt)[0]
+    poles = _poles(key) * dt
     uniform = np.linspace(0.0, np.pi, POINTS_PER_TURN * max(nd, 1) + 64)
-    near = np.geomspace(1e-3 * np.abs(np.linalg.eigvals(shift)).min(), uniform[1], NEAR_ONE_POINTS)
+    # the eigenvalues of Phi - I are expm1(lambda dt)
+    near = np.geomspace(1e-3 * np.abs(np.expm1(poles)).min(), uniform[1], NEAR_ONE_POINTS)
     # around each plant pole's angle, points at its distance from the circle: a lightly damped mode, narrower than
     # the uniform spacing, would otherwise wind F between two points unseen
-    poles = np.linalg.eigvals(from_key(key)[0]) * dt
     angle = np.abs(np.angle(np.exp(1j * poles.imag)))  # folded into [0, pi]
     width = np.maximum(-np.expm1(poles.real), 1e-300)
     offsets = np.concatenate([-POLE_OFFSETS[::-1], [0.0], POLE_OFFSETS])
     around = (angle[:, None] + width[:, None] * offsets[None, :]).ravel()
     theta = np.unique(np.clip(np.concatenate([uniform, near, around]), 0.0, np.pi))
-    m = len(shift)
+    m = len(poles)
     check_memory("a winding grid", len(theta), "points", point_bytes(m), hint="use a coarser dt for this delay")
     zm1, zp1, g = _plant_part(key, dt, nd, theta)
     for a in (theta, zm1, zp1, g):

@@ -862,21 +862,25 @@ def build_parser() -> Parser:
     return parser
 
 
-def plugin_warning_line(message, category, filename, lineno, line=None) -> str:
-    """``warnings.formatwarning`` that shows a plugin's warning as one line (the framework's source line says nothing)."""
+def plugin_warning_lines(fallback):
+    """A ``warnings.formatwarning`` that shows a plugin's warning as one line and leaves any other to ``fallback``.
+
+    A plugin's warning is about the plugin, so the framework's source line it would quote says nothing.
+    """
     from bench.model.errors import PluginWarning
 
-    if issubclass(category, PluginWarning):
-        return f"tunebench: warning: {message}\n"
-    return DEFAULT_FORMATWARNING(message, category, filename, lineno, line)
+    def formatwarning(message, category, filename, lineno, line=None) -> str:
+        if issubclass(category, PluginWarning):
+            return f"tunebench: warning: {message}\n"
+        return fallback(message, category, filename, lineno, line)
 
-
-DEFAULT_FORMATWARNING = warnings.formatwarning
+    return formatwarning
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``tunebench`` console script."""
-    previous, warnings.formatwarning = warnings.formatwarning, plugin_warning_line
+    previous = warnings.formatwarning
+    warnings.formatwarning = plugin_warning_lines(previous)
     try:
         return run_command(argv)
     finally:

@@ -145,3 +145,25 @@ def test_quiet_silences_the_note_that_n_jobs_was_capped(capsys, tmp_path, no_rep
     assert code == 0 and "n_jobs 64 capped at" in err, err
     code, _, err = run(capsys, *argv, "--quiet", "--out", str(tmp_path / "quiet"))
     assert code == 0 and err == "", err
+
+
+def test_main_shows_a_plugin_warning_as_one_line_and_any_other_as_the_format_it_found(monkeypatch):
+    import warnings
+
+    import bench.cli
+    from bench.model.errors import PluginWarning
+
+    def found(message, category, filename, lineno, line=None):
+        return f"found: {message}\n"
+
+    def command(argv):  # what a command's warnings would look like, inside main
+        fmt = warnings.formatwarning
+        return [
+            fmt(PluginWarning("plugin 'x' failed"), PluginWarning, "a.py", 1),
+            fmt(UserWarning("other"), UserWarning, "a.py", 1),
+        ]
+
+    monkeypatch.setattr(warnings, "formatwarning", found)
+    monkeypatch.setattr(bench.cli, "run_command", command)
+    assert main([]) == ["tunebench: warning: plugin 'x' failed\n", "found: other\n"]
+    assert warnings.formatwarning is found

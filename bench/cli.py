@@ -532,10 +532,15 @@ def box(text: str) -> tuple[list[float], list[float]]:
     parts = text.split(",")
     if len(parts) != 4:
         raise argparse.ArgumentTypeError(f"expected KP_LO,KI_LO,KP_HI,KI_HI, got {text!r}")
+    import numpy as np
+
+    from bench.model.contracts import box_fault
+
     values = [nonnegative(p) for p in parts]
     lo, hi = values[:2], values[2:]
-    if not all(a < b for a, b in zip(lo, hi)):
-        raise argparse.ArgumentTypeError(f"need lo < hi on each axis, got lo={lo}, hi={hi}")
+    fault = box_fault(np.array(lo), np.array(hi), 2, gains=True)
+    if fault is not None:
+        raise argparse.ArgumentTypeError(fault)
     return lo, hi
 
 

@@ -42,8 +42,8 @@ def test_a_valid_instance_keeps_its_data_as_floats_and_arrays():
     ({"B": [[1.0], [2.0]]}, r"A, B, C must be \(m,m\), \(m,1\), \(1,m\) for a SISO plant, got \(1, 1\), \(2, 1\), \(1, 1\)"),
     ({"A": [-1.0]}, "A, B, C must be"),
     ({"C": [["x"]]}, "A, B, C must be numeric matrices"),
-    ({"bounds": ([0.0, 0.0], [5.0, 0.0])}, "the PI search box needs 2 finite values per side with lo < hi"),
-    ({"bounds": ([0.0], [5.0])}, "the PI search box needs 2 finite values per side"),
+    ({"bounds": ([0.0, 0.0], [5.0, 0.0])}, "the PI search box needs finite lo < hi and a finite width"),
+    ({"bounds": ([0.0], [5.0])}, r"the PI search box needs 2 values per side, got \[0.0\] and \[5.0\]"),
     ({"bounds": ([-1e308, 0.0], [1e308, 1.0])}, "a finite width hi - lo"),  # a tuner scales by the width
     ({"hand_gains": (1.0, math.nan)}, "hand_gains must be two finite numbers"),
 ], ids=str)  # fmt: skip

@@ -135,6 +135,23 @@ def parameter_text(defaults: dict[str, Any], ranges: dict[str, Any]) -> str:
     return ", ".join(f"{k}={v!r}" + (f" ({ranges[k]})" if k in ranges else "") for k, v in defaults.items())
 
 
+def box_fault(lo: np.ndarray, hi: np.ndarray, dim: int, *, gains: bool = False) -> str | None:
+    """Why ``(lo, hi)`` is not a search box of ``dim`` parameters, as words that follow "the search box"; None if it is.
+
+    A box has ``dim`` finite values per side, ``lo < hi``, and a finite width ``hi - lo`` (tuners draw and scale by
+    it); ``gains``: its values are gains a user sets, which ``evaluate`` takes only ``>= 0``.
+    """
+    if lo.shape != (dim,) or hi.shape != (dim,):
+        return f"needs {dim} values per side, got {lo.tolist()} and {hi.tolist()}"
+    with np.errstate(over="ignore"):
+        finite = bool(np.all(np.isfinite(lo)) and np.all(np.isfinite(hi - lo)))
+    if not (finite and np.all(lo < hi)):
+        return f"needs finite lo < hi and a finite width hi - lo, got lo={lo.tolist()}, hi={hi.tolist()}"
+    if gains and np.any(lo < 0):
+        return f"holds gains >= 0, got lo={lo.tolist()}"
+    return None
+
+
 class NonlinearModel(Protocol):
     """What the engine needs of a nonlinear plant: its compiled functions and their data (see :mod:`bench.simulation.dynamics`).
 
@@ -218,11 +235,9 @@ class PlantInstance:
         if not self.u_limit > 0:  # inf is no limit; NaN fails too
             self._refuse(f"u_limit must be > 0 (inf: none), got {self.u_limit:g}")
         lo, hi = (np.asarray(b, dtype=float) for b in self.bounds)
-        with np.errstate(over="ignore"):
-            finite = lo.shape == hi.shape == (2,) and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi - lo))
-        if not (finite and np.all(lo < hi)):  # hi - lo: a tuner draws and scales by the width
-            self._refuse(f"the PI search box needs 2 finite values per side with lo < hi and a finite width hi - lo, got "
-                         f"{lo.tolist()}, {hi.tolist()}")  # fmt: skip
+        fault = box_fault(lo, hi, 2)
+        if fault is not None:
+            self._refuse(f"the PI search box {fault}")
         object.__setattr__(self, "bounds", (lo, hi))
         gains = tuple(self.hand_gains)
         if len(gains) != 2 or not all(isinstance(g, (int, float, np.number)) and math.isfinite(g) for g in gains):
@@ -238,10 +253,9 @@ class PlantInstance:
         """The same instance with another PI search box (``ValueError`` unless finite ``0 <= lo < hi``, the gains
         ``evaluate`` takes)."""
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-        if lo.shape != (2,) or hi.shape != (2,):
-            raise ValueError(f"{self.spec}: a PI search box needs 2 values per side, got {lo.tolist()} and {hi.tolist()}")
-        if np.any(lo < 0):
-            raise ValueError(f"{self.spec}: a PI search box holds gains >= 0, got lo={lo.tolist()}")
+        fault = box_fault(lo, hi, 2, gains=True)
+        if fault is not None:
+            raise ValueError(f"{self.spec}: a PI search box {fault}")
         return dataclasses.replace(self, bounds=(lo, hi))
 
     @property

@@ -58,7 +58,7 @@ from bench.tuning.constraints import (
     linear_rows,
     time_values,
 )
-from bench.model.contracts import Controller, GainSchedule, LTIInstance, PlantInstance, TuneResult
+from bench.model.contracts import Controller, GainSchedule, LTIInstance, PlantInstance, TuneResult, box_fault
 from bench.model.controllers import CONTROLLER_PARAMS, family
 from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate, simulate_each
 from bench.loop.sensitivity import FIXED_FAMILIES
@@ -217,14 +217,9 @@ class Problem:
         self._schedule = schedule
         lo, hi = family(controller).default_box(instance) if bounds is None else bounds
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-        if lo.shape != (self.dim,) or hi.shape != (self.dim,):
-            raise UsageError(f"a {controller} search box needs {self.dim} bounds per side, got {lo.shape} and {hi.shape}")
-        with np.errstate(over="ignore"):
-            finite = np.all(np.isfinite(lo)) and np.all(np.isfinite(hi - lo))  # hi - lo: tuners draw and scale by it
-        if not (finite and np.all(lo < hi)):
-            raise UsageError(
-                f"search box needs finite lo < hi and a finite width hi - lo, got lo={lo.tolist()}, hi={hi.tolist()}"
-            )
+        fault = box_fault(lo, hi, self.dim)
+        if fault is not None:
+            raise UsageError(f"a {controller} search box {fault}")
         self._bounds = (lo.copy(), hi.copy())
         self._constraints = constraint_set(constraints)
         if (robust is None) != (instances is None) or (

@@ -105,6 +105,16 @@ def test_the_own_family_cases_of_an_axis_run_are_the_cases_of_a_run_without_it(a
     assert with_entrants(a) is a  # one family per tuner: the tables are the tuners' own
 
 
+def test_report_and_export_take_an_axis_runs_tables_as_its_own(axis_runs, capsys, tmp_path):
+    _, axis = axis_runs
+    before = (axis / "runs.parquet").read_bytes()
+    code, out, err = cli(capsys, "report", axis)
+    assert code == 0 and err == "", err  # the tables are the run's: nothing rebuilt, no note
+    assert (axis / "runs.parquet").read_bytes() == before
+    code, out, err = cli(capsys, "export", axis, "--format", "ioh", tmp_path / "ioh")
+    assert code == 0 and err == "" and "dataset(s) written" in out, err
+
+
 def test_an_axis_run_compares_pso_and_pso_pidf_paired_on_the_same_blocks(axis_runs):
     _, axis = axis_runs
     runs = pd.read_parquet(axis / "runs.parquet")

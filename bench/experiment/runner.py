@@ -513,9 +513,13 @@ def table_problem(exp: Experiment, out: Path, runs: pd.DataFrame, history: pd.Da
         expected = cases(exp)
     except UsageError:  # a tuner's plugin gone (its own family unknown): the cases cannot be listed, only read
         return None
-    family = (lambda c: c) if exp.controllers else (lambda c: None)  # without an axis a case names no family
-    keys = set(zip(*(runs[k].tolist() for k in KEY), map(family, runs["controller"].tolist() if "controller" in runs
-                                                          else [None] * len(runs))))  # fmt: skip
+    own = {entry.name: own_family(entry.name) for entry in exp.tuners} if exp.controllers else {}
+
+    def family(tuner, controller):  # a row names the family it tuned; its case, only one other than the tuner's own
+        return None if not exp.controllers or not controller or controller == own.get(tuner) else controller
+
+    controllers = runs["controller"].tolist() if "controller" in runs else [None] * len(runs)
+    keys = set(zip(*(runs[k].tolist() for k in KEY), map(family, runs["tuner"].tolist(), controllers)))
     if len(runs) != len(expected) or keys != {(*(getattr(c, k) for k in KEY), c.controller) for c in expected}:
         return f"its {len(runs)} rows are not the {len(expected)} cases of the folder's experiment"
     for column, value in expected_row_values(exp).items():

@@ -152,10 +152,10 @@ def constraint_report(inst, controller, scenario: str, constraints) -> dict:
 
 def constraints_from_args(args, plant) -> tuple:
     """``--constraint`` items (repeatable), on top of the plant's default set with ``--plant-constraints``."""
-    from bench.tuning.constraints import constraint_set, merged
+    from bench.tuning.constraints import constraint_set, default_set, merged
 
     given = constraint_set(args.constraint or ())
-    return merged(plant.default_constraints if args.plant_constraints else {}, given)
+    return merged(default_set(plant) if args.plant_constraints else (), given)
 
 
 def print_evaluation(record: dict) -> None:

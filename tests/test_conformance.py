@@ -172,6 +172,23 @@ def test_parametrize_with_checks_gives_one_test_per_check(check, request):
     check()
 
 
+class AlwaysRaises(_Sampler):
+    """Fails on every plant."""
+
+    def tune(self, problem, rng):
+        raise RuntimeError("no gains today")
+
+
+@pytest.mark.parametrize("faulty, name, words", [
+    (UsesGlobalRNG, "no_global_side_effects", "changed numpy's global random state"),
+    (AlwaysRaises, "tunes_a_reference_plant", "RuntimeError: no gains today"),
+])  # fmt: skip
+def test_check_tuner_names_the_check_that_says_what_is_wrong(faulty, name, words):
+    with pytest.raises(AssertionError, match=words) as caught:
+        check_tuner(faulty)
+    assert f"conformance check {name!r} failed for {faulty.__name__}" in caught.value.__notes__
+
+
 @pytest.mark.parametrize("faulty, check", [
     (UsesGlobalRNG, check_no_global_side_effects),
     (IgnoresBudget, check_respects_budget),
@@ -306,6 +323,42 @@ def test_a_plant_check_fails_for_a_plant_that_breaks_its_rule(faulty, check):
     check(_Lag)  # the well-behaved version passes
     with pytest.raises(AssertionError):
         check(faulty)
+
+
+@dataclass(frozen=True)
+class MisspeltConstraint(_Lag):
+    """Its default constraint set names a metric that does not exist."""
+
+    default_constraints = {"ms": 1.4}
+
+
+@dataclass(frozen=True)
+class NegativeBound(_Lag):
+    """Its default constraint set has a bound of the wrong sign."""
+
+    default_constraints = {"peak_u": -1.0}
+
+
+@pytest.mark.parametrize("faulty, words", [
+    (MisspeltConstraint, "unknown constraint metric 'ms'"),
+    (NegativeBound, "peak_u"),
+], ids=lambda value: getattr(value, "__name__", None))  # fmt: skip
+def test_check_plant_refuses_a_default_constraint_set_that_would_stop_every_run(faulty, words):
+    with pytest.raises(AssertionError, match=words) as caught:
+        check_plant(faulty)
+    assert f"conformance check 'default_constraints' failed for {faulty.__name__}" in caught.value.__notes__
+    assert "plant 'lag': its default_constraints" in str(caught.value)
+
+
+def test_a_runs_error_for_a_plants_default_constraint_set_names_the_plant(monkeypatch):
+    from bench.experiment.config import parse_experiment
+    from bench.model.errors import UsageError
+
+    monkeypatch.setattr(registry, "make_plant", lambda spec: MisspeltConstraint())
+    exp = parse_experiment({"name": "t", "tuners": ["random-search"], "plants": ["lag"], "seeds": 1, "budget": 4,
+                            "plant_constraints": True})  # fmt: skip
+    with pytest.raises(UsageError, match=r"^plant 'lag': its default_constraints \{'ms': 1.4\}: unknown constraint metric 'ms'"):
+        exp.constraints_for("lag")
 
 
 def test_check_plant_passes_a_good_plant_and_names_the_failing_check():

@@ -324,11 +324,10 @@ class Experiment(BaseModel):
 
     def constraints_for(self, spec: str):
         """The constraints of plant ``spec``: its default set (with ``plant_constraints``) overridden by ``[constraints]``."""
-        from bench.tuning.constraints import constraint_set, merged
+        from bench.tuning.constraints import constraint_set, default_set, merged
         from bench.model.registry import make_plant
 
-        defaults = make_plant(spec).default_constraints if self.plant_constraints else {}
-        return merged(defaults, constraint_set(self.constraints))
+        return merged(default_set(make_plant(spec)) if self.plant_constraints else (), constraint_set(self.constraints))
 
     def constraint_origin(self, metric: str) -> str:
         """Where the constraint on ``metric`` comes from, as an error message names it: the experiment's own

@@ -44,6 +44,7 @@ from bench.model.errors import UsageError
 from bench.model.lti import controllable_form
 from bench.tuning.problem import BOX_TOLERANCE, Problem
 from bench.model.spec import parse_spec
+from bench.tuning.constraints import check_applicable, default_set
 from bench.tuning.problem import problem_for as build_problem
 from bench.tuning.run_tuner import run_tuner
 
@@ -134,12 +135,19 @@ def check_init_only_stores_params(cls: type[Tuner]) -> None:
     assert clone.get_params() == params and repr(clone) == repr(tuner) == f"{cls.__name__}()"
 
 
+def check_tunes_a_reference_plant(cls: type[Tuner]) -> None:
+    """``cls()`` tunes one of the reference plants with status ``ok`` (the checks below run on the first it tunes)."""
+    working_plant(cls)
+
+
 def check_picklable(cls: type[Tuner]) -> None:
     """A pickled and restored tuner has the same parameters and tunes to the same result."""
     tuner, inst = cls(), working_plant(cls)
     restored = pickle.loads(pickle.dumps(tuner))
     assert type(restored) is cls and restored.get_params() == tuner.get_params()
-    assert same_result(run(restored, inst, SEEDS[0])[0], run(tuner, inst, SEEDS[0])[0])
+    assert same_result(run(restored, inst, SEEDS[0])[0], run(tuner, inst, SEEDS[0])[0]), (
+        f"{cls.__name__}: a pickled and restored copy tunes to another result"
+    )
 
 
 def check_gains_finite_and_in_box(cls: type[Tuner]) -> None:
@@ -177,7 +185,9 @@ def check_history_non_increasing(cls: type[Tuner]) -> None:
 def check_same_seed_same_result(cls: type[Tuner]) -> None:
     """Two runs with one seed give identical results."""
     inst = working_plant(cls)
-    assert same_result(run(cls(), inst, SEEDS[1])[0], run(cls(), inst, SEEDS[1])[0])
+    assert same_result(run(cls(), inst, SEEDS[1])[0], run(cls(), inst, SEEDS[1])[0]), (
+        f"{cls.__name__}: two runs with one seed differ (randomness must come from the rng argument)"
+    )
 
 
 def check_seed_changes_result(cls: type[Tuner]) -> None:
@@ -272,16 +282,19 @@ def check_every_family(cls: type[Tuner]) -> None:
     assert tuned, f"{cls.__name__} tunes none of its families on the reference plants"
 
 
+# in this order the first failure names the fault: a tuner that tunes nothing, or draws from numpy's global
+# generator, fails the check that says so before any check that compares two of its runs
 CHECKS: tuple[Callable[[type], None], ...] = (
     check_constructs_with_defaults,
     check_init_only_stores_params,
+    check_tunes_a_reference_plant,
+    check_no_global_side_effects,
+    check_same_seed_same_result,
     check_picklable,
     check_gains_finite_and_in_box,
     check_respects_budget,
     check_history_non_increasing,
-    check_same_seed_same_result,
     check_seed_changes_result,
-    check_no_global_side_effects,
     check_feasible_when_found,
     check_every_registered_plant,
     check_every_family,
@@ -432,10 +445,21 @@ def check_plant_instance_valid(cls: type[Plant]) -> None:
             raise AssertionError(f"{cls.__name__}: its {label} instance accepts {bad} (an instance must check its data)")
 
 
+def check_plant_default_constraints(cls: type[Plant]) -> None:
+    """``default_constraints`` parses (known metrics, valid bounds) and each applies to the nominal instance
+    (a frequency constraint needs an LTI model or a linearisation)."""
+    plant = cls()
+    try:
+        check_applicable(default_set(plant), plant.instance(), "servo")
+    except UsageError as exc:
+        raise AssertionError(f"{cls.__name__}: {exc}") from None
+
+
 PLANT_CHECKS: tuple[Callable[[type], None], ...] = (
     check_plant_defaults,
     check_plant_spec_round_trip,
     check_plant_instance_valid,  # before the checks that simulate the instances
+    check_plant_default_constraints,
     check_plant_nominal_simulates,
     check_plant_perturbed_reproducible,
 )

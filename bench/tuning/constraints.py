@@ -188,10 +188,18 @@ def _known(metric: str) -> str:
     return metric
 
 
-def merged(base: Mapping[str, float], override: Iterable[Constraint]) -> tuple[Constraint, ...]:
+def merged(base: Iterable[Constraint], override: Iterable[Constraint]) -> tuple[Constraint, ...]:
     """``base`` (e.g. a plant's default set) with the constraints of ``override`` replacing those on the same metric."""
-    table = dict(base) | {c.metric: c.bound for c in override}
-    return constraint_set(table)
+    return tuple(({c.metric: c for c in base} | {c.metric: c for c in override}).values())
+
+
+def default_set(plant) -> tuple[Constraint, ...]:
+    """The plant's default constraint set (``Plant.default_constraints``); a fault in it is a UsageError naming the
+    plant, since the user did not write it."""
+    try:
+        return constraint_set(plant.default_constraints)
+    except (UsageError, TypeError, ValueError, AttributeError) as exc:
+        raise UsageError(f"plant {plant.spec!r}: its default_constraints {plant.default_constraints!r}: {exc}") from None
 
 
 def describe(constraints: Iterable[Constraint]) -> str:

@@ -201,13 +201,37 @@ class Wanderer(Tuner):
         return problem.result()
 
 
+class EvaluatesNaN(Tuner):
+    """A tuner that evaluates a NaN candidate (for tests)."""
+
+    name = "evaluates-nan"
+
+    def tune(self, problem, rng):
+        problem.evaluate([[math.nan, 1.0]])
+        return problem.result()
+
+
+class LetsBudgetSpentOut(Tuner):
+    """A tuner whose budgeted objective's BudgetSpent is not caught (for tests)."""
+
+    name = "lets-budget-spent-out"
+
+    def tune(self, problem, rng):
+        from bench.tuning.candidates import budgeted
+
+        budgeted(problem)(rng.uniform(size=(problem.remaining + 1, 2)))
+        return problem.result()
+
+
 @pytest.mark.parametrize("tuner, words", [
     (Wanderer(), ["ValueError", "outside the search box"]),
     (Rogue(proposal=(500.0, 1.0)), ["outside the box"]),
     (Rogue(proposal=(-1.0, 1.0)), ["outside the box"]),
     (Rogue(proposal=(math.nan, 1.0)), ["non-finite"]),
     (Rogue(claimed_evals=999), ["evaluations, budget 10"]),
-    (Greedy(), ["BudgetExceeded", "exceed the budget of 10"]),
+    (Greedy(), ["BudgetExceeded", "exceed the budget of 10", "problem.remaining"]),
+    (EvaluatesNaN(), ["ValueError", "candidate [nan, 1.0] is not finite"]),
+    (LetsBudgetSpentOut(), ["BudgetSpent", "a batch of 11 does not fit the 10 evaluations left", "problem.result()"]),
 ])  # fmt: skip
 def test_a_tuner_breaking_the_contract_is_an_error_case_not_a_result(tuner, words):
     problem = Problem(make_plant("stepper").instance(), budget=10)

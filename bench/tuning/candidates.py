@@ -58,7 +58,8 @@ def budgeted(problem: Problem, *, unit: bool = False, finite: bool = False):
     def objective(X) -> np.ndarray:
         X = np.atleast_2d(np.asarray(X, dtype=float))
         if len(X) > problem.remaining:
-            raise BudgetSpent
+            raise BudgetSpent(f"a batch of {len(X)} does not fit the {problem.remaining} evaluations left: catch "
+                              "BudgetSpent around the optimiser and return problem.result()")  # fmt: skip
         scores = problem.evaluate(to_box(problem, X) if unit else X)
         return finite_scores(scores) if finite else scores
 

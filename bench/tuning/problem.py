@@ -384,10 +384,13 @@ class Problem:
         for counted in (self, self._parent) if self._parent is not None else (self,):
             if counted._n_evals + len(X) > counted._budget:
                 raise BudgetExceeded(f"{len(X)} more evaluations would exceed the budget of {counted._budget} "
-                                     f"({counted._n_evals} used)")  # fmt: skip
+                                     f"({counted._n_evals} used; problem.remaining says how many are left)")  # fmt: skip
         outside = ~self.contains(X)
         if outside.any():
-            raise ValueError(f"candidate {X[outside][0].tolist()} lies outside the search box "
+            first = X[outside][0]
+            if not np.all(np.isfinite(first)):
+                raise ValueError(f"candidate {first.tolist()} is not finite")
+            raise ValueError(f"candidate {first.tolist()} lies outside the search box "
                              f"{self._bounds[0].tolist()}..{self._bounds[1].tolist()}")  # fmt: skip
         if self._criteria:
             _ = self.normalisation  # the fixed design's evaluations, made once, are not the candidates' simulation time

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import subprocess
@@ -55,7 +56,30 @@ def test_installed_sources_are_fingerprinted_by_their_hash_and_the_plugin_versio
     assert provenance.source_hash(root) != first[4:]
     install_plugin("tunebench_extra", "", {"tunebench.tuners": {"extra": "tunebench_extra:Extra"}})
     provenance.code_fingerprint.cache_clear()
-    assert provenance.code_fingerprint() == f"src-{provenance.source_hash(root)} (tunebench_extra==0.1)"
+    plugin = hashlib.sha256(b"tunebench_extra.py\0\0").hexdigest()[:12]  # the module's name and its (empty) source
+    assert provenance.code_fingerprint() == f"src-{provenance.source_hash(root)} (tunebench_extra==0.1 src-{plugin})"
+
+
+def test_a_plugin_edited_without_a_new_version_changes_the_fingerprint(tmp_path, install_plugin, fresh_fingerprint):
+    package = tmp_path / "pkg"
+    (package / "tunebench_edited").mkdir(parents=True)
+    (package / "tunebench_edited" / "__init__.py").write_text("")
+    (package / "tunebench_edited" / "tuner.py").write_text("STEP = 0.2\n")
+    install_plugin("tunebench_edited_shim", "", {"tunebench.tuners": {"edited": "tunebench_edited.tuner:Edited"}})
+    import sys
+
+    sys.path.insert(0, str(package))
+    try:
+        first = provenance.code_fingerprint()
+        assert "tunebench_edited_shim==0.1 src-" in first
+        (package / "tunebench_edited" / "tuner.py").write_text("STEP = 0.5\n")  # the same version, other code
+        provenance.code_fingerprint.cache_clear()
+        assert provenance.code_fingerprint() != first
+        (package / "tunebench_edited" / "tuner.py").write_text("STEP = 0.2\n")
+        provenance.code_fingerprint.cache_clear()
+        assert provenance.code_fingerprint() == first  # the fingerprint is the sources', not the files' times
+    finally:
+        sys.path.remove(str(package))
 
 
 def test_rows_carry_the_version_and_fingerprint_and_tables_the_environment(tmp_path, no_report):

@@ -6,7 +6,8 @@ fingerprint is ``git describe --always --dirty`` of the checkout when the
 package is one (a ``.git`` next to ``bench/``), otherwise ``src-`` and the
 first 12 hex digits of the SHA-256 of the package sources (``bench``,
 ``tuners``, ``plants``: Python files and package data); either way followed by
-the installed third-party plugin distributions (``name==version``). It is
+the installed third-party plugin distributions (``name==version`` and a hash of
+the sources their entry points name, so an edit without a new version counts). It is
 computed once per process. The Parquet tables carry the environment (Python,
 platform, package versions) in their schema metadata under ``tunebench``.
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.util
 import json
 import os
 import platform
@@ -71,17 +73,45 @@ def source_hash(root: Path) -> str:
     return digest.hexdigest()[:12]
 
 
+def module_sources(top: str) -> list[tuple[str, Path]]:
+    """``(name, path)`` of each source file of the top-level module or package ``top`` (its name relative to the
+    folder holding ``top``), found without importing it; [] if there is none."""
+    try:
+        spec = importlib.util.find_spec(top)
+    except (ImportError, ValueError):
+        return []
+    if spec is None:
+        return []
+    if spec.submodule_search_locations:
+        return sorted((p.relative_to(Path(folder).parent).as_posix(), p) for folder in spec.submodule_search_locations
+                      for p in Path(folder).rglob("*") if p.suffix in SOURCE_SUFFIXES and "__pycache__" not in p.parts)  # fmt: skip
+    origin = Path(spec.origin) if spec.origin else None
+    return [(origin.name, origin)] if origin is not None and origin.is_file() else []
+
+
 def plugin_distributions() -> list[str]:
-    """``name==version`` of each installed distribution, besides tunebench, that registers a plant or tuner."""
+    """``name==version src-HASH`` of each installed distribution, besides tunebench, that registers a plant or tuner.
+
+    The hash (12 hex digits of SHA-256) covers the sources of the top-level modules its entry points name, so a
+    plugin edited without a new version (an editable install) changes the fingerprint too.
+    """
     from bench.model.registry import BUILTIN, GROUPS
 
-    found = set()
+    modules: dict[str, set[str]] = {}
     for group in GROUPS.values():
         for ep in entry_points(group=group):
             dist = getattr(ep, "dist", None)
             if dist is not None and dist.metadata["Name"] != BUILTIN:
-                found.add(f"{dist.metadata['Name']}=={dist.version}")
-    return sorted(found)
+                top = ep.value.split(":")[0].strip().split(".")[0]
+                modules.setdefault(f"{dist.metadata['Name']}=={dist.version}", set()).add(top)
+    found = []
+    for name, tops in sorted(modules.items()):
+        digest = hashlib.sha256()
+        for top in sorted(tops):
+            for name_in_folder, path in module_sources(top):
+                digest.update(name_in_folder.encode() + b"\0" + path.read_bytes() + b"\0")
+        found.append(f"{name} src-{digest.hexdigest()[:12]}")
+    return found
 
 
 @functools.cache

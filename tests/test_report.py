@@ -81,7 +81,7 @@ def test_build_report_writes_every_file(built):
     assert (run_dir / "stats" / "verdicts.json").stat().st_size > 0
     pngs = {p.name for p in (run_dir / "figures").glob("*.png")}
     assert {"cd-itse.png", "convergence-itse.png", "ecdf-itse.png", "box-itse-ITSE.png"} <= pngs
-    assert {"step-itse-stepper.png", "step-itse-ah-lag_n=2.png", "profile-itse.png"} <= pngs
+    assert {"step-itse-stepper.png", "step-itse-ah-lag_n=2.png", "profile-itse.png", "fuzzy-surfaces.png"} <= pngs
     assert not list((run_dir / "figures").glob("*.pdf")) and not list(
         (run_dir / "figures").glob("*.svg")
     )  # the default: PNG only
@@ -215,6 +215,7 @@ def test_a_run_with_one_tuner_and_one_seed_still_reports(tmp_path):
     runs, history = make_runs(tuners=("hand-pi",), plants=("ah-lag:n=2",), seeds=range(1), budget=3)
     md = build_report(write_run(tmp_path, runs, history.iloc[:0])).with_suffix(".md").read_text()
     assert "nothing to compare" in md and "Paper reproduction" in md
+    assert "Fuzzy PI gain surfaces" not in md and not (tmp_path / "figures" / "fuzzy-surfaces.png").exists()  # no fuzzy PI ran
     assert "no `references.parquet`" in md and "Reference costs" not in md  # the fallback says that its targets move
 
 

@@ -527,7 +527,7 @@ def test_a_damaged_references_table_is_named_and_a_previous_reports_tables_do_no
         assert (run_copy / name).read_text() == "stale, or the user's"
     record = run_folder.recorded_report_files(run_copy)
     assert record.written == report_folder_files(run_copy) - mine and not record.earlier
-    assert {"stats/verdicts.json", "stats/pairs.csv", "figures/fuzzy-surfaces.png"} <= record.written
+    assert {"stats/verdicts.json", "stats/pairs.csv", "figures/box-itse-ITSE.png"} <= record.written
 
 
 def test_a_file_the_user_writes_while_a_report_runs_is_not_recorded_as_the_reports(run_copy, monkeypatch):
@@ -582,7 +582,7 @@ def test_a_report_that_fails_names_its_own_error_and_records_what_it_wrote(capsy
     with pytest.raises(OutputError, match="the verdicts"):
         build_report(reported_copy)
     record = run_folder.recorded_report_files(reported_copy)
-    assert {"stats/fixed_budget.csv", "figures/fuzzy-surfaces.png"} <= record.written  # what it wrote before it failed
+    assert {"stats/fixed_budget.csv", "figures/box-itse-ITSE.png"} <= record.written  # what it wrote before it failed
     assert "stats/pairs.csv" in record.earlier and "stats/pairs.csv" not in record.written
     assert "figures/step-my-notes.png" in record.earlier  # a report's name in a folder without a record: the run's
     assert not run_folder._foreign_inside(reported_copy)

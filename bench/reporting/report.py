@@ -429,7 +429,8 @@ def build_report(run_dir) -> Path:
 def _build_report(run: Run, jobs: FigureJobs) -> Path:
     out, runs = run.path, run.runs
     # the figures that need only the stored runs: drawn while the statistics are computed
-    jobs.draw(figures.fuzzy_surfaces, out / "figures" / "fuzzy-surfaces.png", run.figure_formats)
+    if has_fuzzy(runs):
+        jobs.draw(figures.fuzzy_surfaces, out / "figures" / "fuzzy-surfaces.png", run.figure_formats)
     for objective, scenario in run.studies:
         for fn, args, _ in runs_figures(run, objective, scenario):
             jobs.draw(fn, *args)
@@ -559,7 +560,8 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
             doc.figure(jobs.draw(fn, *args), caption)
         section_boundary(doc, summary, study, objective, scenario)
         section_constraints(doc, runs, objective, scenario)
-    section_fuzzy(doc, out, formats, jobs)
+    if has_fuzzy(runs):
+        section_fuzzy(doc, out, formats, jobs)
     section_paper(doc, runs)
     section_failures(doc, runs)
 
@@ -933,6 +935,11 @@ def rule_tuners(runs: pd.DataFrame) -> set[str]:
     """The tuners that never evaluated more than one candidate in ``runs`` (rules and hand gains, not searches)."""
     applicable = runs[runs["status"] != "not-applicable"]
     return set(applicable.groupby("tuner")["n_evals"].max().loc[lambda n: n <= 1].index)
+
+
+def has_fuzzy(runs: pd.DataFrame) -> bool:
+    """Whether a fuzzy PI was tuned in ``runs``: the report shows its gain surfaces only then."""
+    return "controller" in runs and bool((runs["controller"] == "fuzzy-pi").any())
 
 
 def section_fuzzy(doc: Doc, out: Path, formats, jobs: FigureJobs | None = None) -> None:

@@ -544,6 +544,31 @@ def box(text: str) -> tuple[list[float], list[float]]:
     return lo, hi
 
 
+def tuner_param(text: str) -> tuple[str, object]:
+    """argparse type: ``NAME=VALUE``, the value read as a TOML value (``20``, ``0.5``, ``true``, ``"nearest"``) as a
+    config's ``params`` table has it, else as the bare word (``nearest``)."""
+    import tomllib
+
+    name, eq, value = text.partition("=")
+    name, value = name.strip(), value.strip()
+    if not eq or not name.isidentifier() or not value:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name, tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        return name, value
+
+
+def tuner_params(items) -> dict:
+    """The ``--param`` items as a dict; a name given twice is a one-line error."""
+    params: dict = {}
+    for name, value in items or ():
+        if name in params:
+            raise UsageError(f"--param: {name} is given twice")
+        params[name] = value
+    return params
+
+
 def json_plain(obj):
     """``json.dumps`` fallback for numpy values a tuner may leave in ``extra``."""
     return obj.tolist() if hasattr(obj, "tolist") else str(obj)
@@ -564,7 +589,7 @@ def tune_record(args) -> dict:
 
     check_objective(args.objective)  # with --objectives too: a wrong name is refused, not ignored
     plant = one_plant(args.plant)
-    tuner = make_tuner(args.tuner)
+    tuner = make_tuner(args.tuner, **tuner_params(args.param))
     families = [tuner.controller] if args.controller is None else controller_list([args.controller], "--controller")
     if len(families) > 1:
         raise UsageError(f"--controller: tune tunes one family, got {', '.join(families)}")
@@ -834,6 +859,8 @@ def build_parser() -> Parser:
 
     p = sub.add_parser("tune", help="tune a controller for a plant with one tuner")
     p.add_argument("--tuner", required=True, metavar="NAME")
+    p.add_argument("--param", action="append", type=tuner_param, metavar="NAME=VALUE",
+                   help="a tuner hyper-parameter, as in a config's params (repeatable), e.g. n_particles=20")  # fmt: skip
     p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")
     p.add_argument("--objective", default="itse", help="ise, iae, itae or itse (default itse)")
     p.add_argument("--objectives", metavar="CRITERION,CRITERION[,...]",

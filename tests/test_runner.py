@@ -243,6 +243,23 @@ def test_tune_reproduces_the_case_of_a_run(tmp_path, capsys):
     assert (record["kp"], record["ki"], record["cost"]) == (row["kp"], row["ki"], row["cost"])
 
 
+def test_tune_param_reproduces_the_case_of_a_run_with_those_tuner_parameters(tmp_path, capsys):
+    import json
+
+    from bench.cli import main
+
+    params = {"n_particles": 6, "boundary": "reflective", "velocity_clamp": 0.25}
+    exp = small_experiment(tuners=[{"name": "pso", "params": params}], plants=["ah-fotd:T=1"], seeds=1, budget=30,
+                           perturbed=False)  # fmt: skip
+    row = pd.read_parquet(run_experiment(exp, tmp_path / "r", quiet=True) / "runs.parquet").iloc[0]
+    argv = ["tune", "--tuner", "pso", "--plant", "ah-fotd:T=1", "--budget", "30", "--json"]
+    assert main([*argv, "--param", "n_particles=6", "--param", "boundary=reflective", "--param", "velocity_clamp=0.25"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert {k: record["params"][k] for k in params} == params and record["extra"] == {"n_particles": 6, "iterations": 5}
+    assert (record["kp"], record["ki"], record["cost"]) == (row["kp"], row["ki"], row["cost"])
+    assert main(argv) == 0 and json.loads(capsys.readouterr().out)["cost"] != record["cost"]  # the defaults: another case
+
+
 def test_runs_carry_margins_for_fixed_pi_on_lti_plants(tmp_path):
     from bench.loop.margins import loop_response, margins
     from bench.model.registry import make_plant

@@ -589,33 +589,6 @@ def test_unrepresentable_candidates_cost_infinity_in_a_search():
     assert math.isfinite(cost[0]) and math.isinf(cost[1]) and math.isinf(cost[2])
 
 
-def range_ends():
-    from bench.model import registry
-
-    for name, cls in registry.plants().items():
-        for key, r in cls.ranges.items():
-            for end in [r.lo, r.hi] + ([0] if r.zero else []):
-                yield name, key, int(end) if r.kind is int else float(end)
-
-
-@pytest.mark.parametrize("name, key, value", list(range_ends()))
-def test_every_end_of_every_plant_range_gives_a_working_plant(name, key, value):
-    """Nominal and perturbed instances, the hand loop's metrics and margins: numbers, never NaN or an exception."""
-    from bench.loop.margins import margin_record
-    from bench.loop.metrics import evaluate_controller
-    from bench.model.registry import plants
-
-    plant = plants()[name](**{key: value})
-    inst = plant.instance()
-    controller = Controller("pi", inst.hand_gains)
-    with np.errstate(all="ignore"):  # a loop at the edge may overflow on its way to being judged unstable
-        record = evaluate_controller(inst, controller) | margin_record(inst, controller)
-        perturbed = evaluate_controller(plant.instance(np.random.default_rng(1)), controller)
-    for metrics in (record, perturbed):
-        assert not any(isinstance(v, float) and math.isnan(v) for v in metrics.values()), metrics
-        assert metrics["stable"] == math.isfinite(metrics["ISE"])
-
-
 def test_a_tuned_loop_beyond_double_precision_is_an_error_row_saying_so_not_an_unstable_result(monkeypatch):
     from bench.simulation import engine
     from bench.experiment.config import parse_experiment

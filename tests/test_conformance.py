@@ -326,6 +326,26 @@ def test_a_plant_check_fails_for_a_plant_that_breaks_its_rule(faulty, check):
 
 
 @dataclass(frozen=True)
+class DividesByItsDelay(_Lag):
+    """Its time scale is 1/L, and its range admits L = 0."""
+
+    def instance(self, rng=None, **kwargs):
+        return super().instance(rng, time_scale=1.0 / self.L)
+
+
+def test_check_plant_tries_every_end_of_every_declared_range():
+    from bench.tuning.conformance import check_plant_range_ends, range_ends
+
+    assert list(range_ends(_Lag)) == [("L", 0.0)]  # K and T are open at 0 and unbounded above: no end to try
+    check_plant_range_ends(_Lag)
+    with pytest.raises(AssertionError, match=r"DividesByItsDelay\(L=0.0\), an end of its declared range: ZeroDivisionError"):
+        check_plant_range_ends(DividesByItsDelay)
+    with pytest.raises(AssertionError) as caught:
+        check_plant(DividesByItsDelay)
+    assert "conformance check 'range_ends' failed for DividesByItsDelay" in caught.value.__notes__
+
+
+@dataclass(frozen=True)
 class MisspeltConstraint(_Lag):
     """Its default constraint set names a metric that does not exist."""
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from bench.model import registry
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.model.contracts import LTIInstance, Plant, PlantInstance, TuneResult, Tuner, range_problem
+from bench.model.contracts import LTIInstance, Plant, PlantInstance, Range, TuneResult, Tuner, range_problem
 from bench.simulation.engine import simulate
 from bench.model.errors import UsageError
 from bench.model.lti import controllable_form
@@ -445,6 +445,45 @@ def check_plant_instance_valid(cls: type[Plant]) -> None:
             raise AssertionError(f"{cls.__name__}: its {label} instance accepts {bad} (an instance must check its data)")
 
 
+def range_ends(cls: type[Plant]) -> Iterator[tuple[str, float]]:
+    """``(parameter, value)`` for each closed, finite end of each declared range of ``cls`` (and 0 where admitted)."""
+    for key, r in cls.ranges.items():
+        if not isinstance(r, Range) or r.kind is bool:
+            continue
+        ends: list[float] = []
+        if math.isfinite(r.lo) and not r.lo_open:
+            ends.append(r.lo)
+        if math.isfinite(r.hi) and not r.hi_open:
+            ends.append(r.hi)
+        for end in ends + ([0.0] if r.zero else []):
+            yield key, int(end) if r.kind is int else float(end)
+
+
+def check_plant_range_ends(cls: type[Plant]) -> None:
+    """At each end of each declared range, the nominal and a perturbed instance build, and the hand loop's metrics
+    and margins are numbers (never NaN): the ranges admit only plants that work."""
+    from bench.loop.margins import margin_record
+    from bench.loop.metrics import evaluate_controller
+    from bench.model.contracts import Controller
+
+    for key, value in range_ends(cls):
+        where = f"{cls.__name__}({key}={value!r})"
+        try:
+            plant = cls(**{key: value})
+            inst = plant.instance()
+            controller = Controller("pi", inst.hand_gains)
+            with np.errstate(all="ignore"):  # a loop at the edge may overflow on its way to being judged unstable
+                record = evaluate_controller(inst, controller) | margin_record(inst, controller)
+                perturbed = evaluate_controller(plant.instance(np.random.default_rng(1)), controller)
+        except Exception as exc:
+            raise AssertionError(f"{where}, an end of its declared range: {type(exc).__name__}: {exc}") from exc
+        for metrics in (record, perturbed):
+            nan = [k for k, v in metrics.items() if isinstance(v, float) and math.isnan(v)]
+            assert not nan, f"{where}: the hand loop's {', '.join(nan)} NaN"
+            ise = metrics["ISE"]
+            assert metrics["stable"] == (isinstance(ise, float) and math.isfinite(ise)), f"{where}: stable, ISE {ise}"
+
+
 def check_plant_default_constraints(cls: type[Plant]) -> None:
     """``default_constraints`` parses (known metrics, valid bounds) and each applies to the nominal instance
     (a frequency constraint needs an LTI model or a linearisation)."""
@@ -462,6 +501,7 @@ PLANT_CHECKS: tuple[Callable[[type], None], ...] = (
     check_plant_default_constraints,
     check_plant_nominal_simulates,
     check_plant_perturbed_reproducible,
+    check_plant_range_ends,
 )
 
 

@@ -9,6 +9,7 @@ head -1``) ends the command quietly.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import json
 import math
@@ -540,23 +541,30 @@ def box(text: str) -> tuple[list[float], list[float]]:
     lo, hi = values[:2], values[2:]
     fault = box_fault(np.array(lo), np.array(hi), 2, gains=True)
     if fault is not None:
-        raise argparse.ArgumentTypeError(fault)
+        raise argparse.ArgumentTypeError(f"the search box {fault}")
     return lo, hi
 
 
 def tuner_param(text: str) -> tuple[str, object]:
     """argparse type: ``NAME=VALUE``, the value read as a TOML value (``20``, ``0.5``, ``true``, ``"nearest"``) as a
-    config's ``params`` table has it, else as the bare word (``nearest``)."""
+    config's ``params`` table has it, else as a number Python reads (``.5``), else as the bare word (``nearest``);
+    ``none`` is None, for a parameter whose range admits it."""
     import tomllib
 
     name, eq, value = text.partition("=")
     name, value = name.strip(), value.strip()
-    if not eq or not name.isidentifier() or not value:
+    if not eq or not name.isidentifier() or not value or "\n" in value:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    try:
-        return name, tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
-        return name, value
+    if value.lower() in ("none", "true", "false"):
+        return name, {"none": None, "true": True, "false": False}[value.lower()]
+    with contextlib.suppress(tomllib.TOMLDecodeError):
+        table = tomllib.loads(f"v = {value}")
+        if list(table) == ["v"]:
+            return name, table["v"]
+    for number in (int, float):
+        with contextlib.suppress(ValueError):
+            return name, number(value)
+    return name, value
 
 
 def tuner_params(items) -> dict:

@@ -167,3 +167,10 @@ def test_main_shows_a_plugin_warning_as_one_line_and_any_other_as_the_format_it_
     monkeypatch.setattr(bench.cli, "run_command", command)
     assert main([]) == ["tunebench: warning: plugin 'x' failed\n", "found: other\n"]
     assert warnings.formatwarning is found
+
+
+def test_tune_param_none_unclamps_a_swarm_whose_range_admits_none(capsys):
+    argv = ["tune", "--tuner", "pso", "--plant", "ah-fotd:T=1", "--budget", "40", "--json", "--param", "velocity_clamp=none"]
+    assert main(argv) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["params"]["velocity_clamp"] is None and record["status"] == "ok"

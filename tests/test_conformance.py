@@ -179,8 +179,31 @@ class AlwaysRaises(_Sampler):
         raise RuntimeError("no gains today")
 
 
+class UsesPythonRandom(_Sampler):
+    """Draws from Python's random module, which no check seeds."""
+
+    def draw(self, problem, rng):
+        import random
+
+        lo, hi = problem.bounds
+        return lo + np.array([[random.random() for _ in range(problem.dim)] for _ in range(self.n)]) * (hi - lo)
+
+
+class ReadsGlobalRNG(_Sampler):
+    """Reads numpy's global generator and puts its state back: it changes nothing, but its result depends on it."""
+
+    def draw(self, problem, rng):
+        state = np.random.get_state()
+        try:
+            return super().draw(problem, np.random.default_rng(np.random.randint(2**31)))
+        finally:
+            np.random.set_state(state)
+
+
 @pytest.mark.parametrize("faulty, name, words", [
     (UsesGlobalRNG, "no_global_side_effects", "changed numpy's global random state"),
+    (ReadsGlobalRNG, "no_global_side_effects", "depends on numpy's global random state"),
+    (UsesPythonRandom, "no_global_side_effects", "two runs with one seed differ"),
     (AlwaysRaises, "tunes_a_reference_plant", "RuntimeError: no gains today"),
 ])  # fmt: skip
 def test_check_tuner_names_the_check_that_says_what_is_wrong(faulty, name, words):
@@ -359,15 +382,24 @@ class NegativeBound(_Lag):
     default_constraints = {"peak_u": -1.0}
 
 
+@dataclass(frozen=True)
+class StepMetricByDefault(_Lag):
+    """Its default constraint set has a step metric, which a load-scenario run cannot evaluate."""
+
+    default_constraints = {"overshoot_pct": 10.0}
+
+
 @pytest.mark.parametrize("faulty, words", [
     (MisspeltConstraint, "unknown constraint metric 'ms'"),
     (NegativeBound, "peak_u"),
+    (StepMetricByDefault, "the load scenario has none"),
 ], ids=lambda value: getattr(value, "__name__", None))  # fmt: skip
 def test_check_plant_refuses_a_default_constraint_set_that_would_stop_every_run(faulty, words):
     with pytest.raises(AssertionError, match=words) as caught:
         check_plant(faulty)
     assert f"conformance check 'default_constraints' failed for {faulty.__name__}" in caught.value.__notes__
-    assert "plant 'lag': its default_constraints" in str(caught.value)
+    if faulty is not StepMetricByDefault:  # its set parses: the fault is where it applies
+        assert "plant 'lag': its default_constraints" in str(caught.value)
 
 
 def test_a_runs_error_for_a_plants_default_constraint_set_names_the_plant(monkeypatch):

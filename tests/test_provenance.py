@@ -133,3 +133,19 @@ def test_a_case_stored_before_rows_carried_provenance_still_loads(tmp_path, no_r
     assert code == 0, err
     runs = pd.read_parquet(out / "runs.parquet")
     assert sorted(runs["code_fingerprint"]) == sorted(["unknown", provenance.code_fingerprint()])  # two cases
+
+
+def test_a_plugin_with_a_broken_file_is_fingerprinted_and_stops_nothing(tmp_path, install_plugin, fresh_fingerprint):
+    import sys
+
+    package = tmp_path / "pkg" / "tunebench_broken_files"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "gone.py").symlink_to(tmp_path / "nowhere.py")  # a dangling link
+    (package / "folder.py").mkdir()  # a directory with a source's name
+    install_plugin("tunebench_broken_shim", "", {"tunebench.tuners": {"b": "tunebench_broken_files:B"}})
+    sys.path.insert(0, str(package.parent))
+    try:
+        assert "tunebench_broken_shim==0.1 src-" in provenance.code_fingerprint()
+    finally:
+        sys.path.remove(str(package.parent))

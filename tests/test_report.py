@@ -219,6 +219,14 @@ def test_a_run_with_one_tuner_and_one_seed_still_reports(tmp_path):
     assert "no `references.parquet`" in md and "Reference costs" not in md  # the fallback says that its targets move
 
 
+def test_the_fuzzy_section_needs_a_fuzzy_pi_that_was_tuned():
+    from bench.reporting.report import has_fuzzy
+
+    rows = pd.DataFrame({"controller": ["pi", "fuzzy-pi"], "status": ["ok", "not-applicable"]})
+    assert not has_fuzzy(rows) and not has_fuzzy(rows.drop(columns="controller"))
+    assert has_fuzzy(rows.assign(status="ok"))
+
+
 @pytest.fixture(scope="module")
 def real_run(tmp_path_factory):
     """A real small run: 3 tuners (two deterministic), 2 plants, 4 seeds, each seed a perturbed plant instance."""

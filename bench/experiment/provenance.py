@@ -7,7 +7,7 @@ package is one (a ``.git`` next to ``bench/``), otherwise ``src-`` and the
 first 12 hex digits of the SHA-256 of the package sources (``bench``,
 ``tuners``, ``plants``: Python files and package data); either way followed by
 the installed third-party plugin distributions (``name==version`` and a hash of
-the sources their entry points name, so an edit without a new version counts). It is
+the top-level packages their entry points name, so an edit there without a new version counts). It is
 computed once per process. The Parquet tables carry the environment (Python,
 platform, package versions) in their schema metadata under ``tunebench``.
 
@@ -84,7 +84,8 @@ def module_sources(top: str) -> list[tuple[str, Path]]:
         return []
     if spec.submodule_search_locations:
         return sorted((p.relative_to(Path(folder).parent).as_posix(), p) for folder in spec.submodule_search_locations
-                      for p in Path(folder).rglob("*") if p.suffix in SOURCE_SUFFIXES and "__pycache__" not in p.parts)  # fmt: skip
+                      for p in Path(folder).rglob("*")
+                      if p.suffix in SOURCE_SUFFIXES and "__pycache__" not in p.parts and p.is_file())  # fmt: skip
     origin = Path(spec.origin) if spec.origin else None
     return [(origin.name, origin)] if origin is not None and origin.is_file() else []
 
@@ -92,8 +93,9 @@ def module_sources(top: str) -> list[tuple[str, Path]]:
 def plugin_distributions() -> list[str]:
     """``name==version src-HASH`` of each installed distribution, besides tunebench, that registers a plant or tuner.
 
-    The hash (12 hex digits of SHA-256) covers the sources of the top-level modules its entry points name, so a
-    plugin edited without a new version (an editable install) changes the fingerprint too.
+    The hash (12 hex digits of SHA-256) covers the sources of the top-level module or package of each of its entry
+    points (``my_pkg`` for ``my_pkg.tuners:T``), so a plugin edited there without a new version (an editable
+    install) changes the fingerprint too; a module of the distribution outside those is not covered.
     """
     from bench.model.registry import BUILTIN, GROUPS
 
@@ -109,7 +111,11 @@ def plugin_distributions() -> list[str]:
         digest = hashlib.sha256()
         for top in sorted(tops):
             for name_in_folder, path in module_sources(top):
-                digest.update(name_in_folder.encode() + b"\0" + path.read_bytes() + b"\0")
+                try:
+                    content = path.read_bytes()
+                except OSError:  # unreadable: the name alone counts, and the run goes on
+                    content = b"\0unreadable"
+                digest.update(name_in_folder.encode() + b"\0" + content + b"\0")
         found.append(f"{name} src-{digest.hexdigest()[:12]}")
     return found
 

@@ -939,7 +939,7 @@ def rule_tuners(runs: pd.DataFrame) -> set[str]:
 
 def has_fuzzy(runs: pd.DataFrame) -> bool:
     """Whether a fuzzy PI was tuned in ``runs``: the report shows its gain surfaces only then."""
-    return "controller" in runs and bool((runs["controller"] == "fuzzy-pi").any())
+    return "controller" in runs and bool(((runs["controller"] == "fuzzy-pi") & (runs["status"] == "ok")).any())
 
 
 def section_fuzzy(doc: Doc, out: Path, formats, jobs: FigureJobs | None = None) -> None:

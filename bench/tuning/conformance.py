@@ -39,7 +39,7 @@ import numpy as np
 from bench.model import registry
 from bench.model.controllers import CONTROLLER_PARAMS
 from bench.model.contracts import LTIInstance, Plant, PlantInstance, Range, TuneResult, Tuner, range_problem
-from bench.simulation.engine import simulate
+from bench.simulation.engine import SCENARIOS, simulate
 from bench.model.errors import UsageError
 from bench.model.lti import controllable_form
 from bench.tuning.problem import BOX_TOLERANCE, Problem
@@ -223,7 +223,12 @@ def check_no_global_side_effects(cls: type[Tuner]) -> None:
         finally:
             os.chdir(cwd)
     assert root.handlers == handlers and root.level == level, f"{cls.__name__} reconfigured the root logger"
-    assert same_result(*results), f"{cls.__name__} depends on numpy's global random state"
+    if not same_result(*results):
+        np.random.seed(11)
+        again = same_result(results[0], run(cls(), inst, SEEDS[0])[0])  # the same global state: the same result?
+        assert not again, f"{cls.__name__} depends on numpy's global random state"
+        raise AssertionError(f"{cls.__name__}: two runs with one seed differ (randomness must come from the rng "
+                             "argument, not Python's random module, the clock or another generator)")  # fmt: skip
 
 
 def check_feasible_when_found(cls: type[Tuner]) -> None:
@@ -455,7 +460,7 @@ def range_ends(cls: type[Plant]) -> Iterator[tuple[str, float]]:
             ends.append(r.lo)
         if math.isfinite(r.hi) and not r.hi_open:
             ends.append(r.hi)
-        for end in ends + ([0.0] if r.zero else []):
+        for end in dict.fromkeys(ends + ([0.0] if r.zero else [])):
             yield key, int(end) if r.kind is int else float(end)
 
 
@@ -485,13 +490,14 @@ def check_plant_range_ends(cls: type[Plant]) -> None:
 
 
 def check_plant_default_constraints(cls: type[Plant]) -> None:
-    """``default_constraints`` parses (known metrics, valid bounds) and each applies to the nominal instance
-    (a frequency constraint needs an LTI model or a linearisation)."""
+    """``default_constraints`` parses (known metrics, valid bounds) and each applies to the nominal instance in
+    every scenario (a frequency constraint needs an LTI model or a linearisation; a step metric, the servo step)."""
     plant = cls()
-    try:
-        check_applicable(default_set(plant), plant.instance(), "servo")
-    except UsageError as exc:
-        raise AssertionError(f"{cls.__name__}: {exc}") from None
+    for scenario in SCENARIOS:  # a run with plant constraints may have either
+        try:
+            check_applicable(default_set(plant), plant.instance(), scenario)
+        except UsageError as exc:
+            raise AssertionError(f"{cls.__name__}: {exc}") from None
 
 
 PLANT_CHECKS: tuple[Callable[[type], None], ...] = (

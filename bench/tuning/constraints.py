@@ -196,10 +196,11 @@ def merged(base: Iterable[Constraint], override: Iterable[Constraint]) -> tuple[
 def default_set(plant) -> tuple[Constraint, ...]:
     """The plant's default constraint set (``Plant.default_constraints``); a fault in it is a UsageError naming the
     plant, since the user did not write it."""
+    table = plant.default_constraints
     try:
-        return constraint_set(plant.default_constraints)
+        return constraint_set(table)
     except (UsageError, TypeError, ValueError, AttributeError) as exc:
-        raise UsageError(f"plant {plant.spec!r}: its default_constraints {plant.default_constraints!r}: {exc}") from None
+        raise UsageError(f"plant {plant.spec!r}: its default_constraints {table!r}: {exc}") from None
 
 
 def describe(constraints: Iterable[Constraint]) -> str:

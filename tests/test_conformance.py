@@ -200,7 +200,15 @@ class ReadsGlobalRNG(_Sampler):
             np.random.set_state(state)
 
 
+class Nameless(Tuner):
+    """A tuner that forgot its name."""
+
+    def tune(self, problem, rng):
+        return problem.result()
+
+
 @pytest.mark.parametrize("faulty, name, words", [
+    (Nameless, "constructs_with_defaults", "Nameless: needs a name and a docstring"),
     (UsesGlobalRNG, "no_global_side_effects", "changed numpy's global random state"),
     (ReadsGlobalRNG, "no_global_side_effects", "depends on numpy's global random state"),
     (UsesPythonRandom, "no_global_side_effects", "two runs with one seed differ"),

@@ -111,14 +111,15 @@ def same_result(a: TuneResult, b: TuneResult) -> bool:
 
 
 def check_constructs_with_defaults(cls: type[Tuner]) -> None:
-    """Every constructor parameter is keyword-only with a default; ``cls()`` works."""
+    """A name and a docstring; every constructor parameter is keyword-only with a default; ``cls()`` works."""
+    name = getattr(cls, "name", None)
+    assert isinstance(name, str) and name and cls.describe(), f"{cls.__name__}: needs a name and a docstring"
     for p in cls.init_parameters().values():
         assert p.kind is inspect.Parameter.KEYWORD_ONLY, f"{cls.__name__}: parameter {p.name!r} must be keyword-only"
         assert p.default is not inspect.Parameter.empty, f"{cls.__name__}: parameter {p.name!r} needs a default"
     wrong = cls.default_problem()
     assert wrong is None, f"{cls.__name__}: {wrong} (its own ranges)"
     assert isinstance(cls(), Tuner)
-    assert isinstance(cls.name, str) and cls.name and cls.describe(), f"{cls.__name__}: needs a name and a docstring"
 
 
 def check_init_only_stores_params(cls: type[Tuner]) -> None:

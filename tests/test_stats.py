@@ -168,6 +168,28 @@ def test_friedman_matches_the_textbook_statistic_and_ranks():
     assert [r["mean_rank"] for r in c.entry["ranking"]] == sorted(R)
 
 
+@pytest.mark.parametrize("ranks, statistic, p", [
+    ([[1, 2, 3]] * 3, 6.0, 1 / 36),  # three blocks in one order: 1 arrangement of 6 x 6; tables: 0.028
+    ([[1, 2, 3]] * 3 + [[2, 1, 3]], 6.5, 0.042),  # Friedman's table for k = 3, n = 4: P(chi2 >= 6.5) = 0.042
+    ([[1, 2, 3, 4]] * 2, 6.0, 1 / 24),  # the largest statistic of 2 blocks, whose chi-square p would be 0.11
+])  # fmt: skip
+def test_friedman_on_few_blocks_is_the_exact_permutation_p_of_the_tables(ranks, statistic, p):
+    found, p_value, method = stats.friedman(np.array(ranks, dtype=float))
+    assert found == pytest.approx(statistic) and method == "exact"
+    assert p_value == pytest.approx(p, abs=5e-4)
+
+
+def test_friedman_draws_agree_with_the_exact_count_and_many_blocks_keep_the_chi_square(monkeypatch):
+    values = np.random.default_rng(3).random((4, 5)) + 0.25 * np.arange(5)  # 120^3 arrangements: drawn
+    _, drawn, method = stats.friedman(values)
+    assert method == "permutation"
+    monkeypatch.setattr(stats, "FRIEDMAN_EXACT", 2_000_000)
+    _, exact, method = stats.friedman(values)
+    assert method == "exact" and abs(drawn - exact) < 4 * math.sqrt(exact / stats.FRIEDMAN_DRAWS)  # binomial error
+    many = np.random.default_rng(4).random((stats.FRIEDMAN_ASYMPTOTIC_BLOCKS, 4))
+    assert stats.friedman(many)[1:] == (pytest.approx(scipy.stats.friedmanchisquare(*many.T).pvalue), "chi2")
+
+
 # --------------------------------------------------------------------------- Bayesian signed-rank test
 
 
@@ -279,7 +301,7 @@ def test_failures_rank_last_and_the_tests_are_invariant_to_their_value():
     v = c.values.to_numpy()
     assert np.all(c.ranks.to_numpy()[np.isinf(v)] >= 2.5)  # a failure is last, or tied last with another
     big = np.where(np.isinf(v), 1e6, v)  # any value larger than every finite cost gives the same ranks
-    assert c.entry["omnibus"]["p"] == pytest.approx(scipy.stats.friedmanchisquare(*big.T).pvalue)
+    assert c.entry["omnibus"]["p"] == pytest.approx(stats.friedman(big)[1])
     row = c.pair("a", "b")  # two failures on one block are a tie (difference 0), not NaN
     assert row["ties"] == 2 and np.isfinite(row["p"])
 
@@ -407,7 +429,7 @@ def test_records_have_the_documented_fields_and_are_json():
     text = json.dumps(records, allow_nan=False)
     for r in json.loads(text):
         assert {"scope", "metric", "blocks", "omnibus", "ranking", "pairs", "groups"} <= set(r)
-        assert set(r["omnibus"]) == {"test", "statistic", "p"}
+        assert set(r["omnibus"]) == {"test", "statistic", "p", "p_method"}
         assert all(set(x) >= {"tuner", "mean_rank", "median_cost"} for x in r["ranking"])
         for p in r["pairs"]:
             assert set(p) >= {"a", "b", "p", "p_adj", "a12", "a12_ci", "p_better", "p_rope", "p_worse", "decision"}
@@ -419,6 +441,7 @@ def test_tables_are_long_and_complete():
     runs, _ = make_runs(tuners=("a", "b", "c"), plants=("p", "q"), seeds=range(5))
     t = stats.tables(stats.compare_all(runs, metrics=()))
     assert list(t["friedman"]["scope"]) == ["all", "p", "q"]
+    assert list(t["friedman"]["p_method"]) == ["exact"] * 3  # 2 and 5 blocks: too few for the chi-square p
     assert len(t["pairs"]) == 3 * 3 and len(t["mean_ranks"]) == 9 and len(t["verdicts"]) == 3
     assert {"p_adj", "a12_lo", "a12_hi", "median_rel_diff_lo", "p_rope", "decision"} <= set(t["pairs"].columns)
 

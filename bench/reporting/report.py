@@ -707,9 +707,7 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: 
     }))  # fmt: skip
     o = e["omnibus"]
     if o["p"] is not None:
-        doc.p(
-            f"Friedman: chi2 = {o['statistic']:.2f}, {stats.pformat(o['p'])} ({len(e['ranking'])} tuners, {e['blocks']} blocks)."
-        )
+        doc.p(f"Friedman: {stats.friedman_text(o)} ({len(e['ranking'])} tuners, {e['blocks']} blocks).")
     doc.figure((jobs or FigureJobs(1)).draw(figures.cd_figure, e, cd_path, styles, formats), f"Critical-difference diagram, {label}: mean ranks over the plants; "
                "bars join the tuners no decision separates (the groups of `stats/verdicts.json`).")  # fmt: skip
     if len(e["ranking"]) >= 2:

@@ -24,7 +24,9 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   ``d = 0`` when both costs are equal (both infinite, both zero, or tied),
   ``d = +1`` when only a failed and ``-1`` when only b failed -- the limits of
   the formula, and the largest differences possible.
-* One post-hoc family. Friedman is the omnibus test; every pairwise decision
+* One post-hoc family. Friedman is the omnibus test (on fewer than
+  ``FRIEDMAN_ASYMPTOTIC_BLOCKS`` blocks with its permutation p, not the
+  chi-square approximation's), and gates nothing; every pairwise decision
   comes from the Wilcoxon signed-rank test of ``d`` (``zero_method="zsplit"``;
   up to 50 blocks exact: the null distribution, or with zeros or tied
   magnitudes the exact conditional one of the midranks; beyond, the normal
@@ -67,6 +69,7 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,6 +81,12 @@ from bench.reporting.summary import STUDY, TIE_TOLERANCE, quantile, ranked_cost
 
 ALPHA = 0.05
 ROPE = 0.01
+# below this many blocks Friedman's chi-square p is poor (Demsar 2006 asks for n > 10), so p is the permutation p of
+# the within-block ranks: exact up to FRIEDMAN_EXACT arrangements, else FRIEDMAN_DRAWS seeded random ones
+FRIEDMAN_ASYMPTOTIC_BLOCKS = 10
+FRIEDMAN_EXACT = 200_000
+FRIEDMAN_DRAWS = 20_000
+FRIEDMAN_SEED = 20061201
 ALL_PLANTS = "all"
 A12_THRESHOLDS = ((0.71, "large"), (0.64, "medium"), (0.56, "small"))
 # costs within this relative tolerance of their group's lowest cost are ties in every statistic
@@ -500,6 +509,39 @@ def merged(table: pd.DataFrame) -> pd.DataFrame:
     )
 
 
+def friedman(values: np.ndarray) -> tuple[float, float, str]:
+    """Friedman's statistic (tie-corrected, scipy's) of the ``(n blocks, k tuners)`` costs, its p and how p was found.
+
+    With :data:`FRIEDMAN_ASYMPTOTIC_BLOCKS` blocks or more, p is the chi-square approximation's (``"chi2"``). With
+    fewer it is the permutation p: each block's ranks (midranks for ties) permuted among the tuners, under the null
+    every arrangement equally likely, p the share of arrangements whose statistic reaches the observed one. The tie
+    correction is the same for every arrangement, so the statistic orders them as the sum of the squared rank sums
+    does. The first block is held fixed (relabelling the tuners changes no statistic): ``"exact"`` over every
+    arrangement of the others when there are at most :data:`FRIEDMAN_EXACT`, else ``"permutation"`` over
+    :data:`FRIEDMAN_DRAWS` seeded draws, ``(1 + hits) / (1 + draws)``.
+    """
+    res = scipy.stats.friedmanchisquare(*values.T)
+    n, k = values.shape
+    if n >= FRIEDMAN_ASYMPTOTIC_BLOCKS:
+        return float(res.statistic), float(res.pvalue), "chi2"
+    ranks = scipy.stats.rankdata(values, axis=1)
+    observed = np.sum(ranks.sum(axis=0) ** 2) * (1 - 1e-12)  # rounding: an arrangement equal to the observed one counts
+    if float(math.factorial(k)) ** (n - 1) <= FRIEDMAN_EXACT:
+        orders = np.array(list(itertools.permutations(range(k))))
+        sums = ranks[:1]
+        for block in ranks[1:]:
+            sums = (sums[:, None, :] + block[orders][None, :, :]).reshape(-1, k)
+        return float(res.statistic), float(np.mean(np.sum(sums**2, axis=1) >= observed)), "exact"
+    rng = np.random.default_rng(FRIEDMAN_SEED)
+    hits = 0
+    for start in range(0, FRIEDMAN_DRAWS, 2_000):
+        draws = min(2_000, FRIEDMAN_DRAWS - start)
+        order = np.argsort(rng.random((draws, n - 1, k)), axis=2)
+        sums = ranks[0] + np.take_along_axis(np.broadcast_to(ranks[1:], order.shape), order, axis=2).sum(axis=1)
+        hits += int(np.sum(np.sum(sums**2, axis=1) >= observed))
+    return float(res.statistic), (1 + hits) / (1 + FRIEDMAN_DRAWS), "permutation"
+
+
 def plant_medians(values: pd.DataFrame) -> pd.DataFrame:
     """One value per (plant, tuner): the median over the plant's instances (``inf`` counts as a value)."""
     plants = list(dict.fromkeys(values.index.get_level_values("plant")))
@@ -532,7 +574,7 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
     mean_ranks = ranks.mean().sort_index().sort_values(kind="stable") if n else pd.Series(0.0, index=values.columns)
     tuners = [str(t) for t in mean_ranks.index]
     notes = []
-    omnibus: dict[str, str | float | None] = {"test": "friedman", "statistic": None, "p": None}
+    omnibus: dict[str, str | float | None] = {"test": "friedman", "statistic": None, "p": None, "p_method": None}
     fully_tied = bool(n) and bool(np.all(ranks.to_numpy() == (k + 1) / 2))
     same = repeats_itself(values[tuners].to_numpy(dtype=float))  # per tuner, in rank order
     repeated = [t for t, one in zip(tuners, same) if one]
@@ -544,8 +586,8 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
     elif len(repeated) == k:
         notes.append(f"every tuner has one cost on all {n} blocks ({copies}): the blocks are copies of one, so no test is made")
     elif k >= 3:
-        res = scipy.stats.friedmanchisquare(*values.to_numpy().T)
-        omnibus |= {"statistic": float(res.statistic), "p": float(res.pvalue)}
+        statistic, p_value, method = friedman(values.to_numpy(dtype=float))
+        omnibus |= {"statistic": statistic, "p": p_value, "p_method": method}
     else:
         notes.append("the Friedman test needs 3 tuners; with 2 the Wilcoxon test is the comparison")
     pairs = pair_records(values[tuners], [g[tuners] for g in per_plant], plant is None, rope, alpha, same) if k >= 2 and n else []
@@ -649,6 +691,13 @@ def verdicts(comparisons: list[Comparison]) -> list[dict]:
 # --------------------------------------------------------------------------- words (rendered from the records)
 
 
+def friedman_text(omnibus: dict, alpha: float = ALPHA) -> str:
+    """``chi2=..., p=...`` of a Friedman record, naming a p that is not the chi-square approximation's."""
+    how = {"exact": ", the exact permutation p of so few blocks",
+           "permutation": f", the permutation p of so few blocks ({FRIEDMAN_DRAWS:,} draws)"}.get(omnibus.get("p_method") or "", "")  # fmt: skip
+    return f"chi2={omnibus['statistic']:.1f}, {pformat(omnibus['p'], alpha)}{how}"
+
+
 def pformat(p: float | None, alpha: float = ALPHA) -> str:
     """``p=...`` in two significant digits, more where that would show ``alpha`` for a p that is not (``p<1e-16``
     below double precision's resolution).
@@ -746,9 +795,7 @@ def verdict(e: dict | Comparison) -> str:
     o = e["omnibus"]
     if o["p"] is not None:
         real = "a significant" if o["p"] < s["alpha"] else "no significant"
-        words.append(
-            f"The Friedman test finds {real} difference among the {k} tuners (chi2={o['statistic']:.1f}, {pformat(o['p'], s['alpha'])})."
-        )
+        words.append(f"The Friedman test finds {real} difference among the {k} tuners ({friedman_text(o, s['alpha'])}).")
     words += [f"{note[0].upper()}{note[1:]}." for note in e["notes"]]
     by: dict[str, list[str]] = {d: [] for d in DECISIONS}
     for t in tuners[1:]:
@@ -782,7 +829,8 @@ def tables(records: list[dict] | list[Comparison]) -> dict[str, pd.DataFrame]:
         o = e["omnibus"]
         omnibus.append(_keys(e) | {"k": len(e["ranking"]), "n_blocks": e["blocks"], "block": e["block"], "test": o["test"],
                                    "statistic": np.nan if o["statistic"] is None else o["statistic"],
-                                   "p_value": np.nan if o["p"] is None else o["p"], "tuners": " ".join(r["tuner"] for r in e["ranking"]),
+                                   "p_value": np.nan if o["p"] is None else o["p"], "p_method": o.get("p_method") or "",
+                                   "tuners": " ".join(r["tuner"] for r in e["ranking"]),
                                    "excluded": "; ".join(f"{t} ({why})" for t, why in e["excluded"].items()), "note": "; ".join(e["notes"])})  # fmt: skip
         ranks += [_keys(e) | r | {"median_cost": np.inf if r["median_cost"] is None else r["median_cost"]} for r in e["ranking"]]
         for p in e["pairs"]:

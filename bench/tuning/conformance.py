@@ -487,7 +487,9 @@ def check_plant_range_ends(cls: type[Plant]) -> None:
             nan = [k for k, v in metrics.items() if isinstance(v, float) and math.isnan(v)]
             assert not nan, f"{where}: the hand loop's {', '.join(nan)} NaN"
             ise = metrics["ISE"]
-            assert metrics["stable"] == (isinstance(ise, float) and math.isfinite(ise)), f"{where}: stable, ISE {ise}"
+            assert metrics["stable"] == (isinstance(ise, float) and math.isfinite(ise)), (
+                f"{where}: stable = {metrics['stable']} but ISE = {ise}"
+            )
 
 
 def check_plant_default_constraints(cls: type[Plant]) -> None:

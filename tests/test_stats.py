@@ -125,6 +125,16 @@ def test_wilcoxon_with_ties_on_many_blocks_is_scipys_zsplit_normal_approximation
     assert p[0] == pytest.approx(scipy.stats.wilcoxon(d, zero_method="zsplit", method="approx").pvalue)
 
 
+@pytest.mark.parametrize("seeds, shown", [(4, False), (5, True)])
+def test_the_verdict_text_shows_bootstrap_intervals_from_five_blocks(seeds, shown):
+    runs, _ = make_runs(tuners=("a", "b"), plants=("p",), seeds=range(seeds), scale={"a": 1.0, "b": 1.2})
+    e = stats.compare(runs, "itse", "servo", "p").entry
+    text, pair = stats.verdict(e), e["pairs"][0]
+    lo, hi = pair["a12_ci"]
+    assert (f"A12={stats.a12_text(pair['a12'])} [{lo:.2f}, {hi:.2f}]" in text) == shown
+    assert np.all(np.isfinite(pair["a12_ci"]))  # the record keeps the interval either way
+
+
 def test_one_block_decides_nothing_not_even_equivalence():
     runs = pd.DataFrame([case_row(t, "p", 0, "itse", "servo", math.inf, 10, status="error") for t in ("a", "b")])
     e = stats.compare(runs, "itse", "servo").entry

@@ -87,6 +87,7 @@ FRIEDMAN_ASYMPTOTIC_BLOCKS = 10
 FRIEDMAN_EXACT = 200_000
 FRIEDMAN_DRAWS = 20_000
 FRIEDMAN_SEED = 20061201
+MIN_INTERVAL_BLOCKS = 5  # the verdict text shows bootstrap intervals from this many blocks
 ALL_PLANTS = "all"
 A12_THRESHOLDS = ((0.71, "large"), (0.64, "medium"), (0.56, "small"))
 # costs within this relative tolerance of their group's lowest cost are ties in every statistic
@@ -747,8 +748,10 @@ def pair_sentence(p: dict) -> str:
     lo, hi = p["a12_ci"]
     dlo, dhi = p["median_rel_diff_ci"]
     favour = "" if magnitude(p["a12"]) == "negligible" else f", in favour of {p['a'] if p['a12'] > 0.5 else p['b']}"
-    # a single block's bootstrap resamples that block alone: its "interval" is the point, so none is shown
-    a12_ci, d_ci = ("", "") if p["n"] < 2 else (f" [{lo:.2f}, {hi:.2f}]", f" [{percent(dlo)}, {percent(dhi)}]")
+    # n blocks have C(2n - 1, n) distinct resamples: 1 for one block, 3 for two, 35 for four; too few for an interval
+    # to mean anything, so the text shows none (the tables keep them)
+    shown = p["n"] >= MIN_INTERVAL_BLOCKS
+    a12_ci, d_ci = (f" [{lo:.2f}, {hi:.2f}]", f" [{percent(dlo)}, {percent(dhi)}]") if shown else ("", "")
     return (f"{p['a']} against {p['b']}: {p['decision']} (Wilcoxon {pformat(p['p'])}, Holm {pformat(p['p_adj'])}; "
             f"wins {p['wins']} of {p['n']}, {p['ties']} ties; A12={a12_text(p['a12'])}{a12_ci} "
             f"({magnitude(p['a12'])}{favour}); median relative difference {percent(p['median_rel_diff'])}{d_ci}; "

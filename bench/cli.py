@@ -458,19 +458,21 @@ def print_run_summary(out) -> None:
         if "robust_cost" in part and part["robust_cost"].notna().any():
             what = f"robust {what} (over each block's perturbed instances)"
         broken = "; a controller that breaks a constraint counts as inf" if is_constrained(part) else ""
-        print(f"median {what} per tuner and plant ({part['seed'].nunique()} seeds{broken}):")
+        seeds = part["seed"].nunique()
+        print(f"median {what} per tuner and plant ({seeds} seed{'' if seeds == 1 else 's'}{broken}):")
         with pd.option_context("display.width", 250, "display.max_columns", 50):
             print(table.to_string(float_format="{:.4g}".format, na_rep="n/a"))
-        if is_constrained(part):
-            applicable = part[part["status"] != "not-applicable"]
+        applicable = part[part["status"] != "not-applicable"]
+        if is_constrained(part) and len(applicable):
             rate = applicable.assign(feasible=feasible_mask(applicable)).pivot_table(
                 index="tuner", columns="plant", values="feasible", aggfunc="mean", sort=False)  # fmt: skip
             print("feasible share per tuner and plant (constraints met):")
             with pd.option_context("display.width", 250, "display.max_columns", 50):
-                print(rate.to_string(float_format="{:.0%}".format, na_rep="n/a"))
+                shown = rate.reindex(index=table.index, columns=table.columns)  # an n/a entrant keeps its row
+                print(shown.to_string(float_format="{:.0%}".format, na_rep="n/a"))
     failures = runs[runs["status"] == "error"]
     if (runs["status"] == "not-applicable").any():
-        print("(n/a: the tuner is not applicable to that plant)")
+        print("(n/a: the tuner, or the controller family it was asked to tune, is not applicable to that plant)")
     if len(failures):
         print(f"{len(failures)} case(s) failed; see the report")
     print(f"report: {out / 'report.html'}")
@@ -688,6 +690,13 @@ def isolated_tune_record(args) -> dict:
 
 def cmd_tune(args) -> int:
     """Exit status 0 for ``ok`` and ``not-applicable``, 1 for a tuner error."""
+    from bench.tuning.problem import check_objective
+
+    if args.objective is not None:
+        check_objective(args.objective)  # a wrong name is refused first, with --objectives too
+        if args.objectives is not None:
+            raise UsageError("--objective and --objectives: give one (the study's criteria name its objectives)")
+    args.objective = args.objective or "itse"
     record = isolated_tune_record(args)
     if args.json:
         print(json.dumps(record, default=json_plain))
@@ -870,8 +879,8 @@ def build_parser() -> Parser:
     p.add_argument("--param", action="append", type=tuner_param, metavar="NAME=VALUE",
                    help="a tuner hyper-parameter, as in a config's params (repeatable), e.g. n_particles=20")  # fmt: skip
     p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")
-    p.add_argument("--objective", default="itse", help="ise, iae, itae or itse (default itse)")
-    p.add_argument("--objectives", metavar="CRITERION,CRITERION[,...]",
+    p.add_argument("--objective", help="ise, iae, itae or itse (default itse)")
+    p.add_argument("--objectives", metavar="CRITERION,CRITERION[,...]", type=nonempty,
                    help="a multi-objective problem instead, e.g. itse,iae@load,Ms: prints the front and its hypervolume")  # fmt: skip
     p.add_argument("--budget", default=400, type=budget_count, help=f"objective evaluations (default 400, at most {MAX_BUDGET})")
     p.add_argument("--seed", default=0, type=count)

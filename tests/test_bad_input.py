@@ -56,6 +56,8 @@ def assert_one_line(code, err, *words):
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w=none"], ["parameter w must be float, got None"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w=0.3", "--param", "w=0.4"], ["--param: w is given twice"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--objectives", "itse,iae", "--objective", "mse"], ["unknown objective 'mse'"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--objectives", "itse,iae", "--objective", "iae"], ["--objective and --objectives: give one"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--objectives="], ["--objectives", "must not be empty"]),
     (["run", "--objectives", "itse,iae", "--objectives", "iae,itse"], ["study 'iae,itse' is listed twice (as 'itse,iae')"]),
     (["export", "", "--format", "ioh", "out"], ["DIR", "must not be empty"]),
     (["evaluate", "--plant", "stepper", "--kp", "-1", "--ki", "1"], ["--kp", ">= 0"]),

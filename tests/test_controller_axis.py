@@ -243,3 +243,11 @@ def test_run_controller_flags_are_repeatable_comma_lists_that_replace_the_config
     assert experiment_from_args(args).controllers == ["fuzzy-pi"]
     args = build_parser().parse_args(["run", "pid", "--tuners", "pso", "--plants", "stepper"])
     assert experiment_from_args(args).controllers == ["pi", "pidf", "pid2"]
+
+
+def test_the_printed_summary_of_a_run_whose_every_case_is_not_applicable(tmp_path, capsys):
+    code, out, err = cli(capsys, "run", "--tuners", "hand-pi", "--controller", "pidf", "--plants", "ah-fotd:T=1",
+                         "--seeds", "1", "--budget", "10", "--out", tmp_path / "r", "--quiet")  # fmt: skip
+    assert code == 0, err
+    assert "(1 seed;" in out and "Empty DataFrame" not in out and "feasible share" not in out
+    assert "the tuner, or the controller family it was asked to tune, is not applicable" in out

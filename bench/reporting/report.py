@@ -738,6 +738,11 @@ def section_families(doc: Doc, gains: pd.DataFrame, objective: str, scenario: st
           "(below 1: the extra parameters pay; a failure costs inf), and the Wilcoxon test of that pair in the scope's "
           "comparison above (p Holm-adjusted over all pairs of the scope; decision from the richer family's side; A12: "
           "the probability that it beats pi). Table: `stats/family_gains.csv`.")  # fmt: skip
+    if is_study(objective):
+        doc.p("In a trade-off study each family's cost is normalised on its own family's scale (the front of its own "
+              "box's design), so a ratio compares two differently normalised costs, not the two fronts: a richer "
+              "family whose front dominates the PI's may still show a ratio above 1. Compare the fronts themselves "
+              "(`front.parquet`) before reading a ratio as a verdict on the extra parameters.")  # fmt: skip
     doc.table(pd.DataFrame({"tuner": g["tuner"], "family": g["family"], "plant": g["plant"], "instances": g["n"],
                             f"{m} ratio to pi": [fmt(v) for v in g["ratio"]], "A12": [fmt(v) for v in g["a12"]],
                             "p (Holm)": ["--" if np.isnan(v) else f"{v:.2g}" for v in g["p_adj"]],

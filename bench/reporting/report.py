@@ -735,7 +735,8 @@ def section_families(doc: Doc, gains: pd.DataFrame, objective: str, scenario: st
     doc.h(2, f"Controller families ({study_label(objective)}, {scenario})")
     doc.p(f"Do the extra parameters of {' and '.join(RICHER_FAMILIES)} pay? For each tuner run on several families: the "
           f"median over the paired instances (same plant and seed) of its {m} on the richer family over its {m} on pi "
-          "(below 1: the extra parameters pay; a failure costs inf), and the Wilcoxon test of that pair in the scope's "
+          "(below 1: the extra parameters pay; a failure costs inf, and an instance where both failed has no ratio), "
+          "and the Wilcoxon test of that pair, over every instance, in the scope's "
           "comparison above (p Holm-adjusted over all pairs of the scope; decision from the richer family's side; A12: "
           "the probability that it beats pi). Table: `stats/family_gains.csv`.")  # fmt: skip
     if is_study(objective):
@@ -743,7 +744,7 @@ def section_families(doc: Doc, gains: pd.DataFrame, objective: str, scenario: st
               "box's design), so a ratio compares two differently normalised costs, not the two fronts: a richer "
               "family whose front dominates the PI's may still show a ratio above 1. Compare the fronts themselves "
               "(`front.parquet`) before reading a ratio as a verdict on the extra parameters.")  # fmt: skip
-    doc.table(pd.DataFrame({"tuner": g["tuner"], "family": g["family"], "plant": g["plant"], "instances": g["n"],
+    doc.table(pd.DataFrame({"tuner": g["tuner"], "family": g["family"], "plant": g["plant"], "instances with a ratio": g["n"],
                             f"{m} ratio to pi": [fmt(v) for v in g["ratio"]], "A12": [fmt(v) for v in g["a12"]],
                             "p (Holm)": ["--" if np.isnan(v) else f"{v:.2g}" for v in g["p_adj"]],
                             "decision": g["decision"]}))  # fmt: skip

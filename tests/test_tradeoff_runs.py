@@ -228,6 +228,7 @@ def test_the_report_has_a_trade_off_section_with_its_figures_and_tables(study_ru
     assert set(surfaces["tuner"]) <= {"random-search", "pso"} and len(surfaces)
     verdicts = json.loads((out / "stats" / "verdicts.json").read_text())
     assert any(v["objective"] == "itse,Ms" for v in verdicts)
+    assert "on the trade-off cost (1 - HV/prod(r)) of itse / Ms over all plants" in text and "ITSE,MS" not in text
 
 
 # --------------------------------------------------------------------------- tune --objectives

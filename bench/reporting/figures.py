@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 
 from bench.model import atomic
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.reporting.summary import quantile
+from bench.reporting.summary import objective_label, quantile
 
 matplotlib.use("Agg")
 
@@ -216,7 +216,7 @@ def step_response_figure(
     if fast:
         log_axis(ax_u, "x")
     what = "unit reference step" if scenario == "servo" else "unit load step at the plant input"
-    ax_y.set_title(f"{plant}: median-{objective.upper()} controller of each tuner, {what}")
+    ax_y.set_title(f"{plant}: median-{objective_label(objective)} controller of each tuner, {what}")
     legend(fig, *ax_y.get_legend_handles_labels())
     return save(fig, path, formats)
 
@@ -252,9 +252,9 @@ def convergence_figure(
         log_axis(ax, minor=True)  # a narrow range has no major tick inside
         ax.set_title(plant, fontsize="medium")
         ax.set_xlabel("evaluations")
-        ax.set_ylabel(f"best {objective.upper()}")
+        ax.set_ylabel(f"best {objective_label(objective)}")
     legend(fig, list(handles.values()), list(handles))
-    fig.suptitle(f"Convergence: median and IQR of the best-so-far {objective.upper()} ({scenario})")
+    fig.suptitle(f"Convergence: median and IQR of the best-so-far {objective_label(objective)} ({scenario})")
     return save(fig, path, formats)
 
 
@@ -287,7 +287,7 @@ def ecdf_figure(
         ax.set_ylabel("fraction of runs")
     legend(fig, list(handles.values()), list(handles))
     target = "the reference cost of" if fixed else "best cost any tuner found on"
-    fig.suptitle(f"Fixed-target ECDF, {objective.upper()} ({scenario}); target = {target} that plant and seed")
+    fig.suptitle(f"Fixed-target ECDF, {objective_label(objective)} ({scenario}); target = {target} that plant and seed")
     return save(fig, path, formats)
 
 
@@ -313,7 +313,7 @@ def profile_figure(profile: pd.DataFrame, objective: str, scenario: str, path: P
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("tau: cost ratio to the best tuner's median on the plant (log scale)")
     ax.set_ylabel("share of plants with ratio <= tau")
-    ax.set_title(f"Performance profile over the plants, median {objective.upper()} ({scenario})", fontsize="medium")
+    ax.set_title(f"Performance profile over the plants, median {objective_label(objective)} ({scenario})", fontsize="medium")
     legend(fig, *ax.get_legend_handles_labels())
     return save(fig, path, formats)
 
@@ -378,7 +378,7 @@ def boxplot_figure(
         ax.set_title(plant, fontsize="medium")
         unit = f" ({UNITS[metric]})" if metric in UNITS else ""
         ax.set_ylabel(metric + unit)
-    fig.suptitle(f"{metric} of the tuned controllers over seeds (tuned for {objective.upper()}, {scenario})")
+    fig.suptitle(f"{metric} of the tuned controllers over seeds (tuned for {objective_label(objective)}, {scenario})")
     return save(fig, path, formats)
 
 

@@ -15,7 +15,7 @@ import pandas as pd
 from bench.reporting import figures
 from bench.model.contracts import LTIInstance
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.reporting.summary import fmt
+from bench.reporting.summary import fmt, objective_label
 
 PAPER_PLANT = "stepper"
 # the seed paper's Table 2: method -> (overshoot %, rise time s, steady-state error)
@@ -149,7 +149,7 @@ def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]
         rows.append({"method": method, "paper overshoot %": fmt(over), "paper rise s": fmt(rise), "paper e_ss": fmt(sse),
                      "tuner": tuner, "kp, ki": gains, "overshoot %": measured[0], "rise s": measured[1],
                      "e_ss": measured[2]})  # fmt: skip
-    intro = (f"The seed paper's Table 2 beside each tuner's median-{objective.upper()} controller (over the seeds' plant "
+    intro = (f"The seed paper's Table 2 beside each tuner's median-{objective_label(objective)} controller (over the seeds' plant "
           f"instances) evaluated on the nominal {PAPER_PLANT}, the paper's own model (unity feedback; rise time "
              "10-90 %; e_ss = error at the end of the window).")  # fmt: skip
     f = paper_pi_facts()
@@ -165,7 +165,7 @@ def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]
         "The paper gives neither the fuzzy scaling factors nor the PSO search box. Its PSO listing (PSO_PI.m) sets "
         "2 particles and 2 steps with positions from rand() in [0, 1], which cannot reach gains like Kp=20; its text "
         "selects ITSE (eq. 6) while its Table 2 labels the PSO row ITAE. Here every tuner that searches works under the "
-        f"same budget and box and, in this table, minimises {objective.upper()}"
+        f"same budget and box and, in this table, minimises {objective_label(objective)}"
         + (f" subject to {constraints_of(sub)}." if constraints_of(sub) else "."),
     ] + ([pso_boundary_sentence(sub)] if "pso" in set(sub["tuner"]) else [])  # fmt: skip
     return intro, pd.DataFrame(rows), reasons

@@ -54,6 +54,7 @@ from bench.reporting.summary import (
     fixed_budget_table,
     fmt,
     latex_table,
+    objective_label,
     objective_metric,
     performance_profile,
     reference_gaps,
@@ -566,9 +567,7 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
     section_failures(doc, runs)
 
 
-def study_label(objective: str) -> str:
-    """How the report names a study: its objective's metric, or ``trade-off itse / Ms`` for a multi-objective one."""
-    return f"trade-off {' / '.join(tradeoffs.criteria(objective))}" if is_study(objective) else objective.upper()
+study_label = objective_label  # how the report names a study: ITSE, or trade-off itse / Ms
 
 
 def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs: FigureJobs) -> None:
@@ -793,7 +792,7 @@ def section_anytime_areas(
                                  **{p: f"{cells[(t, p)]:.3f}" if (t, p) in cells else "n/a" for p in plants}}
                                 for t in dict.fromkeys(auc["tuner"])]))  # fmt: skip
     doc.figure((jobs or FigureJobs(1)).draw(figures.profile_figure, anytime["profile"], objective, scenario, out / f"profile-{tag}.png", styles, formats),
-               f"Dolan–Moré performance profile: share of plants on which a tuner's median {objective.upper()} is within "
+               f"Dolan–Moré performance profile: share of plants on which a tuner's median {study_label(objective)} is within "
                "a factor tau of the best tuner's median there (an inapplicable or failed tuner never is). Ratios: "
                "`stats/performance_ratios.csv`; profile: `stats/performance_profile.csv`.")  # fmt: skip
 
@@ -804,7 +803,7 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
         return
     from bench.experiment.reference import N_EVALS, POLISH_EVALS, PROCEDURE_VERSION
 
-    m = objective.upper()
+    m = study_label(objective)
     doc.h(2, f"Reference costs ({m}, {scenario})")
     constrained = is_constrained(run.runs)
     meets = " that meets the block's constraints" if constrained else ""

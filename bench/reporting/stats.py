@@ -76,6 +76,7 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
+from bench.experiment.tradeoff import is_study
 from bench.simulation.engine import INTEGRALS
 from bench.reporting.summary import STUDY, TIE_TOLERANCE, quantile, ranked_cost
 
@@ -779,22 +780,31 @@ def disagreements(e: dict) -> list[dict]:
     return [p for p in e["pairs"] if rank[p["a"]] < rank[p["b"]] and p["losses"] > p["wins"]]
 
 
+def metric_words(e: dict) -> str:
+    """How a record's verdict names its metric: ``ITSE``, or a trade-off study's cost by its criteria (the record's
+    ``metric``, the study's name in capitals, is its key)."""
+    if e["metric"] == e["objective"].upper() and is_study(e["objective"]):
+        return f"the trade-off cost (1 - HV/prod(r)) of {' / '.join(e['objective'].split(','))}"
+    return e["metric"]
+
+
 def verdict(e: dict | Comparison) -> str:
     """The record in a few sentences: who ranks first, what each decision says, the groups and the disagreements."""
     e = e.entry if isinstance(e, Comparison) else e
     s = e["settings"]
     where = "over all plants" if e["scope"] == ALL_PLANTS else f"on {e['scope']}"
+    what = metric_words(e)
     n, tuners = e["blocks"], [r["tuner"] for r in e["ranking"]]
     k = len(tuners)
     tail = f" Excluded: {'; '.join(f'{t} ({why})' for t, why in e['excluded'].items())}." if e["excluded"] else ""
     if k < 2 or n < 1:
         only = f" ({tuners[0]})" if k == 1 else ""
-        return f"{e['metric']} {where}: {k} tuner{only} with a result on every block, nothing to compare.{tail}"
+        return f"{what[0].upper()}{what[1:]} {where}: {k} tuner{only} with a result on every block, nothing to compare.{tail}"
     kind = "plants, each the median over its instances" if e["scope"] == ALL_PLANTS else "its instances"
     best = tuners[0]
     first = [r["tuner"] for r in e["ranking"] if r["mean_rank"] == e["ranking"][0]["mean_rank"]]
     opening = f"{best} ranks first" if len(first) == 1 else f"{', '.join(first)} tie for first"
-    words = [f"{opening} on {e['metric']} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."]
+    words = [f"{opening} on {what} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."]
     o = e["omnibus"]
     if o["p"] is not None:
         real = "a significant" if o["p"] < s["alpha"] else "no significant"

@@ -94,6 +94,11 @@ def metric_columns(runs: pd.DataFrame) -> list[str]:
     )
 
 
+def objective_label(objective: str) -> str:
+    """How text names a study's objective: its metric (``ITSE``), or ``trade-off itse / Ms`` for a multi-objective one."""
+    return f"trade-off {' / '.join(objective.split(','))}" if is_study(objective) else objective.upper()
+
+
 def objective_metric(objective: str) -> str:
     """The column of a study's cost: its objective's metric (``ITSE``), or ``cost`` for a multi-objective study."""
     return "cost" if is_study(objective) else objective.upper()

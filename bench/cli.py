@@ -348,6 +348,9 @@ def controller_list(given: list[str], flag: str) -> list[str]:
             controller_names(name)
         except UsageError as exc:
             raise UsageError(f"{flag}: {exc}") from None
+    twice = next((f for f in families if families.count(f) > 1), None)
+    if twice is not None:
+        raise UsageError(f"{flag}: {twice} is given twice")
     return families
 
 

@@ -53,6 +53,7 @@ def assert_one_line(code, err, *words):
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "n_particle=20"], ["no parameter 'n_particle'", "n_particles"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w=9"], ["parameter w must be in [0, 2], got 9"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w"], ["--param", "expected NAME=VALUE"]),
+    (["run", "--controller", "pi,pidf", "--controller", "pidf"], ["--controller: pidf is given twice"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w=none"], ["parameter w must be float, got None"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w=0.3", "--param", "w=0.4"], ["--param: w is given twice"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--objectives", "itse,iae", "--objective", "mse"], ["unknown objective 'mse'"]),

@@ -596,11 +596,10 @@ def tune_record(args) -> dict:
     """
     from bench.experiment import seeding
     from bench.experiment.runner import untunable
-    from bench.tuning.problem import check_objective, problem_for
+    from bench.tuning.problem import problem_for
     from bench.model.registry import make_tuner
     from bench.tuning.run_tuner import run_tuner
 
-    check_objective(args.objective)  # with --objectives too: a wrong name is refused, not ignored
     plant = one_plant(args.plant)
     tuner = make_tuner(args.tuner, **tuner_params(args.param))
     families = [tuner.controller] if args.controller is None else controller_list([args.controller], "--controller")

@@ -249,17 +249,17 @@ def _foreign_inside(out: Path) -> list[Path]:
     """Entries of the run's sub-folders that a run does not write (a sub-folder of them always counts).
 
     In ``stats/`` and ``figures/`` a run wrote what its last report recorded (:func:`recorded_report_files`);
-    in a folder without that record, the names of :data:`RUN_FILES_INSIDE`.
+    in a folder without that record, the files with a report's names (:func:`_earlier_report_files`).
     """
     record = recorded_report_files(out)
-    recorded = None if record is None else record.written | record.earlier
+    reported = _earlier_report_files(out) if record is None else record.written | record.earlier
     found = []
     for name, pattern in RUN_FILES_INSIDE.items():
         folder = out / name
         if folder.is_dir() and not folder.is_symlink():
             for p in sorted(folder.iterdir()):
-                if recorded is not None and name in REPORT_FOLDERS:
-                    ours = p.is_file() and (f"{name}/{p.name}" in recorded or _is_temporary(p))
+                if name in REPORT_FOLDERS:
+                    ours = p.is_file() and (f"{name}/{p.name}" in reported or _is_temporary(p))
                 else:
                     ours = not p.is_dir() and bool(pattern.fullmatch(p.name))
                 if not ours:

@@ -512,7 +512,7 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
     by_scope = {(e["objective"], e["scenario"], e["scope"]): e for e in records if e["metric"] == e["objective"].upper()}
     for objective, scenario in run.studies:
         tag = figures.study_slug(objective, scenario)
-        label = f"{study_label(objective)}, {scenario}"
+        label = f"{objective_label(objective)}, {scenario}"
         overall = by_scope[(objective, scenario, stats.ALL_PLANTS)]
         doc.h(2, f"Verdict ({label})")
         if robust_phrase(run.config) and not is_study(objective):
@@ -567,14 +567,11 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
     section_failures(doc, runs)
 
 
-study_label = objective_label  # how the report names a study: ITSE, or trade-off itse / Ms
-
-
 def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs: FigureJobs) -> None:
     """A multi-objective study: how its cost is defined, the fronts' attainment surfaces, the EAF difference, the knees."""
     from bench.experiment.reference import GRID
 
-    label = study_label(objective)
+    label = objective_label(objective)
     k = len(tradeoffs.criteria(objective))
     doc.h(2, f"Trade-offs ({label}, {scenario})")
     doc.p(f"The cost of a case is 1 - HV/{float(np.prod(reference_point(k))):.4g}: HV is the hypervolume of its front (the "
@@ -677,7 +674,7 @@ def section_code(doc: Doc, runs: pd.DataFrame) -> None:
 
 
 def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: FigureJobs | None = None) -> None:
-    label = f"{study_label(e['objective']) if e['metric'] == e['objective'].upper() else e['metric']}, {e['scenario']}"
+    label = f"{objective_label(e['objective']) if e['metric'] == e['objective'].upper() else e['metric']}, {e['scenario']}"
     st = e["settings"]
     doc.h(2, f"Statistics over all plants ({label})")
     doc.p(f"Blocks are the plants: each (plant, tuner) contributes one value, the median cost over the plant's "
@@ -731,7 +728,7 @@ def section_families(doc: Doc, gains: pd.DataFrame, objective: str, scenario: st
     if g.empty:
         return
     m = objective_metric(objective)
-    doc.h(2, f"Controller families ({study_label(objective)}, {scenario})")
+    doc.h(2, f"Controller families ({objective_label(objective)}, {scenario})")
     doc.p(f"Do the extra parameters of {' and '.join(RICHER_FAMILIES)} pay? For each tuner run on several families: the "
           f"median over the paired instances (same plant and seed) of its {m} on the richer family over its {m} on pi "
           "(below 1: the extra parameters pay; a failure costs inf, and an instance where both failed has no ratio), "
@@ -752,7 +749,7 @@ def section_families(doc: Doc, gains: pd.DataFrame, objective: str, scenario: st
 def section_anytime(doc, budget_overall, ecdf, cases, curves, objective, scenario, out, tag, styles, fixed_targets=False,
                     formats=("png",), anytime=None, jobs: FigureJobs | None = None) -> None:  # fmt: skip
     jobs = jobs or FigureJobs(1)
-    doc.h(2, f"Fixed budget and fixed target ({study_label(objective)}, {scenario})")
+    doc.h(2, f"Fixed budget and fixed target ({objective_label(objective)}, {scenario})")
     b = budget_overall[(budget_overall["objective"] == objective) & (budget_overall["scenario"] == scenario)]
     rel = [c for c in b.columns if c.startswith("rel@")]
     against = "the block's reference cost (0 = the reference; below 0 = better than it)" if fixed_targets else \
@@ -792,7 +789,7 @@ def section_anytime_areas(
                                  **{p: f"{cells[(t, p)]:.3f}" if (t, p) in cells else "n/a" for p in plants}}
                                 for t in dict.fromkeys(auc["tuner"])]))  # fmt: skip
     doc.figure((jobs or FigureJobs(1)).draw(figures.profile_figure, anytime["profile"], objective, scenario, out / f"profile-{tag}.png", styles, formats),
-               f"Dolan–Moré performance profile: share of plants on which a tuner's median {study_label(objective)} is within "
+               f"Dolan–Moré performance profile: share of plants on which a tuner's median {objective_label(objective)} is within "
                "a factor tau of the best tuner's median there (an inapplicable or failed tuner never is). Ratios: "
                "`stats/performance_ratios.csv`; profile: `stats/performance_profile.csv`.")  # fmt: skip
 
@@ -803,7 +800,7 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
         return
     from bench.experiment.reference import N_EVALS, POLISH_EVALS, PROCEDURE_VERSION
 
-    m = study_label(objective)
+    m = objective_label(objective)
     doc.h(2, f"Reference costs ({m}, {scenario})")
     constrained = is_constrained(run.runs)
     meets = " that meets the block's constraints" if constrained else ""
@@ -867,7 +864,7 @@ def beats_reference_sentence(gaps: pd.DataFrame, controllers: pd.Series) -> str:
 def section_boundary(doc: Doc, summary: pd.DataFrame, runs: pd.DataFrame, objective: str, scenario: str) -> None:
     """The tuners whose gains end on the search box, and where the paper plant's box sets its optimum (``runs``: the
     study's)."""
-    doc.h(2, f"Search-box boundary ({study_label(objective)}, {scenario})")
+    doc.h(2, f"Search-box boundary ({objective_label(objective)}, {scenario})")
     g = summary[(summary["objective"] == objective) & (summary["scenario"] == scenario)]
     zero = g["zero_term_rate"] if "zero_term_rate" in g else pd.Series(np.nan, index=g.index)  # a folder from before the column
     shown = (g["boundary_rate"] > 0) | (zero > 0)
@@ -910,7 +907,7 @@ def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: 
     table = feasibility_table(runs[(runs["objective"] == objective) & (runs["scenario"] == scenario)])
     if table.empty:
         return
-    doc.h(2, f"Constraints ({study_label(objective)}, {scenario})")
+    doc.h(2, f"Constraints ({objective_label(objective)}, {scenario})")
     doc.p("Each tuned controller is judged afresh against its plant's constraints (`feasible`: stable and every constraint "
           f"holding). Active: the share of feasible solutions at which a constraint lies within {ACTIVE_TOLERANCE:.0%} of its "
           "bound; on the box: the share on the search-box boundary. A solution that is interior or on an active constraint "

@@ -371,6 +371,17 @@ def test_robust_aggregates():
     np.testing.assert_allclose(Robust(4, "cvar:1").reduce(v), Robust(4, "mean").reduce(v))
     np.testing.assert_allclose(Robust(4, "max").reduce(v, larger_is_worse=False), [1.0, 1.0])  # a margin's worst is its least
     assert np.isnan(Robust(2, "cvar:0.5").reduce(np.array([[np.nan], [1.0]])))[0]
+    # a fractional tail: ALPHA K = 1.2 weighs the worst by 1 and the second worst by 0.2
+    np.testing.assert_allclose(Robust(4, "cvar:0.3").reduce(v), [(4 + 0.2 * 3) / 1.2, np.inf])
+    np.testing.assert_allclose(Robust(4, "cvar:0.1").reduce(v), Robust(4, "max").reduce(v))  # ALPHA K < 1: the worst
+
+
+@pytest.mark.parametrize("alpha", [0.05, 0.1, 0.25, 0.3, 0.5, 0.7, 0.99, 1.0])
+def test_cvar_is_rockafellar_uryasevs_minimum(alpha):
+    # CVaR_ALPHA = min over t of t + mean((v - t)+) / ALPHA, the minimum at one of the values (Rockafellar-Uryasev)
+    v = np.random.default_rng(1).lognormal(size=(10, 6))
+    expected = [min(t + np.maximum(col - t, 0).mean() / alpha for t in col) for col in v.T]
+    np.testing.assert_allclose(Robust(10, f"cvar:{alpha}").reduce(v), expected, rtol=1e-12)
 
 
 def test_a_margins_mean_is_harmonic_so_an_infinite_margin_counts_without_making_it_infinite():
@@ -384,7 +395,7 @@ def test_a_margins_mean_is_harmonic_so_an_infinite_margin_counts_without_making_
     assert np.isnan(Robust(2, "mean").reduce(np.array([[np.inf], [np.nan]]), larger_is_worse=False))[0]
 
 
-@pytest.mark.parametrize("aggregate", ["mean", "cvar:0.25", "cvar:0.5", "max"])
+@pytest.mark.parametrize("aggregate", ["mean", "cvar:0.25", "cvar:0.3", "cvar:0.5", "max"])
 def test_a_robust_margin_never_falls_when_one_instances_margin_grows(aggregate):
     # with infinite margins (no crossover) and margins at or below 0 among the values
     rng = np.random.default_rng(0)

@@ -385,7 +385,7 @@ def robust_phrase(config: dict) -> str:
     aggregate = str(robust.get("aggregate", "mean"))
     alpha = aggregate.partition(":")[2]
     what = {"mean": "the mean", "max": "the worst"}.get(
-        aggregate, f"the CVaR at alpha = {alpha} (mean of the worst ceil(alpha K))"
+        aggregate, f"the CVaR at alpha = {alpha} (the mean of the worst share alpha)"
     )
     return f"{what} over the block's {robust.get('samples', '?')} perturbed instances"
 

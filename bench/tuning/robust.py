@@ -2,7 +2,8 @@
 
 Config: ``robust = { samples = 8, aggregate = "mean" }`` with ``aggregate`` one of
 ``mean``, ``max`` (the worst case) or ``cvar:ALPHA`` (the mean of the worst
-``ceil(ALPHA K)`` instances, ``0 < ALPHA <= 1``). The K instances are drawn once
+ALPHA share of the K instances, ``0 < ALPHA <= 1``: the ``floor(ALPHA K)`` worst
+and the fraction left of the next one, the empirical distribution's CVaR). The K instances are drawn once
 per case from the block's seed (:func:`bench.experiment.seeding.robust_rng`), so every
 candidate and every tuner of a (plant, seed) block is judged on the same K
 (common random numbers). A candidate counts once against the budget, whatever K.
@@ -83,9 +84,18 @@ class Robust:
             return v.mean(axis=0)
         if self.aggregate == "max":
             return v.max(axis=0)
-        tail = max(1, math.ceil(self.alpha * len(v) - 1e-12))
-        worst = -np.sort(-v, axis=0)[:tail]
-        return np.where(np.isnan(v).any(axis=0), np.nan, worst.mean(axis=0))  # a value that cannot be computed stays so
+        worst = -np.sort(-v, axis=0)[: len(weights := self.tail_weights(len(v)))]
+        tail = (weights[:, None] * worst).sum(axis=0) / weights.sum()  # every weight > 0: an infinite value is never 0 * inf
+        return np.where(np.isnan(v).any(axis=0), np.nan, tail)  # a value that cannot be computed stays so
+
+    def tail_weights(self, k: int) -> np.ndarray:
+        """The CVaR's weights of the worst, second worst, ... of ``k`` values: 1 for each of the ``floor(ALPHA k)``
+        worst, the fraction left for the next one (the empirical distribution's CVaR, as Rockafellar and Uryasev's
+        ``min_t t + E[(v - t)+] / ALPHA``)."""
+        mass = self.alpha * k
+        whole = math.floor(mass + 1e-9)  # ALPHA k = 2 read as 2, not as 1.9999999999999998
+        part = mass - whole
+        return np.array([1.0] * whole + ([part] if part > 1e-9 else []))
 
 
 def robust_from_config(value) -> Robust | None:

@@ -184,6 +184,7 @@ def test_time_values_are_the_running_maxima_in_percent_of_the_step():
     np.testing.assert_allclose(out["peak_u"], [3.0, 1.5, np.inf])
     np.testing.assert_allclose(out["overshoot_pct"], [25.0, 0.0, np.inf])
     np.testing.assert_allclose(out["undershoot_pct"], [10.0, 0.0, np.inf])
+    assert not np.signbit(out["undershoot_pct"][1])  # 0, not -0 (printed "-0" in evaluate's table)
 
 
 @pytest.mark.parametrize("u_limit", [5.0, np.inf])  # the sampled path; the exact path

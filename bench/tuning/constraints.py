@@ -335,7 +335,7 @@ def time_values(sim, names: Iterable[str]) -> dict[str, np.ndarray]:
         elif name == "overshoot_pct":
             v = 100.0 * np.maximum(0.0, maxima["y_max"] - r) / abs(r)
         elif name == "undershoot_pct":
-            v = 100.0 * np.maximum(0.0, -maxima["y_min"]) / abs(r)
+            v = 100.0 * np.maximum(0.0, 0.0 - maxima["y_min"]) / abs(r)  # 0.0 - y, not -y: no "-0" for y_min = 0
         else:  # pragma: no cover - guarded by METRICS
             raise KeyError(name)
         out[name] = np.where(sim.stable, v, np.inf)

@@ -74,7 +74,10 @@ def test_normalised_violation_of_upper_and_lower_bounds():
     np.testing.assert_allclose(upper.violation([1.2, 1.4, 2.1, np.inf]), [0.0, 0.0, 0.5, np.inf])
     np.testing.assert_allclose(lower.violation([3.0, 2.0, 1.0, np.inf]), [0.0, 0.0, 0.5, 0.0])
     assert upper.violation([np.nan])[0] == np.inf  # a value that cannot be computed violates
-    assert upper.active(1.395) and upper.active(1.41) and not upper.active(1.3)
+    assert upper.active(1.395) and upper.active(1.4) and not upper.active(1.3)
+    assert lower.active(2.01) and not lower.active(2.1)
+    # a broken constraint is violated, not active: within 1 % beyond the bound too
+    assert not upper.active(1.41) and not lower.active(1.99) and not upper.active(np.inf)
 
 
 # --------------------------------------------------------------------------- where they apply

@@ -287,7 +287,7 @@ def constraint_record(judge: Problem, controller) -> dict:
     """The feasibility columns of a tuned controller, judged afresh on the case's problem (a rule is judged as it is).
 
     ``feasible``: stable and every constraint holding; ``violation``: the sum of
-    the normalised violations; ``active_constraints``: those within
+    the normalised violations; ``active_constraints``: those holding within
     :data:`~bench.tuning.constraints.ACTIVE_TOLERANCE` of their bound; ``constraint_values``:
     JSON ``{"Ms<=1.4": value, ...}``; ``robust_cost``: the aggregated cost of a robust problem.
     """

@@ -122,8 +122,10 @@ class Constraint:
         return np.where(np.isnan(excess), np.inf, v)
 
     def active(self, value: float) -> bool:
-        """True when ``value`` lies within :data:`ACTIVE_TOLERANCE` of the bound (relative), on either side."""
-        return math.isfinite(value) and abs(value - self.bound) <= ACTIVE_TOLERANCE * abs(self.bound)
+        """True when ``value`` holds and lies within :data:`ACTIVE_TOLERANCE` of the bound (relative); a value
+        beyond the bound, however close, is a violation and not active."""
+        excess = float(self.excess(value))
+        return math.isfinite(value) and -ACTIVE_TOLERANCE * abs(self.bound) <= excess <= 0.0
 
 
 def check_bound(metric: str, bound) -> None:

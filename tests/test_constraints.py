@@ -44,6 +44,7 @@ def test_parse_both_directions_and_spaces():
     ("gain_margin>2", "a bound is not strict, write gain_margin>=BOUND"),
     ("gain_margin<2", "takes a lower bound"),
     ("Ms<=abc", "is not a number"),
+    ("Ms<=1.4,Mt<=1.2", "is not a number (one constraint per --constraint"),
     ("Ms<=inf", "must be finite"),
     ("Ms<=nan", "must be finite"),
     ("Ms<=0.9", "Ms >= 1"),

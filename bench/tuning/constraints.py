@@ -166,7 +166,8 @@ def parse_constraint(text: str) -> Constraint:
     try:
         bound = float(number)
     except ValueError:
-        raise UsageError(f"constraint {text!r}: the bound {number!r} is not a number") from None
+        several = " (one constraint per --constraint, or one line per metric in [constraints])" if "," in number else ""
+        raise UsageError(f"constraint {text!r}: the bound {number!r} is not a number{several}") from None
     if not math.isfinite(bound):
         raise UsageError(f"constraint {text!r}: the bound must be finite")
     return Constraint(name, bound)

@@ -14,6 +14,7 @@ import errno
 import json
 import math
 import os
+import re
 import shlex
 import signal
 import sys
@@ -33,6 +34,9 @@ class Parser(argparse.ArgumentParser):
     """argparse with one-line errors."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
+        flag = re.fullmatch(r"argument (--[\w-]+)(?:/\S+)?: expected one argument", message)
+        if flag:  # argparse takes a value such as "-1,0,2,2" for a flag
+            message += f" (a value that starts with '-' is written {flag.group(1)}=VALUE)"
         raise UsageError(f"{self.prog}: {message}")
 
 

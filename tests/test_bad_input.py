@@ -49,6 +49,7 @@ def assert_one_line(code, err, *words):
     (["tune", "--tuner", "pso", "--plant", "stepper", "--box", "0,0,nan,2"], ["--box", "finite"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--budget", "0"], ["budget"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--box=-2,-2,-1,-1"], ["--box", "must be >= 0"]),  # as evaluate's gains
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--box", "-2,-2,-1,-1"], ["expected one argument", "written --box=VALUE"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--controller", "pi,pidf"], ["--controller", "one family"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "n_particle=20"], ["no parameter 'n_particle'", "n_particles"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w=9"], ["parameter w must be in [0, 2], got 9"]),

@@ -122,7 +122,8 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, con
     """The JSON record of ``evaluate``: plant, controller family and its parameters by name, window, every metric.
 
     With ``constraints``, also ``feasible`` and ``constraints``: a list of
-    ``{"constraint", "value", "holds"}``, judged on the instance's own window.
+    ``{"constraint", "value", "holds"}``, judged on the instance's own window (``constraints_window``: its
+    horizon and dt).
     """
     from bench.loop.margins import margin_record
     from bench.loop.metrics import evaluate_controller
@@ -150,7 +151,7 @@ def constraint_report(inst, controller, scenario: str, constraints) -> dict:
     judge = Problem(inst, budget=1, controller=controller.kind, scenario=scenario, constraints=constraints,
                     bounds=(np.minimum(lo, x), np.maximum(hi, x)))  # fmt: skip
     ev = judge.evaluate_full([x])
-    return {"feasible": bool(ev.feasible[0]),
+    return {"feasible": bool(ev.feasible[0]), "constraints_window": {"horizon": inst.horizon, "dt": inst.dt},
             "constraints": [{"constraint": str(c), "value": None if math.isnan(v) else float(v), "holds": bool(x == 0.0)}
                             for c, v, x in zip(judge.constraints, ev.values[0], ev.violation[0])]}  # fmt: skip
 
@@ -168,10 +169,16 @@ def print_evaluation(record: dict) -> None:
 
     A margin of an unstable loop has no value: ``n/a``.
     """
-    print_record({k: v for k, v in record.items() if k != "constraints"})
+    print_record({k: v for k, v in record.items() if k not in ("constraints", "constraints_window")})
     for item in record.get("constraints", ()):
         value = "n/a" if item["value"] is None else f"{item['value']:.6g}"
         print(f"{item['constraint']:<24}  {value}  {'holds' if item['holds'] else 'VIOLATED'}")
+    window = record.get("constraints_window")
+    if window and (window["horizon"], window["dt"]) != (record.get("horizon"), record.get("dt")):
+        print(
+            f"(the constraints are judged on the plant's own window, horizon {window['horizon']:g} s and dt "
+            f"{window['dt']:g} s, as in a run; the metrics above on the one asked for)"
+        )
 
 
 def controller_names(kind: str) -> tuple[str, ...]:

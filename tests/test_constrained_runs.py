@@ -43,6 +43,19 @@ def test_evaluate_reports_each_constraint_value_and_whether_it_holds(capsys):
     assert code == 0 and "Ms<=1.4" in out and "holds" in out and "VIOLATED" in out
 
 
+def test_evaluate_says_when_its_constraints_are_judged_on_another_window_than_its_metrics(capsys):
+    # PI(0.5, 0.5) on e^-s/(s+1) overshoots 4 % after t = 3 s: the 3 s metrics see none, the plant's 24 s window does
+    gains = ["--plant", "ah-fotd:T=1", "--kp", "0.5", "--ki", "0.5", "--constraint", "overshoot_pct<=2"]
+    code, out, _ = run(capsys, "evaluate", *gains, "--horizon", "3", "--json")
+    record = json.loads(out)
+    assert code == 0 and record["horizon"] == 3 and record["overshoot_pct"] == 0
+    assert record["constraints_window"]["horizon"] == 24 and record["constraints"][0]["value"] == pytest.approx(4.05, abs=0.01)
+    code, out, _ = run(capsys, "evaluate", *gains, "--horizon", "3")
+    assert code == 0 and "judged on the plant's own window, horizon 24 s" in out.splitlines()[-1]
+    code, out, _ = run(capsys, "evaluate", *gains)
+    assert code == 0 and "own window" not in out
+
+
 def test_an_unstable_loop_has_no_margins_and_its_margin_constraint_no_value(capsys):
     # PI(5, 3) on e^-s/(s+1): the loop's crossings give a "gain margin" of 1.59 that it does not have
     code, out, err = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "5", "--ki", "3", "--constraint",

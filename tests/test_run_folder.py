@@ -219,6 +219,36 @@ def test_without_flock_the_pid_in_the_lock_file_decides(tmp_path, monkeypatch):
                 pass
 
 
+@pytest.mark.parametrize("link", ["symlink", "dangling symlink", "hard link"])
+def test_the_lock_never_writes_through_a_link_at_its_name(tmp_path, link):
+    out, outside = tmp_path / "run", tmp_path / "outside"
+    out.mkdir()
+    outside.mkdir()
+    target = outside / "precious.txt"
+    if link != "dangling symlink":
+        target.write_text("precious")
+    if link == "hard link":
+        os.link(target, out / run_folder.LOCK)
+    else:
+        (out / run_folder.LOCK).symlink_to(target)
+    with run_folder.locked(out, create=False):
+        lock = out / run_folder.LOCK
+        assert not lock.is_symlink() and lock.stat().st_nlink == 1
+        assert json.loads(lock.read_text())["pid"] == os.getpid()
+    assert [p.name for p in outside.iterdir()] == ([] if link == "dangling symlink" else ["precious.txt"])
+    assert link == "dangling symlink" or target.read_text() == "precious"
+
+
+@pytest.mark.parametrize("kind, message", [("folder", "cannot write to run folder"), ("fifo", "is not a regular file")])
+def test_a_lock_name_that_is_not_a_file_is_one_line(tmp_path, kind, message):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / run_folder.LOCK).mkdir() if kind == "folder" else os.mkfifo(out / run_folder.LOCK)
+    with pytest.raises(OutputError, match=message):
+        with run_folder.locked(out, create=False):
+            pass
+
+
 # --------------------------------------------------------------------------- what is resumed
 
 

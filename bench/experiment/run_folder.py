@@ -27,6 +27,7 @@ import math
 import os
 import re
 import socket
+import stat
 import sys
 from pathlib import Path
 from typing import NamedTuple
@@ -133,9 +134,20 @@ def _acquire(path: Path) -> int:
     """An open, exclusively locked lock file at ``path`` that names this process."""
     while True:
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
         except OSError as exc:
+            if exc.errno == errno.ELOOP:  # a symlink at the lock's name: replaced, never followed
+                _unlink_foreign(path)
+                continue
             raise OutputError(f"cannot write to run folder {path.parent}: {exc.strerror or exc}") from None
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            os.close(fd)
+            raise OutputError(f"cannot lock run folder {path.parent}: {path.name} is not a regular file")
+        if info.st_nlink > 1:  # a hard link to a file elsewhere: writing the lock would change that file
+            os.close(fd)
+            _unlink_foreign(path)
+            continue
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
@@ -147,7 +159,7 @@ def _acquire(path: Path) -> int:
                 raise UsageError(f"{path.parent} is being written by another tunebench run ({holder}); "
                                  "wait for it to finish, or stop it first") from None  # fmt: skip
         try:
-            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+            same = os.fstat(fd).st_ino == os.lstat(path).st_ino
         except FileNotFoundError:
             same = False
         if same:
@@ -160,6 +172,16 @@ def _acquire(path: Path) -> int:
         os.close(fd)
         raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     return fd
+
+
+def _unlink_foreign(path: Path) -> None:
+    """Remove a link at the lock's name that the lock must not write through (what it points at stays)."""
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        raise OutputError(f"cannot replace {path}: {exc.strerror or exc}") from None
 
 
 def _lock_info(fd: int) -> tuple[int, str | None] | None:

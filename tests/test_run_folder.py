@@ -249,6 +249,29 @@ def test_a_lock_name_that_is_not_a_file_is_one_line(tmp_path, kind, message):
             pass
 
 
+SHADOW_RANDOM = """
+import os, sys
+open(os.environ["MARK"], "w").close()
+here = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != here]
+del sys.modules["random"]
+import random  # the standard library's, so that a process that ran this file goes on working
+"""
+
+
+def test_a_module_in_the_working_directory_runs_in_no_worker(tmp_path):
+    # loky starts its workers with "python -m": without care the folder a run starts from leads their sys.path
+    start, mark = tmp_path / "start", tmp_path / "ran"
+    start.mkdir()
+    (start / "random.py").write_text(SHADOW_RANDOM)
+    argv = [*RUN[:-3], "--n-jobs", "2", "--quiet", "--out", str(tmp_path / "run")]
+    env = os.environ | {"MARK": str(mark), "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    done = subprocess.run([sys.executable, "-P", "-c", "import sys; from bench.cli import main; sys.exit(main(sys.argv[1:]))",
+                           *argv], cwd=start, env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert not mark.exists()
+
+
 # --------------------------------------------------------------------------- what is resumed
 
 

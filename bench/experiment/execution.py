@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.model.errors import RunAborted, UsageError
-from bench.experiment.isolation import CaseServer, ChildFailure, init_worker
+from bench.experiment.isolation import CaseServer, ChildFailure, init_worker, no_working_directory_imports
 
 # consecutive pool failures (a worker process itself died, or the pool stalled) with no task finished: the run gives up
 MAX_POOL_RESTARTS = 3
@@ -174,8 +174,8 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
         stall = pool_stall_timeout(exp, references=bool(tasks)) if n_jobs > 1 else None  # 1: no pool, in this process
         tasks += [delayed(store_case)(case, exp, cases_dir) for case in todo]
         try:
-            with Parallel(n_jobs=n_jobs, return_as="generator_unordered", batch_size=1, initializer=init_worker,
-                          initargs=(os.getpid(),), timeout=stall) as parallel:  # fmt: skip
+            with no_working_directory_imports(), Parallel(n_jobs=n_jobs, return_as="generator_unordered", batch_size=1,
+                          initializer=init_worker, initargs=(os.getpid(),), timeout=stall) as parallel:  # fmt: skip
                 for out in parallel(tasks):
                     stored += 1
                     if isinstance(out, tuple):  # a reference: (slot, Reference)

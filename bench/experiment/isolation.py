@@ -329,6 +329,22 @@ def _read_frame(fd: int, deadline: float | None):
     return (kind, body) if isinstance(body, bytes) else body
 
 
+@contextlib.contextmanager
+def no_working_directory_imports():
+    """While open, a new Python child (loky starts its workers and resource tracker with ``python -m``/``-c``) does
+    not put the working directory first on ``sys.path``: a ``random.py`` in the folder a run is started from would
+    otherwise run in every worker. The workers then take the supervisor's ``sys.path``, as before."""
+    saved = os.environ.get("PYTHONSAFEPATH")
+    os.environ["PYTHONSAFEPATH"] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("PYTHONSAFEPATH", None)
+        else:
+            os.environ["PYTHONSAFEPATH"] = saved
+
+
 def init_worker(parent: int) -> None:
     """Initializer of a pool worker: it exits when the run's main process ``parent`` dies, and leaves Ctrl-C to it."""
     die_with_parent(parent)

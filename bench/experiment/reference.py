@@ -466,15 +466,20 @@ def run_references(exp, out: Path, computed: dict[str, Reference] | None = None)
     """
     from joblib import Parallel, delayed
 
+    from bench.experiment.isolation import no_working_directory_imports
+
     blocks, instances, known = _plan(exp, out)
     known.update(computed or {})
     todo = [slot for slot in instances if slot not in known]
     if todo:
         n_jobs = max(1, min(exp.n_jobs, len(todo)))
-        results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(safe_compute)(instances[s], exp.scenario) for s in todo)
-        for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
-            known[slot] = ref
-            store_computed(slot, ref)
+        with no_working_directory_imports():
+            results = Parallel(n_jobs=n_jobs, return_as="generator")(
+                delayed(safe_compute)(instances[s], exp.scenario) for s in todo
+            )
+            for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
+                known[slot] = ref
+                store_computed(slot, ref)
     from bench.experiment.runner import on_boundary
 
     rows = []

@@ -255,6 +255,7 @@ def dask_client(n_jobs: int, scheduler: str | None):
     except ImportError:
         raise UsageError("--backend dask needs dask.distributed: pip install 'tunebench[dist]'") from None
     with contextlib.ExitStack() as stack:
+        stack.enter_context(no_working_directory_imports())  # a LocalCluster's workers are started with python -c
         stack.enter_context(
             quiet_loggers("distributed", "distributed.client")
         )  # a lost connection is our one line, not its tracebacks

@@ -514,6 +514,7 @@ def write_report(folder, *, restore: bool = False):
     from bench.experiment.runner import restore_tables
 
     with run_folder.locked(folder, create=False):
+        run_folder.check_report_may_write(folder)
         if restore:
             restore_tables(folder)
         return build_report(folder)

@@ -459,6 +459,23 @@ def test_report_replaces_symlinked_outputs_and_leaves_their_targets_alone(capsys
     assert not list(out.glob(".*.tmp")) and not list((out / "figures").glob(".*.tmp"))
 
 
+@pytest.mark.parametrize("mine", ["report.md", "summary.tex", "stats/pairs.csv"])
+def test_report_writes_over_no_file_of_a_folder_that_is_not_a_run_folder(capsys, tmp_path, mine):
+    # tables copied into a folder of one's own, next to notes named as a report's files
+    out = synthetic(tmp_path / "analysis")
+    (out / mine).parent.mkdir(exist_ok=True)
+    (out / mine).write_text("mine")
+    before = tree(out)
+    code, _, err = cli(capsys, "report", out)
+    assert_one_line(code, err, "is not a tunebench run folder", repr(mine), "would write over")
+    assert tree(out) == before
+    (out / mine).unlink()
+    for _ in range(2):  # without them it reports, and again: it writes over what it recorded writing
+        code, _, err = cli(capsys, "report", out)
+        assert code == 0, err
+    assert (out / "report.md").read_text() != "mine"
+
+
 def test_resume_refuses_a_symlinked_cases_folder_and_leaves_its_cases_alone(capsys, run_copy, tmp_path):
     store = tmp_path / "elsewhere"
     (run_copy / "cases").rename(store)

@@ -373,6 +373,25 @@ def recorded_report(out: Path):
                 record_report_files(out, ReportFiles(written, earlier))
 
 
+REPORT_OUTPUTS = ("summary.csv", "summary.tex", "report.md", "report.html")  # what a report writes at the top
+
+
+def check_report_may_write(out: Path) -> None:
+    """A UsageError when ``out`` is no run folder and holds a file a report would write over that no report recorded.
+
+    In a run folder (its marker) those names are the run's; elsewhere (tables copied into a folder of one's own)
+    a report writes over nothing it did not write itself. A symlink at a name does not count: it is replaced,
+    and its target left alone.
+    """
+    if (out / MARKER).is_file() or (out / REPORT_FILES).exists():
+        return
+    held = [name for name in REPORT_OUTPUTS if (out / name).is_file() and not (out / name).is_symlink()]
+    held += sorted(_earlier_report_files(out))
+    if held:
+        raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and holds {held[0]!r}, which a report "
+                         "would write over; move it, or report a copy of the tables in a new folder")  # fmt: skip
+
+
 def _report_file_names(out: Path, paths) -> frozenset[str]:
     """The names (``stats/NAME``, ``figures/NAME``) of those of ``paths`` that are files of the report's folders of ``out``."""
     return frozenset(f"{Path(p).parent.name}/{Path(p).name}" for p in paths

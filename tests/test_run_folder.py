@@ -832,11 +832,12 @@ def test_a_full_standard_output_is_one_line():
 @pytest.mark.parametrize("edit", [
     {"budget": 5}, {"status": "weird"}, {"cost": -1e308}, {"ITSE": "abc"}, {"stable": "yes"}, {"scenario": "load"},
     {"cost": 1e-30},  # no longer the row's own ITSE
+    {"seed": float}, {"budget": float}, {"n_evals": 10**400}, {"n_evals": -1}, {"n_evals": 9},  # counts: int64, <= budget
 ])  # fmt: skip
 def test_a_hand_edited_case_row_is_quarantined_and_run_again_on_resume(capsys, run_copy, finished, no_report, edit):
     path = sorted((run_copy / "cases").glob("*.json"))[0]
     record = json.loads(path.read_text())
-    record["row"].update(edit)
+    record["row"].update({k: float(record["row"][k]) if v is float else v for k, v in edit.items()})  # 3.0 for 3
     path.write_text(json.dumps(record))
     code, _, err = cli(capsys, "run", "--resume", run_copy, "--quiet")
     assert code == 0 and "quarantine" in err and err.count("\n") == 1, err

@@ -52,6 +52,8 @@ HISTORY_COLUMNS = ("tuner", "plant", "objective", "seed", "scenario", "eval", "b
 STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_params", "controller", "status", "message",
                             "traceback", "tunebench_version", "code_fingerprint", "constraints", "active_constraints",
                             "constraint_values", "front", "zero_terms"})  # fmt: skip
+# the integer columns of a stored row (int64 in the tables)
+INTEGER_COLUMNS = frozenset({"seed", "budget", "n_evals"})
 # what a run writes at the top of its folder: all that --force may delete
 RUN_ENTRIES = frozenset({
     MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet", "front.parquet",
@@ -451,8 +453,13 @@ def row_problem(row: dict, expect: dict | None) -> str | None:
         elif column in ("stable", "on_boundary", "feasible"):
             if not isinstance(value, bool):
                 return f"its {column!r} is not true or false"
+        elif column in INTEGER_COLUMNS:
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**63:
+                return f"its {column!r} is not a count (an integer in [0, 2**63))"
         elif value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
             return f"its {column!r} is not a number"
+    if isinstance(row.get("n_evals"), int) and isinstance(row.get("budget"), int) and row["n_evals"] > row["budget"]:
+        return f"its n_evals {row['n_evals']} exceeds its budget {row['budget']}"
     if row["status"] not in STATUSES:
         return f"its status {row['status']!r} is none of {', '.join(STATUSES)}"
     if math.isnan(row["cost"]) or row["cost"] < 0:

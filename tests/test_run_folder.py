@@ -326,15 +326,40 @@ def test_n_jobs_may_change_on_resume_and_the_digest_ignores_it(capsys, run_copy,
     pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
 
 
-def test_stale_temporaries_are_removed_on_resume(run_copy, finished, no_report):
-    stale = [run_copy / "cases" / "0123456789abcdef.pkl.tmp4242", run_copy / "cases" / ".0123456789abcdef.json.x1y2.tmp",
-             run_copy / ".summary.csv.abcd.tmp", run_copy / "stats" / ".a12.csv.abcd.tmp"]  # fmt: skip
-    (run_copy / "stats").mkdir(exist_ok=True)
-    for path in stale:
+def test_stale_temporaries_are_removed_on_resume_and_files_named_like_them_are_not(run_copy, finished, no_report):
+    stale = [run_copy / "cases" / ".0123456789abcdef.json.x1y2_9zq.tmp", run_copy / ".summary.csv.abcd1234.tmp",
+             run_copy / "stats" / ".a12.csv.abcd1234.tmp", run_copy / "figures" / ".box-x.png.k2j4h6g8.tmp"]  # fmt: skip
+    mine = [run_copy / ".mine.tmp", run_copy / ".notes.txt.abcd1234.tmp", run_copy / "stats" / ".x.tmp",
+            run_copy / "cases" / "my.tmp.bak", run_copy / "cases" / "x.tmpl"]  # fmt: skip
+    for path in stale + mine:
+        path.parent.mkdir(exist_ok=True)
         path.write_text("half")
     run_experiment(small_experiment(), run_copy, quiet=True, resume=True)
-    assert not any(p.exists() for p in stale)
+    assert not any(p.exists() for p in stale) and all(p.read_text() == "half" for p in mine)
     pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
+
+
+def test_the_temporary_an_interrupted_write_leaves_is_known_by_its_name(tmp_path, monkeypatch):
+    from bench.model import atomic
+
+    def interrupted(fh):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(atomic.os, "unlink", lambda path: None)  # the temporary stays, as after a kill
+    with pytest.raises(KeyboardInterrupt):
+        atomic.replace(tmp_path / "runs.parquet", interrupted)
+    (left,) = tmp_path.iterdir()
+    assert atomic.temporary_target(left.name) == "runs.parquet" and atomic.temporaries(tmp_path) == [left]
+
+
+@pytest.mark.parametrize("mine", [".mine.tmp", ".notes.txt.abcd1234.tmp", "stats/.x.tmp", "cases/my.tmp.bak", "cases/x.tmpl"])
+def test_force_takes_a_file_named_like_a_temporary_for_the_users(capsys, run_copy, mine):
+    (run_copy / mine).parent.mkdir(exist_ok=True)
+    (run_copy / mine).write_text("mine")
+    before = tree(run_copy)
+    code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
+    assert_one_line(code, err, "which a run does not write; nothing was deleted")
+    assert tree(run_copy) == before
 
 
 def test_resume_refuses_a_folder_that_is_not_a_run_folder(capsys, tmp_path):

@@ -235,7 +235,7 @@ def clear(out: Path) -> None:
 
     if not (out / MARKER).is_file():
         raise UsageError(f"--force: {out} is not a tunebench run folder (no {MARKER}); nothing was deleted")
-    foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p)]
+    foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p, None)]
     foreign += [f"{p.relative_to(out)}" for p in _foreign_inside(out)]
     if foreign:
         # a report stopped before it recorded its files leaves them unrecorded; the next report records what it writes
@@ -262,10 +262,10 @@ STUDY_TABLES = ("attainment", "eaf-difference", "knees")  # NAME-STUDY.csv
 FIGURE_KINDS = ("step", "box", "cd", "fronts", "eaf-difference", "knee", "ecdf", "convergence", "profile")  # KIND-...
 SLUG = r"[\w.=-]+"
 RUN_FILES_INSIDE = {
-    CASES_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)|.*\.tmp.*"),
+    CASES_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)"),
     QUARANTINE_DIR: re.compile(r".+"),
-    "stats": re.compile(rf"({'|'.join(STATS_TABLES)})\.csv|verdicts\.json|({'|'.join(STUDY_TABLES)})-{SLUG}\.csv|\..*\.tmp"),
-    "figures": re.compile(rf"(fuzzy-surfaces|({'|'.join(FIGURE_KINDS)})-{SLUG})\.(png|pdf|svg)|\..*\.tmp"),
+    "stats": re.compile(rf"({'|'.join(STATS_TABLES)})\.csv|verdicts\.json|({'|'.join(STUDY_TABLES)})-{SLUG}\.csv"),
+    "figures": re.compile(rf"(fuzzy-surfaces|({'|'.join(FIGURE_KINDS)})-{SLUG})\.(png|pdf|svg)"),
 }
 
 
@@ -283,9 +283,9 @@ def _foreign_inside(out: Path) -> list[Path]:
         if folder.is_dir() and not folder.is_symlink():
             for p in sorted(folder.iterdir()):
                 if name in REPORT_FOLDERS:
-                    ours = p.is_file() and (f"{name}/{p.name}" in reported or _is_temporary(p))
+                    ours = p.is_file() and (f"{name}/{p.name}" in reported or _is_temporary(p, name))
                 else:
-                    ours = not p.is_dir() and bool(pattern.fullmatch(p.name))
+                    ours = not p.is_dir() and (bool(pattern.fullmatch(p.name)) or _is_temporary(p, name))
                 if not ours:
                     found.append(p)
     return found
@@ -405,19 +405,29 @@ def _earlier_report_files(out: Path) -> frozenset[str]:
     a record, what a report of an earlier version wrote."""
     return frozenset(f"{sub}/{p.name}" for sub in REPORT_FOLDERS if (out / sub).is_dir() and not (out / sub).is_symlink()
                      for p in (out / sub).iterdir()
-                     if not p.is_symlink() and p.is_file() and RUN_FILES_INSIDE[sub].fullmatch(p.name) and not _is_temporary(p))  # fmt: skip
+                     if not p.is_symlink() and p.is_file() and RUN_FILES_INSIDE[sub].fullmatch(p.name))  # fmt: skip
 
 
-def _is_temporary(path: Path) -> bool:
-    return path.name.startswith(".") and path.name.endswith(atomic.TMP_SUFFIX)
+def _writes(sub: str | None):
+    """Whether a run writes a file of a name at the top of its folder (``sub`` None) or in sub-folder ``sub``: the
+    names its interrupted writes leave temporaries of. A report's sub-folders hold files of names of every kind."""
+    if sub is None:
+        return RUN_ENTRIES.__contains__
+    return (lambda name: True) if sub in REPORT_FOLDERS else RUN_FILES_INSIDE[sub].fullmatch
+
+
+def _is_temporary(path: Path, sub: str | None) -> bool:
+    """Whether ``path``, at the top of a run folder or in its sub-folder ``sub``, is a temporary the run left."""
+    target = atomic.temporary_target(path.name)
+    return target is not None and bool(_writes(sub)(target))
 
 
 def remove_temporaries(out: Path) -> None:
     """Delete what interrupted writes left behind (only under the lock: no other writer is live)."""
-    stale = [*atomic.temporaries(out), *(out / CASES_DIR).glob("*.tmp*")]
-    for sub in REPORT_FOLDERS:
+    stale = atomic.temporaries(out, _writes(None))
+    for sub in (CASES_DIR, *REPORT_FOLDERS):
         if (out / sub).is_dir() and not (out / sub).is_symlink():
-            stale += atomic.temporaries(out / sub)
+            stale += atomic.temporaries(out / sub, _writes(sub))
     for path in stale:
         with contextlib.suppress(FileNotFoundError):
             path.unlink()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -22,6 +23,8 @@ from pathlib import Path
 from bench.model.errors import OutputError
 
 TMP_SUFFIX = ".tmp"
+# a temporary's name: mkstemp's ".NAME." prefix, its 8 random characters, the suffix
+TEMPORARY_NAME = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]{8}" + re.escape(TMP_SUFFIX))
 # files are created by mkstemp as 0600; give them the mode open() would (0666 less the umask)
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -43,9 +46,16 @@ def recording():
         del _recorders[next(i for i, r in enumerate(_recorders) if r is written)]  # this set, not an equal one
 
 
-def temporaries(folder: Path) -> list[Path]:
-    """The temporaries these helpers leave in ``folder`` when a write is interrupted."""
-    return sorted(folder.glob(f".*{TMP_SUFFIX}"))
+def temporary_target(name: str) -> str | None:
+    """The name of the file whose write left a temporary named ``name``; None for a name no temporary has."""
+    match = TEMPORARY_NAME.fullmatch(name)
+    return match["target"] if match else None
+
+
+def temporaries(folder: Path, ours: Callable[[str], bool] = lambda target: True) -> list[Path]:
+    """The temporaries these helpers leave in ``folder`` when a write is interrupted, of a file ``ours`` accepts the
+    name of (a user's ``.notes.tmp`` has no temporary's name and is never one)."""
+    return sorted(p for p in folder.glob(f".*{TMP_SUFFIX}") if (t := temporary_target(p.name)) is not None and ours(t))
 
 
 def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = True) -> Path:

@@ -339,6 +339,15 @@ def test_stale_temporaries_are_removed_on_resume_and_files_named_like_them_are_n
     pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
 
 
+def test_force_clears_the_quarantined_cases_of_a_run(capsys, run_copy, no_report):
+    (run_copy / "quarantine").mkdir()
+    for name in ("0123456789abcdef.json", "0123456789abcdef.npy", "0123456789abcdef.json.1"):
+        (run_copy / "quarantine" / name).write_text("moved")
+    code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
+    assert code == 0, err
+    assert not (run_copy / "quarantine").exists()
+
+
 def test_the_temporary_an_interrupted_write_leaves_is_known_by_its_name(tmp_path, monkeypatch):
     from bench.model import atomic
 
@@ -352,7 +361,8 @@ def test_the_temporary_an_interrupted_write_leaves_is_known_by_its_name(tmp_path
     assert atomic.temporary_target(left.name) == "runs.parquet" and atomic.temporaries(tmp_path) == [left]
 
 
-@pytest.mark.parametrize("mine", [".mine.tmp", ".notes.txt.abcd1234.tmp", "stats/.x.tmp", "cases/my.tmp.bak", "cases/x.tmpl"])
+@pytest.mark.parametrize("mine", [".mine.tmp", ".notes.txt.abcd1234.tmp", "stats/.x.tmp", "cases/my.tmp.bak", "cases/x.tmpl",
+                                  "quarantine/my-notes.txt"])  # fmt: skip
 def test_force_takes_a_file_named_like_a_temporary_for_the_users(capsys, run_copy, mine):
     (run_copy / mine).parent.mkdir(exist_ok=True)
     (run_copy / mine).write_text("mine")

@@ -263,7 +263,7 @@ FIGURE_KINDS = ("step", "box", "cd", "fronts", "eaf-difference", "knee", "ecdf",
 SLUG = r"[\w.=-]+"
 RUN_FILES_INSIDE = {
     CASES_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)"),
-    QUARANTINE_DIR: re.compile(r".+"),
+    QUARANTINE_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)(\.[0-9]+)?"),  # a case's files, numbered when moved twice
     "stats": re.compile(rf"({'|'.join(STATS_TABLES)})\.csv|verdicts\.json|({'|'.join(STUDY_TABLES)})-{SLUG}\.csv"),
     "figures": re.compile(rf"(fuzzy-surfaces|({'|'.join(FIGURE_KINDS)})-{SLUG})\.(png|pdf|svg)"),
 }

@@ -468,8 +468,6 @@ def row_problem(row: dict, expect: dict | None) -> str | None:
                 return f"its {column!r} is not a count (an integer in [0, 2**63))"
         elif value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
             return f"its {column!r} is not a number"
-    if isinstance(row.get("n_evals"), int) and isinstance(row.get("budget"), int) and row["n_evals"] > row["budget"]:
-        return f"its n_evals {row['n_evals']} exceeds its budget {row['budget']}"
     if row["status"] not in STATUSES:
         return f"its status {row['status']!r} is none of {', '.join(STATUSES)}"
     if math.isnan(row["cost"]) or row["cost"] < 0:

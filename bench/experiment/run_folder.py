@@ -138,18 +138,13 @@ def _acquire(path: Path) -> int:
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
         except OSError as exc:
-            if exc.errno == errno.ELOOP:  # a symlink at the lock's name: replaced, never followed
-                _unlink_foreign(path)
+            if exc.errno in (errno.ELOOP, errno.EMLINK):  # a symlink at the lock's name (EMLINK: BSD): replaced
+                _unlink_if_still(path, None)
                 continue
             raise OutputError(f"cannot write to run folder {path.parent}: {exc.strerror or exc}") from None
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
             os.close(fd)
             raise OutputError(f"cannot lock run folder {path.parent}: {path.name} is not a regular file")
-        if info.st_nlink > 1:  # a hard link to a file elsewhere: writing the lock would change that file
-            os.close(fd)
-            _unlink_foreign(path)
-            continue
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
@@ -160,12 +155,15 @@ def _acquire(path: Path) -> int:
                 os.close(fd)
                 raise UsageError(f"{path.parent} is being written by another tunebench run ({holder}); "
                                  "wait for it to finish, or stop it first") from None  # fmt: skip
+        info = os.fstat(fd)
         try:
-            same = os.fstat(fd).st_ino == os.lstat(path).st_ino
+            same = info.st_ino == os.lstat(path).st_ino
         except FileNotFoundError:
             same = False
-        if same:
+        if same and info.st_nlink == 1:
             break
+        if same:  # a hard link to a file elsewhere: writing would change it; under the lock, this name goes
+            _unlink_if_still(path, info.st_ino)
         os.close(fd)  # the previous holder removed the file we locked: lock the new one
     try:
         os.ftruncate(fd, 0)
@@ -176,10 +174,14 @@ def _acquire(path: Path) -> int:
     return fd
 
 
-def _unlink_foreign(path: Path) -> None:
-    """Remove a link at the lock's name that the lock must not write through (what it points at stays)."""
+def _unlink_if_still(path: Path, inode: int | None) -> None:
+    """Remove a link at the lock's name that the lock must not write through (what it points at stays), if it is
+    still the one judged (a symlink for ``inode`` None, else that inode): not a lock file another contender has put
+    there since."""
     try:
-        os.unlink(path)
+        found = os.lstat(path)
+        if stat.S_ISLNK(found.st_mode) if inode is None else found.st_ino == inode:
+            os.unlink(path)
     except FileNotFoundError:
         pass
     except OSError as exc:

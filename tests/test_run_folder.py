@@ -239,6 +239,15 @@ def test_the_lock_never_writes_through_a_link_at_its_name(tmp_path, link):
     assert link == "dangling symlink" or target.read_text() == "precious"
 
 
+def test_a_hard_link_to_a_held_lock_does_not_let_a_second_writer_in(tmp_path):
+    out = tmp_path / "run"
+    with run_folder.locked(out, create=True):
+        os.link(out / run_folder.LOCK, tmp_path / "backup.lock")  # cp -al of the folder while it runs
+        with pytest.raises(UsageError, match="being written by another tunebench run"):
+            with run_folder.locked(out, create=False):
+                pass
+
+
 @pytest.mark.parametrize("kind, message", [("folder", "cannot write to run folder"), ("fifo", "is not a regular file")])
 def test_a_lock_name_that_is_not_a_file_is_one_line(tmp_path, kind, message):
     out = tmp_path / "run"
@@ -259,17 +268,40 @@ import random  # the standard library's, so that a process that ran this file go
 """
 
 
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: a run starts no worker process")
 def test_a_module_in_the_working_directory_runs_in_no_worker(tmp_path):
     # loky starts its workers with "python -m": without care the folder a run starts from leads their sys.path
     start, mark = tmp_path / "start", tmp_path / "ran"
     start.mkdir()
     (start / "random.py").write_text(SHADOW_RANDOM)
     argv = [*RUN[:-3], "--n-jobs", "2", "--quiet", "--out", str(tmp_path / "run")]
-    env = os.environ | {"MARK": str(mark), "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONSAFEPATH"}
+    env |= {"MARK": str(mark), "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     done = subprocess.run([sys.executable, "-P", "-c", "import sys; from bench.cli import main; sys.exit(main(sys.argv[1:]))",
                            *argv], cwd=start, env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert not mark.exists()
+
+
+def safe_path_in_this_process():
+    return os.environ.get("PYTHONSAFEPATH")  # read in the worker (os.environ.get would be pickled with the mapping)
+
+
+def test_a_workers_environment_is_the_supervisors_once_it_has_started(monkeypatch):
+    # the guard is for the interpreter's start only: a plugin's own Python processes see the user's environment
+    from joblib import Parallel, delayed
+
+    from bench.experiment import isolation
+
+    monkeypatch.delenv("PYTHONSAFEPATH", raising=False)
+    with isolation.no_working_directory_imports(2) as saved:
+        assert os.environ["PYTHONSAFEPATH"] == "1"
+        seen = Parallel(n_jobs=2, initializer=isolation.init_worker, initargs=(os.getpid(), saved))(
+            delayed(safe_path_in_this_process)() for _ in range(4)
+        )
+    assert seen == [None] * 4 and "PYTHONSAFEPATH" not in os.environ
+    with isolation.no_working_directory_imports(1):  # no interpreter starts: the forked case children inherit this
+        assert "PYTHONSAFEPATH" not in os.environ
 
 
 # --------------------------------------------------------------------------- what is resumed

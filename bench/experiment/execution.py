@@ -174,8 +174,8 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
         stall = pool_stall_timeout(exp, references=bool(tasks)) if n_jobs > 1 else None  # 1: no pool, in this process
         tasks += [delayed(store_case)(case, exp, cases_dir) for case in todo]
         try:
-            with no_working_directory_imports(), Parallel(n_jobs=n_jobs, return_as="generator_unordered", batch_size=1,
-                          initializer=init_worker, initargs=(os.getpid(),), timeout=stall) as parallel:  # fmt: skip
+            with no_working_directory_imports(n_jobs) as safe_path, Parallel(n_jobs=n_jobs, return_as="generator_unordered",
+                      batch_size=1, initializer=init_worker, initargs=(os.getpid(), safe_path), timeout=stall) as parallel:  # fmt: skip
                 for out in parallel(tasks):
                     stored += 1
                     if isinstance(out, tuple):  # a reference: (slot, Reference)
@@ -255,7 +255,6 @@ def dask_client(n_jobs: int, scheduler: str | None):
     except ImportError:
         raise UsageError("--backend dask needs dask.distributed: pip install 'tunebench[dist]'") from None
     with contextlib.ExitStack() as stack:
-        stack.enter_context(no_working_directory_imports())  # a LocalCluster's workers are started with python -c
         stack.enter_context(
             quiet_loggers("distributed", "distributed.client")
         )  # a lost connection is our one line, not its tracebacks

@@ -329,26 +329,42 @@ def _read_frame(fd: int, deadline: float | None):
     return (kind, body) if isinstance(body, bytes) else body
 
 
+SAFE_PATH = "PYTHONSAFEPATH"
+
+
 @contextlib.contextmanager
-def no_working_directory_imports():
+def no_working_directory_imports(n_jobs: int):
     """While open, a new Python child (loky starts its workers and resource tracker with ``python -m``/``-c``) does
     not put the working directory first on ``sys.path``: a ``random.py`` in the folder a run is started from would
-    otherwise run in every worker. The workers then take the supervisor's ``sys.path``, as before."""
-    saved = os.environ.get("PYTHONSAFEPATH")
-    os.environ["PYTHONSAFEPATH"] = "1"
+    otherwise run in every worker. The workers then take the supervisor's ``sys.path``, as before.
+
+    Yields the variable's value before, which a worker restores (:func:`init_worker`) so that the Python
+    processes a plugin starts see the environment they would have. With ``n_jobs`` 1 no interpreter starts (the
+    cases run in forks of this process) and nothing changes.
+    """
+    saved = os.environ.get(SAFE_PATH)
+    if n_jobs > 1:
+        os.environ[SAFE_PATH] = "1"
     try:
-        yield
+        yield saved
     finally:
-        if saved is None:
-            os.environ.pop("PYTHONSAFEPATH", None)
-        else:
-            os.environ["PYTHONSAFEPATH"] = saved
+        restore_safe_path(saved)
 
 
-def init_worker(parent: int) -> None:
-    """Initializer of a pool worker: it exits when the run's main process ``parent`` dies, and leaves Ctrl-C to it."""
+def restore_safe_path(saved: str | None) -> None:
+    """Set ``PYTHONSAFEPATH`` back to ``saved`` (None: unset)."""
+    if saved is None:
+        os.environ.pop(SAFE_PATH, None)
+    else:
+        os.environ[SAFE_PATH] = saved
+
+
+def init_worker(parent: int, safe_path: str | None = None) -> None:
+    """Initializer of a pool worker: it exits when the run's main process ``parent`` dies, leaves Ctrl-C to it, and
+    has the environment's ``PYTHONSAFEPATH`` as it was before the pool started (``safe_path``)."""
     die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    restore_safe_path(safe_path)
 
 
 def die_with_parent(parent: int) -> None:

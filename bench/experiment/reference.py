@@ -466,17 +466,16 @@ def run_references(exp, out: Path, computed: dict[str, Reference] | None = None)
     """
     from joblib import Parallel, delayed
 
-    from bench.experiment.isolation import no_working_directory_imports
+    from bench.experiment.isolation import no_working_directory_imports, restore_safe_path
 
     blocks, instances, known = _plan(exp, out)
     known.update(computed or {})
     todo = [slot for slot in instances if slot not in known]
     if todo:
         n_jobs = max(1, min(exp.n_jobs, len(todo)))
-        with no_working_directory_imports():
-            results = Parallel(n_jobs=n_jobs, return_as="generator")(
-                delayed(safe_compute)(instances[s], exp.scenario) for s in todo
-            )
+        with no_working_directory_imports(n_jobs) as safe_path:
+            parallel = Parallel(n_jobs=n_jobs, return_as="generator", initializer=restore_safe_path, initargs=(safe_path,))
+            results = parallel(delayed(safe_compute)(instances[s], exp.scenario) for s in todo)
             for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
                 known[slot] = ref
                 store_computed(slot, ref)

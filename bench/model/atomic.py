@@ -23,8 +23,8 @@ from pathlib import Path
 from bench.model.errors import OutputError
 
 TMP_SUFFIX = ".tmp"
-# a temporary's name: mkstemp's ".NAME." prefix, its 8 random characters, the suffix
-TEMPORARY_NAME = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]{8}" + re.escape(TMP_SUFFIX))
+# a temporary's name: mkstemp's ".NAME." prefix, its random characters (8 of them in CPython), the suffix
+TEMPORARY_NAME = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]+" + re.escape(TMP_SUFFIX))
 # files are created by mkstemp as 0600; give them the mode open() would (0666 less the umask)
 _UMASK = os.umask(0)
 os.umask(_UMASK)

@@ -95,7 +95,7 @@ class Robust:
         mass = self.alpha * k
         whole = math.floor(mass + 1e-9)  # ALPHA k = 2 read as 2, not as 1.9999999999999998
         part = mass - whole
-        return np.array([1.0] * whole + ([part] if part > 1e-9 else []))
+        return np.array([1.0] * whole + ([part] if part > 1e-9 or whole == 0 else []))  # ALPHA k tiny: the worst
 
 
 def robust_from_config(value) -> Robust | None:

@@ -87,6 +87,16 @@ class Chdir(Hostile):
         os.chdir("/")
 
 
+class FloatCount(Hostile):
+    name = "x-float-count"
+    def misbehave(self, problem):
+        pass
+    def tune(self, problem, rng):
+        result = super().tune(problem, rng)
+        result.n_evals = float(result.n_evals)  # 1.0 == 1: a count the check accepts, stored as an integer
+        return result
+
+
 class Printer(Hostile):
     name = "x-print"
     def misbehave(self, problem):
@@ -199,7 +209,7 @@ CHEATS = {"x-widen-box": "outside the search box", "x-widen-budget": "exceed the
           "x-reset-evals": "evaluations, budget", "x-private-box": "outside the box",
           "x-private-budget": "evaluations, budget", "x-own-problem": "of which its problem recorded 1",
           "x-private-counters": "of which its problem recorded 1"}  # fmt: skip
-HARMLESS = ["x-seterr", "x-chdir", "x-print", "x-mutate-plant"]  # no effect on their own row or anyone else's
+HARMLESS = ["x-seterr", "x-chdir", "x-print", "x-mutate-plant", "x-float-count"]  # no effect on their own row or anyone else's
 INNOCENT = ["hand-pi", "random-search"]
 TIMEOUT = "8"  # a case's limit: room for an innocent case on a loaded machine, and the time x-sleep costs
 

@@ -581,9 +581,8 @@ def _plain(obj):
 
 
 # the numeric columns of the stored tables and the dtype test each must pass
-COLUMN_KINDS = {"seed": pd.api.types.is_integer_dtype, "eval": pd.api.types.is_integer_dtype,
-                "budget": pd.api.types.is_integer_dtype, "cost": pd.api.types.is_float_dtype,
-                "best": pd.api.types.is_float_dtype}  # fmt: skip
+COLUMN_KINDS = {**dict.fromkeys([*INTEGER_COLUMNS, "eval"], pd.api.types.is_integer_dtype),
+                **dict.fromkeys(["cost", "best"], pd.api.types.is_float_dtype)}  # fmt: skip
 
 
 def read_table(path: Path, columns) -> pd.DataFrame:

@@ -97,6 +97,19 @@ class FloatCount(Hostile):
         return result
 
 
+class LyingCount(Hostile):
+    name = "x-lying-count"
+    def misbehave(self, problem):
+        pass
+    def tune(self, problem, rng):
+        class Count(int):
+            def __int__(self):
+                return 0
+        result = super().tune(problem, rng)
+        result.n_evals = Count(result.n_evals)  # equal to the count, and int() of it says 0
+        return result
+
+
 class Printer(Hostile):
     name = "x-print"
     def misbehave(self, problem):
@@ -209,7 +222,8 @@ CHEATS = {"x-widen-box": "outside the search box", "x-widen-budget": "exceed the
           "x-reset-evals": "evaluations, budget", "x-private-box": "outside the box",
           "x-private-budget": "evaluations, budget", "x-own-problem": "of which its problem recorded 1",
           "x-private-counters": "of which its problem recorded 1"}  # fmt: skip
-HARMLESS = ["x-seterr", "x-chdir", "x-print", "x-mutate-plant", "x-float-count"]  # no effect on their own row or anyone else's
+# no effect on their own row or anyone else's
+HARMLESS = ["x-seterr", "x-chdir", "x-print", "x-mutate-plant", "x-float-count", "x-lying-count"]
 INNOCENT = ["hand-pi", "random-search"]
 TIMEOUT = "8"  # a case's limit: room for an innocent case on a loaded machine, and the time x-sleep costs
 
@@ -240,6 +254,7 @@ def check_rows(runs, tuners, reference):
     for name in [n for n in HARMLESS if n in rows.index]:  # each proposes the hand gains: the hand-pi result exactly
         assert rows.loc[name, "status"] == "ok", rows.loc[name, "message"]
         assert (rows.loc[name, "kp"], rows.loc[name, "ki"], rows.loc[name, "cost"]) == (hand["kp"], hand["ki"], hand["cost"])
+        assert rows.loc[name, "n_evals"] == 1  # the one evaluation it made, whatever its result says
     for name in INNOCENT:
         assert rows.loc[name, "status"] == "ok"
         assert rows.loc[name, "cost"] == reference.set_index("tuner").loc[name, "cost"]

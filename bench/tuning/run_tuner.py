@@ -88,6 +88,7 @@ def check_result(result: TuneResult, problem: Problem, *, bounds=None, budget: i
                                         "(the others on a problem of its own, or past its counters)")  # fmt: skip
     if not result.n_evals == problem.n_evals == used:
         return failed(problem, "error", f"claims {result.n_evals} evaluations, the problem counted {used}")
+    result.n_evals = used  # the count itself, not a value equal to it (12.0, or an int subclass that converts to 0)
     return result
 
 

@@ -258,29 +258,36 @@ def test_a_lock_name_that_is_not_a_file_is_one_line(tmp_path, kind, message):
             pass
 
 
-SHADOW_RANDOM = """
+SHADOW = """
 import os, sys
-open(os.environ["MARK"], "w").close()
+open(os.path.join(os.environ["MARKS"], str(os.getpid())), "w").close()
 here = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != here]
-del sys.modules["random"]
-import random  # the standard library's, so that a process that ran this file goes on working
+del sys.modules["{module}"]
+import {module}  # the standard library's, so that a process that ran this file goes on working
 """
 
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: a run starts no worker process")
-def test_a_module_in_the_working_directory_runs_in_no_worker(tmp_path):
-    # loky starts its workers with "python -m": without care the folder a run starts from leads their sys.path
-    start, mark = tmp_path / "start", tmp_path / "ran"
+@pytest.mark.parametrize("backend, module", [("loky", "random"), pytest.param("dask", "selectors", marks=pytest.mark.dask)])
+def test_a_module_in_the_working_directory_runs_in_no_worker(tmp_path, backend, module):
+    # loky starts its workers with "python -m", Dask's with "python -c": without care the folder a run starts from
+    # leads their sys.path until they take the supervisor's (each imports a few standard modules before that)
+    start, marks = tmp_path / "start", tmp_path / "marks"
     start.mkdir()
-    (start / "random.py").write_text(SHADOW_RANDOM)
-    argv = [*RUN[:-3], "--n-jobs", "2", "--quiet", "--out", str(tmp_path / "run")]
+    marks.mkdir()
+    (start / f"{module}.py").write_text(SHADOW.format(module=module))
+    argv = [*RUN[:-3], "--n-jobs", "2", "--backend", backend, "--quiet", "--out", str(tmp_path / "run")]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONSAFEPATH"}
-    env |= {"MARK": str(mark), "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    done = subprocess.run([sys.executable, "-P", "-c", "import sys; from bench.cli import main; sys.exit(main(sys.argv[1:]))",
-                           *argv], cwd=start, env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    env |= {"MARKS": str(marks), "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    # as the tunebench script starts: its own folder, not the working directory, leads sys.path (no -P: the
+    # interpreter passes that flag on to the children multiprocessing starts)
+    (tmp_path / "launch.py").write_text("import sys\nfrom bench.cli import main\n\n"
+                                        "if __name__ == '__main__':\n    sys.exit(main(sys.argv[1:]))\n")  # fmt: skip
+    done = subprocess.run([sys.executable, str(tmp_path / "launch.py"), *argv], cwd=start, env=env, capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert not mark.exists()
+    assert not list(marks.iterdir())
 
 
 def safe_path_in_this_process():
@@ -362,7 +369,8 @@ def test_stale_temporaries_are_removed_on_resume_and_files_named_like_them_are_n
     stale = [run_copy / "cases" / ".0123456789abcdef.json.x1y2_9zq.tmp", run_copy / ".summary.csv.abcd1234.tmp",
              run_copy / "stats" / ".a12.csv.abcd1234.tmp", run_copy / "figures" / ".box-x.png.k2j4h6g8.tmp"]  # fmt: skip
     mine = [run_copy / ".mine.tmp", run_copy / ".notes.txt.abcd1234.tmp", run_copy / "stats" / ".x.tmp",
-            run_copy / "cases" / "my.tmp.bak", run_copy / "cases" / "x.tmpl"]  # fmt: skip
+            run_copy / "cases" / "my.tmp.bak", run_copy / "cases" / "x.tmpl", run_copy / ".report.md.old.tmp",
+            run_copy / ".runs.parquet.abcd1234.tmp" / "notes"]  # fmt: skip  # a folder named like a temporary
     for path in stale + mine:
         path.parent.mkdir(exist_ok=True)
         path.write_text("half")
@@ -394,7 +402,7 @@ def test_the_temporary_an_interrupted_write_leaves_is_known_by_its_name(tmp_path
 
 
 @pytest.mark.parametrize("mine", [".mine.tmp", ".notes.txt.abcd1234.tmp", "stats/.x.tmp", "cases/my.tmp.bak", "cases/x.tmpl",
-                                  "quarantine/my-notes.txt"])  # fmt: skip
+                                  "quarantine/my-notes.txt", ".report.md.old.tmp", ".runs.parquet.abcd1234.tmp/notes"])  # fmt: skip
 def test_force_takes_a_file_named_like_a_temporary_for_the_users(capsys, run_copy, mine):
     (run_copy / mine).parent.mkdir(exist_ok=True)
     (run_copy / mine).write_text("mine")

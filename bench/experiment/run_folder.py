@@ -127,14 +127,17 @@ def locked(out: Path, *, create: bool):
     try:
         yield
     finally:
-        with contextlib.suppress(OSError):
-            os.unlink(out / LOCK)  # under the lock: a waiting writer re-checks the inode it locked
+        with contextlib.suppress(OSError):  # under the lock: a waiting writer re-checks the inode it locked
+            _unlink_if_still(out / LOCK, os.fstat(fd).st_ino)  # ours only, never a lock another writer put there
         os.close(fd)
+
+
+LOCK_ATTEMPTS = 100  # of taking the lock while its file is replaced under us
 
 
 def _acquire(path: Path) -> int:
     """An open, exclusively locked lock file at ``path`` that names this process."""
-    while True:
+    for _ in range(LOCK_ATTEMPTS):
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
         except OSError as exc:
@@ -158,13 +161,21 @@ def _acquire(path: Path) -> int:
         info = os.fstat(fd)
         try:
             same = info.st_ino == os.lstat(path).st_ino
+            if same and info.st_nlink == 1:
+                break
+            if same:  # a hard link to a file elsewhere: writing would change it; under the lock, this name goes
+                _unlink_if_still(path, info.st_ino)
         except FileNotFoundError:
-            same = False
-        if same and info.st_nlink == 1:
-            break
-        if same:  # a hard link to a file elsewhere: writing would change it; under the lock, this name goes
-            _unlink_if_still(path, info.st_ino)
-        os.close(fd)  # the previous holder removed the file we locked: lock the new one
+            pass  # the previous holder removed the file we locked: lock the new one
+        except OSError as exc:
+            os.close(fd)
+            raise OutputError(f"cannot lock run folder {path.parent}: {exc.strerror or exc}") from None
+        except BaseException:  # _unlink_if_still's OutputError: the fd, flocked on a file elsewhere, does not leak
+            os.close(fd)
+            raise
+        os.close(fd)
+    else:
+        raise OutputError(f"cannot lock run folder {path.parent}: {path.name} kept changing under {LOCK_ATTEMPTS} attempts")
     try:
         os.ftruncate(fd, 0)
         os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
@@ -421,7 +432,7 @@ def _writes(sub: str | None):
 def _is_temporary(path: Path, sub: str | None) -> bool:
     """Whether ``path``, at the top of a run folder or in its sub-folder ``sub``, is a temporary the run left."""
     target = atomic.temporary_target(path.name)
-    return target is not None and bool(_writes(sub)(target))
+    return target is not None and bool(_writes(sub)(target)) and path.is_file() and not path.is_symlink()
 
 
 def remove_temporaries(out: Path) -> None:

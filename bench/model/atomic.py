@@ -23,8 +23,8 @@ from pathlib import Path
 from bench.model.errors import OutputError
 
 TMP_SUFFIX = ".tmp"
-# a temporary's name: mkstemp's ".NAME." prefix, its random characters (8 of them in CPython), the suffix
-TEMPORARY_NAME = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]+" + re.escape(TMP_SUFFIX))
+# a temporary's name: mkstemp's ".NAME." prefix, its 8 random characters, the suffix
+TEMPORARY_NAME = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]{8}" + re.escape(TMP_SUFFIX))
 # files are created by mkstemp as 0600; give them the mode open() would (0666 less the umask)
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -55,7 +55,8 @@ def temporary_target(name: str) -> str | None:
 def temporaries(folder: Path, ours: Callable[[str], bool] = lambda target: True) -> list[Path]:
     """The temporaries these helpers leave in ``folder`` when a write is interrupted, of a file ``ours`` accepts the
     name of (a user's ``.notes.tmp`` has no temporary's name and is never one)."""
-    return sorted(p for p in folder.glob(f".*{TMP_SUFFIX}") if (t := temporary_target(p.name)) is not None and ours(t))
+    return sorted(p for p in folder.glob(f".*{TMP_SUFFIX}")
+                  if (t := temporary_target(p.name)) is not None and ours(t) and p.is_file() and not p.is_symlink())  # fmt: skip
 
 
 def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = True) -> Path:

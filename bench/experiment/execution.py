@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.model.errors import RunAborted, UsageError
-from bench.experiment.isolation import CaseServer, ChildFailure, init_worker, no_working_directory_imports
+from bench.experiment.isolation import CaseServer, ChildFailure, init_worker, no_working_directory_imports, restore_safe_path
 
 # consecutive pool failures (a worker process itself died, or the pool stalled) with no task finished: the run gives up
 MAX_POOL_RESTARTS = 3
@@ -266,11 +266,13 @@ def dask_client(n_jobs: int, scheduler: str | None):
                 raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {first_line(exc)}") from None
         else:
             # no dashboard; the scheduler's own HTTP server on a free port, not on 8787 (perhaps another cluster's)
-            cluster = stack.enter_context(LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
-                                                       host="127.0.0.1", dashboard_address=None,
-                                                       scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                                                       silence_logs=logging.ERROR))  # fmt: skip
+            with no_working_directory_imports(2) as safe_path:  # its nannies and workers start with python -c
+                cluster = stack.enter_context(LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
+                                                           host="127.0.0.1", dashboard_address=None,
+                                                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                                                           silence_logs=logging.ERROR))  # fmt: skip
             client = stack.enter_context(Client(cluster))
+            client.run(restore_safe_path, safe_path)  # the workers started: plugins' own processes as they would be
         yield client
 
 

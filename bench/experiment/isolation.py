@@ -359,7 +359,7 @@ def restore_safe_path(saved: str | None) -> None:
         os.environ[SAFE_PATH] = saved
 
 
-def init_worker(parent: int, safe_path: str | None = None) -> None:
+def init_worker(parent: int, safe_path: str | None) -> None:
     """Initializer of a pool worker: it exits when the run's main process ``parent`` dies, leaves Ctrl-C to it, and
     has the environment's ``PYTHONSAFEPATH`` as it was before the pool started (``safe_path``)."""
     die_with_parent(parent)

@@ -387,7 +387,8 @@ def test_robust_aggregates():
     # a fractional tail: ALPHA K = 1.2 weighs the worst by 1 and the second worst by 0.2
     np.testing.assert_allclose(Robust(4, "cvar:0.3").reduce(v), [(4 + 0.2 * 3) / 1.2, np.inf])
     np.testing.assert_allclose(Robust(4, "cvar:0.1").reduce(v), Robust(4, "max").reduce(v))  # ALPHA K < 1: the worst
-    np.testing.assert_allclose(Robust(4, "cvar:1e-12").reduce(v), Robust(4, "max").reduce(v))
+    for tiny in ("1e-12", "5e-324"):  # the worst exactly, however small ALPHA K
+        np.testing.assert_array_equal(Robust(4, f"cvar:{tiny}").reduce(v + 0.7), Robust(4, "max").reduce(v + 0.7))
 
 
 @pytest.mark.parametrize("alpha", [0.05, 0.1, 0.25, 0.3, 0.5, 0.7, 0.99, 1.0])

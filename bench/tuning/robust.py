@@ -95,7 +95,9 @@ class Robust:
         mass = self.alpha * k
         whole = math.floor(mass + 1e-9)  # ALPHA k = 2 read as 2, not as 1.9999999999999998
         part = mass - whole
-        return np.array([1.0] * whole + ([part] if part > 1e-9 or whole == 0 else []))  # ALPHA k tiny: the worst
+        if whole == 0:  # ALPHA k below one value: the worst alone (its weight 1, exact for any tiny ALPHA)
+            return np.ones(1)
+        return np.array([1.0] * whole + ([part] if part > 1e-9 else []))
 
 
 def robust_from_config(value) -> Robust | None:

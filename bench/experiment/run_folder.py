@@ -431,8 +431,7 @@ def _writes(sub: str | None):
 
 def _is_temporary(path: Path, sub: str | None) -> bool:
     """Whether ``path``, at the top of a run folder or in its sub-folder ``sub``, is a temporary the run left."""
-    target = atomic.temporary_target(path.name)
-    return target is not None and bool(_writes(sub)(target)) and path.is_file() and not path.is_symlink()
+    return atomic.is_temporary(path, _writes(sub))
 
 
 def remove_temporaries(out: Path) -> None:

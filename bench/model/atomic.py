@@ -52,11 +52,16 @@ def temporary_target(name: str) -> str | None:
     return match["target"] if match else None
 
 
+def is_temporary(path: Path, ours: Callable[[str], bool] = lambda target: True) -> bool:
+    """Whether ``path`` is a temporary these helpers leave when a write is interrupted, of a file ``ours`` accepts the
+    name of: a regular file of a temporary's name (a user's ``.notes.tmp`` has none, and a folder is never one)."""
+    target = temporary_target(path.name)
+    return target is not None and bool(ours(target)) and path.is_file() and not path.is_symlink()
+
+
 def temporaries(folder: Path, ours: Callable[[str], bool] = lambda target: True) -> list[Path]:
-    """The temporaries these helpers leave in ``folder`` when a write is interrupted, of a file ``ours`` accepts the
-    name of (a user's ``.notes.tmp`` has no temporary's name and is never one)."""
-    return sorted(p for p in folder.glob(f".*{TMP_SUFFIX}")
-                  if (t := temporary_target(p.name)) is not None and ours(t) and p.is_file() and not p.is_symlink())  # fmt: skip
+    """The temporaries (:func:`is_temporary`) in ``folder``."""
+    return sorted(p for p in folder.glob(f".*{TMP_SUFFIX}") if is_temporary(p, ours))
 
 
 def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = True) -> Path:

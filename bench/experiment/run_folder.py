@@ -55,9 +55,10 @@ STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_pa
 # the integer columns of a stored row (int64 in the tables)
 INTEGER_COLUMNS = frozenset({"seed", "budget", "n_evals"})
 # what a run writes at the top of its folder: all that --force may delete
+REPORT_OUTPUTS = ("summary.csv", "summary.tex", "report.md", "report.html")  # what a report writes at the top
 RUN_ENTRIES = frozenset({
     MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet", "front.parquet",
-    "timing.json", "summary.csv", "summary.tex", "report.md", "report.html", REPORT_FILES, *REPORT_FOLDERS,
+    "timing.json", *REPORT_OUTPUTS, REPORT_FILES, *REPORT_FOLDERS,
 })  # fmt: skip
 
 
@@ -386,9 +387,6 @@ def recorded_report(out: Path):
                 atomic.remove(*(out / name for name in sorted(record.written - written)))
                 earlier = frozenset(name for name in record.earlier - written if (out / name).is_file())
                 record_report_files(out, ReportFiles(written, earlier))
-
-
-REPORT_OUTPUTS = ("summary.csv", "summary.tex", "report.md", "report.html")  # what a report writes at the top
 
 
 def check_report_may_write(out: Path) -> None:

@@ -211,7 +211,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
     row["cost"] = math.inf if study else metrics[case.objective.upper()] if robust is None else _robust_cost(row)
     if study and reason is None:
         row.update(front_columns)  # its cost: the front's
-    row.update(n_evals=int(result.n_evals), wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
+    row.update(n_evals=result.n_evals, wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
                status=result.status, message=result.message, traceback=result.traceback)  # fmt: skip
     return row, result.history
 

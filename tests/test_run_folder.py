@@ -561,7 +561,7 @@ def test_resume_refuses_a_symlinked_cases_folder_and_leaves_its_cases_alone(caps
     assert (run_copy / "cases").is_symlink() and tree(store) == before
 
 
-@pytest.mark.parametrize("damage", ["truncated", "empty", "foreign", "rows twice", "cost as text"])
+@pytest.mark.parametrize("damage", ["truncated", "empty", "foreign", "rows twice", "cost as text", "n_evals as float"])
 def test_a_damaged_runs_table_is_one_line_naming_it(capsys, tmp_path, damage):
     out = synthetic(tmp_path / "run")
     path = out / "runs.parquet"
@@ -574,6 +574,8 @@ def test_a_damaged_runs_table_is_one_line_naming_it(capsys, tmp_path, damage):
         pd.concat([runs, runs]).to_parquet(path)
     elif damage == "cost as text":
         runs.astype({"cost": str}).to_parquet(path)
+    elif damage == "n_evals as float":  # a column the report does not need is checked too
+        runs.astype({"n_evals": float}).to_parquet(path)
     else:
         pd.DataFrame({"x": [1.0, 2.0]}).to_parquet(path)
     code, _, err = cli(capsys, "report", out)

@@ -605,9 +605,8 @@ def read_table(path: Path, columns) -> pd.DataFrame:
     missing = [c for c in columns if c not in table.columns]
     if missing:
         raise UsageError(f"{path}: not a tunebench table (no column {missing[0]!r})")
-    for column in columns:
-        kind = COLUMN_KINDS.get(column)
-        if kind is not None and not kind(table[column].dtype):
+    for column, kind in COLUMN_KINDS.items():
+        if column in table and not kind(table[column].dtype):
             raise UsageError(f"{path}: not a tunebench table (column {column!r} holds {table[column].dtype}, not numbers)")
     key = [c for c in ("tuner", "plant", "objective", "seed", "eval") if c in columns]
     if "controller" in table:  # a tuner's cases on several controller families

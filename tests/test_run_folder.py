@@ -156,6 +156,24 @@ def test_force_replaces_a_run_folder_and_keeps_the_folder_itself(tmp_path, no_re
     assert len(list((out / "cases").glob("*.json"))) == 2
 
 
+@pytest.mark.parametrize("force", [False, True])
+def test_a_run_stopped_while_it_marked_its_folder_begins_again_there(capsys, tmp_path, no_report, force):
+    out = tmp_path / "run"
+    (out / "cases").mkdir(parents=True)  # a run's first two steps: cases/, then the marker's write, killed
+    (out / f".{run_folder.MARKER}.k1ll3d_0.tmp").write_text('{"tunebench": "ru')
+    code, _, err = cli(capsys, *RUN, "--out", out, *(["--force"] if force else []))
+    assert code == 0, err
+    assert len(pd.read_parquet(out / "runs.parquet")) == 4 and not atomic.temporaries(out)
+    # a folder holding anything else is still no run folder: refused, and left as it was
+    other = tmp_path / "other"
+    (other / "cases").mkdir(parents=True)
+    (other / "cases" / "notes.txt").write_text("mine")
+    before = tree(other)
+    code, _, err = cli(capsys, *RUN, "--out", other, *(["--force"] if force else []))
+    assert_one_line(code, err, "not a tunebench run folder")
+    assert tree(other) == before
+
+
 LOCK_HOLDER = """
 import sys, time
 from pathlib import Path

@@ -243,6 +243,17 @@ def entries(out: Path) -> list[Path]:
         raise OutputError(f"cannot read output folder {out}: {exc.strerror or exc}") from None
 
 
+def unstarted(out: Path) -> bool:
+    """Whether ``out`` holds only what a run stopped before its marker was in place leaves: an empty ``cases/``
+    and temporaries of the marker (nothing of a user's, nothing computed: it is taken for an empty folder)."""
+    found = entries(out)
+    return bool(found) and all(
+        (p.name == CASES_DIR and p.is_dir() and not p.is_symlink() and not any(p.iterdir()))
+        or atomic.is_temporary(p, MARKER.__eq__)
+        for p in found
+    )
+
+
 def clear(out: Path) -> None:
     """Delete a previous run from ``out`` for ``--force``: only a marked run folder, only what a run writes there."""
     import shutil

@@ -429,7 +429,9 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
         elif code != run_folder.marker_code(marker) or "previous_sha256" in marker:
             run_folder.write_marker(out, digest, code)  # config.toml stays as it is
         return
-    if run_folder.entries(out):
+    if run_folder.unstarted(out):  # a run stopped while it marked the folder: begun again
+        run_folder.remove_temporaries(out)
+    elif run_folder.entries(out):
         if not force and not (out / run_folder.MARKER).is_file():
             raise UsageError(f"output folder {out} exists and is not empty, and is not a tunebench run folder; "
                              "choose another --out")  # fmt: skip

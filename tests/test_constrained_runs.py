@@ -361,6 +361,36 @@ def test_a_controller_that_breaks_a_constraint_counts_as_inf_in_every_summary(co
         runs.loc["nelder-mead", "ITSE"].median(), rel=1e-3)  # fmt: skip
 
 
+def test_every_verdict_and_ranking_under_constraints_says_how_many_runs_ended_feasible(constrained_run):
+    from bench.reporting import stats
+
+    _, out = constrained_run
+    build_report(out)
+    runs = pd.read_parquet(out / "runs.parquet")
+    counted = {t: (int(g["feasible"].sum()), len(g)) for t, g in runs.groupby("tuner")}  # every run here ended ok
+    assert counted["simc"] == (0, 2) and counted["nelder-mead"] == (2, 2)
+    records = json.loads((out / "stats" / "verdicts.json").read_text())
+    assert len(records) == 8  # ITSE, ISE, IAE and ITAE, over all plants and on the one plant
+    for e in records:
+        assert {r["tuner"]: (r["n_feasible"], r["n_runs"]) for r in e["ranking"]} == counted
+        words = stats.verdict(e)
+        short = ", ".join(f"{r['tuner']} {counted[r['tuner']][0]} of 2" for r in e["ranking"] if counted[r["tuner"]][0] < 2)
+        how = "count as cost inf here" if e["metric"] == "ITSE" else f"are ranked here by their own {e['metric']}"
+        assert f"Feasible runs (those that break a constraint {how}): {short}" in words
+    # the ISE verdict ranks first a controller that breaks the constraint in every run, and says so
+    ise = next(e for e in records if e["metric"] == "ISE" and e["scope"] == "ah-fotd:T=1")
+    first = ise["ranking"][0]["tuner"]
+    assert counted[first][0] == 0 and stats.verdict(ise).startswith(first) and f"{first} 0 of 2" in stats.verdict(ise)
+    ranks = pd.read_csv(out / "stats" / "mean_ranks.csv")
+    assert (ranks["n_feasible"] == ranks["tuner"].map(lambda t: counted[t][0])).all()
+    report = (out / "report.md").read_text()
+    assert "| plants with median inf | feasible runs |" in report and "| simc | " in report
+    tex = (out / "summary.tex").read_text()
+    assert " & success & feasible \\\\" in tex and " & simc & " in tex
+    simc = next(line for line in tex.splitlines() if " & simc & " in line)
+    assert simc.rstrip(" \\").endswith("100\\% & 0\\%")  # stable in every run, feasible in none
+
+
 def test_unconstrained_tables_say_feasible_means_stable(tmp_path):
     from bench.reporting.summary import feasibility_table
 

@@ -173,6 +173,22 @@ def test_a_constrained_run_says_its_box_optimum_is_the_unconstrained_problems_an
     assert constraints_of(runs) == "peak_u<=2" and constraints_of(runs.assign(constraints=None)) == ""
 
 
+def test_the_paper_table_of_a_constrained_run_says_how_many_runs_of_each_tuner_ended_feasible(tmp_path):
+    from bench.experiment.config import parse_experiment
+    from bench.experiment.runner import run_experiment
+    from bench.reporting.paper import reproduction
+
+    exp = parse_experiment({"name": "p", "tuners": ["hand-pi"], "plants": ["stepper"], "seeds": 2, "budget": 20,
+                            "n_jobs": 1, "plant_constraints": True}).resolved()  # fmt: skip
+    runs = pd.read_parquet(run_experiment(exp, tmp_path / "run", quiet=True) / "runs.parquet")
+    intro, table, _ = reproduction(runs)
+    feasible = dict(zip(table["tuner"], table["feasible runs"]))
+    assert feasible == {"hand-pi": "0 of 2", "fuzzy-pi": "--", "pso": "--"}  # PI(20, 40): peak u 20, the bound 2
+    assert "feasible or not: a tuner with fewer feasible runs than runs may show a controller that breaks peak_u<=2" in intro
+    _, free, _ = reproduction(runs.assign(constraints=""))
+    assert "feasible runs" not in free
+
+
 def test_the_boundary_section_says_a_rules_boundary_gains_are_clipped_not_found():
     from bench.reporting.report import Doc, section_boundary
 

@@ -362,6 +362,23 @@ def test_an_infeasible_controller_counts_as_a_failure_whatever_its_cost():
     assert stats.compare(runs, "itse", "servo", "p").tuners[0] == "bad"
 
 
+def test_only_a_constrained_studys_records_and_verdicts_count_feasible_runs():
+    runs, _ = make_runs(tuners=("good", "bad"), plants=("p", "q"), seeds=range(3))
+    free = stats.compare(runs, "itse", "servo").entry
+    assert all("n_feasible" not in r for r in free["ranking"]) and "easible" not in stats.verdict(free)
+    runs["constraints"] = "Ms<=1.4"
+    held = stats.compare(runs, "itse", "servo").entry
+    assert [(r["n_feasible"], r["n_runs"]) for r in held["ranking"]] == [(6, 6), (6, 6)]
+    assert "Every run of every tuner ended feasible." in stats.verdict(held)
+    runs.loc[(runs["tuner"] == "bad") & (runs["plant"] == "q") & (runs["seed"] > 0), "feasible"] = False
+    held = stats.compare(runs, "itse", "servo", "q").entry
+    assert {r["tuner"]: (r["n_feasible"], r["n_runs"]) for r in held["ranking"]} == {"good": (3, 3), "bad": (1, 3)}
+    assert (
+        "Feasible runs (those that break a constraint count as cost inf here): bad 1 of 3; every run of the others."
+        in stats.verdict(held)
+    )
+
+
 # --------------------------------------------------------------------------- the words and the records
 
 

@@ -15,7 +15,7 @@ import pandas as pd
 from bench.reporting import figures
 from bench.model.contracts import LTIInstance
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.reporting.summary import fmt, objective_label
+from bench.reporting.summary import feasible_mask, fmt, objective_label
 
 PAPER_PLANT = "stepper"
 # the seed paper's Table 2: method -> (overshoot %, rise time s, steady-state error)
@@ -113,8 +113,6 @@ def box_optimum_sentence(facts: dict, objective: str, constrained: bool = False)
 def constrained_box_sentence(runs: pd.DataFrame) -> str | None:
     """Where the feasible solutions on the paper's plant lie when the run constrains it (the runs of one study):
     the shares on the search-box boundary and on an active constraint. None when the plant is unconstrained."""
-    from bench.reporting.summary import feasible_mask
-
     sub = runs[(runs["plant"] == PAPER_PLANT) & (runs["status"] != "not-applicable")]
     given = constraints_of(sub)
     if not given:
@@ -141,6 +139,7 @@ def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]
     sub = sub[sub["objective"] == objective]
     rows = []
     nominal = nominal_step_metrics(sub, objective)
+    constrained = bool(constraints_of(sub))
     for method, (over, rise, sse) in PAPER_TABLE2.items():
         tuner = PAPER_TUNERS[method]
         m = nominal.get(tuner)
@@ -149,9 +148,15 @@ def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]
         rows.append({"method": method, "paper overshoot %": fmt(over), "paper rise s": fmt(rise), "paper e_ss": fmt(sse),
                      "tuner": tuner, "kp, ki": gains, "overshoot %": measured[0], "rise s": measured[1],
                      "e_ss": measured[2]})  # fmt: skip
+        if constrained:
+            mine = sub[sub["tuner"] == tuner]
+            rows[-1]["feasible runs"] = f"{int(feasible_mask(mine).sum())} of {len(mine)}" if len(mine) else "--"
     intro = (f"The seed paper's Table 2 beside each tuner's median-{objective_label(objective)} controller (over the seeds' plant "
           f"instances) evaluated on the nominal {PAPER_PLANT}, the paper's own model (unity feedback; rise time "
              "10-90 %; e_ss = error at the end of the window).")  # fmt: skip
+    if constrained:
+        intro += (f" The median is over every run that ended ok, feasible or not: a tuner with fewer feasible runs than "
+                  f"runs may show a controller that breaks {constraints_of(sub)}.")  # fmt: skip
     f = paper_pi_facts()
     poles = ", ".join(f"{p:.4g}" for p in f["poles"])
     reasons = [

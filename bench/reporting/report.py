@@ -438,7 +438,7 @@ def _build_report(run: Run, jobs: FigureJobs) -> Path:
 
     summary = summary_table(runs)
     atomic.to_csv(summary, out / "summary.csv", index=False)
-    atomic.write_text(out / "summary.tex", latex_table(summary))
+    atomic.write_text(out / "summary.tex", latex_table(summary, is_constrained(runs)))
 
     cases, curves = best_so_far(run.history, runs)
     budget_table = fixed_budget_table(cases, curves, references=run.references)
@@ -676,11 +676,14 @@ def section_code(doc: Doc, runs: pd.DataFrame) -> None:
 def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: FigureJobs | None = None) -> None:
     label = f"{objective_label(e['objective']) if e['metric'] == e['objective'].upper() else e['metric']}, {e['scenario']}"
     st = e["settings"]
+    constrained = any("n_feasible" in r for r in e["ranking"])
+    infeasible = ("" if not constrained else ", and so does a controller that breaks a constraint" if e["metric"] == e["objective"].upper()
+                  else f" (a controller that breaks a constraint is ranked by its own {e['metric']})")  # fmt: skip
     doc.h(2, f"Statistics over all plants ({label})")
     doc.p(f"Blocks are the plants: each (plant, tuner) contributes one value, the median cost over the plant's "
           f"instances (a seed is a perturbed plant instance; per plant, the blocks are its instances). {e['blocks']} "
           f"blocks, {len(e['ranking'])} tuners complete on all of them. An unstable loop or a failed tuner counts as "
-          f"cost inf: the worst rank, tied with other failures; costs within {st['tie_tolerance']:g} relative are ties. "
+          f"cost inf{infeasible}: the worst rank, tied with other failures; costs within {st['tie_tolerance']:g} relative are ties. "
           "Pairs are compared on the relative cost difference d = (a - b) / max(|a|, |b|) per block (±1 when only one "
           "failed). Friedman test, then for every pair the Wilcoxon signed-rank test with Holm's correction over all "
           f"pairs, and the Bayesian signed-rank test with a region of practical equivalence of ±{100 * st['rope']:g} % "
@@ -696,11 +699,15 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: 
               + "; ".join(f"{t} ({why})" for t, why in e["excluded"].items()) + ".")  # fmt: skip
     if not e["ranking"]:
         return
-    doc.table(pd.DataFrame({
+    table = pd.DataFrame({
         "tuner": [r["tuner"] for r in e["ranking"]], "mean rank": [f"{r['mean_rank']:.2f}" for r in e["ranking"]],
         "median of the plant medians": [fmt(math.inf if r["median_cost"] is None else r["median_cost"]) for r in e["ranking"]],
-        "plants with the lowest median": [r["n_first"] for r in e["ranking"]], "plants failed": [r["n_failed"] for r in e["ranking"]],
-    }))  # fmt: skip
+        "plants with the lowest median": [r["n_first"] for r in e["ranking"]],
+        "plants with median inf": [r["n_failed"] for r in e["ranking"]],
+    })  # fmt: skip
+    if constrained:
+        table["feasible runs"] = [f"{r['n_feasible']} of {r['n_runs']}" for r in e["ranking"]]
+    doc.table(table)
     o = e["omnibus"]
     if o["p"] is not None:
         doc.p(f"Friedman: {stats.friedman_text(o)} ({len(e['ranking'])} tuners, {e['blocks']} blocks).")
@@ -811,7 +818,7 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
           f"zooming grids around its best minima{polish}; procedure version {PROCEDURE_VERSION}) that no tuner takes part in, so it does "
           "not change when tuners are added or removed. Fixed-target targets and excesses are relative to it. Table: "
           "median over seeds of each tuner's gap to the reference in % (0 = the reference; inf = half or more of the "
-          "runs failed) and how many runs beat it. Per block: `references.parquet`; per tuner and plant: "
+          f"runs failed{' or broke a constraint' if constrained else ''}) and how many runs beat it. Per block: `references.parquet`; per tuner and plant: "
           "`stats/reference_gaps.csv`.")  # fmt: skip
     budget = run.config.get("budget")
     if isinstance(budget, int) and 20 * budget > N_EVALS:

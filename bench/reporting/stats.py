@@ -78,7 +78,7 @@ import scipy.stats
 
 from bench.experiment.tradeoff import is_study
 from bench.simulation.engine import INTEGRALS
-from bench.reporting.summary import STUDY, TIE_TOLERANCE, quantile, ranked_cost
+from bench.reporting.summary import STUDY, TIE_TOLERANCE, feasible_mask, is_constrained, quantile, ranked_cost
 
 ALPHA = 0.05
 ROPE = 0.01
@@ -553,6 +553,18 @@ def plant_medians(values: pd.DataFrame) -> pd.DataFrame:
     )
 
 
+def feasible_runs(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None, tuners) -> dict[str, dict]:
+    """Per tuner, its applicable runs of one study in a scope and how many ended feasible: ``{"n_feasible", "n_runs"}``;
+    empty for a study without constraints."""
+    sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario) & (runs["status"] != "not-applicable")]
+    if plant is not None:
+        sub = sub[sub["plant"] == plant]
+    if not is_constrained(sub):
+        return {}
+    feasible = feasible_mask(sub).groupby(sub["tuner"]).agg(["sum", "size"])
+    return {t: {"n_feasible": int(feasible.loc[t, "sum"]), "n_runs": int(feasible.loc[t, "size"])} for t in tuners}
+
+
 def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None,
             rope: float = ROPE, alpha: float = ALPHA, tables=None) -> Comparison:  # fmt: skip
     """Every statistic of one study over all plants (``plant=None``, plants as blocks) or over one plant's instances.
@@ -600,6 +612,7 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
         notes.append(f"with {n} blocks the smallest two-sided Wilcoxon p-value is {2.0 ** (1 - n):.2g}, {min(1.0, 2.0 ** (1 - n) * len(pairs)):.2g} "
                      f"after Holm over {len(pairs)} pair(s): no pair can be significant at {alpha}")  # fmt: skip
     separated = {frozenset((p["a"], p["b"])) for p in pairs if p["decision"] in ("better", "worse")}
+    feasible = feasible_runs(runs, objective, scenario, plant, tuners)
     # a block's lowest cost is a first when it is finite: a block where every tuner failed has no first
     solved = np.isfinite(values.to_numpy(dtype=float)).any(axis=1) if n else np.zeros(0, bool)
     wins = ranks[solved].eq(ranks[solved].min(axis=1), axis=0).sum() if n else pd.Series(0, index=values.columns)
@@ -607,7 +620,7 @@ def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None
         "objective": objective, "scenario": scenario, "scope": plant or ALL_PLANTS, "metric": metric,
         "blocks": int(n), "block": unit, "omnibus": omnibus,
         "ranking": [{"tuner": t, "mean_rank": float(mean_ranks[t]), "median_cost": finite_or_none(quantile(values[t].to_numpy(), 0.5)),
-                     "n_first": int(wins[t]), "n_failed": int(np.isinf(values[t]).sum())} for t in tuners],
+                     "n_first": int(wins[t]), "n_failed": int(np.isinf(values[t]).sum())} | feasible.get(t, {}) for t in tuners],
         "pairs": pairs,
         "groups": maximal_groups(tuners, separated) if tuners else [],
         "excluded": excluded, "notes": notes,
@@ -788,6 +801,21 @@ def metric_words(e: dict) -> str:
     return e["metric"]
 
 
+def feasibility_words(e: dict) -> str:
+    """How many runs of each tuner of a constrained study's record ended feasible, and how the ranking counts the
+    others; empty for a study without constraints."""
+    ranking = [r for r in e["ranking"] if "n_feasible" in r]
+    if not ranking:
+        return ""
+    short = [f"{r['tuner']} {r['n_feasible']} of {r['n_runs']}" for r in ranking if r["n_feasible"] < r["n_runs"]]
+    if not short:
+        return "Every run of every tuner ended feasible."
+    tuned = e["metric"] == e["objective"].upper()
+    counted = "count as cost inf here" if tuned else f"are ranked here by their own {e['metric']}"
+    rest = "; every run of the others" if len(short) < len(ranking) else ""
+    return f"Feasible runs (those that break a constraint {counted}): {', '.join(short)}{rest}."
+
+
 def verdict(e: dict | Comparison) -> str:
     """The record in a few sentences: who ranks first, what each decision says, the groups and the disagreements."""
     e = e.entry if isinstance(e, Comparison) else e
@@ -805,6 +833,9 @@ def verdict(e: dict | Comparison) -> str:
     first = [r["tuner"] for r in e["ranking"] if r["mean_rank"] == e["ranking"][0]["mean_rank"]]
     opening = f"{best} ranks first" if len(first) == 1 else f"{', '.join(first)} tie for first"
     words = [f"{opening} on {what} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."]
+    feasibility = feasibility_words(e)
+    if feasibility:
+        words.append(feasibility)
     o = e["omnibus"]
     if o["p"] is not None:
         real = "a significant" if o["p"] < s["alpha"] else "no significant"

@@ -260,8 +260,9 @@ def feasibility_table(runs: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=columns)
 
 
-def latex_table(summary: pd.DataFrame) -> str:
-    """A compact LaTeX table (booktabs) of a summary: cost median [IQR], step metrics, success.
+def latex_table(summary: pd.DataFrame, constrained: bool = False) -> str:
+    """A compact LaTeX table (booktabs) of a summary: cost median [IQR], step metrics, success (``constrained``: and
+    the share of feasible runs, so that a median of inf from broken constraints does not read as a failure).
 
     One ``tabular`` per study; the cost column is the study's own objective
     metric (with a robust cost, its robust aggregate), and the best (lowest)
@@ -275,15 +276,17 @@ def latex_table(summary: pd.DataFrame) -> str:
         if "robust_cost.median" in g and g["robust_cost.median"].notna().any():  # the cost the tuners were ranked by
             label, m = f"robust {m}", "robust_cost"
         columns = ["plant", "tuner", f"{label} median", f"{label} IQR", "overshoot %", "rise time s", "e_ss", "success"]
+        columns += ["feasible"] if constrained else []
         cells, best = [], []
         for _, r in g.iterrows():
             row = [r["plant"], r["tuner"]]
             if r["status"] == "not-applicable":
-                row += ["not applicable", "", "", "", "", ""]
+                row += ["not applicable"] + [""] * (len(columns) - 3)
             else:
                 row += [fmt(r[f"{m}.median"]), f"[{fmt(r[f'{m}.q25'])}, {fmt(r[f'{m}.q75'])}]",
                         fmt(r["overshoot_pct.median"]), fmt(r["rise_time.median"]),
                         fmt(r["steady_state_error.median"]), f"{100 * r['success_rate']:.0f}%"]  # fmt: skip
+                row += [f"{100 * r['feasible_rate']:.0f}%"] if constrained else []
             cells.append(row)
             best.append(r[f"{m}.median"] if r["status"] != "not-applicable" else np.inf)
         table = pd.DataFrame(cells, columns=columns)
@@ -292,7 +295,8 @@ def latex_table(summary: pd.DataFrame) -> str:
         styler = table.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
         styler = styler.apply(lambda col, is_best=is_best: np.where(is_best, "textbf:--rwrap;", ""), subset=[f"{label} median"])
         blocks.append(
-            f"% objective {objective}, scenario {scenario}\n" + styler.to_latex(column_format="ll" + "r" * 6, hrules=True)
+            f"% objective {objective}, scenario {scenario}\n"
+            + styler.to_latex(column_format="ll" + "r" * (len(columns) - 2), hrules=True)
         )
     return "\n".join(blocks)
 

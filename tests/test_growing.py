@@ -122,6 +122,39 @@ def test_a_merge_of_two_half_seed_runs_equals_the_whole_run(tmp_path, scratch, n
     assert "median ITSE" in out
 
 
+def test_runs_of_two_plants_with_their_own_boxes_merge_into_the_whole_run_and_a_plant_with_two_boxes_is_refused(
+    tmp_path, no_report, capsys
+):
+    boxes = {"stepper": [[0.5, 1.0], [30.0, 900.0]], "stepper:R=9": [[0.1, 0.5], [20.0, 800.0]]}
+    config = tmp_path / "boxes.toml"
+    config.write_text('name = "b"\ntuners = ["random-search"]\nplants = ["stepper", "stepper:R=9"]\nseeds = 2\n'
+                      'budget = 8\nn_jobs = 1\n[boxes]\n' + "".join(f'"{p}" = {json.dumps(b)}\n' for p, b in boxes.items()))  # fmt: skip
+    for name, plant in (("a", "stepper"), ("b", "stepper:R=9"), ("again", "stepper")):
+        code, _, err = cli(capsys, "run", config, "--plants", plant, "--out", tmp_path / name, "--quiet")
+        assert code == 0, err
+    code, _, err = cli(capsys, "run", config, "--out", tmp_path / "whole", "--quiet")
+    assert code == 0, err
+    code, _, err = cli(capsys, "merge", tmp_path / "a", tmp_path / "b", "--out", tmp_path / "c")
+    assert code == 0, err
+    assert_same_tables(tmp_path / "c", tmp_path / "whole")
+    assert (
+        run_folder.read_marker(tmp_path / "c")["experiment_sha256"]
+        == run_folder.read_marker(tmp_path / "whole")["experiment_sha256"]
+    )
+    code, _, err = cli(capsys, "merge", tmp_path / "a", tmp_path / "again", "--out", tmp_path / "d")
+    assert code == 0, err  # the same plant, the same box
+    config.write_text(config.read_text().replace("30.0, 900.0", "30.0, 950.0"))
+    code, _, err = cli(capsys, "run", config, "--plants", "stepper", "--out", tmp_path / "wider", "--quiet")
+    assert code == 0, err
+    code, _, err = cli(capsys, "merge", tmp_path / "a", tmp_path / "wider", "--out", tmp_path / "e")
+    assert_one_line(code, err, "plant 'stepper' has another search box in", "[[0.5, 1.0], [30.0, 950.0]]")
+    config.write_text(config.read_text().split("[boxes]")[0])
+    code, _, err = cli(capsys, "run", config, "--plants", "stepper", "--out", tmp_path / "plain", "--quiet")
+    assert code == 0, err
+    code, _, err = cli(capsys, "merge", tmp_path / "a", tmp_path / "plain", "--out", tmp_path / "f")
+    assert_one_line(code, err, "plant 'stepper' has another search box in", "(the plant's own) than in")
+
+
 def test_overlapping_runs_merge_when_their_common_cases_agree(tmp_path, scratch, no_report):
     a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 1, 2)
     _, missing = merge(a, b, tmp_path / "c")

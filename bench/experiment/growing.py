@@ -8,7 +8,8 @@ interchangeable cases. Growing never rewrites a stored case: extending only
 adds cases, merging copies both folders' case files byte for byte.
 
 The *axes* of an experiment are what growth may change: its tuners, plants,
-objectives (merge only), seeds and controller families. Every other setting must
+objectives (merge only), seeds and controller families; a merge unions the
+search boxes of its plants (a plant both runs hold has one box). Every other setting must
 be equal; a difference is refused in one line naming the first differing field.
 A run without a ``controllers`` axis (each tuner on its own family) that gains a
 family lists its tuners' own families first (:func:`explicit_controllers`), so each
@@ -142,9 +143,19 @@ def union(first: list, second: list) -> list:
     return [*first, *(item for item in second if item not in first)]
 
 
+def merged_boxes(ea, eb, a: Path, b: Path) -> dict:
+    """The search boxes of a merged run: each plant's from the run that holds it; a plant both hold must have the
+    same box in both (the same ``boxes`` entry, or its default in both), or the merge is refused."""
+    for spec in dict.fromkeys(ea.plants):
+        if spec in eb.plants and ea.boxes.get(spec) != eb.boxes.get(spec):
+            mine, theirs = (short(e.boxes[spec]) if spec in e.boxes else "the plant's own" for e in (ea, eb))
+            raise UsageError(f"merge: plant {spec!r} has another search box in {b} ({theirs}) than in {a} ({mine})")
+    return {**ea.boxes, **eb.boxes}
+
+
 def merged_experiment(ea, eb, a: Path, b: Path):
     """The experiment whose cases are the union of ``ea``'s and ``eb``'s, or a one-line refusal."""
-    diff = first_difference(ea, eb, skip=AXES)
+    diff = first_difference(ea, eb, skip=(*AXES, "boxes"))
     if diff is not None:
         raise UsageError(f"merge: {a} and {b} are runs of different settings ({difference_text(diff, a.name, b.name)})")
     params = {e.name: e for e in ea.tuners}
@@ -162,7 +173,7 @@ def merged_experiment(ea, eb, a: Path, b: Path):
         controllers = union(*(explicit_controllers(e.controllers, [t.name for t in e.tuners]) for e in (ea, eb)))
     return ea.model_copy(update={
         "tuners": union(ea.tuners, eb.tuners), "plants": union(ea.plants, eb.plants), "controllers": controllers,
-        "objectives": union(ea.objectives, eb.objectives), "first_seed": first,
+        "objectives": union(ea.objectives, eb.objectives), "first_seed": first, "boxes": merged_boxes(ea, eb, a, b),
         "seeds": max(sa.stop, sb.stop) - first,
     })  # fmt: skip
 

@@ -336,3 +336,27 @@ def test_a_reference_whose_plant_crashes_is_a_nan_reference_with_the_message(mon
     finally:
         execution.close_case_server()
     assert slot == "k" and math.isnan(ref.cost) and ref.n_evals == 0 and "exit code 3" in ref.message and not reference.valid(ref)
+
+
+@pytest.mark.parametrize("fault, words", [("hang", "timed out after 1 s"), ("crash", "exit code 3")])
+def test_the_references_left_after_the_cases_are_supervised_as_the_case_pool_supervises_them(tmp_path, monkeypatch,
+                                                                                            fault, words):  # fmt: skip
+    # a Dask run and a merge compute the references they lack after the cases: each in a supervised child within the
+    # reference's limit (25 case timeouts), as the loky case pool does, so a plant that hangs or crashes there leaves
+    # its block without a target, on every backend
+    import os
+    import time
+
+    from bench.experiment import execution
+    from bench.experiment.config import parse_experiment
+
+    monkeypatch.setenv("TUNEBENCH_CACHE", str(tmp_path / "cache"))
+    exp = parse_experiment({"plants": ["ah-lag:n=2"], "seeds": 1, "case_timeout": 0.04, "n_jobs": 1}).resolved()
+    execution.close_case_server()  # the next call forks a case server that has the fault below
+    monkeypatch.setattr(reference, "safe_compute", (lambda *a: time.sleep(30)) if fault == "hang" else (lambda *a: os._exit(3)))
+    try:
+        table = reference.run_references(exp, tmp_path)
+    finally:
+        execution.close_case_server()
+    assert len(table) == 1 and math.isnan(table["cost"].iloc[0]) and words in table["message"].iloc[0]
+    assert not list((tmp_path / "cache").rglob("*.json"))  # a block without a target is not cached

@@ -459,27 +459,25 @@ def run_references(exp, out: Path, computed: dict[str, Reference] | None = None)
     Rows already in the run folder with the same key are kept (a resumed run
     reuses them), then ``computed`` (slot -> reference, those a run computed
     beside its cases: see :func:`missing`), then the user cache is asked; the
-    rest are computed in parallel (``exp.n_jobs`` joblib workers), once per
-    distinct instance key.
+    rest are computed once per distinct instance key on a local pool of
+    ``exp.n_jobs`` workers, each in a worker's supervised child within its time
+    limit, as a run's case pool computes them (so a Dask run and a merge find the
+    references a local run finds).
     ``on_boundary``: the reference gains lie on a face of the box (as the
     runner's column of the same name), so the box, not the plant, sets them.
     """
-    from joblib import Parallel, delayed
-
-    from bench.experiment.isolation import no_working_directory_imports, restore_safe_path
+    from bench.experiment import execution
+    from bench.experiment.runner import on_boundary
 
     blocks, instances, known = _plan(exp, out)
     known.update(computed or {})
-    todo = [slot for slot in instances if slot not in known]
-    if todo:
-        n_jobs = max(1, min(exp.n_jobs, len(todo)))
-        with no_working_directory_imports(n_jobs) as safe_path:
-            parallel = Parallel(n_jobs=n_jobs, return_as="generator", initializer=restore_safe_path, initargs=(safe_path,))
-            results = parallel(delayed(safe_compute)(instances[s], exp.scenario) for s in todo)
-            for slot, ref in zip(todo, results):  # cached as they arrive: an interrupted run keeps what it finished
-                known[slot] = ref
-                store_computed(slot, ref)
-    from bench.experiment.runner import on_boundary
+    todo = [(slot, task) for slot, task in instances.items() if slot not in known]
+    if todo:  # each cached as it arrives: an interrupted run keeps what it finished
+        n_jobs = execution.local_jobs(max(1, min(exp.n_jobs, len(todo))), quiet=True)
+        try:
+            known.update(execution.run_local([], exp, out, n_jobs, lambda: None, todo))
+        finally:
+            execution.close_case_server()  # the one of this process (one job)
 
     rows = []
     for b in blocks:

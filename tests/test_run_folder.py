@@ -938,3 +938,17 @@ def test_a_hand_edited_case_row_is_quarantined_and_run_again_on_resume(capsys, r
     assert code == 0 and "quarantine" in err and err.count("\n") == 1, err
     assert (run_copy / "quarantine" / path.name).is_file()
     pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))  # the case ran again, identically
+
+
+def test_an_interrupt_while_the_tables_are_written_says_how_to_resume(tmp_path, monkeypatch, capsys):
+    import bench.experiment.runner
+
+    def interrupted(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bench.experiment.runner, "finish_tables", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
+    err = capsys.readouterr().err
+    assert "interrupted while writing the tables; finished cases are kept" in err and f"--resume {tmp_path / 'run'}" in err
+    assert len(list((tmp_path / "run" / "cases").glob("*.json"))) == 2

@@ -632,7 +632,11 @@ def run_experiment(
                 raise
             except RunAborted as exc:
                 raise RunAborted(f"{exc}; finished cases are kept. {resume_hint}") from None
-        finish_tables(exp, out, computed)
+        try:
+            finish_tables(exp, out, computed)
+        except KeyboardInterrupt:  # every case is stored: the resume computes the rest of the references and the tables
+            print(f"tunebench: interrupted while writing the tables; finished cases are kept. {resume_hint}", file=sys.stderr)
+            raise
         atomic.write_text(out / "timing.json", json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
                                                            "n_jobs": n_jobs}))  # fmt: skip
     return out

@@ -631,6 +631,25 @@ def test_a_stopped_run_keeps_its_finished_cases_and_leaves_no_process_behind(hos
     assert len(stored_cases(out)) == 2 and not (out / "runs.parquet").exists()
 
 
+@pytest.mark.parametrize("backend", ["loky", pytest.param("dask", marks=pytest.mark.dask)])
+def test_ctrl_c_at_a_terminal_stops_the_run_in_its_own_words_on_either_backend(hostile, tmp_path, backend):
+    if backend == "dask":
+        pytest.importorskip("distributed")
+    out = tmp_path / "run"
+    argv = run_argv(["x-sleep", "hand-pi", "random-search"], out, "--n-jobs", "2", "--backend", backend)
+    argv[argv.index("--case-timeout") + 1] = "300"
+    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", *argv], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 180
+    while len(stored_cases(out)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert len(stored_cases(out)) == 2
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal sends it: to every process of the group, the workers too
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "finished cases are kept" in err, err
+    assert "Traceback" not in err and err.count("\n") == 2, err  # the run's line, then the command's
+
+
 @pytest.mark.dask
 def test_a_dask_run_whose_workers_all_die_stops_with_one_line_and_keeps_its_cases(hostile, tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")

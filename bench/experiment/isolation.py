@@ -359,6 +359,13 @@ def restore_safe_path(saved: str | None) -> None:
         os.environ[SAFE_PATH] = saved
 
 
+def init_local_dask_worker(safe_path: str | None) -> None:
+    """Set up a worker of the run's own Dask LocalCluster (by ``client.run``): it leaves Ctrl-C to the run, which
+    closes the cluster, and has the environment's ``PYTHONSAFEPATH`` as it was before the cluster started."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    restore_safe_path(safe_path)
+
+
 def init_worker(parent: int, safe_path: str | None) -> None:
     """Initializer of a pool worker: it exits when the run's main process ``parent`` dies, leaves Ctrl-C to it, and
     has the environment's ``PYTHONSAFEPATH`` as it was before the pool started (``safe_path``)."""

@@ -636,18 +636,21 @@ def test_ctrl_c_at_a_terminal_stops_the_run_in_its_own_words_on_either_backend(h
     if backend == "dask":
         pytest.importorskip("distributed")
     out = tmp_path / "run"
-    argv = run_argv(["x-sleep", "hand-pi", "random-search"], out, "--n-jobs", "2", "--backend", backend)
+    # a worker dies first (and is replaced), so the interrupt reaches a worker started after the run's set-up
+    argv = run_argv(["x-kill-worker", "x-sleep", "hand-pi", "random-search"], out, "--n-jobs", "2", "--backend", backend)
     argv[argv.index("--case-timeout") + 1] = "300"
     proc = subprocess.Popen([sys.executable, "-m", "bench.cli", *argv], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env=os.environ | {"HOSTILE_ONCE": str(tmp_path / "once")})  # fmt: skip
     deadline = time.monotonic() + 180
-    while len(stored_cases(out)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+    while len(stored_cases(out)) < 3 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
-    assert len(stored_cases(out)) == 2
+    assert len(stored_cases(out)) == 3 and (tmp_path / "once").exists()
     os.killpg(proc.pid, signal.SIGINT)  # as a terminal sends it: to every process of the group, the workers too
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "finished cases are kept" in err, err
-    assert "Traceback" not in err and err.count("\n") == 2, err  # the run's line, then the command's
+    lines = err.splitlines()  # the run's own lines only (loky's says the pool restarted), its interrupt's last
+    assert all(line.startswith("tunebench: ") for line in lines) and lines[-1] == "tunebench: interrupted", err
 
 
 @pytest.mark.dask

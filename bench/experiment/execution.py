@@ -27,8 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.model.errors import RunAborted, UsageError
-from bench.experiment.isolation import CaseServer, ChildFailure, init_local_dask_worker, init_worker
-from bench.experiment.isolation import no_working_directory_imports
+from bench.experiment.isolation import CaseServer, ChildFailure, init_worker, no_working_directory_imports
 
 # consecutive pool failures (a worker process itself died, or the pool stalled) with no task finished: the run gives up
 MAX_POOL_RESTARTS = 3
@@ -273,8 +272,10 @@ def dask_client(n_jobs: int, scheduler: str | None):
                                                            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                                            silence_logs=logging.ERROR))  # fmt: skip
             client = stack.enter_context(Client(cluster))
-            # the workers started: Ctrl-C is the run's, and plugins' own processes start as they would
-            client.run(init_local_dask_worker, safe_path)
+            # on every worker, a restarted one too: Ctrl-C is the run's, and plugins' own processes start as they would
+            from bench.experiment.dask_setup import LocalWorkerSetup
+
+            client.register_plugin(LocalWorkerSetup(safe_path))
         yield client
 
 

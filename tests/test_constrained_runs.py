@@ -373,10 +373,12 @@ def test_every_verdict_and_ranking_under_constraints_says_how_many_runs_ended_fe
     assert len(records) == 8  # ITSE, ISE, IAE and ITAE, over all plants and on the one plant
     for e in records:
         assert {r["tuner"]: (r["n_feasible"], r["n_runs"]) for r in e["ranking"]} == counted
+        assert all(r["n_infeasible"] == r["n_runs"] - r["n_feasible"] for r in e["ranking"])  # stable loops, every one
         words = stats.verdict(e)
-        short = ", ".join(f"{r['tuner']} {counted[r['tuner']][0]} of 2" for r in e["ranking"] if counted[r["tuner"]][0] < 2)
-        how = "count as cost inf here" if e["metric"] == "ITSE" else f"are ranked here by their own {e['metric']}"
-        assert f"Feasible runs (those that break a constraint {how}): {short}" in words
+        assert "hand-pi 0 of 2 (2 break a constraint)" in words and "simc 0 of 2 (2 break a constraint)" in words
+        assert "nelder-mead" not in words.split("Feasible runs: ")[1].split(".")[0]  # feasible in every run
+        rule = "counts as cost inf too" if e["metric"] == "ITSE" else f"is ranked by its own {e['metric']}"
+        assert f"Failed and unstable runs count as inf, and a controller that breaks a constraint {rule}." in words
     # the ISE verdict ranks first a controller that breaks the constraint in every run, and says so
     ise = next(e for e in records if e["metric"] == "ISE" and e["scope"] == "ah-fotd:T=1")
     first = ise["ranking"][0]["tuner"]

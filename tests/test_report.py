@@ -184,6 +184,8 @@ def test_the_paper_table_of_a_constrained_run_says_how_many_runs_of_each_tuner_e
     intro, table, _ = reproduction(runs)
     feasible = dict(zip(table["tuner"], table["feasible runs"]))
     assert feasible == {"hand-pi": "0 of 2", "fuzzy-pi": "--", "pso": "--"}  # PI(20, 40): peak u 20, the bound 2
+    failed = runs.assign(status=["error", "ok"], feasible=[False, True])  # a run that raised counts as a run, as everywhere
+    assert dict(zip(reproduction(failed)[1]["tuner"], reproduction(failed)[1]["feasible runs"]))["hand-pi"] == "1 of 2"
     assert "feasible or not: a tuner with fewer feasible runs than runs may show a controller that breaks peak_u<=2" in intro
     _, free, _ = reproduction(runs.assign(constraints=""))
     assert "feasible runs" not in free

@@ -28,7 +28,7 @@ import pytest
 from bench.experiment import run_folder
 from bench.model import atomic
 from bench.experiment.config import parse_experiment
-from bench.model.errors import OutputError, UsageError
+from bench.model.errors import OutputError, RunAborted, UsageError
 from bench.experiment.runner import TIMING_COLUMNS, Case, cases, run_experiment
 from bench.reporting.report import build_report
 from tests.test_bad_input import assert_one_line, run
@@ -157,10 +157,12 @@ def test_force_replaces_a_run_folder_and_keeps_the_folder_itself(tmp_path, no_re
 
 
 @pytest.mark.parametrize("force", [False, True])
-def test_a_run_stopped_while_it_marked_its_folder_begins_again_there(capsys, tmp_path, no_report, force):
+@pytest.mark.parametrize("marker_begun", [False, True])
+def test_a_run_stopped_while_it_marked_its_folder_begins_again_there(capsys, tmp_path, no_report, force, marker_begun):
     out = tmp_path / "run"
     (out / "cases").mkdir(parents=True)  # a run's first two steps: cases/, then the marker's write, killed
-    (out / f".{run_folder.MARKER}.k1ll3d_0.tmp").write_text('{"tunebench": "ru')
+    if marker_begun:
+        (out / f".{run_folder.MARKER}.k1ll3d_0.tmp").write_text('{"tunebench": "ru')
     code, _, err = cli(capsys, *RUN, "--out", out, *(["--force"] if force else []))
     assert code == 0, err
     assert len(pd.read_parquet(out / "runs.parquet")) == 4 and not atomic.temporaries(out)
@@ -598,6 +600,8 @@ def test_a_damaged_runs_table_is_one_line_naming_it(capsys, tmp_path, damage):
         pd.DataFrame({"x": [1.0, 2.0]}).to_parquet(path)
     code, _, err = cli(capsys, "report", out)
     assert_one_line(code, err, str(path))
+    if damage == "n_evals as float":
+        assert "column 'n_evals' holds float64, not integers" in err
 
 
 def test_report_rebuilds_a_damaged_runs_table_from_the_stored_cases(capsys, run_copy, finished, monkeypatch):
@@ -940,15 +944,18 @@ def test_a_hand_edited_case_row_is_quarantined_and_run_again_on_resume(capsys, r
     pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))  # the case ran again, identically
 
 
-def test_an_interrupt_while_the_tables_are_written_says_how_to_resume(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("stop", [KeyboardInterrupt, RunAborted])
+def test_a_stop_while_the_tables_are_written_says_how_to_resume(tmp_path, monkeypatch, capsys, stop):
     import bench.experiment.runner
 
-    def interrupted(*args):
-        raise KeyboardInterrupt
+    def stopped(*args):
+        raise stop("worker processes keep dying (x); 1 reference(s) not computed")
 
-    monkeypatch.setattr(bench.experiment.runner, "finish_tables", interrupted)
-    with pytest.raises(KeyboardInterrupt):
+    monkeypatch.setattr(bench.experiment.runner, "finish_tables", stopped)
+    with pytest.raises(stop) as raised:
         run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
-    err = capsys.readouterr().err
-    assert "interrupted while writing the tables; finished cases are kept" in err and f"--resume {tmp_path / 'run'}" in err
+    said = capsys.readouterr().err if stop is KeyboardInterrupt else str(raised.value)
+    kept = "interrupted while writing the tables; finished cases are kept" if stop is KeyboardInterrupt else (
+        "1 reference(s) not computed; finished cases are kept")  # fmt: skip
+    assert kept in said and f"--resume {tmp_path / 'run'}" in said
     assert len(list((tmp_path / "run" / "cases").glob("*.json"))) == 2

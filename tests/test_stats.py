@@ -372,11 +372,15 @@ def test_only_a_constrained_studys_records_and_verdicts_count_feasible_runs():
     assert "Every run of every tuner ended feasible." in stats.verdict(held)
     runs.loc[(runs["tuner"] == "bad") & (runs["plant"] == "q") & (runs["seed"] > 0), "feasible"] = False
     held = stats.compare(runs, "itse", "servo", "q").entry
-    assert {r["tuner"]: (r["n_feasible"], r["n_runs"]) for r in held["ranking"]} == {"good": (3, 3), "bad": (1, 3)}
-    assert (
-        "Feasible runs (those that break a constraint count as cost inf here): bad 1 of 3; every run of the others."
-        in stats.verdict(held)
-    )
+    assert {r["tuner"]: (r["n_feasible"], r["n_infeasible"], r["n_runs"]) for r in held["ranking"]} == {
+        "good": (3, 0, 3), "bad": (1, 2, 3)}  # fmt: skip
+    assert ("Feasible runs: bad 1 of 3 (2 break a constraint); every run of the others. Failed and unstable runs count as "
+            "inf, and a controller that breaks a constraint counts as cost inf too.") in stats.verdict(held)  # fmt: skip
+    # a run that raised is no broken constraint: it counts as inf on every metric, the ISE too
+    runs.loc[(runs["tuner"] == "bad") & (runs["plant"] == "q") & (runs["seed"] == 0), "status"] = "error"
+    ise = stats.compare(runs, "itse", "servo", "q", metric="ISE").entry
+    assert ("Feasible runs: bad 0 of 3 (2 break a constraint, 1 failed or unstable); every run of the others. Failed and "
+            "unstable runs count as inf, and a controller that breaks a constraint is ranked by its own ISE.") in stats.verdict(ise)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- the words and the records

@@ -192,7 +192,9 @@ def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[
             else:
                 what = again = f"the worker pool finished no task in {stall:g} s"
             if restarts >= MAX_POOL_RESTARTS:
-                raise RunAborted(f"{again}; {len(todo)} case(s) not run") from None
+                left = [f"{len(todo)} case(s) not run"] * bool(todo or not references)
+                left += [f"{len(references) - len(computed)} reference(s) not computed"] * (len(computed) < len(references))
+                raise RunAborted(f"{again}; {' and '.join(left)}") from None
             print(f"tunebench: {what}; restarting the pool", file=sys.stderr)
     return computed
 

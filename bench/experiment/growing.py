@@ -201,7 +201,7 @@ def merge(a: Path, b: Path, out: Path, *, force: bool = False, allow_code_change
     merged experiment, the tables are built (``tunebench merge`` then writes the
     report); otherwise ``tunebench run --resume OUT`` runs the rest.
     """
-    from bench.experiment.runner import cases, expected_row_values, finish_tables, prepare_folder
+    from bench.experiment.runner import cases, expected_row_values, finish_tables, prepare_folder, says_how_to_resume
 
     a, b, out = Path(a), Path(b), Path(out)
     if a.resolve() == b.resolve():
@@ -251,7 +251,8 @@ def merge(a: Path, b: Path, out: Path, *, force: bool = False, allow_code_change
         missing = len(cases(exp)) - len(found)
         if missing == 0:
             copy_references(out, [a, b])
-            finish_tables(exp, out)
+            with says_how_to_resume(out, " while writing the tables"):
+                finish_tables(exp, out)
     return out, missing
 
 

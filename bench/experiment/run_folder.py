@@ -244,8 +244,9 @@ def entries(out: Path) -> list[Path]:
 
 
 def unstarted(out: Path) -> bool:
-    """Whether ``out`` holds only what a run stopped before its marker was in place leaves: an empty ``cases/``
-    and temporaries of the marker (nothing of a user's, nothing computed: it is taken for an empty folder)."""
+    """Whether ``out`` holds only what a run stopped before its marker was in place leaves: an empty ``cases/``,
+    perhaps with temporaries of the marker beside it (nothing of a user's, nothing computed: it is taken for an
+    empty folder)."""
     found = entries(out)
     return bool(found) and all(
         (p.name == CASES_DIR and p.is_dir() and not p.is_symlink() and not any(p.iterdir()))
@@ -618,7 +619,8 @@ def read_table(path: Path, columns) -> pd.DataFrame:
         raise UsageError(f"{path}: not a tunebench table (no column {missing[0]!r})")
     for column, kind in COLUMN_KINDS.items():
         if column in table and not kind(table[column].dtype):
-            raise UsageError(f"{path}: not a tunebench table (column {column!r} holds {table[column].dtype}, not numbers)")
+            what = "integers" if kind is pd.api.types.is_integer_dtype else "numbers"
+            raise UsageError(f"{path}: not a tunebench table (column {column!r} holds {table[column].dtype}, not {what})")
     key = [c for c in ("tuner", "plant", "objective", "seed", "eval") if c in columns]
     if "controller" in table:  # a tuner's cases on several controller families
         key.append("controller")

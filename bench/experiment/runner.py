@@ -444,6 +444,19 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
     atomic.write_text(config, exp.to_toml())
 
 
+@contextlib.contextmanager
+def says_how_to_resume(out: Path, during: str = ""):
+    """An interrupt or a pool that gives up in the block says that the finished cases are kept, and how to resume."""
+    hint = f"finished cases are kept. Resume with: tunebench run {shlex.quote(str(out / 'config.toml'))} --resume {shlex.quote(str(out))}"
+    try:
+        yield
+    except KeyboardInterrupt:
+        print(f"tunebench: interrupted{during}; {hint}", file=sys.stderr)
+        raise
+    except RunAborted as exc:
+        raise RunAborted(f"{exc}; {hint}") from None
+
+
 def finish_tables(exp: Experiment, out: Path, computed: dict | None = None) -> None:
     """The reference costs of every block, then ``runs.parquet`` and ``history.parquet`` from the stored cases.
 
@@ -611,32 +624,26 @@ def run_experiment(
             start = time.perf_counter()
             bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),
                                            dynamic_ncols=True))  # fmt: skip
-            resume_hint = f"Resume with: tunebench run {shlex.quote(str(out / 'config.toml'))} --resume {shlex.quote(str(out))}"
             computed = {}  # references computed in the case pool, ahead of the cases (loky only)
-            try:
-                if client is None:
-                    from bench.experiment.reference import missing
+            with says_how_to_resume(out):
+                try:
+                    if client is None:
+                        from bench.experiment.reference import missing
 
-                    refs = []
-                    with contextlib.suppress(
-                        Exception
-                    ):  # a plant that cannot build its instances fails after its cases, as before
-                        refs = missing(exp, out)
-                    computed = execution.run_local(todo, exp, cases_dir, n_jobs, bar.update, refs)
-                else:
-                    execution.run_dask(todo, exp, cases_dir, client, bar.update)
-                execution.close_case_server()  # the one of this process (--n-jobs 1)
-            except KeyboardInterrupt:
-                bar.close()
-                print(f"tunebench: interrupted; finished cases are kept. {resume_hint}", file=sys.stderr)
-                raise
-            except RunAborted as exc:
-                raise RunAborted(f"{exc}; finished cases are kept. {resume_hint}") from None
-        try:
+                        refs = []
+                        with contextlib.suppress(
+                            Exception
+                        ):  # a plant that cannot build its instances fails after its cases, as before
+                            refs = missing(exp, out)
+                        computed = execution.run_local(todo, exp, cases_dir, n_jobs, bar.update, refs)
+                    else:
+                        execution.run_dask(todo, exp, cases_dir, client, bar.update)
+                    execution.close_case_server()  # the one of this process (--n-jobs 1)
+                except KeyboardInterrupt:
+                    bar.close()  # before the message
+                    raise
+        with says_how_to_resume(out, " while writing the tables"):  # every case is stored: the resume writes them
             finish_tables(exp, out, computed)
-        except KeyboardInterrupt:  # every case is stored: the resume computes the rest of the references and the tables
-            print(f"tunebench: interrupted while writing the tables; finished cases are kept. {resume_hint}", file=sys.stderr)
-            raise
         atomic.write_text(out / "timing.json", json.dumps({"cases_run": len(todo), "wall_time_s": time.perf_counter() - start,
                                                            "n_jobs": n_jobs}))  # fmt: skip
     return out

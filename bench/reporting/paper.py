@@ -15,7 +15,7 @@ import pandas as pd
 from bench.reporting import figures
 from bench.model.contracts import LTIInstance
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.reporting.summary import feasible_mask, fmt, objective_label
+from bench.reporting.summary import feasible_mask, feasible_runs, fmt, objective_label
 
 PAPER_PLANT = "stepper"
 # the seed paper's Table 2: method -> (overshoot %, rise time s, steady-state error)
@@ -139,7 +139,7 @@ def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]
     sub = sub[sub["objective"] == objective]
     rows = []
     nominal = nominal_step_metrics(sub, objective)
-    constrained = bool(constraints_of(sub))
+    counts = feasible_runs(runs, objective, "servo", PAPER_PLANT, PAPER_TUNERS.values())  # empty when unconstrained
     for method, (over, rise, sse) in PAPER_TABLE2.items():
         tuner = PAPER_TUNERS[method]
         m = nominal.get(tuner)
@@ -148,13 +148,13 @@ def reproduction(runs: pd.DataFrame) -> str | tuple[str, pd.DataFrame, list[str]
         rows.append({"method": method, "paper overshoot %": fmt(over), "paper rise s": fmt(rise), "paper e_ss": fmt(sse),
                      "tuner": tuner, "kp, ki": gains, "overshoot %": measured[0], "rise s": measured[1],
                      "e_ss": measured[2]})  # fmt: skip
-        if constrained:
-            mine = sub[sub["tuner"] == tuner]
-            rows[-1]["feasible runs"] = f"{int(feasible_mask(mine).sum())} of {len(mine)}" if len(mine) else "--"
+        if counts:
+            mine = counts[tuner]
+            rows[-1]["feasible runs"] = f"{mine['n_feasible']} of {mine['n_runs']}" if mine["n_runs"] else "--"
     intro = (f"The seed paper's Table 2 beside each tuner's median-{objective_label(objective)} controller (over the seeds' plant "
           f"instances) evaluated on the nominal {PAPER_PLANT}, the paper's own model (unity feedback; rise time "
              "10-90 %; e_ss = error at the end of the window).")  # fmt: skip
-    if constrained:
+    if counts:
         intro += (f" The median is over every run that ended ok, feasible or not: a tuner with fewer feasible runs than "
                   f"runs may show a controller that breaks {constraints_of(sub)}.")  # fmt: skip
     f = paper_pi_facts()

@@ -438,7 +438,8 @@ def _build_report(run: Run, jobs: FigureJobs) -> Path:
 
     summary = summary_table(runs)
     atomic.to_csv(summary, out / "summary.csv", index=False)
-    atomic.write_text(out / "summary.tex", latex_table(summary, is_constrained(runs)))
+    constrained = [(o, s) for o, s in run.studies if is_constrained(runs[(runs["objective"] == o) & (runs["scenario"] == s)])]
+    atomic.write_text(out / "summary.tex", latex_table(summary, constrained))
 
     cases, curves = best_so_far(run.history, runs)
     budget_table = fixed_budget_table(cases, curves, references=run.references)
@@ -676,14 +677,12 @@ def section_code(doc: Doc, runs: pd.DataFrame) -> None:
 def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: FigureJobs | None = None) -> None:
     label = f"{objective_label(e['objective']) if e['metric'] == e['objective'].upper() else e['metric']}, {e['scenario']}"
     st = e["settings"]
-    constrained = any("n_feasible" in r for r in e["ranking"])
-    infeasible = ("" if not constrained else ", and so does a controller that breaks a constraint" if e["metric"] == e["objective"].upper()
-                  else f" (a controller that breaks a constraint is ranked by its own {e['metric']})")  # fmt: skip
+    rule = stats.constraint_rule(e)
     doc.h(2, f"Statistics over all plants ({label})")
     doc.p(f"Blocks are the plants: each (plant, tuner) contributes one value, the median cost over the plant's "
           f"instances (a seed is a perturbed plant instance; per plant, the blocks are its instances). {e['blocks']} "
           f"blocks, {len(e['ranking'])} tuners complete on all of them. An unstable loop or a failed tuner counts as "
-          f"cost inf{infeasible}: the worst rank, tied with other failures; costs within {st['tie_tolerance']:g} relative are ties. "
+          f"cost inf: the worst rank, tied with other failures{'; ' + rule if rule else ''}; costs within {st['tie_tolerance']:g} relative are ties. "
           "Pairs are compared on the relative cost difference d = (a - b) / max(|a|, |b|) per block (±1 when only one "
           "failed). Friedman test, then for every pair the Wilcoxon signed-rank test with Holm's correction over all "
           f"pairs, and the Bayesian signed-rank test with a region of practical equivalence of ±{100 * st['rope']:g} % "
@@ -705,7 +704,7 @@ def section_statistics(doc: Doc, e: dict, cd_path: Path, styles, formats, jobs: 
         "plants with the lowest median": [r["n_first"] for r in e["ranking"]],
         "plants with median inf": [r["n_failed"] for r in e["ranking"]],
     })  # fmt: skip
-    if constrained:
+    if rule:
         table["feasible runs"] = [f"{r['n_feasible']} of {r['n_runs']}" for r in e["ranking"]]
     doc.table(table)
     o = e["omnibus"]

@@ -78,7 +78,7 @@ import scipy.stats
 
 from bench.experiment.tradeoff import is_study
 from bench.simulation.engine import INTEGRALS
-from bench.reporting.summary import STUDY, TIE_TOLERANCE, feasible_mask, is_constrained, quantile, ranked_cost
+from bench.reporting.summary import STUDY, TIE_TOLERANCE, feasible_runs, quantile, ranked_cost
 
 ALPHA = 0.05
 ROPE = 0.01
@@ -553,18 +553,6 @@ def plant_medians(values: pd.DataFrame) -> pd.DataFrame:
     )
 
 
-def feasible_runs(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None, tuners) -> dict[str, dict]:
-    """Per tuner, its applicable runs of one study in a scope and how many ended feasible: ``{"n_feasible", "n_runs"}``;
-    empty for a study without constraints."""
-    sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario) & (runs["status"] != "not-applicable")]
-    if plant is not None:
-        sub = sub[sub["plant"] == plant]
-    if not is_constrained(sub):
-        return {}
-    feasible = feasible_mask(sub).groupby(sub["tuner"]).agg(["sum", "size"])
-    return {t: {"n_feasible": int(feasible.loc[t, "sum"]), "n_runs": int(feasible.loc[t, "size"])} for t in tuners}
-
-
 def compare(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None = None, metric: str | None = None,
             rope: float = ROPE, alpha: float = ALPHA, tables=None) -> Comparison:  # fmt: skip
     """Every statistic of one study over all plants (``plant=None``, plants as blocks) or over one plant's instances.
@@ -801,19 +789,33 @@ def metric_words(e: dict) -> str:
     return e["metric"]
 
 
+def constraint_rule(e: dict) -> str:
+    """How a record of a constrained study ranks a stable controller that breaks a constraint (a clause); empty for
+    a study without constraints."""
+    if not any("n_feasible" in r for r in e["ranking"]):
+        return ""
+    if e["metric"] == e["objective"].upper():
+        return "a controller that breaks a constraint counts as cost inf too"
+    return f"a controller that breaks a constraint is ranked by its own {e['metric']}"
+
+
 def feasibility_words(e: dict) -> str:
-    """How many runs of each tuner of a constrained study's record ended feasible, and how the ranking counts the
-    others; empty for a study without constraints."""
+    """How many runs of each tuner of a constrained study's record ended feasible, why the others did not, and how
+    the ranking counts them; empty for a study without constraints."""
     ranking = [r for r in e["ranking"] if "n_feasible" in r]
     if not ranking:
         return ""
-    short = [f"{r['tuner']} {r['n_feasible']} of {r['n_runs']}" for r in ranking if r["n_feasible"] < r["n_runs"]]
+    short = []
+    for r in ranking:
+        if r["n_feasible"] < r["n_runs"]:
+            failed = r["n_runs"] - r["n_feasible"] - r["n_infeasible"]
+            why = [f"{r['n_infeasible']} break a constraint"] * bool(r["n_infeasible"])
+            why += [f"{failed} failed or unstable"] * bool(failed)
+            short.append(f"{r['tuner']} {r['n_feasible']} of {r['n_runs']} ({', '.join(why)})")
     if not short:
         return "Every run of every tuner ended feasible."
-    tuned = e["metric"] == e["objective"].upper()
-    counted = "count as cost inf here" if tuned else f"are ranked here by their own {e['metric']}"
     rest = "; every run of the others" if len(short) < len(ranking) else ""
-    return f"Feasible runs (those that break a constraint {counted}): {', '.join(short)}{rest}."
+    return f"Feasible runs: {', '.join(short)}{rest}. Failed and unstable runs count as inf, and {constraint_rule(e)}."
 
 
 def verdict(e: dict | Comparison) -> str:

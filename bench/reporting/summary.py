@@ -203,6 +203,22 @@ def infeasible_mask(runs: pd.DataFrame) -> pd.Series:
     return (runs["status"] == "ok") & ~runs["feasible"].fillna(False).astype(bool)
 
 
+def feasible_runs(runs: pd.DataFrame, objective: str, scenario: str, plant: str | None, tuners) -> dict[str, dict]:
+    """Per tuner, how its applicable runs of one study (on ``plant``, or every plant) ended: ``n_runs``,
+    ``n_feasible`` and ``n_infeasible`` (a stable controller that breaks a constraint; the rest failed or were
+    unstable). Empty for a study without constraints."""
+    sub = runs[(runs["objective"] == objective) & (runs["scenario"] == scenario) & (runs["status"] != "not-applicable")]
+    if plant is not None:
+        sub = sub[sub["plant"] == plant]
+    if not is_constrained(sub):
+        return {}
+    broken = infeasible_mask(sub) & judged_stable(sub)
+    ended = pd.DataFrame({"n_runs": 1, "n_feasible": feasible_mask(sub), "n_infeasible": broken})
+    counts = ended.astype(int).groupby(sub["tuner"]).sum()
+    return {t: {k: int(v) for k, v in counts.loc[t].items()} if t in counts.index else dict.fromkeys(counts.columns, 0)
+            for t in tuners}  # fmt: skip
+
+
 def ranked_cost(runs: pd.DataFrame, column: str = "cost") -> pd.Series:
     """The value each case is ranked by: ``inf`` for an unstable loop and a failed case, NaN for a case that is not
     applicable.
@@ -260,9 +276,10 @@ def feasibility_table(runs: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=columns)
 
 
-def latex_table(summary: pd.DataFrame, constrained: bool = False) -> str:
-    """A compact LaTeX table (booktabs) of a summary: cost median [IQR], step metrics, success (``constrained``: and
-    the share of feasible runs, so that a median of inf from broken constraints does not read as a failure).
+def latex_table(summary: pd.DataFrame, constrained=()) -> str:
+    """A compact LaTeX table (booktabs) of a summary: cost median [IQR], step metrics, success, and for the studies
+    ``(objective, scenario)`` in ``constrained`` the share of feasible runs (a median of inf from broken constraints
+    does not read as a failure).
 
     One ``tabular`` per study; the cost column is the study's own objective
     metric (with a robust cost, its robust aggregate), and the best (lowest)
@@ -276,7 +293,8 @@ def latex_table(summary: pd.DataFrame, constrained: bool = False) -> str:
         if "robust_cost.median" in g and g["robust_cost.median"].notna().any():  # the cost the tuners were ranked by
             label, m = f"robust {m}", "robust_cost"
         columns = ["plant", "tuner", f"{label} median", f"{label} IQR", "overshoot %", "rise time s", "e_ss", "success"]
-        columns += ["feasible"] if constrained else []
+        held = (objective, scenario) in constrained
+        columns += ["feasible"] if held else []
         cells, best = [], []
         for _, r in g.iterrows():
             row = [r["plant"], r["tuner"]]
@@ -286,7 +304,7 @@ def latex_table(summary: pd.DataFrame, constrained: bool = False) -> str:
                 row += [fmt(r[f"{m}.median"]), f"[{fmt(r[f'{m}.q25'])}, {fmt(r[f'{m}.q75'])}]",
                         fmt(r["overshoot_pct.median"]), fmt(r["rise_time.median"]),
                         fmt(r["steady_state_error.median"]), f"{100 * r['success_rate']:.0f}%"]  # fmt: skip
-                row += [f"{100 * r['feasible_rate']:.0f}%"] if constrained else []
+                row += [f"{100 * r['feasible_rate']:.0f}%"] if held else []
             cells.append(row)
             best.append(r[f"{m}.median"] if r["status"] != "not-applicable" else np.inf)
         table = pd.DataFrame(cells, columns=columns)

@@ -360,8 +360,9 @@ def restore_safe_path(saved: str | None) -> None:
 
 
 def init_local_dask_worker(safe_path: str | None) -> None:
-    """Set up a worker of the run's own Dask LocalCluster (by ``client.run``): it leaves Ctrl-C to the run, which
-    closes the cluster, and has the environment's ``PYTHONSAFEPATH`` as it was before the cluster started."""
+    """Set up a worker of the run's own Dask LocalCluster (:class:`bench.experiment.dask_setup.LocalWorkerSetup`): it
+    leaves Ctrl-C to the run, which closes the cluster, and has the environment's ``PYTHONSAFEPATH`` as it was before
+    the cluster started."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     restore_safe_path(safe_path)
 

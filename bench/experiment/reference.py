@@ -460,9 +460,9 @@ def run_references(exp, out: Path, computed: dict[str, Reference] | None = None)
     reuses them), then ``computed`` (slot -> reference, those a run computed
     beside its cases: see :func:`missing`), then the user cache is asked; the
     rest are computed once per distinct instance key on a local pool of
-    ``exp.n_jobs`` workers, each in a worker's supervised child within its time
-    limit, as a run's case pool computes them (so a Dask run and a merge find the
-    references a local run finds).
+    ``exp.n_jobs`` workers (:func:`bench.experiment.execution.run_local`), each in
+    a supervised child within its time limit, as a run's case pool computes them
+    (so a Dask run and a merge find the references a local run finds).
     ``on_boundary``: the reference gains lie on a face of the box (as the
     runner's column of the same name), so the box, not the plant, sets them.
     """

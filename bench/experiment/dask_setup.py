@@ -5,12 +5,12 @@ from __future__ import annotations
 
 from distributed import WorkerPlugin
 
-from bench.experiment.isolation import init_local_dask_worker
+from bench.experiment.isolation import settle_worker
 
 
 class LocalWorkerSetup(WorkerPlugin):
     """Each worker leaves Ctrl-C to the run and has the environment's ``PYTHONSAFEPATH`` as it was before the
-    cluster started (``safe_path``): :func:`~bench.experiment.isolation.init_local_dask_worker`."""
+    cluster started (``safe_path``): :func:`~bench.experiment.isolation.settle_worker`."""
 
     name = "tunebench-local-worker"
 
@@ -18,4 +18,4 @@ class LocalWorkerSetup(WorkerPlugin):
         self.safe_path = safe_path
 
     def setup(self, worker) -> None:
-        init_local_dask_worker(self.safe_path)
+        settle_worker(self.safe_path)

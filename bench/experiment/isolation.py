@@ -359,20 +359,19 @@ def restore_safe_path(saved: str | None) -> None:
         os.environ[SAFE_PATH] = saved
 
 
-def init_local_dask_worker(safe_path: str | None) -> None:
-    """Set up a worker of the run's own Dask LocalCluster (:class:`bench.experiment.dask_setup.LocalWorkerSetup`): it
-    leaves Ctrl-C to the run, which closes the cluster, and has the environment's ``PYTHONSAFEPATH`` as it was before
-    the cluster started."""
+def settle_worker(safe_path: str | None) -> None:
+    """Settle a worker of the run's own loky pool (:func:`init_worker`) or Dask LocalCluster
+    (:class:`bench.experiment.dask_setup.LocalWorkerSetup`): it leaves Ctrl-C to the run, which closes the pool, and
+    has the environment's ``PYTHONSAFEPATH`` as it was before the pool started (``safe_path``)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     restore_safe_path(safe_path)
 
 
 def init_worker(parent: int, safe_path: str | None) -> None:
-    """Initializer of a pool worker: it exits when the run's main process ``parent`` dies, leaves Ctrl-C to it, and
-    has the environment's ``PYTHONSAFEPATH`` as it was before the pool started (``safe_path``)."""
+    """Initializer of a loky pool worker: it exits when the run's main process ``parent`` dies, and is settled
+    (:func:`settle_worker`)."""
     die_with_parent(parent)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    restore_safe_path(safe_path)
+    settle_worker(safe_path)
 
 
 def die_with_parent(parent: int) -> None:

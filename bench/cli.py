@@ -82,11 +82,12 @@ def dumps(obj) -> str:
     return json.dumps(obj, sort_keys=False)
 
 
-def print_record(record: dict) -> None:
-    """A flat record as an aligned two-column table."""
+def print_record(record: dict, exact=()) -> None:
+    """A flat record as an aligned two-column table; the floats of the keys in ``exact`` (found gains, to be typed
+    back into ``evaluate``) with every digit, the others to 6 significant digits."""
     width = max(len(k) for k in record)
     for key, value in record.items():
-        text = f"{value:.6g}" if isinstance(value, float) else str(value)
+        text = (repr(value) if key in exact else f"{value:.6g}") if isinstance(value, float) else str(value)
         print(f"{key:<{width}}  {text}")
 
 
@@ -122,7 +123,7 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, con
     """The JSON record of ``evaluate``: plant, controller family and its parameters by name, window, every metric.
 
     With ``constraints``, also ``feasible`` and ``constraints``: a list of
-    ``{"constraint", "value", "holds"}``, judged on the instance's own window (``constraints_window``: its
+    ``{"constraint", "value", "holds", "active"}``, judged on the instance's own window (``constraints_window``: its
     horizon and dt).
     """
     from bench.loop.margins import margin_record
@@ -138,8 +139,9 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, con
 
 
 def constraint_report(inst, controller, scenario: str, constraints) -> dict:
-    """``feasible`` and each constraint's value (None: a margin of an unstable loop) and whether it holds, for one
-    controller on ``inst``."""
+    """``feasible`` and each constraint's value (None: a margin of an unstable loop), whether it holds and whether it
+    is active (holds within :data:`~bench.tuning.constraints.ACTIVE_TOLERANCE` of its bound), for one controller on
+    ``inst``."""
     import numpy as np
 
     from bench.model.controllers import family
@@ -152,7 +154,8 @@ def constraint_report(inst, controller, scenario: str, constraints) -> dict:
                     bounds=(np.minimum(lo, x), np.maximum(hi, x)))  # fmt: skip
     ev = judge.evaluate_full([x])
     return {"feasible": bool(ev.feasible[0]), "constraints_window": {"horizon": inst.horizon, "dt": inst.dt},
-            "constraints": [{"constraint": str(c), "value": None if math.isnan(v) else float(v), "holds": bool(x == 0.0)}
+            "constraints": [{"constraint": str(c), "value": None if math.isnan(v) else float(v), "holds": bool(x == 0.0),
+                             "active": bool(x == 0.0 and c.active(float(v)))}
                             for c, v, x in zip(judge.constraints, ev.values[0], ev.violation[0])]}  # fmt: skip
 
 
@@ -165,14 +168,15 @@ def constraints_from_args(args, plant) -> tuple:
 
 
 def print_evaluation(record: dict) -> None:
-    """The ``evaluate``/``tune`` metrics as two columns, each constraint as ``value  holds|VIOLATED``.
+    """The ``evaluate``/``tune`` metrics as two columns, each constraint as ``value  holds|holds (active)|VIOLATED``.
 
     A margin of an unstable loop has no value: ``n/a``.
     """
     print_record({k: v for k, v in record.items() if k not in ("constraints", "constraints_window")})
     for item in record.get("constraints", ()):
         value = "n/a" if item["value"] is None else f"{item['value']:.6g}"
-        print(f"{item['constraint']:<24}  {value}  {'holds' if item['holds'] else 'VIOLATED'}")
+        verdict = ("holds (active)" if item["active"] else "holds") if item["holds"] else "VIOLATED"
+        print(f"{item['constraint']:<24}  {value}  {verdict}")
     window = record.get("constraints_window")
     if window and (window["horizon"], window["dt"]) != (record.get("horizon"), record.get("dt")):
         print(
@@ -715,7 +719,7 @@ def cmd_tune(args) -> int:
     if args.json:
         print(json.dumps(record, default=json_plain))
     else:
-        print_record(tune_text(record))
+        print_record(tune_text(record), exact=record["controller"] or ())
         if record["traceback"]:
             print(record["traceback"])
         if "front" in record:
@@ -782,7 +786,7 @@ def cmd_reference(args) -> int:
     if args.json:
         print(dumps(record))
     else:
-        print_record({k: v for k, v in record.items() if k != "box"})
+        print_record({k: v for k, v in record.items() if k != "box"}, exact=("kp", "ki"))
     return 0
 
 

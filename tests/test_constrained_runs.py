@@ -36,11 +36,35 @@ def test_evaluate_reports_each_constraint_value_and_whether_it_holds(capsys):
     record = json.loads(out)
     ms, peak = record["constraints"]
     assert ms["constraint"] == "Ms<=1.4" and ms["value"] == pytest.approx(record["Ms"], rel=1e-3) and ms["holds"]
+    assert ms["active"] is (1.4 * 0.99 <= ms["value"] <= 1.4) is True  # Ms 1.3955: within 1 % of its bound
     assert peak["constraint"] == "peak_u<=0.5" and peak["value"] == pytest.approx(record["peak_u"]) and not peak["holds"]
+    assert peak["active"] is False  # broken, so not active
     assert record["feasible"] is False
     code, out, _ = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "0.5", "--ki", "0.3", "--constraint", "Ms<=1.4",
-                       "--constraint", "peak_u<=0.5")  # fmt: skip
-    assert code == 0 and "Ms<=1.4" in out and "holds" in out and "VIOLATED" in out
+                       "--constraint", "peak_u<=0.5", "--constraint", "Mks<=2")  # fmt: skip
+    assert code == 0 and [line.split() for line in out.splitlines()[-3:]] == [
+        ["Ms<=1.4", "1.39547", "holds", "(active)"],
+        ["peak_u<=0.5", "0.999609", "VIOLATED"],
+        ["Mks<=2", "1", "holds"],
+    ]
+
+
+def test_the_gains_that_tune_and_reference_print_reproduce_their_result_when_typed_back(capsys):
+    # the reference under peak_u <= 0.5 has the constraint active; gains cut to 6 digits gave peak_u 0.5 "VIOLATED"
+    for argv in (
+        ["reference", "--plant", "ah-fotd:T=1", "--constraint", "peak_u<=0.5"],
+        ["tune", "--tuner", "pso", "--plant", "ah-fotd:T=1", "--constraint", "Ms<=1.4", "--budget", "400"],
+    ):
+        code, out, _ = run(capsys, *argv, "--json")
+        record = json.loads(out)
+        gains = record["controller"] if argv[0] == "tune" else {"kp": record["kp"], "ki": record["ki"]}
+        code, out, _ = run(capsys, *argv)
+        printed = {k: float(v) for k, v, *_ in (line.split() + [""] for line in out.splitlines()) if k in gains}
+        assert code == 0 and printed == gains  # every digit, not a rounding
+        code, out, _ = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", str(printed["kp"]), "--ki",
+                           str(printed["ki"]), "--constraint", argv[-3] if argv[0] == "tune" else argv[-1], "--json")  # fmt: skip
+        (item,) = json.loads(out)["constraints"]
+        assert item["holds"] and item["active"]
 
 
 def test_evaluate_says_when_its_constraints_are_judged_on_another_window_than_its_metrics(capsys):
@@ -64,7 +88,7 @@ def test_an_unstable_loop_has_no_margins_and_its_margin_constraint_no_value(caps
     assert code == 0 and err == "" and record["stable"] is False and record["Ms"] == float("inf")
     assert record["gain_margin"] is None and record["phase_margin_deg"] is None
     assert record["feasible"] is False and record["constraints"][0] == {"constraint": "gain_margin>=2", "value": None,
-                                                                        "holds": False}  # fmt: skip
+                                                                        "holds": False, "active": False}  # fmt: skip
     code, out, _ = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", "5", "--ki", "3", "--constraint", "gain_margin>=2")
     assert code == 0 and [line.split() for line in out.splitlines()][-1] == ["gain_margin>=2", "n/a", "VIOLATED"]
     # a stable loop keeps its margins: PI(0.5, 0.3) crosses -180 deg where atan2(-0.3/w, 0.5) - w - atan(w) = -pi
@@ -102,7 +126,7 @@ def test_tune_with_plant_constraints_uses_the_plants_default_set(capsys):
     code, out, _ = run(capsys, "tune", "--tuner", "hand-pi", "--plant", "stepper", "--plant-constraints", "--json")
     record = json.loads(out)
     assert code == 0 and record["feasible"] is False  # PI(20, 40) asks for 20 A of a 2 A drive
-    assert record["metrics"]["constraints"] == [{"constraint": "peak_u<=2", "value": 20.0, "holds": False}]
+    assert record["metrics"]["constraints"] == [{"constraint": "peak_u<=2", "value": 20.0, "holds": False, "active": False}]
 
 
 @pytest.mark.parametrize("command", [

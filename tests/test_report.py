@@ -328,8 +328,11 @@ def test_text_tables_and_diagram_agree_with_verdicts_json(real_run):
     assert (real_run / "figures" / "cd-itse.png").stat().st_size > 0
 
 
-def test_blocks_without_a_reference_are_named(tmp_path):
+@pytest.mark.parametrize("constrained", [False, True])
+def test_blocks_without_a_reference_are_named(tmp_path, constrained):
     runs, history = make_runs(tuners=("hand-pi", "pso"), plants=("ah-lag:n=2", "stepper"), seeds=range(2), budget=500)
+    if constrained:  # an infinite reference is then a block where no stable PI met the constraints
+        runs["constraints"], runs["feasible"] = "Ms<=1.4", True
     refs = reference_table(runs, 0.9)
     refs.loc[refs["plant"] == "stepper", ["cost", "message"]] = [math.nan, "ValueError: no simulation"]
     refs.loc[(refs["plant"] == "ah-lag:n=2") & (refs["seed"] == 1), "cost"] = math.inf
@@ -337,7 +340,8 @@ def test_blocks_without_a_reference_are_named(tmp_path):
     refs.to_parquet(tmp_path / "references.parquet", index=False)
     md = build_report(tmp_path).with_suffix(".md").read_text()
     assert "could not be computed on 2 block(s), which have no target: stepper: ValueError: no simulation." in md
-    assert "No fixed PI of the grid over the box is stable on 1 block(s) (ah-lag:n=2)" in md
+    meets = " that meets the block's constraints" if constrained else ""
+    assert f"The reference search found no fixed PI in the box that is stable{meets} on 1 block(s) (ah-lag:n=2)" in md
     assert "The tuners' budget here (500) is more than a twentieth of the reference's 8704 evaluations" in md
     hits = pd.read_csv(tmp_path / "stats" / "fixed_target.csv")
     assert set(zip(hits["plant"], hits["seed"])) == {("ah-lag:n=2", 0)}

@@ -11,7 +11,8 @@ Under constraints it is the best **feasible** fixed PI:
 the candidates are ranked by the tuners' Deb-ordered scalar
 (:meth:`bench.tuning.problem.Problem.evaluate`), so a feasible candidate beats
 every infeasible one and the zooms close in on an active constraint from its
-feasible side; a block with no feasible grid point has no reference (``inf``). The
+feasible side; a block where neither the grid nor the zooms find a feasible
+point has no reference (``inf``). The
 procedure (version :data:`PROCEDURE_VERSION`):
 
 1. a dense grid of ``GRID x GRID`` fixed-PI candidates over the instance's PI
@@ -38,8 +39,8 @@ when fewer than ``STARTS`` grid points are stable), 21.8 times the default
 budget of 400, in batched calls of :func:`bench.simulation.engine.simulate`, and
 at most :data:`POLISH_EVALS` more under constraints; no random numbers. The
 reference is the best fixed PI **inside the plant's PI box**: a scheduled
-controller, or a rule whose gains lie outside the box, may beat it, and the
-report flags every tuner that does.
+controller or a PID family may beat it (a rule's gains are clipped into the
+box), and the report flags every tuner that does.
 
 The reference of a multi-objective study (:mod:`bench.experiment.tradeoff`) is
 the cost of the front of the feasible points of the ``GRID x GRID`` grid of
@@ -106,8 +107,9 @@ COLUMNS = (*BLOCK, "key", "kp", "ki", "on_boundary", "cost", "n_evals", "procedu
 class Reference:
     """The result of the reference procedure on one block.
 
-    ``kp, ki`` are NaN and ``cost`` is ``inf`` when no grid point gave a stable
-    loop; ``cost`` is NaN (and ``message`` says why) when the simulation failed.
+    ``kp, ki`` are NaN and ``cost`` is ``inf`` when no candidate gave a stable
+    loop that meets the constraints; ``cost`` is NaN (and ``message`` says why)
+    when the simulation failed.
     """
 
     kp: float
@@ -408,7 +410,7 @@ def read_cached(key: str | None) -> Reference | None:
 
 
 def valid(ref: Reference) -> bool:
-    """True for a result the procedure can return: a finite PI with a cost >= 0, or no stable point (cost inf)."""
+    """True for a result the procedure can return: a finite PI with a cost >= 0, or no stable, feasible point (cost inf)."""
     if ref.n_evals <= 0 or ref.message:
         return False
     if math.isinf(ref.cost):

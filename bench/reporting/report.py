@@ -845,7 +845,7 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
         doc.p("The reference gains lie on the boundary of the PI box on " + ", ".join(f"{p} ({n} of {total[p]} blocks)" for p, n in edge.items())
               + ": there the reference is the box's optimum, and a larger box would lower it.")  # fmt: skip
     if len(unstable):
-        doc.p(f"No fixed PI of the grid over the box is stable on {len(unstable)} block(s) "
+        doc.p(f"The reference search found no fixed PI in the box that is stable{meets} on {len(unstable)} block(s) "
               f"({', '.join(dict.fromkeys(unstable['plant']))}): they have no target.")  # fmt: skip
     if len(failed):
         doc.p(f"The reference could not be computed on {len(failed)} block(s), which have no target: "
@@ -863,7 +863,7 @@ def beats_reference_sentence(gaps: pd.DataFrame, controllers: pd.Series) -> str:
         parts.append(f"{tuner} ({kind}) in {int(g['n_beat_reference'].sum())} run(s) (on {', '.join(g['plant'])}; "
                      f"by up to {fmt(-float(g['best_gap_pct'].min()))} %)")  # fmt: skip
     return ("Beating the reference (a cost below it by more than a relative " f"{BEAT_TOLERANCE:g}): " + "; ".join(parts)
-            + ". A scheduled controller or gains outside the plant's box can do better than every fixed PI in the box; "
+            + ". A scheduled controller or a PID family can do better than every fixed PI in the box; "
             "a fixed PI inside the box that does means the reference search missed the optimum there.")  # fmt: skip
 
 

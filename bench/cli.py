@@ -766,6 +766,8 @@ def reference_record(args) -> dict:
     plant = one_plant(args.plant)
     # --seed N: the perturbed instance of seed N in a run with root seed 0
     inst = plant.instance(None if args.seed is None else seeding.plant_rng(0, args.seed, plant.spec))
+    if args.box:  # a run's [boxes] entry for the plant
+        inst = inst.with_bounds(*args.box)
     constraints = constraints_from_args(args, plant)
     ref, cached = reference_for(inst, args.objective, args.scenario, constraints)
     return {"plant": plant.spec, "instance": "nominal" if args.seed is None else f"seed {args.seed}",
@@ -918,6 +920,7 @@ def build_parser() -> Parser:
     p.add_argument(
         "--seed", type=count, help="the perturbed instance of seed N (root seed 0), as a run has it (default: nominal)"
     )
+    p.add_argument("--box", type=box, metavar="KP_LO,KI_LO,KP_HI,KI_HI", help="PI box (default: the plant's)")
     add_constraint_flags(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_reference)

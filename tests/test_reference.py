@@ -308,8 +308,24 @@ def test_the_reference_command_prints_the_run_s_reference(capsys):
     assert "iae" in out and f"{compute(plant.instance(), 'iae').cost:.6g}" in out
 
 
+def test_the_reference_command_with_a_box_prints_the_reference_of_a_run_with_that_box(tmp_path, capsys):
+    from bench.cli import main
+
+    box = [[0.1, 0.05], [1.5, 0.8]]
+    _, out = small_run(tmp_path / "run", plants=["ah-lag:n=2"], seeds=1, n_jobs=1, boxes={"ah-lag:n=2": box})
+    (row,) = pd.read_parquet(out / "references.parquet").itertuples()
+    capsys.readouterr()
+    assert main(["reference", "--plant", "ah-lag:n=2", "--seed", "0", "--box", "0.1,0.05,1.5,0.8", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["box"] == box
+    assert (record["key"], record["kp"], record["ki"], record["cost"]) == (row.key, row.kp, row.ki, row.cost)
+    assert main(["reference", "--plant", "ah-lag:n=2", "--seed", "0", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["key"] != row.key  # the plant's own box is another block
+
+
 @pytest.mark.parametrize("argv, words", [
     (["reference", "--plant", "ah-lag:n=2", "--objective", "mse"], "unknown objective 'mse'"),
+    (["reference", "--plant", "ah-lag:n=2", "--box", "1,1,0.5,2"], "lo < hi"),
     (["reference", "--plant", "steper"], "unknown plant 'steper'"),
     (["reference", "--plant", "ah-lag:n=2", "--seed", "-1"], "must be >= 0"),
     (["reference", "--plant", "ah-lag:n=2", "--scenario", "ramp"], "invalid choice"),

@@ -159,12 +159,17 @@ def constraint_report(inst, controller, scenario: str, constraints) -> dict:
                             for c, v, x in zip(judge.constraints, ev.values[0], ev.violation[0])]}  # fmt: skip
 
 
-def constraints_from_args(args, plant) -> tuple:
-    """``--constraint`` items (repeatable), on top of the plant's default set with ``--plant-constraints``."""
-    from bench.tuning.constraints import constraint_set, default_set, merged
+def constraints_from_args(args, plant, inst) -> tuple:
+    """``--constraint`` items (repeatable), on top of the plant's default set with ``--plant-constraints``, each
+    checked to apply to ``inst`` in ``args.scenario`` (a one-line error naming the flag that set the failing one)."""
+    from bench.tuning.constraints import check_each_applicable, constraint_set, default_set, merged
 
     given = constraint_set(args.constraint or ())
-    return merged(default_set(plant) if args.plant_constraints else (), given)
+    constraints = merged(default_set(plant) if args.plant_constraints else (), given)
+    mine = {c.metric for c in given}
+    check_each_applicable(constraints, inst, args.scenario, plant.spec,
+                          lambda m: "--constraint" if m in mine else "--plant-constraints (the plant's default set)")  # fmt: skip
+    return constraints
 
 
 def print_evaluation(record: dict) -> None:
@@ -251,13 +256,18 @@ def cmd_evaluate(args) -> int:
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
     plant = one_plant(args.plant)
-    constraints = constraints_from_args(args, plant)
     try:
         inst = plant.instance()
     except UsageError:
         raise
     except Exception as exc:  # noqa: BLE001 - the plant plugin's fault, whatever else it raised
         return plugin_failure(f"plant {plant.spec}'s instance", exc)
+    try:
+        constraints = constraints_from_args(args, plant, inst)
+    except UsageError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the plugin's default_constraints or its linearised() raised
+        return plugin_failure(f"the constraints on plant {plant.spec}", exc)
     try:
         record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario,
                                    constraints=constraints)  # fmt: skip
@@ -630,7 +640,7 @@ def tune_record(args) -> dict:
     inst = plant.instance()
     if args.box:
         inst = inst.with_bounds(*args.box)
-    constraints = constraints_from_args(args, plant)
+    constraints = constraints_from_args(args, plant, inst)
     study = study_from_args(args.objectives, "--objectives") if args.objectives else None
     objective = study or args.objective
     # the same stream as the case (tuner, plant, objective, seed, controller) of a run with root seed 0
@@ -768,7 +778,7 @@ def reference_record(args) -> dict:
     inst = plant.instance(None if args.seed is None else seeding.plant_rng(0, args.seed, plant.spec))
     if args.box:  # a run's [boxes] entry for the plant
         inst = inst.with_bounds(*args.box)
-    constraints = constraints_from_args(args, plant)
+    constraints = constraints_from_args(args, plant, inst)
     ref, cached = reference_for(inst, args.objective, args.scenario, constraints)
     return {"plant": plant.spec, "instance": "nominal" if args.seed is None else f"seed {args.seed}",
             "objective": args.objective, "scenario": args.scenario, "constraints": describe(constraints),

@@ -119,7 +119,7 @@ def test_evaluate_without_constraints_keeps_its_record():
     from bench.cli import build_parser, constraints_from_args
 
     args = build_parser().parse_args(["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1"])
-    assert constraints_from_args(args, make_plant("stepper")) == ()
+    assert constraints_from_args(args, make_plant("stepper"), make_plant("stepper").instance()) == ()
 
 
 def test_tune_with_plant_constraints_uses_the_plants_default_set(capsys):
@@ -173,7 +173,7 @@ def test_a_plant_that_raises_in_evaluate_is_its_traceback_and_one_line_exit_1(ca
     monkeypatch.setattr(GrindingModel, "linearised", broken)
     code, out, err = run(capsys, "evaluate", "--plant", "grinding", "--kp", "0.1", "--ki", "10", "--constraint", "Ms<=1.4")
     assert code == 1 and out == "" and err.startswith("Traceback (most recent call last):")
-    assert err.splitlines()[-1] == "tunebench: error: evaluating on plant grinding raised RuntimeError: no linearisation today"
+    assert err.splitlines()[-1] == "tunebench: error: the constraints on plant grinding raised RuntimeError: no linearisation today"
     from plants.astrom import AhLag
 
     def no_instance(self, rng=None):
@@ -211,6 +211,52 @@ def test_a_linearisation_that_raises_is_the_plugins_fault_not_a_usage_error(monk
     monkeypatch.setattr(GrindingModel, "linearised", broken)  # its cases record the fault as error rows
     exp = parse_experiment({"plants": ["grinding"], "tuners": ["hand-pi"], "seeds": 1, "plant_constraints": True}).resolved()
     assert exp.constraints_for("grinding")
+
+
+def zero_division(self):
+    return {"Ms": 1.4 / 0.0}
+
+
+def nan_linearisation(self):
+    return np.full((2, 2), np.nan), np.ones((2, 1)), np.ones((1, 2))
+
+
+@pytest.mark.parametrize("fault", ["default_constraints", "linearised"])
+def test_a_plant_plugin_whose_constraints_or_linearisation_break_is_at_fault_not_the_user(capsys, monkeypatch, tmp_path, fault):
+    # a default set that raises (a property dividing by a parameter) or a linearisation with NaN entries: evaluate
+    # prints the traceback and one line and exits 1; a run records the plant's cases as error rows and runs the others
+    from plants.grinding import Grinding, GrindingModel
+
+    if fault == "default_constraints":
+        monkeypatch.setattr(Grinding, "default_constraints", property(zero_division))
+        flags, raised = ["--plant-constraints"], "ZeroDivisionError: float division by zero"
+    else:
+        monkeypatch.setattr(GrindingModel, "linearised", nan_linearisation)
+        flags, raised = ["--constraint", "Ms<=1.4"], "PluginError: plant grinding: its model's linearised() is not a valid"
+    code, out, err = run(capsys, "evaluate", "--plant", "grinding", "--kp", "0.1", "--ki", "10", *flags)
+    assert code == 1 and out == "" and err.startswith("Traceback (most recent call last):")
+    last = err.splitlines()[-1]
+    assert last.startswith("tunebench: error: ") and raised.split(": ", 1)[1] in last, last
+    code, _, err = run(capsys, "run", "--tuners", "hand-pi", "--plants", "grinding,ah-fotd:T=1", "--seeds", "1", "--budget", "5",
+                       "--n-jobs", "1", "--out", str(tmp_path / "r"), "--quiet", *flags)  # fmt: skip
+    assert code == 0, err
+    rows = pd.read_parquet(tmp_path / "r" / "runs.parquet").set_index("plant")
+    assert rows.loc["grinding", "status"] == "error" and raised in rows.loc["grinding", "message"]
+    assert rows.loc["ah-fotd:T=1", "status"] == "ok"
+    refs = pd.read_parquet(tmp_path / "r" / "references.parquet").set_index("plant")
+    assert np.isnan(refs.loc["grinding", "cost"]) and np.isfinite(refs.loc["ah-fotd:T=1", "cost"])
+
+
+def test_a_default_set_that_cannot_be_applied_on_evaluate_or_tune_names_plant_constraints(capsys, monkeypatch):
+    from plants.astrom import AhFotd
+
+    monkeypatch.setattr(AhFotd, "default_constraints", {"overshoot_pct": 5.0})
+    for command in (["evaluate", "--kp", "0.5", "--ki", "0.3"], ["tune", "--tuner", "hand-pi"]):
+        code, _, err = run(capsys, *command, "--plant", "ah-fotd:T=1", "--scenario", "load", "--plant-constraints")
+        assert code == 2 and err == ("tunebench: error: --plant-constraints (the plant's default set) on plant ah-fotd:T=1: "
+                                     "constraint overshoot_pct is defined on the servo step; the load scenario has none\n"), err  # fmt: skip
+        code, _, err = run(capsys, *command, "--plant", "ah-fotd:T=1", "--scenario", "load", "--constraint", "undershoot_pct<=5")
+        assert code == 2 and err.startswith("tunebench: error: --constraint on plant ah-fotd:T=1: constraint undershoot_pct"), err
 
 
 def test_a_constraint_flag_that_cannot_be_applied_is_named_as_the_users_not_the_default_sets(capsys, tmp_path):

@@ -277,14 +277,19 @@ class Experiment(BaseModel):
             except ValueError as exc:
                 raise UsageError(f"config field 'boxes.{spec}': {exc}") from None
             boxes[plant.spec] = (lo, hi)
-        from bench.tuning.constraints import FREQUENCY_PEAKS, check_applicable, frequency_model
+        from bench.tuning.constraints import FREQUENCY_PEAKS, check_each_applicable, frequency_model
         from bench.tuning.criteria import parse_criteria
 
         # a study with a peak sensitivity among its criteria needs each plant's LTI model, as a frequency constraint does
         peaks = next((e for e in self.objectives if not isinstance(e, str)
                       and any(c.metric in FREQUENCY_PEAKS for c in parse_criteria(e))), None)  # fmt: skip
         for spec in dict.fromkeys(plants):
-            constraints = self.constraints_for(spec)
+            try:
+                constraints = self.constraints_for(spec)
+            except UsageError:
+                raise
+            except Exception:  # noqa: BLE001 - the plugin's default set raised: each of its cases records it as an error row
+                continue
             if not constraints and peaks is None:
                 continue
             try:
@@ -300,13 +305,12 @@ class Experiment(BaseModel):
                     ) from None
                 except Exception:  # noqa: BLE001 - the plugin's linearised() failed: its cases record it as error rows
                     pass
-            for constraint in constraints:  # one at a time, so the message names where the failing one was set
-                try:
-                    check_applicable((constraint,), inst, self.scenario)
-                except UsageError as exc:
-                    raise UsageError(f"{self.constraint_origin(constraint.metric)} on plant {spec}: {exc}") from None
-                except Exception:  # noqa: BLE001 - the plugin's linearised() failed: its cases record it as error rows
-                    break
+            try:
+                check_each_applicable(constraints, inst, self.scenario, spec, self.constraint_origin)
+            except UsageError:
+                raise
+            except Exception:  # noqa: BLE001 - the plugin's linearised() failed: its cases record it as error rows
+                pass
         n_families = len(self.controllers) if self.controllers else 1
         check_run(len(tuners) * len(dict.fromkeys(plants)) * len(self.objectives) * n_families * self.seeds, self.budget)
         timeout = self.case_timeout or default_case_timeout(self.budget * self.robust_samples, self.robustness_samples)

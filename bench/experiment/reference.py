@@ -516,7 +516,6 @@ def _plan(exp, out: Path):
     known: dict[str, Reference] = {}
     for objective in exp.objective_names:
         for plant in exp.plants:
-            constraints = exp.constraints_for(plant)
             for seed in exp.seed_numbers():
                 if isinstance(draws[plant, seed], Reference):  # the plant raised: the block has no target
                     slot = f"failed:{len(blocks)}"
@@ -524,7 +523,7 @@ def _plan(exp, out: Path):
                     blocks.append({"objective": objective, "scenario": exp.scenario, "plant": plant, "seed": seed,
                                    "key": None, "slot": slot, "bounds": None})  # fmt: skip
                     continue
-                inst, drawn = draws[plant, seed]
+                inst, drawn, constraints = draws[plant, seed]
                 key = instance_key(inst, objective, exp.scenario, constraints, robust, drawn)
                 slot = key or f"unkeyed:{len(blocks)}"  # an instance without a key is computed on its own
                 instances.setdefault(slot, Task(inst, objective, tuple(constraints), robust,
@@ -544,9 +543,10 @@ def _plan(exp, out: Path):
 
 
 def _draw(exp, plant: str, seed: int):
-    """``(instance, robust instances)`` of a block; a reference with a NaN cost and the message when the plant raises."""
+    """``(instance, robust instances, constraints)`` of a block; a reference with a NaN cost and the message when the
+    plant raises (in its instance or its default constraint set)."""
     try:
-        return exp.block_instance(plant, seed), exp.robust_instances(plant, seed)
+        return exp.block_instance(plant, seed), exp.robust_instances(plant, seed), exp.constraints_for(plant)
     except Exception as exc:  # noqa: BLE001 - a plant plugin's fault: its cases record it as their error rows
         return Reference(math.nan, math.nan, math.nan, 0, f"{type(exc).__name__}: {exc}")
 

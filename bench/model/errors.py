@@ -5,6 +5,11 @@ class UsageError(ValueError):
     """Bad input from the user: a wrong name, a malformed spec or config, a bad number."""
 
 
+class PluginError(RuntimeError):
+    """A plugin returned what its contract does not allow (a linearisation with NaN entries): its fault, not the
+    user's, so a case records it as an error row and ``evaluate`` exits 1."""
+
+
 class NotApplicable(Exception):
     """A tuner's premise does not hold for this plant (e.g. a delay rule on a delay-free plant)."""
 

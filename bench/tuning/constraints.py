@@ -42,13 +42,13 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from bench.model.contracts import LTIInstance, PlantInstance, Range
-from bench.model.errors import NotRepresentable, UsageError
+from bench.model.errors import NotRepresentable, PluginError, UsageError
 
 # a constraint whose value lies within this fraction of its bound counts as active at a solution
 ACTIVE_TOLERANCE = 0.01
@@ -217,7 +217,8 @@ def describe(constraints: Iterable[Constraint]) -> str:
 def frequency_model(inst: PlantInstance) -> LTIInstance:
     """The LTI model the frequency metrics use: the instance itself, or its nonlinear model's linearisation.
 
-    A one-line UsageError when there is neither.
+    A one-line UsageError when there is neither; a PluginError when the
+    linearisation is not a valid model (the plugin's fault, not the user's).
     """
     if isinstance(inst, LTIInstance):
         return inst
@@ -226,8 +227,11 @@ def frequency_model(inst: PlantInstance) -> LTIInstance:
         raise UsageError(f"plant {inst.spec} has no LTI model and no linearisation: frequency metrics "
                          f"({', '.join(FREQUENCY_PEAKS + MARGIN_METRICS)}) cannot be evaluated on it")  # fmt: skip
     A, B, C = linearised()
-    return LTIInstance(spec=f"{inst.spec} (linearised)", A=A, B=B, C=C, horizon=inst.horizon, dt=inst.dt,
-                         bounds=inst.bounds, hand_gains=inst.hand_gains, time_scale=inst.time_scale)  # fmt: skip
+    try:
+        return LTIInstance(spec=f"{inst.spec} (linearised)", A=A, B=B, C=C, horizon=inst.horizon, dt=inst.dt,
+                           bounds=inst.bounds, hand_gains=inst.hand_gains, time_scale=inst.time_scale)  # fmt: skip
+    except ValueError as exc:  # UsageError among them: the matrices are the plugin's, not the user's input
+        raise PluginError(f"plant {inst.spec}: its model's linearised() is not a valid LTI model: {exc}") from None
 
 
 def check_applicable(constraints: Iterable[Constraint], inst: PlantInstance, scenario: str) -> None:
@@ -238,6 +242,17 @@ def check_applicable(constraints: Iterable[Constraint], inst: PlantInstance, sce
     servo_only = [c.metric for c in constraints if c.metric in SERVO_ONLY]
     if servo_only and scenario != "servo":
         raise UsageError(f"constraint {servo_only[0]} is defined on the servo step; the {scenario} scenario has none")
+
+
+def check_each_applicable(constraints: Iterable[Constraint], inst: PlantInstance, scenario: str, plant: str,
+                          origin: Callable[[str], str]) -> None:  # fmt: skip
+    """:func:`check_applicable` one constraint at a time, so that the UsageError names where the failing one was set:
+    ``origin(metric)`` (a config field, a flag, the plant's default set), on ``plant``."""
+    for constraint in constraints:
+        try:
+            check_applicable((constraint,), inst, scenario)
+        except UsageError as exc:
+            raise UsageError(f"{origin(constraint.metric)} on plant {plant}: {exc}") from None
 
 
 # --------------------------------------------------------------------------- values

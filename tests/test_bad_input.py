@@ -418,6 +418,15 @@ def test_unbounded_sizes_are_refused_before_any_work(outcomes, key, words):
     assert_refused(outcomes, key, words)
 
 
+@pytest.mark.parametrize("key, words", [(command(["run", "exp.toml", "--out", "out"], {"exp.toml": text}), words) for text, words in [
+    # each candidate of a batch is simulated on K instances: 1e6 x 100 would need 48 GiB
+    ('tuners = ["random-search"]\nplants = ["stepper"]\nseeds = 1\nbudget = 1000000\nrobust = { samples = 100 }\n',
+     ["1000000 evaluations on 100 instances each in one batch", "1e+08 simulations", "GiB", "fewer robust samples"]),
+]])  # fmt: skip
+def test_a_batch_on_robust_instances_is_sized_with_them(outcomes, key, words):
+    assert_refused(outcomes, key, words)
+
+
 @pytest.mark.parametrize("key, words", [(command(argv), words) for argv, words in [
     (["run", "--tuners", ""], ["--tuners is empty"]),
     (["run", "--tuners", "  "], ["--tuners is empty"]),

@@ -312,7 +312,8 @@ class Experiment(BaseModel):
             except Exception:  # noqa: BLE001 - the plugin's linearised() failed: its cases record it as error rows
                 pass
         n_families = len(self.controllers) if self.controllers else 1
-        check_run(len(tuners) * len(dict.fromkeys(plants)) * len(self.objectives) * n_families * self.seeds, self.budget)
+        check_run(len(tuners) * len(dict.fromkeys(plants)) * len(self.objectives) * n_families * self.seeds, self.budget,
+                  self.robust_samples)  # fmt: skip
         timeout = self.case_timeout or default_case_timeout(self.budget * self.robust_samples, self.robustness_samples)
         return self.model_copy(update={"tuners": tuners, "plants": list(dict.fromkeys(plants)), "boxes": boxes,
                                        "case_timeout": timeout})  # fmt: skip

@@ -51,14 +51,16 @@ def check_memory(what: str, count: float, unit: str, bytes_each: float, hint: st
                        f"of {human_bytes(MEMORY_LIMIT)}{'; ' + hint if hint else ''}")  # fmt: skip
 
 
-def check_batch(budget: int) -> None:
-    """A tuner may evaluate its whole budget in one batch (grid search does): size it first."""
-    check_memory(f"a budget of {budget} evaluations in one batch: a batch", budget, "candidates", BYTES_PER_CANDIDATE,
-                 "use a smaller budget")  # fmt: skip
+def check_batch(budget: int, samples: int = 1) -> None:
+    """A tuner may evaluate its whole budget in one batch (grid search does), each candidate on ``samples``
+    instances with a robust cost: size it first."""
+    on = f" on {samples} instances each" if samples > 1 else ""
+    check_memory(f"a budget of {budget} evaluations{on} in one batch: a batch", budget * samples, "simulations",
+                 BYTES_PER_CANDIDATE, "use a smaller budget" + (" or fewer robust samples" if on else ""))  # fmt: skip
 
 
-def check_run(n_cases: int, budget: int) -> None:
-    """The run's history table holds every evaluation of every case: size it, and one batch, first."""
-    check_batch(budget)
+def check_run(n_cases: int, budget: int, samples: int = 1) -> None:
+    """The run's history table holds every evaluation of every case: size it, and one batch (:func:`check_batch`), first."""
+    check_batch(budget, samples)
     check_memory(f"{n_cases} cases x {budget} evaluations: a history table", n_cases * budget, "rows", BYTES_PER_HISTORY_ROW,
                  "use fewer seeds, plants or tuners, or a smaller budget")  # fmt: skip

@@ -23,6 +23,7 @@ import warnings
 
 from bench.model.errors import RunAborted, UsageError
 from bench.model.sizes import MAX_BUDGET, check_batch
+from bench.model.spec import read_number
 
 EXIT_USAGE = 2
 EXIT_ABORTED = 1
@@ -43,7 +44,7 @@ class Parser(argparse.ArgumentParser):
 def finite(text: str) -> float:
     """argparse type: a finite float."""
     try:
-        value = float(text)
+        value = read_number(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not math.isfinite(value):
@@ -537,7 +538,7 @@ def write_report(folder, *, restore: bool = False):
 def count(text: str, lo: int = 0, hi: int | None = None) -> int:
     """argparse type: an integer in ``[lo, hi]`` (default >= 0)."""
     try:
-        value = int(text)
+        value = read_number(text, int)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
     if value < lo:
@@ -594,7 +595,7 @@ def tuner_param(text: str) -> tuple[str, object]:
             return name, table["v"]
     for number in (int, float):
         with contextlib.suppress(ValueError):
-            return name, number(value)
+            return name, read_number(value, number)
     return name, value
 
 

@@ -78,6 +78,11 @@ def test_list_json_names_the_builtins(capsys):
     (["evaluate", "--plant", "stepper:R", "--kp", "1", "--ki", "1"], ["malformed"]),
     (["evaluate", "--plant", "stepper", "--kp", "nan", "--ki", "1"], ["--kp", "finite"]),
     (["evaluate", "--plant", "stepper", "--kp", "abc", "--ki", "1"], ["--kp", "not a number"]),
+    # what Python's float() and int() read but no one writes: 2_0 as 20, full-width digits
+    (["evaluate", "--plant", "stepper", "--kp", "2_0", "--ki", "1"], ["--kp", "not a number: '2_0'"]),
+    (["evaluate", "--plant", "stepper", "--kp", "\uff12", "--ki", "1"], ["--kp", "not a number"]),
+    (["evaluate", "--plant", "stepper:R=9_0", "--kp", "1", "--ki", "1"], ["parameter R", "must be a number, got '9_0'"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--budget", "4_0"], ["--budget", "not an integer: '4_0'"]),
     (["evaluate", "--plant", "stepper", "--kp", "-1", "--ki", "1"], ["--kp", ">= 0"]),
     (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--dt", "0"], ["--dt", "> 0"]),
     (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--dt", "0.5", "--horizon", "0.1"], ["--dt"]),

@@ -173,7 +173,7 @@ def test_a_plant_that_raises_in_evaluate_is_its_traceback_and_one_line_exit_1(ca
     monkeypatch.setattr(GrindingModel, "linearised", broken)
     code, out, err = run(capsys, "evaluate", "--plant", "grinding", "--kp", "0.1", "--ki", "10", "--constraint", "Ms<=1.4")
     assert code == 1 and out == "" and err.startswith("Traceback (most recent call last):")
-    assert err.splitlines()[-1] == "tunebench: error: the constraints on plant grinding raised RuntimeError: no linearisation today"
+    assert err.splitlines()[-1] == "tunebench: error: the constraints on plant grinding raised RuntimeError: no linearisation today"  # fmt: skip
     from plants.astrom import AhLag
 
     def no_instance(self, rng=None):
@@ -290,6 +290,10 @@ def test_config_constraints_table_defaults_and_flags():
     ({"tuners": [8]}, "config field 'tuners.0': Input should be a tuner name or a table (got 8)"),
     ({"robust": {"samples": 4, "aggregate": "median"}}, "unknown robust aggregate"),
     ({"robust": {"samples": 4, "aggregate": "cvar:1.5"}}, "ALPHA must be a number in (0, 1]"),
+    ({"robust": {"samples": 4, "aggregate": "cvar: 0.5"}}, "ALPHA must be a number in (0, 1]"),  # stored as written
+    ({"robust": {"samples": 4, "aggregate": "cvar:0.5 "}}, "ALPHA must be a number"),
+    ({"robust": {"samples": 4, "aggregate": "cvar:\uff10.\uff15"}}, "ALPHA must be a number"),
+    ({"robust": {"samples": 4, "aggregate": "cvar:0_5"}}, "ALPHA must be a number"),
     ({"plants": ["ah-fotd:T=1"], "scenario": "load", "constraints": {"overshoot_pct": 10.0}}, "servo step"),
 ])  # fmt: skip
 def test_bad_constraint_config_is_one_line(data, fragment):

@@ -54,6 +54,11 @@ def test_parse_both_directions_and_spaces():
     ("phase_margin_deg>=180", "must be in (0, 180)"),
     ("Ms", "malformed constraint"),
     ("<=1.4", "malformed constraint"),
+    ("Ms<=1_4", "the bound '1_4' is not a number"),  # float() reads it as 14
+    ("Ms<=\uff11.\uff14", "is not a number"),  # full-width digits, which float() reads as 1.4
+    ("Ms==1.4", "'==' is not a comparison a constraint takes; write Ms<=BOUND"),
+    ("Ms=1.4", "'=' is not a comparison"),
+    ("Ms=>1.4", "'=>' is not a comparison"),
 ])  # fmt: skip
 def test_bad_constraints_are_one_line_usage_errors(text, fragment):
     with pytest.raises(UsageError, match=None) as info:
@@ -68,6 +73,15 @@ def test_table_form_takes_the_natural_direction_and_refuses_bad_values():
             constraint_set(table)
     with pytest.raises(UsageError, match="given twice"):
         constraint_set(["Ms<=1.4", "Ms<=1.6"])
+    with pytest.raises(UsageError, match="a list of texts, got the text 'Ms<=1\\.4'"):
+        constraint_set("Ms<=1.4")  # not read letter by letter
+
+
+@pytest.mark.parametrize("bound, label", [(1.4, "Ms<=1.4"), (2.0, "Ms<=2"), (1.0000000000000002, "Ms<=1.0000000000000002"),
+                                          (1.7976931348623157e308, "Ms<=1.7976931348623157e+308")])  # fmt: skip
+def test_a_constraint_s_label_reads_back_as_its_bound(bound, label):
+    c = Constraint("Ms", bound)
+    assert str(c) == label and parse_constraint(str(c)) == c
 
 
 def test_normalised_violation_of_upper_and_lower_bounds():

@@ -5,9 +5,31 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 import typing
 
 from bench.model.errors import UsageError
+
+# numbers as they are written in ASCII: Python's float() and int() also read "1_4" (as 14) and full-width digits
+PLAIN_NUMBER = re.compile(r"\s*[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:e[+-]?\d+)?|inf|infinity|nan)\s*", re.IGNORECASE | re.ASCII)
+PLAIN_INTEGER = re.compile(r"\s*[+-]?\d+\s*", re.ASCII)
+
+
+def read_number(text: str, kind: type = float):
+    """``float(text)`` (or ``int`` for ``kind`` int) of a number written plainly; a ValueError for any other text.
+
+    Examples
+    --------
+    >>> read_number("1.4e-3"), read_number("7", int)
+    (0.0014, 7)
+    >>> read_number("1_4")
+    Traceback (most recent call last):
+    ...
+    ValueError: not a plain number: '1_4'
+    """
+    if not (PLAIN_INTEGER if kind is int else PLAIN_NUMBER).fullmatch(text):
+        raise ValueError(f"not a plain number: {text!r}")
+    return kind(text)
 
 
 def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
@@ -49,7 +71,7 @@ def coerce_params(owner: str, cls: type, raw: dict[str, str]) -> dict[str, objec
             raise UsageError(f"unknown parameter {key!r} for {owner}; valid: {valid}")
         kind = hints[key]
         try:
-            value = int(text) if kind is int else float(text)
+            value = read_number(text, int if kind is int else float)
         except ValueError:
             raise UsageError(
                 f"parameter {key} of {owner} must be {'an integer' if kind is int else 'a number'}, got {text!r}"

@@ -49,6 +49,7 @@ import numpy as np
 
 from bench.model.contracts import LTIInstance, PlantInstance, Range
 from bench.model.errors import NotRepresentable, PluginError, UsageError
+from bench.model.spec import read_number
 
 # a constraint whose value lies within this fraction of its bound counts as active at a solution
 ACTIVE_TOLERANCE = 0.01
@@ -105,7 +106,8 @@ class Constraint:
         return METRICS[self.metric].upper
 
     def __str__(self) -> str:
-        return f"{self.metric}{METRICS[self.metric].operator}{self.bound:.15g}"  # every digit a bound was given with
+        short = f"{self.bound:.15g}"  # "2", not "2.0"; where 15 digits lose some, every digit (it reads back the same)
+        return f"{self.metric}{METRICS[self.metric].operator}{short if float(short) == self.bound else repr(self.bound)}"
 
     def excess(self, values) -> np.ndarray:
         """How far each value lies beyond the bound (negative where it holds), in the metric's units."""
@@ -158,13 +160,17 @@ def parse_constraint(text: str) -> Constraint:
     if name not in METRICS:
         raise UsageError(f"unknown constraint metric {name!r} in {text!r}; valid: {', '.join(METRICS)}")
     m = METRICS[name]
+    if op == "=":  # "==", "=" or a reversed "=>": no equality constraints
+        written = "=" + number[0] if number[:1] in ("<", ">", "=") else "="
+        raise UsageError(f"constraint {text!r}: {written!r} is not a comparison a constraint takes; write "
+                         f"{name}{m.operator}BOUND")  # fmt: skip
     if op == m.operator[0]:  # "<" for "<=": the direction is right, the strict comparison is not kept
         raise UsageError(f"constraint {text!r}: a bound is not strict, write {name}{m.operator}BOUND")
     if op != m.operator:
         raise UsageError(f"constraint {text!r}: {name} takes {'an upper' if m.upper else 'a lower'} bound, "
                          f"write {name}{m.operator}BOUND")  # fmt: skip
     try:
-        bound = float(number)
+        bound = read_number(number)
     except ValueError:
         several = " (one constraint per --constraint, or one line per metric in [constraints])" if "," in number else ""
         raise UsageError(f"constraint {text!r}: the bound {number!r} is not a number{several}") from None
@@ -175,6 +181,8 @@ def parse_constraint(text: str) -> Constraint:
 
 def constraint_set(items: Iterable[Constraint | str] | Mapping[str, float] = ()) -> tuple[Constraint, ...]:
     """Constraints from texts, Constraint objects or a ``metric -> bound`` table; a metric given twice is an error."""
+    if isinstance(items, str):  # it would be read letter by letter
+        raise UsageError(f"constraints are a metric -> bound table or a list of texts, got the text {items!r}")
     if isinstance(items, Mapping):
         items = [Constraint(_known(k), v) for k, v in items.items()]
     out = [item if isinstance(item, Constraint) else parse_constraint(item) for item in items]

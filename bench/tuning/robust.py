@@ -32,6 +32,7 @@ import numpy as np
 
 from bench.model.errors import UsageError
 from bench.model.sizes import MAX_ROBUSTNESS_SAMPLES
+from bench.model.spec import read_number
 
 AGGREGATES = ("mean", "max", "cvar:ALPHA")
 
@@ -61,8 +62,8 @@ class Robust:
         if a == "max":
             return 1.0 / self.samples
         if isinstance(a, str) and a.startswith("cvar:"):
-            try:
-                alpha = float(a[5:])
+            try:  # no blank around the number: the text is stored and shown as written
+                alpha = read_number(a[5:]) if a[5:] == a[5:].strip() else math.nan
             except ValueError:
                 alpha = math.nan
             if 0.0 < alpha <= 1.0:

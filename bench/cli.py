@@ -21,7 +21,7 @@ import sys
 import traceback
 import warnings
 
-from bench.model.errors import RunAborted, UsageError
+from bench.model.errors import NotRepresentable, RunAborted, UsageError
 from bench.model.sizes import MAX_BUDGET, check_batch
 from bench.model.spec import read_number
 
@@ -667,8 +667,13 @@ def tune_record(args) -> dict:
     if constraints:
         record["feasible"] = False
     if result.controller is not None:
-        metrics = evaluation_record(plant.spec, inst, result.controller, horizon=None, dt=None, scenario=args.scenario,
-                                    constraints=constraints)  # fmt: skip
+        try:
+            metrics = evaluation_record(plant.spec, inst, result.controller, horizon=None, dt=None,
+                                        scenario=args.scenario, constraints=constraints)  # fmt: skip
+        except NotRepresentable as exc:  # gains of a --box far beyond any plant's: the tuner's work is kept, and why
+            record.update(kp=result.controller.kp, ki=result.controller.ki, controller=result.controller.as_dict(),
+                          status="error", message=str(exc), traceback="")  # fmt: skip
+            return record
         if constraints:
             record["feasible"] = metrics["feasible"]
         record.update(kp=result.controller.kp, ki=result.controller.ki, controller=result.controller.as_dict(),
@@ -750,9 +755,13 @@ TUNE_TEXT_HEAD = ("tuner", "plant", "objective", "scenario", "seed", "budget", "
 def tune_text(record: dict) -> dict:
     """The flat part of a ``tune`` record as the text output shows it: the case, the controller's family and every one
     of its parameters (family ``none`` without a controller), then the outcome."""
+    from bench.model.controllers import CONTROLLER_PARAMS
+
     controller = record["controller"] or {}
     nested = ("kp", "ki", "params", "controller", "extra", "metrics", "traceback", "front")  # kp, ki: in the controller
-    return {**{k: record[k] for k in TUNE_TEXT_HEAD}, "controller": (record["metrics"] or {}).get("controller", "none"),
+    # the family by its parameters' names when there are no metrics to name it (a loop beyond double precision)
+    kind = next((k for k, names in CONTROLLER_PARAMS.items() if names == tuple(controller)), "none")
+    return {**{k: record[k] for k in TUNE_TEXT_HEAD}, "controller": (record["metrics"] or {}).get("controller", kind),
             **controller, **{k: v for k, v in record.items() if k not in (*TUNE_TEXT_HEAD, *nested)}}  # fmt: skip
 
 

@@ -615,6 +615,20 @@ def test_a_tuned_loop_beyond_double_precision_is_an_error_row_saying_so_not_an_u
     assert (row["kp"], row["ki"]) == (20.0, 40.0)  # the tuner's answer is kept
 
 
+def test_tune_in_a_box_beyond_double_precision_keeps_the_tuners_work_and_says_why_it_has_no_metrics(capsys):
+    from bench.cli import main
+
+    argv = ["tune", "--tuner", "random-search", "--plant", "stepper", "--budget", "10", "--box", "1e12,1e15,2e12,2e15"]
+    assert main([*argv, "--json"]) == 1
+    out, err = capsys.readouterr()
+    record = json.loads(out)
+    assert err == "" and record["status"] == "error" and record["message"].startswith("not representable")
+    assert record["n_evals"] == 10 and record["wall_time_s"] > 0 and record["controller"]["kp"] >= 1e12
+    assert main(argv) == 1
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err and "controller   pi" in out
+
+
 def test_a_response_with_nan_is_never_reported_as_a_stable_result(monkeypatch, stepper):
     """The guard behind ``grinding:sigma=1e308`` (now out of range), which gave stable=True with peak_u=NaN."""
     from bench.loop import metrics

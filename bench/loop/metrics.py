@@ -2,8 +2,8 @@
 
 Integral metrics over [0, horizon] by the trapezoid rule on the sample grid
 (accumulated inside the engine's kernels), and step metrics in the vocabulary
-of python-control's ``step_info``: overshoot %, undershoot % (the inverse
-response before the rise), 10-90 % rise time, 2 % settling time (interpolated
+of python-control's ``step_info``: overshoot %, undershoot % (``100 max(0,
+-y_min)/|r|`` over the window: an inverse response), 10-90 % rise time, 2 % settling time (interpolated
 between samples), steady-state error ``e(horizon)``, peak ``|u|`` and the total
 variation of ``u``, ``|u_0| + sum |u_{k+1} - u_k|`` (the jump at the step
 included: the controller's output is 0 before it).

@@ -23,7 +23,7 @@ import warnings
 
 from bench.model.errors import NotRepresentable, RunAborted, UsageError
 from bench.model.sizes import MAX_BUDGET, check_batch
-from bench.model.spec import read_number
+from bench.model.spec import PLAIN_NUMBER, read_number
 
 EXIT_USAGE = 2
 EXIT_ABORTED = 1
@@ -160,17 +160,22 @@ def constraint_report(inst, controller, scenario: str, constraints) -> dict:
                             for c, v, x in zip(judge.constraints, ev.values[0], ev.violation[0])]}  # fmt: skip
 
 
-def constraints_from_args(args, plant, inst) -> tuple:
-    """``--constraint`` items (repeatable), on top of the plant's default set with ``--plant-constraints``, each
-    checked to apply to ``inst`` in ``args.scenario`` (a one-line error naming the flag that set the failing one)."""
-    from bench.tuning.constraints import check_each_applicable, constraint_set, default_set, merged
+def constraints_from_args(args, plant) -> tuple:
+    """``--constraint`` items (repeatable), on top of the plant's default set with ``--plant-constraints``."""
+    from bench.tuning.constraints import constraint_set, default_set, merged
 
     given = constraint_set(args.constraint or ())
-    constraints = merged(default_set(plant) if args.plant_constraints else (), given)
-    mine = {c.metric for c in given}
-    check_each_applicable(constraints, inst, args.scenario, plant.spec,
+    return merged(default_set(plant) if args.plant_constraints else (), given)
+
+
+def check_constraint_flags(args, constraints, inst) -> None:
+    """Each of ``constraints`` applies to ``inst`` in ``args.scenario``: else a one-line error naming the flag that set
+    the failing one (``--constraint``, or ``--plant-constraints`` for the plant's default set)."""
+    from bench.tuning.constraints import check_each_applicable, constraint_set
+
+    mine = {c.metric for c in constraint_set(args.constraint or ())}
+    check_each_applicable(constraints, inst, args.scenario, inst.spec,
                           lambda m: "--constraint" if m in mine else "--plant-constraints (the plant's default set)")  # fmt: skip
-    return constraints
 
 
 def print_evaluation(record: dict) -> None:
@@ -257,18 +262,17 @@ def cmd_evaluate(args) -> int:
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
     plant = one_plant(args.plant)
+    what = f"plant {plant.spec}'s default_constraints"
     try:
+        constraints = constraints_from_args(args, plant)  # the user's typos first
+        what = f"plant {plant.spec}'s instance"
         inst = plant.instance()
+        what = f"the constraints on plant {plant.spec}"  # a frequency constraint's linearisation
+        check_constraint_flags(args, constraints, inst)
     except UsageError:
         raise
     except Exception as exc:  # noqa: BLE001 - the plant plugin's fault, whatever else it raised
-        return plugin_failure(f"plant {plant.spec}'s instance", exc)
-    try:
-        constraints = constraints_from_args(args, plant, inst)
-    except UsageError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - the plugin's default_constraints or its linearised() raised
-        return plugin_failure(f"the constraints on plant {plant.spec}", exc)
+        return plugin_failure(what, exc)
     try:
         record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario,
                                    constraints=constraints)  # fmt: skip
@@ -535,12 +539,17 @@ def write_report(folder, *, restore: bool = False):
         return build_report(folder)
 
 
-def count(text: str, lo: int = 0, hi: int | None = None) -> int:
-    """argparse type: an integer in ``[lo, hi]`` (default >= 0)."""
+def integer(text: str) -> int:
+    """argparse type: an integer written plainly (``4_0`` is refused); its range is checked where it is used."""
     try:
-        value = read_number(text, int)
+        return read_number(text, int)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
+def count(text: str, lo: int = 0, hi: int | None = None) -> int:
+    """argparse type: an integer in ``[lo, hi]`` (default >= 0)."""
+    value = integer(text)
     if value < lo:
         raise argparse.ArgumentTypeError(f"must be >= {lo}, got {text!r}")
     if hi is not None and value > hi:
@@ -579,8 +588,8 @@ def box(text: str) -> tuple[list[float], list[float]]:
 
 def tuner_param(text: str) -> tuple[str, object]:
     """argparse type: ``NAME=VALUE``, the value read as a TOML value (``20``, ``0.5``, ``true``, ``"nearest"``) as a
-    config's ``params`` table has it, else as a number Python reads (``.5``), else as the bare word (``nearest``);
-    ``none`` is None, for a parameter whose range admits it."""
+    config's ``params`` table has it, else as a plainly written number (``.5``), else as the bare word (``nearest``);
+    ``none`` is None, for a parameter whose range admits it. A number with ``_`` (``2_0``) is refused."""
     import tomllib
 
     name, eq, value = text.partition("=")
@@ -589,6 +598,8 @@ def tuner_param(text: str) -> tuple[str, object]:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
     if value.lower() in ("none", "true", "false"):
         return name, {"none": None, "true": True, "false": False}[value.lower()]
+    if "_" in value and PLAIN_NUMBER.fullmatch(value.replace("_", "")):  # TOML reads 2_0 as 20; a flag is written plainly
+        raise argparse.ArgumentTypeError(f"{name}: not a number: {value!r}")
     with contextlib.suppress(tomllib.TOMLDecodeError):
         table = tomllib.loads(f"v = {value}")
         if list(table) == ["v"]:
@@ -638,10 +649,11 @@ def tune_record(args) -> dict:
         raise UsageError(f"--controller {family}: {reason}")
     other = None if family == tuner.controller else family
     check_batch(args.budget)
+    constraints = constraints_from_args(args, plant)
     inst = plant.instance()
     if args.box:
         inst = inst.with_bounds(*args.box)
-    constraints = constraints_from_args(args, plant, inst)
+    check_constraint_flags(args, constraints, inst)
     study = study_from_args(args.objectives, "--objectives") if args.objectives else None
     objective = study or args.objective
     # the same stream as the case (tuner, plant, objective, seed, controller) of a run with root seed 0
@@ -661,23 +673,23 @@ def tune_record(args) -> dict:
         result = run_tuner(tuner, problem, rng)
     record = {"tuner": args.tuner, "params": tuner.get_params(), "plant": plant.spec, "objective": objective,
               "scenario": args.scenario, "seed": args.seed, "budget": args.budget, "n_evals": result.n_evals,
-              "kp": None, "ki": None, "controller": None, "cost": math.inf, "status": result.status,
+              "kp": None, "ki": None, "family": None, "controller": None, "cost": math.inf, "status": result.status,
               "message": result.message, "traceback": result.traceback, "wall_time_s": result.wall_time_s,
               "extra": result.extra, "metrics": None}  # fmt: skip
     if constraints:
         record["feasible"] = False
     if result.controller is not None:
+        record.update(kp=result.controller.kp, ki=result.controller.ki, family=result.controller.kind,
+                      controller=result.controller.as_dict())  # fmt: skip
         try:
             metrics = evaluation_record(plant.spec, inst, result.controller, horizon=None, dt=None,
                                         scenario=args.scenario, constraints=constraints)  # fmt: skip
         except NotRepresentable as exc:  # gains of a --box far beyond any plant's: the tuner's work is kept, and why
-            record.update(kp=result.controller.kp, ki=result.controller.ki, controller=result.controller.as_dict(),
-                          status="error", message=str(exc), traceback="")  # fmt: skip
-            return record
-        if constraints:
-            record["feasible"] = metrics["feasible"]
-        record.update(kp=result.controller.kp, ki=result.controller.ki, controller=result.controller.as_dict(),
-                      cost=metrics[args.objective.upper()] if not study else front["cost"], metrics=metrics)  # fmt: skip
+            record.update(status="error", message=str(exc), traceback="")
+        else:
+            if constraints:
+                record["feasible"] = metrics["feasible"]
+            record.update(cost=metrics[args.objective.upper()] if not study else front["cost"], metrics=metrics)
     if study:
         points = json.loads(front["front"])
         record.update(cost=front["cost"], hypervolume=front["hypervolume"], knee=points["knee"],
@@ -717,7 +729,7 @@ def isolated_tune_record(args) -> dict:
             raise UsageError(answer["usage_error"])
         return answer["record"]
     return {"tuner": args.tuner, "params": None, "plant": args.plant, "objective": args.objectives or args.objective, "scenario": args.scenario,
-            "seed": args.seed, "budget": args.budget, "n_evals": 0, "kp": None, "ki": None, "controller": None,
+            "seed": args.seed, "budget": args.budget, "n_evals": 0, "kp": None, "ki": None, "family": None, "controller": None,
             "cost": math.inf, "status": "error", "message": out.message, "traceback": out.traceback, "wall_time_s": None,
             "extra": {}, "metrics": None}  # fmt: skip
 
@@ -741,7 +753,8 @@ def cmd_tune(args) -> int:
         if "front" in record:
             print(f"front ({len(record['front'])} points; knee: point {record['knee']}):")
             for i, point in enumerate(record["front"]):
-                print(f"  {i:3d}  " + "  ".join(f"{k}={v:.6g}" for k, v in {**point["gains"], **point["criteria"]}.items()))
+                gains = (f"{k}={v!r}" for k, v in point["gains"].items())  # every digit, as the controller's above
+                print(f"  {i:3d}  " + "  ".join([*gains, *(f"{k}={v:.6g}" for k, v in point["criteria"].items())]))
         if record["metrics"]:
             print("metrics:")
             shown = ("plant", "scenario", "controller", *record["controller"])  # already in the record above
@@ -755,13 +768,10 @@ TUNE_TEXT_HEAD = ("tuner", "plant", "objective", "scenario", "seed", "budget", "
 def tune_text(record: dict) -> dict:
     """The flat part of a ``tune`` record as the text output shows it: the case, the controller's family and every one
     of its parameters (family ``none`` without a controller), then the outcome."""
-    from bench.model.controllers import CONTROLLER_PARAMS
-
     controller = record["controller"] or {}
-    nested = ("kp", "ki", "params", "controller", "extra", "metrics", "traceback", "front")  # kp, ki: in the controller
-    # the family by its parameters' names when there are no metrics to name it (a loop beyond double precision)
-    kind = next((k for k, names in CONTROLLER_PARAMS.items() if names == tuple(controller)), "none")
-    return {**{k: record[k] for k in TUNE_TEXT_HEAD}, "controller": (record["metrics"] or {}).get("controller", kind),
+    # kp, ki: in the controller; the family: its name
+    nested = ("kp", "ki", "family", "params", "controller", "extra", "metrics", "traceback", "front")
+    return {**{k: record[k] for k in TUNE_TEXT_HEAD}, "controller": record["family"] or "none",
             **controller, **{k: v for k, v in record.items() if k not in (*TUNE_TEXT_HEAD, *nested)}}  # fmt: skip
 
 
@@ -785,10 +795,11 @@ def reference_record(args) -> dict:
     check_objective(args.objective)
     plant = one_plant(args.plant)
     # --seed N: the perturbed instance of seed N in a run with root seed 0
+    constraints = constraints_from_args(args, plant)
     inst = plant.instance(None if args.seed is None else seeding.plant_rng(0, args.seed, plant.spec))
     if args.box:  # a run's [boxes] entry for the plant
         inst = inst.with_bounds(*args.box)
-    constraints = constraints_from_args(args, plant, inst)
+    check_constraint_flags(args, constraints, inst)
     ref, cached = reference_for(inst, args.objective, args.scenario, constraints)
     return {"plant": plant.spec, "instance": "nominal" if args.seed is None else f"seed {args.seed}",
             "objective": args.objective, "scenario": args.scenario, "constraints": describe(constraints),
@@ -819,7 +830,7 @@ def cmd_perf(args) -> int:
 
 
 def add_constraint_flags(p) -> None:
-    """``--constraint`` (repeatable) and ``--plant-constraints`` of ``evaluate`` and ``tune``."""
+    """``--constraint`` (repeatable) and ``--plant-constraints`` of ``evaluate``, ``tune`` and ``reference``."""
     p.add_argument("--constraint", action="append", metavar="METRIC<=BOUND",
                    help="e.g. 'Ms<=1.4' or 'phase_margin_deg>=45' (repeatable); metrics: Ms, Mt, Mks, gain_margin, "
                         "phase_margin_deg, peak_u, overshoot_pct, undershoot_pct")  # fmt: skip
@@ -870,11 +881,11 @@ def build_parser() -> Parser:
                    help="a constraint on every plant, e.g. 'Ms<=1.4' (repeatable; replaces the config's on that metric)")  # fmt: skip
     p.add_argument("--plant-constraints", dest="plant_constraints", action=argparse.BooleanOptionalAction, default=None,
                    help="add each plant's default constraint set (default: the config's plant_constraints)")  # fmt: skip
-    p.add_argument("--seeds", type=int)
-    p.add_argument("--first-seed", dest="first_seed", type=int, metavar="N",
+    p.add_argument("--seeds", type=integer)
+    p.add_argument("--first-seed", dest="first_seed", type=integer, metavar="N",
                    help="the seeds are N .. N+seeds-1 (default 0): a slice of the seeds, to merge later")  # fmt: skip
-    p.add_argument("--budget", type=int)
-    p.add_argument("--n-jobs", dest="n_jobs", type=int)
+    p.add_argument("--budget", type=integer)
+    p.add_argument("--n-jobs", dest="n_jobs", type=integer)
     p.add_argument("--case-timeout", dest="case_timeout", type=timeout_seconds, metavar="SECONDS",
                    help="stop a case after this long (an error row); default 60 s + 0.25 s per evaluation")  # fmt: skip
     p.add_argument("--out", metavar="DIR", type=nonempty)

@@ -41,7 +41,7 @@ def assert_one_line(code, err, *words):
     (["run", "--n-jobs", "0"], ["n_jobs", "greater than 0"]),
     (["run", "--n-jobs", "-1"], ["n_jobs"]),
     (["run", "--objective", "mse"], ["objectives.0", "unknown objective 'mse'; valid: ise, iae, itae, itse, or a list of criteria"]),
-    (["run", "--seeds", "many"], ["--seeds", "invalid int"]),
+    (["run", "--seeds", "many"], ["--seeds", "not an integer: 'many'"]),
     (["run", "--backend", "spark"], ["--backend", "invalid choice"]),
     (["run", "--scheduler", "tcp://127.0.0.1:1"], ["--scheduler goes with --backend dask"]),
     (["tune", "--tuner", "psoo", "--plant", "stepper"], ["unknown tuner 'psoo'"]),
@@ -624,9 +624,13 @@ def test_tune_in_a_box_beyond_double_precision_keeps_the_tuners_work_and_says_wh
     record = json.loads(out)
     assert err == "" and record["status"] == "error" and record["message"].startswith("not representable")
     assert record["n_evals"] == 10 and record["wall_time_s"] > 0 and record["controller"]["kp"] >= 1e12
+    assert record["family"] == "pi" and record["metrics"] is None
     assert main(argv) == 1
     out, err = capsys.readouterr()
     assert "Traceback" not in out + err and "controller   pi" in out
+    assert main([*argv, "--objectives", "itse,peak_u", "--json"]) == 1  # a study keeps its front too
+    record = json.loads(capsys.readouterr().out)
+    assert record["message"].startswith("not representable") and {"front", "hypervolume", "knee"} <= set(record)
 
 
 def test_a_response_with_nan_is_never_reported_as_a_stable_result(monkeypatch, stepper):

@@ -412,13 +412,13 @@ def test_check_plant_refuses_a_default_constraint_set_that_would_stop_every_run(
 
 def test_a_runs_error_for_a_plants_default_constraint_set_names_the_plant(monkeypatch):
     from bench.experiment.config import parse_experiment
-    from bench.model.errors import UsageError
+    from bench.model.errors import PluginError
 
     monkeypatch.setattr(registry, "make_plant", lambda spec: MisspeltConstraint())
     exp = parse_experiment({"name": "t", "tuners": ["random-search"], "plants": ["lag"], "seeds": 1, "budget": 4,
                             "plant_constraints": True})  # fmt: skip
-    with pytest.raises(UsageError, match=r"^plant 'lag': its default_constraints \{'ms': 1.4\}: unknown constraint metric 'ms'"):
-        exp.constraints_for("lag")
+    with pytest.raises(PluginError, match=r"^plant 'lag': its default_constraints \{'ms': 1.4\}: unknown constraint metric 'ms'"):
+        exp.constraints_for("lag")  # the plugin's fault: a run records the plant's cases as error rows
 
 
 def test_check_plant_passes_a_good_plant_and_names_the_failing_check():

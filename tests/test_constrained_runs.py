@@ -64,7 +64,10 @@ def test_the_gains_that_tune_and_reference_print_reproduce_their_result_when_typ
         code, out, _ = run(capsys, "evaluate", "--plant", "ah-fotd:T=1", "--kp", str(printed["kp"]), "--ki",
                            str(printed["ki"]), "--constraint", argv[-3] if argv[0] == "tune" else argv[-1], "--json")  # fmt: skip
         (item,) = json.loads(out)["constraints"]
-        assert item["holds"] and item["active"]
+        if argv[0] == "tune":  # the swarm's own end point, whatever it is: the same value, to the last bit
+            assert item == record["metrics"]["constraints"][0]
+        else:  # the reference lies on its active constraint
+            assert item["holds"] and item["active"]
 
 
 def test_evaluate_says_when_its_constraints_are_judged_on_another_window_than_its_metrics(capsys):
@@ -119,7 +122,7 @@ def test_evaluate_without_constraints_keeps_its_record():
     from bench.cli import build_parser, constraints_from_args
 
     args = build_parser().parse_args(["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1"])
-    assert constraints_from_args(args, make_plant("stepper"), make_plant("stepper").instance()) == ()
+    assert constraints_from_args(args, make_plant("stepper")) == ()
 
 
 def test_tune_with_plant_constraints_uses_the_plants_default_set(capsys):
@@ -183,6 +186,8 @@ def test_a_plant_that_raises_in_evaluate_is_its_traceback_and_one_line_exit_1(ca
     code, out, err = run(capsys, "evaluate", "--plant", "ah-lag:n=2", "--kp", "1", "--ki", "1")
     assert code == 1 and out == "" and "Traceback (most recent call last):" in err
     assert err.splitlines()[-1] == "tunebench: error: plant ah-lag:n=2's instance raised ValueError: no instance today"
+    code, _, err = run(capsys, "evaluate", "--plant", "ah-lag:n=2", "--kp", "1", "--ki", "1", "--constraint", "Ms<=x")
+    assert code == 2 and err.startswith("tunebench: error: constraint 'Ms<=x'")  # the user's typo first, not the plugin
     code, out, err = run(capsys, "reference", "--plant", "ah-lag:n=2")  # the reference too: a plugin error, not a crash
     assert code == 1 and out == "" and "Traceback (most recent call last):" in err
     assert err.splitlines()[-1] == "tunebench: error: the reference on plant ah-lag:n=2 raised ValueError: no instance today"
@@ -221,15 +226,19 @@ def nan_linearisation(self):
     return np.full((2, 2), np.nan), np.ones((2, 1)), np.ones((1, 2))
 
 
-@pytest.mark.parametrize("fault", ["default_constraints", "linearised"])
+@pytest.mark.parametrize("fault", ["default_constraints", "malformed default set", "linearised"])
 def test_a_plant_plugin_whose_constraints_or_linearisation_break_is_at_fault_not_the_user(capsys, monkeypatch, tmp_path, fault):
-    # a default set that raises (a property dividing by a parameter) or a linearisation with NaN entries: evaluate
+    # a default set that raises (a property dividing by a parameter) or does not parse, or a linearisation with NaN
+    # entries: evaluate
     # prints the traceback and one line and exits 1; a run records the plant's cases as error rows and runs the others
     from plants.grinding import Grinding, GrindingModel
 
     if fault == "default_constraints":
         monkeypatch.setattr(Grinding, "default_constraints", property(zero_division))
         flags, raised = ["--plant-constraints"], "ZeroDivisionError: float division by zero"
+    elif fault == "malformed default set":
+        monkeypatch.setattr(Grinding, "default_constraints", {"ms": 1.4})
+        flags, raised = ["--plant-constraints"], "PluginError: plant 'grinding': its default_constraints {'ms': 1.4}: unknown"
     else:
         monkeypatch.setattr(GrindingModel, "linearised", nan_linearisation)
         flags, raised = ["--constraint", "Ms<=1.4"], "PluginError: plant grinding: its model's linearised() is not a valid"

@@ -333,6 +333,7 @@ def test_blocks_without_a_reference_are_named(tmp_path, constrained):
     runs, history = make_runs(tuners=("hand-pi", "pso"), plants=("ah-lag:n=2", "stepper"), seeds=range(2), budget=500)
     if constrained:  # an infinite reference is then a block where no stable PI met the constraints
         runs["constraints"], runs["feasible"] = "Ms<=1.4", True
+        runs.loc[runs["plant"] == "stepper", "constraints"] = ""  # a plant without any: its words are not changed
     refs = reference_table(runs, 0.9)
     refs.loc[refs["plant"] == "stepper", ["cost", "message"]] = [math.nan, "ValueError: no simulation"]
     refs.loc[(refs["plant"] == "ah-lag:n=2") & (refs["seed"] == 1), "cost"] = math.inf
@@ -340,7 +341,7 @@ def test_blocks_without_a_reference_are_named(tmp_path, constrained):
     refs.to_parquet(tmp_path / "references.parquet", index=False)
     md = build_report(tmp_path).with_suffix(".md").read_text()
     assert "could not be computed on 2 block(s), which have no target: stepper: ValueError: no simulation." in md
-    meets = " that meets the block's constraints" if constrained else ""
+    meets = " and meets its constraints" if constrained else ""
     assert f"The reference search found no fixed PI in the box that is stable{meets} on 1 block(s) (ah-lag:n=2)" in md
     assert "The tuners' budget here (500) is more than a twentieth of the reference's 8704 evaluations" in md
     hits = pd.read_csv(tmp_path / "stats" / "fixed_target.csv")

@@ -1,4 +1,5 @@
-"""Errors that the command line turns into one line on stderr and exit status 2."""
+"""The framework's errors: the user's (UsageError and its kinds: one line on stderr, exit status 2), a plugin's
+(PluginError: its traceback and one line, exit status 1, or an error row in a run), and a run's outcomes."""
 
 
 class UsageError(ValueError):

@@ -1,7 +1,7 @@
 """Upper bounds on what a request may ask for, checked before any work or allocation.
 
 Every grid (simulation samples, frequency points, a tuner's batch of
-candidates, the history of a run) is sized before it is allocated, and a
+candidates times the instances each is simulated on, the history of a run) is sized before it is allocated, and a
 request above :data:`MEMORY_LIMIT` is a one-line :class:`~bench.model.errors.TooLarge`
 naming the size asked for. Counts have fixed bounds as well, far above any
 sensible experiment: they keep a typo (``seeds = 10000000``) from starting a
@@ -18,8 +18,9 @@ MEMORY_LIMIT = 2 * 2**30  # bytes, for any single grid or table
 MAX_BUDGET = 10**6  # objective evaluations per case
 MAX_SEEDS = 10**4
 MAX_ROBUSTNESS_SAMPLES = 10**4
-# bytes per candidate of one batch of objective evaluations: the candidate, its
-# integrals, cost and the engine's per-candidate state, with room for Python objects
+# bytes per simulation of one batch of objective evaluations (a candidate on one
+# instance; K per candidate with a robust cost): the candidate, its integrals,
+# cost and the engine's per-simulation state, with room for Python objects
 BYTES_PER_CANDIDATE = 512
 # bytes per evaluation of a run's history table (the best-so-far column and its keys)
 BYTES_PER_HISTORY_ROW = 64

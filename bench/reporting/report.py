@@ -844,9 +844,12 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
         total = refs.groupby("plant", sort=False).size()
         doc.p("The reference gains lie on the boundary of the PI box on " + ", ".join(f"{p} ({n} of {total[p]} blocks)" for p, n in edge.items())
               + ": there the reference is the box's optimum, and a larger box would lower it.")  # fmt: skip
-    if len(unstable):
-        doc.p(f"The reference search found no fixed PI in the box that is stable{meets} on {len(unstable)} block(s) "
-              f"({', '.join(dict.fromkeys(unstable['plant']))}): they have no target.")  # fmt: skip
+    bound = set(run.runs.loc[run.runs["constraints"].fillna("") != "", "plant"]) if constrained else set()
+    for under in (False, True):  # a plant's blocks without a stable PI, or without one that meets its constraints
+        blocks = unstable[unstable["plant"].isin(bound) == under]
+        if len(blocks):
+            doc.p(f"The reference search found no fixed PI in the box that is stable{' and meets its constraints' * under} "
+                  f"on {len(blocks)} block(s) ({', '.join(dict.fromkeys(blocks['plant']))}): they have no target.")  # fmt: skip
     if len(failed):
         doc.p(f"The reference could not be computed on {len(failed)} block(s), which have no target: "
               + "; ".join(f"{p}: {m}" for p, m in failed.groupby("plant", sort=False)["message"].first().items()) + ".")  # fmt: skip

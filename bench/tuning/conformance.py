@@ -40,7 +40,7 @@ from bench.model import registry
 from bench.model.controllers import CONTROLLER_PARAMS
 from bench.model.contracts import LTIInstance, Plant, PlantInstance, Range, TuneResult, Tuner, range_problem
 from bench.simulation.engine import SCENARIOS, simulate
-from bench.model.errors import UsageError
+from bench.model.errors import PluginError, UsageError
 from bench.model.lti import controllable_form
 from bench.tuning.problem import BOX_TOLERANCE, Problem
 from bench.model.spec import parse_spec
@@ -499,7 +499,7 @@ def check_plant_default_constraints(cls: type[Plant]) -> None:
     for scenario in SCENARIOS:  # a run with plant constraints may have either
         try:
             check_applicable(default_set(plant), plant.instance(), scenario)
-        except UsageError as exc:
+        except (UsageError, PluginError) as exc:
             raise AssertionError(f"{cls.__name__}: {exc}") from None
 
 

@@ -99,6 +99,7 @@ class Constraint:
 
     def __post_init__(self) -> None:
         check_bound(self.metric, self.bound)
+        object.__setattr__(self, "bound", float(self.bound))  # a numpy bound too is labelled and stored as a float
 
     @property
     def upper(self) -> bool:
@@ -205,13 +206,13 @@ def merged(base: Iterable[Constraint], override: Iterable[Constraint]) -> tuple[
 
 
 def default_set(plant) -> tuple[Constraint, ...]:
-    """The plant's default constraint set (``Plant.default_constraints``); a fault in it is a UsageError naming the
-    plant, since the user did not write it."""
+    """The plant's default constraint set (``Plant.default_constraints``); a set that does not parse is a PluginError
+    naming the plant: the plugin's fault, not the user's (a run records its cases as error rows)."""
     table = plant.default_constraints
     try:
         return constraint_set(table)
     except (UsageError, TypeError, ValueError, AttributeError) as exc:
-        raise UsageError(f"plant {plant.spec!r}: its default_constraints {table!r}: {exc}") from None
+        raise PluginError(f"plant {plant.spec!r}: its default_constraints {table!r}: {exc}") from None
 
 
 def describe(constraints: Iterable[Constraint]) -> str:

@@ -665,7 +665,8 @@ def tune_record(args) -> dict:
 
         problem = study_problem(tuner, inst, study, budget=args.budget, scenario=args.scenario, constraints=constraints,
                                 controller=other)  # fmt: skip
-        scale = fixed_normalisation(inst, study, problem.controller, scenario=args.scenario)
+        # the family's box, not the tuner's own: every tuner is scored on one scale
+        scale = fixed_normalisation(inst, study, problem.controller, scenario=args.scenario, constraints=constraints)
         result, front = study_result(tune_front(tuner, problem, rng), problem, scale)
     else:
         problem = problem_for(tuner, inst, objective=args.objective, budget=args.budget, scenario=args.scenario,
@@ -751,7 +752,8 @@ def cmd_tune(args) -> int:
         if record["traceback"]:
             print(record["traceback"])
         if "front" in record:
-            print(f"front ({len(record['front'])} points; knee: point {record['knee']}):")
+            knee = f"knee: point {record['knee']}" if record["front"] else "no feasible point"
+            print(f"front ({len(record['front'])} points; {knee}):")
             for i, point in enumerate(record["front"]):
                 gains = (f"{k}={v!r}" for k, v in point["gains"].items())  # every digit, as the controller's above
                 print(f"  {i:3d}  " + "  ".join([*gains, *(f"{k}={v:.6g}" for k, v in point["criteria"].items())]))

@@ -252,6 +252,18 @@ def test_targets_and_excess_are_relative_to_the_reference():
     no_block = refs.assign(seed=7)  # a reference for another block: this one has no target
     assert first_hits(cases, curves, references=no_block).empty
     assert np.isnan(fixed_budget_table(cases, curves, references=no_block)["rel@100%"]).all()
+    assert first_hits(cases, curves, references=refs.assign(cost=0.0)).empty  # every target would be 0
+
+
+def test_a_study_block_whose_reference_front_has_no_volume_has_no_target():
+    # a study's cost is 1 for a front without volume, as for no feasible point: a reference of 1 makes targets of
+    # 1.01 and up that every case meets at its first evaluation, feasible or not
+    runs, history = tiny_run()
+    runs["objective"], history["objective"] = "itse,Ms", "itse,Ms"
+    cases, curves = best_so_far(history, runs)
+    refs = pd.DataFrame({"objective": ["itse,Ms"], "scenario": ["servo"], "plant": ["p"], "seed": [0], "cost": [1.0]})
+    assert first_hits(cases, curves, references=refs).empty
+    assert not first_hits(cases, curves, references=refs.assign(cost=0.5)).empty
 
 
 def test_reference_gaps_flag_the_cases_below_the_reference():

@@ -37,13 +37,22 @@ def case_instance(exp, plant: str, seed: int):
     return exp.instance(plant, seeding.plant_rng(exp.root_seed, seed, plant))
 
 
-def fixed_scale(inst, criteria):
-    """Ideal and nadir of the design's non-dominated stable points, computed here from the design itself."""
-    problem = Problem(inst, criteria=criteria, budget=10_000)
+def fixed_scale(inst, criteria, constraints=()):
+    """Ideal and nadir bounding the fronts of the design's stable points and of those that meet ``constraints`` (of
+    the dense design's where none of the design does), computed here from the designs themselves."""
+    problem = Problem(inst, criteria=criteria, budget=10_000, constraints=constraints)
     lo, hi = problem.bounds
-    F = problem.evaluate_vector(design(lo, hi))
+    ev = problem.evaluate_full(design(lo, hi))
+    F = ev.vector
     front = F[non_dominated(F)]
-    return front.min(axis=0), front.max(axis=0)
+    ideal, nadir = front.min(axis=0), front.max(axis=0)
+    if constraints and not ev.feasible.any():
+        ev = problem.evaluate_full(design(lo, hi, n=4096))
+    if constraints and ev.feasible.any():
+        feasible = ev.vector[ev.feasible]
+        feasible = feasible[non_dominated(feasible)]
+        ideal, nadir = np.minimum(ideal, feasible.min(axis=0)), np.maximum(nadir, feasible.max(axis=0))
+    return ideal, nadir
 
 
 def direct_cost(F, ideal, nadir) -> float:
@@ -127,13 +136,15 @@ def test_the_cost_is_one_minus_the_normalised_hypervolume_of_the_stored_front(st
     exp, out = study_run
     runs, fronts = pd.read_parquet(out / "runs.parquet"), pd.read_parquet(out / FRONT_FILE)
     for row in runs.itertuples():
-        ideal, nadir = fixed_scale(case_instance(exp, row.plant, row.seed), STUDY)
+        ideal, nadir = fixed_scale(case_instance(exp, row.plant, row.seed), STUDY, exp.constraints_for(row.plant))
         mine = fronts[(fronts.tuner == row.tuner) & (fronts.plant == row.plant) & (fronts.seed == row.seed)]
         expected = direct_cost(mine[STUDY].to_numpy(), ideal, nadir) if len(mine) else 1.0
         assert row.cost == pytest.approx(expected, abs=1e-12)
         assert row.hypervolume == pytest.approx((1.0 - expected) * 1.21, abs=1e-12)
         assert 0.0 <= row.cost <= 1.0
-    assert (runs["cost"] < 1.0).sum() >= 6
+    # most cases on ah-lag:n=4 have a front inside the reference box; on stepper peak_u <= 2 leaves a slice of the box
+    # whose front 20 evaluations do not reach (its old scale, the unconstrained design's, was a point: every cost 0)
+    assert (runs.loc[runs["plant"] == "ah-lag:n=4", "cost"] < 1.0).sum() >= 3
 
 
 def test_the_history_is_the_anytime_cost_and_ends_at_the_cost(study_run):
@@ -153,7 +164,7 @@ def test_the_row_reports_the_knee_point_of_its_front(study_run):
         mine = fronts[(fronts.tuner == row.tuner) & (fronts.plant == row.plant) & (fronts.seed == row.seed)]
         if mine.empty:
             continue
-        ideal, nadir = fixed_scale(case_instance(exp, row.plant, row.seed), STUDY)
+        ideal, nadir = fixed_scale(case_instance(exp, row.plant, row.seed), STUDY, exp.constraints_for(row.plant))
         knee = mine.iloc[knee_point(mine[STUDY].to_numpy(), ideal, nadir)]
         assert bool(knee["knee"]) and int(mine["knee"].sum()) == 1
         assert (row.kp, row.ki) == (knee["kp"], knee["ki"])
@@ -200,7 +211,7 @@ def test_a_studys_reference_is_the_cost_of_a_dense_grids_front(study_run):
     X = np.array([[kp, ki] for kp in np.linspace(lo[0], hi[0], GRID) for ki in np.linspace(lo[1], hi[1], GRID)])
     ev = Problem(inst, criteria=STUDY, budget=len(X), constraints=exp.constraints_for("ah-lag:n=4")).evaluate_full(X)
     F, feasible = ev.vector, ev.feasible & np.isfinite(ev.vector).all(axis=1)  # the front of the run's problem: Ms <= 1.4
-    ideal, nadir = fixed_scale(inst, STUDY)
+    ideal, nadir = fixed_scale(inst, STUDY, exp.constraints_for("ah-lag:n=4"))
     assert ref["n_evals"] == GRID**2 and 0.0 < ref["cost"] < 1.0 and 0 < feasible.sum() < len(X)
     assert ref["cost"] == pytest.approx(direct_cost(F[feasible], ideal, nadir), abs=1e-12)
     assert ref["cost"] > direct_cost(F[np.isfinite(F).all(axis=1)], ideal, nadir)  # the constraint cuts the front
@@ -248,6 +259,38 @@ def test_tune_objectives_prints_the_front_and_its_hypervolume(capsys):
     assert record["cost"] == pytest.approx(direct_cost(F, ideal, nadir), abs=1e-12)
     assert record["hypervolume"] == pytest.approx(1.21 * (1.0 - record["cost"]), abs=1e-12)
     assert record["front"][record["knee"]]["gains"] == {"kp": record["kp"], "ki": record["ki"]}
+
+
+def test_a_constraint_that_leaves_a_corner_of_the_box_is_scored_on_its_feasible_front_s_scale(capsys):
+    # peak_u <= 0.8 on e^-s/(s+1): no point of the 255-point design meets it, and on the unconstrained design's scale
+    # every feasible point lay beyond the reference point (cost 1 for every tuner); the dense design's feasible
+    # points widen the scale, so the fronts score below 1 and the tuners can be told apart
+    from bench.experiment.reference import compute_front
+    from bench.tuning.constraints import constraint_set
+
+    constraints = constraint_set(["peak_u<=0.8"])
+    inst = make_plant("ah-fotd:T=1").instance()
+    ideal, nadir = fixed_scale(inst, STUDY, constraints)
+    unconstrained = fixed_scale(inst, STUDY)
+    assert nadir[0] > 10 * unconstrained[1][0]  # the feasible front's ITSE lies far beyond the unconstrained nadir
+    argv = ["tune", "--tuner", "optuna-nsga2", "--plant", "ah-fotd:T=1", "--objectives", "itse,Ms", "--budget", "200",
+            "--constraint", "peak_u<=0.8", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    record = json.loads(capsys.readouterr().out)
+    F = np.array([[p["criteria"]["itse"], p["criteria"]["Ms"]] for p in record["front"]])
+    assert len(F) and record["cost"] == pytest.approx(direct_cost(F, ideal, nadir), abs=1e-12) and record["cost"] < 0.9
+    assert direct_cost(F, *unconstrained) == 1.0
+    ref = compute_front(inst, "itse,Ms", constraints=constraints)
+    assert 0.0 < ref.cost < record["cost"]
+
+
+def test_a_study_block_with_no_feasible_fixed_pi_has_no_reference_as_a_scalar_one():
+    from bench.experiment.reference import compute_front, valid
+    from bench.tuning.constraints import constraint_set
+
+    inst = make_plant("ah-fotd:T=1").instance().with_bounds([0.5, 0.5], [3.0, 4.0])  # kp >= 0.5: peak_u >= 0.5
+    ref = compute_front(inst, "itse,Ms", constraints=constraint_set(["peak_u<=0.4"]))
+    assert ref.cost == np.inf and np.isnan(ref.kp) and valid(ref)  # no target, and cached like a scalar one
 
 
 @pytest.mark.parametrize("name, study", [("tradeoffs", "itse,Ms"), ("tradeoffs3", "itse,iae@load,Mks")])

@@ -81,7 +81,7 @@ from bench.tuning.constraints import constraint_set
 from bench.tuning.problem import INFEASIBLE_BASE, OBJECTIVES, Problem
 from bench.tuning.robust import Robust
 
-PROCEDURE_VERSION = 2  # 2: constraint-aware (1 ignored the constraints)
+PROCEDURE_VERSION = 3  # 3: a study's normalisation under its constraints; 2: constraint-aware (1 ignored them)
 GRID = 64
 STARTS = 4
 ZOOM = 12
@@ -230,8 +230,9 @@ def compute_front(inst: PlantInstance, study: str, scenario: str = "servo", cons
     """The reference of a multi-objective study: the cost of the front of the feasible fixed PIs of a ``GRID x GRID`` grid.
 
     The cost is :func:`~bench.experiment.tradeoff.front_cost` on the fixed
-    normalisation of (instance, criteria, pi); ``kp, ki`` the front's knee, NaN
-    when no grid point is stable and feasible (cost 1). No random numbers. With
+    normalisation of (instance, criteria, pi, constraints); ``kp, ki`` the
+    front's knee. When no grid point is stable and feasible the block has no
+    reference, as a scalar one: NaN gains, cost ``inf``. No random numbers. With
     a robust cost, every criterion is the aggregate over ``instances``, as the
     tuners' are.
     """
@@ -242,9 +243,12 @@ def compute_front(inst: PlantInstance, study: str, scenario: str = "servo", cons
                       instances=instances)  # fmt: skip
     problem.evaluate_vector(X)
     front = problem.front()
-    scale = tradeoff.fixed_normalisation(inst, study, "pi", scenario=scenario, robust=robust, instances=instances)
+    if not len(front):
+        return Reference(math.nan, math.nan, math.inf, len(X))
+    scale = tradeoff.fixed_normalisation(inst, study, "pi", scenario=scenario, robust=robust, instances=instances,
+                                         constraints=constraints)  # fmt: skip
     knee = tradeoff.knee(front, scale)
-    gains = front.X[knee] if knee is not None else (math.nan, math.nan)
+    gains = front.X[knee]
     return Reference(float(gains[0]), float(gains[1]), tradeoff.front_cost(front.F, scale)[1], len(X))
 
 

@@ -180,7 +180,7 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
             rng = seeding.tuner_rng(exp.root_seed, case.seed, case.plant, case.objective, case.tuner, case.controller)
             if study:
                 scale = tradeoff.fixed_normalisation(inst, study, problem.controller, scenario=exp.scenario, robust=robust,
-                                                     instances=instances)  # fmt: skip
+                                                     instances=instances, constraints=problem.constraints)  # fmt: skip
                 result, front_columns = study_result(tune_front(tuner, problem, rng), problem, scale)
             else:
                 result = run_tuner(tuner, problem, rng)

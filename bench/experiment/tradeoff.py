@@ -16,8 +16,10 @@ unchanged (0 best, lower better, non-increasing over a run), is
 with ``HV`` the hypervolume of the front in a normalised space and ``r`` the
 reference point :func:`~bench.experiment.pareto.reference_point` (1.1 in each
 criterion). The normalisation is fixed per (plant instance, criteria,
-controller family): the ideal and nadir points of the fixed deterministic
-design of the family's default box (:func:`~bench.tuning.criteria.design`,
+controller family, constraints): the ideal and nadir points of the fixed
+deterministic design of the family's box on the instance, bounding its
+stable front and, under constraints, its feasible front too
+(:func:`~bench.tuning.criteria.design`,
 :attr:`~bench.tuning.problem.Problem.normalisation`), never taken from the run,
 so it is the same for every tuner and adding a tuner moves no other tuner's
 cost. A criterion below the design's ideal counts as the ideal (the normalised
@@ -95,10 +97,11 @@ def study_problem(tuner, instance: PlantInstance, criteria: str, *, budget: int,
 
 
 def fixed_normalisation(instance: PlantInstance, criteria: str, controller: str, *, scenario: str = "servo",
-                        robust: Robust | None = None, instances=None) -> Normalisation:  # fmt: skip
-    """The ideal and nadir points of (instance, criteria, family): from the design of the family's default box."""
+                        robust: Robust | None = None, instances=None, constraints=()) -> Normalisation:  # fmt: skip
+    """The ideal and nadir points of (instance, criteria, family, constraints): from the front of the feasible points
+    of the design of the family's box on the instance (:attr:`~bench.tuning.problem.Problem.normalisation`)."""
     problem = Problem(instance, criteria=criteria, budget=1, controller=controller, scenario=scenario, robust=robust,
-                      instances=instances)  # fmt: skip
+                      instances=instances, constraints=constraints)  # fmt: skip
     return problem.normalisation
 
 

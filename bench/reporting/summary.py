@@ -426,8 +426,10 @@ def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECIS
     """Evaluations each case needed to come within each precision of its block's reference cost.
 
     The target for precision p is ``reference * (1 + p)`` (see
-    :func:`block_reference`). Blocks without a finite reference have no target
-    and are left out, as are not-applicable cases.
+    :func:`block_reference`). Blocks without a finite reference above 0 have no
+    target and are left out (a reference of 0 makes every target 0), as are a
+    study's blocks whose reference is 1 (a grid front without volume, which
+    every case's first evaluation already matches) and not-applicable cases.
 
     Returns
     -------
@@ -435,7 +437,10 @@ def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECIS
         ``CASE`` keys, ``precision``, ``target`` and ``hit_eval`` (1-based; ``inf``: never).
     """
     reference = block_reference(cases, curves, references)
-    keep = np.isfinite(reference) & (cases["status"] != "not-applicable").to_numpy()
+    study = cases["objective"].map(is_study).to_numpy(dtype=bool)
+    with np.errstate(invalid="ignore"):
+        has_target = np.isfinite(reference) & (reference > 0) & ~(study & (reference >= 1))
+    keep = has_target & (cases["status"] != "not-applicable").to_numpy()
     frames = []
     for p in precisions:
         target = reference * (1.0 + p)

@@ -21,8 +21,10 @@ scalarisation of ParEGO (Knowles 2006), ``g(f; w) = max_j w_j f'_j + rho sum_j
 w_j f'_j`` with ``rho`` = :data:`RHO`, ``f' = (f - ideal)/(nadir - ideal)``. The
 ideal and nadir points come from a fixed design of the search box, not from a
 run (:data:`DESIGN_POINTS` unscrambled Sobol points but the zero controller: the minimum and maximum of
-each criterion over the design's non-dominated stable points), so every tuner
-is scored on the same scale. :func:`weight_design` gives the weight vectors a
+each criterion over the design's non-dominated stable points and, under
+constraints, over the non-dominated points that meet them, of the first
+:data:`DENSE_DESIGN_POINTS` Sobol points where none of the design does), so
+every tuner is scored on the same scale. :func:`weight_design` gives the weight vectors a
 budget is split over.
 """
 
@@ -37,7 +39,7 @@ from bench.loop.metrics import total_variation
 from bench.model.errors import UsageError
 from bench.simulation.engine import INTEGRALS, SCENARIOS, Simulation
 from bench.tuning.constraints import FREQUENCY_PEAKS, MARGIN_METRICS, time_values
-from bench.tuning.dominance import Normalisation
+from bench.tuning.dominance import Normalisation, non_dominated
 
 # criterion name -> column of Simulation.integrals
 INTEGRAL_CRITERIA = {name.lower(): j for j, name in enumerate(INTEGRALS)}
@@ -47,8 +49,10 @@ CRITERIA = (*SCENARIO_CRITERIA, *FREQUENCY_PEAKS)
 DEFAULT_SCENARIO = "servo"
 # the augmentation of the Chebyshev scalarisation (ParEGO's value)
 RHO = 0.05
-# points of the fixed design the ideal and nadir estimates come from
+# points of the fixed design the ideal and nadir estimates come from, and of the denser one taken when no point of
+# the first meets the constraints (a bound such as peak_u <= 0.8 that leaves a corner of the box)
 DESIGN_POINTS = 256
+DENSE_DESIGN_POINTS = 4096
 # divisions of the simplex-lattice weight design: 5 weight vectors for 2 criteria, 6 for 3, 10 for 4
 LATTICE_DIVISIONS = {2: 4}
 DEFAULT_DIVISIONS = 2
@@ -161,6 +165,14 @@ def normalisation_from(F, non_dominated_mask) -> Normalisation:
         k = np.shape(F)[1]
         return Normalisation(np.zeros(k), np.ones(k))
     return Normalisation(front.min(axis=0), front.max(axis=0))
+
+
+def front_box(F, mask) -> Normalisation:
+    """The ideal and nadir of the non-dominated rows among those of ``F`` that ``mask`` selects (finite rows)."""
+    F, mask = np.asarray(F, dtype=float), np.asarray(mask, dtype=bool)
+    front = np.zeros(len(F), dtype=bool)
+    front[mask] = non_dominated(F[mask])
+    return normalisation_from(F, front)
 
 
 def design(lo, hi, n: int = DESIGN_POINTS) -> np.ndarray:

@@ -64,8 +64,8 @@ from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate, simulate_eac
 from bench.loop.sensitivity import FIXED_FAMILIES
 from bench.model.errors import BudgetExceeded, UsageError
 from bench.tuning.robust import Robust
-from bench.tuning.criteria import (Criterion, chebyshev, criteria_values, design, normalisation_from, parse_criteria,
-                                   scenarios, stored_scenarios)  # fmt: skip
+from bench.tuning.criteria import (DENSE_DESIGN_POINTS, Criterion, chebyshev, criteria_values, design, front_box,
+                                   parse_criteria, scenarios, stored_scenarios)  # fmt: skip
 from bench.tuning.dominance import Normalisation, non_dominated
 
 # relative slack on the search box (a fraction of its width) for rounding in a tuner's box mapping
@@ -475,32 +475,41 @@ class Problem:
     def normalisation(self) -> Normalisation:
         """The ideal and nadir estimates of the scalarisation, from the fixed design of the box (:mod:`bench.tuning.criteria`).
 
-        Computed outside the budget and the archive, once per plant instance, family, box and criteria
-        (once per problem for a robust one), and shared with the scalarised views.
+        The ideal and nadir bound the front of the design's stable points and,
+        under constraints, the front of its feasible points too (of a denser
+        design's where none of the first is feasible): a constraint that leaves
+        only a corner of the box would otherwise put every feasible point beyond
+        the reference point. Computed outside the budget and the archive, once
+        per plant instance, family, box, criteria and constraints (once per
+        problem for a robust one), and shared with the scalarised views.
         """
         if not self._criteria:
             raise ValueError("a scalar problem has no criteria to normalise")
         if self._normalisation is None:
-            key = (self._criteria, self._controller, self._bounds[0].tobytes(), self._bounds[1].tobytes(), self._schedule)
+            key = (self._criteria, self._controller, self._bounds[0].tobytes(), self._bounds[1].tobytes(), self._schedule,
+                   self._constraints)  # fmt: skip
             known = NORMALISATIONS.setdefault(self._instance, {}) if self._robust is None else {}
             if key not in known:
-                points = self._assess_vector(design(*self._bounds))
-                finite = np.all(np.isfinite(points), axis=1)
-                front = np.zeros(len(points), dtype=bool)
-                front[finite] = non_dominated(points[finite])
-                estimate = normalisation_from(points, front)  # shared: a tuner must not be able to move it
+                points, feasible = self._assess_design(design(*self._bounds))
+                estimate = front_box(points, np.all(np.isfinite(points), axis=1))
+                if self._constraints and not feasible.any():
+                    points, feasible = self._assess_design(design(*self._bounds, n=DENSE_DESIGN_POINTS))
+                if self._constraints and feasible.any():  # feasible points are stable: their criteria are finite
+                    bound = front_box(points, feasible)
+                    estimate = Normalisation(np.minimum(estimate.ideal, bound.ideal), np.maximum(estimate.nadir, bound.nadir))
+                # shared: a tuner must not be able to move it
                 known[key] = Normalisation(frozen_array(estimate.ideal), frozen_array(estimate.nadir))
             self._normalisation = known[key]
         return self._normalisation
 
-    def _assess_vector(self, X: np.ndarray) -> np.ndarray:
-        """The criteria of ``X`` without constraints, budget or bookkeeping."""
-        unconstrained = copy.copy(self)
-        unconstrained._constraints, unconstrained._scenarios = (), scenarios(self._criteria) or (self._scenario,)
-        unconstrained._normalisation = Normalisation(np.zeros(len(self._criteria)), np.ones(len(self._criteria)))
-        vector = unconstrained._assess(X).vector
-        assert vector is not None
-        return vector
+    def _assess_design(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The criteria of ``X`` and whether each point is feasible, without budget or bookkeeping."""
+        plain = copy.copy(self)
+        plain._scenarios = scenarios(self._criteria) or (self._scenario,)
+        plain._normalisation = Normalisation(np.zeros(len(self._criteria)), np.ones(len(self._criteria)))
+        ev = plain._assess(X)
+        assert ev.vector is not None
+        return ev.vector, ev.feasible
 
     def scalarised(self, weights, budget: int) -> Problem:
         """A scalar view of this multi-objective problem at ``weights``, with ``budget`` of its evaluations.

@@ -24,6 +24,7 @@ from bench.reporting.summary import (
     quantile,
     reference_gaps,
     summary_table,
+    TARGET_PRECISIONS,
 )
 
 
@@ -255,15 +256,17 @@ def test_targets_and_excess_are_relative_to_the_reference():
     assert first_hits(cases, curves, references=refs.assign(cost=0.0)).empty  # every target would be 0
 
 
-def test_a_study_block_whose_reference_front_has_no_volume_has_no_target():
-    # a study's cost is 1 for a front without volume, as for no feasible point: a reference of 1 makes targets of
-    # 1.01 and up that every case meets at its first evaluation, feasible or not
+def test_a_study_has_no_target_of_one_or_more():
+    # a study's cost is at most 1, what an empty front has: a target of 1 or more (a reference of 1, a grid front
+    # without volume; or 0.88 at 20 %) every case meets at its first evaluation, feasible or not
     runs, history = tiny_run()
     runs["objective"], history["objective"] = "itse,Ms", "itse,Ms"
     cases, curves = best_so_far(history, runs)
     refs = pd.DataFrame({"objective": ["itse,Ms"], "scenario": ["servo"], "plant": ["p"], "seed": [0], "cost": [1.0]})
     assert first_hits(cases, curves, references=refs).empty
-    assert not first_hits(cases, curves, references=refs.assign(cost=0.5)).empty
+    near = first_hits(cases, curves, references=refs.assign(cost=0.88))
+    assert sorted(set(near["precision"])) == [p for p in TARGET_PRECISIONS if 0.88 * (1 + p) < 1.0]
+    assert set(first_hits(cases, curves, references=refs.assign(cost=0.5))["precision"]) == set(TARGET_PRECISIONS)
 
 
 def test_reference_gaps_flag_the_cases_below_the_reference():

@@ -242,6 +242,24 @@ def test_the_report_has_a_trade_off_section_with_its_figures_and_tables(study_ru
     assert "on the trade-off cost (1 - HV/prod(r)) of itse / Ms over all plants" in text and "ITSE,MS" not in text
 
 
+def test_the_report_names_a_studys_blocks_without_a_fixed_target(study_run, tmp_path):
+    import shutil
+
+    from bench.reporting.report import build_report
+
+    _, out = study_run
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    refs = pd.read_parquet(copy / "references.parquet")
+    refs.loc[refs.plant == "stepper", "cost"] = [np.inf, 1.0]  # no feasible grid point; a grid front without volume
+    refs.to_parquet(copy / "references.parquet", index=False)
+    text = build_report(copy).with_suffix(".md").read_text()
+    assert "Blocks without a fixed target (no stable fixed PI of the grid meets the constraints" in text
+    assert "has no volume or reaches the ideal): stepper (2)." in text
+    hits = pd.read_csv(copy / "stats" / "fixed_target.csv")
+    assert "stepper" not in set(hits["plant"]) and "ah-lag:n=4" in set(hits["plant"])
+
+
 # --------------------------------------------------------------------------- tune --objectives
 
 
@@ -282,6 +300,28 @@ def test_a_constraint_that_leaves_a_corner_of_the_box_is_scored_on_its_feasible_
     assert direct_cost(F, *unconstrained) == 1.0
     ref = compute_front(inst, "itse,Ms", constraints=constraints)
     assert 0.0 < ref.cost < record["cost"]
+    from bench.experiment.reference import GRID
+
+    lo, hi = inst.bounds
+    X = np.array([[kp, ki] for kp in np.linspace(lo[0], hi[0], GRID) for ki in np.linspace(lo[1], hi[1], GRID)])
+    ev = Problem(inst, criteria=STUDY, budget=len(X), constraints=constraints).evaluate_full(X)
+    assert ref.cost == pytest.approx(direct_cost(ev.vector[ev.feasible], ideal, nadir), abs=1e-12)
+
+
+def test_a_study_under_constraints_in_another_scenario_than_its_criteria_is_scored(capsys):
+    # the design is evaluated as the candidates are: in the criteria's scenarios and the constraints' own
+    assert main(["tune", "--tuner", "random-search", "--plant", "ah-fotd:T=1", "--objectives", "iae@load,Ms",
+                 "--constraint", "Ms<=1.6", "--budget", "60", "--json"]) == 0  # fmt: skip
+    record = json.loads(capsys.readouterr().out)
+    assert record["status"] == "ok" and len(record["front"]) and 0.0 <= record["cost"] <= 1.0  # it was a traceback
+    inst = make_plant("ah-fotd:T=1").instance()
+    servo, load = (Problem(inst, criteria="itse,iae@load", budget=1, scenario=s, constraints=["peak_u<=0.8"])
+                   for s in ("servo", "load"))  # fmt: skip
+    first = servo.normalisation.nadir.copy()  # peak_u is judged on the servo step here, on the load step there
+    fresh = Problem(make_plant("ah-fotd:T=1").instance(), criteria="itse,iae@load", budget=1, scenario="load",
+                    constraints=["peak_u<=0.8"])  # fmt: skip
+    np.testing.assert_array_equal(load.normalisation.nadir, fresh.normalisation.nadir)  # not the servo problem's
+    assert not np.array_equal(load.normalisation.nadir, first)
 
 
 def test_a_study_block_with_no_feasible_fixed_pi_has_no_reference_as_a_scalar_one():

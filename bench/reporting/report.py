@@ -568,6 +568,16 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
     section_failures(doc, runs)
 
 
+def study_blocks_without_target(run: Run, objective: str, scenario: str) -> dict[str, int]:
+    """Per plant, how many of a study's blocks have a reference that gives no fixed target (inf, 0 or 1)."""
+    if run.references is None:
+        return {}
+    refs = run.references[(run.references["objective"] == objective) & (run.references["scenario"] == scenario)]
+    cost = refs["cost"].astype(float)
+    none = refs[np.isfinite(cost) & ~((cost > 0) & (cost < 1)) | np.isinf(cost)]
+    return none.groupby("plant", sort=False).size().to_dict()
+
+
 def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs: FigureJobs) -> None:
     """A multi-objective study: how its cost is defined, the fronts' attainment surfaces, the EAF difference, the knees."""
     from bench.experiment.reference import GRID
@@ -576,8 +586,9 @@ def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs
     k = len(tradeoffs.criteria(objective))
     doc.h(2, f"Trade-offs ({label}, {scenario})")
     doc.p(f"The cost of a case is 1 - HV/{float(np.prod(reference_point(k))):.4g}: HV is the hypervolume of its front (the "
-          "non-dominated feasible points of everything it evaluated) in a space normalised per plant instance, criteria "
-          "and controller family by the ideal and nadir points of a fixed design of the family's box (the same for every "
+          "non-dominated feasible points of everything it evaluated) in a space normalised per plant instance, criteria, "
+          "controller family and constraints by the ideal and nadir points of a fixed design of the family's box (they "
+          "bound its stable front and, under constraints, a denser design's feasible front; the same for every "
           f"tuner; criteria below the ideal count as the ideal), up to the reference point {reference_point(k)[0]:.3g} in "
           "each criterion. 0 is the best, 1 a front that adds no volume; the statistics above compare it as any cost, "
           "and its history is the cost of the front found so far. The gains and metrics of a row are those of its front's "
@@ -585,6 +596,10 @@ def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs
           f"the cost of the front of the feasible points of a {GRID} x {GRID} grid of fixed PIs over the plant's PI box "
           "(under the block's constraints, if any). Fronts "
           "per case and point: `front.parquet`.")  # fmt: skip
+    untargeted = study_blocks_without_target(run, objective, scenario)
+    if untargeted:
+        doc.p("Blocks without a fixed target (no stable fixed PI of the grid meets the constraints, or the grid's front "
+              "has no volume or reaches the ideal): " + "; ".join(f"{p} ({n})" for p, n in untargeted.items()) + ".")  # fmt: skip
     if run.fronts is None:
         return
     stats_dir = run.path / "stats"

@@ -427,9 +427,10 @@ def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECIS
 
     The target for precision p is ``reference * (1 + p)`` (see
     :func:`block_reference`). Blocks without a finite reference above 0 have no
-    target and are left out (a reference of 0 makes every target 0), as are a
-    study's blocks whose reference is 1 (a grid front without volume, which
-    every case's first evaluation already matches) and not-applicable cases.
+    target and are left out (a reference of 0 makes every target 0), as are
+    not-applicable cases; so is a study's target of 1 or more (a study's cost
+    is at most 1, which an empty front has: every case would meet it at its
+    first evaluation).
 
     Returns
     -------
@@ -439,11 +440,12 @@ def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECIS
     reference = block_reference(cases, curves, references)
     study = cases["objective"].map(is_study).to_numpy(dtype=bool)
     with np.errstate(invalid="ignore"):
-        has_target = np.isfinite(reference) & (reference > 0) & ~(study & (reference >= 1))
-    keep = has_target & (cases["status"] != "not-applicable").to_numpy()
+        has_target = np.isfinite(reference) & (reference > 0) & (cases["status"] != "not-applicable").to_numpy()
     frames = []
     for p in precisions:
         target = reference * (1.0 + p)
+        with np.errstate(invalid="ignore"):
+            keep = has_target & ~(study & (target >= 1.0))
         reached = curves <= target[:, None]
         hit = np.where(reached.any(axis=1), reached.argmax(axis=1) + 1.0, np.inf)
         frame = cases.loc[keep, CASE].copy()

@@ -85,7 +85,8 @@ def evaluations_in_thread() -> int:
     return getattr(_ledger, "n", 0)
 
 
-# instance -> {(criteria, family, box, schedule): the normalisation of a problem on it} (not robust ones: per problem)
+# instance -> {(criteria, family, box, schedule, scenario, constraints): the normalisation of a problem on it} (not
+# robust ones: per problem)
 NORMALISATIONS: weakref.WeakKeyDictionary[PlantInstance, dict[tuple, Normalisation]] = weakref.WeakKeyDictionary()
 
 
@@ -476,27 +477,33 @@ class Problem:
         """The ideal and nadir estimates of the scalarisation, from the fixed design of the box (:mod:`bench.tuning.criteria`).
 
         The ideal and nadir bound the front of the design's stable points and,
-        under constraints, the front of its feasible points too (of a denser
-        design's where none of the first is feasible): a constraint that leaves
-        only a corner of the box would otherwise put every feasible point beyond
-        the reference point. Computed outside the budget and the archive, once
-        per plant instance, family, box, criteria and constraints (once per
-        problem for a robust one), and shared with the scalarised views.
+        under constraints, the front of its feasible points too (of the denser
+        design of :data:`~bench.tuning.criteria.DENSE_DESIGN_POINTS` where none
+        of the first is feasible): a constraint that leaves only a corner of the
+        box would otherwise put every feasible point beyond the reference point.
+        (Always the denser design would reach the fronts' thin tails near the
+        zero-gain corner, whose nadir scales every good front's criteria towards
+        0.) Computed
+        outside the budget and the archive, once per plant instance, family,
+        box, criteria, scenario and constraints (once per problem for a robust
+        one), and shared with the scalarised views.
         """
         if not self._criteria:
             raise ValueError("a scalar problem has no criteria to normalise")
         if self._normalisation is None:
             key = (self._criteria, self._controller, self._bounds[0].tobytes(), self._bounds[1].tobytes(), self._schedule,
-                   self._constraints)  # fmt: skip
+                   self._scenario, self._constraints)  # fmt: skip
             known = NORMALISATIONS.setdefault(self._instance, {}) if self._robust is None else {}
             if key not in known:
                 points, feasible = self._assess_design(design(*self._bounds))
                 estimate = front_box(points, np.all(np.isfinite(points), axis=1))
-                if self._constraints and not feasible.any():
-                    points, feasible = self._assess_design(design(*self._bounds, n=DENSE_DESIGN_POINTS))
-                if self._constraints and feasible.any():  # feasible points are stable: their criteria are finite
-                    bound = front_box(points, feasible)
-                    estimate = Normalisation(np.minimum(estimate.ideal, bound.ideal), np.maximum(estimate.nadir, bound.nadir))
+                if self._constraints:
+                    if not feasible.any():
+                        points, feasible = self._assess_design(design(*self._bounds, n=DENSE_DESIGN_POINTS))
+                    if feasible.any():  # feasible points are stable: their criteria are finite
+                        bound = front_box(points, feasible)
+                        estimate = Normalisation(np.minimum(estimate.ideal, bound.ideal),
+                                                 np.maximum(estimate.nadir, bound.nadir))  # fmt: skip
                 # shared: a tuner must not be able to move it
                 known[key] = Normalisation(frozen_array(estimate.ideal), frozen_array(estimate.nadir))
             self._normalisation = known[key]
@@ -504,8 +511,7 @@ class Problem:
 
     def _assess_design(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The criteria of ``X`` and whether each point is feasible, without budget or bookkeeping."""
-        plain = copy.copy(self)
-        plain._scenarios = scenarios(self._criteria) or (self._scenario,)
+        plain = copy.copy(self)  # every scenario the criteria and the constraints need, as the candidates' evaluation
         plain._normalisation = Normalisation(np.zeros(len(self._criteria)), np.ones(len(self._criteria)))
         ev = plain._assess(X)
         assert ev.vector is not None

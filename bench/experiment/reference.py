@@ -81,7 +81,9 @@ from bench.tuning.constraints import constraint_set
 from bench.tuning.problem import INFEASIBLE_BASE, OBJECTIVES, Problem
 from bench.tuning.robust import Robust
 
-PROCEDURE_VERSION = 3  # 3: a study's normalisation under its constraints; 2: constraint-aware (1 ignored them)
+# 3: a study's normalisation under its constraints, and no reference without a feasible grid point; 2: constraint-aware
+# (1 ignored the constraints)
+PROCEDURE_VERSION = 3
 GRID = 64
 STARTS = 4
 ZOOM = 12

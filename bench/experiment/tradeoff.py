@@ -98,8 +98,9 @@ def study_problem(tuner, instance: PlantInstance, criteria: str, *, budget: int,
 
 def fixed_normalisation(instance: PlantInstance, criteria: str, controller: str, *, scenario: str = "servo",
                         robust: Robust | None = None, instances=None, constraints=()) -> Normalisation:  # fmt: skip
-    """The ideal and nadir points of (instance, criteria, family, constraints): from the front of the feasible points
-    of the design of the family's box on the instance (:attr:`~bench.tuning.problem.Problem.normalisation`)."""
+    """The ideal and nadir points of (instance, criteria, family, constraints): bounding the fronts of the stable and,
+    under constraints, the feasible points of the design of the family's box on the instance
+    (:attr:`~bench.tuning.problem.Problem.normalisation`)."""
     problem = Problem(instance, criteria=criteria, budget=1, controller=controller, scenario=scenario, robust=robust,
                       instances=instances, constraints=constraints)  # fmt: skip
     return problem.normalisation

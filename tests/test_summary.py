@@ -267,6 +267,12 @@ def test_a_study_has_no_target_of_one_or_more():
     near = first_hits(cases, curves, references=refs.assign(cost=0.88))
     assert sorted(set(near["precision"])) == [p for p in TARGET_PRECISIONS if 0.88 * (1 + p) < 1.0]
     assert set(first_hits(cases, curves, references=refs.assign(cost=0.5))["precision"]) == set(TARGET_PRECISIONS)
+    from bench.reporting.summary import has_target
+
+    reference = [np.nan, np.inf, 0.0, 0.5, 0.95, 0.995, 1.0, 1.2]
+    assert has_target(reference, True, 0.01).tolist() == [False, False, False, True, True, False, False, False]
+    assert has_target(reference, True, 0.20).tolist() == [False, False, False, True, False, False, False, False]
+    assert has_target(reference, False, 0.20).tolist() == [False, False, False, True, True, True, True, True]
 
 
 def test_reference_gaps_flag_the_cases_below_the_reference():

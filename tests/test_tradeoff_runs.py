@@ -252,12 +252,13 @@ def test_the_report_names_a_studys_blocks_without_a_fixed_target(study_run, tmp_
     shutil.copytree(out, copy)
     refs = pd.read_parquet(copy / "references.parquet")
     refs.loc[refs.plant == "stepper", "cost"] = [np.inf, 1.0]  # no feasible grid point; a grid front without volume
+    refs.loc[(refs.plant == "ah-lag:n=4") & (refs.seed == 0), "cost"] = 0.995  # even its 1 % target is above 1
     refs.to_parquet(copy / "references.parquet", index=False)
     text = build_report(copy).with_suffix(".md").read_text()
     assert "Blocks without a fixed target (no stable fixed PI of the grid meets the constraints" in text
-    assert "has no volume or reaches the ideal): stepper (2)." in text
+    assert "reaches the ideal or has no volume): ah-lag:n=4 (1); stepper (2)." in text
     hits = pd.read_csv(copy / "stats" / "fixed_target.csv")
-    assert "stepper" not in set(hits["plant"]) and "ah-lag:n=4" in set(hits["plant"])
+    assert set(zip(hits["plant"], hits["seed"])) == {("ah-lag:n=4", 1)}
 
 
 # --------------------------------------------------------------------------- tune --objectives
@@ -322,6 +323,15 @@ def test_a_study_under_constraints_in_another_scenario_than_its_criteria_is_scor
                     constraints=["peak_u<=0.8"])  # fmt: skip
     np.testing.assert_array_equal(load.normalisation.nadir, fresh.normalisation.nadir)  # not the servo problem's
     assert not np.array_equal(load.normalisation.nadir, first)
+
+
+def test_the_dense_design_of_a_scale_is_evaluated_in_batches():
+    # tv_u keeps a trajectory per point: the 4,095 points of stepper at once would need 2.4 GiB, above the limit
+    from bench.experiment.tradeoff import fixed_normalisation
+    from bench.tuning.constraints import constraint_set
+
+    scale = fixed_normalisation(make_plant("stepper").instance(), "itse,tv_u", "pi", constraints=constraint_set(["peak_u<=0.8"]))
+    assert np.all(np.isfinite(scale.nadir)) and np.all(scale.nadir > scale.ideal)
 
 
 def test_a_study_block_with_no_feasible_fixed_pi_has_no_reference_as_a_scalar_one():

@@ -51,6 +51,8 @@ from bench.reporting.summary import (
     ecdf_auc,
     ecdf_curves,
     first_hits,
+    has_target,
+    TARGET_PRECISIONS,
     fixed_budget_table,
     fmt,
     latex_table,
@@ -569,12 +571,13 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
 
 
 def study_blocks_without_target(run: Run, objective: str, scenario: str) -> dict[str, int]:
-    """Per plant, how many of a study's blocks have a reference that gives no fixed target (inf, 0 or 1)."""
+    """Per plant, how many of a study's blocks have no fixed target at any precision (a reference of inf, 0, or so
+    near 1 that even the 1 % target is 1 or more); a block whose reference could not be computed is not counted."""
     if run.references is None:
         return {}
     refs = run.references[(run.references["objective"] == objective) & (run.references["scenario"] == scenario)]
-    cost = refs["cost"].astype(float)
-    none = refs[np.isfinite(cost) & ~((cost > 0) & (cost < 1)) | np.isinf(cost)]
+    cost = refs["cost"].astype(float).to_numpy()
+    none = refs[~np.isnan(cost) & ~has_target(cost, True, min(TARGET_PRECISIONS))]
     return none.groupby("plant", sort=False).size().to_dict()
 
 
@@ -588,7 +591,8 @@ def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs
     doc.p(f"The cost of a case is 1 - HV/{float(np.prod(reference_point(k))):.4g}: HV is the hypervolume of its front (the "
           "non-dominated feasible points of everything it evaluated) in a space normalised per plant instance, criteria, "
           "controller family and constraints by the ideal and nadir points of a fixed design of the family's box (they "
-          "bound its stable front and, under constraints, a denser design's feasible front; the same for every "
+          "bound its stable front and, under constraints, its feasible front, a denser design's where none of its "
+          "points is feasible; the same for every "
           f"tuner; criteria below the ideal count as the ideal), up to the reference point {reference_point(k)[0]:.3g} in "
           "each criterion. 0 is the best, 1 a front that adds no volume; the statistics above compare it as any cost, "
           "and its history is the cost of the front found so far. The gains and metrics of a row are those of its front's "
@@ -599,7 +603,9 @@ def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs
     untargeted = study_blocks_without_target(run, objective, scenario)
     if untargeted:
         doc.p("Blocks without a fixed target (no stable fixed PI of the grid meets the constraints, or the grid's front "
-              "has no volume or reaches the ideal): " + "; ".join(f"{p} ({n})" for p, n in untargeted.items()) + ".")  # fmt: skip
+              "reaches the ideal or has no volume): " + "; ".join(f"{p} ({n})" for p, n in untargeted.items()) + ".")  # fmt: skip
+    doc.p("A study's cost is at most 1, so a block has no target of 1 or more: with a reference above 1/1.2, not the 20 % "
+          "one; above 1/1.05, not the 5 % one either.")  # fmt: skip
     if run.fronts is None:
         return
     stats_dir = run.path / "stats"

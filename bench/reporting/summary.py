@@ -422,15 +422,25 @@ def lookup_reference(frame: pd.DataFrame, references: pd.DataFrame) -> np.ndarra
     return np.where(rows >= 0, table.to_numpy()[np.maximum(rows, 0)] if len(table) else np.nan, np.nan)
 
 
+def has_target(reference, study, precision: float) -> np.ndarray:
+    """Whether each block of ``reference`` (a study's where ``study``) has a fixed target at ``precision``.
+
+    A finite reference above 0 (0 makes every target 0), and for a study a
+    target ``reference * (1 + precision)`` below 1: a study's cost is at most
+    1, what an empty front has, so every case would meet such a target at its
+    first evaluation.
+    """
+    reference = np.asarray(reference, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(reference) & (reference > 0) & ~(np.asarray(study, dtype=bool) & (reference * (1 + precision) >= 1))
+
+
 def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECISIONS, references=None) -> pd.DataFrame:
     """Evaluations each case needed to come within each precision of its block's reference cost.
 
     The target for precision p is ``reference * (1 + p)`` (see
-    :func:`block_reference`). Blocks without a finite reference above 0 have no
-    target and are left out (a reference of 0 makes every target 0), as are
-    not-applicable cases; so is a study's target of 1 or more (a study's cost
-    is at most 1, which an empty front has: every case would meet it at its
-    first evaluation).
+    :func:`block_reference`); a block without one (:func:`has_target`) is
+    left out at that precision, as are not-applicable cases.
 
     Returns
     -------
@@ -439,13 +449,11 @@ def first_hits(cases: pd.DataFrame, curves: np.ndarray, precisions=TARGET_PRECIS
     """
     reference = block_reference(cases, curves, references)
     study = cases["objective"].map(is_study).to_numpy(dtype=bool)
-    with np.errstate(invalid="ignore"):
-        has_target = np.isfinite(reference) & (reference > 0) & (cases["status"] != "not-applicable").to_numpy()
+    applicable = (cases["status"] != "not-applicable").to_numpy()
     frames = []
     for p in precisions:
         target = reference * (1.0 + p)
-        with np.errstate(invalid="ignore"):
-            keep = has_target & ~(study & (target >= 1.0))
+        keep = has_target(reference, study, p) & applicable
         reached = curves <= target[:, None]
         hit = np.where(reached.any(axis=1), reached.argmax(axis=1) + 1.0, np.inf)
         frame = cases.loc[keep, CASE].copy()

@@ -64,7 +64,7 @@ from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate, simulate_eac
 from bench.loop.sensitivity import FIXED_FAMILIES
 from bench.model.errors import BudgetExceeded, UsageError
 from bench.tuning.robust import Robust
-from bench.tuning.criteria import (DENSE_DESIGN_POINTS, Criterion, chebyshev, criteria_values, design, front_box,
+from bench.tuning.criteria import (DENSE_DESIGN_POINTS, DESIGN_POINTS, Criterion, chebyshev, criteria_values, design, front_box,
                                    parse_criteria, scenarios, stored_scenarios)  # fmt: skip
 from bench.tuning.dominance import Normalisation, non_dominated
 
@@ -513,9 +513,11 @@ class Problem:
         """The criteria of ``X`` and whether each point is feasible, without budget or bookkeeping."""
         plain = copy.copy(self)  # every scenario the criteria and the constraints need, as the candidates' evaluation
         plain._normalisation = Normalisation(np.zeros(len(self._criteria)), np.ones(len(self._criteria)))
-        ev = plain._assess(X)
-        assert ev.vector is not None
-        return ev.vector, ev.feasible
+        # in batches of the coarse design's size: the dense design at once may need a stored trajectory per point (tv_u)
+        parts = [plain._assess(X[i : i + DESIGN_POINTS]) for i in range(0, len(X), DESIGN_POINTS)]
+        vectors = [ev.vector for ev in parts if ev.vector is not None]
+        assert len(vectors) == len(parts)
+        return np.concatenate(vectors), np.concatenate([ev.feasible for ev in parts])
 
     def scalarised(self, weights, budget: int) -> Problem:
         """A scalar view of this multi-objective problem at ``weights``, with ``budget`` of its evaluations.

@@ -604,8 +604,13 @@ def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs
     if untargeted:
         doc.p("Blocks without a fixed target (no stable fixed PI of the grid meets the constraints, or the grid's front "
               "reaches the ideal or has no volume): " + "; ".join(f"{p} ({n})" for p, n in untargeted.items()) + ".")  # fmt: skip
-    doc.p("A study's cost is at most 1, so a block has no target of 1 or more: with a reference above 1/1.2, not the 20 % "
-          "one; above 1/1.05, not the 5 % one either.")  # fmt: skip
+    refs = run.references if run.references is not None else pd.DataFrame(columns=["objective", "scenario", "cost"])
+    cost = refs.loc[(refs["objective"] == objective) & (refs["scenario"] == scenario), "cost"].astype(float).to_numpy()
+    lost = {p: int((has_target(cost, True, min(TARGET_PRECISIONS)) & ~has_target(cost, True, p)).sum())
+            for p in TARGET_PRECISIONS}  # fmt: skip
+    if any(lost.values()):
+        doc.p("A study's cost is at most 1, what an empty front has, so a block has no target of 1 or more: "
+              + ", ".join(f"{n} block(s) no {p * 100:g} % target" for p, n in lost.items() if n) + ".")  # fmt: skip
     if run.fronts is None:
         return
     stats_dir = run.path / "stats"

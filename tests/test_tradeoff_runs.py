@@ -258,7 +258,7 @@ def test_the_report_names_a_studys_blocks_without_a_fixed_target(study_run, tmp_
     text = build_report(copy).with_suffix(".md").read_text()
     assert "Blocks without a fixed target (no stable fixed PI of the grid meets the constraints" in text
     assert "reaches the ideal or has no volume): ah-lag:n=4 (1); stepper (2)." in text
-    assert "so a block has no target of 1 or more: 1 block(s) no 20 % target." in text
+    assert "so a block has no target of 1 or more: 1 block(s) have no 20 % target." in text
     hits = pd.read_csv(copy / "stats" / "fixed_target.csv")
     assert set(zip(hits["plant"], hits["seed"], hits["precision"])) == {("ah-lag:n=4", 1, 0.01), ("ah-lag:n=4", 1, 0.05)}
 

@@ -610,7 +610,7 @@ def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs
             for p in TARGET_PRECISIONS}  # fmt: skip
     if any(lost.values()):
         doc.p("A study's cost is at most 1, what an empty front has, so a block has no target of 1 or more: "
-              + ", ".join(f"{n} block(s) no {p * 100:g} % target" for p, n in lost.items() if n) + ".")  # fmt: skip
+              + ", ".join(f"{n} block(s) have no {p * 100:g} % target" for p, n in lost.items() if n) + ".")  # fmt: skip
     if run.fronts is None:
         return
     stats_dir = run.path / "stats"

@@ -570,15 +570,23 @@ def write_document(doc, run, summary, budget_overall, ecdf, cases, curves, recor
     section_failures(doc, runs)
 
 
-def study_blocks_without_target(run: Run, objective: str, scenario: str) -> dict[str, int]:
-    """Per plant, how many of a study's blocks have no fixed target at any precision (a reference of inf, 0, or so
-    near 1 that even the 1 % target is 1 or more); a block whose reference could not be computed is not counted."""
+def section_study_targets(doc: Doc, run: Run, objective: str, scenario: str) -> None:
+    """Which of a study's blocks have no fixed target (:func:`~bench.reporting.summary.has_target`): per plant, those
+    without any (a reference of inf, 0, or so near 1 that even the 1 % target is 1 or more; a reference that could
+    not be computed is not counted), and per precision, how many others lose that one."""
     if run.references is None:
-        return {}
+        return
     refs = run.references[(run.references["objective"] == objective) & (run.references["scenario"] == scenario)]
     cost = refs["cost"].astype(float).to_numpy()
-    none = refs[~np.isnan(cost) & ~has_target(cost, True, min(TARGET_PRECISIONS))]
-    return none.groupby("plant", sort=False).size().to_dict()
+    some = has_target(cost, True, min(TARGET_PRECISIONS))
+    none = refs[~np.isnan(cost) & ~some].groupby("plant", sort=False).size()
+    if len(none):
+        doc.p("Blocks without a fixed target (no stable fixed PI of the grid meets the constraints, or the grid's front "
+              "reaches the ideal or has no volume): " + "; ".join(f"{p} ({n})" for p, n in none.items()) + ".")  # fmt: skip
+    lost = {p: int((some & ~has_target(cost, True, p)).sum()) for p in TARGET_PRECISIONS}
+    if any(lost.values()):
+        doc.p("A study's cost is at most 1, what an empty front has, so a block has no target of 1 or more: "
+              + ", ".join(f"{n} block(s) have no {p * 100:g} % target" for p, n in lost.items() if n) + ".")  # fmt: skip
 
 
 def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs: FigureJobs) -> None:
@@ -600,17 +608,7 @@ def section_tradeoffs(doc, run: Run, objective, scenario, out, tag, styles, jobs
           f"the cost of the front of the feasible points of a {GRID} x {GRID} grid of fixed PIs over the plant's PI box "
           "(under the block's constraints, if any). Fronts "
           "per case and point: `front.parquet`.")  # fmt: skip
-    untargeted = study_blocks_without_target(run, objective, scenario)
-    if untargeted:
-        doc.p("Blocks without a fixed target (no stable fixed PI of the grid meets the constraints, or the grid's front "
-              "reaches the ideal or has no volume): " + "; ".join(f"{p} ({n})" for p, n in untargeted.items()) + ".")  # fmt: skip
-    refs = run.references if run.references is not None else pd.DataFrame(columns=["objective", "scenario", "cost"])
-    cost = refs.loc[(refs["objective"] == objective) & (refs["scenario"] == scenario), "cost"].astype(float).to_numpy()
-    lost = {p: int((has_target(cost, True, min(TARGET_PRECISIONS)) & ~has_target(cost, True, p)).sum())
-            for p in TARGET_PRECISIONS}  # fmt: skip
-    if any(lost.values()):
-        doc.p("A study's cost is at most 1, what an empty front has, so a block has no target of 1 or more: "
-              + ", ".join(f"{n} block(s) have no {p * 100:g} % target" for p, n in lost.items() if n) + ".")  # fmt: skip
+    section_study_targets(doc, run, objective, scenario)
     if run.fronts is None:
         return
     stats_dir = run.path / "stats"

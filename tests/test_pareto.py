@@ -89,9 +89,22 @@ def test_non_dominated_keeps_the_first_of_identical_rows_and_never_a_non_finite_
 # ------------------------------------------------------------------ normalisation
 
 
-def test_normalise_maps_ideal_to_zero_and_nadir_to_one_and_only_shifts_a_degenerate_criterion():
+def test_normalise_maps_ideal_to_zero_and_nadir_to_one_and_scales_a_degenerate_criterion_by_its_magnitude():
     F = [[1.0, 5.0, 7.0], [3.0, 25.0, 7.0], [2.0, 15.0, 9.0]]
-    np.testing.assert_allclose(normalise(F, [1.0, 5.0, 7.0], [3.0, 25.0, 7.0]), [[0, 0, 0], [1, 1, 0], [0.5, 0.5, 2]])
+    np.testing.assert_allclose(normalise(F, [1.0, 5.0, 7.0], [3.0, 25.0, 7.0]), [[0, 0, 0], [1, 1, 0], [0.5, 0.5, 2 / 7e-6]])
+    # a criterion at 0 everywhere has no magnitude to scale by: it is only shifted
+    np.testing.assert_allclose(normalise([[1.0, 0.5]], [0.0, 0.0], [2.0, 0.0]), [[0.5, 0.5]])
+
+
+def test_a_spread_at_rounding_level_is_not_amplified_and_the_scale_does_not_depend_on_a_criterion_unit():
+    # Mks of PIs on a plant with |P(0)| = 1/1.04: the supremum is the limit w -> 0, approached to about 1e-11
+    ideal, nadir = np.array([0.002, 1.04 - 4e-11]), np.array([0.2, 1.04])
+    F = np.array([[0.1, 1.04 - 2e-11], [0.1, 1.2]])
+    Z = Normalisation(ideal, nadir)(F)
+    assert abs(Z[0, 1]) < 1e-4 and Z[1, 1] == pytest.approx(0.16 / 1.04e-6)
+    for unit in (1e-9, 1e6):  # the same criterion in another unit: the same normalised values
+        scaled = np.array([1.0, unit])
+        np.testing.assert_allclose(Normalisation(ideal * scaled, nadir * scaled)(F * scaled), Z, rtol=1e-9, atol=1e-8)
 
 
 def test_normalisation_of_fronts_takes_the_ideal_and_nadir_of_their_union_front():

@@ -13,7 +13,7 @@ from bench.experiment.pareto import hypervolume, knee_point, non_dominated
 from bench.experiment.runner import FRONT_FILE, experiment_digest, run_experiment
 from tests.conftest import assert_one_line_usage_error
 from bench.model.registry import make_plant
-from bench.tuning.criteria import design
+from bench.tuning.criteria import DESIGN_POINTS, design
 from bench.tuning.dominance import non_dominated as mutually_non_dominated
 from bench.tuning.problem import Problem
 
@@ -325,6 +325,23 @@ def test_a_study_under_constraints_in_another_scenario_than_its_criteria_is_scor
                     constraints=["peak_u<=0.8"])  # fmt: skip
     np.testing.assert_array_equal(load.normalisation.nadir, fresh.normalisation.nadir)  # not the servo problem's
     assert not np.array_equal(load.normalisation.nadir, first)
+
+
+def test_a_criterion_without_spread_on_the_front_adds_no_rounding_noise_to_the_cost():
+    # on grinding every PI's Mks is 1/|P(0)|, the limit as w -> 0, approached to about 1e-11: scaled by that
+    # spread, each point's Mks coordinate was noise in [0, 1], and the grid reference scored 0.906
+    from bench.experiment.reference import compute_front
+    from bench.experiment.tradeoff import fixed_normalisation, normalised
+    from bench.tuning.constraints import default_set
+
+    plant, study = make_plant("grinding"), "itse,iae@load,Mks"
+    inst, constraints = plant.instance(), default_set(plant)
+    ev = Problem(inst, criteria=study, budget=DESIGN_POINTS, constraints=constraints).evaluate_full(design(*inst.bounds))
+    Mks = ev.vector[ev.feasible, 2]
+    assert len(Mks) and np.ptp(Mks) < 1e-10 * Mks.max()  # the plant's property, not the scale's
+    scale = fixed_normalisation(inst, study, "pi", constraints=constraints)
+    assert normalised(ev.vector[ev.feasible], scale)[:, 2].max() < 1e-3
+    assert compute_front(inst, study, constraints=constraints).cost < 0.2
 
 
 def test_the_dense_design_of_a_scale_is_evaluated_in_batches():

@@ -15,6 +15,10 @@ import numpy as np
 
 from bench.model.errors import UsageError
 
+# a spread of a criterion below this share of its magnitude is rounding, not a trade-off: the frequency peaks of
+# loops whose supremum is a limit (Mks -> 1/|P(0)| as w -> 0) differ by about 1e-11 from one candidate to the next
+SPAN_FLOOR = 1e-6
+
 
 def dominates(a, b) -> bool:
     """Whether the vector ``a`` dominates ``b``.
@@ -61,9 +65,11 @@ class Normalisation:
 
     Examples
     --------
-    >>> scale = Normalisation(np.array([1.0, 10.0]), np.array([3.0, 10.0]))
-    >>> scale([[2.0, 11.0], [3.0, np.inf]]).tolist()  # the second criterion has no spread: only shifted
-    [[0.5, 1.0], [1.0, inf]]
+    >>> scale = Normalisation(np.array([1.0, 1.0]), np.array([3.0, 1.0]))
+    >>> scale.span.tolist()  # the second criterion has no spread: a millionth of its magnitude
+    [2.0, 1e-06]
+    >>> scale([[2.0, 1.0], [3.0, np.inf]]).tolist()
+    [[0.5, 0.0], [1.0, inf]]
     """
 
     ideal: np.ndarray
@@ -84,9 +90,15 @@ class Normalisation:
 
     @property
     def span(self) -> np.ndarray:
-        """``nadir - ideal``, 1 where they coincide (a criterion without spread is only shifted)."""
+        """``nadir - ideal``, at least :data:`SPAN_FLOOR` times ``max(|ideal|, |nadir|)``, and 1 where both are 0.
+
+        A criterion without spread on the front is only shifted, and a spread at
+        rounding level is not amplified into one: either way the scale is
+        relative to the criterion's magnitude, so it does not depend on its unit.
+        """
         span = self.nadir - self.ideal
-        return np.where(span > 0, span, 1.0)
+        floor = SPAN_FLOOR * np.maximum(np.abs(self.ideal), np.abs(self.nadir))
+        return np.where(floor > 0, np.maximum(span, floor), 1.0)
 
     def __call__(self, F) -> np.ndarray:
         """``(F - ideal)/span``; non-finite values stay non-finite."""

@@ -383,6 +383,25 @@ def test_only_a_constrained_studys_records_and_verdicts_count_feasible_runs():
             "unstable runs count as inf, and a controller that breaks a constraint is ranked by its own ISE.") in stats.verdict(ise)  # fmt: skip
 
 
+def test_an_equivalence_carried_by_shared_failures_says_so():
+    # two tuners that both fail on 18 of 20 blocks are practically equivalent on the ranked cost, and the pair,
+    # its sentence and the verdict say that the equivalence is one of failures
+    runs, _ = make_runs(tuners=("good", "x", "y"), plants=("p",), seeds=range(20))
+    lost = runs["tuner"].isin(["x", "y"]) & (runs["seed"] >= 2)
+    runs.loc[lost, ["cost", "ITSE", "stable"]] = [math.inf, math.inf, False]
+    runs.loc[runs["tuner"].isin(["x", "y"]) & (runs["seed"] < 2), ["cost", "ITSE"]] = 5.0
+    e = stats.compare(runs, "itse", "servo", "p").entry
+    pair = stats.record_pair(e, "x", "y")
+    assert pair["decision"] == "equivalent" and (pair["ties"], pair["both_failed"]) == (20, 18)
+    assert stats.record_pair(e, "y", "x")["both_failed"] == 18 and stats.record_pair(e, "good", "x")["both_failed"] == 0
+    assert "wins 0 of 20, 20 ties (both failed on 18); " in stats.pair_sentence(pair)
+    text = stats.verdict(e)
+    assert "Blocks failed (an unstable loop or an error, counted as inf): x 18 of 20, y 18 of 20; none of the others." in text
+    assert "Blocks failed" not in stats.verdict(stats.compare(make_runs(tuners=("a", "b"), plants=("p",), seeds=range(5))[0],
+                                                              "itse", "servo", "p").entry)  # fmt: skip
+    assert stats.tables([e])["pairs"]["both_failed"].tolist() == [0, 0, 18]
+
+
 # --------------------------------------------------------------------------- the words and the records
 
 

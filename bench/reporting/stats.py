@@ -647,6 +647,7 @@ def pair_records(
     p_adj = holm(p)
     rank_a, rank_b = signed_rank_sums(d)
     wins, losses = (d < 0).sum(axis=0), (d > 0).sum(axis=0)
+    both_failed = (np.isinf(v[:, ia]) & np.isinf(v[:, ib])).sum(axis=0)  # ties at inf: no evidence of equal quality
     p_sign = sign_test(wins, losses)
     posterior = signed_rank_posterior(d, rope)
     resampled = counts(resample(len(d)))
@@ -666,7 +667,7 @@ def pair_records(
     decision[repeated[ia] & repeated[ib]] = "undecided"
     return [{
         "a": tuners[i], "b": tuners[j], "n": int(len(d)), "wins": int(wins[q]), "ties": int(len(d) - wins[q] - losses[q]),
-        "losses": int(losses[q]), "statistic": finite_or_none(stat[q]), "p": float(p[q]), "p_adj": float(p_adj[q]),
+        "both_failed": int(both_failed[q]), "losses": int(losses[q]), "statistic": finite_or_none(stat[q]), "p": float(p[q]), "p_adj": float(p_adj[q]),
         "p_sign": float(p_sign[q]), "a12": float(a12_point[q]), "a12_ci": [float(c) for c in a12_ci[q]],
         "median_rel_diff": float(median_d[q]), "median_rel_diff_ci": [float(c) for c in d_ci[q]],
         "p_better": float(posterior[q, 0]), "p_rope": float(posterior[q, 1]), "p_worse": float(posterior[q, 2]),
@@ -745,6 +746,18 @@ def a12_text(a: float) -> str:
     return f"{a:.{digits}f}"
 
 
+def ties_text(p: dict) -> str:
+    """A pair's ties, naming those where both tuners failed (an equivalence they carry is one of failures).
+
+    Examples
+    --------
+    >>> ties_text({"ties": 3, "both_failed": 0}), ties_text({"ties": 18, "both_failed": 17})
+    ('3 ties', '18 ties (both failed on 17)')
+    """
+    both = f" (both failed on {p['both_failed']})" if p.get("both_failed") else ""
+    return f"{p['ties']} ties{both}"
+
+
 def pair_sentence(p: dict) -> str:
     """Every statistic of one pair in a clause, from a's side."""
     lo, hi = p["a12_ci"]
@@ -755,7 +768,7 @@ def pair_sentence(p: dict) -> str:
     shown = p["n"] >= MIN_INTERVAL_BLOCKS
     a12_ci, d_ci = (f" [{lo:.2f}, {hi:.2f}]", f" [{percent(dlo)}, {percent(dhi)}]") if shown else ("", "")
     return (f"{p['a']} against {p['b']}: {p['decision']} (Wilcoxon {pformat(p['p'])}, Holm {pformat(p['p_adj'])}; "
-            f"wins {p['wins']} of {p['n']}, {p['ties']} ties; A12={a12_text(p['a12'])}{a12_ci} "
+            f"wins {p['wins']} of {p['n']}, {ties_text(p)}; A12={a12_text(p['a12'])}{a12_ci} "
             f"({magnitude(p['a12'])}{favour}); median relative difference {percent(p['median_rel_diff'])}{d_ci}; "
             f"P(better)={p['p_better']:.2f}, P(rope)={p['p_rope']:.2f}, P(worse)={p['p_worse']:.2f})")  # fmt: skip
 
@@ -818,6 +831,15 @@ def feasibility_words(e: dict) -> str:
     return f"Feasible runs: {', '.join(short)}{rest}. Failed and unstable runs count as inf, and {constraint_rule(e)}."
 
 
+def failure_words(e: dict) -> str:
+    """How many blocks of each tuner of an unconstrained study's record failed (cost inf); empty when none did."""
+    failed = [f"{r['tuner']} {r['n_failed']} of {e['blocks']}" for r in e["ranking"] if r["n_failed"]]
+    if not failed:
+        return ""
+    rest = "; none of the others" if len(failed) < len(e["ranking"]) else ""
+    return f"Blocks failed (an unstable loop or an error, counted as inf): {', '.join(failed)}{rest}."
+
+
 def verdict(e: dict | Comparison) -> str:
     """The record in a few sentences: who ranks first, what each decision says, the groups and the disagreements."""
     e = e.entry if isinstance(e, Comparison) else e
@@ -835,7 +857,7 @@ def verdict(e: dict | Comparison) -> str:
     first = [r["tuner"] for r in e["ranking"] if r["mean_rank"] == e["ranking"][0]["mean_rank"]]
     opening = f"{best} ranks first" if len(first) == 1 else f"{', '.join(first)} tie for first"
     words = [f"{opening} on {what} {where} (mean rank {e['ranking'][0]['mean_rank']:.2f} of {k}; {n} blocks: {kind})."]
-    feasibility = feasibility_words(e)
+    feasibility = feasibility_words(e) or failure_words(e)
     if feasibility:
         words.append(feasibility)
     o = e["omnibus"]

@@ -98,13 +98,16 @@ def test_normalise_maps_ideal_to_zero_and_nadir_to_one_and_scales_a_degenerate_c
 
 def test_a_spread_at_rounding_level_is_not_amplified_and_the_scale_does_not_depend_on_a_criterion_unit():
     # Mks of PIs on a plant with |P(0)| = 1/1.04: the supremum is the limit w -> 0, approached to about 1e-11
-    ideal, nadir = np.array([0.002, 1.04 - 4e-11]), np.array([0.2, 1.04])
-    F = np.array([[0.1, 1.04 - 2e-11], [0.1, 1.2]])
-    Z = Normalisation(ideal, nadir)(F)
-    assert abs(Z[0, 1]) < 1e-4 and Z[1, 1] == pytest.approx(0.16 / 1.04e-6)
-    for unit in (1e-9, 1e6):  # the same criterion in another unit: the same normalised values
-        scaled = np.array([1.0, unit])
-        np.testing.assert_allclose(Normalisation(ideal * scaled, nadir * scaled)(F * scaled), Z, rtol=1e-9, atol=1e-8)
+    ideal, nadir = np.array([0.002, 1.04 - 4e-11, 3.0]), np.array([0.2, 1.04, 3.0])
+    F = np.array([[0.1, 1.04 - 2e-11, 3.0], [0.1, 1.2, 3.0 * (1 + 5e-7)]])
+    scale = Normalisation(ideal, nadir)
+    Z = scale(F)
+    assert abs(Z[0, 1]) < 1e-4 and Z[1, 1] == pytest.approx(0.16 / 1.04e-6) and Z[1, 2] == pytest.approx(0.5)
+    # a small spread that is real (1e-5 of the value) is the span as it is
+    assert Normalisation(np.array([1.0]), np.array([1.0 + 1e-5])).span.tolist() == [pytest.approx(1e-5, rel=1e-9)]
+    for unit in (1e-9, 1e6):  # the same criteria in another unit, the one without spread too: the same values
+        scaled = np.array([1.0, unit, unit])
+        np.testing.assert_allclose(Normalisation(ideal * scaled, nadir * scaled)(F * scaled), Z, rtol=1e-6, atol=1e-8)
 
 
 def test_normalisation_of_fronts_takes_the_ideal_and_nadir_of_their_union_front():

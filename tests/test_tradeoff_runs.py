@@ -56,8 +56,10 @@ def fixed_scale(inst, criteria, constraints=()):
 
 
 def direct_cost(F, ideal, nadir) -> float:
-    """1 - HV/1.1^m of ``F`` normalised by (ideal, nadir), criteria below the ideal at the ideal."""
-    span = np.where(nadir > ideal, nadir - ideal, 1.0)
+    """1 - HV/1.1^m of ``F`` normalised by (ideal, nadir), criteria below the ideal at the ideal; each span at least
+    1e-6 of max(|ideal|, |nadir|), 1 where both are 0."""
+    floor = 1e-6 * np.maximum(np.abs(ideal), np.abs(nadir))
+    span = np.where(floor > 0, np.maximum(nadir - ideal, floor), 1.0)
     Z = np.maximum((np.asarray(F, dtype=float) - ideal) / span, 0.0)
     return 1.0 - hypervolume(Z, 1.1) / 1.1 ** Z.shape[1]
 
@@ -328,8 +330,8 @@ def test_a_study_under_constraints_in_another_scenario_than_its_criteria_is_scor
 
 
 def test_a_criterion_without_spread_on_the_front_adds_no_rounding_noise_to_the_cost():
-    # on grinding every PI's Mks is 1/|P(0)|, the limit as w -> 0, approached to about 1e-11: scaled by that
-    # spread, each point's Mks coordinate was noise in [0, 1], and the grid reference scored 0.906
+    # on grinding every PI that meets Ms <= 1.4 has Mks = 1/|P(0)|, the limit as w -> 0, approached to about 1e-11:
+    # scaled by that spread, each point's Mks coordinate was noise in [0, 1], and the grid reference scored 0.906
     from bench.experiment.reference import compute_front
     from bench.experiment.tradeoff import fixed_normalisation, normalised
     from bench.tuning.constraints import default_set

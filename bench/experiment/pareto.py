@@ -121,8 +121,8 @@ def reference_point(m: int, divisions: int = DEFAULT_DIVISIONS) -> np.ndarray:
 def normalise(F, ideal, nadir) -> np.ndarray:
     """``F`` with ``ideal`` mapped to 0 and ``nadir`` to 1 in every criterion.
 
-    A criterion whose nadir equals its ideal, or is within a millionth of it, is
-    scaled by that millionth (:attr:`~bench.tuning.dominance.Normalisation.span`).
+    A criterion's scale is at least a millionth of ``max(|ideal|, |nadir|)``, 1
+    where both are 0 (:attr:`~bench.tuning.dominance.Normalisation.span`).
     Non-finite values stay non-finite.
 
     Examples

@@ -81,9 +81,9 @@ from bench.tuning.constraints import constraint_set
 from bench.tuning.problem import INFEASIBLE_BASE, OBJECTIVES, Problem
 from bench.tuning.robust import Robust
 
-# 4: a study's scale floored at a millionth of each criterion's magnitude; 3: a study's normalisation under its constraints, and no reference without a feasible grid point; 2: constraint-aware
+# 3: a study's normalisation under its constraints, and no reference without a feasible grid point; 2: constraint-aware
 # (1 ignored the constraints)
-PROCEDURE_VERSION = 4
+PROCEDURE_VERSION = 3
 GRID = 64
 STARTS = 4
 ZOOM = 12

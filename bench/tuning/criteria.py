@@ -18,7 +18,8 @@ minimised. An unstable candidate has ``inf`` in every criterion.
 
 A scalar tuner trades the criteria off through the augmented Chebyshev
 scalarisation of ParEGO (Knowles 2006), ``g(f; w) = max_j w_j f'_j + rho sum_j
-w_j f'_j`` with ``rho`` = :data:`RHO`, ``f' = (f - ideal)/(nadir - ideal)``. The
+w_j f'_j`` with ``rho`` = :data:`RHO`, ``f' = (f - ideal)/(nadir - ideal)`` (the span at
+least a millionth of the criterion's magnitude, :class:`~bench.tuning.dominance.Normalisation`). The
 ideal and nadir points come from a fixed design of the search box, not from a
 run (:data:`DESIGN_POINTS` unscrambled Sobol points but the zero controller: the minimum and maximum of
 each criterion over the design's non-dominated stable points and, under

@@ -92,9 +92,11 @@ class Normalisation:
     def span(self) -> np.ndarray:
         """``nadir - ideal``, at least :data:`SPAN_FLOOR` times ``max(|ideal|, |nadir|)``, and 1 where both are 0.
 
-        A criterion without spread on the front is only shifted, and a spread at
-        rounding level is not amplified into one: either way the scale is
-        relative to the criterion's magnitude, so it does not depend on its unit.
+        A spread at rounding level is not amplified into the whole unit: where
+        the front has no spread in a criterion, a point more than about a
+        millionth of its magnitude above the ideal in it lies beyond a reference
+        point of 1.1. The floor is relative, so the scale does not depend on the
+        criterion's unit (but where ideal and nadir are both 0).
         """
         span = self.nadir - self.ideal
         floor = SPAN_FLOOR * np.maximum(np.abs(self.ideal), np.abs(self.nadir))

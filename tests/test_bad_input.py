@@ -245,7 +245,13 @@ class LetsBudgetSpentOut(Tuner):
 def test_a_tuner_breaking_the_contract_is_an_error_case_not_a_result(tuner, words):
     problem = Problem(make_plant("stepper").instance(), budget=10)
     result = run_tuner(tuner, problem, np.random.default_rng(0))
-    assert result.status == "error" and result.controller is None and result.cost == math.inf
+    assert result.status == "error"
+    if problem.n_evals:  # the work done is kept: the best candidate the problem evaluated, not the tuner's proposal
+        best = problem.result()
+        assert result.controller.values == best.controller.values and result.cost == best.cost < math.inf
+        assert result.n_evals == problem.n_evals and len(result.history) == problem.n_evals
+    else:
+        assert result.controller is None and result.cost == math.inf
     for word in words:
         assert word in result.message
 

@@ -116,8 +116,18 @@ def test_a_failing_plugin_becomes_error_rows_and_the_rest_completes(tmp_path, in
         assert text.startswith("Traceback (most recent call last):") and text.endswith("RuntimeError: boom")
         assert "in light" in text and 'raise RuntimeError("boom")' in text and "in tune" in text
     assert (runs[runs.tuner == "hand-pi"]["traceback"] == "").all()
-    assert np.isinf(bad["cost"]).all() and (bad["n_evals"] == 1).all()
+    assert (bad["n_evals"] == 1).all()
     assert (runs[runs.tuner == "hand-pi"]["status"] == "ok").all()
+    # the work done before the failure is kept: the one candidate it evaluated, with its metrics; it still ranks as failed
+    from bench.loop.metrics import evaluate_controller
+    from bench.model.contracts import Controller
+    from bench.reporting.summary import ranked_cost
+
+    assert (bad["kp"] == 1.0).all() and (bad["ki"] == 1.0).all() and (bad["cost"] == bad["ITSE"]).all()
+    for row in bad.itertuples():
+        inst = exp.instance(row.plant, seeding.plant_rng(exp.root_seed, row.seed, row.plant))
+        assert row.cost == evaluate_controller(inst, Controller("pi", (1.0, 1.0)))["ITSE"] < np.inf
+    assert np.isinf(ranked_cost(bad)).all()
 
 
 BROKEN_PLANT = """

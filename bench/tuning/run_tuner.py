@@ -22,9 +22,10 @@ def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneR
     """``tuner.tune(problem, rng)``, timed and checked.
 
     A tuner that raises, or proposes a controller that is non-finite, of the
-    wrong family or outside the search box, gives ``status="error"``; one that
-    raises :class:`NotApplicable` gives ``status="not-applicable"``. Nothing is
-    raised to the caller.
+    wrong family or outside the search box, gives ``status="error"`` (with the
+    best candidate its problem evaluated, :func:`failed`); one that raises
+    :class:`NotApplicable` gives ``status="not-applicable"``. Nothing is raised
+    to the caller.
     """
     start = time.perf_counter()
     # what the runner set, copied before the tuner sees the problem: the result is checked against these
@@ -43,7 +44,15 @@ def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneR
 
 
 def failed(problem: Problem, status: str, message: str, traceback: str = "") -> TuneResult:
-    """A result with no controller."""
+    """A result of ``status`` with ``message``: for an error, the best candidate ``problem`` evaluated before it (none
+    if it evaluated none), so the work already done is kept; for ``not-applicable``, no controller.
+
+    The error still counts as a failure in every statistic, whatever that candidate's cost.
+    """
+    if status == "error" and problem.n_evals:
+        result = problem.result()
+        result.status, result.message, result.traceback = status, message, traceback
+        return result
     return TuneResult(
         controller=None,
         cost=math.inf,

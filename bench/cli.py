@@ -431,6 +431,8 @@ def check_run_flags(args) -> None:
 
     if args.resume and args.force:
         raise UsageError(f"--resume {args.resume} continues that run; it cannot go with --force")
+    if args.retry_errors and not args.resume:
+        raise UsageError("--retry-errors runs a run's error cases again: give it with --resume DIR")
     if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
         raise UsageError(f"--resume {args.resume} continues the run in that folder; it cannot go with --out {args.out}")
     check_backend(args.backend, args.scheduler)
@@ -452,7 +454,8 @@ def cmd_run(args) -> int:
 
         out = Path("results") / f"{exp.name}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
     run_experiment(exp, out, quiet=args.quiet, force=args.force, resume=bool(args.resume), grow=growing_run(args),
-                   allow_code_change=args.allow_code_change, backend=args.backend, scheduler=args.scheduler)  # fmt: skip
+                   allow_code_change=args.allow_code_change, retry_errors=args.retry_errors, backend=args.backend,
+                   scheduler=args.scheduler)  # fmt: skip
     write_report(out)
     print_run_summary(out)
     return 0
@@ -901,6 +904,8 @@ def build_parser() -> Parser:
                    help="with --resume: add these controller families to the run")  # fmt: skip
     p.add_argument("--allow-code-change", dest="allow_code_change", action="store_true",
                    help="resume although the code fingerprint changed since the run started")  # fmt: skip
+    p.add_argument("--retry-errors", dest="retry_errors", action="store_true",
+                   help="with --resume: run the cases whose status is error again (their files kept in quarantine/)")  # fmt: skip
     p.add_argument(
         "--backend", choices=["loky", "dask"], default="loky", help="joblib backend (dask: pip install 'tunebench[dist]')"
     )

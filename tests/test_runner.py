@@ -1,5 +1,7 @@
 """The benchmark runner: deterministic cases, identical results on 1 and 2 workers, failures as rows."""
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -128,6 +130,53 @@ def test_a_failing_plugin_becomes_error_rows_and_the_rest_completes(tmp_path, in
         inst = exp.instance(row.plant, seeding.plant_rng(exp.root_seed, row.seed, row.plant))
         assert row.cost == evaluate_controller(inst, Controller("pi", (1.0, 1.0)))["ITSE"] < np.inf
     assert np.isinf(ranked_cost(bad)).all()
+
+
+FLAKY_PLUGIN = '''
+import os
+
+from bench.model.contracts import Tuner
+
+class Flaky(Tuner):
+    """A tuner that raises while FLAKY_TUNER_BROKEN is set (for tests)."""
+    name = "flaky"
+    def tune(self, problem, rng):
+        problem.evaluate([[1.0, 1.0]])
+        if os.environ.get("FLAKY_TUNER_BROKEN"):
+            raise RuntimeError("still broken")
+        problem.evaluate([[2.0, 1.0]])
+        return problem.result()
+'''
+
+
+def test_retry_errors_runs_the_error_cases_again_and_keeps_their_files(tmp_path, install_plugin, monkeypatch, capsys):
+    from bench.cli import main
+
+    install_plugin("tunebench_flaky", FLAKY_PLUGIN, {"tunebench.tuners": {"flaky": "tunebench_flaky:Flaky"}})
+    monkeypatch.setenv("FLAKY_TUNER_BROKEN", "1")
+    exp = small_experiment(tuners=["hand-pi", "flaky"], plants=["stepper"], seeds=2)
+    out = run_experiment(exp, tmp_path / "run", quiet=True)
+    first = pd.read_parquet(out / "runs.parquet")
+    assert first.set_index("tuner")["status"].groupby(level=0).unique().map(list).to_dict() == {
+        "flaky": ["error"],
+        "hand-pi": ["ok"],
+    }
+    run_experiment(exp, out, quiet=True, resume=True)  # a plain resume keeps error rows as they are
+    assert pd.read_parquet(out / "runs.parquet").equals(first)
+    monkeypatch.delenv("FLAKY_TUNER_BROKEN")  # the plugin is mended
+    capsys.readouterr()
+    run_experiment(exp, out, quiet=True, resume=True, retry_errors=True)
+    assert "2 error case(s) run again" in capsys.readouterr().err
+    again = pd.read_parquet(out / "runs.parquet")
+    assert (again["status"] == "ok").all() and (again[again.tuner == "flaky"]["n_evals"] == 2).all()
+    ok = ["plant", "seed", "kp", "ki", "cost"]
+    pd.testing.assert_frame_equal(again[again.tuner == "hand-pi"][ok], first[first.tuner == "hand-pi"][ok])
+    kept = sorted((out / "quarantine").iterdir())  # each error case's .json and .npy
+    rows = [json.loads(p.read_text()) for p in kept if p.suffix == ".json"]
+    assert len(kept) == 4 and len(rows) == 2
+    assert all(r["row"]["tuner"] == "flaky" and r["row"]["status"] == "error" for r in rows), rows[0].keys()
+    assert main(["run", str(out / "config.toml"), "--retry-errors"]) == 2
+    assert "--retry-errors runs a run's error cases again: give it with --resume DIR" in capsys.readouterr().err
 
 
 BROKEN_PLANT = """

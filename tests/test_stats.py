@@ -376,6 +376,11 @@ def test_only_a_constrained_studys_records_and_verdicts_count_feasible_runs():
         "good": (3, 0, 3), "bad": (1, 2, 3)}  # fmt: skip
     assert ("Feasible runs: bad 1 of 3 (2 break a constraint); every run of the others. Failed and unstable runs count as "
             "inf, and a controller that breaks a constraint counts as cost inf too.") in stats.verdict(held)  # fmt: skip
+    runs_one = runs.copy()
+    runs_one.loc[(runs_one["tuner"] == "bad") & (runs_one["plant"] == "q") & (runs_one["seed"] == 2), "feasible"] = True
+    assert "Feasible runs: bad 2 of 3 (1 breaks a constraint); " in stats.verdict(
+        stats.compare(runs_one, "itse", "servo", "q").entry
+    )
     # a run that raised is no broken constraint: it counts as inf on every metric, the ISE too
     runs.loc[(runs["tuner"] == "bad") & (runs["plant"] == "q") & (runs["seed"] == 0), "status"] = "error"
     ise = stats.compare(runs, "itse", "servo", "q", metric="ISE").entry

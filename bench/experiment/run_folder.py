@@ -570,6 +570,15 @@ def load_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, 
 
 def quarantine(out: Path, culprit: Path, paths: list[Path], reason: str) -> None:
     """Move stored files that cannot be trusted to ``out/quarantine/``; one line on stderr names ``culprit``."""
+    target, moved = set_aside(out, paths)
+    reason = " ".join(reason.split())[:200]
+    print(f"tunebench: {culprit}: unusable ({reason}); moved {', '.join(moved)} to {target}, the case runs again",
+          file=sys.stderr)  # fmt: skip
+
+
+def set_aside(out: Path, paths: list[Path]) -> tuple[Path, list[str]]:
+    """Move the existing ``paths`` to ``out/quarantine/``, never over a file there (``NAME.1``, ...); the folder and
+    the names moved."""
     target = atomic.folder(out / QUARANTINE_DIR)
     moved = []
     for path in paths:
@@ -585,9 +594,7 @@ def quarantine(out: Path, culprit: Path, paths: list[Path], reason: str) -> None
         except OSError as exc:
             raise OutputError(f"cannot move {path} to {target}: {exc.strerror or exc}") from None
         moved.append(path.name)
-    reason = " ".join(reason.split())[:200]
-    print(f"tunebench: {culprit}: unusable ({reason}); moved {', '.join(moved)} to {target}, the case runs again",
-          file=sys.stderr)  # fmt: skip
+    return target, moved
 
 
 def _plain(obj):

@@ -39,7 +39,7 @@ from bench.loop.margins import MARGINS, margin_record
 from bench.loop.metrics import METRICS, evaluate_controller
 from bench.tuning.problem import OBJECTIVES, Problem, problem_for
 from bench.model.registry import lookup, make_plant, make_tuner
-from bench.experiment.run_folder import CASES_DIR, load_case
+from bench.experiment.run_folder import CASES_DIR, QUARANTINE_DIR, load_case
 from bench.tuning.run_tuner import failed, run_tuner
 from bench.tuning.front import FrontResult, tune_front
 from bench.experiment import tradeoff
@@ -578,6 +578,25 @@ def warm_kernels(inst, kind: str, scenario: str) -> None:
     margin_record(inst, Controller(kind, x[0]) if kind in FIXED_FAMILIES else Controller("pi", inst.hand_gains))
 
 
+def missing_cases(exp: Experiment, cases_dir: Path, *, retry_errors: bool = False) -> list[Case]:
+    """The cases of ``exp`` to run: those not stored in ``cases_dir`` (a damaged case file is quarantined and run
+    again) and, with ``retry_errors``, those stored with status ``error``, whose files are moved to quarantine."""
+    todo, retried = [], []
+    for case in cases(exp):
+        stored = load_case(cases_dir, case, expected_row_values(exp))
+        if stored is None:
+            todo.append(case)
+        elif retry_errors and stored[0]["status"] == "error":
+            todo.append(case)
+            retried.append(case)
+    if retried:
+        files = [cases_dir / c.file_name for c in retried]
+        run_folder.set_aside(cases_dir.parent, [p for f in files for p in (f, f.with_suffix(".npy"))])
+        print(f"tunebench: {len(retried)} error case(s) run again; their files are in {cases_dir.parent / QUARANTINE_DIR}",
+              file=sys.stderr)  # fmt: skip
+    return todo
+
+
 def run_experiment(
     exp: Experiment,
     out: Path,
@@ -587,6 +606,7 @@ def run_experiment(
     resume: bool = False,
     grow: bool = False,
     allow_code_change: bool = False,
+    retry_errors: bool = False,
     backend: str = "loky",
     scheduler: str | None = None,
 ) -> Path:
@@ -595,6 +615,8 @@ def run_experiment(
     ``grow`` (with ``resume``): ``exp`` extends the stored experiment by tuners,
     plants or seeds (see :func:`prepare_folder`). ``allow_code_change``: resume
     even though the code fingerprint differs from the one that started the run.
+    ``retry_errors`` (with ``resume``): the stored cases whose status is ``error``
+    are moved to ``quarantine/`` and run again.
 
     Each case runs in a supervised child process (:mod:`bench.experiment.execution`), on a
     loky pool of at most this machine's cores or on Dask.
@@ -617,9 +639,7 @@ def run_experiment(
             lock.enter_context(run_folder.locked(Path(out), create=not resume))
             prepare_folder(out, exp, force=force, resume=resume, grow=grow, allow_code_change=allow_code_change)
             cases_dir = (out / CASES_DIR).absolute()  # workers store here, whatever a plugin does to their working directory
-            todo = [
-                c for c in cases(exp) if load_case(cases_dir, c, expected_row_values(exp)) is None
-            ]  # a damaged case file is quarantined and re-run
+            todo = missing_cases(exp, cases_dir, retry_errors=resume and retry_errors)
             warm_up(exp)
             start = time.perf_counter()
             bar = stack.enter_context(tqdm(total=len(todo), unit="case", disable=quiet or not sys.stderr.isatty(),

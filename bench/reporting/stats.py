@@ -822,7 +822,9 @@ def feasibility_words(e: dict) -> str:
     for r in ranking:
         if r["n_feasible"] < r["n_runs"]:
             failed = r["n_runs"] - r["n_feasible"] - r["n_infeasible"]
-            why = [f"{r['n_infeasible']} break a constraint"] * bool(r["n_infeasible"])
+            why = [f"{r['n_infeasible']} {'breaks' if r['n_infeasible'] == 1 else 'break'} a constraint"] * bool(
+                r["n_infeasible"]
+            )
             why += [f"{failed} failed or unstable"] * bool(failed)
             short.append(f"{r['tuner']} {r['n_feasible']} of {r['n_runs']} ({', '.join(why)})")
     if not short:

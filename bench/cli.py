@@ -22,7 +22,7 @@ import traceback
 import warnings
 
 from bench.model.errors import NotRepresentable, RunAborted, UsageError
-from bench.model.sizes import MAX_BUDGET, check_batch
+from bench.model.sizes import DEFAULT_BUDGET, MAX_BUDGET, check_batch
 from bench.model.spec import PLAIN_NUMBER, read_number
 
 EXIT_USAGE = 2
@@ -940,7 +940,8 @@ def build_parser() -> Parser:
     p.add_argument("--objective", help="ise, iae, itae or itse (default itse)")
     p.add_argument("--objectives", metavar="CRITERION,CRITERION[,...]", type=nonempty,
                    help="a multi-objective problem instead, e.g. itse,iae@load,Ms: prints the front and its hypervolume")  # fmt: skip
-    p.add_argument("--budget", default=400, type=budget_count, help=f"objective evaluations (default 400, at most {MAX_BUDGET})")
+    p.add_argument("--budget", default=DEFAULT_BUDGET, type=budget_count,
+                   help=f"objective evaluations (default {DEFAULT_BUDGET}, at most {MAX_BUDGET})")  # fmt: skip
     p.add_argument("--seed", default=0, type=count)
     p.add_argument("--scenario", default="servo", choices=["servo", "load"])
     p.add_argument("--controller", metavar="FAMILY", help="the controller family to tune (default: the tuner's own)")

@@ -100,6 +100,19 @@ class LeavesTheBox(_Sampler):
         return problem.result(problem.bounds[1] * 1.5)
 
 
+class FailsAfterItsFirstBatches(_Sampler):
+    """Batches of 20, and a fault in the third: only a budget above 40 meets it (for tests)."""
+
+    def tune(self, problem, rng):
+        for batch in range(3):
+            if problem.remaining == 0:
+                break
+            if batch == 2:
+                raise IndexError("the third batch")
+            problem.evaluate(np.random.default_rng(batch).uniform(*problem.bounds, size=(min(20, problem.remaining), 2)))
+        return problem.result()
+
+
 class FalselyDeterministic(_Sampler):
     """Says stochastic = False but uses its generator."""
 
@@ -223,6 +236,7 @@ def test_check_tuner_names_the_check_that_says_what_is_wrong(faulty, name, words
 @pytest.mark.parametrize("faulty, check", [
     (UsesGlobalRNG, check_no_global_side_effects),
     (IgnoresBudget, check_respects_budget),
+    (FailsAfterItsFirstBatches, check_respects_budget),
     (WorksInInit, check_init_only_stores_params),
     (DefaultOutsideItsRange, check_constructs_with_defaults),
     (LeavesTheBox, check_gains_finite_and_in_box),

@@ -54,7 +54,7 @@ from pydantic import (
 )
 
 from bench.model.errors import UsageError
-from bench.model.sizes import MAX_BUDGET, MAX_ROBUSTNESS_SAMPLES, MAX_SEEDS, check_run
+from bench.model.sizes import DEFAULT_BUDGET, MAX_BUDGET, MAX_ROBUSTNESS_SAMPLES, MAX_SEEDS, check_run
 
 DEFAULT_EXPERIMENT = "default_experiment.toml"
 # the experiments shipped with the package are ``NAME_experiment.toml`` here; ``tunebench run NAME`` runs one
@@ -151,7 +151,7 @@ class Experiment(BaseModel):
     seeds: StrictInt = Field(default=20, gt=0, le=MAX_SEEDS)
     first_seed: StrictInt = Field(default=0, ge=0, le=MAX_FIRST_SEED,
                                   description="the seeds are first_seed .. first_seed + seeds - 1 (a run may hold a slice of them)")  # fmt: skip
-    budget: StrictInt = Field(default=400, gt=0, le=MAX_BUDGET)
+    budget: StrictInt = Field(default=DEFAULT_BUDGET, gt=0, le=MAX_BUDGET)
     root_seed: StrictInt = Field(default=0, ge=0)
     n_jobs: StrictInt = Field(default=2, gt=0)
     perturbed: StrictBool = Field(

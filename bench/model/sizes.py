@@ -15,6 +15,7 @@ import math
 from bench.model.errors import TooLarge
 
 MEMORY_LIMIT = 2 * 2**30  # bytes, for any single grid or table
+DEFAULT_BUDGET = 400  # objective evaluations per case of a run, and of tune, unless told otherwise
 MAX_BUDGET = 10**6  # objective evaluations per case
 MAX_SEEDS = 10**4
 MAX_ROBUSTNESS_SAMPLES = 10**4

@@ -42,6 +42,7 @@ from bench.model.contracts import LTIInstance, Plant, PlantInstance, Range, Tune
 from bench.simulation.engine import SCENARIOS, simulate
 from bench.model.errors import PluginError, UsageError
 from bench.model.lti import controllable_form
+from bench.model.sizes import DEFAULT_BUDGET
 from bench.tuning.problem import BOX_TOLERANCE, Problem
 from bench.model.spec import parse_spec
 from bench.tuning.constraints import check_applicable, default_set
@@ -167,9 +168,10 @@ def check_gains_finite_and_in_box(cls: type[Tuner]) -> None:
 
 
 def check_respects_budget(cls: type[Tuner]) -> None:
-    """``n_evals <= budget`` for several budgets (tiny ones included), counted by the problem itself."""
+    """``n_evals <= budget`` for several budgets, counted by the problem itself: tiny ones, and a run's default, which
+    takes a tuner through many of its batches (the other checks' budget may end within its first)."""
     inst = working_plant(cls)
-    for budget in (1, 7, BUDGET):
+    for budget in (1, 7, BUDGET, DEFAULT_BUDGET):
         result, problem = run(cls(), inst, SEEDS[0], budget=budget)
         assert result.status in ("ok", "not-applicable"), f"budget {budget}: {result.status}: {result.message}"
         assert result.n_evals == problem.n_evals <= budget

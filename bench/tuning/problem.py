@@ -63,6 +63,7 @@ from bench.model.controllers import CONTROLLER_PARAMS, family
 from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate, simulate_each
 from bench.loop.sensitivity import FIXED_FAMILIES
 from bench.model.errors import BudgetExceeded, UsageError
+from bench.model.sizes import DEFAULT_BUDGET
 from bench.tuning.robust import Robust
 from bench.tuning.criteria import (DENSE_DESIGN_POINTS, DESIGN_POINTS, Criterion, chebyshev, criteria_values, design, front_box,
                                    parse_criteria, scenarios, stored_scenarios)  # fmt: skip
@@ -194,7 +195,7 @@ class Problem:
         instance: PlantInstance,
         *,
         objective: str = "itse",
-        budget: int = 400,
+        budget: int = DEFAULT_BUDGET,
         bounds=None,
         controller: str = "pi",
         scenario: str = "servo",
@@ -610,7 +611,7 @@ class Problem:
         )
 
 
-def problem_for(tuner, instance: PlantInstance, *, objective: str = "itse", budget: int = 400, scenario: str = "servo",
+def problem_for(tuner, instance: PlantInstance, *, objective: str = "itse", budget: int = DEFAULT_BUDGET, scenario: str = "servo",
                 constraints: Iterable[Constraint | str] = (), robust: Robust | None = None,
                 instances: Sequence[PlantInstance] | None = None, controller: str | None = None,
                 criteria: str | Iterable[str | Criterion] | None = None) -> Problem:  # fmt: skip

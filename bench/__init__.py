@@ -75,8 +75,8 @@ if TYPE_CHECKING:  # pragma: no cover
         TuneResult,
     )
     from bench.simulation.dynamics import Dynamics, jit
-    from bench.model.errors import NotApplicable, UsageError
-    from bench.tuning.problem import Problem
+    from bench.model.errors import BudgetExceeded, NotApplicable, UsageError
+    from bench.tuning.problem import Evaluation, Problem
 
 
 def __getattr__(name: str) -> Any:

@@ -13,7 +13,8 @@ import pytest
 from bench.cli import main
 from bench.model.contracts import Controller, Tuner
 from bench.tuning.problem import Problem
-from bench.model.registry import make_plant
+from bench.model.errors import NotApplicable
+from bench.model.registry import make_plant, make_tuner
 from bench.tuning.run_tuner import run_tuner
 
 
@@ -230,6 +231,43 @@ class LetsBudgetSpentOut(Tuner):
 
         budgeted(problem)(rng.uniform(size=(problem.remaining + 1, 2)))
         return problem.result()
+
+
+class LateNotApplicable(Tuner):
+    """A tuner that says not-applicable after it has evaluated (for tests)."""
+
+    name = "late-not-applicable"
+
+    def tune(self, problem, rng):
+        problem.evaluate([[1.0, 1.0], [2.0, 1.0]])
+        raise NotApplicable("lost, so not applicable")
+
+
+class BreaksItsBest(Tuner):
+    """A tuner that leaves its problem's best candidate unreadable, then raises (for tests)."""
+
+    name = "breaks-its-best"
+
+    def tune(self, problem, rng):
+        problem.evaluate([[1.0, 1.0]])
+        problem._best_x = problem._best_x[:1]
+        raise RuntimeError("and then it fell over")
+
+
+def test_not_applicable_after_an_evaluation_is_an_error_that_keeps_the_work():
+    problem = Problem(make_plant("stepper").instance(), budget=10)
+    result = run_tuner(LateNotApplicable(), problem, np.random.default_rng(0))
+    assert result.status == "error" and result.message.startswith("NotApplicable after 2 evaluation(s): lost, so not")
+    assert result.controller is not None and result.cost == problem.result().cost
+    fresh = Problem(make_plant("stepper").instance(), budget=10)  # before any evaluation it is a plain not-applicable
+    assert run_tuner(make_tuner("ziegler-nichols"), fresh, np.random.default_rng(0)).status == "not-applicable"  # no delay
+
+
+def test_a_tuner_that_breaks_its_problems_state_is_an_error_row_without_a_controller():
+    problem = Problem(make_plant("stepper").instance(), budget=10)
+    result = run_tuner(BreaksItsBest(), problem, np.random.default_rng(0))  # it raised here before
+    assert result.status == "error" and result.controller is None and "fell over" in result.message
+    assert len(result.history) == 1
 
 
 @pytest.mark.parametrize("tuner, words", [

@@ -9,7 +9,7 @@ from tests.test_report import synthetic_run
 
 from bench.cli import main
 from bench.reporting.figures import slug
-from bench.reporting.export import export
+from bench.reporting.export import INF_STANDIN, export
 
 iohinspector = pytest.importorskip("iohinspector")
 
@@ -38,6 +38,7 @@ def test_iohinspector_loads_one_dataset_per_tuner_and_plant(exported):
 def test_every_run_is_the_stored_best_so_far_curve(exported):
     run_dir, out = exported
     history = pd.read_parquet(run_dir / "history.parquet")
+    status = pd.read_parquet(run_dir / "runs.parquet").set_index(["tuner", "plant", "seed"])["status"]
     manager = iohinspector.DataManager()
     manager.add_folder(str(out))
     compared = 0
@@ -50,7 +51,10 @@ def test_every_run_is_the_stored_best_so_far_curve(exported):
             stored = history[(history["tuner"] == tuner) & (history["plant"].map(slug) == plant)
                              & (history["seed"] == seed)]  # fmt: skip
             np.testing.assert_array_equal(part["evaluations"].to_numpy(), stored["eval"].to_numpy())
-            np.testing.assert_array_equal(part["raw_y"].to_numpy(), stored["best"].to_numpy())
+            # a failed case reached nothing, as the report counts it, whatever its tuner evaluated
+            failed = status[(tuner, stored["plant"].iloc[0], seed)] == "error"
+            expected = np.full(len(stored), INF_STANDIN) if failed else stored["best"].to_numpy()
+            np.testing.assert_array_equal(part["raw_y"].to_numpy(), expected)
             compared += len(part)
     assert compared == len(history) > 0
 
@@ -62,3 +66,23 @@ def test_export_refuses_a_non_empty_folder_and_an_unknown_format(exported, tmp_p
     assert main(["export", str(run_dir), "--format", "coco", str(tmp_path / "x")]) == 2
     with pytest.raises(Exception, match="unknown export format"):
         export(run_dir, "coco", tmp_path / "y")
+
+
+def test_a_failed_case_is_exported_as_a_run_that_reaches_nothing(exported, tmp_path):
+    import json
+    import shutil
+
+    from bench.experiment.provenance import to_parquet
+
+    run_dir = shutil.copytree(exported[0], tmp_path / "run")
+    runs = pd.read_parquet(run_dir / "runs.parquet")
+    failed = runs.index[(runs["n_evals"] > 1) & (runs["status"] == "ok")][0]
+    runs.loc[failed, "status"] = "error"  # an error row keeps its best candidate and history: the export must not show them
+    to_parquet(runs, run_dir / "runs.parquet")
+    written = export(run_dir, "ioh", tmp_path / "ioh")
+    case = runs.loc[failed]
+    [meta] = [json.loads(p.read_text()) for p in written if json.loads(p.read_text())["algorithm"]["name"] == case["tuner"]
+              and slug(case["plant"]) in p.name]  # fmt: skip
+    [entry] = [e for e in meta["scenarios"][0]["runs"] if e["instance"] == case["seed"] + 1]
+    assert entry["best"]["x"] == [None] * len(entry["best"]["x"]) and entry["best"]["y"] == INF_STANDIN
+    assert entry["evals"] == case["n_evals"]

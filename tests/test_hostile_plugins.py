@@ -21,6 +21,7 @@ import pytest
 
 from bench.model import registry
 from bench.model.errors import PluginWarning
+from bench.reporting.summary import ranked_cost
 from bench.tuning.problem import Problem
 from bench.tuning.run_tuner import run_tuner
 from tests.conftest import run_cli as tunebench
@@ -249,7 +250,13 @@ def check_rows(runs, tuners, reference):
     for name, words in {**CRASHES, **CHEATS}.items():
         if name in rows.index:
             assert rows.loc[name, "status"] == "error" and words in rows.loc[name, "message"], rows.loc[name, "message"]
-            assert rows.loc[name, "cost"] == math.inf
+            row = rows.loc[[name]].reset_index()
+            assert ranked_cost(row).tolist() == [math.inf]  # a failure in every statistic, whatever it evaluated
+            # nothing comes back from a dead child, nor a candidate outside the box the runner set (x-private-box's)
+            if words.startswith(("worker died", "timed out")) or not row["n_evals"][0] or name == "x-private-box":
+                assert math.isnan(row["kp"][0]) and row["cost"][0] == math.inf, name
+            else:  # the best candidate its problem evaluated before the fault is kept, with its own cost
+                assert np.isfinite(row["kp"][0]) and row["cost"][0] == row["ITSE"][0] < math.inf, name
     hand = reference.set_index("tuner").loc["hand-pi"]
     for name in [n for n in HARMLESS if n in rows.index]:  # each proposes the hand gains: the hand-pi result exactly
         assert rows.loc[name, "status"] == "ok", rows.loc[name, "message"]

@@ -169,6 +169,31 @@ def test_tune_front_splits_the_budget_over_the_weights_and_archives_every_evalua
     assert np.array_equal(found.weights, weight_design(2))
 
 
+class FailsAtSomeWeights(Recording):
+    """Raises after its first batch on the runs whose first weight is below ``below`` (for tests)."""
+
+    def __init__(self, *, log=None, below=0.5):
+        self.log, self.below = log, below
+
+    def tune(self, problem, rng):
+        lo, hi = problem.bounds
+        problem.evaluate(rng.uniform(lo, hi, size=(1, problem.dim)))
+        if problem.weights[0] < self.below:
+            raise RuntimeError(f"no front at weight {problem.weights[0]:g}")
+        return super().tune(problem, rng)
+
+
+def test_a_front_says_which_of_its_scalarised_runs_failed_and_keeps_the_traceback(fotd):
+    found = tune_front(FailsAtSomeWeights(log=[]), Problem(fotd, criteria="itse,Ms", budget=20), np.random.default_rng(0))
+    assert found.result.status == "ok" and len(found.front)  # the front of the runs that ended well
+    assert found.result.message.startswith("2 of 5 scalarised runs failed, the first: RuntimeError: no front at weight 0")
+    assert found.result.traceback.endswith("RuntimeError: no front at weight 0")
+    every = tune_front(FailsAtSomeWeights(log=[], below=2.0), Problem(fotd, criteria="itse,Ms", budget=20),
+                       np.random.default_rng(0))  # fmt: skip
+    assert every.result.status == "error" and every.result.message == "RuntimeError: no front at weight 0"
+    assert "in tune" in every.result.traceback and len(every.archive) == 5  # each run's one evaluation is kept
+
+
 def test_a_scalar_tuner_runs_on_a_multi_objective_problem_itself_and_through_tune_front(fotd):
     direct = run_tuner(PSOTuner(), Problem(fotd, criteria="itse,Ms", budget=60), np.random.default_rng(0))
     assert direct.status == "ok" and direct.n_evals <= 60

@@ -424,3 +424,11 @@ def test_a_multi_objective_study_whose_every_case_failed_still_reports(tmp_path)
     assert "RuntimeError: boom" in md
     assert "& cost median & cost IQR &" in (tmp_path / "summary.tex").read_text()
     assert "ah-lag:n=2 & random-search & inf & [inf, inf] &" in (tmp_path / "summary.tex").read_text()
+
+
+def test_a_tuner_whose_runs_all_failed_is_not_taken_for_a_rule():
+    from bench.reporting.report import rule_tuners
+
+    runs = pd.DataFrame({"tuner": ["hand-pi", "dies", "dies", "pso", "ziegler-nichols"],
+                         "status": ["ok", "error", "error", "ok", "not-applicable"], "n_evals": [1, 0, 1, 400, 0]})  # fmt: skip
+    assert rule_tuners(runs) == {"hand-pi"}  # "dies" failed at its first evaluation: no evidence it is a rule

@@ -171,12 +171,27 @@ def test_retry_errors_runs_the_error_cases_again_and_keeps_their_files(tmp_path,
     assert (again["status"] == "ok").all() and (again[again.tuner == "flaky"]["n_evals"] == 2).all()
     ok = ["plant", "seed", "kp", "ki", "cost"]
     pd.testing.assert_frame_equal(again[again.tuner == "hand-pi"][ok], first[first.tuner == "hand-pi"][ok])
-    kept = sorted((out / "quarantine").iterdir())  # each error case's .json and .npy
+    kept = sorted((out / "quarantine").iterdir())  # each error case's .json and .npy, and the tables that held them
     rows = [json.loads(p.read_text()) for p in kept if p.suffix == ".json"]
-    assert len(kept) == 4 and len(rows) == 2
+    assert len(kept) == 6 and len(rows) == 2 and {"runs.parquet", "history.parquet"} <= {p.name for p in kept}
+    assert pd.read_parquet(out / "quarantine" / "runs.parquet").equals(first)
     assert all(r["row"]["tuner"] == "flaky" and r["row"]["status"] == "error" for r in rows), rows[0].keys()
     assert main(["run", str(out / "config.toml"), "--retry-errors"]) == 2
     assert "--retry-errors runs a run's error cases again: give it with --resume DIR" in capsys.readouterr().err
+
+
+def test_a_retry_cut_short_leaves_no_table_with_the_old_rows(tmp_path, install_plugin, monkeypatch, capsys):
+    from bench.cli import main
+    from bench.experiment.runner import missing_cases
+
+    install_plugin("tunebench_flaky", FLAKY_PLUGIN, {"tunebench.tuners": {"flaky": "tunebench_flaky:Flaky"}})
+    monkeypatch.setenv("FLAKY_TUNER_BROKEN", "1")
+    exp = small_experiment(tuners=["hand-pi", "flaky"], plants=["stepper"], seeds=2)
+    out = run_experiment(exp, tmp_path / "run", quiet=True)
+    assert len(missing_cases(exp, out / "cases", retry_errors=True)) == 2  # the retry's first step, then it stops
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 2  # not a report of the error rows the retry set aside
+    assert "runs.parquet" in capsys.readouterr().err
 
 
 BROKEN_PLANT = """

@@ -195,7 +195,8 @@ def run_case(case: Case, exp: Experiment) -> tuple[dict, np.ndarray]:
         except NotRepresentable as exc:  # beyond double precision: neither stable nor unstable, an error row saying so
             metrics = dict.fromkeys(METRICS, math.inf) | {"stable": False} | dict.fromkeys(MARGINS)
             row.update(infeasible_record(problem))
-            result.status, result.message = "error", str(exc)
+            if result.status == "ok":  # a tuner's own error (its best candidate kept) says more than this one
+                result.status, result.message = "error", str(exc)
         row["on_boundary"] = on_boundary(np.asarray(result.controller.values), box)
         row["zero_terms"] = zero_terms(np.asarray(result.controller.values), box, CONTROLLER_PARAMS[problem.controller])
         if study:
@@ -580,7 +581,8 @@ def warm_kernels(inst, kind: str, scenario: str) -> None:
 
 def missing_cases(exp: Experiment, cases_dir: Path, *, retry_errors: bool = False) -> list[Case]:
     """The cases of ``exp`` to run: those not stored in ``cases_dir`` (a damaged case file is quarantined and run
-    again) and, with ``retry_errors``, those stored with status ``error``, whose files are moved to quarantine."""
+    again) and, with ``retry_errors``, those stored with status ``error``, whose files are moved to quarantine with
+    the run's tables."""
     todo, retried = [], []
     for case in cases(exp):
         stored = load_case(cases_dir, case, expected_row_values(exp))
@@ -591,7 +593,9 @@ def missing_cases(exp: Experiment, cases_dir: Path, *, retry_errors: bool = Fals
             retried.append(case)
     if retried:
         files = [cases_dir / c.file_name for c in retried]
-        run_folder.set_aside(cases_dir.parent, [p for f in files for p in (f, f.with_suffix(".npy"))])
+        # the tables too, which hold the old rows: until the run writes them again, a report rebuilds them from cases/
+        tables = [cases_dir.parent / name for name in ("runs.parquet", "history.parquet", FRONT_FILE)]
+        run_folder.set_aside(cases_dir.parent, [p for f in files for p in (f, f.with_suffix(".npy"))] + tables)
         print(f"tunebench: {len(retried)} error case(s) run again; their files are in {cases_dir.parent / QUARANTINE_DIR}",
               file=sys.stderr)  # fmt: skip
     return todo

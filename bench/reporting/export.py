@@ -12,8 +12,10 @@ evaluation. The mapping used here:
 * a run is one case, its *instance* the seed + 1 (IOH numbers instances from 1);
 * ``raw_y`` after evaluation ``k`` is the case's best-so-far cost, so every run
   has exactly ``n_evals`` lines and is monotone (minimisation);
-* a case without history (an error before its tuner ran, a rule that is not
-  applicable) has no evaluation to show and is left out;
+* a case without history (an error before its tuner ran) and a case that is
+  not applicable are left out; a case whose tuner failed (status ``error``)
+  is a run that reached nothing, its ``raw_y`` the infinite cost throughout and
+  its best ``x`` null, as the report counts it;
 * infinite costs (unstable loops) are written as a large finite number,
   :data:`INF_STANDIN`, because the format has no infinity.
 """
@@ -90,12 +92,15 @@ def export_ioh(run_dir: Path, out: Path) -> list[Path]:
         lines, entries = [], []
         for _, case in cases.iterrows():
             curve = curves.get((tuner, *study, case["seed"]))
-            if curve is None or not len(curve):
+            if curve is None or not len(curve) or case["status"] == "not-applicable":
                 continue
+            failed = case["status"] == "error"
+            if failed:  # a failure, as the report counts it: no target reached, and no controller to show
+                curve = np.full(len(curve), math.inf)
             lines.append("evaluations raw_y")
             lines += [f"{k} {finite(y):.17g}" for k, y in enumerate(curve, start=1)]
             best = int(np.argmin(curve)) + 1
-            x = [finite(case[p]) if math.isfinite(case[p]) else None for p in params]
+            x = [finite(case[p]) if math.isfinite(case[p]) and not failed else None for p in params]
             entries.append({"instance": int(case["seed"]) + 1, "evals": len(curve),
                             "best": {"evals": best, "x": x, "y": finite(curve[best - 1])}})  # fmt: skip
         if not entries:

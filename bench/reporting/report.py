@@ -965,9 +965,10 @@ def section_constraints(doc: Doc, runs: pd.DataFrame, objective: str, scenario: 
 
 
 def rule_tuners(runs: pd.DataFrame) -> set[str]:
-    """The tuners that never evaluated more than one candidate in ``runs`` (rules and hand gains, not searches)."""
-    applicable = runs[runs["status"] != "not-applicable"]
-    return set(applicable.groupby("tuner")["n_evals"].max().loc[lambda n: n <= 1].index)
+    """The tuners whose ok runs never evaluated more than one candidate in ``runs`` (rules and hand gains, not
+    searches; a tuner without an ok run is none: an error can come at its first evaluation)."""
+    ok = runs[runs["status"] == "ok"]
+    return set(ok.groupby("tuner")["n_evals"].max().loc[lambda n: n <= 1].index)
 
 
 def has_fuzzy(runs: pd.DataFrame) -> bool:

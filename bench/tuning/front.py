@@ -29,7 +29,9 @@ class FrontResult:
     ----------
     result : TuneResult
         The problem's own result (its best candidate at its weights), with the
-        status of the runs: ``ok`` if any run was, else the first run's.
+        status of the runs: ``ok`` if any run was, else the first failed run's
+        (with its message and traceback); when some runs failed and others did
+        not, the message counts them and quotes the first.
     front : Archive
         The non-dominated feasible candidates evaluated.
     archive : Archive
@@ -73,8 +75,13 @@ def tune_front(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> Fron
     ok = [r for r in runs if r.status == "ok"]
     if problem.n_evals:
         result = problem.result(runs=len(runs))
+        first = next((r for r in runs if r.status != "ok"), None)
         if not ok:
-            result.status, result.message = runs[0].status, runs[0].message
+            assert first is not None
+            result.status, result.message, result.traceback = first.status, first.message, first.traceback
+        elif first is not None:  # the front of the runs that ended well, and the word that some did not
+            result.message = f"{len(runs) - len(ok)} of {len(runs)} scalarised runs failed, the first: {first.message}"
+            result.traceback = first.traceback
     else:
         result = runs[0]
     return FrontResult(result=result, front=problem.front(), archive=problem.archive(), weights=weights, runs=runs)

@@ -24,8 +24,9 @@ def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneR
     A tuner that raises, or proposes a controller that is non-finite, of the
     wrong family or outside the search box, gives ``status="error"`` (with the
     best candidate its problem evaluated, :func:`failed`); one that raises
-    :class:`NotApplicable` gives ``status="not-applicable"``. Nothing is raised
-    to the caller.
+    :class:`NotApplicable` before any evaluation gives ``status="not-applicable"``
+    (after one, it is an error: a tuner cannot leave a comparison it has
+    entered). Nothing is raised to the caller.
     """
     start = time.perf_counter()
     # what the runner set, copied before the tuner sees the problem: the result is checked against these
@@ -36,23 +37,40 @@ def run_tuner(tuner: Tuner, problem: Problem, rng: np.random.Generator) -> TuneR
             result = tuner.tune(problem, rng)
         result = check_result(result, problem, bounds=bounds, budget=budget, spent=evaluations_in_thread() - before)
     except NotApplicable as exc:
-        result = failed(problem, "not-applicable", str(exc))
+        spent = max(evaluations_in_thread() - before, len(problem.history))
+        if spent:
+            result = failed(problem, "error", f"NotApplicable after {spent} evaluation(s): {exc} (a tuner says so before "
+                                              "it evaluates)", traceback_tail(exc), bounds=bounds)  # fmt: skip
+        else:
+            result = failed(problem, "not-applicable", str(exc))
     except (Exception, SystemExit, KeyboardInterrupt) as exc:  # noqa: BLE001 - a plugin's failure (even an exit) is an error row
-        result = failed(problem, "error", f"{type(exc).__name__}: {exc}", traceback_tail(exc))
+        result = failed(problem, "error", f"{type(exc).__name__}: {exc}", traceback_tail(exc), bounds=bounds)
     result.wall_time_s = time.perf_counter() - start
     return result
 
 
-def failed(problem: Problem, status: str, message: str, traceback: str = "") -> TuneResult:
-    """A result of ``status`` with ``message``: for an error, the best candidate ``problem`` evaluated before it (none
-    if it evaluated none), so the work already done is kept; for ``not-applicable``, no controller.
+def failed(problem: Problem, status: str, message: str, traceback: str = "", *, bounds=None) -> TuneResult:
+    """A result of ``status`` with ``message``: for an error, the best candidate ``problem`` evaluated before it, so
+    the work already done is kept; for ``not-applicable``, no controller.
 
-    The error still counts as a failure in every statistic, whatever that candidate's cost.
+    The candidate is kept only when it is a finite controller of the problem's family inside ``bounds`` (the box the
+    runner set; default the problem's): a tuner that widened its box past the public interface, or left its
+    problem's state unreadable, gets no controller. The error counts as a failure in every statistic, whatever that
+    candidate's cost.
     """
     if status == "error" and problem.n_evals:
-        result = problem.result()
-        result.status, result.message, result.traceback = status, message, traceback
-        return result
+        try:
+            kept = problem.result()
+            controller = kept.controller
+            assert controller is not None
+            values = np.asarray(controller.values, dtype=float)
+            valid = (controller.kind == problem.controller and np.all(np.isfinite(values))
+                     and inside(values, problem.bounds if bounds is None else bounds))  # fmt: skip
+        except Exception:  # noqa: BLE001 - whatever the tuner did to its problem, the error row stands
+            valid = False
+        if valid:
+            kept.status, kept.message, kept.traceback = status, message, traceback
+            return kept
     return TuneResult(
         controller=None,
         cost=math.inf,
@@ -78,25 +96,29 @@ def check_result(result: TuneResult, problem: Problem, *, bounds=None, budget: i
     """
     bounds = problem.bounds if bounds is None else bounds
     budget = problem.budget if budget is None else budget
+
+    def error(message: str) -> TuneResult:
+        return failed(problem, "error", message, bounds=bounds)
+
     if not isinstance(result, TuneResult) or result.controller is None:
-        return failed(problem, "error", f"tune() returned {type(result).__name__}, not a TuneResult with a controller")
+        return error(f"tune() returned {type(result).__name__}, not a TuneResult with a controller")
     values = np.asarray(result.controller.values)
     if result.controller.kind != problem.controller:
-        return failed(problem, "error", f"returned a {result.controller.kind} controller for a {problem.controller} problem")
+        return error(f"returned a {result.controller.kind} controller for a {problem.controller} problem")
     if not np.all(np.isfinite(values)):
-        return failed(problem, "error", f"returned non-finite parameters {values.tolist()}")
+        return error(f"returned non-finite parameters {values.tolist()}")
     if not inside(values, bounds):
         lo, hi = bounds
-        return failed(problem, "error", f"returned parameters {values.tolist()} outside the box {lo.tolist()}..{hi.tolist()}")
+        return error(f"returned parameters {values.tolist()} outside the box {lo.tolist()}..{hi.tolist()}")
     used = len(problem.history)  # one entry per evaluation, whatever the tuner did to its counters
     spent = 0 if spent is None else spent
     if max(result.n_evals, problem.n_evals, used, spent) > budget:
-        return failed(problem, "error", f"used {max(result.n_evals, problem.n_evals, used, spent)} evaluations, budget {budget}")
+        return error(f"used {max(result.n_evals, problem.n_evals, used, spent)} evaluations, budget {budget}")
     if spent > used:
-        return failed(problem, "error", f"evaluated {spent} candidates, of which its problem recorded {used} "
-                                        "(the others on a problem of its own, or past its counters)")  # fmt: skip
+        return error(f"evaluated {spent} candidates, of which its problem recorded {used} "
+                     "(the others on a problem of its own, or past its counters)")  # fmt: skip
     if not result.n_evals == problem.n_evals == used:
-        return failed(problem, "error", f"claims {result.n_evals} evaluations, the problem counted {used}")
+        return error(f"claims {result.n_evals} evaluations, the problem counted {used}")
     result.n_evals = used  # the count itself, not a value equal to it (12.0, or an int subclass that converts to 0)
     return result
 

@@ -215,6 +215,24 @@ def test_posterior_equals_baycomp_signed_rank_test(n, rope, seed):
         np.testing.assert_allclose(mine[j], probs, atol=1e-12)
 
 
+def test_a_p_rope_near_the_threshold_is_drawn_again_so_that_the_draws_do_not_decide():
+    # 4,000 draws give P(rope) = 0.9515 here, "equivalent"; 200,000 (seeds 100-149) give 0.9425 +- 0.0005
+    d = np.array([0.0007, -0.0136, -0.016, -0.0133, -0.0085, -0.007, -0.0041, 0.0012, -0.0045, -0.0042])
+    far = np.round(np.random.default_rng(0).normal(-0.2, 0.05, 10), 3)  # far from the threshold: drawn once
+    first = stats.signed_rank_posterior(np.column_stack([d, far]), 0.01)
+    assert first[0, 1] == pytest.approx(0.9515)
+    posterior, draws = stats.refined_posterior(np.column_stack([d, far]), 0.01)
+    assert draws.tolist() == [40000, 4000] and posterior[1].tolist() == first[1].tolist()
+    seeds = [stats.signed_rank_posterior(d, 0.01, seed=s)[0] for s in range(10)]  # the 40,000 draws, 4,000 at a time
+    np.testing.assert_allclose(posterior[0], np.mean(seeds, axis=0), atol=1e-12)
+    assert abs(posterior[0, 1] - 0.9425) < 0.004 and posterior[0, 1] < 0.95
+    # the pair's decision follows the refined P(rope): a (costs 1 + d) is not called equivalent to b (costs 1)
+    values = pd.DataFrame({"a": np.where(d < 0, 1 + d, 1 / (1 - d)), "b": np.ones(len(d))})
+    [pair] = stats.pair_records(values, [values], False, 0.01, 0.05, [False, False])
+    assert pair["posterior_draws"] == 40000 and pair["decision"] != "equivalent"
+    assert pair["p_rope"] == pytest.approx(posterior[0, 1], abs=1e-3)
+
+
 def test_posterior_agrees_with_a_direct_dirichlet_monte_carlo():
     """The Dirichlet-process posterior of Benavoli et al. (2017), computed term by term from its definition."""
     d = np.array([-0.031, -0.017, 0.004, -0.052])  # no sum on the ROPE boundary (there baycomp counts one half)

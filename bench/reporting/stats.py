@@ -39,7 +39,9 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   ``rope`` (default 0.01) on ``d``. The Bayesian signed-rank test (Benavoli et
   al. 2017, as ``baycomp.SignedRankTest``: Dirichlet process, prior weight 0.5
   at a pseudo-observation d = 0, ``POSTERIOR_DRAWS`` posterior draws seeded
-  with ``POSTERIOR_SEED``) gives P(better), P(rope), P(worse) from a's side.
+  with ``POSTERIOR_SEED``) gives P(better), P(rope), P(worse) from a's side;
+  a pair whose P(rope) lies within ``POSTERIOR_BAND`` of the equivalence
+  threshold gets ``POSTERIOR_REFINE`` times the draws (``posterior_draws``).
 * Decision of a pair, from a's side (b's is the mirror image):
   ``equivalent`` when P(rope) >= 0.95; otherwise ``better`` when the
   Holm-adjusted p < alpha, the signed ranks favour a (the sum of the ranks of
@@ -95,6 +97,11 @@ A12_THRESHOLDS = ((0.71, "large"), (0.64, "medium"), (0.56, "small"))
 EQUIVALENCE_PROBABILITY = 0.95
 EXACT_WILCOXON_MAX_N = 50
 POSTERIOR_DRAWS = 4000
+# a pair whose P(rope) lies within this of EQUIVALENCE_PROBABILITY is drawn again, POSTERIOR_REFINE times the draws
+# in all (seeds POSTERIOR_SEED, +1, ...): at 4,000 draws the Monte Carlo error of P(rope) is about 0.0035, enough to
+# put a pair on the wrong side of the threshold (0.9515 drawn for a P(rope) of 0.9425)
+POSTERIOR_BAND = 0.02
+POSTERIOR_REFINE = 10
 POSTERIOR_SEED = 0
 POSTERIOR_PRIOR = 0.5  # baycomp's default prior weight of the pseudo-observation d = 0
 BOOTSTRAP_DRAWS = 1000
@@ -320,6 +327,21 @@ def signed_rank_posterior(d: np.ndarray, rope: float, draws: int = POSTERIOR_DRA
     wins_rope = ~wins_left & (inside >= right)
     wins_right = ~wins_left & ~wins_rope
     return np.stack([wins_left.mean(axis=0), wins_rope.mean(axis=0), wins_right.mean(axis=0)], axis=1)
+
+
+def refined_posterior(d: np.ndarray, rope: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`signed_rank_posterior` of each column of ``d``, and the draws behind it: :data:`POSTERIOR_DRAWS`, and
+    :data:`POSTERIOR_REFINE` times as many (seeds ``POSTERIOR_SEED + c``) where P(rope) lies within
+    :data:`POSTERIOR_BAND` of :data:`EQUIVALENCE_PROBABILITY`, so that no decision hangs on the draws."""
+    d = np.atleast_2d(np.asarray(d, dtype=float).T).T
+    posterior = signed_rank_posterior(d, rope)
+    draws = np.full(len(posterior), POSTERIOR_DRAWS)
+    near = np.abs(posterior[:, 1] - EQUIVALENCE_PROBABILITY) < POSTERIOR_BAND
+    if near.any():
+        more = [signed_rank_posterior(d[:, near], rope, seed=POSTERIOR_SEED + c) for c in range(1, POSTERIOR_REFINE)]
+        posterior[near] = np.mean([posterior[near], *more], axis=0)
+        draws[near] *= POSTERIOR_REFINE
+    return posterior, draws
 
 
 def a12(x, y) -> float:
@@ -649,7 +671,7 @@ def pair_records(
     wins, losses = (d < 0).sum(axis=0), (d > 0).sum(axis=0)
     both_failed = (np.isinf(v[:, ia]) & np.isinf(v[:, ib])).sum(axis=0)  # ties at inf: no evidence of equal quality
     p_sign = sign_test(wins, losses)
-    posterior = signed_rank_posterior(d, rope)
+    posterior, draws = refined_posterior(d, rope)
     resampled = counts(resample(len(d)))
     median_d, boot_d = median_bootstrap(d, resampled)
     d_ci = percentile_interval(boot_d)
@@ -671,6 +693,7 @@ def pair_records(
         "p_sign": float(p_sign[q]), "a12": float(a12_point[q]), "a12_ci": [float(c) for c in a12_ci[q]],
         "median_rel_diff": float(median_d[q]), "median_rel_diff_ci": [float(c) for c in d_ci[q]],
         "p_better": float(posterior[q, 0]), "p_rope": float(posterior[q, 1]), "p_worse": float(posterior[q, 2]),
+        "posterior_draws": int(draws[q]),
         "decision": str(decision[q]),
     } for q, (i, j) in enumerate(index)]  # fmt: skip
 

@@ -844,10 +844,8 @@ def feasibility_words(e: dict) -> str:
     short = []
     for r in ranking:
         if r["n_feasible"] < r["n_runs"]:
-            failed = r["n_runs"] - r["n_feasible"] - r["n_infeasible"]
-            why = [f"{r['n_infeasible']} {'breaks' if r['n_infeasible'] == 1 else 'break'} a constraint"] * bool(
-                r["n_infeasible"]
-            )
+            failed, broken = r["n_runs"] - r["n_feasible"] - r["n_infeasible"], r["n_infeasible"]
+            why = [f"{broken} {'breaks' if broken == 1 else 'break'} a constraint"] * bool(broken)
             why += [f"{failed} failed or unstable"] * bool(failed)
             short.append(f"{r['tuner']} {r['n_feasible']} of {r['n_runs']} ({', '.join(why)})")
     if not short:

@@ -109,8 +109,7 @@ def cmd_list(args) -> int:
                 text = getattr(cls, "parameters_text", None)
                 rows.append((name, cls.describe() + (f"  [{text()}]" if text and text() else "")))
         else:
-            rows = [(name, registry.description(kind, name) or "(no description in its metadata; see list --verbose)")
-                    for name in registry.names(kind)]  # fmt: skip
+            rows = [(name, metadata_line(kind, name)) for name in registry.names(kind)]
         print(f"{title}:")
         width = max((len(n) for n, _ in rows), default=0)
         for name, text in rows:
@@ -118,6 +117,15 @@ def cmd_list(args) -> int:
     if not args.verbose:
         print("(tunebench list --verbose: each plugin's parameters, defaults and valid ranges)")
     return 0
+
+
+def metadata_line(kind: str, name: str) -> str:
+    """What ``list`` says of plugin ``name`` without importing it: its description, or why it has none."""
+    from bench.model import registry
+
+    if not registry.locatable(kind, name):
+        return f"(its module {registry.source(kind, name).split(':')[0]} is not installed: it cannot be used)"
+    return registry.description(kind, name) or "(no description in its metadata; see list --verbose)"
 
 
 def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, constraints=()) -> dict:

@@ -76,7 +76,8 @@ def test_a_plugin_package_ships_its_descriptions_and_a_bare_module_has_none(tmp_
     (package / "__init__.py").write_text("raise ImportError('list must not import me')\n")
     (package / "plugins.toml").write_text('[tuners]\nx-described = "A tuner described by its package."\n')
     install_plugin("bare_tuners", "", {"tunebench.tuners": {"x-described": "pkg_tuners.impl:Described",
-                                                            "x-bare": "bare_tuners:Bare"}})  # fmt: skip
+                                                            "x-bare": "bare_tuners:Bare",
+                                                            "x-gone": "no_such_tuners.impl:Gone"}})  # fmt: skip
     assert registry.description("tuner", "x-described") == "A tuner described by its package."
     assert registry.description("tuner", "x-bare") is None
     code, out, err = run(capsys, "list")
@@ -84,6 +85,8 @@ def test_a_plugin_package_ships_its_descriptions_and_a_bare_module_has_none(tmp_
     lines = {line.split()[0]: line for line in out.splitlines() if line.startswith("  ")}
     assert "A tuner described by its package." in lines["x-described"]
     assert "no description in its metadata; see list --verbose" in lines["x-bare"]
+    # an entry point whose module is not installed says so (found without importing), not "no description"
+    assert "(its module no_such_tuners.impl is not installed: it cannot be used)" in lines["x-gone"]
     # the same in a fresh process (install_plugin put tmp_path on its PYTHONPATH): the package is not imported
     modules, out = modules_after("list")
     assert "pkg_tuners" not in modules and "A tuner described by its package." in out

@@ -143,6 +143,16 @@ def description(kind: str, name: str) -> str | None:
     return text if isinstance(text, str) else None
 
 
+def locatable(kind: str, name: str) -> bool:
+    """Whether the top-level module of plugin ``name``'s entry point is installed (located, not imported)."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(_entry_points(kind)[name].module.partition(".")[0]) is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def names(kind: str) -> list[str]:
     """Registered names of ``kind`` ("plant" or "tuner"), without importing any plugin."""
     return list(_entry_points(kind))

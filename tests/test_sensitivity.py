@@ -91,6 +91,20 @@ def test_pi_on_an_integrator_against_a_scalar_optimiser():
     assert got["Mks"][0] > kp  # the resonance lifts |C S| above its high-frequency limit kp
 
 
+def test_the_limit_as_w_goes_to_zero_is_taken_exactly():
+    # 2/(s+1)^2: a well-damped loop, so the suprema are the limits at w -> 0, which no frequency reaches
+    inst = lti_instance([2.0], [1.0, 2.0, 1.0])
+    pi = peaks(inst, [[0.05, 0.02]])  # integral action: T -> 1, C S -> 1/P(0) = 0.5
+    assert pi["Mt"][0] == 1.0 and pi["Mks"][0] == pytest.approx(0.5, rel=1e-14)
+    p = peaks(inst, [[0.05, 0.0]])  # a proportional loop: |T| -> kp P(0)/(1 + kp P(0)), its maximum here
+    assert p["Mt"][0] == pytest.approx(0.1 / 1.1, rel=1e-12)
+    # an integrating plant under PI: T -> 1 there, while |C S| -> 0 (the peak of |C S| is elsewhere)
+    assert peaks(lti_instance([1.0], [1.0, 1.0, 0.0]), [[0.05, 0.01]])["Mt"][0] >= 1.0
+    # a plant with a zero at the origin takes the probe below the grid, as before: finite peaks, |T| -> 0 at w -> 0
+    high_pass = peaks(lti_instance([1.0, 0.0], [1.0, 2.0, 1.0]), [[0.5, 0.0]])
+    assert all(np.isfinite(high_pass[name][0]) for name in PEAKS) and high_pass["Mt"][0] < 1.0
+
+
 @pytest.mark.parametrize("spec", ["ah-fotd:T=1", "ah-lag:n=4", "stepper"])
 def test_unstable_and_non_finite_candidates_are_infinite_and_match_the_simulation(spec):
     inst = make_plant(spec).instance()

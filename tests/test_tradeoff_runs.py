@@ -330,9 +330,10 @@ def test_a_study_under_constraints_in_another_scenario_than_its_criteria_is_scor
 
 
 def test_a_criterion_without_spread_on_the_front_adds_no_rounding_noise_to_the_cost():
-    # on grinding every PI that meets Ms <= 1.4 has Mks = 1/|P(0)|, the limit as w -> 0, approached to about 1e-11:
-    # scaled by that spread, each point's Mks coordinate was noise in [0, 1], and the grid reference scored 0.906
-    from bench.experiment.reference import compute_front
+    # on grinding every PI that meets Ms <= 1.4 has Mks = 1/|P(0)|, the limit as w -> 0: probed, it came out below
+    # that by about 1e-11, a noise that put most of the design on the front and, scaled by a span of 1e-11, gave each
+    # front point a random Mks coordinate. Taken exactly, the feasible fronts are what they are: a single point
+    from bench.experiment.reference import GRID, compute_front
     from bench.experiment.tradeoff import fixed_normalisation, normalised
     from bench.tuning.constraints import default_set
 
@@ -340,10 +341,14 @@ def test_a_criterion_without_spread_on_the_front_adds_no_rounding_noise_to_the_c
     inst, constraints = plant.instance(), default_set(plant)
     ev = Problem(inst, criteria=study, budget=DESIGN_POINTS, constraints=constraints).evaluate_full(design(*inst.bounds))
     Mks = ev.vector[ev.feasible, 2]
-    assert len(Mks) and np.ptp(Mks) < 1e-10 * Mks.max()  # the plant's property, not the scale's
+    assert len(Mks) and np.ptp(Mks) == 0.0  # the plant's property, exactly
     scale = fixed_normalisation(inst, study, "pi", constraints=constraints)
-    assert normalised(ev.vector[ev.feasible], scale)[:, 2].max() < 1e-3
-    assert compute_front(inst, study, constraints=constraints).cost < 0.2
+    assert scale.span[2] == pytest.approx(1e-6 * Mks[0]) and normalised(ev.vector[ev.feasible], scale)[:, 2].max() == 0.0
+    lo, hi = inst.bounds
+    X = np.array([[kp, ki] for kp in np.linspace(lo[0], hi[0], GRID) for ki in np.linspace(lo[1], hi[1], GRID)])
+    grid = Problem(inst, criteria=study, budget=len(X), constraints=constraints).evaluate_full(X)
+    ref = compute_front(inst, study, constraints=constraints)
+    assert ref.cost == pytest.approx(direct_cost(grid.vector[grid.feasible], scale.ideal, scale.nadir), abs=1e-12)
 
 
 def test_the_dense_design_of_a_scale_is_evaluated_in_batches():

@@ -359,13 +359,16 @@ def constraint_modules() -> list:
 
 
 def front_modules() -> list:
-    """The modules a study's reference depends on beyond the engine: criteria, problem, dominance, pareto, tradeoff."""
+    """The modules a study's reference depends on beyond the engine: criteria, problem, dominance, pareto, tradeoff,
+    and the peaks (a criterion may be Ms, Mt or Mks, constrained or not)."""
     import bench.experiment.pareto
+    import bench.loop.sensitivity
     import bench.tuning.criteria
     import bench.tuning.dominance
     import bench.tuning.problem
 
-    return [bench.tuning.criteria, bench.tuning.problem, bench.tuning.dominance, bench.experiment.pareto, tradeoff]
+    return [bench.tuning.criteria, bench.tuning.problem, bench.tuning.dominance, bench.experiment.pareto, tradeoff,
+            bench.loop.sensitivity]
 
 
 def code_digest(inst: PlantInstance) -> str:

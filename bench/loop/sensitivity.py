@@ -50,8 +50,10 @@ same search with Ms up to 3 were within 3e-4 of a dense reference.
 
 The supremum over all frequencies also counts the limits: ``w -> inf``
 (``|S| -> 1``, ``|T| -> 0``, ``|C S| -> |C(j inf)| = |kp + kd/tf|``, for a PI
-``|kp|``) and ``w -> 0`` (with integral action ``|T| -> 1``), the latter probed
-far below the grid. A closed loop that is unstable has no finite peak: all
+``|kp|``) and ``w -> 0`` (with integral action ``|T| -> 1`` and ``|C S| ->
+1/|P(0)|``), the latter in closed form (:func:`_low_limit`; probed far below the
+grid only for a plant with a zero at the origin, or a loop without integral
+or proportional action on an integrating plant). A closed loop that is unstable has no finite peak: all
 three are ``inf``. Stability is the engine's verdict on the path it simulates
 the family on (for a PI Routh-Hurwitz, or Schur-Cohn on the delay path; for
 ``pidf`` and ``pid2`` the PID path's, :func:`bench.simulation.pid.loop_stable`,
@@ -83,7 +85,9 @@ DELAY_PHASE_LIMIT = 100.0  # with a delay, no grid point beyond w = 100/delay un
 REFINE_POINTS = 9
 ZOOMS = 8  # at most; each zoom shrinks the bracket by 4
 ZOOM_TOLERANCE = 1e-4  # stop zooming when the bracket around the peak is this flat (relative, squared magnitude)
-LOW_PROBE = 1e-6  # the w -> 0 limit is evaluated at this fraction of the grid's lowest frequency
+LOW_PROBE = 1e-6  # the w -> 0 limit, where it has no closed form, is evaluated at this fraction of the grid's lowest frequency
+# a plant polynomial's constant term below this share of its largest coefficient is a root at s = 0 (rounding of np.poly)
+ORIGIN_ROOT = 1e-12
 CONTINUATION_GAIN = 0.05  # follow a candidate past the grid while |L| is above this
 CONTINUATION_POINTS = 400  # at most this many grid steps (10 decades)
 LOCAL_PEAKS = 4  # the grid's highest local maxima of each peak that are zoomed, besides the overall maximum,
@@ -207,6 +211,26 @@ def _loop_point(kp, ki, kd, tf, w, gr, gi):
 
 
 @njit(cache=True)
+def _low_limit(num, den, delay, kp, ki, kd, tf, probe):
+    """``|S|^2, |T|^2, |C S|^2`` in the limit ``w -> 0``: exact where the loop gain grows without bound there (integral
+    action, or an integrating plant under a proportional gain: S -> 0, T -> 1, C S -> 1/P(0), 0 for an integrating
+    plant) or a proportional loop has a finite, non-zero plant gain; else at the frequency ``probe``."""
+    n0, d0 = num[-1].real, den[-1].real  # real coefficients, whatever the array's type
+    zero_at_origin = abs(n0) <= ORIGIN_ROOT * np.max(np.abs(num))
+    pole_at_origin = abs(d0) <= ORIGIN_ROOT * np.max(np.abs(den))
+    if not zero_at_origin:
+        if ki != 0.0 or (pole_at_origin and kp != 0.0):
+            return 0.0, 1.0, 0.0 if pole_at_origin else (d0 / n0) * (d0 / n0)
+        if not pole_at_origin:
+            loop = kp * n0 / d0
+            if 1.0 + loop != 0.0:
+                inv = 1.0 / ((1.0 + loop) * (1.0 + loop))
+                return inv, loop * loop * inv, kp * kp * inv
+    wr, wi = _plant_point(num, den, delay, probe)
+    return _loop_point(kp, ki, kd, tf, probe, wr, wi)
+
+
+@njit(cache=True)
 def _plant_point(num, den, delay, w):
     """``G(jw) e^(-jw delay)`` by Horner's rule, as (real, imaginary); the delay as ``cos - j sin`` (no complex exp)."""
     s = 1j * w
@@ -253,9 +277,8 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
         if not todo[i]:
             continue
         kp, ki, kd, tf = P[i, 0], P[i, 1], P[i, 2], P[i, 3]
-        # the limit w -> 0 (T -> 1 with integral action), probed six decades below the grid
-        wr, wi = _plant_point(num, den, delay, w[0] * LOW_PROBE)
-        best[:] = _loop_point(kp, ki, kd, tf, w[0] * LOW_PROBE, wr, wi)
+        # the limit w -> 0 (T -> 1 with integral action): in closed form, or probed six decades below the grid
+        best[:] = _low_limit(num, den, delay, kp, ki, kd, tf, w[0] * LOW_PROBE)
         arg[:] = logw[0]
         span[:] = h
         for k in range(nw):

@@ -368,7 +368,7 @@ def front_modules() -> list:
     import bench.tuning.problem
 
     return [bench.tuning.criteria, bench.tuning.problem, bench.tuning.dominance, bench.experiment.pareto, tradeoff,
-            bench.loop.sensitivity]
+            bench.loop.sensitivity]  # fmt: skip
 
 
 def code_digest(inst: PlantInstance) -> str:

@@ -211,13 +211,21 @@ def _loop_point(kp, ki, kd, tf, w, gr, gi):
 
 
 @njit(cache=True)
-def _low_limit(num, den, delay, kp, ki, kd, tf, probe):
+def _at_origin(poly) -> bool:
+    """Whether the polynomial ``poly`` (highest power first) has a root at s = 0, up to the rounding of np.poly."""
+    largest = 0.0
+    for c in poly:
+        largest = max(largest, abs(c))
+    return abs(poly[-1]) <= ORIGIN_ROOT * largest
+
+
+@njit(cache=True)
+def _low_limit(num, den, delay, zero_at_origin, pole_at_origin, kp, ki, kd, tf, probe):
     """``|S|^2, |T|^2, |C S|^2`` in the limit ``w -> 0``: exact where the loop gain grows without bound there (integral
     action, or an integrating plant under a proportional gain: S -> 0, T -> 1, C S -> 1/P(0), 0 for an integrating
-    plant) or a proportional loop has a finite, non-zero plant gain; else at the frequency ``probe``."""
+    plant) or a proportional loop has a finite, non-zero plant gain; else at the frequency ``probe``.
+    ``zero_at_origin``, ``pole_at_origin``: :func:`_at_origin` of ``num`` and ``den``, once per plant."""
     n0, d0 = num[-1].real, den[-1].real  # real coefficients, whatever the array's type
-    zero_at_origin = abs(n0) <= ORIGIN_ROOT * np.max(np.abs(num))
-    pole_at_origin = abs(d0) <= ORIGIN_ROOT * np.max(np.abs(den))
     if not zero_at_origin:
         if ki != 0.0 or (pole_at_origin and kp != 0.0):
             return 0.0, 1.0, 0.0 if pole_at_origin else (d0 / n0) * (d0 / n0)
@@ -273,12 +281,13 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
     zoom = np.empty(points)  # the zooms' workspace
     grid = np.empty((3, nw))  # one candidate's squared magnitudes on the grid
     local = np.empty(LOCAL_PEAKS, dtype=np.int64)
+    zero_at_origin, pole_at_origin = _at_origin(num), _at_origin(den)
     for i in range(P.shape[0]):
         if not todo[i]:
             continue
         kp, ki, kd, tf = P[i, 0], P[i, 1], P[i, 2], P[i, 3]
         # the limit w -> 0 (T -> 1 with integral action): in closed form, or probed six decades below the grid
-        best[:] = _low_limit(num, den, delay, kp, ki, kd, tf, w[0] * LOW_PROBE)
+        best[:] = _low_limit(num, den, delay, zero_at_origin, pole_at_origin, kp, ki, kd, tf, w[0] * LOW_PROBE)
         arg[:] = logw[0]
         span[:] = h
         for k in range(nw):

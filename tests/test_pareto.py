@@ -97,7 +97,7 @@ def test_normalise_maps_ideal_to_zero_and_nadir_to_one_and_scales_a_degenerate_c
 
 
 def test_a_spread_at_rounding_level_is_not_amplified_and_the_scale_does_not_depend_on_a_criterion_unit():
-    # Mks of PIs on a plant with |P(0)| = 1/1.04: the supremum is the limit w -> 0, approached to about 1e-11
+    # a criterion whose front spreads by rounding only (Mks at 1.04, 4e-11 apart), and one without any spread
     ideal, nadir = np.array([0.002, 1.04 - 4e-11, 3.0]), np.array([0.2, 1.04, 3.0])
     F = np.array([[0.1, 1.04 - 2e-11, 3.0], [0.1, 1.2, 3.0 * (1 + 5e-7)]])
     scale = Normalisation(ideal, nadir)

@@ -98,8 +98,8 @@ def test_the_limit_as_w_goes_to_zero_is_taken_exactly():
     assert pi["Mt"][0] == 1.0 and pi["Mks"][0] == pytest.approx(0.5, rel=1e-14)
     p = peaks(inst, [[0.05, 0.0]])  # a proportional loop: |T| -> kp P(0)/(1 + kp P(0)), its maximum here
     assert p["Mt"][0] == pytest.approx(0.1 / 1.1, rel=1e-12)
-    # an integrating plant under PI: T -> 1 there, while |C S| -> 0 (the peak of |C S| is elsewhere)
-    assert peaks(lti_instance([1.0], [1.0, 1.0, 0.0]), [[0.05, 0.01]])["Mt"][0] >= 1.0
+    # an integrating plant under a small proportional gain, well damped: |T| -> 1 at w -> 0 is its supremum
+    assert peaks(lti_instance([1.0], [1.0, 1.0, 0.0]), [[0.05, 0.0]])["Mt"][0] == 1.0
     # a plant with a zero at the origin takes the probe below the grid, as before: finite peaks, |T| -> 0 at w -> 0
     high_pass = peaks(lti_instance([1.0, 0.0], [1.0, 2.0, 1.0]), [[0.5, 0.0]])
     assert all(np.isfinite(high_pass[name][0]) for name in PEAKS) and high_pass["Mt"][0] < 1.0

@@ -197,3 +197,15 @@ def test_margins_of_large_small_and_stiff_loops_match_python_control(spec, kp, k
     m = margins(inst, kp, ki)
     assert m["gain_margin"] == pytest.approx(gm, rel=1e-6)
     assert m["phase_margin_deg"] == pytest.approx(pm, rel=1e-6)
+
+
+@pytest.mark.parametrize("spec, kp, ki", [
+    ("stepper", 0.0, 0.1),  # integral action alone: the crossover, near ki |G(0)|, lies below the plant's corners
+    ("ah-lag:n=4", 1e-4, 1e-6),  # a tiny PI: the crossover six decades below the plant's corner
+])  # fmt: skip
+def test_a_small_integral_gain_crosses_over_on_the_grid(spec, kp, ki):
+    inst = make_plant(spec).instance()
+    gm, pm, *_ = control.stability_margins(inst.ss * control.tf([kp, ki], [1.0, 0.0]))
+    m = margins(inst, kp, ki)
+    assert m["phase_margin_deg"] == pytest.approx(pm, rel=1e-6)  # was inf: |L| crossed 1 below the grid
+    assert m["gain_margin"] > 1e3 and gm > 1e3  # python-control's, if any, lies where |L| is at rounding level

@@ -123,9 +123,12 @@ def frequency_grid(inst: LTIInstance, kp: float, ki: float, kd: float = 0.0, tf:
     The PI zero ``ki/kp`` and a derivative's filter corner ``1/tf`` count only
     within :data:`CONTROLLER_CORNER_DECADES` of the plant's corners (far beyond them they
     shape no crossover, and a tiny kp would put the zero beyond the largest
-    float). Without a delay the grid then extends
-    upwards until ``|L|`` falls below :data:`GAIN_CROSSOVER_LEVEL`, so that a
-    large gain's crossover lies on it, up to :data:`MAX_DECADES` in all.
+    float). With integral action the grid extends downwards until ``|L|``
+    exceeds ``1/GAIN_CROSSOVER_LEVEL``, so that a small integral gain's
+    crossover (near ``ki |G(0)|``, below every corner when ``kp`` is small) lies
+    on it; without a delay it then extends upwards until ``|L|`` falls below
+    :data:`GAIN_CROSSOVER_LEVEL`, so that a large gain's crossover lies on it,
+    up to :data:`MAX_DECADES` in all.
     """
     poles = np.abs(np.linalg.eigvals(inst.A))
     plant = [float(p) for p in poles if p > 0] or [1.0 / inst.time_scale]
@@ -137,14 +140,24 @@ def frequency_grid(inst: LTIInstance, kp: float, ki: float, kd: float = 0.0, tf:
         hi = max(hi, min(corner, hi + CONTROLLER_CORNER_DECADES))
     lo -= DECADES_BELOW
     hi += DECADES_ABOVE
+
+    def gain(x: float) -> float:
+        return float(np.abs(loop_response(inst, kp, ki, np.array([10.0**x]), kd, tf))[0])
+
+    with np.errstate(all="ignore"):
+        if ki != 0:  # |L| grows without bound as w -> 0, unless the plant has a zero at the origin: then it stops rising
+            level = gain(lo)
+            while lo > hi - MAX_DECADES and not level > 1.0 / GAIN_CROSSOVER_LEVEL:
+                lower = max(lo - DECADES_BELOW, hi - MAX_DECADES)
+                below = gain(lower)
+                if not below > level:
+                    break
+                lo, level = lower, below
     if inst.delay > 0:
         hi = max(min(hi, math.log10(DELAY_PHASE_LIMIT / inst.delay)), lo + 1.0)
     else:
         with np.errstate(all="ignore"):
-            while (
-                hi < lo + MAX_DECADES
-                and not np.abs(loop_response(inst, kp, ki, np.array([10.0**hi]), kd, tf))[0] < GAIN_CROSSOVER_LEVEL
-            ):
+            while hi < lo + MAX_DECADES and not gain(hi) < GAIN_CROSSOVER_LEVEL:
                 hi = min(hi + DECADES_ABOVE, lo + MAX_DECADES)
     points = (hi - lo) * POINTS_PER_DECADE + 1
     check_memory("a frequency grid", points, "points", 16.0 * (inst.A.shape[0] ** 2 + 4))

@@ -107,6 +107,48 @@ def test_pid2_constraints_in_a_problem_equal_the_pidf_ones():
     assert pidf.values.tolist()[0] == pytest.approx([1.38941, 4.72777, 3.63605, 69.15768], rel=1e-5)
 
 
+# PIDF rows on e^-s/(s+1) near the filter floor (Ms 4.8 to 10.5) whose |C S| peaks on a ripple lobe near w = 50, where
+# |L| is about 0.75: the ripple scan's highest sample lay on a lower lobe, and the zoom found Mks 0.12-0.79 % low
+RIPPLE_LOBE_ROWS = [(0.8957577517412816, 0.013471705692351399, 0.8415407969675008, 0.011745011166872248),
+                    (0.3152, 0.1976, 0.8738, 0.01150), (1.29724, 0.391661, 0.876379, 0.012496),
+                    (0.08616, 0.2808, 0.8890, 0.01414), (0.98091, 0.10225, 0.76612, 0.012723)]  # fmt: skip
+
+
+def test_the_highest_ripple_lobe_of_mks_is_found_when_the_scan_samples_a_lower_one_higher():
+    inst = make_plant("ah-fotd:T=1").instance()
+    P = np.array(RIPPLE_LOBE_ROWS)
+    found = peaks(inst, P, "pidf")["Mks"]
+    w = np.linspace(30.0, 70.0, 400_001)  # steps of 1e-4 rad of the delay's phase around the lobes
+    s = 1j * w
+    G = control.ss2tf(inst.ss)(s).ravel() * np.exp(-s * inst.delay)
+    C = P[:, :1] + P[:, 1:2] / s + P[:, 2:3] * s / (P[:, 3:4] * s + 1.0)
+    want = np.abs(C / (1.0 + C * G)).max(axis=1)
+    np.testing.assert_allclose(found, want, rtol=1e-6)  # a peak is a value the response takes: never above
+
+
+# PIDF rows on e^-s/(s+1) near the stability limit (Ms 94 to 1,150), L passing close to -1 on many turns of the delay's
+# phase: only the scan's highest sample was zoomed, and the peaks came out 30-92 % low
+NEAR_LIMIT_ROWS = [(1.6756405530390819, 3.1317664711879436, 1.005822403214309, 0.012832795483236006),
+                   (1.5888038418653418, 2.095180472301726, 0.9912607369671164, 0.01222748573762068),
+                   (1.7130225869879319, 3.463282019223737, 1.007249969058694, 0.011579327634334585),
+                   (1.3384464284854136, 2.3407691450213797, 1.0108426168666829, 0.014124324425726717)]  # fmt: skip
+
+
+def test_the_peaks_of_loops_near_the_stability_limit_reach_a_dense_grid():
+    inst = make_plant("ah-fotd:T=1").instance()
+    P = np.array(NEAR_LIMIT_ROWS)
+    found = peaks(inst, P, "pidf")
+    w = np.linspace(1.0, 400.0, 2_000_001)
+    s = 1j * w
+    G = control.ss2tf(inst.ss)(s).ravel() * np.exp(-s * inst.delay)
+    for row, ms, mt, mks in zip(P, found["Ms"], found["Mt"], found["Mks"]):
+        C = row[0] + row[1] / s + row[2] * s / (row[3] * s + 1.0)
+        S = 1.0 / (1.0 + C * G)
+        # the grid can miss the top of a lobe this sharp, the kernel cannot exceed it: at least the grid's maximum
+        dense = np.array([np.abs(S).max(), np.abs(C * G * S).max(), np.abs(C * S).max()])
+        assert np.all(np.array([ms, mt, mks]) >= (1.0 - 1e-9) * dense), (row, [ms, mt, mks], dense)
+
+
 def box_candidates(inst, n: int, seed: int) -> np.ndarray:
     """``n`` PIDF rows drawn from the default box with kp and ki to 1.5 times its top."""
     lo, hi = pid_box(inst)

@@ -33,20 +33,25 @@ candidate the grid is scanned again in steps of :data:`PHASE_STEP` radians of
 the delay's phase, from where the grid's steps exceed it until (past the
 grid) the ripple's envelopes ``1/(1 - |L|)``, ``|L|/(1 - |L|)`` and
 ``max(|C|, |C(j inf)|)/(1 - |L|)``, bounds whatever the phase, fall below the
-maxima found (at most :data:`RIPPLE_POINTS` steps). A derivative's peaks are
+maxima found (at most :data:`RIPPLE_POINTS` steps). The scan samples each lobe
+at most :data:`PHASE_STEP` from its top, where ``|1 + L|^2`` exceeds its least
+value ``(1 - |L|)^2`` by at most ``|L| PHASE_STEP^2``, so a lobe whose sample is
+highest need not be the highest lobe: of each peak, the scan's
+:data:`RIPPLE_LOBES` highest lobes are kept, and every one whose top could
+exceed the maximum so far by that bound is zoomed, highest first. A derivative's peaks are
 also zoomed at the other two's maxima: its ``|C S|`` has a plateau near
 ``|C(j inf)|``, and with a delay its ``|S|`` a ripple, either of which can top a
 sharp crossover peak on the grid. A PI's loop gain falls with the plant's at
 high frequency: its peaks keep the plant's grid and one zoom each.
 
-The ripple scan's limit: where ``|L|`` stays within a few per cent of 1 over
-many turns of the delay's phase (a loop that passes close to -1 again and
-again, Ms of 10 and more), a lobe can be far sharper than :data:`PHASE_STEP`,
-its highest point can fall between the scan's points, and the zoom then
-refines a lower lobe. Such peaks can come out well below their value (an Ms of
-81 for 180, an Mks 3 % low, among random PIDF rows near the ``tf`` floor on
-``ah-fotd:T=1``), still far above any bound a constraint sets; the rows of the
-same search with Ms up to 3 were within 3e-4 of a dense reference.
+The ripple scan's limit: where ``|L|`` stays near 1 over many turns of the
+delay's phase (a loop that passes close to -1 again and again), the bound
+admits every lobe, and more than :data:`RIPPLE_LOBES` of them can compete; a
+peak can then come out below its value. Before the lobes were kept, only the
+scan's highest sample was zoomed: PIDF rows near the ``tf`` floor on
+``ah-fotd:T=1`` came out with Mks 0.1-0.8 % low at Ms 4.8-10.5, and up to 92 %
+low near the stability limit (Ms 750-1,100); on those rows the peaks now
+agree with a dense grid.
 
 The supremum over all frequencies also counts the limits: ``w -> inf``
 (``|S| -> 1``, ``|T| -> 0``, ``|C S| -> |C(j inf)| = |kp + kd/tf|``, for a PI
@@ -98,6 +103,7 @@ FILTER_DECADES = 1.5  # and a derivative's at least this far above its filter co
 PHASE_STEP = 0.1  # radians of the delay's phase between the points of a derivative's ripple scan
 RIPPLE_POINTS = 4000  # at most this many points in a ripple scan
 RIPPLE_TOLERANCE = 1e-3  # the scan ends when the envelopes exceed the maxima by less than this (relative, squared)
+RIPPLE_LOBES = 16  # the ripple scan's highest local maxima of each peak that are candidates for a zoom
 # the families with fixed linear feedback C(s) = kp + ki/s + kd s/(tf s + 1)
 FIXED_FAMILIES = ("pi", *PID_FAMILIES)
 
@@ -281,6 +287,9 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
     zoom = np.empty(points)  # the zooms' workspace
     grid = np.empty((3, nw))  # one candidate's squared magnitudes on the grid
     local = np.empty(LOCAL_PEAKS, dtype=np.int64)
+    lobes = np.empty((3, 4, RIPPLE_LOBES))  # per peak: the ripple scan's local maxima (squared value, log w, spacing, |L|)
+    n_lobes = np.zeros(3, dtype=np.int64)
+    previous = np.empty((2, 3))  # the scan's last two points, and where the later one lies
     zero_at_origin, pole_at_origin = _at_origin(num), _at_origin(den)
     for i in range(P.shape[0]):
         if not todo[i]:
@@ -323,15 +332,23 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
             _keep(m, x, h, best, arg, span)
         # |C(j inf)|^2, the limit of |C S|^2 at high frequency
         gain_inf = kp * kp if kd == 0.0 else ((kp + kd / tf) * (kp + kd / tf) if tf > 0.0 else math.inf)
+        n_lobes[:] = 0
         if kd != 0.0 and tf > 0.0 and delay > 0.0:
             # the delay's ripple, resolved in steps of PHASE_STEP radians; past the grid, it ends where its
             # envelopes (bounds whatever the phase) fall below the maxima found and the limits
             x = max(logw[0], math.log(PHASE_STEP / (delay * h)))
-            for _ in range(RIPPLE_POINTS):
+            last_x, last_step, gap = x, 0.0, 0.0  # gap: the spacing before the previous point
+            for k in range(RIPPLE_POINTS):
                 step = PHASE_STEP / (np.exp(x) * delay)
                 wr, wi = _plant_point(num, den, delay, np.exp(x))
                 m = _loop_point(kp, ki, kd, tf, np.exp(x), wr, wi)
                 _keep(m, x, step, best, arg, span)
+                gain_last = math.sqrt(previous[1, 1] / previous[1, 0]) if k >= 1 else 0.0
+                for q in range(3):  # the previous point, a local maximum of the scan: a lobe
+                    if k >= 2 and previous[1, q] > previous[0, q] and previous[1, q] >= m[q]:
+                        n_lobes[q] = _keep_lobe(lobes[q], n_lobes[q], previous[1, q], last_x, max(gap, last_step), gain_last)
+                    previous[0, q], previous[1, q] = previous[1, q], m[q]
+                last_x, last_step, gap = x, step, last_step
                 loop = m[1] / m[0]
                 if x >= logw[nw - 1] and loop < 1.0:
                     ripple = 1.0 / ((1.0 - math.sqrt(loop)) * (1.0 - math.sqrt(loop)))
@@ -359,6 +376,13 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
                 high = grid[q, local[j]] - floor >= LOCAL_PEAK_FRACTION * (best[q] - floor) and floor < math.inf
                 if logw[local[j]] != arg[q] and high:
                     best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, logw[local[j]], h, zooms, points, zoom))
+            # the scan samples a lobe up to PHASE_STEP from its top, where |1 + L|^2 exceeds its least (1 - |L|)^2
+            # by at most |L| PHASE_STEP^2: each lobe whose top could exceed the maximum so far is zoomed, highest first
+            for j in range(n_lobes[q]):
+                value, centre, half, rho = lobes[q, 0, j], lobes[q, 1, j], lobes[q, 2, j], lobes[q, 3, j]
+                margin = rho * PHASE_STEP * PHASE_STEP / ((1.0 - rho) * (1.0 - rho)) if rho != 1.0 else math.inf
+                if centre != arg[q] and value * (1.0 + margin) >= best[q]:
+                    best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, centre, half, zooms, points, zoom))
             # the supremum includes the limit w -> inf: |S| -> 1, |T| -> 0, |C S| -> |C(j inf)|
             limit = 1.0 if q == 0 else (0.0 if q == 1 else high_frequency_limit(kp, kd, tf))
             peak = np.sqrt(best[q])
@@ -381,6 +405,23 @@ def _peaks_instances_kernel(num, n_num, den, n_den, delay, w, gr, gi, n_w, P, to
         m = n_w[k]
         _peaks_kernel(num[k, : n_num[k]], den[k, : n_den[k]], delay[k], w[k, :m], gr[k, :m], gi[k, :m], P, todo[k],
                       zooms, points, wanted, out[k])  # fmt: skip
+
+
+@njit(cache=True)
+def _keep_lobe(lobes, n, value, x, half, gain):
+    """Insert the lobe ``(value, x, half, gain)`` into ``lobes`` (columns highest value first, ``n`` of them filled,
+    at most ``RIPPLE_LOBES``); returns how many are filled."""
+    if n == lobes.shape[1]:
+        if value <= lobes[0, n - 1]:
+            return n
+    else:
+        n += 1
+    j = n - 1  # the lower ones move down, the lowest drops out when the list is full
+    while j > 0 and lobes[0, j - 1] < value:
+        lobes[:, j] = lobes[:, j - 1]
+        j -= 1
+    lobes[0, j], lobes[1, j], lobes[2, j], lobes[3, j] = value, x, half, gain
+    return n
 
 
 @njit(cache=True)

@@ -209,3 +209,15 @@ def test_a_small_integral_gain_crosses_over_on_the_grid(spec, kp, ki):
     m = margins(inst, kp, ki)
     assert m["phase_margin_deg"] == pytest.approx(pm, rel=1e-6)  # was inf: |L| crossed 1 below the grid
     assert m["gain_margin"] > 1e3 and gm > 1e3  # python-control's, if any, lies where |L| is at rounding level
+
+
+@pytest.mark.parametrize("kp, ki", [(0.5, 1e-12), (0.1, 1e-13)])
+def test_a_crossover_far_below_one_radian_per_second_is_refined_to_its_own_scale(kp, ki):
+    # 1/(s+1)^4: the crossover near ki / sqrt(1 - kp^2), solved in log w on L(jw) written out; an absolute tolerance
+    # of 1e-14 rad/s left the phase margin 0.03 degrees off at ki = 1e-12
+    def loop(w):
+        return (kp + ki / (1j * w)) / (1.0 + 1j * w) ** 4
+
+    wc = np.exp(brentq(lambda x: abs(loop(np.exp(x))) - 1.0, np.log(ki) - 5.0, np.log(ki) + 5.0, xtol=1e-14))
+    want = 180.0 + np.degrees(np.angle(loop(wc)))
+    assert margins(make_plant("ah-lag:n=4").instance(), kp, ki)["phase_margin_deg"] == pytest.approx(want, abs=1e-9)

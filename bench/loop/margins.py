@@ -187,14 +187,15 @@ def max_sensitivity(inst: LTIInstance, kp: float, ki: float, kd: float = 0.0, tf
     return sensitivity_peak(inst, kp, ki, frequency_grid(inst, kp, ki, kd, tf), kd, tf)
 
 
-def crossings(f, w: np.ndarray, values: np.ndarray | None = None, *, xtol: float = 1e-14, rtol: float = 1e-12,
+def crossings(f, w: np.ndarray, values: np.ndarray | None = None, *, xtol: float = 0.0, rtol: float = 1e-12,
               max_iterations: int = 200) -> np.ndarray:  # fmt: skip
     """Roots of ``f``: between consecutive grid points where its sign changes, and the grid points where it is 0.
 
     Every bracket is refined at once (vectorised Illinois regula falsi: one
-    call of ``f`` per iteration for all of them) to ``xtol + rtol |x|``, the
-    tolerance of Brent's method it replaces; a sign change that is a jump of
-    ``f`` converges to the jump, as Brent's would. ``values``: ``f(w)`` when
+    call of ``f`` per iteration for all of them) to ``xtol + rtol |x|``, by
+    default relative alone, so a crossover of 1e-12 rad/s (a tiny integral
+    gain) is found as closely as one of 1 rad/s; a sign change that is a jump of
+    ``f`` converges to the jump, as Brent's method would. ``values``: ``f(w)`` when
     the caller has it.
 
     >>> crossings(np.cos, np.linspace(0.0, 10.0, 11)) / np.pi  # the roots pi/2, 3 pi/2, 5 pi/2

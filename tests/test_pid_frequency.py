@@ -149,6 +149,33 @@ def test_the_peaks_of_loops_near_the_stability_limit_reach_a_dense_grid():
         assert np.all(np.array([ms, mt, mks]) >= (1.0 - 1e-9) * dense), (row, [ms, mt, mks], dense)
 
 
+def fotd_mks(row, w):
+    """|C S| of the PIDF ``row`` on e^-s/(s+1), written out."""
+    s = 1j * np.asarray(w, dtype=float)
+    C = row[0] + row[1] / s + row[2] * s / (row[3] * s + 1.0)
+    return np.abs(C / (1.0 + C * np.exp(-s) / (s + 1.0)))
+
+
+def test_a_lobe_on_which_the_loop_gain_crosses_one_is_zoomed():
+    # Ms 433,000: L passes 2e-6 from -1 near 9.3755 rad/s with |L| crossing 1 between the scan's samples, so the
+    # samples' |1 - |L|| bounded nothing; Mks came out 181,963
+    row = (0.13025236419496178, 1.8456820355780554, 1.0343759154532666, 0.014919953094170834)
+    w = np.arange(9.3, 9.45, 1e-6)
+    # about the grid's top, whose width is about 2e-6 rad/s, in steps that leave less than 1e-9 of it
+    want = fotd_mks(row, w[np.argmax(fotd_mks(row, w))] + np.arange(-2e-6, 2e-6, 1e-10)).max()
+    found = peaks(make_plant("ah-fotd:T=1").instance(), [row], "pidf")["Mks"][0]
+    assert want * (1.0 - 1e-3) <= found <= want * (1.0 + 1e-9), (found, want)
+
+
+def test_the_ripple_of_mks_is_followed_past_the_even_steps_of_the_scan():
+    # the filter corner near the tf floor puts Mks's top at 611 rad/s, past the scan's even steps (to 400 rad/s):
+    # it came out 8.15495 for 8.16174, on a loop of Ms 1.403
+    row = (0.07779887365361826, 0.3061287000179016, 0.11389316364977536, 0.014183727664467415)
+    want = fotd_mks(row, np.arange(400.0, 1000.0, 1e-3)).max()  # steps of 1e-3 rad of the delay's phase
+    found = peaks(make_plant("ah-fotd:T=1").instance(), [row], "pidf")["Mks"][0]
+    assert found == pytest.approx(want, rel=1e-5)
+
+
 def box_candidates(inst, n: int, seed: int) -> np.ndarray:
     """``n`` PIDF rows drawn from the default box with kp and ki to 1.5 times its top."""
     lo, hi = pid_box(inst)

@@ -33,25 +33,32 @@ candidate the grid is scanned again in steps of :data:`PHASE_STEP` radians of
 the delay's phase, from where the grid's steps exceed it until (past the
 grid) the ripple's envelopes ``1/(1 - |L|)``, ``|L|/(1 - |L|)`` and
 ``max(|C|, |C(j inf)|)/(1 - |L|)``, bounds whatever the phase, fall below the
-maxima found (at most :data:`RIPPLE_POINTS` steps). The scan samples each lobe
-at most :data:`PHASE_STEP` from its top, where ``|1 + L|^2`` exceeds its least
-value ``(1 - |L|)^2`` by at most ``|L| PHASE_STEP^2``, so a lobe whose sample is
-highest need not be the highest lobe: of each peak, the scan's
-:data:`RIPPLE_LOBES` highest lobes are kept, and every one whose top could
-exceed the maximum so far by that bound is zoomed, highest first. A derivative's peaks are
+maxima found. Those steps are even in ``w``; after :data:`RIPPLE_POINTS` of
+them (``w = 400/delay``) the envelopes are followed on the grid's steps, and
+one turn of the phase is scanned about each step where the ripple could top a
+maximum (a filter corner near the ``tf`` floor puts ``|C S|``'s top there). The
+scan samples each lobe within a step of its top, and the top can exceed the
+sample by a factor that the lobe's ``|L|`` bounds (:func:`_lobe_factor`), so a
+lobe whose sample is highest need not be the highest lobe: of each peak, the
+scan's :data:`RIPPLE_LOBES` lobes of highest bound are kept, and every one
+whose bound exceeds the maximum so far is zoomed, highest first (a lobe on
+which ``|L|`` crosses 1 has no bound, and is zoomed). A derivative's peaks are
 also zoomed at the other two's maxima: its ``|C S|`` has a plateau near
 ``|C(j inf)|``, and with a delay its ``|S|`` a ripple, either of which can top a
 sharp crossover peak on the grid. A PI's loop gain falls with the plant's at
 high frequency: its peaks keep the plant's grid and one zoom each.
 
-The ripple scan's limit: where ``|L|`` stays near 1 over many turns of the
-delay's phase (a loop that passes close to -1 again and again), the bound
-admits every lobe, and more than :data:`RIPPLE_LOBES` of them can compete; a
-peak can then come out below its value. Before the lobes were kept, only the
-scan's highest sample was zoomed: PIDF rows near the ``tf`` floor on
-``ah-fotd:T=1`` came out with Mks 0.1-0.8 % low at Ms 4.8-10.5, and up to 92 %
-low near the stability limit (Ms 750-1,100); on those rows the peaks now
-agree with a dense grid.
+The ripple scan's limits: it ends where the envelopes are within
+:data:`RIPPLE_TOLERANCE` of the maxima (squared), so a peak can be up to about
+half that low, and the turns past the even steps are a grid step apart (Mks
+4e-7 to 6e-6 low on four PIDF rows of ``ah-fotd:T=1`` with ``tf`` 5e-4 to 0.014,
+against 0.006-0.14 % low when the scan stopped there). Where ``|L|`` stays near 1 over many
+turns of the delay's phase (a loop that passes close to -1 again and again),
+more than :data:`RIPPLE_LOBES` lobes can compete, and at Ms above about 1e5 the
+:data:`ZOOMS` zooms do not resolve a top (2.7 % low at Ms 790,000). Before the
+lobes were kept, only the scan's highest sample was zoomed: PIDF rows near the
+``tf`` floor on ``ah-fotd:T=1`` came out with Mks 0.1-0.8 % low at Ms 4.8-10.5,
+and 30-95 % low near the stability limit (Ms 94-433,000).
 
 The supremum over all frequencies also counts the limits: ``w -> inf``
 (``|S| -> 1``, ``|T| -> 0``, ``|C S| -> |C(j inf)| = |kp + kd/tf|``, for a PI
@@ -101,7 +108,8 @@ LOCAL_PEAKS = 4  # the grid's highest local maxima of each peak that are zoomed,
 LOCAL_PEAK_FRACTION = 0.25
 FILTER_DECADES = 1.5  # and a derivative's at least this far above its filter corner 1/tf
 PHASE_STEP = 0.1  # radians of the delay's phase between the points of a derivative's ripple scan
-RIPPLE_POINTS = 4000  # at most this many points in a ripple scan
+RIPPLE_POINTS = 4000  # at most this many points in a ripple scan's even steps (to w = 400/delay), then the grid's steps
+TURN_POINTS = 66  # a turn of the delay's phase, and a step either side, in steps of PHASE_STEP
 RIPPLE_TOLERANCE = 1e-3  # the scan ends when the envelopes exceed the maxima by less than this (relative, squared)
 RIPPLE_LOBES = 16  # the ripple scan's highest local maxima of each peak that are candidates for a zoom
 # the families with fixed linear feedback C(s) = kp + ki/s + kd s/(tf s + 1)
@@ -287,9 +295,10 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
     zoom = np.empty(points)  # the zooms' workspace
     grid = np.empty((3, nw))  # one candidate's squared magnitudes on the grid
     local = np.empty(LOCAL_PEAKS, dtype=np.int64)
-    lobes = np.empty((3, 4, RIPPLE_LOBES))  # per peak: the ripple scan's local maxima (squared value, log w, spacing, |L|)
+    lobes = np.empty((3, 3, RIPPLE_LOBES))  # per peak: the ripple scan's lobes (bound on the squared top, log w, spacing)
     n_lobes = np.zeros(3, dtype=np.int64)
-    previous = np.empty((2, 3))  # the scan's last two points, and where the later one lies
+    previous = np.empty((2, 3))  # the scan's last two points
+    spacing = np.empty(3)  # where the later one lies, the step after it and the step before it
     zero_at_origin, pole_at_origin = _at_origin(num), _at_origin(den)
     for i in range(P.shape[0]):
         if not todo[i]:
@@ -335,29 +344,42 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
         n_lobes[:] = 0
         if kd != 0.0 and tf > 0.0 and delay > 0.0:
             # the delay's ripple, resolved in steps of PHASE_STEP radians; past the grid, it ends where its
-            # envelopes (bounds whatever the phase) fall below the maxima found and the limits
+            # envelopes (bounds whatever the phase) fall below the maxima found and the limits. The even steps in w
+            # end after RIPPLE_POINTS (w = 400/delay), but a filter corner near the tf floor can put the top of
+            # |C S|'s ripple beyond: from there the envelopes are followed on the grid's steps, and one turn of the
+            # delay's phase is scanned about each point `coarse` where the ripple could top a maximum (k: the points
+            # since the scan last began, left: how many it has still, tail: the grid steps left)
             x = max(logw[0], math.log(PHASE_STEP / (delay * h)))
-            last_x, last_step, gap = x, 0.0, 0.0  # gap: the spacing before the previous point
-            for k in range(RIPPLE_POINTS):
+            spacing[0], spacing[1], spacing[2] = x, 0.0, 0.0
+            k, left, coarse, tail = 0, RIPPLE_POINTS, x, CONTINUATION_POINTS
+            while True:
                 step = PHASE_STEP / (np.exp(x) * delay)
                 wr, wi = _plant_point(num, den, delay, np.exp(x))
                 m = _loop_point(kp, ki, kd, tf, np.exp(x), wr, wi)
                 _keep(m, x, step, best, arg, span)
-                gain_last = math.sqrt(previous[1, 1] / previous[1, 0]) if k >= 1 else 0.0
+                factor = -1.0  # the lobe bound's factor about the previous point, once it is needed
                 for q in range(3):  # the previous point, a local maximum of the scan: a lobe
                     if k >= 2 and previous[1, q] > previous[0, q] and previous[1, q] >= m[q]:
-                        n_lobes[q] = _keep_lobe(lobes[q], n_lobes[q], previous[1, q], last_x, max(gap, last_step), gain_last)
+                        if factor < 0.0:
+                            factor = _lobe_factor(previous, m)
+                        half = max(spacing[1], spacing[2])
+                        n_lobes[q] = _keep_lobe(lobes[q], n_lobes[q], previous[1, q] * factor, spacing[0], half)
+                for q in range(3):
                     previous[0, q], previous[1, q] = previous[1, q], m[q]
-                last_x, last_step, gap = x, step, last_step
-                loop = m[1] / m[0]
-                if x >= logw[nw - 1] and loop < 1.0:
-                    ripple = 1.0 / ((1.0 - math.sqrt(loop)) * (1.0 - math.sqrt(loop)))
-                    envelope_s = ripple <= (1.0 + RIPPLE_TOLERANCE) * max(best[0], 1.0)
-                    envelope_t = loop * ripple <= (1.0 + RIPPLE_TOLERANCE) * best[1]
-                    envelope_ks = max(m[2] / m[0], gain_inf) * ripple <= (1.0 + RIPPLE_TOLERANCE) * max(best[2], gain_inf)
-                    if envelope_s and envelope_t and envelope_ks:
-                        break
-                x += step
+                spacing[0], spacing[1], spacing[2] = x, step, spacing[1]
+                if x >= logw[nw - 1] and _envelopes_hold(m, best, gain_inf, RIPPLE_TOLERANCE):
+                    break
+                k, left = k + 1, left - 1
+                if left > 0:
+                    x += step
+                    continue
+                if tail == CONTINUATION_POINTS:  # the even steps are spent
+                    coarse = x
+                coarse, tail = _next_turn(num, den, delay, kp, ki, kd, tf, coarse, h, tail, best, gain_inf)
+                if tail < 0:
+                    break
+                x = coarse - (TURN_POINTS // 2) * PHASE_STEP / (np.exp(coarse) * delay)
+                k, left = 0, TURN_POINTS
         # a derivative's peaks are also zoomed at the other two's frequencies: its |C S| has a plateau at |C(j inf)|,
         # and with a delay its |S| a ripple, either of which can top a sharp crossover peak on the grid
         centres = 3 if kd != 0.0 else 1
@@ -376,12 +398,10 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
                 high = grid[q, local[j]] - floor >= LOCAL_PEAK_FRACTION * (best[q] - floor) and floor < math.inf
                 if logw[local[j]] != arg[q] and high:
                     best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, logw[local[j]], h, zooms, points, zoom))
-            # the scan samples a lobe up to PHASE_STEP from its top, where |1 + L|^2 exceeds its least (1 - |L|)^2
-            # by at most |L| PHASE_STEP^2: each lobe whose top could exceed the maximum so far is zoomed, highest first
+            # each lobe whose top could exceed the maximum so far (_lobe_factor) is zoomed, the highest bound first
             for j in range(n_lobes[q]):
-                value, centre, half, rho = lobes[q, 0, j], lobes[q, 1, j], lobes[q, 2, j], lobes[q, 3, j]
-                margin = rho * PHASE_STEP * PHASE_STEP / ((1.0 - rho) * (1.0 - rho)) if rho != 1.0 else math.inf
-                if centre != arg[q] and value * (1.0 + margin) >= best[q]:
+                bound, centre, half = lobes[q, 0, j], lobes[q, 1, j], lobes[q, 2, j]
+                if centre != arg[q] and bound >= best[q]:
                     best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, centre, half, zooms, points, zoom))
             # the supremum includes the limit w -> inf: |S| -> 1, |T| -> 0, |C S| -> |C(j inf)|
             limit = 1.0 if q == 0 else (0.0 if q == 1 else high_frequency_limit(kp, kd, tf))
@@ -408,19 +428,70 @@ def _peaks_instances_kernel(num, n_num, den, n_den, delay, w, gr, gi, n_w, P, to
 
 
 @njit(cache=True)
-def _keep_lobe(lobes, n, value, x, half, gain):
-    """Insert the lobe ``(value, x, half, gain)`` into ``lobes`` (columns highest value first, ``n`` of them filled,
-    at most ``RIPPLE_LOBES``); returns how many are filled."""
+def _next_turn(num, den, delay, kp, ki, kd, tf, x, h, left, best, gain_inf):
+    """From ``log w = x`` on in steps of ``h`` (at most ``left`` of them) to the next point where the ripple about it
+    could top a maximum (:func:`_envelopes_hold` with ``|C|`` itself, no tolerance); returns it and the steps left,
+    or -1 for the steps left once the envelopes bound every higher frequency, or the steps run out."""
+    while left > 0:
+        x, left = x + h, left - 1
+        wr, wi = _plant_point(num, den, delay, np.exp(x))
+        m = _loop_point(kp, ki, kd, tf, np.exp(x), wr, wi)
+        if _envelopes_hold(m, best, gain_inf, RIPPLE_TOLERANCE):
+            return x, -1
+        if not _envelopes_hold(m, best, 0.0, 0.0):
+            return x, left
+    return x, -1
+
+
+@njit(cache=True)
+def _envelopes_hold(m, best, gain_inf, tolerance):
+    """Whether, at a point of a ripple scan with the squared peaks ``m``, the ripple's envelopes (bounds whatever
+    the phase: ``1/(1 - |L|)``, ``|L|/(1 - |L|)``, ``max(|C|, |C(j inf)|)/(1 - |L|)``, ``gain_inf`` the squared
+    ``|C(j inf)|``, or 0 for the ripple about this point alone) are within ``tolerance`` (relative) of the maxima
+    ``best`` and the limits."""
+    loop = m[1] / m[0]  # |L|^2
+    if loop >= 1.0:
+        return False
+    ripple = 1.0 / ((1.0 - math.sqrt(loop)) * (1.0 - math.sqrt(loop)))
+    above = 1.0 + tolerance
+    envelope_s = ripple <= above * max(best[0], 1.0)
+    envelope_t = loop * ripple <= above * best[1]
+    return envelope_s and envelope_t and max(m[2] / m[0], gain_inf) * ripple <= above * max(best[2], gain_inf)
+
+
+@njit(cache=True)
+def _lobe_factor(previous, m):
+    """How far the top of a lobe of the ripple scan can lie above its sample, as a factor on the squared peaks.
+
+    ``previous`` holds the squared (|S|, |T|, |C S|) of the two points before ``m``; the middle one is the lobe's
+    sample. There ``|1 + L|^2 = (1 - |L|)^2 + 2|L| (1 + cos phi)``, ``phi`` the phase of ``L`` from the negative
+    real axis: at most ``(1 - |L|)^2 + |L| PHASE_STEP^2`` (the sample lies half a step of the delay's phase from
+    where ``L`` crosses that axis, or a whole step if the rest of the loop turns the phase as fast again), and at
+    the top at least ``d^2``, ``d`` the least ``|1 - |L||`` of the three points (``|L|`` changes little and
+    monotonically across a step), or 0 (no bound) where ``|L|`` crosses 1 between them, as it does on the lobes
+    of a loop near its stability limit.
+    """
+    ra, rb, rc = math.sqrt(previous[0, 1] / previous[0, 0]), math.sqrt(previous[1, 1] / previous[1, 0]), math.sqrt(m[1] / m[0])
+    if (ra - 1.0) * (rc - 1.0) <= 0.0 or (ra - 1.0) * (rb - 1.0) <= 0.0:
+        return math.inf
+    d = min(abs(1.0 - ra), abs(1.0 - rb), abs(1.0 - rc))
+    return ((1.0 - rb) * (1.0 - rb) + max(ra, rb, rc) * PHASE_STEP * PHASE_STEP) / (d * d)
+
+
+@njit(cache=True)
+def _keep_lobe(lobes, n, bound, x, half):
+    """Insert the lobe ``(bound, x, half)`` into ``lobes`` (columns highest bound first, ``n`` of them filled, at
+    most ``RIPPLE_LOBES``); returns how many are filled."""
     if n == lobes.shape[1]:
-        if value <= lobes[0, n - 1]:
+        if bound <= lobes[0, n - 1]:
             return n
     else:
         n += 1
     j = n - 1  # the lower ones move down, the lowest drops out when the list is full
-    while j > 0 and lobes[0, j - 1] < value:
+    while j > 0 and lobes[0, j - 1] < bound:
         lobes[:, j] = lobes[:, j - 1]
         j -= 1
-    lobes[0, j], lobes[1, j], lobes[2, j], lobes[3, j] = value, x, half, gain
+    lobes[0, j], lobes[1, j], lobes[2, j] = bound, x, half
     return n
 
 

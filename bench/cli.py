@@ -611,7 +611,7 @@ def tuner_param(text: str) -> tuple[str, object]:
         return name, {"none": None, "true": True, "false": False}[value.lower()]
     if "_" in value and PLAIN_NUMBER.fullmatch(value.replace("_", "")):  # TOML reads 2_0 as 20; a flag is written plainly
         raise argparse.ArgumentTypeError(f"{name}: not a number: {value!r}")
-    with contextlib.suppress(tomllib.TOMLDecodeError):
+    with contextlib.suppress(ValueError, RecursionError):  # malformed TOML (tomllib.TOMLDecodeError), 4,300 digits, deep nesting
         table = tomllib.loads(f"v = {value}")
         if list(table) == ["v"]:
             return name, table["v"]

@@ -54,6 +54,7 @@ def assert_one_line(code, err, *words):
     (["tune", "--tuner", "pso", "--plant", "stepper", "--controller", "pi,pidf"], ["--controller", "one family"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "n_particle=20"], ["no parameter 'n_particle'", "n_particles"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w=9"], ["parameter w must be in [0, 2], got 9"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--param", f"n_particles={10**400}"], ["n_particles", "finite (as a double)"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w"], ["--param", "expected NAME=VALUE"]),
     (["run", "--controller", "pi,pidf", "--controller", "pidf"], ["--controller: pidf is given twice"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--param", "w=none"], ["parameter w must be float, got None"]),
@@ -117,6 +118,8 @@ def test_a_file_left_in_the_working_tree_is_seen():
 @pytest.mark.parametrize("text, words", [
     ("budget = \n", ["malformed TOML", "line 1, column"]),
     ('name = "x"\n[[tuners]\n', ["malformed TOML", "line 2"]),
+    ("seeds = " + "1" * 5000 + "\n", ["malformed TOML", "4300 digits"]),  # Python's limit on int(str)
+    ("colour = " + "[" * 1000 + "]" * 1000 + "\n", ["malformed TOML", "nested too deeply"]),
     ("colour = 'red'\n", ["config field 'colour'", "Extra inputs are not permitted"]),
     ("seeds = 'twenty'\n", ["config field 'seeds'", "integer"]),
     ("tuners = [{ name = 'pso', parms = {} }]\n", ["config field 'tuners.0.parms'"]),
@@ -411,6 +414,7 @@ BAD_PLANTS = [
     ("ah-lag:n=200", ["parameter n of plant 'ah-lag'", "[1, 12]"]),
     ("ah-lag:n=1e20", ["parameter n of plant 'ah-lag'", "integer"]),
     ("ah-lag:n=100000000000000000000", ["parameter n of plant 'ah-lag'"]),
+    (f"ah-lag:n={10**400}", ["parameter n of plant 'ah-lag'", "finite (as a double)"]),  # an int no double holds
     ("ah-lag:n=0", ["parameter n"]),
     ("ah-int:n=13", ["parameter n of plant 'ah-int'"]),
     ("grinding:k_c=1e308", ["parameter k_c of plant 'grinding'"]),
@@ -521,6 +525,8 @@ def test_numbers_in_box_lists_may_be_ints_or_floats():
 @pytest.mark.parametrize("key, words", [(command(["run", "exp.toml", "--out", "out"], {"exp.toml": f"plants = ['stepper']\nseeds = 1\n[[tuners]]\nname = '{tuner}'\nparams = {{ {params} }}\n"}), [f"tuner {tuner!r}", *words]) for tuner, params, words in [
     ("pso", "n_particles = 0", ["parameter n_particles", "in [1, 1e+06]", "got 0"]),
     ("pso", "n_particles = -3", ["parameter n_particles"]),
+    ("pso", f"n_particles = {10**400}", ["parameter n_particles", "finite (as a double)"]),  # beyond any double
+    ("pso", f"w = {10**400}", ["parameter w", "finite (as a double)"]),
     ("pso", "w = -0.5", ["parameter w", "in [0, 2]"]),
     ("pso", "c1 = 1e308", ["parameter c1"]),
     ("pso", "velocity_clamp = 0", ["parameter velocity_clamp", "(0, 1]"]),

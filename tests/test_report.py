@@ -125,6 +125,21 @@ def test_rebuilding_a_copy_gives_identical_tables(built, tmp_path):
     assert (copy / "report.md").read_text() == (run_dir / "report.md").read_text()
 
 
+@pytest.mark.parametrize("timing", [b"", b"[1, 2]", b'{"cases_run": 3, "wall_time_s": "x"}', b"\xff\xfe", b"[" * 5000])
+def test_a_timing_file_the_runner_did_not_write_is_left_out_of_the_report(built, tmp_path, timing):
+    run_dir, _ = built
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for name in INPUTS:
+        shutil.copy(run_dir / name, copy / name)
+    (copy / "timing.json").write_bytes(timing)  # a common name: a folder of one's own may hold one
+    build_report(copy)
+    assert "the run used n_jobs = 2." in (copy / "report.md").read_text()
+    (copy / "timing.json").write_text(json.dumps({"cases_run": 12, "wall_time_s": 3.25}))
+    build_report(copy)
+    assert "the run used n_jobs = 2; its last invocation ran 12 cases in 3.2 s." in (copy / "report.md").read_text()
+
+
 def test_a_folder_without_results_is_a_usage_error(tmp_path):
     with pytest.raises(UsageError, match="not a run folder"):
         load_run(tmp_path)

@@ -411,13 +411,27 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """A TOML file as a dict; a missing or malformed file is a one-line error (with line and column)."""
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text())
+        text = path.read_text()
     except FileNotFoundError:
         raise UsageError(f"config file not found: {path}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise UsageError(f"cannot read config file {path}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
+    return parse_toml(text, path)
+
+
+def parse_toml(text: str, path: str | Path) -> dict[str, Any]:
+    """The TOML ``text`` of the file ``path`` as a dict; malformed TOML is a one-line error.
+
+    Besides tomllib's own errors, an integer of more than Python's 4,300 digits
+    (a ValueError) and nesting deeper than the interpreter's recursion limit
+    are malformed input too.
+    """
+    try:
+        return tomllib.loads(text)
+    except ValueError as exc:  # tomllib.TOMLDecodeError is one
         raise UsageError(f"malformed TOML in {path}: {exc}") from None
+    except RecursionError:
+        raise UsageError(f"malformed TOML in {path}: nested too deeply") from None
 
 
 def default_experiment_data() -> dict[str, Any]:

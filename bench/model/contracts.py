@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, NoReturn, Protocol
 import numpy as np
 
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.model.spec import coerce_params, format_spec
+from bench.model.spec import coerce_params, fits_double, format_spec
 
 if TYPE_CHECKING:  # pragma: no cover
     from typing import Self
@@ -72,8 +72,8 @@ class Range:
         kinds = (int, np.integer) if self.kind is int else (int, float, np.integer, np.floating)
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, kinds):
             return f"must be {'an integer' if self.kind is int else 'a number'} {self}"
-        if not math.isfinite(value):
-            return f"must be finite, {self}"
+        if not fits_double(value):
+            return f"must be finite (as a double), {self}"
         if self.zero and value == 0:
             return None
         below = value <= self.lo if self.lo_open else value < self.lo

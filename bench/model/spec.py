@@ -32,6 +32,14 @@ def read_number(text: str, kind: type = float):
     return kind(text)
 
 
+def fits_double(value) -> bool:
+    """Whether the number ``value`` is finite as a double: not NaN or infinite, and no integer beyond 1.8e308."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int that no double holds
+        return False
+
+
 def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
     """Split a spec string into its name and raw ``key -> value`` strings.
 
@@ -76,8 +84,8 @@ def coerce_params(owner: str, cls: type, raw: dict[str, str]) -> dict[str, objec
             raise UsageError(
                 f"parameter {key} of {owner} must be {'an integer' if kind is int else 'a number'}, got {text!r}"
             ) from None
-        if not math.isfinite(value):
-            raise UsageError(f"parameter {key} of {owner} must be finite, got {text!r}")
+        if not fits_double(value):
+            raise UsageError(f"parameter {key} of {owner} must be finite (as a double), got {text!r}")
         out[key] = value
     return out
 

@@ -23,7 +23,6 @@ import math
 import multiprocessing
 import os
 import re
-import tomllib
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +35,7 @@ from bench.model import atomic
 from bench.reporting import figures, paper, stats, tradeoffs
 from bench.reporting.entrants import RICHER_FAMILIES, entrant_table, family_gains, with_entrants
 from bench.model.errors import UsageError
+from bench.experiment.config import parse_toml
 from bench.experiment.provenance import environment
 from bench.experiment.pareto import reference_point
 from bench.experiment.reference import BEAT_TOLERANCE
@@ -124,9 +124,9 @@ def load_run(run_dir) -> Run:
     history = read_table(path / "history.parquet", HISTORY_COLUMNS)
     try:
         text = (path / "config.toml").read_text()
-        config = tomllib.loads(text)
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise UsageError(f"{path / 'config.toml'}: {exc}") from None
+    config = parse_toml(text, path / "config.toml")
     from bench.experiment.reference import load_references
 
     entrants = entrant_table(runs)
@@ -661,11 +661,7 @@ def seed_numbers_text(config: dict) -> str:
 def section_environment(doc: Doc, run: Run) -> None:
     env = environment()
     doc.h(2, "Environment")
-    timing = run.path / "timing.json"  # written by the runner; optional
-    took = ""
-    if timing.is_file():
-        t = json.loads(timing.read_text())
-        took = f"; its last invocation ran {t.get('cases_run', '?')} cases in {t.get('wall_time_s', math.nan):.1f} s"
+    took = last_invocation(run.path / "timing.json")
     doc.p(f"The machine that built this report; the run used n_jobs = {run.config.get('n_jobs', '?')}{took}.")
     doc.table(pd.DataFrame({"item": list(env), "value": list(env.values())}))
     section_code(doc, run.runs)
@@ -680,6 +676,17 @@ def section_environment(doc: Doc, run: Run) -> None:
             "simulation s": [fmt(v) for v in g["sim_time_s"]],
             "simulation share": [f"{s / w:.0%}" if w > 0 else "--" for s, w in zip(g["sim_time_s"], g["wall_time_s"])],
         }))  # fmt: skip
+
+
+def last_invocation(timing: Path) -> str:
+    """``"; its last invocation ran N cases in T s"`` from the runner's ``timing.json``; empty when the folder has
+    none, or a file of that name that is not the runner's (the file is optional, and a copied folder may hold one)."""
+    try:
+        t = json.loads(timing.read_text())
+        cases, wall = int(t["cases_run"]), float(t["wall_time_s"])
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError, LookupError, TypeError):
+        return ""
+    return f"; its last invocation ran {cases} cases in {wall:.1f} s"
 
 
 def section_code(doc: Doc, runs: pd.DataFrame) -> None:

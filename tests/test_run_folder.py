@@ -480,7 +480,7 @@ def test_a_crafted_pickle_in_cases_is_never_executed(capsys, run_copy, finished,
 
 
 @pytest.mark.parametrize("damage", ["truncated json", "empty json", "foreign json", "row without columns", "truncated npy",
-                                    "missing npy", "symlinked json"])  # fmt: skip
+                                    "missing npy", "vast npy header", "symlinked json"])  # fmt: skip
 def test_a_damaged_case_is_quarantined_named_and_run_again(capsys, run_copy, finished, tmp_path, damage, no_report):
     case = cases(small_experiment())[1]
     json_path, npy = case_paths(run_copy, case)
@@ -498,6 +498,10 @@ def test_a_damaged_case_is_quarantined_named_and_run_again(capsys, run_copy, fin
         npy.write_bytes(npy.read_bytes()[:100])
     elif damage == "missing npy":
         npy.unlink()
+    elif damage == "vast npy header":  # np.load would allocate 8 PB before it found the data missing
+        with open(npy, "wb") as fh:
+            np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False, "shape": (10**15,)})
+            fh.write(bytes(16))
     else:
         outside = tmp_path / "outside.json"
         shutil.copyfile(json_path, outside)

@@ -538,12 +538,26 @@ def read_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, 
             raise ValueError(problem)
         reading = npy
         with open(npy, "rb") as fh:
+            # the header first: a header that claims a vast shape would have np.load allocate it
+            shape, dtype = npy_header(fh)
+            if dtype != np.float64 or shape != (record.get("history_len"),):
+                raise ValueError(f"{npy.name} is not the case's history")
+            fh.seek(0)
             history = np.load(fh, allow_pickle=False)
-        if not isinstance(history, np.ndarray) or history.dtype != np.float64 or history.shape != (record.get("history_len"),):
-            raise ValueError(f"{npy.name} is not the case's history")
-    except (OSError, EOFError, ValueError, TypeError, RecursionError) as exc:
+    except (OSError, EOFError, ValueError, TypeError, RecursionError, MemoryError) as exc:
         raise UnusableCase(reading, f"{type(exc).__name__}: {exc}") from None
     return row, history
+
+
+def npy_header(fh) -> tuple[tuple, np.dtype]:
+    """The shape and dtype an ``.npy`` file open at its start declares (versions 1 and 2, which ``np.save`` writes
+    for numbers); a ValueError for any other file."""
+    version = np.lib.format.read_magic(fh)
+    if version not in ((1, 0), (2, 0)):
+        raise ValueError(f"an .npy file of version {version}")
+    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, _, dtype = read(fh)
+    return shape, dtype
 
 
 class UnusableCase(ValueError):

@@ -624,6 +624,10 @@ def test_list_shows_the_valid_ranges():
     ("stepper", ["--kp", "1e200", "--ki", "0"]),
     ("stepper:TH=1e-6", ["--kp", "0", "--ki", "1e250"]),
     ("ah-lag:n=3", ["--kp", "1e300", "--ki", "1"]),
+    # a filter 3e10 times faster than the sample (a stable continuous loop, poles to -0.056) and kd/tf beyond a double
+    ("ah-lag:n=4", ["--controller", "pidf", "--gains", "kp=1,ki=1,kd=1,tf=1e-12"]),
+    ("ah-lag:n=4", ["--controller", "pid2", "--gains", "kp=1,ki=1,kd=1,tf=1e-12,b=1,c=1"]),
+    ("ah-lag:n=4", ["--controller", "pidf", "--gains", "kp=1,ki=1,kd=1e300,tf=1e-300"]),
 ]])  # fmt: skip
 def test_gains_beyond_double_precision_are_not_representable_never_unstable(outcomes, key):
     assert_refused(outcomes, key, ["not representable", "neither stable nor unstable"])

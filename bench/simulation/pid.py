@@ -14,7 +14,9 @@ controller does. Two paths, chosen as the fixed PI's in :mod:`bench.simulation.e
 * **exact** -- no delay, no actuator limit: the closed loop in ``[x, z, f]`` is LTI
   and a step input is constant, so the ZOH ``expm([[Acl, g], [0, 0]] dt)`` of the
   augmented loop is exact at the samples. Stable where every eigenvalue of ``Acl``
-  has a negative real part.
+  has a negative real part; as for the PI, a loop with ``||Acl|| dt`` beyond
+  :data:`bench.simulation.engine.NUMERIC_RANGE` (a ``tf`` of 1e-10 at dt = 0.03) is
+  not representable, neither stable nor unstable.
 * **sampled** -- an input delay or an actuator limit: the continuous controller to
   second order in dt, as the fixed PI's delay path. The output is taken linear
   between samples: the error integral is then the trapezoid, and the filter state
@@ -45,11 +47,13 @@ from bench.simulation import winding
 from bench.simulation.engine import (
     BLOCK,
     DIVERGENCE,
+    NUMERIC_RANGE,
     SLOW_ROOT_SHIFT,
     Simulation,
     _allocate,
     _allocate_maxima,
     _cached_foh,
+    _exact_result,
     _result,
     accumulate,
     balanced_key,
@@ -107,24 +111,25 @@ def closed_loop(A, B, C, P, r, d):
     """
     n, m = len(P), A.shape[0]
     kp, ki, kd, tf, b, c = (P[:, j] for j in range(6))
-    kdt = kd / tf
-    bv, cv = B[:, 0], C[0]
-    Acl = np.zeros((n, m + 2, m + 2))
-    Acl[:, :m, :m] = A - (kp + kdt)[:, None, None] * np.outer(bv, cv)
-    Acl[:, :m, m] = ki[:, None] * bv
-    Acl[:, :m, m + 1] = -kdt[:, None] * bv
-    Acl[:, m, :m] = -cv
-    Acl[:, m + 1, :m] = -cv / tf[:, None]
-    Acl[:, m + 1, m + 1] = -1.0 / tf
-    du = (kp * b + kdt * c) * r
-    g = np.zeros((n, m + 2))
-    g[:, :m] = (du + d)[:, None] * bv
-    g[:, m] = r
-    g[:, m + 1] = c * r / tf
-    cu = np.zeros((n, m + 2))
-    cu[:, :m] = -(kp + kdt)[:, None] * cv
-    cu[:, m] = ki
-    cu[:, m + 1] = -kdt
+    with np.errstate(all="ignore"):  # kd/tf beyond a double: an Acl of inf and NaN, which is not representable
+        kdt = kd / tf
+        bv, cv = B[:, 0], C[0]
+        Acl = np.zeros((n, m + 2, m + 2))
+        Acl[:, :m, :m] = A - (kp + kdt)[:, None, None] * np.outer(bv, cv)
+        Acl[:, :m, m] = ki[:, None] * bv
+        Acl[:, :m, m + 1] = -kdt[:, None] * bv
+        Acl[:, m, :m] = -cv
+        Acl[:, m + 1, :m] = -cv / tf[:, None]
+        Acl[:, m + 1, m + 1] = -1.0 / tf
+        du = (kp * b + kdt * c) * r
+        g = np.zeros((n, m + 2))
+        g[:, :m] = (du + d)[:, None] * bv
+        g[:, m] = r
+        g[:, m + 1] = c * r / tf
+        cu = np.zeros((n, m + 2))
+        cu[:, :m] = -(kp + kdt)[:, None] * cv
+        cu[:, m] = ki
+        cu[:, m + 1] = -kdt
     return Acl, g, cu, du
 
 
@@ -138,9 +143,12 @@ def simulate_pid_exact(inst: LTIInstance, P, *, n_samples, dt, r, d, store) -> S
     rows = np.flatnonzero(stable)
     M = A.shape[0] + 2
     Ad, bd, cu, du = np.zeros((n, M, M)), np.zeros((n, M)), np.zeros((n, M)), np.zeros(n)
+    representable = np.ones(n, dtype=bool)
     if len(rows):
         Acl, g, cu_s, du_s = closed_loop(A, B, C, P[rows], r, d)
-        ok = hurwitz_matrices(Acl) & np.all(np.isfinite(g), axis=1)
+        with np.errstate(all="ignore"):  # the 1-norm, the PI path's bound (in_numeric_range)
+            representable[rows] = dt * np.abs(Acl).sum(axis=1).max(axis=1) <= NUMERIC_RANGE
+        ok = hurwitz_matrices(Acl) & np.all(np.isfinite(g), axis=1) & representable[rows]
         stable[rows] = ok
         aug = np.zeros((int(ok.sum()), M + 1, M + 1))
         aug[:, :M, :M] = Acl[ok] * dt
@@ -151,9 +159,7 @@ def simulate_pid_exact(inst: LTIInstance, P, *, n_samples, dt, r, d, store) -> S
         Ad[kept], bd[kept], cu[kept], du[kept] = E[:, :M, :M], E[:, :M, M], cu_s[ok], du_s[ok]
     cy = np.concatenate([C[0], [0.0, 0.0]])
     _pid_exact_kernel(Ad, bd, cy, cu, du, stable, r, n_samples, dt, store, Y, U, integrals, maxima)
-    lost = stable & ~np.all(np.isfinite(integrals), axis=1)  # overflow in a loop judged stable: no result
-    stable[lost], integrals[lost] = False, np.inf
-    return _result(sample_times(n_samples, dt), integrals, stable, Y, U, r, d, store, maxima)
+    return _exact_result(sample_times(n_samples, dt), integrals, stable, Y, U, r, d, store, maxima, representable)
 
 
 def hurwitz_matrices(Acl) -> np.ndarray:

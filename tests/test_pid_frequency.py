@@ -176,6 +176,15 @@ def test_the_ripple_of_mks_is_followed_past_the_even_steps_of_the_scan():
     assert found == pytest.approx(want, rel=1e-5)
 
 
+def test_the_highest_lobe_of_mks_is_kept_among_many_lower_ones():
+    # a filter corner below the box's tf floor, |L| near 0.88 over 40 lobes: with bounds from the sample times a
+    # phase step, lower lobes filled the kept ones and Mks came out 3559.2 for 3563.7 (its top near 536.8 rad/s)
+    row = (1.8060088951320044, 1.6653820927515408, 0.9307654810594216, 0.0007219399107925326)
+    want = fotd_mks(row, np.arange(530.0, 545.0, 1e-4)).max()  # steps of 1e-4 rad of the delay's phase
+    found = peaks(make_plant("ah-fotd:T=1").instance(), [row], "pidf")["Mks"][0]
+    assert found == pytest.approx(want, rel=1e-6)
+
+
 def box_candidates(inst, n: int, seed: int) -> np.ndarray:
     """``n`` PIDF rows drawn from the default box with kp and ki to 1.5 times its top."""
     lo, hi = pid_box(inst)

@@ -37,9 +37,9 @@ maxima found. Those steps are even in ``w``; after :data:`RIPPLE_POINTS` of
 them (``w = 400/delay``) the envelopes are followed on the grid's steps, and
 one turn of the phase is scanned about each step where the ripple could top a
 maximum (a filter corner near the ``tf`` floor puts ``|C S|``'s top there). The
-scan samples each lobe within a step of its top, and the top can exceed the
-sample by a factor that the lobe's ``|L|`` bounds (:func:`_lobe_factor`), so a
-lobe whose sample is highest need not be the highest lobe: of each peak, the
+scan samples each lobe up to a step from its top, so a lobe whose sample is
+highest need not be the highest lobe; but a lobe's top is close to ``1/|1 - |L||``
+times ``1``, ``|L|`` or ``|C|`` there (:func:`_lobe_bounds`). Of each peak, the
 scan's :data:`RIPPLE_LOBES` lobes of highest bound are kept, and every one
 whose bound exceeds the maximum so far is zoomed, highest first (a lobe on
 which ``|L|`` crosses 1 has no bound, and is zoomed). A derivative's peaks are
@@ -50,11 +50,14 @@ high frequency: its peaks keep the plant's grid and one zoom each.
 
 The ripple scan's limits: it ends where the envelopes are within
 :data:`RIPPLE_TOLERANCE` of the maxima (squared), so a peak can be up to about
-half that low, and the turns past the even steps are a grid step apart (Mks
-4e-7 to 6e-6 low on four PIDF rows of ``ah-fotd:T=1`` with ``tf`` 5e-4 to 0.014,
-against 0.006-0.14 % low when the scan stopped there). Where ``|L|`` stays near 1 over many
-turns of the delay's phase (a loop that passes close to -1 again and again),
-more than :data:`RIPPLE_LOBES` lobes can compete, and at Ms above about 1e5 the
+half that low; and the turns past the even steps are a grid step apart, so a
+top between two turns is found a little low (Mks 4e-7 to 6e-6 low on four PIDF
+rows of ``ah-fotd:T=1`` with ``tf`` 5e-4 to 0.014, at worst 4e-6 on 260 stable
+rows of the default box, half of them near the ``tf`` floor, on
+``ah-fotd:T=1``, ``ah-fotd:T=0.2`` and ``ah-sotd``; up to 0.14 % low when the
+scan stopped at the even steps). Where ``|L|`` crosses 1 on many turns of the
+delay's phase (a loop that passes close to -1 again and again), more than
+:data:`RIPPLE_LOBES` lobes can compete, and at Ms above about 1e5 the
 :data:`ZOOMS` zooms do not resolve a top (2.7 % low at Ms 790,000). Before the
 lobes were kept, only the scan's highest sample was zoomed: PIDF rows near the
 ``tf`` floor on ``ah-fotd:T=1`` came out with Mks 0.1-0.8 % low at Ms 4.8-10.5,
@@ -111,7 +114,7 @@ PHASE_STEP = 0.1  # radians of the delay's phase between the points of a derivat
 RIPPLE_POINTS = 4000  # at most this many points in a ripple scan's even steps (to w = 400/delay), then the grid's steps
 TURN_POINTS = 66  # a turn of the delay's phase, and a step either side, in steps of PHASE_STEP
 RIPPLE_TOLERANCE = 1e-3  # the scan ends when the envelopes exceed the maxima by less than this (relative, squared)
-RIPPLE_LOBES = 16  # the ripple scan's highest local maxima of each peak that are candidates for a zoom
+RIPPLE_LOBES = 16  # the ripple scan's lobes of each peak with the highest bounds, the candidates for a zoom
 # the families with fixed linear feedback C(s) = kp + ki/s + kd s/(tf s + 1)
 FIXED_FAMILIES = ("pi", *PID_FAMILIES)
 
@@ -357,13 +360,13 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
                 wr, wi = _plant_point(num, den, delay, np.exp(x))
                 m = _loop_point(kp, ki, kd, tf, np.exp(x), wr, wi)
                 _keep(m, x, step, best, arg, span)
-                factor = -1.0  # the lobe bound's factor about the previous point, once it is needed
+                bounded = False  # the lobe bounds about the previous point, once they are needed
                 for q in range(3):  # the previous point, a local maximum of the scan: a lobe
                     if k >= 2 and previous[1, q] > previous[0, q] and previous[1, q] >= m[q]:
-                        if factor < 0.0:
-                            factor = _lobe_factor(previous, m)
+                        if not bounded:
+                            bounds, bounded = _lobe_bounds(previous, m), True
                         half = max(spacing[1], spacing[2])
-                        n_lobes[q] = _keep_lobe(lobes[q], n_lobes[q], previous[1, q] * factor, spacing[0], half)
+                        n_lobes[q] = _keep_lobe(lobes[q], n_lobes[q], bounds[q], spacing[0], half)
                 for q in range(3):
                     previous[0, q], previous[1, q] = previous[1, q], m[q]
                 spacing[0], spacing[1], spacing[2] = x, step, spacing[1]
@@ -398,7 +401,7 @@ def _peaks_kernel(num, den, delay, w, gr, gi, P, todo, zooms, points, wanted, ou
                 high = grid[q, local[j]] - floor >= LOCAL_PEAK_FRACTION * (best[q] - floor) and floor < math.inf
                 if logw[local[j]] != arg[q] and high:
                     best[q] = max(best[q], _zoom(num, den, delay, kp, ki, kd, tf, q, logw[local[j]], h, zooms, points, zoom))
-            # each lobe whose top could exceed the maximum so far (_lobe_factor) is zoomed, the highest bound first
+            # each lobe whose top could exceed the maximum so far (_lobe_bounds) is zoomed, the highest bound first
             for j in range(n_lobes[q]):
                 bound, centre, half = lobes[q, 0, j], lobes[q, 1, j], lobes[q, 2, j]
                 if centre != arg[q] and bound >= best[q]:
@@ -460,22 +463,25 @@ def _envelopes_hold(m, best, gain_inf, tolerance):
 
 
 @njit(cache=True)
-def _lobe_factor(previous, m):
-    """How far the top of a lobe of the ripple scan can lie above its sample, as a factor on the squared peaks.
+def _lobe_bounds(previous, m):
+    """Bounds on the squared (|S|, |T|, |C S|) over a lobe of the ripple scan: ``(1, |L|^2, |C|^2) / d^2``.
 
-    ``previous`` holds the squared (|S|, |T|, |C S|) of the two points before ``m``; the middle one is the lobe's
-    sample. There ``|1 + L|^2 = (1 - |L|)^2 + 2|L| (1 + cos phi)``, ``phi`` the phase of ``L`` from the negative
-    real axis: at most ``(1 - |L|)^2 + |L| PHASE_STEP^2`` (the sample lies half a step of the delay's phase from
-    where ``L`` crosses that axis, or a whole step if the rest of the loop turns the phase as fast again), and at
-    the top at least ``d^2``, ``d`` the least ``|1 - |L||`` of the three points (``|L|`` changes little and
-    monotonically across a step), or 0 (no bound) where ``|L|`` crosses 1 between them, as it does on the lobes
-    of a loop near its stability limit.
+    ``previous`` holds the squared peaks of the two points before ``m``; the lobe lies between the first and
+    ``m``. Whatever the phase, ``|1 + L| >= |1 - |L||``, with equality where ``L`` crosses the negative real axis,
+    which it does on each lobe: so ``d``, the least ``|1 - |L||`` of the three points (``|L|`` is taken monotonic
+    across two steps), bounds the lobe's top closely, with the largest ``|L|^2`` and ``|C|^2`` of the three; where
+    ``|L|`` crosses 1 between them (the lobes of a loop near its stability limit) there is no bound (inf).
     """
-    ra, rb, rc = math.sqrt(previous[0, 1] / previous[0, 0]), math.sqrt(previous[1, 1] / previous[1, 0]), math.sqrt(m[1] / m[0])
-    if (ra - 1.0) * (rc - 1.0) <= 0.0 or (ra - 1.0) * (rb - 1.0) <= 0.0:
-        return math.inf
-    d = min(abs(1.0 - ra), abs(1.0 - rb), abs(1.0 - rc))
-    return ((1.0 - rb) * (1.0 - rb) + max(ra, rb, rc) * PHASE_STEP * PHASE_STEP) / (d * d)
+    d, loop, gain, last = math.inf, 0.0, 0.0, 1.0
+    for j in range(3):
+        s2, t2, ks2 = (previous[j, 0], previous[j, 1], previous[j, 2]) if j < 2 else (m[0], m[1], m[2])
+        if s2 == 0.0:  # |L| beyond a double
+            return math.inf, math.inf, math.inf
+        rho = math.sqrt(t2 / s2)
+        if j > 0 and (rho - 1.0) * (last - 1.0) <= 0.0:
+            return math.inf, math.inf, math.inf
+        d, loop, gain, last = min(d, abs(1.0 - rho)), max(loop, t2 / s2), max(gain, ks2 / s2), rho
+    return 1.0 / (d * d), loop / (d * d), gain / (d * d)
 
 
 @njit(cache=True)

@@ -125,7 +125,9 @@ def test_rebuilding_a_copy_gives_identical_tables(built, tmp_path):
     assert (copy / "report.md").read_text() == (run_dir / "report.md").read_text()
 
 
-@pytest.mark.parametrize("timing", [b"", b"[1, 2]", b'{"cases_run": 3, "wall_time_s": "x"}', b"\xff\xfe", b"[" * 5000])
+@pytest.mark.parametrize("timing", [b"", b"[1, 2]", b'{"cases_run": 3, "wall_time_s": "x"}', b"\xff\xfe", b"[" * 5000,
+                                    b'{"cases_run": Infinity, "wall_time_s": 1}', b'{"cases_run": 3, "wall_time_s": NaN}',
+                                    b'{"cases_run": "12", "wall_time_s": 1}', b'{"cases_run": -5, "wall_time_s": 1e400}'])  # fmt: skip
 def test_a_timing_file_the_runner_did_not_write_is_left_out_of_the_report(built, tmp_path, timing):
     run_dir, _ = built
     copy = tmp_path / "copy"

@@ -683,10 +683,12 @@ def last_invocation(timing: Path) -> str:
     none, or a file of that name that is not the runner's (the file is optional, and a copied folder may hold one)."""
     try:
         t = json.loads(timing.read_text())
-        cases, wall = int(t["cases_run"]), float(t["wall_time_s"])
+        cases, wall = t["cases_run"], t["wall_time_s"]
     except (OSError, UnicodeDecodeError, ValueError, RecursionError, LookupError, TypeError):
         return ""
-    return f"; its last invocation ran {cases} cases in {wall:.1f} s"
+    counted = isinstance(cases, int) and not isinstance(cases, bool) and cases >= 0
+    timed = isinstance(wall, (int, float)) and not isinstance(wall, bool) and 0 <= wall < math.inf
+    return f"; its last invocation ran {cases} cases in {wall:.1f} s" if counted and timed else ""
 
 
 def section_code(doc: Doc, runs: pd.DataFrame) -> None:

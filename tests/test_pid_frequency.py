@@ -107,6 +107,19 @@ def test_pid2_constraints_in_a_problem_equal_the_pidf_ones():
     assert pidf.values.tolist()[0] == pytest.approx([1.38941, 4.72777, 3.63605, 69.15768], rel=1e-5)
 
 
+def fotd_peaks(row, w):
+    """|S|, |T| and |C S| (rows) of the PIDF ``row`` on e^-s/(s+1) (``ah-fotd:T=1``) at the frequencies ``w``, written out."""
+    s = 1j * np.asarray(w, dtype=float)
+    C = row[0] + row[1] / s + row[2] * s / (row[3] * s + 1.0)
+    L = C * np.exp(-s) / (s + 1.0)
+    return np.abs(np.stack([np.ones_like(L), L, C]) / (1.0 + L))
+
+
+def fotd_mks(row, w):
+    """|C S| of the PIDF ``row`` on e^-s/(s+1) at the frequencies ``w``."""
+    return fotd_peaks(row, w)[2]
+
+
 # PIDF rows on e^-s/(s+1) near the filter floor (Ms 4.8 to 10.5) whose |C S| peaks on a ripple lobe near w = 50, where
 # |L| is about 0.75: the ripple scan's highest sample lay on a lower lobe, and the zoom found Mks 0.12-0.79 % low
 RIPPLE_LOBE_ROWS = [(0.8957577517412816, 0.013471705692351399, 0.8415407969675008, 0.011745011166872248),
@@ -115,14 +128,9 @@ RIPPLE_LOBE_ROWS = [(0.8957577517412816, 0.013471705692351399, 0.841540796967500
 
 
 def test_the_highest_ripple_lobe_of_mks_is_found_when_the_scan_samples_a_lower_one_higher():
-    inst = make_plant("ah-fotd:T=1").instance()
-    P = np.array(RIPPLE_LOBE_ROWS)
-    found = peaks(inst, P, "pidf")["Mks"]
+    found = peaks(make_plant("ah-fotd:T=1").instance(), RIPPLE_LOBE_ROWS, "pidf")["Mks"]
     w = np.linspace(30.0, 70.0, 400_001)  # steps of 1e-4 rad of the delay's phase around the lobes
-    s = 1j * w
-    G = control.ss2tf(inst.ss)(s).ravel() * np.exp(-s * inst.delay)
-    C = P[:, :1] + P[:, 1:2] / s + P[:, 2:3] * s / (P[:, 3:4] * s + 1.0)
-    want = np.abs(C / (1.0 + C * G)).max(axis=1)
+    want = [fotd_mks(row, w).max() for row in RIPPLE_LOBE_ROWS]
     np.testing.assert_allclose(found, want, rtol=1e-6)  # a peak is a value the response takes: never above
 
 
@@ -135,25 +143,12 @@ NEAR_LIMIT_ROWS = [(1.6756405530390819, 3.1317664711879436, 1.005822403214309, 0
 
 
 def test_the_peaks_of_loops_near_the_stability_limit_reach_a_dense_grid():
-    inst = make_plant("ah-fotd:T=1").instance()
-    P = np.array(NEAR_LIMIT_ROWS)
-    found = peaks(inst, P, "pidf")
+    found = peaks(make_plant("ah-fotd:T=1").instance(), NEAR_LIMIT_ROWS, "pidf")
     w = np.linspace(1.0, 400.0, 2_000_001)
-    s = 1j * w
-    G = control.ss2tf(inst.ss)(s).ravel() * np.exp(-s * inst.delay)
-    for row, ms, mt, mks in zip(P, found["Ms"], found["Mt"], found["Mks"]):
-        C = row[0] + row[1] / s + row[2] * s / (row[3] * s + 1.0)
-        S = 1.0 / (1.0 + C * G)
+    for row, ms, mt, mks in zip(NEAR_LIMIT_ROWS, found["Ms"], found["Mt"], found["Mks"]):
         # the grid can miss the top of a lobe this sharp, the kernel cannot exceed it: at least the grid's maximum
-        dense = np.array([np.abs(S).max(), np.abs(C * G * S).max(), np.abs(C * S).max()])
+        dense = fotd_peaks(row, w).max(axis=1)
         assert np.all(np.array([ms, mt, mks]) >= (1.0 - 1e-9) * dense), (row, [ms, mt, mks], dense)
-
-
-def fotd_mks(row, w):
-    """|C S| of the PIDF ``row`` on e^-s/(s+1), written out."""
-    s = 1j * np.asarray(w, dtype=float)
-    C = row[0] + row[1] / s + row[2] * s / (row[3] * s + 1.0)
-    return np.abs(C / (1.0 + C * np.exp(-s) / (s + 1.0)))
 
 
 def test_a_lobe_on_which_the_loop_gain_crosses_one_is_zoomed():

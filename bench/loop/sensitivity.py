@@ -112,7 +112,7 @@ LOCAL_PEAK_FRACTION = 0.25
 FILTER_DECADES = 1.5  # and a derivative's at least this far above its filter corner 1/tf
 PHASE_STEP = 0.1  # radians of the delay's phase between the points of a derivative's ripple scan
 RIPPLE_POINTS = 4000  # at most this many points in a ripple scan's even steps (to w = 400/delay), then the grid's steps
-TURN_POINTS = 66  # a turn of the delay's phase, and a step either side, in steps of PHASE_STEP
+TURN_POINTS = math.ceil(2.0 * math.pi / PHASE_STEP) + 3  # a turn of the delay's phase and a step either side
 RIPPLE_TOLERANCE = 1e-3  # the scan ends when the envelopes exceed the maxima by less than this (relative, squared)
 RIPPLE_LOBES = 16  # the ripple scan's lobes of each peak with the highest bounds, the candidates for a zoom
 # the families with fixed linear feedback C(s) = kp + ki/s + kd s/(tf s + 1)

@@ -13,6 +13,7 @@ import contextlib
 import errno
 import json
 import math
+import multiprocessing
 import os
 import pickle
 import shutil
@@ -575,6 +576,21 @@ def test_report_writes_over_no_file_of_a_folder_that_is_not_a_run_folder(capsys,
     assert (out / "report.md").read_text() != "mine"
 
 
+@pytest.mark.parametrize("mine", ['{"my": "settings"}', '{"format": 1, "written": ["notes.txt"], "earlier": []}'])
+def test_report_writes_over_no_report_files_json_of_a_folder_that_is_not_a_run_folder(capsys, tmp_path, mine):
+    out = synthetic(tmp_path / "analysis")
+    (out / run_folder.REPORT_FILES).write_text(mine)  # the user's, or a record naming a file outside stats/ and figures/
+    before = tree(out)
+    code, _, err = cli(capsys, "report", out)
+    assert_one_line(code, err, "is not a tunebench run folder", "report-files.json is not a record a report wrote")
+    assert tree(out) == before
+    (out / run_folder.REPORT_FILES).unlink()
+    code, _, err = cli(capsys, "report", out)
+    assert code == 0, err
+    code, _, err = cli(capsys, "report", out)  # its own record now: it reports again
+    assert code == 0 and run_folder.recorded_report_files(out).written, err
+
+
 def test_resume_refuses_a_symlinked_cases_folder_and_leaves_its_cases_alone(capsys, run_copy, tmp_path):
     store = tmp_path / "elsewhere"
     (run_copy / "cases").rename(store)
@@ -785,8 +801,7 @@ def test_force_deletes_what_the_last_report_recorded_and_keeps_a_file_of_a_repor
     mine.write_text("precious")
     before = tree(reported_copy)
     code, _, err = cli(capsys, *RUN, "--out", reported_copy, "--force")
-    assert_one_line(code, err, "'figures/step-my-notes.png'", "which a run does not write", "nothing was deleted",
-                    "if it is a file of a report that was stopped")  # fmt: skip
+    assert_one_line(code, err, "'figures/step-my-notes.png'", "which a run does not write", "nothing was deleted")
     assert tree(reported_copy) == before
     mine.unlink()
     run_experiment(small_experiment(seeds=1), reported_copy, quiet=True, force=True)
@@ -815,6 +830,90 @@ def test_the_next_report_replaces_a_damaged_record_and_makes_no_other_file_the_r
     record = run_folder.recorded_report_files(reported_copy)
     assert record.written == report_folder_files(reported_copy) - {"figures/step-my-notes.png"} and not record.earlier
     assert run_folder._foreign_inside(reported_copy) == [mine]
+
+
+@pytest.mark.parametrize("mine", ["stats/pairs.csv", "figures/box-itse-ITSE.png"])  # one table, one figure (a worker's)
+def test_a_report_writes_over_no_file_of_a_run_folder_that_no_report_wrote(capsys, reported_copy, mine):
+    record = run_folder.recorded_report_files(reported_copy)
+    # as a report that did not write that name recorded it (say, before figure_formats asked for it), the user's file there
+    run_folder.record_report_files(reported_copy, record._replace(written=record.written - {mine}))
+    (reported_copy / mine).write_text("the user's")
+    code, _, err = cli(capsys, "report", reported_copy)
+    assert_one_line(code, err, str(reported_copy / mine), "no report of", "move it, then run `tunebench report")
+    assert (reported_copy / mine).read_text() == "the user's"
+    assert mine not in run_folder.recorded_report_files(reported_copy).written
+    assert run_folder._foreign_inside(reported_copy) == [reported_copy / mine]  # --force keeps it too
+    (reported_copy / mine).rename(reported_copy.parent / "moved")
+    code, _, err = cli(capsys, "report", reported_copy)
+    assert code == 0, err
+    assert mine in run_folder.recorded_report_files(reported_copy).written and not run_folder._foreign_inside(reported_copy)
+
+
+def killed_while_writing(name: str):
+    """A write that stops the report the way SIGKILL would: no ``finally`` of the report runs after it."""
+    original = atomic.replace
+
+    def replace(path, write, **kwargs):
+        if Path(path).name == name:
+            original(path, write, **kwargs)
+            os._exit(9)
+        return original(path, write, **kwargs)
+
+    return replace
+
+
+def test_the_files_of_a_killed_report_are_the_runs_for_the_next_report_and_for_force(capsys, run_copy):
+    def report_then_die():
+        from unittest import mock
+
+        from bench.reporting import report
+
+        # figures drawn here (no worker left behind), and the report's process ends at its pairs table
+        with mock.patch.object(report, "figure_workers", return_value=1), \
+                mock.patch.object(atomic, "replace", killed_while_writing("pairs.csv")):  # fmt: skip
+            build_report(run_copy)
+
+    child = multiprocessing.get_context("fork").Process(target=report_then_die)
+    child.start()
+    child.join()
+    assert child.exitcode == 9 and (run_copy / "stats" / "pairs.csv").is_file()
+    assert run_folder.recorded_report_files(run_copy) is None  # it recorded nothing: only the journal names its files
+    journal = run_folder.journaled_report_files(run_copy)
+    assert {"stats/pairs.csv", "stats/fixed_budget.csv"} <= journal <= report_folder_files(run_copy) | journal
+    assert not run_folder._foreign_inside(run_copy)  # --force may delete them
+    code, _, err = cli(capsys, "report", run_copy)  # and the next report writes over them
+    assert code == 0, err
+    assert not (run_copy / run_folder.REPORT_JOURNAL).exists()
+    assert run_folder.recorded_report_files(run_copy).written == report_folder_files(run_copy)
+
+
+def test_a_journal_names_only_files_of_the_report_folders(run_copy):
+    (run_copy / "stats").mkdir()
+    (run_copy / run_folder.REPORT_JOURNAL).write_text("stats/pairs.csv\n../victim.txt\nstats/../x\nconfig.toml\nfigures/a.png\n")
+    assert run_folder.journaled_report_files(run_copy) == {"stats/pairs.csv", "figures/a.png"}
+    (run_copy / run_folder.REPORT_JOURNAL).unlink()
+    (run_copy / run_folder.REPORT_JOURNAL).symlink_to(run_copy / "config.toml")  # not followed
+    assert run_folder.journaled_report_files(run_copy) == frozenset()
+    config = (run_copy / "config.toml").read_text()
+    build_report(run_copy)  # nor appended to: replaced, and the report's record replaces it
+    assert (run_copy / "config.toml").read_text() == config and not (run_copy / run_folder.REPORT_JOURNAL).is_symlink()
+    assert not (run_copy / run_folder.REPORT_JOURNAL).exists()
+
+
+def test_a_guard_refuses_a_write_before_any_of_it_is_written(tmp_path):
+    def refuse(path):
+        if path.name == "b":
+            raise UsageError("not b")
+
+    (tmp_path / "b").write_text("kept")
+    with atomic.recording() as written, atomic.guarding(refuse):
+        atomic.write_text(tmp_path / "a", "1")
+        with pytest.raises(UsageError, match="not b"):
+            atomic.write_text(tmp_path / "b", "2")
+    assert written == {tmp_path / "a"} and (tmp_path / "b").read_text() == "kept" and not atomic._guards
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]  # no temporary left
+    atomic.write_text(tmp_path / "b", "2")  # the block is over: no guard
+    assert (tmp_path / "b").read_text() == "2"
 
 
 def test_nested_recordings_each_collect_what_is_written_in_them(tmp_path):

@@ -41,6 +41,8 @@ from bench.model.errors import OutputError, UsageError
 MARKER = "tunebench-run.json"
 LOCK = "tunebench.lock"
 REPORT_FILES = "report-files.json"
+# the names a live report is about to write, one per line, so that a report stopped before it records them leaves them named
+REPORT_JOURNAL = "report-files.pending"
 REPORT_FOLDERS = ("stats", "figures")
 CASES_DIR = "cases"
 QUARANTINE_DIR = "quarantine"
@@ -58,7 +60,7 @@ INTEGER_COLUMNS = frozenset({"seed", "budget", "n_evals"})
 REPORT_OUTPUTS = ("summary.csv", "summary.tex", "report.md", "report.html")  # what a report writes at the top
 RUN_ENTRIES = frozenset({
     MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet", "front.parquet",
-    "timing.json", *REPORT_OUTPUTS, REPORT_FILES, *REPORT_FOLDERS,
+    "timing.json", *REPORT_OUTPUTS, REPORT_FILES, REPORT_JOURNAL, *REPORT_FOLDERS,
 })  # fmt: skip
 
 
@@ -264,11 +266,7 @@ def clear(out: Path) -> None:
     foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p, None)]
     foreign += [f"{p.relative_to(out)}" for p in _foreign_inside(out)]
     if foreign:
-        # a report stopped before it recorded its files leaves them unrecorded; the next report records what it writes
-        sub, _, name = foreign[0].partition("/")
-        stopped = (f" (if it is a file of a report that was stopped before it recorded it, `tunebench report {out}` "
-                   "records it)" if sub in REPORT_FOLDERS and RUN_FILES_INSIDE[sub].fullmatch(name) else "")  # fmt: skip
-        raise UsageError(f"--force: {out} holds {foreign[0]!r}, which a run does not write; nothing was deleted{stopped}")
+        raise UsageError(f"--force: {out} holds {foreign[0]!r}, which a run does not write; nothing was deleted")
     try:
         for path in entries(out):
             if path.is_dir() and not path.is_symlink():
@@ -299,10 +297,12 @@ def _foreign_inside(out: Path) -> list[Path]:
     """Entries of the run's sub-folders that a run does not write (a sub-folder of them always counts).
 
     In ``stats/`` and ``figures/`` a run wrote what its last report recorded (:func:`recorded_report_files`);
-    in a folder without that record, the files with a report's names (:func:`_earlier_report_files`).
+    in a folder without that record, the files with a report's names (:func:`_earlier_report_files`); and what a
+    report that was stopped named in its journal (:func:`journaled_report_files`).
     """
     record = recorded_report_files(out)
     reported = _earlier_report_files(out) if record is None else record.written | record.earlier
+    reported |= journaled_report_files(out)
     found = []
     for name, pattern in RUN_FILES_INSIDE.items():
         folder = out / name
@@ -374,16 +374,29 @@ def recorded_report(out: Path):
     previous files and adds the new ones, and that exception is the one that propagates. Without a record (a
     folder of an earlier version) the files of a report's names are kept as ``earlier``; a damaged record is
     replaced, and no file the block does not write is the run's.
+
+    A file of ``stats/`` or ``figures/`` that the record does not list (without a record or with a damaged one:
+    that has no report's name) is the user's: a write over it in the block is refused with a UsageError, as
+    ``--force`` refuses to delete it. So that a report killed before it records its files does not leave them
+    looking like the user's, every name the record does not list is first appended to ``report-files.pending``;
+    the next report takes those names as the run's, and the record replaces the journal.
     """
     try:
         record = recorded_report_files(out)
         if record is None:
             record = ReportFiles(frozenset(), _earlier_report_files(out))
+        reports = record.written | record.earlier
     except UsageError:
         record = ReportFiles(frozenset(), frozenset())
+        reports = _earlier_report_files(out)
+    if (out / REPORT_JOURNAL).is_symlink():
+        atomic.remove(out / REPORT_JOURNAL)  # not a journal a report wrote: it is appended to, never followed
+    stopped = journaled_report_files(out)
+    record = record._replace(written=record.written | stopped)
+    guard = _ReportWrites(out, users=_report_folder_files(out) - reports - stopped, known=record.written | record.earlier)
     elsewhere: set[Path] = set()
     done = False
-    with atomic.recording() as here:
+    with atomic.recording() as here, atomic.guarding(guard):
         try:
             yield elsewhere
             done = True
@@ -392,6 +405,7 @@ def recorded_report(out: Path):
             both = ReportFiles(record.written | written, record.earlier)  # first: a stop before the removals loses none
             try:
                 record_report_files(out, both)
+                atomic.remove(out / REPORT_JOURNAL)  # the record names all it did
             except OutputError:
                 if done:
                     raise  # else the block's own exception is the one to name
@@ -401,15 +415,75 @@ def recorded_report(out: Path):
                 record_report_files(out, ReportFiles(written, earlier))
 
 
+class _ReportWrites:
+    """The check :func:`recorded_report` makes before each file it writes (:func:`bench.model.atomic.guarding`).
+
+    A write over one of ``users`` (names of files of the report's folders that no report wrote), if it is still a
+    file, is a UsageError; a name of those folders not in ``known`` is appended to the journal first.
+    """
+
+    def __init__(self, out: Path, *, users: frozenset[str], known: frozenset[str]) -> None:
+        self.out, self.users, self.known = out, users, set(known)
+
+    def __call__(self, path: Path) -> None:
+        names = _report_file_names(self.out, [path])
+        if names & self.users and path.is_file() and not path.is_symlink():
+            raise UsageError(f"{path}: a report would write over this file, which no report of {self.out} wrote "
+                             f"({REPORT_FILES} does not list it); move it, then run `tunebench report {self.out}`")  # fmt: skip
+        for name in names - self.known:
+            _journal(self.out / REPORT_JOURNAL, name)
+            self.known.add(name)
+
+
+def _journal(path: Path, name: str) -> None:
+    """Append the line ``name`` to ``path``, on disk before the file of that name is (a symlink there is not followed)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+        try:
+            os.write(fd, f"{name}\n".encode())  # one short O_APPEND write: lines of concurrent writers do not mix
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def journaled_report_files(out: Path) -> frozenset[str]:
+    """The names (``stats/NAME``, ``figures/NAME``) in ``report-files.pending``: what a report that was stopped before it
+    recorded its files was writing. Lines that name nothing else are ignored, and so is a symlink."""
+    try:
+        fd = os.open(out / REPORT_JOURNAL, os.O_RDONLY | os.O_NOFOLLOW)
+    except OSError:
+        return frozenset()
+    with os.fdopen(fd, "rb") as fh:
+        lines = fh.read().decode("utf-8", errors="replace").splitlines()
+    return frozenset(line for line in lines if _report_file_name(line))
+
+
+def _report_folder_files(out: Path) -> frozenset[str]:
+    """The regular files (not symlinks) of ``stats/`` and ``figures/``, named as a record names them."""
+    return frozenset(f"{sub}/{p.name}" for sub in REPORT_FOLDERS if (out / sub).is_dir() and not (out / sub).is_symlink()
+                     for p in (out / sub).iterdir() if p.is_file() and not p.is_symlink())  # fmt: skip
+
+
 def check_report_may_write(out: Path) -> None:
     """A UsageError when ``out`` is no run folder and holds a file a report would write over that no report recorded.
 
     In a run folder (its marker) those names are the run's; elsewhere (tables copied into a folder of one's own)
-    a report writes over nothing it did not write itself. A symlink at a name does not count: it is replaced,
-    and its target left alone.
+    a report writes over nothing it did not write itself: not a ``report-files.json`` that is no report's record
+    either. A symlink at a name does not count: it is replaced, and its target left alone.
     """
-    if (out / MARKER).is_file() or (out / REPORT_FILES).exists():
+    if (out / MARKER).is_file():
         return
+    if (out / REPORT_FILES).exists() and not (out / REPORT_FILES).is_symlink():
+        try:
+            if recorded_report_files(out) is not None:
+                return  # a report wrote here before: the record says which files are its own
+        except UsageError:
+            pass
+        raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and its {REPORT_FILES} is not a record a "
+                         "report wrote, which a report would write over; move it, or report a copy of the tables in a "
+                         "new folder")  # fmt: skip
     held = [name for name in REPORT_OUTPUTS if (out / name).is_file() and not (out / name).is_symlink()]
     held += sorted(_earlier_report_files(out))
     if held:
@@ -426,9 +500,9 @@ def _report_file_names(out: Path, paths) -> frozenset[str]:
 def _earlier_report_files(out: Path) -> frozenset[str]:
     """The files of ``stats/`` and ``figures/`` with a report's names (:data:`RUN_FILES_INSIDE`): in a folder without
     a record, what a report of an earlier version wrote."""
-    return frozenset(f"{sub}/{p.name}" for sub in REPORT_FOLDERS if (out / sub).is_dir() and not (out / sub).is_symlink()
-                     for p in (out / sub).iterdir()
-                     if not p.is_symlink() and p.is_file() and RUN_FILES_INSIDE[sub].fullmatch(p.name))  # fmt: skip
+    return frozenset(
+        name for name in _report_folder_files(out) if RUN_FILES_INSIDE[(parts := name.split("/"))[0]].fullmatch(parts[1])
+    )
 
 
 def _writes(sub: str | None):

@@ -8,7 +8,8 @@ name is replaced by the new file instead of having its target overwritten.
 An OS error (a read-only folder, a full disk, a name too long) is an
 :class:`~bench.model.errors.OutputError` naming the file. Inside
 :func:`recording`, every file written is collected (a report records what it
-wrote this way).
+wrote this way); inside :func:`guarding`, a check may refuse a write before it
+starts (a report refuses to write over a file no report wrote).
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ os.umask(_UMASK)
 _recorders: list[set[Path]] = []
 # a forked child records for itself: its writes never reach the parent's sets
 os.register_at_fork(after_in_child=_recorders.clear)
+# checks called before each write; a forked child keeps them (a report's figure workers refuse what it refuses)
+_guards: list[Callable[[Path], None]] = []
 
 
 @contextlib.contextmanager
@@ -44,6 +47,17 @@ def recording():
         yield written
     finally:
         del _recorders[next(i for i, r in enumerate(_recorders) if r is written)]  # this set, not an equal one
+
+
+@contextlib.contextmanager
+def guarding(check: Callable[[Path], None]):
+    """Call ``check(path)`` before every file these helpers write in this process (and in its forks) during the block;
+    an exception it raises refuses the write, and nothing of that file is written."""
+    _guards.append(check)
+    try:
+        yield
+    finally:
+        del _guards[next(i for i, g in enumerate(_guards) if g is check)]
 
 
 def temporary_target(name: str) -> str | None:
@@ -71,6 +85,8 @@ def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = 
     file whose loss a later, durable file detects).
     """
     path = Path(path)
+    for check in _guards:
+        check(path)
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TMP_SUFFIX)
     except OSError as exc:

@@ -23,7 +23,7 @@ import warnings
 
 from bench.model.errors import NotRepresentable, RunAborted, UsageError
 from bench.model.sizes import DEFAULT_BUDGET, MAX_BUDGET, check_batch
-from bench.model.spec import PLAIN_NUMBER, read_number
+from bench.model.spec import PLAIN_INTEGER, PLAIN_NUMBER, read_number
 
 EXIT_USAGE = 2
 EXIT_ABORTED = 1
@@ -128,12 +128,14 @@ def metadata_line(kind: str, name: str) -> str:
     return registry.description(kind, name) or "(no description in its metadata; see list --verbose)"
 
 
-def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, constraints=()) -> dict:
+def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, constraints=(), robust=None, instances=None,
+                      objectives=()) -> dict:  # fmt: skip
     """The JSON record of ``evaluate``: plant, controller family and its parameters by name, window, every metric.
 
     With ``constraints``, also ``feasible`` and ``constraints``: a list of
     ``{"constraint", "value", "holds", "active"}``, judged on the instance's own window (``constraints_window``: its
-    horizon and dt).
+    horizon and dt). With a ``robust`` cost and its K ``instances``, the constraints are judged on the aggregate over
+    them, and ``robust`` holds ``samples``, ``aggregate`` and the aggregated ``cost`` of each of ``objectives``.
     """
     from bench.loop.margins import margin_record
     from bench.loop.metrics import evaluate_controller
@@ -142,15 +144,28 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, con
               "horizon": inst.horizon if horizon is None else horizon, "dt": inst.dt if dt is None else dt}  # fmt: skip
     record.update(evaluate_controller(inst, controller, horizon=horizon, dt=dt, scenario=scenario))
     record.update(margin_record(inst, controller))
-    if constraints:
-        record.update(constraint_report(inst, controller, scenario, constraints))
+    if constraints or robust is not None:
+        record.update(constraint_report(inst, controller, scenario, constraints, robust=robust, instances=instances))
+    if robust is not None:
+        costs = {o: float(judged(inst, controller, scenario, (), robust=robust, instances=instances, objective=o)[1].cost[0])
+                 for o in objectives}  # fmt: skip
+        record["robust"] = {"samples": robust.samples, "aggregate": robust.aggregate, "cost": costs}
     return record
 
 
-def constraint_report(inst, controller, scenario: str, constraints) -> dict:
+def constraint_report(inst, controller, scenario: str, constraints, *, robust=None, instances=None) -> dict:
     """``feasible`` and each constraint's value (None: a margin of an unstable loop), whether it holds and whether it
     is active (holds within :data:`~bench.tuning.constraints.ACTIVE_TOLERANCE` of its bound), for one controller on
-    ``inst``."""
+    ``inst`` (on the aggregate over ``instances`` with a ``robust`` cost)."""
+    judge, ev = judged(inst, controller, scenario, constraints, robust=robust, instances=instances)
+    return {"feasible": bool(ev.feasible[0]), "constraints_window": {"horizon": inst.horizon, "dt": inst.dt},
+            "constraints": [{"constraint": str(c), "value": None if math.isnan(v) else float(v), "holds": bool(x == 0.0),
+                             "active": bool(x == 0.0 and c.active(float(v)))}
+                            for c, v, x in zip(judge.constraints, ev.values[0], ev.violation[0])]}  # fmt: skip
+
+
+def judged(inst, controller, scenario: str, constraints, *, robust=None, instances=None, objective: str = "itse") -> tuple:
+    """``(problem, evaluation)`` of one controller on a one-candidate problem of ``inst`` (robust over ``instances``)."""
     import numpy as np
 
     from bench.model.controllers import family
@@ -159,13 +174,10 @@ def constraint_report(inst, controller, scenario: str, constraints) -> dict:
     x = np.asarray(controller.values, dtype=float)
     lo, hi = family(controller.kind).default_box(inst)
     # a given controller is judged wherever it lies: the search box only bounds what tuners may propose
-    judge = Problem(inst, budget=1, controller=controller.kind, scenario=scenario, constraints=constraints,
-                    bounds=(np.minimum(lo, x), np.maximum(hi, x)))  # fmt: skip
-    ev = judge.evaluate_full([x])
-    return {"feasible": bool(ev.feasible[0]), "constraints_window": {"horizon": inst.horizon, "dt": inst.dt},
-            "constraints": [{"constraint": str(c), "value": None if math.isnan(v) else float(v), "holds": bool(x == 0.0),
-                             "active": bool(x == 0.0 and c.active(float(v)))}
-                            for c, v, x in zip(judge.constraints, ev.values[0], ev.violation[0])]}  # fmt: skip
+    judge = Problem(inst, objective=objective, budget=1, controller=controller.kind, scenario=scenario,
+                    constraints=constraints, bounds=(np.minimum(lo, x), np.maximum(hi, x)), robust=robust,
+                    instances=instances)  # fmt: skip
+    return judge, judge.evaluate_full([x])
 
 
 def constraints_from_args(args, plant) -> tuple:
@@ -191,7 +203,18 @@ def print_evaluation(record: dict) -> None:
 
     A margin of an unstable loop has no value: ``n/a``.
     """
-    print_record({k: v for k, v in record.items() if k not in ("constraints", "constraints_window")})
+    print_record({k: v for k, v in record.items() if k not in ("constraints", "constraints_window", "block", "robust")})
+    block, robust = record.get("block"), record.get("robust")
+    if block is not None:
+        on = (f"its robust cost's instance {block['instance']}" if block["instance"] is not None
+              else "its perturbed instance" if block["perturbed"] else "the nominal instance")  # fmt: skip
+        print(f"(block seed {block['seed']} of experiment {block['experiment']!r}: {on})")
+    if robust is not None:
+        over = f"{robust['aggregate']} over {robust['samples']} instances"
+        for objective, cost in robust["cost"].items():
+            print(f"robust {objective.upper()} ({over})  {cost:.6g}")
+        if record.get("constraints"):
+            print(f"(the constraints below: each value the {over})")
     for item in record.get("constraints", ()):
         value = "n/a" if item["value"] is None else f"{item['value']:.6g}"
         verdict = ("holds (active)" if item["active"] else "holds") if item["holds"] else "VIOLATED"
@@ -267,23 +290,43 @@ def controller_from_args(args):
 
 def cmd_evaluate(args) -> int:
     controller = controller_from_args(args)
+    check_block_flags(args)
     if args.dt is not None and args.horizon is not None and args.dt >= args.horizon:
         raise UsageError(f"--dt ({args.dt:g}) must be smaller than --horizon ({args.horizon:g})")
     plant = one_plant(args.plant)
+    exp = None if args.experiment is None else block_experiment(args.experiment, plant.spec, args.seed, args.instance)
+    if exp is None:
+        args.scenario = args.scenario or "servo"
+    scenario = args.scenario if exp is None else exp.scenario
+    robust = instances = None
     what = f"plant {plant.spec}'s default_constraints"
     try:
-        constraints = constraints_from_args(args, plant)  # the user's typos first
-        what = f"plant {plant.spec}'s instance"
-        inst = plant.instance()
+        if exp is None:
+            constraints = constraints_from_args(args, plant)  # the user's typos first
+            what = f"plant {plant.spec}'s instance"
+            inst = plant.instance()
+        else:
+            constraints = exp.constraints_for(plant.spec)
+            what = f"plant {plant.spec}'s instances of block (seed {args.seed})"
+            inst, robust, instances = block_instances(exp, plant.spec, args.seed, args.instance)
         what = f"the constraints on plant {plant.spec}"  # a frequency constraint's linearisation
-        check_constraint_flags(args, constraints, inst)
+        if exp is None:
+            check_constraint_flags(args, constraints, inst)
+        else:
+            from bench.tuning.constraints import check_each_applicable
+
+            check_each_applicable(constraints, inst, scenario, plant.spec, exp.constraint_origin)
     except UsageError:
         raise
     except Exception as exc:  # noqa: BLE001 - the plant plugin's fault, whatever else it raised
         return plugin_failure(what, exc)
     try:
-        record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=args.scenario,
-                                   constraints=constraints)  # fmt: skip
+        record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=scenario,
+                                   constraints=constraints, robust=robust, instances=instances,
+                                   objectives=() if exp is None else scalar_objectives(exp))  # fmt: skip
+        if exp is not None:
+            record["block"] = {"experiment": exp.name, "seed": args.seed, "instance": args.instance,
+                               "perturbed": exp.perturbed}  # fmt: skip
     except UsageError:
         raise
     except ValueError as exc:  # e.g. a dt that does not divide the plant's delay
@@ -295,6 +338,70 @@ def cmd_evaluate(args) -> int:
     else:
         print_evaluation(record)
     return 0
+
+
+def check_block_flags(args) -> None:
+    """``evaluate``'s ``--experiment``, ``--seed`` and ``--instance`` go together, and without the flags whose settings
+    the experiment fixes."""
+    if args.experiment is None:
+        if args.seed is not None or args.instance is not None:
+            raise UsageError(f"{'--seed' if args.seed is not None else '--instance'} picks a block of an experiment: "
+                             "give it with --experiment CONFIG|NAME|DIR")  # fmt: skip
+        return
+    if args.seed is None:
+        raise UsageError("--experiment evaluates on a block of that experiment: give the block's --seed N")
+    given = [flag for flag, value in (("--constraint", args.constraint), ("--plant-constraints", args.plant_constraints),
+                                      ("--scenario", args.scenario), ("--horizon", args.horizon), ("--dt", args.dt))
+             if value not in (None, False)]  # fmt: skip
+    if given:
+        raise UsageError(f"--experiment judges the controller as its runs do (their scenario, constraints, horizon and "
+                         f"dt): leave out {given[0]}")  # fmt: skip
+
+
+def block_experiment(source: str, spec: str, seed: int, instance: int | None):
+    """The experiment of ``evaluate --experiment``: a config file, a shipped experiment or a run folder; its plants
+    hold ``spec``, its seeds ``seed``, and its robust cost (when ``instance`` is given) that many instances."""
+    from pathlib import Path
+
+    from bench.experiment import run_folder
+    from bench.experiment.config import experiment_data, parse_experiment
+    from bench.experiment.growing import stored_experiment
+
+    folder = Path(source)
+    if not folder.is_dir():
+        exp = parse_experiment(experiment_data(source)).resolved()
+    elif (folder / run_folder.MARKER).is_file():
+        exp = stored_experiment(folder, "--experiment")[0]
+    else:
+        raise UsageError(f"--experiment {source} is not a tunebench run folder (no {run_folder.MARKER}); give a run "
+                         "folder, a config file or the name of a shipped experiment")  # fmt: skip
+    if spec not in exp.plants:
+        raise UsageError(f"--plant {spec} is not one of the plants of experiment {exp.name!r}: {', '.join(exp.plants)}")
+    seeds = exp.seed_numbers()
+    if seed not in seeds:
+        raise UsageError(f"--seed {seed} is not one of the seeds of experiment {exp.name!r}: {seeds.start}-{seeds.stop - 1}")
+    robust = exp.robust_cost()
+    if instance is not None and robust is None:
+        raise UsageError(f"--instance {instance}: experiment {exp.name!r} has no robust cost, whose instances it numbers")
+    if instance is not None and instance >= robust.samples:
+        raise UsageError(
+            f"--instance {instance}: the robust cost of experiment {exp.name!r} has instances 0-{robust.samples - 1}"
+        )
+    return exp
+
+
+def block_instances(exp, spec: str, seed: int, instance: int | None) -> tuple:
+    """``(inst, robust, instances)`` of ``evaluate --experiment``: the block's instance and, with a robust cost, its
+    aggregation and K instances; with ``instance``, that one of the K alone (judged as a plain instance)."""
+    robust, instances = exp.robust_cost(), exp.robust_instances(spec, seed)
+    if instance is not None:
+        return instances[instance], None, None
+    return exp.block_instance(spec, seed), robust, instances
+
+
+def scalar_objectives(exp) -> list[str]:
+    """The scalar objectives of an experiment (its studies' criteria are not costs)."""
+    return [o for o in exp.objectives if isinstance(o, str)]
 
 
 def plugin_failure(what: str, exc: Exception) -> int:
@@ -615,6 +722,10 @@ def tuner_param(text: str) -> tuple[str, object]:
         table = tomllib.loads(f"v = {value}")
         if list(table) == ["v"]:
             return name, table["v"]
+    if PLAIN_INTEGER.fullmatch(value) and len(digits := value.strip().lstrip("+-")) > sys.get_int_max_str_digits():
+        # int() refuses it, and float() would make it inf: the number as written is the error
+        raise argparse.ArgumentTypeError(f"{name}: an integer of {len(digits)} digits, beyond the "
+                                         f"{sys.get_int_max_str_digits()} Python reads")  # fmt: skip
     for number in (int, float):
         with contextlib.suppress(ValueError):
             return name, read_number(value, number)
@@ -872,8 +983,14 @@ def build_parser() -> Parser:
     p.add_argument("--ki", type=nonnegative)
     p.add_argument("--horizon", type=positive)
     p.add_argument("--dt", type=positive)
-    p.add_argument("--scenario", default="servo", choices=["servo", "load"])
+    p.add_argument("--scenario", choices=["servo", "load"], help="servo (default) or load")
     add_constraint_flags(p)
+    p.add_argument("--experiment", metavar="CONFIG.toml|NAME|DIR",
+                   help="judge the controller on a block of this experiment (a config, a shipped experiment or a run "
+                        "folder) as its runs do: the block's instance, its constraints and scenario, its robust cost")  # fmt: skip
+    p.add_argument("--seed", type=count, help="the block's seed (with --experiment)")
+    p.add_argument("--instance", type=count, metavar="K",
+                   help="the K-th of the robust cost's instances (0-based) instead of the block's own")  # fmt: skip
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

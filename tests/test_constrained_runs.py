@@ -576,6 +576,77 @@ def test_robust_run_rows_hold_the_worst_case_of_each_tuned_controller(tmp_path):
         assert row["robust_cost"] == worst and row["cost"] == worst  # the cost the statistics rank is the robust one
 
 
+def test_evaluate_on_a_runs_block_gives_its_rows_robust_cost_and_constraints_and_each_instance_alone(capsys, tmp_path):
+    exp = parse_experiment({"name": "r", "tuners": ["random-search", "simc"], "plants": ["ah-fotd:T=1"], "seeds": 2,
+                            "budget": 10, "n_jobs": 1, "constraints": {"Ms": 1.6},
+                            "robust": {"samples": 3, "aggregate": "max"}}).resolved()  # fmt: skip
+    out = run_experiment(exp, tmp_path / "r", quiet=True)
+    runs = pd.read_parquet(out / "runs.parquet")
+    assert set(runs["feasible"]) == {True, False}  # the rows judged both ways
+    plant = make_plant("ah-fotd:T=1")
+    for row in runs.itertuples():
+        block = ["evaluate", "--plant", row.plant, "--kp", repr(row.kp), "--ki", repr(row.ki), "--experiment", str(out),
+                 "--seed", str(row.seed), "--json"]  # fmt: skip
+        code, text, err = run(capsys, *block)
+        assert code == 0, err
+        record = json.loads(text)
+        # what the run stored for the case: its robust cost, its aggregated constraint values, its feasibility
+        assert record["robust"] == {"samples": 3, "aggregate": "max", "cost": {"itse": row.cost}}
+        assert {c["constraint"]: c["value"] for c in record["constraints"]} == json.loads(row.constraint_values)
+        assert record["feasible"] == row.feasible and record["ITSE"] == row.ITSE  # ITSE: the block's own instance
+        assert record["block"] == {"experiment": "r", "seed": row.seed, "instance": None, "perturbed": True}
+        # each of the K instances alone, as a plain evaluate of that instance: the robust values are their worst
+        alone = []
+        for k in range(3):
+            code, text, err = run(capsys, *block, "--instance", str(k))
+            assert code == 0, err
+            alone.append(json.loads(text))
+        instances = draw_instances(plant, exp.robust_cost(), seeding.robust_rng(exp.root_seed, row.seed, row.plant))
+        for k, one in enumerate(alone):
+            mine = Problem(instances[k], budget=1).evaluate([[row.kp, row.ki]])[0]
+            assert one["ITSE"] == pytest.approx(mine, rel=1e-12) and "robust" not in one
+        assert max(one["ITSE"] for one in alone) == row.cost
+        assert max(one["constraints"][0]["value"] for one in alone) == json.loads(row.constraint_values)["Ms<=1.6"]
+    # a config file gives the same block as the run folder it made
+    config = tmp_path / "r.toml"
+    config.write_text((out / "config.toml").read_text())
+    row = runs.iloc[0]
+    argv = ["evaluate", "--plant", row["plant"], "--kp", repr(float(row["kp"])), "--ki", repr(float(row["ki"])), "--seed",
+            str(row["seed"]), "--json", "--experiment"]  # fmt: skip
+    assert json.loads(run(capsys, *argv, str(config))[1]) == json.loads(run(capsys, *argv, str(out))[1])
+    code, text, _ = run(capsys, *argv[:-2], "--experiment", str(out))  # the text form names the aggregate and the block
+    assert code == 0 and "robust ITSE (max over 3 instances)" in text and "(block seed" in text
+    assert "(the constraints below: each value the max over 3 instances)" in text
+
+
+def test_evaluate_on_a_block_of_a_config_takes_the_smallest_margin_of_its_instances(capsys, tmp_path):
+    config = tmp_path / "m.toml"
+    config.write_text('plants = ["ah-sotd:T=1"]\nseeds = 3\nfirst_seed = 4\nconstraints = { phase_margin_deg = 45.0 }\n'
+                      'robust = { samples = 4, aggregate = "max" }\n')  # fmt: skip
+    argv = [
+        "evaluate",
+        "--plant",
+        "ah-sotd:T=1",
+        "--kp",
+        "0.6",
+        "--ki",
+        "0.4",
+        "--experiment",
+        str(config),
+        "--seed",
+        "5",
+        "--json",
+    ]
+    block = json.loads(run(capsys, *argv)[1])
+    alone = [json.loads(run(capsys, *argv, "--instance", str(k))[1]) for k in range(4)]
+    margins = [one["phase_margin_deg"] for one in alone]
+    assert len(set(margins)) == 4 and block["constraints"][0]["value"] == min(margins)  # a margin's worst is its smallest
+    assert block["robust"]["cost"]["itse"] == max(one["ITSE"] for one in alone)
+    assert block["phase_margin_deg"] not in margins  # the block's own instance is not one of the K
+    code, _, err = run(capsys, *argv, "--instance", "4")
+    assert code == 2 and "--instance 4: the robust cost of experiment 'default' has instances 0-3" in err
+
+
 def worst_over(instances, X, constraints):
     """(cost, feasible) of candidates ``X`` as the worst case over ``instances``, each judged by its own Problem."""
     separate = [Problem(inst, budget=len(X), constraints=constraints).evaluate_full(X) for inst in instances]

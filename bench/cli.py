@@ -129,13 +129,14 @@ def metadata_line(kind: str, name: str) -> str:
 
 
 def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, constraints=(), robust=None, instances=None,
-                      objectives=()) -> dict:  # fmt: skip
+                      objectives=(), judged_as_run: bool = False) -> dict:  # fmt: skip
     """The JSON record of ``evaluate``: plant, controller family and its parameters by name, window, every metric.
 
     With ``constraints``, also ``feasible`` and ``constraints``: a list of
     ``{"constraint", "value", "holds", "active"}``, judged on the instance's own window (``constraints_window``: its
     horizon and dt). With a ``robust`` cost and its K ``instances``, the constraints are judged on the aggregate over
     them, and ``robust`` holds ``samples``, ``aggregate`` and the aggregated ``cost`` of each of ``objectives``.
+    ``judged_as_run``: ``feasible`` and ``constraints`` even without constraints, as a run's row has them.
     """
     from bench.loop.margins import margin_record
     from bench.loop.metrics import evaluate_controller
@@ -144,7 +145,7 @@ def evaluation_record(spec: str, inst, controller, *, horizon, dt, scenario, con
               "horizon": inst.horizon if horizon is None else horizon, "dt": inst.dt if dt is None else dt}  # fmt: skip
     record.update(evaluate_controller(inst, controller, horizon=horizon, dt=dt, scenario=scenario))
     record.update(margin_record(inst, controller))
-    if constraints or robust is not None:
+    if constraints or robust is not None or judged_as_run:
         record.update(constraint_report(inst, controller, scenario, constraints, robust=robust, instances=instances))
     if robust is not None:
         costs = {o: float(judged(inst, controller, scenario, (), robust=robust, instances=instances, objective=o)[1].cost[0])
@@ -323,7 +324,7 @@ def cmd_evaluate(args) -> int:
     try:
         record = evaluation_record(plant.spec, inst, controller, horizon=args.horizon, dt=args.dt, scenario=scenario,
                                    constraints=constraints, robust=robust, instances=instances,
-                                   objectives=() if exp is None else scalar_objectives(exp))  # fmt: skip
+                                   objectives=() if exp is None else scalar_objectives(exp), judged_as_run=exp is not None)  # fmt: skip
         if exp is not None:
             record["block"] = {"experiment": exp.name, "seed": args.seed, "instance": args.instance,
                                "perturbed": exp.perturbed}  # fmt: skip

@@ -647,6 +647,14 @@ def test_evaluate_on_a_block_of_a_config_takes_the_smallest_margin_of_its_instan
     assert code == 2 and "--instance 4: the robust cost of experiment 'default' has instances 0-3" in err
 
 
+def test_evaluate_on_a_block_of_an_unconstrained_experiment_says_feasible_as_its_rows_do(capsys):
+    argv = ["evaluate", "--plant", "stepper", "--kp", "20", "--ki", "40", "--json"]
+    plain = json.loads(run(capsys, *argv)[1])
+    block = json.loads(run(capsys, *argv, "--experiment", "unconstrained", "--seed", "0")[1])
+    assert "feasible" not in plain and block["feasible"] is block["stable"] is True and block["constraints"] == []
+    assert "robust" not in block and block["ITSE"] != plain["ITSE"]  # the perturbed instance of seed 0
+
+
 def worst_over(instances, X, constraints):
     """(cost, feasible) of candidates ``X`` as the worst case over ``instances``, each judged by its own Problem."""
     separate = [Problem(inst, budget=len(X), constraints=constraints).evaluate_full(X) for inst in instances]

@@ -10,6 +10,7 @@ output path.
 from __future__ import annotations
 
 import contextlib
+import concurrent.futures
 import errno
 import json
 import math
@@ -20,6 +21,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -862,21 +864,27 @@ def killed_while_writing(name: str):
     return replace
 
 
-def test_the_files_of_a_killed_report_are_the_runs_for_the_next_report_and_for_force(capsys, run_copy):
-    def report_then_die():
+def report_then_die(out: Path, name: str) -> int:
+    """Report ``out`` in a forked child that ends, as SIGKILL would end it, once it has written a file of ``name``; its exit code."""
+
+    def child_report():
         from unittest import mock
 
         from bench.reporting import report
 
-        # figures drawn here (no worker left behind), and the report's process ends at its pairs table
+        # figures drawn in the child (no worker left behind)
         with mock.patch.object(report, "figure_workers", return_value=1), \
-                mock.patch.object(atomic, "replace", killed_while_writing("pairs.csv")):  # fmt: skip
-            build_report(run_copy)
+                mock.patch.object(atomic, "replace", killed_while_writing(name)):  # fmt: skip
+            build_report(out)
 
-    child = multiprocessing.get_context("fork").Process(target=report_then_die)
+    child = multiprocessing.get_context("fork").Process(target=child_report)
     child.start()
     child.join()
-    assert child.exitcode == 9 and (run_copy / "stats" / "pairs.csv").is_file()
+    return child.exitcode
+
+
+def test_the_files_of_a_killed_report_are_the_runs_for_the_next_report_and_for_force(capsys, run_copy):
+    assert report_then_die(run_copy, "pairs.csv") == 9 and (run_copy / "stats" / "pairs.csv").is_file()
     assert run_folder.recorded_report_files(run_copy) is None  # it recorded nothing: only the journal names its files
     journal = run_folder.journaled_report_files(run_copy)
     assert {"stats/pairs.csv", "stats/fixed_budget.csv"} <= journal <= report_folder_files(run_copy) | journal
@@ -885,6 +893,97 @@ def test_the_files_of_a_killed_report_are_the_runs_for_the_next_report_and_for_f
     assert code == 0, err
     assert not (run_copy / run_folder.REPORT_JOURNAL).exists()
     assert run_folder.recorded_report_files(run_copy).written == report_folder_files(run_copy)
+
+
+def test_a_killed_first_report_in_a_folder_that_is_not_a_run_folder_does_not_stop_the_next(capsys, tmp_path):
+    out = synthetic(tmp_path / "analysis")
+    assert report_then_die(out, "summary.tex") == 9 and (out / "summary.csv").is_file()  # no record yet
+    code, _, err = cli(capsys, "report", out)  # its files are a report's by the journal: not the user's
+    assert code == 0, err
+    assert not (out / run_folder.REPORT_JOURNAL).exists() and run_folder.recorded_report_files(out).written
+
+
+def test_a_figure_worker_killed_mid_report_leaves_its_file_the_runs(capsys, reported_copy, monkeypatch):
+    from bench.reporting import report
+
+    name = "box-itse-ITSE.png"
+    record = run_folder.recorded_report_files(reported_copy)
+    run_folder.record_report_files(reported_copy, record._replace(written=record.written - {f"figures/{name}"}))
+    (reported_copy / "figures" / name).unlink()  # a name this report writes anew, in a worker that dies once it has
+    parent, original = os.getpid(), atomic.replace
+
+    def replace(path, write, **kwargs):
+        result = original(path, write, **kwargs)
+        if os.getpid() != parent and Path(path).name == name:
+            os._exit(9)
+        return result
+
+    monkeypatch.setattr(atomic, "replace", replace)
+    monkeypatch.setattr(report, "figure_workers", lambda: 2)
+    with pytest.raises(concurrent.futures.process.BrokenProcessPool):
+        build_report(reported_copy)
+    monkeypatch.undo()
+    assert f"figures/{name}" in run_folder.recorded_report_files(reported_copy).written  # named by the journal
+    assert not (reported_copy / run_folder.REPORT_JOURNAL).exists() and not run_folder._foreign_inside(reported_copy)
+    code, _, err = cli(capsys, "report", reported_copy)
+    assert code == 0, err
+
+
+LOCK_THEN_FORK = """
+import os, sys, time
+from pathlib import Path
+from bench.experiment import run_folder
+with run_folder.locked(Path(sys.argv[1]), create=False):
+    pid = os.fork()
+    if pid == 0:  # a child that outlives the writer, as a figure worker of a killed report did
+        time.sleep(60)
+        os._exit(0)
+    Path(sys.argv[2]).write_text(str(pid))
+    os._exit(0)  # the writer dies holding the lock
+"""
+
+
+def test_a_forked_child_does_not_keep_a_dead_writers_lock(run_copy, tmp_path):
+    child = tmp_path / "child"
+    subprocess.run([sys.executable, "-c", LOCK_THEN_FORK, str(run_copy), str(child)], check=True, timeout=60,
+                   env={**os.environ, "PYTHONPATH": os.getcwd()})  # fmt: skip
+    pid = int(child.read_text())
+    try:
+        os.kill(pid, 0)  # still sleeping
+        with run_folder.locked(run_copy, create=False):  # taken at once: the child closed its copy of the lock
+            pass
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_a_figure_worker_dies_with_the_report(tmp_path):
+    from bench.reporting import report
+
+    alive = tmp_path / "alive"
+    script = f"""
+import os, time
+from bench.reporting import report
+if os.fork() == 0:
+    report._die_with(os.getppid())
+    open({str(alive)!r}, "w").write(str(os.getpid()))
+    time.sleep(60)
+    os._exit(0)
+time.sleep(0.5)
+os._exit(0)
+"""
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=60, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    pid = int(alive.read_text())
+    for _ in range(100):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        pytest.fail("the worker outlived its report")
+    assert report.PR_SET_PDEATHSIG == 1
 
 
 def test_a_journal_names_only_files_of_the_report_folders(run_copy):

@@ -108,6 +108,21 @@ def read_marker(out: Path) -> dict:
     return marker
 
 
+_held_locks: set[int] = set()
+
+
+def _release_in_child() -> None:
+    """In a forked child, close the descriptors of the locks the parent holds: the ``flock`` belongs to the open file,
+    which the child shares, so a child that outlives a killed writer would keep its folder locked."""
+    for fd in _held_locks:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    _held_locks.clear()
+
+
+os.register_at_fork(after_in_child=_release_in_child)
+
+
 @contextlib.contextmanager
 def locked(out: Path, *, create: bool):
     """Hold the writer's lock of ``out`` (created first when ``create``) for the block.
@@ -127,11 +142,13 @@ def locked(out: Path, *, create: bool):
     elif not out.is_dir():
         raise UsageError(f"{out} is not a run folder (no such folder)")
     fd = _acquire(out / LOCK)
+    _held_locks.add(fd)
     try:
         yield
     finally:
         with contextlib.suppress(OSError):  # under the lock: a waiting writer re-checks the inode it locked
             _unlink_if_still(out / LOCK, os.fstat(fd).st_ino)  # ours only, never a lock another writer put there
+        _held_locks.discard(fd)
         os.close(fd)
 
 
@@ -402,7 +419,9 @@ def recorded_report(out: Path):
             done = True
         finally:
             written = _report_file_names(out, here | elsewhere)
-            both = ReportFiles(record.written | written, record.earlier)  # first: a stop before the removals loses none
+            # a worker interrupted or killed mid-figure reports none of its files: the journal still names them
+            begun = frozenset(name for name in journaled_report_files(out) if (out / name).is_file())
+            both = ReportFiles(record.written | written | begun, record.earlier)  # first: a stop before the removals loses none
             try:
                 record_report_files(out, both)
                 atomic.remove(out / REPORT_JOURNAL)  # the record names all it did
@@ -427,6 +446,9 @@ class _ReportWrites:
 
     def __call__(self, path: Path) -> None:
         names = _report_file_names(self.out, [path])
+        if path.parent == self.out and path.name in REPORT_OUTPUTS:
+            # journaled for a folder that is no run folder, where these are a report's only by its record
+            names = frozenset({path.name})
         if names & self.users and path.is_file() and not path.is_symlink():
             raise UsageError(f"{path}: a report would write over this file, which no report of {self.out} wrote "
                              f"({REPORT_FILES} does not list it); move it, then run `tunebench report {self.out}`")  # fmt: skip
@@ -448,16 +470,17 @@ def _journal(path: Path, name: str) -> None:
         raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
-def journaled_report_files(out: Path) -> frozenset[str]:
+def journaled_report_files(out: Path, *, top: bool = False) -> frozenset[str]:
     """The names (``stats/NAME``, ``figures/NAME``) in ``report-files.pending``: what a report that was stopped before it
-    recorded its files was writing. Lines that name nothing else are ignored, and so is a symlink."""
+    recorded its files was writing; with ``top``, also its names of :data:`REPORT_OUTPUTS`. Lines that name nothing
+    else are ignored, and so is a symlink."""
     try:
         fd = os.open(out / REPORT_JOURNAL, os.O_RDONLY | os.O_NOFOLLOW)
     except OSError:
         return frozenset()
     with os.fdopen(fd, "rb") as fh:
         lines = fh.read().decode("utf-8", errors="replace").splitlines()
-    return frozenset(line for line in lines if _report_file_name(line))
+    return frozenset(line for line in lines if _report_file_name(line) or (top and line in REPORT_OUTPUTS))
 
 
 def _report_folder_files(out: Path) -> frozenset[str]:
@@ -484,8 +507,9 @@ def check_report_may_write(out: Path) -> None:
         raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and its {REPORT_FILES} is not a record a "
                          "report wrote, which a report would write over; move it, or report a copy of the tables in a "
                          "new folder")  # fmt: skip
-    held = [name for name in REPORT_OUTPUTS if (out / name).is_file() and not (out / name).is_symlink()]
-    held += sorted(_earlier_report_files(out))
+    begun = journaled_report_files(out, top=True)  # a first report that was stopped: what it had begun is its own
+    held = [name for name in REPORT_OUTPUTS if (out / name).is_file() and not (out / name).is_symlink() and name not in begun]
+    held += sorted(_earlier_report_files(out) - begun)
     if held:
         raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and holds {held[0]!r}, which a report "
                          "would write over; move it, or report a copy of the tables in a new folder")  # fmt: skip

@@ -17,12 +17,15 @@ from __future__ import annotations
 
 import base64
 import concurrent.futures
+import contextlib
+import ctypes
 import html
 import json
 import math
 import multiprocessing
 import os
 import re
+import signal
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -209,7 +212,8 @@ class FigureJobs:
     def __init__(self, workers: int) -> None:
         self._pool = None
         if workers > 1:
-            self._pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+            self._pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
+                                                                initializer=_die_with, initargs=(os.getpid(),))  # fmt: skip
         self._jobs: dict[tuple[str, str], concurrent.futures.Future] = {}
         self.written: set[Path] = set()  # the files the workers wrote (complete once closed)
 
@@ -247,6 +251,18 @@ class FigureJobs:
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+PR_SET_PDEATHSIG = 1  # Linux prctl(2): the signal a process gets when its parent ends
+
+
+def _die_with(parent: int) -> None:
+    """Have this figure worker killed when the report's process ends (Linux): a worker of a killed report would
+    otherwise wait for work forever."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:  # it died before the request took effect
+        os._exit(1)
 
 
 def _draw_recording(fn, *args, **kwargs) -> tuple:

@@ -999,6 +999,25 @@ def test_a_journal_names_only_files_of_the_report_folders(run_copy):
     assert not (run_copy / run_folder.REPORT_JOURNAL).exists()
 
 
+def test_a_file_the_user_puts_at_a_new_name_while_a_report_runs_is_not_written_over(capsys, reported_copy, monkeypatch):
+    from bench.reporting import report
+
+    mine = reported_copy / "stats" / "pairs.csv"
+    record = run_folder.recorded_report_files(reported_copy)
+    run_folder.record_report_files(reported_copy, record._replace(written=record.written - {"stats/pairs.csv"}))
+    mine.unlink()  # a table this report writes anew, after its verdicts
+    original = report.write_verdicts
+
+    def write_verdicts_and_put_the_users_file(path, records):
+        mine.write_text("the user's, put there while the report runs")
+        return original(path, records)
+
+    monkeypatch.setattr(report, "write_verdicts", write_verdicts_and_put_the_users_file)
+    with pytest.raises(UsageError, match=r"pairs\.csv: a report would write over this file"):
+        build_report(reported_copy)
+    assert mine.read_text() == "the user's, put there while the report runs"
+
+
 def test_a_guard_refuses_a_write_before_any_of_it_is_written(tmp_path):
     def refuse(path):
         if path.name == "b":

@@ -393,8 +393,8 @@ def recorded_report(out: Path):
     replaced, and no file the block does not write is the run's.
 
     A file of ``stats/`` or ``figures/`` that the record does not list (without a record or with a damaged one:
-    that has no report's name) is the user's: a write over it in the block is refused with a UsageError, as
-    ``--force`` refuses to delete it. So that a report killed before it records its files does not leave them
+    that has no report's name) is the user's, whether it was there before the block or put there while it runs:
+    a write over it in the block is refused with a UsageError, as ``--force`` refuses to delete it. So that a report killed before it records its files does not leave them
     looking like the user's, every name the record does not list is first appended to ``report-files.pending``;
     the next report takes those names as the run's, and the record replaces the journal.
     """
@@ -410,7 +410,7 @@ def recorded_report(out: Path):
         atomic.remove(out / REPORT_JOURNAL)  # not a journal a report wrote: it is appended to, never followed
     stopped = journaled_report_files(out)
     record = record._replace(written=record.written | stopped)
-    guard = _ReportWrites(out, users=_report_folder_files(out) - reports - stopped, known=record.written | record.earlier)
+    guard = _ReportWrites(out, known=reports | stopped)
     elsewhere: set[Path] = set()
     done = False
     with atomic.recording() as here, atomic.guarding(guard):
@@ -437,21 +437,22 @@ def recorded_report(out: Path):
 class _ReportWrites:
     """The check :func:`recorded_report` makes before each file it writes (:func:`bench.model.atomic.guarding`).
 
-    A write over one of ``users`` (names of files of the report's folders that no report wrote), if it is still a
-    file, is a UsageError; a name of those folders not in ``known`` is appended to the journal first.
+    ``known``: the names of ``stats/`` and ``figures/`` that are a report's. A write over a file of another name there
+    (one the user put there, before the report or while it runs) is a UsageError; any other name, and each of
+    :data:`REPORT_OUTPUTS`, is appended to the journal first.
     """
 
-    def __init__(self, out: Path, *, users: frozenset[str], known: frozenset[str]) -> None:
-        self.out, self.users, self.known = out, users, set(known)
+    def __init__(self, out: Path, *, known: frozenset[str]) -> None:
+        self.out, self.known = out, set(known)
 
     def __call__(self, path: Path) -> None:
         names = _report_file_names(self.out, [path])
+        if names - self.known and path.is_file() and not path.is_symlink():
+            raise UsageError(f"{path}: a report would write over this file, which no report of {self.out} wrote "
+                             f"({REPORT_FILES} does not list it); move it, then run `tunebench report {self.out}`")  # fmt: skip
         if path.parent == self.out and path.name in REPORT_OUTPUTS:
             # journaled for a folder that is no run folder, where these are a report's only by its record
             names = frozenset({path.name})
-        if names & self.users and path.is_file() and not path.is_symlink():
-            raise UsageError(f"{path}: a report would write over this file, which no report of {self.out} wrote "
-                             f"({REPORT_FILES} does not list it); move it, then run `tunebench report {self.out}`")  # fmt: skip
         for name in names - self.known:
             _journal(self.out / REPORT_JOURNAL, name)
             self.known.add(name)

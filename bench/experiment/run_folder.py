@@ -394,9 +394,10 @@ def recorded_report(out: Path):
 
     A file of ``stats/`` or ``figures/`` that the record does not list (without a record or with a damaged one:
     that has no report's name) is the user's, whether it was there before the block or put there while it runs:
-    a write over it in the block is refused with a UsageError, as ``--force`` refuses to delete it. So that a report killed before it records its files does not leave them
-    looking like the user's, every name the record does not list is first appended to ``report-files.pending``;
-    the next report takes those names as the run's, and the record replaces the journal.
+    a write over it in the block is refused with a UsageError, as ``--force`` refuses to delete it. So that a
+    report killed before it records its files does not leave them looking like the user's, every name the record
+    does not list is first appended to ``report-files.pending``; the next report takes those names as the run's,
+    and the record replaces the journal.
     """
     try:
         record = recorded_report_files(out)

@@ -362,20 +362,7 @@ def check_block_flags(args) -> None:
 def block_experiment(source: str, spec: str, seed: int, instance: int | None):
     """The experiment of ``evaluate --experiment``: a config file, a shipped experiment or a run folder; its plants
     hold ``spec``, its seeds ``seed``, and its robust cost (when ``instance`` is given) that many instances."""
-    from pathlib import Path
-
-    from bench.experiment import run_folder
-    from bench.experiment.config import experiment_data, parse_experiment
-    from bench.experiment.growing import stored_experiment
-
-    folder = Path(source)
-    if not folder.is_dir():
-        exp = parse_experiment(experiment_data(source)).resolved()
-    elif (folder / run_folder.MARKER).is_file():
-        exp = stored_experiment(folder, "--experiment")[0]
-    else:
-        raise UsageError(f"--experiment {source} is not a tunebench run folder (no {run_folder.MARKER}); give a run "
-                         "folder, a config file or the name of a shipped experiment")  # fmt: skip
+    exp = experiment_of(source, "--experiment")
     if spec not in exp.plants:
         raise UsageError(f"--plant {spec} is not one of the plants of experiment {exp.name!r}: {', '.join(exp.plants)}")
     seeds = exp.seed_numbers()
@@ -389,6 +376,24 @@ def block_experiment(source: str, spec: str, seed: int, instance: int | None):
             f"--instance {instance}: the robust cost of experiment {exp.name!r} has instances 0-{robust.samples - 1}"
         )
     return exp
+
+
+def experiment_of(source: str, what: str):
+    """The resolved experiment of a config file, a shipped experiment's name or a run folder (whose ``config.toml`` must
+    still describe its cases); ``what`` starts its one-line errors."""
+    from pathlib import Path
+
+    from bench.experiment import run_folder
+    from bench.experiment.config import experiment_data, parse_experiment
+    from bench.experiment.growing import stored_experiment
+
+    folder = Path(source)
+    if not folder.is_dir():
+        return parse_experiment(experiment_data(source)).resolved()
+    if (folder / run_folder.MARKER).is_file():
+        return stored_experiment(folder, what)[0]
+    raise UsageError(f"{what} {source} is not a tunebench run folder (no {run_folder.MARKER}); give a run folder, a "
+                     "config file or the name of a shipped experiment")  # fmt: skip
 
 
 def block_instances(exp, spec: str, seed: int, instance: int | None) -> tuple:
@@ -900,6 +905,80 @@ def tune_text(record: dict) -> dict:
             **controller, **{k: v for k, v in record.items() if k not in (*TUNE_TEXT_HEAD, *nested)}}  # fmt: skip
 
 
+def cmd_case(args) -> int:
+    """Run one case of an experiment again, as its run ran it; in a run folder, say whether it reproduces the stored row.
+
+    Exit status 0 whatever the comparison says (a row that differs is a finding, not bad input), 1 for an error row.
+    """
+    from pathlib import Path
+
+    from bench.experiment import run_folder
+    from bench.experiment.execution import close_case_server, supervised_case
+    from bench.experiment.growing import result_differences
+
+    exp = experiment_of(args.source, "case")
+    case = one_case(exp, args)
+    try:
+        row, history = supervised_case(case, exp)
+    finally:
+        close_case_server()
+    record = {"case": case.key, "row": row}
+    folder = Path(args.source)
+    if (folder / run_folder.MARKER).is_file():
+        try:
+            stored = run_folder.read_case(folder / run_folder.CASES_DIR, case)
+        except ValueError as exc:  # an unusable stored case: named, and left where it is
+            record.update(stored="unusable", message=str(exc))
+        else:
+            differences = None if stored is None else result_differences(stored, (row, history))
+            record["stored"] = "absent" if differences is None else "different" if differences else "same"
+            if differences:
+                record["differences"] = differences
+    if args.json:
+        print(dumps(record))
+    else:
+        shown = ("tuner", "plant", "objective", "seed", "controller", "kp", "ki", "cost", "feasible", "status", "message")
+        print_record({k: row[k] for k in shown if k in row}, exact=("kp", "ki"))
+        if "stored" in record:
+            print({"same": "stored row: reproduced (every column but timing and provenance, and the history)",
+                   "absent": "stored row: none (the run has not finished this case)",
+                   "unusable": f"stored row: unusable ({record.get('message')})",
+                   "different": f"stored row: DIFFERS in {', '.join(record.get('differences', []))}"}[record["stored"]])  # fmt: skip
+    return EXIT_PLUGIN_ERROR if row.get("status") == "error" else 0
+
+
+def one_case(exp, args):
+    """The case of ``exp`` that ``--tuner``, ``--plant``, ``--seed`` and (when the experiment has several)
+    ``--objective`` and ``--controller`` name; a one-line error naming what does not match."""
+    from bench.experiment.runner import cases, own_family
+
+    spec = one_plant(args.plant).spec
+    every = cases(exp)
+    chosen = [c for c in every if c.tuner == args.tuner and c.plant == spec and c.seed == args.seed
+              and (args.objective is None or c.objective == args.objective)
+              and (args.controller is None or (c.controller or own_family(c.tuner)) == args.controller)]  # fmt: skip
+    if len(chosen) == 1:
+        return chosen[0]
+    if chosen:  # several objectives or families
+        objectives = sorted({c.objective for c in chosen})
+        flag, values = (
+            ("--objective", objectives)
+            if len(objectives) > 1
+            else ("--controller", sorted({c.controller or own_family(c.tuner) for c in chosen}))
+        )
+        raise UsageError(f"experiment {exp.name!r} has {len(chosen)} such cases: give {flag} ({', '.join(values)})")
+    families = sorted({c.controller or own_family(c.tuner) for c in every})
+    for flag, given, known, what in (("--tuner", args.tuner, [e.name for e in exp.tuners], "tuners"),
+                                     ("--plant", spec, exp.plants, "plants"),
+                                     ("--seed", args.seed, list(exp.seed_numbers()), "seeds"),
+                                     ("--objective", args.objective, exp.objective_names, "objectives"),
+                                     ("--controller", args.controller, families, "controller families")):  # fmt: skip
+        if given is not None and given not in known:
+            shown = f"{known[0]}-{known[-1]}" if flag == "--seed" else ", ".join(map(str, known))
+            raise UsageError(f"{flag} {given} is not among the {what} of experiment {exp.name!r}: {shown}")
+    raise UsageError(f"experiment {exp.name!r} has no case of tuner {args.tuner} on {spec} with these settings")
+
+
 def cmd_export(args) -> int:
     from pathlib import Path
 
@@ -1077,6 +1156,18 @@ def build_parser() -> Parser:
                    help="stop the tuner after this long (status error); default 60 s + 0.25 s per evaluation")  # fmt: skip
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser(
+        "case", help="run one case of an experiment again, as its run did; in a run folder, compare it with the stored row"
+    )
+    p.add_argument("source", metavar="DIR|CONFIG.toml|NAME", help="a run folder, a config file or a shipped experiment")
+    p.add_argument("--tuner", required=True)
+    p.add_argument("--plant", required=True, metavar="SPEC")
+    p.add_argument("--seed", required=True, type=count)
+    p.add_argument("--objective", help="the case's objective, when the experiment has several")
+    p.add_argument("--controller", metavar="FAMILY", help="the family tuned, when the experiment tunes several")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_case)
 
     p = sub.add_parser("reference", help="the reference cost of a plant instance: the best (feasible) fixed PI in its box")
     p.add_argument("--plant", required=True, metavar="SPEC", help="NAME[:key=value,...]")

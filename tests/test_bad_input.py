@@ -81,6 +81,14 @@ def assert_one_line(code, err, *words):
      ["--plant ah-lag:n=3 is not one of the plants of experiment 'default'"]),
     (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--experiment", "/", "--seed", "0"], ["--experiment /", "is not a tunebench run folder"]),
     (["report", "/nonexistent/folder"], ["no runs.parquet"]),
+    (["case", "default", "--tuner", "psoo", "--plant", "stepper", "--seed", "0"], ["--tuner psoo is not among the tuners of experiment 'default'"]),
+    (["case", "default", "--tuner", "pso", "--plant", "ah-lag:n=3", "--seed", "0"], ["--plant ah-lag:n=3 is not among the plants"]),
+    (["case", "default", "--tuner", "pso", "--plant", "stepper", "--seed", "20"], ["--seed 20 is not among the seeds", "0-19"]),
+    (["case", "default", "--tuner", "pso", "--plant", "stepper", "--seed", "0", "--objective", "iae"], ["objectives", "itse"]),
+    (["case", "default", "--tuner", "pso", "--plant", "stepper", "--seed", "0", "--controller", "pidf"], ["controller families"]),
+    (["case", "pid", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["3 such cases", "give --controller (pi, pid2, pidf)"]),
+    (["case", "nope.toml", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["config file not found"]),
+    (["case", "/", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["case /", "is not a tunebench run folder"]),
 ])  # fmt: skip
 def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a check that came too late would write its results/ here, not into the tree

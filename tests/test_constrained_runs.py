@@ -607,6 +607,11 @@ def test_evaluate_on_a_runs_block_gives_its_rows_robust_cost_and_constraints_and
             assert one["ITSE"] == pytest.approx(mine, rel=1e-12) and "robust" not in one
         assert max(one["ITSE"] for one in alone) == row.cost
         assert max(one["constraints"][0]["value"] for one in alone) == json.loads(row.constraint_values)["Ms<=1.6"]
+        # and the case run again reproduces its whole row, robust cost and constraint values included
+        code, text, err = run(
+            capsys, "case", str(out), "--tuner", row.tuner, "--plant", row.plant, "--seed", str(row.seed), "--json"
+        )
+        assert code == 0 and json.loads(text)["stored"] == "same", err
     # a config file gives the same block as the run folder it made
     config = tmp_path / "r.toml"
     config.write_text((out / "config.toml").read_text())

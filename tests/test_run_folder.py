@@ -694,6 +694,40 @@ def test_a_config_edited_after_the_run_is_refused_by_report_and_export(capsys, r
     assert_one_line(code, err, "config.toml there was changed after the run started")
 
 
+def test_case_runs_a_stored_case_again_and_says_whether_it_reproduces_the_row(capsys, run_copy):
+    runs = runs_of(run_copy)
+    for row in runs.itertuples():
+        code, out, err = cli(capsys, "case", run_copy, "--tuner", row.tuner, "--plant", row.plant, "--seed", row.seed, "--json")
+        assert code == 0, err
+        record = json.loads(out)
+        assert record["stored"] == "same" and "differences" not in record
+        assert record["case"] == {"tuner": row.tuner, "plant": row.plant, "objective": "itse", "seed": row.seed}
+        assert record["row"]["cost"] == row.cost and record["row"]["kp"] == row.kp and record["row"]["ki"] == row.ki
+    # a stored row changed by hand is named, column by column
+    case = Case("random-search", "stepper", "itse", 1)
+    path = run_copy / "cases" / case.file_name
+    stored = json.loads(path.read_text())
+    stored["row"]["rise_time"] *= 1.5
+    path.write_text(json.dumps(stored))
+    code, out, err = cli(capsys, "case", run_copy, "--tuner", "random-search", "--plant", "stepper", "--seed", "1")
+    assert code == 0 and "stored row: DIFFERS in rise_time" in out, err
+    stored["row"]["cost"] *= 1.5  # a stored row that contradicts itself: unusable, and left where it is
+    path.write_text(json.dumps(stored))
+    code, out, err = cli(capsys, "case", run_copy, "--tuner", "random-search", "--plant", "stepper", "--seed", "1")
+    assert code == 0 and "stored row: unusable" in out and "is not its ITSE" in out and path.exists(), err
+    path.unlink()
+    path.with_suffix(".npy").unlink()
+    code, out, err = cli(capsys, "case", run_copy, "--tuner", "random-search", "--plant", "stepper", "--seed", "1", "--json")
+    assert code == 0 and json.loads(out)["stored"] == "absent", err
+    assert not path.exists()  # case only reads the folder
+    # a config gives the same row, with nothing to compare it with
+    code, out, err = cli(
+        capsys, "case", run_copy / "config.toml", "--tuner", "hand-pi", "--plant", "stepper", "--seed", "0", "--json"
+    )
+    assert code == 0 and "stored" not in json.loads(out), err
+    assert json.loads(out)["row"]["cost"] == runs.query("tuner == 'hand-pi' and seed == 0")["cost"].item()
+
+
 def report_folder_files(out: Path) -> set[str]:
     """Every file of ``stats/`` and ``figures/``, named as the record names them."""
     return {f"{p.parent.name}/{p.name}" for sub in run_folder.REPORT_FOLDERS for p in (out / sub).iterdir() if p.is_file()}

@@ -180,14 +180,22 @@ def merged_experiment(ea, eb, a: Path, b: Path):
 
 def same_result(one: tuple, other: tuple) -> bool:
     """Whether two stored results of a case agree in everything but their timing and provenance."""
+    return not result_differences(one, other)
+
+
+def result_differences(one: tuple, other: tuple) -> list[str]:
+    """The columns in which two results ``(row, history)`` of a case differ, timing and provenance aside (other code
+    may compute the same result: ``--allow-code-change``); ``history`` last when the histories differ."""
     import numpy as np
 
     from bench.experiment.runner import TIMING_COLUMNS
 
     (ra, ha), (rb, hb) = one, other
-    ignored = {*TIMING_COLUMNS, *provenance.ROW_COLUMNS}  # other code may compute the same result (--allow-code-change)
-    strip = lambda row: {k: v for k, v in row.items() if k not in ignored}  # noqa: E731
-    return json.dumps(strip(ra), sort_keys=True) == json.dumps(strip(rb), sort_keys=True) and np.array_equal(ha, hb)
+    ignored = {*TIMING_COLUMNS, *provenance.ROW_COLUMNS}
+    columns = [
+        k for k in sorted({*ra, *rb} - ignored) if json.dumps(ra.get(k), sort_keys=True) != json.dumps(rb.get(k), sort_keys=True)
+    ]
+    return columns + ([] if np.array_equal(ha, hb) else ["history"])
 
 
 def merge(a: Path, b: Path, out: Path, *, force: bool = False, allow_code_change: bool = False) -> tuple[Path, int]:

@@ -916,8 +916,13 @@ def cmd_case(args) -> int:
     from bench.experiment.execution import close_case_server, supervised_case
     from bench.experiment.growing import result_differences
 
+    from bench.experiment.runner import tuner_entry
+    from bench.model.controllers import CONTROLLER_PARAMS
+    from bench.model.registry import make_tuner
+
     exp = experiment_of(args.source, "case")
     case = one_case(exp, args)
+    make_tuner(case.tuner, **tuner_entry(case, exp).params)  # a tuner no longer installed is one line, not an error row
     try:
         row, history = supervised_case(case, exp)
     finally:
@@ -937,8 +942,9 @@ def cmd_case(args) -> int:
     if args.json:
         print(dumps(record))
     else:
-        shown = ("tuner", "plant", "objective", "seed", "controller", "kp", "ki", "cost", "feasible", "status", "message")
-        print_record({k: row[k] for k in shown if k in row}, exact=("kp", "ki"))
+        gains = CONTROLLER_PARAMS.get(str(row.get("controller")), ("kp", "ki"))  # the case family's parameters, every digit
+        shown = ("tuner", "plant", "objective", "seed", "controller", *gains, "cost", "feasible", "status", "message")
+        print_record({k: row[k] for k in shown if k in row}, exact=gains)
         if "stored" in record:
             print({"same": "stored row: reproduced (every column but timing and provenance, and the history)",
                    "absent": "stored row: none (the run has not finished this case)",

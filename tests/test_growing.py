@@ -256,3 +256,18 @@ def test_runs_of_different_code_merge_only_when_allowed(tmp_path, scratch, no_re
     assert code == 0, err
     assert run_folder.read_marker(tmp_path / "c")["code"] == [*run_folder.read_marker(a)["code"], "v0-elsewhere"]
     assert_same_tables(tmp_path / "c", scratch)
+
+
+def test_two_results_of_a_case_differ_in_the_columns_named_but_not_in_timing_provenance_or_traceback():
+    import numpy as np
+
+    from bench.experiment.growing import result_differences, same_result
+
+    row = {"cost": 1.0, "kp": 2.0, "status": "error", "message": "RuntimeError: boom", "traceback": "/a/tuner.py line 3",
+           "wall_time_s": 0.1, "tunebench_version": "1", "code_fingerprint": "x"}  # fmt: skip
+    elsewhere = row | {"traceback": "/b/tuner.py line 3", "wall_time_s": 0.2, "tunebench_version": "2", "code_fingerprint": "y"}
+    history = np.array([3.0, 1.0])
+    assert result_differences((row, history), (elsewhere, history)) == [] and same_result((row, history), (elsewhere, history))
+    other = elsewhere | {"kp": 2.5, "message": "RuntimeError: bang"}
+    assert result_differences((row, history), (other, history[:1])) == ["kp", "message", "history"]
+    assert result_differences((row, history), ({k: v for k, v in row.items() if k != "cost"}, history)) == ["cost"]

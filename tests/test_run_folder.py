@@ -10,7 +10,6 @@ output path.
 from __future__ import annotations
 
 import contextlib
-import concurrent.futures
 import errno
 import json
 import math
@@ -728,6 +727,26 @@ def test_case_runs_a_stored_case_again_and_says_whether_it_reproduces_the_row(ca
     assert json.loads(out)["row"]["cost"] == runs.query("tuner == 'hand-pi' and seed == 0")["cost"].item()
 
 
+def test_case_prints_the_gains_of_its_family_and_refuses_a_tuner_that_is_gone(capsys, run_copy, tmp_path, monkeypatch):
+    config = tmp_path / "pidf.toml"
+    config.write_text('tuners = ["random-search"]\nplants = ["ah-fotd:T=1"]\ncontrollers = ["pi", "pidf"]\nseeds = 1\n'
+                      "budget = 8\nn_jobs = 1\n")  # fmt: skip
+    argv = ["case", config, "--tuner", "random-search", "--plant", "ah-fotd:T=1", "--seed", "0", "--controller", "pidf"]
+    code, out, err = cli(capsys, *argv)
+    row = json.loads(cli(capsys, *argv, "--json")[1])["row"]
+    assert code == 0 and row["controller"] == "pidf", err
+    for name in ("kp", "ki", "kd", "tf"):  # every digit, to be typed back into evaluate
+        assert f"\n{name} " in out and repr(row[name]) in out
+    from bench.model import registry
+
+    def gone(name, **params):
+        raise UsageError(f"unknown tuner {name!r}")
+
+    monkeypatch.setattr(registry, "make_tuner", gone)  # the run folder's tuner no longer installed
+    code, _, err = cli(capsys, "case", run_copy, "--tuner", "random-search", "--plant", "stepper", "--seed", "0")
+    assert_one_line(code, err, "unknown tuner 'random-search'")
+
+
 def report_folder_files(out: Path) -> set[str]:
     """Every file of ``stats/`` and ``figures/``, named as the record names them."""
     return {f"{p.parent.name}/{p.name}" for sub in run_folder.REPORT_FOLDERS for p in (out / sub).iterdir() if p.is_file()}
@@ -954,7 +973,7 @@ def test_a_figure_worker_killed_mid_report_leaves_its_file_the_runs(capsys, repo
 
     monkeypatch.setattr(atomic, "replace", replace)
     monkeypatch.setattr(report, "figure_workers", lambda: 2)
-    with pytest.raises(concurrent.futures.process.BrokenProcessPool):
+    with pytest.raises(RunAborted, match="a figure worker of the report died"):
         build_report(reported_copy)
     monkeypatch.undo()
     assert f"figures/{name}" in run_folder.recorded_report_files(reported_copy).written  # named by the journal

@@ -185,13 +185,14 @@ def same_result(one: tuple, other: tuple) -> bool:
 
 def result_differences(one: tuple, other: tuple) -> list[str]:
     """The columns in which two results ``(row, history)`` of a case differ, timing and provenance aside (other code
-    may compute the same result: ``--allow-code-change``); ``history`` last when the histories differ."""
+    may compute the same result: ``--allow-code-change``), and an error row's traceback (it names the files of the
+    checkout that ran it); ``history`` last when the histories differ."""
     import numpy as np
 
     from bench.experiment.runner import TIMING_COLUMNS
 
     (ra, ha), (rb, hb) = one, other
-    ignored = {*TIMING_COLUMNS, *provenance.ROW_COLUMNS}
+    ignored = {*TIMING_COLUMNS, *provenance.ROW_COLUMNS, "traceback"}
     columns = [
         k for k in sorted({*ra, *rb} - ignored) if json.dumps(ra.get(k), sort_keys=True) != json.dumps(rb.get(k), sort_keys=True)
     ]

@@ -37,7 +37,7 @@ from bench.model import atomic
 
 from bench.reporting import figures, paper, stats, tradeoffs
 from bench.reporting.entrants import RICHER_FAMILIES, entrant_table, family_gains, with_entrants
-from bench.model.errors import UsageError
+from bench.model.errors import RunAborted, UsageError
 from bench.experiment.config import parse_toml
 from bench.experiment.provenance import environment
 from bench.experiment.pareto import reference_point
@@ -221,7 +221,11 @@ class FigureJobs:
         key = (fn.__name__, next(str(a) for a in args if isinstance(a, Path)))
         if key not in self._jobs:
             if self._pool is not None:
-                self._jobs[key] = self._relay(self._pool.submit(_draw_recording, fn, *args, **kwargs))
+                try:
+                    submitted = self._pool.submit(_draw_recording, fn, *args, **kwargs)
+                except concurrent.futures.process.BrokenProcessPool as exc:  # a worker was killed since the last one
+                    raise worker_died(exc) from None
+                self._jobs[key] = self._relay(submitted)
             else:  # drawn here: the caller's atomic.recording sees what it writes
                 done: concurrent.futures.Future = concurrent.futures.Future()
                 self._jobs[key] = done
@@ -235,6 +239,8 @@ class FigureJobs:
         def relay(f: concurrent.futures.Future) -> None:
             if f.cancelled():
                 result.cancel()
+            elif isinstance(f.exception(), concurrent.futures.process.BrokenProcessPool):  # a worker was killed
+                result.set_exception(worker_died(f.exception()))
             elif f.exception() is not None:  # the worker itself failed
                 result.set_exception(f.exception())
             else:
@@ -251,6 +257,12 @@ class FigureJobs:
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def worker_died(exc: BaseException | None) -> RunAborted:
+    """The one-line error of a report whose figure worker was killed (by the OOM killer, say)."""
+    return RunAborted(f"a figure worker of the report died ({exc}); what the report wrote is recorded: "
+                      "`tunebench report DIR` draws the rest")  # fmt: skip
 
 
 PR_SET_PDEATHSIG = 1  # Linux prctl(2): the signal a process gets when its parent ends

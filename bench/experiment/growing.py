@@ -179,7 +179,7 @@ def merged_experiment(ea, eb, a: Path, b: Path):
 
 
 def same_result(one: tuple, other: tuple) -> bool:
-    """Whether two stored results of a case agree in everything but their timing and provenance."""
+    """Whether two stored results of a case agree in everything :func:`result_differences` compares."""
     return not result_differences(one, other)
 
 

@@ -363,11 +363,8 @@ def block_experiment(source: str, spec: str, seed: int, instance: int | None):
     """The experiment of ``evaluate --experiment``: a config file, a shipped experiment or a run folder; its plants
     hold ``spec``, its seeds ``seed``, and its robust cost (when ``instance`` is given) that many instances."""
     exp = experiment_of(source, "--experiment")
-    if spec not in exp.plants:
-        raise UsageError(f"--plant {spec} is not one of the plants of experiment {exp.name!r}: {', '.join(exp.plants)}")
-    seeds = exp.seed_numbers()
-    if seed not in seeds:
-        raise UsageError(f"--seed {seed} is not one of the seeds of experiment {exp.name!r}: {seeds.start}-{seeds.stop - 1}")
+    check_among(exp, "--plant", spec, exp.plants, "plants")
+    check_among(exp, "--seed", seed, list(exp.seed_numbers()), "seeds")
     robust = exp.robust_cost()
     if instance is not None and robust is None:
         raise UsageError(f"--instance {instance}: experiment {exp.name!r} has no robust cost, whose instances it numbers")
@@ -394,6 +391,13 @@ def experiment_of(source: str, what: str):
         return stored_experiment(folder, what)[0]
     raise UsageError(f"{what} {source} is not a tunebench run folder (no {run_folder.MARKER}); give a run folder, a "
                      "config file or the name of a shipped experiment")  # fmt: skip
+
+
+def check_among(exp, flag: str, given, known: list, what: str) -> None:
+    """A one-line error when the value ``given`` of ``flag`` is not among the experiment's ``known`` ones (its ``what``)."""
+    if given not in known:
+        shown = f"{known[0]}-{known[-1]}" if flag == "--seed" else ", ".join(map(str, known))  # the seeds are a range
+        raise UsageError(f"{flag} {given} is not among the {what} of experiment {exp.name!r}: {shown}")
 
 
 def block_instances(exp, spec: str, seed: int, instance: int | None) -> tuple:
@@ -979,9 +983,8 @@ def one_case(exp, args):
                                      ("--seed", args.seed, list(exp.seed_numbers()), "seeds"),
                                      ("--objective", args.objective, exp.objective_names, "objectives"),
                                      ("--controller", args.controller, families, "controller families")):  # fmt: skip
-        if given is not None and given not in known:
-            shown = f"{known[0]}-{known[-1]}" if flag == "--seed" else ", ".join(map(str, known))
-            raise UsageError(f"{flag} {given} is not among the {what} of experiment {exp.name!r}: {shown}")
+        if given is not None:
+            check_among(exp, flag, given, known, what)
     raise UsageError(f"experiment {exp.name!r} has no case of tuner {args.tuner} on {spec} with these settings")
 
 

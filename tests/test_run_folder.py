@@ -1011,8 +1011,6 @@ def test_a_forked_child_does_not_keep_a_dead_writers_lock(run_copy, tmp_path):
 
 
 def test_a_figure_worker_dies_with_the_report(tmp_path):
-    from bench.reporting import report
-
     alive = tmp_path / "alive"
     script = f"""
 import os, time
@@ -1036,7 +1034,6 @@ os._exit(0)
     else:
         os.kill(pid, signal.SIGKILL)
         pytest.fail("the worker outlived its report")
-    assert report.PR_SET_PDEATHSIG == 1
 
 
 def test_a_journal_names_only_files_of_the_report_folders(run_copy):

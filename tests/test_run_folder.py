@@ -917,17 +917,30 @@ def killed_while_writing(name: str):
     return replace
 
 
-def report_then_die(out: Path, name: str) -> int:
-    """Report ``out`` in a forked child that ends, as SIGKILL would end it, once it has written a file of ``name``; its exit code."""
+def killed_before_the_rename(name: str):
+    """``os.replace`` stopping the report the way SIGKILL would when a finished file is about to take ``name``."""
+    original = os.replace
+
+    def replace(src, dst, *args, **kwargs):
+        if Path(dst).name == name:
+            os._exit(9)
+        return original(src, dst, *args, **kwargs)
+
+    return replace
+
+
+def report_then_die(out: Path, name: str, *, before_rename: bool = False) -> int:
+    """Report ``out`` in a forked child that ends, as SIGKILL would end it, once it has written a file of ``name`` (with
+    ``before_rename``: once that file is complete, before it takes the name); its exit code."""
 
     def child_report():
         from unittest import mock
 
         from bench.reporting import report
 
-        # figures drawn in the child (no worker left behind)
-        with mock.patch.object(report, "figure_workers", return_value=1), \
-                mock.patch.object(atomic, "replace", killed_while_writing(name)):  # fmt: skip
+        die = mock.patch.object(os, "replace", killed_before_the_rename(name)) if before_rename else \
+            mock.patch.object(atomic, "replace", killed_while_writing(name))  # fmt: skip
+        with mock.patch.object(report, "figure_workers", return_value=1), die:  # figures drawn in the child
             build_report(out)
 
     child = multiprocessing.get_context("fork").Process(target=child_report)
@@ -946,6 +959,33 @@ def test_the_files_of_a_killed_report_are_the_runs_for_the_next_report_and_for_f
     assert code == 0, err
     assert not (run_copy / run_folder.REPORT_JOURNAL).exists()
     assert run_folder.recorded_report_files(run_copy).written == report_folder_files(run_copy)
+
+
+def test_a_file_of_ones_own_at_a_name_a_killed_report_wrote_is_not_taken_for_the_runs(capsys, run_copy):
+    assert report_then_die(run_copy, "pairs.csv") == 9
+    replaced, edited = run_copy / "stats" / "fixed_budget.csv", run_copy / "stats" / "pairs.csv"
+    replaced.unlink()
+    replaced.write_text("mine, in place of the report's")  # a new file at the name
+    time.sleep(0.01)
+    with edited.open("a") as fh:
+        fh.write("my note\n")  # the report's file, changed in place (same inode)
+    journal = run_folder.journaled_report_files(run_copy)
+    assert "stats/fixed_budget.csv" not in journal and "stats/pairs.csv" not in journal and journal
+    foreign = set(run_folder._foreign_inside(run_copy))
+    assert {replaced, edited} <= foreign  # --force refuses to delete them
+    code, _, err = cli(capsys, "report", run_copy)
+    assert code == 2 and "a report would write over this file" in err
+    assert replaced.read_text() == "mine, in place of the report's" and edited.read_text().endswith("my note\n")
+
+
+def test_a_name_journaled_for_a_file_that_never_took_it_is_not_the_runs(capsys, run_copy):
+    name = run_copy / "stats" / "pairs.csv"
+    assert report_then_die(run_copy, name.name, before_rename=True) == 9
+    assert not name.exists() and "stats/pairs.csv\t" in (run_copy / run_folder.REPORT_JOURNAL).read_text()
+    name.write_text("mine")  # put at the name afterwards
+    assert "stats/pairs.csv" not in run_folder.journaled_report_files(run_copy) and name in run_folder._foreign_inside(run_copy)
+    code, _, err = cli(capsys, "report", run_copy)
+    assert code == 2 and f"{name}: a report would write over this file" in err and name.read_text() == "mine"
 
 
 def test_a_killed_first_report_in_a_folder_that_is_not_a_run_folder_does_not_stop_the_next(capsys, tmp_path):
@@ -1036,10 +1076,22 @@ os._exit(0)
         pytest.fail("the worker outlived its report")
 
 
+def journal_line(out: Path, name: str) -> str:
+    """The journal's line for the file ``out / name`` as it is now."""
+    st = os.lstat(out / name)
+    return f"{name}\t{st.st_ino}\t{st.st_mtime_ns}\n"
+
+
 def test_a_journal_names_only_files_of_the_report_folders(run_copy):
-    (run_copy / "stats").mkdir()
-    (run_copy / run_folder.REPORT_JOURNAL).write_text("stats/pairs.csv\n../victim.txt\nstats/../x\nconfig.toml\nfigures/a.png\n")
+    for name in ("stats/pairs.csv", "figures/a.png", "summary.csv"):
+        (run_copy / name).parent.mkdir(exist_ok=True)
+        (run_copy / name).write_text("a report's")
+    (run_copy.parent / "victim.txt").write_text("outside")
+    lines = [journal_line(run_copy, name) for name in ("stats/pairs.csv", "../victim.txt", "config.toml", "figures/a.png")]
+    lines += ["stats/pairs.csv\n", journal_line(run_copy, "summary.csv"), journal_line(run_copy, "stats/../stats/pairs.csv")]
+    (run_copy / run_folder.REPORT_JOURNAL).write_text("".join(lines))
     assert run_folder.journaled_report_files(run_copy) == {"stats/pairs.csv", "figures/a.png"}
+    assert run_folder.journaled_report_files(run_copy, top=True) == {"stats/pairs.csv", "figures/a.png", "summary.csv"}
     (run_copy / run_folder.REPORT_JOURNAL).unlink()
     (run_copy / run_folder.REPORT_JOURNAL).symlink_to(run_copy / "config.toml")  # not followed
     assert run_folder.journaled_report_files(run_copy) == frozenset()
@@ -1082,6 +1134,24 @@ def test_a_guard_refuses_a_write_before_any_of_it_is_written(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]  # no temporary left
     atomic.write_text(tmp_path / "b", "2")  # the block is over: no guard
     assert (tmp_path / "b").read_text() == "2"
+
+
+def test_a_guard_learns_the_identity_of_each_finished_file_before_it_takes_its_name(tmp_path):
+    seen = {}
+
+    def placing(path, done):
+        assert not path.exists()  # not renamed yet
+        seen[path.name] = (done.st_ino, done.st_mtime_ns, done.st_size)
+        if path.name == "b":
+            raise OutputError("no b")
+
+    with atomic.guarding(lambda path: None, placing):
+        atomic.write_text(tmp_path / "a", "12345")
+        with pytest.raises(OutputError, match="no b"):
+            atomic.write_text(tmp_path / "b", "2")
+    st = os.stat(tmp_path / "a")
+    assert seen["a"] == (st.st_ino, st.st_mtime_ns, 5) and "b" in seen
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a"]  # b refused, and no temporary left
 
 
 def test_nested_recordings_each_collect_what_is_written_in_them(tmp_path):

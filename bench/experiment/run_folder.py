@@ -395,9 +395,10 @@ def recorded_report(out: Path):
     A file of ``stats/`` or ``figures/`` that the record does not list (without a record or with a damaged one:
     that has no report's name) is the user's, whether it was there before the block or put there while it runs:
     a write over it in the block is refused with a UsageError, as ``--force`` refuses to delete it. So that a
-    report killed before it records its files does not leave them looking like the user's, every name the record
-    does not list is first appended to ``report-files.pending``; the next report takes those names as the run's,
-    and the record replaces the journal.
+    report killed before it records its files does not leave them looking like the user's, each file of a name the
+    record does not list is first appended to ``report-files.pending`` with its inode and modification time, just
+    before it takes that name; the next report takes as the run's those files that are still the ones the journal
+    identifies (:func:`journaled_report_files`), and the record replaces the journal.
     """
     try:
         record = recorded_report_files(out)
@@ -411,17 +412,17 @@ def recorded_report(out: Path):
         atomic.remove(out / REPORT_JOURNAL)  # not a journal a report wrote: it is appended to, never followed
     stopped = journaled_report_files(out)
     record = record._replace(written=record.written | stopped)
-    guard = _ReportWrites(out, known=reports | stopped)
+    guard = _ReportWrites(out, recorded=reports, known=reports | stopped)
     elsewhere: set[Path] = set()
     done = False
-    with atomic.recording() as here, atomic.guarding(guard):
+    with atomic.recording() as here, atomic.guarding(guard.check, guard.placing):
         try:
             yield elsewhere
             done = True
         finally:
             written = _report_file_names(out, here | elsewhere)
             # a worker interrupted or killed mid-figure reports none of its files: the journal still names them
-            begun = frozenset(name for name in journaled_report_files(out) if (out / name).is_file())
+            begun = journaled_report_files(out)
             both = ReportFiles(record.written | written | begun, record.earlier)  # first: a stop before the removals loses none
             try:
                 record_report_files(out, both)
@@ -436,35 +437,42 @@ def recorded_report(out: Path):
 
 
 class _ReportWrites:
-    """The check :func:`recorded_report` makes before each file it writes (:func:`bench.model.atomic.guarding`).
+    """The checks :func:`recorded_report` makes around each file it writes (:func:`bench.model.atomic.guarding`).
 
-    ``known``: the names of ``stats/`` and ``figures/`` that are a report's. A write over a file of another name there
-    (one the user put there, before the report or while it runs) is a UsageError; any other name, and each of
-    :data:`REPORT_OUTPUTS`, is appended to the journal first.
+    ``recorded``: the names of ``stats/`` and ``figures/`` that the record lists; ``known``: those and the other names
+    there that are a report's. A write over a file there of a name not known (one the user put there, before the
+    report or while it runs) is a UsageError; each finished file of a name not recorded, and each of
+    :data:`REPORT_OUTPUTS`, is journaled with its identity just before it takes its name.
     """
 
-    def __init__(self, out: Path, *, known: frozenset[str]) -> None:
-        self.out, self.known = out, set(known)
+    def __init__(self, out: Path, *, recorded: frozenset[str], known: frozenset[str]) -> None:
+        self.out, self.recorded, self.known = out, recorded, set(known)
 
-    def __call__(self, path: Path) -> None:
-        names = _report_file_names(self.out, [path])
-        if names - self.known and path.is_file() and not path.is_symlink():
+    def check(self, path: Path) -> None:
+        """Refuse a write over a file of ``path``'s name that is not a report's."""
+        if _report_file_names(self.out, [path]) - self.known and path.is_file() and not path.is_symlink():
             raise UsageError(f"{path}: a report would write over this file, which no report of {self.out} wrote "
                              f"({REPORT_FILES} does not list it); move it, then run `tunebench report {self.out}`")  # fmt: skip
+
+    def placing(self, path: Path, done: os.stat_result) -> None:
+        """Journal the finished file ``done`` that is about to be renamed to ``path``."""
+        names = _report_file_names(self.out, [path])
         if path.parent == self.out and path.name in REPORT_OUTPUTS:
             # journaled for a folder that is no run folder, where these are a report's only by its record
             names = frozenset({path.name})
-        for name in names - self.known:
-            _journal(self.out / REPORT_JOURNAL, name)
+        for name in names - self.recorded:
+            _journal(self.out / REPORT_JOURNAL, name, done)
             self.known.add(name)
 
 
-def _journal(path: Path, name: str) -> None:
-    """Append the line ``name`` to ``path``, on disk before the file of that name is (a symlink there is not followed)."""
+def _journal(path: Path, name: str, done: os.stat_result) -> None:
+    """Append the line ``name<TAB>inode<TAB>mtime_ns`` of the file ``done`` to ``path``, on disk before that file takes
+    the name (a symlink at ``path`` is not followed)."""
     try:
         fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o666)
         try:
-            os.write(fd, f"{name}\n".encode())  # one short O_APPEND write: lines of concurrent writers do not mix
+            # one short O_APPEND write: lines of concurrent writers do not mix
+            os.write(fd, f"{name}\t{done.st_ino}\t{done.st_mtime_ns}\n".encode())
             os.fsync(fd)
         finally:
             os.close(fd)
@@ -473,16 +481,47 @@ def _journal(path: Path, name: str) -> None:
 
 
 def journaled_report_files(out: Path, *, top: bool = False) -> frozenset[str]:
-    """The names (``stats/NAME``, ``figures/NAME``) in ``report-files.pending``: what a report that was stopped before it
-    recorded its files was writing; with ``top``, also its names of :data:`REPORT_OUTPUTS`. Lines that name nothing
-    else are ignored, and so is a symlink."""
+    """The files (``stats/NAME``, ``figures/NAME``) that a report stopped before it recorded them wrote, by
+    ``report-files.pending``; with ``top``, also its files of :data:`REPORT_OUTPUTS`.
+
+    A name counts only while its file is the one the journal identifies (same inode and modification time): not when
+    the report was stopped before the file took its name, and not once a file of the user's is there instead
+    (:func:`_disowned_report_files`). Lines that name nothing else are ignored, and so is a symlink.
+    """
+    return frozenset(name for name, ids in _journal_entries(out, top=top).items() if _identity(out / name) in ids)
+
+
+def _disowned_report_files(out: Path) -> frozenset[str]:
+    """The files of ``stats/`` and ``figures/`` that the journal names but does not identify: put there, or changed,
+    after the report that named them stopped."""
+    entries = _journal_entries(out, top=False)
+    return frozenset(name for name, ids in entries.items() if (now := _identity(out / name)) is not None and now not in ids)
+
+
+def _journal_entries(out: Path, *, top: bool) -> dict[str, set[tuple[int, int]]]:
+    """The identities (inode, modification time in ns) the journal gives each name it names."""
     try:
         fd = os.open(out / REPORT_JOURNAL, os.O_RDONLY | os.O_NOFOLLOW)
     except OSError:
-        return frozenset()
+        return {}
     with os.fdopen(fd, "rb") as fh:
         lines = fh.read().decode("utf-8", errors="replace").splitlines()
-    return frozenset(line for line in lines if _report_file_name(line) or (top and line in REPORT_OUTPUTS))
+    entries: dict[str, set[tuple[int, int]]] = {}
+    for line in lines:
+        name, *identity = line.split("\t")
+        if len(identity) == 2 and all(part.isdecimal() for part in identity):
+            if _report_file_name(name) or (top and name in REPORT_OUTPUTS):
+                entries.setdefault(name, set()).add((int(identity[0]), int(identity[1])))
+    return entries
+
+
+def _identity(path: Path) -> tuple[int, int] | None:
+    """The inode and modification time (ns) of the regular file ``path``; None for anything else."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_mtime_ns) if stat.S_ISREG(st.st_mode) else None
 
 
 def _report_folder_files(out: Path) -> frozenset[str]:
@@ -511,7 +550,7 @@ def check_report_may_write(out: Path) -> None:
                          "new folder")  # fmt: skip
     begun = journaled_report_files(out, top=True)  # a first report that was stopped: what it had begun is its own
     held = [name for name in REPORT_OUTPUTS if (out / name).is_file() and not (out / name).is_symlink() and name not in begun]
-    held += sorted(_earlier_report_files(out) - begun)
+    held += sorted((_earlier_report_files(out) | _disowned_report_files(out)) - begun)
     if held:
         raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and holds {held[0]!r}, which a report "
                          "would write over; move it, or report a copy of the tables in a new folder")  # fmt: skip
@@ -525,10 +564,12 @@ def _report_file_names(out: Path, paths) -> frozenset[str]:
 
 def _earlier_report_files(out: Path) -> frozenset[str]:
     """The files of ``stats/`` and ``figures/`` with a report's names (:data:`RUN_FILES_INSIDE`): in a folder without
-    a record, what a report of an earlier version wrote."""
-    return frozenset(
+    a record, what a report of an earlier version wrote; not those the journal disowns (:func:`_disowned_report_files`),
+    which a report of this version wrote and which were replaced or changed since."""
+    named = frozenset(
         name for name in _report_folder_files(out) if RUN_FILES_INSIDE[(parts := name.split("/"))[0]].fullmatch(parts[1])
     )
+    return named - _disowned_report_files(out)
 
 
 def _writes(sub: str | None):

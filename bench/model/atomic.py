@@ -9,7 +9,8 @@ An OS error (a read-only folder, a full disk, a name too long) is an
 :class:`~bench.model.errors.OutputError` naming the file. Inside
 :func:`recording`, every file written is collected (a report records what it
 wrote this way); inside :func:`guarding`, a check may refuse a write before it
-starts (a report refuses to write over a file no report wrote).
+starts (a report refuses to write over a file no report wrote), and a second
+one learns the identity of the finished file just before it takes its name.
 """
 
 from __future__ import annotations
@@ -34,8 +35,9 @@ os.umask(_UMASK)
 _recorders: list[set[Path]] = []
 # a forked child records for itself: its writes never reach the parent's sets
 os.register_at_fork(after_in_child=_recorders.clear)
-# checks called before each write; a forked child keeps them (a report's figure workers refuse what it refuses)
-_guards: list[Callable[[Path], None]] = []
+# (check, placing) pairs called around each write; a forked child keeps them (a report's figure workers refuse what
+# it refuses)
+_guards: list[tuple[Callable[[Path], None], Callable[[Path, os.stat_result], None] | None]] = []
 
 
 @contextlib.contextmanager
@@ -50,14 +52,20 @@ def recording():
 
 
 @contextlib.contextmanager
-def guarding(check: Callable[[Path], None]):
+def guarding(check: Callable[[Path], None], placing: Callable[[Path, os.stat_result], None] | None = None):
     """Call ``check(path)`` before every file these helpers write in this process (and in its forks) during the block;
-    an exception it raises refuses the write, and nothing of that file is written."""
-    _guards.append(check)
+    an exception it raises refuses the write, and nothing of that file is written.
+
+    ``placing(path, stat)``, when given, is called once the file is complete, with the ``os.stat_result`` of the
+    temporary that is about to be renamed to ``path`` (the file's inode and modification time from then on); an
+    exception it raises refuses the write too.
+    """
+    guard = (check, placing)
+    _guards.append(guard)
     try:
         yield
     finally:
-        del _guards[next(i for i, g in enumerate(_guards) if g is check)]
+        del _guards[next(i for i, g in enumerate(_guards) if g is guard)]
 
 
 def temporary_target(name: str) -> str | None:
@@ -85,7 +93,7 @@ def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = 
     file whose loss a later, durable file detects).
     """
     path = Path(path)
-    for check in _guards:
+    for check, _ in _guards:
         check(path)
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TMP_SUFFIX)
@@ -98,6 +106,10 @@ def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = 
             fh.flush()
             if durable:
                 os.fsync(fh.fileno())
+            done = os.fstat(fh.fileno())
+        for _, placing in _guards:
+            if placing is not None:
+                placing(path, done)
         os.replace(tmp, path)
         for written in _recorders:
             written.add(path)

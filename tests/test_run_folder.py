@@ -1013,8 +1013,9 @@ def test_a_figure_worker_killed_mid_report_leaves_its_file_the_runs(capsys, repo
 
     monkeypatch.setattr(atomic, "replace", replace)
     monkeypatch.setattr(report, "figure_workers", lambda: 2)
-    with pytest.raises(RunAborted, match="a figure worker of the report died"):
+    with pytest.raises(RunAborted, match="a figure worker of the report died") as died:
         build_report(reported_copy)
+    assert f"`tunebench report {reported_copy}` draws the rest" in str(died.value)
     monkeypatch.undo()
     assert f"figures/{name}" in run_folder.recorded_report_files(reported_copy).written  # named by the journal
     assert not (reported_copy / run_folder.REPORT_JOURNAL).exists() and not run_folder._foreign_inside(reported_copy)

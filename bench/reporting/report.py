@@ -206,11 +206,12 @@ class FigureJobs:
     None); asking for the same figure (function and output path) again returns
     the first future, so :func:`build_report` can start the figures that need
     only the runs before the statistics, and the document asks for them where
-    they belong. With one worker the figure is drawn here, at once.
+    they belong. With one worker the figure is drawn here, at once. ``folder``: the
+    folder reported, named by the error of a worker that was killed.
     """
 
-    def __init__(self, workers: int) -> None:
-        self._pool = None
+    def __init__(self, workers: int, folder: Path | None = None) -> None:
+        self._pool, self._folder = None, folder
         if workers > 1:
             self._pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
                                                                 initializer=_die_with, initargs=(os.getpid(),))  # fmt: skip
@@ -224,7 +225,7 @@ class FigureJobs:
                 try:
                     submitted = self._pool.submit(_draw_recording, fn, *args, **kwargs)
                 except concurrent.futures.process.BrokenProcessPool as exc:  # a worker was killed since the last one
-                    raise worker_died(exc) from None
+                    raise worker_died(exc, self._folder) from None
                 self._jobs[key] = self._relay(submitted)
             else:  # drawn here: the caller's atomic.recording sees what it writes
                 done: concurrent.futures.Future = concurrent.futures.Future()
@@ -240,7 +241,7 @@ class FigureJobs:
             if f.cancelled():
                 result.cancel()
             elif isinstance(f.exception(), concurrent.futures.process.BrokenProcessPool):  # a worker was killed
-                result.set_exception(worker_died(f.exception()))
+                result.set_exception(worker_died(f.exception(), self._folder))
             elif f.exception() is not None:  # the worker itself failed
                 result.set_exception(f.exception())
             else:
@@ -259,10 +260,11 @@ class FigureJobs:
             self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-def worker_died(exc: BaseException | None) -> RunAborted:
-    """The one-line error of a report whose figure worker was killed (by the OOM killer, say)."""
-    return RunAborted(f"a figure worker of the report died ({exc}); what the report wrote is recorded: "
-                      "`tunebench report DIR` draws the rest")  # fmt: skip
+def worker_died(exc: BaseException | None, folder: Path | None) -> RunAborted:
+    """The one-line error of a report of ``folder`` whose figure worker was killed (by the OOM killer, say)."""
+    again = f"`tunebench report {folder}`" if folder is not None else "the report again"
+    return RunAborted(f"a figure worker of the report died ({exc}); what the report wrote is recorded: {again} "
+                      "draws the rest")  # fmt: skip
 
 
 PR_SET_PDEATHSIG = 1  # Linux prctl(2): the signal a process gets when its parent ends
@@ -449,7 +451,7 @@ def build_report(run_dir) -> Path:
     atomic.folder(out / "stats")
     atomic.folder(out / "figures")
     with run_folder.recorded_report(out) as elsewhere:
-        jobs = FigureJobs(figure_workers())
+        jobs = FigureJobs(figure_workers(), out)
         try:
             return _build_report(run, jobs)
         finally:

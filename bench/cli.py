@@ -384,6 +384,8 @@ def experiment_of(source: str, what: str):
     from bench.experiment.config import experiment_data, parse_experiment
     from bench.experiment.growing import stored_experiment
 
+    if not source.strip():  # Path("") is the current folder
+        raise UsageError(f"{what} is empty; give a run folder, a config file or the name of a shipped experiment")
     folder = Path(source)
     if not folder.is_dir():
         return parse_experiment(experiment_data(source)).resolved()

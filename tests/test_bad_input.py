@@ -89,6 +89,8 @@ def assert_one_line(code, err, *words):
     (["case", "pid", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["3 such cases", "give --controller (pi, pid2, pidf)"]),
     (["case", "nope.toml", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["config file not found"]),
     (["case", "/", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["case /", "is not a tunebench run folder"]),
+    (["case", "", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["case is empty", "a run folder, a config file"]),
+    (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--experiment", " ", "--seed", "0"], ["--experiment is empty"]),
 ])  # fmt: skip
 def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a check that came too late would write its results/ here, not into the tree

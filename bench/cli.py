@@ -470,7 +470,8 @@ def experiment_from_args(args):
         data = extended_data(data, tuners=split_list(args.add_tuners, "--add-tuners") if args.add_tuners is not None else [],
                              plants=split_specs(args.add_plants, "--add-plants") if args.add_plants is not None else [],
                              seeds=args.add_seeds or 0,
-                             controllers=controller_list(args.add_controllers, "--add-controllers") if args.add_controllers else [])  # fmt: skip
+                             controllers=controller_list(args.add_controllers, "--add-controllers") if args.add_controllers else [],
+                             where=f"the experiment of {args.config}" if args.config else "the run")  # fmt: skip
     return parse_experiment(data).resolved()
 
 

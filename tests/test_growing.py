@@ -78,6 +78,16 @@ def test_an_extension_that_changes_other_settings_is_refused_in_one_line(tmp_pat
     assert tree(out) == before
 
 
+def test_an_addition_the_config_given_with_the_run_already_lists_names_the_config(tmp_path, no_report, capsys):
+    out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
+    config = tmp_path / "bigger.toml"
+    config.write_text((out / "config.toml").read_text().replace('"stepper",', '"stepper",\n    "stepper:R=9",', 1))
+    before = tree(out)
+    code, _, err = cli(capsys, "run", config, "--resume", out, "--add-plants", "stepper:R=9", "--quiet")
+    assert_one_line(code, err, f"--add-plants: 'stepper:R=9' is already in the experiment of {config}")
+    assert tree(out) == before
+
+
 def test_a_plain_resume_names_the_first_difference(tmp_path, no_report, capsys):
     out = run_experiment(small_experiment(seeds=1), tmp_path / "run", quiet=True)
     code, _, err = cli(capsys, "run", "--resume", out, "--seeds", "2", "--quiet")

@@ -84,10 +84,12 @@ def explicit_controllers(controllers: list[str] | None, tuners: list[str]) -> li
     return list(controllers) if controllers else list(dict.fromkeys(own_family(t) for t in tuners))
 
 
-def extended_data(data: dict, *, tuners: list[str], plants: list[str], seeds: int, controllers: Sequence[str] = ()) -> dict:
-    """The experiment ``data`` (a run folder's ``config.toml``) with tuners, plants, seeds and controller families appended.
+def extended_data(data: dict, *, tuners: list[str], plants: list[str], seeds: int, controllers: Sequence[str] = (),
+                  where: str = "the run") -> dict:  # fmt: skip
+    """The experiment ``data`` (a run folder's ``config.toml``, or the config given with it) with tuners, plants, seeds
+    and controller families appended.
 
-    A tuner, plant or family the run already has is a UsageError: nothing would be added.
+    A tuner, plant or family ``data`` already has is a UsageError naming ``where`` it is: nothing would be added.
     """
     from bench.model.registry import make_plant
     from bench.experiment.suite import expand
@@ -96,17 +98,17 @@ def extended_data(data: dict, *, tuners: list[str], plants: list[str], seeds: in
     have = [t if isinstance(t, str) else t.get("name") for t in data.get("tuners", [])]
     for name in tuners:
         if name in have:
-            raise UsageError(f"--add-tuners: {name!r} is already in the run")
+            raise UsageError(f"--add-tuners: {name!r} is already in {where}")
     have_plants = [make_plant(p).spec for p in data.get("plants", [])]
     for spec in plants:
         for one in expand(spec):
             if make_plant(one).spec in have_plants:
-                raise UsageError(f"--add-plants: {one!r} is already in the run")
+                raise UsageError(f"--add-plants: {one!r} is already in {where}")
     if controllers:
         have_families = explicit_controllers(data.get("controllers"), have)
         for family in controllers:
             if family in have_families:
-                raise UsageError(f"--add-controllers: {family!r} is already in the run")
+                raise UsageError(f"--add-controllers: {family!r} is already in {where}")
         data["controllers"] = [*have_families, *controllers]
     data["tuners"] = [*data.get("tuners", []), *tuners]
     data["plants"] = [*data.get("plants", []), *plants]

@@ -440,10 +440,9 @@ def experiment_from_args(args):
             given = {(t if isinstance(t, str) else t["name"]): t for t in table}
             data["tuners"] = [given.get(name, name) for name in split_list(args.tuners, "--tuners")]
         # anything else is the config's error, which parse_experiment reports
+    boxes = data.get("boxes")
     if args.plants is not None:
         data["plants"] = split_specs(args.plants)
-        if isinstance(data.get("boxes"), dict):  # the config's boxes of the plants left out go with them
-            data["boxes"] = boxes_of(data["plants"], data["boxes"])
     if args.objective is not None:
         data["objectives"] = split_list(args.objective, "--objective")
     if args.objectives:
@@ -472,6 +471,9 @@ def experiment_from_args(args):
                              seeds=args.add_seeds or 0,
                              controllers=controller_list(args.add_controllers, "--add-controllers") if args.add_controllers else [],
                              where=f"the experiment of {args.config}" if args.config else "the run")  # fmt: skip
+    if args.plants is not None and isinstance(boxes, dict):
+        # the config's boxes of the plants left out go with them; an added plant keeps the box the config gives it
+        data["boxes"] = boxes_of(data["plants"], boxes)
     return parse_experiment(data).resolved()
 
 

@@ -165,6 +165,30 @@ def test_runs_of_two_plants_with_their_own_boxes_merge_into_the_whole_run_and_a_
     assert_one_line(code, err, "plant 'stepper' has another search box in", "(the plant's own) than in")
 
 
+def test_a_slice_grown_by_a_plant_of_its_config_takes_that_plants_box_and_equals_the_whole_run(tmp_path, no_report, capsys):
+    boxes = {"stepper": [[0.5, 1.0], [30.0, 900.0]], "stepper:R=9": [[0.1, 0.5], [20.0, 800.0]]}
+    config = tmp_path / "boxes.toml"
+    config.write_text('name = "b"\ntuners = ["random-search"]\nplants = ["stepper", "stepper:R=9"]\nseeds = 2\n'
+                      'budget = 8\nn_jobs = 1\n[boxes]\n' + "".join(f'"{p}" = {json.dumps(b)}\n' for p, b in boxes.items()))  # fmt: skip
+    for name in ("slice", "moved"):
+        code, _, err = cli(capsys, "run", config, "--plants", "stepper", "--out", tmp_path / name, "--quiet")
+        assert code == 0, err
+    code, _, err = cli(capsys, "run", config, "--out", tmp_path / "whole", "--quiet")
+    assert code == 0, err
+    grow = ["--plants", "stepper", "--add-plants", "stepper:R=9", "--quiet"]
+    code, _, err = cli(capsys, "run", config, "--resume", tmp_path / "slice", *grow)
+    assert code == 0, err
+    assert_same_tables(tmp_path / "slice", tmp_path / "whole")
+    assert (tmp_path / "slice" / "config.toml").read_text() == (tmp_path / "whole" / "config.toml").read_text()
+    assert run_folder.read_marker(tmp_path / "slice") == run_folder.read_marker(tmp_path / "whole")
+    # a box of a plant the run already has is not the config's to change
+    config.write_text(config.read_text().replace("30.0, 900.0", "30.0, 950.0"))
+    before = tree(tmp_path / "moved")
+    code, _, err = cli(capsys, "run", config, "--resume", tmp_path / "moved", *grow)
+    assert_one_line(code, err, "in more than its added cases", "boxes: ")
+    assert tree(tmp_path / "moved") == before
+
+
 def test_overlapping_runs_merge_when_their_common_cases_agree(tmp_path, scratch, no_report):
     a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 1, 2)
     _, missing = merge(a, b, tmp_path / "c")

@@ -117,10 +117,11 @@ def extended_data(data: dict, *, tuners: list[str], plants: list[str], seeds: in
 
 
 def check_extension(stored, exp, out: Path) -> None:
-    """Refuse (one line) unless ``exp`` is ``stored`` with tuners, plants, seeds or controller families appended."""
+    """Refuse (one line) unless ``exp`` is ``stored`` with tuners, plants, seeds or controller families appended (an
+    added plant with its search box, when the config grown from gives it one)."""
     from bench.experiment.runner import EXECUTION_FIELDS
 
-    diff = first_difference(stored, exp, skip=EXTENSION_AXES)
+    diff = first_difference(stored, exp, skip=(*EXTENSION_AXES, "boxes"))
     old, new = stored.model_dump(mode="json", exclude=EXECUTION_FIELDS), exp.model_dump(mode="json", exclude=EXECUTION_FIELDS)
     fields = ["tuners", "plants"]
     if stored.controllers is not None or exp.controllers is not None:  # both lists: a family axis that grows
@@ -130,6 +131,8 @@ def check_extension(stored, exp, out: Path) -> None:
     for field in fields:
         if diff is None and new[field][: len(old[field])] != old[field]:
             diff = (field, old[field], new[field])
+    if diff is None and {spec: box for spec, box in new["boxes"].items() if spec in old["plants"]} != old["boxes"]:
+        diff = ("boxes", old["boxes"], new["boxes"])  # the run's plants keep their boxes
     if diff is None and exp.seeds < stored.seeds:
         diff = ("seeds", stored.seeds, exp.seeds)
     if diff is not None:

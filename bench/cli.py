@@ -667,6 +667,7 @@ def write_report(folder, *, restore: bool = False):
 
     with run_folder.locked(folder, create=False):
         run_folder.check_report_may_write(folder)
+        run_folder.remove_temporaries(folder)  # a killed report's: no other writer is live
         if restore:
             restore_tables(folder)
         return build_report(folder)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import json
 import math
 import multiprocessing
@@ -592,6 +593,15 @@ def test_report_writes_over_no_report_files_json_of_a_folder_that_is_not_a_run_f
     assert code == 0 and run_folder.recorded_report_files(out).written, err
 
 
+def test_report_neither_appends_to_nor_deletes_a_report_files_pending_of_ones_own(capsys, tmp_path):
+    out = synthetic(tmp_path / "analysis")
+    (out / run_folder.REPORT_JOURNAL).write_text("todo\n")
+    before = tree(out)
+    code, _, err = cli(capsys, "report", out)
+    assert_one_line(code, err, "is not a tunebench run folder", "report-files.pending is not a journal a report wrote")
+    assert tree(out) == before
+
+
 def test_resume_refuses_a_symlinked_cases_folder_and_leaves_its_cases_alone(capsys, run_copy, tmp_path):
     store = tmp_path / "elsewhere"
     (run_copy / "cases").rename(store)
@@ -966,16 +976,62 @@ def test_a_file_of_ones_own_at_a_name_a_killed_report_wrote_is_not_taken_for_the
     replaced, edited = run_copy / "stats" / "fixed_budget.csv", run_copy / "stats" / "pairs.csv"
     replaced.unlink()
     replaced.write_text("mine, in place of the report's")  # a new file at the name
-    time.sleep(0.01)
     with edited.open("a") as fh:
-        fh.write("my note\n")  # the report's file, changed in place (same inode)
+        fh.write("my note\n")  # the report's file, changed in place
     journal = run_folder.journaled_report_files(run_copy)
     assert "stats/fixed_budget.csv" not in journal and "stats/pairs.csv" not in journal and journal
     foreign = set(run_folder._foreign_inside(run_copy))
     assert {replaced, edited} <= foreign  # --force refuses to delete them
     code, _, err = cli(capsys, "report", run_copy)
-    assert code == 2 and "a report would write over this file" in err
+    assert code == 2 and "a report would write over this file, which was changed or replaced after a report" in err
     assert replaced.read_text() == "mine, in place of the report's" and edited.read_text().endswith("my note\n")
+
+
+def test_the_files_of_a_report_killed_twice_are_the_runs_for_the_third(capsys, run_copy):
+    assert report_then_die(run_copy, "verdicts.json") == 9
+    assert report_then_die(run_copy, "groups.csv") == 9  # the second rewrites the first's files, and is killed too
+    assert not run_folder._foreign_inside(run_copy)
+    code, _, err = cli(capsys, "report", run_copy)
+    assert code == 0, err
+    assert run_folder.recorded_report_files(run_copy).written == report_folder_files(run_copy)
+
+
+def test_a_killed_reports_files_stay_the_runs_in_a_copy_of_the_folder_or_once_touched(capsys, run_copy, tmp_path):
+    assert report_then_die(run_copy, "pairs.csv") == 9
+    copy = tmp_path / "copy"
+    shutil.copytree(run_copy, copy)  # new inodes and times, the same contents
+    os.utime(copy / "stats" / "fixed_budget.csv", (0, 0))
+    assert run_folder.journaled_report_files(copy) == run_folder.journaled_report_files(run_copy) != frozenset()
+    assert not run_folder._foreign_inside(copy)
+    code, _, err = cli(capsys, "report", copy)
+    assert code == 0, err
+
+
+def test_a_file_the_user_puts_at_a_name_of_the_journal_while_a_report_runs_is_not_written_over(capsys, run_copy, monkeypatch):
+    from bench.reporting import report
+
+    assert report_then_die(run_copy, "report.html") == 9  # it wrote pairs.csv before: a name of the journal
+    mine = run_copy / "stats" / "pairs.csv"
+    assert "stats/pairs.csv" in run_folder.journaled_report_files(run_copy)
+    original = report.write_verdicts
+
+    def write_verdicts_and_put_the_users_file(path, records):
+        mine.write_text("the user's, put there while the report runs")
+        return original(path, records)
+
+    monkeypatch.setattr(report, "write_verdicts", write_verdicts_and_put_the_users_file)
+    with pytest.raises(UsageError, match=r"pairs\.csv: a report would write over this file, which was changed"):
+        build_report(run_copy)
+    assert mine.read_text() == "the user's, put there while the report runs"
+
+
+def test_a_report_removes_the_temporaries_a_killed_report_left(capsys, run_copy):
+    assert report_then_die(run_copy, "pairs.csv", before_rename=True) == 9
+    left = [p for sub in ("stats", "figures") for p in (run_copy / sub).iterdir() if atomic.is_temporary(p)]
+    assert left  # the table that never took its name
+    code, _, err = cli(capsys, "report", run_copy)
+    assert code == 0, err
+    assert not any(p.exists() for p in left)
 
 
 def test_a_name_journaled_for_a_file_that_never_took_it_is_not_the_runs(capsys, run_copy):
@@ -1078,9 +1134,9 @@ os._exit(0)
 
 
 def journal_line(out: Path, name: str) -> str:
-    """The journal's line for the file ``out / name`` as it is now."""
-    st = os.lstat(out / name)
-    return f"{name}\t{st.st_ino}\t{st.st_mtime_ns}\n"
+    """The journal's line for the file ``out / name`` as it is now, computed here: its size and SHA-256."""
+    data = (out / name).read_bytes()
+    return f"{name}\t{len(data)}\t{hashlib.sha256(data).hexdigest()}\n"
 
 
 def test_a_journal_names_only_files_of_the_report_folders(run_copy):
@@ -1121,6 +1177,21 @@ def test_a_file_the_user_puts_at_a_new_name_while_a_report_runs_is_not_written_o
     assert mine.read_text() == "the user's, put there while the report runs"
 
 
+def test_a_file_the_user_puts_at_a_name_while_the_report_writes_that_file_is_not_written_over(tmp_path):
+    (tmp_path / "stats").mkdir()
+    mine = tmp_path / "stats" / "pairs.csv"
+    guard = run_folder._ReportWrites(tmp_path, recorded=frozenset(), written={})
+
+    def write(fh):  # the user's file appears while the report's is being written (a figure takes a while)
+        mine.write_text("mine")
+        fh.write("the report's")
+
+    with atomic.guarding(guard.check, guard.placing), pytest.raises(UsageError, match=r"no report of .* wrote"):
+        atomic.replace(mine, write, text=True)
+    assert mine.read_text() == "mine" and sorted(p.name for p in mine.parent.iterdir()) == ["pairs.csv"]
+    assert not (tmp_path / run_folder.REPORT_JOURNAL).exists()
+
+
 def test_a_guard_refuses_a_write_before_any_of_it_is_written(tmp_path):
     def refuse(path):
         if path.name == "b":
@@ -1137,12 +1208,12 @@ def test_a_guard_refuses_a_write_before_any_of_it_is_written(tmp_path):
     assert (tmp_path / "b").read_text() == "2"
 
 
-def test_a_guard_learns_the_identity_of_each_finished_file_before_it_takes_its_name(tmp_path):
+def test_a_guard_reads_each_finished_file_before_it_takes_its_name(tmp_path):
     seen = {}
 
-    def placing(path, done):
-        assert not path.exists()  # not renamed yet
-        seen[path.name] = (done.st_ino, done.st_mtime_ns, done.st_size)
+    def placing(path, temporary):
+        assert not path.exists() and temporary.parent == path.parent  # not renamed yet
+        seen[path.name] = temporary.read_text()
         if path.name == "b":
             raise OutputError("no b")
 
@@ -1150,8 +1221,7 @@ def test_a_guard_learns_the_identity_of_each_finished_file_before_it_takes_its_n
         atomic.write_text(tmp_path / "a", "12345")
         with pytest.raises(OutputError, match="no b"):
             atomic.write_text(tmp_path / "b", "2")
-    st = os.stat(tmp_path / "a")
-    assert seen["a"] == (st.st_ino, st.st_mtime_ns, 5) and "b" in seen
+    assert seen == {"a": "12345", "b": "2"} and (tmp_path / "a").read_text() == "12345"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a"]  # b refused, and no temporary left
 
 

@@ -26,6 +26,7 @@ import json
 import math
 import os
 import re
+import shlex
 import socket
 import stat
 import sys
@@ -41,7 +42,8 @@ from bench.model.errors import OutputError, UsageError
 MARKER = "tunebench-run.json"
 LOCK = "tunebench.lock"
 REPORT_FILES = "report-files.json"
-# the names a live report is about to write, one per line, so that a report stopped before it records them leaves them named
+# the files a live report writes at names its record does not list, one line each (name, size, SHA-256) before the file
+# takes its name, so that a report stopped before it records them leaves them the run's
 REPORT_JOURNAL = "report-files.pending"
 REPORT_FOLDERS = ("stats", "figures")
 CASES_DIR = "cases"
@@ -315,7 +317,7 @@ def _foreign_inside(out: Path) -> list[Path]:
 
     In ``stats/`` and ``figures/`` a run wrote what its last report recorded (:func:`recorded_report_files`);
     in a folder without that record, the files with a report's names (:func:`_earlier_report_files`); and what a
-    report that was stopped named in its journal (:func:`journaled_report_files`).
+    report that was stopped wrote, by its journal (:func:`journaled_report_files`).
     """
     record = recorded_report_files(out)
     reported = _earlier_report_files(out) if record is None else record.written | record.earlier
@@ -396,9 +398,9 @@ def recorded_report(out: Path):
     that has no report's name) is the user's, whether it was there before the block or put there while it runs:
     a write over it in the block is refused with a UsageError, as ``--force`` refuses to delete it. So that a
     report killed before it records its files does not leave them looking like the user's, each file of a name the
-    record does not list is first appended to ``report-files.pending`` with its inode and modification time, just
-    before it takes that name; the next report takes as the run's those files that are still the ones the journal
-    identifies (:func:`journaled_report_files`), and the record replaces the journal.
+    record does not list is appended to ``report-files.pending`` with its size and SHA-256 once it is complete, before
+    it takes that name; the next report takes as the run's the files whose content the journal gives their names
+    (:func:`journaled_report_files`), and the record replaces the journal.
     """
     try:
         record = recorded_report_files(out)
@@ -412,7 +414,7 @@ def recorded_report(out: Path):
         atomic.remove(out / REPORT_JOURNAL)  # not a journal a report wrote: it is appended to, never followed
     stopped = journaled_report_files(out)
     record = record._replace(written=record.written | stopped)
-    guard = _ReportWrites(out, recorded=reports, known=reports | stopped)
+    guard = _ReportWrites(out, recorded=reports, written=_journal_entries(out, top=False))
     elsewhere: set[Path] = set()
     done = False
     with atomic.recording() as here, atomic.guarding(guard.check, guard.placing):
@@ -439,40 +441,49 @@ def recorded_report(out: Path):
 class _ReportWrites:
     """The checks :func:`recorded_report` makes around each file it writes (:func:`bench.model.atomic.guarding`).
 
-    ``recorded``: the names of ``stats/`` and ``figures/`` that the record lists; ``known``: those and the other names
-    there that are a report's. A write over a file there of a name not known (one the user put there, before the
-    report or while it runs) is a UsageError; each finished file of a name not recorded, and each of
-    :data:`REPORT_OUTPUTS`, is journaled with its identity just before it takes its name.
+    ``recorded``: the names of ``stats/`` and ``figures/`` that are the run's by its record (or, without one, by an
+    earlier version's names); ``written``: the contents (:func:`_content`) that reports gave the files of other names,
+    by the journal. A write over a file there whose name is not recorded and whose content is none of its name's
+    (one the user put there or changed, before the report or while it runs) is a UsageError. Each finished file of a
+    name not recorded, and each of :data:`REPORT_OUTPUTS`, is journaled with its content just before it takes its name.
     """
 
-    def __init__(self, out: Path, *, recorded: frozenset[str], known: frozenset[str]) -> None:
-        self.out, self.recorded, self.known = out, recorded, set(known)
+    def __init__(self, out: Path, *, recorded: frozenset[str], written: dict[str, set[tuple[int, str]]]) -> None:
+        self.out, self.recorded, self.written = out, recorded, {name: set(ids) for name, ids in written.items()}
 
     def check(self, path: Path) -> None:
         """Refuse a write over a file of ``path``'s name that is not a report's."""
-        if _report_file_names(self.out, [path]) - self.known and path.is_file() and not path.is_symlink():
-            raise UsageError(f"{path}: a report would write over this file, which no report of {self.out} wrote "
-                             f"({REPORT_FILES} does not list it); move it, then run `tunebench report {self.out}`")  # fmt: skip
+        for name in _report_file_names(self.out, [path]) - self.recorded:
+            if path.is_file() and not path.is_symlink() and not _holds(path, self.written.get(name, ())):
+                why = (f"which was changed or replaced after a report of {self.out} that was stopped wrote it"
+                       if name in self.written else f"which no report of {self.out} wrote")  # fmt: skip
+                raise UsageError(f"{path}: a report would write over this file, {why} ({REPORT_FILES} does not list "
+                                 f"it); move it, then run `tunebench report {shlex.quote(str(self.out))}`")  # fmt: skip
 
-    def placing(self, path: Path, done: os.stat_result) -> None:
-        """Journal the finished file ``done`` that is about to be renamed to ``path``."""
+    def placing(self, path: Path, temporary: Path) -> None:
+        """Check ``path`` again (a file may have been put there while this one was drawn), then journal the finished
+        ``temporary`` that is about to be renamed to it."""
+        self.check(path)
         names = _report_file_names(self.out, [path])
         if path.parent == self.out and path.name in REPORT_OUTPUTS:
             # journaled for a folder that is no run folder, where these are a report's only by its record
             names = frozenset({path.name})
-        for name in names - self.recorded:
-            _journal(self.out / REPORT_JOURNAL, name, done)
-            self.known.add(name)
+        names -= self.recorded
+        if names:
+            content = _content(temporary)
+            for name in names:
+                _journal(self.out / REPORT_JOURNAL, name, content)
+                self.written.setdefault(name, set()).add(content)
 
 
-def _journal(path: Path, name: str, done: os.stat_result) -> None:
-    """Append the line ``name<TAB>inode<TAB>mtime_ns`` of the file ``done`` to ``path``, on disk before that file takes
+def _journal(path: Path, name: str, content: tuple[int, str]) -> None:
+    """Append the line ``name<TAB>size<TAB>sha256`` of a file's ``content`` to ``path``, on disk before that file takes
     the name (a symlink at ``path`` is not followed)."""
     try:
         fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o666)
         try:
             # one short O_APPEND write: lines of concurrent writers do not mix
-            os.write(fd, f"{name}\t{done.st_ino}\t{done.st_mtime_ns}\n".encode())
+            os.write(fd, f"{name}\t{content[0]}\t{content[1]}\n".encode())
             os.fsync(fd)
         finally:
             os.close(fd)
@@ -481,47 +492,78 @@ def _journal(path: Path, name: str, done: os.stat_result) -> None:
 
 
 def journaled_report_files(out: Path, *, top: bool = False) -> frozenset[str]:
-    """The files (``stats/NAME``, ``figures/NAME``) that a report stopped before it recorded them wrote, by
-    ``report-files.pending``; with ``top``, also its files of :data:`REPORT_OUTPUTS`.
+    """The files of ``stats/`` and ``figures/`` (named ``stats/NAME``, ``figures/NAME``) that ``report-files.pending``
+    shows a report wrote before it was stopped; with ``top``, also its files of :data:`REPORT_OUTPUTS`.
 
-    A name counts only while its file is the one the journal identifies (same inode and modification time): not when
-    the report was stopped before the file took its name, and not once a file of the user's is there instead
-    (:func:`_disowned_report_files`). Lines that name nothing else are ignored, and so is a symlink.
+    A file counts while its content is one the journal gives its name (a copy of the folder, a move or a ``touch``
+    keep it the report's): not when the report was stopped before the file took the name, and not once a file of the
+    user's is there or the file was changed (:func:`_disowned_report_files`). Lines that are not a journal's line of
+    a report's file are ignored, and so is a symlink at the journal's name.
     """
-    return frozenset(name for name, ids in _journal_entries(out, top=top).items() if _identity(out / name) in ids)
+    return frozenset(name for name, ids in _journal_entries(out, top=top).items() if _holds(out / name, ids))
 
 
 def _disowned_report_files(out: Path) -> frozenset[str]:
-    """The files of ``stats/`` and ``figures/`` that the journal names but does not identify: put there, or changed,
-    after the report that named them stopped."""
-    entries = _journal_entries(out, top=False)
-    return frozenset(name for name, ids in entries.items() if (now := _identity(out / name)) is not None and now not in ids)
+    """The files of ``stats/`` and ``figures/`` at names the journal gives, with a content it does not give them: put
+    there, or changed, after the report that wrote at those names stopped."""
+    return frozenset(name for name, ids in _journal_entries(out, top=False).items()
+                     if _regular(out / name) and not _holds(out / name, ids))  # fmt: skip
 
 
-def _journal_entries(out: Path, *, top: bool) -> dict[str, set[tuple[int, int]]]:
-    """The identities (inode, modification time in ns) the journal gives each name it names."""
-    try:
-        fd = os.open(out / REPORT_JOURNAL, os.O_RDONLY | os.O_NOFOLLOW)
-    except OSError:
-        return {}
-    with os.fdopen(fd, "rb") as fh:
-        lines = fh.read().decode("utf-8", errors="replace").splitlines()
-    entries: dict[str, set[tuple[int, int]]] = {}
-    for line in lines:
-        name, *identity = line.split("\t")
-        if len(identity) == 2 and all(part.isdecimal() for part in identity):
-            if _report_file_name(name) or (top and name in REPORT_OUTPUTS):
-                entries.setdefault(name, set()).add((int(identity[0]), int(identity[1])))
+def _journal_entries(out: Path, *, top: bool) -> dict[str, set[tuple[int, str]]]:
+    """The contents (size, sha256) the journal gives each name of a report's file (with ``top``, also of
+    :data:`REPORT_OUTPUTS`)."""
+    lines = _journal_lines(out)
+    entries: dict[str, set[tuple[int, str]]] = {}
+    for line in lines or ():
+        parsed = _journal_line(line)
+        if parsed is not None and (_report_file_name(parsed[0]) or (top and parsed[0] in REPORT_OUTPUTS)):
+            entries.setdefault(parsed[0], set()).add(parsed[1])
     return entries
 
 
-def _identity(path: Path) -> tuple[int, int] | None:
-    """The inode and modification time (ns) of the regular file ``path``; None for anything else."""
+def _journal_lines(out: Path) -> list[str] | None:
+    """The lines of ``report-files.pending``; None when there is none (or a symlink is there)."""
     try:
-        st = os.lstat(path)
+        fd = os.open(out / REPORT_JOURNAL, os.O_RDONLY | os.O_NOFOLLOW)
     except OSError:
         return None
-    return (st.st_ino, st.st_mtime_ns) if stat.S_ISREG(st.st_mode) else None
+    with os.fdopen(fd, "rb") as fh:
+        return fh.read().decode("utf-8", errors="replace").splitlines()
+
+
+JOURNAL_LINE = re.compile(r"(?P<name>[^\t]+)\t(?P<size>[0-9]{1,20})\t(?P<sha256>[0-9a-f]{64})")
+
+
+def _journal_line(line: str) -> tuple[str, tuple[int, str]] | None:
+    """``(name, (size, sha256))`` of a journal's line; None for any other text."""
+    match = JOURNAL_LINE.fullmatch(line)
+    return None if match is None else (match["name"], (int(match["size"]), match["sha256"]))
+
+
+def _content(path: Path) -> tuple[int, str]:
+    """The size and SHA-256 (hex) of the file ``path``."""
+    import hashlib
+
+    with open(path, "rb") as fh:
+        digest = hashlib.file_digest(fh, "sha256").hexdigest()
+        return fh.tell(), digest
+
+
+def _regular(path: Path) -> bool:
+    return path.is_file() and not path.is_symlink()
+
+
+def _holds(path: Path, contents) -> bool:
+    """Whether the regular file ``path`` has one of ``contents`` (size first: most files are read only when it
+    matches)."""
+    if not contents or not _regular(path):
+        return False
+    try:
+        size = path.stat().st_size
+        return any(size == s for s, _ in contents) and _content(path) in contents
+    except OSError:
+        return False
 
 
 def _report_folder_files(out: Path) -> frozenset[str]:
@@ -534,8 +576,9 @@ def check_report_may_write(out: Path) -> None:
     """A UsageError when ``out`` is no run folder and holds a file a report would write over that no report recorded.
 
     In a run folder (its marker) those names are the run's; elsewhere (tables copied into a folder of one's own)
-    a report writes over nothing it did not write itself: not a ``report-files.json`` that is no report's record
-    either. A symlink at a name does not count: it is replaced, and its target left alone.
+    a report writes over nothing it did not write itself: not a ``report-files.json`` that is no report's record, nor
+    a ``report-files.pending`` that is no report's journal, either. A symlink at a name does not count: it is replaced,
+    and its target left alone.
     """
     if (out / MARKER).is_file():
         return
@@ -548,6 +591,11 @@ def check_report_may_write(out: Path) -> None:
         raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and its {REPORT_FILES} is not a record a "
                          "report wrote, which a report would write over; move it, or report a copy of the tables in a "
                          "new folder")  # fmt: skip
+    lines = _journal_lines(out)
+    if lines and any(_journal_line(line) is None for line in lines):
+        raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and its {REPORT_JOURNAL} is not a journal a "
+                         "report wrote, which a report would append to and delete; move it, or report a copy of the "
+                         "tables in a new folder")  # fmt: skip
     begun = journaled_report_files(out, top=True)  # a first report that was stopped: what it had begun is its own
     held = [name for name in REPORT_OUTPUTS if (out / name).is_file() and not (out / name).is_symlink() and name not in begun]
     held += sorted((_earlier_report_files(out) | _disowned_report_files(out)) - begun)
@@ -564,12 +612,12 @@ def _report_file_names(out: Path, paths) -> frozenset[str]:
 
 def _earlier_report_files(out: Path) -> frozenset[str]:
     """The files of ``stats/`` and ``figures/`` with a report's names (:data:`RUN_FILES_INSIDE`): in a folder without
-    a record, what a report of an earlier version wrote; not those the journal disowns (:func:`_disowned_report_files`),
-    which a report of this version wrote and which were replaced or changed since."""
+    a record, what a report of an earlier version wrote; not those at names the journal gives, which are a report's of
+    this version only by their content (:func:`journaled_report_files`)."""
     named = frozenset(
         name for name in _report_folder_files(out) if RUN_FILES_INSIDE[(parts := name.split("/"))[0]].fullmatch(parts[1])
     )
-    return named - _disowned_report_files(out)
+    return named - _journal_entries(out, top=False).keys()
 
 
 def _writes(sub: str | None):

@@ -10,7 +10,7 @@ An OS error (a read-only folder, a full disk, a name too long) is an
 :func:`recording`, every file written is collected (a report records what it
 wrote this way); inside :func:`guarding`, a check may refuse a write before it
 starts (a report refuses to write over a file no report wrote), and a second
-one learns the identity of the finished file just before it takes its name.
+one may read the finished file just before it takes its name.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ _recorders: list[set[Path]] = []
 os.register_at_fork(after_in_child=_recorders.clear)
 # (check, placing) pairs called around each write; a forked child keeps them (a report's figure workers refuse what
 # it refuses)
-_guards: list[tuple[Callable[[Path], None], Callable[[Path, os.stat_result], None] | None]] = []
+_guards: list[tuple[Callable[[Path], None], Callable[[Path, Path], None] | None]] = []
 
 
 @contextlib.contextmanager
@@ -52,13 +52,12 @@ def recording():
 
 
 @contextlib.contextmanager
-def guarding(check: Callable[[Path], None], placing: Callable[[Path, os.stat_result], None] | None = None):
+def guarding(check: Callable[[Path], None], placing: Callable[[Path, Path], None] | None = None):
     """Call ``check(path)`` before every file these helpers write in this process (and in its forks) during the block;
     an exception it raises refuses the write, and nothing of that file is written.
 
-    ``placing(path, stat)``, when given, is called once the file is complete, with the ``os.stat_result`` of the
-    temporary that is about to be renamed to ``path`` (the file's inode and modification time from then on); an
-    exception it raises refuses the write too.
+    ``placing(path, temporary)``, when given, is called once the file is complete, with the temporary that is about
+    to be renamed to ``path``; an exception it raises refuses the write too.
     """
     guard = (check, placing)
     _guards.append(guard)
@@ -106,10 +105,9 @@ def replace(path: Path, write: Callable, *, text: bool = False, durable: bool = 
             fh.flush()
             if durable:
                 os.fsync(fh.fileno())
-            done = os.fstat(fh.fileno())
         for _, placing in _guards:
             if placing is not None:
-                placing(path, done)
+                placing(path, Path(tmp))
         os.replace(tmp, path)
         for written in _recorders:
             written.add(path)

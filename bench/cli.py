@@ -385,7 +385,7 @@ def experiment_of(source: str, what: str):
     from bench.experiment.growing import stored_experiment
 
     if not source.strip():  # Path("") is the current folder
-        raise UsageError(f"{what} is empty; give a run folder, a config file or the name of a shipped experiment")
+        raise UsageError(f"{what}: an empty name; give a run folder, a config file or the name of a shipped experiment")
     folder = Path(source)
     if not folder.is_dir():
         return parse_experiment(experiment_data(source)).resolved()
@@ -678,7 +678,16 @@ def integer(text: str) -> int:
     try:
         return read_number(text, int)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        too_long = unreadable_integer(text)
+        raise argparse.ArgumentTypeError(too_long or f"not an integer: {text!r}") from None
+
+
+def unreadable_integer(text: str) -> str | None:
+    """What is wrong with ``text`` when it is an integer of more digits than Python reads (the number as written is the
+    error, not spelt out again); None otherwise."""
+    if PLAIN_INTEGER.fullmatch(text) and len(digits := text.strip().lstrip("+-")) > sys.get_int_max_str_digits():
+        return f"an integer of {len(digits)} digits, beyond the {sys.get_int_max_str_digits()} Python reads"
+    return None
 
 
 def count(text: str, lo: int = 0, hi: int | None = None) -> int:
@@ -738,10 +747,8 @@ def tuner_param(text: str) -> tuple[str, object]:
         table = tomllib.loads(f"v = {value}")
         if list(table) == ["v"]:
             return name, table["v"]
-    if PLAIN_INTEGER.fullmatch(value) and len(digits := value.strip().lstrip("+-")) > sys.get_int_max_str_digits():
-        # int() refuses it, and float() would make it inf: the number as written is the error
-        raise argparse.ArgumentTypeError(f"{name}: an integer of {len(digits)} digits, beyond the "
-                                         f"{sys.get_int_max_str_digits()} Python reads")  # fmt: skip
+    if (too_long := unreadable_integer(value)) is not None:  # int() refuses it, and float() would make it inf
+        raise argparse.ArgumentTypeError(f"{name}: {too_long}")
     for number in (int, float):
         with contextlib.suppress(ValueError):
             return name, read_number(value, number)

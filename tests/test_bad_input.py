@@ -41,6 +41,7 @@ def assert_one_line(code, err, *words):
     (["run", "--seeds", "0"], ["seeds", "greater than 0"]),
     (["run", "--n-jobs", "0"], ["n_jobs", "greater than 0"]),
     (["run", "--n-jobs", "-1"], ["n_jobs"]),
+    (["run", "--n-jobs", "9" * 5000], ["--n-jobs", "an integer of 5000 digits, beyond the 4300"]),
     (["run", "--objective", "mse"], ["objectives.0", "unknown objective 'mse'; valid: ise, iae, itae, itse, or a list of criteria"]),
     (["run", "--seeds", "many"], ["--seeds", "not an integer: 'many'"]),
     (["run", "--backend", "spark"], ["--backend", "invalid choice"]),
@@ -89,8 +90,8 @@ def assert_one_line(code, err, *words):
     (["case", "pid", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["3 such cases", "give --controller (pi, pid2, pidf)"]),
     (["case", "nope.toml", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["config file not found"]),
     (["case", "/", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["case /", "is not a tunebench run folder"]),
-    (["case", "", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["case is empty", "a run folder, a config file"]),
-    (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--experiment", " ", "--seed", "0"], ["--experiment is empty"]),
+    (["case", "", "--tuner", "pso", "--plant", "stepper", "--seed", "0"], ["case: an empty name", "a run folder, a config file"]),
+    (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--experiment", " ", "--seed", "0"], ["--experiment: an empty name"]),
 ])  # fmt: skip
 def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a check that came too late would write its results/ here, not into the tree

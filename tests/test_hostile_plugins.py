@@ -568,6 +568,7 @@ def test_n_jobs_beyond_the_cores_is_capped_on_loky_with_a_note_but_for_quiet(cap
     assert local_jobs(1000) == cpu_count()
     assert "n_jobs 1000 capped at" in capsys.readouterr().err
     assert local_jobs(10**400) == cpu_count() and "n_jobs of 401 digits capped at" in capsys.readouterr().err
+    assert local_jobs(10**5000) == cpu_count() and "n_jobs of more than 4300 digits" in capsys.readouterr().err
     assert local_jobs(1) == 1 and capsys.readouterr().err == ""
     assert local_jobs(1000, quiet=True) == cpu_count() and capsys.readouterr().err == ""  # --quiet: no note
 

@@ -138,11 +138,19 @@ def local_jobs(n_jobs: int, *, quiet: bool = False) -> int:
     cores = max(1, cpu_count())
     if n_jobs > cores:
         if not quiet:
-            shown = n_jobs if n_jobs < 10**12 else f"of {len(str(n_jobs))} digits"  # a config's 10**400 is not spelt out
+            shown = n_jobs if n_jobs < 10**12 else digit_count(n_jobs)  # a config's 10**400 is not spelt out
             print(f"tunebench: note: n_jobs {shown} capped at {cores}, the cores of this machine "
                   "(a Dask scheduler's workers, --backend dask --scheduler, may be more)", file=sys.stderr)  # fmt: skip
         return cores
     return n_jobs
+
+
+def digit_count(n: int) -> str:
+    """``of N digits`` for the integer ``n`` (more than Python writes out: ``of more than 4300 digits``)."""
+    try:
+        return f"of {len(str(abs(n)))} digits"
+    except ValueError:
+        return f"of more than {sys.get_int_max_str_digits()} digits"
 
 
 def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[[], None], references=()) -> dict:

@@ -25,6 +25,7 @@ import math
 import multiprocessing
 import os
 import re
+import shlex
 import signal
 import traceback
 from dataclasses import dataclass, field
@@ -262,7 +263,7 @@ class FigureJobs:
 
 def worker_died(exc: BaseException | None, folder: Path | None) -> RunAborted:
     """The one-line error of a report of ``folder`` whose figure worker was killed (by the OOM killer, say)."""
-    again = f"`tunebench report {folder}`" if folder is not None else "the report again"
+    again = f"`tunebench report {shlex.quote(str(folder))}`" if folder is not None else "the report again"
     return RunAborted(f"a figure worker of the report died ({exc}); what the report wrote is recorded: {again} "
                       "draws the rest")  # fmt: skip
 

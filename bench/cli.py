@@ -661,13 +661,16 @@ def write_report(folder, *, restore: bool = False):
 
     With ``restore``, damaged or missing tables are first rebuilt from the stored cases.
     """
+    from pathlib import Path
+
     from bench.experiment import run_folder
     from bench.reporting.report import build_report
     from bench.experiment.runner import restore_tables
 
     with run_folder.locked(folder, create=False):
         run_folder.check_report_may_write(folder)
-        run_folder.remove_temporaries(folder)  # a killed report's: no other writer is live
+        # a killed report's: no other writer is live
+        run_folder.remove_temporaries(folder, run=(Path(folder) / run_folder.MARKER).is_file())
         if restore:
             restore_tables(folder)
         return build_report(folder)

@@ -758,8 +758,9 @@ def test_case_prints_the_gains_of_its_family_and_refuses_a_tuner_that_is_gone(ca
 
 
 def report_folder_files(out: Path) -> set[str]:
-    """Every file of ``stats/`` and ``figures/``, named as the record names them."""
-    return {f"{p.parent.name}/{p.name}" for sub in run_folder.REPORT_FOLDERS for p in (out / sub).iterdir() if p.is_file()}
+    """Every file of ``stats/`` and ``figures/``, and each top-level output there is, named as the record names them."""
+    inside = {f"{p.parent.name}/{p.name}" for sub in run_folder.REPORT_FOLDERS for p in (out / sub).iterdir() if p.is_file()}
+    return inside | {name for name in run_folder.REPORT_OUTPUTS if (out / name).is_file()}
 
 
 def test_a_damaged_references_table_is_named_and_a_previous_reports_tables_do_not_outlive_it(capsys, run_copy):
@@ -1147,8 +1148,7 @@ def test_a_journal_names_only_files_of_the_report_folders(run_copy):
     lines = [journal_line(run_copy, name) for name in ("stats/pairs.csv", "../victim.txt", "config.toml", "figures/a.png")]
     lines += ["stats/pairs.csv\n", journal_line(run_copy, "summary.csv"), journal_line(run_copy, "stats/../stats/pairs.csv")]
     (run_copy / run_folder.REPORT_JOURNAL).write_text("".join(lines))
-    assert run_folder.journaled_report_files(run_copy) == {"stats/pairs.csv", "figures/a.png"}
-    assert run_folder.journaled_report_files(run_copy, top=True) == {"stats/pairs.csv", "figures/a.png", "summary.csv"}
+    assert run_folder.journaled_report_files(run_copy) == {"stats/pairs.csv", "figures/a.png", "summary.csv"}
     (run_copy / run_folder.REPORT_JOURNAL).unlink()
     (run_copy / run_folder.REPORT_JOURNAL).symlink_to(run_copy / "config.toml")  # not followed
     assert run_folder.journaled_report_files(run_copy) == frozenset()
@@ -1371,3 +1371,106 @@ def test_a_stop_while_the_tables_are_written_says_how_to_resume(tmp_path, monkey
         "1 reference(s) not computed; finished cases are kept")  # fmt: skip
     assert kept in said and f"--resume {tmp_path / 'run'}" in said
     assert len(list((tmp_path / "run" / "cases").glob("*.json"))) == 2
+
+
+def test_a_report_in_a_folder_that_is_not_a_run_folder_removes_only_its_own_temporaries(capsys, tmp_path):
+    out = synthetic(tmp_path / "analysis")
+    (out / "stats").mkdir(exist_ok=True)
+    # the user's files that only look like temporaries, and a report's own left by a killed write
+    mine = [out / "stats" / ".my-notes.draft001.tmp", out / ".config.toml.backup01.tmp", out / ".notes.txt.abcd1234.tmp"]
+    killed = [out / ".summary.csv.k1ll3d_x.tmp", out / "stats" / ".pairs.csv.k1ll3d_x.tmp"]
+    for path in mine + killed:
+        path.write_text("precious" if path in mine else "half a table")
+    code, _, err = cli(capsys, "report", out)
+    assert code == 0, err
+    assert all(path.read_text() == "precious" for path in mine) and not any(path.exists() for path in killed)
+
+
+def test_a_folder_at_the_journals_name_is_one_line_in_either_kind_of_folder(capsys, tmp_path, run_copy):
+    for out in (run_copy, synthetic(tmp_path / "analysis")):
+        (out / run_folder.REPORT_JOURNAL).mkdir()
+        code, _, err = cli(capsys, "report", out)
+        assert_one_line(code, err, f"{out / run_folder.REPORT_JOURNAL}: not a file", "move it")
+        assert (out / run_folder.REPORT_JOURNAL).is_dir() and not (out / "report.md").exists()
+
+
+def test_a_pipe_at_the_journals_name_does_not_block_the_report(capsys, tmp_path):
+    out = synthetic(tmp_path / "analysis")
+    os.mkfifo(out / run_folder.REPORT_JOURNAL)
+    code, _, err = cli(capsys, "report", out)  # a blocking open would wait here for a writer
+    assert_one_line(code, err, "not a file", "move it")
+
+
+def test_an_empty_report_files_pending_of_ones_own_is_kept(capsys, tmp_path):
+    out = synthetic(tmp_path / "analysis")
+    (out / run_folder.REPORT_JOURNAL).write_text("")
+    code, _, err = cli(capsys, "report", out)
+    assert_one_line(code, err, "is not a tunebench run folder", "report-files.pending is not a journal a report wrote")
+    assert (out / run_folder.REPORT_JOURNAL).is_file()
+
+
+@pytest.mark.parametrize("killed_first", [False, True])
+def test_a_top_level_output_the_user_puts_while_a_report_runs_is_not_written_over(capsys, tmp_path, monkeypatch,
+                                                                                 killed_first):  # fmt: skip
+    from bench.reporting import report
+
+    out = synthetic(tmp_path / "analysis")
+    if killed_first:  # the journal names the report's summary files, not report.md
+        assert report_then_die(out, "summary.tex") == 9
+    mine, original = out / "report.md", report.write_verdicts
+
+    def write_verdicts_and_put_the_users_file(path, records):
+        mine.write_text("my notes, put there while the report runs")
+        return original(path, records)
+
+    monkeypatch.setattr(report, "write_verdicts", write_verdicts_and_put_the_users_file)
+    code, _, err = cli(capsys, "report", out)
+    assert_one_line(code, err, f"{mine}: a report would write over this file", "move it")
+    assert mine.read_text() == "my notes, put there while the report runs"
+    assert "report.md" not in run_folder.recorded_report_files(out).written
+    monkeypatch.undo()
+    code, _, err = cli(capsys, "report", out)  # as before the report: the user's, refused before any write
+    assert_one_line(code, err, "is not a tunebench run folder", "'report.md'", "would write over")
+
+
+def test_a_report_records_its_top_level_outputs_and_then_journals_nothing(capsys, tmp_path, run_copy, monkeypatch):
+    journaled = []
+    original = run_folder._journal
+    monkeypatch.setattr(run_folder, "_journal", lambda path, name, content: journaled.append(name) or
+                        original(path, name, content))  # fmt: skip
+    for out in (synthetic(tmp_path / "analysis"), run_copy):
+        for _ in range(2):
+            journaled.clear()
+            code, _, err = cli(capsys, "report", out)
+            assert code == 0, err
+            assert set(run_folder.REPORT_OUTPUTS) <= run_folder.recorded_report_files(out).written
+        assert journaled == []  # the second report's names are all in the record
+
+
+def test_a_record_of_an_earlier_version_leaves_the_top_level_outputs_a_reports(capsys, tmp_path):
+    out = synthetic(tmp_path / "analysis")
+    code, _, err = cli(capsys, "report", out)
+    assert code == 0, err
+    record = json.loads((out / run_folder.REPORT_FILES).read_text())
+    earlier = {"format": record["format"], "written": [n for n in record["written"] if "/" in n], "earlier": []}
+    (out / run_folder.REPORT_FILES).write_text(json.dumps(earlier))  # as the version before listed them: not at all
+    assert set(run_folder.REPORT_OUTPUTS) <= run_folder.recorded_report_files(out).earlier
+    code, _, err = cli(capsys, "report", out)
+    assert code == 0, err
+    assert set(run_folder.REPORT_OUTPUTS) <= run_folder.recorded_report_files(out).written
+
+
+def test_a_damaged_records_hint_quotes_the_folder(capsys, tmp_path):
+    out = synthetic(tmp_path / "my analysis")
+    (out / run_folder.REPORT_FILES).write_text("{bad")
+    with pytest.raises(UsageError) as damaged:
+        run_folder.recorded_report_files(out)
+    assert f"`tunebench report '{out}'` writes it again" in str(damaged.value)
+
+
+def test_force_says_a_killed_reports_file_was_changed(capsys, run_copy):
+    assert report_then_die(run_copy, "pairs.csv") == 9
+    with (run_copy / "stats" / "pairs.csv").open("a") as fh:
+        fh.write("my note\n")
+    code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
+    assert_one_line(code, err, "'stats/pairs.csv', which was changed or replaced after a report", "nothing was deleted")

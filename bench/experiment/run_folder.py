@@ -285,7 +285,9 @@ def clear(out: Path) -> None:
     foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p, None)]
     foreign += [f"{p.relative_to(out)}" for p in _foreign_inside(out)]
     if foreign:
-        raise UsageError(f"--force: {out} holds {foreign[0]!r}, which a run does not write; nothing was deleted")
+        why = ("which was changed or replaced after a report that was stopped wrote it" if foreign[0] in _journal_entries(out)
+               else "which a run does not write")  # fmt: skip
+        raise UsageError(f"--force: {out} holds {foreign[0]!r}, {why}; nothing was deleted")
     try:
         for path in entries(out):
             if path.is_dir() and not path.is_symlink():
@@ -340,52 +342,71 @@ def _foreign_inside(out: Path) -> list[Path]:
 
 
 class ReportFiles(NamedTuple):
-    """The record of a report's files in ``stats/`` and ``figures/`` (names ``stats/NAME``, ``figures/NAME``).
+    """The record of a report's files: those of ``stats/`` and ``figures/`` (names ``stats/NAME``, ``figures/NAME``)
+    and its outputs at the top of the folder (:data:`REPORT_OUTPUTS`).
 
     ``written``: what the last report wrote; the next one removes those it does
     not write again. ``earlier``: files of a report's names found in a folder
-    without a record (from a version before it): the run's for ``--force``, and
-    never removed by a report.
+    without a record, or top-level outputs beside a record that does not list
+    them (both from a version before it): the run's for ``--force``, and never
+    removed by a report.
     """
 
     written: frozenset[str]
     earlier: frozenset[str]
 
 
+# a record's key saying it lists the report's top-level outputs too (an earlier version's lists only stats/, figures/)
+WITH_OUTPUTS = "with_outputs"
+
+
 def recorded_report_files(out: Path) -> ReportFiles | None:
     """The record of ``report-files.json``; None when no report recorded any.
 
-    A record that does not parse, or names anything but a file of ``stats/`` and ``figures/``, is a UsageError.
+    A record that does not parse, or names anything but a file of ``stats/`` and ``figures/`` and the top-level
+    outputs, is a UsageError. The outputs beside a record of an earlier version, which did not list them, are its
+    ``earlier`` files.
     """
     path = out / REPORT_FILES
+    again = f"`tunebench report {shlex.quote(str(out))}` writes it again"
     try:
         record = json.loads(path.read_text())
     except FileNotFoundError:
         return None
     except (OSError, ValueError) as exc:
-        raise UsageError(f"{path}: unreadable record of a report's files ({exc}); `tunebench report {out}` writes it "
-                         "again") from None  # fmt: skip
+        raise UsageError(f"{path}: unreadable record of a report's files ({exc}); {again}") from None
     lists = [record.get(k) for k in ReportFiles._fields] if isinstance(record, dict) and record.get("format") == FORMAT else []
-    if not lists or not all(isinstance(names, list) and all(map(_report_file_name, names)) for names in lists):
-        raise UsageError(f"{path}: not a record of a report's files of this version (lists of stats/NAME and "
-                         f"figures/NAME); `tunebench report {out}` writes it again")  # fmt: skip
-    return ReportFiles(*(frozenset(names) for names in lists if isinstance(names, list)))
+    if not lists or not all(isinstance(names, list) and all(map(_report_name, names)) for names in lists):
+        raise UsageError(f"{path}: not a record of a report's files of this version (lists of stats/NAME, "
+                         f"figures/NAME and {', '.join(REPORT_OUTPUTS)}); {again}")  # fmt: skip
+    files = ReportFiles(*(frozenset(names) for names in lists if isinstance(names, list)))
+    if record.get(WITH_OUTPUTS) is not True:
+        files = files._replace(earlier=files.earlier | {name for name in REPORT_OUTPUTS if _regular(out / name)})
+    return files
 
 
 def _report_file_name(name) -> bool:
+    """Whether ``name`` is one of a file of ``stats/`` or ``figures/`` (``stats/NAME``, ``figures/NAME``)."""
     sub, _, file = name.partition("/") if isinstance(name, str) else ("", "", "")
     return sub in REPORT_FOLDERS and file not in ("", ".", "..") and "/" not in file
 
 
+def _report_name(name) -> bool:
+    """Whether ``name`` is one a report's record and journal give: of a file of ``stats/`` or ``figures/``, or one of
+    :data:`REPORT_OUTPUTS`."""
+    return _report_file_name(name) or name in REPORT_OUTPUTS
+
+
 def record_report_files(out: Path, files: ReportFiles) -> None:
-    """Write ``report-files.json``: what ``--force`` may delete in ``stats/`` and ``figures/``."""
-    record = {"format": FORMAT, **{k: sorted(v) for k, v in files._asdict().items()}}
+    """Write ``report-files.json``: what ``--force`` may delete in ``stats/`` and ``figures/``, and which files a
+    report may write over."""
+    record = {"format": FORMAT, WITH_OUTPUTS: True, **{k: sorted(v) for k, v in files._asdict().items()}}
     atomic.write_text(out / REPORT_FILES, json.dumps(record, indent=1) + "\n")
 
 
 @contextlib.contextmanager
 def recorded_report(out: Path):
-    """Record in ``report-files.json`` the files of ``stats/`` and ``figures/`` that a report writes in the block.
+    """Record in ``report-files.json`` the files that a report writes in the block (:class:`ReportFiles`).
 
     The block's own writes are collected (:func:`bench.model.atomic.recording`); it adds those of other processes
     to the set this yields. When the block ends normally, what the previous record listed as written and the block
@@ -395,12 +416,13 @@ def recorded_report(out: Path):
     replaced, and no file the block does not write is the run's.
 
     A file of ``stats/`` or ``figures/`` that the record does not list (without a record or with a damaged one:
-    that has no report's name) is the user's, whether it was there before the block or put there while it runs:
-    a write over it in the block is refused with a UsageError, as ``--force`` refuses to delete it. So that a
-    report killed before it records its files does not leave them looking like the user's, each file of a name the
-    record does not list is appended to ``report-files.pending`` with its size and SHA-256 once it is complete, before
-    it takes that name; the next report takes as the run's the files whose content the journal gives their names
-    (:func:`journaled_report_files`), and the record replaces the journal.
+    that has no report's name), and in a folder that is not a run folder a top-level output it does not list, is the
+    user's, whether it was there before the block or put there while it runs: a write over it in the block is
+    refused with a UsageError, as ``--force`` refuses to delete it. So that a report killed before it records its
+    files does not leave them looking like the user's, each file of a name the record does not list is appended to
+    ``report-files.pending`` with its size and SHA-256 once it is complete, before it takes that name; the next
+    report takes as the run's the files whose content the journal gives their names (:func:`journaled_report_files`),
+    and the record replaces the journal.
     """
     try:
         record = recorded_report_files(out)
@@ -414,7 +436,9 @@ def recorded_report(out: Path):
         atomic.remove(out / REPORT_JOURNAL)  # not a journal a report wrote: it is appended to, never followed
     stopped = journaled_report_files(out)
     record = record._replace(written=record.written | stopped)
-    guard = _ReportWrites(out, recorded=reports, written=_journal_entries(out, top=False))
+    if (out / MARKER).is_file():
+        reports |= frozenset(REPORT_OUTPUTS)  # a run folder's by its marker
+    guard = _ReportWrites(out, recorded=reports, written=_journal_entries(out))
     elsewhere: set[Path] = set()
     done = False
     with atomic.recording() as here, atomic.guarding(guard.check, guard.placing):
@@ -422,7 +446,7 @@ def recorded_report(out: Path):
             yield elsewhere
             done = True
         finally:
-            written = _report_file_names(out, here | elsewhere)
+            written = _report_names(out, here | elsewhere)
             # a worker interrupted or killed mid-figure reports none of its files: the journal still names them
             begun = journaled_report_files(out)
             both = ReportFiles(record.written | written | begun, record.earlier)  # first: a stop before the removals loses none
@@ -441,11 +465,12 @@ def recorded_report(out: Path):
 class _ReportWrites:
     """The checks :func:`recorded_report` makes around each file it writes (:func:`bench.model.atomic.guarding`).
 
-    ``recorded``: the names of ``stats/`` and ``figures/`` that are the run's by its record (or, without one, by an
-    earlier version's names); ``written``: the contents (:func:`_content`) that reports gave the files of other names,
-    by the journal. A write over a file there whose name is not recorded and whose content is none of its name's
-    (one the user put there or changed, before the report or while it runs) is a UsageError. Each finished file of a
-    name not recorded, and each of :data:`REPORT_OUTPUTS`, is journaled with its content just before it takes its name.
+    ``recorded``: the names of a report's files (:func:`_report_name`) that are the run's by its record (or, without
+    one, by an earlier version's names), and in a run folder the top-level outputs; ``written``: the contents
+    (:func:`_content`) that reports gave the files of other names, by the journal. A write over a file there whose
+    name is not recorded and whose content is none of its name's (one the user put there or changed, before the
+    report or while it runs) is a UsageError. Each finished file of a name not recorded is journaled with its content
+    just before it takes its name.
     """
 
     def __init__(self, out: Path, *, recorded: frozenset[str], written: dict[str, set[tuple[int, str]]]) -> None:
@@ -453,7 +478,7 @@ class _ReportWrites:
 
     def check(self, path: Path) -> None:
         """Refuse a write over a file of ``path``'s name that is not a report's."""
-        for name in _report_file_names(self.out, [path]) - self.recorded:
+        for name in _report_names(self.out, [path]) - self.recorded:
             if path.is_file() and not path.is_symlink() and not _holds(path, self.written.get(name, ())):
                 why = (f"which was changed or replaced after a report of {self.out} that was stopped wrote it"
                        if name in self.written else f"which no report of {self.out} wrote")  # fmt: skip
@@ -464,11 +489,7 @@ class _ReportWrites:
         """Check ``path`` again (a file may have been put there while this one was drawn), then journal the finished
         ``temporary`` that is about to be renamed to it."""
         self.check(path)
-        names = _report_file_names(self.out, [path])
-        if path.parent == self.out and path.name in REPORT_OUTPUTS:
-            # journaled for a folder that is no run folder, where these are a report's only by its record
-            names = frozenset({path.name})
-        names -= self.recorded
+        names = _report_names(self.out, [path]) - self.recorded
         if names:
             content = _content(temporary)
             for name in names:
@@ -491,43 +512,46 @@ def _journal(path: Path, name: str, content: tuple[int, str]) -> None:
         raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
-def journaled_report_files(out: Path, *, top: bool = False) -> frozenset[str]:
-    """The files of ``stats/`` and ``figures/`` (named ``stats/NAME``, ``figures/NAME``) that ``report-files.pending``
-    shows a report wrote before it was stopped; with ``top``, also its files of :data:`REPORT_OUTPUTS`.
+def journaled_report_files(out: Path) -> frozenset[str]:
+    """The files (named as :func:`_report_name` says) that ``report-files.pending`` shows a report wrote before it
+    was stopped.
 
     A file counts while its content is one the journal gives its name (a copy of the folder, a move or a ``touch``
     keep it the report's): not when the report was stopped before the file took the name, and not once a file of the
     user's is there or the file was changed (:func:`_disowned_report_files`). Lines that are not a journal's line of
     a report's file are ignored, and so is a symlink at the journal's name.
     """
-    return frozenset(name for name, ids in _journal_entries(out, top=top).items() if _holds(out / name, ids))
+    return frozenset(name for name, ids in _journal_entries(out).items() if _holds(out / name, ids))
 
 
 def _disowned_report_files(out: Path) -> frozenset[str]:
-    """The files of ``stats/`` and ``figures/`` at names the journal gives, with a content it does not give them: put
-    there, or changed, after the report that wrote at those names stopped."""
-    return frozenset(name for name, ids in _journal_entries(out, top=False).items()
-                     if _regular(out / name) and not _holds(out / name, ids))  # fmt: skip
+    """The files at names the journal gives, with a content it does not give them: put there, or changed, after the
+    report that wrote at those names stopped."""
+    return frozenset(name for name, ids in _journal_entries(out).items() if _regular(out / name) and not _holds(out / name, ids))
 
 
-def _journal_entries(out: Path, *, top: bool) -> dict[str, set[tuple[int, str]]]:
-    """The contents (size, sha256) the journal gives each name of a report's file (with ``top``, also of
-    :data:`REPORT_OUTPUTS`)."""
-    lines = _journal_lines(out)
+def _journal_entries(out: Path) -> dict[str, set[tuple[int, str]]]:
+    """The contents (size, sha256) the journal gives each name of a report's file (:func:`_report_name`)."""
     entries: dict[str, set[tuple[int, str]]] = {}
-    for line in lines or ():
+    for line in _journal_lines(out) or ():
         parsed = _journal_line(line)
-        if parsed is not None and (_report_file_name(parsed[0]) or (top and parsed[0] in REPORT_OUTPUTS)):
+        if parsed is not None and _report_name(parsed[0]):
             entries.setdefault(parsed[0], set()).add(parsed[1])
     return entries
 
 
 def _journal_lines(out: Path) -> list[str] | None:
-    """The lines of ``report-files.pending``; None when there is none (or a symlink is there)."""
+    """The lines of ``report-files.pending``; None when there is none (or a symlink is there). Anything but a regular
+    file there (a folder, a pipe) is a UsageError."""
+    path = out / REPORT_JOURNAL
     try:
-        fd = os.open(out / REPORT_JOURNAL, os.O_RDONLY | os.O_NOFOLLOW)
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)  # a pipe there must not block the report
     except OSError:
         return None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise UsageError(f"{path}: not a file, where a report keeps the journal of the files it writes; move it, then "
+                         f"run `tunebench report {shlex.quote(str(out))}`")  # fmt: skip
     with os.fdopen(fd, "rb") as fh:
         return fh.read().decode("utf-8", errors="replace").splitlines()
 
@@ -577,37 +601,44 @@ def check_report_may_write(out: Path) -> None:
 
     In a run folder (its marker) those names are the run's; elsewhere (tables copied into a folder of one's own)
     a report writes over nothing it did not write itself: not a ``report-files.json`` that is no report's record, nor
-    a ``report-files.pending`` that is no report's journal, either. A symlink at a name does not count: it is replaced,
-    and its target left alone.
+    a ``report-files.pending`` that is no report's journal (an empty one either), nor a top-level output its record
+    does not list. A symlink at a name does not count: it is replaced, and its target left alone. In either kind
+    of folder, a folder or a pipe at the journal's name is a UsageError.
     """
     if (out / MARKER).is_file():
+        _journal_lines(out)  # a folder or a pipe at the journal's name: one line, before the report starts
         return
+    record = None
     if (out / REPORT_FILES).exists() and not (out / REPORT_FILES).is_symlink():
-        try:
-            if recorded_report_files(out) is not None:
-                return  # a report wrote here before: the record says which files are its own
-        except UsageError:
-            pass
-        raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and its {REPORT_FILES} is not a record a "
-                         "report wrote, which a report would write over; move it, or report a copy of the tables in a "
-                         "new folder")  # fmt: skip
+        with contextlib.suppress(UsageError):
+            record = recorded_report_files(out)  # a report wrote here before: the record says which files are its own
+        if record is None:
+            raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and its {REPORT_FILES} is not a record "
+                             "a report wrote, which a report would write over; move it, or report a copy of the tables "
+                             "in a new folder")  # fmt: skip
     lines = _journal_lines(out)
-    if lines and any(_journal_line(line) is None for line in lines):
+    if lines is not None and (not lines or any(_journal_line(line) is None for line in lines)):
         raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and its {REPORT_JOURNAL} is not a journal a "
                          "report wrote, which a report would append to and delete; move it, or report a copy of the "
                          "tables in a new folder")  # fmt: skip
-    begun = journaled_report_files(out, top=True)  # a first report that was stopped: what it had begun is its own
-    held = [name for name in REPORT_OUTPUTS if (out / name).is_file() and not (out / name).is_symlink() and name not in begun]
-    held += sorted((_earlier_report_files(out) | _disowned_report_files(out)) - begun)
+    ours = journaled_report_files(out)  # a report that was stopped: what it had begun is its own
+    if record is not None:
+        ours |= record.written | record.earlier
+    held = [name for name in REPORT_OUTPUTS if _regular(out / name) and name not in ours]
+    # without a record, files of a report's names in stats/ and figures/ are the user's too
+    held += sorted(((_earlier_report_files(out) if record is None else frozenset()) | _disowned_report_files(out)) - ours)
     if held:
         raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and holds {held[0]!r}, which a report "
                          "would write over; move it, or report a copy of the tables in a new folder")  # fmt: skip
 
 
-def _report_file_names(out: Path, paths) -> frozenset[str]:
-    """The names (``stats/NAME``, ``figures/NAME``) of those of ``paths`` that are files of the report's folders of ``out``."""
-    return frozenset(f"{Path(p).parent.name}/{Path(p).name}" for p in paths
-                     if Path(p).parent.name in REPORT_FOLDERS and Path(p).parent == out / Path(p).parent.name)  # fmt: skip
+def _report_names(out: Path, paths) -> frozenset[str]:
+    """The names (:func:`_report_name`) of those of ``paths`` that are a report's files of ``out``: of its report
+    folders, or its top-level outputs."""
+    paths = [Path(p) for p in paths]
+    return frozenset([f"{p.parent.name}/{p.name}" for p in paths
+                      if p.parent.name in REPORT_FOLDERS and p.parent == out / p.parent.name]
+                     + [p.name for p in paths if p.parent == out and p.name in REPORT_OUTPUTS])  # fmt: skip
 
 
 def _earlier_report_files(out: Path) -> frozenset[str]:
@@ -617,15 +648,16 @@ def _earlier_report_files(out: Path) -> frozenset[str]:
     named = frozenset(
         name for name in _report_folder_files(out) if RUN_FILES_INSIDE[(parts := name.split("/"))[0]].fullmatch(parts[1])
     )
-    return named - _journal_entries(out, top=False).keys()
+    return named - _journal_entries(out).keys()
 
 
-def _writes(sub: str | None):
+def _writes(sub: str | None, *, run: bool = True):
     """Whether a run writes a file of a name at the top of its folder (``sub`` None) or in sub-folder ``sub``: the
-    names its interrupted writes leave temporaries of. A report's sub-folders hold files of names of every kind."""
+    names its interrupted writes leave temporaries of. A run folder's report sub-folders hold files of names of every
+    kind; in a folder that is not a run folder (``run`` False) a report writes only its own names there."""
     if sub is None:
-        return RUN_ENTRIES.__contains__
-    return (lambda name: True) if sub in REPORT_FOLDERS else RUN_FILES_INSIDE[sub].fullmatch
+        return RUN_ENTRIES.__contains__ if run else frozenset({*REPORT_OUTPUTS, REPORT_FILES}).__contains__
+    return (lambda name: True) if run and sub in REPORT_FOLDERS else RUN_FILES_INSIDE[sub].fullmatch
 
 
 def _is_temporary(path: Path, sub: str | None) -> bool:
@@ -633,12 +665,13 @@ def _is_temporary(path: Path, sub: str | None) -> bool:
     return atomic.is_temporary(path, _writes(sub))
 
 
-def remove_temporaries(out: Path) -> None:
-    """Delete what interrupted writes left behind (only under the lock: no other writer is live)."""
-    stale = atomic.temporaries(out, _writes(None))
-    for sub in (CASES_DIR, *REPORT_FOLDERS):
+def remove_temporaries(out: Path, *, run: bool = True) -> None:
+    """Delete what interrupted writes left behind (only under the lock: no other writer is live); in a folder that is
+    not a run folder (``run`` False), only the temporaries of a report's own names."""
+    stale = atomic.temporaries(out, _writes(None, run=run))
+    for sub in (CASES_DIR, *REPORT_FOLDERS) if run else REPORT_FOLDERS:
         if (out / sub).is_dir() and not (out / sub).is_symlink():
-            stale += atomic.temporaries(out / sub, _writes(sub))
+            stale += atomic.temporaries(out / sub, _writes(sub, run=run))
     for path in stale:
         with contextlib.suppress(FileNotFoundError):
             path.unlink()

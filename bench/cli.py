@@ -21,7 +21,7 @@ import sys
 import traceback
 import warnings
 
-from bench.model.errors import NotRepresentable, RunAborted, UsageError
+from bench.model.errors import NotRepresentable, RunAborted, UsageError, shown
 from bench.model.sizes import DEFAULT_BUDGET, MAX_BUDGET, check_batch
 from bench.model.spec import PLAIN_INTEGER, PLAIN_NUMBER, read_number
 
@@ -48,7 +48,7 @@ def finite(text: str) -> float:
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be finite, got {shown(text)}")
     return value
 
 
@@ -56,7 +56,7 @@ def nonnegative(text: str) -> float:
     """argparse type: a finite float >= 0."""
     value = finite(text)
     if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {shown(text)}")
     return value
 
 
@@ -66,7 +66,7 @@ def timeout_seconds(text: str) -> float:
 
     value = positive(text)
     if value > MAX_CASE_TIMEOUT:
-        raise argparse.ArgumentTypeError(f"must be at most {MAX_CASE_TIMEOUT:g} s, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_CASE_TIMEOUT:g} s, got {shown(text)}")
     return value
 
 
@@ -74,7 +74,7 @@ def positive(text: str) -> float:
     """argparse type: a finite float > 0."""
     value = finite(text)
     if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be > 0, got {shown(text)}")
     return value
 
 
@@ -697,9 +697,9 @@ def count(text: str, lo: int = 0, hi: int | None = None) -> int:
     """argparse type: an integer in ``[lo, hi]`` (default >= 0)."""
     value = integer(text)
     if value < lo:
-        raise argparse.ArgumentTypeError(f"must be >= {lo}, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be >= {lo}, got {shown(value)}")
     if hi is not None and value > hi:
-        raise argparse.ArgumentTypeError(f"must be <= {hi}, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be <= {hi}, got {shown(value)}")
     return value
 
 
@@ -719,7 +719,7 @@ def box(text: str) -> tuple[list[float], list[float]]:
     """argparse type: ``KP_LO,KI_LO,KP_HI,KI_HI``, finite gains >= 0 (as ``evaluate`` takes them), with lo < hi."""
     parts = text.split(",")
     if len(parts) != 4:
-        raise argparse.ArgumentTypeError(f"expected KP_LO,KI_LO,KP_HI,KI_HI, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected KP_LO,KI_LO,KP_HI,KI_HI, got {shown(text)}")
     import numpy as np
 
     from bench.model.contracts import box_fault
@@ -741,7 +741,7 @@ def tuner_param(text: str) -> tuple[str, object]:
     name, eq, value = text.partition("=")
     name, value = name.strip(), value.strip()
     if not eq or not name.isidentifier() or not value or "\n" in value:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {shown(text)}")
     if value.lower() in ("none", "true", "false"):
         return name, {"none": None, "true": True, "false": False}[value.lower()]
     if "_" in value and PLAIN_NUMBER.fullmatch(value.replace("_", "")):  # TOML reads 2_0 as 20; a flag is written plainly

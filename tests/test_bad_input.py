@@ -100,6 +100,22 @@ def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("argv, words", [
+    (["run", "--seeds", "9" * 4000], ["config field 'seeds'", "(got an integer of 4000 digits)"]),
+    (["run", "--first-seed", "-" + "9" * 4000], ["config field 'first_seed'", "(got an integer of 4000 digits)"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--budget", "9" * 4000], ["--budget", "got an integer of 4000 digits"]),
+    (["run", "--plants", "ah-fotd:T=" + "1" * 4000], ["parameter T of plant 'ah-fotd'", "(4002 characters)"]),
+    (["run", "--plants", "x" * 4000], ["unknown plant 'xxx", "(4002 characters)"]),
+    (["run", "--tuners", "x" * 4000], ["unknown tuner 'xxx", "(4002 characters)"]),
+    (["run", "--plants", "ah-fotd:" + "T" * 4000], ["malformed item 'TTT", "(4002 characters)"]),
+])  # fmt: skip
+def test_a_long_number_or_name_is_not_spelt_out_again(capsys, argv, words, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(capsys, *argv)
+    assert_one_line(code, err, *words)
+    assert len(err) < 400 and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv, words", [
     (["--scheduler", "tcp://127.0.0.1:1"], ["--scheduler goes with --backend dask"]),
     (["--backend", "loky", "--scheduler", "tcp://127.0.0.1:1"], ["--scheduler goes with --backend dask"]),
     (["--backend", "dask", "--scheduler", "no-port"], ["--scheduler 'no-port'", "tcp://HOST:PORT"]),
@@ -782,3 +798,12 @@ def test_a_malformed_tuners_key_is_the_configs_error_when_tuners_are_given_too(c
     code, _, err = run(capsys, "run", str(path), "--tuners", "hand-pi", "--out", str(tmp_path / "out"))
     assert_one_line(code, err, "config field 'tuners")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_message_quotes_a_value_whole_up_to_its_limit():
+    from bench.model.errors import SHOWN_LENGTH, shown
+
+    edge = "x" * (SHOWN_LENGTH - 2)  # its repr, quotes included, is the limit
+    assert shown(edge) == repr(edge) and shown(edge + "x") == f"{repr(edge + 'x')[:SHOWN_LENGTH]}... (61 characters)"
+    assert shown(10**SHOWN_LENGTH - 1) == "9" * SHOWN_LENGTH and shown(-(10**SHOWN_LENGTH)) == "an integer of 61 digits"
+    assert shown(10**5000) == "an integer of more than 4300 digits" and shown(True) == "True" and shown(None) == "None"

@@ -53,7 +53,7 @@ from pydantic import (
     field_validator,
 )
 
-from bench.model.errors import UsageError
+from bench.model.errors import UsageError, shown
 from bench.model.sizes import DEFAULT_BUDGET, MAX_BUDGET, MAX_ROBUSTNESS_SAMPLES, MAX_SEEDS, check_run
 
 DEFAULT_EXPERIMENT = "default_experiment.toml"
@@ -188,7 +188,7 @@ class Experiment(BaseModel):
     @classmethod
     def _timeout_is_a_number(cls, value):
         if isinstance(value, (str, bool)):
-            raise ValueError(f"must be a number of seconds, got {value!r}")
+            raise ValueError(f"must be a number of seconds, got {shown(value)}")
         return value
 
     @field_validator("tuners", mode="before")
@@ -391,7 +391,7 @@ def one_line(exc: ValidationError) -> str:
     """The first validation error as ``config field 'a.b': message``."""
     err = exc.errors()[0]
     where = ".".join(str(p) for p in err["loc"]) or "(top level)"
-    extra = f" (got {err['input']!r})" if err["type"] not in ("extra_forbidden", "missing") else ""
+    extra = f" (got {shown(err['input'])})" if err["type"] not in ("extra_forbidden", "missing") else ""
     more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
     message = err["msg"].removeprefix("Value error, ")  # pydantic's prefix for a validator's own ValueError
     if err["type"] == "model_type":  # pydantic names the model class ("a valid dictionary or instance of RobustEntry")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.model.errors import RunAborted, UsageError
+from bench.model.errors import RunAborted, UsageError, digit_count
 from bench.experiment.isolation import CaseServer, ChildFailure, init_worker, no_working_directory_imports
 
 # consecutive pool failures (a worker process itself died, or the pool stalled) with no task finished: the run gives up
@@ -143,14 +143,6 @@ def local_jobs(n_jobs: int, *, quiet: bool = False) -> int:
                   "(a Dask scheduler's workers, --backend dask --scheduler, may be more)", file=sys.stderr)  # fmt: skip
         return cores
     return n_jobs
-
-
-def digit_count(n: int) -> str:
-    """``of N digits`` for the integer ``n`` (more than Python writes out: ``of more than 4300 digits``)."""
-    try:
-        return f"of {len(str(abs(n)))} digits"
-    except ValueError:
-        return f"of more than {sys.get_int_max_str_digits()} digits"
 
 
 def run_local(todo: list, exp, cases_dir: Path, n_jobs: int, progress: Callable[[], None], references=()) -> dict:

@@ -36,6 +36,7 @@ import numpy as np
 
 from bench.model.controllers import CONTROLLER_PARAMS
 from bench.model.spec import coerce_params, fits_double, format_spec
+from bench.model.errors import shown
 
 if TYPE_CHECKING:  # pragma: no cover
     from typing import Self
@@ -220,7 +221,7 @@ class PlantInstance:
         for name in ("horizon", "dt", "time_scale", "delay", "u_limit"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                self._refuse(f"{name} must be a number, got {value!r}")
+                self._refuse(f"{name} must be a number, got {shown(value)}")
             object.__setattr__(self, name, float(value))
         if not (math.isfinite(self.dt) and math.isfinite(self.horizon) and 0 < self.dt < self.horizon):
             self._refuse(f"need finite 0 < dt < horizon, got dt={self.dt:g}, horizon={self.horizon:g}")
@@ -556,7 +557,7 @@ class Tuner(ABC):
         for key, value in params.items():
             problem = range_problem(cls.ranges, key, value)
             if problem:
-                raise UsageError(f"tuner {cls.name!r}: parameter {key} {problem}, got {value!r}")
+                raise UsageError(f"tuner {cls.name!r}: parameter {key} {problem}, got {shown(value)}")
 
     @classmethod
     def default_problem(cls) -> str | None:
@@ -564,7 +565,7 @@ class Tuner(ABC):
         for key, value in cls.parameters().items():
             problem = None if value is inspect.Parameter.empty else range_problem(cls.ranges, key, value)
             if problem:
-                return f"the default of parameter {key} {problem}, got {value!r}"
+                return f"the default of parameter {key} {problem}, got {shown(value)}"
         return None
 
     def get_params(self) -> dict[str, Any]:

@@ -1,5 +1,11 @@
 """The framework's errors: the user's (UsageError and its kinds: one line on stderr, exit status 2), a plugin's
-(PluginError: its traceback and one line, exit status 1, or an error row in a run), and a run's outcomes."""
+(PluginError: its traceback and one line, exit status 1, or an error row in a run), and a run's outcomes; and how a
+message quotes what it got."""
+
+import sys
+
+# the longest repr a message quotes whole
+SHOWN_LENGTH = 60
 
 
 class UsageError(ValueError):
@@ -37,3 +43,20 @@ class OutputError(UsageError):
 
 class RunAborted(RuntimeError):
     """A run that cannot go on (no Dask worker, a lost scheduler); the cases it finished are kept."""
+
+
+def digit_count(n: int) -> str:
+    """``of N digits`` for the integer ``n`` (more than Python writes out: ``of more than 4300 digits``)."""
+    try:
+        return f"of {len(str(abs(n)))} digits"
+    except ValueError:
+        return f"of more than {sys.get_int_max_str_digits()} digits"
+
+
+def shown(value) -> str:
+    """``value`` as a message quotes it: its repr, or when that is longer than :data:`SHOWN_LENGTH`, an integer's
+    digit count or the repr's start and its length (a 4,000-digit seed count is not spelt out again)."""
+    if isinstance(value, int) and not isinstance(value, bool) and not -(10**SHOWN_LENGTH) < value < 10**SHOWN_LENGTH:
+        return f"an integer {digit_count(value)}"
+    text = repr(value)
+    return text if len(text) <= SHOWN_LENGTH else f"{text[:SHOWN_LENGTH]}... ({len(text)} characters)"

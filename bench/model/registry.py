@@ -23,7 +23,7 @@ import warnings
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-from bench.model.errors import PluginWarning, UsageError
+from bench.model.errors import PluginWarning, UsageError, shown
 
 GROUPS = {"plant": "tunebench.plants", "tuner": "tunebench.tuners"}
 # the distribution whose entry points are the built-ins
@@ -197,7 +197,7 @@ def lookup(kind: str, name: str) -> Any:
         return _load(kind, name)
     close = difflib.get_close_matches(name, table, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else f"; valid: {', '.join(table)}"
-    raise UsageError(f"unknown {kind} {name!r}{hint}")
+    raise UsageError(f"unknown {kind} {shown(name)}{hint}")
 
 
 def make_plant(spec: str):
@@ -219,11 +219,11 @@ def make_tuner(name: str, **params: Any):
     known = cls.init_parameters()  # none for a tuner without its own __init__, never object's (*args, **kwargs)
     for key, value in params.items():
         if key not in known:
-            raise UsageError(f"tuner {name!r} has no parameter {key!r}; valid: {', '.join(known) or '(none)'}")
+            raise UsageError(f"tuner {name!r} has no parameter {shown(key)}; valid: {', '.join(known) or '(none)'}")
         default = known[key].default
         optional = value is None and getattr(cls.ranges.get(key), "optional", False)
         if not optional and not type_matches(value, default):
-            raise UsageError(f"tuner {name!r}: parameter {key} must be {type(default).__name__}, got {value!r}")
+            raise UsageError(f"tuner {name!r}: parameter {key} must be {type(default).__name__}, got {shown(value)}")
     cls.check_params(params)  # the values against the tuner's declared ranges
     try:
         return cls(**params)

@@ -8,7 +8,7 @@ import math
 import re
 import typing
 
-from bench.model.errors import UsageError
+from bench.model.errors import UsageError, shown
 
 # numbers as they are written in ASCII: Python's float() and int() also read "1_4" (as 14) and full-width digits
 PLAIN_NUMBER = re.compile(r"\s*[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:e[+-]?\d+)?|inf|infinity|nan)\s*", re.IGNORECASE | re.ASCII)
@@ -28,7 +28,7 @@ def read_number(text: str, kind: type = float):
     ValueError: not a plain number: '1_4'
     """
     if not (PLAIN_INTEGER if kind is int else PLAIN_NUMBER).fullmatch(text):
-        raise ValueError(f"not a plain number: {text!r}")
+        raise ValueError(f"not a plain number: {shown(text)}")
     return kind(text)
 
 
@@ -51,16 +51,16 @@ def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
     name, _, rest = spec.strip().partition(":")
     name = name.strip()
     if not name:
-        raise UsageError(f"empty plant name in spec {spec!r}; expected NAME[:key=value,...]")
+        raise UsageError(f"empty plant name in spec {shown(spec)}; expected NAME[:key=value,...]")
     params: dict[str, str] = {}
     if rest.strip():
         for item in rest.split(","):
             key, sep, value = item.partition("=")
             key, value = key.strip(), value.strip()
             if not sep or not key or not value:
-                raise UsageError(f"malformed item {item.strip()!r} in spec {spec!r}; expected key=value")
+                raise UsageError(f"malformed item {shown(item.strip())} in spec {shown(spec)}; expected key=value")
             if key in params:
-                raise UsageError(f"parameter {key!r} given twice in spec {spec!r}")
+                raise UsageError(f"parameter {shown(key)} given twice in spec {shown(spec)}")
             params[key] = value
     return name, params
 
@@ -82,10 +82,10 @@ def coerce_params(owner: str, cls: type, raw: dict[str, str]) -> dict[str, objec
             value = read_number(text, int if kind is int else float)
         except ValueError:
             raise UsageError(
-                f"parameter {key} of {owner} must be {'an integer' if kind is int else 'a number'}, got {text!r}"
+                f"parameter {key} of {owner} must be {'an integer' if kind is int else 'a number'}, got {shown(text)}"
             ) from None
         if not fits_double(value):
-            raise UsageError(f"parameter {key} of {owner} must be finite (as a double), got {text!r}")
+            raise UsageError(f"parameter {key} of {owner} must be finite (as a double), got {shown(text)}")
         out[key] = value
     return out
 

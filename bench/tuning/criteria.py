@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.loop.metrics import total_variation
-from bench.model.errors import UsageError
+from bench.model.errors import UsageError, shown
 from bench.simulation.engine import INTEGRALS, SCENARIOS, Simulation
 from bench.tuning.constraints import FREQUENCY_PEAKS, MARGIN_METRICS, time_values
 from bench.tuning.dominance import Normalisation, non_dominated
@@ -79,7 +79,7 @@ def parse_criterion(text: str) -> Criterion:
     ('itse@servo', 'iae@load', 'Ms')
     """
     if not isinstance(text, str):
-        raise UsageError(f"a criterion is a text METRIC or METRIC@SCENARIO, got {text!r}")
+        raise UsageError(f"a criterion is a text METRIC or METRIC@SCENARIO, got {shown(text)}")
     name, at, scenario = (part.strip() for part in text.partition("@"))
     metric = {c.lower(): c for c in CRITERIA}.get(name.lower())
     if metric is None:

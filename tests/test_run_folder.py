@@ -785,18 +785,24 @@ def test_a_damaged_references_table_is_named_and_a_previous_reports_tables_do_no
     assert {"stats/verdicts.json", "stats/pairs.csv", "figures/box-itse-ITSE.png"} <= record.written
 
 
-def test_a_file_the_user_writes_while_a_report_runs_is_not_recorded_as_the_reports(run_copy, monkeypatch):
+def put_while_reporting(monkeypatch, path: Path, text: str) -> None:
+    """Have the next report write ``text`` to ``path`` (the user's file) once it has computed its verdicts: after
+    its first tables, before the rest of them and the top-level outputs."""
     from bench.reporting import report
 
-    notes = run_copy / "stats" / "my_notes.md"
     original = report.write_verdicts
 
-    def write_verdicts_and_touch_the_notes(path, records):
-        notes.parent.mkdir(exist_ok=True)
-        notes.write_text("written by the user while the report runs")
-        return original(path, records)
+    def write_verdicts_and_put_the_users_file(verdicts, records):
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(text)
+        return original(verdicts, records)
 
-    monkeypatch.setattr(report, "write_verdicts", write_verdicts_and_touch_the_notes)
+    monkeypatch.setattr(report, "write_verdicts", write_verdicts_and_put_the_users_file)
+
+
+def test_a_file_the_user_writes_while_a_report_runs_is_not_recorded_as_the_reports(run_copy, monkeypatch):
+    notes = run_copy / "stats" / "my_notes.md"
+    put_while_reporting(monkeypatch, notes, "written by the user while the report runs")
     build_report(run_copy)
     monkeypatch.undo()
     record = run_folder.recorded_report_files(run_copy)
@@ -1009,18 +1015,10 @@ def test_a_killed_reports_files_stay_the_runs_in_a_copy_of_the_folder_or_once_to
 
 
 def test_a_file_the_user_puts_at_a_name_of_the_journal_while_a_report_runs_is_not_written_over(capsys, run_copy, monkeypatch):
-    from bench.reporting import report
-
     assert report_then_die(run_copy, "report.html") == 9  # it wrote pairs.csv before: a name of the journal
     mine = run_copy / "stats" / "pairs.csv"
     assert "stats/pairs.csv" in run_folder.journaled_report_files(run_copy)
-    original = report.write_verdicts
-
-    def write_verdicts_and_put_the_users_file(path, records):
-        mine.write_text("the user's, put there while the report runs")
-        return original(path, records)
-
-    monkeypatch.setattr(report, "write_verdicts", write_verdicts_and_put_the_users_file)
+    put_while_reporting(monkeypatch, mine, "the user's, put there while the report runs")
     with pytest.raises(UsageError, match=r"pairs\.csv: a report would write over this file, which was changed"):
         build_report(run_copy)
     assert mine.read_text() == "the user's, put there while the report runs"
@@ -1159,19 +1157,11 @@ def test_a_journal_names_only_files_of_the_report_folders(run_copy):
 
 
 def test_a_file_the_user_puts_at_a_new_name_while_a_report_runs_is_not_written_over(capsys, reported_copy, monkeypatch):
-    from bench.reporting import report
-
     mine = reported_copy / "stats" / "pairs.csv"
     record = run_folder.recorded_report_files(reported_copy)
     run_folder.record_report_files(reported_copy, record._replace(written=record.written - {"stats/pairs.csv"}))
     mine.unlink()  # a table this report writes anew, after its verdicts
-    original = report.write_verdicts
-
-    def write_verdicts_and_put_the_users_file(path, records):
-        mine.write_text("the user's, put there while the report runs")
-        return original(path, records)
-
-    monkeypatch.setattr(report, "write_verdicts", write_verdicts_and_put_the_users_file)
+    put_while_reporting(monkeypatch, mine, "the user's, put there while the report runs")
     with pytest.raises(UsageError, match=r"pairs\.csv: a report would write over this file"):
         build_report(reported_copy)
     assert mine.read_text() == "the user's, put there while the report runs"
@@ -1412,18 +1402,11 @@ def test_an_empty_report_files_pending_of_ones_own_is_kept(capsys, tmp_path):
 @pytest.mark.parametrize("killed_first", [False, True])
 def test_a_top_level_output_the_user_puts_while_a_report_runs_is_not_written_over(capsys, tmp_path, monkeypatch,
                                                                                  killed_first):  # fmt: skip
-    from bench.reporting import report
-
     out = synthetic(tmp_path / "analysis")
     if killed_first:  # the journal names the report's summary files, not report.md
         assert report_then_die(out, "summary.tex") == 9
-    mine, original = out / "report.md", report.write_verdicts
-
-    def write_verdicts_and_put_the_users_file(path, records):
-        mine.write_text("my notes, put there while the report runs")
-        return original(path, records)
-
-    monkeypatch.setattr(report, "write_verdicts", write_verdicts_and_put_the_users_file)
+    mine = out / "report.md"
+    put_while_reporting(monkeypatch, mine, "my notes, put there while the report runs")
     code, _, err = cli(capsys, "report", out)
     assert_one_line(code, err, f"{mine}: a report would write over this file", "move it")
     assert mine.read_text() == "my notes, put there while the report runs"

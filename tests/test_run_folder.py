@@ -19,6 +19,7 @@ import os
 import pickle
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -1376,19 +1377,35 @@ def test_a_report_in_a_folder_that_is_not_a_run_folder_removes_only_its_own_temp
     assert all(path.read_text() == "precious" for path in mine) and not any(path.exists() for path in killed)
 
 
-def test_a_folder_at_the_journals_name_is_one_line_in_either_kind_of_folder(capsys, tmp_path, run_copy):
+@pytest.mark.parametrize("name", [run_folder.REPORT_JOURNAL, run_folder.REPORT_FILES])
+def test_a_folder_at_the_journals_or_the_records_name_is_one_line_before_the_report(capsys, tmp_path, run_copy, name):
     for out in (run_copy, synthetic(tmp_path / "analysis")):
-        (out / run_folder.REPORT_JOURNAL).mkdir()
+        (out / name).mkdir()
         code, _, err = cli(capsys, "report", out)
-        assert_one_line(code, err, f"{out / run_folder.REPORT_JOURNAL}: not a file", "move it")
-        assert (out / run_folder.REPORT_JOURNAL).is_dir() and not (out / "report.md").exists()
+        assert_one_line(code, err, f"{out / name}: not a file", "move it")
+        assert (out / name).is_dir() and not (out / "report.md").exists() and not (out / "stats").exists()
 
 
-def test_a_pipe_at_the_journals_name_does_not_block_the_report(capsys, tmp_path):
-    out = synthetic(tmp_path / "analysis")
-    os.mkfifo(out / run_folder.REPORT_JOURNAL)
-    code, _, err = cli(capsys, "report", out)  # a blocking open would wait here for a writer
-    assert_one_line(code, err, "not a file", "move it")
+@pytest.mark.parametrize("name", [run_folder.REPORT_JOURNAL, run_folder.REPORT_FILES])
+@pytest.mark.parametrize("command", ["report", "force"])
+def test_a_pipe_at_the_journals_or_the_records_name_does_not_block(run_copy, name, command):
+    os.mkfifo(run_copy / name)
+    argv = ["report", str(run_copy)] if command == "report" else [*RUN, "--out", str(run_copy), "--force"]
+    # in a child: a blocking open would wait there for a writer, and the timeout end the test
+    done = subprocess.run([sys.executable, "-m", "bench.cli", *argv], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": os.getcwd()})  # fmt: skip
+    assert done.returncode == 2 and done.stderr.count("\n") == 1 and "not a file" in done.stderr, done.stderr
+    assert stat.S_ISFIFO(os.lstat(run_copy / name).st_mode)
+
+
+def test_a_copy_of_a_killed_reports_folder_without_its_marker_keeps_its_outputs_the_reports(capsys, run_copy, tmp_path):
+    assert report_then_die(run_copy, "report.md") == 9  # it wrote summary.csv and summary.tex, recorded nothing
+    copy = tmp_path / "copy"
+    shutil.copytree(run_copy, copy, symlinks=True)
+    (copy / run_folder.MARKER).unlink()  # tables copied into a folder of one's own
+    assert {"summary.csv", "summary.tex"} <= run_folder.journaled_report_files(copy)
+    code, _, err = cli(capsys, "report", copy)
+    assert code == 0, err
 
 
 def test_an_empty_report_files_pending_of_ones_own_is_kept(capsys, tmp_path):

@@ -370,9 +370,12 @@ def recorded_report_files(out: Path) -> ReportFiles | None:
     path = out / REPORT_FILES
     again = f"`tunebench report {shlex.quote(str(out))}` writes it again"
     try:
-        record = json.loads(path.read_text())
+        with os.fdopen(_open_regular(out, REPORT_FILES), "rb") as fh:
+            record = json.loads(fh.read())
     except FileNotFoundError:
         return None
+    except UsageError:
+        raise
     except (OSError, ValueError) as exc:
         raise UsageError(f"{path}: unreadable record of a report's files ({exc}); {again}") from None
     lists = [record.get(k) for k in ReportFiles._fields] if isinstance(record, dict) and record.get("format") == FORMAT else []
@@ -436,9 +439,10 @@ def recorded_report(out: Path):
         atomic.remove(out / REPORT_JOURNAL)  # not a journal a report wrote: it is appended to, never followed
     stopped = journaled_report_files(out)
     record = record._replace(written=record.written | stopped)
-    if (out / MARKER).is_file():
-        reports |= frozenset(REPORT_OUTPUTS)  # a run folder's by its marker
-    guard = _ReportWrites(out, recorded=reports, written=_journal_entries(out))
+    # a run folder's top-level outputs are the run's by its marker; journaled all the same until the record lists
+    # them, so that a copy of the folder without its marker keeps them the report's
+    runs = frozenset(REPORT_OUTPUTS) if (out / MARKER).is_file() else frozenset()
+    guard = _ReportWrites(out, recorded=reports, written=_journal_entries(out), runs=runs)
     elsewhere: set[Path] = set()
     done = False
     with atomic.recording() as here, atomic.guarding(guard.check, guard.placing):
@@ -466,19 +470,21 @@ class _ReportWrites:
     """The checks :func:`recorded_report` makes around each file it writes (:func:`bench.model.atomic.guarding`).
 
     ``recorded``: the names of a report's files (:func:`_report_name`) that are the run's by its record (or, without
-    one, by an earlier version's names), and in a run folder the top-level outputs; ``written``: the contents
-    (:func:`_content`) that reports gave the files of other names, by the journal. A write over a file there whose
-    name is not recorded and whose content is none of its name's (one the user put there or changed, before the
-    report or while it runs) is a UsageError. Each finished file of a name not recorded is journaled with its content
-    just before it takes its name.
+    one, by an earlier version's names); ``written``: the contents (:func:`_content`) that reports gave the files of
+    other names, by the journal; ``runs``: names that are the run's whatever their content (a run folder's top-level
+    outputs). A write over a file there whose name is none of these and whose content is none of its name's (one
+    the user put there or changed, before the report or while it runs) is a UsageError. Each finished file of a name
+    not recorded is journaled with its content just before it takes its name.
     """
 
-    def __init__(self, out: Path, *, recorded: frozenset[str], written: dict[str, set[tuple[int, str]]]) -> None:
-        self.out, self.recorded, self.written = out, recorded, {name: set(ids) for name, ids in written.items()}
+    def __init__(self, out: Path, *, recorded: frozenset[str], written: dict[str, set[tuple[int, str]]],
+                 runs: frozenset[str] = frozenset()) -> None:  # fmt: skip
+        self.out, self.recorded, self.runs = out, recorded, runs
+        self.written = {name: set(ids) for name, ids in written.items()}
 
     def check(self, path: Path) -> None:
         """Refuse a write over a file of ``path``'s name that is not a report's."""
-        for name in _report_names(self.out, [path]) - self.recorded:
+        for name in _report_names(self.out, [path]) - self.recorded - self.runs:
             if path.is_file() and not path.is_symlink() and not _holds(path, self.written.get(name, ())):
                 why = (f"which was changed or replaced after a report of {self.out} that was stopped wrote it"
                        if name in self.written else f"which no report of {self.out} wrote")  # fmt: skip
@@ -543,17 +549,42 @@ def _journal_entries(out: Path) -> dict[str, set[tuple[int, str]]]:
 def _journal_lines(out: Path) -> list[str] | None:
     """The lines of ``report-files.pending``; None when there is none (or a symlink is there). Anything but a regular
     file there (a folder, a pipe) is a UsageError."""
-    path = out / REPORT_JOURNAL
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)  # a pipe there must not block the report
+        fd = _open_regular(out, REPORT_JOURNAL, os.O_NOFOLLOW)
+    except UsageError:
+        raise
     except OSError:
         return None
-    if not stat.S_ISREG(os.fstat(fd).st_mode):
-        os.close(fd)
-        raise UsageError(f"{path}: not a file, where a report keeps the journal of the files it writes; move it, then "
-                         f"run `tunebench report {shlex.quote(str(out))}`")  # fmt: skip
     with os.fdopen(fd, "rb") as fh:
         return fh.read().decode("utf-8", errors="replace").splitlines()
+
+
+# what a report keeps in each file of its own bookkeeping
+REPORT_KEEPS = {REPORT_FILES: "the record of the files it wrote", REPORT_JOURNAL: "the journal of the files it writes"}
+
+
+def _open_regular(out: Path, name: str, flags: int = 0) -> int:
+    """A descriptor to read the file ``out / name`` (one of :data:`REPORT_KEEPS`), opened without waiting on a pipe;
+    a UsageError when something else is there (a folder, a pipe), an OSError as ``os.open`` raises it."""
+    fd = os.open(out / name, os.O_RDONLY | os.O_NONBLOCK | flags)
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise _not_a_file(out, name)
+    return fd
+
+
+def _not_a_file(out: Path, name: str) -> UsageError:
+    return UsageError(f"{out / name}: not a file, where a report keeps {REPORT_KEEPS[name]}; move it, then run "
+                      f"`tunebench report {shlex.quote(str(out))}`")  # fmt: skip
+
+
+def _check_report_keeps_files(out: Path) -> None:
+    """A UsageError when a folder or a pipe is at a name of :data:`REPORT_KEEPS` (a symlink is replaced, not read)."""
+    for name in REPORT_KEEPS:
+        with contextlib.suppress(FileNotFoundError):
+            mode = os.lstat(out / name).st_mode
+            if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
+                raise _not_a_file(out, name)
 
 
 JOURNAL_LINE = re.compile(r"(?P<name>[^\t]+)\t(?P<size>[0-9]{1,20})\t(?P<sha256>[0-9a-f]{64})")
@@ -603,10 +634,10 @@ def check_report_may_write(out: Path) -> None:
     a report writes over nothing it did not write itself: not a ``report-files.json`` that is no report's record, nor
     a ``report-files.pending`` that is no report's journal (an empty one either), nor a top-level output its record
     does not list. A symlink at a name does not count: it is replaced, and its target left alone. In either kind
-    of folder, a folder or a pipe at the journal's name is a UsageError.
+    of folder, a folder or a pipe at the name of the journal or the record is a UsageError.
     """
+    _check_report_keeps_files(out)  # before the report starts, not when it records what it wrote
     if (out / MARKER).is_file():
-        _journal_lines(out)  # a folder or a pipe at the journal's name: one line, before the report starts
         return
     record = None
     if (out / REPORT_FILES).exists() and not (out / REPORT_FILES).is_symlink():

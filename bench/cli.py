@@ -46,7 +46,7 @@ def finite(text: str) -> float:
     try:
         value = read_number(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        raise argparse.ArgumentTypeError(f"not a number: {shown(text)}") from None
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be finite, got {shown(text)}")
     return value
@@ -256,11 +256,11 @@ def parse_controller(kind: str, gains: str):
     for item in gains.split(","):
         name, sep, text = (part.strip() for part in item.partition("="))
         if not sep or not name or not text:
-            raise UsageError(f"malformed item {item.strip()!r} in --gains {gains!r}; expected NAME=VALUE,...")
+            raise UsageError(f"malformed item {shown(item.strip())} in --gains {shown(gains)}; expected NAME=VALUE,...")
         if name not in names:
-            raise UsageError(f"unknown gain {name!r} for controller {kind!r}; valid: {', '.join(names)}")
+            raise UsageError(f"unknown gain {shown(name)} for controller {kind!r}; valid: {', '.join(names)}")
         if name in values:
-            raise UsageError(f"gain {name!r} given twice in --gains {gains!r}")
+            raise UsageError(f"gain {name!r} given twice in --gains {shown(gains)}")
         try:
             values[name] = nonnegative(text)
         except argparse.ArgumentTypeError as exc:
@@ -682,7 +682,7 @@ def integer(text: str) -> int:
         return read_number(text, int)
     except ValueError:
         too_long = unreadable_integer(text)
-        raise argparse.ArgumentTypeError(too_long or f"not an integer: {text!r}") from None
+        raise argparse.ArgumentTypeError(too_long or f"not an integer: {shown(text)}") from None
 
 
 def unreadable_integer(text: str) -> str | None:

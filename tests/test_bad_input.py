@@ -107,6 +107,14 @@ def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
     (["run", "--plants", "x" * 4000], ["unknown plant 'xxx", "(4002 characters)"]),
     (["run", "--tuners", "x" * 4000], ["unknown tuner 'xxx", "(4002 characters)"]),
     (["run", "--plants", "ah-fotd:" + "T" * 4000], ["malformed item 'TTT", "(4002 characters)"]),
+    (["run", "--plants", "ah-fotd:" + "T" * 4000 + "=1"], ["unknown parameter 'TTT", "(4002 characters)"]),
+    (["run", "--seeds", "9" * 4000 + "x"], ["--seeds", "not an integer: '999", "(4003 characters)"]),
+    (["evaluate", "--plant", "stepper", "--kp", "1" * 4000 + "x", "--ki", "1"], ["--kp", "not a number: '111"]),
+    (["evaluate", "--plant", "stepper", "--gains", "kp=1,ki=1," + "k" * 4000], ["malformed item 'kkk", "(4002 characters)"]),
+    (["evaluate", "--plant", "stepper", "--gains", "kp=1,ki=1," + "k" * 4000 + "=1"], ["unknown gain 'kkk"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--constraint", "M" * 4000], ["malformed constraint 'MMM"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--constraint", "Ms<=" + "1" * 4000 + "x"], ["the bound '111"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--objectives", "itse," + "q" * 4000], ["unknown criterion metric 'qqq"]),
 ])  # fmt: skip
 def test_a_long_number_or_name_is_not_spelt_out_again(capsys, argv, words, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -160,6 +168,9 @@ def test_a_file_left_in_the_working_tree_is_seen():
     ("budget = \n", ["malformed TOML", "line 1, column"]),
     ('name = "x"\n[[tuners]\n', ["malformed TOML", "line 2"]),
     ("seeds = " + "1" * 5000 + "\n", ["malformed TOML", "4300 digits"]),  # Python's limit on int(str)
+    # a hexadecimal integer is not under that limit: read, then refused by its range, and not written out
+    ("root_seed = 0x" + "F" * 5000 + "\n", ["config field 'root_seed'", "less than", "(got an integer of more than 4300 digits)"]),
+    ("rope = [0x" + "F" * 5000 + "]\n", ["config field 'rope", "(got a list holding an integer of more than 4300 digits)"]),
     ("colour = " + "[" * 1000 + "]" * 1000 + "\n", ["malformed TOML", "nested too deeply"]),
     ("colour = 'red'\n", ["config field 'colour'", "Extra inputs are not permitted"]),
     ("seeds = 'twenty'\n", ["config field 'seeds'", "integer"]),
@@ -807,3 +818,5 @@ def test_a_message_quotes_a_value_whole_up_to_its_limit():
     assert shown(edge) == repr(edge) and shown(edge + "x") == f"{repr(edge + 'x')[:SHOWN_LENGTH]}... (61 characters)"
     assert shown(10**SHOWN_LENGTH - 1) == "9" * SHOWN_LENGTH and shown(-(10**SHOWN_LENGTH)) == "an integer of 61 digits"
     assert shown(10**5000) == "an integer of more than 4300 digits" and shown(True) == "True" and shown(None) == "None"
+    assert shown(-(10 ** (SHOWN_LENGTH - 1))) == "an integer of 60 digits"  # its repr, the sign included, is 61 long
+    assert shown([1, 10**5000]) == "a list holding an integer of more than 4300 digits"

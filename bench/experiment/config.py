@@ -152,7 +152,7 @@ class Experiment(BaseModel):
     first_seed: StrictInt = Field(default=0, ge=0, le=MAX_FIRST_SEED,
                                   description="the seeds are first_seed .. first_seed + seeds - 1 (a run may hold a slice of them)")  # fmt: skip
     budget: StrictInt = Field(default=DEFAULT_BUDGET, gt=0, le=MAX_BUDGET)
-    root_seed: StrictInt = Field(default=0, ge=0)
+    root_seed: StrictInt = Field(default=0, ge=0, lt=2**128)  # a SeedSequence's entropy is 128 bits
     n_jobs: StrictInt = Field(default=2, gt=0)
     perturbed: StrictBool = Field(
         default=True, description="a seed is a plant instance: tune each seed on its own perturbed plant"

@@ -56,7 +56,12 @@ def digit_count(n: int) -> str:
 def shown(value) -> str:
     """``value`` as a message quotes it: its repr, or when that is longer than :data:`SHOWN_LENGTH`, an integer's
     digit count or the repr's start and its length (a 4,000-digit seed count is not spelt out again)."""
-    if isinstance(value, int) and not isinstance(value, bool) and not -(10**SHOWN_LENGTH) < value < 10**SHOWN_LENGTH:
+    if isinstance(value, int) and not isinstance(value, bool):
+        if -(10**SHOWN_LENGTH) < value < 10**SHOWN_LENGTH and len(text := repr(value)) <= SHOWN_LENGTH:
+            return text
         return f"an integer {digit_count(value)}"
-    text = repr(value)
+    try:
+        text = repr(value)
+    except ValueError:  # a list or table holding an integer of more digits than Python writes out
+        return f"a {type(value).__name__} holding an integer of more than {sys.get_int_max_str_digits()} digits"
     return text if len(text) <= SHOWN_LENGTH else f"{text[:SHOWN_LENGTH]}... ({len(text)} characters)"

@@ -76,7 +76,7 @@ def coerce_params(owner: str, cls: type, raw: dict[str, str]) -> dict[str, objec
     for key, text in raw.items():
         if key not in fields:
             valid = ", ".join(fields) or "(none)"
-            raise UsageError(f"unknown parameter {key!r} for {owner}; valid: {valid}")
+            raise UsageError(f"unknown parameter {shown(key)} for {owner}; valid: {valid}")
         kind = hints[key]
         try:
             value = read_number(text, int if kind is int else float)

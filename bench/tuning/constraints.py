@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.model.contracts import LTIInstance, PlantInstance, Range
-from bench.model.errors import NotRepresentable, PluginError, UsageError
+from bench.model.errors import NotRepresentable, PluginError, UsageError, shown
 from bench.model.spec import read_number
 
 # a constraint whose value lies within this fraction of its bound counts as active at a solution
@@ -156,27 +156,27 @@ def parse_constraint(text: str) -> Constraint:
     """
     match = CONSTRAINT_SYNTAX.match(text)
     if not match:
-        raise UsageError(f"malformed constraint {text!r}; expected METRIC<=BOUND or METRIC>=BOUND, e.g. 'Ms<=1.4'")
+        raise UsageError(f"malformed constraint {shown(text)}; expected METRIC<=BOUND or METRIC>=BOUND, e.g. 'Ms<=1.4'")
     name, op, number = match.groups()
     if name not in METRICS:
-        raise UsageError(f"unknown constraint metric {name!r} in {text!r}; valid: {', '.join(METRICS)}")
+        raise UsageError(f"unknown constraint metric {shown(name)} in {shown(text)}; valid: {', '.join(METRICS)}")
     m = METRICS[name]
     if op == "=":  # "==", "=" or a reversed "=>": no equality constraints
         written = "=" + number[0] if number[:1] in ("<", ">", "=") else "="
-        raise UsageError(f"constraint {text!r}: {written!r} is not a comparison a constraint takes; write "
+        raise UsageError(f"constraint {shown(text)}: {written!r} is not a comparison a constraint takes; write "
                          f"{name}{m.operator}BOUND")  # fmt: skip
     if op == m.operator[0]:  # "<" for "<=": the direction is right, the strict comparison is not kept
-        raise UsageError(f"constraint {text!r}: a bound is not strict, write {name}{m.operator}BOUND")
+        raise UsageError(f"constraint {shown(text)}: a bound is not strict, write {name}{m.operator}BOUND")
     if op != m.operator:
-        raise UsageError(f"constraint {text!r}: {name} takes {'an upper' if m.upper else 'a lower'} bound, "
+        raise UsageError(f"constraint {shown(text)}: {name} takes {'an upper' if m.upper else 'a lower'} bound, "
                          f"write {name}{m.operator}BOUND")  # fmt: skip
     try:
         bound = read_number(number)
     except ValueError:
         several = " (one constraint per --constraint, or one line per metric in [constraints])" if "," in number else ""
-        raise UsageError(f"constraint {text!r}: the bound {number!r} is not a number{several}") from None
+        raise UsageError(f"constraint {shown(text)}: the bound {shown(number)} is not a number{several}") from None
     if not math.isfinite(bound):
-        raise UsageError(f"constraint {text!r}: the bound must be finite")
+        raise UsageError(f"constraint {shown(text)}: the bound must be finite")
     return Constraint(name, bound)
 
 

@@ -86,7 +86,7 @@ def parse_criterion(text: str) -> Criterion:
         if name in MARGIN_METRICS:
             raise UsageError(f"{name} is maximised and cannot be a criterion (all are minimised); use Ms, which bounds "
                              f"the gain and phase margins")  # fmt: skip
-        raise UsageError(f"unknown criterion metric {name!r} in {text!r}; valid: {', '.join(CRITERIA)}")
+        raise UsageError(f"unknown criterion metric {shown(name)} in {shown(text)}; valid: {', '.join(CRITERIA)}")
     if metric in FREQUENCY_PEAKS:
         if at:
             raise UsageError(f"criterion {text!r}: {metric} is a property of the loop and takes no scenario")

@@ -1474,3 +1474,20 @@ def test_force_says_a_killed_reports_file_was_changed(capsys, run_copy):
         fh.write("my note\n")
     code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
     assert_one_line(code, err, "'stats/pairs.csv', which was changed or replaced after a report", "nothing was deleted")
+
+
+def test_a_symlink_at_the_records_name_is_not_followed_by_a_report_or_by_force(capsys, reported_copy, tmp_path):
+    mine = reported_copy / "stats" / "mine.csv"
+    mine.write_text("my data")
+    record = json.loads((reported_copy / run_folder.REPORT_FILES).read_text())
+    elsewhere = tmp_path / "record.json"  # a record naming the user's file, as the run's
+    elsewhere.write_text(json.dumps({**record, "written": [*record["written"], "stats/mine.csv"]}))
+    (reported_copy / run_folder.REPORT_FILES).unlink()
+    (reported_copy / run_folder.REPORT_FILES).symlink_to(elsewhere)
+    assert run_folder.recorded_report_files(reported_copy) is None
+    code, _, err = cli(capsys, *RUN, "--out", reported_copy, "--force")  # the user's file is not the run's
+    assert_one_line(code, err, "'stats/mine.csv', which a run does not write", "nothing was deleted")
+    code, _, err = cli(capsys, "report", reported_copy)
+    assert code == 0, err
+    assert mine.read_text() == "my data" and not (reported_copy / run_folder.REPORT_FILES).is_symlink()
+    assert "stats/mine.csv" in json.loads(elsewhere.read_text())["written"]  # the link's target left alone

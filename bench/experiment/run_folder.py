@@ -361,7 +361,7 @@ WITH_OUTPUTS = "with_outputs"
 
 
 def recorded_report_files(out: Path) -> ReportFiles | None:
-    """The record of ``report-files.json``; None when no report recorded any.
+    """The record of ``report-files.json``; None when no report recorded any (or a symlink is there, never followed).
 
     A record that does not parse, or names anything but a file of ``stats/`` and ``figures/`` and the top-level
     outputs, is a UsageError. The outputs beside a record of an earlier version, which did not list them, are its
@@ -370,13 +370,17 @@ def recorded_report_files(out: Path) -> ReportFiles | None:
     path = out / REPORT_FILES
     again = f"`tunebench report {shlex.quote(str(out))}` writes it again"
     try:
-        with os.fdopen(_open_regular(out, REPORT_FILES), "rb") as fh:
+        with os.fdopen(_open_regular(out, REPORT_FILES, os.O_NOFOLLOW), "rb") as fh:
             record = json.loads(fh.read())
     except FileNotFoundError:
         return None
     except UsageError:
         raise
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
+        if exc.errno in (errno.ELOOP, errno.EMLINK):  # a symlink there: no report's record, and replaced by the next
+            return None
+        raise UsageError(f"{path}: unreadable record of a report's files ({exc}); {again}") from None
+    except ValueError as exc:
         raise UsageError(f"{path}: unreadable record of a report's files ({exc}); {again}") from None
     lists = [record.get(k) for k in ReportFiles._fields] if isinstance(record, dict) and record.get("format") == FORMAT else []
     if not lists or not all(isinstance(names, list) and all(map(_report_name, names)) for names in lists):

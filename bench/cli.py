@@ -233,7 +233,7 @@ def controller_names(kind: str) -> tuple[str, ...]:
     from bench.model.controllers import CONTROLLER_PARAMS
 
     if kind not in CONTROLLER_PARAMS:
-        raise UsageError(f"unknown controller {kind!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
+        raise UsageError(f"unknown controller {shown(kind)}; valid: {', '.join(CONTROLLER_PARAMS)}")
     return CONTROLLER_PARAMS[kind]
 
 
@@ -549,7 +549,7 @@ def split_specs(text: str, flag: str = "--plants") -> list[str]:
             specs[-1] += "," + token
         else:
             where = f"after {specs[-1]!r}, which has no ':'" if specs else "before any plant name"
-            raise UsageError(f"{flag}: parameter {token!r} {where}; expected NAME[:key=value,...][,NAME...]")
+            raise UsageError(f"{flag}: parameter {shown(token)} {where}; expected NAME[:key=value,...][,NAME...]")
     return specs
 
 

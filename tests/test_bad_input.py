@@ -115,6 +115,10 @@ def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
     (["tune", "--tuner", "pso", "--plant", "stepper", "--constraint", "M" * 4000], ["malformed constraint 'MMM"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--constraint", "Ms<=" + "1" * 4000 + "x"], ["the bound '111"]),
     (["tune", "--tuner", "pso", "--plant", "stepper", "--objectives", "itse," + "q" * 4000], ["unknown criterion metric 'qqq"]),
+    (["tune", "--tuner", "pso", "--plant", "stepper", "--objectives", "itse@" + "q" * 4000], ["unknown scenario 'qqq"]),
+    (["run", "--objective", "q" * 4000], ["unknown objective 'qqq"]),
+    (["evaluate", "--plant", "stepper", "--controller", "q" * 4000, "--kp", "1", "--ki", "1"], ["unknown controller 'qqq"]),
+    (["run", "--plants", "a=" + "q" * 4000], ["--plants: parameter 'a=qqq"]),
 ])  # fmt: skip
 def test_a_long_number_or_name_is_not_spelt_out_again(capsys, argv, words, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

@@ -80,7 +80,7 @@ def objective_entry(value: str | list[str]) -> str | list[str]:
     """A scalar objective's name, or a study's criteria in their canonical spelling; else ValueError."""
     if isinstance(value, str):
         if value not in SCALAR_OBJECTIVES:
-            raise ValueError(f"unknown objective {value!r}; valid: {', '.join(SCALAR_OBJECTIVES)}, or a list of criteria")
+            raise ValueError(f"unknown objective {shown(value)}; valid: {', '.join(SCALAR_OBJECTIVES)}, or a list of criteria")
         return value
     from bench.experiment.tradeoff import canonical_criteria
 
@@ -269,13 +269,13 @@ class Experiment(BaseModel):
         for spec, (lo, hi) in self.boxes.items():
             plant = registry.make_plant(spec)
             if plant.spec not in plants:
-                raise UsageError(f"config field 'boxes.{spec}': that plant is not in the experiment")
+                raise UsageError(f"config field {shown(f'boxes.{spec}')}: that plant is not in the experiment")
             if plant.spec in boxes:
-                raise UsageError(f"config field 'boxes.{spec}': plant {plant.spec!r} has a box already")
+                raise UsageError(f"config field {shown(f'boxes.{spec}')}: plant {plant.spec!r} has a box already")
             try:
                 plant.instance().with_bounds(lo, hi)
             except ValueError as exc:
-                raise UsageError(f"config field 'boxes.{spec}': {exc}") from None
+                raise UsageError(f"config field {shown(f'boxes.{spec}')}: {exc}") from None
             boxes[plant.spec] = (lo, hi)
         from bench.tuning.constraints import FREQUENCY_PEAKS, check_each_applicable, frequency_model
         from bench.tuning.criteria import parse_criteria

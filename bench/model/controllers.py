@@ -37,6 +37,8 @@ import importlib
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from bench.model.errors import shown
+
 if TYPE_CHECKING:  # pragma: no cover
     import numpy as np
 
@@ -126,5 +128,5 @@ def family(name: str) -> ControllerFamily:
     """The family called ``name``, or a ValueError listing the valid ones."""
     found = FAMILIES.get(name)
     if found is None:
-        raise ValueError(f"unknown controller {name!r}; valid: {', '.join(FAMILIES)}")
+        raise ValueError(f"unknown controller {shown(name)}; valid: {', '.join(FAMILIES)}")
     return found

@@ -134,7 +134,7 @@ class Constraint:
 def check_bound(metric: str, bound) -> None:
     """A one-line UsageError for an unknown metric or a bound it cannot take."""
     if metric not in METRICS:
-        raise UsageError(f"unknown constraint metric {metric!r}; valid: {', '.join(METRICS)}")
+        raise UsageError(f"unknown constraint metric {shown(metric)}; valid: {', '.join(METRICS)}")
     m = METRICS[metric]
     if isinstance(bound, bool) or not isinstance(bound, (int, float, np.integer, np.floating)):
         raise UsageError(f"constraint {metric}: the bound must be a number, got {bound!r}")
@@ -196,7 +196,7 @@ def constraint_set(items: Iterable[Constraint | str] | Mapping[str, float] = ())
 
 def _known(metric: str) -> str:
     if metric not in METRICS:
-        raise UsageError(f"unknown constraint metric {metric!r}; valid: {', '.join(METRICS)}")
+        raise UsageError(f"unknown constraint metric {shown(metric)}; valid: {', '.join(METRICS)}")
     return metric
 
 

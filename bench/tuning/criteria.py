@@ -89,10 +89,10 @@ def parse_criterion(text: str) -> Criterion:
         raise UsageError(f"unknown criterion metric {shown(name)} in {shown(text)}; valid: {', '.join(CRITERIA)}")
     if metric in FREQUENCY_PEAKS:
         if at:
-            raise UsageError(f"criterion {text!r}: {metric} is a property of the loop and takes no scenario")
+            raise UsageError(f"criterion {shown(text)}: {metric} is a property of the loop and takes no scenario")
         return Criterion(metric)
     if at and scenario not in SCENARIOS:
-        raise UsageError(f"unknown scenario {scenario!r} in criterion {text!r}; valid: {', '.join(SCENARIOS)}")
+        raise UsageError(f"unknown scenario {shown(scenario)} in criterion {shown(text)}; valid: {', '.join(SCENARIOS)}")
     return Criterion(metric, scenario if at else DEFAULT_SCENARIO)
 
 

@@ -62,7 +62,7 @@ from bench.model.contracts import Controller, GainSchedule, LTIInstance, PlantIn
 from bench.model.controllers import CONTROLLER_PARAMS, family
 from bench.simulation.engine import INTEGRALS, SCENARIOS, simulate, simulate_each
 from bench.loop.sensitivity import FIXED_FAMILIES
-from bench.model.errors import BudgetExceeded, UsageError
+from bench.model.errors import BudgetExceeded, UsageError, shown
 from bench.model.sizes import DEFAULT_BUDGET
 from bench.tuning.robust import Robust
 from bench.tuning.criteria import (DENSE_DESIGN_POINTS, DESIGN_POINTS, Criterion, chebyshev, criteria_values, design, front_box,
@@ -94,7 +94,7 @@ NORMALISATIONS: weakref.WeakKeyDictionary[PlantInstance, dict[tuple, Normalisati
 def check_objective(objective: str) -> str:
     """The objective name, or a one-line UsageError naming the valid ones."""
     if objective not in OBJECTIVES:
-        raise UsageError(f"unknown objective {objective!r}; valid: {', '.join(OBJECTIVES)}")
+        raise UsageError(f"unknown objective {shown(objective)}; valid: {', '.join(OBJECTIVES)}")
     return objective
 
 
@@ -210,9 +210,9 @@ class Problem:
         if not (isinstance(budget, (int, np.integer)) and budget > 0):
             raise UsageError(f"budget must be a positive integer, got {budget!r}")
         if controller not in CONTROLLER_PARAMS:
-            raise UsageError(f"unknown controller {controller!r}; valid: {', '.join(CONTROLLER_PARAMS)}")
+            raise UsageError(f"unknown controller {shown(controller)}; valid: {', '.join(CONTROLLER_PARAMS)}")
         if scenario not in SCENARIOS:
-            raise UsageError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
+            raise UsageError(f"unknown scenario {shown(scenario)}; valid: {', '.join(SCENARIOS)}")
         self._budget = int(budget)
         self._controller = controller
         self._scenario = scenario

@@ -398,8 +398,8 @@ def experiment_of(source: str, what: str):
 def check_among(exp, flag: str, given, known: list, what: str) -> None:
     """A one-line error when the value ``given`` of ``flag`` is not among the experiment's ``known`` ones (its ``what``)."""
     if given not in known:
-        shown = f"{known[0]}-{known[-1]}" if flag == "--seed" else ", ".join(map(str, known))  # the seeds are a range
-        raise UsageError(f"{flag} {given} is not among the {what} of experiment {exp.name!r}: {shown}")
+        listed = f"{known[0]}-{known[-1]}" if flag == "--seed" else ", ".join(map(str, known))  # the seeds are a range
+        raise UsageError(f"{flag} {given} is not among the {what} of experiment {exp.name!r}: {listed}")
 
 
 def block_instances(exp, spec: str, seed: int, instance: int | None) -> tuple:

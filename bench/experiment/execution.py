@@ -138,8 +138,8 @@ def local_jobs(n_jobs: int, *, quiet: bool = False) -> int:
     cores = max(1, cpu_count())
     if n_jobs > cores:
         if not quiet:
-            shown = n_jobs if n_jobs < 10**12 else digit_count(n_jobs)  # a config's 10**400 is not spelt out
-            print(f"tunebench: note: n_jobs {shown} capped at {cores}, the cores of this machine "
+            asked = n_jobs if n_jobs < 10**12 else digit_count(n_jobs)  # a config's 10**400 is not spelt out
+            print(f"tunebench: note: n_jobs {asked} capped at {cores}, the cores of this machine "
                   "(a Dask scheduler's workers, --backend dask --scheduler, may be more)", file=sys.stderr)  # fmt: skip
         return cores
     return n_jobs

@@ -370,7 +370,7 @@ def recorded_report_files(out: Path) -> ReportFiles | None:
     path = out / REPORT_FILES
     again = f"`tunebench report {shlex.quote(str(out))}` writes it again"
     try:
-        with os.fdopen(_open_regular(out, REPORT_FILES, os.O_NOFOLLOW), "rb") as fh:
+        with os.fdopen(_open_regular(out, REPORT_FILES), "rb") as fh:
             record = json.loads(fh.read())
     except FileNotFoundError:
         return None
@@ -554,9 +554,7 @@ def _journal_lines(out: Path) -> list[str] | None:
     """The lines of ``report-files.pending``; None when there is none (or a symlink is there). Anything but a regular
     file there (a folder, a pipe) is a UsageError."""
     try:
-        fd = _open_regular(out, REPORT_JOURNAL, os.O_NOFOLLOW)
-    except UsageError:
-        raise
+        fd = _open_regular(out, REPORT_JOURNAL)
     except OSError:
         return None
     with os.fdopen(fd, "rb") as fh:
@@ -567,10 +565,11 @@ def _journal_lines(out: Path) -> list[str] | None:
 REPORT_KEEPS = {REPORT_FILES: "the record of the files it wrote", REPORT_JOURNAL: "the journal of the files it writes"}
 
 
-def _open_regular(out: Path, name: str, flags: int = 0) -> int:
-    """A descriptor to read the file ``out / name`` (one of :data:`REPORT_KEEPS`), opened without waiting on a pipe;
-    a UsageError when something else is there (a folder, a pipe), an OSError as ``os.open`` raises it."""
-    fd = os.open(out / name, os.O_RDONLY | os.O_NONBLOCK | flags)
+def _open_regular(out: Path, name: str) -> int:
+    """A descriptor to read the file ``out / name`` (one of :data:`REPORT_KEEPS`), opened without following a symlink
+    or waiting on a pipe; a UsageError when something else is there (a folder, a pipe), an OSError as ``os.open``
+    raises it (ELOOP for a symlink)."""
+    fd = os.open(out / name, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW)
     if not stat.S_ISREG(os.fstat(fd).st_mode):
         os.close(fd)
         raise _not_a_file(out, name)

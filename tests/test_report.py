@@ -21,7 +21,7 @@ from bench.reporting.paper import (
     constraints_of,
     paper_pi_facts,
 )
-from bench.reporting.report import build_report, load_run
+from bench.reporting.report import build_report, last_invocation, load_run
 
 TUNERS = ("hand-pi", "fuzzy-pi", "pso", "ziegler-nichols")
 PLANTS = ("stepper", "ah-lag:n=2")
@@ -127,14 +127,26 @@ def test_rebuilding_a_copy_gives_identical_tables(built, tmp_path):
 
 @pytest.mark.parametrize("timing", [b"", b"[1, 2]", b'{"cases_run": 3, "wall_time_s": "x"}', b"\xff\xfe", b"[" * 5000,
                                     b'{"cases_run": Infinity, "wall_time_s": 1}', b'{"cases_run": 3, "wall_time_s": NaN}',
-                                    b'{"cases_run": "12", "wall_time_s": 1}', b'{"cases_run": -5, "wall_time_s": 1e400}'])  # fmt: skip
-def test_a_timing_file_the_runner_did_not_write_is_left_out_of_the_report(built, tmp_path, timing):
+                                    b'{"cases_run": "12", "wall_time_s": 1}', b'{"cases_run": -5, "wall_time_s": 1e400}',
+                                    b'{"cases_run": true, "wall_time_s": 1}', b'{"cases_run": 3}'])  # fmt: skip
+def test_a_timing_file_the_runner_did_not_write_says_nothing(tmp_path, timing):
+    (tmp_path / "timing.json").write_bytes(timing)  # a common name: a folder of one's own may hold one
+    assert last_invocation(tmp_path / "timing.json") == ""
+
+
+def test_the_runners_timing_file_is_said_and_a_missing_one_is_not(tmp_path):
+    (tmp_path / "timing.json").write_text(json.dumps({"cases_run": 12, "wall_time_s": 3.25}))
+    assert last_invocation(tmp_path / "timing.json") == "; its last invocation ran 12 cases in 3.2 s"
+    assert last_invocation(tmp_path / "absent.json") == ""
+
+
+def test_a_timing_file_the_runner_did_not_write_is_left_out_of_the_report(built, tmp_path):
     run_dir, _ = built
     copy = tmp_path / "copy"
     copy.mkdir()
     for name in INPUTS:
         shutil.copy(run_dir / name, copy / name)
-    (copy / "timing.json").write_bytes(timing)  # a common name: a folder of one's own may hold one
+    (copy / "timing.json").write_bytes(b"[" * 5000)
     build_report(copy)
     assert "the run used n_jobs = 2." in (copy / "report.md").read_text()
     (copy / "timing.json").write_text(json.dumps({"cases_run": 12, "wall_time_s": 3.25}))

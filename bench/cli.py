@@ -21,7 +21,7 @@ import sys
 import traceback
 import warnings
 
-from bench.model.errors import NotRepresentable, RunAborted, UsageError, shown
+from bench.model.errors import SHOWN_LENGTH, NotRepresentable, RunAborted, UsageError, shown
 from bench.model.sizes import DEFAULT_BUDGET, MAX_BUDGET, check_batch
 from bench.model.spec import PLAIN_INTEGER, PLAIN_NUMBER, read_number
 
@@ -39,6 +39,12 @@ class Parser(argparse.ArgumentParser):
         if flag:  # argparse takes a value such as "-1,0,2,2" for a flag
             message += f" (a value that starts with '-' is written {flag.group(1)}=VALUE)"
         raise UsageError(f"{self.prog}: {message}")
+
+    def _check_value(self, action, value) -> None:
+        """argparse's check of a ``choices`` flag, quoting a long value by its start and length."""
+        if action.choices is not None and value not in action.choices:
+            listed = ", ".join(map(repr, action.choices))
+            raise argparse.ArgumentError(action, f"invalid choice: {shown(value)} (choose from {listed})")
 
 
 def finite(text: str) -> float:
@@ -399,6 +405,7 @@ def check_among(exp, flag: str, given, known: list, what: str) -> None:
     """A one-line error when the value ``given`` of ``flag`` is not among the experiment's ``known`` ones (its ``what``)."""
     if given not in known:
         listed = f"{known[0]}-{known[-1]}" if flag == "--seed" else ", ".join(map(str, known))  # the seeds are a range
+        given = given if len(str(given)) <= SHOWN_LENGTH else shown(given)
         raise UsageError(f"{flag} {given} is not among the {what} of experiment {exp.name!r}: {listed}")
 
 

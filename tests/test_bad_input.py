@@ -119,6 +119,13 @@ def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
     (["run", "--objective", "q" * 4000], ["unknown objective 'qqq"]),
     (["evaluate", "--plant", "stepper", "--controller", "q" * 4000, "--kp", "1", "--ki", "1"], ["unknown controller 'qqq"]),
     (["run", "--plants", "a=" + "q" * 4000], ["--plants: parameter 'a=qqq"]),
+    (["evaluate", "--plant", "stepper", "--scenario", "q" * 4000, "--kp", "1", "--ki", "1"],
+     ["--scenario: invalid choice: 'qqq", "(4002 characters) (choose from 'servo', 'load')"]),
+    (["run", "--backend", "q" * 4000], ["--backend: invalid choice: 'qqq", "(choose from 'loky', 'dask')"]),
+    (["export", "results", "--format", "q" * 4000], ["--format: invalid choice: 'qqq", "(choose from 'ioh')"]),
+    (["q" * 4000], ["argument command: invalid choice: 'qqq", "(4002 characters) (choose from 'list', 'evaluate'"]),
+    (["case", "default", "--tuner", "q" * 4000, "--plant", "stepper", "--seed", "0"],
+     ["--tuner 'qqq", "(4002 characters) is not among the tuners of experiment 'default'"]),
 ])  # fmt: skip
 def test_a_long_number_or_name_is_not_spelt_out_again(capsys, argv, words, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

@@ -3,6 +3,7 @@
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -199,6 +200,20 @@ def test_bad_config_files(capsys, tmp_path, text, words):
     code, _, err = run(capsys, "run", str(path), "--out", str(tmp_path / "out"))
     assert_one_line(code, err, *words)
     assert not (tmp_path / "out").exists(), "nothing is written before the config is valid"
+
+
+@pytest.mark.parametrize("text, words", [
+    ("robust = { samples = 4, aggregate = '" + "q" * 4000 + "' }\n", ["unknown robust aggregate 'qqq", "(4002 characters); valid"]),
+    ("robust = { samples = 4, aggregate = 'cvar:" + "9" * 4000 + "' }\n", ["robust aggregate 'cvar:999", "ALPHA must be"]),
+    ("objectives = ['" + "q" * 4000 + "']\n", ["unknown objective 'qqq", "(4002 characters); valid"]),
+    ("seeds = '" + "q" * 4000 + "'\n", ["config field 'seeds'", "(got 'qqq", "(4002 characters))"]),
+])  # fmt: skip
+def test_a_config_quotes_a_long_value_once_and_shortened(capsys, tmp_path, text, words):
+    path = tmp_path / "exp.toml"
+    path.write_text(text)
+    code, _, err = run(capsys, "run", str(path), "--out", str(tmp_path / "out"))
+    assert_one_line(code, err, *words)
+    assert len(err) < 300 and len(re.findall("q{20,}|9{20,}", err)) == 1  # once, not again in a "(got ...)"
 
 
 def test_missing_config_file(capsys, tmp_path):

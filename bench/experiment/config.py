@@ -391,9 +391,10 @@ def one_line(exc: ValidationError) -> str:
     """The first validation error as ``config field 'a.b': message``."""
     err = exc.errors()[0]
     where = ".".join(str(p) for p in err["loc"]) or "(top level)"
-    extra = f" (got {shown(err['input'])})" if err["type"] not in ("extra_forbidden", "missing") else ""
     more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
     message = err["msg"].removeprefix("Value error, ")  # pydantic's prefix for a validator's own ValueError
+    got = shown(err["input"]) if err["type"] not in ("extra_forbidden", "missing") else None
+    extra = f" (got {got})" if got is not None and got not in message else ""  # a validator's message may quote it
     if err["type"] == "model_type":  # pydantic names the model class ("a valid dictionary or instance of RobustEntry")
         message = "Input should be a tuner name or a table" if err["loc"][0] == "tuners" else "Input should be a table"
     return f"config field {where!r}: {message}{extra}{more}"

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.model.errors import UsageError
+from bench.model.errors import UsageError, shown
 from bench.model.sizes import MAX_ROBUSTNESS_SAMPLES
 from bench.model.spec import read_number
 
@@ -68,8 +68,8 @@ class Robust:
                 alpha = math.nan
             if 0.0 < alpha <= 1.0:
                 return alpha
-            raise UsageError(f"robust aggregate {a!r}: ALPHA must be a number in (0, 1]")
-        raise UsageError(f"unknown robust aggregate {a!r}; valid: {', '.join(AGGREGATES)}")
+            raise UsageError(f"robust aggregate {shown(a)}: ALPHA must be a number in (0, 1]")
+        raise UsageError(f"unknown robust aggregate {shown(a)}; valid: {', '.join(AGGREGATES)}")
 
     def reduce(self, values: np.ndarray, larger_is_worse: bool = True) -> np.ndarray:
         """Aggregate ``values`` of shape (K, n) over the instances (axis 0); NaN where a value is NaN."""

@@ -150,6 +150,13 @@ def test_a_block_without_a_feasible_point_has_an_infinite_reference():
     assert math.isinf(ref.cost) and math.isnan(ref.kp) and math.isnan(ref.ki) and reference.valid(ref)
 
 
+def test_a_subnormal_bound_is_a_constraint_like_any_other():
+    # Mks <= 1e-310: only C = 0 holds it (max |C S| = 0), the open loop's ITSE of a unit step over 24 s is 24**2 / 2;
+    # the polish's normalised slack overflows there, which warned (pytest makes a warning an error)
+    ref = compute(make_plant("ah-fotd:T=1").instance(), "itse", constraints=["Mks<=1e-310"])
+    assert ref.kp == 0.0 and ref.ki == 0.0 and ref.cost == pytest.approx(24.0**2 / 2, rel=1e-9)
+
+
 # --------------------------------------------------------------------------- keys and the user cache
 
 

@@ -216,7 +216,8 @@ def polish(judge: Problem, x0: np.ndarray, cost0: float) -> tuple[np.ndarray, fl
             cost = float(ev.cost[0])
             if ev.feasible[0] and cost < best_cost:
                 best_x, best_cost = x, cost
-            slack = np.array([-c.excess(v) / abs(c.bound) - POLISH_MARGIN for c, v in zip(judge.constraints, ev.values[0])])
+            with np.errstate(over="ignore"):  # a bound such as Mks <= 1e-310 overflows the quotient: capped below
+                slack = np.array([-c.excess(v) / abs(c.bound) - POLISH_MARGIN for c, v in zip(judge.constraints, ev.values[0])])
             seen[key] = (cost if math.isfinite(cost) else 1e300, np.nan_to_num(slack, nan=-1e3, posinf=1e3, neginf=-1e3))
         return seen[key]
 

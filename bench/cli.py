@@ -1268,6 +1268,9 @@ def run_command(argv: list[str] | None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
     except OSError as exc:
+        if exc.errno == errno.ENAMETOOLONG:  # a path given on the command line or in a config that no file system takes
+            print(f"tunebench: error: {exc.strerror}: {shown(str(exc.filename))}", file=sys.stderr)
+            return EXIT_USAGE
         if exc.errno != errno.ENOSPC:
             raise
         print(f"tunebench: error: cannot write the output: {exc.strerror}", file=sys.stderr)

@@ -125,6 +125,15 @@ def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
     (["run", "--backend", "q" * 4000], ["--backend: invalid choice: 'qqq", "(choose from 'loky', 'dask')"]),
     (["export", "results", "--format", "q" * 4000], ["--format: invalid choice: 'qqq", "(choose from 'ioh')"]),
     (["q" * 4000], ["argument command: invalid choice: 'qqq", "(4002 characters) (choose from 'list', 'evaluate'"]),
+    (["run", "--out", "q" * 4000 + "/x"], ["cannot write to output folder qqq", "(4002 characters): File name too long"]),
+    (["run", "--resume", "q" * 4000], ["cannot read config file qqq", "(4012 characters): File name too long"]),
+    (["run", "q" * 4000 + ".toml"], ["File name too long: 'qqq", "(4007 characters)"]),
+    (["report", "q" * 300], ["File name too long: 'qqq", "characters)"]),
+    (["case", "q" * 300, "--tuner", "hand-pi", "--plant", "stepper", "--seed", "0"], ["File name too long: 'qqq"]),
+    (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--experiment", "q" * 300, "--seed", "0"],
+     ["File name too long: 'qqq"]),
+    (["export", "q" * 300, "--format", "ioh", "out"], ["File name too long: 'qqq"]),
+    (["merge", "q" * 300, "r" * 300, "--out", "m"], ["File name too long: 'qqq"]),
     (["case", "default", "--tuner", "q" * 4000, "--plant", "stepper", "--seed", "0"],
      ["--tuner 'qqq", "(4002 characters) is not among the tuners of experiment 'default'"]),
 ])  # fmt: skip
@@ -207,11 +216,17 @@ def test_bad_config_files(capsys, tmp_path, text, words):
     ("robust = { samples = 4, aggregate = 'cvar:" + "9" * 4000 + "' }\n", ["robust aggregate 'cvar:999", "ALPHA must be"]),
     ("objectives = ['" + "q" * 4000 + "']\n", ["unknown objective 'qqq", "(4002 characters); valid"]),
     ("seeds = '" + "q" * 4000 + "'\n", ["config field 'seeds'", "(got 'qqq", "(4002 characters))"]),
+    ("q" * 4000 + " = 1\n", ["config field 'qqq", "(4002 characters): Extra inputs are not permitted"]),
+    ("robust = { samples = 2, " + "q" * 4000 + " = 1 }\n", ["config field 'robust.qqq", "Extra inputs"]),
+    ("tuners = [{ name = 'hand-pi', " + "q" * 4000 + " = 1 }]\n", ["config field 'tuners.0.qqq", "Extra inputs"]),
+    ("figure_formats = ['" + "q" * 4000 + "']\n", ["unknown figure format 'qqq", "(4002 characters); choose among"]),
+    ("name = '" + "q" * 4000 + "'\nplants = ['stepper']\ntuners = ['hand-pi']\n", ["cannot write to output folder", "File name too long"]),
 ])  # fmt: skip
-def test_a_config_quotes_a_long_value_once_and_shortened(capsys, tmp_path, text, words):
+def test_a_config_quotes_a_long_value_once_and_shortened(capsys, tmp_path, text, words, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a run without --out writes under results/ here
     path = tmp_path / "exp.toml"
     path.write_text(text)
-    code, _, err = run(capsys, "run", str(path), "--out", str(tmp_path / "out"))
+    code, _, err = run(capsys, "run", str(path), *(() if text.startswith("name") else ("--out", str(tmp_path / "out"))))
     assert_one_line(code, err, *words)
     assert len(err) < 300 and len(re.findall("q{20,}|9{20,}", err)) == 1  # once, not again in a "(got ...)"
 

@@ -32,7 +32,7 @@ import pytest
 from bench.experiment import run_folder
 from bench.model import atomic
 from bench.experiment.config import parse_experiment
-from bench.model.errors import OutputError, RunAborted, UsageError
+from bench.model.errors import OutputError, RunAborted, UsageError, shown_path
 from bench.experiment.runner import TIMING_COLUMNS, Case, cases, run_experiment
 from bench.reporting.report import build_report
 from tests.test_bad_input import assert_one_line, run
@@ -1262,7 +1262,7 @@ def test_an_output_path_that_cannot_be_a_folder_is_one_line(capsys, tmp_path, wh
     out = {"file": blocker, "/dev/null": Path("/dev/null"), "long name": tmp_path / ("x" * 300),
            "under a file": blocker / "run"}[where]  # fmt: skip
     code, _, err = cli(capsys, *RUN, "--out", out)
-    assert_one_line(code, err, str(out))
+    assert_one_line(code, err, shown_path(out))  # a path of over 200 characters by its start and its length
     assert blocker.read_text() == "not a folder"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]
 

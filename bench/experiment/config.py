@@ -53,7 +53,7 @@ from pydantic import (
     field_validator,
 )
 
-from bench.model.errors import UsageError, shown
+from bench.model.errors import UsageError, shown, shown_path
 from bench.model.sizes import DEFAULT_BUDGET, MAX_BUDGET, MAX_ROBUSTNESS_SAMPLES, MAX_SEEDS, check_run
 
 DEFAULT_EXPERIMENT = "default_experiment.toml"
@@ -380,7 +380,7 @@ def check_figure_formats(value: list[str]) -> list[str]:
     """``value`` if it names each of ``FIGURE_FORMATS`` at most once (and at least one), else ValueError."""
     unknown = [v for v in value if v not in FIGURE_FORMATS]
     if unknown:
-        raise ValueError(f"unknown figure format {unknown[0]!r}; choose among {', '.join(FIGURE_FORMATS)}")
+        raise ValueError(f"unknown figure format {shown(unknown[0])}; choose among {', '.join(FIGURE_FORMATS)}")
     twice = sorted({v for v in value if value.count(v) > 1})
     if twice:
         raise ValueError(f"figure format {twice[0]!r} is listed twice")
@@ -393,11 +393,15 @@ def one_line(exc: ValidationError) -> str:
     where = ".".join(str(p) for p in err["loc"]) or "(top level)"
     more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
     message = err["msg"].removeprefix("Value error, ")  # pydantic's prefix for a validator's own ValueError
-    got = shown(err["input"]) if err["type"] not in ("extra_forbidden", "missing") else None
-    extra = f" (got {got})" if got is not None and got not in message else ""  # a validator's message may quote it
+    extra = ""
+    if err["type"] not in ("extra_forbidden", "missing"):
+        value = err["input"]
+        quoted = [shown(value), *(shown(v) for v in value)] if isinstance(value, list) else [shown(value)]
+        if not any(q in message for q in quoted):  # a validator's message may quote the value, or its wrong item
+            extra = f" (got {quoted[0]})"
     if err["type"] == "model_type":  # pydantic names the model class ("a valid dictionary or instance of RobustEntry")
         message = "Input should be a tuner name or a table" if err["loc"][0] == "tuners" else "Input should be a table"
-    return f"config field {where!r}: {message}{extra}{more}"
+    return f"config field {shown(where)}: {message}{extra}{more}"  # an unknown key may be thousands of characters
 
 
 def parse_experiment(data: dict[str, Any]) -> Experiment:
@@ -414,9 +418,11 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise UsageError(f"config file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UsageError(f"cannot read config file {path}: {exc}") from None
+        raise UsageError(f"config file not found: {shown_path(path)}") from None
+    except OSError as exc:  # its text names the path again
+        raise UsageError(f"cannot read config file {shown_path(path)}: {exc.strerror or type(exc).__name__}") from None
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"cannot read config file {shown_path(path)}: {exc}") from None
     return parse_toml(text, path)
 
 

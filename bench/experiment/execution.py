@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.model.errors import RunAborted, UsageError, digit_count
+from bench.model.errors import RunAborted, UsageError, digit_count, shown_path
 from bench.experiment.isolation import CaseServer, ChildFailure, init_worker, no_working_directory_imports
 
 # consecutive pool failures (a worker process itself died, or the pool stalled) with no task finished: the run gives up
@@ -266,7 +266,8 @@ def dask_client(n_jobs: int, scheduler: str | None):
             try:
                 client = stack.enter_context(Client(scheduler, timeout="10s"))
             except (OSError, ValueError, TypeError) as exc:
-                raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {first_line(exc)}") from None
+                reason = shown_path(first_line(exc))  # distributed's text may name the address again
+                raise UsageError(f"cannot reach the Dask scheduler at {shown_path(scheduler)}: {reason}") from None
         else:
             # no dashboard; the scheduler's own HTTP server on a free port, not on 8787 (perhaps another cluster's)
             with no_working_directory_imports(2) as safe_path:  # its nannies and workers start with python -c

@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 
 from bench.model import atomic
-from bench.model.errors import OutputError, UsageError
+from bench.model.errors import OutputError, UsageError, shown_path
 
 MARKER = "tunebench-run.json"
 LOCK = "tunebench.lock"
@@ -138,11 +138,11 @@ def locked(out: Path, *, create: bool):
         try:
             out.mkdir(parents=True, exist_ok=True)
         except FileExistsError:
-            raise OutputError(f"output path {out} exists and is not a folder") from None
+            raise OutputError(f"output path {shown_path(out)} exists and is not a folder") from None
         except OSError as exc:
-            raise OutputError(f"cannot write to output folder {out}: {exc.strerror or exc}") from None
+            raise OutputError(f"cannot write to output folder {shown_path(out)}: {exc.strerror or exc}") from None
     elif not out.is_dir():
-        raise UsageError(f"{out} is not a run folder (no such folder)")
+        raise UsageError(f"{shown_path(out)} is not a run folder (no such folder)")
     fd = _acquire(out / LOCK)
     _held_locks.add(fd)
     try:

@@ -6,6 +6,8 @@ import sys
 
 # the longest repr a message quotes whole
 SHOWN_LENGTH = 60
+# the longest path (or address) a message writes out whole: a path is often longer than a value
+PATH_SHOWN_LENGTH = 200
 
 
 class UsageError(ValueError):
@@ -51,6 +53,13 @@ def digit_count(n: int) -> str:
         return f"of {len(str(abs(n)))} digits"
     except ValueError:
         return f"of more than {sys.get_int_max_str_digits()} digits"
+
+
+def shown_path(path) -> str:
+    """``path`` as a message names it: as it is, or when longer than :data:`PATH_SHOWN_LENGTH`, its start and its
+    length (a path of thousands of characters is not written out)."""
+    text = str(path)
+    return text if len(text) <= PATH_SHOWN_LENGTH else f"{text[:PATH_SHOWN_LENGTH]}... ({len(text)} characters)"
 
 
 def shown(value) -> str:

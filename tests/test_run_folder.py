@@ -1335,6 +1335,7 @@ def test_a_full_standard_output_is_one_line():
     {"budget": 5}, {"status": "weird"}, {"cost": -1e308}, {"ITSE": "abc"}, {"stable": "yes"}, {"scenario": "load"},
     {"cost": 1e-30},  # no longer the row's own ITSE
     {"seed": float}, {"budget": float}, {"n_evals": 10**400}, {"n_evals": -1},  # counts: int64
+    {"kp": 2**64}, {"ITAE": -(2**63) - 1},  # a number too: a table column holds no wider integer
 ])  # fmt: skip
 def test_a_hand_edited_case_row_is_quarantined_and_run_again_on_resume(capsys, run_copy, finished, no_report, edit):
     path = sorted((run_copy / "cases").glob("*.json"))[0]

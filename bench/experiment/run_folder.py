@@ -746,6 +746,8 @@ def row_problem(row: dict, expect: dict | None) -> str | None:
                 return f"its {column!r} is not a count (an integer in [0, 2**63))"
         elif value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
             return f"its {column!r} is not a number"
+        elif isinstance(value, int) and not -(2**63) <= value < 2**63:  # the runs table could not hold it
+            return f"its {column!r} is an integer beyond 64 bits"
     if row["status"] not in STATUSES:
         return f"its status {row['status']!r} is none of {', '.join(STATUSES)}"
     if math.isnan(row["cost"]) or row["cost"] < 0:

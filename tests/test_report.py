@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -461,3 +462,19 @@ def test_a_tuner_whose_runs_all_failed_is_not_taken_for_a_rule():
     runs = pd.DataFrame({"tuner": ["hand-pi", "dies", "dies", "pso", "ziegler-nichols"],
                          "status": ["ok", "error", "error", "ok", "not-applicable"], "n_evals": [1, 0, 1, 400, 0]})  # fmt: skip
     assert rule_tuners(runs) == {"hand-pi"}  # "dies" failed at its first evaluation: no evidence it is a rule
+
+
+def test_a_failures_vast_message_is_written_out_once_shortened_and_kept_whole_in_the_runs():
+    from bench.reporting.report import MESSAGE_SHOWN_LENGTH, Doc, render_markdown, section_failures
+
+    vast = "RuntimeError: " + "x" * 200_000
+    runs = pd.DataFrame([case_row("t", "p", s, "itse", "servo", math.inf, 4, status="error", message=vast,
+                                  traceback=f'  File "t.py", line 1, in ask\n    raise RuntimeError(x)\n{vast}')
+                         for s in range(2)]
+                        + [case_row("r", "p", 0, "itse", "servo", math.inf, 4, status="not-applicable", message=vast)])  # fmt: skip
+    doc = Doc()
+    section_failures(doc, runs)
+    text = render_markdown(doc, Path("."))
+    assert len(text) < 6 * MESSAGE_SHOWN_LENGTH + 2_000 and text.count(f"({len(vast)} characters)") == 4
+    assert "raise RuntimeError(x)" in text and "2 case(s) ended in an error" in text
+    assert runs["message"].str.len().min() == len(vast)  # the report shortens what it shows, not the data

@@ -55,11 +55,15 @@ def digit_count(n: int) -> str:
         return f"of more than {sys.get_int_max_str_digits()} digits"
 
 
+def shortened(text: str, limit: int) -> str:
+    """``text`` as it is, or when longer than ``limit`` characters, its start and its length."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 def shown_path(path) -> str:
     """``path`` as a message names it: as it is, or when longer than :data:`PATH_SHOWN_LENGTH`, its start and its
     length (a path of thousands of characters is not written out)."""
-    text = str(path)
-    return text if len(text) <= PATH_SHOWN_LENGTH else f"{text[:PATH_SHOWN_LENGTH]}... ({len(text)} characters)"
+    return shortened(str(path), PATH_SHOWN_LENGTH)
 
 
 def shown(value) -> str:
@@ -73,4 +77,4 @@ def shown(value) -> str:
         text = repr(value)
     except ValueError:  # a list or table holding an integer of more digits than Python writes out
         return f"a {type(value).__name__} holding an integer of more than {sys.get_int_max_str_digits()} digits"
-    return text if len(text) <= SHOWN_LENGTH else f"{text[:SHOWN_LENGTH]}... ({len(text)} characters)"
+    return shortened(text, SHOWN_LENGTH)

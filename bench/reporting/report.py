@@ -38,7 +38,7 @@ from bench.model import atomic
 
 from bench.reporting import figures, paper, stats, tradeoffs
 from bench.reporting.entrants import RICHER_FAMILIES, entrant_table, family_gains, with_entrants
-from bench.model.errors import RunAborted, UsageError
+from bench.model.errors import RunAborted, UsageError, shortened
 from bench.experiment.config import parse_toml
 from bench.experiment.provenance import environment
 from bench.experiment.pareto import reference_point
@@ -1036,6 +1036,10 @@ def section_paper(doc: Doc, runs: pd.DataFrame) -> None:
     doc.ul(reasons)
 
 
+# the longest message or traceback line of a failed case the report writes out whole (runs.parquet has every one)
+MESSAGE_SHOWN_LENGTH = 500
+
+
 def section_failures(doc: Doc, runs: pd.DataFrame) -> None:
     doc.h(2, "Failures")
     err = runs[runs["status"] == "error"]
@@ -1046,17 +1050,18 @@ def section_failures(doc: Doc, runs: pd.DataFrame) -> None:
         g = err.groupby(["tuner", "plant", "objective", "message"], sort=False)["seed"]
         doc.p(f"{len(err)} case(s) ended in an error; they count as failures (cost inf) in every statistic.")
         doc.table(pd.DataFrame([
-            {"tuner": t, "plant": p, "objective": o, "cases": len(s), "seeds": " ".join(map(str, sorted(s))), "message": m}
+            {"tuner": t, "plant": p, "objective": o, "cases": len(s), "seeds": " ".join(map(str, sorted(s))),
+             "message": shortened(m, MESSAGE_SHOWN_LENGTH)}
             for (t, p, o, m), s in g
         ]))  # fmt: skip
         # the innermost frames of each distinct failure, once (rows stored before the column existed have none)
         tracebacks = err.assign(traceback=err.get("traceback", pd.Series("", index=err.index)).fillna(""))
         for (t, p, o, m), frames in tracebacks.groupby(["tuner", "plant", "objective", "message"], sort=False)["traceback"]:
-            shown = next((text for text in frames if text), "")
-            if shown:
-                doc.p(f"{t} on {p} ({o}), {m}; where it was raised:")
-                doc.code(shown)
+            frame = next((text for text in frames if text), "")
+            if frame:
+                doc.p(f"{t} on {p} ({o}), {shortened(m, MESSAGE_SHOWN_LENGTH)}; where it was raised:")
+                doc.code("\n".join(shortened(line, MESSAGE_SHOWN_LENGTH) for line in frame.splitlines()))
     if len(na):
         pairs = na.groupby(["tuner", "plant"], sort=False)["message"].first()
         doc.p("Not applicable (the rule's premise does not hold; not a failure):")
-        doc.ul(f"{t} on {p}: {m}" for (t, p), m in pairs.items())
+        doc.ul(f"{t} on {p}: {shortened(m, MESSAGE_SHOWN_LENGTH)}" for (t, p), m in pairs.items())

@@ -287,25 +287,16 @@ def test_reference_gaps_flag_the_cases_below_the_reference():
     assert g.loc["a", "reference.median"] == 1.0 and np.isnan(g.loc["a", "best_gap_pct"])
 
 
-def test_a_studys_reference_of_1_gives_no_gap_and_no_excess():
-    # 1 is an empty front's cost: every front with any volume would "beat" it, by up to 100 %
+def test_a_studys_reference_of_1_is_a_reference_like_any_other():
+    # 1: the grid's feasible front has no volume. A front with some beats it, and its gap says by how much (-100 HV/1.21
+    # %); only the fixed targets drop such a block, since an empty front meets a target of 1 or more at once
     runs, history = tiny_run()
     runs["objective"], history["objective"] = "itse,Ms", "itse,Ms"
-    runs["cost"] = [0.4, 0.6, 0.8]
+    runs["cost"] = [0.4, 1.0, 0.8]
     refs = pd.DataFrame({"objective": ["itse,Ms"], "scenario": ["servo"], "plant": ["p"], "seed": [0], "cost": [1.0]})
-    g = reference_gaps(runs, refs, tolerance=1e-5)
-    assert g["gap_pct.median"].isna().all() and (g["n_beat_reference"] == 0).all() and g["best_gap_pct"].isna().all()
-    cases, curves = best_so_far(history, runs)
-    assert fixed_budget_table(cases, curves, references=refs).filter(like="rel@").isna().all(axis=None)
-    # a study's reference below 1 is a front with volume: the gaps and excesses are measured against it
-    g = reference_gaps(runs, refs.assign(cost=0.5), tolerance=1e-5).set_index("tuner")
-    assert g.loc["a", "gap_pct.median"] == pytest.approx(-20.0) and g.loc["a", "n_beat_reference"] == 1
-    assert g.loc["b", "gap_pct.median"] == pytest.approx(20.0) and g.loc["b", "n_beat_reference"] == 0
-    table = fixed_budget_table(cases, curves, references=refs.assign(cost=0.5)).set_index("tuner")
-    assert table.loc["a", "rel@100%"] == pytest.approx(1.0 / 0.5 - 1.0)  # the history's best, 1.0, against 0.5
-    # an objective's reference of 1 is a cost like any other
-    plain = reference_gaps(runs.assign(objective="itse"), refs.assign(objective="itse"), tolerance=1e-5)
-    assert plain.set_index("tuner").loc["a", "gap_pct.median"] == pytest.approx(-60.0)
+    g = reference_gaps(runs, refs, tolerance=1e-5).set_index("tuner")
+    assert g["gap_pct.median"].tolist() == pytest.approx([-60.0, 0.0, -20.0])
+    assert g["n_beat_reference"].tolist() == [1, 0, 1]  # an empty front (cost 1) ties with it
 
 
 def test_an_infeasible_case_neither_beats_the_reference_nor_has_a_finite_gap():

@@ -376,11 +376,11 @@ def fixed_budget_table(
     evaluations; ``rel@F`` the median of ``best / reference - 1``, the excess
     over the block's reference cost (see :func:`block_reference`) -- comparable
     across plants, so it is the one to read when ``by`` pools plants. Cases whose
-    block has no reference (:func:`has_reference`) are left out of ``rel@F``,
-    as are not-applicable cases from both.
+    block has no finite reference are left out of ``rel@F``, as are
+    not-applicable cases from both.
     """
     reference = block_reference(cases, curves, references)
-    usable = has_reference(reference, cases["objective"])
+    usable = np.isfinite(reference) & (reference > 0)
     applicable = (cases["status"] != "not-applicable").to_numpy()
     rows = []
     for key, idx in cases[applicable].groupby(list(by), sort=False).groups.items():
@@ -420,13 +420,6 @@ def lookup_reference(frame: pd.DataFrame, references: pd.DataFrame) -> np.ndarra
     table = references.drop_duplicates(BLOCK).set_index(BLOCK)["cost"].astype(float)
     rows = table.index.get_indexer(pd.MultiIndex.from_frame(frame[BLOCK]))
     return np.where(rows >= 0, table.to_numpy()[np.maximum(rows, 0)] if len(table) else np.nan, np.nan)
-
-
-def has_reference(reference, objectives: pd.Series) -> np.ndarray:
-    """Whether each row's block has a reference to measure a gap or an excess against: one that has a target at
-    precision 0 (:func:`has_target`). A study's reference of 1 is an empty front's cost, against which every front
-    with any volume would seem to beat it."""
-    return has_target(reference, objectives.map(is_study).to_numpy(dtype=bool), 0.0)
 
 
 def has_target(reference, study, precision: float) -> np.ndarray:
@@ -476,7 +469,7 @@ def reference_gaps(runs: pd.DataFrame, references: pd.DataFrame, tolerance: floa
 
     ``gap_pct`` (per case) is ``100 * (cost / reference - 1)``: ``inf`` for a
     failed, unstable or infeasible case (the reference is the best feasible
-    fixed PI), NaN where the block has no reference (:func:`has_reference`). A case
+    fixed PI), NaN where the block has no finite reference. A case
     *beats the reference* when ``cost < reference * (1 - tolerance)``.
 
     Returns
@@ -491,7 +484,7 @@ def reference_gaps(runs: pd.DataFrame, references: pd.DataFrame, tolerance: floa
     reference = lookup_reference(runs, references)
     solved = feasible_mask(runs) if "feasible" in runs else runs["status"] == "ok"  # Deb: an infeasible one has not solved it
     cost = np.where(solved, runs["cost"].to_numpy(dtype=float), np.inf)
-    usable = has_reference(reference, runs["objective"])
+    usable = np.isfinite(reference) & (reference > 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         gap = np.where(usable, 100.0 * (cost / np.where(usable, reference, 1.0) - 1.0), np.nan)
     beats = usable & (cost < reference * (1.0 - tolerance))

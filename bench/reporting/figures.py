@@ -10,6 +10,7 @@ a tuner looks the same in every figure and in every run.
 
 from __future__ import annotations
 
+import hashlib
 import re
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -37,9 +38,17 @@ VECTOR_METADATA = {"pdf": {"CreationDate": None}, "svg": {"Date": None}}
 UNITS = {"overshoot_pct": "%", "rise_time": "s", "settling_time": "s"}
 
 
+# the longest slug: a file name holds one or two and takes 255 bytes; a plant spec of many parameters is longer
+SLUG_LENGTH = 100
+
+
 def slug(text: str) -> str:
-    """A file-name-safe form of a plant spec or tuner name."""
-    return re.sub(r"[^A-Za-z0-9._=-]+", "_", text)
+    """A file-name-safe form of a plant spec or tuner name; over :data:`SLUG_LENGTH` characters, its start and a hash
+    of the whole text."""
+    safe = re.sub(r"[^A-Za-z0-9._=-]+", "_", text)
+    if len(safe) <= SLUG_LENGTH:
+        return safe
+    return f"{safe[: SLUG_LENGTH - 17]}~{hashlib.sha256(text.encode()).hexdigest()[:16]}"
 
 
 def study_slug(objective: str, scenario: str) -> str:

@@ -478,3 +478,12 @@ def test_a_failures_vast_message_is_written_out_once_shortened_and_kept_whole_in
     assert len(text) < 6 * MESSAGE_SHOWN_LENGTH + 2_000 and text.count(f"({len(vast)} characters)") == 4
     assert "raise RuntimeError(x)" in text and "2 case(s) ended in an error" in text
     assert runs["message"].str.len().min() == len(vast)  # the report shortens what it shows, not the data
+
+
+def test_a_long_plant_specs_file_names_stay_within_a_file_systems_limit():
+    # grinding with every parameter set spelt out is 337 characters: its step figure's name was too long to write
+    spec = "grinding:" + ",".join(f"p{i}={20 + i}.000000000000004" for i in range(16))
+    name = f"step-itse-load-{figures.slug(spec)}.png"
+    assert len(spec) > 300 and len(name.encode()) < 255 and figures.slug(spec).startswith("grinding_p0=20.000000000000004")
+    assert figures.slug(spec) != figures.slug(spec[:-1] + "5")  # the hash tells apart specs that differ at their end
+    assert figures.slug("ah-lag:n=2") == "ah-lag_n=2"  # a short one as before

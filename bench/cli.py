@@ -21,7 +21,7 @@ import sys
 import traceback
 import warnings
 
-from bench.model.errors import SHOWN_LENGTH, NotRepresentable, RunAborted, UsageError, shown
+from bench.model.errors import SHOWN_LENGTH, NotRepresentable, RunAborted, UsageError, digit_count, shortened, shown, shown_path
 from bench.model.sizes import DEFAULT_BUDGET, MAX_BUDGET, check_batch
 from bench.model.spec import PLAIN_INTEGER, PLAIN_NUMBER, read_number
 
@@ -405,7 +405,10 @@ def check_among(exp, flag: str, given, known: list, what: str) -> None:
     """A one-line error when the value ``given`` of ``flag`` is not among the experiment's ``known`` ones (its ``what``)."""
     if given not in known:
         listed = f"{known[0]}-{known[-1]}" if flag == "--seed" else ", ".join(map(str, known))  # the seeds are a range
-        given = given if len(str(given)) <= SHOWN_LENGTH else shown(given)
+        if isinstance(given, int) and not -(10**SHOWN_LENGTH) < given < 10**SHOWN_LENGTH:
+            given = f"(an integer {digit_count(given)})"
+        elif isinstance(given, str):
+            given = shortened(given, SHOWN_LENGTH)  # written as typed, as a command line: unquoted
         raise UsageError(f"{flag} {given} is not among the {what} of experiment {exp.name!r}: {listed}")
 
 
@@ -658,7 +661,7 @@ def cmd_report(args) -> int:
 
     folder = Path(args.folder)
     if not (folder / "runs.parquet").exists() and not (folder / run_folder.MARKER).is_file():
-        raise UsageError(f"{folder} holds no runs.parquet: not a finished run folder")
+        raise UsageError(f"{shown_path(folder)} holds no runs.parquet: not a finished run folder")
     print(f"report: {write_report(folder, restore=True)}")
     return 0
 
@@ -1268,8 +1271,10 @@ def run_command(argv: list[str] | None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
     except OSError as exc:
-        if exc.errno == errno.ENAMETOOLONG:  # a path given on the command line or in a config that no file system takes
-            print(f"tunebench: error: {exc.strerror}: {shown(str(exc.filename))}", file=sys.stderr)
+        if exc.errno == errno.ENAMETOOLONG:  # a path given on the command line or in a config (the names the code
+            # builds are bounded: cases by hash, figures and exports by figures.slug)
+            named = f": {shown_path(exc.filename)}" if exc.filename is not None else ""
+            print(f"tunebench: error: {exc.strerror}{named}", file=sys.stderr)
             return EXIT_USAGE
         if exc.errno != errno.ENOSPC:
             raise

@@ -127,15 +127,17 @@ def test_bad_flags(capsys, argv, words, tmp_path, monkeypatch):
     (["q" * 4000], ["argument command: invalid choice: 'qqq", "(4002 characters) (choose from 'list', 'evaluate'"]),
     (["run", "--out", "q" * 4000 + "/x"], ["cannot write to output folder qqq", "(4002 characters): File name too long"]),
     (["run", "--resume", "q" * 4000], ["cannot read config file qqq", "(4012 characters): File name too long"]),
-    (["run", "q" * 4000 + ".toml"], ["File name too long: 'qqq", "(4007 characters)"]),
-    (["report", "q" * 300], ["File name too long: 'qqq", "characters)"]),
-    (["case", "q" * 300, "--tuner", "hand-pi", "--plant", "stepper", "--seed", "0"], ["File name too long: 'qqq"]),
+    (["run", "q" * 4000 + ".toml"], ["File name too long: qqq", "(4005 characters)"]),
+    (["report", "q" * 300], ["File name too long: qqq", "characters)"]),
+    (["case", "q" * 300, "--tuner", "hand-pi", "--plant", "stepper", "--seed", "0"], ["File name too long: qqq"]),
     (["evaluate", "--plant", "stepper", "--kp", "1", "--ki", "1", "--experiment", "q" * 300, "--seed", "0"],
-     ["File name too long: 'qqq"]),
-    (["export", "q" * 300, "--format", "ioh", "out"], ["File name too long: 'qqq"]),
-    (["merge", "q" * 300, "r" * 300, "--out", "m"], ["File name too long: 'qqq"]),
+     ["File name too long: qqq"]),
+    (["export", "q" * 300, "--format", "ioh", "out"], ["File name too long: qqq"]),
+    (["merge", "q" * 300, "r" * 300, "--out", "m"], ["File name too long: qqq"]),
     (["case", "default", "--tuner", "q" * 4000, "--plant", "stepper", "--seed", "0"],
-     ["--tuner 'qqq", "(4002 characters) is not among the tuners of experiment 'default'"]),
+     ["--tuner qqq", "(4000 characters) is not among the tuners of experiment 'default'"]),
+    (["case", "default", "--tuner", "pso", "--plant", "stepper", "--seed", "9" * 70],
+     ["--seed (an integer of 70 digits) is not among the seeds of experiment 'default': 0-19"]),
 ])  # fmt: skip
 def test_a_long_number_or_name_is_not_spelt_out_again(capsys, argv, words, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -195,6 +197,7 @@ def test_a_file_left_in_the_working_tree_is_seen():
     ("colour = " + "[" * 1000 + "]" * 1000 + "\n", ["malformed TOML", "nested too deeply"]),
     ("colour = 'red'\n", ["config field 'colour'", "Extra inputs are not permitted"]),
     ("seeds = 'twenty'\n", ["config field 'seeds'", "integer"]),
+    ("seeds = 0\n", ["config field 'seeds': Input should be greater than 0 (got 0)"]),  # "0" is in the text, not quoted
     ("tuners = [{ name = 'pso', parms = {} }]\n", ["config field 'tuners.0.parms'"]),
     ("tuners = [{ name = 'pso', params = { n_particles = 'x' } }]\nplants = ['stepper']\n", ["pso"]),
     ("plants = ['stepper']\n[boxes]\nstepper = [[0, 0], [0, 10]]\n", ["boxes.stepper", "lo < hi"]),

@@ -396,9 +396,10 @@ def one_line(exc: ValidationError) -> str:
     extra = ""
     if err["type"] not in ("extra_forbidden", "missing"):
         value = err["input"]
-        quoted = [shown(value), *(shown(v) for v in value)] if isinstance(value, list) else [shown(value)]
-        if not any(q in message for q in quoted):  # a validator's message may quote the value, or its wrong item
-            extra = f" (got {quoted[0]})"
+        # a validator's message may quote a text or a list's wrong text; a number's digits may be any message's
+        texts = [value] if isinstance(value, str) else [v for v in value if isinstance(v, str)] if isinstance(value, list) else []
+        if not any(shown(t) in message for t in texts):
+            extra = f" (got {shown(value)})"
     if err["type"] == "model_type":  # pydantic names the model class ("a valid dictionary or instance of RobustEntry")
         message = "Input should be a tuner name or a table" if err["loc"][0] == "tuners" else "Input should be a table"
     return f"config field {shown(where)}: {message}{extra}{more}"  # an unknown key may be thousands of characters
@@ -436,9 +437,9 @@ def parse_toml(text: str, path: str | Path) -> dict[str, Any]:
     try:
         return tomllib.loads(text)
     except ValueError as exc:  # tomllib.TOMLDecodeError is one
-        raise UsageError(f"malformed TOML in {path}: {exc}") from None
+        raise UsageError(f"malformed TOML in {shown_path(path)}: {exc}") from None
     except RecursionError:
-        raise UsageError(f"malformed TOML in {path}: nested too deeply") from None
+        raise UsageError(f"malformed TOML in {shown_path(path)}: nested too deeply") from None
 
 
 def default_experiment_data() -> dict[str, Any]:
@@ -464,5 +465,5 @@ def experiment_data(config: str | Path) -> dict[str, Any]:
     if not path.exists() and str(config) in shipped:
         return tomllib.loads(resources.files("bench.experiment").joinpath(f"{config}{SHIPPED_SUFFIX}").read_text())
     if not path.exists():
-        raise UsageError(f"config file not found: {path}; or name a shipped experiment: {', '.join(shipped)}")
+        raise UsageError(f"config file not found: {shown_path(path)}; or name a shipped experiment: {', '.join(shipped)}")
     return read_toml(path)

@@ -102,11 +102,11 @@ def read_marker(out: Path) -> dict:
     try:
         marker = json.loads(path.read_text())
     except FileNotFoundError:
-        raise UsageError(f"{out} is not a tunebench run folder (no {MARKER})") from None
+        raise UsageError(f"{shown_path(out)} is not a tunebench run folder (no {MARKER})") from None
     except (OSError, ValueError) as exc:
-        raise UsageError(f"{path}: unreadable run marker ({exc})") from None
+        raise UsageError(f"{shown_path(path)}: unreadable run marker ({exc})") from None
     if not isinstance(marker, dict) or marker.get("format") != FORMAT or not isinstance(marker.get("experiment_sha256"), str):
-        raise UsageError(f"{path}: not a run marker of this version of tunebench")
+        raise UsageError(f"{shown_path(path)}: not a run marker of this version of tunebench")
     return marker
 
 
@@ -281,13 +281,13 @@ def clear(out: Path) -> None:
     import shutil
 
     if not (out / MARKER).is_file():
-        raise UsageError(f"--force: {out} is not a tunebench run folder (no {MARKER}); nothing was deleted")
+        raise UsageError(f"--force: {shown_path(out)} is not a tunebench run folder (no {MARKER}); nothing was deleted")
     foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p, None)]
     foreign += [f"{p.relative_to(out)}" for p in _foreign_inside(out)]
     if foreign:
         why = ("which was changed or replaced after a report that was stopped wrote it" if foreign[0] in _journal_entries(out)
                else "which a run does not write")  # fmt: skip
-        raise UsageError(f"--force: {out} holds {foreign[0]!r}, {why}; nothing was deleted")
+        raise UsageError(f"--force: {shown_path(out)} holds {foreign[0]!r}, {why}; nothing was deleted")
     try:
         for path in entries(out):
             if path.is_dir() and not path.is_symlink():
@@ -379,12 +379,12 @@ def recorded_report_files(out: Path) -> ReportFiles | None:
     except OSError as exc:
         if exc.errno in (errno.ELOOP, errno.EMLINK):  # a symlink there: no report's record, and replaced by the next
             return None
-        raise UsageError(f"{path}: unreadable record of a report's files ({exc}); {again}") from None
+        raise UsageError(f"{shown_path(path)}: unreadable record of a report's files ({exc}); {again}") from None
     except ValueError as exc:
-        raise UsageError(f"{path}: unreadable record of a report's files ({exc}); {again}") from None
+        raise UsageError(f"{shown_path(path)}: unreadable record of a report's files ({exc}); {again}") from None
     lists = [record.get(k) for k in ReportFiles._fields] if isinstance(record, dict) and record.get("format") == FORMAT else []
     if not lists or not all(isinstance(names, list) and all(map(_report_name, names)) for names in lists):
-        raise UsageError(f"{path}: not a record of a report's files of this version (lists of stats/NAME, "
+        raise UsageError(f"{shown_path(path)}: not a record of a report's files of this version (lists of stats/NAME, "
                          f"figures/NAME and {', '.join(REPORT_OUTPUTS)}); {again}")  # fmt: skip
     files = ReportFiles(*(frozenset(names) for names in lists if isinstance(names, list)))
     if record.get(WITH_OUTPUTS) is not True:
@@ -492,7 +492,7 @@ class _ReportWrites:
             if path.is_file() and not path.is_symlink() and not _holds(path, self.written.get(name, ())):
                 why = (f"which was changed or replaced after a report of {self.out} that was stopped wrote it"
                        if name in self.written else f"which no report of {self.out} wrote")  # fmt: skip
-                raise UsageError(f"{path}: a report would write over this file, {why} ({REPORT_FILES} does not list "
+                raise UsageError(f"{shown_path(path)}: a report would write over this file, {why} ({REPORT_FILES} does not list "
                                  f"it); move it, then run `tunebench report {shlex.quote(str(self.out))}`")  # fmt: skip
 
     def placing(self, path: Path, temporary: Path) -> None:
@@ -647,12 +647,12 @@ def check_report_may_write(out: Path) -> None:
         with contextlib.suppress(UsageError):
             record = recorded_report_files(out)  # a report wrote here before: the record says which files are its own
         if record is None:
-            raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and its {REPORT_FILES} is not a record "
+            raise UsageError(f"{shown_path(out)} is not a tunebench run folder (no {MARKER}) and its {REPORT_FILES} is not a record "
                              "a report wrote, which a report would write over; move it, or report a copy of the tables "
                              "in a new folder")  # fmt: skip
     lines = _journal_lines(out)
     if lines is not None and (not lines or any(_journal_line(line) is None for line in lines)):
-        raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and its {REPORT_JOURNAL} is not a journal a "
+        raise UsageError(f"{shown_path(out)} is not a tunebench run folder (no {MARKER}) and its {REPORT_JOURNAL} is not a journal a "
                          "report wrote, which a report would append to and delete; move it, or report a copy of the "
                          "tables in a new folder")  # fmt: skip
     ours = journaled_report_files(out)  # a report that was stopped: what it had begun is its own
@@ -662,7 +662,7 @@ def check_report_may_write(out: Path) -> None:
     # without a record, files of a report's names in stats/ and figures/ are the user's too
     held += sorted(((_earlier_report_files(out) if record is None else frozenset()) | _disowned_report_files(out)) - ours)
     if held:
-        raise UsageError(f"{out} is not a tunebench run folder (no {MARKER}) and holds {held[0]!r}, which a report "
+        raise UsageError(f"{shown_path(out)} is not a tunebench run folder (no {MARKER}) and holds {held[0]!r}, which a report "
                          "would write over; move it, or report a copy of the tables in a new folder")  # fmt: skip
 
 
@@ -747,7 +747,7 @@ def row_problem(row: dict, expect: dict | None) -> str | None:
         elif value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
             return f"its {column!r} is not a number"
         elif isinstance(value, int) and not -(2**63) <= value < 2**63:  # the runs table could not hold it
-            return f"its {column!r} is an integer beyond 64 bits"
+            return f"its {column!r} is an integer outside the signed 64-bit range"
     if row["status"] not in STATUSES:
         return f"its status {row['status']!r} is none of {', '.join(STATUSES)}"
     if math.isnan(row["cost"]) or row["cost"] < 0:
@@ -887,22 +887,24 @@ COLUMN_KINDS = {**dict.fromkeys([*INTEGER_COLUMNS, "eval"], pd.api.types.is_inte
 def read_table(path: Path, columns) -> pd.DataFrame:
     """A stored Parquet table; a missing, unreadable or foreign file is one UsageError naming it."""
     if not path.is_file():
-        raise UsageError(f"{path}: missing")
+        raise UsageError(f"{shown_path(path)}: missing")
     try:
         table = pd.read_parquet(path)
     except Exception as exc:  # noqa: BLE001 - pyarrow raises many kinds for a damaged file
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise UsageError(f"{path}: unreadable ({first})") from None
+        raise UsageError(f"{shown_path(path)}: unreadable ({first})") from None
     missing = [c for c in columns if c not in table.columns]
     if missing:
-        raise UsageError(f"{path}: not a tunebench table (no column {missing[0]!r})")
+        raise UsageError(f"{shown_path(path)}: not a tunebench table (no column {missing[0]!r})")
     for column, kind in COLUMN_KINDS.items():
         if column in table and not kind(table[column].dtype):
             what = "integers" if kind is pd.api.types.is_integer_dtype else "numbers"
-            raise UsageError(f"{path}: not a tunebench table (column {column!r} holds {table[column].dtype}, not {what})")
+            raise UsageError(
+                f"{shown_path(path)}: not a tunebench table (column {column!r} holds {table[column].dtype}, not {what})"
+            )
     key = [c for c in ("tuner", "plant", "objective", "seed", "eval") if c in columns]
     if "controller" in table:  # a tuner's cases on several controller families
         key.append("controller")
     if table.duplicated(subset=key).any():
-        raise UsageError(f"{path}: not a tunebench table (a row stands twice under the same key)")
+        raise UsageError(f"{shown_path(path)}: not a tunebench table (a row stands twice under the same key)")
     return table

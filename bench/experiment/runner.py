@@ -33,7 +33,7 @@ from bench.experiment.config import Experiment, default_case_timeout
 from bench.tuning.constraints import describe
 from bench.model.contracts import Controller
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.model.errors import NotRepresentable, RunAborted, UsageError
+from bench.model.errors import NotRepresentable, RunAborted, UsageError, shown_path
 from bench.tuning.run_tuner import traceback_tail
 from bench.loop.margins import MARGINS, margin_record
 from bench.loop.metrics import METRICS, evaluate_controller
@@ -352,7 +352,9 @@ def assemble(exp: Experiment, out: Path, *, quarantine: bool = True) -> tuple[pd
     for case in cases(exp):
         stored = load_case(out / CASES_DIR, case) if quarantine else stored_case(out, case)
         if stored is None:
-            raise UsageError(f"{out}: the case {case} is not stored; finish the run with --resume {shlex.quote(str(out))}")
+            raise UsageError(
+                f"{shown_path(out)}: the case {case} is not stored; finish the run with --resume {shlex.quote(str(out))}"
+            )
         row, history = stored
         text = row.pop("front", None)
         if text is not None:
@@ -414,11 +416,11 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
         else:
             diff = growing.first_difference(stored, exp)
             if diff is not None:
-                raise UsageError(f"--resume {out}: the experiment stored there differs from the one asked for "
+                raise UsageError(f"--resume {shown_path(out)}: the experiment stored there differs from the one asked for "
                                  f"({growing.difference_text(diff, 'stored', 'asked')})")  # fmt: skip
         code = provenance.check_code(run_folder.marker_code(marker), out, allow_code_change)
         if (out / CASES_DIR).is_symlink():  # a run writes only into real folders: the link would go, its cases unread
-            raise UsageError(f"--resume {out}: {CASES_DIR}/ is a symbolic link (to {os.readlink(out / CASES_DIR)}); "
+            raise UsageError(f"--resume {shown_path(out)}: {CASES_DIR}/ is a symbolic link (to {os.readlink(out / CASES_DIR)}); "
                              "a run reads and writes its cases only in a real folder: put that folder in its place")  # fmt: skip
         atomic.folder(out / CASES_DIR)
         run_folder.remove_temporaries(out)
@@ -434,11 +436,11 @@ def prepare_folder(out: Path, exp: Experiment, *, force: bool, resume: bool, gro
         run_folder.remove_temporaries(out)
     elif run_folder.entries(out):
         if not force and not (out / run_folder.MARKER).is_file():
-            raise UsageError(f"output folder {out} exists and is not empty, and is not a tunebench run folder; "
+            raise UsageError(f"output folder {shown_path(out)} exists and is not empty, and is not a tunebench run folder; "
                              "choose another --out")  # fmt: skip
         if not force:
             hint = "use --resume to finish it or --force to replace it" if resumable else "use --force to replace it"
-            raise UsageError(f"output folder {out} exists and is not empty (a tunebench run folder); {hint}")
+            raise UsageError(f"output folder {shown_path(out)} exists and is not empty (a tunebench run folder); {hint}")
         run_folder.clear(out)
     atomic.folder(out / CASES_DIR)
     run_folder.write_marker(out, experiment_digest(exp), [provenance.code_fingerprint()] if code is None else code)

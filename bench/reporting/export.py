@@ -31,7 +31,7 @@ import numpy as np
 
 from bench.model import atomic
 from bench.model.controllers import CONTROLLER_PARAMS
-from bench.model.errors import OutputError, UsageError
+from bench.model.errors import OutputError, UsageError, shown_path
 from bench.reporting.figures import slug
 
 FORMATS = ("ioh",)
@@ -72,7 +72,7 @@ def export_ioh(run_dir: Path, out: Path) -> list[Path]:
         ) from None
     run = load_run(run_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"export folder {out} exists and is not an empty folder")
+        raise UsageError(f"export folder {shown_path(out)} exists and is not an empty folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

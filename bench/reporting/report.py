@@ -916,7 +916,7 @@ def section_reference(doc: Doc, run: Run, objective: str, scenario: str) -> None
                   f"on {len(blocks)} block(s) ({', '.join(dict.fromkeys(blocks['plant']))}): they have no target.")  # fmt: skip
     if len(failed):
         doc.p(f"The reference could not be computed on {len(failed)} block(s), which have no target: "
-              + "; ".join(f"{p}: {m}" for p, m in failed.groupby("plant", sort=False)["message"].first().items()) + ".")  # fmt: skip
+              + "; ".join(f"{p}: {shortened(m, MESSAGE_SHOWN_LENGTH)}" for p, m in failed.groupby("plant", sort=False)["message"].first().items()) + ".")  # fmt: skip
 
 
 def beats_reference_sentence(gaps: pd.DataFrame, controllers: pd.Series) -> str:

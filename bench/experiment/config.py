@@ -396,8 +396,13 @@ def one_line(exc: ValidationError) -> str:
     extra = ""
     if err["type"] not in ("extra_forbidden", "missing"):
         value = err["input"]
-        # a validator's message may quote a text or a list's wrong text; a number's digits may be any message's
-        texts = [value] if isinstance(value, str) else [v for v in value if isinstance(v, str)] if isinstance(value, list) else []
+        # a validator's message may quote a text, or a list's wrong text; a number's digits may be any message's
+        if isinstance(value, str):
+            texts = [value]
+        elif isinstance(value, list):
+            texts = [v for v in value if isinstance(v, str)]
+        else:
+            texts = []
         if not any(shown(t) in message for t in texts):
             extra = f" (got {shown(value)})"
     if err["type"] == "model_type":  # pydantic names the model class ("a valid dictionary or instance of RobustEntry")

@@ -71,6 +71,8 @@ from bench.reporting.summary import (
 BOXPLOT_METRICS = ("overshoot_pct", "rise_time", "steady_state_error", "peak_u")
 # processes drawing the report's figures beside the statistics (a figure takes 0.2 to 2 s, the statistics several)
 MAX_FIGURE_WORKERS = 4
+# the longest message or traceback line of a failed case the report writes out whole (runs.parquet has every one)
+MESSAGE_SHOWN_LENGTH = 500
 
 
 # --------------------------------------------------------------------------- input
@@ -1034,10 +1036,6 @@ def section_paper(doc: Doc, runs: pd.DataFrame) -> None:
     doc.table(table)
     doc.p("Why the numbers differ:")
     doc.ul(reasons)
-
-
-# the longest message or traceback line of a failed case the report writes out whole (runs.parquet has every one)
-MESSAGE_SHOWN_LENGTH = 500
 
 
 def section_failures(doc: Doc, runs: pd.DataFrame) -> None:

@@ -288,8 +288,8 @@ def test_reference_gaps_flag_the_cases_below_the_reference():
 
 
 def test_a_studys_reference_of_1_is_a_reference_like_any_other():
-    # 1: the grid's feasible front has no volume. A front with some beats it, and its gap says by how much (-100 HV/1.21
-    # %); only the fixed targets drop such a block, since an empty front meets a target of 1 or more at once
+    # 1: the grid's feasible front has no volume. A front with some beats it, and its gap (-100 HV/1.21, in %) says by
+    # how much; only the fixed targets drop such a block, since an empty front meets a target of 1 or more at once
     runs, history = tiny_run()
     runs["objective"], history["objective"] = "itse,Ms", "itse,Ms"
     runs["cost"] = [0.4, 1.0, 0.8]

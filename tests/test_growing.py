@@ -203,8 +203,23 @@ def test_a_conflicting_case_is_refused(tmp_path, no_report, capsys):
     record["row"]["message"] = "computed elsewhere"
     path.write_text(json.dumps(record))
     code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
-    assert_one_line(code, err, "conflicting case hand-pi/stepper/itse/seed 1")
+    assert_one_line(code, err, "conflicting case hand-pi/stepper/itse/seed 1", "(message differ)")
+    assert "--retry-errors" not in err
     assert not (tmp_path / "c").exists()
+
+
+def test_a_conflict_with_an_error_row_says_how_to_run_it_again_and_the_merge_then_succeeds(tmp_path, no_report, capsys):
+    a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 1, 2)
+    path = b / "cases" / Case("hand-pi", "stepper", "itse", 1).file_name
+    record = json.loads(path.read_text())
+    record["row"] |= {"status": "error", "message": "TimeoutError: the case took longer than 1 s"}
+    path.write_text(json.dumps(record))
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+    assert_one_line(code, err, "(message, status differ)", f"{b} holds an error row: tunebench run --resume {b} --retry-errors")
+    code, _, err = cli(capsys, "run", "--resume", b, "--retry-errors", "--quiet")
+    assert code == 0, err
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+    assert code == 0, err
 
 
 def test_a_merge_with_a_gap_leaves_the_rest_to_resume(tmp_path, no_report, capsys):
@@ -295,13 +310,13 @@ def test_runs_of_different_code_merge_only_when_allowed(tmp_path, scratch, no_re
 def test_two_results_of_a_case_differ_in_the_columns_named_but_not_in_timing_provenance_or_traceback():
     import numpy as np
 
-    from bench.experiment.growing import result_differences, same_result
+    from bench.experiment.growing import result_differences
 
     row = {"cost": 1.0, "kp": 2.0, "status": "error", "message": "RuntimeError: boom", "traceback": "/a/tuner.py line 3",
            "wall_time_s": 0.1, "tunebench_version": "1", "code_fingerprint": "x"}  # fmt: skip
     elsewhere = row | {"traceback": "/b/tuner.py line 3", "wall_time_s": 0.2, "tunebench_version": "2", "code_fingerprint": "y"}
     history = np.array([3.0, 1.0])
-    assert result_differences((row, history), (elsewhere, history)) == [] and same_result((row, history), (elsewhere, history))
+    assert result_differences((row, history), (elsewhere, history)) == []
     other = elsewhere | {"kp": 2.5, "message": "RuntimeError: bang"}
     assert result_differences((row, history), (other, history[:1])) == ["kp", "message", "history"]
     assert result_differences((row, history), ({k: v for k, v in row.items() if k != "cost"}, history)) == ["cost"]

@@ -27,7 +27,7 @@ from pathlib import Path
 from bench.model import atomic
 
 from bench.experiment import provenance, run_folder
-from bench.model.errors import UsageError
+from bench.model.errors import UsageError, shown_path
 
 # the fields an extension or a merge may change; the rest must match
 AXES = ("tuners", "plants", "objectives", "seeds", "first_seed", "controllers")
@@ -183,11 +183,6 @@ def merged_experiment(ea, eb, a: Path, b: Path):
     })  # fmt: skip
 
 
-def same_result(one: tuple, other: tuple) -> bool:
-    """Whether two stored results of a case agree in everything :func:`result_differences` compares."""
-    return not result_differences(one, other)
-
-
 def result_differences(one: tuple, other: tuple) -> list[str]:
     """The columns in which two results ``(row, history)`` of a case differ, timing and provenance aside (other code
     may compute the same result: ``--allow-code-change``), and an error row's traceback (it names the files of the
@@ -251,9 +246,8 @@ def merge(a: Path, b: Path, out: Path, *, force: bool = False, allow_code_change
                     ) from None
                 if stored is not None:
                     results.append((source, stored))
-            if len(results) == 2 and not same_result(results[0][1], results[1][1]):
-                raise UsageError(f"merge: conflicting case {case.tuner}/{case.plant}/{case.objective}/seed {case.seed}: "
-                                 f"{a} and {b} hold different results for it")  # fmt: skip
+            if len(results) == 2 and (differences := result_differences(results[0][1], results[1][1])):
+                raise UsageError(conflict_message(case, results, differences))
             if results:
                 found[case] = results[0][0]
         stack.enter_context(run_folder.locked(out, create=True))
@@ -268,6 +262,21 @@ def merge(a: Path, b: Path, out: Path, *, force: bool = False, allow_code_change
             with says_how_to_resume(out, " while writing the tables"):
                 finish_tables(exp, out)
     return out, missing
+
+
+def conflict_message(case, results: list, differences: list[str]) -> str:
+    """The one line refusing a case two merged folders hold with different results: the columns that differ and,
+    when one result is an error row, how to run it again (a retried case that succeeds agrees with the other's)."""
+    (a, (row_a, _)), (b, (row_b, _)) = results
+    columns = ", ".join(differences[:5]) + (f" and {len(differences) - 5} more" if len(differences) > 5 else "")
+    text = (f"merge: conflicting case {case.tuner}/{case.plant}/{case.objective}/seed {case.seed}: "
+            f"{shown_path(a)} and {shown_path(b)} hold different results for it ({columns} differ)")  # fmt: skip
+    errors = [source for source, row in ((a, row_a), (b, row_b)) if row.get("status") == "error"]
+    if len(errors) == 1:
+        text += (
+            f"; {shown_path(errors[0])} holds an error row: tunebench run --resume {shlex.quote(str(errors[0]))} --retry-errors"
+        )
+    return text
 
 
 def copy_references(out: Path, sources: list[Path]) -> None:

@@ -25,6 +25,14 @@ def test_a12_equals_the_mann_whitney_u_statistic_over_mn():
     assert stats.a12(x, y) + stats.a12(y, x) == pytest.approx(1.0)
 
 
+def test_a12_counts_two_costs_within_the_tie_tolerance_on_two_instances_as_a_tie():
+    # a pair of the default bench (ah-sotd:T=1): one instance's cost of a lies 5.3e-7 relative below another's of b
+    x, y = np.array([5.0549241, 3.0]), np.array([4.0, 5.0549268])
+    assert stats.a12(x, y) == 0.25 + 0.25 + 0.5 * 0.25  # x0 < y1 is a tie, x1 beats both
+    assert stats.a12_matrix(x[:, None], y[:, None])[0] == stats.a12(x, y)
+    assert stats.a12([1.0], [1.0 + 1.5e-6]) == 1.0 and stats.a12([np.inf], [np.inf]) == 0.5
+
+
 @pytest.mark.parametrize(("a", "name"), [(0.5, "negligible"), (0.57, "small"), (0.36, "medium"), (0.71, "large"), (0.2, "large")])
 def test_a12_magnitudes(a, name):
     assert stats.magnitude(a) == name
@@ -231,6 +239,41 @@ def test_a_p_rope_near_the_threshold_is_drawn_again_so_that_the_draws_do_not_dec
     [pair] = stats.pair_records(values, [values], False, 0.01, 0.05, [False, False])
     assert pair["posterior_draws"] == 40000 and pair["decision"] != "equivalent"
     assert pair["p_rope"] == pytest.approx(posterior[0, 1], abs=1e-3)
+
+
+# a pair of the default bench (grinding, ITSE, optuna-cmaes against nelder-mead), its P(rope) about 0.951
+KNIFE_EDGE = np.array([
+    -5.8708e-04, 1.4493e-04, -1.1451e-04, -1.74593e-01, -8.8145e-02, 1.8595e-04, -1.07648e-02, 1.1830e-03, 1.2833e-03,
+    -2.81313e-02, 1.0088e-03, -5.224e-05, 8.487e-05, 3.583e-05, -1.0937e-03, 3.7693e-04, 9.064e-05, 3.350e-05,
+    -3.7506e-04, 1.0529e-04,
+])  # fmt: skip
+
+
+def test_a_p_rope_within_its_monte_carlo_error_of_the_threshold_is_drawn_until_the_draws_no_longer_decide():
+    d = KNIFE_EDGE
+    forty = np.mean([stats.signed_rank_posterior(d, 0.01, seed=s)[0] for s in range(10)], axis=0)
+    assert forty[1] == pytest.approx(0.949875) and stats.on_the_threshold(forty[1], 40_000)  # undecided by its draws
+    posterior, draws = stats.refined_posterior(d[:, None], 0.01)
+    seeds = [stats.signed_rank_posterior(d, 0.01, seed=s)[0] for s in range(draws[0] // stats.POSTERIOR_DRAWS)]
+    np.testing.assert_allclose(posterior[0], np.mean(seeds, axis=0), atol=1e-12)  # seeds 0, 1, ... 4,000 draws each
+    assert draws.tolist() == [320_000] and posterior[0, 1] > 0.95 and not stats.on_the_threshold(posterior[0, 1], 320_000)
+    # an independent Monte Carlo: 400,000 draws of another generator, each region's mass summed term by term
+    w = np.random.default_rng(11).dirichlet(np.r_[0.5, np.ones(len(d))], 400_000)
+    z = np.r_[0.0, d]
+    sums = z[:, None] + z[None, :]
+    left, right = (np.einsum("di,ij,dj->d", w, (sums < -0.02).astype(float), w),
+                   np.einsum("di,ij,dj->d", w, (sums > 0.02).astype(float), w))  # fmt: skip
+    independent = np.mean((1 - left - right > left) & (1 - left - right >= right))
+    assert abs(independent - posterior[0, 1]) < 3 * math.sqrt(0.95 * 0.05 / 400_000) and independent > 0.95
+    values = pd.DataFrame({"a": np.where(d < 0, 1 + d, 1 / (1 - d)), "b": np.ones(len(d))})  # so that d is the pair's
+    [pair] = stats.pair_records(values, [values], False, 0.01, 0.05, [False, False])
+    assert pair["posterior_draws"] == 320_000 and pair["decision"] == "equivalent"
+
+
+def test_the_draws_of_a_p_rope_on_the_threshold_stop_at_their_cap(monkeypatch):
+    monkeypatch.setattr(stats, "POSTERIOR_MAX_DRAWS", 80_000)
+    posterior, draws = stats.refined_posterior(KNIFE_EDGE[:, None], 0.01)
+    assert draws.tolist() == [80_000] and stats.on_the_threshold(posterior[0, 1], 80_000)
 
 
 def test_posterior_agrees_with_a_direct_dirichlet_monte_carlo():

@@ -41,7 +41,9 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   at a pseudo-observation d = 0, ``POSTERIOR_DRAWS`` posterior draws seeded
   with ``POSTERIOR_SEED``) gives P(better), P(rope), P(worse) from a's side;
   a pair whose P(rope) lies within ``POSTERIOR_BAND`` of the equivalence
-  threshold gets ``POSTERIOR_REFINE`` times the draws (``posterior_draws``).
+  threshold gets ``POSTERIOR_REFINE`` times the draws, then twice as many
+  again while it lies within ``POSTERIOR_SIGMAS`` Monte Carlo standard errors
+  of it, up to ``POSTERIOR_MAX_DRAWS`` (``posterior_draws``).
 * Decision of a pair, from a's side (b's is the mirror image):
   ``equivalent`` when P(rope) >= 0.95; otherwise ``better`` when the
   Holm-adjusted p < alpha, the signed ranks favour a (the sum of the ranks of
@@ -54,7 +56,8 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   fail throughout). ``groups`` are the maximal sets of tuners no decision
   separates (only ``better``/``worse`` separate).
 * Effect sizes. ``A12`` is the probability that a run of a gets a lower cost
-  than a run of b (ties one half; above 0.5 favours a): within a plant the
+  than a run of b (ties one half, two costs within the tie tolerance of each
+  other tied on two instances too; above 0.5 favours a): within a plant the
   Vargha-Delaney statistic over instances, across plants the mean of the
   per-plant values (raw costs of different plants are not commensurable).
   Magnitudes by ``|A12 - 0.5|``: 0.06 small, 0.14 medium, 0.21 large. The
@@ -102,6 +105,11 @@ POSTERIOR_DRAWS = 4000
 # put a pair on the wrong side of the threshold (0.9515 drawn for a P(rope) of 0.9425)
 POSTERIOR_BAND = 0.02
 POSTERIOR_REFINE = 10
+# then, while P(rope) lies within this many Monte Carlo standard errors of the threshold, its draws are doubled
+# (seeds continuing) up to POSTERIOR_MAX_DRAWS: at 40,000 draws a P(rope) of 0.951 can still be drawn as 0.9499
+POSTERIOR_SIGMAS = 3.0
+POSTERIOR_MAX_DRAWS = 160 * POSTERIOR_DRAWS
+FEW_PAIRS = 8  # up to this many pairs the posterior sums its terms as quadratic forms, cheaper for a few pairs
 POSTERIOR_SEED = 0
 POSTERIOR_PRIOR = 0.5  # baycomp's default prior weight of the pseudo-observation d = 0
 BOOTSTRAP_DRAWS = 1000
@@ -315,12 +323,23 @@ def signed_rank_posterior(d: np.ndarray, rope: float, draws: int = POSTERIOR_DRA
     d = np.atleast_2d(np.asarray(d, dtype=float).T).T
     n, m = d.shape
     w = np.random.RandomState(seed).dirichlet(np.r_[POSTERIOR_PRIOR, np.ones(n)], draws)  # (draws, n + 1)
-    i, j = np.triu_indices(n + 1)  # the (i, j) and (j, i) terms are equal: each pair once, off-diagonal twice
-    ww = w[:, i] * w[:, j] * np.where(i == j, 1.0, 2.0)  # (draws, terms)
     z = np.vstack([np.zeros(m), d]).T  # (pairs, n + 1): the pseudo-observation first
-    sums = z[:, i] + z[:, j]  # (pairs, terms)
-    left = ww @ ((sums < -2 * rope) + 0.5 * (sums == -2 * rope)).T  # (draws, pairs)
-    right = ww @ ((sums > 2 * rope) + 0.5 * (sums == 2 * rope)).T
+    if m <= FEW_PAIRS:  # each region's mass w^T A w per pair, without the (draws, terms) products
+        sums = z[:, :, None] + z[:, None, :]  # (pairs, n + 1, n + 1)
+
+        def mass(region):
+            return np.einsum("dqi,di->dq", (w @ region.transpose(1, 0, 2).reshape(n + 1, -1)).reshape(draws, m, n + 1), w)
+
+    else:
+        i, j = np.triu_indices(n + 1)  # the (i, j) and (j, i) terms are equal: each pair once, off-diagonal twice
+        ww = w[:, i] * w[:, j] * np.where(i == j, 1.0, 2.0)  # (draws, terms), shared by every pair
+        sums = z[:, i] + z[:, j]  # (pairs, terms)
+
+        def mass(region):
+            return ww @ region.reshape(m, -1).T
+
+    left = mass((sums < -2 * rope) + 0.5 * (sums == -2 * rope))  # (draws, pairs)
+    right = mass((sums > 2 * rope) + 0.5 * (sums == 2 * rope))
     inside = 1.0 - left - right
     # the region with the largest mass takes the draw; ties go to the first of (left, rope, right), as in np.argmax
     wins_left = (left >= inside) & (left >= right)
@@ -330,9 +349,14 @@ def signed_rank_posterior(d: np.ndarray, rope: float, draws: int = POSTERIOR_DRA
 
 
 def refined_posterior(d: np.ndarray, rope: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`signed_rank_posterior` of each column of ``d``, and the draws behind it: :data:`POSTERIOR_DRAWS`, and
-    :data:`POSTERIOR_REFINE` times as many (seeds ``POSTERIOR_SEED + c``) where P(rope) lies within
-    :data:`POSTERIOR_BAND` of :data:`EQUIVALENCE_PROBABILITY`, so that no decision hangs on the draws."""
+    """:func:`signed_rank_posterior` of each column of ``d``, and the draws behind it, so that no decision hangs on
+    the draws short of :data:`POSTERIOR_MAX_DRAWS`.
+
+    :data:`POSTERIOR_DRAWS` draws; :data:`POSTERIOR_REFINE` times as many (seeds ``POSTERIOR_SEED + c``, 4,000
+    draws each) where P(rope) lies within :data:`POSTERIOR_BAND` of :data:`EQUIVALENCE_PROBABILITY`; then twice as
+    many again, seeds continuing, while it lies within :data:`POSTERIOR_SIGMAS` Monte Carlo standard errors of the
+    threshold, up to :data:`POSTERIOR_MAX_DRAWS` (there its estimate decides).
+    """
     d = np.atleast_2d(np.asarray(d, dtype=float).T).T
     posterior = signed_rank_posterior(d, rope)
     draws = np.full(len(posterior), POSTERIOR_DRAWS)
@@ -341,7 +365,25 @@ def refined_posterior(d: np.ndarray, rope: float) -> tuple[np.ndarray, np.ndarra
         more = [signed_rank_posterior(d[:, near], rope, seed=POSTERIOR_SEED + c) for c in range(1, POSTERIOR_REFINE)]
         posterior[near] = np.mean([posterior[near], *more], axis=0)
         draws[near] *= POSTERIOR_REFINE
+    for q in np.flatnonzero(near):
+        while draws[q] < POSTERIOR_MAX_DRAWS and on_the_threshold(posterior[q, 1], draws[q]):
+            chunks = draws[q] // POSTERIOR_DRAWS
+            more = [signed_rank_posterior(d[:, q], rope, seed=POSTERIOR_SEED + c)[0] for c in range(chunks, 2 * chunks)]
+            posterior[q] = (posterior[q] + np.mean(more, axis=0)) / 2
+            draws[q] *= 2
     return posterior, draws
+
+
+def on_the_threshold(p_rope: float, draws: int) -> bool:
+    """Whether ``p_rope``, estimated from ``draws`` draws, lies within :data:`POSTERIOR_SIGMAS` of its Monte Carlo
+    standard errors of :data:`EQUIVALENCE_PROBABILITY`.
+
+    Examples
+    --------
+    >>> on_the_threshold(0.9499, 40_000), on_the_threshold(0.9425, 40_000)
+    (True, False)
+    """
+    return abs(p_rope - EQUIVALENCE_PROBABILITY) < POSTERIOR_SIGMAS * math.sqrt(p_rope * (1.0 - p_rope) / draws)
 
 
 def a12(x, y) -> float:
@@ -352,8 +394,7 @@ def a12(x, y) -> float:
     >>> a12([1, 2], [3, 4]), a12([1, 2], [2, 1]), a12([np.inf], [np.inf])
     (1.0, 0.5, 0.5)
     """
-    x, y = np.asarray(x, float)[:, None], np.asarray(y, float)[None, :]
-    return float(np.mean(x < y) + 0.5 * np.mean(x == y))
+    return float(np.mean(lower_or_tied(np.asarray(x, float)[:, None], np.asarray(y, float)[None, :])))
 
 
 def a12_matrix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -362,8 +403,25 @@ def a12_matrix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def lower_matrix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``[x_s < y_r] + [x_s == y_r] / 2`` for every pair: shape (pairs, blocks, blocks)."""
-    return (x.T[:, :, None] < y.T[:, None, :]) + 0.5 * (x.T[:, :, None] == y.T[:, None, :])
+    """:func:`lower_or_tied` of run s of x against run r of y, for every pair: shape (pairs, blocks, blocks)."""
+    return lower_or_tied(x.T[:, :, None], y.T[:, None, :])
+
+
+def lower_or_tied(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """1 where ``x`` is the lower cost, 1/2 where the two are tied, else 0 (broadcast).
+
+    Two costs within ``TIE_TOLERANCE`` relative of each other are tied, on two instances as in one block (where the
+    merged costs of different groups lie further apart than that).
+
+    Examples
+    --------
+    >>> lower_or_tied(np.array([1.0, 1.0, 1.0, np.inf]), np.array([2.0, 1.0 + 5e-7, 1.0 + 2e-6, np.inf])).tolist()
+    [1.0, 0.5, 1.0, 0.5]
+    """
+    with np.errstate(invalid="ignore"):
+        close = np.isfinite(x) & np.isfinite(y) & (np.abs(x - y) <= TIE_TOLERANCE * np.maximum(np.abs(x), np.abs(y)))
+    tied = close | (x == y)
+    return ((x < y) & ~tied) + 0.5 * tied
 
 
 def a12_bootstrap(x: np.ndarray, y: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -208,6 +208,17 @@ def test_friedman_draws_agree_with_the_exact_count_and_many_blocks_keep_the_chi_
     assert stats.friedman(many)[1:] == (pytest.approx(scipy.stats.friedmanchisquare(*many.T).pvalue), "chi2")
 
 
+def test_a_permutation_p_that_no_draw_reached_is_named_as_the_smallest_the_draws_give():
+    values = np.tile(np.arange(1.0, 12.0), (9, 1))  # 9 blocks, 11 tuners, the same order in every block
+    statistic, p, method = stats.friedman(values)
+    assert method == "permutation" and p == 1 / (1 + stats.FRIEDMAN_DRAWS)
+    text = stats.friedman_text({"statistic": statistic, "p": p, "p_method": method})
+    assert text == ("chi2=90.0, p=5e-05, the permutation p of so few blocks: none of 20,000 draws reached the statistic, "
+                    "the smallest p they give")  # fmt: skip
+    reached = stats.friedman_text({"statistic": 10.0, "p": 3 / (1 + stats.FRIEDMAN_DRAWS), "p_method": method})
+    assert reached.endswith("p=0.00015, the permutation p of so few blocks (20,000 draws)")
+
+
 # --------------------------------------------------------------------------- Bayesian signed-rank test
 
 

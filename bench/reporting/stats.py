@@ -780,6 +780,8 @@ def friedman_text(omnibus: dict, alpha: float = ALPHA) -> str:
     """``chi2=..., p=...`` of a Friedman record, naming a p that is not the chi-square approximation's."""
     how = {"exact": ", the exact permutation p of so few blocks",
            "permutation": f", the permutation p of so few blocks ({FRIEDMAN_DRAWS:,} draws)"}.get(omnibus.get("p_method") or "", "")  # fmt: skip
+    if omnibus.get("p_method") == "permutation" and omnibus["p"] == 1 / (1 + FRIEDMAN_DRAWS):
+        how = f", the permutation p of so few blocks: none of {FRIEDMAN_DRAWS:,} draws reached the statistic, the smallest p they give"
     return f"chi2={omnibus['statistic']:.1f}, {pformat(omnibus['p'], alpha)}{how}"
 
 

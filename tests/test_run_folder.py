@@ -150,6 +150,39 @@ def test_force_keeps_a_run_folder_whose_sub_folders_hold_foreign_files(capsys, r
     assert tree(run_copy) == before
 
 
+@pytest.mark.parametrize("name", ["history.parquet", "report.html", "timing.json", "summary.tex", "front.parquet"])
+def test_force_keeps_a_folder_at_the_name_of_a_file_a_run_writes(capsys, run_copy, name):
+    # a partitioned Parquet dataset is a folder with such a name
+    (run_copy / name).unlink(missing_ok=True)
+    (run_copy / name / "part=1").mkdir(parents=True)
+    (run_copy / name / "part=1" / "data.parquet").write_text("precious")
+    before = tree(run_copy)
+    code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
+    assert_one_line(code, err, f"holds '{name}/', which a run does not write", "nothing was deleted")
+    assert tree(run_copy) == before
+
+
+def test_force_keeps_a_file_at_the_name_of_a_folder_a_run_writes(capsys, run_copy):
+    (run_copy / "stats").write_text("precious")
+    before = tree(run_copy)
+    code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
+    assert_one_line(code, err, "holds 'stats', which a run does not write")
+    assert tree(run_copy) == before
+
+
+def test_force_clears_the_tables_a_retried_error_case_set_aside(capsys, run_copy, no_report):
+    path = next((run_copy / "cases").glob("*.json"))
+    record = json.loads(path.read_text())
+    record["row"] |= {"status": "error", "message": "RuntimeError: once"}
+    path.write_text(json.dumps(record))
+    code, _, err = cli(capsys, *RUN, "--resume", run_copy, "--retry-errors")
+    assert code == 0, err
+    assert {"runs.parquet", "history.parquet", path.name} <= {p.name for p in (run_copy / "quarantine").iterdir()}
+    code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
+    assert code == 0, err
+    assert not (run_copy / "quarantine").exists()
+
+
 def test_force_replaces_a_run_folder_and_keeps_the_folder_itself(tmp_path, no_report, finished):
     out = tmp_path / "run"
     shutil.copytree(finished, out)

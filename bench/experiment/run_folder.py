@@ -60,9 +60,13 @@ STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_pa
 INTEGER_COLUMNS = frozenset({"seed", "budget", "n_evals"})
 # what a run writes at the top of its folder: all that --force may delete
 REPORT_OUTPUTS = ("summary.csv", "summary.tex", "report.md", "report.html")  # what a report writes at the top
+# the tables a run writes at the top of its folder (a retried error case moves its run's to quarantine/)
+RUN_TABLES = ("runs.parquet", "history.parquet", "references.parquet", "front.parquet")
+# the entries of RUN_ENTRIES a run writes as folders; every other one it writes as a file
+RUN_FOLDERS = frozenset({CASES_DIR, QUARANTINE_DIR, *REPORT_FOLDERS})
 RUN_ENTRIES = frozenset({
-    MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", "runs.parquet", "history.parquet", "references.parquet", "front.parquet",
-    "timing.json", *REPORT_OUTPUTS, REPORT_FILES, REPORT_JOURNAL, *REPORT_FOLDERS,
+    MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", *RUN_TABLES, "timing.json", *REPORT_OUTPUTS, REPORT_FILES,
+    REPORT_JOURNAL, *REPORT_FOLDERS,
 })  # fmt: skip
 
 
@@ -282,8 +286,8 @@ def clear(out: Path) -> None:
 
     if not (out / MARKER).is_file():
         raise UsageError(f"--force: {shown_path(out)} is not a tunebench run folder (no {MARKER}); nothing was deleted")
-    foreign = [p.name for p in entries(out) if p.name not in RUN_ENTRIES and not _is_temporary(p, None)]
-    foreign += [f"{p.relative_to(out)}" for p in _foreign_inside(out)]
+    foreign = [shown_entry(p, out) for p in entries(out) if not _is_run_entry(p) and not _is_temporary(p, None)]
+    foreign += [shown_entry(p, out) for p in _foreign_inside(out)]
     if foreign:
         why = ("which was changed or replaced after a report that was stopped wrote it" if foreign[0] in _journal_entries(out)
                else "which a run does not write")  # fmt: skip
@@ -298,6 +302,21 @@ def clear(out: Path) -> None:
         raise OutputError(f"--force: cannot delete {exc.filename or out}: {exc.strerror or exc}") from None
 
 
+def _is_run_entry(path: Path) -> bool:
+    """Whether the top-level entry ``path`` of a run folder has a name and a kind a run writes there: one of
+    :data:`RUN_FOLDERS` a folder (or a link, of which --force removes the link), any other name of
+    :data:`RUN_ENTRIES` no folder (a folder ``history.parquet/``, a partitioned Parquet dataset, is not the run's)."""
+    if path.name not in RUN_ENTRIES or path.is_symlink():
+        return path.name in RUN_ENTRIES
+    return path.is_dir() == (path.name in RUN_FOLDERS)
+
+
+def shown_entry(path: Path, out: Path) -> str:
+    """An entry of run folder ``out`` as a message names it: relative to ``out``, a folder with a trailing ``/``."""
+    name = str(path.relative_to(out))
+    return f"{name}/" if path.is_dir() and not path.is_symlink() else name
+
+
 # what a report of a version before report-files.json wrote in its folders (name patterns: the names a report gives
 # its tables and figures); in a folder without that record a file of another name there is the user's
 STATS_TABLES = ("fixed_budget", "fixed_budget_overall", "fixed_target", "ecdf", "ecdf_auc", "performance_ratios",
@@ -308,7 +327,8 @@ FIGURE_KINDS = ("step", "box", "cd", "fronts", "eaf-difference", "knee", "ecdf",
 SLUG = r"[\w.=-]+"
 RUN_FILES_INSIDE = {
     CASES_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)"),
-    QUARANTINE_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)(\.[0-9]+)?"),  # a case's files, numbered when moved twice
+    # a case's files and the run's tables a retried error case set aside, numbered when moved twice
+    QUARANTINE_DIR: re.compile(rf"([0-9a-f]{{16}}\.(json|npy)|{'|'.join(re.escape(t) for t in RUN_TABLES)})(\.[0-9]+)?"),
     "stats": re.compile(rf"({'|'.join(STATS_TABLES)})\.csv|verdicts\.json|({'|'.join(STUDY_TABLES)})-{SLUG}\.csv"),
     "figures": re.compile(rf"(fuzzy-surfaces|({'|'.join(FIGURE_KINDS)})-{SLUG})\.(png|pdf|svg)"),
 }

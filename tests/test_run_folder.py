@@ -33,7 +33,7 @@ from bench.experiment import run_folder
 from bench.model import atomic
 from bench.experiment.config import parse_experiment
 from bench.model.errors import OutputError, RunAborted, UsageError, shown_path
-from bench.experiment.runner import TIMING_COLUMNS, Case, cases, run_experiment
+from bench.experiment.runner import KEY, TIMING_COLUMNS, Case, cases, run_experiment
 from bench.reporting.report import build_report
 from tests.test_bad_input import assert_one_line, run
 
@@ -552,8 +552,10 @@ def test_a_damaged_case_is_quarantined_named_and_run_again(capsys, run_copy, fin
 
 
 def test_a_stored_row_round_trips_non_finite_floats_and_string_parameters(tmp_path):
+    from bench.experiment.runner import error_record
+
     case = Case("pso", "stepper:R=9", "itse", 3)
-    row = {"tuner": "pso", "plant": "stepper:R=9", "objective": "itse", "seed": 3, "tuner_params": '{"w": 0.5}',
+    row = error_record("") | {"constraints": "", "tuner": "pso", "plant": "stepper:R=9", "objective": "itse", "seed": 3, "tuner_params": '{"w": 0.5}',
            "scenario": "servo", "budget": 400, "status": "ok", "cost": math.inf, "ISE": -math.inf, "ke": math.nan, "gain_margin": None, "stable": np.bool_(False),
            "kp": np.float64(0.1 + 0.2), "n_evals": np.int64(7), "message": "ok: 'quoted' \"text\" ü"}  # fmt: skip
     history = np.array([math.inf, 3.0, 0.1 + 0.2])
@@ -795,6 +797,49 @@ def report_folder_files(out: Path) -> set[str]:
     """Every file of ``stats/`` and ``figures/``, and each top-level output there is, named as the record names them."""
     inside = {f"{p.parent.name}/{p.name}" for sub in run_folder.REPORT_FOLDERS for p in (out / sub).iterdir() if p.is_file()}
     return inside | {name for name in run_folder.REPORT_OUTPUTS if (out / name).is_file()}
+
+
+@pytest.mark.parametrize("stale", ["some cases' history", "a row short"])
+def test_report_rebuilds_a_history_that_is_not_the_runs(capsys, run_copy, finished, monkeypatch, stale):
+    import bench.reporting.report
+
+    monkeypatch.setattr(bench.reporting.report, "build_report", lambda folder: folder / "report.html")
+    history = pd.read_parquet(run_copy / "history.parquet")
+    first = history[list(KEY)].iloc[0].tolist()
+    own = (history[list(KEY)] == first).all(axis=1)
+    changed = history[own] if stale == "some cases' history" else history.iloc[:-1]  # a subset of its cases' rows
+    changed.to_parquet(run_copy / "history.parquet")
+    code, _, err = cli(capsys, "report", run_copy)
+    assert code == 0 and "one row per evaluation" in err and "rebuilt runs.parquet and history.parquet" in err, err
+    pd.testing.assert_frame_equal(pd.read_parquet(run_copy / "history.parquet"), pd.read_parquet(finished / "history.parquet"))
+
+
+def test_a_references_table_without_every_block_of_the_run_is_named_and_resume_completes_it(capsys, run_copy, finished):
+    references = pd.read_parquet(run_copy / "references.parquet")
+    assert len(references) == 2
+    references.iloc[:1].to_parquet(run_copy / "references.parquet")  # another run's, of fewer seeds
+    code, _, err = cli(capsys, "report", run_copy)
+    assert_one_line(code, err, "its 1 rows are not the references of the run's 2 blocks", "computes the references again")
+    code, _, err = cli(capsys, "run", "--resume", run_copy, "--quiet")
+    assert code == 0, err
+    pd.testing.assert_frame_equal(*(pd.read_parquet(f / "references.parquet") for f in (run_copy, finished)))
+
+
+@pytest.mark.parametrize("column", ["controller", "n_evals", "ITSE", "feasible"])
+@pytest.mark.parametrize("every", [False, True])
+def test_a_stored_case_without_a_column_the_tool_writes_is_unusable_and_runs_again(capsys, run_copy, finished, column, every):
+    files = sorted((run_copy / "cases").glob("*.json"))
+    for path in files if every else files[:1]:  # every case: as an older version would have written them
+        record = json.loads(path.read_text())
+        del record["row"][column]
+        path.write_text(json.dumps(record))
+    (run_copy / "runs.parquet").unlink()
+    code, _, err = cli(capsys, "report", run_copy)
+    assert_one_line(code, err, "unusable", f"its row lacks {column!r}", "cannot rebuild", "--resume")
+    code, _, err = cli(capsys, *RUN, "--resume", run_copy)
+    assert code == 0, err
+    assert len(list((run_copy / "quarantine").glob("*.json"))) == (len(files) if every else 1)
+    pd.testing.assert_frame_equal(runs_of(run_copy), runs_of(finished))
 
 
 def test_a_damaged_references_table_is_named_and_a_previous_reports_tables_do_not_outlive_it(capsys, run_copy):

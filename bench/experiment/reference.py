@@ -561,10 +561,11 @@ def _draw(exp, plant: str, seed: int):
         return Reference(math.nan, math.nan, math.nan, 0, f"{type(exc).__name__}: {exc}")
 
 
-def load_references(folder: Path, *, strict: bool = False) -> pd.DataFrame | None:
+def load_references(folder: Path, *, strict: bool = False, runs: pd.DataFrame | None = None) -> pd.DataFrame | None:
     """``references.parquet`` of a run folder; None when it is absent or unreadable (a run computes it again).
 
-    ``strict`` (the report): a file that is there but unreadable is a one-line UsageError naming it, not "no references".
+    ``strict`` (the report): a file that is there but unreadable is a one-line UsageError naming it, not "no
+    references", and so is one whose blocks are not those of ``runs`` (another run's table, or a part of one).
     """
     path = Path(folder) / REFERENCES_FILE
     if not path.is_file():
@@ -574,6 +575,10 @@ def load_references(folder: Path, *, strict: bool = False) -> pd.DataFrame | Non
         problem = None if set(COLUMNS) <= set(table.columns) else "not a tunebench table of references"
     except Exception as exc:  # noqa: BLE001 - a damaged file is recomputed, never trusted
         problem = f"unreadable ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
+    if problem is None and runs is not None:
+        held, wanted = (set(t[list(BLOCK)].itertuples(index=False, name=None)) for t in (table, runs))
+        if held != wanted or len(table) != len(held):
+            problem = f"its {len(table)} rows are not the references of the run's {len(wanted)} blocks"
     if problem is None:
         return table
     if strict:

@@ -794,6 +794,8 @@ def read_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, 
 
     Never changes the folder (a merge reads its sources with it).
     """
+    from bench.experiment.runner import row_columns
+
     path = cases_dir / case.file_name
     npy = path.with_suffix(".npy")
     if not path.exists() and not path.is_symlink():
@@ -808,9 +810,9 @@ def read_case(cases_dir: Path, case, expect: dict | None = None) -> tuple[dict, 
         key, row = record.get("key"), record["row"]
         if key != case.key or any(row.get(k) != v for k, v in key.items()):
             raise ValueError(f"holds the case {key!r}, not the one its name stands for")
-        missing = [c for c in RUNS_COLUMNS if c not in row]
+        missing = sorted(row_columns() - row.keys())  # every column the report reads: a row of older code may lack one
         if missing:
-            raise ValueError(f"its row lacks {missing[0]!r}")
+            raise ValueError(f"its row lacks {missing[0]!r}" + (f" and {len(missing) - 1} more" if len(missing) > 1 else ""))
         problem = row_problem(row, expect)
         if problem:
             raise ValueError(problem)

@@ -13,6 +13,7 @@ worker finished first.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import math
@@ -274,6 +275,14 @@ def controller_record(controller, kind: str) -> dict:
     return record
 
 
+@functools.cache
+def row_columns() -> frozenset[str]:
+    """The columns every row this code writes has, whatever its status (a stored row without one is unusable):
+    :func:`case_row`'s and :func:`error_record`'s, which a row with a controller fills too; not the provenance
+    columns, which a case stored before rows carried them lacks (:func:`assemble` writes them "unknown")."""
+    return frozenset({*KEY, "scenario", "tuner_params", "budget", "constraints", *error_record("")})
+
+
 def error_record(message: str, traceback: str = "", kind: str = "") -> dict:
     """The columns of a case that failed before its tuner ran (``traceback``: the last frames of the exception's).
 
@@ -453,8 +462,9 @@ def says_how_to_resume(out: Path, during: str = ""):
     hint = f"finished cases are kept. Resume with: tunebench run {shlex.quote(str(out / 'config.toml'))} --resume {shlex.quote(str(out))}"
     try:
         yield
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(f"tunebench: interrupted{during}; {hint}", file=sys.stderr)
+        exc.reported = True  # type: ignore[attr-defined]  # the command line then says no more
         raise
     except RunAborted as exc:
         raise RunAborted(f"{exc}; {hint}") from None
@@ -545,6 +555,8 @@ def table_problem(exp: Experiment, out: Path, runs: pd.DataFrame, history: pd.Da
             return f"its rows were run with another {column} than the folder's experiment's, {value!r}"
     if not set(zip(*(history[k].tolist() for k in KEY))) <= {k[: len(KEY)] for k in keys}:
         return "history.parquet holds cases that are not the folder's experiment's"
+    if "n_evals" in runs and history_lengths(history) != history_lengths(runs):
+        return "history.parquet does not hold one row per evaluation of each of its cases (another run's history?)"
     stored = None
     for c in expected:  # the first usable stored row (this check moves no file)
         with contextlib.suppress(run_folder.UnusableCase):
@@ -552,6 +564,15 @@ def table_problem(exp: Experiment, out: Path, runs: pd.DataFrame, history: pd.Da
                 break
     missing = [] if stored is None else [k for k in stored[0] if k != "front" and k not in runs]
     return f"not a tunebench table of this run (no column {missing[0]!r})" if missing else None
+
+
+def history_lengths(table: pd.DataFrame) -> dict:
+    """Per case (key and family) with a history, its length: the rows of a history table, a runs table's ``n_evals``."""
+    by = [*KEY, "scenario", "controller"]
+    by = [k for k in by if k in table]
+    if "n_evals" in table:
+        return {key: n for key, n in zip(table[by].itertuples(index=False, name=None), table["n_evals"].tolist()) if n > 0}
+    return dict(table.groupby(by, sort=False, dropna=False).size().items())
 
 
 def warm_up(exp: Experiment) -> None:

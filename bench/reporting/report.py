@@ -137,7 +137,7 @@ def load_run(run_dir) -> Run:
 
     entrants = entrant_table(runs)
     fronts = load_fronts(path, entrants)
-    references = load_references(path, strict=True)
+    references = load_references(path, strict=True, runs=runs)
     return Run(path, with_entrants(runs), with_entrants(history), config, text, references, entrants, fronts)
 
 

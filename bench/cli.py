@@ -1262,8 +1262,9 @@ def run_command(argv: list[str] | None) -> int:
     except RunAborted as exc:
         print(f"tunebench: error: {exc}", file=sys.stderr)
         return EXIT_ABORTED
-    except KeyboardInterrupt:
-        print("tunebench: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        if not getattr(exc, "reported", False):  # a run's own line already said so, with how to resume
+            print("tunebench: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         # the reader went away (`tunebench list | head -1`): stop quietly, and keep the interpreter's

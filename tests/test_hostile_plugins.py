@@ -659,7 +659,8 @@ def test_ctrl_c_at_a_terminal_stops_the_run_in_its_own_words_on_either_backend(h
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "finished cases are kept" in err, err
     lines = err.splitlines()  # the run's own lines only (loky's says the pool restarted), its interrupt's last
-    assert all(line.startswith("tunebench: ") for line in lines) and lines[-1] == "tunebench: interrupted", err
+    assert all(line.startswith("tunebench: ") for line in lines) and lines[-1].startswith("tunebench: interrupted; "), err
+    assert err.count("interrupted") == 1 and "finished cases are kept" in lines[-1], err
 
 
 @pytest.mark.dask

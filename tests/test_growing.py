@@ -196,6 +196,26 @@ def test_overlapping_runs_merge_when_their_common_cases_agree(tmp_path, scratch,
     assert_same_tables(tmp_path / "c", scratch)
 
 
+def test_a_source_on_a_read_only_file_system_is_merged_without_its_lock(tmp_path, scratch, no_report, monkeypatch, capsys):
+    import errno
+    import os
+
+    a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 2, 1)
+    real_open = os.open
+
+    def read_only(path, *args, **kwargs):  # a's folder as on a read-only mount: its lock cannot be created
+        if Path(path) == a / run_folder.LOCK:
+            raise OSError(errno.EROFS, "Read-only file system", str(path))
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(run_folder.os, "open", read_only)
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+    assert code == 0, err
+    assert_same_tables(tmp_path / "c", scratch)
+    code, _, err = cli(capsys, "run", "--resume", a, "--add-seeds", "1")  # a writer still needs the lock
+    assert_one_line(code, err, "cannot write to run folder", "Read-only file system")
+
+
 def test_a_conflicting_case_is_refused(tmp_path, no_report, capsys):
     a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 1, 2)
     path = b / "cases" / Case("hand-pi", "stepper", "itse", 1).file_name

@@ -130,12 +130,13 @@ os.register_at_fork(after_in_child=_release_in_child)
 
 
 @contextlib.contextmanager
-def locked(out: Path, *, create: bool):
+def locked(out: Path, *, create: bool, reading: bool = False):
     """Hold the writer's lock of ``out`` (created first when ``create``) for the block.
 
     A folder another live process holds is a UsageError naming its pid; a path
     that cannot hold a run folder (a file, a read-only folder, a name too long)
-    is an OutputError.
+    is an OutputError. ``reading`` (a merge's source, only read): a folder on a
+    read-only file system, where no process can write, is read without the lock.
     """
     out = Path(out)
     if create:
@@ -147,7 +148,13 @@ def locked(out: Path, *, create: bool):
             raise OutputError(f"cannot write to output folder {shown_path(out)}: {exc.strerror or exc}") from None
     elif not out.is_dir():
         raise UsageError(f"{shown_path(out)} is not a run folder (no such folder)")
-    fd = _acquire(out / LOCK)
+    try:
+        fd = _acquire(out / LOCK)
+    except ReadOnlyFileSystem:
+        if not reading:
+            raise
+        yield
+        return
     _held_locks.add(fd)
     try:
         yield
@@ -161,6 +168,10 @@ def locked(out: Path, *, create: bool):
 LOCK_ATTEMPTS = 100  # of taking the lock while its file is replaced under us
 
 
+class ReadOnlyFileSystem(OutputError):
+    """The lock file cannot be created: the folder is on a read-only file system."""
+
+
 def _acquire(path: Path) -> int:
     """An open, exclusively locked lock file at ``path`` that names this process."""
     for _ in range(LOCK_ATTEMPTS):
@@ -170,7 +181,8 @@ def _acquire(path: Path) -> int:
             if exc.errno in (errno.ELOOP, errno.EMLINK):  # a symlink at the lock's name (EMLINK: BSD): replaced
                 _unlink_if_still(path, None)
                 continue
-            raise OutputError(f"cannot write to run folder {path.parent}: {exc.strerror or exc}") from None
+            kind = ReadOnlyFileSystem if exc.errno == errno.EROFS else OutputError
+            raise kind(f"cannot write to run folder {path.parent}: {exc.strerror or exc}") from None
         if not stat.S_ISREG(os.fstat(fd).st_mode):
             os.close(fd)
             raise OutputError(f"cannot lock run folder {path.parent}: {path.name} is not a regular file")

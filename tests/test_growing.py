@@ -198,20 +198,33 @@ def test_overlapping_runs_merge_when_their_common_cases_agree(tmp_path, scratch,
 
 def test_a_source_on_a_read_only_file_system_is_merged_without_its_lock(tmp_path, scratch, no_report, monkeypatch, capsys):
     import errno
+    import fcntl
     import os
 
     a, b = half(tmp_path, "a", 0, 2), half(tmp_path, "b", 2, 1)
     real_open = os.open
 
-    def read_only(path, *args, **kwargs):  # a's folder as on a read-only mount: its lock cannot be created
-        if Path(path) == a / run_folder.LOCK:
+    def read_only(path, flags, *args, **kwargs):  # a's folder as on a read-only mount: its lock cannot be written
+        if Path(path) == a / run_folder.LOCK and flags & (os.O_WRONLY | os.O_RDWR | os.O_CREAT):
             raise OSError(errno.EROFS, "Read-only file system", str(path))
-        return real_open(path, *args, **kwargs)
+        return real_open(path, flags, *args, **kwargs)
 
+    # a writer through another, writable mount of the folder holds its lock: the merge waits for it, in one line
+    writer = real_open(a / run_folder.LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    os.write(writer, json.dumps({"pid": 4242, "host": "elsewhere"}).encode())
+    fcntl.flock(writer, fcntl.LOCK_EX)
     monkeypatch.setattr(run_folder.os, "open", read_only)
-    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+    try:
+        code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")
+        assert_one_line(code, err, "is being written by another tunebench run", "4242")
+    finally:
+        os.close(writer)
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "c")  # the writer gone (its lock file left)
     assert code == 0, err
     assert_same_tables(tmp_path / "c", scratch)
+    (a / run_folder.LOCK).unlink()
+    code, _, err = cli(capsys, "merge", a, b, "--out", tmp_path / "d", "--force")  # and without a lock file
+    assert code == 0, err
     code, _, err = cli(capsys, "run", "--resume", a, "--add-seeds", "1")  # a writer still needs the lock
     assert_one_line(code, err, "cannot write to run folder", "Read-only file system")
 

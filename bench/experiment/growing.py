@@ -202,8 +202,8 @@ def result_differences(one: tuple, other: tuple) -> list[str]:
 def merge(a: Path, b: Path, out: Path, *, force: bool = False, allow_code_change: bool = False) -> tuple[Path, int]:
     """Merge run folders ``a`` and ``b`` into the new run folder ``out``; returns it and the number of cases it lacks.
 
-    Each source is read under its writer's lock (on a read-only file system, where no process writes, without
-    it) and never changed. A case both
+    Each source is read under its writer's lock (on a read-only mount, a shared lock: see
+    :func:`run_folder.locked`) and never changed. A case both
     hold must agree (timing aside) or the merge is refused; a stored case
     that is unusable is refused too (``tunebench run --resume`` repairs it).
     ``out`` follows the rules of a run's output folder: new or empty, or a run

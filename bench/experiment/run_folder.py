@@ -135,8 +135,9 @@ def locked(out: Path, *, create: bool, reading: bool = False):
 
     A folder another live process holds is a UsageError naming its pid; a path
     that cannot hold a run folder (a file, a read-only folder, a name too long)
-    is an OutputError. ``reading`` (a merge's source, only read): a folder on a
-    read-only file system, where no process can write, is read without the lock.
+    is an OutputError. ``reading`` (a merge's source, only read): on a folder of
+    a read-only mount, where the lock cannot be created, a shared lock of the
+    lock file it has (:func:`_shared_lock`).
     """
     out = Path(out)
     if create:
@@ -153,7 +154,10 @@ def locked(out: Path, *, create: bool, reading: bool = False):
     except ReadOnlyFileSystem:
         if not reading:
             raise
-        yield
+        fd = None
+    if fd is None:  # outside the handler: the block's own exceptions do not carry this one as their context
+        with _shared_lock(out / LOCK):
+            yield
         return
     _held_locks.add(fd)
     try:
@@ -169,7 +173,29 @@ LOCK_ATTEMPTS = 100  # of taking the lock while its file is replaced under us
 
 
 class ReadOnlyFileSystem(OutputError):
-    """The lock file cannot be created: the folder is on a read-only file system."""
+    """The lock file cannot be created: the folder is on a read-only file system (or mount)."""
+
+
+@contextlib.contextmanager
+def _shared_lock(path: Path):
+    """For a reader of a folder on a read-only mount: a shared lock on an existing lock file (a writer through
+    another, writable mount of the folder holds it exclusively: a UsageError naming it), nothing without one."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:  # no lock file (no writer holds the folder), or one that is not a file: nothing to share
+        yield
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"{path.parent} is being written by another tunebench run ({_holder(fd)}); "
+                             "wait for it to finish, or stop it first") from None  # fmt: skip
+        except OSError:  # a file system without flock: the folder is read as it is
+            pass
+        yield
+    finally:
+        os.close(fd)
 
 
 def _acquire(path: Path) -> int:

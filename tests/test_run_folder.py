@@ -814,6 +814,17 @@ def test_report_rebuilds_a_history_that_is_not_the_runs(capsys, run_copy, finish
     pd.testing.assert_frame_equal(pd.read_parquet(run_copy / "history.parquet"), pd.read_parquet(finished / "history.parquet"))
 
 
+def test_a_history_of_older_code_without_a_controller_column_is_still_the_runs(capsys, run_copy, monkeypatch):
+    import bench.reporting.report
+
+    monkeypatch.setattr(bench.reporting.report, "build_report", lambda folder: folder / "report.html")
+    pd.read_parquet(run_copy / "history.parquet").drop(columns=["controller"]).to_parquet(run_copy / "history.parquet")
+    before = tree(run_copy)
+    code, _, err = cli(capsys, "report", run_copy)
+    assert code == 0 and "rebuilt" not in err, err
+    assert tree(run_copy) == before
+
+
 def test_a_references_table_without_every_block_of_the_run_is_named_and_resume_completes_it(capsys, run_copy, finished):
     references = pd.read_parquet(run_copy / "references.parquet")
     assert len(references) == 2
@@ -1547,12 +1558,20 @@ def test_a_damaged_records_hint_quotes_the_folder(capsys, tmp_path):
     assert f"`tunebench report '{out}'` writes it again" in str(damaged.value)
 
 
-def test_force_says_a_killed_reports_file_was_changed(capsys, run_copy):
+@pytest.mark.parametrize("replaced", [False, True])
+def test_force_says_a_killed_reports_file_was_changed(capsys, run_copy, replaced):
     assert report_then_die(run_copy, "pairs.csv") == 9
-    with (run_copy / "stats" / "pairs.csv").open("a") as fh:
-        fh.write("my note\n")
+    path = run_copy / "stats" / "pairs.csv"
+    if replaced:  # by a folder of the user's
+        path.unlink()
+        path.mkdir()
+        (path / "notes.txt").write_text("mine")
+    else:
+        with path.open("a") as fh:
+            fh.write("my note\n")
     code, _, err = cli(capsys, *RUN, "--out", run_copy, "--force")
-    assert_one_line(code, err, "'stats/pairs.csv', which was changed or replaced after a report", "nothing was deleted")
+    shown = "'stats/pairs.csv/'" if replaced else "'stats/pairs.csv'"
+    assert_one_line(code, err, f"{shown}, which was changed or replaced after a report", "nothing was deleted")
 
 
 def test_a_symlink_at_the_records_name_is_not_followed_by_a_report_or_by_force(capsys, reported_copy, tmp_path):

@@ -878,3 +878,17 @@ def test_no_tuner_writes_a_log_or_touches_the_root_logger_in_process(stepper):
     handlers, level = list(root.handlers), root.level
     PSOTuner().tune(Problem(stepper, budget=20), rng())
     assert root.handlers == handlers and root.level == level
+
+
+@pytest.mark.parametrize("kept", [True, False])
+def test_an_error_result_counts_the_evaluations_its_history_holds_whatever_the_tuner_did_to_the_counter(stepper, kept):
+    from bench.tuning.run_tuner import failed
+
+    problem = Problem(stepper, budget=20)
+    lo, hi = problem.bounds
+    problem.evaluate(lo + (hi - lo) * np.linspace(0.1, 0.9, 12)[:, None])
+    problem._n_evals = 0  # a hostile tuner's doing
+    problem.evaluate(((lo + hi) / 2)[None])
+    result = failed(problem, "error", "RuntimeError: boom", bounds=problem.bounds if kept else (lo, lo))
+    assert (result.controller is not None) == kept  # the best candidate kept only inside the runner's box
+    assert result.n_evals == len(result.history) == 13 and result.status == "error"

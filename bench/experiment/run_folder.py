@@ -60,8 +60,10 @@ STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_pa
 INTEGER_COLUMNS = frozenset({"seed", "budget", "n_evals"})
 # what a run writes at the top of its folder: all that --force may delete
 REPORT_OUTPUTS = ("summary.csv", "summary.tex", "report.md", "report.html")  # what a report writes at the top
-# the tables a run writes at the top of its folder (a retried error case moves its run's to quarantine/)
+# the tables a run writes at the top of its folder; those that hold rows of its cases, which a run of error cases
+# again (--retry-errors) moves to quarantine/
 RUN_TABLES = ("runs.parquet", "history.parquet", "references.parquet", "front.parquet")
+RETRIED_TABLES = ("runs.parquet", "history.parquet", "front.parquet")
 # the entries of RUN_ENTRIES a run writes as folders; every other one it writes as a file
 RUN_FOLDERS = frozenset({CASES_DIR, QUARANTINE_DIR, *REPORT_FOLDERS})
 RUN_ENTRIES = frozenset({
@@ -324,12 +326,15 @@ def clear(out: Path) -> None:
 
     if not (out / MARKER).is_file():
         raise UsageError(f"--force: {shown_path(out)} is not a tunebench run folder (no {MARKER}); nothing was deleted")
-    foreign = [shown_entry(p, out) for p in entries(out) if not _is_run_entry(p) and not _is_temporary(p, None)]
-    foreign += [shown_entry(p, out) for p in _foreign_inside(out)]
+    foreign = [p for p in entries(out) if not _is_run_entry(p) and not _is_temporary(p, None)] + _foreign_inside(out)
     if foreign:
-        why = ("which was changed or replaced after a report that was stopped wrote it" if foreign[0] in _journal_entries(out)
-               else "which a run does not write")  # fmt: skip
-        raise UsageError(f"--force: {shown_path(out)} holds {foreign[0]!r}, {why}; nothing was deleted")
+        journaled = str(foreign[0].relative_to(out)) in _journal_entries(out)
+        why = (
+            "which was changed or replaced after a report that was stopped wrote it"
+            if journaled
+            else "which a run does not write"
+        )
+        raise UsageError(f"--force: {shown_path(out)} holds {shown_entry(foreign[0], out)!r}, {why}; nothing was deleted")
     try:
         for path in entries(out):
             if path.is_dir() and not path.is_symlink():
@@ -366,7 +371,7 @@ SLUG = r"[\w.=-]+"
 RUN_FILES_INSIDE = {
     CASES_DIR: re.compile(r"[0-9a-f]{16}\.(json|npy)"),
     # a case's files and the run's tables a retried error case set aside, numbered when moved twice
-    QUARANTINE_DIR: re.compile(rf"([0-9a-f]{{16}}\.(json|npy)|{'|'.join(re.escape(t) for t in RUN_TABLES)})(\.[0-9]+)?"),
+    QUARANTINE_DIR: re.compile(rf"([0-9a-f]{{16}}\.(json|npy)|{'|'.join(re.escape(t) for t in RETRIED_TABLES)})(\.[0-9]+)?"),
     "stats": re.compile(rf"({'|'.join(STATS_TABLES)})\.csv|verdicts\.json|({'|'.join(STUDY_TABLES)})-{SLUG}\.csv"),
     "figures": re.compile(rf"(fuzzy-surfaces|({'|'.join(FIGURE_KINDS)})-{SLUG})\.(png|pdf|svg)"),
 }

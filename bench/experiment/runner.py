@@ -277,9 +277,11 @@ def controller_record(controller, kind: str) -> dict:
 
 @functools.cache
 def row_columns() -> frozenset[str]:
-    """The columns every row this code writes has, whatever its status (a stored row without one is unusable):
-    :func:`case_row`'s and :func:`error_record`'s, which a row with a controller fills too; not the provenance
-    columns, which a case stored before rows carried them lacks (:func:`assemble` writes them "unknown")."""
+    """The columns every row this code writes has, whatever its status (a stored row without one is unusable).
+
+    Those of :func:`case_row` and of :func:`error_record` (a row with a controller has the same ones, filled), but
+    not the provenance columns, which a case stored before rows carried them lacks (:func:`assemble` writes them
+    "unknown")."""
     return frozenset({*KEY, "scenario", "tuner_params", "budget", "constraints", *error_record("")})
 
 
@@ -555,7 +557,8 @@ def table_problem(exp: Experiment, out: Path, runs: pd.DataFrame, history: pd.Da
             return f"its rows were run with another {column} than the folder's experiment's, {value!r}"
     if not set(zip(*(history[k].tolist() for k in KEY))) <= {k[: len(KEY)] for k in keys}:
         return "history.parquet holds cases that are not the folder's experiment's"
-    if "n_evals" in runs and history_lengths(history) != history_lengths(runs):
+    by = [k for k in (*KEY, "scenario", "controller") if k in runs and k in history]  # a table of older code may lack one
+    if "n_evals" in runs and history_lengths(history, by) != history_lengths(runs, by):
         return "history.parquet does not hold one row per evaluation of each of its cases (another run's history?)"
     stored = None
     for c in expected:  # the first usable stored row (this check moves no file)
@@ -566,10 +569,9 @@ def table_problem(exp: Experiment, out: Path, runs: pd.DataFrame, history: pd.Da
     return f"not a tunebench table of this run (no column {missing[0]!r})" if missing else None
 
 
-def history_lengths(table: pd.DataFrame) -> dict:
-    """Per case (key and family) with a history, its length: the rows of a history table, a runs table's ``n_evals``."""
-    by = [*KEY, "scenario", "controller"]
-    by = [k for k in by if k in table]
+def history_lengths(table: pd.DataFrame, by: list[str]) -> dict:
+    """Per case (its values of the columns ``by``) with a history, its length: the rows of a history table, or a
+    runs table's ``n_evals``."""
     if "n_evals" in table:
         return {key: n for key, n in zip(table[by].itertuples(index=False, name=None), table["n_evals"].tolist()) if n > 0}
     return dict(table.groupby(by, sort=False, dropna=False).size().items())
@@ -617,7 +619,7 @@ def missing_cases(exp: Experiment, cases_dir: Path, *, retry_errors: bool = Fals
     if retried:
         files = [cases_dir / c.file_name for c in retried]
         # the tables too, which hold the old rows: until the run writes them again, a report rebuilds them from cases/
-        tables = [cases_dir.parent / name for name in ("runs.parquet", "history.parquet", FRONT_FILE)]
+        tables = [cases_dir.parent / name for name in run_folder.RETRIED_TABLES]
         run_folder.set_aside(cases_dir.parent, [p for f in files for p in (f, f.with_suffix(".npy"))] + tables)
         print(f"tunebench: {len(retried)} error case(s) run again; their files are in {cases_dir.parent / QUARANTINE_DIR}",
               file=sys.stderr)  # fmt: skip

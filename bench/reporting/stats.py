@@ -57,7 +57,9 @@ Design (Demšar 2006; Benavoli, Corani & Mangili 2016; Benavoli et al. 2017; Var
   separates (only ``better``/``worse`` separate).
 * Effect sizes. ``A12`` is the probability that a run of a gets a lower cost
   than a run of b (ties one half, two costs within the tie tolerance of each
-  other tied on two instances too; above 0.5 favours a): within a plant the
+  other tied on two instances too, after each block's ties are merged, so
+  that a third tuner's cost on a block can move a cost to its group's lowest;
+  above 0.5 favours a): within a plant the
   Vargha-Delaney statistic over instances, across plants the mean of the
   per-plant values (raw costs of different plants are not commensurable).
   Magnitudes by ``|A12 - 0.5|``: 0.06 small, 0.14 medium, 0.21 large. The

@@ -70,12 +70,14 @@ def failed(problem: Problem, status: str, message: str, traceback: str = "", *, 
             valid = False
         if valid:
             kept.status, kept.message, kept.traceback = status, message, traceback
+            kept.n_evals = len(kept.history)  # the evaluations recorded, whatever the tuner did to the counter
             return kept
+    history = problem.history
     return TuneResult(
         controller=None,
         cost=math.inf,
-        n_evals=problem.n_evals,
-        history=problem.history,
+        n_evals=len(history),  # as check_result counts: one history entry per evaluation
+        history=history,
         status=status,
         message=message,
         sim_time_s=problem.sim_time_s,

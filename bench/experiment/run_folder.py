@@ -58,14 +58,14 @@ STRING_COLUMNS = frozenset({"tuner", "plant", "objective", "scenario", "tuner_pa
                             "constraint_values", "front", "zero_terms"})  # fmt: skip
 # the integer columns of a stored row (int64 in the tables)
 INTEGER_COLUMNS = frozenset({"seed", "budget", "n_evals"})
-# what a run writes at the top of its folder: all that --force may delete
 REPORT_OUTPUTS = ("summary.csv", "summary.tex", "report.md", "report.html")  # what a report writes at the top
-# the tables a run writes at the top of its folder; those that hold rows of its cases, which a run of error cases
-# again (--retry-errors) moves to quarantine/
+# the tables a run writes at the top of its folder
 RUN_TABLES = ("runs.parquet", "history.parquet", "references.parquet", "front.parquet")
+# those that hold its cases' rows: running error cases again (--retry-errors) moves them to quarantine/
 RETRIED_TABLES = ("runs.parquet", "history.parquet", "front.parquet")
 # the entries of RUN_ENTRIES a run writes as folders; every other one it writes as a file
 RUN_FOLDERS = frozenset({CASES_DIR, QUARANTINE_DIR, *REPORT_FOLDERS})
+# what a run writes at the top of its folder: all that --force may delete
 RUN_ENTRIES = frozenset({
     MARKER, LOCK, CASES_DIR, QUARANTINE_DIR, "config.toml", *RUN_TABLES, "timing.json", *REPORT_OUTPUTS, REPORT_FILES,
     REPORT_JOURNAL, *REPORT_FOLDERS,

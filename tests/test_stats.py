@@ -234,6 +234,16 @@ def test_posterior_equals_baycomp_signed_rank_test(n, rope, seed):
         np.testing.assert_allclose(mine[j], probs, atol=1e-12)
 
 
+def test_the_posterior_of_many_pairs_at_once_equals_that_of_a_few_at_a_time():
+    # more than FEW_PAIRS columns sum the products of the weights, a few the quadratic forms: the same winners
+    rng = np.random.default_rng(5)
+    for n in (3, 12, 30):
+        d = np.round(rng.normal(-0.005, 0.01, (n, 3 * stats.FEW_PAIRS)), 3)
+        d[:, 0], d[:, 1] = 0.0, 0.01  # no difference, and every sum on the ROPE's edge
+        few = np.vstack([stats.signed_rank_posterior(d[:, k : k + 4], 0.01) for k in range(0, d.shape[1], 4)])
+        assert stats.signed_rank_posterior(d, 0.01).tolist() == few.tolist()
+
+
 def test_a_p_rope_near_the_threshold_is_drawn_again_so_that_the_draws_do_not_decide():
     # 4,000 draws give P(rope) = 0.9515 here, "equivalent"; 200,000 (seeds 100-149) give 0.9425 +- 0.0005
     d = np.array([0.0007, -0.0136, -0.016, -0.0133, -0.0085, -0.007, -0.0041, 0.0012, -0.0045, -0.0042])

@@ -196,7 +196,9 @@ def test_overlapping_runs_merge_when_their_common_cases_agree(tmp_path, scratch,
     assert_same_tables(tmp_path / "c", scratch)
 
 
-def test_a_source_on_a_read_only_file_system_is_merged_without_its_lock(tmp_path, scratch, no_report, monkeypatch, capsys):
+def test_a_source_on_a_read_only_mount_is_merged_under_a_shared_lock_and_refused_while_a_writer_holds_it(
+    tmp_path, scratch, no_report, monkeypatch, capsys
+):
     import errno
     import fcntl
     import os
@@ -209,7 +211,7 @@ def test_a_source_on_a_read_only_file_system_is_merged_without_its_lock(tmp_path
             raise OSError(errno.EROFS, "Read-only file system", str(path))
         return real_open(path, flags, *args, **kwargs)
 
-    # a writer through another, writable mount of the folder holds its lock: the merge waits for it, in one line
+    # a writer through another, writable mount of the folder holds its lock: the merge is refused, in one line
     writer = real_open(a / run_folder.LOCK, os.O_RDWR | os.O_CREAT, 0o644)
     os.write(writer, json.dumps({"pid": 4242, "host": "elsewhere"}).encode())
     fcntl.flock(writer, fcntl.LOCK_EX)

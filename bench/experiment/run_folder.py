@@ -191,8 +191,7 @@ def _shared_lock(path: Path):
         try:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise UsageError(f"{path.parent} is being written by another tunebench run ({_holder(fd)}); "
-                             "wait for it to finish, or stop it first") from None  # fmt: skip
+            raise _written_by_another(path, fd) from None
         except OSError:  # a file system without flock: the folder is read as it is
             pass
         yield
@@ -220,10 +219,9 @@ def _acquire(path: Path) -> int:
             # a file system without flock: the pid in the file decides, a dead one's lock is taken over
             unsupported = exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS)
             if not unsupported or _holder_alive(fd):
-                holder = _holder(fd)
+                refused = _written_by_another(path, fd)
                 os.close(fd)
-                raise UsageError(f"{path.parent} is being written by another tunebench run ({holder}); "
-                                 "wait for it to finish, or stop it first") from None  # fmt: skip
+                raise refused from None
         info = os.fstat(fd)
         try:
             same = info.st_ino == os.lstat(path).st_ino
@@ -272,6 +270,12 @@ def _lock_info(fd: int) -> tuple[int, str | None] | None:
         return int(info["pid"]), info.get("host")
     except (OSError, ValueError, KeyError, TypeError):
         return None
+
+
+def _written_by_another(path: Path, fd: int) -> UsageError:
+    """The refusal of a folder whose lock file ``path`` (open as ``fd``) another live writer holds, naming it."""
+    return UsageError(f"{path.parent} is being written by another tunebench run ({_holder(fd)}); "
+                      "wait for it to finish, or stop it first")  # fmt: skip
 
 
 def _holder(fd: int) -> str:
@@ -349,9 +353,9 @@ def _is_run_entry(path: Path) -> bool:
     """Whether the top-level entry ``path`` of a run folder has a name and a kind a run writes there: one of
     :data:`RUN_FOLDERS` a folder (or a link, of which --force removes the link), any other name of
     :data:`RUN_ENTRIES` no folder (a folder ``history.parquet/``, a partitioned Parquet dataset, is not the run's)."""
-    if path.name not in RUN_ENTRIES or path.is_symlink():
-        return path.name in RUN_ENTRIES
-    return path.is_dir() == (path.name in RUN_FOLDERS)
+    if path.name not in RUN_ENTRIES:
+        return False
+    return path.is_symlink() or path.is_dir() == (path.name in RUN_FOLDERS)
 
 
 def shown_entry(path: Path, out: Path) -> str:
